@@ -77,3 +77,31 @@ class Authority:
     score: float = 0.0              # arbiter's flight-status score
     reason: str = ""
     extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The GCS's view of the vehicle, as decoded from telemetry (owned by `gcs.session`).
+
+    Position/velocity are LOCAL_POSITION_NED (origin = the autopilot's local origin, usually home).
+    """
+
+    t_s: float                          # session clock when the newest sample arrived, s
+    time_boot_ms: int = 0               # vehicle clock of the newest position sample
+    pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    armed: bool = False
+    mode: str = "UNKNOWN"               # decoded name, e.g. "OFFBOARD", "AUTO.LOITER", "GUIDED"
+    custom_mode: int = 0
+    landed_state: int = 0               # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
+    battery_v: float = float("nan")
+    battery_pct: float = float("nan")
+    gps_fix: int = 0
+    satellites: int = 0
+    home_lat_lon_alt: tuple[float, float, float] | None = None
+    link_age_s: float = float("inf")    # time since the last packet from the vehicle
+    link_loss: float = 0.0              # fraction of packets lost (sequence numbers)
