@@ -1,0 +1,72 @@
+"""The session clocks (scaled, virtual) and the Topic fan-out."""
+import asyncio
+import time
+
+import pytest
+
+from gcs import clock
+from gcs.topic import Topic
+
+
+def test_virtual_time_runs_a_minute_of_timers_instantly():
+    async def main():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        ticks = []
+
+        async def ticker(period):
+            for _ in range(int(round(60 / period))):
+                await asyncio.sleep(period)
+                ticks.append(period)
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(ticker(0.004))
+            tg.create_task(ticker(0.05))
+        return loop.time() - t0, len(ticks)
+
+    wall = time.perf_counter()
+    elapsed, n = clock.run(main(), float("inf"))
+    assert elapsed == pytest.approx(60.0, abs=1e-6)
+    assert n == 15000 + 1200
+    assert time.perf_counter() - wall < 20.0   # generous: the point is that it does not take 60 s
+
+
+def test_scaled_loop_scales_sleep_and_clock():
+    async def main():
+        loop = asyncio.get_running_loop()
+        w0, t0 = time.monotonic(), loop.time()
+        await asyncio.sleep(2.0)
+        return loop.time() - t0, time.monotonic() - w0
+
+    session, wall = clock.run(main(), 20.0)
+    assert session == pytest.approx(2.0, abs=0.05)
+    assert wall < 1.0
+    assert clock.speedup_of(clock.make_loop(20.0)) == 20.0
+
+
+def test_scaled_loop_rejects_bad_speedup():
+    with pytest.raises(ValueError):
+        clock.ScaledTimeLoop(0)
+
+
+async def test_topic_fans_out_and_drops_oldest_for_slow_readers():
+    topic: Topic[int] = Topic("x")
+    fast, slow = [], []
+
+    async def reader(out, maxsize, delay):
+        async for v in topic.subscribe(maxsize=maxsize):
+            out.append(v)
+            await asyncio.sleep(delay)
+
+    async with asyncio.TaskGroup() as tg:
+        tg.create_task(reader(fast, 100, 0))
+        tg.create_task(reader(slow, 1, 0.05))
+        await asyncio.sleep(0)
+        for i in range(10):
+            topic.publish(i)
+            await asyncio.sleep(0.001)
+        await asyncio.sleep(0.2)
+        topic.close()
+    assert fast == list(range(10))
+    assert slow[0] == 0 and slow[-1] == 9 and len(slow) < 10   # the slow reader skipped values
+    assert topic.latest() == 9 and topic.dropped > 0
