@@ -26,9 +26,10 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
     """Event loop whose clock runs `speedup` times faster than wall time."""
 
     def __init__(self, speedup: float = 1.0) -> None:
-        if not speedup > 0:
-            raise ValueError(f"speedup must be > 0, got {speedup!r}")
         super().__init__()
+        if not speedup > 0:
+            self.close()
+            raise ValueError(f"speedup must be > 0, got {speedup!r}")
         self.speedup = float(speedup)
         self._t0 = time.monotonic()
         select = self._selector.select

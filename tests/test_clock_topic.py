@@ -41,7 +41,11 @@ def test_scaled_loop_scales_sleep_and_clock():
     session, wall = clock.run(main(), 20.0)
     assert session == pytest.approx(2.0, abs=0.05)
     assert wall < 1.0
-    assert clock.speedup_of(clock.make_loop(20.0)) == 20.0
+    loop = clock.make_loop(20.0)
+    try:
+        assert clock.speedup_of(loop) == 20.0
+    finally:
+        loop.close()
 
 
 def test_scaled_loop_rejects_bad_speedup():
