@@ -1,0 +1,249 @@
+"""The in-process stepped simulator: dynamics + control cascade + wind + land detector + sensor noise.
+
+Owns simulated time (`t_s`, advanced only by `step`) and the composition of `sitl_mock.dynamics` and
+`sitl_mock.control`; it is what the mode logic (`sitl_mock.autopilot`) and the MAVLink endpoint drive.
+Must not do I/O or read a wall clock. All randomness comes from one injected `np.random.Generator` (or
+`seed`), split into independent streams for wind and for sensor noise, so the flown trajectory does not
+depend on how often telemetry is sampled.
+
+Rates: physics and the attitude/rate loops run at `physics_hz` (250 default, 500 supported); the
+position/velocity loop and the wind/gust update run at `outer_hz` (50 default, like PX4's mc_pos_control),
+i.e. every `physics_hz // outer_hz` steps. The land detector also runs at `outer_hz`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_mock import dynamics as dyn
+from sitl_mock.control import Controller, Gains, Limits, Target, sanitize, wrap_pi
+from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams, WindModel
+
+__all__ = ["QuadParams", "Limits", "Gains", "Target", "TrueState", "Simulator", "GRAVITY_M_S2", "wrap_pi"]
+
+LAND_DETECT_S = 0.5             # conditions must hold this long (PX4 land detector ~0.3-1 s per stage)
+LAND_MAX_ALT_M = 0.05           # "on/near ground": height above ground
+LAND_MAX_VZ_M_S = 0.3           # vertical speed
+LAND_MAX_THRUST_OF_WEIGHT = 0.9  # total thrust below this fraction of the weight
+
+
+@dataclass(frozen=True, slots=True)
+class TrueState:
+    """Vehicle state, local NED / body FRD. `motor_speeds` are normalised rotor speeds 0..1."""
+
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    acc_ned_m_s2: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rates_frd_rad_s: tuple[float, float, float]
+    motor_speeds: tuple[float, float, float, float]
+    on_ground: bool
+
+
+class Simulator:
+    """Quadrotor + PX4-like controller, advanced in fixed physics steps of `dt_s` by `step(n)`."""
+
+    def __init__(self, params: QuadParams = QuadParams(), limits: Limits = Limits(), gains: Gains = Gains(),
+                 physics_hz: int = 250, rng: np.random.Generator | None = None, seed: int = 0,
+                 pos_noise_m: float = 0.02, vel_noise_m_s: float = 0.02, att_noise_rad: float = 0.002,
+                 outer_hz: int = 50) -> None:
+        physics_hz = int(physics_hz)
+        if physics_hz < 100:
+            raise ValueError(f"physics_hz must be >= 100, got {physics_hz}")
+        if not 1 <= outer_hz <= physics_hz:
+            raise ValueError(f"outer_hz must be in 1..physics_hz, got {outer_hz}")
+        self.params = params
+        self.limits = limits
+        self.physics_hz = physics_hz
+        self.dt_s = 1.0 / physics_hz
+        self.outer_every = max(1, round(physics_hz / outer_hz))
+        self.outer_dt_s = self.outer_every * self.dt_s
+        rng = rng if rng is not None else np.random.default_rng(seed)
+        wind_seed, noise_seed = rng.integers(0, 2**63 - 1, size=2)
+        self._wind = WindModel(np.random.default_rng(int(wind_seed)))
+        self._noise = dyn.NormalBatch(np.random.default_rng(int(noise_seed)))
+        self.pos_noise_m = float(pos_noise_m)
+        self.vel_noise_m_s = float(vel_noise_m_s)
+        self.att_noise_rad = float(att_noise_rad)
+        self._dyn = dyn.make_step(params, self.dt_s)
+        self._ctrl = Controller(params, gains, self.dt_s, self.outer_every)
+        self.motors_armed = False
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------ settings
+    @property
+    def gains(self) -> Gains:
+        return self._ctrl.gains
+
+    @gains.setter
+    def gains(self, g: Gains) -> None:
+        self._ctrl.gains = g
+
+    @property
+    def controller(self) -> Controller:
+        """The cascade (read its `vel_sp_ned`, `acc_sp_ned`, `q_sp`, `thrust_sp_n` for logging)."""
+        return self._ctrl
+
+    @property
+    def target(self) -> Target | None:
+        return self._target
+
+    def set_target(self, target: Target | None) -> None:
+        """New setpoint (NaN fields unset); None = motors at idle while armed. Takes effect at the next step."""
+        if target is not None and not isinstance(target, Target):
+            raise TypeError(f"target must be a Target or None, got {type(target).__name__}")
+        if target is None:
+            self._target = None
+        else:
+            self._target = sanitize(target)
+        self._outer_due = True
+
+    def set_wind(self, steady_ned_m_s=(0.0, 0.0, 0.0), gust_m_s: float = 0.0) -> None:
+        """Steady wind (air velocity NED, m/s) plus gusts with RMS `gust_m_s` per horizontal axis."""
+        self._wind.set(steady_ned_m_s, gust_m_s)
+        self._wind_now = self._wind.current()
+
+    @property
+    def wind_ned_m_s(self) -> tuple[float, float, float]:
+        """The wind acting now (steady + gust), m/s."""
+        return self._wind_now
+
+    def fail_motor(self, index: int, efficiency: float = 0.0) -> None:
+        """Scale motor `index`'s thrust (and torque) by `efficiency` (0 = dead, 1 = healthy)."""
+        if not 0 <= int(index) < 4:
+            raise ValueError(f"motor index must be 0..3, got {index!r}")
+        e = list(self._eff)
+        e[int(index)] = max(0.0, min(1.0, float(efficiency)))
+        self._eff = tuple(e)
+
+    def reset(self, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> None:
+        """Put the vehicle at rest, level, motors stopped, at `pos_ned_m` (z > 0 is lifted to the ground)."""
+        pos = tuple(float(v) for v in pos_ned_m)
+        if len(pos) != 3 or not all(math.isfinite(v) for v in pos) or not math.isfinite(float(yaw_rad)):
+            raise ValueError(f"reset needs a finite 3-vector position and yaw, got {pos_ned_m!r}, {yaw_rad!r}")
+        self._x = dyn.initial_state(pos, yaw_rad)
+        self.t_s = 0.0
+        self._k = 0
+        self._target: Target | None = None
+        self._outer_due = True
+        self._eff = (1.0, 1.0, 1.0, 1.0)
+        self._wind_now = self._wind.steady_ned_m_s
+        self._ctrl.reset(float(yaw_rad))
+        on_ground = self._x[dyn.I_PZ] >= 0.0
+        self._land_timer_s = LAND_DETECT_S if on_ground else 0.0
+        self.landed = on_ground
+
+    # ------------------------------------------------------------------------------------------ stepping
+    def step(self, n: int = 1) -> None:
+        """Advance `n` physics steps of `dt_s`."""
+        x = self._x
+        dstep = self._dyn
+        ctrl = self._ctrl
+        inner = ctrl.inner
+        every = self.outer_every
+        k = self._k
+        zero = (0.0, 0.0, 0.0, 0.0)
+        idle_u = ctrl.gains.idle_motor_speed
+        idle = (idle_u, idle_u, idle_u, idle_u)
+        eff = self._eff
+        wind = self._wind_now
+        for _ in range(int(n)):
+            if k == 0 or self._outer_due:
+                self._outer_due = False
+                k = 0
+                self._x = x
+                wind = self._wind_now = self._wind.step(self.outer_dt_s)
+                self._outer(x)
+            k += 1
+            if k >= every:
+                k = 0
+            if not self.motors_armed:
+                u = zero
+            elif self._target is None:
+                u = idle
+            else:
+                u = inner(x)
+            x = dstep(x, u, wind, eff)
+        self._x = x
+        self._k = k
+        self.t_s += n * self.dt_s
+
+    def _outer(self, x) -> None:
+        """Outer-rate work: controller outer loop, land detector."""
+        ctrl = self._ctrl
+        on_ground = x[dyn.I_PZ] >= 0.0
+        if not self.motors_armed:
+            ctrl.reset(self._yaw(x))
+        elif self._target is not None:
+            ctrl.outer(x, self._target, self.limits, on_ground)
+            if on_ground:
+                ctrl.reset_rates()
+        else:
+            ctrl.reset(self._yaw(x))
+        # Land detector.
+        thrust = sum(dyn.motor_thrusts_n(x, self.params, self._eff))
+        low = (x[dyn.I_PZ] > -LAND_MAX_ALT_M and abs(x[dyn.I_VZ]) < LAND_MAX_VZ_M_S
+               and thrust < LAND_MAX_THRUST_OF_WEIGHT * self.params.weight_n)
+        if low:
+            self._land_timer_s += self.outer_dt_s
+        else:
+            self._land_timer_s = 0.0
+        self.landed = self._land_timer_s >= LAND_DETECT_S - 1e-9
+
+    @staticmethod
+    def _yaw(x) -> float:
+        qw, qx, qy, qz = x[6:10]
+        return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+    # ------------------------------------------------------------------------------------------ read-out
+    @property
+    def on_ground(self) -> bool:
+        """Touching the ground (z at 0)."""
+        return self._x[dyn.I_PZ] >= 0.0
+
+    @property
+    def state_tuple(self) -> tuple:
+        """The raw dynamics state (see `sitl_mock.dynamics.I_*`)."""
+        return self._x
+
+    def state(self) -> TrueState:
+        """Ground truth."""
+        x = self._x
+        roll, pitch, yaw = dyn.quat_to_euler(*x[6:10])
+        return TrueState(self.t_s, tuple(x[0:3]), tuple(x[3:6]), tuple(x[17:20]), tuple(x[6:10]),
+                         roll, pitch, yaw, tuple(x[10:13]), tuple(x[13:17]), x[dyn.I_PZ] >= 0.0)
+
+    def measured(self) -> TrueState:
+        """Ground truth plus Gaussian sensor noise (what telemetry reports); on the ground z stays >= 0."""
+        s = self.state()
+        nx = self._noise.next
+        sp, sv, sa = self.pos_noise_m, self.vel_noise_m_s, self.att_noise_rad
+        pos = tuple(v + sp * nx() for v in s.pos_ned_m)
+        vel = tuple(v + sv * nx() for v in s.vel_ned_m_s)
+        acc = tuple(v + 5.0 * sv * nx() for v in s.acc_ned_m_s2)
+        roll = s.roll_rad + sa * nx()
+        pitch = s.pitch_rad + sa * nx()
+        yaw = wrap_pi(s.yaw_rad + sa * nx())
+        rates = tuple(v + 5.0 * sa * nx() for v in s.rates_frd_rad_s)
+        return TrueState(s.t_s, pos, vel, acc, dyn.euler_to_quat(roll, pitch, yaw), roll, pitch, yaw,  # type: ignore[arg-type]
+                         rates, s.motor_speeds, s.on_ground)  # type: ignore[arg-type]
+
+    @property
+    def motor_thrusts_n(self) -> tuple[float, float, float, float]:
+        return dyn.motor_thrusts_n(self._x, self.params, self._eff)
+
+    @property
+    def current_a(self) -> float:
+        """Total current estimate for the battery model, A (hover ~12 A, armed idle ~0.6 A, disarmed 0.5 A)."""
+        return dyn.motor_current_a(self.motor_thrusts_n, self.params)
+
+    @property
+    def thrust_fraction(self) -> float:
+        """Collective thrust / maximum collective thrust, 0..1 (hover ~0.46)."""
+        return sum(self.motor_thrusts_n) / (4.0 * self.params.max_thrust_per_motor_n)
