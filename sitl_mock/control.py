@@ -46,12 +46,13 @@ class Gains:
     pos_p_xy: float = 0.95         # 1/s (MPC_XY_P)
     pos_p_z: float = 1.2           # 1/s (MPC_Z_P)
     vel_p_xy: float = 2.2          # 1/s (MPC_XY_VEL_P_ACC)
-    vel_i_xy: float = 0.4          # 1/s^2
+    vel_i_xy: float = 1.0          # 1/s^2
     vel_d_xy: float = 0.15         # 1
     vel_p_z: float = 4.0           # 1/s (MPC_Z_VEL_P_ACC)
     vel_i_z: float = 2.0
     vel_d_z: float = 0.0
     vel_i_max_m_s2: float = 3.0    # integrator clamp
+    vel_i_band_m_s: float = 0.5    # the integrator sees the velocity error clipped to +-this
     att_p_rp: float = 6.5          # 1/s (MC_ROLL_P / MC_PITCH_P)
     att_p_yaw: float = 2.8         # 1/s (MC_YAW_P)
     rate_p_rp: float = 20.0
@@ -179,13 +180,20 @@ class Controller:
         self.prev_vel = v
         asp = [0.0, 0.0, 0.0]
         err = [0.0, 0.0, 0.0]
+        # Drag compensation from the airframe model and the measured ground velocity (the wind is unknown:
+        # the integrators take it up), so the integrators are not left holding cruise drag after a stop.
+        cx, _cy, cz = self.params.drag_linear
+        cq = self.params.drag_quadratic * math.sqrt(vx * vx + vy * vy + vz * vz)
+        inv_m = 1.0 / self.params.mass_kg
+        drag = ((cx + cq) * vx * inv_m, (cx + cq) * vy * inv_m, (cz + cq) * vz * inv_m)
         for i in range(3):
             kp, kd = (g.vel_p_z, g.vel_d_z) if i == 2 else (g.vel_p_xy, g.vel_d_xy)
             ff = acc[i]
             if not _isnan(vsp[i]):
                 e = vsp[i] - v[i]
                 err[i] = e
-                asp[i] = kp * e + self.vel_int[i] - kd * (v[i] - pv[i]) / dt + (0.0 if _isnan(ff) else ff)
+                asp[i] = (kp * e + self.vel_int[i] - kd * (v[i] - pv[i]) / dt + (0.0 if _isnan(ff) else ff)
+                          + drag[i])
             else:
                 asp[i] = 0.0 if _isnan(ff) else ff
         # Acceleration-controlled axes still respect the velocity limits (brake towards the limit).
@@ -199,6 +207,14 @@ class Controller:
             elif vz > limits.max_vel_down_m_s and asp[2] > 0.0:
                 asp[2] = g.vel_p_z * (limits.max_vel_down_m_s - vz)
 
+        # Sitting on the ground and not asked to climb: spool down to minimum thrust (PX4 keeps a landed
+        # vehicle at idle), so a "hold here" on the ground does not hover at zero height and the land
+        # detector can trigger.
+        ground_idle = on_ground and not (asp[2] < -0.3 or (not _isnan(vsp[2]) and vsp[2] < -0.2))
+        if ground_idle:
+            asp = [0.0, 0.0, GRAVITY_M_S2]
+            self.vel_int = [0.0, 0.0, 0.0]
+
         # Acceleration limits.
         amax = limits.max_acc_xy_m_s2
         n = math.hypot(asp[0], asp[1])
@@ -206,7 +222,8 @@ class Controller:
         if sat_xy:
             asp[0] *= amax / n
             asp[1] *= amax / n
-        a_up, a_dn = limits.max_acc_up_m_s2, min(limits.max_acc_down_m_s2, 0.95 * GRAVITY_M_S2)
+        a_up = limits.max_acc_up_m_s2
+        a_dn = GRAVITY_M_S2 if ground_idle else min(limits.max_acc_down_m_s2, 0.95 * GRAVITY_M_S2)
         sat_z = asp[2] < -a_up or asp[2] > a_dn
         asp[2] = max(-a_up, min(a_dn, asp[2]))
 
@@ -230,15 +247,17 @@ class Controller:
 
         # Integrators: frozen while saturated in that direction; on the ground they may not push down/sideways.
         for i, ki, sat in ((0, g.vel_i_xy, sat_xy), (1, g.vel_i_xy, sat_xy), (2, g.vel_i_z, sat_z)):
-            if _isnan(vsp[i]):
+            if _isnan(vsp[i]) or ground_idle:
                 continue
             if on_ground and (i < 2 or err[i] > 0.0):
                 self.vel_int[i] = 0.0 if i < 2 else min(self.vel_int[i], 0.0)
                 continue
             if sat and err[i] * asp[i] > 0.0:
-                continue
+                continue                                 # saturated: no windup
+            band = g.vel_i_band_m_s                      # integrate the clipped error: transients wind up little
+            e = max(-band, min(band, err[i]))
             lim = g.vel_i_max_m_s2
-            self.vel_int[i] = max(-lim, min(lim, self.vel_int[i] + ki * err[i] * dt))
+            self.vel_int[i] = max(-lim, min(lim, self.vel_int[i] + ki * e * dt))
 
         # Yaw setpoint.
         cur_yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))

@@ -10,7 +10,8 @@ quaternion (w, x, y, z) rotating body to world. X-frame motor order is PX4's qua
 
 The step is written with plain Python floats (no numpy on 3-vectors: numpy's ~1 us per call would cost
 more than the whole step). The state is a flat tuple indexed by the `I_*` constants below. Integration is
-semi-implicit Euler (motors exactly discretised first-order lags, then rates, attitude, velocity, position),
+semi-implicit Euler (motors exactly discretised first-order lags, then rates, attitude; position
+trapezoidal, then velocity),
 stable and accurate enough at >= 250 Hz; the quaternion is renormalised every step.
 """
 from __future__ import annotations
@@ -156,13 +157,13 @@ def make_step(params: QuadParams, dt_s: float) -> Callable[[State, tuple, tuple,
         n = 1.0 / sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
         qw, qx, qy, qz = nqw * n, nqx * n, nqy * n, nqz * n
 
-        # Translation, semi-implicit.
+        # Translation: trapezoidal position update (exact for constant acceleration).
+        px += (vx + hdt * ax) * dt
+        py += (vy + hdt * ay) * dt
+        pz += (vz + hdt * az) * dt
         vx += ax * dt
         vy += ay * dt
         vz += az * dt
-        px += vx * dt
-        py += vy * dt
-        pz += vz * dt
 
         if pz >= 0.0:
             # Ground contact: no penetration, perfectly inelastic (no bounce). While the ground carries weight
