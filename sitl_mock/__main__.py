@@ -1,0 +1,6 @@
+"""`python -m sitl_mock` = `brainpilot sim` (see sitl_mock.cli)."""
+import sys
+
+from sitl_mock.cli import main
+
+sys.exit(main())
