@@ -1,0 +1,218 @@
+"""One MAVLink 2 link: pymavlink's generated codec driven by one of our transports, plus the GCS heartbeat and tlog.
+
+Owns: framing/parsing (only through `pymavlink.dialects.v20.ardupilotmega`), our system/component ids, the 1 Hz
+GCS HEARTBEAT (type GCS, autopilot INVALID), per-sender packet-loss estimates from sequence numbers, and the
+`.tlog` of both directions (8-byte big-endian µs timestamp + raw frame, the MAVProxy/QGC format).
+Must not: interpret messages (that is `gcs.session`), block the loop, or read any clock but the loop's.
+
+Ids: default sysid 245 / compid 190, MAVSDK's GCS ids, so a QGroundControl (255/190) on the same vehicle is not
+confused with us. ArduCopter's GCS failsafe only counts traffic from SYSID_MYGCS (default 255): pass
+`sysid=255` if this GCS must keep that failsafe timer alive.
+"""
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.transport import Transport, make_transport
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SYSID = 245
+DEFAULT_COMPID = 190
+HEARTBEAT_PERIOD_S = 1.0
+TLOG_FLUSH_PERIOD_S = 0.5
+
+Handler = Callable[[Any], None]
+
+
+@dataclass(slots=True)
+class SenderStats:
+    """Sequence-number bookkeeping for one (sysid, compid) sender."""
+
+    received: int = 0
+    lost: int = 0
+    last_seq: int | None = None
+
+    @property
+    def loss(self) -> float:
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+    def update(self, seq: int) -> None:
+        if self.last_seq is not None:
+            gap = (seq - self.last_seq - 1) % 256
+            if gap < 128:          # a large "gap" is a duplicate/reordered frame or a peer reboot: ignore
+                self.lost += gap
+        self.last_seq = seq
+        self.received += 1
+
+
+class TlogWriter:
+    """Append-only .tlog: each frame prefixed by its µs timestamp (big-endian uint64)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        # Timestamps are wall time at open + session time since then, so a tlog of a 20x flight has 1x stamps
+        # relative to each other in session seconds. Wall time is read once, for the log only.
+        self._epoch_us = int(time.time() * 1e6)
+        self._t0: float | None = None
+        self.frames = 0
+
+    def write(self, frame: bytes, now_s: float) -> None:
+        if self._file.closed:
+            return
+        if self._t0 is None:
+            self._t0 = now_s
+        stamp = self._epoch_us + int((now_s - self._t0) * 1e6)
+        self._file.write(struct.pack(">Q", stamp) + frame)
+        self.frames += 1
+
+    def flush(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+class _Writer:
+    """File-like sink pymavlink writes packed frames into: one frame per call."""
+
+    def __init__(self, link: "MavlinkLink") -> None:
+        self.link = link
+
+    def write(self, buf: bytes) -> None:
+        self.link._on_outgoing(bytes(buf))
+
+
+class MavlinkLink:
+    """A transport + pymavlink codec. Call `await open()`, run `run()` as a long-lived task, `send(msg)`."""
+
+    def __init__(self, target: Any, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_COMPID,
+                 tlog: str | Path | None = None, heartbeat_period_s: float = HEARTBEAT_PERIOD_S) -> None:
+        if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
+            raise ValueError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
+        self.transport: Transport = target if _is_transport(target) else make_transport(target)
+        self.sysid = sysid
+        self.compid = compid
+        self.heartbeat_period_s = heartbeat_period_s
+        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.tlog = TlogWriter(tlog) if tlog else None
+        self._handlers: list[Handler] = []
+        self.senders: dict[tuple[int, int], SenderStats] = {}
+        self.packets_received = 0
+        self.packets_sent = 0
+        self.bad_frames = 0
+        self.last_rx_s: float | None = None
+        self.send_enabled = True
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    # -- lifecycle ----------------------------------------------------------------------------------------------
+    async def open(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self.transport.set_receiver(self._on_bytes)
+        await self.transport.open()
+
+    async def run(self) -> None:
+        """Long-lived: GCS heartbeat at 1 Hz and tlog flushing. Cancel to stop."""
+        loop = asyncio.get_running_loop()
+        next_hb = loop.time()
+        next_flush = loop.time() + TLOG_FLUSH_PERIOD_S
+        while True:
+            now = loop.time()
+            if now >= next_hb:
+                self.send_heartbeat()
+                next_hb += self.heartbeat_period_s
+                if next_hb < now:
+                    next_hb = now + self.heartbeat_period_s
+            if self.tlog is not None and now >= next_flush:
+                self.tlog.flush()
+                next_flush = now + TLOG_FLUSH_PERIOD_S
+            wake = min(next_hb, next_flush) if self.tlog is not None else next_hb
+            await asyncio.sleep(max(0.0, wake - loop.time()))
+
+    def close(self) -> None:
+        self.transport.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    # -- receive ------------------------------------------------------------------------------------------------
+    def add_handler(self, handler: Handler) -> None:
+        self._handlers.append(handler)
+
+    def remove_handler(self, handler: Handler) -> None:
+        with contextlib.suppress(ValueError):
+            self._handlers.remove(handler)
+
+    def _on_bytes(self, data: bytes) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data)
+        except mavlink.MAVError as exc:  # robust parsing makes this rare; never let it kill the receiver
+            self.bad_frames += 1
+            log.debug("mavlink parse error: %s", exc)
+            return
+        if not msgs:
+            return
+        now = self._now()
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+                continue
+            self.packets_received += 1
+            self.last_rx_s = now
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf(), now)
+            key = (msg.get_srcSystem(), msg.get_srcComponent())
+            stats = self.senders.get(key)
+            if stats is None:
+                stats = self.senders[key] = SenderStats()
+            stats.update(msg.get_seq())
+            for handler in list(self._handlers):
+                try:
+                    handler(msg)
+                except Exception:  # a buggy reader must not take the link down
+                    log.exception("handler %r failed on %s", handler, msg.get_type())
+
+    def loss_of(self, sysid: int, compid: int) -> float:
+        stats = self.senders.get((sysid, compid))
+        return stats.loss if stats else 0.0
+
+    # -- send ---------------------------------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        """Frame and send a pymavlink message (sequence numbers, CRC and signing are pymavlink's job)."""
+        if not self.send_enabled:
+            return
+        self.mav.send(msg)
+
+    def _on_outgoing(self, frame: bytes) -> None:
+        self.packets_sent += 1
+        if self.tlog is not None:
+            self.tlog.write(frame, self._now())
+        self.transport.send(frame)
+
+    def send_heartbeat(self) -> None:
+        self.mav.send(self.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+
+    def _now(self) -> float:
+        loop = self._loop or asyncio.get_running_loop()
+        return loop.time()
+
+
+def _is_transport(obj: Any) -> bool:
+    return all(hasattr(obj, a) for a in ("open", "send", "set_receiver", "close", "description"))

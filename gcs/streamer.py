@@ -1,0 +1,158 @@
+"""The setpoint stream: its own task sending SET_POSITION_TARGET_LOCAL_NED at a fixed rate.
+
+Owns: the send rate (default 20 Hz, bounded by a link budget in bytes/s), staleness (a newest setpoint older
+than `stale_s` becomes hold-at-the-position-where-it-went-stale: an old velocity is never replayed), passing
+every outgoing setpoint through `gcs.safety.SafetyEnvelope` (clamps are counted there), and proof of life for
+PX4 offboard (`streaming_for_s`). Producers just `submit()` (or publish to `source`); they never wait on us.
+Must not: change modes, decide policy, or send while the link is lost.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+
+from gcs.link import codec
+from gcs.link.codec import Autopilot
+from gcs.safety import SafetyEnvelope
+from gcs.topic import Topic
+from gcs.types import Setpoint, VehicleState
+
+log = logging.getLogger(__name__)
+
+SPTLN_FRAME_BYTES = 65          # SET_POSITION_TARGET_LOCAL_NED, MAVLink 2 unsigned (78 signed)
+DEFAULT_RATE_HZ = 20.0
+DEFAULT_STALE_S = 0.5
+MIN_RATE_HZ = 2.0               # PX4 leaves offboard below ~2 Hz
+
+
+class SetpointStreamer:
+    """Streams the newest setpoint to `session`'s vehicle. Run `run()` as a long-lived task."""
+
+    def __init__(self, session, envelope: SafetyEnvelope | None = None, rate_hz: float = DEFAULT_RATE_HZ,  # type: ignore[no-untyped-def]
+                 stale_s: float = DEFAULT_STALE_S, budget_bytes_s: float | None = None) -> None:
+        if not rate_hz > 0 or not stale_s > 0:
+            raise ValueError(f"rate_hz and stale_s must be > 0, got {rate_hz!r}, {stale_s!r}")
+        self.session = session
+        self.envelope = envelope or SafetyEnvelope()
+        self.requested_rate_hz = float(rate_hz)
+        self.rate_hz = float(rate_hz)
+        if budget_bytes_s is not None:
+            if not budget_bytes_s > 0:
+                raise ValueError(f"budget_bytes_s must be > 0, got {budget_bytes_s!r}")
+            self.rate_hz = min(self.rate_hz, budget_bytes_s / SPTLN_FRAME_BYTES)
+            if self.rate_hz < rate_hz:
+                log.warning("setpoint rate limited to %.1f Hz by the link budget of %.0f B/s", self.rate_hz,
+                            budget_bytes_s)
+            if self.rate_hz < MIN_RATE_HZ:
+                raise ValueError(f"link budget {budget_bytes_s:g} B/s allows only {self.rate_hz:.1f} Hz of "
+                                 f"setpoints; PX4 needs >= {MIN_RATE_HZ:g} Hz")
+        self.stale_s = float(stale_s)
+        self.source: Topic[Setpoint] | None = None     # optional: read the newest value from a topic
+        self.sent: Topic[Setpoint] = Topic("setpoint_sent")   # what actually left (after safety)
+        self._latest: Setpoint | None = None
+        self._enabled = False
+        self._streaming_since: float | None = None
+        self._hold: Setpoint | None = None
+        self.setpoints_sent = 0
+        self.holds_sent = 0
+        self.stale_events = 0
+        self.rejected = 0
+        self._t0: float | None = None
+
+    # ---- producer side ------------------------------------------------------------------------------------------
+    def submit(self, sp: Setpoint) -> None:
+        """Make `sp` the newest setpoint (its `t_s` is the session time it was computed)."""
+        self._latest = sp
+
+    def newest(self) -> Setpoint | None:
+        if self.source is not None:
+            topical = self.source.latest()
+            if topical is not None and (self._latest is None or topical.t_s >= self._latest.t_s):
+                return topical
+        return self._latest
+
+    # ---- control ----------------------------------------------------------------------------------------------
+    def enable(self) -> None:
+        if not self._enabled:
+            self._enabled = True
+            self._streaming_since = None
+
+    def disable(self) -> None:
+        self._enabled = False
+        self._streaming_since = None
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    def streaming_for_s(self, now_s: float) -> float:
+        """How long setpoints have been flowing without a gap (0 when not streaming)."""
+        return 0.0 if self._streaming_since is None else now_s - self._streaming_since
+
+    @property
+    def holding(self) -> bool:
+        return self._hold is not None
+
+    # ---- the task ---------------------------------------------------------------------------------------------
+    def choose(self, now_s: float, state: VehicleState) -> tuple[Setpoint, bool]:
+        """The setpoint to send now (before safety) and whether it is the stale-hold. Pure apart from the
+        hold latch."""
+        sp = self.newest()
+        if sp is not None and now_s - sp.t_s <= self.stale_s:
+            self._hold = None
+            return sp, False
+        if self._hold is None:
+            self.stale_events += 1
+            if sp is not None:
+                log.warning("newest setpoint is %.2f s old: holding position", now_s - sp.t_s)
+            self._hold = Setpoint(t_s=now_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0),
+                                  yaw_rad=state.yaw_rad)
+        return self._hold, True
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.rate_hz
+        next_t = loop.time()
+        while True:
+            now = loop.time()
+            self._tick(now)
+            next_t += period
+            if next_t < now - period:       # we were starved (debugger, overload): don't burst to catch up
+                next_t = now + period
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+    def _tick(self, now: float) -> None:
+        s = self.session
+        if not self._enabled or not s.link_ok or s.autopilot is None:
+            self._streaming_since = None
+            return
+        state = s.state
+        sp, is_hold = self.choose(now, state)
+        safe = self.envelope.apply(sp, state, count=not is_hold)
+        if safe.yaw_rad is not None:
+            safe = _replace_yaw(safe, codec.wrap_pi(safe.yaw_rad))
+        if self._t0 is None:
+            self._t0 = now
+        try:
+            fields = codec.setpoint_fields(safe, s.autopilot or Autopilot.PX4, int((now - self._t0) * 1000),
+                                           s.target_system, s.target_component)
+        except codec.SetpointError as exc:
+            self.rejected += 1
+            if self.rejected == 1:
+                log.error("setpoint not sendable (%s): holding instead", exc)
+            fields = codec.setpoint_fields(self.envelope.hold_setpoint(now, state), s.autopilot or Autopilot.PX4,
+                                           int((now - self._t0) * 1000), s.target_system, s.target_component)
+        s.link.send(s.link.mav.set_position_target_local_ned_encode(**fields))
+        self.setpoints_sent += 1
+        self.holds_sent += is_hold
+        if self._streaming_since is None:
+            self._streaming_since = now
+        self.sent.publish(safe)
+
+
+def _replace_yaw(sp: Setpoint, yaw: float) -> Setpoint:
+    import dataclasses
+    if math.isclose(yaw, sp.yaw_rad or 0.0):
+        return sp
+    return dataclasses.replace(sp, yaw_rad=yaw)
