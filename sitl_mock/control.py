@@ -196,16 +196,20 @@ class Controller:
                           + drag[i])
             else:
                 asp[i] = 0.0 if _isnan(ff) else ff
-        # Acceleration-controlled axes still respect the velocity limits (brake towards the limit).
-        if _isnan(vsp[0]) or _isnan(vsp[1]):
-            for i in (0, 1):
-                if _isnan(vsp[i]) and abs(v[i]) > vmax and asp[i] * v[i] > 0.0:
-                    asp[i] = g.vel_p_xy * (math.copysign(vmax, v[i]) - v[i])
-        if _isnan(vsp[2]):
-            if vz < -limits.max_vel_up_m_s and asp[2] < 0.0:
-                asp[2] = g.vel_p_z * (-limits.max_vel_up_m_s - vz)
-            elif vz > limits.max_vel_down_m_s and asp[2] > 0.0:
-                asp[2] = g.vel_p_z * (limits.max_vel_down_m_s - vz)
+        # Whatever the mode (acceleration-only axes, large acceleration feed-forward), the velocity limits
+        # hold: beyond a limit, acceleration that would go faster is replaced by braking towards the limit.
+        vh = math.hypot(vx, vy)
+        if vh > vmax:
+            ux, uy = vx / vh, vy / vh
+            along = asp[0] * ux + asp[1] * uy
+            if along > 0.0:
+                brake = g.vel_p_xy * (vmax - vh) - along
+                asp[0] += brake * ux
+                asp[1] += brake * uy
+        if vz < -limits.max_vel_up_m_s and asp[2] < 0.0:
+            asp[2] = g.vel_p_z * (-limits.max_vel_up_m_s - vz)
+        elif vz > limits.max_vel_down_m_s and asp[2] > 0.0:
+            asp[2] = g.vel_p_z * (limits.max_vel_down_m_s - vz)
 
         # Sitting on the ground and not asked to climb: spool down to minimum thrust (PX4 keeps a landed
         # vehicle at idle), so a "hold here" on the ground does not hover at zero height and the land

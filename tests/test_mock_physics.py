@@ -1,0 +1,393 @@
+"""The mock's physics and control cascade, stepped directly (pure: no event loop, no sockets)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sitl_mock import dynamics as dyn
+from sitl_mock.control import Gains, Limits, Target, mix, wrap_pi
+from sitl_mock.sim import GRAVITY_M_S2, QuadParams, Simulator
+
+NAN = math.nan
+
+
+def hovering(alt_m: float = 10.0, settle_s: float = 3.0, **kw) -> Simulator:
+    """Given a simulator hovering at `alt_m` above home, settled."""
+    sim = Simulator(**kw)
+    sim.reset((0.0, 0.0, -alt_m))
+    sim.motors_armed = True
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -alt_m), yaw_rad=0.0))
+    sim.step(round(settle_s / sim.dt_s))
+    return sim
+
+
+def fly(sim: Simulator, seconds: float) -> list[tuple]:
+    """Step for `seconds`, returning the raw state after every physics step."""
+    out = []
+    for _ in range(round(seconds / sim.dt_s)):
+        sim.step(1)
+        out.append(sim.state_tuple)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- dynamics
+def test_hover_thrust_equals_weight_within_2_percent():
+    sim = hovering()
+    thrust = sum(sim.motor_thrusts_n)
+    weight = sim.params.mass_kg * GRAVITY_M_S2
+    assert abs(thrust - weight) / weight < 0.02
+    assert abs(sim.thrust_fraction - sim.params.hover_thrust_fraction) < 0.01
+    assert 10.0 <= sim.current_a <= 15.0
+    s = sim.state()
+    assert abs(s.pos_ned_m[2] + 10.0) < 0.05 and max(abs(v) for v in s.vel_ned_m_s) < 0.05
+
+
+@pytest.mark.parametrize("physics_hz", [250, 500])
+def test_free_fall_matches_gravity(physics_hz):
+    sim = Simulator(physics_hz=physics_hz)
+    sim.reset((0.0, 0.0, -100.0))
+    sim.step(1)
+    assert sim.state().acc_ned_m_s2[2] == pytest.approx(GRAVITY_M_S2, rel=0.02)
+    sim.step(round(0.25 / sim.dt_s) - 1)            # before drag matters (v ~ 2.5 m/s)
+    t = sim.t_s
+    fallen = sim.state().pos_ned_m[2] + 100.0
+    assert 2.0 * fallen / t**2 == pytest.approx(GRAVITY_M_S2, rel=0.02)
+    assert sim.state().vel_ned_m_s[2] / t == pytest.approx(GRAVITY_M_S2, rel=0.02)
+
+
+def test_motor_geometry_signs():
+    """Left motors faster -> roll right (+p); front faster -> pitch up (+q); CCW pair faster -> +r."""
+    p = QuadParams()
+    step = dyn.make_step(p, 0.004)
+    x0 = dyn.initial_state((0.0, 0.0, -50.0))
+    base = math.sqrt(p.hover_thrust_fraction)
+    hi, lo = base + 0.05, base - 0.05
+    eff = (1.0, 1.0, 1.0, 1.0)
+    cases = {  # motor order: 0 front-right CCW, 1 rear-left CCW, 2 front-left CW, 3 rear-right CW
+        dyn.I_P: (lo, hi, hi, lo),
+        dyn.I_Q: (hi, lo, hi, lo),
+        dyn.I_R: (hi, hi, lo, lo),
+    }
+    for idx, u in cases.items():
+        x = x0
+        for _ in range(50):
+            x = step(x, u, (0.0, 0.0, 0.0), eff)
+        assert x[idx] > 0.05, idx
+        others = [x[j] for j in (dyn.I_P, dyn.I_Q, dyn.I_R) if j != idx]
+        assert max(abs(v) for v in others) < 1e-9
+
+
+def test_motor_lag_first_order():
+    p = QuadParams()
+    dt = 0.002
+    step = dyn.make_step(p, dt)
+    x = dyn.initial_state((0.0, 0.0, -50.0))
+    for _ in range(round(p.motor_tau_s / dt)):
+        x = step(x, (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0), (1.0,) * 4)
+    assert x[dyn.I_W0] == pytest.approx(1.0 - math.exp(-1.0), abs=1e-6)   # 63 % after one time constant
+    for _ in range(500):
+        x = step(x, (5.0, 5.0, 5.0, 5.0), (0.0, 0.0, 0.0), (1.0,) * 4)     # saturates at 1
+    assert x[dyn.I_W0] == pytest.approx(1.0)
+
+
+def test_mixer_saturation_keeps_roll_pitch_and_bounds():
+    p = QuadParams()
+    d4, k4, tmax = 4 * p.arm_length_m / math.sqrt(2), 4 * p.k_drag_torque, p.max_thrust_per_motor_n
+    u = mix(4 * tmax, 0.5, 0.0, 0.3, d4, k4, tmax, 1 / tmax, 0.1)     # full collective + roll + yaw
+    assert all(0.0 <= v <= 1.0 + 1e-12 for v in u)
+    t = [tmax * v * v for v in u]
+    roll = p.arm_length_m / math.sqrt(2) * (-t[0] + t[1] + t[2] - t[3])
+    assert roll == pytest.approx(0.5, rel=1e-6)                        # roll torque delivered exactly
+
+
+# ------------------------------------------------------------------------------------------- ground
+def test_disarmed_vehicle_rests_on_ground():
+    sim = Simulator()
+    fly(sim, 3.0)
+    s = sim.state()
+    assert s.pos_ned_m == (0.0, 0.0, 0.0) and s.on_ground and sim.landed
+    assert s.vel_ned_m_s == (0.0, 0.0, 0.0) and sum(s.motor_speeds) == 0.0
+    assert sim.current_a < 1.0 and sim.thrust_fraction == 0.0
+
+
+def test_drop_onto_ground_does_not_sink_or_bounce():
+    sim = Simulator()
+    sim.reset((0.0, 0.0, -3.0))
+    zs = [x[dyn.I_PZ] for x in fly(sim, 3.0)]
+    touch = next(i for i, z in enumerate(zs) if z >= 0.0)
+    assert all(z == 0.0 for z in zs[touch:])                          # no sinking, no rebound
+    assert sim.state().vel_ned_m_s[2] == 0.0 and sim.on_ground
+
+
+def test_landing_from_1m_ends_on_ground_without_bounce():
+    sim = hovering(alt_m=1.0)
+    assert not sim.landed
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, NAN), vel_ned_m_s=(NAN, NAN, 0.7)))
+    zs = [x[dyn.I_PZ] for x in fly(sim, 4.0)]
+    touch = next(i for i, z in enumerate(zs) if z >= 0.0)
+    assert min(zs[touch:]) > -0.05                                    # never back above 5 cm
+    assert zs[-1] == pytest.approx(0.0, abs=1e-9)
+    assert sim.landed and sim.on_ground
+    assert sim.thrust_fraction < 0.5 * sim.params.hover_thrust_fraction   # spooled down once on the ground
+
+
+def test_ground_friction_and_takeoff():
+    sim = Simulator()
+    sim.motors_armed = True
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, 0.0), yaw_rad=0.0))    # "hold here" on the ground
+    fly(sim, 2.0)
+    assert sim.on_ground and sim.landed
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -5.0), yaw_rad=0.0))
+    fly(sim, 6.0)
+    s = sim.state()
+    assert not sim.on_ground and not sim.landed
+    assert s.pos_ned_m[2] == pytest.approx(-5.0, abs=0.1)
+    assert math.hypot(*s.pos_ned_m[:2]) < 0.1
+
+
+# ------------------------------------------------------------------------------------------- control
+def _step_response(axis: int, dist: float):
+    sim = hovering()
+    p0 = sim.state().pos_ned_m
+    tgt = list(p0)
+    tgt[axis] += dist
+    sim.set_target(Target(pos_ned_m=tuple(tgt), yaw_rad=0.0))
+    frac = [(x[axis] - p0[axis]) / dist for x in fly(sim, 10.0)]
+    rise_s = next(i for i, f in enumerate(frac) if f >= 0.9) * sim.dt_s
+    overshoot = max(frac) - 1.0
+    return rise_s, overshoot, abs(frac[-1] - 1.0) * abs(dist), sim
+
+
+@pytest.mark.parametrize("axis,dist", [(0, 10.0), (2, -10.0)], ids=["north", "up"])
+def test_10m_position_step(axis, dist):
+    rise_s, overshoot, final_err_m, sim = _step_response(axis, dist)
+    assert rise_s <= 4.0
+    assert overshoot <= 0.10
+    assert final_err_m <= 0.1
+    assert abs(sim.state().yaw_rad) < math.radians(1.0)
+
+
+def test_yaw_step_90_deg():
+    sim = hovering()
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rad=math.radians(90.0)))
+    fly(sim, 3.0)
+    assert abs(math.degrees(wrap_pi(sim.state().yaw_rad - math.pi / 2))) < 2.0
+    assert math.hypot(*sim.state().pos_ned_m[:2]) < 0.2
+
+
+def test_yaw_takes_the_short_way_across_pi():
+    sim = Simulator()
+    sim.reset((0.0, 0.0, -10.0), yaw_rad=math.radians(170.0))
+    sim.motors_armed = True
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rad=math.radians(170.0)))
+    fly(sim, 1.0)
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rad=math.radians(-170.0)))
+    rates = [x[dyn.I_R] for x in fly(sim, 2.0)]
+    assert min(rates) > -0.05                                         # turned right (through 180), not left
+    assert abs(math.degrees(wrap_pi(sim.state().yaw_rad - math.radians(-170.0)))) < 2.0
+
+
+def test_yaw_rate_setpoint():
+    sim = hovering()
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rate_rad_s=0.5))
+    fly(sim, 1.0)
+    y0 = sim.state().yaw_rad
+    fly(sim, 2.0)
+    assert wrap_pi(sim.state().yaw_rad - y0) == pytest.approx(1.0, abs=0.05)
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rate_rad_s=100.0))   # clamped by the limit
+    fly(sim, 1.0)
+    assert abs(sim.state().rates_frd_rad_s[2]) <= sim.limits.max_yaw_rate_rad_s * 1.05
+
+
+def test_velocity_step_2m_s_north():
+    sim = hovering()
+    x0 = sim.state().pos_ned_m[0]
+    sim.set_target(Target(pos_ned_m=(NAN, NAN, -10.0), vel_ned_m_s=(2.0, 0.0, NAN), yaw_rad=0.0))
+    fly(sim, 5.0)
+    s = sim.state()
+    assert s.pos_ned_m[0] - x0 >= 5.0
+    assert s.vel_ned_m_s[0] == pytest.approx(2.0, abs=0.05)
+    assert abs(s.pos_ned_m[2] + 10.0) < 0.2
+
+
+def test_acceleration_only_axis_respects_velocity_limit():
+    sim = hovering(limits=dataclasses.replace(Limits(), max_vel_xy_m_s=4.0))
+    sim.set_target(Target(pos_ned_m=(NAN, NAN, -10.0), acc_ned_m_s2=(2.0, 0.0, NAN)))
+    vs = [x[dyn.I_VX] for x in fly(sim, 6.0)]
+    assert vs[round(1.0 / sim.dt_s)] > 1.0                           # it accelerates...
+    assert max(vs) < 4.0 * 1.1                                        # ...but not past the limit
+
+
+@pytest.mark.parametrize("speed_m_s", [3.0, 5.0])
+def test_circle_tracking_with_feed_forward(speed_m_s):
+    radius, alt = 50.0, 10.0
+    sim = Simulator()
+    sim.reset((radius, 0.0, -alt))
+    sim.motors_armed = True
+    w = speed_m_s / radius
+    sim.set_target(Target(pos_ned_m=(radius, 0.0, -alt), vel_ned_m_s=(0.0, 0.0, 0.0)))
+    sim.step(round(2.0 / sim.dt_s))
+    errs = []
+    t = 0.0
+    for i in range(round(40.0 / 0.02)):                              # a 50 Hz setpoint stream
+        c, s = math.cos(w * t), math.sin(w * t)
+        sim.set_target(Target(pos_ned_m=(radius * c, radius * s, -alt),
+                              vel_ned_m_s=(-speed_m_s * s, speed_m_s * c, 0.0),
+                              acc_ned_m_s2=(-speed_m_s * w * c, -speed_m_s * w * s, 0.0)))
+        sim.step(sim.outer_every)
+        t += sim.outer_every * sim.dt_s
+        if t > 8.0:
+            x, y = sim.state().pos_ned_m[:2]
+            errs.append(math.hypot(x, y) - radius)
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    assert rms < 0.2
+    assert max(abs(e) for e in errs) < 0.5
+
+
+# ------------------------------------------------------------------------------------ disturbances
+def test_wind_pushes_and_position_hold_rejects_it():
+    sim = hovering()
+    sim.set_wind((5.0, 0.0, 0.0), 0.0)
+    xs = [x[dyn.I_PX] for x in fly(sim, 20.0)]
+    assert max(xs) > 0.2                                              # blown downwind
+    assert max(xs) < 1.5
+    assert abs(xs[-1]) < 0.05                                         # integrators took the drag up
+    assert sim.state().pitch_rad > math.radians(4.0)                  # nose up: thrust tilted into the wind
+
+
+def test_gusts_move_the_vehicle_but_hold_stays_close():
+    sim = hovering(seed=3)
+    sim.set_wind((2.0, 1.0, 0.0), 2.0)
+    devs = [math.hypot(x[0], x[1]) for x in fly(sim, 30.0)]
+    rms = math.sqrt(sum(d * d for d in devs) / len(devs))
+    assert 0.02 < rms < 1.5
+    assert max(devs) < 3.0
+
+
+def test_motor_failure_changes_behaviour():
+    healthy = hovering(alt_m=30.0)
+    weak = hovering(alt_m=30.0)
+    weak.fail_motor(0, 0.7)
+    fly(healthy, 5.0)
+    fly(weak, 5.0)
+    hs, ws = healthy.state(), weak.state()
+    assert ws.motor_speeds[0] > hs.motor_speeds[0] + 0.05             # the controller drives the weak motor harder
+    assert math.dist(ws.pos_ned_m, (0.0, 0.0, -30.0)) < 1.0          # and still holds position
+    dead = hovering(alt_m=30.0)
+    dead.fail_motor(0, 0.0)
+    fly(dead, 3.0)
+    d = dead.state()
+    assert d.pos_ned_m[2] > -25.0 or abs(d.rates_frd_rad_s[2]) > 3.0  # falls or spins: no longer hovering
+    assert all(math.isfinite(v) for v in dead.state_tuple)
+    with pytest.raises(ValueError):
+        dead.fail_motor(4)
+
+
+# --------------------------------------------------------------------------------------------- sensors
+def test_measured_adds_noise_of_the_configured_size():
+    sim = hovering(pos_noise_m=0.05, vel_noise_m_s=0.1, att_noise_rad=0.01)
+    truth = sim.state()
+    samples = [sim.measured() for _ in range(2000)]
+    pos_err = np.array([s.pos_ned_m for s in samples]) - np.array(truth.pos_ned_m)
+    vel_err = np.array([s.vel_ned_m_s for s in samples]) - np.array(truth.vel_ned_m_s)
+    yaw_err = np.array([wrap_pi(s.yaw_rad - truth.yaw_rad) for s in samples])
+    assert pos_err.std() == pytest.approx(0.05, rel=0.1)
+    assert vel_err.std() == pytest.approx(0.1, rel=0.1)
+    assert yaw_err.std() == pytest.approx(0.01, rel=0.1)
+    assert abs(pos_err.mean()) < 0.01
+    assert sim.state() == truth                                       # reading does not disturb the flight
+
+
+# ----------------------------------------------------------------------------------------- determinism
+def _gusty_flight(seed: int | None = None, rng=None) -> tuple:
+    sim = Simulator(seed=seed or 0, rng=rng)
+    sim.reset((0.0, 0.0, -10.0))
+    sim.motors_armed = True
+    sim.set_wind((1.0, 2.0, 0.0), 1.5)
+    sim.set_target(Target(pos_ned_m=(5.0, -3.0, -12.0), yaw_rad=1.0))
+    sim.step(1000)
+    sim.measured()
+    sim.step(500)
+    return sim.state_tuple, sim.measured()
+
+
+def test_same_seed_same_flight():
+    assert _gusty_flight(7) == _gusty_flight(7)
+    assert _gusty_flight(rng=np.random.default_rng(11)) == _gusty_flight(rng=np.random.default_rng(11))
+    assert _gusty_flight(7)[0] != _gusty_flight(8)[0]
+
+
+def test_telemetry_sampling_does_not_change_the_trajectory():
+    a, b = hovering(seed=5), hovering(seed=5)
+    for sim in (a, b):
+        sim.set_wind((0.0, 0.0, 0.0), 2.0)
+    for _ in range(100):
+        a.step(10)
+        b.step(10)
+        b.measured()
+    assert a.state_tuple == b.state_tuple
+
+
+# ------------------------------------------------------------------------------------------ robustness
+_num = st.one_of(st.just(NAN), st.floats(-50.0, 50.0), st.sampled_from([1e9, -1e9, math.inf, -math.inf]))
+_vec = st.tuples(_num, _num, _num)
+_target = st.builds(Target, _vec, _vec, _vec, _num, _num)
+
+
+@settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '40')), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(targets=st.lists(st.tuples(st.one_of(st.none(), _target), st.integers(1, 1500)), min_size=1, max_size=6),
+       physics_hz=st.sampled_from([250, 500]), start_alt=st.sampled_from([0.0, 5.0, 40.0]))
+def test_random_setpoints_stay_finite_and_within_limits(targets, physics_hz, start_alt):
+    lim = Limits()
+    sim = Simulator(physics_hz=physics_hz, limits=lim)
+    sim.reset((0.0, 0.0, -start_alt))
+    sim.motors_armed = True
+    controlled = True                                                 # no None target so far (None = idle: tumbles)
+    for target, n in targets:
+        controlled = controlled and target is not None
+        sim.set_target(target)
+        sim.step(n)
+        x = sim.state_tuple
+        assert all(math.isfinite(v) for v in x)
+        assert x[dyn.I_PZ] <= 0.0
+        assert abs(math.hypot(x[dyn.I_QW], x[dyn.I_QX], x[dyn.I_QY], x[dyn.I_QZ]) - 1.0) < 1e-9
+        assert math.hypot(x[dyn.I_VX], x[dyn.I_VY]) <= lim.max_vel_xy_m_s * 1.15 + 0.5
+        assert -lim.max_vel_up_m_s * 1.2 - 0.5 <= x[dyn.I_VZ]
+        s = sim.state()
+        if controlled:
+            assert x[dyn.I_VZ] <= lim.max_vel_down_m_s * 1.2 + 0.5
+        if controlled and not sim.on_ground:
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(s.roll_rad) * math.cos(s.pitch_rad))))
+            assert tilt < lim.max_tilt_rad + math.radians(15.0)
+        assert all(0.0 <= w <= 1.0 for w in s.motor_speeds)
+        assert math.isfinite(sim.current_a) and 0.0 <= sim.thrust_fraction <= 1.0
+
+
+def test_bad_inputs_rejected():
+    with pytest.raises(ValueError):
+        Simulator(physics_hz=10)
+    sim = Simulator()
+    with pytest.raises(ValueError):
+        sim.reset((0.0, NAN, 0.0))
+    with pytest.raises(ValueError):
+        sim.set_wind((1.0, 2.0), 0.0)
+    with pytest.raises(ValueError):
+        sim.set_wind((0.0, 0.0, 0.0), -1.0)
+    with pytest.raises(TypeError):
+        sim.set_target((1.0, 2.0, 3.0))  # type: ignore[arg-type]
+
+
+def test_gains_and_limits_are_settable():
+    sim = hovering()
+    sim.limits = dataclasses.replace(sim.limits, max_vel_xy_m_s=2.0)
+    sim.gains = dataclasses.replace(Gains(), pos_p_xy=0.5)
+    sim.set_target(Target(pos_ned_m=(100.0, 0.0, -10.0)))
+    fly(sim, 8.0)
+    assert sim.state().vel_ned_m_s[0] == pytest.approx(2.0, abs=0.1)
+    assert sim.gains.pos_p_xy == 0.5
