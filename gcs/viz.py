@@ -1,0 +1,681 @@
+"""Rerun live view and recording of a flight — the only module that imports rerun.
+
+Owns: one explicit `rerun.RecordingStream` (never rerun's global one), the entity layout, the shipped
+blueprint (`build_blueprint`, saved as `docs/brainpilot.rbl`) and the NED → viewer convention (the world
+entity carries `ViewCoordinates.FRD`: x north/forward, y east/right, z down, so "up" looks up).
+
+Off the control path: every `RerunSink.log_*` method is cheap and non-blocking. It rate-limits on the
+caller's thread (a few float compares), then appends a small tuple to a bounded queue; one worker thread
+owns the recording stream, opens the sinks (spawning a viewer or connecting can take seconds), and does all
+rerun calls. When the queue is full the oldest item is dropped and counted. Any exception inside the sink
+is caught and logged once per method; a viewer that is absent, slow or crashes never reaches the flight.
+
+Time: every row is stamped on two timelines: `vehicle_time` (seconds on the vehicle clock, from
+`VehicleState.time_boot_ms`; session timestamps `t_s` are mapped onto it with the offset learnt from the
+newest state samples) and `session_time` (the session clock `t_s` itself, also used before the first
+state sample). Must not: read a clock, await anything in a `log_*` method, or raise into the caller.
+
+Entities (see `ENTITIES`): `world/track`, `world/geofence`, `world/flown_path/<k>` (decimated path in
+segments of <= `path_segment_points` points), `world/vehicle` (pose) with the static quadrotor glyph
+`world/vehicle/glyph`, `world/setpoint/{position,velocity}`; `plots/tracking/{cross_track_m,altitude_error_m}`,
+`plots/velocity/<axis>/{measured,setpoint,controller}`, `plots/gains/{kp,ki,kd}/<axis>`,
+`plots/authority/{alpha,brain,score}`, `plots/bci/confidence`; text events `events/{authority,bci,vehicle,log}`.
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import math
+import re
+import threading
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gcs.errors import UserError
+from gcs.types import Authority, BciCommand, Setpoint, SetpointFrame, VehicleState
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = "brainpilot"
+VEHICLE_TIMELINE = "vehicle_time"
+SESSION_TIMELINE = "session_time"
+DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
+BLUEPRINT_PATH = Path(__file__).resolve().parent.parent / "docs" / "brainpilot.rbl"
+AXES = ("north", "east", "down")
+
+ENTITIES = {
+    "track": "world/track",
+    "geofence": "world/geofence",
+    "flown_path": "world/flown_path",
+    "vehicle": "world/vehicle",
+    "glyph": "world/vehicle/glyph",
+    "setpoint_position": "world/setpoint/position",
+    "setpoint_velocity": "world/setpoint/velocity",
+    "cross_track": "plots/tracking/cross_track_m",
+    "altitude_error": "plots/tracking/altitude_error_m",
+    "velocity": "plots/velocity",
+    "gains": "plots/gains",
+    "alpha": "plots/authority/alpha",
+    "brain": "plots/authority/brain",
+    "score": "plots/authority/score",
+    "confidence": "plots/bci/confidence",
+    "authority_events": "events/authority",
+    "bci_events": "events/bci",
+    "vehicle_events": "events/vehicle",
+    "log_events": "events/log",
+}
+
+_COLORS = {
+    "track": (120, 120, 120), "path": (30, 144, 255), "setpoint": (255, 165, 0), "fence": (220, 50, 50),
+    "arms": (40, 40, 40), "rotors": (90, 90, 220), "heading": (230, 30, 30),
+    "measured": (30, 144, 255), "setpoint_series": (255, 165, 0), "controller": (60, 179, 113),
+}
+
+
+# --------------------------------------------------------------------------------------------- mode
+
+@dataclass(frozen=True, slots=True)
+class RerunMode:
+    """Where the recording goes: any combination of a spawned viewer, a viewer URL and a file."""
+
+    spawn: bool = False
+    connect_url: str | None = None
+    save_path: str | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return self.spawn or self.connect_url is not None or self.save_path is not None
+
+    def __str__(self) -> str:
+        parts = (["spawn"] if self.spawn else []) + ([f"connect={self.connect_url}"] if self.connect_url else []) \
+            + ([f"save={self.save_path}"] if self.save_path else [])
+        return "+".join(parts) or "off"
+
+
+def parse_rerun_mode(text: str, flag: str = "--rerun") -> RerunMode:
+    """Parse `spawn | connect[=URL] | save=FILE | off`, or several joined by '+' (e.g. `spawn+save=a.rrd`).
+
+    Raises UserError naming `flag` and the bad part.
+    """
+    text = (text or "").strip()
+    if text in ("", "off", "none"):
+        return RerunMode()
+    spawn, url, path = False, None, None
+    # '+' joins modes, but URLs contain it too (rerun+http://…): split only before a mode keyword
+    for part in re.split(r"\+(?=(?:spawn|connect|save|off)\b)", text):
+        key, _, value = part.strip().partition("=")
+        key = key.strip()
+        if key == "spawn" and not value:
+            spawn = True
+        elif key == "connect":
+            url = value.strip() or DEFAULT_CONNECT_URL
+            if "://" not in url:
+                raise UserError(f"{flag}: connect URL must look like {DEFAULT_CONNECT_URL}, got {url!r}")
+        elif key == "save":
+            if not value.strip():
+                raise UserError(f"{flag}: save needs a file name, e.g. save=flight.rrd")
+            path = value.strip()
+        elif key == "off":
+            raise UserError(f"{flag}: 'off' cannot be combined with other modes ({text!r})")
+        else:
+            raise UserError(f"{flag}: expected spawn, connect[=URL], save=FILE or off, got {part.strip()!r}")
+    return RerunMode(spawn=spawn, connect_url=url, save_path=path)
+
+
+def display_available(environ: Mapping[str, str] | None = None) -> bool:
+    """True when a GUI viewer could open (X11/Wayland display set, or macOS/Windows)."""
+    import os
+    import sys
+
+    env = os.environ if environ is None else environ
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+
+
+def demo_mode(save_path: str = "demo.rrd", environ: Mapping[str, str] | None = None) -> RerunMode:
+    """What `brainpilot demo` uses by default: always save; also spawn a viewer when a display exists."""
+    return RerunMode(spawn=display_available(environ), save_path=save_path)
+
+
+# ---------------------------------------------------------------------------------------- geometry
+
+def quaternion_xyzw(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """Body (FRD) → NED rotation for ZYX Euler angles, as (x, y, z, w)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    return (x, y, z, w)
+
+
+def quad_glyph(arm_m: float = 0.5, rotor_radius_m: float = 0.2, segments: int = 16) -> dict[str, list]:
+    """Line strips (body FRD frame) of an X quadrotor: two arms, four rotor circles, a heading arrow."""
+    d = arm_m / math.sqrt(2.0)
+    motors = [(d, d), (-d, -d), (d, -d), (-d, d)]
+    arms = [[(motors[0][0], motors[0][1], 0.0), (motors[1][0], motors[1][1], 0.0)],
+            [(motors[2][0], motors[2][1], 0.0), (motors[3][0], motors[3][1], 0.0)]]
+    rotors = []
+    for mx, my in motors:
+        rotors.append([(mx + rotor_radius_m * math.cos(2 * math.pi * k / segments),
+                        my + rotor_radius_m * math.sin(2 * math.pi * k / segments), 0.0)
+                       for k in range(segments + 1)])
+    return {"arms": arms, "rotors": rotors, "heading": [(0.0, 0.0, 0.0), (1.6 * arm_m, 0.0, 0.0)]}
+
+
+def geofence_strips(cfg: Any, segments: int = 72) -> list[list[tuple[float, float, float]]]:
+    """Line strips outlining a `gcs.safety.SafetyConfig` fence at floor and ceiling, with vertical edges."""
+    floor_d, ceil_d = -float(cfg.min_alt_m), -float(cfg.max_alt_m)
+    strips: list[list[tuple[float, float, float]]] = []
+    if cfg.fence == "cylinder":
+        r = float(cfg.fence_radius_m)
+        ring = [(r * math.cos(2 * math.pi * k / segments), r * math.sin(2 * math.pi * k / segments))
+                for k in range(segments + 1)]
+        corners = ring[:-1:segments // 4]
+    elif cfg.fence == "box":
+        (n0, n1), (e0, e1) = cfg.fence_north_m, cfg.fence_east_m
+        ring = [(n0, e0), (n1, e0), (n1, e1), (n0, e1), (n0, e0)]
+        corners = ring[:-1]
+    else:
+        return strips
+    for d in (floor_d, ceil_d):
+        strips.append([(n, e, d) for n, e in ring])
+    for n, e in corners:
+        strips.append([(n, e, floor_d), (n, e, ceil_d)])
+    return strips
+
+
+# --------------------------------------------------------------------------------------- blueprint
+
+def build_blueprint() -> Any:
+    """The shipped layout: 3D view + events on the left, time series on the right, on `vehicle_time`."""
+    import rerun.blueprint as rrb
+
+    def series(name: str, origin: str) -> Any:
+        return rrb.TimeSeriesView(name=name, origin=origin)
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="World (NED)", origin="/world"),
+                rrb.TextLogView(name="Events", origin="/events"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                series("Tracking error (m)", "/plots/tracking"),
+                rrb.Tabs(*(series(f"Velocity {a} (m/s)", f"/plots/velocity/{a}") for a in AXES),
+                         name="Velocity: setpoint / controller / measured"),
+                rrb.Tabs(*(series(f"{g.capitalize()}", f"/plots/gains/{g}") for g in ("kp", "ki", "kd")),
+                         name="Fuzzy-PID gains"),
+                series("Authority (α, brain, score)", "/plots/authority"),
+                series("BCI confidence", "/plots/bci"),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=VEHICLE_TIMELINE),
+        collapse_panels=False,
+    )
+
+
+def save_blueprint(path: str | Path = BLUEPRINT_PATH, application_id: str = APPLICATION_ID) -> Path:
+    """Write the blueprint as a `.rbl` file (open it in the viewer next to a recording)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    build_blueprint().save(application_id, str(path))
+    return path
+
+
+# -------------------------------------------------------------------------------------------- sink
+
+class _RateLimiter:
+    """Per-key rate limit on the caller's timestamps (session seconds), averaging exactly `hz`.
+
+    Slots advance by the period rather than to the accepted time, so a 50 Hz input limited to 20 Hz gives
+    20 rows per second, not 16.7; a gap (or time going backwards) restarts the schedule.
+    """
+
+    def __init__(self) -> None:
+        self._next: dict[str, float] = {}
+
+    def allow(self, key: str, t_s: float, hz: float) -> bool:
+        if hz <= 0:
+            return True
+        period = 1.0 / hz
+        nxt = self._next.get(key)
+        if nxt is not None and t_s < nxt - 1e-3 * period and t_s >= nxt - 2 * period:
+            return False
+        restart = nxt is None or t_s - nxt >= period or t_s < nxt - 2 * period
+        self._next[key] = (t_s if restart else nxt) + period
+        return True
+
+
+def _guarded(method):  # type: ignore[no-untyped-def]
+    """Catch everything a sink method raises: logged once per method, counted, never re-raised."""
+    name = method.__name__
+
+    def wrapper(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        if not self.enabled:
+            return None
+        try:
+            return method(self, *args, **kwargs)
+        except Exception:  # noqa: BLE001 - the sink must never take a flight down
+            self._note_error(name)
+            return None
+
+    wrapper.__name__ = name
+    wrapper.__doc__ = method.__doc__
+    return wrapper
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return math.isfinite(float(x))
+    except (TypeError, ValueError):
+        return False
+
+
+def _gain_triplet(value: Any) -> tuple[float, float, float] | None:
+    """(kp, ki, kd) from a mapping, an object with kp/ki/kd attributes, or a 3-sequence."""
+    if value is None:
+        return None
+    if isinstance(value, Mapping):
+        return (float(value["kp"]), float(value["ki"]), float(value["kd"]))
+    if all(hasattr(value, k) for k in ("kp", "ki", "kd")):
+        return (float(value.kp), float(value.ki), float(value.kd))
+    kp, ki, kd = value
+    return (float(kp), float(ki), float(kd))
+
+
+class RerunSink:
+    """Log a flight to Rerun without ever delaying the caller.
+
+    `mode`: a `RerunMode` or its text (`spawn`, `connect[=URL]`, `save=FILE`, `off`, or '+'-joined).
+    Rates (Hz, on the caller's session clock): `state_hz` (pose, measured velocity), `setpoint_hz`,
+    `control_hz` (gains, errors, controller velocity), `path_hz` (re-log of the current flown-path segment);
+    authority changes, switches and BCI commands are always logged. Use as a context manager or call `close()`.
+    """
+
+    def __init__(self, mode: RerunMode | str = "off", application_id: str = APPLICATION_ID, *,
+                 recording_id: str | None = None, state_hz: float = 20.0, setpoint_hz: float = 20.0,
+                 control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0, path_spacing_m: float = 0.25,
+                 path_segment_points: int = 256, queue_max: int = 20000, send_blueprint: bool = True,
+                 spawn_port: int = 9876, glyph_arm_m: float = 0.5) -> None:
+        self.mode = parse_rerun_mode(mode) if isinstance(mode, str) else mode
+        self.application_id = application_id
+        self.recording_id = recording_id
+        self.state_hz, self.setpoint_hz, self.control_hz, self.path_hz = state_hz, setpoint_hz, control_hz, path_hz
+        self.authority_hz = authority_hz
+        self.path_spacing_m = path_spacing_m
+        self.path_segment_points = max(2, int(path_segment_points))
+        self.send_blueprint = send_blueprint
+        self.spawn_port = spawn_port
+        self.glyph_arm_m = glyph_arm_m
+        self.enabled = self.mode.enabled
+        self.logged = 0            # items handed to the worker
+        self.dropped = 0           # items the bounded queue discarded (viewer/worker too slow)
+        self.rate_limited = 0      # calls skipped by the rate limits
+        self.errors: collections.Counter[str] = collections.Counter()
+        self._queue: collections.deque = collections.deque(maxlen=max(16, int(queue_max)))
+        self._wake = threading.Event()
+        self._closing = False
+        self._limiter = _RateLimiter()
+        self._offset_s: float | None = None        # vehicle_time - session_time
+        self._path: list[tuple[float, float, float]] = []
+        self._path_segment = 0
+        self._last_path_point: tuple[float, float, float] | None = None
+        self._path_dirty = False
+        self._last_holder: str | None = None
+        self._last_mode: tuple[str, bool] | None = None
+        self._series_styled: set[str] = set()
+        self._glyph_sent = False
+        self._last_state_t: float | None = None
+        self._thread: threading.Thread | None = None
+        if self.enabled:
+            self._thread = threading.Thread(target=self._worker, name="rerun-sink", daemon=True)
+            self._thread.start()
+
+    # ------------------------------------------------------------------ context, errors, stats
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _note_error(self, where: str) -> None:
+        if self.errors[where] == 0:
+            log.warning("rerun sink: %s failed (further failures are counted, not logged)", where, exc_info=True)
+        self.errors[where] += 1
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        return {"mode": str(self.mode), "logged": self.logged, "dropped": self.dropped,
+                "rate_limited": self.rate_limited, "errors": dict(self.errors)}
+
+    # ------------------------------------------------------------------ time mapping
+    def _vehicle_time(self, t_s: float) -> float:
+        return t_s + self._offset_s if self._offset_s is not None else t_s
+
+    def _learn_offset(self, state: VehicleState) -> None:
+        if state.time_boot_ms <= 0:
+            return
+        offset = state.time_boot_ms / 1000.0 - state.t_s
+        # telemetry arrives late, never early: the largest offset is the least delayed sample.
+        # A jump of more than 1 s (vehicle reboot, new session) resets the estimate.
+        if self._offset_s is None or offset > self._offset_s or self._offset_s - offset > 1.0:
+            self._offset_s = offset
+
+    def _push(self, item: tuple) -> None:
+        if len(self._queue) == self._queue.maxlen:
+            self.dropped += 1
+        self._queue.append(item)
+        self.logged += 1
+        self._wake.set()
+
+    def _emit(self, t_s: float | None, entity: str, kind: str, *payload: Any) -> None:
+        """Queue one row; t_s None = static."""
+        if t_s is None:
+            self._push((None, None, entity, kind, payload))
+        else:
+            self._push((self._vehicle_time(t_s), t_s, entity, kind, payload))
+
+    def _scalar(self, t_s: float, entity: str, value: float, name: str | None = None,
+                color: tuple[int, int, int] | None = None) -> None:
+        if not _finite(value):
+            return
+        if entity not in self._series_styled:
+            self._series_styled.add(entity)
+            self._emit(None, entity, "series_style", name or entity.rsplit("/", 1)[-1], color)
+        self._emit(t_s, entity, "scalar", float(value))
+
+    # ------------------------------------------------------------------ static scene
+    @_guarded
+    def log_track(self, points_ned: Iterable[Sequence[float]], name: str = "reference") -> None:
+        """The reference track (NED metres) as a static line strip."""
+        pts = [(float(p[0]), float(p[1]), float(p[2])) for p in points_ned]
+        self._emit(None, ENTITIES["track"], "strips", [pts], _COLORS["track"], 0.08, [name])
+
+    @_guarded
+    def log_geofence(self, safety_config: Any) -> None:
+        """The `gcs.safety.SafetyConfig` fence (cylinder/box between min and max altitude), static."""
+        strips = geofence_strips(safety_config)
+        if strips:
+            self._emit(None, ENTITIES["geofence"], "strips", strips, _COLORS["fence"], 0.1, None)
+
+    # ------------------------------------------------------------------ dynamic
+    @_guarded
+    def log_state(self, state: VehicleState) -> None:
+        """Vehicle pose (glyph), flown path (decimated) and measured velocity; mode/armed changes as events."""
+        self._learn_offset(state)
+        t = state.t_s
+        self._last_state_t = t
+        mode_key = (state.mode, state.armed)
+        if mode_key != self._last_mode:
+            self._last_mode = mode_key
+            self._emit(t, ENTITIES["vehicle_events"], "text",
+                       f"mode {state.mode}, {'armed' if state.armed else 'disarmed'}", "INFO")
+        pos = state.pos_ned_m
+        if all(_finite(x) for x in pos):
+            last = self._last_path_point
+            if last is None or math.dist(last, pos) >= self.path_spacing_m:
+                self._last_path_point = tuple(float(x) for x in pos)  # type: ignore[assignment]
+                self._path.append(self._last_path_point)  # type: ignore[arg-type]
+                self._path_dirty = True
+            if self._path_dirty and self._limiter.allow("path", t, self.path_hz):
+                self._emit(t, f"{ENTITIES['flown_path']}/{self._path_segment:04d}", "strips",
+                           [list(self._path)], _COLORS["path"], 0.06, None)
+                self._path_dirty = False
+                if len(self._path) >= self.path_segment_points:
+                    self._path_segment += 1
+                    self._path = [self._path[-1]]     # the next segment starts where this one ended
+        if not self._limiter.allow("state", t, self.state_hz):
+            self.rate_limited += 1
+            return
+        if not self._glyph_sent:
+            self._glyph_sent = True
+            self._emit(None, ENTITIES["glyph"], "glyph", quad_glyph(self.glyph_arm_m))
+        if all(_finite(x) for x in pos):
+            self._emit(t, ENTITIES["vehicle"], "pose", tuple(pos),
+                       quaternion_xyzw(state.roll_rad, state.pitch_rad, state.yaw_rad))
+        for axis, v in zip(AXES, state.vel_ned_m_s):
+            self._scalar(t, f"{ENTITIES['velocity']}/{axis}/measured", v, "measured", _COLORS["measured"])
+
+    @_guarded
+    def log_setpoint(self, sp: Setpoint) -> None:
+        """The setpoint that left the GCS: position marker, velocity arrow and velocity series."""
+        t = sp.t_s
+        if not self._limiter.allow("setpoint", t, self.setpoint_hz):
+            self.rate_limited += 1
+            return
+        origin = sp.pos_ned_m or self._last_path_point
+        if sp.pos_ned_m is not None and all(_finite(x) for x in sp.pos_ned_m):
+            self._emit(t, ENTITIES["setpoint_position"], "points", [tuple(sp.pos_ned_m)], _COLORS["setpoint"], 0.25)
+        if sp.vel_ned_m_s is not None and all(_finite(x) for x in sp.vel_ned_m_s):
+            vel = sp.vel_ned_m_s
+            if sp.frame == SetpointFrame.BODY_NED:
+                # body velocity is rotated by heading only; without a yaw we cannot place it, so skip the arrow
+                vel = None  # type: ignore[assignment]
+            if vel is not None:
+                if origin is not None:
+                    self._emit(t, ENTITIES["setpoint_velocity"], "arrow", tuple(origin), tuple(vel))
+                for axis, v in zip(AXES, vel):
+                    self._scalar(t, f"{ENTITIES['velocity']}/{axis}/setpoint", v, "setpoint",
+                                 _COLORS["setpoint_series"])
+
+    @_guarded
+    def log_control(self, t_s: float, *, gains: Mapping[str, Any] | None = None,
+                    cross_track_m: float | None = None, altitude_error_m: float | None = None,
+                    vel_cmd_ned_m_s: Sequence[float] | None = None) -> None:
+        """Controller diagnostics at `t_s` (session clock).
+
+        `gains`: axis name → (kp, ki, kd) as a mapping with those keys, an object with those attributes or a
+        3-tuple, e.g. `{"north": (1.2, 0.1, 0.3), ...}`. `vel_cmd_ned_m_s`: the controller's velocity command
+        before the safety envelope (the setpoint after it comes from `log_setpoint`).
+        """
+        if not self._limiter.allow("control", t_s, self.control_hz):
+            self.rate_limited += 1
+            return
+        if cross_track_m is not None:
+            self._scalar(t_s, ENTITIES["cross_track"], cross_track_m, "cross-track (m)")
+        if altitude_error_m is not None:
+            self._scalar(t_s, ENTITIES["altitude_error"], altitude_error_m, "altitude error (m)")
+        if vel_cmd_ned_m_s is not None:
+            for axis, v in zip(AXES, vel_cmd_ned_m_s):
+                self._scalar(t_s, f"{ENTITIES['velocity']}/{axis}/controller", v, "controller",
+                             _COLORS["controller"])
+        for axis, value in (gains or {}).items():
+            triplet = _gain_triplet(value)
+            if triplet is None:
+                continue
+            for gname, g in zip(("kp", "ki", "kd"), triplet):
+                self._scalar(t_s, f"{ENTITIES['gains']}/{gname}/{axis}", g, f"{gname} {axis}")
+
+    @_guarded
+    def log_authority(self, authority: Authority | None = None, *, t_s: float | None = None,
+                      alpha: float | None = None, holder: str | None = None, switched: bool | None = None,
+                      reason: str = "", score: float | None = None) -> None:
+        """Who commands: α (1 brain, 0 assistant), holder, score; a switch (holder change) is an event.
+
+        Pass an `Authority`, or the fields. `switched=True` forces an event even without a holder change.
+        """
+        if authority is not None:
+            t_s = authority.t_s if t_s is None else t_s
+            alpha = authority.alpha if alpha is None else alpha
+            holder = authority.holder if holder is None else holder
+            score = authority.score if score is None else score
+            reason = reason or authority.reason
+        if t_s is None:
+            raise ValueError("log_authority needs an Authority or t_s")
+        changed = holder is not None and holder != self._last_holder
+        if changed or switched:
+            prev = self._last_holder
+            text = f"authority → {holder}" + (f" (from {prev})" if prev else "") + (f": {reason}" if reason else "")
+            self._emit(t_s, ENTITIES["authority_events"], "text", text, "WARN" if prev else "INFO")
+        if holder is not None:
+            self._last_holder = holder
+        # the series are rate-limited, except at a switch, so the plot shows the step where it happened
+        if not (changed or switched) and not self._limiter.allow("authority", t_s, self.authority_hz):
+            self.rate_limited += 1
+            return
+        if alpha is not None:
+            self._scalar(t_s, ENTITIES["alpha"], alpha, "α (1 = brain)")
+        if holder is not None:
+            brain = 1.0 if holder == "brain" else 0.0 if holder == "assistant" else (float(alpha) if alpha is not None else 0.5)
+            self._scalar(t_s, ENTITIES["brain"], brain, "brain holds")
+        if score is not None:
+            self._scalar(t_s, ENTITIES["score"], score, "arbiter score")
+
+    @_guarded
+    def log_bci(self, cmd: BciCommand) -> None:
+        """A decoded BCI command: a text event and the confidence series."""
+        self._emit(cmd.t_s, ENTITIES["bci_events"], "text",
+                   f"{cmd.intent.value} ({cmd.confidence:.2f}) from {cmd.source}"
+                   + (f" [{cmd.label}]" if cmd.label and cmd.label != cmd.intent.value else ""), "INFO")
+        self._scalar(cmd.t_s, ENTITIES["confidence"], cmd.confidence, "confidence")
+
+    @_guarded
+    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        """A free-text flight event (takeoff, offboard, fence clamp, landing …)."""
+        self._emit(t_s, ENTITIES["log_events"], "text", str(text), level.upper())
+
+    async def follow(self, *, state: Any = None, setpoint: Any = None, authority: Any = None,
+                     bci: Any = None, maxsize: int = 4) -> None:
+        """Subscribe to `gcs.topic.Topic`s and log what they publish until they close (a TaskGroup task).
+
+        Topics drop the oldest value for a slow reader, so this task can never stall a publisher.
+        """
+        pairs = [(state, self.log_state), (setpoint, self.log_setpoint),
+                 (authority, self.log_authority), (bci, self.log_bci)]
+
+        async def pump(topic: Any, fn: Any) -> None:
+            async for value in topic.subscribe(maxsize=maxsize):
+                fn(value)
+
+        async with asyncio.TaskGroup() as tg:
+            for topic, fn in pairs:
+                if topic is not None:
+                    tg.create_task(pump(topic, fn))
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Flush the current path segment, drain the queue and stop the worker (waits <= timeout_s)."""
+        if self._thread is None:
+            return
+        if self._path_dirty and self._path and self._last_state_t is not None:
+            with contextlib.suppress(Exception):     # the newest stretch of path since the last re-log
+                self._emit(self._last_state_t, f"{ENTITIES['flown_path']}/{self._path_segment:04d}", "strips",
+                           [list(self._path)], _COLORS["path"], 0.06, None)
+            self._path_dirty = False
+        self._closing = True
+        self._wake.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.warning("rerun sink: worker did not finish within %.1f s; recording may be incomplete", timeout_s)
+        self._thread = None
+        self.enabled = False
+
+    # ------------------------------------------------------------------ worker thread
+    def _open(self) -> Any:
+        import rerun as rr
+
+        rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
+        rec.set_log_time_enabled(False)        # vehicle_time/session_time are our timelines, not wall time
+        blueprint = build_blueprint() if self.send_blueprint else None
+        sinks: list[Any] = []
+        if self.mode.spawn:
+            try:
+                rec.spawn(port=self.spawn_port, connect=False, hide_welcome_screen=True)
+                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"))
+            except Exception as exc:  # noqa: BLE001 - no viewer is not a flight failure
+                log.warning("rerun: could not spawn a viewer (%s); continuing without it", exc)
+        if self.mode.connect_url:
+            sinks.append(rr.GrpcSink(self.mode.connect_url))
+        if self.mode.save_path:
+            Path(self.mode.save_path).parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(self.mode.save_path))
+        if not sinks:
+            raise RuntimeError("no rerun sink could be opened")
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+        rec.log("world", rr.ViewCoordinates.FRD, static=True)   # NED: x north, y east, z down
+        return rec
+
+    def _worker(self) -> None:
+        try:
+            rec = self._open()
+        except Exception:  # noqa: BLE001
+            self._note_error("open")
+            self.enabled = False
+            return
+        import rerun as rr
+
+        try:
+            while True:
+                self._wake.wait(0.5)
+                self._wake.clear()
+                while self._queue:
+                    item = self._queue.popleft()
+                    try:
+                        self._write(rr, rec, item)
+                    except Exception:  # noqa: BLE001
+                        self._note_error(f"write {item[3]}")
+                if self._closing and not self._queue:
+                    break
+        finally:
+            try:
+                rec.flush(timeout_sec=5.0)
+            except Exception:  # noqa: BLE001 - an unreachable viewer must not lose the file
+                self._note_error("flush")
+            with contextlib.suppress(Exception):
+                rec.disconnect()
+
+    @staticmethod
+    def _write(rr: Any, rec: Any, item: tuple) -> None:
+        t_vehicle, t_session, entity, kind, payload = item
+        if kind == "noop":
+            return
+        static = t_vehicle is None
+        if not static:
+            rec.set_time(VEHICLE_TIMELINE, duration=t_vehicle)
+            rec.set_time(SESSION_TIMELINE, duration=t_session)
+        if kind == "scalar":
+            rec.log(entity, rr.Scalars(payload[0]))
+        elif kind == "series_style":
+            name, color = payload
+            rec.log(entity, rr.SeriesLines(names=name, colors=color), static=True)
+        elif kind == "pose":
+            pos, quat = payload
+            rec.log(entity, rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=quat)))
+        elif kind == "strips":
+            strips, color, radius, labels = payload
+            rec.log(entity, rr.LineStrips3D(strips, colors=color, radii=radius, labels=labels), static=static)
+        elif kind == "points":
+            pts, color, radius = payload
+            rec.log(entity, rr.Points3D(pts, colors=color, radii=radius))
+        elif kind == "arrow":
+            origin, vec = payload
+            rec.log(entity, rr.Arrows3D(origins=[origin], vectors=[vec], colors=_COLORS["setpoint"], radii=0.05))
+        elif kind == "text":
+            text, level = payload
+            rec.log(entity, rr.TextLog(text, level=level))
+        elif kind == "glyph":
+            glyph = payload[0]
+            rec.log(f"{entity}/arms", rr.LineStrips3D(glyph["arms"], colors=_COLORS["arms"], radii=0.03),
+                    static=True)
+            rec.log(f"{entity}/rotors", rr.LineStrips3D(glyph["rotors"], colors=_COLORS["rotors"], radii=0.015),
+                    static=True)
+            rec.log(f"{entity}/heading", rr.LineStrips3D([glyph["heading"]], colors=_COLORS["heading"],
+                                                         radii=0.03), static=True)
+        else:
+            raise ValueError(f"unknown item kind {kind!r}")
+
+
+if __name__ == "__main__":  # python -m gcs.viz [PATH]: regenerate the shipped blueprint
+    import sys
+
+    print(save_blueprint(sys.argv[1] if len(sys.argv) > 1 else BLUEPRINT_PATH))

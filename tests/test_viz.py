@@ -1,0 +1,268 @@
+"""gcs.viz: a synthetic flight saved to .rrd and read back with rerun's own reader; the shipped blueprint."""
+from __future__ import annotations
+
+import asyncio
+import datetime
+import json
+import logging
+import math
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from gcs import viz
+from gcs.errors import UserError
+from gcs.safety import SafetyConfig
+from gcs.topic import Topic
+from gcs.types import Authority, BciCommand, Intent, Setpoint, VehicleState
+
+rerun_chunk = pytest.importorskip("rerun.chunk")
+
+BOOT_OFFSET_S = 100.0          # vehicle clock = session clock + 100 s in the synthetic flight
+
+
+def read_rrd(path: Path) -> tuple[Counter, dict[str, list]]:
+    """Rows per entity path and the chunks per entity, via rerun.chunk.RrdReader."""
+    reader = rerun_chunk.RrdReader(path)
+    assert len(reader.recordings()) == 1
+    rows: Counter = Counter()
+    chunks: dict[str, list] = {}
+    for chunk in reader.stream():
+        rows[chunk.entity_path] += chunk.num_rows
+        chunks.setdefault(chunk.entity_path, []).append(chunk)
+    return rows, chunks
+
+
+def circle(radius_m: float = 20.0, n: int = 200, alt_m: float = 5.0) -> list[tuple[float, float, float]]:
+    return [(radius_m * math.cos(2 * math.pi * k / n), radius_m * math.sin(2 * math.pi * k / n), -alt_m)
+            for k in range(n + 1)]
+
+
+def fly_synthetic(sink: viz.RerunSink, duration_s: float = 20.0) -> dict[str, int]:
+    """100 Hz states, 50 Hz setpoints/control/authority, 1 Hz BCI, a holder switch every 4 s."""
+    sink.log_track(circle())
+    sink.log_geofence(SafetyConfig(fence="cylinder", fence_radius_m=40.0, max_alt_m=15.0, min_alt_m=1.0))
+    switches = bci = 0
+    holder = None
+    n = int(duration_s * 100)
+    for i in range(n):
+        t = i * 0.01
+        ang = 2 * math.pi * t / duration_s
+        pos = (20 * math.cos(ang), 20 * math.sin(ang), -5.0)
+        vel = (-20 * math.sin(ang) * 2 * math.pi / duration_s, 20 * math.cos(ang) * 2 * math.pi / duration_s, 0.0)
+        sink.log_state(VehicleState(t_s=t, time_boot_ms=int(round((t + BOOT_OFFSET_S) * 1000)), pos_ned_m=pos,
+                                    vel_ned_m_s=vel, yaw_rad=ang + math.pi / 2, roll_rad=0.1, armed=True,
+                                    mode="OFFBOARD" if t > 1 else "AUTO.TAKEOFF"))
+        if i % 2 == 0:
+            sink.log_setpoint(Setpoint(t_s=t, pos_ned_m=pos, vel_ned_m_s=vel, yaw_rad=ang))
+            sink.log_control(t, gains={"north": (1.0 + 0.1 * math.sin(t), 0.1, 0.3),
+                                       "east": {"kp": 1.0, "ki": 0.1, "kd": 0.3}},
+                             cross_track_m=0.2 * math.sin(t), altitude_error_m=0.05,
+                             vel_cmd_ned_m_s=vel)
+            new_holder = "brain" if int(t // 4) % 2 == 0 else "assistant"
+            if new_holder != holder:
+                switches += 1
+                holder = new_holder
+            sink.log_authority(Authority(t_s=t, alpha=1.0 if holder == "brain" else 0.0, holder=holder,
+                                         score=0.5, reason="synthetic"))
+        if i % 100 == 50:
+            bci += 1
+            sink.log_bci(BciCommand(t_s=t, intent=Intent.FORWARD, confidence=0.8, source="sim"))
+    sink.log_event(duration_s, "landed")
+    return {"switches": switches, "bci": bci, "states": n}
+
+
+def test_synthetic_flight_saved_and_read_back(tmp_path):
+    path = tmp_path / "flight.rrd"
+    with viz.RerunSink(f"save={path}") as sink:
+        counts = fly_synthetic(sink)
+    assert sink.errors == {}
+    assert sink.dropped == 0
+    rows, chunks = read_rrd(path)
+
+    # the static scene
+    for entity in ("/world", "/world/track", "/world/geofence", "/world/vehicle/glyph/arms",
+                   "/world/vehicle/glyph/rotors", "/world/vehicle/glyph/heading"):
+        assert rows[entity] == 1, entity
+    # pose at <= 20 Hz from 100 Hz states over 20 s
+    assert 395 <= rows["/world/vehicle"] <= 401
+    # setpoints, control and measured velocity series, each limited to 20 Hz
+    for entity in ("/world/setpoint/position", "/world/setpoint/velocity", "/plots/tracking/cross_track_m",
+                   "/plots/tracking/altitude_error_m", "/plots/velocity/north/measured",
+                   "/plots/velocity/east/setpoint", "/plots/velocity/down/controller",
+                   "/plots/gains/kp/north", "/plots/gains/ki/east", "/plots/gains/kd/north"):
+        # + 1 static SeriesLines row for the series entities
+        assert 395 <= rows[entity] <= 402, (entity, rows[entity])
+    # authority: 20 Hz plus an extra row at each switch; every switch is one event
+    assert 395 <= rows["/plots/authority/alpha"] <= 402 + counts["switches"]
+    assert rows["/events/authority"] == counts["switches"] == 5
+    # every BCI command: one event and one confidence sample (+1 style row)
+    assert rows["/events/bci"] == counts["bci"] == 20
+    assert rows["/plots/bci/confidence"] == counts["bci"] + 1
+    # mode/armed changes: AUTO.TAKEOFF then OFFBOARD
+    assert rows["/events/vehicle"] == 2
+    assert rows["/events/log"] == 1
+    # flown path: 0.25 m decimation of a 125.7 m circle → ~500 points in segments of <= 256
+    segments = sorted(e for e in rows if e.startswith("/world/flown_path/"))
+    assert len(segments) >= 2
+    assert all(rows[s] >= 1 for s in segments)
+
+
+def test_rows_are_on_the_vehicle_clock(tmp_path):
+    path = tmp_path / "clock.rrd"
+    with viz.RerunSink(f"save={path}") as sink:
+        fly_synthetic(sink, duration_s=6.0)
+    _, chunks = read_rrd(path)
+    times = []
+    for chunk in chunks["/events/bci"]:
+        assert set(chunk.timeline_names) == {viz.VEHICLE_TIMELINE, viz.SESSION_TIMELINE}
+        batch = chunk.to_record_batch()
+        vt = batch.column(viz.VEHICLE_TIMELINE).to_pylist()
+        st = batch.column(viz.SESSION_TIMELINE).to_pylist()
+        times += list(zip(vt, st))
+    assert len(times) == 6
+    for vt, st in times:
+        assert isinstance(vt, datetime.timedelta)
+        # BCI commands carry session time; the sink maps them onto the vehicle clock learnt from the states
+        assert abs(vt.total_seconds() - st.total_seconds() - BOOT_OFFSET_S) < 0.002
+
+
+def test_parse_rerun_mode():
+    assert not viz.parse_rerun_mode("off").enabled
+    assert viz.parse_rerun_mode("spawn") == viz.RerunMode(spawn=True)
+    assert viz.parse_rerun_mode("connect").connect_url == viz.DEFAULT_CONNECT_URL
+    assert viz.parse_rerun_mode("connect=rerun+http://10.0.0.2:9876/proxy").connect_url.endswith(":9876/proxy")
+    m = viz.parse_rerun_mode("spawn+save=out/a.rrd")
+    assert m.spawn and m.save_path == "out/a.rrd" and str(m) == "spawn+save=out/a.rrd"
+    for bad in ("save", "save=", "show", "connect=localhost", "off+spawn"):
+        with pytest.raises(UserError, match="--rerun"):
+            viz.parse_rerun_mode(bad)
+
+
+def test_demo_mode_spawns_only_with_a_display():
+    assert viz.demo_mode("d.rrd", environ={}).spawn is (viz.display_available({}))
+    assert viz.demo_mode("d.rrd", environ={"DISPLAY": ":0"}).spawn
+    assert viz.demo_mode("d.rrd", environ={}).save_path == "d.rrd"
+
+
+def test_errors_inside_the_sink_are_caught_and_logged_once(tmp_path, caplog):
+    path = tmp_path / "bad.rrd"
+    with caplog.at_level(logging.WARNING, logger="gcs.viz"):
+        with viz.RerunSink(f"save={path}") as sink:
+            for i in range(5):   # gains without kp/ki/kd: a caller bug, must not raise
+                assert sink.log_control(i * 1.0, gains={"north": "nonsense"}) is None
+            sink.log_authority()          # neither an Authority nor t_s
+    assert sink.errors["log_control"] == 5
+    assert sink.errors["log_authority"] == 1
+    warnings = [r for r in caplog.records if "log_control failed" in r.getMessage()]
+    assert len(warnings) == 1
+
+
+_UNREACHABLE_SCRIPT = r"""
+import json, socket, sys, time
+from gcs import viz
+from gcs.types import VehicleState
+with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+sink = viz.RerunSink(f"connect=rerun+http://127.0.0.1:{port}/proxy", queue_max=64)
+t0 = time.perf_counter()
+for i in range(2000):
+    sink.log_state(VehicleState(t_s=i * 0.05, pos_ned_m=(i * 0.1, 0.0, -5.0)))
+elapsed = time.perf_counter() - t0
+dropped = sink.dropped
+sink.close(timeout_s=0.2)
+print(json.dumps({"elapsed": elapsed, "dropped": dropped, "enabled": sink.enabled}), flush=True)
+time.sleep(60)   # rerun's exit handler would wait ~5 s for the absent viewer: the test ends us instead
+"""
+
+
+def test_unreachable_viewer_never_blocks_the_caller():
+    """A viewer URL nobody listens on: rerun's connect blocks for seconds — in the worker, not in log_*.
+
+    Runs in a child process because rerun's own exit handler waits for the unreachable viewer.
+    """
+    proc = subprocess.Popen([sys.executable, "-c", _UNREACHABLE_SCRIPT], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = proc.stdout.readline()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    result = json.loads(line)
+    # the worker is still stuck connecting, so the bounded queue dropped the oldest items …
+    assert result["dropped"] > 0
+    # … while 2000 calls returned at once, and close() gave up waiting instead of hanging
+    assert result["elapsed"] < 1.0
+    assert result["enabled"] is False
+
+
+def test_off_sink_does_nothing():
+    sink = viz.RerunSink("off")
+    sink.log_state(VehicleState(t_s=0.0))
+    sink.log_bci(BciCommand(t_s=0.0, intent=Intent.UP, confidence=1.0, source="sim"))
+    sink.close()
+    assert sink.logged == 0 and not sink.enabled
+
+
+async def test_follow_topics(tmp_path):
+    path = tmp_path / "follow.rrd"
+    state, bci = Topic("state"), Topic("bci")
+    sink = viz.RerunSink(f"save={path}")
+    try:
+        task = asyncio.create_task(sink.follow(state=state, bci=bci))
+        for _ in range(5):          # let the follow task subscribe before anything is published
+            await asyncio.sleep(0)
+        for i in range(10):
+            state.publish(VehicleState(t_s=i * 0.1, pos_ned_m=(float(i), 0.0, -5.0)))
+            bci.publish(BciCommand(t_s=i * 0.1, intent=Intent.LEFT, confidence=0.5, source="sim"))
+            await asyncio.sleep(0)
+        state.close()
+        bci.close()
+        await asyncio.wait_for(task, 5)
+    finally:
+        sink.close()
+    rows, _ = read_rrd(path)
+    assert rows["/world/vehicle"] == 10
+    assert rows["/events/bci"] == 10
+
+
+def test_geofence_strips_and_quaternion():
+    box = viz.geofence_strips(SafetyConfig(fence="box", fence_north_m=(-10.0, 50.0), fence_east_m=(-20.0, 20.0)))
+    assert len(box) == 2 + 4
+    assert {p[2] for p in box[0]} == {-1.0} and {p[2] for p in box[1]} == {-30.0}
+    assert viz.geofence_strips(SafetyConfig(fence="none")) == []
+    x, y, z, w = viz.quaternion_xyzw(0.0, 0.0, math.pi / 2)
+    assert (round(x, 9), round(y, 9)) == (0.0, 0.0) and math.isclose(z, w) and z > 0
+
+
+def test_shipped_blueprint_loads():
+    path = viz.BLUEPRINT_PATH
+    assert path.exists(), "regenerate with: python -m gcs.viz"
+    reader = rerun_chunk.RrdReader(path)
+    blueprints = reader.blueprints()
+    assert len(blueprints) == 1 and blueprints[0].application_id == viz.APPLICATION_ID
+    views = {}
+    for chunk in reader.stream(store=blueprints[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            name = batch.column("ViewBlueprint:display_name").to_pylist()[0][0]
+            views[name] = batch.column("ViewBlueprint:space_origin").to_pylist()[0][0]
+    assert views["World (NED)"] == "/world"
+    assert views["Tracking error (m)"] == "/plots/tracking"
+    assert {"/plots/velocity/north", "/plots/gains/kp", "/plots/authority", "/plots/bci", "/events"} <= set(
+        views.values())
+
+
+def test_save_blueprint_round_trip(tmp_path):
+    path = viz.save_blueprint(tmp_path / "bp.rbl")
+    reader = rerun_chunk.RrdReader(path)
+    assert [b.application_id for b in reader.blueprints()] == [viz.APPLICATION_ID]
+    assert reader.recordings() == []
