@@ -34,6 +34,8 @@ SYNONYMS: dict[str, Intent] = {
     "turn_right": Intent.YAW_RIGHT, "rotate_right": Intent.YAW_RIGHT, "cw": Intent.YAW_RIGHT,
     # land
     "landing": Intent.LAND,
+    # OpenViBE stimulation names, as string markers
+    "ovtk_gdf_left": Intent.LEFT, "ovtk_gdf_right": Intent.RIGHT, "ovtk_gdf_foot": Intent.FORWARD,
 }
 
 # Integer marker codes. 0..8: brainpilot's class indices; 769..771: OpenViBE/GDF motor-imagery stimulations
