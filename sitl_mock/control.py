@@ -89,12 +89,25 @@ def _finite_or_nan(v: float, cap: float = 1e6) -> float:
     return cap if v > cap else (-cap if v < -cap else v)
 
 
+_CAP = 1e6
+
+
+def _clean3(v) -> tuple[float, float, float]:
+    a, b, c = v
+    if (type(a) is float and type(b) is float and type(c) is float
+            and (a != a or -_CAP <= a <= _CAP) and (b != b or -_CAP <= b <= _CAP) and (c != c or -_CAP <= c <= _CAP)):
+        return v if type(v) is tuple else (a, b, c)
+    return (_finite_or_nan(a), _finite_or_nan(b), _finite_or_nan(c))
+
+
 def sanitize(target: Target) -> Target:
-    """A copy whose fields are all floats, infinities treated as unset, magnitudes capped at 1e6."""
-    return Target(tuple(_finite_or_nan(v) for v in target.pos_ned_m),          # type: ignore[arg-type]
-                  tuple(_finite_or_nan(v) for v in target.vel_ned_m_s),        # type: ignore[arg-type]
-                  tuple(_finite_or_nan(v) for v in target.acc_ned_m_s2),       # type: ignore[arg-type]
-                  _finite_or_nan(target.yaw_rad), _finite_or_nan(target.yaw_rate_rad_s))
+    """Target whose fields are all floats, infinities treated as unset, magnitudes capped at 1e6 (may be `target`)."""
+    p, v, a = _clean3(target.pos_ned_m), _clean3(target.vel_ned_m_s), _clean3(target.acc_ned_m_s2)
+    y, yr = target.yaw_rad, target.yaw_rate_rad_s
+    if (p is target.pos_ned_m and v is target.vel_ned_m_s and a is target.acc_ned_m_s2 and type(y) is float
+            and type(yr) is float and (y != y or -_CAP <= y <= _CAP) and (yr != yr or -_CAP <= yr <= _CAP)):
+        return target
+    return Target(p, v, a, _finite_or_nan(y), _finite_or_nan(yr))
 
 
 class Controller:

@@ -187,7 +187,9 @@ class Simulator:
         else:
             ctrl.reset(self._yaw(x))
         # Land detector.
-        thrust = sum(dyn.motor_thrusts_n(x, self.params, self._eff))
+        e0, e1, e2, e3 = self._eff
+        thrust = self.params.max_thrust_per_motor_n * (x[13] * x[13] * e0 + x[14] * x[14] * e1
+                                                        + x[15] * x[15] * e2 + x[16] * x[16] * e3)
         low = (x[dyn.I_PZ] > -LAND_MAX_ALT_M and abs(x[dyn.I_VZ]) < LAND_MAX_VZ_M_S
                and thrust < LAND_MAX_THRUST_OF_WEIGHT * self.params.weight_n)
         if low:
@@ -220,7 +222,7 @@ class Simulator:
                          roll, pitch, yaw, tuple(x[10:13]), tuple(x[13:17]), x[dyn.I_PZ] >= 0.0)
 
     def measured(self) -> TrueState:
-        """Ground truth plus Gaussian sensor noise (what telemetry reports); on the ground z stays >= 0."""
+        """Ground truth plus Gaussian sensor noise (what telemetry reports). Draws from its own RNG stream."""
         s = self.state()
         nx = self._noise.next
         sp, sv, sa = self.pos_noise_m, self.vel_noise_m_s, self.att_noise_rad
