@@ -95,14 +95,19 @@ class Simulator:
         return self._target
 
     def set_target(self, target: Target | None) -> None:
-        """New setpoint (NaN fields unset); None = motors at idle while armed. Takes effect at the next step."""
+        """New setpoint (NaN fields unset); None = motors at idle while armed.
+
+        Cheap enough to call every physics step. The outer loop reads it at its next tick (like PX4's
+        position controller reading the latest trajectory setpoint), immediately when coming from None.
+        """
         if target is not None and not isinstance(target, Target):
             raise TypeError(f"target must be a Target or None, got {type(target).__name__}")
         if target is None:
             self._target = None
-        else:
-            self._target = sanitize(target)
-        self._outer_due = True
+            return
+        if self._target is None:
+            self._outer_due = True      # from idle: run the outer loop at the very next step
+        self._target = sanitize(target)  # otherwise picked up at the next outer tick (<= 1/outer_hz later)
 
     def set_wind(self, steady_ned_m_s=(0.0, 0.0, 0.0), gust_m_s: float = 0.0) -> None:
         """Steady wind (air velocity NED, m/s) plus gusts with RMS `gust_m_s` per horizontal axis."""
@@ -129,6 +134,7 @@ class Simulator:
             raise ValueError(f"reset needs a finite 3-vector position and yaw, got {pos_ned_m!r}, {yaw_rad!r}")
         self._x = dyn.initial_state(pos, yaw_rad)
         self.t_s = 0.0
+        self._steps = 0
         self._k = 0
         self._target: Target | None = None
         self._outer_due = True
@@ -172,7 +178,8 @@ class Simulator:
             x = dstep(x, u, wind, eff)
         self._x = x
         self._k = k
-        self.t_s += n * self.dt_s
+        self._steps += int(n)
+        self.t_s = self._steps * self.dt_s
 
     def _outer(self, x) -> None:
         """Outer-rate work: controller outer loop, land detector."""

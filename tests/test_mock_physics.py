@@ -152,8 +152,8 @@ def test_ground_friction_and_takeoff():
 
 
 # ------------------------------------------------------------------------------------------- control
-def _step_response(axis: int, dist: float):
-    sim = hovering()
+def _step_response(axis: int, dist: float, physics_hz: int = 250):
+    sim = hovering(physics_hz=physics_hz)
     p0 = sim.state().pos_ned_m
     tgt = list(p0)
     tgt[axis] += dist
@@ -164,9 +164,10 @@ def _step_response(axis: int, dist: float):
     return rise_s, overshoot, abs(frac[-1] - 1.0) * abs(dist), sim
 
 
+@pytest.mark.parametrize("physics_hz", [250, 500])
 @pytest.mark.parametrize("axis,dist", [(0, 10.0), (2, -10.0)], ids=["north", "up"])
-def test_10m_position_step(axis, dist):
-    rise_s, overshoot, final_err_m, sim = _step_response(axis, dist)
+def test_10m_position_step(axis, dist, physics_hz):
+    rise_s, overshoot, final_err_m, sim = _step_response(axis, dist, physics_hz)
     assert rise_s <= 4.0
     assert overshoot <= 0.10
     assert final_err_m <= 0.1
@@ -381,6 +382,17 @@ def test_bad_inputs_rejected():
         sim.set_wind((0.0, 0.0, 0.0), -1.0)
     with pytest.raises(TypeError):
         sim.set_target((1.0, 2.0, 3.0))  # type: ignore[arg-type]
+
+
+def test_setting_the_target_every_step_is_the_same_as_once():
+    a, b = hovering(), hovering()
+    a.set_target(Target(pos_ned_m=(3.0, -2.0, -11.0), yaw_rad=0.5))
+    for _ in range(1000):
+        b.set_target(Target(pos_ned_m=(3.0, -2.0, -11.0), yaw_rad=0.5))   # a new object each physics step
+        b.step(1)
+    a.step(1000)
+    assert a.state_tuple == b.state_tuple
+    assert a.t_s == b.t_s == pytest.approx((750 + 1000) * a.dt_s)
 
 
 def test_gains_and_limits_are_settable():
