@@ -62,6 +62,7 @@ class Gains:
     rate_i_yaw: float = 2.0
     rate_d_yaw: float = 0.0
     rate_i_max_rad_s2: float = 10.0
+    rate_i_band_rad_s: float = 0.2     # the rate integrators see the rate error clipped to +-this
     idle_motor_speed: float = 0.1  # normalised rotor speed while armed with nothing to do
 
 
@@ -154,7 +155,8 @@ class Controller:
         self._c = (g.att_p_rp, g.att_p_yaw, g.rate_p_rp, g.rate_i_rp * self.dt_s, g.rate_d_rp / self.dt_s,
                    g.rate_p_yaw, g.rate_i_yaw * self.dt_s, g.rate_d_yaw / self.dt_s, g.rate_i_max_rad_s2,
                    ixx, iyy, izz, 4.0 * p.arm_length_m / math.sqrt(2.0), 4.0 * p.k_drag_torque,
-                   p.max_thrust_per_motor_n, 1.0 / p.max_thrust_per_motor_n, g.idle_motor_speed)
+                   p.max_thrust_per_motor_n, 1.0 / p.max_thrust_per_motor_n, g.idle_motor_speed,
+                   g.rate_i_band_rad_s)
 
     # ------------------------------------------------------------------------------------------ outer loop
     def outer(self, x, target: Target, limits: Limits, on_ground: bool) -> None:
@@ -314,7 +316,7 @@ class Controller:
     def inner(self, x) -> tuple[float, float, float, float]:
         """Attitude -> rates -> torques -> mixer. Returns normalised motor speed commands 0..1."""
         (kap, kay, krp, kri, krd, kyp, kyi, kyd, rimax, ixx, iyy, izz, d4, k4, tmax, inv_tmax,
-         idle) = self._c
+         idle, band) = self._c
         qw, qx, qy, qz, p, q, r = x[6:13]
         sw, sx, sy, sz = self.q_sp
         # q_err = conj(q) (x) q_sp, shortest way.
@@ -334,9 +336,11 @@ class Controller:
         sp_r = ymax if sp_r > ymax else (-ymax if sp_r < -ymax else sp_r)
         # Rate PID (D on measurement), output angular acceleration -> torque.
         e0, e1, e2 = sp_p - p, sp_q - q, sp_r - r
-        i0 = self._ri0 + kri * e0
-        i1 = self._ri1 + kri * e1
-        i2 = self._ri2 + kyi * e2
+        # Integrators see the error clipped to +-band: large transients (e.g. torque-saturated yaw steps) wind
+        # up little, so they leave no slowly decaying attitude offset.
+        i0 = self._ri0 + kri * (band if e0 > band else (-band if e0 < -band else e0))
+        i1 = self._ri1 + kri * (band if e1 > band else (-band if e1 < -band else e1))
+        i2 = self._ri2 + kyi * (band if e2 > band else (-band if e2 < -band else e2))
         i0 = rimax if i0 > rimax else (-rimax if i0 < -rimax else i0)
         i1 = rimax if i1 > rimax else (-rimax if i1 < -rimax else i1)
         i2 = rimax if i2 > rimax else (-rimax if i2 < -rimax else i2)
