@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams
 
 NAN = float("nan")
+GROUND_TARGET_M = 0.05          # a position target less than this above the ground (z = 0) is a touchdown
+TOUCHDOWN_SINK_M_S = 0.3        # minimum sink rate towards such a target
 _isnan = math.isnan
 
 
@@ -174,6 +176,10 @@ class Controller:
                 vsp[i] = kp * (pos[i] - cur) + (0.0 if _isnan(ff) else ff)
             elif not _isnan(vel[i]):
                 vsp[i] = vel[i]
+        # A height target at (or below) the ground means "land": keep a minimum sink rate so the approach is
+        # not asymptotic and touchdown (hence the land detector) actually happens.
+        if not _isnan(vsp[2]) and pos[2] > -GROUND_TARGET_M and vsp[2] < TOUCHDOWN_SINK_M_S:
+            vsp[2] = TOUCHDOWN_SINK_M_S
         # Velocity limits: horizontal norm, vertical up/down.
         vmax = limits.max_vel_xy_m_s
         if not _isnan(vsp[0]) and not _isnan(vsp[1]):

@@ -137,6 +137,25 @@ def test_landing_from_1m_ends_on_ground_without_bounce():
     assert sim.thrust_fraction < 0.5 * sim.params.hover_thrust_fraction   # spooled down once on the ground
 
 
+def test_ground_friction_stops_sliding():
+    p = QuadParams()
+    step = dyn.make_step(p, 0.004)
+    x = list(dyn.initial_state((0.0, 0.0, 0.0)))
+    x[dyn.I_VX], x[dyn.I_VY] = 3.0, -2.0
+    x = tuple(x)
+    for _ in range(250):
+        x = step(x, (0.0,) * 4, (0.0, 0.0, 0.0), (1.0,) * 4)
+    assert math.hypot(x[dyn.I_VX], x[dyn.I_VY]) < 0.01
+    assert 0.0 < x[dyn.I_PX] < 0.5 and x[dyn.I_PZ] == 0.0
+
+
+def test_position_target_on_the_ground_touches_down():
+    sim = hovering(alt_m=2.0)
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, 0.0)))
+    fly(sim, 8.0)
+    assert sim.on_ground and sim.landed
+
+
 def test_ground_friction_and_takeoff():
     sim = Simulator()
     sim.motors_armed = True
