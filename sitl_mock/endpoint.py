@@ -421,9 +421,9 @@ class MavlinkEndpoint:
         elif msg_id in link.intervals_s:
             us = int(link.intervals_s[msg_id] * 1e6)
         elif msg_id in self._telemetry:
-            us = 0 if False else -1
+            us = -1                                   # available but not streaming
         else:
-            us = 0                                    # 0 = not available
+            us = 0                                    # not available
         return _ACCEPTED, lambda: self._send(link, M.MAVLink_message_interval_message(msg_id, us))
 
     def _cmd_request_message(self, link: Link, msg, p):
@@ -500,9 +500,11 @@ class MavlinkEndpoint:
         if not self._for_us(m.target_system, m.target_component):
             return
         vals = (m.lat_int, m.lon_int, m.alt, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw, m.yaw_rate)
-        used = self._used(m.type_mask, vals, self._POS_BITS)
-        if any(abs(v) > 9.0e8 for v in used[:2] if not m.type_mask & 3) or self._setpoint_invalid(
-                "SET_POSITION_TARGET_GLOBAL_INT", tuple(v for v in used if abs(v) < 2 ** 31)):
+        bad_latlon = not m.type_mask & 3 and (abs(m.lat_int) > 900_000_000 or abs(m.lon_int) > 1_800_000_000)
+        floats = self._used(m.type_mask, vals[2:], self._POS_BITS[2:])
+        if bad_latlon:
+            floats = floats + (math.nan,)             # reported as invalid like a NaN
+        if self._setpoint_invalid("SET_POSITION_TARGET_GLOBAL_INT", floats):
             return
         try:
             self.autopilot.position_target_global_int(m.type_mask, m.coordinate_frame, *vals, self.now_s)
