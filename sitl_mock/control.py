@@ -21,7 +21,7 @@ from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams
 NAN = float("nan")
 GROUND_TARGET_M = 0.05          # a position target less than this above the ground (z = 0) is a touchdown
 TOUCHDOWN_SINK_M_S = 0.3        # minimum sink rate towards such a target
-_isnan = math.isnan
+_TILT_CAP_RAD = math.radians(89.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,152 +162,187 @@ class Controller:
 
     # ------------------------------------------------------------------------------------------ outer loop
     def outer(self, x, target: Target, limits: Limits, on_ground: bool) -> None:
-        """Position/velocity/acceleration loop -> attitude quaternion + collective thrust setpoint."""
+        """Position/velocity/acceleration loop -> attitude quaternion + collective thrust setpoint.
+
+        Written out per axis with scalar floats (this runs every outer tick; numpy would dominate the cost).
+        """
         g = self._gains
         dt = self.outer_dt_s
         px, py, pz, vx, vy, vz, qw, qx, qy, qz = x[:10]
-        pos, vel, acc = target.pos_ned_m, target.vel_ned_m_s, target.acc_ned_m_s2
+        tpx, tpy, tpz = target.pos_ned_m
+        tvx, tvy, tvz = target.vel_ned_m_s
+        tax, tay, taz = target.acc_ned_m_s2
+        nan_ax, nan_ay, nan_az = tax != tax, tay != tay, taz != taz
+        vmax = limits.max_vel_xy_m_s
+        vup, vdn = limits.max_vel_up_m_s, limits.max_vel_down_m_s
 
         # Position -> velocity setpoint (NaN where the axis is acceleration-controlled).
-        vsp = [NAN, NAN, NAN]
-        for i, (kp, cur) in enumerate(((g.pos_p_xy, px), (g.pos_p_xy, py), (g.pos_p_z, pz))):
-            if not _isnan(pos[i]):
-                ff = vel[i]
-                vsp[i] = kp * (pos[i] - cur) + (0.0 if _isnan(ff) else ff)
-            elif not _isnan(vel[i]):
-                vsp[i] = vel[i]
-        # A height target at (or below) the ground means "land": keep a minimum sink rate so the approach is
-        # not asymptotic and touchdown (hence the land detector) actually happens.
-        if not _isnan(vsp[2]) and pos[2] > -GROUND_TARGET_M and vsp[2] < TOUCHDOWN_SINK_M_S:
-            vsp[2] = TOUCHDOWN_SINK_M_S
-        # Velocity limits: horizontal norm, vertical up/down.
-        vmax = limits.max_vel_xy_m_s
-        if not _isnan(vsp[0]) and not _isnan(vsp[1]):
-            n = math.hypot(vsp[0], vsp[1])
-            if n > vmax:
-                vsp[0] *= vmax / n
-                vsp[1] *= vmax / n
+        if tpx == tpx:
+            sx = g.pos_p_xy * (tpx - px) + (0.0 if tvx != tvx else tvx)
         else:
-            for i in (0, 1):
-                if not _isnan(vsp[i]):
-                    vsp[i] = max(-vmax, min(vmax, vsp[i]))
-        if not _isnan(vsp[2]):
-            vsp[2] = max(-limits.max_vel_up_m_s, min(limits.max_vel_down_m_s, vsp[2]))
-        self.vel_sp_ned = (vsp[0], vsp[1], vsp[2])
+            sx = tvx
+        if tpy == tpy:
+            sy = g.pos_p_xy * (tpy - py) + (0.0 if tvy != tvy else tvy)
+        else:
+            sy = tvy
+        if tpz == tpz:
+            sz = g.pos_p_z * (tpz - pz) + (0.0 if tvz != tvz else tvz)
+            # A height target at (or below) the ground means "land": keep a minimum sink rate so the approach
+            # is not asymptotic and touchdown (hence the land detector) actually happens.
+            if tpz > -GROUND_TARGET_M and sz < TOUCHDOWN_SINK_M_S:
+                sz = TOUCHDOWN_SINK_M_S
+        else:
+            sz = tvz
+        set_x, set_y, set_z = sx == sx, sy == sy, sz == sz
+        # Velocity limits: horizontal norm, vertical up/down.
+        if set_x and set_y:
+            n = math.hypot(sx, sy)
+            if n > vmax:
+                sx *= vmax / n
+                sy *= vmax / n
+        else:
+            if set_x:
+                sx = vmax if sx > vmax else (-vmax if sx < -vmax else sx)
+            if set_y:
+                sy = vmax if sy > vmax else (-vmax if sy < -vmax else sy)
+        if set_z:
+            sz = -vup if sz < -vup else (vdn if sz > vdn else sz)
+        self.vel_sp_ned = (sx, sy, sz)
 
-        # Velocity -> acceleration setpoint (PID, D on measurement, conditional integration).
-        v = (vx, vy, vz)
-        pv = self.prev_vel if self.prev_vel is not None else v
-        self.prev_vel = v
-        asp = [0.0, 0.0, 0.0]
-        err = [0.0, 0.0, 0.0]
-        # Drag compensation from the airframe model and the measured ground velocity (the wind is unknown:
-        # the integrators take it up), so the integrators are not left holding cruise drag after a stop.
-        cx, _cy, cz = self.params.drag_linear
-        cq = self.params.drag_quadratic * math.sqrt(vx * vx + vy * vy + vz * vz)
-        inv_m = 1.0 / self.params.mass_kg
-        drag = ((cx + cq) * vx * inv_m, (cx + cq) * vy * inv_m, (cz + cq) * vz * inv_m)
-        for i in range(3):
-            kp, kd = (g.vel_p_z, g.vel_d_z) if i == 2 else (g.vel_p_xy, g.vel_d_xy)
-            ff = acc[i]
-            if not _isnan(vsp[i]):
-                e = vsp[i] - v[i]
-                err[i] = e
-                asp[i] = (kp * e + self.vel_int[i] - kd * (v[i] - pv[i]) / dt + (0.0 if _isnan(ff) else ff)
-                          + drag[i])
-            else:
-                asp[i] = 0.0 if _isnan(ff) else ff
+        # Velocity -> acceleration setpoint: PID (D on the measurement) + feed-forward + drag compensation.
+        # The drag model uses the measured ground velocity (the wind is unknown: the integrators take it up),
+        # so the integrators are not left holding cruise drag after a stop.
+        pv = self.prev_vel
+        pvx, pvy, pvz = pv if pv is not None else (vx, vy, vz)
+        self.prev_vel = (vx, vy, vz)
+        prm = self.params
+        inv_m = 1.0 / prm.mass_kg
+        cx, _cy, cz = prm.drag_linear
+        cq = prm.drag_quadratic * math.sqrt(vx * vx + vy * vy + vz * vz)
+        ix, iy, iz = self.vel_int
+        ex = ey = ez = 0.0
+        if set_x:
+            ex = sx - vx
+            ax = (g.vel_p_xy * ex + ix - g.vel_d_xy * (vx - pvx) / dt + (0.0 if nan_ax else tax)
+                  + (cx + cq) * vx * inv_m)
+        else:
+            ax = 0.0 if nan_ax else tax
+        if set_y:
+            ey = sy - vy
+            ay = (g.vel_p_xy * ey + iy - g.vel_d_xy * (vy - pvy) / dt + (0.0 if nan_ay else tay)
+                  + (cx + cq) * vy * inv_m)
+        else:
+            ay = 0.0 if nan_ay else tay
+        if set_z:
+            ez = sz - vz
+            az = (g.vel_p_z * ez + iz - g.vel_d_z * (vz - pvz) / dt + (0.0 if nan_az else taz)
+                  + (cz + cq) * vz * inv_m)
+        else:
+            az = 0.0 if nan_az else taz
         # Whatever the mode (acceleration-only axes, large acceleration feed-forward), the velocity limits
         # hold: beyond a limit, acceleration that would go faster is replaced by braking towards the limit.
         vh = math.hypot(vx, vy)
         if vh > vmax:
             ux, uy = vx / vh, vy / vh
-            along = asp[0] * ux + asp[1] * uy
+            along = ax * ux + ay * uy
             if along > 0.0:
                 brake = g.vel_p_xy * (vmax - vh) - along
-                asp[0] += brake * ux
-                asp[1] += brake * uy
-        if vz < -limits.max_vel_up_m_s and asp[2] < 0.0:
-            asp[2] = g.vel_p_z * (-limits.max_vel_up_m_s - vz)
-        elif vz > limits.max_vel_down_m_s and asp[2] > 0.0:
-            asp[2] = g.vel_p_z * (limits.max_vel_down_m_s - vz)
+                ax += brake * ux
+                ay += brake * uy
+        if vz < -vup and az < 0.0:
+            az = g.vel_p_z * (-vup - vz)
+        elif vz > vdn and az > 0.0:
+            az = g.vel_p_z * (vdn - vz)
 
         # Sitting on the ground and not asked to climb: spool down to minimum thrust (PX4 keeps a landed
         # vehicle at idle), so a "hold here" on the ground does not hover at zero height and the land
         # detector can trigger.
-        ground_idle = on_ground and not (asp[2] < -0.3 or (not _isnan(vsp[2]) and vsp[2] < -0.2))
+        ground_idle = on_ground and not (az < -0.3 or (set_z and sz < -0.2))
         if ground_idle:
-            asp = [0.0, 0.0, GRAVITY_M_S2]
-            self.vel_int = [0.0, 0.0, 0.0]
+            ax, ay, az = 0.0, 0.0, GRAVITY_M_S2
+            ix = iy = iz = 0.0
 
         # Acceleration limits.
         amax = limits.max_acc_xy_m_s2
-        n = math.hypot(asp[0], asp[1])
+        n = math.hypot(ax, ay)
         sat_xy = n > amax
         if sat_xy:
-            asp[0] *= amax / n
-            asp[1] *= amax / n
+            ax *= amax / n
+            ay *= amax / n
         a_up = limits.max_acc_up_m_s2
         a_dn = GRAVITY_M_S2 if ground_idle else min(limits.max_acc_down_m_s2, 0.95 * GRAVITY_M_S2)
-        sat_z = asp[2] < -a_up or asp[2] > a_dn
-        asp[2] = max(-a_up, min(a_dn, asp[2]))
+        sat_z = az < -a_up or az > a_dn
+        az = -a_up if az < -a_up else (a_dn if az > a_dn else az)
 
         # Acceleration -> thrust vector (NED force), with tilt and thrust limits; vertical has priority.
-        p = self.params
-        m = p.mass_kg
-        fmax = 4.0 * p.max_thrust_per_motor_n
-        fz = m * (asp[2] - GRAVITY_M_S2)
-        fz = min(fz, -limits.min_thrust_fraction * fmax)
-        fz = max(fz, -limits.max_thrust_fraction * fmax)
-        fx, fy = m * asp[0], m * asp[1]
-        fh = math.hypot(fx, fy)
-        fh_max = -fz * math.tan(min(limits.max_tilt_rad, math.radians(89.0)))
+        m = prm.mass_kg
+        fmax = 4.0 * prm.max_thrust_per_motor_n
         ftot_max = limits.max_thrust_fraction * fmax
+        fz = m * (az - GRAVITY_M_S2)
+        fz = min(fz, -limits.min_thrust_fraction * fmax)
+        fz = max(fz, -ftot_max)
+        fx, fy = m * ax, m * ay
+        fh = math.hypot(fx, fy)
+        fh_max = -fz * math.tan(min(limits.max_tilt_rad, _TILT_CAP_RAD))
         fh_max = min(fh_max, math.sqrt(max(ftot_max * ftot_max - fz * fz, 0.0)))
         if fh > fh_max:
             sat_xy = True
             fx *= fh_max / fh
             fy *= fh_max / fh
-        self.acc_sp_ned = (fx / m, fy / m, fz / m + GRAVITY_M_S2)
+        self.acc_sp_ned = (fx * inv_m, fy * inv_m, fz * inv_m + GRAVITY_M_S2)
 
-        # Integrators: frozen while saturated in that direction; on the ground they may not push down/sideways.
-        for i, ki, sat in ((0, g.vel_i_xy, sat_xy), (1, g.vel_i_xy, sat_xy), (2, g.vel_i_z, sat_z)):
-            if _isnan(vsp[i]) or ground_idle:
-                continue
-            if on_ground and (i < 2 or err[i] > 0.0):
-                self.vel_int[i] = 0.0 if i < 2 else min(self.vel_int[i], 0.0)
-                continue
-            if sat and err[i] * asp[i] > 0.0:
-                continue                                 # saturated: no windup
-            band = g.vel_i_band_m_s                      # integrate the clipped error: transients wind up little
-            e = max(-band, min(band, err[i]))
-            lim = g.vel_i_max_m_s2
-            self.vel_int[i] = max(-lim, min(lim, self.vel_int[i] + ki * e * dt))
+        # Integrators: frozen while saturated in that direction and while idling on the ground; on the ground
+        # the horizontal ones are held at zero and the vertical one may not push down. They integrate the
+        # velocity error clipped to +-band, so transients wind them up little.
+        if not ground_idle:
+            band, lim, dt_i = g.vel_i_band_m_s, g.vel_i_max_m_s2, dt
+            ki = g.vel_i_xy * dt_i
+            if set_x:
+                if on_ground:
+                    ix = 0.0
+                elif not (sat_xy and ex * ax > 0.0):
+                    ix += ki * (band if ex > band else (-band if ex < -band else ex))
+                    ix = lim if ix > lim else (-lim if ix < -lim else ix)
+            if set_y:
+                if on_ground:
+                    iy = 0.0
+                elif not (sat_xy and ey * ay > 0.0):
+                    iy += ki * (band if ey > band else (-band if ey < -band else ey))
+                    iy = lim if iy > lim else (-lim if iy < -lim else iy)
+            if set_z:
+                if on_ground and ez > 0.0:
+                    iz = min(iz, 0.0)
+                elif not (sat_z and ez * az > 0.0):
+                    iz += g.vel_i_z * dt_i * (band if ez > band else (-band if ez < -band else ez))
+                    iz = lim if iz > lim else (-lim if iz < -lim else iz)
+        self.vel_int = [ix, iy, iz]
 
         # Yaw setpoint.
         cur_yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         yr_max = limits.max_yaw_rate_rad_s
         yr = target.yaw_rate_rad_s
-        yr = 0.0 if _isnan(yr) else max(-yr_max, min(yr_max, yr))
-        if not _isnan(target.yaw_rad):
-            self.yaw_sp_rad = wrap_pi(target.yaw_rad)
+        yr = 0.0 if yr != yr else (yr_max if yr > yr_max else (-yr_max if yr < -yr_max else yr))
+        tyaw = target.yaw_rad
+        if tyaw == tyaw:
+            self.yaw_sp_rad = wrap_pi(tyaw)
         elif yr != 0.0:
             # Integrate, but never run further ahead of the vehicle than one second of yaw rate.
             ahead = wrap_pi(self.yaw_sp_rad + yr * dt - cur_yaw)
-            ahead = max(-abs(yr), min(abs(yr), ahead))
+            lim_a = abs(yr)
+            ahead = lim_a if ahead > lim_a else (-lim_a if ahead < -lim_a else ahead)
             self.yaw_sp_rad = wrap_pi(cur_yaw + ahead)
-        if on_ground and fz > -p.weight_n:
+        if on_ground and fz > -prm.weight_n:
             self.yaw_sp_rad = cur_yaw                    # nothing to yaw against while sitting on the ground
         ysp = self.yaw_sp_rad
 
         # Attitude setpoint: body z along -F, heading ysp.
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         zbx, zby, zbz = -fx / fn, -fy / fn, -fz / fn
-        cy, sy = math.cos(ysp), math.sin(ysp)
+        cy, sy_ = math.cos(ysp), math.sin(ysp)
         # y_b = z_b x x_c, x_c = (cy, sy, 0)
-        ybx, yby, ybz = -zbz * sy, zbz * cy, zbx * sy - zby * cy
-        ny = math.sqrt(ybx * ybx + yby * yby + ybz * ybz)
-        ybx, yby, ybz = ybx / ny, yby / ny, ybz / ny
+        ybx, yby, ybz = -zbz * sy_, zbz * cy, zbx * sy_ - zby * cy
+        ny = 1.0 / math.sqrt(ybx * ybx + yby * yby + ybz * ybz)
+        ybx, yby, ybz = ybx * ny, yby * ny, ybz * ny
         xbx, xby, xbz = yby * zbz - ybz * zby, ybz * zbx - ybx * zbz, ybx * zby - yby * zbx
         self.q_sp = _rot_to_quat(xbx, ybx, zbx, xby, yby, zby, xbz, ybz, zbz)
         self.thrust_sp_n = fn

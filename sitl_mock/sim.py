@@ -23,6 +23,7 @@ from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams, WindModel
 
 __all__ = ["QuadParams", "Limits", "Gains", "Target", "TrueState", "Simulator", "GRAVITY_M_S2", "wrap_pi"]
 
+_MOTORS_OFF = (0.0, 0.0, 0.0, 0.0)
 LAND_DETECT_S = 0.5             # conditions must hold this long (PX4 land detector ~0.3-1 s per stage)
 LAND_MAX_ALT_M = 0.05           # "on/near ground": height above ground
 LAND_MAX_VZ_M_S = 0.3           # vertical speed
@@ -147,38 +148,37 @@ class Simulator:
 
     # ------------------------------------------------------------------------------------------ stepping
     def step(self, n: int = 1) -> None:
-        """Advance `n` physics steps of `dt_s`."""
+        """Advance `n` physics steps of `dt_s` (one call with a large `n` saves ~1 us per step of call overhead)."""
+        n = int(n)
         x = self._x
         dstep = self._dyn
-        ctrl = self._ctrl
-        inner = ctrl.inner
         every = self.outer_every
         k = self._k
-        zero = (0.0, 0.0, 0.0, 0.0)
-        idle_u = ctrl.gains.idle_motor_speed
-        idle = (idle_u, idle_u, idle_u, idle_u)
+        if self._outer_due:
+            self._outer_due = False
+            k = 0
+        # Arming and the target only change between calls, so the motor source is chosen once.
+        if not self.motors_armed:
+            inner, fixed = None, _MOTORS_OFF
+        elif self._target is None:
+            u = self._ctrl.gains.idle_motor_speed
+            inner, fixed = None, (u, u, u, u)
+        else:
+            inner, fixed = self._ctrl.inner, None
         eff = self._eff
         wind = self._wind_now
-        for _ in range(int(n)):
-            if k == 0 or self._outer_due:
-                self._outer_due = False
-                k = 0
+        for _ in range(n):
+            if k == 0:
                 self._x = x
                 wind = self._wind_now = self._wind.step(self.outer_dt_s)
                 self._outer(x)
             k += 1
-            if k >= every:
+            if k == every:
                 k = 0
-            if not self.motors_armed:
-                u = zero
-            elif self._target is None:
-                u = idle
-            else:
-                u = inner(x)
-            x = dstep(x, u, wind, eff)
+            x = dstep(x, fixed if inner is None else inner(x), wind, eff)
         self._x = x
         self._k = k
-        self._steps += int(n)
+        self._steps += n
         self.t_s = self._steps * self.dt_s
 
     def _outer(self, x) -> None:
