@@ -63,3 +63,26 @@ def open_adapter(spec: str, context: AdapterContext | None = None) -> Any:
 def validate_spec(spec: str, context: AdapterContext | None = None) -> None:
     """Raise UserError if `spec` would not open (same checks as `open_adapter`)."""
     open_adapter(spec, context)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m bci_adapters.registry SPEC...`: validate specs as `--bci` would (exit 2, one line, on error)."""
+    import sys
+
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv:
+        print(f"usage: python -m bci_adapters.registry SPEC...  (known: {', '.join(sorted(available()))})",
+              file=sys.stderr)
+        return 2
+    for spec in argv:
+        try:
+            adapter = open_adapter(spec)
+        except UserError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"{spec}: ok ({type(adapter).__module__}.{type(adapter).__name__})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
