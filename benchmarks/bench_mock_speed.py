@@ -2,7 +2,8 @@
 
 Cases: 250 Hz and 500 Hz physics, hovering, and tracking a moving position+velocity+acceleration target on a
 50 m circle at 4 m/s with a new `Target` every outer-loop tick (50 Hz, as a streaming GCS would), plus the
-same with gusty wind. Five repeats each; median, min and max reported.
+same with gusty wind. Five repeats each; median, min and max reported, against wall time and against this
+process's CPU time (the machine is shared: CPU time shows the code's own speed when others load the cores).
 """
 from __future__ import annotations
 
@@ -16,20 +17,25 @@ REPEATS = 5
 SIM_SECONDS = 20.0
 
 
-def _hover(physics_hz: int) -> float:
+def _timed(fn) -> tuple[float, float]:
+    """(wall s, CPU s) spent in fn()."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def _hover(physics_hz: int) -> tuple[float, float]:
     sim = Simulator(physics_hz=physics_hz)
     sim.reset((0.0, 0.0, -10.0))
     sim.motors_armed = True
     sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rad=0.0))
     sim.step(physics_hz)                                   # warm-up, not timed
     n = round(SIM_SECONDS * physics_hz)
-    t0 = time.perf_counter()
-    sim.step(n)
-    wall = time.perf_counter() - t0
-    return n * sim.dt_s / wall
+    wall, cpu = _timed(lambda: sim.step(n))
+    return n * sim.dt_s / wall, n * sim.dt_s / cpu
 
 
-def _track(physics_hz: int, gust_m_s: float = 0.0) -> float:
+def _track(physics_hz: int, gust_m_s: float = 0.0) -> tuple[float, float]:
     radius, speed = 50.0, 4.0
     w = speed / radius
     sim = Simulator(physics_hz=physics_hz)
@@ -39,16 +45,19 @@ def _track(physics_hz: int, gust_m_s: float = 0.0) -> float:
     sim.set_target(Target(pos_ned_m=(radius, 0.0, -10.0)))
     sim.step(physics_hz)
     ticks = round(SIM_SECONDS / sim.outer_dt_s)
-    t = 0.0
-    t0 = time.perf_counter()
-    for _ in range(ticks):
-        c, s = math.cos(w * t), math.sin(w * t)
-        sim.set_target(Target(pos_ned_m=(radius * c, radius * s, -10.0), vel_ned_m_s=(-speed * s, speed * c, 0.0),
-                              acc_ned_m_s2=(-speed * w * c, -speed * w * s, 0.0), yaw_rad=w * t + math.pi / 2))
-        sim.step(sim.outer_every)
-        t += sim.outer_dt_s
-    wall = time.perf_counter() - t0
-    return ticks * sim.outer_dt_s / wall
+
+    def run() -> None:
+        t = 0.0
+        for _ in range(ticks):
+            c, s = math.cos(w * t), math.sin(w * t)
+            sim.set_target(Target(pos_ned_m=(radius * c, radius * s, -10.0),
+                                  vel_ned_m_s=(-speed * s, speed * c, 0.0),
+                                  acc_ned_m_s2=(-speed * w * c, -speed * w * s, 0.0), yaw_rad=w * t + math.pi / 2))
+            sim.step(sim.outer_every)
+            t += sim.outer_dt_s
+
+    wall, cpu = _timed(run)
+    return ticks * sim.outer_dt_s / wall, ticks * sim.outer_dt_s / cpu
 
 
 def main() -> None:
@@ -57,12 +66,14 @@ def main() -> None:
         for name, fn in (("hover", lambda: _hover(hz)), ("track", lambda: _track(hz)),
                          ("track_gusts", lambda: _track(hz, 1.5))):
             samples = [fn() for _ in range(REPEATS)]
-            sp = spread(samples)
+            wall, cpu = spread(s[0] for s in samples), spread(s[1] for s in samples)
             key = f"{name}_{hz}hz"
-            results[key] = sp
-            results[f"{key}_us_per_step"] = 1e6 / (sp["median"] * hz)
-            print(f"{key:>18}: median {sp['median']:7.0f}x real time (min {sp['min']:.0f}, max {sp['max']:.0f}), "
-                  f"{1e6 / (sp['median'] * hz):5.1f} us per physics step")
+            results[key] = wall
+            results[f"{key}_cpu"] = cpu
+            results[f"{key}_us_per_step_cpu"] = 1e6 / (cpu["median"] * hz)
+            print(f"{key:>18}: median {wall['median']:5.0f}x real time (min {wall['min']:.0f}, max {wall['max']:.0f});"
+                  f" per CPU s {cpu['median']:5.0f}x (min {cpu['min']:.0f}, max {cpu['max']:.0f}),"
+                  f" {1e6 / (cpu['median'] * hz):5.1f} us CPU per physics step")
     write("mock_speed", results)
 
 

@@ -53,6 +53,11 @@ class QuadParams:
     current_idle_a: float = 0.5                              # avionics draw, A
 
     @property
+    def inertia(self) -> tuple[float, float, float]:
+        """Alias of `inertia_kg_m2` (Ixx, Iyy, Izz)."""
+        return self.inertia_kg_m2
+
+    @property
     def weight_n(self) -> float:
         return self.mass_kg * GRAVITY_M_S2
 
