@@ -1,0 +1,140 @@
+"""Experiment reports: per-run records -> summary.json, results.md/.csv (mean ± sd per group) and plots.
+
+Pure file output; knows nothing about flying. A run record is a dict with the `brainpilot fly` summary
+fields plus `accuracy`, `trial`, `itr_bits_per_min`, and optionally `path_ned_m` / `cross_track_series`
+(lists used for plots, stripped from summary.json).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+# (field, column title, format)
+METRICS: tuple[tuple[str, str, str], ...] = (
+    ("completed", "completed", "{:.0%}"),
+    ("rms_cross_track_m", "RMS cross-track [m]", "{:.3f}"),
+    ("max_cross_track_m", "max cross-track [m]", "{:.2f}"),
+    ("rms_altitude_error_m", "RMS alt err [m]", "{:.3f}"),
+    ("lap_time_s", "lap time [s]", "{:.1f}"),
+    ("bci_authority_fraction", "brain authority", "{:.2f}"),
+    ("switches_per_min", "switches/min", "{:.2f}"),
+    ("itr_bits_per_min", "ITR [bit/min]", "{:.1f}"),
+)
+SERIES_KEYS = ("path_ned_m", "cross_track_series", "reference_ned_m")
+
+
+def _mean_sd(values: list[float]) -> tuple[float, float]:
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    if not vals:
+        return math.nan, math.nan
+    m = sum(vals) / len(vals)
+    sd = math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1)) if len(vals) > 1 else 0.0
+    return m, sd
+
+
+def group_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (control, accuracy): n, and mean/sd of every metric."""
+    groups: dict[tuple[str, float], list[dict]] = defaultdict(list)
+    for r in runs:
+        groups[(r["control"], float(r.get("accuracy", math.nan)))].append(r)
+    rows = []
+    for (control, acc), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+        row: dict[str, Any] = {"control": control, "accuracy": acc, "n": len(rs)}
+        for key, _, _ in METRICS:
+            m, sd = _mean_sd([float(r[key]) if key in r and r[key] is not None else math.nan for r in rs])
+            row[key] = m
+            row[key + "_sd"] = sd
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown table, mean ± sd."""
+    head = ["control", "accuracy", "n"] + [title for _, title, _ in METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        cells = [row["control"], "—" if math.isnan(row["accuracy"]) else f"{row['accuracy']:.2f}", str(row["n"])]
+        for key, _, fmt in METRICS:
+            m, sd = row[key], row[key + "_sd"]
+            if math.isnan(m):
+                cells.append("—")
+            elif key == "completed":
+                cells.append(fmt.format(m))
+            else:
+                cells.append(f"{fmt.format(m)} ± {fmt.format(sd)}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_reports(runs: list[dict[str, Any]], out_dir: Path, title: str = "Runway experiment",
+                  notes: str = "") -> list[dict[str, Any]]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    records = [{k: v for k, v in r.items() if k not in SERIES_KEYS} for r in runs]
+    (out_dir / "summary.json").write_text(json.dumps(records, indent=2, default=float) + "\n")
+    rows = group_rows(runs)
+    md = f"# {title}\n\n{notes}\n\n{format_table(rows)}\n" if notes else f"# {title}\n\n{format_table(rows)}\n"
+    (out_dir / "results.md").write_text(md)
+    with (out_dir / "results.csv").open("w", newline="") as f:
+        fields = ["control", "accuracy", "n"] + [k for key, _, _ in METRICS for k in (key, key + "_sd")]
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: row[k] for k in fields})
+    plot_runs(runs, out_dir)
+    return rows
+
+
+def plot_runs(runs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """Top view of flown paths over the reference, and cross-track error over time, one colour per mode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[Path] = []
+    with_paths = [r for r in runs if r.get("path_ned_m")]
+    if not with_paths:
+        return written
+    controls = sorted({r["control"] for r in with_paths})
+    colours = dict(zip(controls, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    fig, ax = plt.subplots(figsize=(7, 8))
+    ref = next((r["reference_ned_m"] for r in with_paths if r.get("reference_ned_m")), None)
+    if ref:
+        ax.plot([p[1] for p in ref], [p[0] for p in ref], "k--", lw=1, label="reference")
+    seen = set()
+    for r in with_paths:
+        c = r["control"]
+        ax.plot([p[1] for p in r["path_ned_m"]], [p[0] for p in r["path_ned_m"]], color=colours[c], lw=0.8,
+                alpha=0.7, label=None if c in seen else c)
+        seen.add(c)
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal")
+    ax.legend(loc="best")
+    ax.set_title("Flown paths (top view)")
+    p = out_dir / "paths_top.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    written.append(p)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    seen = set()
+    for r in with_paths:
+        series = r.get("cross_track_series") or []
+        if series:
+            c = r["control"]
+            ax.plot([s[0] for s in series], [s[1] for s in series], color=colours[c], lw=0.7, alpha=0.7,
+                    label=None if c in seen else c)
+            seen.add(c)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("cross-track error [m]")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    p = out_dir / "cross_track.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    written.append(p)
+    return written
