@@ -23,13 +23,35 @@ def _wall(sim_s: float) -> float:
     return sim_s / SPEEDUP
 
 
+_vehicle_ms = [0]
+
+
 def _recv_until(conn, mtype: str, pred, sim_timeout_s: float):
-    end = time.monotonic() + _wall(sim_timeout_s)
-    while time.monotonic() < end:
-        m = conn.recv_match(type=mtype, blocking=True, timeout=max(0.01, end - time.monotonic()))
-        if m is not None and pred(m):
+    """Next `mtype` message satisfying `pred` within `sim_timeout_s` of VEHICLE time (read from time_boot_ms,
+    so a loaded machine running the sim slower than requested does not fail the test), capped in wall time."""
+    start_ms = _vehicle_ms[0]
+    wall_end = time.monotonic() + 5.0 * _wall(sim_timeout_s) + 2.0
+    while time.monotonic() < wall_end:
+        m = conn.recv_match(blocking=True, timeout=0.1)
+        if m is None:
+            continue
+        ms = getattr(m, "time_boot_ms", None)
+        if ms is not None and m.get_srcSystem() == 1:
+            _vehicle_ms[0] = max(_vehicle_ms[0], ms)
+            if start_ms == 0:
+                start_ms = ms
+        if m.get_type() == mtype and pred(m):
             return m
+        if start_ms and _vehicle_ms[0] - start_ms > sim_timeout_s * 1000.0:
+            break
     raise AssertionError(f"no {mtype} matching within {sim_timeout_s} sim s")
+
+
+def _sleep_sim(conn, sim_s: float) -> None:
+    try:
+        _recv_until(conn, "NO_SUCH_MESSAGE", lambda m: False, sim_s)
+    except AssertionError:
+        pass
 
 
 def _command(conn, cmd: int, *p: float, sim_timeout_s: float = 2.0):
@@ -58,7 +80,9 @@ def test_mavutil_script_flies_ardupilot_guided_over_tcp():
             assert hb is not None and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
             assert conn.mode_mapping()["GUIDED"] == 4
             # ArduPilot sends nothing but HEARTBEAT until asked
-            assert conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=_wall(2.5)) is None
+            quiet = conn.recv_match(type=["GLOBAL_POSITION_INT", "ATTITUDE", "SYS_STATUS"], blocking=True,
+                                    timeout=_wall(2.5))
+            assert quiet is None, quiet
             conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
             _recv_until(conn, "GLOBAL_POSITION_INT", lambda m: True, 2)
 
@@ -78,11 +102,20 @@ def test_mavutil_script_flies_ardupilot_guided_over_tcp():
             _recv_until(conn, "GLOBAL_POSITION_INT", lambda m: m.relative_alt > 4700, 20)
 
             target = (20.0, 0.0, -5.0)
-            conn.mav.set_position_target_local_ned_send(
-                0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, *target, 0, 0, 0, 0, 0, 0, 0, 0)
-            _recv_until(conn, "LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), target) < 1.0, 30)
+            # re-sent every second, as the ArduPilot wiki advises for GUIDED scripts
+            for _ in range(30):
+                conn.mav.set_position_target_local_ned_send(
+                    0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, *target, 0, 0, 0, 0, 0, 0, 0, 0)
+                try:
+                    _recv_until(conn, "LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), target) < 1.0,
+                                1.0)
+                    break
+                except AssertionError:
+                    continue
+            else:
+                raise AssertionError(f"position target {target} not reached within 30 sim s")
             # and it holds there (a position target is held until replaced)
-            time.sleep(_wall(3))
+            _sleep_sim(conn, 3.0)
             lp = _recv_until(conn, "LOCAL_POSITION_NED", lambda m: True, 1)
             assert math.dist((lp.x, lp.y, lp.z), target) < 1.0
 
