@@ -44,7 +44,7 @@ async def _fly(port: int) -> dict:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = await sdk.first_autopilot(timeout_s=10.0)
         assert system is not None, "MAVSDK discovered no autopilot"
-        out["autopilot"] = str(await system.autopilot_type())
+        out["autopilot"] = await system.autopilot_type()
         telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         try:
             health = await _first(telemetry.subscribe_health(),
@@ -92,7 +92,8 @@ def test_mavsdk_arms_takes_off_offboard_north_lands_and_disarms():
                     "--boot-time", "2", "--seed", "5") as sim:
         out = asyncio.run(asyncio.wait_for(_fly(port), 60))
         log = sim.output()
-    assert "PX4" in out["autopilot"].upper()
+    from mavsdk.asyncio import Autopilot
+    assert out["autopilot"] == Autopilot.PX4
     assert out["health"].is_global_position_ok and out["health"].is_home_position_ok
     assert -3.0 < out["takeoff_down_m"] < -2.0           # MIS_TAKEOFF_ALT 2.5 m
     assert out["north_m"] >= 5.0, out
