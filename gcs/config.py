@@ -59,6 +59,8 @@ class ConnectionConfig:
     link_timeout_s: float = _f(1.5, "vehicle silence that counts as link loss", gt=0)
     ack_timeout_s: float = _f(0.5, "COMMAND_ACK wait per try", gt=0)
     retries: int = _f(8, "command retries after the first try", ge=0, le=100)
+    telemetry_hz: float = _f(20.0, "requested LOCAL_POSITION_NED / ATTITUDE rate", gt=0, le=200)
+    status_hz: float = _f(2.0, "requested SYS_STATUS / GPS / EXTENDED_SYS_STATE rate", gt=0, le=50)
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +72,10 @@ class FlightSection:
     speedup: float = _f(1.0, "run every GCS timer this many times faster (--speedup; match the simulator)", gt=0)
     link_policy: str = _f("resume", "after a link loss: resume | abort", choices=("resume", "abort"))
     on_signal: str = _f("land", "what Ctrl-C / SIGTERM does before exit: land | hold", choices=("land", "hold"))
+    ready_timeout_s: float = _f(120.0, "wait this long for the vehicle to be ready (estimator, home, armable)", gt=0)
+    arm_retry_s: float = _f(30.0, "keep retrying boot-time arming refusals this long", ge=0)
+    link_wait_s: float = _f(30.0, "after a link loss: how long to wait for the link to come back", gt=0)
+    land_timeout_s: float = _f(90.0, "after LAND: how long to wait for touchdown and disarm", gt=0)
     tlog: str | None = _f(None, "write a .tlog of both directions to this file (--tlog)", optional=True,
                           example="flight.tlog")
     record: str | None = _f(None, "record the session to this file (--record)", optional=True,
@@ -120,23 +126,33 @@ class TrackSection:
 
 @dataclass(frozen=True, slots=True)
 class AxisGains:
-    kp0: float = _f(1.0, "base proportional gain Kp0 ((m/s)/m)", ge=0)
-    ki0: float = _f(0.05, "base integral gain Ki0 ((m/s)/(m s))", ge=0)
-    kd0: float = _f(0.2, "base derivative gain Kd0 ((m/s)/(m/s))", ge=0)
-    alpha_p: float = _f(0.3, "fuzzy scaling αp: Kp = Kp0 + αp·ΔKp", ge=0)
-    alpha_i: float = _f(0.02, "fuzzy scaling αi: Ki = Ki0 + αi·ΔKi", ge=0)
-    alpha_d: float = _f(0.05, "fuzzy scaling αd: Kd = Kd0 + αd·ΔKd", ge=0)
-    ke: float = _f(1.5, "quantization factor of the error e onto [-3, 3] (1/m)", gt=0)
-    kec: float = _f(1.0, "quantization factor of the error rate ec onto [-3, 3] (s/m)", gt=0)
+    """One axis group of the fuzzy PID (`controllers.fuzzy_pid.AxisConfig`)."""
+
+    kp0: float = _f(1.0, "base proportional gain Kp0 ((m/s) per m)", ge=0)
+    ki0: float = _f(0.05, "base integral gain Ki0 ((m/s) per m·s)", ge=0)
+    kd0: float = _f(0.1, "base derivative gain Kd0 ((m/s) per m/s)", ge=0)
+    alpha_p: float = _f(0.1, "fuzzy scaling αp: Kp = Kp0 + αp·ΔKp (ΔKp in [-3, 3])", ge=0)
+    alpha_i: float = _f(0.03, "fuzzy scaling αi: Ki = Ki0 + αi·ΔKi", ge=0)
+    alpha_d: float = _f(0.03, "fuzzy scaling αd: Kd = Kd0 + αd·ΔKd", ge=0)
+    ke: float = _f(3.0, "quantization factor of the error e onto [-3, 3] (1/m; ke = 3 / e_max)", gt=0)
+    kec: float = _f(3.0, "quantization factor of the error rate ec onto [-3, 3] (s/m; kec = 3 / ec_max)", gt=0)
+    correction_max_m_s: float = _f(3.0, "limit of the PID part of the velocity command", gt=0)
+    integral_max_m_s: float = _f(1.0, "limit of the integral term", ge=0)
+
+
+_VERTICAL_DEFAULTS = dict(kp0=1.0, ki0=0.1, kd0=0.05, correction_max_m_s=1.5)
 
 
 @dataclass(frozen=True, slots=True)
 class ControllerSection:
-    north: AxisGains = _sub(AxisGains, "north axis fuzzy-PID gains")
-    east: AxisGains = _sub(AxisGains, "east axis fuzzy-PID gains")
-    down: AxisGains = _sub(AxisGains, "down axis fuzzy-PID gains")
-    max_correction_m_s: float = _f(3.0, "limit of the PID's velocity correction on top of the feed-forward", gt=0)
-    derivative_filter_s: float = _f(0.1, "time constant of the derivative low-pass", ge=0)
+    horizontal: AxisGains = _sub(AxisGains, "fuzzy-PID gains of the north and east axes")
+    vertical: AxisGains = field(default_factory=lambda: AxisGains(**_VERTICAL_DEFAULTS),
+                                metadata={"doc": "fuzzy-PID gains of the down axis"})
+    max_speed_xy_m_s: float = _f(8.0, "horizontal speed limit of the velocity command", gt=0)
+    max_speed_z_m_s: float = _f(2.0, "vertical speed limit of the velocity command", gt=0)
+    velocity_feedforward: bool = _f(True, "add the reference velocity to the PID output")
+    acceleration_feedforward: bool = _f(True, "send the reference acceleration (centripetal on arcs)")
+    d_filter_tau_s: float = _f(0.05, "time constant of the derivative low-pass", ge=0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,7 +221,7 @@ class Config:
     connection: ConnectionConfig = _sub(ConnectionConfig, "the MAVLink link")
     flight: FlightSection = _sub(FlightSection, "the flight")
     track: TrackSection = _sub(TrackSection, "the track and its reference")
-    controller: ControllerSection = _sub(ControllerSection, "fuzzy-PID outer loop (per axis)")
+    controller: ControllerSection = _sub(ControllerSection, "fuzzy-PID outer loop (auto, shared, blend)")
     arbiter: ArbiterSection = _sub(ArbiterSection, "shared control: switching between brain and assistant")
     blend: BlendSection = _sub(BlendSection, "shared control: continuous blend")
     bci: BciSection = _sub(BciSection, "the BCI source and command hygiene")
@@ -373,7 +389,12 @@ def _build(cls: type, data: Mapping[str, Any], section: str, where: _Where) -> A
 
 def _cross_check(cls: type, v: Mapping[str, Any], section: str, where: _Where) -> None:
     """Rules that involve several keys of one section (`v`: the section's merged values)."""
-    if cls is SafetyConfig:
+    if cls is Config:
+        track, safety = v["track"], v["safety"]
+        if not safety.min_alt_m <= track.altitude_m <= safety.max_alt_m:
+            raise where.error("track", "altitude_m", track.altitude_m,
+                              f"must lie within [safety] min_alt_m..max_alt_m ({safety.min_alt_m:g}..{safety.max_alt_m:g})")
+    elif cls is SafetyConfig:
         if not v["max_alt_m"] > v["min_alt_m"]:
             raise where.error(section, "max_alt_m", v["max_alt_m"], f"must be > min_alt_m ({v['min_alt_m']:g})")
         for name in ("fence_north_m", "fence_east_m"):
@@ -513,6 +534,57 @@ def _prune_none(data: dict[str, Any]) -> dict[str, Any]:
         elif v is not None:
             out[k] = v
     return out
+
+
+# ------------------------------------------------------------------ adapters to the consumers' configs
+
+def to_flight_config(config: Config, connect: Any = None) -> Any:
+    """`gcs.flight.FlightConfig` for this config (`connect` overrides `connection.url`, e.g. a LoopbackEnd)."""
+    from gcs.flight import FlightConfig
+    from gcs.session import SessionConfig
+
+    c = config
+    session = SessionConfig(link_timeout_s=c.connection.link_timeout_s, ack_timeout_s=c.connection.ack_timeout_s,
+                            retries=c.connection.retries, telemetry_hz=c.connection.telemetry_hz,
+                            status_hz=c.connection.status_hz)
+    try:
+        return FlightConfig(
+            connect=c.connection.url if connect is None else connect, track=c.track.name,
+            altitude_m=c.track.altitude_m, speed_m_s=c.track.speed_m_s, laps=c.track.laps,
+            duration_s=c.flight.duration_s, control=c.flight.control, tlog=c.flight.tlog,
+            link_policy=c.flight.link_policy, signal_action=c.flight.on_signal,
+            heartbeat_timeout_s=c.connection.heartbeat_timeout_s, ready_timeout_s=c.flight.ready_timeout_s,
+            arm_retry_s=c.flight.arm_retry_s, link_wait_s=c.flight.link_wait_s,
+            land_timeout_s=c.flight.land_timeout_s, stream_hz=c.streamer.rate_hz, stale_s=c.streamer.stale_s,
+            budget_bytes_s=c.streamer.link_budget_b_s, sysid=c.connection.sysid, compid=c.connection.compid,
+            session=session, safety=c.safety, track_dims=c.track.dims())
+    except ValueError as exc:
+        raise UserError(f"config: {exc}") from None
+
+
+def to_position_controller_config(config: Config) -> Any:
+    """`controllers.fuzzy_pid.PositionControllerConfig` for the `[controller]` section."""
+    from controllers.fuzzy_pid import AxisConfig, PositionControllerConfig
+    from controllers.pid import PidGains
+
+    def axis(a: AxisGains) -> Any:
+        return AxisConfig(base=PidGains(kp=a.kp0, ki=a.ki0, kd=a.kd0), alpha_p=a.alpha_p, alpha_i=a.alpha_i,
+                          alpha_d=a.alpha_d, e_max_m=3.0 / a.ke, ec_max_m_s=3.0 / a.kec,
+                          correction_max_m_s=a.correction_max_m_s, integral_max_m_s=a.integral_max_m_s)
+
+    c = config.controller
+    return PositionControllerConfig(horizontal=axis(c.horizontal), vertical=axis(c.vertical),
+                                    max_speed_xy_m_s=c.max_speed_xy_m_s, max_speed_z_m_s=c.max_speed_z_m_s,
+                                    velocity_feedforward=c.velocity_feedforward,
+                                    acceleration_feedforward=c.acceleration_feedforward,
+                                    d_filter_tau_s=c.d_filter_tau_s)
+
+
+def command_filter_kwargs(config: Config) -> dict[str, Any]:
+    """Keyword arguments for `bci_adapters.hygiene.CommandFilter` from `[bci]`."""
+    b = config.bci
+    return {"max_age_s": b.max_age_s, "min_confidence": b.min_confidence, "dwell": b.dwell,
+            "refractory_s": b.refractory_s}
 
 
 # dotted keys the standard `fly` flags map onto (argparse dest → dotted key), for the composition root

@@ -80,6 +80,10 @@ BAD_CONFIGS = {
     "bad_rerun_mode": ('[rerun]\nmode = "show"\n', r'\[rerun\] mode = "show": expected spawn, connect'),
     "bad_dwell": ("[bci]\ndwell = 0\n", r"\[bci\] dwell = 0: must be >= 1"),
     "value_is_table": ("[track]\nlaps = { n = 2 }\n", r"\[track\] laps = \{…\}: expected a value"),
+    "bool_expected": ("[controller]\nvelocity_feedforward = \"yes\"\n",
+                      r'\[controller\] velocity_feedforward = "yes": expected true or false'),
+    "altitude_above_ceiling": ("[track]\naltitude_m = 40.0\n",
+                               r"\[track\] altitude_m = 40.0: must lie within \[safety\] min_alt_m..max_alt_m"),
     "sysid_range": ("[connection]\nsysid = 300\n", r"\[connection\] sysid = 300: must be <= 255"),
 }
 
@@ -196,3 +200,23 @@ def test_safety_section_is_the_safety_config():
     cfg = config.loads_config('[safety]\nfence = "box"\nfence_east_m = [-20.0, 20.0]\n')
     assert isinstance(cfg.safety, SafetyConfig)
     assert cfg.safety.fence_east_m == (-20.0, 20.0)
+
+
+def test_adapters_to_the_consumers_configs():
+    flight = pytest.importorskip("gcs.flight")
+    fuzzy_pid = pytest.importorskip("controllers.fuzzy_pid")
+    cfg = config.loads_config('[track]\nname = "line"\nlaps = 1\n[track.line]\nlength_m = 40.0\n'
+                              '[streamer]\nrate_hz = 10.0\nlink_budget_b_s = 1500.0\n'
+                              '[connection]\nurl = "tcp:127.0.0.1:5760"\nretries = 3\n')
+    fc = config.to_flight_config(cfg)
+    assert isinstance(fc, flight.FlightConfig)
+    assert (fc.connect, fc.track, fc.stream_hz, fc.budget_bytes_s) == ("tcp:127.0.0.1:5760", "line", 10.0, 1500.0)
+    assert fc.session.retries == 3 and fc.track_dims["length_m"] == 40.0 and fc.safety == cfg.safety
+    # the config's defaults are the controllers' own defaults
+    assert config.to_position_controller_config(config.Config()) == fuzzy_pid.PositionControllerConfig()
+    tuned = config.apply_overrides(config.Config(), {"controller.horizontal.ke": 1.5,
+                                                     "controller.vertical.kp0": 2.0})
+    pc = config.to_position_controller_config(tuned)
+    assert pc.horizontal.e_max_m == 2.0 and pc.vertical.base.kp == 2.0
+    assert config.command_filter_kwargs(cfg) == {"max_age_s": 1.0, "min_confidence": 0.0, "dwell": 1,
+                                                 "refractory_s": 0.0}
