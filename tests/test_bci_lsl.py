@@ -79,10 +79,11 @@ async def test_string_markers_yield_intents_on_session_clock():
 
 async def test_probability_stream_uses_channel_labels_argmax():
     name, sid = unique()
-    proc = await start_outlet("probs", name, sid, "right,right,hover")
+    proc = await start_outlet("probs", name, sid, "right,bad,right,nan,hover")
     try:
         async with open_adapter(f"lsl:name={name},type=Signal,timeout=5") as adapter:
             cmds = await take(adapter, 6)
+        assert adapter.malformed >= 2 and adapter.log.count("dropped", "malformed") == adapter.malformed
         assert {c.intent for c in cmds} == {Intent.RIGHT, Intent.HOVER}
         for c in cmds:
             assert c.confidence == pytest.approx(0.7, abs=1e-5)

@@ -2,7 +2,8 @@
 
 usage: lsl_outlet.py markers|probs|codes NAME SOURCE_ID LABEL[,LABEL...] [PERIOD_S]
 Prints "ready" once the outlet exists, then pushes one sample per period, cycling through the labels
-(probs: one channel per class "forward,left,right,hover", p=0.7 on the label's class), until killed.
+(probs: one channel per class "forward,left,right,hover", p=0.7 on the label's class;
+labels "bad"/"nan" push malformed vectors), until killed.
 """
 import sys
 import time
@@ -32,7 +33,12 @@ while True:
     elif kind == "codes":
         outlet.push_sample([int(label)])
     else:
-        p = [0.7 if c == label else 0.1 for c in classes]
+        if label == "bad":                      # malformed: sums to 2
+            p = [0.5] * len(classes)
+        elif label == "nan":
+            p = [float("nan")] * len(classes)
+        else:
+            p = [0.7 if c == label else 0.1 for c in classes]
         outlet.push_sample(p)
     i += 1
     time.sleep(period)
