@@ -285,6 +285,8 @@ class Autopilot:
         self._target: Target | None = None
         self._echo: PositionTargetEcho | None = None
         self._cruise_override_m_s: float | None = None
+        self._pending_takeoff: tuple[float, float] | None = None
+        self._goto: _Leg | None = None
         # links
         self._gcs_last_s: float | None = None
         self._gcs_lost = False
@@ -905,7 +907,6 @@ class Autopilot:
 
     def _request_mode(self, name: str, now_s: float, why: str) -> int:
         if self.px4:
-            current_user = self._user_mode
             if name == self._mode and self._fs_mode is None:
                 return ACCEPTED
             refusal = self._mode_refusal(name, now_s)
@@ -915,10 +916,8 @@ class Autopilot:
                 return TEMPORARILY_REJECTED
             if self._mode == "AUTO.LAND" and self.armed and not self._landed and name != "AUTO.LAND":
                 self._event(f"mode change to {name} while landing (accepted)")
-            if self._failsafe is not None and not self._fs_clears_on_signal:
-                self._clear_failsafe(f"mode change to {name}")
-            elif self._failsafe is not None and self._fs_clears_on_signal and name != current_user:
-                self._clear_failsafe(f"mode change to {name}")
+            if self._failsafe is not None:
+                self._clear_failsafe(f"mode change to {name}")   # PX4: failsafes clear on a mode change
             self._set_mode_now(name, now_s, why, user=True)
             return ACCEPTED
         if name == self._mode:
@@ -992,6 +991,7 @@ class Autopilot:
         self._event(f"failsafe {self._failsafe} cleared ({why})")
         self._failsafe = None
         self._fs_pending = None
+        self._fs_mode = None
         self._fs_clears_on_signal = False
 
     # offboard (PX4) ------------------------------------------------------------------------------------
@@ -1411,10 +1411,10 @@ class Autopilot:
         self._hold_pos = self._stopping_point(st) if not self._landed else tuple(st.pos_ned_m)  # type: ignore[assignment]
         self._hold_yaw = st.yaw_rad
         if self.px4:
-            if mode == "AUTO.TAKEOFF":
-                z_goal, yaw = getattr(self, "_pending_takeoff", (self._home_local[2]
-                                                                  - self.params.get("MIS_TAKEOFF_ALT"), NAN))
-                self._pending_takeoff = (self._home_local[2] - self.params.get("MIS_TAKEOFF_ALT"), NAN)
+            if mode == "AUTO.TAKEOFF" and (self._takeoff is None or self._takeoff["climbing"]):
+                default = (self._home_local[2] - self.params.get("MIS_TAKEOFF_ALT"), NAN)
+                z_goal, yaw = self._pending_takeoff or default
+                self._pending_takeoff = None
                 self._start_takeoff(z_goal, yaw, now_s, st, speed=self.params.get("MPC_TKO_SPEED"))
             elif mode == "AUTO.LAND":
                 self._land = {"xy": self._hold_pos[:2]}
@@ -1641,7 +1641,7 @@ class Autopilot:
         if sp is None:
             return self._hold_target()
         pos, vel, acc = sp["pos"], sp["vel"], sp["acc"]
-        if self._landed and not self._took_off or (self._landed and self._offboard_liftoff is None):
+        if self._landed and self._offboard_liftoff is None:
             # PX4 TakeoffHandling: on the ground the vehicle waits at idle for a climb demand.
             want = (not math.isnan(pos[2]) and pos[2] < st.pos_ned_m[2] - 0.2) or \
                    (not math.isnan(vel[2]) and vel[2] < -0.3) or (not math.isnan(acc[2]) and acc[2] < -1.0)
