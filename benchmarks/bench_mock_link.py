@@ -106,8 +106,9 @@ def main() -> None:
     for r in results:
         print(f"  --speedup {r['requested']:>5.0f}: achieved {r['achieved']:6.1f}x over UDP, "
               f"{r['msgs_per_wall_s']:7.0f} msgs/wall s")
-    armable = _startup_to_armable()
-    print(f"  start (process spawn) -> armable, --boot-time 0.5: {armable:.2f} s wall")
+    armable = {str(b): _startup_to_armable(b) for b in (0.0, 0.5)}
+    for b, t in armable.items():
+        print(f"  process spawn -> SYS_STATUS armable, --boot-time {b}: {t:.2f} s wall")
     lockstep = _lockstep_60s()
     print(f"  60 sim s lock-step on VirtualTimeLoop + loopback: {lockstep:.2f} s wall")
     write("mock_link", {"speedup_over_udp": results, "startup_to_armable_wall_s": armable,

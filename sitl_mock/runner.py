@@ -211,7 +211,8 @@ class MockVehicle:
         eps = dt * 1e-6
         ep.service(sim.t_s)
         while not self._stopping:
-            target = loop.time() - self.t0_loop_s
+            woke = loop.time()
+            target = woke - self.t0_loop_s
             lag = target - sim.t_s
             if lag > MAX_LAG_S:                   # can't keep up: slip the vehicle clock, stay responsive
                 self.t0_loop_s += lag - MAX_LAG_S
@@ -226,10 +227,8 @@ class MockVehicle:
             self.steps += n
             if n:
                 self._log_events()
-            if n >= MAX_STEPS_PER_WAKE:
-                await asyncio.sleep(0)
-                continue
-            await asyncio.sleep(wake)
+            # fixed wake cadence: the work just done counts against the sleep (0 = just poll the sockets)
+            await asyncio.sleep(max(0.0, wake - (loop.time() - woke)))
 
     def _log_events(self) -> None:
         try:
