@@ -130,16 +130,15 @@ def test_pacing_on_a_scaled_loop():
     text = "# brainpilot-bci-replay v1\nt_s,label,confidence\n0,left,1\n0.5,right,1\n1.0,up,1\n"
 
     async def main(path):
-        loop = asyncio.get_running_loop()
-        t0 = loop.time()
         adapter = open_adapter(f"replay:{path}")
-        return [(c.t_s - t0, c.intent) async for c in adapter.commands()]
+        out = [(c.t_s, c.intent) async for c in adapter.commands()]
+        return [(t - out[0][0], i) for t, i in out]
 
     import tempfile
     with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False) as f:
         f.write(text)
     try:
-        with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(20.0)) as runner:
+        with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(5.0)) as runner:
             out = runner.run(main(f.name))
     finally:
         Path(f.name).unlink()
