@@ -57,6 +57,7 @@ class Gains:
     vel_i_band_m_s: float = 0.5    # the integrator sees the velocity error clipped to +-this
     att_p_rp: float = 6.5          # 1/s (MC_ROLL_P / MC_PITCH_P)
     att_p_yaw: float = 2.8         # 1/s (MC_YAW_P)
+    yaw_weight: float = 0.4        # MC_YAW_WEIGHT: yaw's share of a combined attitude error (tilt first)
     rate_p_rp: float = 20.0
     rate_i_rp: float = 8.0
     rate_d_rp: float = 0.3
@@ -135,6 +136,7 @@ class Controller:
         self.vel_int = [0.0, 0.0, 0.0]
         self.prev_vel: tuple[float, float, float] | None = None
         self.q_sp = (math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad))
+        self._zd = (0.0, 0.0, 1.0)
         self.thrust_sp_n = 0.0
         self.rate_ff = (0.0, 0.0, 0.0)
         self.acc_sp_ned = (0.0, 0.0, 0.0)
@@ -152,6 +154,7 @@ class Controller:
     @gains.setter
     def gains(self, g: Gains) -> None:
         self._gains = g
+        self._yaw_w = min(1.0, max(1e-3, g.yaw_weight))
         p = self.params
         ixx, iyy, izz = p.inertia_kg_m2
         self._c = (g.att_p_rp, g.att_p_yaw, g.rate_p_rp, g.rate_i_rp * self.dt_s, g.rate_d_rp / self.dt_s,
@@ -345,6 +348,7 @@ class Controller:
         ybx, yby, ybz = ybx * ny, yby * ny, ybz * ny
         xbx, xby, xbz = yby * zbz - ybz * zby, ybz * zbx - ybx * zbz, ybx * zby - yby * zbx
         self.q_sp = _rot_to_quat(xbx, ybx, zbx, xby, yby, zby, xbz, ybz, zbz)
+        self._zd = (zbx, zby, zbz)
         self.thrust_sp_n = fn
         # Yaw-rate feed-forward, expressed in body axes: R^T (0, 0, yr).
         r20 = 2.0 * (qx * qz - qw * qy)
@@ -360,18 +364,55 @@ class Controller:
          idle, band) = self._c
         qw, qx, qy, qz, p, q, r = x[6:13]
         sw, sx, sy, sz = self.q_sp
-        # q_err = conj(q) (x) q_sp, shortest way.
-        ew = qw * sw + qx * sx + qy * sy + qz * sz
-        ex = qw * sx - qx * sw - qy * sz + qz * sy
-        ey = qw * sy + qx * sz - qy * sw - qz * sx
-        ez = qw * sz - qx * sy + qy * sx - qz * sw
+        # PX4's AttitudeControl: tilt first, yaw weighted. qr = the setpoint reached from q by the shortest
+        # tilt (aligning body z axes), then only `yaw_w` of the remaining yaw about z is added; the error
+        # gain on yaw is divided by yaw_w so small yaw errors still see att_p_yaw. A large yaw step therefore
+        # cannot tilt the vehicle beyond what the tilt setpoint asks.
+        yaw_w = self._yaw_w
+        cx_ = 2.0 * (qx * qz + qw * qy)                  # current body z in world
+        cy_ = 2.0 * (qy * qz - qw * qx)
+        cz_ = 1.0 - 2.0 * (qx * qx + qy * qy)
+        dx_, dy_, dz_ = self._zd                          # desired body z in world
+        dw = 1.0 + cx_ * dx_ + cy_ * dy_ + cz_ * dz_
+        if dw > 1e-6 and yaw_w < 1.0:
+            # world-frame shortest rotation c -> d: (1 + c.d, c x d), normalised; then qr = that (x) q
+            ax_ = cy_ * dz_ - cz_ * dy_
+            ay_ = cz_ * dx_ - cx_ * dz_
+            az_ = cx_ * dy_ - cy_ * dx_
+            nn = 1.0 / math.sqrt(dw * dw + ax_ * ax_ + ay_ * ay_ + az_ * az_)
+            dw, ax_, ay_, az_ = dw * nn, ax_ * nn, ay_ * nn, az_ * nn
+            rw = dw * qw - ax_ * qx - ay_ * qy - az_ * qz
+            rx = dw * qx + ax_ * qw + ay_ * qz - az_ * qy
+            ry = dw * qy - ax_ * qz + ay_ * qw + az_ * qx
+            rz = dw * qz + ax_ * qy - ay_ * qx + az_ * qw
+            # q_mix = conj(qr) (x) q_sp is a rotation about body z: keep its w and z parts
+            mw = rw * sw + rx * sx + ry * sy + rz * sz
+            mz = rw * sz - rx * sy + ry * sx - rz * sw
+            if mw < 0.0:
+                mw, mz = -mw, -mz
+            mw = 1.0 if mw > 1.0 else mw
+            mz = 1.0 if mz > 1.0 else (-1.0 if mz < -1.0 else mz)
+            hw = math.cos(yaw_w * math.acos(mw))
+            hz = math.sin(yaw_w * math.asin(mz))
+            # target = qr (x) (hw, 0, 0, hz)
+            tw = rw * hw - rz * hz
+            tx = rx * hw + ry * hz
+            ty = ry * hw - rx * hz
+            tz = rz * hw + rw * hz
+        else:
+            tw, tx, ty, tz = sw, sx, sy, sz
+        # q_err = conj(q) (x) target, shortest way.
+        ew = qw * tw + qx * tx + qy * ty + qz * tz
+        ex = qw * tx - qx * tw - qy * tz + qz * ty
+        ey = qw * ty + qx * tz - qy * tw - qz * tx
+        ez = qw * tz - qx * ty + qy * tx - qz * tw
         if ew < 0.0:
             ex, ey, ez = -ex, -ey, -ez
         ffp, ffq, ffr = self.rate_ff
         rpmax, ymax = self._rate_max
         sp_p = 2.0 * kap * ex + ffp
         sp_q = 2.0 * kap * ey + ffq
-        sp_r = 2.0 * kay * ez + ffr
+        sp_r = 2.0 * kay / yaw_w * ez + ffr
         sp_p = rpmax if sp_p > rpmax else (-rpmax if sp_p < -rpmax else sp_p)
         sp_q = rpmax if sp_q > rpmax else (-rpmax if sp_q < -rpmax else sp_q)
         sp_r = ymax if sp_r > ymax else (-ymax if sp_r < -ymax else sp_r)

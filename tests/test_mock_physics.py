@@ -362,7 +362,7 @@ _target = st.builds(Target, _vec, _vec, _vec, _num, _num)
 
 @settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '40')), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(targets=st.lists(st.tuples(st.one_of(st.none(), _target), st.integers(1, 1500)), min_size=1, max_size=6),
-       physics_hz=st.sampled_from([250, 500]), start_alt=st.sampled_from([0.0, 5.0, 40.0]))
+       physics_hz=st.sampled_from([250, 500, 1000]), start_alt=st.sampled_from([0.0, 5.0, 40.0]))
 def test_random_setpoints_stay_finite_and_within_limits(targets, physics_hz, start_alt):
     lim = Limits()
     sim = Simulator(physics_hz=physics_hz, limits=lim)
@@ -387,6 +387,38 @@ def test_random_setpoints_stay_finite_and_within_limits(targets, physics_hz, sta
             assert tilt < lim.max_tilt_rad + math.radians(15.0)
         assert all(0.0 <= w <= 1.0 for w in s.motor_speeds)
         assert math.isfinite(sim.current_a) and 0.0 <= sim.thrust_fraction <= 1.0
+
+
+@settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '25')), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(target=_target,
+       vel_xy=st.floats(0.0, 20.0), vel_up=st.floats(0.0, 6.0), vel_dn=st.floats(0.0, 4.0),
+       tilt_deg=st.floats(0.0, 60.0), acc_xy=st.floats(0.0, 10.0), yaw_rate=st.floats(0.0, 10.0),
+       wind=st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(-1, 1)), gust=st.floats(0.0, 3.0),
+       failed=st.one_of(st.none(), st.tuples(st.integers(0, 3), st.floats(0.0, 1.0))),
+       physics_hz=st.sampled_from([100, 250, 333, 500, 1000]), seed=st.integers(0, 2**32))
+def test_any_limits_wind_and_failure_stay_finite(target, vel_xy, vel_up, vel_dn, tilt_deg, acc_xy, yaw_rate, wind,
+                                                 gust, failed, physics_hz, seed):
+    """Whatever the autopilot's parameters set the limits to (zeros included), nothing becomes NaN."""
+    lim = Limits(max_vel_xy_m_s=vel_xy, max_vel_up_m_s=vel_up, max_vel_down_m_s=vel_dn,
+                 max_tilt_rad=math.radians(tilt_deg), max_acc_xy_m_s2=acc_xy, max_yaw_rate_rad_s=yaw_rate)
+    sim = Simulator(physics_hz=physics_hz, seed=seed)
+    sim.reset((0.0, 0.0, -20.0))
+    sim.motors_armed = True
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -20.0)))
+    sim.step(physics_hz)
+    sim.limits = lim
+    sim.set_wind(wind, gust)
+    if failed is not None:
+        sim.fail_motor(*failed)
+    sim.set_target(target)
+    for _ in range(4):
+        sim.step(physics_hz // 2)
+        x = sim.state_tuple
+        assert all(math.isfinite(v) for v in x) and x[dyn.I_PZ] <= 0.0
+        m = sim.measured()
+        assert all(math.isfinite(v) for v in (*m.pos_ned_m, *m.vel_ned_m_s, *m.quat_wxyz, m.yaw_rad))
+        assert math.isfinite(sim.current_a) and math.isfinite(sim.thrust_fraction)
 
 
 def test_bad_inputs_rejected():
