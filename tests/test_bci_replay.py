@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bci_adapters import replay
 from bci_adapters.registry import open_adapter
 from bci_adapters.replay import ReplayAdapter, ReplayWriter, load, loads
 from gcs.clock import ScaledTimeLoop, run
