@@ -313,3 +313,43 @@ class StatusView:
             now = self.clock()
             if next_t < now:          # fell behind (suspended terminal, slow pipe): skip, don't burst
                 next_t = now + self.plain_period_s
+
+
+def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-untyped-def]
+    """An extra long-lived task for `gcs.flight.Flight(..., extra_tasks=[flight_task(view)])`.
+
+    Every `period_s` of loop time it copies into the view: the vehicle state, the flight phase, laps,
+    session time, cross-track error (against `flight.last_reference`), geofence margin
+    (`flight.envelope.fence_margin_m`) and, from the control law's `diagnostics()` if it has one, `authority`
+    (an Authority) and `bci` (the last BciCommand). Only reads; `update` is a dict update under a lock.
+    """
+    import asyncio
+
+    async def status(flight: Any) -> None:
+        loop = asyncio.get_running_loop()
+        laps = getattr(flight.config, "laps", None)
+        while True:
+            try:
+                now = loop.time()
+                state = flight.session.state
+                view.update_state(state)
+                fields: dict[str, Any] = {"t_s": now, "phase": getattr(flight, "phase", None), "laps": laps,
+                                          "lap": getattr(flight.result, "laps", None),
+                                          "fence_margin_m": flight.envelope.fence_margin_m(state.pos_ned_m)}
+                ref = getattr(flight, "last_reference", None)
+                if ref is not None:
+                    proj = flight.track.project(state.pos_ned_m, hint_s_m=ref.s_m)
+                    fields["cross_track_m"] = proj.cross_track_m
+                    fields["altitude_error_m"] = proj.altitude_error_m
+                view.update(**fields)
+                get = getattr(flight.law, "diagnostics", None)
+                diag = (get() or {}) if callable(get) else {}
+                if isinstance(diag.get("authority"), Authority):
+                    view.update_authority(diag["authority"])
+                if isinstance(diag.get("bci"), BciCommand):
+                    view.update_bci(diag["bci"])
+            except Exception:  # noqa: BLE001 - the screen never takes a flight down
+                view._note_error("flight_task")
+            await asyncio.sleep(period_s)
+
+    return status

@@ -562,6 +562,23 @@ class RerunSink:
                 if topic is not None:
                     tg.create_task(pump(topic, fn))
 
+    @_guarded
+    def log_diagnostics(self, t_s: float, diag: Mapping[str, Any]) -> None:
+        """A control law's `diagnostics()` dict: `kp`/`ki`/`kd` as (n, e, d) tuples (controllers.fuzzy_pid),
+        optional `vel_cmd_ned_m_s`, `cross_track_m`, `altitude_error_m`, `authority` (an Authority)."""
+        if not diag:
+            return
+        gains = None
+        if all(k in diag for k in ("kp", "ki", "kd")):
+            try:
+                gains = {axis: (diag["kp"][k], diag["ki"][k], diag["kd"][k]) for k, axis in enumerate(AXES)}
+            except (TypeError, IndexError, KeyError):
+                self._note_error("log_diagnostics")
+        self.log_control(t_s, gains=gains, cross_track_m=diag.get("cross_track_m"),
+                         altitude_error_m=diag.get("altitude_error_m"), vel_cmd_ned_m_s=diag.get("vel_cmd_ned_m_s"))
+        if isinstance(diag.get("authority"), Authority):
+            self.log_authority(diag["authority"])
+
     # ------------------------------------------------------------------ lifecycle
     def close(self, timeout_s: float = 10.0) -> None:
         """Flush the current path segment, drain the queue and stop the worker (waits <= timeout_s)."""
@@ -673,6 +690,60 @@ class RerunSink:
                                                          radii=0.03), static=True)
         else:
             raise ValueError(f"unknown item kind {kind!r}")
+
+
+# ------------------------------------------------------------------------------ wiring into a Flight
+
+def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-untyped-def]
+    """An extra long-lived task for `gcs.flight.Flight(..., extra_tasks=[flight_task(sink)])`.
+
+    Logs the track and the geofence once, then follows `flight.session.states` (pose, path, measured
+    velocity), `flight.streamer.sent` (the setpoints that left, after safety) and `flight.session.events`
+    (text), and every 1/`sink.control_hz` s of loop time the tracking errors against `flight.last_reference`
+    plus the control law's `diagnostics()` if it has one (see `RerunSink.log_diagnostics`). It only reads;
+    it is cancelled with the flight's other helpers.
+    """
+
+    async def rerun_sink(flight: Any) -> None:
+        try:
+            sink.log_track(flight.track.sample(step_m=track_step_m), name=flight.track.name)
+            sink.log_geofence(flight.config.safety)
+        except Exception:  # noqa: BLE001
+            sink._note_error("flight_task setup")
+
+        async def events() -> None:
+            async for ev in flight.session.events.subscribe(maxsize=16):
+                sink.log_event(ev.t_s, f"{ev.kind}: {ev.text}",
+                               "WARN" if ev.kind in ("link_lost", "statustext") else "INFO")
+
+        async def diagnostics() -> None:
+            loop = asyncio.get_running_loop()
+            period = 1.0 / sink.control_hz if sink.control_hz > 0 else 0.05
+            while True:
+                await asyncio.sleep(period)
+                try:
+                    now = loop.time()
+                    ref = getattr(flight, "last_reference", None)
+                    state = flight.session.state
+                    diag: dict[str, Any] = {}
+                    get = getattr(flight.law, "diagnostics", None)
+                    if callable(get):
+                        diag.update(get() or {})
+                    if ref is not None:
+                        proj = flight.track.project(state.pos_ned_m, hint_s_m=ref.s_m)
+                        diag.setdefault("cross_track_m", proj.horizontal_error_m if flight.track.name == "hover"
+                                        else proj.cross_track_m)
+                        diag.setdefault("altitude_error_m", proj.altitude_error_m)
+                    sink.log_diagnostics(now, diag)
+                except Exception:  # noqa: BLE001
+                    sink._note_error("flight_task diagnostics")
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(sink.follow(state=flight.session.states, setpoint=flight.streamer.sent))
+            tg.create_task(events())
+            tg.create_task(diagnostics())
+
+    return rerun_sink
 
 
 if __name__ == "__main__":  # python -m gcs.viz [PATH]: regenerate the shipped blueprint

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime
 import json
 import logging
@@ -266,3 +267,79 @@ def test_save_blueprint_round_trip(tmp_path):
     reader = rerun_chunk.RrdReader(path)
     assert [b.application_id for b in reader.blueprints()] == [viz.APPLICATION_ID]
     assert reader.recordings() == []
+
+
+def fake_flight(duration_s: float = 4.0):
+    """The attributes of gcs.flight.Flight that flight_task reads, driven by a synthetic publisher."""
+    from types import SimpleNamespace
+
+    trajectory = pytest.importorskip("controllers.trajectory")
+    track = trajectory.make_track("line", altitude_m=5.0, length_m=40.0)
+    ref_gen = trajectory.ReferenceGenerator(track, speed_m_s=3.0)
+
+    class Law:
+        name = "fuzzy"
+        authority = Authority(t_s=0.0, alpha=1.0, holder="brain")
+
+        def diagnostics(self):
+            return {"kp": (1.1, 1.2, 1.3), "ki": (0.1, 0.1, 0.1), "kd": (0.2, 0.2, 0.2),
+                    "authority": self.authority}
+
+    session = SimpleNamespace(states=Topic("state"), events=Topic("events"), state=VehicleState(t_s=0.0))
+    flight = SimpleNamespace(track=track, config=SimpleNamespace(safety=SafetyConfig(), laps=1), law=Law(),
+                             session=session, streamer=SimpleNamespace(sent=Topic("sent")), last_reference=None,
+                             envelope=__import__("gcs.safety", fromlist=["SafetyEnvelope"]).SafetyEnvelope(),
+                             phase="track", result=SimpleNamespace(laps=0))
+
+    async def drive():
+        from gcs.session import SessionEvent
+
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        await asyncio.sleep(0.01)
+        session.events.publish(SessionEvent(t_s=loop.time(), kind="mode", text="OFFBOARD"))
+        while loop.time() - t0 < duration_s:
+            t = loop.time()
+            ref = ref_gen.at(t - t0)
+            flight.last_reference = ref
+            pos = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 0.5, ref.pos_ned_m[2])   # 0.5 m right of the line
+            st = VehicleState(t_s=t, time_boot_ms=int((t - t0) * 1000) + 1, pos_ned_m=pos,
+                              vel_ned_m_s=ref.vel_ned_m_s, armed=True, mode="OFFBOARD")
+            session.state = st
+            session.states.publish(st)
+            flight.streamer.sent.publish(Setpoint(t_s=t, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s))
+            if t - t0 > duration_s / 2:
+                flight.law.authority = Authority(t_s=t, alpha=0.0, holder="assistant", reason="off track")
+            await asyncio.sleep(0.02)
+
+    return flight, drive
+
+
+def test_flight_task_logs_a_flight(tmp_path):
+    from gcs import clock
+
+    path = tmp_path / "flight_task.rrd"
+    flight, drive = fake_flight()
+
+    async def main():
+        with viz.RerunSink(f"save={path}") as sink:
+            task = asyncio.create_task(viz.flight_task(sink)(flight))
+            await drive()
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        return sink
+
+    sink = clock.run(main(), speedup=float("inf"))      # virtual time: 4 s of flight, instantly
+    assert sink.errors == {}
+    rows, chunks = read_rrd(path)
+    assert rows["/world/track"] == 1 and rows["/world/geofence"] == 1
+    assert 75 <= rows["/world/vehicle"] <= 81                    # 50 Hz states → 20 Hz over 4 s
+    assert 75 <= rows["/world/setpoint/position"] <= 81
+    assert rows["/events/log"] == 1                              # the session event
+    assert rows["/events/authority"] == 2                        # brain, then the switch to assistant
+    assert 70 <= rows["/plots/gains/kp/east"] <= 82
+    # cross-track error of the vehicle flown 0.5 m right of the line
+    values = [v for c in chunks["/plots/tracking/cross_track_m"] if not c.is_static
+              for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
+    assert values and all(abs(v[0] - 0.5) < 1e-6 for v in values)
