@@ -48,7 +48,14 @@ class TrueState:
 
 
 class Simulator:
-    """Quadrotor + PX4-like controller, advanced in fixed physics steps of `dt_s` by `step(n)`."""
+    """Quadrotor + PX4-like controller, advanced in fixed physics steps of `dt_s` by `step(n)`.
+
+    Public attributes: `t_s` (simulated time, s), `dt_s`, `outer_dt_s`, `physics_hz`, `params`,
+    `limits` and `gains` (assign `dataclasses.replace` copies; read at the next outer tick), `motors_armed`
+    (False: motors spin down, the vehicle sits or falls; True: the controller drives them, or idle without a
+    target), `landed` (land detector: within 5 cm of the ground, |vz| < 0.3 m/s and thrust < 90 % of the
+    weight for 0.5 s; true at reset on the ground).
+    """
 
     def __init__(self, params: QuadParams = QuadParams(), limits: Limits = Limits(), gains: Gains = Gains(),
                  physics_hz: int = 250, rng: np.random.Generator | None = None, seed: int = 0,
@@ -124,12 +131,17 @@ class Simulator:
         """Scale motor `index`'s thrust (and torque) by `efficiency` (0 = dead, 1 = healthy)."""
         if not 0 <= int(index) < 4:
             raise ValueError(f"motor index must be 0..3, got {index!r}")
+        if not math.isfinite(float(efficiency)):
+            raise ValueError(f"motor efficiency must be a finite number in 0..1, got {efficiency!r}")
         e = list(self._eff)
         e[int(index)] = max(0.0, min(1.0, float(efficiency)))
         self._eff = tuple(e)
 
     def reset(self, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> None:
-        """Put the vehicle at rest, level, motors stopped, at `pos_ned_m` (z > 0 is lifted to the ground)."""
+        """Vehicle at rest, level, motors stopped, at `pos_ned_m` (z > 0 is lifted to the ground); time 0.
+
+        Clears the target, the integrators and motor failures; `motors_armed`, limits, gains and wind stay.
+        """
         pos = tuple(float(v) for v in pos_ned_m)
         if len(pos) != 3 or not all(math.isfinite(v) for v in pos) or not math.isfinite(float(yaw_rad)):
             raise ValueError(f"reset needs a finite 3-vector position and yaw, got {pos_ned_m!r}, {yaw_rad!r}")
