@@ -1,6 +1,8 @@
 """Lab Streaming Layer input: decoded commands from OpenViBE, BCI2000, Timeflux, MNE-LSL or any pylsl outlet.
 
-Spec: `lsl:name=NAME[,type=T][,source_id=ID][,timeout=S][,classes=a+b+c][,map=CODE:LABEL+...][,silence=S][,nowait]`.
+Spec: `lsl:name=NAME[,type=T][,source_id=ID][,timeout=S][,classes=a+b+c][,map=CODE:LABEL+...][,silence=S][,nowait]`
+(`timeout`: how long to wait for the stream when opening, default 5 s; `silence`: log a quiet stream after S s;
+both wall-clock seconds, as LSL's clock is; `nowait`: open at once and pick the stream up when it appears).
 
 Owns one dedicated thread at the edge: it resolves the stream (always with a timeout, so it never blocks
 forever), pulls samples with short timeouts and hands each one to the event loop through
@@ -218,7 +220,8 @@ class LslAdapter:
         self._thread.start()
         if self.wait:
             try:
-                await asyncio.wait_for(asyncio.shield(self._first), self.timeout_s)
+                # timeout is wall time (LSL's clock); on a scaled loop that is more loop seconds
+                await asyncio.wait_for(asyncio.shield(self._first), self.timeout_s * min(speedup_of(), 1e6))
             except TimeoutError:
                 await self._shutdown()
                 raise FlightError(f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s "
