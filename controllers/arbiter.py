@@ -1,0 +1,202 @@
+"""Shared control: who commands the vehicle, the brain or the assistant, and how much.
+
+`FlightStatus` is what the arbiter judges: deviations from the track, speed, distance to the geofence and
+the BCI stream's confidence and age. `score_status` turns it into a score: each component is scaled so 1.0
+means "at its limit", and the score is the worst component (the paper's "current flight status" against the
+"switching threshold").
+
+- `SwitchingArbiter` (the paper's scheme): the brain flies while the score stays below `threshold`; above
+  it the assistant takes over, and hands back only once the score has fallen below `release` (hysteresis)
+  and the assistant has held for `assistant_dwell_s`. The brain also keeps authority for at least
+  `brain_dwell_s` unless the stream goes bad (stale, absent, confidence below `min_confidence`) or the
+  score passes `hard_threshold`: those hand over at once. With assistant_dwell_s >= 2 x brain-side hard
+  hand-overs, there is at most one switch per assistant_dwell_s / 2 on average. The caller reseeds the
+  controller that gains authority (bumpless hand-over).
+- `BlendArbiter`: a continuous authority alpha in [0, 1] (1 = brain) from the confidence and the score,
+  rate-limited upwards and cut to 0 at once on a bad stream; `blend` mixes the two velocity commands.
+
+Every decision is a `gcs.types.Authority` (alpha, holder, score, reason; extra: switched, components). Pure:
+time advances only by `dt_s`; `t_s` in the Authority is the arbiter's own elapsed time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from gcs.types import Authority, Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class FlightStatus:
+    cross_track_m: float = 0.0
+    altitude_error_m: float = 0.0
+    along_track_m: float = 0.0          # vehicle ahead (+) / behind (-) of the reference, along the path
+    speed_m_s: float = 0.0
+    fence_margin_m: float = math.inf    # distance inside the geofence
+    bci_confidence: float = 0.0         # of the command acting now, 0..1
+    bci_age_s: float = math.inf         # since that command arrived (inf = none yet)
+
+
+@dataclass(frozen=True, slots=True)
+class ScoreConfig:
+    cross_track_limit_m: float = 1.5
+    altitude_limit_m: float = 1.0
+    along_track_limit_m: float = 15.0
+    speed_ok_m_s: float = 4.0            # the speed component grows from 0 here ...
+    speed_limit_m_s: float = 7.0         # ... to 1 here
+    fence_near_m: float = 20.0           # the fence component grows from 0 here to 1 at the fence
+    stale_s: float = 2.5                 # a command older than this is stale
+    min_confidence: float = 0.3          # below this the brain never holds authority
+
+
+def score_components(s: FlightStatus, c: ScoreConfig) -> dict[str, float]:
+    fence = 0.0 if not math.isfinite(s.fence_margin_m) else max(0.0, 1.0 - s.fence_margin_m / c.fence_near_m)
+    return {
+        "cross_track": abs(s.cross_track_m) / c.cross_track_limit_m,
+        "altitude": abs(s.altitude_error_m) / c.altitude_limit_m,
+        "along_track": abs(s.along_track_m) / c.along_track_limit_m,
+        "speed": max(0.0, s.speed_m_s - c.speed_ok_m_s) / max(c.speed_limit_m_s - c.speed_ok_m_s, 1e-9),
+        "fence": fence,
+    }
+
+
+def score_status(s: FlightStatus, c: ScoreConfig) -> tuple[float, str, dict[str, float]]:
+    """(score, worst component's name, all components)."""
+    comp = score_components(s, c)
+    name = max(comp, key=lambda k: comp[k])
+    value = comp[name]
+    if value != value:            # NaN in the status: treat as the worst case
+        value = math.inf
+    return value, name, comp
+
+
+def stream_problem(s: FlightStatus, c: ScoreConfig) -> str:
+    """'' if the BCI stream may hold authority, else why not."""
+    if not math.isfinite(s.bci_age_s):
+        return "no BCI command"
+    if s.bci_age_s > c.stale_s:
+        return "BCI stale"
+    conf = s.bci_confidence
+    if not (conf == conf) or conf <= 0.0 or conf < c.min_confidence:
+        return "BCI confidence low"
+    return ""
+
+
+# --- switching --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class SwitchingConfig:
+    score: ScoreConfig = ScoreConfig()
+    threshold: float = 1.0               # score at which the assistant takes over
+    release: float = 0.35                # score below which the brain may have it back (hysteresis)
+    hard_threshold: float = 1.5          # score that overrides the brain's dwell
+    brain_dwell_s: float = 2.0
+    assistant_dwell_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.release < self.threshold <= self.hard_threshold:
+            raise ValueError("switching needs 0 <= release < threshold <= hard_threshold")
+        if self.brain_dwell_s < 0 or self.assistant_dwell_s < 0:
+            raise ValueError("dwell times must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ArbiterState:
+    holder: str = "assistant"            # "brain" | "assistant"
+    since_switch_s: float = math.inf     # time since the last switch
+    t_s: float = 0.0                     # arbiter's elapsed time
+    switches: int = 0
+    alpha: float = 0.0                   # blend only
+
+
+class SwitchingArbiter:
+    """Discrete hand-over between brain and assistant with hysteresis and minimum dwell."""
+
+    def __init__(self, config: SwitchingConfig = SwitchingConfig()) -> None:
+        self.config = config
+
+    def initial_state(self) -> ArbiterState:
+        return ArbiterState()
+
+    def step(self, state: ArbiterState, status: FlightStatus, dt_s: float) -> tuple[ArbiterState, Authority]:
+        cfg = self.config
+        t = state.t_s + dt_s
+        since = state.since_switch_s + dt_s
+        score, worst, comp = score_status(status, cfg.score)
+        problem = stream_problem(status, cfg.score)
+        holder, reason = state.holder, ""
+        if state.holder == "brain":
+            if problem:
+                holder, reason = "assistant", problem
+            elif score >= cfg.hard_threshold:
+                holder, reason = "assistant", f"{worst} {score:.2f} >= hard threshold"
+            elif score >= cfg.threshold and since >= cfg.brain_dwell_s:
+                holder, reason = "assistant", f"{worst} {score:.2f} >= threshold"
+            else:
+                reason = "brain holds"
+        else:
+            if problem:
+                reason = problem
+            elif score <= cfg.release and since >= cfg.assistant_dwell_s:
+                holder, reason = "brain", f"score {score:.2f} <= release"
+            else:
+                reason = "assistant holds"
+        switched = holder != state.holder
+        new = ArbiterState(holder, 0.0 if switched else since, t, state.switches + int(switched),
+                           1.0 if holder == "brain" else 0.0)
+        auth = Authority(t, new.alpha, holder, score, reason,
+                         {"switched": switched, "components": comp, "switches": new.switches})
+        return new, auth
+
+
+# --- blending ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class BlendConfig:
+    score: ScoreConfig = ScoreConfig()
+    full_authority_score: float = 0.3    # at or below this score the brain may have full authority
+    zero_authority_score: float = 1.0    # at or above it, none
+    alpha_max: float = 0.8               # the assistant always keeps some say
+    rise_per_s: float = 0.5              # alpha rises at most this fast (falls instantly)
+
+
+class BlendArbiter:
+    """Continuous authority: alpha = alpha_max * confidence factor * (1 - normalised score)."""
+
+    def __init__(self, config: BlendConfig = BlendConfig()) -> None:
+        self.config = config
+
+    def initial_state(self) -> ArbiterState:
+        return ArbiterState(holder="blend")
+
+    def step(self, state: ArbiterState, status: FlightStatus, dt_s: float) -> tuple[ArbiterState, Authority]:
+        cfg = self.config
+        t = state.t_s + dt_s
+        score, worst, comp = score_status(status, cfg.score)
+        problem = stream_problem(status, cfg.score)
+        if problem:
+            target, reason = 0.0, problem
+        else:
+            lo, hi = cfg.full_authority_score, cfg.zero_authority_score
+            s_factor = 1.0 if score <= lo else (0.0 if score >= hi else (hi - score) / (hi - lo))
+            m = cfg.score.min_confidence
+            c_factor = min(1.0, max(0.0, (status.bci_confidence - m) / (1.0 - m))) if m < 1 else 0.0
+            c_factor = math.sqrt(c_factor)
+            target = cfg.alpha_max * s_factor * c_factor
+            reason = f"{worst} {score:.2f}, confidence {status.bci_confidence:.2f}"
+        target = min(max(target, 0.0), 1.0)
+        alpha = target if target <= state.alpha else min(target, state.alpha + cfg.rise_per_s * dt_s)
+        alpha = min(max(alpha, 0.0), 1.0)
+        holder = "brain" if alpha >= 0.5 else "assistant"
+        switched = holder != state.holder and state.holder != "blend"
+        new = ArbiterState(holder, 0.0 if switched else state.since_switch_s + dt_s, t,
+                           state.switches + int(switched), alpha)
+        auth = Authority(t, alpha, "blend", score, reason,
+                         {"switched": switched, "components": comp, "majority": holder, "switches": new.switches})
+        return new, auth
+
+
+def blend(alpha: float, brain: Vec3, assistant: Vec3) -> Vec3:
+    """alpha * brain + (1 - alpha) * assistant, alpha clipped to [0, 1]."""
+    a = min(max(float(alpha), 0.0), 1.0)
+    return tuple(a * b + (1.0 - a) * s for b, s in zip(brain, assistant))  # type: ignore[return-value]

@@ -1,0 +1,199 @@
+"""The control law the GCS flight loop calls once per tick, for every control mode.
+
+`ControlLaw(mode, config, track).step(state, ref, pos, vel, yaw, bci, dt_s) -> (state, ControlOutput)`:
+- `autopilot`: the reference position + velocity feed-forward (the autopilot's own position loop flies);
+- `auto`: the fuzzy-PID outer loop (velocity + acceleration feed-forward, position fields unset);
+- `fixed`: the same loop with fixed gains (the comparison for `auto`);
+- `brain`: `BrainPilot` alone, no assistant;
+- `shared`: the paper's switching between `BrainPilot` and the fuzzy PID (`SwitchingArbiter`), with
+  bumpless hand-over both ways (the PID's integrators and the pilot's heading/speed are reseeded);
+- `blend`: alpha * brain + (1 - alpha) * assistant (`BlendArbiter`).
+`bci` is the GCS's hygiene-filtered command: None = no fresh command this tick; a command handed over on
+several ticks counts once (by its t_s). The output speed is always within the configured limits. Pure:
+no I/O, no clock; the GCS turns `ControlOutput` into a `gcs.types.Setpoint` and stamps authority times.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from controllers.arbiter import (ArbiterState, BlendArbiter, BlendConfig, FlightStatus, SwitchingArbiter,
+                                 SwitchingConfig, blend)
+from controllers.fuzzy_pid import (FixedPositionController, FuzzyPositionController, PositionControllerConfig,
+                                   PositionControllerState, VelocityCommand, limit_velocity)
+from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
+from controllers.trajectory import Reference
+from gcs.types import Authority, BciCommand, Vec3
+
+MODES = ("brain", "auto", "shared", "blend", "autopilot", "fixed")
+
+
+@dataclass(frozen=True, slots=True)
+class ControlConfig:
+    position: PositionControllerConfig = PositionControllerConfig()
+    intents: IntentConfig = IntentConfig()
+    switching: SwitchingConfig = SwitchingConfig()
+    blending: BlendConfig = BlendConfig()
+    max_speed_xy_m_s: float = 8.0
+    max_speed_z_m_s: float = 2.0
+    fence_radius_m: float = 300.0            # for the arbiter's fence score when the GCS gives no margin
+    blend_heading_follow_s: float = 2.0      # blend: the pilot's heading relaxes to the vehicle's
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """Setpoint fields (None = not controlled), who had authority, and what the controllers saw."""
+
+    pos_ned_m: Vec3 | None
+    vel_ned_m_s: Vec3 | None
+    acc_ned_m_s2: Vec3 | None
+    yaw_rad: float | None
+    yaw_rate_rad_s: float | None
+    authority: Authority
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class ControlLawState:
+    t_s: float = 0.0
+    assistant: PositionControllerState = PositionControllerState()
+    brain: BrainPilotState = BrainPilotState()
+    arbiter: ArbiterState = ArbiterState()
+    applied_vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    bci_confidence: float = 0.0
+    track_s_m: float | None = None
+    started: bool = False
+
+
+def _heading_of(vel: Vec3, yaw_rad: float) -> float:
+    return math.atan2(vel[1], vel[0]) if math.hypot(vel[0], vel[1]) > 0.5 else yaw_rad
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class ControlLaw:
+    """One object per flight; `step` is pure (state in, state out)."""
+
+    def __init__(self, mode: str, config: ControlConfig = ControlConfig(), track: Any = None) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown control mode {mode!r} (known: {', '.join(MODES)})")
+        self.mode = mode
+        self.config = config
+        self.track = track
+        cls = FixedPositionController if mode == "fixed" else FuzzyPositionController
+        self.assistant = cls(config.position)
+        self.pilot = BrainPilot(config.intents)
+        self.switching = SwitchingArbiter(config.switching)
+        self.blending = BlendArbiter(config.blending)
+
+    def initial_state(self, yaw_rad: float = 0.0) -> ControlLawState:
+        arb = self.blending.initial_state() if self.mode == "blend" else self.switching.initial_state()
+        if self.mode == "brain":
+            arb = replace(arb, holder="brain", alpha=1.0)
+        return ControlLawState(assistant=self.assistant.initial_state(),
+                               brain=self.pilot.initial_state(heading_rad=yaw_rad), arbiter=arb)
+
+    def status(self, state: ControlLawState, ref: Reference, pos: Vec3, vel: Vec3,
+               fence_margin_m: float | None) -> tuple[FlightStatus, float | None]:
+        """The flight status the arbiters judge (and the track position, for the next hint)."""
+        s_m = None
+        if self.track is not None and getattr(self.track, "length_m", 0.0) > 0:
+            hint = state.track_s_m if state.track_s_m is not None else ref.s_m
+            pr = self.track.project(pos, hint_s_m=hint)
+            xt, alt, s_m = pr.cross_track_m, pr.altitude_error_m, pr.s_m
+            along = pr.s_m - ref.s_m
+        else:           # no track: errors in the reference's own frame
+            dn, de = pos[0] - ref.pos_ned_m[0], pos[1] - ref.pos_ned_m[1]
+            c, s = math.cos(ref.yaw_rad), math.sin(ref.yaw_rad)
+            xt, along = -s * dn + c * de, c * dn + s * de
+            alt = -(pos[2] - ref.pos_ned_m[2])
+        if fence_margin_m is None:
+            fence_margin_m = self.config.fence_radius_m - math.hypot(pos[0], pos[1])
+        age = state.brain.command_age_s
+        return FlightStatus(xt, alt, along, math.hypot(vel[0], vel[1]), fence_margin_m,
+                            state.bci_confidence, age), s_m
+
+    def step(self, state: ControlLawState, ref: Reference, pos_ned_m: Vec3, vel_ned_m_s: Vec3, yaw_rad: float,
+             bci: BciCommand | None, dt_s: float, fence_margin_m: float | None = None
+             ) -> tuple[ControlLawState, ControlOutput]:
+        if not dt_s > 0:
+            raise ValueError(f"control dt_s must be > 0, got {dt_s!r}")
+        cfg = self.config
+        mode = self.mode
+        t = state.t_s + dt_s
+        if not state.started:
+            state = replace(state, started=True,
+                            brain=self.pilot.reseed(state.brain, _heading_of(vel_ned_m_s, yaw_rad),
+                                                    math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])))
+        if bci is not None and bci.t_s != state.brain.last_command_t_s:
+            state = replace(state, bci_confidence=float(bci.confidence))
+        diag: dict[str, Any] = {"mode": mode}
+
+        if mode == "autopilot":
+            auth = Authority(t, 0.0, "assistant", 0.0, "autopilot position loop")
+            vel = limit_velocity(ref.vel_ned_m_s, cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s)
+            new = replace(state, t_s=t, applied_vel_ned_m_s=vel)
+            return new, ControlOutput(ref.pos_ned_m, vel, None, ref.yaw_rad, None, auth, diag)
+
+        if mode in ("auto", "fixed"):
+            a_state, cmd, a_diag = self.assistant.step(state.assistant, ref, pos_ned_m, vel_ned_m_s, dt_s)
+            diag["assistant"] = a_diag
+            auth = Authority(t, 0.0, "assistant", 0.0, f"{self.assistant.name} PID")
+            return self._out(replace(state, t_s=t, assistant=a_state), cmd, auth, diag)
+
+        if mode == "brain":
+            b_state, cmd, b_diag = self.pilot.step(state.brain, bci, dt_s)
+            diag["brain"] = b_diag
+            auth = Authority(t, 1.0, "brain", 0.0, "brain only")
+            return self._out(replace(state, t_s=t, brain=b_state), cmd, auth, diag)
+
+        status, s_m = self.status(state, ref, pos_ned_m, vel_ned_m_s, fence_margin_m)
+        # the status sees the command arriving now
+        if bci is not None and bci.t_s != state.brain.last_command_t_s:
+            status = replace(status, bci_age_s=0.0)
+        diag["status"] = status
+        heading = _heading_of(vel_ned_m_s, yaw_rad)
+        speed = math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
+
+        if mode == "shared":
+            arb, auth = self.switching.step(state.arbiter, status, dt_s)
+            a_state, b_state = state.assistant, state.brain
+            if arb.holder == "assistant":
+                if auth.extra.get("switched"):
+                    a_state = self.assistant.reseed(a_state, state.applied_vel_ned_m_s, ref, pos_ned_m)
+                # keep the pilot's heading on the vehicle's, so handing back is bumpless
+                b_state = self.pilot.reseed(b_state, heading, speed)
+            elif auth.extra.get("switched"):
+                b_state = self.pilot.reseed(b_state, heading, speed)
+            b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
+            a_state, a_cmd, a_diag = self.assistant.step(a_state, ref, pos_ned_m, vel_ned_m_s, dt_s)
+            cmd = b_cmd if arb.holder == "brain" else a_cmd
+            diag.update(brain=b_diag, assistant=a_diag)
+            new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
+            return self._out(new, cmd, auth, diag)
+
+        # blend
+        arb, auth = self.blending.step(state.arbiter, status, dt_s)
+        alpha = arb.alpha
+        b_state = state.brain
+        follow = min(1.0, (1.0 - alpha) * dt_s / max(cfg.blend_heading_follow_s, 1e-9))
+        b_state = replace(b_state, heading_rad=_wrap(b_state.heading_rad + follow * _wrap(heading - b_state.heading_rad)))
+        b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
+        a_state, a_cmd, a_diag = self.assistant.step(state.assistant, ref, pos_ned_m, vel_ned_m_s, dt_s)
+        vel = blend(alpha, b_cmd.vel_ned_m_s, a_cmd.vel_ned_m_s)
+        acc = blend(alpha, b_cmd.acc_ned_m_s2 or (0.0, 0.0, 0.0), a_cmd.acc_ned_m_s2 or (0.0, 0.0, 0.0))
+        yaw = _heading_of(vel, a_cmd.yaw_rad if a_cmd.yaw_rad is not None else yaw_rad) if alpha > 0 else a_cmd.yaw_rad
+        cmd = VelocityCommand(vel, acc, yaw, None if alpha > 0 else a_cmd.yaw_rate_rad_s)
+        diag.update(brain=b_diag, assistant=a_diag, alpha=alpha)
+        new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
+        return self._out(new, cmd, auth, diag)
+
+    def _out(self, state: ControlLawState, cmd: VelocityCommand, auth: Authority, diag: dict
+             ) -> tuple[ControlLawState, ControlOutput]:
+        cfg = self.config
+        vel = limit_velocity(cmd.vel_ned_m_s, cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s)
+        state = replace(state, applied_vel_ned_m_s=vel)
+        return state, ControlOutput(None, vel, cmd.acc_ned_m_s2, cmd.yaw_rad, cmd.yaw_rate_rad_s, auth, diag)
