@@ -9,8 +9,10 @@ Owns the terminal while open: cbreak mode (no echo, no line buffering, Ctrl-C st
 tty, read without blocking through `loop.add_reader` (no thread), and the saved attributes restored on exit,
 also after an exception (plus an atexit fallback). Each key press is one command with confidence 1; with
 `latch` the last command is repeated every `repeat` s (default 0.25) so it never goes stale.
-`noisy=P` corrupts a movement key with probability P into another class of the default vocabulary, with a
-lower confidence, like a decoder's confusion (seeded by `seed`); hover and land keys are never corrupted.
+`noisy=P` passes movement keys through the simulated operator's decoder model
+(`bci_adapters.sim_operator.SimOperator.decode` with accuracy 1 - P, seeded by `seed`): wrong classes,
+overlapping confidences and class probabilities as a real decoder gives; hover, land and keys outside the
+default vocabulary are never corrupted.
 """
 from __future__ import annotations
 
@@ -80,7 +82,10 @@ class KeyboardAdapter:
         self._fd_arg = fd
         self.tty_path = tty_path
         self.noisy = float(noisy)
+        self.seed = int(seed)
         self.rng = random.Random(seed)
+        self._presses = 0
+        self._sim = None
         self.latch = latch
         self.repeat_s = float(repeat_s)
         self.keys_pressed = 0
@@ -194,17 +199,33 @@ class KeyboardAdapter:
             self._queue.put_nowait(self._decode(intent, now))
 
     def _decode(self, intent: Intent, now: float) -> BciCommand:
-        """The command a key produces, corrupted like a decoder's confusion when noisy."""
-        confidence = 1.0
-        if self.noisy > 0 and intent not in NEVER_CORRUPTED:
-            if self.rng.random() < self.noisy:
-                others = [i for i in DEFAULT_VOCABULARY if i != intent]
-                intent = self.rng.choice(others)
-                confidence = self.rng.uniform(0.35, 0.7)
+        """The command a key produces, passed through the decoder model when noisy."""
+        confidence, probs = 1.0, None
+        if self.noisy > 0 and intent not in NEVER_CORRUPTED and intent in DEFAULT_VOCABULARY:
+            self._presses += 1
+            decoder = self._decoder()
+            if decoder is not None:
+                decoded, correct, confidence, probs = decoder.decode(self._presses, intent)
+            else:                                   # sim_operator unavailable: uniform confusion, same shape
+                correct = self.rng.random() >= self.noisy
+                decoded = intent if correct else self.rng.choice([i for i in DEFAULT_VOCABULARY if i != intent])
+                confidence = self.rng.uniform(0.6, 0.95) if correct else self.rng.uniform(0.35, 0.7)
+            if decoded != intent:
                 self.corrupted += 1
+            intent = decoded
+        return BciCommand(t_s=now, intent=intent, confidence=confidence, source=self.name, label=intent.value,
+                          probabilities=probs)
+
+    def _decoder(self):  # type: ignore[no-untyped-def]
+        if self._sim is None:
+            try:
+                from .sim_operator import OperatorConfig, SimOperator
+            except ImportError:
+                self._sim = False
             else:
-                confidence = self.rng.uniform(0.6, 0.95)
-        return BciCommand(t_s=now, intent=intent, confidence=confidence, source=self.name, label=intent.value)
+                self._sim = SimOperator(OperatorConfig(accuracy=1.0 - self.noisy, seed=self.seed,
+                                                       vocabulary=DEFAULT_VOCABULARY))
+        return self._sim or None
 
     async def commands(self) -> AsyncIterator[BciCommand]:
         assert self._queue is not None and self._loop is not None, "use 'async with adapter' first"

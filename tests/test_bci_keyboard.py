@@ -121,6 +121,10 @@ def test_noisy_corrupts_like_a_decoder_and_is_seeded():
     assert all(x.intent in (Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.UP, Intent.DOWN, Intent.HOVER)
                for x in moves)
     assert all(0.0 < x.confidence < 1.0 for x in moves)
+    # the simulated operator's decoder model: class probabilities over the default vocabulary, argmax = decoded
+    for x in moves:
+        assert sum(p for _, p in x.probabilities) == pytest.approx(1.0)
+        assert dict(x.probabilities)[x.intent.value] == pytest.approx(x.confidence)
 
 
 def test_noisy_keys_through_pty_on_virtual_time(pty):
