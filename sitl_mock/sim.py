@@ -252,8 +252,9 @@ class Simulator:
         pitch = s.pitch_rad + sa * nx()
         yaw = wrap_pi(s.yaw_rad + sa * nx())
         rates = tuple(v + 5.0 * sa * nx() for v in s.rates_frd_rad_s)
-        return TrueState(s.t_s, pos, vel, acc, dyn.euler_to_quat(roll, pitch, yaw), roll, pitch, yaw,  # type: ignore[arg-type]
-                         rates, s.motor_speeds, s.on_ground)  # type: ignore[arg-type]
+        return TrueState(s.t_s, pos, vel, acc,  # type: ignore[arg-type]
+                         dyn.euler_to_quat(roll, pitch, yaw), roll, pitch, yaw, rates,  # type: ignore[arg-type]
+                         s.motor_speeds, s.on_ground)
 
     @property
     def motor_thrusts_n(self) -> tuple[float, float, float, float]:

@@ -360,7 +360,8 @@ _vec = st.tuples(_num, _num, _num)
 _target = st.builds(Target, _vec, _vec, _vec, _num, _num)
 
 
-@settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '40')), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '40')), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(targets=st.lists(st.tuples(st.one_of(st.none(), _target), st.integers(1, 1500)), min_size=1, max_size=6),
        physics_hz=st.sampled_from([250, 500, 1000]), start_alt=st.sampled_from([0.0, 5.0, 40.0]))
 def test_random_setpoints_stay_finite_and_within_limits(targets, physics_hz, start_alt):
