@@ -598,3 +598,29 @@ def test_transport_url_errors_name_the_problem():
     assert str(parse_url("udp:127.0.0.1:14550")) == "udpin:127.0.0.1:14550"
     assert parse_url("/dev/ttyS0,57600").baud == 57600
 
+
+
+def test_px4_on_serial_is_silent_until_it_hears_a_heartbeat():
+    """PX4 >= 1.13 stays quiet on a serial port until a heartbeat arrives, then streams (notes §10)."""
+
+    async def scenario():
+        loop = asyncio.get_running_loop()
+        master, slave = os.openpty()
+        os.set_blocking(master, False)
+        peer = GcsPeer(lambda d: os.write(master, d))
+        loop.add_reader(master, lambda: peer.feed(os.read(master, 65536)))
+        try:
+            async with MockVehicle("px4", [f"{os.ttyname(slave)},921600"], wake_wall_s=0.01):
+                await asyncio.sleep(3.0)
+                before = len(peer.log)
+                peer.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+                await asyncio.sleep(2.0)
+                return before, peer.types()
+        finally:
+            loop.remove_reader(master)
+            os.close(master)
+            os.close(slave)
+
+    before, types = run(scenario(), speedup=5.0)
+    assert before == 0
+    assert {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS"} <= types

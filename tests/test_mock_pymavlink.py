@@ -146,6 +146,10 @@ def test_sim_command_exit_codes_and_sigterm():
     for flag in ("--autopilot", "--mavlink", "--speedup", "--home", "--wind", "--gust", "--loss", "--latency",
                  "--seed"):
         assert flag in p.stdout
+    # `brainpilot sim` is the same command
+    p = subprocess.run([sys.executable, "-m", "gcs", "sim", "--latency", "-1"], capture_output=True, text=True,
+                       timeout=30, env=env)
+    assert p.returncode == 2 and "--latency" in p.stderr and "Traceback" not in p.stderr
     with SimProcess("--mavlink", "udpin:127.0.0.1:0", "--speedup", "2") as sim:
         assert sim.endpoints[0].startswith("udpin:127.0.0.1:")
         time.sleep(0.3)
