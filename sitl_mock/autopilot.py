@@ -300,7 +300,8 @@ class Autopilot:
         self._last_cmd: tuple[tuple, float, int] | None = None
         # home
         self._home_local = (0.0, 0.0, 0.0)
-        self._home_set = True
+        self._home_set = False                   # set once the estimate is valid (PX4 and ArduPilot)
+        self._ap_takeoff_started = False         # ArduCopter: land_complete cleared by a takeoff
 
         self.params.subscribe(self._on_param)
         self._apply_limits()
@@ -582,6 +583,11 @@ class Autopilot:
         st = self.sim.state()
         self._update_battery(dt)
         self._update_init(now_s)
+        if not self._home_set and self.estimate_valid(now_s):
+            self._home_set = True                # home = where the vehicle is when the estimator converges
+            self._home_local = tuple(float(v) for v in st.pos_ned_m)  # type: ignore[assignment]
+            if self._home_local[2] > -0.1:
+                self._home_local = (self._home_local[0], self._home_local[1], 0.0)
         self._update_land_detector(now_s, st)
         if self.armed:
             self._check_offboard_loss(now_s)
@@ -764,6 +770,8 @@ class Autopilot:
         self._landed = landed
         if landed:
             self._landed_since_s = now_s
+            if self._took_off:
+                self._ap_takeoff_started = False     # ArduCopter: land_complete again
             if self.armed and self._took_off:
                 if self.px4:
                     self._text(SEV_INFO, "Landing detected")
@@ -817,6 +825,7 @@ class Autopilot:
         # PX4 and ArduPilot set home at arming (current position, on the ground).
         if self.sim.landed:
             self._home_local = tuple(float(v) for v in st.pos_ned_m)  # type: ignore[assignment]
+            self._home_set = True
         self._text(SEV_INFO, "Armed by external command" if self.px4 else "Arming motors")
         self._event(f"armed in {self._mode}{' (forced)' if force else ''}")
         self._enter_behaviour(self._mode, now_s, st)
@@ -836,6 +845,7 @@ class Autopilot:
         self._target = None
         self._echo = None
         self._takeoff = None
+        self._ap_takeoff_started = False
         self._offboard_liftoff = None
         self._fs_pending = None
         self._bat_warned = min(self._bat_warned, self._battery_level())
@@ -1109,9 +1119,12 @@ class Autopilot:
     # ------------------------------------------------------------------------------------------- commands
     def _command(self, command: int, frame: int | None, p: tuple, now_s: float) -> int | None:
         self._see(now_s)
+        # A retransmission (lost ACK) of a takeoff that is now running is acknowledged the same way. Other
+        # commands are idempotent by nature (arm when armed, the mode we are in, LAND while landing: ACCEPTED).
         key = (command, frame, tuple(repr(float(v)) for v in p))
-        if self._last_cmd is not None and self._last_cmd[0] == key and now_s - self._last_cmd[1] <= DUPLICATE_WINDOW_S:
-            return self._last_cmd[2]              # a retransmission of a command just accepted
+        if (command == M.MAV_CMD_NAV_TAKEOFF and self._last_cmd is not None and self._last_cmd[0] == key
+                and now_s - self._last_cmd[1] <= DUPLICATE_WINDOW_S and self._takeoff is not None):
+            return self._last_cmd[2]
         result = self._dispatch(command, frame, p, now_s)
         if result == ACCEPTED:
             self._last_cmd = (key, now_s, result)
@@ -1222,6 +1235,7 @@ class Autopilot:
         if z_goal >= st.pos_ned_m[2]:
             return FAILED                         # "can't takeoff downwards"
         self._start_takeoff(z_goal, NAN, now_s, st, speed=self.params.get("WPNAV_SPEED_UP") / 100.0)
+        self._ap_takeoff_started = True
         return ACCEPTED
 
     def _cmd_condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: float, relative: float,
@@ -1388,6 +1402,9 @@ class Autopilot:
         self._ext = {"kind": kind, "pos": p, "vel": v or (0.0, 0.0, 0.0), "acc": a or (0.0, 0.0, 0.0),
                      "yaw": yaw_v, "yaw_rate": yaw_rate_v, "t": now_s}
         self._ext_last_s = now_s
+        if self._takeoff is not None:
+            self._takeoff = None                   # a new GUIDED target replaces the takeoff (submode change)
+            self._event("GUIDED target received during takeoff: takeoff abandoned")
         return True
 
     def _guided_stop(self, now_s: float) -> None:
@@ -1510,9 +1527,9 @@ class Autopilot:
         self._echo = PositionTargetEcho(now_s, mask, M.MAV_FRAME_LOCAL_NED, target.pos_ned_m, target.vel_ned_m_s,
                                         target.acc_ned_m_s2, target.yaw_rad, target.yaw_rate_rad_s)
 
-    def _hold_target(self) -> Target | None:
+    def _hold_target(self, dt: float = 1.0 / LOGIC_HZ) -> Target | None:
         if self._goto is not None:
-            pos, vel = self._goto.step(1.0 / LOGIC_HZ)
+            pos, vel = self._goto.step(dt)
             if self._goto.done:
                 self._goto = None
             return Target(pos, vel, _nan3(), self._hold_yaw, NAN)
@@ -1627,19 +1644,19 @@ class Autopilot:
                 return Target(self._hold_pos, _nan3(), _nan3(), self._hold_yaw, NAN)  # type: ignore[arg-type]
             return tgt
         if mode in ("POSCTL", "AUTO.LOITER", "AUTO.TAKEOFF"):
-            return self._hold_target()
+            return self._hold_target(dt)
         if mode == "AUTO.LAND":
             return self._land_target(st)
         if mode == "AUTO.RTL":
             return self._rtl_target(now_s, dt, st)
         if mode == "OFFBOARD":
-            return self._offboard_target(now_s, st)
-        return self._hold_target()
+            return self._offboard_target(now_s, st, dt)
+        return self._hold_target(dt)
 
-    def _offboard_target(self, now_s: float, st) -> Target | None:
+    def _offboard_target(self, now_s: float, st, dt: float = 1.0 / LOGIC_HZ) -> Target | None:
         sp = self._ext
         if sp is None:
-            return self._hold_target()
+            return self._hold_target(dt)
         pos, vel, acc = sp["pos"], sp["vel"], sp["acc"]
         if self._landed and self._offboard_liftoff is None:
             # PX4 TakeoffHandling: on the ground the vehicle waits at idle for a climb demand.
@@ -1680,21 +1697,21 @@ class Autopilot:
             return self._land_target(st)
         if mode == "RTL":
             return self._rtl_target(now_s, dt, st)
-        if self._landed:
+        if self._landed and not self._ap_takeoff_started:
             return None                            # GUIDED/LOITER/STABILIZE on the ground: idle until takeoff
         if mode in ("LOITER", "POSHOLD", "BRAKE"):
-            return self._hold_target()
+            return self._hold_target(dt)
         if mode in ("STABILIZE", "ALT_HOLD"):
             # Sticks centred: level (no horizontal acceleration), hold the climb rate at zero.
             return Target(_nan3(), (NAN, NAN, 0.0), (0.0, 0.0, NAN), NAN, NAN)
         if mode == "GUIDED":
-            return self._guided_target(now_s, st)
-        return self._hold_target()
+            return self._guided_target(now_s, st, dt)
+        return self._hold_target(dt)
 
-    def _guided_target(self, now_s: float, st) -> Target | None:
+    def _guided_target(self, now_s: float, st, dt: float = 1.0 / LOGIC_HZ) -> Target | None:
         sp = self._ext
         if sp is None:
-            return self._hold_target()
+            return self._hold_target(dt)
         timeout = self.params.get("GUID_TIMEOUT")
         kind = sp["kind"]
         expired = now_s - sp["t"] > timeout

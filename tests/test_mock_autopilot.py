@@ -595,6 +595,8 @@ def test_battery_drains_and_sags_under_load():
 
 def test_home_and_coordinate_conversions_round_trip():
     f = Flight("px4")
+    assert f.ap.home is None                            # no home before the estimator has converged
+    f.run(0.5)
     lat, lon, alt = f.ap.home
     assert (lat, lon, alt) == pytest.approx((47.397742, 8.545594, 488.0))
     g = f.ap.local_to_global(100.0, -50.0, -10.0)
@@ -621,3 +623,37 @@ def test_px4_global_int_setpoint_frames():
     assert f.pos[0] == pytest.approx(6.0, abs=0.3) and -f.pos[2] == pytest.approx(4.0, abs=0.2)
     echo = f.ap.position_target
     assert echo is not None and echo.frame == 1 and echo.pos_ned_m[0] == pytest.approx(6.0, abs=0.05)
+
+
+def test_px4_reposition_flies_to_the_point_in_hold():
+    f = Flight("px4")
+    f.px4_takeoff()
+    lat, lon, alt = f.ap.local_to_global(-8.0, 6.0, -4.0)
+    r = f.ap.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1, 1, 0, NAN, int(lat * 1e7),
+                         int(lon * 1e7), alt, now_s=f.t)
+    assert r == M.MAV_RESULT_ACCEPTED and f.ap.mode_name == "AUTO.LOITER"
+    f.run(12.0)
+    assert f.pos == pytest.approx((-8.0, 6.0, -4.0), abs=0.3)
+
+
+def test_ardupilot_guided_target_during_takeoff_replaces_the_climb():
+    f = Flight("ardupilot")
+    f.run(0.5)
+    f.ap.set_mode(1, GUIDED, f.t)
+    f.arm()
+    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == M.MAV_RESULT_ACCEPTED
+    f.run(1.0)
+    assert f.ap.position_target_local_ned(POS_ONLY, 1, 3.0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0, f.t)
+    f.run(8.0)
+    assert f.pos == pytest.approx((3.0, 0.0, -2.0), abs=0.3)          # never climbed to 10 m
+    assert f.event_seen("takeoff abandoned")
+
+
+def test_ardupilot_arming_refused_in_modes_that_cannot_arm():
+    f = Flight("ardupilot")
+    f.run(0.5)
+    assert f.ap.set_mode(1, RTL, f.t) == M.MAV_RESULT_ACCEPTED
+    assert f.arm() == M.MAV_RESULT_FAILED and f.texts_with("Mode not armable")
+    assert f.ap.set_mode(1, LOITER, f.t) == M.MAV_RESULT_ACCEPTED
+    assert f.arm() == M.MAV_RESULT_ACCEPTED
+    assert f.ap.set_mode(1, 3, f.t) == M.MAV_RESULT_FAILED             # AUTO without a mission
