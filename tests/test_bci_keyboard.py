@@ -133,7 +133,13 @@ def test_noisy_keys_through_pty_on_virtual_time(pty):
     async def main():
         async with open_adapter(f"keyboard:noisy=1,seed=3,tty={os.ttyname(slave)}") as kb:
             os.write(master, b"w" * 20 + b"q")
-            return await collect(kb, 21)
+            # no asyncio timeout here: on virtual time it would fire at once while the pty is still
+            # delivering; with no timer pending the loop blocks on real I/O (pytest-timeout guards the test)
+            out = []
+            async for cmd in kb.commands():
+                out.append(cmd)
+                if len(out) == 21:
+                    return out
 
     cmds = run(main(), float("inf"))
     assert all(c.intent is not Intent.FORWARD for c in cmds[:20])
