@@ -300,7 +300,9 @@ class Autopilot:
         self._last_cmd: tuple[tuple, float, int] | None = None
         # home
         self._home_local = (0.0, 0.0, 0.0)
-        self._home_set = False                   # set once the estimate is valid (PX4 and ArduPilot)
+        # Home is available from boot (the boot position; the real ones set it when the estimator converges,
+        # a few seconds later) and is moved to the vehicle's position at every arming, as both real ones do.
+        self._home_set = True
         self._ap_takeoff_started = False         # ArduCopter: land_complete cleared by a takeoff
 
         self.params.subscribe(self._on_param)
@@ -583,11 +585,6 @@ class Autopilot:
         st = self.sim.state()
         self._update_battery(dt)
         self._update_init(now_s)
-        if not self._home_set and self.estimate_valid(now_s):
-            self._home_set = True                # home = where the vehicle is when the estimator converges
-            self._home_local = tuple(float(v) for v in st.pos_ned_m)  # type: ignore[assignment]
-            if self._home_local[2] > -0.1:
-                self._home_local = (self._home_local[0], self._home_local[1], 0.0)
         self._update_land_detector(now_s, st)
         if self.armed:
             self._check_offboard_loss(now_s)
