@@ -205,6 +205,7 @@ class MavlinkEndpoint:
             self._telemetry[EKF_STATUS_REPORT] = self._msg_ekf_status_report
         self._cache: dict[int, tuple[float, object | None]] = {}
         self._kin_cache: tuple[float, _Kinematics] | None = None
+        self._last_home: tuple = ()               # () = not looked at yet
         self._handlers: dict[str, Callable[[Link, object, object], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -624,6 +625,9 @@ class MavlinkEndpoint:
             return
         self._cache.clear()
         next_any = math.inf
+        beat = any(now_s >= link.next_heartbeat_s for link in self.links)
+        if beat and self.personality == ARDUPILOT:
+            self._home_on_change(now_s)
         for link in self.links:
             if now_s >= link.next_heartbeat_s:
                 self._send(link, self._msg_heartbeat(now_s))
@@ -651,6 +655,16 @@ class MavlinkEndpoint:
                 if link.param_queue:
                     next_any = min(next_any, link.param_next_s)
         self._next_any_s = next_any
+
+    def _home_on_change(self, now_s: float) -> None:
+        """ArduPilot sends HOME_POSITION whenever home is set or moved (checked at the heartbeat rate)."""
+        home = self.autopilot.home
+        if home != self._last_home:
+            first = self._last_home == ()
+            self._last_home = home
+            m = self._msg_home_position(now_s)
+            if m is not None and not first:         # home at boot is only sent on request
+                self.broadcast(m)
 
     def _build_cached(self, msg_id: int, now_s: float):
         hit = self._cache.get(msg_id)

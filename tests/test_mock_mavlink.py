@@ -624,3 +624,22 @@ def test_px4_on_serial_is_silent_until_it_hears_a_heartbeat():
     before, types = run(scenario(), speedup=5.0)
     assert before == 0
     assert {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS"} <= types
+
+
+def test_ardupilot_announces_a_moved_home():
+    async def scenario():
+        a, b = loopback_pair()
+        peer = GcsPeer.on_loopback(a, sysid=255)
+        async with MockVehicle("ardupilot", [b], boot_to_armable_s=1.0) as vehicle:
+            await asyncio.sleep(3.0)
+            quiet = peer.count("HOME_POSITION")
+            lat, lon, alt = vehicle.home
+            ack = await peer.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat + 0.001, lon, alt + 10)
+            await asyncio.sleep(1.5)
+            homes = [m for _t, m in peer.log if m.get_type() == "HOME_POSITION"]
+            return quiet, ack, homes, lat
+
+    quiet, ack, homes, lat = run(scenario(), speedup=VIRTUAL)
+    assert quiet == 0
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert len(homes) == 1 and abs(homes[0].latitude * 1e-7 - (lat + 0.001)) < 1e-5   # float32 param
