@@ -110,17 +110,14 @@ async def test_integer_codes_mapped_by_table():
     name, sid = unique()
     proc = await start_outlet("codes", name, sid, "769,770,99,1")
     try:
-        async with open_adapter(f"lsl:name={name},timeout=5") as adapter:
-            cmds = await take(adapter, 6)
+        # two inlets on one outlet: the default table, and a replacement table from the spec
+        async with open_adapter(f"lsl:name={name},timeout=5") as default, \
+                open_adapter(f"lsl:name={name},map=99:up+1:down,timeout=5") as custom:
+            cmds, mapped = await asyncio.gather(take(default, 6), take(custom, 4))
         assert {c.intent for c in cmds} == {Intent.LEFT, Intent.RIGHT, Intent.FORWARD}
-        assert adapter.unknown >= 1                       # 99 is not in the default table
-    finally:
-        stop(proc)
-    proc = await start_outlet("codes", name, sid, "99")
-    try:
-        async with open_adapter(f"lsl:name={name},map=99:up,timeout=5") as adapter:
-            cmds = await take(adapter, 2)
-        assert all(c.intent is Intent.UP for c in cmds)
+        assert default.unknown >= 1                       # 99 is not in the default table
+        assert {c.intent for c in mapped} == {Intent.UP, Intent.DOWN}
+        assert custom.unknown >= 2                        # 769/770 are not in the replacement table
     finally:
         stop(proc)
 
