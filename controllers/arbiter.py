@@ -14,6 +14,7 @@ means "at its limit", and the score is the worst component (the paper's "current
   controller that gains authority (bumpless hand-over).
 - `BlendArbiter`: a continuous authority alpha in [0, 1] (1 = brain) from the confidence and the score,
   rate-limited upwards and cut to 0 at once on a bad stream; `blend` mixes the two velocity commands.
+  A blend has no discrete switches (its Authority.holder is "blend", extra["majority"] says who leads).
 
 Every decision is a `gcs.types.Authority` (alpha, holder, score, reason; extra: switched, components). Pure:
 time advances only by `dt_s`; `t_s` in the Authority is the arbiter's own elapsed time.
@@ -187,12 +188,11 @@ class BlendArbiter:
         target = min(max(target, 0.0), 1.0)
         alpha = target if target <= state.alpha else min(target, state.alpha + cfg.rise_per_s * dt_s)
         alpha = min(max(alpha, 0.0), 1.0)
-        holder = "brain" if alpha >= 0.5 else "assistant"
-        switched = holder != state.holder and state.holder != "blend"
-        new = ArbiterState(holder, 0.0 if switched else state.since_switch_s + dt_s, t,
-                           state.switches + int(switched), alpha)
+        majority = "brain" if alpha >= 0.5 else "assistant"
+        # a blend never switches: authority moves continuously (switches stays 0)
+        new = ArbiterState("blend", state.since_switch_s + dt_s, t, state.switches, alpha)
         auth = Authority(t, alpha, "blend", score, reason,
-                         {"switched": switched, "components": comp, "majority": holder, "switches": new.switches})
+                         {"switched": False, "components": comp, "majority": majority, "switches": new.switches})
         return new, auth
 
 

@@ -32,7 +32,7 @@ class AxisConfig:
     alpha_d: float = 0.03
     e_max_m: float = 1.0          # |e| that maps onto the edge of the universe (ke = 3 / e_max)
     ec_max_m_s: float = 1.0       # |ec| that maps onto the edge (kec = 3 / ec_max)
-    correction_max_m_s: float = 3.0   # limit of the PID part of the velocity command
+    correction_max_m_s: float = 2.0   # limit of the PID part of the velocity command
     integral_max_m_s: float = 1.0     # limit of the integral term
 
     @property
