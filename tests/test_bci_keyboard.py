@@ -157,3 +157,11 @@ def test_split_keys_keeps_incomplete_tail():
 def test_bad_specs(spec, msg):
     with pytest.raises(UserError, match=msg):
         open_adapter(spec)
+
+
+def test_keyboard_without_a_terminal_is_a_user_error(monkeypatch):
+    import io
+
+    monkeypatch.setattr("sys.stdin", io.StringIO("w\n"))
+    with pytest.raises(UserError, match="not a terminal"):
+        open_adapter("keyboard")

@@ -184,3 +184,15 @@ def test_bad_specs_rejected(spec, field):
 
 def test_adapter_class_is_registered():
     assert isinstance(open_adapter("lsl:name=x"), LslAdapter)
+
+
+async def test_nowait_opens_at_once_and_picks_the_stream_up_later():
+    name, sid = unique()
+    async with open_adapter(f"lsl:name={name},nowait") as adapter:
+        assert not adapter.connected
+        proc = await start_outlet("markers", name, sid, "up")
+        try:
+            cmds = await take(adapter, 2)
+        finally:
+            stop(proc)
+    assert [c.intent for c in cmds] == [Intent.UP, Intent.UP] and adapter.connections == 1
