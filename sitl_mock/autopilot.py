@@ -6,8 +6,9 @@ no sockets, no asyncio, no clock reads. Every input carries `now_s`, the vehicle
 runner calls `tick(now_s)` before each physics step (the mode logic itself runs at `LOGIC_HZ`). Physics and
 the control cascade are `sitl_mock.sim.Simulator`'s; MAVLink encoding is `sitl_mock.endpoint`'s.
 
-Behaviour follows the real firmware (facts and sources in /work/shared/research/mavlink-notes.md §1-4 and
-its "Observed on real SITLs" table). Deliberate simplifications, each also noted where it is coded:
+Behaviour follows the real firmware (PX4 commander/navigator/mavlink_receiver, ArduCopter mode_*.cpp,
+events.cpp, GCS_Mavlink.cpp) and what real SITLs were observed to do (the project's MAVLink notes §1-4).
+Deliberate simplifications, each also noted where it is coded:
 - No RC: PX4 POSCTL behaves as Position mode with centred sticks (= hold); manual PX4 modes (MANUAL,
   ALTCTL, STABILIZED, ACRO) are refused like a PX4 without manual control input. PX4's offboard-loss action
   "Position"/"Altitude"/"Manual" (COM_OBL_RC_ACT 0-2) needs RC, so it falls back to Hold (AUTO.LOITER) and
@@ -16,6 +17,10 @@ its "Observed on real SITLs" table). Deliberate simplifications, each also noted
 - One flat ground at the local origin's altitude; terrain frames are treated as relative-to-home.
 - Missions are not flown (no AUTO.MISSION / AUTO): those requests are refused as with an empty mission.
 - Identical repeated STATUSTEXTs are sent at most once per second (the real ones would flood the link).
+- Home is known from boot (the real ones set it when the estimator converges); both move it to the vehicle's
+  position at arming.
+- A retransmitted NAV_TAKEOFF (same parameters within 1 s) while that takeoff runs gets the same ACK
+  (ArduCopter itself would answer FAILED, as it is no longer landed).
 """
 from __future__ import annotations
 
@@ -527,7 +532,8 @@ class Autopilot:
             if name is None:
                 if main == 4:
                     self._text(SEV_CRITICAL, "Unsupported auto mode")
-                return TEMPORARILY_REJECTED
+                    return TEMPORARILY_REJECTED
+                return ACCEPTED                     # Commander: unknown main mode = no transition, ACCEPTED
             return self._request_mode(name, now_s, "command")
         name = _AP_BY_NUMBER.get(custom_mode)
         if name is None:
@@ -601,8 +607,6 @@ class Autopilot:
             self._t0 = float(now_s)
             self._ext_first_s = self._ext_last_s = -math.inf
             self._armed_at_s = float(now_s)
-            if self._gcs_last_s is None:
-                pass
         if now_s > self._now:
             self._now = now_s
 
@@ -610,6 +614,8 @@ class Autopilot:
         last = self._text_last.get(text)
         if last is not None and self._now - last < STATUSTEXT_REPEAT_S:
             return
+        if len(self._text_last) > 256:
+            self._text_last = {k: v for k, v in self._text_last.items() if self._now - v < STATUSTEXT_REPEAT_S}
         self._text_last[text] = self._now
         self._statustexts.append((int(severity), text[:200]))
 
@@ -622,7 +628,7 @@ class Autopilot:
     # ------------------------------------------------------------------------------------------ params
     def _on_param(self, name: str, value: float) -> None:
         self._apply_limits()
-        self._apply_gains()
+        self._apply_gain(name, value)
 
     def _cruise_xy(self) -> float:
         if self._cruise_override_m_s is not None:
@@ -677,14 +683,14 @@ class Autopilot:
         if not self.px4 and hasattr(g, "att_p_rp"):
             self.params.reset_value("ATC_ANG_PIT_P", g.att_p_rp)
 
-    def _apply_gains(self) -> None:
+    def _apply_gain(self, name: str, value: float) -> None:
+        """A written gain parameter -> the matching `sim.gains` field (pitch shares roll's, as in the cascade)."""
+        field = self._gain_map().get(name)
+        if name in ("MC_PITCH_P", "ATC_ANG_PIT_P"):
+            field = "att_p_rp"
         g = self.sim.gains
-        changes = {}
-        for name, field in self._gain_map().items():
-            if hasattr(g, field) and getattr(g, field) != self.params.get(name):
-                changes[field] = self.params.get(name)
-        if changes:
-            self.sim.gains = replace(g, **changes)
+        if field is not None and hasattr(g, field) and getattr(g, field) != value:
+            self.sim.gains = replace(g, **{field: float(value)})
 
     # ----------------------------------------------------------------------------------------- battery
     def _update_battery(self, dt: float) -> None:
@@ -1189,14 +1195,14 @@ class Autopilot:
                 self._text(SEV_CRITICAL, "Mission start denied! No valid mission")
                 return DENIED
             return FAILED
+        if command == M.MAV_CMD_DO_FENCE_ENABLE and not self.px4:
+            if _fin(p1) and round(p1) in (0, 1):
+                self.params.set("FENCE_ENABLE", round(p1))
+                return ACCEPTED
+            return DENIED
         if command in (M.MAV_CMD_DO_ORBIT, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_DO_SET_ROI_LOCATION,
-                       M.MAV_CMD_NAV_FOLLOW, M.MAV_CMD_DO_FENCE_ENABLE if not self.px4 else -1):
-            if command == M.MAV_CMD_DO_FENCE_ENABLE:
-                if _fin(p1) and round(p1) in (0, 1):
-                    self.params.set("FENCE_ENABLE", round(p1))
-                    return ACCEPTED
-                return DENIED
-            return UNSUPPORTED
+                       M.MAV_CMD_NAV_FOLLOW):
+            return UNSUPPORTED                    # real flight commands this mock does not fly
         if command == M.MAV_CMD_CONDITION_YAW:
             return self._cmd_condition_yaw(p1, p2, p3, p4, now_s)
         return None
@@ -1633,11 +1639,10 @@ class Autopilot:
             if self._takeoff_done(st):
                 to = self._takeoff
                 self._takeoff = None
-                action = int(self.params.get("COM_TAKEOFF_ACT"))
+                # COM_TAKEOFF_ACT 1 (Mission) needs a mission: without one PX4 holds, as with 0
                 self._set_mode_now("AUTO.LOITER", now_s, "takeoff complete", user=True)
-                if action == 0 or True:
-                    self._hold_pos = (to["xy"][0], to["xy"][1], to["z_goal"])
-                    self._hold_yaw = to["yaw"]
+                self._hold_pos = (to["xy"][0], to["xy"][1], to["z_goal"])
+                self._hold_yaw = to["yaw"]
                 return Target(self._hold_pos, _nan3(), _nan3(), self._hold_yaw, NAN)  # type: ignore[arg-type]
             return tgt
         if mode in ("POSCTL", "AUTO.LOITER", "AUTO.TAKEOFF"):
