@@ -18,7 +18,7 @@ state sample). Must not: read a clock, await anything in a `log_*` method, or ra
 Entities (see `ENTITIES`): `world/track`, `world/geofence`, `world/flown_path/<k>` (decimated path in
 segments of <= `path_segment_points` points), `world/vehicle` (pose) with the static quadrotor glyph
 `world/vehicle/glyph`, `world/setpoint/{position,velocity}`; `plots/tracking/{cross_track_m,altitude_error_m}`,
-`plots/velocity/<axis>/{measured,setpoint,controller}`, `plots/gains/{kp,ki,kd}/<axis>`,
+`plots/velocity/<axis>/{measured,setpoint,controller}`, `plots/gains/{kp,ki,kd}` (one series per axis),
 `plots/authority/{alpha,brain,score}`, `plots/bci/confidence`; text events `events/{authority,bci,vehicle,log}`.
 """
 from __future__ import annotations
@@ -337,6 +337,7 @@ class RerunSink:
         self._glyph_sent = False
         self._last_state_t: float | None = None
         self._thread: threading.Thread | None = None
+        self._worker_time: tuple[float, float] | None = None
         if self.enabled:
             self._thread = threading.Thread(target=self._worker, name="rerun-sink", daemon=True)
             self._thread.start()
@@ -489,12 +490,17 @@ class RerunSink:
             for axis, v in zip(AXES, vel_cmd_ned_m_s):
                 self._scalar(t_s, f"{ENTITIES['velocity']}/{axis}/controller", v, "controller",
                              _COLORS["controller"])
-        for axis, value in (gains or {}).items():
-            triplet = _gain_triplet(value)
-            if triplet is None:
-                continue
-            for gname, g in zip(("kp", "ki", "kd"), triplet):
-                self._scalar(t_s, f"{ENTITIES['gains']}/{gname}/{axis}", g, f"{gname} {axis}")
+        if gains:
+            axes = list(gains)
+            triplets = [_gain_triplet(gains[a]) for a in axes]
+            for k, gname in enumerate(("kp", "ki", "kd")):
+                values = [t[k] if t is not None else math.nan for t in triplets]
+                entity = f"{ENTITIES['gains']}/{gname}"
+                key = (entity, tuple(axes))
+                if key not in self._series_styled:      # one series per axis, named once
+                    self._series_styled.add(key)  # type: ignore[arg-type]
+                    self._emit(None, entity, "series_style", [f"{gname} {a}" for a in axes], None)
+                self._emit(t_s, entity, "scalar", [float(v) for v in values])
 
     @_guarded
     def log_authority(self, authority: Authority | None = None, *, t_s: float | None = None,
@@ -651,20 +657,20 @@ class RerunSink:
             with contextlib.suppress(Exception):
                 rec.disconnect()
 
-    @staticmethod
-    def _write(rr: Any, rec: Any, item: tuple) -> None:
+    def _write(self, rr: Any, rec: Any, item: tuple) -> None:
         t_vehicle, t_session, entity, kind, payload = item
-        if kind == "noop":
-            return
         static = t_vehicle is None
-        if not static:
+        if not static and (t_vehicle, t_session) != self._worker_time:
+            # the timeline is per-thread state of the recording and only this thread logs: set it on change
             rec.set_time(VEHICLE_TIMELINE, duration=t_vehicle)
             rec.set_time(SESSION_TIMELINE, duration=t_session)
+            self._worker_time = (t_vehicle, t_session)
         if kind == "scalar":
             rec.log(entity, rr.Scalars(payload[0]))
         elif kind == "series_style":
             name, color = payload
-            rec.log(entity, rr.SeriesLines(names=name, colors=color), static=True)
+            rec.log(entity, rr.SeriesLines(names=name, colors=color) if color is not None
+                    else rr.SeriesLines(names=name), static=True)
         elif kind == "pose":
             pos, quat = payload
             rec.log(entity, rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=quat)))

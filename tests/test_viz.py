@@ -94,7 +94,7 @@ def test_synthetic_flight_saved_and_read_back(tmp_path):
     for entity in ("/world/setpoint/position", "/world/setpoint/velocity", "/plots/tracking/cross_track_m",
                    "/plots/tracking/altitude_error_m", "/plots/velocity/north/measured",
                    "/plots/velocity/east/setpoint", "/plots/velocity/down/controller",
-                   "/plots/gains/kp/north", "/plots/gains/ki/east", "/plots/gains/kd/north"):
+                   "/plots/gains/kp", "/plots/gains/ki", "/plots/gains/kd"):
         # + 1 static SeriesLines row for the series entities
         assert 395 <= rows[entity] <= 402, (entity, rows[entity])
     # authority: 20 Hz plus an extra row at each switch; every switch is one event
@@ -338,7 +338,10 @@ def test_flight_task_logs_a_flight(tmp_path):
     assert 75 <= rows["/world/setpoint/position"] <= 81
     assert rows["/events/log"] == 1                              # the session event
     assert rows["/events/authority"] == 2                        # brain, then the switch to assistant
-    assert 70 <= rows["/plots/gains/kp/east"] <= 82
+    assert 70 <= rows["/plots/gains/kp"] <= 82
+    kp = [v for c in chunks["/plots/gains/kp"] if not c.is_static
+          for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
+    assert kp[-1] == [1.1, 1.2, 1.3]                             # north, east, down from diagnostics()
     # cross-track error of the vehicle flown 0.5 m right of the line
     values = [v for c in chunks["/plots/tracking/cross_track_m"] if not c.is_static
               for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
