@@ -104,18 +104,23 @@ async def test_malformed_payloads_dropped_and_counted():
     assert zen.log.count("dropped", "malformed") == 6 and zen.log.count("dropped", "unknown_label") == 1
 
 
-async def test_label_repeat_cli():
+async def test_bci_publish_stdin_lines():
     port, k = free_port(socket.SOCK_STREAM), key()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint,
-                             "--label", "hover", "--confidence", "0.75", "--repeat", "3", "--period", "0.05"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint, "--wait", "15"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
+            lines = ("hover 0.75\n# a comment\njump 0.5\nleft\n"
+                     '{"label": "up", "confidence": 0.6, "probabilities": {"up": 0.6, "down": 0.4}}\n')
+            out, err = await asyncio.to_thread(proc.communicate, lines, 30)
             cmds = await collect(zen, 3)
     finally:
         finish(proc)
-    assert [(c.intent, c.confidence) for c in cmds] == [(Intent.HOVER, 0.75)] * 3
+    assert proc.returncode == 0, err
+    assert "stdin:3: skipped" in err and "sent 3 command(s)" in err
+    assert [(c.intent, c.confidence) for c in cmds] == [(Intent.HOVER, 0.75), (Intent.LEFT, 1.0), (Intent.UP, 0.6)]
+    assert cmds[2].probabilities == (("up", 0.6), ("down", 0.4))
 
 
 @pytest.mark.parametrize("argv, msg", [
