@@ -655,3 +655,59 @@ def test_ardupilot_arming_refused_in_modes_that_cannot_arm():
     assert f.ap.set_mode(1, LOITER, f.t) == M.MAV_RESULT_ACCEPTED
     assert f.arm() == M.MAV_RESULT_ACCEPTED
     assert f.ap.set_mode(1, 3, f.t) == M.MAV_RESULT_FAILED             # AUTO without a mission
+
+
+# --------------------------------------------------------------------------------------------- robustness
+from hypothesis import given, settings, HealthCheck, strategies as st  # noqa: E402
+
+_weird = st.sampled_from([0.0, 1.0, -1.0, 2.5, 21196.0, 1e9, -1e9, NAN, math.inf, -math.inf, 3.4e38, 6.0, 4.0])
+_floats = st.one_of(_weird, st.floats(-1e4, 1e4, allow_nan=False))
+_commands = st.sampled_from([400, 22, 21, 20, 17, 176, 178, 179, 185, 192, 300, 34, 115, 31337])
+_action = st.one_of(
+    st.tuples(st.just("cmd"), _commands, st.lists(_floats, min_size=7, max_size=7)),
+    st.tuples(st.just("int"), _commands, st.integers(0, 21), st.lists(_floats, min_size=4, max_size=4),
+              st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1), _floats),
+    st.tuples(st.just("mode"), st.integers(0, 255), st.one_of(st.integers(0, 2**32 - 1),
+                                                                st.sampled_from([OFFBOARD, HOLD, POSCTL, 4, 5, 6, 9]))),
+    st.tuples(st.just("sp"), st.integers(0, 4095), st.sampled_from([0, 1, 7, 8, 9, 12, 21]),
+              st.lists(_floats, min_size=11, max_size=11)),
+    st.tuples(st.just("gsp"), st.integers(0, 4095), st.sampled_from([0, 3, 5, 6, 10, 11, 1]),
+              st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1), st.lists(_floats, min_size=9, max_size=9)),
+    st.tuples(st.just("hb"), st.sampled_from([255, 245, 1])),
+    st.tuples(st.just("wait"), st.floats(0.0, 3.0)),
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(personality=st.sampled_from(["px4", "ardupilot"]), actions=st.lists(_action, min_size=1, max_size=25))
+def test_property_any_input_sequence_keeps_the_autopilot_consistent(personality, actions):
+    f = Flight(personality)
+    f.run(0.4)
+    valid_results = {0, 1, 2, 3, 4, 5, None}
+    for a in actions:
+        kind = a[0]
+        if kind == "cmd":
+            assert f.ap.command_long(a[1], *a[2], now_s=f.t) in valid_results
+        elif kind == "int":
+            assert f.ap.command_int(a[1], a[2], *a[3], a[4], a[5], a[6], now_s=f.t) in valid_results
+        elif kind == "mode":
+            assert f.ap.set_mode(a[1], a[2], f.t) in valid_results
+        elif kind == "sp":
+            assert f.ap.position_target_local_ned(a[1], a[2], *a[3], f.t) in (True, False)
+        elif kind == "gsp":
+            assert f.ap.position_target_global_int(a[1], a[2], a[3], a[4], *a[5], f.t) in (True, False)
+        elif kind == "hb":
+            f.ap.gcs_heartbeat(a[1], f.t)
+        else:
+            f.run(a[1])
+        f.run(0.04)
+        hb = f.ap.heartbeat
+        assert 0 <= hb.base_mode <= 255 and 0 <= hb.custom_mode < 2**32 and 0 <= hb.system_status <= 8
+        assert bool(hb.base_mode & 128) == f.ap.armed == f.sim.motors_armed
+        assert f.ap.landed_state in (1, 2, 3, 4)
+        assert all(math.isfinite(v) for v in f.ap.battery)
+        assert all(math.isfinite(v) for v in f.pos + f.vel)
+        for sev, text in f.ap.pop_statustexts():
+            assert 0 <= sev <= 7 and isinstance(text, str) and text
+    f.run(2.0)
+    assert all(math.isfinite(v) for v in f.pos)
