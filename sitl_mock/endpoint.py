@@ -107,10 +107,6 @@ STATUSTEXT_LEN = 50
 _SETPOINT_ABS_LIMIT = 1.0e6
 
 
-def _f(x: float) -> float:
-    return float(x)
-
-
 def param_to_wire(personality: str, value: float, ptype: int) -> float:
     """PARAM_VALUE.param_value: PX4 stuffs INT32 bits into the float (byte-wise), ArduPilot C-casts [notes §7]."""
     if personality == PX4 and ptype in (M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_UINT32,

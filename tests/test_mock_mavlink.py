@@ -13,7 +13,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import VirtualTimeLoop, run
+from gcs.clock import run
 from sitl_mock.loopback import LoopbackEnd, loopback_pair
 from sitl_mock.runner import MockVehicle
 
