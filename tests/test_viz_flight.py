@@ -1,0 +1,50 @@
+"""The Rerun and status tasks riding along a real `gcs.flight.Flight` against the in-process mock (virtual time)."""
+from __future__ import annotations
+
+import io
+import re
+
+import pytest
+from rich.console import Console
+
+from gcs import clock, status, viz
+
+flight_mod = pytest.importorskip("gcs.flight")
+runner = pytest.importorskip("sitl_mock.runner")
+rerun_chunk = pytest.importorskip("rerun.chunk")
+from sitl_mock.loopback import loopback_pair  # noqa: E402
+
+
+def test_flight_with_rerun_and_status_tasks(tmp_path):
+    path = tmp_path / "mock_flight.rrd"
+    a, b = loopback_pair()
+    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250),
+                             plain_period_s=3600)
+
+    async def main():
+        config = flight_mod.FlightConfig(connect=a, track="line", track_dims={"length_m": 30.0}, altitude_m=5.0,
+                                         speed_m_s=3.0, heartbeat_timeout_s=10, ready_timeout_s=60)
+        with viz.RerunSink(f"save={path}") as sink:
+            async with runner.MockVehicle("px4", [b], seed=0):
+                flight = flight_mod.Flight(config, extra_tasks=[viz.flight_task(sink), status.flight_task(view)])
+                result = await flight.run()
+        return result, sink
+
+    result, sink = clock.run(main(), speedup=float("inf"))
+    assert result.completed, result.exit_reason
+    assert sink.errors == {}
+    rows = {}
+    for chunk in rerun_chunk.RrdReader(path).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/world/track"] == 1 and rows["/world/geofence"] == 1
+    # at least the tracking phase's poses (≈ 10 s at 20 Hz), setpoints and tracking errors
+    assert rows["/world/vehicle"] > 200
+    assert rows["/world/setpoint/position"] > 100
+    assert rows["/plots/tracking/cross_track_m"] > 100
+    assert rows["/events/log"] >= 3                    # autopilot, mode and armed events of the session
+    line = view.line()
+    # the last status copied during the landing: lap done, disarmed, inside the fence
+    for needle in ("lap 1/1", "armed disarmed", "link ok"):
+        assert needle in line, (needle, line)
+    margin = float(re.search(r"fence margin ([\d.]+) m", line).group(1))
+    assert abs(margin - (300.0 - 30.0)) < 1.0              # 30 m north of home, 300 m cylinder
