@@ -1214,12 +1214,19 @@ class Autopilot:
                 return DENIED
             if self._mode == "AUTO.TAKEOFF" and self._takeoff is not None:
                 return ACCEPTED                   # already taking off (PX4 re-accepts)
-            z_goal = (self._home_local[2] - self.params.get("MIS_TAKEOFF_ALT")) if math.isnan(alt) else \
-                self.origin_lat_lon_alt[2] - alt
             refusal = self._mode_refusal("AUTO.TAKEOFF", now_s)
             if refusal:
                 self._text(SEV_CRITICAL, "Takeoff denied! Please disarm and retry")
                 return TEMPORARILY_REJECTED
+            z_min = self._home_local[2] - self.params.get("MIS_TAKEOFF_ALT")
+            z_goal = z_min if math.isnan(alt) else self.origin_lat_lon_alt[2] - alt
+            if z_goal > st.pos_ned_m[2] - 0.1 and not self._landed:
+                self._text(SEV_CRITICAL, "Already higher than takeoff altitude")
+                z_goal = st.pos_ned_m[2]
+            elif z_goal > z_min:
+                # navigator: the takeoff altitude is at least MIS_TAKEOFF_ALT above home
+                self._text(SEV_CRITICAL, f"Using minimum takeoff altitude: {self.params.get('MIS_TAKEOFF_ALT'):.2f} m")
+                z_goal = z_min
             self._pending_takeoff = (z_goal, math.radians(yaw_deg) if _fin(yaw_deg) else NAN)
             self._set_mode_now("AUTO.TAKEOFF", now_s, "NAV_TAKEOFF", user=True)
             if self._failsafe is not None:

@@ -257,6 +257,14 @@ def test_px4_takeoff_p7_is_amsl():
     assert f.run(15.0, until=lambda: f.ap.mode_name == "AUTO.LOITER")
     f.run(3.0)
     assert -f.pos[2] == pytest.approx(6.0, abs=0.15)
+    g = Flight("px4")
+    g.run(0.5)
+    g.arm()
+    assert g.cmd(M.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN, 1.0) == M.MAV_RESULT_ACCEPTED  # below home
+    assert g.texts_with("Using minimum takeoff altitude")
+    assert g.run(15.0, until=lambda: g.ap.mode_name == "AUTO.LOITER")
+    g.run(3.0)
+    assert -g.pos[2] == pytest.approx(2.5, abs=0.15)
 
 
 def test_px4_land_disarms_and_returns_to_the_mode_before_land():
