@@ -104,7 +104,7 @@ class SwitchingConfig:
 @dataclass(frozen=True, slots=True)
 class ArbiterState:
     holder: str = "assistant"            # "brain" | "assistant"
-    since_switch_s: float = math.inf     # time since the last switch
+    since_switch_s: float = 0.0          # time since the last switch (the start counts as one)
     t_s: float = 0.0                     # arbiter's elapsed time
     switches: int = 0
     alpha: float = 0.0                   # blend only

@@ -7,7 +7,9 @@ factors ke = 3 / e_max and kec = 3 / ec_max map them onto the fuzzy universe [-3
 Kd = Kd0 + alpha_d dKd, each kept >= 0. Command: vel = reference velocity (feed-forward) + PID(e), the
 horizontal and vertical speeds limited; acc = the reference acceleration (centripetal on arcs) as
 feed-forward; yaw = the path heading (the autopilot holds yaw itself). The derivative uses the measured
-velocity, so no position differencing. Pure: no I/O, no clock; state in, state out.
+velocity, so no position differencing. Hand-over (`reseed`) is bumpless: the integrals are re-seeded so the
+next command equals the applied one, and what their limits cannot absorb becomes an offset that decays with
+`bumpless_tau_s` (so a large hand-over error is not left stored in an integrator). Pure: no I/O, no clock.
 """
 from __future__ import annotations
 
@@ -53,6 +55,7 @@ class PositionControllerConfig:
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
     d_filter_tau_s: float = 0.05
+    bumpless_tau_s: float = 1.0       # what reseeding cannot absorb in the integrals decays with this
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,6 +74,7 @@ class PositionControllerState:
     gains: tuple[PidGains, PidGains, PidGains] | None = None      # gains used at the last step
     last_error_m: Vec3 = (0.0, 0.0, 0.0)
     last_ref_vel_m_s: Vec3 = (0.0, 0.0, 0.0)
+    bump_m_s: Vec3 = (0.0, 0.0, 0.0)  # hand-over offset beyond the integral limits, decaying
     steps: int = 0
 
 
@@ -120,10 +124,14 @@ class _PositionController:
             outs.append(u)
             terms.append(t)
         ff = ref.vel_ned_m_s if cfg.velocity_feedforward else (0.0, 0.0, 0.0)
-        vel = limit_velocity(tuple(ff[k] + outs[k] for k in range(3)), cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s)
+        bump = state.bump_m_s
+        vel = limit_velocity(tuple(ff[k] + outs[k] + bump[k] for k in range(3)), cfg.max_speed_xy_m_s,
+                             cfg.max_speed_z_m_s)
+        decay = math.exp(-dt_s / cfg.bumpless_tau_s) if cfg.bumpless_tau_s > 0 else 0.0
+        bump = tuple(b * decay if abs(b * decay) > 1e-6 else 0.0 for b in bump)
         acc = ref.acc_ned_m_s2 if cfg.acceleration_feedforward else None
         cmd = VelocityCommand(vel, acc, ref.yaw_rad, ref.yaw_rate_rad_s)
-        new = PositionControllerState(tuple(new_axes), tuple(gains), e, ref.vel_ned_m_s, state.steps + 1)
+        new = PositionControllerState(tuple(new_axes), tuple(gains), e, ref.vel_ned_m_s, bump, state.steps + 1)
         diag = {
             "kp": tuple(g.kp for g in gains), "ki": tuple(g.ki for g in gains), "kd": tuple(g.kd for g in gains),
             "e": e, "ec": ec, "p": tuple(t.p for t in terms), "i": tuple(t.i for t in terms),
@@ -132,22 +140,35 @@ class _PositionController:
         return new, cmd, diag
 
     def reseed(self, state: PositionControllerState, applied_vel_ned_m_s: Vec3, ref: Reference | None = None,
-               pos_ned_m: Vec3 | None = None) -> PositionControllerState:
+               pos_ned_m: Vec3 | None = None, vel_ned_m_s: Vec3 | None = None) -> PositionControllerState:
         """Bumpless hand-over: integrals chosen so the next command continues from the applied velocity.
 
-        Uses the last step's error and reference velocity unless `ref` and `pos_ned_m` are given.
+        With `ref`, `pos_ned_m` and `vel_ned_m_s` (the values the next `step` will see) the match is exact;
+        without them the last step's error, reference velocity and gains are used.
         """
-        if ref is not None and pos_ned_m is not None:
+        axes = list(state.axes)
+        if ref is not None and pos_ned_m is not None and vel_ned_m_s is not None:
             err = tuple(ref.pos_ned_m[k] - pos_ned_m[k] for k in range(3))
+            ec = tuple(ref.vel_ned_m_s[k] - vel_ned_m_s[k] for k in range(3))
             vref = ref.vel_ned_m_s
+            gains, _ = self.gains_for(err, ec)
+            # the derivative the next step will see (measured rate, see `step`)
+            axes = [replace(a, d_filtered=ec[k], prev_measurement=-err[k]) for k, a in enumerate(axes)]
         else:
             err, vref = state.last_error_m, state.last_ref_vel_m_s
+            gains = state.gains or tuple(a.base for a in self.axis_config)
         if not self.config.velocity_feedforward:
             vref = (0.0, 0.0, 0.0)
-        gains = state.gains or tuple(a.base for a in self.axis_config)
-        axes = tuple(self.pids[k].reseed(state.axes[k], applied_vel_ned_m_s[k] - vref[k], 0.0, -err[k], gains[k])
-                     for k in range(3))
-        return replace(state, axes=axes)
+        new_axes = tuple(self.pids[k].reseed(axes[k], applied_vel_ned_m_s[k] - vref[k], 0.0, -err[k], gains[k])
+                         for k in range(3))
+        # what the integral limits cannot absorb is carried as a decaying offset (exactly continuous output)
+        bump = []
+        for k in range(3):
+            pid_out = gains[k].kp * err[k] + new_axes[k].integral + gains[k].kd * new_axes[k].d_filtered
+            lim = self.pids[k].limits
+            pid_out = min(max(pid_out, lim.out_min), lim.out_max)
+            bump.append(applied_vel_ned_m_s[k] - vref[k] - pid_out)
+        return replace(state, axes=new_axes, bump_m_s=tuple(bump))
 
 
 class FixedPositionController(_PositionController):

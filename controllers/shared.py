@@ -163,7 +163,7 @@ class ControlLaw:
             a_state, b_state = state.assistant, state.brain
             if arb.holder == "assistant":
                 if auth.extra.get("switched"):
-                    a_state = self.assistant.reseed(a_state, state.applied_vel_ned_m_s, ref, pos_ned_m)
+                    a_state = self.assistant.reseed(a_state, state.applied_vel_ned_m_s, ref, pos_ned_m, vel_ned_m_s)
                 # keep the pilot's heading on the vehicle's, so handing back is bumpless
                 b_state = self.pilot.reseed(b_state, heading, speed)
             elif auth.extra.get("switched"):
