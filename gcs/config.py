@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import enum
 import json
 import math
 import sys
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from controllers.shared import ControlConfig
 from gcs.errors import UserError
 from gcs.safety import SafetyConfig
 
@@ -125,56 +127,6 @@ class TrackSection:
 
 
 @dataclass(frozen=True, slots=True)
-class AxisGains:
-    """One axis group of the fuzzy PID (`controllers.fuzzy_pid.AxisConfig`)."""
-
-    kp0: float = _f(1.0, "base proportional gain Kp0 ((m/s) per m)", ge=0)
-    ki0: float = _f(0.05, "base integral gain Ki0 ((m/s) per m·s)", ge=0)
-    kd0: float = _f(0.1, "base derivative gain Kd0 ((m/s) per m/s)", ge=0)
-    alpha_p: float = _f(0.1, "fuzzy scaling αp: Kp = Kp0 + αp·ΔKp (ΔKp in [-3, 3])", ge=0)
-    alpha_i: float = _f(0.03, "fuzzy scaling αi: Ki = Ki0 + αi·ΔKi", ge=0)
-    alpha_d: float = _f(0.03, "fuzzy scaling αd: Kd = Kd0 + αd·ΔKd", ge=0)
-    ke: float = _f(3.0, "quantization factor of the error e onto [-3, 3] (1/m; ke = 3 / e_max)", gt=0)
-    kec: float = _f(3.0, "quantization factor of the error rate ec onto [-3, 3] (s/m; kec = 3 / ec_max)", gt=0)
-    correction_max_m_s: float = _f(3.0, "limit of the PID part of the velocity command", gt=0)
-    integral_max_m_s: float = _f(1.0, "limit of the integral term", ge=0)
-
-
-_VERTICAL_DEFAULTS = dict(kp0=1.0, ki0=0.1, kd0=0.05, correction_max_m_s=1.5)
-
-
-@dataclass(frozen=True, slots=True)
-class ControllerSection:
-    horizontal: AxisGains = _sub(AxisGains, "fuzzy-PID gains of the north and east axes")
-    vertical: AxisGains = field(default_factory=lambda: AxisGains(**_VERTICAL_DEFAULTS),
-                                metadata={"doc": "fuzzy-PID gains of the down axis"})
-    max_speed_xy_m_s: float = _f(8.0, "horizontal speed limit of the velocity command", gt=0)
-    max_speed_z_m_s: float = _f(2.0, "vertical speed limit of the velocity command", gt=0)
-    velocity_feedforward: bool = _f(True, "add the reference velocity to the PID output")
-    acceleration_feedforward: bool = _f(True, "send the reference acceleration (centripetal on arcs)")
-    d_filter_tau_s: float = _f(0.05, "time constant of the derivative low-pass", ge=0)
-
-
-@dataclass(frozen=True, slots=True)
-class ArbiterSection:
-    threshold: float = _f(0.5, "switching threshold on the flight-status score (0..1): above it the assistant "
-                          "takes over", gt=0, lt=1)
-    hysteresis: float = _f(0.1, "the score must fall this far below the threshold to hand back to the brain",
-                           ge=0, lt=1)
-    min_dwell_s: float = _f(2.0, "minimum time between two switches", ge=0)
-    cross_track_scale_m: float = _f(5.0, "cross-track error that scores 1", gt=0)
-    altitude_scale_m: float = _f(2.0, "altitude error that scores 1", gt=0)
-    fence_scale_m: float = _f(10.0, "distance to the geofence below which the score rises to 1", gt=0)
-
-
-@dataclass(frozen=True, slots=True)
-class BlendSection:
-    alpha_max: float = _f(1.0, "largest authority the brain can get (α, 1 = brain only)", ge=0, le=1)
-    alpha_min: float = _f(0.0, "smallest authority the brain keeps", ge=0, le=1)
-    slew_1_s: float = _f(2.0, "fastest change of α per second", gt=0)
-
-
-@dataclass(frozen=True, slots=True)
 class BciSection:
     spec: str | None = _f(None, "BCI source (--bci), e.g. sim:accuracy=0.8,period=1.0,latency=0.3,seed=0, "
                           "lsl:name=NAME, replay:FILE, keyboard, zenoh:KEYEXPR", optional=True,
@@ -221,9 +173,8 @@ class Config:
     connection: ConnectionConfig = _sub(ConnectionConfig, "the MAVLink link")
     flight: FlightSection = _sub(FlightSection, "the flight")
     track: TrackSection = _sub(TrackSection, "the track and its reference")
-    controller: ControllerSection = _sub(ControllerSection, "fuzzy-PID outer loop (auto, shared, blend)")
-    arbiter: ArbiterSection = _sub(ArbiterSection, "shared control: switching between brain and assistant")
-    blend: BlendSection = _sub(BlendSection, "shared control: continuous blend")
+    control: ControlConfig = _sub(ControlConfig, "the control law: fuzzy-PID assistant, BCI intents, "
+                                  "switching and blend arbiters (controllers.shared.ControlConfig)")
     bci: BciSection = _sub(BciSection, "the BCI source and command hygiene")
     safety: SafetyConfig = _sub(SafetyConfig, "safety envelope and geofence (around home, local NED)")
     streamer: StreamerSection = _sub(StreamerSection, "setpoint stream")
@@ -252,6 +203,54 @@ _SAFETY_RULES: dict[str, dict[str, Any]] = {
     **{k: {"gt": 0} for k in ("fence_radius_m", "fence_margin_m", "brake_decel_m_s2", "max_speed_xy_m_s",
                               "max_speed_up_m_s", "max_speed_down_m_s", "return_gain_1_s")},
     "max_alt_m": {"gt": 0},
+}
+
+
+# docs and rules for the fields of the controllers' own config dataclasses (`[control]`), by field name
+_CONTROL_DOCS: dict[str, tuple[str, dict[str, Any]]] = {
+    "kp": ("base proportional gain Kp0 ((m/s) per m)", {"ge": 0}),
+    "ki": ("base integral gain Ki0 ((m/s) per m·s)", {"ge": 0}),
+    "kd": ("base derivative gain Kd0 ((m/s) per m/s)", {"ge": 0}),
+    "alpha_p": ("fuzzy scaling αp: Kp = Kp0 + αp·ΔKp (ΔKp in [-3, 3])", {"ge": 0}),
+    "alpha_i": ("fuzzy scaling αi: Ki = Ki0 + αi·ΔKi", {"ge": 0}),
+    "alpha_d": ("fuzzy scaling αd: Kd = Kd0 + αd·ΔKd", {"ge": 0}),
+    "e_max_m": ("quantization: |e| that maps onto the edge of [-3, 3] (factor ke = 3 / e_max_m)", {"gt": 0}),
+    "ec_max_m_s": ("quantization: |ec| that maps onto the edge of [-3, 3] (factor kec = 3 / ec_max_m_s)",
+                   {"gt": 0}),
+    "correction_max_m_s": ("limit of the PID part of the velocity command", {"gt": 0}),
+    "integral_max_m_s": ("limit of the integral term", {"ge": 0}),
+    "max_speed_xy_m_s": ("horizontal speed limit of the velocity command", {"gt": 0}),
+    "max_speed_z_m_s": ("vertical speed limit of the velocity command", {"gt": 0}),
+    "velocity_feedforward": ("add the reference velocity to the PID output", {}),
+    "acceleration_feedforward": ("send the reference acceleration (centripetal on arcs) as feed-forward", {}),
+    "d_filter_tau_s": ("time constant of the derivative low-pass", {"ge": 0}),
+    "cruise_speed_m_s": ("speed of a brain 'forward'", {"ge": 0}),
+    "turn_rate_rad_s": ("yaw rate of a brain 'left'/'right'", {"ge": 0}),
+    "climb_rate_m_s": ("climb/descent rate of a brain 'up'/'down'", {"ge": 0}),
+    "accel_m_s2": ("how fast the brain's commanded speed changes", {"ge": 0}),
+    "hold_s": ("how long one BCI command acts", {"ge": 0}),
+    "idle": ("what the brain pilot does when no command acts", {}),
+    "stop_after_s": ("no BCI command at all for this long: hover", {"ge": 0}),
+    "cross_track_limit_m": ("cross-track error that scores 1", {"gt": 0}),
+    "altitude_limit_m": ("altitude error that scores 1", {"gt": 0}),
+    "along_track_limit_m": ("along-track lag/lead that scores 1", {"gt": 0}),
+    "speed_ok_m_s": ("the speed component of the score grows from 0 at this speed …", {"ge": 0}),
+    "speed_limit_m_s": ("… to 1 at this speed", {"gt": 0}),
+    "fence_near_m": ("the fence component grows from 0 this far inside the fence to 1 at the fence", {"gt": 0}),
+    "stale_s": ("a BCI command older than this is stale (assistant at once)", {"gt": 0}),
+    "min_confidence": ("a BCI confidence below this hands over to the assistant at once", {"ge": 0, "le": 1}),
+    "threshold": ("switching threshold: above this score the assistant takes over", {"gt": 0}),
+    "release": ("hysteresis: the brain may have control back once the score is below this", {"ge": 0}),
+    "hard_threshold": ("score that overrides the brain's dwell", {"gt": 0}),
+    "brain_dwell_s": ("minimum time the brain keeps control (unless the stream goes bad)", {"ge": 0}),
+    "assistant_dwell_s": ("minimum time the assistant keeps control", {"ge": 0}),
+    "full_authority_score": ("blend: at or below this score the brain may have full authority", {"ge": 0}),
+    "zero_authority_score": ("blend: at or above this score the brain has none", {"gt": 0}),
+    "alpha_max": ("blend: largest authority α the brain gets (1 = brain only)", {"ge": 0, "le": 1}),
+    "rise_per_s": ("blend: α rises at most this fast per second (falls at once)", {"gt": 0}),
+    "blend_heading_follow_s": ("blend: the brain's heading relaxes to the vehicle's over this time", {"gt": 0}),
+    "fence_radius_m": ("geofence radius the arbiter scores against (keep equal to [safety] fence_radius_m)",
+                       {"gt": 0}),
 }
 
 
@@ -292,13 +291,16 @@ def _show(value: Any) -> str:
 def _rules(cls: type, f: dataclasses.Field) -> dict[str, Any]:
     if cls is SafetyConfig:
         return {"doc": _SAFETY_DOCS.get(f.name, ""), **_SAFETY_RULES.get(f.name, {})}
-    return dict(f.metadata)
+    if f.metadata:
+        return dict(f.metadata)
+    doc, rules = _CONTROL_DOCS.get(f.name, ("", {}))
+    return {"doc": doc, **rules}
 
 
 def _hints(cls: type) -> dict[str, Any]:
-    import gcs.safety
-
-    return typing.get_type_hints(cls, globalns={**vars(gcs.safety), **globals()})
+    """Resolved annotations of a dataclass, in its own module's namespace."""
+    module = sys.modules.get(cls.__module__)
+    return typing.get_type_hints(cls, globalns={**(vars(module) if module else {}), **globals()})
 
 
 def _check_number(value: Any, kind: type, rules: Mapping[str, Any]) -> str | None:
@@ -323,6 +325,11 @@ def _convert(value: Any, hint: Any, rules: Mapping[str, Any]) -> tuple[Any, str 
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)) and type(None) in args:
         (hint,) = [a for a in args if a is not type(None)]
         args, origin = typing.get_args(hint), typing.get_origin(hint)
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        choices = [m.value for m in hint]
+        if isinstance(value, str) and value in choices:
+            return hint(value), None
+        return value, f"expected one of {', '.join(str(c) for c in choices)}"
     if hint is float:
         reason = _check_number(value, float, rules)
         return (float(value) if reason is None else value), reason
@@ -351,10 +358,15 @@ def _convert(value: Any, hint: Any, rules: Mapping[str, Any]) -> tuple[Any, str 
     raise TypeError(f"unsupported config type {hint!r}")
 
 
-def _build(cls: type, data: Mapping[str, Any], section: str, where: _Where) -> Any:
-    """Build the dataclass `cls` from a TOML table, recursively; errors name section/key/value."""
+def _build(cls: type, data: Mapping[str, Any], section: str, where: _Where, base: Any = None) -> Any:
+    """`base` (default: `cls()`) with the TOML table `data` applied, recursively; errors name section/key/value.
+
+    Keys absent from the table keep `base`'s values, so nested defaults that differ from a class's own
+    defaults (e.g. the vertical axis gains) survive a partial table.
+    """
     if not isinstance(data, Mapping):
         raise where.error(section.rpartition(".")[0], section.rpartition(".")[2], data, "expected a table")
+    base = cls() if base is None else base
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = _hints(cls)
     kwargs: dict[str, Any] = {}
@@ -369,7 +381,7 @@ def _build(cls: type, data: Mapping[str, Any], section: str, where: _Where) -> A
             sub = f"{section}.{key}" if section else key
             if not isinstance(value, Mapping):
                 raise where.error(section, key, value, "expected a table")
-            kwargs[key] = _build(hint, value, sub, where)
+            kwargs[key] = _build(hint, value, sub, where, getattr(base, key))
             continue
         if isinstance(value, Mapping):
             raise where.error(section, key, value, "expected a value, not a table")
@@ -377,12 +389,12 @@ def _build(cls: type, data: Mapping[str, Any], section: str, where: _Where) -> A
         if reason:
             raise where.error(section, key, value, reason)
         kwargs[key] = conv
-    merged = {name: kwargs[name] if name in kwargs else
-              (f.default if f.default is not dataclasses.MISSING else f.default_factory())  # type: ignore[misc]
-              for name, f in fields.items()}
+    merged = {name: kwargs[name] if name in kwargs else getattr(base, name) for name in fields}
     _cross_check(cls, merged, section, where)
+    if not kwargs:
+        return base
     try:
-        return cls(**kwargs)
+        return dataclasses.replace(base, **kwargs)
     except ValueError as exc:        # a consumer's own __post_init__ check (e.g. SafetyConfig)
         raise where.error(section, None, _NOVALUE, str(exc)) from None
 
@@ -402,12 +414,16 @@ def _cross_check(cls: type, v: Mapping[str, Any], section: str, where: _Where) -
             if not hi - lo > 2 * v["fence_margin_m"]:
                 raise where.error(section, name, [lo, hi], "expected [min, max] with max - min > "
                                   f"2 * fence_margin_m ({2 * v['fence_margin_m']:g})")
-    elif cls is ArbiterSection:
-        if not v["hysteresis"] < v["threshold"]:
-            raise where.error(section, "hysteresis", v["hysteresis"], f"must be < threshold ({v['threshold']:g})")
-    elif cls is BlendSection:
-        if not v["alpha_min"] <= v["alpha_max"]:
-            raise where.error(section, "alpha_min", v["alpha_min"], f"must be <= alpha_max ({v['alpha_max']:g})")
+    elif cls.__name__ == "SwitchingConfig" and {"release", "threshold", "hard_threshold"} <= set(v):
+        if not v["release"] < v["threshold"]:
+            raise where.error(section, "release", v["release"], f"must be < threshold ({v['threshold']:g})")
+        if not v["threshold"] <= v["hard_threshold"]:
+            raise where.error(section, "hard_threshold", v["hard_threshold"],
+                              f"must be >= threshold ({v['threshold']:g})")
+    elif cls.__name__ == "BlendConfig" and {"full_authority_score", "zero_authority_score"} <= set(v):
+        if not v["full_authority_score"] < v["zero_authority_score"]:
+            raise where.error(section, "full_authority_score", v["full_authority_score"],
+                              f"must be < zero_authority_score ({v['zero_authority_score']:g})")
     elif cls is SquareDims:
         if not v["side_m"] > 2 * v["corner_radius_m"]:
             raise where.error(section, "side_m", v["side_m"],
@@ -477,6 +493,8 @@ def to_dict(config: Any) -> dict[str, Any]:
             out[f.name] = to_dict(value)
         elif isinstance(value, tuple):
             out[f.name] = list(value)
+        elif isinstance(value, enum.Enum):
+            out[f.name] = value.value
         else:
             out[f.name] = value
     return out
@@ -562,24 +580,6 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
         raise UserError(f"config: {exc}") from None
 
 
-def to_position_controller_config(config: Config) -> Any:
-    """`controllers.fuzzy_pid.PositionControllerConfig` for the `[controller]` section."""
-    from controllers.fuzzy_pid import AxisConfig, PositionControllerConfig
-    from controllers.pid import PidGains
-
-    def axis(a: AxisGains) -> Any:
-        return AxisConfig(base=PidGains(kp=a.kp0, ki=a.ki0, kd=a.kd0), alpha_p=a.alpha_p, alpha_i=a.alpha_i,
-                          alpha_d=a.alpha_d, e_max_m=3.0 / a.ke, ec_max_m_s=3.0 / a.kec,
-                          correction_max_m_s=a.correction_max_m_s, integral_max_m_s=a.integral_max_m_s)
-
-    c = config.controller
-    return PositionControllerConfig(horizontal=axis(c.horizontal), vertical=axis(c.vertical),
-                                    max_speed_xy_m_s=c.max_speed_xy_m_s, max_speed_z_m_s=c.max_speed_z_m_s,
-                                    velocity_feedforward=c.velocity_feedforward,
-                                    acceleration_feedforward=c.acceleration_feedforward,
-                                    d_filter_tau_s=c.d_filter_tau_s)
-
-
 def command_filter_kwargs(config: Config) -> dict[str, Any]:
     """Keyword arguments for `bci_adapters.hygiene.CommandFilter` from `[bci]`."""
     b = config.bci
@@ -627,6 +627,8 @@ def config_from_args(args: argparse.Namespace, flag_keys: Mapping[str, str] = FL
 # ---------------------------------------------------------------------------------------- TOML out
 
 def _toml_value(value: Any) -> str:
+    if isinstance(value, enum.Enum):
+        return _toml_value(value.value)
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
@@ -641,8 +643,17 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {value!r} as TOML")
 
 
-def to_toml(config: Any, *, comments: bool = False, _section: str = "", _doc: str = "") -> str:
-    """TOML text for `config` (loads back to an equal Config); unset keys are written as comments."""
+CONTROLLER_DEFAULT_NOTE = "    # default from controllers"
+
+
+def to_toml(config: Any, *, comments: bool = False, commented_sections: tuple[str, ...] = (),
+            _section: str = "", _doc: str = "") -> str:
+    """TOML text for `config` (loads back to an equal Config); unset keys are written as comments.
+
+    Keys of `commented_sections` (and their sub-tables) are written commented out, marked as defaults:
+    the example does that for `[control]`, whose defaults belong to the controllers package.
+    """
+    commented = any(_section == p or _section.startswith(p + ".") for p in commented_sections)
     lines: list[str] = []
     subs: list[tuple[str, Any, str]] = []
     cls = type(config)
@@ -658,6 +669,8 @@ def to_toml(config: Any, *, comments: bool = False, _section: str = "", _doc: st
             example = _rules(cls, f).get("example")
             shown = _toml_value(example) if comments and example is not None else "(unset)"
             lines.append(f"# {f.name} = {shown}" + ("    # unset by default" if comments else ""))
+        elif commented:
+            lines.append(f"# {f.name} = {_toml_value(value)}{CONTROLLER_DEFAULT_NOTE}")
         else:
             lines.append(f"{f.name} = {_toml_value(value)}")
     blocks: list[str] = []
@@ -667,8 +680,8 @@ def to_toml(config: Any, *, comments: bool = False, _section: str = "", _doc: st
     elif lines:
         blocks.append("\n".join(lines))
     for name, value, doc in subs:
-        blocks.append(to_toml(value, comments=comments, _section=f"{_section}.{name}" if _section else name,
-                              _doc=doc).rstrip("\n"))
+        blocks.append(to_toml(value, comments=comments, commented_sections=commented_sections,
+                              _section=f"{_section}.{name}" if _section else name, _doc=doc).rstrip("\n"))
     return "\n\n".join(blocks) + "\n"
 
 
@@ -678,13 +691,15 @@ EXAMPLE_HEADER = """\
 # `brainpilot config show --config FILE`. Unknown sections/keys and bad values are rejected with one line.
 # Frames: local NED around home, metres, seconds. Keys that are unset by default are shown commented out,
 # with an example value.
+# The [control] keys are shown commented out: their defaults are the controllers package's own
+# (controllers.shared.ControlConfig) and follow it; uncomment a key to override it.
 # Regenerate: python -m gcs.config example > docs/brainpilot.example.toml
 """
 
 
 def example_toml() -> str:
     """The commented example config (all defaults)."""
-    return EXAMPLE_HEADER + "\n" + to_toml(Config(), comments=True)
+    return EXAMPLE_HEADER + "\n" + to_toml(Config(), comments=True, commented_sections=("control",))
 
 
 # ---------------------------------------------------------------------------------------- command

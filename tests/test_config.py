@@ -44,18 +44,23 @@ def test_example_documents_every_key():
         section, _, name = key.rpartition(".")
         assert f"[{section}]" in text, section
         assert re.search(rf"^#? ?{re.escape(name)} = ", text, re.M), key
-    assert text == config.example_toml(), "regenerate: python -m gcs.config example > docs/brainpilot.example.toml"
+    # the shipped file is the generated one (values of [control] follow the controllers, so compare keys)
+    keys = lambda t: re.findall(r"^(?:# )?(\w+) = |^(\[[\w.]+\])", t, re.M)  # noqa: E731
+    assert keys(text) == keys(config.example_toml()), \
+        "regenerate: python -m gcs.config example > docs/brainpilot.example.toml"
 
 
-def test_example_with_optional_keys_uncommented_loads(tmp_path):
-    """The example values shown for unset keys are valid too."""
-    text = re.sub(r"^# (\w+ = .*?)    # unset by default$", r"\1", EXAMPLE.read_text(), flags=re.M)
+def test_example_with_every_key_uncommented_loads(tmp_path):
+    """The example values shown for unset keys and the commented [control] defaults are valid too."""
+    text = re.sub(rf"^# (\w+ = .*?)(    # unset by default|{re.escape(config.CONTROLLER_DEFAULT_NOTE)})$", r"\1",
+                  EXAMPLE.read_text(), flags=re.M)
     path = tmp_path / "full.toml"
     path.write_text(text)
     cfg = config.load_config(path)
     assert cfg.flight.duration_s == 120.0
     assert cfg.bci.spec.startswith("sim:")
     assert cfg.streamer.link_budget_b_s == 1500.0
+    assert cfg.control == config.Config().control      # the shown defaults are the controllers' own
 
 
 BAD_CONFIGS = {
@@ -74,14 +79,17 @@ BAD_CONFIGS = {
     "bad_bci_prefix": ('[bci]\nspec = "eeg:gain=2"\n', r"\[bci\] spec = \"eeg:gain=2\": unknown adapter 'eeg'"),
     "toml_syntax": ("[track]\nspeed_m_s = \n", r"TOML syntax error: .*line 2"),
     "section_not_table": ("track = 3\n", r"track = 3: expected a table"),
-    "hysteresis_above_threshold": ("[arbiter]\nthreshold = 0.3\nhysteresis = 0.4\n",
-                                   r"\[arbiter\] hysteresis = 0.4: must be < threshold \(0.3\)"),
+    "release_above_threshold": ("[control.switching]\nthreshold = 0.3\nrelease = 0.4\n",
+                                r"\[control.switching\] release = 0.4: must be < threshold \(0.3\)"),
+    "negative_gain": ("[control.position.horizontal.base]\nkp = -1.0\n",
+                      r"\[control.position.horizontal.base\] kp = -1.0: must be >= 0"),
+    "bad_enum": ('[control.intents]\nidle = "fly"\n', r'\[control.intents\] idle = "fly": expected one of forward'),
     "short_list": ("[safety]\nfence_north_m = [1.0]\n", r"\[safety\] fence_north_m = \[1.0\]: expected a list of 2"),
     "bad_rerun_mode": ('[rerun]\nmode = "show"\n', r'\[rerun\] mode = "show": expected spawn, connect'),
     "bad_dwell": ("[bci]\ndwell = 0\n", r"\[bci\] dwell = 0: must be >= 1"),
     "value_is_table": ("[track]\nlaps = { n = 2 }\n", r"\[track\] laps = \{…\}: expected a value"),
-    "bool_expected": ("[controller]\nvelocity_feedforward = \"yes\"\n",
-                      r'\[controller\] velocity_feedforward = "yes": expected true or false'),
+    "bool_expected": ("[control.position]\nvelocity_feedforward = \"yes\"\n",
+                      r'\[control.position\] velocity_feedforward = "yes": expected true or false'),
     "altitude_above_ceiling": ("[track]\naltitude_m = 40.0\n",
                                r"\[track\] altitude_m = 40.0: must lie within \[safety\] min_alt_m..max_alt_m"),
     "sysid_range": ("[connection]\nsysid = 300\n", r"\[connection\] sysid = 300: must be <= 255"),
@@ -204,7 +212,6 @@ def test_safety_section_is_the_safety_config():
 
 def test_adapters_to_the_consumers_configs():
     flight = pytest.importorskip("gcs.flight")
-    fuzzy_pid = pytest.importorskip("controllers.fuzzy_pid")
     cfg = config.loads_config('[track]\nname = "line"\nlaps = 1\n[track.line]\nlength_m = 40.0\n'
                               '[streamer]\nrate_hz = 10.0\nlink_budget_b_s = 1500.0\n'
                               '[connection]\nurl = "tcp:127.0.0.1:5760"\nretries = 3\n')
@@ -212,11 +219,24 @@ def test_adapters_to_the_consumers_configs():
     assert isinstance(fc, flight.FlightConfig)
     assert (fc.connect, fc.track, fc.stream_hz, fc.budget_bytes_s) == ("tcp:127.0.0.1:5760", "line", 10.0, 1500.0)
     assert fc.session.retries == 3 and fc.track_dims["length_m"] == 40.0 and fc.safety == cfg.safety
-    # the config's defaults are the controllers' own defaults
-    assert config.to_position_controller_config(config.Config()) == fuzzy_pid.PositionControllerConfig()
-    tuned = config.apply_overrides(config.Config(), {"controller.horizontal.ke": 1.5,
-                                                     "controller.vertical.kp0": 2.0})
-    pc = config.to_position_controller_config(tuned)
-    assert pc.horizontal.e_max_m == 2.0 and pc.vertical.base.kp == 2.0
     assert config.command_filter_kwargs(cfg) == {"max_age_s": 1.0, "min_confidence": 0.0, "dwell": 1,
                                                  "refractory_s": 0.0}
+
+
+def test_control_section_is_the_controllers_config():
+    from controllers.shared import ControlConfig
+    from gcs.types import Intent
+
+    assert config.Config().control == ControlConfig()
+    cfg = config.loads_config("[control.position.vertical.base]\nkp = 2.0\n"
+                              '[control.intents]\nidle = "hover"\n[control.switching]\nthreshold = 0.8\n')
+    default = ControlConfig()
+    assert cfg.control.position.vertical.base.kp == 2.0
+    # a partial table keeps the nested defaults, not the class defaults (vertical ki differs from PidGains())
+    assert cfg.control.position.vertical.base.ki == default.position.vertical.base.ki
+    assert cfg.control.position.horizontal == default.position.horizontal
+    assert cfg.control.intents.idle is Intent.HOVER
+    assert cfg.control.switching.threshold == 0.8 and cfg.control.switching.release == default.switching.release
+    # the printed TOML round-trips, enums included
+    assert config.loads_config(config.to_toml(cfg)) == cfg
+    assert config.to_dict(cfg)["control"]["intents"]["idle"] == "hover"
