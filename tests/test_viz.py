@@ -197,6 +197,7 @@ def test_unreachable_viewer_never_blocks_the_caller():
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        proc.stdout.close()
     result = json.loads(line)
     # the worker is still stuck connecting, so the bounded queue dropped the oldest items …
     assert result["dropped"] > 0
