@@ -279,7 +279,7 @@ class VehicleSession:
         cfg = self.config
         while True:
             now = loop.time()
-            if self.link_ok and self.last_rx_s is not None and now - self.last_rx_s >= cfg.link_timeout_s:
+            if self.link_ok and self.last_rx_s is not None and now - self.last_rx_s >= cfg.link_timeout_s - 1e-6:
                 self.link_ok = False
                 self.link_losses += 1
                 log.warning("link lost: no data from the vehicle for %.1f s", now - self.last_rx_s)
@@ -293,7 +293,7 @@ class VehicleSession:
                 wake = min(wake, self.last_rx_s + cfg.link_timeout_s)
             self._wake.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), max(0.0, wake - loop.time()))
+                await asyncio.wait_for(self._wake.wait(), max(1e-3, wake - loop.time()))
 
     def _wanted_streams(self) -> list[tuple[int, float]]:
         c = self.config
