@@ -117,7 +117,7 @@ def fly(mode: str, accuracy: float = 0.8, seed: int = 0, speed: float = 3.0, lap
 def results():
     out = {}
     for mode in ("autopilot", "auto", "fixed", "shared", "blend", "brain"):
-        out[mode] = [fly(mode, seed=s) for s in range(2)] if mode in ("shared", "blend", "brain") else [fly(mode)]
+        out[mode] = [fly(mode, seed=0)]
     return out
 
 

@@ -337,7 +337,7 @@ def test_flight_task_logs_a_flight(tmp_path):
     assert rows["/world/track"] == 1 and rows["/world/geofence"] == 1
     assert 75 <= rows["/world/vehicle"] <= 81                    # 50 Hz states → 20 Hz over 4 s
     assert 75 <= rows["/world/setpoint/position"] <= 81
-    assert rows["/events/log"] == 1                              # the session event
+    assert rows["/events/log"] == 2                              # the session event and phase "track"
     assert rows["/events/authority"] == 2                        # brain, then the switch to assistant
     assert 70 <= rows["/plots/gains/kp"] <= 82
     kp = [v for c in chunks["/plots/gains/kp"] if not c.is_static

@@ -41,7 +41,8 @@ def test_flight_with_rerun_and_status_tasks(tmp_path):
     assert rows["/world/vehicle"] > 200
     assert rows["/world/setpoint/position"] > 100
     assert rows["/plots/tracking/cross_track_m"] > 100
-    assert rows["/events/log"] >= 3                    # autopilot, mode and armed events of the session
+    # autopilot, mode and armed events of the session, and the phases connect … track … landing
+    assert rows["/events/log"] >= 8
     line = view.line()
     # the last status copied during the landing: lap done, disarmed, inside the fence
     for needle in ("lap 1/1", "armed disarmed", "link ok"):
