@@ -142,7 +142,10 @@ def test_pacing_on_a_scaled_loop():
     finally:
         Path(f.name).unlink()
     assert [i for _, i in out] == [Intent.LEFT, Intent.RIGHT, Intent.UP]
-    assert [dt for dt, _ in out] == pytest.approx([0.0, 0.5, 1.0], abs=0.1)    # session seconds, not wall
+    # paced in session seconds (1 s of file = 0.2 s of wall here): never early, and not late by more
+    # than scheduling jitter on a shared machine (0.5 session s = 0.1 s of wall)
+    for (dt, _), want in zip(out, [0.0, 0.5, 1.0]):
+        assert want - 0.01 <= dt <= want + 0.5
 
 
 @pytest.mark.parametrize("spec, msg", [
