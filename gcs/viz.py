@@ -192,6 +192,21 @@ def geofence_strips(cfg: Any, segments: int = 72) -> list[list[tuple[float, floa
     return strips
 
 
+def _viewer_executable() -> str | None:
+    """The `rerun` viewer next to this interpreter (a venv's bin/ is often not on PATH), else PATH's."""
+    import shutil
+    import sys
+
+    found = shutil.which("rerun")
+    if found:
+        return found
+    for name in ("rerun", "rerun.exe"):
+        candidate = Path(sys.executable).parent / name
+        if candidate.exists():
+            return str(candidate)
+    return None
+
+
 # --------------------------------------------------------------------------------------- blueprint
 
 def build_blueprint() -> Any:
@@ -611,9 +626,16 @@ class RerunSink:
         rec.set_log_time_enabled(False)        # vehicle_time/session_time are our timelines, not wall time
         blueprint = build_blueprint() if self.send_blueprint else None
         sinks: list[Any] = []
-        if self.mode.spawn:
+        if self.mode.spawn and not display_available():
+            # the viewer would exit at once ("neither WAYLAND_DISPLAY nor DISPLAY is set") after rerun waited
+            # seconds for it, and the gRPC sink would then retry an absent viewer: don't try
+            log.warning("rerun: no display, so no viewer is spawned%s",
+                        f"; the recording goes to {self.mode.save_path}" if self.mode.save_path else "")
+        elif self.mode.spawn:
             try:
-                rec.spawn(port=self.spawn_port, connect=False, hide_welcome_screen=True)
+                # `recording=rec`: spawn() is a no-op for a disabled *global* recording, which we never use
+                rr.spawn(port=self.spawn_port, connect=False, hide_welcome_screen=True,
+                         executable_path=_viewer_executable(), recording=rec)
                 sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"))
             except Exception as exc:  # noqa: BLE001 - no viewer is not a flight failure
                 log.warning("rerun: could not spawn a viewer (%s); continuing without it", exc)
@@ -705,9 +727,9 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
 
     Logs the track and the geofence once, then follows `flight.session.states` (pose, path, measured
     velocity), `flight.streamer.sent` (the setpoints that left, after safety) and `flight.session.events`
-    (text), and every 1/`sink.control_hz` s of loop time the tracking errors against `flight.last_reference`
-    plus the control law's `diagnostics()` if it has one (see `RerunSink.log_diagnostics`). It only reads;
-    it is cancelled with the flight's other helpers.
+    (text), and every 1/`sink.control_hz` s of loop time: `flight.phase` changes (text), the tracking errors
+    against `flight.last_reference` and the control law's `diagnostics()` if it has one (see
+    `RerunSink.log_diagnostics`). It only reads; it is cancelled with the flight's other helpers.
     """
 
     async def rerun_sink(flight: Any) -> None:
@@ -725,10 +747,14 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
         async def diagnostics() -> None:
             loop = asyncio.get_running_loop()
             period = 1.0 / sink.control_hz if sink.control_hz > 0 else 0.05
+            phase = None
             while True:
                 await asyncio.sleep(period)
                 try:
                     now = loop.time()
+                    if getattr(flight, "phase", None) != phase:
+                        phase = flight.phase
+                        sink.log_event(now, f"phase: {phase}")
                     ref = getattr(flight, "last_reference", None)
                     state = flight.session.state
                     diag: dict[str, Any] = {}

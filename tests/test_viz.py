@@ -347,3 +347,20 @@ def test_flight_task_logs_a_flight(tmp_path):
     values = [v for c in chunks["/plots/tracking/cross_track_m"] if not c.is_static
               for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
     assert values and all(abs(v[0] - 0.5) < 1e-6 for v in values)
+
+
+def test_spawn_without_a_display_still_saves(tmp_path, monkeypatch, caplog):
+    """`spawn+save` on a headless machine: no viewer is started, the file is written, nothing raises."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if viz.display_available():
+        pytest.skip("this platform always has a display")
+    path = tmp_path / "headless.rrd"
+    with caplog.at_level(logging.WARNING, logger="gcs.viz"):
+        with viz.RerunSink(f"spawn+save={path}") as sink:
+            for i in range(10):
+                sink.log_state(VehicleState(t_s=i * 0.1, pos_ned_m=(float(i), 0.0, -5.0)))
+    assert sink.errors == {}
+    assert any("no display" in r.getMessage() for r in caplog.records)
+    rows, _ = read_rrd(path)
+    assert rows["/world/vehicle"] == 10
