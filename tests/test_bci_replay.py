@@ -130,8 +130,8 @@ def test_pacing_on_a_scaled_loop():
 
     async def main(path):
         adapter = open_adapter(f"replay:{path}")
-        out = [(c.t_s, c.intent) async for c in adapter.commands()]
-        return [(t - out[0][0], i) for t, i in out]
+        # clock_offset_s is the session time the playback started at
+        return [(c.t_s - c.clock_offset_s, c.intent) async for c in adapter.commands()]
 
     import tempfile
     with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False) as f:
