@@ -225,12 +225,16 @@ class Autopilot:
     the init ends (real quirk); default a quarter of `boot_s`, 0 disables. `offboard_min_stream_s`: PX4
     only — how long setpoints must already have been streaming before OFFBOARD is accepted (real PX4 only
     checks freshness against COM_OF_LOSS_T, so the default is 0: one fresh setpoint suffices).
+    `px4_no_rc_fallback`: PX4 only — where an offboard loss with COM_OBL_RC_ACT Position/Altitude/Stabilized
+    goes without RC. Default Hold; PX4's Failsafe::checkModeFallback would go on to Return when Position
+    cannot run (no manual control), so "AUTO.RTL" is the stricter imitation.
     """
 
     def __init__(self, personality: Personality | str, sim, params: ParamTable | None = None,
                  home_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
                  boot_s: float | None = None, *, ap_mode_reset_s: float | None = None,
-                 offboard_min_stream_s: float = 0.0, sysid: int = 1) -> None:
+                 offboard_min_stream_s: float = 0.0, px4_no_rc_fallback: str = "AUTO.LOITER",
+                 sysid: int = 1) -> None:
         self.personality = Personality.parse(personality)
         self.px4 = self.personality is Personality.PX4
         self.sim = sim
@@ -251,6 +255,9 @@ class Autopilot:
             raise ValueError(f"boot_s must be >= 0, got {boot_s!r}")
         self.ap_mode_reset_s = (0.25 * self.boot_s if ap_mode_reset_s is None else float(ap_mode_reset_s))
         self.offboard_min_stream_s = float(offboard_min_stream_s)
+        if px4_no_rc_fallback not in ("AUTO.LOITER", "AUTO.RTL", "AUTO.LAND"):
+            raise ValueError(f"px4_no_rc_fallback must be AUTO.LOITER, AUTO.RTL or AUTO.LAND, got {px4_no_rc_fallback!r}")
+        self.px4_no_rc_fallback = px4_no_rc_fallback
         self.sysid = int(sysid)
 
         self._t0: float | None = None           # first now_s seen = boot
@@ -494,6 +501,9 @@ class Autopilot:
             self._gcs_lost = False
             if self.px4:
                 self._text(SEV_INFO, "Data link regained")
+                if self._failsafe == "gcs" and self._fs_clears_on_signal:
+                    self._clear_failsafe("GCS heartbeat back")
+                    self._set_mode_now(self._user_mode, now_s, "data link regained")
             elif self._failsafe == "gcs":
                 self._text(SEV_WARNING, "GCS Failsafe Cleared")
                 self._clear_failsafe("GCS heartbeat back")
@@ -743,7 +753,7 @@ class Autopilot:
             act = int(self.params.get("COM_LOW_BAT_ACT"))
             if level >= 2 and act in (2, 3):
                 mode = "AUTO.RTL" if (act == 3 and level == 2) else "AUTO.LAND"
-                self._enter_failsafe("battery", mode, now_s, clears_on_signal=False)
+                self._enter_failsafe("battery", mode, now_s, deferrable=True)
         else:
             v = self._battery.voltage_v
             self._text(SEV_CRITICAL, f"Battery 1 is {'low' if level == 1 else 'critical'} {v:.2f}V used "
@@ -962,8 +972,13 @@ class Autopilot:
 
     # ------------------------------------------------------------------------------------------- failsafes
     def _enter_failsafe(self, reason: str, mode: str | None, now_s: float, clears_on_signal: bool = False,
-                        disarm: bool = False, terminate: bool = False) -> None:
-        """Start a failsafe: `mode` is the action (a mode name of this personality) or None (warning only)."""
+                        disarm: bool = False, terminate: bool = False, deferrable: bool = False) -> None:
+        """Start a failsafe: `mode` is the action (a mode name of this personality) or None (warning only).
+
+        PX4 (failsafe framework): `clears_on_signal` = ClearCondition::WhenConditionClears (back to the user's
+        mode when the cause is gone), otherwise OnModeChangeOrDisarm; a `deferrable` action other than Hold
+        is preceded by COM_FAIL_ACT_T seconds of Hold.
+        """
         self._failsafe = reason
         self._fs_clears_on_signal = clears_on_signal
         self._event(f"failsafe: {reason} -> {'terminate' if terminate else 'disarm' if disarm else mode}")
@@ -974,7 +989,7 @@ class Autopilot:
             return
         if self.px4:
             delay = self.params.get("COM_FAIL_ACT_T")
-            if mode != "AUTO.LOITER" and delay > 0 and not self._landed:
+            if deferrable and mode != "AUTO.LOITER" and delay > 0 and not self._landed:
                 self._fs_pending = (mode, now_s + delay)
                 self._px4_failsafe_mode("AUTO.LOITER", now_s)
                 self._text(SEV_CRITICAL, f"Failsafe activated: {_PX4_HUMAN[mode]} in {delay:.0f} seconds")
@@ -1026,13 +1041,14 @@ class Autopilot:
         if self._user_mode != "OFFBOARD" or self._failsafe is not None or signal:
             return
         act = int(self.params.get("COM_OBL_RC_ACT"))
-        # No RC: Position/Altitude/Manual (0-2) cannot be flown, PX4 falls back to Hold.
-        mode = {0: "AUTO.LOITER", 1: "AUTO.LOITER", 2: "AUTO.LOITER", 3: "AUTO.RTL", 4: "AUTO.LAND",
-                5: "AUTO.LOITER"}.get(act)
+        # Failsafe::checkModeFallback: immediate (cannot be deferred) and cleared as soon as the signal is
+        # back. Position/Altitude/Stabilized (0-2) need RC, which the mock has not: `px4_no_rc_fallback`.
+        fallback = self.px4_no_rc_fallback
+        mode = {0: fallback, 1: fallback, 2: fallback, 3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}.get(act)
         human = {6: "Termination", 7: "Disarm"}.get(act) or _PX4_HUMAN[mode or "AUTO.LOITER"]
         self._text(SEV_CRITICAL, f"Offboard lost, switching to {human}")
         self._text(SEV_CRITICAL, "Failsafe activated: no offboard signal")
-        self._enter_failsafe("offboard", mode, now_s, clears_on_signal=act in (0, 1, 2),
+        self._enter_failsafe("offboard", mode, now_s, clears_on_signal=act not in (6, 7),
                              terminate=act == 6, disarm=act == 7)
 
     # GCS link -------------------------------------------------------------------------------------------
@@ -1052,14 +1068,13 @@ class Autopilot:
         if self.px4:
             self._text(SEV_CRITICAL, "Connection to ground station lost")
             act = int(self.params.get("NAV_DLL_ACT"))
-            if act == 0 or self._failsafe is not None:
-                return
-            exempt = int(self.params.get("COM_DLL_EXCEPT"))
-            if (self._user_mode == "OFFBOARD" and exempt & 4) or (self._user_mode == "AUTO.LOITER" and exempt & 2):
+            # Failsafe::fromNavDllOrRclActParam; ignored while landing (user mode AUTO.LAND)
+            if act == 0 or self._failsafe is not None or self._user_mode == "AUTO.LAND":
                 return
             mode = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act)
             self._text(SEV_CRITICAL, "Failsafe activated: no connection to the ground control station")
-            self._enter_failsafe("gcs", mode, now_s, terminate=act == 5, disarm=act == 6)
+            self._enter_failsafe("gcs", mode, now_s, clears_on_signal=act == 1, terminate=act == 5,
+                                 disarm=act == 6, deferrable=True)
             return
         act = int(self.params.get("FS_GCS_ENABLE"))
         if act == 0 or self._failsafe is not None:

@@ -121,7 +121,6 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _p("COM_DL_LOSS_T", 10, INT32, 5, 300, "s", "data link lost after this time without GCS heartbeat"),
     _p("NAV_DLL_ACT", 0, INT32, 0, 6, "", "data link loss action: 0 Disabled, 1 Hold, 2 Return, 3 Land, "
        "5 Terminate, 6 Disarm"),
-    _p("COM_DLL_EXCEPT", 0, INT32, 0, 7, "", "bit 2 (4): no data-link failsafe in Offboard"),
     _p("COM_DISARM_LAND", 2.0, REAL32, -1.0, 20.0, "s", "auto-disarm after landing (<0 off)"),
     _p("COM_DISARM_PRFLT", 10.0, REAL32, -1.0, 20.0, "s", "auto-disarm without takeoff (<0 off)"),
     _p("COM_TAKEOFF_ACT", 0, INT32, 0, 1, "", "after takeoff: 0 Hold, 1 Mission"),

@@ -353,8 +353,30 @@ def test_px4_offboard_loss_action_land_from_com_obl_rc_act():
     f.ap.set_mode(1, OFFBOARD, f.t)
     f.run(0.5)
     stop()
-    assert f.run(8.0, until=lambda: f.ap.mode_name == "AUTO.LAND")   # after the COM_FAIL_ACT_T hold
+    assert f.run(1.2, until=lambda: f.ap.mode_name == "AUTO.LAND")   # a mode fallback: not deferred
     assert f.texts_with("Offboard lost, switching to Land")
+    f.run(1.0)
+    assert f.ap.landed_state == M.MAV_LANDED_STATE_LANDING
+    f.stream_velocity((0.0, 0.0, 0.0))                                 # setpoints back: offboard resumes
+    assert f.run(0.5, until=lambda: f.ap.mode_name == "OFFBOARD")
+
+
+def test_px4_gcs_loss_rtl_is_deferred_by_com_fail_act_t_and_kept_after_link_regained():
+    f = Flight("px4", NAV_DLL_ACT=2, COM_DL_LOSS_T=5, RTL_RETURN_ALT=5, RTL_DESCEND_ALT=3)
+    hb = {"on": True}
+    f.hooks.append(lambda t: f.ap.gcs_heartbeat(255, t) if hb["on"] and abs(t % 1.0) < 1e-6 else None)
+    f.px4_takeoff()
+    hb["on"] = False
+    assert f.run(7.0, until=lambda: f.ap.in_failsafe)
+    t_fs = f.t
+    assert f.ap.mode_name == "AUTO.LOITER"                           # Hold first ...
+    assert f.run(6.0, until=lambda: f.ap.mode_name == "AUTO.RTL")
+    assert f.t - t_fs == pytest.approx(5.0, abs=0.1)                  # ... for COM_FAIL_ACT_T
+    hb["on"] = True
+    f.run(2.0)
+    assert f.texts_with("Data link regained")
+    assert f.ap.mode_name == "AUTO.RTL" and f.ap.in_failsafe          # RTL clears on a mode change only
+    assert f.ap.set_mode(1, HOLD, f.t) == M.MAV_RESULT_ACCEPTED and not f.ap.in_failsafe
 
 
 def test_px4_frame_9_rejected_with_statustext_and_frame_8_rotated_by_heading():
