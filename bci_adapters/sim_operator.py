@@ -3,7 +3,7 @@
 Pure model (no clock, no I/O): `SimOperator.decide(k, vehicle, track)` returns decision number k:
 1. the pilot's intent: altitude error beyond `alt_tol_m` -> up/down; else the heading error to a look-ahead
    point `lookahead_m` further along the track beyond `heading_tol_rad` -> left/right; else forward (hover
-   when there is no track);
+   on the hover track or when there is no track);
 2. the decoder: with probability `accuracy` the intent is decoded correctly, otherwise as one of the other
    N - 1 classes uniformly (or per a given confusion matrix); a confidence is drawn from a Beta
    distribution whose mean is higher for correct decodes (the two overlap, as in real decoders), and the
@@ -129,6 +129,8 @@ class SimOperator:
             herr = 0.0
         if abs(alt_err) > cfg.alt_tol_m and _has(vocab, Intent.UP) and _has(vocab, Intent.DOWN):
             return (Intent.DOWN if alt_err > 0 else Intent.UP), herr, alt_err, pr.cross_track_m, pr.s_m
+        if track.length_m <= 0:                                  # the hover track: hold still
+            return (Intent.HOVER if _has(vocab, Intent.HOVER) else Intent.FORWARD), 0.0, alt_err, pr.cross_track_m, pr.s_m
         if abs(herr) > cfg.heading_tol_rad:
             return (Intent.RIGHT if herr > 0 else Intent.LEFT), herr, alt_err, pr.cross_track_m, pr.s_m
         return Intent.FORWARD, herr, alt_err, pr.cross_track_m, pr.s_m

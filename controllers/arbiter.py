@@ -22,7 +22,7 @@ time advances only by `dt_s`; `t_s` in the Authority is the arbiter's own elapse
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from gcs.types import Authority, Vec3
 

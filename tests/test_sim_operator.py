@@ -42,6 +42,9 @@ def test_pilot_picks_what_a_skilled_pilot_would():
     # slow: heading from yaw
     assert op.intended((50, 0, -5), (0, 0, 0), 0.5, track)[0] is Intent.LEFT
     assert op.intended((0, 0, -5), (0, 0, 0), 0.0, None)[0] is Intent.HOVER
+    hover = make_track("hover")
+    assert op.intended((1, 0, -5), (0, 0, 0), 0.0, hover)[0] is Intent.HOVER
+    assert op.intended((1, 0, -3), (0, 0, 0), 0.0, hover)[0] is Intent.UP
 
 
 def test_decoder_accuracy_confusion_and_confidence():
