@@ -15,17 +15,25 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
-from rich.console import Console, Group, RenderableType
-from rich.live import Live
-from rich.panel import Panel
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
-from rich.table import Table
-from rich.text import Text
+try:  # rich is the `tui` extra: without it the view prints plain lines
+    from rich.console import Console, Group, RenderableType
+    from rich.live import Live
+    from rich.panel import Panel
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+    from rich.text import Text
+    HAVE_RICH = True
+except ImportError:  # pragma: no cover - exercised only without the extra
+    HAVE_RICH = False
+    Console = Live = Progress = None  # type: ignore[assignment,misc]
+    RenderableType = Any  # type: ignore[misc]
+    TaskID = int  # type: ignore[misc]
 
 from gcs.types import Authority, BciCommand, VehicleState
 
@@ -48,6 +56,21 @@ def _num(value: Any, fmt: str) -> str:
     return format(v, fmt) if math.isfinite(v) else DASH
 
 
+class _PlainConsole:
+    """The part of rich's Console the plain mode uses, for installs without rich."""
+
+    is_terminal = False
+    is_dumb_terminal = True
+
+    def __init__(self, file: Any = None) -> None:
+        self._file = file
+
+    def print(self, text: str, **_: Any) -> None:
+        out = self._file or sys.stdout
+        out.write(f"{text}\n")
+        out.flush()
+
+
 class ProgressTask:
     """A handle on one progress bar: `advance(n)`, `update(completed=…, description=…)`."""
 
@@ -67,6 +90,8 @@ class ProgressTask:
                 self.completed = min(float(completed), self.total)
             if description is not None:
                 self.description = description
+        if self._view._progress is None:
+            return
         try:
             self._view._progress.update(self.task_id, completed=self.completed, description=self.description)
         except Exception:  # noqa: BLE001 - the screen never takes a flight down
@@ -91,8 +116,9 @@ class StatusView:
     def __init__(self, console: Console | None = None, is_tty: bool | None = None, *, title: str = "brainpilot",
                  refresh_hz: float = 4.0, plain_period_s: float = 2.0, show_panel: bool = True,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        self.console = console or Console()
+        self.console = console or (Console() if HAVE_RICH else _PlainConsole())
         self.is_tty = (self.console.is_terminal and not self.console.is_dumb_terminal) if is_tty is None else is_tty
+        self.is_tty = bool(self.is_tty and HAVE_RICH)
         self.title = title
         self.refresh_hz = min(float(refresh_hz), 4.0) if refresh_hz > 0 else 4.0
         self.plain_period_s = max(0.01, float(plain_period_s))
@@ -103,7 +129,8 @@ class StatusView:
         self.errors = 0
         self._lock = threading.Lock()
         self._progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                  TimeElapsedColumn(), console=self.console, auto_refresh=False)
+                                  TimeElapsedColumn(), console=self.console, auto_refresh=False) \
+            if HAVE_RICH else None
         self._tasks: list[ProgressTask] = []
         self._progress_reported: dict[TaskID, float] = {}
         self._live: Live | None = None
@@ -181,7 +208,10 @@ class StatusView:
 
     def progress(self, total: float, description: str) -> ProgressTask:
         """A new progress bar (drawn under the panel on a tty; as plain lines otherwise)."""
-        task_id = self._progress.add_task(description, total=float(total))
+        with self._lock:
+            fallback_id = len(self._tasks)
+        task_id = self._progress.add_task(description, total=float(total)) if self._progress is not None \
+            else TaskID(fallback_id)
         task = ProgressTask(self, task_id, total, description)
         with self._lock:
             self._tasks.append(task)

@@ -259,3 +259,83 @@ def test_flight_task_fills_the_panel():
     margin = 100.0 - math.hypot(pos[0], pos[1])
     assert f"fence margin {margin:.1f} m" in line
     assert view.errors == 0
+
+
+_CHILD = r"""
+import sys, time
+if "--no-rich" in sys.argv:
+    sys.modules["rich"] = None          # as if the `tui` extra were not installed
+from gcs.status import StatusView
+from gcs.types import VehicleState
+with StatusView(title="pty test", plain_period_s=0.2) as view:
+    view.update_state(VehicleState(t_s=1.0, mode="OFFBOARD", armed=True, link_age_s=0.1, pos_ned_m=(1.0, 2.0, -5.0)))
+    view.update(cross_track_m=0.42)
+    time.sleep(0.7)
+"""
+
+
+def _child_env():
+    import os
+    env = dict(os.environ, TERM="xterm-256color", COLUMNS="120", LINES="30")
+    env.pop("NO_COLOR", None)
+    return env
+
+
+def test_real_pty_gets_the_live_panel():
+    import fcntl
+    import os
+    import pty
+    import select
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 120, 0, 0))
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD], stdin=slave, stdout=slave, stderr=slave,
+                            env=_child_env(), close_fds=True)
+    os.close(slave)
+    out = b""
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                try:
+                    chunk = os.read(master, 65536)
+                except OSError:          # EIO: the child closed the pty
+                    break
+                if not chunk:
+                    break
+                out += chunk
+            elif proc.poll() is not None:
+                break
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+    text = out.decode("utf-8", "replace")
+    assert proc.returncode == 0, text
+    assert "\x1b[" in text                            # a live, styled panel
+    screen = ANSI.sub("", text)
+    for needle in ("pty test", "OFFBOARD", "ARMED", "0.42 m", "N 1.0 E 2.0 alt 5.0 m", "ok 0.1 s"):
+        assert needle in screen, (needle, screen)
+
+
+@pytest.mark.parametrize("flag", ["", "--no-rich"])
+def test_piped_stdout_gets_plain_lines(flag):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _CHILD, flag], capture_output=True, text=True, timeout=60,
+                          env=_child_env())
+    assert proc.returncode == 0, proc.stderr
+    assert "\x1b[" not in proc.stdout
+    lines = [ln for ln in proc.stdout.splitlines() if ln]
+    assert len(lines) >= 2                            # periodic lines plus the final one
+    assert all("mode OFFBOARD" in ln and "armed ARMED" in ln and "cross-track 0.42 m" in ln for ln in lines)
