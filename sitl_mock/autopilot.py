@@ -813,6 +813,8 @@ class Autopilot:
         if not self.estimate_valid(now_s):
             return "PreArm: AHRS: waiting for home" if now_s - self._t0 > 0.5 * self.boot_s else \
                 "PreArm: EKF3 waiting for GPS config data"
+        if self._failsafe == "gcs":
+            return "PreArm: GCS failsafe on"
         if self.in_failsafe:
             return "Arm: failsafe active"
         if self._mode not in _AP_ARMABLE:
@@ -867,8 +869,8 @@ class Autopilot:
         else:
             self._text(SEV_INFO, "Disarming motors")
         self._event(f"disarmed ({reason}) in {self._mode}")
-        if self._failsafe is not None:
-            self._clear_failsafe("disarmed")
+        if self._failsafe is not None and (self.px4 or self._failsafe != "gcs"):
+            self._clear_failsafe("disarmed")     # ArduCopter's failsafe.gcs stays until the GCS is heard
         if self.px4:
             self._fs_mode = None
             back = self._mode_after_disarm

@@ -741,3 +741,17 @@ def test_property_any_input_sequence_keeps_the_autopilot_consistent(personality,
             assert 0 <= sev <= 7 and isinstance(text, str) and text
     f.run(2.0)
     assert all(math.isfinite(v) for v in f.pos)
+
+
+def test_ardupilot_gcs_failsafe_on_the_ground_disarms_and_blocks_arming_until_the_gcs_is_back():
+    f = Flight("ardupilot", FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2)
+    f.ap.gcs_heartbeat(255, 0.0)
+    f.run(0.5)
+    f.ap.gcs_heartbeat(255, f.t)
+    assert f.arm() == M.MAV_RESULT_ACCEPTED
+    assert f.run(3.0, until=lambda: not f.ap.armed)
+    assert f.texts_with("GCS Failsafe - Disarming") and f.ap.in_failsafe
+    assert f.arm() == M.MAV_RESULT_FAILED and f.texts_with("PreArm: GCS failsafe on")
+    f.ap.gcs_heartbeat(255, f.t)
+    assert not f.ap.in_failsafe and f.texts_with("GCS Failsafe Cleared")
+    assert f.arm() == M.MAV_RESULT_ACCEPTED
