@@ -11,9 +11,10 @@ events.cpp, GCS_Mavlink.cpp) and what real SITLs were observed to do (the projec
 Deliberate simplifications, each also noted where it is coded:
 - No RC: PX4 POSCTL behaves as Position mode with centred sticks (= hold); manual PX4 modes (MANUAL,
   ALTCTL, STABILIZED, ACRO) are refused like a PX4 without manual control input. PX4's offboard-loss action
-  "Position"/"Altitude"/"Manual" (COM_OBL_RC_ACT 0-2) needs RC, so it falls back to Hold (AUTO.LOITER) and
-  returns to OFFBOARD when setpoints come back; Return/Land/Hold actions last until a mode change or disarm.
-  ArduCopter STABILIZE/ALT_HOLD in the air hold altitude and let the vehicle drift (pilot sticks centred).
+  "Position"/"Altitude"/"Stabilized" (COM_OBL_RC_ACT 0-2) needs RC, so it goes to `px4_no_rc_fallback`
+  (Hold by default). As in PX4's Failsafe::checkModeFallback every offboard-loss fallback is immediate and
+  ends (back to OFFBOARD) as soon as setpoints arrive again. ArduCopter STABILIZE/ALT_HOLD in the air hold
+  altitude and let the vehicle drift (pilot sticks centred).
 - One flat ground at the local origin's altitude; terrain frames are treated as relative-to-home.
 - Missions are not flown (no AUTO.MISSION / AUTO): those requests are refused as with an empty mission.
 - Identical repeated STATUSTEXTs are sent at most once per second (the real ones would flood the link).
@@ -1172,7 +1173,7 @@ class Autopilot:
                 return self.set_mode(base, px4_custom_mode(main, sub), now_s)
             return self.set_mode(base, int(p2) if _fin(p2) else -1, now_s)
         if command == M.MAV_CMD_NAV_TAKEOFF:
-            return self._cmd_takeoff(p1, p4, p7, now_s)
+            return self._cmd_takeoff(p1, p3, p4, p7, now_s)
         if command == M.MAV_CMD_NAV_LAND:
             if self.px4:
                 r = self._request_mode("AUTO.LAND", now_s, "NAV_LAND")
@@ -1224,7 +1225,7 @@ class Autopilot:
             return self._cmd_condition_yaw(p1, p2, p3, p4, now_s)
         return None
 
-    def _cmd_takeoff(self, pitch: float, yaw_deg: float, alt: float, now_s: float) -> int:
+    def _cmd_takeoff(self, pitch: float, flags: float, yaw_deg: float, alt: float, now_s: float) -> int:
         st = self._state()
         if self.px4:
             if alt == alt and not _fin(alt):
@@ -1254,7 +1255,8 @@ class Autopilot:
             return FAILED
         if not self.armed:
             return FAILED
-        if self._mode not in _AP_USER_TAKEOFF:
+        must_navigate = not (_fin(flags) and flags != 0)   # p3: horizontal navigation by pilot acceptable
+        if self._mode not in _AP_USER_TAKEOFF and not (self._mode == "ALT_HOLD" and not must_navigate):
             return FAILED
         if not self._landed:
             return FAILED
@@ -1708,7 +1710,7 @@ class Autopilot:
 
     def _ap_target(self, now_s: float, dt: float, st) -> Target | None:
         mode = self._mode
-        if self._takeoff is not None and mode in _AP_USER_TAKEOFF:
+        if self._takeoff is not None and (mode in _AP_USER_TAKEOFF or mode == "ALT_HOLD"):
             tgt = self._takeoff_target(now_s, dt, st)
             if self._takeoff_done(st):
                 to = self._takeoff
