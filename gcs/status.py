@@ -350,10 +350,12 @@ def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-un
 
     Every `period_s` of loop time it copies into the view: the vehicle state, the flight phase, laps,
     session time, cross-track error (against `flight.last_reference`), geofence margin
-    (`flight.envelope.fence_margin_m`) and, from the control law's `diagnostics()` if it has one, `authority`
-    (an Authority) and `bci` (the last BciCommand). Only reads; `update` is a dict update under a lock.
+    (`flight.envelope.fence_margin_m`) and, from `gcs.viz.law_snapshot(flight.law)`, the authority and the
+    last BCI command. Only reads; `update` is a dict update under a lock.
     """
     import asyncio
+
+    from gcs.viz import law_snapshot     # light: gcs.viz imports rerun only in its worker thread
 
     async def status(flight: Any) -> None:
         loop = asyncio.get_running_loop()
@@ -372,8 +374,7 @@ def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-un
                     fields["cross_track_m"] = proj.cross_track_m
                     fields["altitude_error_m"] = proj.altitude_error_m
                 view.update(**fields)
-                get = getattr(flight.law, "diagnostics", None)
-                diag = (get() or {}) if callable(get) else {}
+                diag = law_snapshot(flight.law)
                 if isinstance(diag.get("authority"), Authority):
                     view.update_authority(diag["authority"])
                 if isinstance(diag.get("bci"), BciCommand):

@@ -585,17 +585,11 @@ class RerunSink:
 
     @_guarded
     def log_diagnostics(self, t_s: float, diag: Mapping[str, Any]) -> None:
-        """A control law's `diagnostics()` dict: `kp`/`ki`/`kd` as (n, e, d) tuples (controllers.fuzzy_pid),
-        optional `vel_cmd_ned_m_s`, `cross_track_m`, `altitude_error_m`, `authority` (an Authority)."""
+        """A `law_snapshot()` dict (or any dict with these keys): `gains` (axis → (kp, ki, kd)),
+        `vel_cmd_ned_m_s`, `cross_track_m`, `altitude_error_m`, `authority` (an Authority)."""
         if not diag:
             return
-        gains = None
-        if all(k in diag for k in ("kp", "ki", "kd")):
-            try:
-                gains = {axis: (diag["kp"][k], diag["ki"][k], diag["kd"][k]) for k, axis in enumerate(AXES)}
-            except (TypeError, IndexError, KeyError):
-                self._note_error("log_diagnostics")
-        self.log_control(t_s, gains=gains, cross_track_m=diag.get("cross_track_m"),
+        self.log_control(t_s, gains=diag.get("gains"), cross_track_m=diag.get("cross_track_m"),
                          altitude_error_m=diag.get("altitude_error_m"), vel_cmd_ned_m_s=diag.get("vel_cmd_ned_m_s"))
         if isinstance(diag.get("authority"), Authority):
             self.log_authority(diag["authority"])
@@ -722,14 +716,52 @@ class RerunSink:
 
 # ------------------------------------------------------------------------------ wiring into a Flight
 
+def law_snapshot(law: Any) -> dict[str, Any]:
+    """What observers show of a control law, from whichever of these it offers (later ones win):
+
+    - `law.diagnostics()` → dict (the `gcs.flight.ControlLaw` protocol's optional hook);
+    - `law.last_output` → a `controllers.shared.ControlOutput` (`authority`, `vel_ned_m_s`, `diagnostics`);
+    - `law.last_bci` → the BciCommand the law last acted on.
+    Gains are read from `kp`/`ki`/`kd` (n, e, d) tuples at the top level or under `"assistant"` (the
+    `controllers.fuzzy_pid` diagnostics). Returns keys `gains`, `authority`, `bci`, `vel_cmd_ned_m_s`
+    (each only when known). Never raises.
+    """
+    out: dict[str, Any] = {}
+    raw: dict[str, Any] = {}
+    try:
+        get = getattr(law, "diagnostics", None)
+        if callable(get):
+            raw.update(get() or {})
+        last = getattr(law, "last_output", None)
+        if last is not None:
+            raw.update(getattr(last, "diagnostics", None) or {})
+            if getattr(last, "authority", None) is not None:
+                raw["authority"] = last.authority
+            if getattr(last, "vel_ned_m_s", None) is not None:
+                raw["vel_cmd_ned_m_s"] = last.vel_ned_m_s
+        if getattr(law, "last_bci", None) is not None:
+            raw["bci"] = law.last_bci
+        for source in (raw, raw.get("assistant") if isinstance(raw.get("assistant"), Mapping) else None):
+            if source and all(k in source for k in ("kp", "ki", "kd")):
+                out["gains"] = {axis: (float(source["kp"][k]), float(source["ki"][k]), float(source["kd"][k]))
+                                for k, axis in enumerate(AXES)}
+                break
+        for key in ("authority", "bci", "vel_cmd_ned_m_s", "cross_track_m", "altitude_error_m"):
+            if raw.get(key) is not None:
+                out[key] = raw[key]
+    except Exception:  # noqa: BLE001 - observers never take a flight down
+        log.debug("law_snapshot failed", exc_info=True)
+    return out
+
+
 def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-untyped-def]
     """An extra long-lived task for `gcs.flight.Flight(..., extra_tasks=[flight_task(sink)])`.
 
     Logs the track and the geofence once, then follows `flight.session.states` (pose, path, measured
     velocity), `flight.streamer.sent` (the setpoints that left, after safety) and `flight.session.events`
     (text), and every 1/`sink.control_hz` s of loop time: `flight.phase` changes (text), the tracking errors
-    against `flight.last_reference` and the control law's `diagnostics()` if it has one (see
-    `RerunSink.log_diagnostics`). It only reads; it is cancelled with the flight's other helpers.
+    against `flight.last_reference` and what `law_snapshot(flight.law)` finds (gains, authority, controller
+    velocity). It only reads; it is cancelled with the flight's other helpers.
     """
 
     async def rerun_sink(flight: Any) -> None:
@@ -757,10 +789,7 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
                         sink.log_event(now, f"phase: {phase}")
                     ref = getattr(flight, "last_reference", None)
                     state = flight.session.state
-                    diag: dict[str, Any] = {}
-                    get = getattr(flight.law, "diagnostics", None)
-                    if callable(get):
-                        diag.update(get() or {})
+                    diag = law_snapshot(flight.law)
                     if ref is not None:
                         proj = flight.track.project(state.pos_ned_m, hint_s_m=ref.s_m)
                         diag.setdefault("cross_track_m", proj.horizontal_error_m if flight.track.name == "hover"

@@ -364,3 +364,26 @@ def test_spawn_without_a_display_still_saves(tmp_path, monkeypatch, caplog):
     assert any("no display" in r.getMessage() for r in caplog.records)
     rows, _ = read_rrd(path)
     assert rows["/world/vehicle"] == 10
+
+
+def test_law_snapshot_reads_a_real_control_output():
+    shared = pytest.importorskip("controllers.shared")
+    trajectory = pytest.importorskip("controllers.trajectory")
+    track = trajectory.make_track("runway", altitude_m=5.0)
+    law = shared.ControlLaw("shared", shared.ControlConfig(), track)
+    ref = trajectory.ReferenceGenerator(track, speed_m_s=3.0).at(10.0)
+    cmd = BciCommand(t_s=9.9, intent=Intent.FORWARD, confidence=0.9, source="sim")
+    state, out = law.step(law.initial_state(), ref, (ref.pos_ned_m[0], 2.0, -5.0), ref.vel_ned_m_s, 0.0, cmd, 0.05)
+
+    class Wrapped:                      # how a Flight-side adapter can expose the newest output
+        last_output = out
+        last_bci = cmd
+
+    snap = viz.law_snapshot(Wrapped())
+    assert set(snap["gains"]) == {"north", "east", "down"}
+    assert all(len(g) == 3 and min(g) >= 0 for g in snap["gains"].values())
+    assert snap["authority"] is out.authority and snap["authority"].holder in ("brain", "assistant")
+    assert snap["vel_cmd_ned_m_s"] == out.vel_ned_m_s
+    assert snap["bci"] is cmd
+    assert viz.law_snapshot(object()) == {}
+    assert viz.law_snapshot(type("Broken", (), {"diagnostics": lambda self: 1 / 0})()) == {}
