@@ -152,7 +152,7 @@ class Battery(NamedTuple):
 class PositionTargetEcho:
     """The setpoint the position controller flies, as POSITION_TARGET_LOCAL_NED reports it (frame 1, NED)."""
 
-    t_s: float
+    t_s: float                      # vehicle time this target was last changed
     type_mask: int
     frame: int
     pos_ned_m: tuple[float, float, float]
@@ -308,6 +308,7 @@ class Autopilot:
         self._fence_reported = False
         # battery
         self._consumed_mah = 0.0
+        self._bat_dt = 0.0
         self._battery = Battery(NAN, 0.0, 100.0, 0.0)
         self._bat_warned = 0
         self._last_cmd: tuple[tuple, float, int] | None = None
@@ -600,7 +601,10 @@ class Autopilot:
         dt = 0.0 if self._last_logic_s is None else max(0.0, min(0.5, now_s - self._last_logic_s))
         self._last_logic_s = now_s
         st = self.sim.state()
-        self._update_battery(dt)
+        self._bat_dt += dt
+        if self._bat_dt >= 0.1:                  # battery model at 10 Hz
+            self._update_battery(self._bat_dt)
+            self._bat_dt = 0.0
         self._update_init(now_s)
         self._update_land_detector(now_s, st)
         if self.armed:
@@ -1537,9 +1541,10 @@ class Autopilot:
         self._set_target(target, now_s)
 
     def _set_target(self, target: Target | None, now_s: float) -> None:
-        if target != self._target or (target is None and self.sim.target is not None):
-            self.sim.set_target(target)
-            self._target = target
+        if target == self._target and (target is not None or self.sim.target is None):
+            return
+        self.sim.set_target(target)
+        self._target = target
         if target is None:
             self._echo = None
             return
