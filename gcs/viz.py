@@ -313,14 +313,16 @@ class RerunSink:
 
     `mode`: a `RerunMode` or its text (`spawn`, `connect[=URL]`, `save=FILE`, `off`, or '+'-joined).
     Rates (Hz, on the caller's session clock): `state_hz` (pose, measured velocity), `setpoint_hz`,
-    `control_hz` (gains, errors, controller velocity), `path_hz` (re-log of the current flown-path segment);
-    authority changes, switches and BCI commands are always logged. Use as a context manager or call `close()`.
+    `control_hz` (gains, errors, controller velocity), `authority_hz` (α, holder, score; a switch is always
+    logged, with its event), `path_hz` (re-log of the current flown-path segment, points `path_spacing_m`
+    apart); every BCI command is logged. At most `queue_max` rows wait for the worker (oldest dropped,
+    counted in `dropped`). Use as a context manager or call `close()`.
     """
 
     def __init__(self, mode: RerunMode | str = "off", application_id: str = APPLICATION_ID, *,
                  recording_id: str | None = None, state_hz: float = 20.0, setpoint_hz: float = 20.0,
-                 control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0, path_spacing_m: float = 0.25,
-                 path_segment_points: int = 256, queue_max: int = 20000, send_blueprint: bool = True,
+                 control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0,
+                 path_spacing_m: float = 0.25, path_segment_points: int = 256, queue_max: int = 20000, send_blueprint: bool = True,
                  spawn_port: int = 9876, glyph_arm_m: float = 0.5) -> None:
         self.mode = parse_rerun_mode(mode) if isinstance(mode, str) else mode
         self.application_id = application_id
@@ -523,7 +525,8 @@ class RerunSink:
                       reason: str = "", score: float | None = None) -> None:
         """Who commands: α (1 brain, 0 assistant), holder, score; a switch (holder change) is an event.
 
-        Pass an `Authority`, or the fields. `switched=True` forces an event even without a holder change.
+        Pass an `Authority`, or the fields; explicit fields win (e.g. `t_s` when the Authority carries another
+        clock). `switched=True` (or `Authority.extra["switched"]`) forces an event even without a holder change.
         """
         if authority is not None:
             t_s = authority.t_s if t_s is None else t_s
@@ -531,6 +534,8 @@ class RerunSink:
             holder = authority.holder if holder is None else holder
             score = authority.score if score is None else score
             reason = reason or authority.reason
+            if switched is None and isinstance(authority.extra, Mapping):
+                switched = bool(authority.extra.get("switched"))
         if t_s is None:
             raise ValueError("log_authority needs an Authority or t_s")
         changed = holder is not None and holder != self._last_holder
@@ -547,7 +552,8 @@ class RerunSink:
         if alpha is not None:
             self._scalar(t_s, ENTITIES["alpha"], alpha, "α (1 = brain)")
         if holder is not None:
-            brain = 1.0 if holder == "brain" else 0.0 if holder == "assistant" else (float(alpha) if alpha is not None else 0.5)
+            brain = 1.0 if holder == "brain" else 0.0 if holder == "assistant" else \
+                (float(alpha) if alpha is not None else 0.5)
             self._scalar(t_s, ENTITIES["brain"], brain, "brain holds")
         if score is not None:
             self._scalar(t_s, ENTITIES["score"], score, "arbiter score")
@@ -592,7 +598,8 @@ class RerunSink:
         self.log_control(t_s, gains=diag.get("gains"), cross_track_m=diag.get("cross_track_m"),
                          altitude_error_m=diag.get("altitude_error_m"), vel_cmd_ned_m_s=diag.get("vel_cmd_ned_m_s"))
         if isinstance(diag.get("authority"), Authority):
-            self.log_authority(diag["authority"])
+            # controllers stamp an Authority with their own elapsed time: put it on the caller's clock
+            self.log_authority(diag["authority"], t_s=t_s)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self, timeout_s: float = 10.0) -> None:

@@ -280,7 +280,7 @@ def fake_flight(duration_s: float = 4.0):
 
     class Law:
         name = "fuzzy"
-        authority = Authority(t_s=0.0, alpha=1.0, holder="brain")
+        authority = Authority(t_s=1000.0, alpha=1.0, holder="brain")   # controllers stamp their own clock
 
         def diagnostics(self):
             return {"kp": (1.1, 1.2, 1.3), "ki": (0.1, 0.1, 0.1), "kd": (0.2, 0.2, 0.2),
@@ -310,7 +310,7 @@ def fake_flight(duration_s: float = 4.0):
             session.states.publish(st)
             flight.streamer.sent.publish(Setpoint(t_s=t, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s))
             if t - t0 > duration_s / 2:
-                flight.law.authority = Authority(t_s=t, alpha=0.0, holder="assistant", reason="off track")
+                flight.law.authority = Authority(t_s=1000.0 + t, alpha=0.0, holder="assistant", reason="off track")
             await asyncio.sleep(0.02)
 
     return flight, drive
@@ -339,6 +339,9 @@ def test_flight_task_logs_a_flight(tmp_path):
     assert 75 <= rows["/world/setpoint/position"] <= 81
     assert rows["/events/log"] == 2                              # the session event and phase "track"
     assert rows["/events/authority"] == 2                        # brain, then the switch to assistant
+    switch_times = [t.total_seconds() for c in chunks["/events/authority"]
+                    for t in c.to_record_batch().column(viz.SESSION_TIMELINE).to_pylist()]
+    assert all(0.0 < t < 4.1 for t in switch_times), switch_times    # on the flight's clock, not the law's
     assert 70 <= rows["/plots/gains/kp"] <= 82
     kp = [v for c in chunks["/plots/gains/kp"] if not c.is_static
           for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
