@@ -587,6 +587,12 @@ def command_filter_kwargs(config: Config) -> dict[str, Any]:
             "refractory_s": b.refractory_s}
 
 
+def rerun_kwargs(config: Config) -> dict[str, Any]:
+    """Keyword arguments for `gcs.viz.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
+    r = config.rerun
+    return {"mode": r.mode, "state_hz": r.state_hz, "control_hz": r.control_hz, "path_hz": r.path_hz}
+
+
 # dotted keys the standard `fly` flags map onto (argparse dest → dotted key), for the composition root
 FLAG_KEYS: dict[str, str] = {
     "connect": "connection.url",

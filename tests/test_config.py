@@ -240,3 +240,11 @@ def test_control_section_is_the_controllers_config():
     # the printed TOML round-trips, enums included
     assert config.loads_config(config.to_toml(cfg)) == cfg
     assert config.to_dict(cfg)["control"]["intents"]["idle"] == "hover"
+
+
+def test_rerun_kwargs_build_a_sink():
+    from gcs import viz
+
+    cfg = config.loads_config('[rerun]\nmode = "off"\nstate_hz = 10.0\n')
+    sink = viz.RerunSink(**config.rerun_kwargs(cfg))
+    assert sink.state_hz == 10.0 and not sink.enabled
