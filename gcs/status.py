@@ -374,7 +374,7 @@ def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-un
                     fields["cross_track_m"] = proj.cross_track_m
                     fields["altitude_error_m"] = proj.altitude_error_m
                 view.update(**fields)
-                diag = law_snapshot(flight.law)
+                diag = law_snapshot(flight.law, now)
                 if isinstance(diag.get("authority"), Authority):
                     view.update_authority(diag["authority"])
                 if isinstance(diag.get("bci"), BciCommand):

@@ -723,12 +723,14 @@ class RerunSink:
 
 # ------------------------------------------------------------------------------ wiring into a Flight
 
-def law_snapshot(law: Any) -> dict[str, Any]:
+def law_snapshot(law: Any, now_s: float | None = None) -> dict[str, Any]:
     """What observers show of a control law, from whichever of these it offers (later ones win):
 
     - `law.diagnostics()` → dict (the `gcs.flight.ControlLaw` protocol's optional hook);
-    - `law.last_output` → a `controllers.shared.ControlOutput` (`authority`, `vel_ned_m_s`, `diagnostics`);
-    - `law.last_bci` → the BciCommand the law last acted on.
+    - `law.output` or `law.last_output` → a `controllers.shared.ControlOutput` (`authority`,
+      `vel_ned_m_s`, `diagnostics`), as `gcs.pipeline.SharedControl` keeps it;
+    - `law.last_bci` → the BciCommand the law last acted on, or with `now_s`, `law.filter.current(now_s)`
+      (the operator's current hygiene-filtered command).
     Gains are read from `kp`/`ki`/`kd` (n, e, d) tuples at the top level or under `"assistant"` (the
     `controllers.fuzzy_pid` diagnostics). Returns keys `gains`, `authority`, `bci`, `vel_cmd_ned_m_s`
     (each only when known). Never raises.
@@ -739,8 +741,8 @@ def law_snapshot(law: Any) -> dict[str, Any]:
         get = getattr(law, "diagnostics", None)
         if callable(get):
             raw.update(get() or {})
-        last = getattr(law, "last_output", None)
-        if last is not None:
+        last = getattr(law, "last_output", None) or getattr(law, "output", None)
+        if last is not None and hasattr(last, "authority"):
             raw.update(getattr(last, "diagnostics", None) or {})
             if getattr(last, "authority", None) is not None:
                 raw["authority"] = last.authority
@@ -748,6 +750,10 @@ def law_snapshot(law: Any) -> dict[str, Any]:
                 raw["vel_cmd_ned_m_s"] = last.vel_ned_m_s
         if getattr(law, "last_bci", None) is not None:
             raw["bci"] = law.last_bci
+        elif now_s is not None and callable(getattr(getattr(law, "filter", None), "current", None)):
+            current = law.filter.current(now_s)
+            if current is not None:
+                raw["bci"] = current
         for source in (raw, raw.get("assistant") if isinstance(raw.get("assistant"), Mapping) else None):
             if source and all(k in source for k in ("kp", "ki", "kd")):
                 out["gains"] = {axis: (float(source["kp"][k]), float(source["ki"][k]), float(source["kd"][k]))

@@ -390,3 +390,19 @@ def test_law_snapshot_reads_a_real_control_output():
     assert snap["bci"] is cmd
     assert viz.law_snapshot(object()) == {}
     assert viz.law_snapshot(type("Broken", (), {"diagnostics": lambda self: 1 / 0})()) == {}
+
+
+def test_law_snapshot_of_the_pipeline_shared_control():
+    pipeline = pytest.importorskip("gcs.pipeline")
+    trajectory = pytest.importorskip("controllers.trajectory")
+    track = trajectory.make_track("runway", altitude_m=5.0)
+    law = pipeline.SharedControl("shared", track=track)
+    ref = trajectory.ReferenceGenerator(track, speed_m_s=3.0).at(10.0)
+    law.on_command(BciCommand(t_s=9.9, intent=Intent.LEFT, confidence=0.9, source="sim"), 9.9)
+    law.step(10.0, 0.05, VehicleState(t_s=10.0, pos_ned_m=(ref.pos_ned_m[0], 1.0, -5.0),
+                                      vel_ned_m_s=ref.vel_ned_m_s), ref)
+    snap = viz.law_snapshot(law, now_s=10.0)
+    assert set(snap["gains"]) == {"north", "east", "down"}
+    assert snap["authority"].holder in ("brain", "assistant")
+    assert snap["bci"].intent is Intent.LEFT
+    assert len(snap["vel_cmd_ned_m_s"]) == 3
