@@ -294,6 +294,8 @@ class Flight:
             if self._abort_reason is not None:
                 raise FlightError(self._abort_reason)
             if self.control_task is not None and self.control_task.done():
+                if self.control_task.cancelled():
+                    raise FlightError("control loop stopped")
                 exc = self.control_task.exception()
                 if exc is not None:
                     raise FlightError(f"control loop failed: {exc!r}")
@@ -381,7 +383,7 @@ class Flight:
             if self._abort_reason is not None and cfg.signal_action == "hold":
                 await s.hold()
                 self.streamer.disable()
-                self._note(self._abort_reason + " (vehicle holding)")
+                self.result.exit_reason = f"{self._abort_reason} (vehicle holding in {s.mode})"
                 return
             if s.armed:
                 await s.land()
