@@ -567,6 +567,23 @@ class RerunSink:
         self._scalar(cmd.t_s, ENTITIES["confidence"], cmd.confidence, "confidence")
 
     @_guarded
+    def log_bci_hygiene(self, entry: Any) -> None:
+        """A `bci_adapters.hygiene.LogEntry`: `received` ones as BCI commands (event + confidence),
+        `dropped`/`gated`/`stale` ones as warning events naming the reason; `accepted` ones are skipped
+        (the command was already logged when received)."""
+        action = getattr(entry, "action", "")
+        what = entry.intent or entry.label or "?"
+        conf = entry.confidence
+        conf_text = f" ({conf:.2f})" if _finite(conf) else ""
+        if action == "received":
+            self._emit(entry.t_s, ENTITIES["bci_events"], "text", f"{what}{conf_text} from {entry.source}", "INFO")
+            self._scalar(entry.t_s, ENTITIES["confidence"], conf, "confidence")
+        elif action in ("dropped", "gated", "stale"):
+            self._emit(entry.t_s, ENTITIES["bci_events"], "text",
+                       f"{action} ({entry.reason}): {what}{conf_text}" + (f" {entry.detail}" if entry.detail else ""),
+                       "WARN")
+
+    @_guarded
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
         """A free-text flight event (takeoff, offboard, fence clamp, landing …)."""
         self._emit(t_s, ENTITIES["log_events"], "text", str(text), level.upper())
@@ -774,7 +791,9 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
     velocity), `flight.streamer.sent` (the setpoints that left, after safety) and `flight.session.events`
     (text), and every 1/`sink.control_hz` s of loop time: `flight.phase` changes (text), the tracking errors
     against `flight.last_reference` and what `law_snapshot(flight.law)` finds (gains, authority, controller
-    velocity). It only reads; it is cancelled with the flight's other helpers.
+    velocity); and every 0.1 s the new entries of `flight.law.filter.log` (a `bci_adapters.hygiene.CommandLog`,
+    as `gcs.pipeline.SharedControl` has) as BCI events. It only reads; it is cancelled with the flight's other
+    helpers.
     """
 
     async def rerun_sink(flight: Any) -> None:
@@ -812,10 +831,27 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
                 except Exception:  # noqa: BLE001
                     sink._note_error("flight_task diagnostics")
 
+        async def bci_log() -> None:
+            """Tail the control law's hygiene log (every command received, dropped or gated)."""
+            command_log = getattr(getattr(flight.law, "filter", None), "log", None)
+            if command_log is None or not hasattr(command_log, "entries"):
+                return
+            seen = 0
+            while True:
+                await asyncio.sleep(0.1)
+                total = sum(command_log.counts.values())
+                new = total - seen
+                if new > 0:
+                    entries = list(command_log.entries)[-min(new, len(command_log.entries)):]
+                    for entry in entries:
+                        sink.log_bci_hygiene(entry)
+                    seen = total
+
         async with asyncio.TaskGroup() as tg:
             tg.create_task(sink.follow(state=flight.session.states, setpoint=flight.streamer.sent))
             tg.create_task(events())
             tg.create_task(diagnostics())
+            tg.create_task(bci_log())
 
     return rerun_sink
 
