@@ -110,12 +110,13 @@ class StatusView:
     """Live status panel (tty) or plain periodic lines (not a tty). Use as a context manager.
 
     `console`: where to draw (default: a stdout Console). `is_tty`: force panel (True) or lines (False);
-    None asks the console. `show_panel=False` shows only progress bars (experiment, demo).
+    None asks the console. `show_panel=False` shows only progress bars (experiment, demo). The link shows
+    LOST once its age exceeds `link_timeout_s` (use the session's `[connection] link_timeout_s`).
     """
 
     def __init__(self, console: Console | None = None, is_tty: bool | None = None, *, title: str = "brainpilot",
                  refresh_hz: float = 4.0, plain_period_s: float = 2.0, show_panel: bool = True,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 link_timeout_s: float = LINK_STALE_S, clock: Callable[[], float] = time.monotonic) -> None:
         self.console = console or (Console() if HAVE_RICH else _PlainConsole())
         self.is_tty = (self.console.is_terminal and not self.console.is_dumb_terminal) if is_tty is None else is_tty
         self.is_tty = bool(self.is_tty and HAVE_RICH)
@@ -123,6 +124,7 @@ class StatusView:
         self.refresh_hz = min(float(refresh_hz), 4.0) if refresh_hz > 0 else 4.0
         self.plain_period_s = max(0.01, float(plain_period_s))
         self.show_panel = show_panel
+        self.link_timeout_s = float(link_timeout_s)
         self.clock = clock
         self.fields: dict[str, Any] = {}
         self.lines_printed = 0
@@ -150,6 +152,7 @@ class StatusView:
         if self._started:
             return
         self._started = True
+        self._stop.clear()
         try:
             if self.is_tty:
                 self._live = Live(console=self.console, get_renderable=self.render, auto_refresh=True,
@@ -229,7 +232,7 @@ class StatusView:
         if age is None:
             link = DASH
         else:
-            state = "LOST" if not (isinstance(age, (int, float)) and age <= LINK_STALE_S) else "ok"
+            state = "LOST" if not (isinstance(age, (int, float)) and age <= self.link_timeout_s) else "ok"
             link = f"{state} {_num(age, '.1f')} s, loss {_num(None if loss is None else 100 * loss, '.0f')}%"
         pos = f.get("pos_ned_m")
         position = DASH if pos is None else f"N {_num(pos[0], '.1f')} E {_num(pos[1], '.1f')} " \
