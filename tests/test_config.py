@@ -38,29 +38,40 @@ def test_example_loads_and_equals_the_defaults():
     assert cfg == config.Config()
 
 
+def _outside_control(text: str) -> str:
+    """The example without its [control…] tables: those mirror controllers.shared.ControlConfig, whose
+    fields belong to the controllers package (new ones get their defaults without being listed)."""
+    return re.sub(r"(?ms)^(?:# --- [^\n]*\n)?\[control[\].][^\n]*\n.*?(?=^(?:# --- [^\n]*\n)?\[(?!control[\].])|\Z)",
+                  "", text)
+
+
 def test_example_documents_every_key():
     text = EXAMPLE.read_text()
     for key in dotted_keys(config.Config()):
+        if key.startswith("control."):
+            continue
         section, _, name = key.rpartition(".")
         assert f"[{section}]" in text, section
         assert re.search(rf"^#? ?{re.escape(name)} = ", text, re.M), key
-    # the shipped file is the generated one (values of [control] follow the controllers, so compare keys)
-    keys = lambda t: re.findall(r"^(?:# )?(\w+) = |^(\[[\w.]+\])", t, re.M)  # noqa: E731
-    assert keys(text) == keys(config.example_toml()), \
+    assert "[control.switching]" in text and "[control.position.horizontal.base]" in text
+    # the shipped file is the generated one
+    assert _outside_control(text) == _outside_control(config.example_toml()), \
         "regenerate: python -m gcs.config example > docs/brainpilot.example.toml"
 
 
 def test_example_with_every_key_uncommented_loads(tmp_path):
     """The example values shown for unset keys and the commented [control] defaults are valid too."""
-    text = re.sub(rf"^# (\w+ = .*?)(    # unset by default|{re.escape(config.CONTROLLER_DEFAULT_NOTE)})$", r"\1",
-                  EXAMPLE.read_text(), flags=re.M)
+    text = re.sub(r"^# (\w+ = .*?)    # unset by default$", r"\1", EXAMPLE.read_text(), flags=re.M)
     path = tmp_path / "full.toml"
     path.write_text(text)
     cfg = config.load_config(path)
     assert cfg.flight.duration_s == 120.0
     assert cfg.bci.spec.startswith("sim:")
     assert cfg.streamer.link_budget_b_s == 1500.0
-    assert cfg.control == config.Config().control      # the shown defaults are the controllers' own
+    # the [control] defaults as the generator shows them (from the controllers as they are now) load back
+    generated = re.sub(rf"^# (\w+ = .*?){re.escape(config.CONTROLLER_DEFAULT_NOTE)}$", r"\1",
+                       config.example_toml(), flags=re.M)
+    assert config.loads_config(generated).control == config.Config().control
 
 
 BAD_CONFIGS = {
