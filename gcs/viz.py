@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import functools
 import logging
 import math
 import re
@@ -275,6 +276,7 @@ def _guarded(method):  # type: ignore[no-untyped-def]
     """Catch everything a sink method raises: logged once per method, counted, never re-raised."""
     name = method.__name__
 
+    @functools.wraps(method)
     def wrapper(self, *args, **kwargs):  # type: ignore[no-untyped-def]
         if not self.enabled:
             return None
@@ -284,8 +286,6 @@ def _guarded(method):  # type: ignore[no-untyped-def]
             self._note_error(name)
             return None
 
-    wrapper.__name__ = name
-    wrapper.__doc__ = method.__doc__
     return wrapper
 
 
