@@ -1,6 +1,7 @@
 """Shared control: who commands the vehicle, the brain or the assistant, and how much.
 
-`FlightStatus` is what the arbiter judges: deviations from the track, speed, distance to the geofence and
+`FlightStatus` is what the arbiter judges: deviations from the track (position and course), speed, distance
+to the geofence and
 the BCI stream's confidence and age. `score_status` turns it into a score: each component is scaled so 1.0
 means "at its limit", and the score is the worst component (the paper's "current flight status" against the
 "switching threshold").
@@ -33,6 +34,7 @@ class FlightStatus:
     altitude_error_m: float = 0.0
     along_track_m: float = 0.0          # vehicle ahead (+) / behind (-) of the reference, along the path
     speed_m_s: float = 0.0
+    heading_error_rad: float = 0.0      # course over ground minus the path's heading (0 when slow)
     fence_margin_m: float = math.inf    # distance inside the geofence
     bci_confidence: float = 0.0         # of the command acting now, 0..1
     bci_age_s: float = math.inf         # since that command arrived (inf = none yet)
@@ -43,6 +45,7 @@ class ScoreConfig:
     cross_track_limit_m: float = 1.5
     altitude_limit_m: float = 1.0
     along_track_limit_m: float = 15.0
+    heading_limit_rad: float = math.radians(30.0)
     speed_ok_m_s: float = 4.0            # the speed component grows from 0 here ...
     speed_limit_m_s: float = 7.0         # ... to 1 here
     fence_near_m: float = 20.0           # the fence component grows from 0 here to 1 at the fence
@@ -56,6 +59,7 @@ def score_components(s: FlightStatus, c: ScoreConfig) -> dict[str, float]:
         "cross_track": abs(s.cross_track_m) / c.cross_track_limit_m,
         "altitude": abs(s.altitude_error_m) / c.altitude_limit_m,
         "along_track": abs(s.along_track_m) / c.along_track_limit_m,
+        "heading": abs(s.heading_error_rad) / c.heading_limit_rad,
         "speed": max(0.0, s.speed_m_s - c.speed_ok_m_s) / max(c.speed_limit_m_s - c.speed_ok_m_s, 1e-9),
         "fence": fence,
     }
@@ -87,7 +91,7 @@ def stream_problem(s: FlightStatus, c: ScoreConfig) -> str:
 
 @dataclass(frozen=True, slots=True)
 class SwitchingConfig:
-    score: ScoreConfig = ScoreConfig()
+    score: ScoreConfig = ScoreConfig(cross_track_limit_m=1.0)     # take over at 1 m off the track
     threshold: float = 1.0               # score at which the assistant takes over
     release: float = 0.35                # score below which the brain may have it back (hysteresis)
     hard_threshold: float = 1.5          # score that overrides the brain's dwell

@@ -7,9 +7,10 @@ factors ke = 3 / e_max and kec = 3 / ec_max map them onto the fuzzy universe [-3
 Kd = Kd0 + alpha_d dKd, each kept >= 0. Command: vel = reference velocity (feed-forward) + PID(e), the
 horizontal and vertical speeds limited; acc = the reference acceleration (centripetal on arcs) as
 feed-forward; yaw = the path heading (the autopilot holds yaw itself). The derivative uses the measured
-velocity, so no position differencing. Hand-over (`reseed`) is bumpless: the integrals are re-seeded so the
-next command equals the applied one, and what their limits cannot absorb becomes an offset that decays with
-`bumpless_tau_s` (so a large hand-over error is not left stored in an integrator). Pure: no I/O, no clock.
+velocity, so no position differencing. Hand-over (`reseed`) is bumpless: the next command equals the applied
+one, and the difference to the PID's own command is an offset that decays with `bumpless_tau_s` (a leaky
+re-seeded integrator: a plain re-seeded integral with the small Ki the fuzzy rules give at large errors
+would hold the vehicle off the track for a minute). Pure: no I/O, no clock.
 """
 from __future__ import annotations
 
@@ -55,7 +56,7 @@ class PositionControllerConfig:
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
     d_filter_tau_s: float = 0.05
-    bumpless_tau_s: float = 1.0       # what reseeding cannot absorb in the integrals decays with this
+    bumpless_tau_s: float = 1.0       # the hand-over offset decays with this time constant
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,7 +75,7 @@ class PositionControllerState:
     gains: tuple[PidGains, PidGains, PidGains] | None = None      # gains used at the last step
     last_error_m: Vec3 = (0.0, 0.0, 0.0)
     last_ref_vel_m_s: Vec3 = (0.0, 0.0, 0.0)
-    bump_m_s: Vec3 = (0.0, 0.0, 0.0)  # hand-over offset beyond the integral limits, decaying
+    bump_m_s: Vec3 = (0.0, 0.0, 0.0)  # hand-over offset, decaying with bumpless_tau_s
     steps: int = 0
 
 
@@ -141,7 +142,7 @@ class _PositionController:
 
     def reseed(self, state: PositionControllerState, applied_vel_ned_m_s: Vec3, ref: Reference | None = None,
                pos_ned_m: Vec3 | None = None, vel_ned_m_s: Vec3 | None = None) -> PositionControllerState:
-        """Bumpless hand-over: integrals chosen so the next command continues from the applied velocity.
+        """Bumpless hand-over: the next command continues from the applied velocity, then converges (tau).
 
         With `ref`, `pos_ned_m` and `vel_ned_m_s` (the values the next `step` will see) the match is exact;
         without them the last step's error, reference velocity and gains are used.
@@ -159,12 +160,14 @@ class _PositionController:
             gains = state.gains or tuple(a.base for a in self.axis_config)
         if not self.config.velocity_feedforward:
             vref = (0.0, 0.0, 0.0)
-        new_axes = tuple(self.pids[k].reseed(axes[k], applied_vel_ned_m_s[k] - vref[k], 0.0, -err[k], gains[k])
-                         for k in range(3))
-        # what the integral limits cannot absorb is carried as a decaying offset (exactly continuous output)
+        # The integrals restart from zero (while another holder flew they integrated errors that are not
+        # the assistant's) and the whole difference to the applied command becomes an offset that decays
+        # with bumpless_tau_s: the output is continuous, and no hand-over error is left stored in an
+        # integrator to hold the vehicle off the track (a re-seeded integral with small Ki decays only slowly).
+        new_axes = tuple(replace(axes[k], integral=0.0) for k in range(3))
         bump = []
         for k in range(3):
-            pid_out = gains[k].kp * err[k] + new_axes[k].integral + gains[k].kd * new_axes[k].d_filtered
+            pid_out = gains[k].kp * err[k] + gains[k].kd * new_axes[k].d_filtered
             lim = self.pids[k].limits
             pid_out = min(max(pid_out, lim.out_min), lim.out_max)
             bump.append(applied_vel_ned_m_s[k] - vref[k] - pid_out)

@@ -19,7 +19,7 @@ DT = 0.05
 statuses = st.builds(
     FlightStatus,
     cross_track_m=st.floats(-5, 5), altitude_error_m=st.floats(-3, 3), along_track_m=st.floats(-30, 30),
-    speed_m_s=st.floats(0, 10), fence_margin_m=st.one_of(st.floats(-5, 100), st.just(math.inf)),
+    speed_m_s=st.floats(0, 10), heading_error_rad=st.floats(-3.2, 3.2), fence_margin_m=st.one_of(st.floats(-5, 100), st.just(math.inf)),
     bci_confidence=st.floats(0, 1), bci_age_s=st.one_of(st.floats(0, 5), st.just(math.inf)))
 
 
@@ -58,11 +58,13 @@ def test_switching_hands_over_with_hysteresis_and_dwell():
     assert auths[0].holder == "assistant" and auths[-1].holder == "brain"
     assert sum(a.extra["switched"] for a in auths) == 1 and isinstance(auths[-1], Authority)
     # score between release and threshold: nobody switches
-    mid = [good(cross_track_m=0.9)] * 200
+    lim = SwitchingConfig().score.cross_track_limit_m
+    mid = [good(cross_track_m=0.9 * lim)] * 200
     _, a2 = run_switching([good()] * 100 + mid)
     assert all(a.holder == "brain" for a in a2[100:])
     # deviation beyond the threshold: the assistant takes over, and keeps it until below release
-    seq = [good()] * 200 + [good(cross_track_m=1.6)] * 10 + [good(cross_track_m=0.8)] * 200 + [good()] * 100
+    seq = ([good()] * 200 + [good(cross_track_m=1.1 * lim)] * 10 + [good(cross_track_m=0.6 * lim)] * 200
+           + [good()] * 100)
     _, a3 = run_switching(seq)
     holders = [a.holder for a in a3]
     assert holders[199] == "brain" and holders[200] == "assistant"
@@ -77,9 +79,10 @@ def test_brain_dwell_delays_a_soft_handover_but_not_a_hard_one():
     s, _ = run_switching([good()] * 81)                        # brain took over at 4 s (tick 80)
     assert s.holder == "brain" and s.since_switch_s < cfg.brain_dwell_s
     arb = SwitchingArbiter(cfg)
-    s_soft, a = arb.step(s, good(cross_track_m=1.6), DT)       # score 1.07: soft, dwell not over
+    lim = cfg.score.cross_track_limit_m
+    s_soft, a = arb.step(s, good(cross_track_m=1.2 * lim), DT)   # score 1.2: soft, dwell not over
     assert a.holder == "brain"
-    s_hard, a = arb.step(s, good(cross_track_m=2.5), DT)       # score 1.67: hard
+    s_hard, a = arb.step(s, good(cross_track_m=1.7 * lim), DT)   # score 1.7: hard
     assert a.holder == "assistant" and a.extra["switched"]
     _, a = arb.step(s, good(bci_confidence=0.0), DT)
     assert a.holder == "assistant" and "confidence" in a.reason
