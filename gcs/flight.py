@@ -259,7 +259,7 @@ class Flight:
                 await self._supervise()
         except FlightError as exc:
             self.result.exit_reason = self.result.exit_reason or str(exc)
-            log.error("%s", exc)
+            log.info("flight ends: %s", exc)          # the caller reports exit_reason once
         finally:
             if self.control_task is not None:
                 self.control_task.cancel()
@@ -402,9 +402,11 @@ class Flight:
             self._note(f"landing: {exc}")
 
     def _note(self, reason: str) -> None:
-        log.error("%s", reason)
         if not self.result.exit_reason:
             self.result.exit_reason = reason
+            log.info("%s", reason)
+        else:
+            log.warning("%s", reason)
 
     def _fill_result(self) -> None:
         r, m = self.result, self.metrics

@@ -46,6 +46,7 @@ class CommandError(FlightError):
         self.what = what
         self.result = result
         self.reason = reason
+        self.detail = detail
         res = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
         text = f"{what} failed ({res})"
         if detail:
@@ -505,21 +506,28 @@ class VehicleSession:
 
     async def arm(self, retry_for_s: float = 0.0) -> None:
         """Arm; while `retry_for_s` lasts, TEMPORARILY_REJECTED/DENIED/FAILED (boot-time checks) are retried
-        once a second with the autopilot's reason logged. Confirmed in HEARTBEAT."""
+        once a second with the autopilot's reason logged. Confirmed in HEARTBEAT (re-sent if the ACK came but
+        the HEARTBEAT does not say armed)."""
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + retry_for_s
+        t0 = loop.time()
+        deadline = t0 + retry_for_s
+        unconfirmed = 0
         while True:
             try:
                 await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0, what="arm", done=lambda: self.armed)
                 if await self.wait_until(lambda: self.armed, self.config.mode_confirm_s):
                     return
-                raise CommandError("arm", mavlink.MAV_RESULT_ACCEPTED, self.reason_since(loop.time() - 3),
-                                   "acknowledged but the vehicle did not report armed")
+                unconfirmed += 1
+                if unconfirmed >= self.config.mode_attempts:
+                    raise CommandError("arming", mavlink.MAV_RESULT_ACCEPTED, self.reason_since(t0),
+                                       "acknowledged but the vehicle never reported armed")
+                log.warning("arm acknowledged but HEARTBEAT does not say armed; re-sending")
             except CommandError as exc:
                 retryable = exc.result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED,
                                            mavlink.MAV_RESULT_FAILED)
                 if not retryable or loop.time() + 1.0 > deadline:
-                    raise CommandError("arming", exc.result, exc.reason, "denied" if retryable else "") from None
+                    raise CommandError("arming", exc.result, exc.reason,
+                                       exc.detail or ("denied" if retryable else "")) from None
                 log.warning("arming refused (%s)%s; retrying", RESULT_NAMES.get(exc.result or 0, exc.result),
                             f": {exc.reason}" if exc.reason else "")
                 await asyncio.sleep(1.0)

@@ -3,6 +3,7 @@ asyncio warning (slow callbacks, never-awaited coroutines, un-retrieved task exc
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import math
 import warnings
@@ -24,6 +25,10 @@ class _Collect(logging.Handler):
 def run_debug(coro_fn, speedup: float = math.inf):  # type: ignore[no-untyped-def]
     """`coro_fn()` on `clock.make_loop(speedup)` with debug on; slow_callback_duration = 50 ms of wall time
     (in loop seconds that is 0.05 x speedup on a scaled loop). Asserts that asyncio warned about nothing."""
+    # the test process holds many long-lived objects (pytest, hypothesis): freeze them so a full GC pass
+    # inside a callback does not masquerade as our code blocking the loop
+    gc.collect()
+    gc.freeze()
     handler = _Collect()
     alog = logging.getLogger("asyncio")
     alog.addHandler(handler)
@@ -36,6 +41,7 @@ def run_debug(coro_fn, speedup: float = math.inf):  # type: ignore[no-untyped-de
                 result = runner.run(coro_fn())
     finally:
         alog.removeHandler(handler)
+        gc.unfreeze()
     problems = [r.getMessage() for r in handler.records]
     problems += [str(w.message) for w in caught if issubclass(w.category, (RuntimeWarning, ResourceWarning))]
     assert not problems, "asyncio debug warnings:\n" + "\n".join(problems[:10])
