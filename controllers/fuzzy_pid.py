@@ -29,12 +29,12 @@ AXES = ("n", "e", "d")
 class AxisConfig:
     """Base gains (velocity m/s per m of error etc.), fuzzy scalings and the limits of one axis."""
 
-    base: PidGains = PidGains(kp=1.0, ki=0.05, kd=0.1)
-    alpha_p: float = 0.1          # Kp = Kp0 + alpha_p * dKp, dKp in [-3, 3]
-    alpha_i: float = 0.03
+    base: PidGains = PidGains(kp=1.5, ki=0.1, kd=0.1)
+    alpha_p: float = 0.3          # Kp = Kp0 + alpha_p * dKp, dKp in [-3, 3]
+    alpha_i: float = 0.05
     alpha_d: float = 0.03
-    e_max_m: float = 1.0          # |e| that maps onto the edge of the universe (ke = 3 / e_max)
-    ec_max_m_s: float = 1.0       # |ec| that maps onto the edge (kec = 3 / ec_max)
+    e_max_m: float = 0.3          # |e| that maps onto the edge of the universe (ke = 3 / e_max)
+    ec_max_m_s: float = 0.5       # |ec| that maps onto the edge (kec = 3 / ec_max)
     correction_max_m_s: float = 2.0   # limit of the PID part of the velocity command
     integral_max_m_s: float = 1.0     # limit of the integral term
 

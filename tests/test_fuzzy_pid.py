@@ -56,7 +56,9 @@ def test_fixed_controller_keeps_base_gains():
     ctl = FixedPositionController()
     st0 = ctl.initial_state()
     _, _, diag = ctl.step(st0, ref_at(pos=(3, 0, -5)), (0, 0, -5), (0, 0, 0), 0.05)
-    assert diag["kp"] == (1.0, 1.0, 1.0) and diag["ki"][0] == 0.05
+    cfg = PositionControllerConfig()
+    h, v = cfg.horizontal.base, cfg.vertical.base
+    assert diag["kp"] == (h.kp, h.kp, v.kp) and diag["ki"] == (h.ki, h.ki, v.ki) and diag["kd"] == (h.kd, h.kd, v.kd)
 
 
 def test_on_the_reference_the_command_is_the_feed_forward():
