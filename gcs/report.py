@@ -40,12 +40,13 @@ def group_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (control, accuracy): n, and mean/sd of every metric."""
     groups: dict[tuple[str, float], list[dict]] = defaultdict(list)
     for r in runs:
-        groups[(r["control"], float(r.get("accuracy", math.nan)))].append(r)
+        acc = r.get("accuracy")
+        groups[(r["control"], math.nan if acc is None else float(acc))].append(r)
     rows = []
     for (control, acc), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1])):
         row: dict[str, Any] = {"control": control, "accuracy": acc, "n": len(rs)}
         for key, _, _ in METRICS:
-            m, sd = _mean_sd([float(r[key]) if key in r and r[key] is not None else math.nan for r in rs])
+            m, sd = _mean_sd([float(r[key]) if r.get(key) is not None else math.nan for r in rs])
             row[key] = m
             row[key + "_sd"] = sd
         rows.append(row)
