@@ -80,32 +80,25 @@ def _cell(x: float) -> tuple[int, float]:
     return i, u - i
 
 
-def _centroid(hs: dict[int, float]) -> float:
-    """Centroid of max_k min(h_k, set_k) on [-3, 3], exact (see the module docstring)."""
-    num = 0.0
-    den = 0.0
-    for k, h in hs.items():
-        f = h - 0.5 * h * h
+def _plan(corner_sets: list[int]) -> tuple[tuple, tuple]:
+    """How to defuzzify one cell of one table: the distinct output sets fired by its four corner rules.
+
+    slots: (corners naming the set, area coefficient of F, moment coefficient of F, moment coefficient of G);
+    pairs: (slot, slot of the next set up, midpoint of the unit interval between them) for neighbouring sets.
+    """
+    distinct = sorted(set(corner_sets))
+    slots = []
+    for k in distinct:
+        corners = tuple(c for c in range(4) if corner_sets[c] == k)
         if k == 0:
-            g = 0.5 * h - h * h * h / 6.0
-            num -= 2.0 * f + g
-            den += f
+            slots.append((corners, 1.0, -2.0, -1.0))        # NB: area F, moment -(2F + G)
         elif k == 6:
-            g = 0.5 * h - h * h * h / 6.0
-            num += 2.0 * f + g
-            den += f
+            slots.append((corners, 1.0, 2.0, 1.0))          # PB: area F, moment 2F + G
         else:
-            num += 2.0 * (k - 3) * f
-            den += 2.0 * f
-        h2 = hs.get(k + 1)
-        if h2 is not None:
-            c = h if h < h2 else h2
-            if c > 0.5:
-                c = 0.5
-            d = c - c * c
-            num -= d * (k - 2.5)
-            den -= d
-    return num / den
+            slots.append((corners, 2.0, 2.0 * (k - 3), 0.0))  # interior: area 2F, moment 2 c_k F
+    pairs = tuple((a, b, distinct[a] - 2.5) for a in range(len(distinct)) for b in range(len(distinct))
+                  if distinct[b] == distinct[a] + 1)
+    return tuple(slots), pairs
 
 
 class GainTuner:
@@ -128,11 +121,8 @@ class GainTuner:
         self._flat_corner = np.array(
             [[[t * 7 + self._idx[t, i + a, j + b] for t in range(3)] for a in (0, 1) for b in (0, 1)]
              for i in range(6) for j in range(6)], dtype=np.intp)                  # (36 cells, 4, 3)
-        self._corner_sets = [
-            [tuple(tuple(int(self._idx[t, i + a, j + b]) for t in range(3)) for a in (0, 1) for b in (0, 1))
-             for j in range(6)]
-            for i in range(6)
-        ]
+        self._plans = [[tuple(_plan([int(self._idx[t, i + a, j + b]) for a in (0, 1) for b in (0, 1)])
+                              for t in range(3)) for j in range(6)] for i in range(6)]
 
     @classmethod
     def paper(cls) -> GainTuner:
@@ -150,17 +140,30 @@ class GainTuner:
         j, fc = _cell(ec)
         ge, gc = 1.0 - fe, 1.0 - fc
         w = (ge if ge < gc else gc, ge if ge < fc else fc, fe if fe < gc else gc, fe if fe < fc else fc)
-        corners = self._corner_sets[i][j]
         out = []
-        for t in range(3):
-            hs: dict[int, float] = {}
-            for c in range(4):
-                k = corners[c][t]
-                wc = w[c]
-                old = hs.get(k)
-                if old is None or wc > old:
-                    hs[k] = wc
-            out.append(_centroid(hs))
+        for slots, pairs in self._plans[i][j]:
+            hs = []
+            num = 0.0
+            den = 0.0
+            for corners, area_f, moment_f, moment_g in slots:
+                h = w[corners[0]]
+                for c in corners[1:]:
+                    if w[c] > h:
+                        h = w[c]
+                hs.append(h)
+                f = h - 0.5 * h * h
+                den += area_f * f
+                num += moment_f * f
+                if moment_g:
+                    num += moment_g * (0.5 * h - h * h * h / 6.0)
+            for a, b, mid in pairs:
+                c = hs[a] if hs[a] < hs[b] else hs[b]
+                if c > 0.5:
+                    c = 0.5
+                d = c - c * c
+                num -= d * mid
+                den -= d
+            out.append(num / den)
         return out[0], out[1], out[2]
 
     def _infer_array(self, e: np.ndarray, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
