@@ -48,9 +48,7 @@ class CommandError(FlightError):
         self.reason = reason
         self.detail = detail
         res = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
-        text = f"{what} failed ({res})"
-        if detail:
-            text += f": {detail}"
+        text = f"{what} {detail or 'failed'} ({res})"      # detail reads as a predicate: "denied", "failed: ..."
         if reason:
             text += f": {reason}"
         super().__init__(text)
@@ -404,7 +402,7 @@ class VehicleSession:
                 raise CommandError(what, ack.result, self.reason_since(t0))
             if done is not None and done():
                 return None
-            raise CommandError(what, None, self.reason_since(t0), f"after {retries + 1} tries")
+            raise CommandError(what, None, self.reason_since(t0), f"failed after {retries + 1} tries")
 
     def _require_link(self, what: str) -> None:
         if not self.target_system:
@@ -460,16 +458,29 @@ class VehicleSession:
                 problems.append("EKF not using GPS yet")
         return problems
 
-    async def wait_ready(self, timeout_s: float) -> None:
-        """Wait for: position estimate, home, armable (SYS_STATUS pre-arm bit), ArduPilot EKF using GPS."""
+    async def wait_ready(self, timeout_s: float, prearm_grace_s: float = 10.0) -> None:
+        """Wait for: position estimate, home, ArduPilot EKF using GPS, and armable (SYS_STATUS pre-arm bit).
+
+        If everything but the pre-arm bit is fine for `prearm_grace_s`, return anyway: an arming attempt then
+        brings back the autopilot's own reason (PX4 and the mock only say why when asked to arm).
+        """
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         deadline = t0 + timeout_s
+        only_prearm_since: float | None = None
         while True:
-            problems = self._ready_problems(loop.time())
+            now = loop.time()
+            problems = self._ready_problems(now)
             if not problems:
                 return
-            if loop.time() >= deadline:
+            if problems == ["pre-arm checks failing"]:
+                only_prearm_since = now if only_prearm_since is None else only_prearm_since
+                if now - only_prearm_since >= prearm_grace_s:
+                    log.warning("pre-arm checks still failing after %.0f s; arming will tell why", prearm_grace_s)
+                    return
+            else:
+                only_prearm_since = None
+            if now >= deadline:
                 reason = self.reason_since(t0)
                 raise FlightError(f"vehicle not ready after {timeout_s:g} s: {', '.join(problems)}"
                                   + (f" ({reason})" if reason else ""))
@@ -487,11 +498,11 @@ class VehicleSession:
         try:
             target = codec.encode_mode(ap, name)
         except KeyError as exc:
-            raise CommandError(f"set mode {name}", mavlink.MAV_RESULT_DENIED, detail=str(exc.args[0])) from None
+            raise CommandError(f"set mode {name}", mavlink.MAV_RESULT_DENIED, detail=f"failed: {exc.args[0]}") from None
         if self.custom_mode == target and self.heartbeats:
             return
         if (not force and self.state.landed_state == LANDED_LANDING and self.mode == self.mode_name("land")):
-            raise CommandError(f"set mode {name}", None, detail="refusing to change mode while landing")
+            raise CommandError(f"set mode {name}", None, detail="refused: the vehicle is landing")
         p1, p2, p3 = codec.set_mode_params(ap, name, self.armed)
         loop = asyncio.get_running_loop()
         t0 = loop.time()
@@ -536,7 +547,7 @@ class VehicleSession:
         await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, what="disarm",
                            done=lambda: not self.armed)
         if not await self.wait_until(lambda: not self.armed, self.config.mode_confirm_s):
-            raise CommandError("disarm", mavlink.MAV_RESULT_ACCEPTED, detail="vehicle still armed")
+            raise CommandError("disarm", mavlink.MAV_RESULT_ACCEPTED, detail="acknowledged but the vehicle is still armed")
 
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
         """Climb to `altitude_m` above home and return once the climb has ended.
@@ -567,7 +578,7 @@ class VehicleSession:
         if not await self.wait_until(climb_over, timeout_s):
             raise CommandError(f"takeoff to {altitude_m:g} m", mavlink.MAV_RESULT_ACCEPTED,
                                self.reason_since(self._now() - timeout_s),
-                               f"altitude {-self.state.pos_ned_m[2]:.1f} m after {timeout_s:g} s")
+                               f"stalled: altitude {-self.state.pos_ned_m[2]:.1f} m after {timeout_s:g} s")
         if self.autopilot == Autopilot.PX4:
             await self.wait_until(lambda: self.mode != "AUTO.TAKEOFF", 5.0)
 

@@ -260,3 +260,17 @@ def test_arming_denial_reaches_the_user_with_the_autopilots_reason(autopilot, re
     err, armed = run_debug(main)
     assert not armed
     assert err.result in (1, 2, 4) and reason in str(err) and str(err).startswith("arming")
+
+
+def test_flight_ends_with_the_autopilots_arming_refusal():
+    async def main():
+        a, b = loopback_pair()
+        async with MockVehicle("px4", [b], seed=6) as vehicle:
+            vehicle.params.set("BAT1_CAPACITY", 0.2)          # a 0.2 mAh battery: critical within seconds
+            flight = Flight(FlightConfig(connect=a, track="hover", duration_s=5.0, arm_retry_s=5.0))
+            result = await flight.run()
+            return result, vehicle.autopilot.armed
+
+    result, armed = run_debug(main)
+    assert not result.completed and not armed
+    assert result.exit_reason.startswith("arming denied") and "battery" in result.exit_reason, result.exit_reason
