@@ -175,7 +175,7 @@ class Flight:
     def request_abort(self, reason: str) -> None:
         """End the flight early (SIGINT, UI, e-stop): the vehicle lands or holds per `signal_action`."""
         if self._abort_reason is None:
-            log.warning("abort requested: %s", reason)
+            log.info("abort requested: %s", reason)
             self._abort_reason = reason
         self._abort.set()
 
@@ -265,6 +265,7 @@ class Flight:
                 self.control_task.cancel()
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await self.control_task
+            self.streamer.hold_position()          # expected end of the producer: hold, quietly
             if self.airborne or s.armed:
                 await self._end_safely()
         if not self.result.exit_reason:
@@ -335,6 +336,9 @@ class Flight:
         if s.mode != s.mode_name("offboard"):
             log.warning("re-engaging %s (was %s) per link policy 'resume'", s.mode_name("offboard"), s.mode)
             await s.start_offboard(self.streamer)
+            reset = getattr(self.law, "reset", None)
+            if reset is not None:
+                reset(s.state)                      # bumpless re-engagement
         self.phase = "track"
 
     async def _control_loop(self) -> None:
@@ -353,6 +357,9 @@ class Flight:
                 continue
             if t0_boot_ms is None:
                 t0_boot_ms = last_boot_ms = state.time_boot_ms
+                reset = getattr(self.law, "reset", None)
+                if reset is not None:
+                    reset(state)
             dt_s = (state.time_boot_ms - last_boot_ms) / 1000.0 if last_boot_ms is not None else 0.0
             last_boot_ms = state.time_boot_ms
             t_ref = (state.time_boot_ms - t0_boot_ms) / 1000.0

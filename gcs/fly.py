@@ -49,6 +49,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sysid", type=int, default=245, metavar="ID",
                         help="our MAVLink system id (default 245; ArduPilot's GCS failsafe listens to 255)")
     parser.add_argument("--stream-rate", type=float, default=20.0, metavar="HZ", help="setpoint rate (20 Hz)")
+    parser.add_argument("--link-budget", type=float, default=None, metavar="B_S",
+                        help="uplink budget in bytes/s; bounds the setpoint rate (65 B per setpoint)")
     parser.add_argument("--heartbeat-timeout", type=float, default=30.0, metavar="S",
                         help="give up when no vehicle heartbeat arrives in S seconds (30)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every mode change and command")
@@ -59,7 +61,8 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from gcs.flight import FlightConfig
     from gcs.link.transport import parse_url
 
-    parse_url(args.connect)
+    if parse_url(args.connect).kind == "tcpin":
+        raise UserError(f"--connect {args.connect}: the GCS connects to the vehicle; use tcp:HOST:PORT")
     if args.control not in CONTROLS:
         raise UserError(f"--control {args.control!r}: unknown control mode (known: {', '.join(CONTROLS)})")
     if args.control != "autopilot":
@@ -68,6 +71,12 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
                         ("--stream-rate", args.stream_rate), ("--heartbeat-timeout", args.heartbeat_timeout)):
         if not (math.isfinite(value) and value > 0):
             raise UserError(f"{flag} {value!r}: must be a positive number")
+    if args.link_budget is not None and not (math.isfinite(args.link_budget) and args.link_budget > 0):
+        raise UserError(f"--link-budget {args.link_budget!r}: must be a positive number of bytes/s")
+    from gcs.streamer import MIN_RATE_HZ, SPTLN_FRAME_BYTES
+    if args.link_budget is not None and args.link_budget / SPTLN_FRAME_BYTES < MIN_RATE_HZ:
+        raise UserError(f"--link-budget {args.link_budget:g}: allows under {MIN_RATE_HZ:g} setpoints/s "
+                        f"({SPTLN_FRAME_BYTES} B each); PX4 leaves offboard below that")
     if args.altitude > 120:
         raise UserError(f"--altitude {args.altitude:g}: above 120 m")
     if args.laps < 1:
@@ -87,7 +96,8 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         return FlightConfig(connect=args.connect, track=args.track, altitude_m=args.altitude, speed_m_s=args.speed,
                             laps=args.laps, duration_s=args.duration, control=args.control, tlog=args.tlog,
                             link_policy=args.link_policy, signal_action=args.on_signal, sysid=args.sysid,
-                            stream_hz=args.stream_rate, heartbeat_timeout_s=args.heartbeat_timeout, safety=safety)
+                            stream_hz=args.stream_rate, heartbeat_timeout_s=args.heartbeat_timeout, safety=safety,
+                            budget_bytes_s=args.link_budget)
     except ValueError as exc:
         raise UserError(str(exc)) from None
 

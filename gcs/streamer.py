@@ -65,6 +65,13 @@ class SetpointStreamer:
         """Make `sp` the newest setpoint (its `t_s` is the session time it was computed)."""
         self._latest = sp
 
+    def hold_position(self) -> None:
+        """The producer ended on purpose: from the next tick on, hold where the vehicle is (no stale warning)."""
+        self._latest = None
+        self._hold = None
+        if self.source is not None:
+            self.source = None
+
     def newest(self) -> Setpoint | None:
         if self.source is not None:
             topical = self.source.latest()

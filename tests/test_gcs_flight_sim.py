@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -120,3 +121,25 @@ def test_fly_command_exit_codes_and_summary(tmp_path):
     done = subprocess.run([str(VENV_BIN / "brainpilot"), "fly", "--connect", "udpin:127.0.0.1:1", "--control",
                            "shared"], capture_output=True, text=True, timeout=30)
     assert done.returncode == 2 and "--control" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_sigint_lands_before_exit():
+    port = free_port()
+    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)) as sim:
+        fly = subprocess.Popen([str(VENV_BIN / "brainpilot"), "fly", "--connect", f"udpin:127.0.0.1:{port}",
+                                "--track", "line", "--speed", "3", "--speedup", str(SPEEDUP)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert sim.wait_for_line(r"-> OFFBOARD", 30.0), sim.output()[-2000:]
+            assert fly.poll() is None
+            fly.send_signal(signal.SIGINT)
+            _, err = fly.communicate(timeout=30)
+        finally:
+            if fly.poll() is None:
+                fly.kill()
+                fly.wait(5)
+        disarmed = sim.wait_for_line(r"disarmed", 5.0)
+        log = sim.output()
+    assert fly.returncode == 1
+    assert err.strip() == "brainpilot fly: interrupted by SIGINT", err
+    assert disarmed is not None and "AUTO.LAND" in log, log[-2000:]
