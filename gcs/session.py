@@ -315,7 +315,7 @@ class VehicleSession:
             missing = [(mid, hz) for mid, hz in self._wanted_streams()
                        if not self.seen_within(mid, max(3.0 / hz, 1.0) + period)]
             essential = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-                         mavlink.MAVLINK_MSG_ID_SYS_STATUS)
+                         mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT)
             if missing and (self._streams_requested_s is None or any(m in essential for m, _ in missing)):
                 self._request_streams(missing)
             elif self._streams_requested_s is None:
