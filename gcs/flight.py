@@ -26,7 +26,7 @@ from gcs.errors import FlightError
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
 from gcs.safety import SafetyConfig, SafetyEnvelope
-from gcs.session import LANDED_ON_GROUND, CommandError, LinkLostError, SessionConfig, VehicleSession
+from gcs.session import CommandError, LinkLostError, SessionConfig, VehicleSession
 from gcs.streamer import SetpointStreamer
 from gcs.types import Setpoint, VehicleState
 
@@ -234,7 +234,6 @@ class Flight:
 
     async def _mission(self, tg: asyncio.TaskGroup) -> None:
         cfg, s = self.config, self.session
-        loop = asyncio.get_running_loop()
         try:
             self.phase = "connect"
             ap = await s.wait_heartbeat(cfg.heartbeat_timeout_s)
@@ -250,13 +249,14 @@ class Flight:
             self.phase = "takeoff"
             self.airborne = True
             await s.takeoff(cfg.altitude_m)
-            if self._abort_reason is None:
-                self.phase = "offboard"
-                self.streamer.enable()
-                await s.start_offboard(self.streamer)
-                self.phase = "track"
-                self.control_task = tg.create_task(self._control_loop(), name="control")
-                await self._supervise()
+            if self._abort_reason is not None:
+                raise FlightError(self._abort_reason)
+            self.phase = "offboard"
+            self.streamer.enable()
+            await self._until_abort(s.start_offboard(self.streamer))
+            self.phase = "track"
+            self.control_task = tg.create_task(self._control_loop(), name="control")
+            await self._supervise()
         except FlightError as exc:
             self.result.exit_reason = self.result.exit_reason or str(exc)
             log.info("flight ends: %s", exc)          # the caller reports exit_reason once
@@ -277,6 +277,9 @@ class Flight:
         stop = asyncio.ensure_future(self._abort.wait())
         try:
             await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
+        except BaseException:
+            task.cancel()
+            raise
         finally:
             stop.cancel()
         if not task.done():

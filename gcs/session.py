@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import math
 from collections import deque
@@ -625,7 +624,3 @@ class VehicleSession:
         self.link.remove_handler(self._on_message)
         self.states.close()
         self.events.close()
-
-
-def replace_state(state: VehicleState, **changes: Any) -> VehicleState:
-    return dataclasses.replace(state, **changes)

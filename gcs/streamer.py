@@ -9,6 +9,7 @@ Must not: change modes, decide policy, or send while the link is lost.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 
@@ -159,7 +160,6 @@ class SetpointStreamer:
 
 
 def _replace_yaw(sp: Setpoint, yaw: float) -> Setpoint:
-    import dataclasses
     if math.isclose(yaw, sp.yaw_rad or 0.0):
         return sp
     return dataclasses.replace(sp, yaw_rad=yaw)

@@ -274,3 +274,16 @@ def test_flight_ends_with_the_autopilots_arming_refusal():
     result, armed = run_debug(main)
     assert not result.completed and not armed
     assert result.exit_reason.startswith("arming denied") and "battery" in result.exit_reason, result.exit_reason
+
+
+def test_abort_during_takeoff_is_not_a_completed_flight():
+    async def during(flight, vehicle):
+        while flight.phase != "takeoff":
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)
+        flight.request_abort("interrupted by SIGINT")
+
+    result, flight, vehicle = fly_with("ardupilot", dict(track="hover", duration_s=30.0), during)
+    assert not result.completed and "SIGINT" in result.exit_reason
+    assert result.samples == 0                                    # never started the track
+    assert not vehicle.autopilot.armed and -_pos(vehicle)[2] < 0.3
