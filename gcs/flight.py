@@ -28,6 +28,7 @@ from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
 from gcs.safety import SafetyConfig, SafetyEnvelope
 from gcs.session import CommandError, LinkLostError, SessionConfig, VehicleSession
 from gcs.streamer import SetpointStreamer
+from gcs.topic import Topic
 from gcs.types import Setpoint, VehicleState
 
 log = logging.getLogger(__name__)
@@ -170,6 +171,10 @@ class Flight:
         self._abort = asyncio.Event()
         self.control_task: asyncio.Task | None = None
         self.last_reference: Reference | None = None
+        # topics for sinks (Rerun, zenoh, UI): states and events are on `session`, sent setpoints on `streamer.sent`
+        self.references: Topic[Reference] = Topic("reference")
+        self.commands: Topic[Setpoint] = Topic("control_output")      # the law's output, before safety
+        self.diagnostics: Topic[dict] = Topic("control_diagnostics")
 
     # ---- external control -------------------------------------------------------------------------------------
     def request_abort(self, reason: str) -> None:
@@ -228,6 +233,8 @@ class Flight:
             self.result.exit_reason = self.result.exit_reason or f"internal error: {eg.exceptions[0]!r}"
         finally:
             self._fill_result()
+            for topic in (self.references, self.commands, self.diagnostics, self.streamer.sent):
+                topic.close()
             self.session.close()
             self.link.close()
         return self.result
@@ -369,7 +376,13 @@ class Flight:
             ref = self.reference.at(t_ref)
             self.last_reference = ref
             now = loop.time()
-            self.streamer.submit(self.law.step(now, dt_s, state, ref))
+            sp = self.law.step(now, dt_s, state, ref)
+            self.streamer.submit(sp)
+            self.references.publish(ref)
+            self.commands.publish(sp)
+            diagnostics = getattr(self.law, "diagnostics", None)
+            if diagnostics is not None:
+                self.diagnostics.publish({"t_s": now, **diagnostics()})
             proj = self.track.project(state.pos_ned_m, hint_s_m=ref.s_m)
             ct = proj.horizontal_error_m if self.track.name == "hover" else proj.cross_track_m
             self.metrics.add(ct, proj.altitude_error_m)

@@ -287,3 +287,52 @@ def test_abort_during_takeoff_is_not_a_completed_flight():
     assert not result.completed and "SIGINT" in result.exit_reason
     assert result.samples == 0                                    # never started the track
     assert not vehicle.autopilot.armed and -_pos(vehicle)[2] < 0.3
+
+
+class _Scripted:
+    """A custom control law: the reference position shifted 2 m east, with diagnostics."""
+
+    name = "scripted"
+
+    def __init__(self) -> None:
+        self.resets = 0
+        self.steps = 0
+        self.dts: list[float] = []
+
+    def reset(self, state) -> None:  # type: ignore[no-untyped-def]
+        self.resets += 1
+
+    def step(self, t_s, dt_s, state, ref):  # type: ignore[no-untyped-def]
+        self.steps += 1
+        self.dts.append(dt_s)
+        n, e, d = ref.pos_ned_m
+        return Setpoint(t_s=t_s, pos_ned_m=(n, e + 2.0, d), vel_ned_m_s=ref.vel_ned_m_s, yaw_rad=ref.yaw_rad)
+
+    def diagnostics(self) -> dict:
+        return {"steps": self.steps}
+
+
+def test_custom_control_law_and_sink_task_plug_in():
+    law = _Scripted()
+    seen: dict = {"diag": 0, "refs": 0}
+
+    async def sink(flight):                      # an extra long-lived task, like a Rerun or zenoh sink
+        async def count(topic, key):
+            async for _ in topic.subscribe(maxsize=4):
+                seen[key] += 1
+        await asyncio.gather(count(flight.diagnostics, "diag"), count(flight.references, "refs"))
+
+    async def main():
+        a, b = loopback_pair()
+        async with MockVehicle("px4", [b], seed=7) as vehicle:
+            flight = Flight(FlightConfig(connect=a, track="line", speed_m_s=5.0, control="scripted"),
+                            control_law=law, extra_tasks=[sink])
+            result = await flight.run()
+            return result, vehicle
+
+    result, vehicle = run_debug(main)
+    assert result.completed and result.control == "scripted"
+    assert law.resets == 1 and law.steps > 200 and seen["diag"] > 100 and seen["refs"] > 100
+    # dt comes from vehicle timestamps (LOCAL_POSITION_NED requested at 20 Hz)
+    assert sorted(law.dts)[len(law.dts) // 2] == pytest.approx(0.05, abs=0.011)
+    assert result.rms_cross_track_m == pytest.approx(2.0, abs=0.3)   # flew the shifted line, and we measured it
