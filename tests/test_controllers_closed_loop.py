@@ -162,3 +162,48 @@ def test_wind_and_gusts_still_complete():
         r = fly(mode, wind=(0.0, 3.0, 0.0), gust=1.0, seed=3)
         assert r["completed"], r
         assert r["rms_cross_track_m"] < 1.5, r
+
+
+# --- on the bundled mock's dynamics (sitl_mock.sim: rigid body + PX4-like cascade) ------------------------
+
+def fly_mock(mode: str, seed: int = 0, wind=(0.0, 0.0, 0.0), gust: float = 0.0, hz: int = 25) -> dict:
+    """A short runway (60 m straights, 25 m arcs) on `sitl_mock.sim.Simulator`, vel+acc targets at `hz`."""
+    sim_mod = pytest.importorskip("sitl_mock.sim")
+    nan = float("nan")
+    sim = sim_mod.Simulator(seed=seed)
+    sim.motors_armed = True
+    sim.set_wind(wind, gust)
+    sim.set_target(sim_mod.Target(pos_ned_m=(0.0, 0.0, -5.0), yaw_rad=0.0))
+    sim.step(int(6.0 / sim.dt_s))                                # take off and settle
+    track = make_track("runway", straight_m=60.0, radius_m=25.0)
+    gen = ReferenceGenerator(track, speed_m_s=3.0)
+    law = ControlLaw(mode, ControlConfig(), track)
+    st = law.initial_state()
+    dt = 1.0 / hz
+    n = round(dt / sim.dt_s)
+    assert abs(n * sim.dt_s - dt) < 1e-9                         # control period a whole number of physics steps
+    xt, hint, t = [], 0.0, 0.0
+    while t < gen.duration_s:
+        m = sim.measured()
+        st, out = law.step(st, gen.at(t), m.pos_ned_m, m.vel_ned_m_s, m.yaw_rad, None, dt)
+        def f(v):
+            return v if v is not None else (nan, nan, nan)
+        sim.set_target(sim_mod.Target(pos_ned_m=f(out.pos_ned_m), vel_ned_m_s=f(out.vel_ned_m_s),
+                                      acc_ned_m_s2=f(out.acc_ned_m_s2),
+                                      yaw_rad=nan if out.yaw_rad is None else out.yaw_rad))
+        sim.step(n)
+        t += dt
+        pr = track.project(sim.state().pos_ned_m, hint_s_m=hint)
+        hint = pr.s_m
+        xt.append(pr.cross_track_m)
+    return {"rms_cross_track_m": float(np.sqrt(np.mean(np.square(xt)))), "progress_m": hint,
+            "length_m": track.length_m}
+
+
+def test_on_the_mock_auto_beats_the_autopilot_baseline_and_fuzzy_beats_fixed_in_wind():
+    calm = {m: fly_mock(m) for m in ("autopilot", "auto")}
+    assert calm["auto"]["progress_m"] == pytest.approx(calm["auto"]["length_m"], abs=1.0)
+    assert calm["auto"]["rms_cross_track_m"] < calm["autopilot"]["rms_cross_track_m"]
+    windy = {m: fly_mock(m, wind=(0.0, 3.0, 0.0), gust=1.0, seed=1) for m in ("auto", "fixed")}
+    assert windy["auto"]["rms_cross_track_m"] <= windy["fixed"]["rms_cross_track_m"] * 1.02
+    assert windy["auto"]["rms_cross_track_m"] < 0.3
