@@ -226,6 +226,9 @@ class TcpTransport(_Base):
                 self._tr = None
             except OSError as exc:
                 log.debug("tcp connect %s: %s", self.description, exc)
+            except Exception:  # never let the reconnect loop die silently (it is not in a TaskGroup)
+                log.exception("tcp %s: unexpected error; reconnecting", self.description)
+                self._tr = None
             if not self._closed:
                 await asyncio.sleep(self.retry_s)
 
