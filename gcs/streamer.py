@@ -60,6 +60,9 @@ class SetpointStreamer:
         self.stale_events = 0
         self.rejected = 0
         self._t0: float | None = None
+        self._next_t = 0.0
+        self._last_send_t: float | None = None
+        self.immediate_sends = 0
 
     # ---- producer side ------------------------------------------------------------------------------------------
     def submit(self, sp: Setpoint) -> None:
@@ -121,20 +124,38 @@ class SetpointStreamer:
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.rate_hz
-        next_t = loop.time()
+        self._next_t = loop.time()
         while True:
             now = loop.time()
-            self._tick(now)
-            next_t += period
-            if next_t < now - period:       # we were starved (debugger, overload): don't burst to catch up
-                next_t = now + period
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
+            if now >= self._next_t - 1e-9:
+                self._tick(now)
+                self._next_t += period
+                if self._next_t < now - period:   # we were starved (debugger, overload): don't burst to catch up
+                    self._next_t = now + period
+            await asyncio.sleep(max(0.0, self._next_t - loop.time()))
 
-    def _tick(self, now: float) -> None:
+    def send_now(self) -> bool:
+        """Send the newest setpoint at once (a fresh BCI command must not wait for the next tick).
+
+        The periodic schedule restarts from here, so the rate (and the link budget) still holds: an
+        immediate send closer than a quarter period to the previous one is left to the next tick.
+        """
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        period = 1.0 / self.rate_hz
+        if self._last_send_t is not None and now - self._last_send_t < 0.25 * period:
+            return False
+        if not self._tick(now):
+            return False
+        self.immediate_sends += 1
+        self._next_t = now + period
+        return True
+
+    def _tick(self, now: float) -> bool:
         s = self.session
         if not self._enabled or not s.link_ok or s.autopilot is None:
             self._streaming_since = None
-            return
+            return False
         state = s.state
         sp, is_hold = self.choose(now, state)
         safe = self.envelope.apply(sp, state, count=not is_hold)
@@ -156,7 +177,9 @@ class SetpointStreamer:
         self.holds_sent += is_hold
         if self._streaming_since is None:
             self._streaming_since = now
+        self._last_send_t = now
         self.sent.publish(safe)
+        return True
 
 
 def _replace_yaw(sp: Setpoint, yaw: float) -> Setpoint:
