@@ -24,6 +24,7 @@ from gcs.types import Authority, BciCommand, Setpoint, VehicleState
 log = logging.getLogger(__name__)
 
 NOMINAL_DT_S = 1.0 / 30.0      # used for the very first step, before two vehicle stamps exist
+MIN_DT_S = 1e-3                # floor of a step's dt (an extra step right before a regular one)
 
 
 class SharedControl:
@@ -43,14 +44,24 @@ class SharedControl:
         self.brain_alpha_sum = 0.0
         self.switches = 0
         self._last: tuple[float, VehicleState, Reference] | None = None
-        self.streamer = None                          # set by `attach` for immediate sends
+        self.streamer = None                          # set by `bci_task` for immediate sends
+        self.extra_steps = 0
+        self._extra_dt_s = 0.0       # time already integrated by extra steps since the last regular step
 
     # ---- the flight's ControlLaw protocol ---------------------------------------------------------------
     def step(self, t_s: float, dt_s: float, state: VehicleState, ref: Reference) -> Setpoint:
-        if self.state is None:
-            self.state = self.law.initial_state(state.yaw_rad)
+        """The regular step (once per vehicle sample; `dt_s` from vehicle stamps). Time that extra steps
+        (`on_command`) already integrated since the previous regular step is taken off `dt_s`."""
         if not dt_s > 0:
             dt_s = NOMINAL_DT_S
+        if self._extra_dt_s > 0:
+            dt_s = max(MIN_DT_S, dt_s - self._extra_dt_s)
+            self._extra_dt_s = 0.0
+        return self._step(t_s, dt_s, state, ref)
+
+    def _step(self, t_s: float, dt_s: float, state: VehicleState, ref: Reference) -> Setpoint:
+        if self.state is None:
+            self.state = self.law.initial_state(state.yaw_rad)
         bci = self.filter.current(t_s)
         margin = self.fence_margin(state.pos_ned_m) if self.fence_margin is not None else None
         self.state, out = self.law.step(self.state, ref, state.pos_ned_m, state.vel_ned_m_s, state.yaw_rad,
@@ -81,7 +92,10 @@ class SharedControl:
         if before is not None and before.intent == cmd.intent and self.name != "brain":
             return      # a repeat refreshes the command; it does not change the setpoint much
         t_last, state, ref = self._last
-        sp = self.step(now_s, now_s - t_last, state, ref)
+        dt_s = max(MIN_DT_S, now_s - t_last)
+        self._extra_dt_s += dt_s
+        self.extra_steps += 1
+        sp = self._step(now_s, dt_s, state, ref)
         send_now = getattr(self.streamer, "send_now", None)
         self.streamer.submit(sp)
         if send_now is not None:

@@ -243,10 +243,6 @@ def test_empty_recording_is_well_formed_but_rejected_on_replay(tmp_path):
 
 def test_fly_rejects_bad_replay_before_connecting():
     """`brainpilot fly ... --bci replay:BAD` must stop with exit 2 and FILE:LINE before any link opens."""
-    fly = ROOT / "gcs" / "fly.py"
-    if "open_adapter" not in fly.read_text() and "validate_spec" not in fly.read_text():
-        pytest.xfail("gcs/fly.py does not validate --bci yet (lead: call bci_adapters.registry.open_adapter "
-                     "in build_config)")
     bad = BAD / "nan_confidence.csv"
     proc = subprocess.run([sys.executable, "-m", "gcs", "fly", "--connect", "udpin:127.0.0.1:1",
                            "--control", "shared", "--bci", f"replay:{bad}"],
