@@ -42,7 +42,7 @@ class RunSpec:
     period_s: float = 1.0
     latency_s: float = 0.3
     track: str = "runway"
-    rerun: str | None = None        # a RerunSink mode for this run (demo), None = off
+    rerun: Any = None               # a RerunSink mode (str or gcs.viz.RerunMode) for this run, None = off
     tlog: str | None = None
     keep_series: bool = True
     extra: dict = field(default_factory=dict)
@@ -59,6 +59,11 @@ class _Progress:
         self.max_abs_xt_m = 0.0
         self.path: list[tuple[float, float, float]] = []
         self.xt: list[tuple[float, float]] = []
+        self.goal_m = math.inf
+        self.done_t_s: float | None = None      # track time when the vehicle finished the last lap
+
+    def finished(self) -> bool:
+        return self.max_s_m >= self.goal_m
 
     async def run(self, flight: Any) -> None:
         loop = asyncio.get_running_loop()
@@ -75,6 +80,8 @@ class _Progress:
                 self.s_m = pr.s_m
                 self.max_s_m = max(self.max_s_m, pr.s_m)
             self.max_abs_xt_m = max(self.max_abs_xt_m, abs(pr.cross_track_m))
+            if self.done_t_s is None and self.finished():
+                self.done_t_s = now - t0
             self.path.append(tuple(round(v, 2) for v in st.pos_ned_m))
             self.xt.append((round(now - t0, 2), round(pr.cross_track_m, 3)))
 
@@ -120,6 +127,8 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     async with MockVehicle(spec.autopilot, [vehicle_end], seed=spec.seed, wind=spec.wind_ned_m_s,
                            gust=spec.gust_m_s, boot_to_armable_s=0.5):
         flight = Flight(config, control_law=law, extra_tasks=extra_tasks)
+        progress.goal_m = COMPLETION_FRACTION * spec.laps * track.length_m
+        flight.end_condition = progress.finished
         law.fence_margin = flight.envelope.fence_margin_m
         holder["flight"] = flight
         try:
@@ -134,7 +143,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     rec["flight_completed"] = rec["completed"]
     rec["completed"] = bool(rec["completed"] and lap_ok)
     rec["vehicle_progress_m"] = progress.max_s_m
-    rec["lap_time_s"] = rec.get("duration_s")
+    rec["lap_time_s"] = progress.done_t_s / spec.laps if progress.done_t_s is not None else None
     dur_min = (rec.get("duration_s") or 0.0) / 60.0
     rec["switches_per_min"] = rec["switches"] / dur_min if dur_min > 0 else 0.0
     rec["accuracy"] = spec.accuracy if spec.control in BCI_CONTROLS else None

@@ -171,6 +171,11 @@ class Flight:
         self._abort = asyncio.Event()
         self.control_task: asyncio.Task | None = None
         self.last_reference: Reference | None = None
+        # optional: the track counts as finished only when this says so (e.g. the vehicle itself flew the
+        # whole lap); the flight then goes on for at most `overtime_s` after the reference has ended
+        self.end_condition: Callable[[], bool] | None = None
+        self.overtime_s = 120.0
+        self._ref_done_t: float | None = None
         # topics for sinks (Rerun, zenoh, UI): states and events are on `session`, sent setpoints on `streamer.sent`
         self.references: Topic[Reference] = Topic("reference")
         self.commands: Topic[Setpoint] = Topic("control_output")      # the law's output, before safety
@@ -391,7 +396,18 @@ class Flight:
             if cfg.duration_s is not None and t_ref >= cfg.duration_s:
                 return
             if cfg.duration_s is None and ref.done:
-                return
+                if self.end_condition is None or self.end_condition():
+                    return self._hold_here(state)
+                if self._ref_done_t is None:
+                    self._ref_done_t = t_ref
+                if t_ref - self._ref_done_t >= self.overtime_s:
+                    log.warning("track not finished %.0f s after the reference ended: ending the flight",
+                                self.overtime_s)
+                    return self._hold_here(state)
+
+    def _hold_here(self, state: VehicleState) -> None:
+        """The track is over: hold where we are until the landing starts (no stale-setpoint alarm)."""
+        self.streamer.submit(self.envelope.hold_setpoint(asyncio.get_running_loop().time(), state))
 
     async def _end_safely(self) -> None:
         """Land (or hold on a signal with signal_action=hold), wait for disarm; PX4: switch to hold after."""

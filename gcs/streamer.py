@@ -110,7 +110,7 @@ class SetpointStreamer:
         """The setpoint to send now (before safety) and whether it is the stale-hold. Pure apart from the
         hold latch."""
         sp = self.newest()
-        if sp is not None and now_s - sp.t_s <= self.stale_s:
+        if sp is not None and (now_s - sp.t_s <= self.stale_s or _is_hold(sp)):
             self._hold = None
             return sp, False
         if self._hold is None:
@@ -180,6 +180,12 @@ class SetpointStreamer:
         self._last_send_t = now
         self.sent.publish(safe)
         return True
+
+
+def _is_hold(sp: Setpoint) -> bool:
+    """A position hold (no motion asked): replaying it is what staleness would do anyway."""
+    return (sp.pos_ned_m is not None and sp.acc_ned_m_s2 is None and sp.yaw_rate_rad_s is None
+            and (sp.vel_ned_m_s is None or sp.vel_ned_m_s == (0.0, 0.0, 0.0)))
 
 
 def _replace_yaw(sp: Setpoint, yaw: float) -> Setpoint:
