@@ -262,6 +262,12 @@ class MavlinkEndpoint:
         except Exception as exc:                 # a value out of range for its field must not kill the link
             self._warn_once(f"pack:{msg.get_type()}", f"cannot pack {msg.get_type()}: {exc}")
             return
+        # Advance the per-link sequence number as pymavlink's `MAVLink.send` does (pack() alone does not), so
+        # the receiver's loss estimate from gaps in `seq` means something.
+        mav = link.mav
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(data)
         link.transport.send(data)
 
     def broadcast(self, msg) -> None:
