@@ -58,6 +58,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="BCI source for brain/shared/blend: lsl:name=NAME[,type=T][,source_id=ID]"
                              "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
                              "sim:accuracy=P,period=S,latency=S,seed=N | zenoh:KEYEXPR[,connect=ENDPOINT]; "
+                             "commands are read from the start of the track phase (a replay's t=0); "
                              "ignored by autopilot/auto")
     parser.add_argument("--record", metavar="FILE", default=None,
                         help="record the BCI commands received to FILE (.csv or .jsonl replay format; "
@@ -252,7 +253,7 @@ def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
             from bci_adapters.replay import ReplayWriter
 
             recorder = ReplayWriter(prep.record)
-        tasks.append(bci_task(prep.adapter, prep.law, recorder))
+        tasks.append(bci_task(prep.adapter, prep.law, recorder, start_phase="track"))
     if view is not None:
         from gcs import status
 

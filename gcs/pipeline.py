@@ -117,14 +117,25 @@ class SharedControl:
                 "bci_hygiene": self.filter.log.summary()}
 
 
-def bci_task(adapter: Any, control: SharedControl, recorder: Any = None):  # type: ignore[no-untyped-def]
-    """A flight extra task: pump `adapter`'s commands (through `recorder`) into `control`."""
+def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
+             start_phase: str | None = None):  # type: ignore[no-untyped-def]
+    """A flight extra task: pump `adapter`'s commands (through `recorder`) into `control`.
+
+    The adapter is opened at once (a stream that cannot be found fails before takeoff). With
+    `start_phase` (e.g. "track") its commands are read only once `flight.phase` reaches it, so a replay
+    file's t = 0 and a recording's t0 are the start of that phase; what a live source sent before is
+    read then and, being old, counts as stale.
+    """
 
     async def bci(flight: Any) -> None:
         loop = asyncio.get_running_loop()
         control.streamer = flight.streamer
         try:
             async with adapter:
+                if start_phase is not None:
+                    while getattr(flight, "phase", start_phase) != start_phase:
+                        await asyncio.sleep(0.05)
+                    log.info("BCI commands from %s drive the vehicle from now on", getattr(adapter, "name", "?"))
                 stream = adapter.commands()
                 if recorder is not None:
                     stream = recorder.tap(stream)
