@@ -10,7 +10,8 @@ Keys, under `brainpilot/<vehicle>/`: `state` (VehicleState, <= 10 Hz), `setpoint
 after safety, <= 10 Hz), `authority` (on a change of holder, else <= 2 Hz), `bci` (every hygiene-log entry:
 received, accepted, dropped, gated, stale) and `event` (phase changes, session events, bridge on/offline).
 Every payload is one UTF-8 JSON object with `schema` ("brainpilot.state", ...), `version` (1), `vehicle`,
-`seq` (per key) and `t_s` (the flight's session clock, s); NaN/inf become null. Rates are per wall second:
+`seq` (per key), `t_s` (the data's time on the flight's session clock, s) and `bridge_t_s` (when the
+bridge took it, same clock; a held setpoint keeps its `t_s`); NaN/inf become null. Rates are per wall second:
 on a `ScaledTimeLoop(N)` the loop-time period is N times longer, so viewers see the same bandwidth.
 
 Must not: stall or fail the flight. The event loop only appends to a bounded drop-oldest queue; one worker
@@ -162,7 +163,7 @@ class RateLimiter:
         self._last = -math.inf
 
     def ready(self, now_s: float) -> bool:
-        if now_s - self._last >= self.period_s:
+        if now_s - self._last >= self.period_s * (1.0 - 1e-6):   # float sums of ticks fall just short
             self._last = now_s
             return True
         return False
@@ -373,8 +374,13 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[Any], Any]:
         speedup = speedup_of(loop)
         scale = speedup if math.isfinite(speedup) else 1.0      # wall Hz → loop-time periods
         rates = bridge.rates
+
+        def pub(kind: str, payload: dict) -> None:
+            payload["bridge_t_s"] = loop.time()       # when it left the flight (session clock); t_s: the data's
+            bridge.publish(kind, payload)
+
         bridge.start()
-        bridge.publish("event", event_payload(vehicle, loop.time(), "bridge", "online",
+        pub("event", event_payload(vehicle, loop.time(), "bridge", "online",
                                               {"control": getattr(flight.law, "name", ""),
                                                "track": getattr(flight.track, "name", "")}))
         phase: list[str | None] = [None]
@@ -393,29 +399,30 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[Any], Any]:
             limit = RateLimiter(scale / rates.state_hz)
             async for st in flight.session.states.subscribe(maxsize=1):
                 if limit.ready(loop.time()):
-                    bridge.publish("state", state_payload(vehicle, st))
+                    pub("state", state_payload(vehicle, st))
 
         async def setpoints() -> None:
             limit = RateLimiter(scale / rates.setpoint_hz)
             async for sp in flight.streamer.sent.subscribe(maxsize=1):
                 if limit.ready(loop.time()):
-                    bridge.publish("setpoint", setpoint_payload(vehicle, sp))
+                    pub("setpoint", setpoint_payload(vehicle, sp))
 
         async def events() -> None:
             async for ev in flight.session.events.subscribe(maxsize=32):
-                bridge.publish("event", event_payload(vehicle, ev.t_s, ev.kind, ev.text, ev.data))
+                pub("event", event_payload(vehicle, ev.t_s, ev.kind, ev.text, ev.data))
 
         def check_phase() -> None:
             now_phase = getattr(flight, "phase", None)
             if now_phase != phase[0]:
                 phase[0] = now_phase
-                bridge.publish("event", event_payload(vehicle, loop.time(), "phase", str(now_phase),
+                pub("event", event_payload(vehicle, loop.time(), "phase", str(now_phase),
                                                       {"phase": now_phase}))
 
         async def phases() -> None:
+            period = min(scale / rates.poll_hz, 0.05)     # loop time: short phases (arm) are still seen
             while True:
                 check_phase()
-                await asyncio.sleep(scale / rates.poll_hz)
+                await asyncio.sleep(period)
 
         async def authority() -> None:
             topic = getattr(flight.law, "authority", None)
@@ -433,25 +440,34 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[Any], Any]:
                 elif not periodic.ready(now):
                     continue
                 holder = auth.holder
-                bridge.publish("authority", authority_payload(vehicle, auth))
+                pub("authority", authority_payload(vehicle, auth))
+
+        command_log = getattr(getattr(flight.law, "filter", None), "log", None)
+        if command_log is not None and not hasattr(command_log, "entries"):
+            command_log = None
+        seen = [0]
+
+        def flush_bci() -> None:
+            """Publish the hygiene-log entries recorded since the last call."""
+            if command_log is None:
+                return
+            total = sum(command_log.counts.values())
+            new = total - seen[0]
+            if new > 0:
+                entries = list(command_log.entries)
+                if new > len(entries):
+                    bridge._error_once("bci.lost", "zenoh bridge: %d BCI log entries rotated out unsent",
+                                       new - len(entries))
+                for entry in entries[-min(new, len(entries)):]:
+                    pub("bci", bci_payload(vehicle, entry))
+                seen[0] = total
 
         async def bci() -> None:
-            command_log = getattr(getattr(flight.law, "filter", None), "log", None)
-            if command_log is None or not hasattr(command_log, "entries"):
+            if command_log is None:
                 return
-            seen = 0
             while True:
                 await asyncio.sleep(scale / rates.poll_hz)
-                total = sum(command_log.counts.values())
-                new = total - seen
-                if new > 0:
-                    entries = list(command_log.entries)
-                    if new > len(entries):
-                        bridge._error_once("bci.lost", "zenoh bridge: %d BCI log entries rotated out unsent",
-                                           new - len(entries))
-                    for entry in entries[-min(new, len(entries)):]:
-                        bridge.publish("bci", bci_payload(vehicle, entry))
-                    seen = total
+                flush_bci()
 
         try:
             async with asyncio.TaskGroup() as tg:
@@ -461,7 +477,8 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[Any], Any]:
         finally:
             with contextlib.suppress(Exception):
                 check_phase()                                 # the last phase (landed) before the helpers stop
-                bridge.publish("event", event_payload(vehicle, loop.time(), "bridge", "offline",
+                flush_bci()
+                pub("event", event_payload(vehicle, loop.time(), "bridge", "offline",
                                                       {"sent": bridge.sent, "dropped": bridge.dropped}))
             bridge.request_close()
             with contextlib.suppress(asyncio.CancelledError, Exception):
