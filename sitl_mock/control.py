@@ -4,7 +4,16 @@ Owns the setpoint type (`Target`, PX4's NaN = "not set" convention), the limits 
 `Controller`: position -> velocity -> acceleration/tilt (outer loop, run at `outer_hz`, ~50 Hz like PX4's
 mc_pos_control) and attitude -> body rates -> mixer -> normalised motor commands (inner loop, every physics
 step, like mc_att_control + mc_rate_control). Time only enters as the `dt_s` given at construction; the
-controller reads the state it is handed (ground truth: the mock's "estimator" is perfect).
+outer loop reads the position/velocity it is handed (the simulator passes its `Estimator`'s output, not the
+truth), the inner loop the attitude and rates.
+
+Like PX4's PositionControl: P on position, PID on velocity (D on the low-passed derivative of the estimated
+velocity, MPC_VELD_LP), default gains = PX4's defaults, and NO model-based drag compensation: the velocity
+integrator takes up drag and wind, so a pos + vel feed-forward setpoint on a curve lags outwards unless the
+acceleration feed-forward is given too. The commanded velocity (feed-forward or velocity-only setpoint) is
+slew-limited at `Limits.max_acc_hor_m_s2` (MPC_ACC_HOR) / the vertical acceleration limits, as PX4's setpoint
+smoothing does for position/auto modes (no jerk limit); the position feedback is not smoothed. The
+ArduPilot personality shares this cascade (its PSC_* parameters map onto the same gains).
 
 Per axis: a set position is tracked with the velocity (+ acceleration) as feed-forward; a NaN position axis
 is velocity-controlled; NaN position and velocity means acceleration-controlled (0 if that is NaN too, i.e.
@@ -32,13 +41,14 @@ class Limits:
     max_vel_up_m_s: float = 3.0                  # MPC_Z_VEL_MAX_UP
     max_vel_down_m_s: float = 1.5                # MPC_Z_VEL_MAX_DN
     max_tilt_rad: float = math.radians(35.0)     # MPC_TILTMAX_AIR
-    max_acc_xy_m_s2: float = 5.0                 # MPC_ACC_HOR_MAX
+    max_acc_xy_m_s2: float = 5.0                 # MPC_ACC_HOR_MAX: clamp on the velocity loop's output
     max_yaw_rate_rad_s: float = math.radians(200.0)  # MC_YAWRATE_MAX
     max_acc_up_m_s2: float = 4.0                 # MPC_ACC_UP_MAX
     max_acc_down_m_s2: float = 3.0               # MPC_ACC_DOWN_MAX
     max_rollpitch_rate_rad_s: float = math.radians(220.0)  # MC_ROLLRATE_MAX / MC_PITCHRATE_MAX
     min_thrust_fraction: float = 0.08            # MPC_THR_MIN (of maximum collective thrust)
     max_thrust_fraction: float = 0.95            # MPC_THR_MAX
+    max_acc_hor_m_s2: float = 3.0                # MPC_ACC_HOR: slew limit of the commanded velocity
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,15 +56,16 @@ class Gains:
     """Cascade gains. Velocity gains act in m/s^2 per m/s; rate gains in rad/s^2 per rad/s (times inertia)."""
 
     pos_p_xy: float = 0.95         # 1/s (MPC_XY_P)
-    pos_p_z: float = 1.2           # 1/s (MPC_Z_P)
-    vel_p_xy: float = 2.2          # 1/s (MPC_XY_VEL_P_ACC)
-    vel_i_xy: float = 1.0          # 1/s^2
-    vel_d_xy: float = 0.15         # 1
+    pos_p_z: float = 1.0           # 1/s (MPC_Z_P)
+    vel_p_xy: float = 1.8          # 1/s (MPC_XY_VEL_P_ACC)
+    vel_i_xy: float = 0.4          # 1/s^2 (MPC_XY_VEL_I_ACC)
+    vel_d_xy: float = 0.2          # 1 (MPC_XY_VEL_D_ACC)
     vel_p_z: float = 4.0           # 1/s (MPC_Z_VEL_P_ACC)
-    vel_i_z: float = 2.0
-    vel_d_z: float = 0.0
-    vel_i_max_m_s2: float = 3.0    # integrator clamp
-    vel_i_band_m_s: float = 0.5    # the integrator sees the velocity error clipped to +-this
+    vel_i_z: float = 2.0           # 1/s^2 (MPC_Z_VEL_I_ACC)
+    vel_d_z: float = 0.0           # 1 (MPC_Z_VEL_D_ACC)
+    vel_i_max_m_s2: float = GRAVITY_M_S2   # integrator clamp (PX4 clamps the vertical one at g)
+    vel_i_band_m_s: float = math.inf       # the integrator sees the velocity error clipped to +-this (PX4: none)
+    vel_d_lp_hz: float = 5.0       # MPC_VELD_LP: low-pass on the velocity derivative used by the D term
     att_p_rp: float = 6.5          # 1/s (MC_ROLL_P / MC_PITCH_P)
     att_p_yaw: float = 2.8         # 1/s (MC_YAW_P)
     yaw_weight: float = 0.4        # MC_YAW_WEIGHT: yaw's share of a combined attitude error (tilt first)
@@ -135,6 +146,8 @@ class Controller:
         self.yaw_sp_rad = float(yaw_rad)
         self.vel_int = [0.0, 0.0, 0.0]
         self.prev_vel: tuple[float, float, float] | None = None
+        self.vel_dot = [0.0, 0.0, 0.0]
+        self.vel_cmd = [NAN, NAN, NAN]           # slew-limited commanded velocity (NaN: axis not velocity-fed)
         self.q_sp = (math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad))
         self._zd = (0.0, 0.0, 1.0)
         self.thrust_sp_n = 0.0
@@ -155,6 +168,8 @@ class Controller:
     def gains(self, g: Gains) -> None:
         self._gains = g
         self._yaw_w = min(1.0, max(1e-3, g.yaw_weight))
+        fc = g.vel_d_lp_hz
+        self._veld_alpha = 1.0 if not fc > 0.0 else min(1.0, self.outer_dt_s / (self.outer_dt_s + 1.0 / (2.0 * math.pi * fc)))
         p = self.params
         ixx, iyy, izz = p.inertia_kg_m2
         self._c = (g.att_p_rp, g.att_p_yaw, g.rate_p_rp, g.rate_i_rp * self.dt_s, g.rate_d_rp / self.dt_s,
@@ -179,23 +194,62 @@ class Controller:
         vmax = limits.max_vel_xy_m_s
         vup, vdn = limits.max_vel_up_m_s, limits.max_vel_down_m_s
 
+        # Commanded velocity (feed-forward on position axes, the setpoint on velocity-only axes), slew-limited
+        # like PX4's setpoint smoothing; it starts from the estimated velocity when an axis starts being fed.
+        cmd = self.vel_cmd
+        dx = tvx if tvx == tvx else (0.0 if tpx == tpx else NAN)
+        dy = tvy if tvy == tvy else (0.0 if tpy == tpy else NAN)
+        dz = tvz if tvz == tvz else (0.0 if tpz == tpz else NAN)
+        cx_, cy_, cz_ = cmd
+        if dx == dx and dy == dy:
+            if cx_ != cx_:
+                cx_ = vx
+            if cy_ != cy_:
+                cy_ = vy
+            ddx, ddy = dx - cx_, dy - cy_
+            dn = math.hypot(ddx, ddy)
+            step = limits.max_acc_hor_m_s2 * dt
+            if dn > step:
+                ddx *= step / dn
+                ddy *= step / dn
+            cx_ += ddx
+            cy_ += ddy
+        else:
+            step = limits.max_acc_hor_m_s2 * dt
+            if dx == dx:
+                cx_ = vx if cx_ != cx_ else cx_
+                cx_ += max(-step, min(step, dx - cx_))
+            else:
+                cx_ = NAN
+            if dy == dy:
+                cy_ = vy if cy_ != cy_ else cy_
+                cy_ += max(-step, min(step, dy - cy_))
+            else:
+                cy_ = NAN
+        if dz == dz:
+            cz_ = vz if cz_ != cz_ else cz_
+            cz_ += max(-limits.max_acc_up_m_s2 * dt, min(limits.max_acc_down_m_s2 * dt, dz - cz_))
+        else:
+            cz_ = NAN
+        self.vel_cmd = [cx_, cy_, cz_]
+
         # Position -> velocity setpoint (NaN where the axis is acceleration-controlled).
         if tpx == tpx:
-            sx = g.pos_p_xy * (tpx - px) + (0.0 if tvx != tvx else tvx)
+            sx = g.pos_p_xy * (tpx - px) + cx_
         else:
-            sx = tvx
+            sx = cx_
         if tpy == tpy:
-            sy = g.pos_p_xy * (tpy - py) + (0.0 if tvy != tvy else tvy)
+            sy = g.pos_p_xy * (tpy - py) + cy_
         else:
-            sy = tvy
+            sy = cy_
         if tpz == tpz:
-            sz = g.pos_p_z * (tpz - pz) + (0.0 if tvz != tvz else tvz)
+            sz = g.pos_p_z * (tpz - pz) + cz_
             # A height target at (or below) the ground means "land": keep a minimum sink rate so the approach
             # is not asymptotic and touchdown (hence the land detector) actually happens.
             if tpz > -GROUND_TARGET_M and sz < TOUCHDOWN_SINK_M_S:
                 sz = TOUCHDOWN_SINK_M_S
         else:
-            sz = tvz
+            sz = cz_
         set_x, set_y, set_z = sx == sx, sy == sy, sz == sz
         # Velocity limits: horizontal norm, vertical up/down.
         if set_x and set_y:
@@ -212,34 +266,35 @@ class Controller:
             sz = -vup if sz < -vup else (vdn if sz > vdn else sz)
         self.vel_sp_ned = (sx, sy, sz)
 
-        # Velocity -> acceleration setpoint: PID (D on the measurement) + feed-forward + drag compensation.
-        # The drag model uses the measured ground velocity (the wind is unknown: the integrators take it up),
-        # so the integrators are not left holding cruise drag after a stop.
+        # Velocity -> acceleration setpoint: PID + acceleration feed-forward, as PX4: the D term acts on the
+        # low-passed derivative of the estimated velocity; there is no drag model (the integrators take drag
+        # and wind up, so they lag on a curve or after a speed change).
         pv = self.prev_vel
         pvx, pvy, pvz = pv if pv is not None else (vx, vy, vz)
         self.prev_vel = (vx, vy, vz)
         prm = self.params
         inv_m = 1.0 / prm.mass_kg
-        cx, _cy, cz = prm.drag_linear
-        cq = prm.drag_quadratic * math.sqrt(vx * vx + vy * vy + vz * vz)
+        alp = self._veld_alpha
+        vd = self.vel_dot
+        ddx_ = vd[0] + alp * ((vx - pvx) / dt - vd[0])
+        ddy_ = vd[1] + alp * ((vy - pvy) / dt - vd[1])
+        ddz_ = vd[2] + alp * ((vz - pvz) / dt - vd[2])
+        self.vel_dot = [ddx_, ddy_, ddz_]
         ix, iy, iz = self.vel_int
         ex = ey = ez = 0.0
         if set_x:
             ex = sx - vx
-            ax = (g.vel_p_xy * ex + ix - g.vel_d_xy * (vx - pvx) / dt + (0.0 if nan_ax else tax)
-                  + (cx + cq) * vx * inv_m)
+            ax = g.vel_p_xy * ex + ix - g.vel_d_xy * ddx_ + (0.0 if nan_ax else tax)
         else:
             ax = 0.0 if nan_ax else tax
         if set_y:
             ey = sy - vy
-            ay = (g.vel_p_xy * ey + iy - g.vel_d_xy * (vy - pvy) / dt + (0.0 if nan_ay else tay)
-                  + (cx + cq) * vy * inv_m)
+            ay = g.vel_p_xy * ey + iy - g.vel_d_xy * ddy_ + (0.0 if nan_ay else tay)
         else:
             ay = 0.0 if nan_ay else tay
         if set_z:
             ez = sz - vz
-            az = (g.vel_p_z * ez + iz - g.vel_d_z * (vz - pvz) / dt + (0.0 if nan_az else taz)
-                  + (cz + cq) * vz * inv_m)
+            az = g.vel_p_z * ez + iz - g.vel_d_z * ddz_ + (0.0 if nan_az else taz)
         else:
             az = 0.0 if nan_az else taz
         # Whatever the mode (acceleration-only axes, large acceleration feed-forward), the velocity limits

@@ -1,10 +1,15 @@
-"""The in-process stepped simulator: dynamics + control cascade + wind + land detector + sensor noise.
+"""The in-process stepped simulator: dynamics + estimator + control cascade + wind + land detector.
 
 Owns simulated time (`t_s`, advanced only by `step`) and the composition of `sitl_mock.dynamics` and
 `sitl_mock.control`; it is what the mode logic (`sitl_mock.autopilot`) and the MAVLink endpoint drive.
 Must not do I/O or read a wall clock. All randomness comes from one injected `np.random.Generator` (or
-`seed`), split into independent streams for wind and for sensor noise, so the flown trajectory does not
+`seed`), split into independent streams for wind, for the estimator's errors (drawn at the outer-loop rate)
+and for the reported attitude/rate noise (drawn per `measured()` call), so the flown trajectory does not
 depend on how often telemetry is sampled.
+
+The controller's outer loop flies on `sitl_mock.estimator.Estimator`'s position/velocity (latency + wandering
+bias + white noise, `sensor_noise` scales the errors, `estimator_delay_s` the latency; both 0 = fly on the
+truth), and `measured()` reports that same estimate; `state()` is the ground truth.
 
 Rates: physics and the attitude/rate loops run at `physics_hz` (250 default, 500 supported); the
 position/velocity loop and the wind/gust update run at `outer_hz` (50 default, like PX4's mc_pos_control),
@@ -20,6 +25,7 @@ import numpy as np
 from sitl_mock import dynamics as dyn
 from sitl_mock.control import Controller, Gains, Limits, Target, sanitize, wrap_pi
 from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams, WindModel
+from sitl_mock.estimator import Estimator
 
 __all__ = ["QuadParams", "Limits", "Gains", "Target", "TrueState", "Simulator", "GRAVITY_M_S2", "wrap_pi"]
 
@@ -59,8 +65,8 @@ class Simulator:
 
     def __init__(self, params: QuadParams = QuadParams(), limits: Limits = Limits(), gains: Gains = Gains(),
                  physics_hz: int = 250, rng: np.random.Generator | None = None, seed: int = 0,
-                 pos_noise_m: float = 0.02, vel_noise_m_s: float = 0.02, att_noise_rad: float = 0.002,
-                 outer_hz: int = 50) -> None:
+                 pos_noise_m: float = 0.01, vel_noise_m_s: float = 0.01, att_noise_rad: float = 0.002,
+                 outer_hz: int = 50, sensor_noise: float = 1.0, estimator_delay_s: float = 0.06) -> None:
         physics_hz = int(physics_hz)
         if physics_hz < 100:
             raise ValueError(f"physics_hz must be >= 100, got {physics_hz}")
@@ -76,9 +82,16 @@ class Simulator:
         wind_seed, noise_seed = rng.integers(0, 2**63 - 1, size=2)
         self._wind = WindModel(np.random.default_rng(int(wind_seed)))
         self._noise = dyn.NormalBatch(np.random.default_rng(int(noise_seed)))
+        est_seed = int(rng.integers(0, 2**63 - 1))
+        self.sensor_noise = float(sensor_noise)
         self.pos_noise_m = float(pos_noise_m)
         self.vel_noise_m_s = float(vel_noise_m_s)
         self.att_noise_rad = float(att_noise_rad)
+        self._est = Estimator(dyn.NormalBatch(np.random.default_rng(est_seed)), self.outer_every / physics_hz,
+                              scale=self.sensor_noise, delay_s=float(estimator_delay_s),
+                              pos_white_m=(self.pos_noise_m, 1.5 * self.pos_noise_m),
+                              vel_white_m_s=self.vel_noise_m_s)
+        self._since_tick = 0
         self._dyn = dyn.make_step(params, self.dt_s)
         self._ctrl = Controller(params, gains, self.dt_s, self.outer_every)
         self.motors_armed = False
@@ -154,6 +167,8 @@ class Simulator:
         self._eff = (1.0, 1.0, 1.0, 1.0)
         self._wind_now = self._wind.steady_ned_m_s
         self._ctrl.reset(float(yaw_rad))
+        self._est.reset(self._x)
+        self._since_tick = 0
         on_ground = self._x[dyn.I_PZ] >= 0.0
         self._land_timer_s = LAND_DETECT_S if on_ground else 0.0
         self.landed = on_ground
@@ -190,6 +205,8 @@ class Simulator:
             x = dstep(x, fixed if inner is None else inner(x), wind, eff)
         self._x = x
         self._k = k
+        if n > 0:
+            self._since_tick = k if k else every
         self._steps += n
         self.t_s = self._steps * self.dt_s
 
@@ -197,10 +214,12 @@ class Simulator:
         """Outer-rate work: controller outer loop, land detector."""
         ctrl = self._ctrl
         on_ground = x[dyn.I_PZ] >= 0.0
+        est = self._est
+        xe = x if est.exact else (*est.update(x), x[6], x[7], x[8], x[9])
         if not self.motors_armed:
             ctrl.reset(self._yaw(x))
         elif self._target is not None:
-            ctrl.outer(x, self._target, self.limits, on_ground)
+            ctrl.outer(xe, self._target, self.limits, on_ground)
             if on_ground:
                 ctrl.reset_rates()
         else:
@@ -240,13 +259,28 @@ class Simulator:
         return TrueState(self.t_s, tuple(x[0:3]), tuple(x[3:6]), tuple(x[17:20]), tuple(x[6:10]),
                          roll, pitch, yaw, tuple(x[10:13]), tuple(x[13:17]), x[dyn.I_PZ] >= 0.0)
 
+    @property
+    def estimator(self) -> Estimator:
+        """The position/velocity estimator the outer loop flies on."""
+        return self._est
+
     def measured(self) -> TrueState:
-        """Ground truth plus Gaussian sensor noise (what telemetry reports). Draws from its own RNG stream."""
+        """What the autopilot believes (what telemetry reports): the estimator's position and velocity
+        (extrapolated along the estimated velocity since its last outer-rate update), attitude and rates with
+        small Gaussian noise (its own RNG stream: reading does not change the flight), acceleration truth +
+        noise. With `sensor_noise=0, estimator_delay_s=0` position and velocity are the truth."""
         s = self.state()
         nx = self._noise.next
-        sp, sv, sa = self.pos_noise_m, self.vel_noise_m_s, self.att_noise_rad
-        pos = tuple(v + sp * nx() for v in s.pos_ned_m)
-        vel = tuple(v + sv * nx() for v in s.vel_ned_m_s)
+        sa = self.att_noise_rad * self.sensor_noise
+        sv = self.vel_noise_m_s * self.sensor_noise
+        est = self._est
+        if est.exact:
+            pos, vel = s.pos_ned_m, s.vel_ned_m_s
+        else:
+            vel = est.vel_ned_m_s
+            h = self._since_tick * self.dt_s
+            p = est.pos_ned_m
+            pos = (p[0] + h * vel[0], p[1] + h * vel[1], p[2] + h * vel[2])
         acc = tuple(v + 5.0 * sv * nx() for v in s.acc_ned_m_s2)
         roll = s.roll_rad + sa * nx()
         pitch = s.pitch_rad + sa * nx()

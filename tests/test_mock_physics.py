@@ -1,4 +1,9 @@
-"""The mock's physics and control cascade, stepped directly (pure: no event loop, no sockets)."""
+"""The mock's physics, estimator and control cascade, stepped directly (pure: no event loop, no sockets).
+
+Realism bands (what real SITLs measured for this project, /work/shared/research/mavlink-notes.md "Observed on
+real SITLs"): a 2 m/s velocity step travels 5.5-8.5 m in 5 s; the runway lap with pos + vel feed-forward at
+3 m/s gives ~0.1-0.5 m RMS cross-track, outward on the arcs, less with acceleration feed-forward.
+"""
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +17,10 @@ from hypothesis import strategies as st
 
 from sitl_mock import dynamics as dyn
 from sitl_mock.control import Gains, Limits, Target, mix, wrap_pi
+from controllers.trajectory import ReferenceGenerator, make_track
 from sitl_mock.sim import GRAVITY_M_S2, QuadParams, Simulator
+
+NOISELESS = {"sensor_noise": 0.0, "estimator_delay_s": 0.0}    # the controller flies on the truth
 
 NAN = math.nan
 
@@ -44,8 +52,9 @@ def test_hover_thrust_equals_weight_within_2_percent():
     assert abs(thrust - weight) / weight < 0.02
     assert abs(sim.thrust_fraction - sim.params.hover_thrust_fraction) < 0.01
     assert 10.0 <= sim.current_a <= 15.0
-    s = sim.state()
-    assert abs(s.pos_ned_m[2] + 10.0) < 0.05 and max(abs(v) for v in s.vel_ned_m_s) < 0.05
+    m, s = sim.measured(), sim.state()
+    assert abs(m.pos_ned_m[2] + 10.0) < 0.1 and max(abs(v) for v in m.vel_ned_m_s) < 0.1    # on its estimate
+    assert abs(s.pos_ned_m[2] + 10.0) < 0.3 and max(abs(v) for v in s.vel_ned_m_s) < 0.1    # truth: + its error
 
 
 @pytest.mark.parametrize("physics_hz", [250, 500])
@@ -164,32 +173,45 @@ def test_ground_friction_and_takeoff():
     assert sim.on_ground and sim.landed
     sim.set_target(Target(pos_ned_m=(0.0, 0.0, -5.0), yaw_rad=0.0))
     fly(sim, 6.0)
-    s = sim.state()
+    s, m = sim.state(), sim.measured()
     assert not sim.on_ground and not sim.landed
-    assert s.pos_ned_m[2] == pytest.approx(-5.0, abs=0.1)
-    assert math.hypot(*s.pos_ned_m[:2]) < 0.1
+    # PX4-like cascade: the vertical integrator winds up during the decelerating approach, the last ~0.1 m creep
+    assert m.pos_ned_m[2] == pytest.approx(-5.0, abs=0.15)
+    assert math.hypot(*m.pos_ned_m[:2]) < 0.1
+    assert s.pos_ned_m[2] == pytest.approx(-5.0, abs=0.3)
 
 
 # ------------------------------------------------------------------------------------------- control
-def _step_response(axis: int, dist: float, physics_hz: int = 250):
-    sim = hovering(physics_hz=physics_hz)
+def _step_response(axis: int, dist: float, physics_hz: int = 250, seconds: float = 15.0, **kw):
+    """(rise time to 90 %, overshoot fraction, |mean estimated error| over the last 2 s, sim) of a step."""
+    sim = hovering(physics_hz=physics_hz, **kw)
     p0 = sim.state().pos_ned_m
     tgt = list(p0)
     tgt[axis] += dist
     sim.set_target(Target(pos_ned_m=tuple(tgt), yaw_rad=0.0))
-    frac = [(x[axis] - p0[axis]) / dist for x in fly(sim, 10.0)]
+    frac, est = [], []
+    for _ in range(round(seconds / sim.dt_s)):
+        sim.step(1)
+        frac.append((sim.state_tuple[axis] - p0[axis]) / dist)
+        est.append(sim.measured().pos_ned_m[axis])
     rise_s = next(i for i, f in enumerate(frac) if f >= 0.9) * sim.dt_s
     overshoot = max(frac) - 1.0
-    return rise_s, overshoot, abs(frac[-1] - 1.0) * abs(dist), sim
+    window = est[-round(2.0 / sim.dt_s):]
+    return rise_s, overshoot, abs(sum(window) / len(window) - tgt[axis]), sim
 
 
 @pytest.mark.parametrize("physics_hz", [250, 500])
 @pytest.mark.parametrize("axis,dist", [(0, 10.0), (2, -10.0)], ids=["north", "up"])
 def test_10m_position_step(axis, dist, physics_hz):
-    rise_s, overshoot, final_err_m, sim = _step_response(axis, dist, physics_hz)
+    """Rise <= 4 s, overshoot <= 10 %; steady error (mean of the estimate over 13-15 s) <= 0.1 m.
+
+    With PX4's weak velocity integrator (0.4) the last ~0.2 m creep in over ~5 s (it had been holding drag):
+    at 10 s the error is still ~0.15-0.2 m, hence the later window.
+    """
+    rise_s, overshoot, steady_err_m, sim = _step_response(axis, dist, physics_hz)
     assert rise_s <= 4.0
     assert overshoot <= 0.10
-    assert final_err_m <= 0.1
+    assert steady_err_m <= 0.1
     assert abs(sim.state().yaw_rad) < math.radians(1.0)
 
 
@@ -225,15 +247,18 @@ def test_yaw_rate_setpoint():
     assert abs(sim.state().rates_frd_rad_s[2]) <= sim.limits.max_yaw_rate_rad_s * 1.05
 
 
-def test_velocity_step_2m_s_north():
-    sim = hovering()
+@pytest.mark.parametrize("seed", [0, 1])
+def test_velocity_step_2m_s_north(seed):
+    """Real SITLs: PX4 5.7-7.3 m (vx ~1.6 m/s at 5 s, SIH's drag is heavier), ArduCopter 8.45 m; was 9.4 m."""
+    sim = hovering(seed=seed)
     x0 = sim.state().pos_ned_m[0]
     sim.set_target(Target(pos_ned_m=(NAN, NAN, -10.0), vel_ned_m_s=(2.0, 0.0, NAN), yaw_rad=0.0))
-    fly(sim, 5.0)
+    vs = [x[dyn.I_VX] for x in fly(sim, 5.0)]
     s = sim.state()
-    assert s.pos_ned_m[0] - x0 >= 5.0
-    assert s.vel_ned_m_s[0] == pytest.approx(2.0, abs=0.05)
-    assert abs(s.pos_ned_m[2] + 10.0) < 0.2
+    assert 5.5 <= s.pos_ned_m[0] - x0 <= 8.5
+    assert vs[round(0.5 / sim.dt_s)] < 1.5                            # setpoint slewed at MPC_ACC_HOR, loop lag
+    assert 1.6 <= s.vel_ned_m_s[0] <= 2.1                              # drag taken up by the integrator only
+    assert abs(s.pos_ned_m[2] + 10.0) < 0.3
 
 
 def test_acceleration_only_axis_respects_velocity_limit():
@@ -244,30 +269,51 @@ def test_acceleration_only_axis_respects_velocity_limit():
     assert max(vs) < 4.0 * 1.1                                        # ...but not past the limit
 
 
-@pytest.mark.parametrize("speed_m_s", [3.0, 5.0])
-def test_circle_tracking_with_feed_forward(speed_m_s):
-    radius, alt = 50.0, 10.0
-    sim = Simulator()
-    sim.reset((radius, 0.0, -alt))
+def _runway_lap(speed_m_s: float, acc_ff: bool, **kw) -> tuple[float, float]:
+    """(RMS cross-track m, mean outward error on the arcs m) of one runway lap: a moving Target at 20 Hz with
+    the reference's position + velocity (+ acceleration) feed-forward; errors of the true position."""
+    track = make_track("runway")
+    ref = ReferenceGenerator(track, speed_m_s)
+    r0 = ref.at(0.0)
+    sim = Simulator(**kw)
+    sim.reset(r0.pos_ned_m, r0.yaw_rad)
     sim.motors_armed = True
-    w = speed_m_s / radius
-    sim.set_target(Target(pos_ned_m=(radius, 0.0, -alt), vel_ned_m_s=(0.0, 0.0, 0.0)))
-    sim.step(round(2.0 / sim.dt_s))
-    errs = []
-    t = 0.0
-    for i in range(round(40.0 / 0.02)):                              # a 50 Hz setpoint stream
-        c, s = math.cos(w * t), math.sin(w * t)
-        sim.set_target(Target(pos_ned_m=(radius * c, radius * s, -alt),
-                              vel_ned_m_s=(-speed_m_s * s, speed_m_s * c, 0.0),
-                              acc_ned_m_s2=(-speed_m_s * w * c, -speed_m_s * w * s, 0.0)))
-        sim.step(sim.outer_every)
-        t += sim.outer_every * sim.dt_s
-        if t > 8.0:
-            x, y = sim.state().pos_ned_m[:2]
-            errs.append(math.hypot(x, y) - radius)
-    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
-    assert rms < 0.2
-    assert max(abs(e) for e in errs) < 0.5
+    sim.set_target(Target(pos_ned_m=r0.pos_ned_m, yaw_rad=r0.yaw_rad))
+    sim.step(round(3.0 / sim.dt_s))
+    per = round(0.05 / sim.dt_s)
+    t, hint, errs, outward = 0.0, 0.0, [], []
+    while True:
+        r = ref.at(t)
+        sim.set_target(Target(pos_ned_m=r.pos_ned_m, vel_ned_m_s=r.vel_ned_m_s,
+                              acc_ned_m_s2=r.acc_ned_m_s2 if acc_ff else (NAN, NAN, NAN), yaw_rad=r.yaw_rad))
+        sim.step(per)
+        t += per * sim.dt_s
+        pr = track.project(sim.state().pos_ned_m, hint)
+        hint = pr.s_m
+        errs.append(pr.cross_track_m)
+        if r.curvature_1_m != 0.0:       # + curvature = turning right; outward = left = - cross-track
+            outward.append(-pr.cross_track_m if r.curvature_1_m > 0 else pr.cross_track_m)
+        if r.done:
+            break
+    return math.sqrt(sum(e * e for e in errs) / len(errs)), sum(outward) / len(outward)
+
+
+@pytest.mark.parametrize("speed_m_s,lo,hi", [(3.0, 0.08, 0.5), (5.0, 0.15, 0.9)])
+def test_runway_lap_tracking_lags_outward_and_acc_feed_forward_helps(speed_m_s, lo, hi):
+    """Real SITLs at 3 m/s: ArduCopter 0.114 m (noiseless), PX4 0.41-0.46 m, both outward on the arcs; the mock
+    flew 0.02 m before it had an estimator and stopped compensating drag exactly."""
+    rms, outward = _runway_lap(speed_m_s, acc_ff=False)
+    rms_ff, outward_ff = _runway_lap(speed_m_s, acc_ff=True)
+    assert lo <= rms <= hi
+    assert outward > 0.05                                             # lags to the outside of the arcs
+    assert rms_ff < 0.97 * rms and outward_ff < outward - 0.01          # the acceleration feed-forward helps
+    assert outward_ff > 0.0      # the integrator still lags the drag vector turning with the path (as PX4's)
+
+
+def test_runway_lap_noiseless_is_deterministic_and_lags_outward():
+    rms, outward = _runway_lap(3.0, acc_ff=False, **NOISELESS)
+    assert 0.05 <= rms <= 0.3 and outward > 0.05
+    assert _runway_lap(3.0, acc_ff=False, **NOISELESS) == (rms, outward)
 
 
 # ------------------------------------------------------------------------------------ disturbances
@@ -310,18 +356,45 @@ def test_motor_failure_changes_behaviour():
 
 
 # --------------------------------------------------------------------------------------------- sensors
-def test_measured_adds_noise_of_the_configured_size():
-    sim = hovering(pos_noise_m=0.05, vel_noise_m_s=0.1, att_noise_rad=0.01)
+def test_controller_flies_on_an_estimate_that_lags_and_wanders():
+    sim = hovering(seed=4)
+    errs, lagged = [], []
+    for _ in range(round(30.0 / sim.outer_dt_s)):
+        sim.step(sim.outer_every)
+        m, s = sim.measured(), sim.state()
+        errs.append([a - b for a, b in zip(m.pos_ned_m, s.pos_ned_m)])
+    e = np.array(errs)
+    assert 0.01 < e[:, :2].std() < 0.2                                # GPS-like: centimetres to a decimetre
+    assert 0.01 < e[:, 2].std() < 0.3
+    # slowly wandering, not white: neighbouring samples (20 ms apart) are strongly correlated
+    assert np.corrcoef(e[:-1, 0], e[1:, 0])[0, 1] > 0.8
+    # latency: during a velocity step the estimate trails the truth
+    sim.set_target(Target(pos_ned_m=(NAN, NAN, -10.0), vel_ned_m_s=(2.0, 0.0, NAN)))
+    for _ in range(round(3.0 / sim.outer_dt_s)):
+        sim.step(sim.outer_every)
+        lagged.append(sim.state().pos_ned_m[0] - sim.measured().pos_ned_m[0] + sim.estimator.pos_err_ned_m[0])
+    assert 0.05 < np.mean(lagged[-50:]) < 0.3                         # ~60 ms x 2 m/s behind
+
+
+def test_measured_attitude_noise_and_reading_does_not_disturb():
+    sim = hovering(att_noise_rad=0.01)
     truth = sim.state()
     samples = [sim.measured() for _ in range(2000)]
-    pos_err = np.array([s.pos_ned_m for s in samples]) - np.array(truth.pos_ned_m)
-    vel_err = np.array([s.vel_ned_m_s for s in samples]) - np.array(truth.vel_ned_m_s)
     yaw_err = np.array([wrap_pi(s.yaw_rad - truth.yaw_rad) for s in samples])
-    assert pos_err.std() == pytest.approx(0.05, rel=0.1)
-    assert vel_err.std() == pytest.approx(0.1, rel=0.1)
     assert yaw_err.std() == pytest.approx(0.01, rel=0.1)
-    assert abs(pos_err.mean()) < 0.01
+    assert len({s.pos_ned_m for s in samples}) == 1                   # the estimate changes only when it updates
     assert sim.state() == truth                                       # reading does not disturb the flight
+
+
+def test_noiseless_option_flies_and_reports_the_truth():
+    sim = hovering(**NOISELESS)
+    for _ in range(7):
+        sim.step(3)
+        m, s = sim.measured(), sim.state()
+        assert m.pos_ned_m == s.pos_ned_m and m.vel_ned_m_s == s.vel_ned_m_s
+    assert max(abs(v) for v in sim.state().pos_ned_m[:2]) < 1e-3
+    with pytest.raises(ValueError):
+        Simulator(sensor_noise=-1.0)
 
 
 # ----------------------------------------------------------------------------------------- determinism
