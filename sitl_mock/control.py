@@ -11,8 +11,9 @@ Like PX4's PositionControl: P on position, PID on velocity (D on the low-passed 
 velocity, MPC_VELD_LP), default gains = PX4's defaults, and NO model-based drag compensation: the velocity
 integrator takes up drag and wind, so a pos + vel feed-forward setpoint on a curve lags outwards unless the
 acceleration feed-forward is given too. The commanded velocity (feed-forward or velocity-only setpoint) is
-slew-limited at `Limits.max_acc_hor_m_s2` (MPC_ACC_HOR) / the vertical acceleration limits, as PX4's setpoint
-smoothing does for position/auto modes (no jerk limit); the position feedback is not smoothed. The
+A velocity-only setpoint is slew-limited at `Limits.max_acc_hor_m_s2` (MPC_ACC_HOR) / the vertical acceleration
+limits, like PX4's setpoint smoothing (no jerk limit); position setpoints and their feed-forward are used as
+given (a streamed reference is smooth already). The
 ArduPilot personality shares this cascade (its PSC_* parameters map onto the same gains).
 
 Per axis: a set position is tracked with the velocity (+ acceleration) as feed-forward; a NaN position axis
@@ -194,19 +195,18 @@ class Controller:
         vmax = limits.max_vel_xy_m_s
         vup, vdn = limits.max_vel_up_m_s, limits.max_vel_down_m_s
 
-        # Commanded velocity (feed-forward on position axes, the setpoint on velocity-only axes), slew-limited
-        # like PX4's setpoint smoothing; it starts from the estimated velocity when an axis starts being fed.
-        cmd = self.vel_cmd
-        dx = tvx if tvx == tvx else (0.0 if tpx == tpx else NAN)
-        dy = tvy if tvy == tvy else (0.0 if tpy == tpy else NAN)
-        dz = tvz if tvz == tvz else (0.0 if tpz == tpz else NAN)
-        cx_, cy_, cz_ = cmd
-        if dx == dx and dy == dy:
+        # Velocity-only axes: the commanded velocity is slew-limited like PX4's setpoint smoothing, starting from
+        # the estimated velocity when the axis becomes velocity-controlled. Position axes take the velocity
+        # feed-forward as given (a streamed reference is already smooth; a bare position setpoint has none).
+        cx_, cy_, cz_ = self.vel_cmd
+        vel_x, vel_y, vel_z = tpx != tpx and tvx == tvx, tpy != tpy and tvy == tvy, tpz != tpz and tvz == tvz
+        if vel_x or vel_y:
             if cx_ != cx_:
                 cx_ = vx
             if cy_ != cy_:
                 cy_ = vy
-            ddx, ddy = dx - cx_, dy - cy_
+            ddx = (tvx - cx_) if vel_x else 0.0
+            ddy = (tvy - cy_) if vel_y else 0.0
             dn = math.hypot(ddx, ddy)
             step = limits.max_acc_hor_m_s2 * dt
             if dn > step:
@@ -214,36 +214,28 @@ class Controller:
                 ddy *= step / dn
             cx_ += ddx
             cy_ += ddy
-        else:
-            step = limits.max_acc_hor_m_s2 * dt
-            if dx == dx:
-                cx_ = vx if cx_ != cx_ else cx_
-                cx_ += max(-step, min(step, dx - cx_))
-            else:
-                cx_ = NAN
-            if dy == dy:
-                cy_ = vy if cy_ != cy_ else cy_
-                cy_ += max(-step, min(step, dy - cy_))
-            else:
-                cy_ = NAN
-        if dz == dz:
+        if not vel_x:
+            cx_ = NAN
+        if not vel_y:
+            cy_ = NAN
+        if vel_z:
             cz_ = vz if cz_ != cz_ else cz_
-            cz_ += max(-limits.max_acc_up_m_s2 * dt, min(limits.max_acc_down_m_s2 * dt, dz - cz_))
+            cz_ += max(-limits.max_acc_up_m_s2 * dt, min(limits.max_acc_down_m_s2 * dt, tvz - cz_))
         else:
             cz_ = NAN
         self.vel_cmd = [cx_, cy_, cz_]
 
         # Position -> velocity setpoint (NaN where the axis is acceleration-controlled).
         if tpx == tpx:
-            sx = g.pos_p_xy * (tpx - px) + cx_
+            sx = g.pos_p_xy * (tpx - px) + (0.0 if tvx != tvx else tvx)
         else:
             sx = cx_
         if tpy == tpy:
-            sy = g.pos_p_xy * (tpy - py) + cy_
+            sy = g.pos_p_xy * (tpy - py) + (0.0 if tvy != tvy else tvy)
         else:
             sy = cy_
         if tpz == tpz:
-            sz = g.pos_p_z * (tpz - pz) + cz_
+            sz = g.pos_p_z * (tpz - pz) + (0.0 if tvz != tvz else tvz)
             # A height target at (or below) the ground means "land": keep a minimum sink rate so the approach
             # is not asymptotic and touchdown (hence the land detector) actually happens.
             if tpz > -GROUND_TARGET_M and sz < TOUCHDOWN_SINK_M_S:
