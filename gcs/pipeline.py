@@ -19,7 +19,7 @@ from bci_adapters.hygiene import CommandFilter, CommandLog
 from controllers.shared import ControlConfig, ControlLaw, ControlOutput
 from controllers.trajectory import Reference
 from gcs.topic import Topic
-from gcs.types import Authority, BciCommand, Setpoint, VehicleState
+from gcs.types import Authority, BciCommand, Intent, Setpoint, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -83,14 +83,15 @@ class SharedControl:
         return dict(self.output.diagnostics) if self.output is not None else {}
 
     # ---- BCI input ----------------------------------------------------------------------------------------
-    def on_command(self, cmd: BciCommand, now_s: float) -> None:
-        """A command arrived: filter it and, if it became current, recompute and send right away."""
+    def on_command(self, cmd: BciCommand, now_s: float) -> bool:
+        """A command arrived: filter it and, if it became current, recompute and send right away.
+        Returns whether the hygiene filter accepted it."""
         before = self.filter.current(now_s)
         accepted = self.filter.push(cmd, now_s)
         if not accepted or self._last is None or self.streamer is None or self.name in ("auto", "fixed", "autopilot"):
-            return
+            return accepted
         if before is not None and before.intent == cmd.intent and self.name != "brain":
-            return      # a repeat refreshes the command; it does not change the setpoint much
+            return accepted     # a repeat refreshes the command; it does not change the setpoint much
         t_last, state, ref = self._last
         dt_s = max(MIN_DT_S, now_s - t_last)
         self._extra_dt_s += dt_s
@@ -100,6 +101,7 @@ class SharedControl:
         self.streamer.submit(sp)
         if send_now is not None:
             send_now()
+        return accepted
 
     # ---- summary ------------------------------------------------------------------------------------------
     @property
@@ -127,6 +129,21 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
     read then and, being old, counts as stale.
     """
 
+    def on_land(flight: Any, cmd: BciCommand, now: float) -> None:
+        """'land' is a GCS action, not a setpoint (keyboard q, a decoder's land class): end the flight."""
+        flog = control.filter.log
+        flog.record(now, "received", "sample", source=cmd.source, label=cmd.label, intent=cmd.intent,
+                    confidence=cmd.confidence)
+        if not (cmd.confidence >= control.filter.min_confidence and now - cmd.t_s <= control.filter.max_age_s):
+            flog.record(now, "gated", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
+                        confidence=cmd.confidence, detail="stale or below min_confidence")
+            return
+        flog.record(now, "accepted", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
+                    confidence=cmd.confidence)
+        log.warning("BCI operator asked to land (%s)", cmd.source or "bci")
+        if hasattr(flight, "request_abort"):
+            flight.request_abort(f"land requested by the BCI operator ({cmd.source or 'bci'})")
+
     async def bci(flight: Any) -> None:
         loop = asyncio.get_running_loop()
         control.streamer = flight.streamer
@@ -140,7 +157,11 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
                 if recorder is not None:
                     stream = recorder.tap(stream)
                 async for cmd in stream:
-                    control.on_command(cmd, loop.time())
+                    now = loop.time()
+                    if cmd.intent is Intent.LAND:
+                        on_land(flight, cmd, now)
+                        continue
+                    control.on_command(cmd, now)
             log.info("BCI source %s ended; the assistant/hold takes over when the last command goes stale",
                      getattr(adapter, "name", "?"))
             await asyncio.Event().wait()      # the flight, not the source, decides when we stop

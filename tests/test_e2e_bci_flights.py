@@ -34,7 +34,7 @@ from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 VIRTUAL = float("inf")
-LIVE_SPEEDUP = 3.0            # live sources: session time runs 3x wall time (a 30 s flight in ~10 s wall)
+LIVE_SPEEDUP = 5.0            # live sources: session time runs 5x wall time (a 40 s flight in ~8 s wall)
 
 
 @dataclass
@@ -256,3 +256,276 @@ def test_record_then_replay_reproduces_the_setpoint_sequence(tmp_path):
           f"p95 {p95:.2g} max {worst:.2g} m/s, "
           f"end gap {end_gap:.3f} m; csv re-record: {len(keys3)} identical setpoints; "
           f"{live.summary['bci_commands_received']} commands, {live.summary['switches']} switches")
+
+
+# ------------------------------------------------------------------------------ (a) pylsl outlets
+
+OUTLET_SCRIPT = textwrap.dedent('''
+    import sys, time
+    import pylsl
+    kind, name, sid, schedule, period, start = sys.argv[1:7]
+    period = float(period)
+    classes = ["forward", "left", "right", "hover"]
+    if kind == "markers":
+        info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", sid)
+    else:
+        info = pylsl.StreamInfo(name, "Probabilities", len(classes), 1.0 / period, "float32", sid)
+        chans = info.desc().append_child("channels")
+        for c in classes:
+            chans.append_child("channel").append_child_value("label", c)
+    outlet = pylsl.StreamOutlet(info)
+    print("ready", flush=True)
+    if start == "wait":
+        sys.stdin.readline()          # "go": the flight reached its tracking phase
+    for part in schedule.split(","):
+        label, wall_s = part.split(":")
+        end = time.monotonic() + float(wall_s)
+        while time.monotonic() < end:
+            if kind == "markers":
+                outlet.push_sample([label])
+            else:
+                outlet.push_sample([0.7 if c == label else 0.1 for c in classes])
+            time.sleep(period)
+    print("done", flush=True)
+    while True:
+        time.sleep(1.0)
+''')
+
+
+class Outlet:
+    """A pylsl outlet in its own process playing `schedule` [(label, session seconds)] once told "go"."""
+
+    def __init__(self, kind: str, name: str, sid: str, schedule: list[tuple[str, float]], speedup: float,
+                 period_s: float = 0.5, wait: bool = True) -> None:
+        sched = ",".join(f"{lab}:{dur / speedup:.3f}" for lab, dur in schedule)
+        self.proc = subprocess.Popen([sys.executable, "-c", OUTLET_SCRIPT, kind, name, sid, sched,
+                                      f"{period_s / speedup:.4f}", "wait" if wait else "now"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                     text=True)
+        line = self.proc.stdout.readline()
+        if line.strip() != "ready":
+            self.stop()
+            raise RuntimeError(f"outlet did not start: {line!r}")
+        self.started = False
+
+    def go(self) -> None:
+        if not self.started:
+            self.started = True
+            self.proc.stdin.write("go\n")
+            self.proc.stdin.flush()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=5)
+        for f in (self.proc.stdin, self.proc.stdout):
+            if f is not None:
+                f.close()
+
+
+def lsl_names() -> tuple[str, str]:
+    tag = uuid.uuid4().hex[:10]
+    return f"bp-e2e-{tag}", f"bp-e2e-sid-{tag}"
+
+
+@pytest.mark.parametrize("kind", ["markers", "probs"])
+def test_brain_flight_from_a_pylsl_outlet_in_another_process(kind):
+    name, sid = lsl_names()
+    outlet = Outlet(kind, name, sid, [("forward", 8.0), ("right", 8.0)], LIVE_SPEEDUP)
+    wall = time.perf_counter()
+    try:
+        run = run_flight(["--control", "brain", "--bci", f"lsl:name={name},source_id={sid},timeout=10",
+                          "--track", "hover", "--duration", "20", "--speedup", str(LIVE_SPEEDUP)], LIVE_SPEEDUP,
+                         on_sample=lambda s, flight: outlet.go() if s.phase == "track" else None)
+    finally:
+        outlet.stop()
+    wall = time.perf_counter() - wall
+    assert run.result.completed, run.result.exit_reason
+    figures = assert_forward_then_right(run, 9.0, 20.0)
+    received = run.summary["bci_commands_received"]
+    assert received >= 20, received                       # ~32 sent at 2 Hz session time
+    assert run.summary["bci_hygiene"].get("dropped", 0) <= 3, run.summary["bci_hygiene"]
+    print(f"lsl {kind} brain: {figures}, {received} commands, wall {wall:.1f} s")
+
+
+def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_restores_it(caplog):
+    """Shared control on the runway from a marker outlet sending 'forward' (along the first straight)."""
+    name, sid = lsl_names()
+    speedup = LIVE_SPEEDUP
+    outlet = Outlet("markers", name, sid, [("forward", 600.0)], speedup)
+    events: dict[str, float] = {}
+    outlets = [outlet]
+
+    def restart() -> None:
+        outlets.append(Outlet("markers", name, sid, [("forward", 600.0)], speedup, wait=False))
+
+    def on_sample(s: Sample, flight: Any) -> None:
+        if s.phase != "track":
+            return
+        events.setdefault("track", s.t_s)
+        outlet.go()
+        t = s.t_s - events["track"]
+        if "killed" not in events and t >= 8.0:
+            assert s.holder == "brain" and s.bci == "forward", s      # brain in control before the kill
+            outlet.stop()
+            events["killed"] = s.t_s
+        if "killed" in events and "restart_requested" not in events and t >= 14.0:
+            events["restart_requested"] = s.t_s
+            import threading
+            threading.Thread(target=restart, daemon=True).start()  # don't stall the loop on process start
+
+    caplog.set_level(logging.INFO)
+    wall = time.perf_counter()
+    try:
+        run = run_flight(["--control", "shared", "--bci", f"lsl:name={name},source_id={sid},timeout=10",
+                          "--duration", "40", "--speedup", str(speedup)], speedup, on_sample=on_sample)
+    finally:
+        for o in outlets:
+            o.stop()
+    wall = time.perf_counter() - wall
+    assert run.result.completed, run.result.exit_reason
+    killed = events["killed"]
+    after_kill = [s for s in run.samples if s.t_s > killed]
+    # the last sample arrived up to one period (0.5 s) before the kill. The hygiene filter calls it stale
+    # after [bci] max_age_s; the arbiter hands over once the brain's last command is older than its own
+    # stale age ([control] switching.score.stale_s)
+    max_age = run.prep.config.bci.max_age_s
+    arbiter_stale = run.prep.config.control.switching.score.stale_s
+    stale = next(s for s in after_kill if s.bci is None)
+    handed = next(s for s in after_kill if s.holder == "assistant")
+    assert stale.t_s - killed <= max_age + 0.3, (stale.t_s - killed)
+    assert handed.t_s - killed <= arbiter_stale + 0.3, (handed.t_s - killed)
+    assert handed.bci is None
+    log_text = caplog.text
+    assert "authority -> assistant" in log_text
+    # restarted: the adapter finds the new outlet and the brain gets its input (and authority) back
+    restarted = events["restart_requested"]
+    back = next((s for s in run.samples if s.t_s > restarted and s.bci == "forward"), None)
+    assert back is not None, "brain input never came back"
+    brain_again = next((s for s in run.samples if s.t_s > back.t_s and s.holder == "brain"), None)
+    assert brain_again is not None
+    assert run.prep.adapter.losses >= 1 and run.prep.adapter.connections >= 2
+    assert "lsl stream lost" in log_text
+    print(f"lsl kill/restart: stale {stale.t_s - killed:.2f} s after the kill (max age {max_age:g} s), "
+          f"assistant {handed.t_s - killed:.2f} s after (arbiter stale age {arbiter_stale:g} s), "
+          f"brain input back {back.t_s - restarted:.1f} s after the restart, brain authority again at "
+          f"+{brain_again.t_s - restarted:.1f} s; wall {wall:.1f} s")
+
+
+# ------------------------------------------------------------------ (c) keyboard on a pty, (d) zenoh
+
+class Feeder:
+    """Once `go()` is called, a thread calls `send(item)` every `period_s` (session time) per schedule."""
+
+    def __init__(self, send: Callable[[str], None], schedule: list[tuple[str, float]], speedup: float,
+                 period_s: float = 0.5, then: list[str] = ()) -> None:
+        import threading
+
+        self.send, self.schedule, self.speedup, self.period_s, self.then = send, schedule, speedup, period_s, then
+        self.sent = 0
+        self._go = threading.Event()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def go(self) -> None:
+        self._go.set()
+
+    def _run(self) -> None:
+        while not self._go.wait(0.05):
+            if self._stop.is_set():
+                return
+        for item, duration in self.schedule:
+            end = time.monotonic() + duration / self.speedup
+            while time.monotonic() < end and not self._stop.is_set():
+                self.send(item)
+                self.sent += 1
+                self._stop.wait(self.period_s / self.speedup)
+        for item in self.then:
+            if not self._stop.is_set():
+                self.send(item)
+                self.sent += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(5)
+
+
+def test_shared_flight_from_the_keyboard_through_a_pty_and_q_lands():
+    """Keys typed on a pty (the operator's terminal): 'w' along the runway gives the brain authority;
+    after the presses stop the assistant has it back; 'q' ends the flight with a landing."""
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    speedup = LIVE_SPEEDUP
+    feeder = Feeder(lambda key: os.write(master, key.encode()), [("w", 10.0)], speedup)
+    marks: dict[str, float] = {}
+
+    def on_sample(s: Sample, flight: Any) -> None:
+        if s.phase != "track":
+            return
+        feeder.go()
+        t = s.t_s - marks.setdefault("track", s.t_s)
+        if t >= 16.0 and "q" not in marks:
+            marks["q"] = t
+            os.write(master, b"q")
+
+    wall = time.perf_counter()
+    try:
+        run = run_flight(["--control", "shared", "--bci", f"keyboard:tty={path}", "--duration", "60",
+                          "--speedup", str(speedup)], speedup, on_sample=on_sample)
+    finally:
+        feeder.stop()
+        os.close(master)
+        os.close(slave)
+    wall = time.perf_counter() - wall
+    r = run.result
+    assert not r.completed and "land requested by the BCI operator (keyboard)" in r.exit_reason, r.exit_reason
+    track = run.track_samples()
+    t0 = track[0].t_s
+    pressing = [s for s in track if 1.0 <= s.t_s - t0 <= 10.0]
+    brain = sum(s.holder == "brain" for s in pressing) / len(pressing)
+    assert brain > 0.4 and all(s.bci == "forward" for s in pressing[3:]), brain
+    quiet = [s for s in track if s.t_s - t0 >= 13.5]
+    assert quiet and all(s.holder == "assistant" for s in quiet)
+    assert 16.0 <= r.duration_s <= 17.5, (r.duration_s, marks)       # q typed 16 s into the track
+    assert run.samples[-1].phase in ("landing", "landed")
+    assert run.prep.law.filter.log.count("accepted", "land") == 1
+    print(f"keyboard shared: brain held {brain:.0%} while 'w' was pressed, assistant after; 'q' at "
+          f"{r.duration_s:.1f} s on the track -> {r.exit_reason}; wall {wall:.1f} s")
+
+
+def test_brain_flight_from_zenoh_published_by_another_process():
+    port = free_port(__import__("socket").SOCK_STREAM)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    key = f"brainpilot/e2e/{uuid.uuid4().hex[:8]}"
+    pub = subprocess.Popen([str(Path(sys.executable).parent / "brainpilot"), "bci-publish", key, "--listen",
+                            endpoint, "--wait", "30"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+
+    def send(label: str) -> None:
+        pub.stdin.write(f"{label} 0.9\n")
+        pub.stdin.flush()
+
+    speedup = LIVE_SPEEDUP
+    feeder = Feeder(send, [("forward", 8.0), ("right", 8.0)], speedup)
+    wall = time.perf_counter()
+    try:
+        run = run_flight(["--control", "brain", "--bci", f"zenoh:{key},connect={endpoint}", "--track", "hover",
+                          "--duration", "20", "--speedup", str(speedup)], speedup,
+                         on_sample=lambda s, flight: feeder.go() if s.phase == "track" else None)
+    finally:
+        feeder.stop()
+        try:
+            pub.stdin.close()
+            pub.wait(10)
+        except subprocess.TimeoutExpired:
+            pub.kill()
+            pub.wait(5)
+        err = pub.stderr.read()
+        pub.stderr.close()
+    wall = time.perf_counter() - wall
+    assert run.result.completed, run.result.exit_reason
+    figures = assert_forward_then_right(run, 9.0, 20.0)
+    received = run.summary["bci_commands_received"]
+    assert received >= 20, (received, err)
+    print(f"zenoh brain: {figures}, {received} of {feeder.sent} commands, wall {wall:.1f} s")
