@@ -87,7 +87,7 @@ class Simulator:
         self.pos_noise_m = float(pos_noise_m)
         self.vel_noise_m_s = float(vel_noise_m_s)
         self.att_noise_rad = float(att_noise_rad)
-        self._est = Estimator(dyn.NormalBatch(np.random.default_rng(est_seed)), self.outer_every / physics_hz,
+        self._est = Estimator(np.random.default_rng(est_seed), self.outer_every / physics_hz,
                               scale=self.sensor_noise, delay_s=float(estimator_delay_s),
                               pos_white_m=(self.pos_noise_m, 1.5 * self.pos_noise_m),
                               vel_white_m_s=self.vel_noise_m_s)
