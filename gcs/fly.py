@@ -29,6 +29,7 @@ from gcs.errors import UserError
 TRACKS = ("runway", "hover", "line", "square")
 CONTROLS = ("autopilot", "auto", "brain", "shared", "blend")
 BCI_CONTROLS = ("brain", "shared", "blend")
+MAX_ALTITUDE_M = 120.0
 FLY_DEFAULT_LOG_LEVEL = "warning"     # the live status shows the rest; -v adds info, -vv debug
 
 log = logging.getLogger(__name__)
@@ -173,7 +174,17 @@ def prepare(args: argparse.Namespace) -> Prepared:
         if kind == "tcpin":
             raise UserError(f"--connect {args.connect}: the GCS connects to the vehicle; use tcp:HOST:PORT")
 
-    cfg = config_from_args(args, _flag_keys())
+    keys = _flag_keys()
+    if args.altitude is not None:
+        # documented (docs/safety.md): --altitude raises the ceiling to at least altitude + 5 m, up to 120 m
+        if args.altitude > MAX_ALTITUDE_M:
+            raise UserError(f"--altitude {args.altitude:g}: above {MAX_ALTITUDE_M:g} m")
+        from gcs.config import load_config
+
+        ceiling = load_config(getattr(args, "config", None)).safety.max_alt_m
+        args = argparse.Namespace(**vars(args), fly_ceiling=max(ceiling, args.altitude + 5.0))
+        keys["fly_ceiling"] = "safety.max_alt_m"
+    cfg = config_from_args(args, keys)
 
     from gcs.link.transport import parse_url
     from gcs.streamer import MIN_RATE_HZ, SPTLN_FRAME_BYTES
