@@ -170,7 +170,8 @@ class Controller:
         self._gains = g
         self._yaw_w = min(1.0, max(1e-3, g.yaw_weight))
         fc = g.vel_d_lp_hz
-        self._veld_alpha = 1.0 if not fc > 0.0 else min(1.0, self.outer_dt_s / (self.outer_dt_s + 1.0 / (2.0 * math.pi * fc)))
+        dt_o = self.outer_dt_s
+        self._veld_alpha = 1.0 if not fc > 0.0 else min(1.0, dt_o / (dt_o + 1.0 / (2.0 * math.pi * fc)))
         p = self.params
         ixx, iyy, izz = p.inertia_kg_m2
         self._c = (g.att_p_rp, g.att_p_yaw, g.rate_p_rp, g.rate_i_rp * self.dt_s, g.rate_d_rp / self.dt_s,
