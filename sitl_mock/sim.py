@@ -61,6 +61,9 @@ class Simulator:
     (False: motors spin down, the vehicle sits or falls; True: the controller drives them, or idle without a
     target), `landed` (land detector: within 5 cm of the ground, |vz| < 0.3 m/s and thrust < 90 % of the
     weight for 0.5 s; true at reset on the ground).
+
+    `sensor_noise` scales the estimator's errors (1 = realistic default, 0 = none); `estimator_delay_s` is its
+    latency (default 60 ms); `pos_noise_m` / `vel_noise_m_s` its white-noise part (horizontal; vertical 1.5x).
     """
 
     def __init__(self, params: QuadParams = QuadParams(), limits: Limits = Limits(), gains: Gains = Gains(),
