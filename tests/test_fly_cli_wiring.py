@@ -230,3 +230,33 @@ def test_fly_piped_prints_plain_status_lines(tmp_path):
     assert "BCI commands" in lines[-1]
     # the console shows warnings and up by default (the status lines carry the rest)
     assert all(ln.startswith("WARNING ") for ln in done.stderr.splitlines() if ln.strip()), done.stderr
+
+
+def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
+    """The outputs `brainpilot fly` wires: --rerun save=, --record, --log-file, --summary-json, -q."""
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    from bci_adapters.replay import load
+
+    port = free_port()
+    rrd, rec, logf, summary = (tmp_path / n for n in ("f.rrd", "rec.csv", "fly.log", "s.json"))
+    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "10"):
+        done = subprocess.run([BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--track", "line",
+                               "--duration", "12", "--control", "brain", "--bci",
+                               "sim:accuracy=1.0,period=0.5,latency=0.2,seed=4", "--speedup", "10",
+                               "--rerun", f"save={rrd}", "--record", str(rec), "--log-file", str(logf),
+                               "--summary-json", str(summary), "-q"],
+                              capture_output=True, text=True, timeout=90)
+    assert done.returncode == 0, done.stderr[-2000:]
+    data = json.loads(summary.read_text())
+    n = data["bci_commands_received"]
+    assert n >= 15 and data["bci_authority_fraction"] > 0.9 and data["control"] == "brain"
+    replay = load(rec)                                     # the recording is a valid replay file ...
+    assert len(replay.entries) == n                        # ... with every command received
+    rows: dict[str, int] = {}
+    for chunk in rerun_chunk.RrdReader(rrd).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows.get("/world/track") == 1 and rows.get("/world/vehicle", 0) > 100
+    assert rows.get("/plots/authority/alpha", 0) > 50
+    text = logf.read_text()
+    assert " DEBUG " in text and " INFO " in text and "bci accepted" in text   # the file logs everything
+    assert done.stderr.strip() == ""                                         # -q: errors only
