@@ -116,6 +116,7 @@ class Prepared:
     rerun_mode: str = "off"
     zenoh_endpoint: str | None = None
     zenoh_vehicle: str = "vehicle1"
+    zenoh_task: Any = None                        # gcs.bridge_zenoh.flight_task(...), validated
     speedup: float = 1.0
     summary_json: str | None = None
     log_level: str = FLY_DEFAULT_LOG_LEVEL
@@ -246,10 +247,12 @@ def prepare(args: argparse.Namespace) -> Prepared:
         log.info("--bci %s ignored: --control %s reads no BCI commands", spec, control)
     if prep.zenoh_endpoint:
         try:
-            import gcs.bridge_zenoh  # noqa: F401
+            from gcs import bridge_zenoh
         except ImportError:
             raise UserError(f"--zenoh {prep.zenoh_endpoint}: the zenoh telemetry bridge (gcs.bridge_zenoh) "
                             "is not available in this installation") from None
+        # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
+        prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
     return prep
 
 
@@ -273,10 +276,8 @@ def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
         from gcs import viz
 
         tasks.append(viz.flight_task(sink))
-    if prep.zenoh_endpoint:
-        from gcs import bridge_zenoh
-
-        tasks.append(bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle))
+    if prep.zenoh_task is not None:
+        tasks.append(prep.zenoh_task)
     return tasks
 
 

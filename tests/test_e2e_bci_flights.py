@@ -494,7 +494,13 @@ def test_shared_flight_from_the_keyboard_through_a_pty_and_q_lands():
           f"{r.duration_s:.1f} s on the track -> {r.exit_reason}; wall {wall:.1f} s")
 
 
-def test_brain_flight_from_zenoh_published_by_another_process():
+def _vehicle_config(tmp_path: Path, name: str) -> Path:
+    path = tmp_path / "zenoh.toml"
+    path.write_text(f'[zenoh]\nvehicle = "{name}"\n')
+    return path
+
+
+def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
     port = free_port(__import__("socket").SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{port}"
     key = f"brainpilot/e2e/{uuid.uuid4().hex[:8]}"
@@ -506,15 +512,27 @@ def test_brain_flight_from_zenoh_published_by_another_process():
         pub.stdin.write(f"{label} 0.9\n")
         pub.stdin.flush()
 
+    # and --zenoh: the flight's telemetry goes out to a viewer process listening on another port
+    tele = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"
+    viewer = subprocess.Popen([sys.executable, "-m", "gcs.bridge_zenoh", "--listen", tele, "--vehicle", "e2e"],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     speedup = LIVE_SPEEDUP
     feeder = Feeder(send, [("forward", 8.0), ("right", 8.0)], speedup)
     wall = time.perf_counter()
     try:
+        time.sleep(0.5)                                   # let the viewer bind its port
         run = run_flight(["--control", "brain", "--bci", f"zenoh:{key},connect={endpoint}", "--track", "hover",
-                          "--duration", "20", "--speedup", str(speedup)], speedup,
+                          "--duration", "20", "--speedup", str(speedup), "--zenoh", tele,
+                          "--config", str(_vehicle_config(tmp_path, "e2e"))], speedup,
                          on_sample=lambda s, flight: feeder.go() if s.phase == "track" else None)
     finally:
         feeder.stop()
+        viewer.terminate()
+        try:
+            seen, _ = viewer.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
+            seen, _ = viewer.communicate(timeout=5)
         try:
             pub.stdin.close()
             pub.wait(10)
@@ -528,4 +546,7 @@ def test_brain_flight_from_zenoh_published_by_another_process():
     figures = assert_forward_then_right(run, 9.0, 20.0)
     received = run.summary["bci_commands_received"]
     assert received >= 20, (received, err)
-    print(f"zenoh brain: {figures}, {received} of {feeder.sent} commands, wall {wall:.1f} s")
+    kinds = {line.split(" ", 1)[0].rsplit("/", 1)[-1] for line in seen.splitlines() if line.startswith("brainpilot/e2e/")}
+    assert {"state", "setpoint", "bci"} <= kinds, (kinds, seen[-500:])
+    print(f"zenoh brain: {figures}, {received} of {feeder.sent} commands; --zenoh viewer got "
+          f"{len(seen.splitlines())} samples of {sorted(kinds)}; wall {wall:.1f} s")

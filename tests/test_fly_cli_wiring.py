@@ -99,6 +99,7 @@ BAD_FLAGS = [
     (["fly", "--log-file", "/nonexistent-dir/f.log"], "--log-file"),
     (["fly", "--config", "/nonexistent-dir/c.toml"], "/nonexistent-dir/c.toml"),
     (["fly", "--status", "loud"], "--status"),
+    (["fly", "--zenoh", "localhost"], "--zenoh"),
     (["sim", "--speedup", "0"], "--speedup"),
     (["sim", "--loss", "2"], "--loss"),
     (["sim", "--autopilot", "betaflight"], "--autopilot"),
