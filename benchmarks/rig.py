@@ -1,0 +1,426 @@
+"""Real-time rig for the flight benchmarks: the GCS in its own process against `brainpilot sim` over UDP.
+
+Owns the processes a measured flight needs and always ends them: the mock (`SimProcess`), an optional UDP
+relay between mock and GCS that timestamps every SET_POSITION_TARGET_LOCAL_NED on arrival (the "mock side"
+of a latency measurement), an optional pylsl outlet pushing up/down markers with their push times, an optional
+CPU burner, and the GCS child (`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.Flight`
+on the same loop `brainpilot fly` uses (`gcs.clock.run`, real time) and prints one `RESULT {json}` line.
+
+Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine). These
+are measurement probes, not control logic: the GCS itself still reads only its loop clock.
+Layout: sim --udpout--> relay:B ; relay:A --> GCS udpin:G ; GCS replies to A ; relay forwards them to the sim.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+
+PY = sys.executable
+ROOT = Path(__file__).resolve().parent.parent
+SPTLN = "SET_POSITION_TARGET_LOCAL_NED"
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _end(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout_s)
+
+
+@contextmanager
+def child(args: list[str], ready: str | None = None, timeout_s: float = 15.0):
+    """Popen `args` (stdout piped); wait for a line starting with `ready`; always terminated on exit."""
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = ""
+        if ready is not None:
+            deadline = time.monotonic() + timeout_s
+            while not line.startswith(ready):
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError(f"{args[2:4]} did not get ready (got {line!r})")
+                line = proc.stdout.readline().strip()
+        yield proc, line
+    finally:
+        _end(proc)
+
+
+BURNER_MAX_S = 120.0
+
+
+def burner_args(max_s: float = BURNER_MAX_S) -> list[str]:
+    """A process spinning on one core; it also ends by itself after `max_s` in case its owner died."""
+    code = ("import time\nprint('BURN', flush=True)\nend = time.monotonic() + %r\n"
+            "while time.monotonic() < end: pass" % float(max_s))
+    return [PY, "-c", code]
+
+
+@contextmanager
+def burner():
+    """One process spinning on a core for the duration of the block (the 'other core busy' case)."""
+    with child(burner_args(), ready="BURN") as (proc, _):
+        yield proc
+
+
+def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, busy: bool = False,
+                 sim_args: tuple[str, ...] = (), timeout_s: float = 120.0) -> dict:
+    """One measured flight; returns the GCS child's RESULT plus `relay` / `outlet` logs when used."""
+    from sitl_mock.runner import SimProcess
+
+    gcs_port = free_udp_port()
+    tmp = Path(tempfile.mkdtemp(prefix="bp-bench-"))
+    spec = {**spec, "gcs_port": gcs_port}
+    with ExitStack() as stack:
+        sim_port = gcs_port
+        if relay:
+            _, line = stack.enter_context(child([PY, "-m", "benchmarks.rig", "relay", str(gcs_port),
+                                                 str(tmp / "relay.json")], ready="RELAY"))
+            sim_port = int(line.split()[1])
+        if outlet:
+            stack.enter_context(child([PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json")],
+                                      ready="OUTLET"))
+        stack.enter_context(SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}",
+                                       "--boot-time", "0", *sim_args))
+        if busy:
+            stack.enter_context(burner())
+        proc = subprocess.Popen([PY, "-m", "benchmarks.rig", "gcs", json.dumps(spec)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        try:
+            out, err = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        finally:
+            _end(proc)
+    # the with block terminated relay/outlet: they wrote their logs on SIGTERM
+    result = None
+    for line in out.splitlines():
+        if line.startswith("RESULT "):
+            result = json.loads(line[7:])
+    if result is None:
+        raise RuntimeError(f"GCS child gave no result (rc {proc.returncode}): {err.strip()[-500:]}")
+    for name in ("relay", "outlet"):
+        p = tmp / f"{name}.json"
+        if p.exists():
+            result[name] = json.loads(p.read_text())
+            p.unlink()
+    os.rmdir(tmp)
+    return result
+
+
+# ---- child roles ------------------------------------------------------------------------------------------------
+
+def _on_term(flag: dict):
+    def handler(signum, frame):  # noqa: ARG001
+        flag["stop"] = True
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def relay_main(gcs_port: int, out_path: str) -> None:
+    import select
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    flag = {"stop": False}
+    _on_term(flag)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # GCS side
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # sim side
+    a.bind(("127.0.0.1", 0))
+    b.bind(("127.0.0.1", 0))
+    gcs_addr = ("127.0.0.1", gcs_port)
+    sim_addr = None
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    arrivals: list[tuple[float, float, float, float]] = []     # (t_mono, vx, vy, vz)
+    up_bytes = down_bytes = 0
+    print(f"RELAY {b.getsockname()[1]}", flush=True)
+    while not flag["stop"]:
+        try:
+            ready, _, _ = select.select([a, b], [], [], 0.1)
+        except InterruptedError:
+            continue
+        for s in ready:
+            data, addr = s.recvfrom(65536)
+            t = time.monotonic()
+            if s is b:
+                sim_addr = addr
+                down_bytes += len(data)
+                a.sendto(data, gcs_addr)
+            else:
+                up_bytes += len(data)
+                if sim_addr is not None:
+                    b.sendto(data, sim_addr)
+                for m in parser.parse_buffer(data) or []:
+                    if m.get_type() == SPTLN:
+                        arrivals.append((t, m.vx, m.vy, m.vz))
+    Path(out_path).write_text(json.dumps({"arrivals": arrivals, "up_bytes": up_bytes, "down_bytes": down_bytes}))
+
+
+def outlet_main(name: str, out_path: str) -> None:
+    """Push 'up'/'down' alternately every 0.1-0.2 s (random, so pushes fall anywhere between stream ticks)."""
+    import pylsl
+
+    flag = {"stop": False}
+    _on_term(flag)
+    info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, f"bench-{os.getpid()}")
+    outlet = pylsl.StreamOutlet(info)
+    rng = random.Random(0)
+    pushes: list[tuple[float, str]] = []
+    print("OUTLET", flush=True)
+    label = "down"
+    while not flag["stop"]:
+        time.sleep(rng.uniform(0.1, 0.2))
+        label = "up" if label == "down" else "down"
+        t = time.monotonic()
+        outlet.push_sample([label])
+        pushes.append((t, label))
+    Path(out_path).write_text(json.dumps({"pushes": pushes}))
+
+
+def gcs_main(spec: dict) -> None:
+    import asyncio
+    import resource
+
+    from gcs import clock
+    from gcs.flight import Flight, FlightConfig
+
+    measure_s = float(spec.get("measure_s", 20.0))
+    warmup_s = float(spec.get("warmup_s", 1.0))
+    control = spec.get("control", "autopilot")
+    rerun_path = spec.get("rerun")
+    toggle_s = spec.get("toggle_send_now_s")
+    count_types = bool(spec.get("count_types"))
+    out: dict = {"spec": spec}
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        config = FlightConfig(connect=f"udpin:127.0.0.1:{spec['gcs_port']}", track=spec.get("track", "runway"),
+                              altitude_m=float(spec.get("altitude_m", 3.0)), duration_s=measure_s + warmup_s + 30.0,
+                              control=control, stream_hz=float(spec.get("rate_hz", 20.0)),
+                              budget_bytes_s=spec.get("budget_bytes_s"), signal_action="hold",
+                              heartbeat_timeout_s=15.0, ready_timeout_s=30.0)
+        law, extra = None, []
+        if control != "autopilot":
+            from bci_adapters import registry
+            from controllers.trajectory import make_track
+            from gcs import pipeline
+
+            track = make_track(config.track, altitude_m=config.altitude_m)
+            law = pipeline.SharedControl(control, track=track)
+            if spec.get("bci"):
+                ctx, holder = pipeline.adapter_context(track, config.speed_m_s, config.altitude_m, law.filter.log)
+                adapter = registry.open_adapter(spec["bci"], ctx)
+                extra.append(pipeline.bci_task(adapter, law))
+        sink = None
+        if rerun_path:
+            from gcs import viz
+
+            sink = viz.RerunSink(f"save={rerun_path}")
+            extra.append(viz.flight_task(sink))
+
+        probe: dict = {"sends": [], "commands": [], "phases": [], "step_cpu": [], "up_bytes": 0, "down_bytes": 0,
+                       "up_types": {}, "down_types": {}}
+        flight: Flight | None = None
+
+        async def measure(fl: Flight) -> None:
+            while fl.phase != "track" or fl.control_task is None:
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(warmup_s)
+            ticks0 = getattr(fl.law, "ticks", None)
+            n_steps0 = len(probe["step_cpu"])
+            up0, down0 = probe["up_bytes"], probe["down_bytes"]
+            probe["up_types"].clear()
+            probe["down_types"].clear()
+            probe["measuring"] = True
+            w0, c0 = time.monotonic(), time.process_time()
+            sent0 = fl.streamer.setpoints_sent
+            imm0 = fl.streamer.immediate_sends
+            if toggle_s:
+                # cycle the BCI send path in blocks: shipped send_now / plain next tick / send_now without the
+                # quarter-period guard (benchmark-only variant: what removing the guard would buy)
+                guarded = fl.streamer.send_now
+
+                def unguarded() -> bool:
+                    fl.streamer._last_send_t = None
+                    return guarded()
+
+                modes = ("immediate", "next_tick", "immediate_unguarded")
+                k = 0
+                end = w0 + measure_s
+                while time.monotonic() < end - 0.5:
+                    mode = modes[k % len(modes)]
+                    fl.streamer.__dict__.pop("send_now", None)
+                    if mode == "next_tick":
+                        fl.streamer.send_now = None          # SharedControl.on_command then only submits
+                    elif mode == "immediate_unguarded":
+                        fl.streamer.send_now = unguarded
+                    t_a = time.monotonic()
+                    await asyncio.sleep(min(toggle_s, end - t_a))
+                    probe["phases"].append((t_a, time.monotonic(), mode))
+                    k += 1
+                fl.streamer.__dict__.pop("send_now", None)
+            elif spec.get("busy_after_s") is not None:
+                # first part idle, then one process spinning on a core (started and ended here, in the window)
+                await asyncio.sleep(float(spec["busy_after_s"]))
+                t_busy = time.monotonic()
+                proc = subprocess.Popen(burner_args(measure_s + 10.0), stdout=subprocess.DEVNULL)
+                out["_burner"] = proc
+                try:
+                    await asyncio.sleep(max(0.0, w0 + measure_s - time.monotonic()))
+                finally:
+                    proc.kill()
+                    proc.wait()
+                    out.pop("_burner", None)
+                out["busy_from_t"] = t_busy
+            else:
+                await asyncio.sleep(measure_s)
+            w1, c1 = time.monotonic(), time.process_time()
+            probe["measuring"] = False
+            out.update(window_wall_s=w1 - w0, window_cpu_s=c1 - c0, window_t0=w0, window_t1=w1,
+                       setpoints_sent=fl.streamer.setpoints_sent - sent0,
+                       immediate_sends=fl.streamer.immediate_sends - imm0,
+                       rate_hz=fl.streamer.rate_hz, requested_rate_hz=fl.streamer.requested_rate_hz,
+                       control_steps=len(probe["step_cpu"]) - n_steps0,
+                       law_ticks=(fl.law.ticks - ticks0) if ticks0 is not None else None,
+                       up_bytes=probe["up_bytes"] - up0, down_bytes=probe["down_bytes"] - down0,
+                       up_types=dict(probe["up_types"]), down_types=dict(probe["down_types"]))
+            fl.request_abort("benchmark window over")
+
+        measure.__name__ = "measure"
+        flight = Flight(config, control_law=law, extra_tasks=[*extra, measure])
+        if law is not None:
+            law.fence_margin = flight.envelope.fence_margin_m
+            if spec.get("bci"):
+                holder["flight"] = flight
+
+        # ---- probes (wrappers around the GCS's own calls; counted only inside the window) ----
+        link = flight.link
+        send0, outgoing0, on_bytes0 = link.send, link._on_outgoing, link._on_bytes
+
+        def send(msg):  # type: ignore[no-untyped-def]
+            send0(msg)
+            if probe.get("measuring") and msg.get_type() == SPTLN:
+                probe["sends"].append(time.monotonic())
+
+        def on_outgoing(frame: bytes) -> None:
+            outgoing0(frame)
+            if probe.get("measuring"):
+                probe["up_bytes"] += len(frame)
+
+        def on_bytes(data: bytes) -> None:
+            on_bytes0(data)
+            if probe.get("measuring"):
+                probe["down_bytes"] += len(data)
+
+        link.send, link._on_outgoing, link._on_bytes = send, on_outgoing, on_bytes
+        if count_types:
+            from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+            up_parser = mavlink.MAVLink(None)
+
+            def on_outgoing_typed(frame: bytes) -> None:
+                on_outgoing(frame)
+                if probe.get("measuring"):
+                    for m in up_parser.parse_buffer(frame) or []:
+                        k = m.get_type()
+                        n, b = probe["up_types"].get(k, (0, 0))
+                        probe["up_types"][k] = (n + 1, b + len(frame))
+
+            def typed(msg) -> None:  # type: ignore[no-untyped-def]
+                if probe.get("measuring"):
+                    k = msg.get_type()
+                    n, b = probe["down_types"].get(k, (0, 0))
+                    probe["down_types"][k] = (n + 1, b + len(msg.get_msgbuf()))
+
+            link._on_outgoing = on_outgoing_typed
+            link.add_handler(typed)
+        step0 = flight.law.step
+
+        def step(*a, **kw):  # type: ignore[no-untyped-def]
+            c = time.thread_time()
+            r = step0(*a, **kw)
+            if probe.get("measuring"):
+                probe["step_cpu"].append(time.thread_time() - c)
+            return r
+
+        flight.law.step = step
+        if law is not None:
+            on_cmd0 = law.on_command
+
+            def on_command(cmd, now_s):  # type: ignore[no-untyped-def]
+                probe["commands"].append((time.monotonic(), cmd.intent.value))
+                return on_cmd0(cmd, now_s)
+
+            law.on_command = on_command
+        try:
+            result = await flight.run()
+        finally:
+            if sink is not None:
+                sink.close()
+        out["result"] = result.summary()
+        out["sends"] = probe["sends"]
+        out["commands"] = probe["commands"]
+        out["phases"] = probe["phases"]
+        out["step_cpu_s"] = probe["step_cpu"]
+        if sink is not None:
+            out["rerun_stats"] = sink.stats
+
+    try:
+        if spec.get("profile"):                  # cProfile the whole GCS process (for docs/performance.md)
+            import cProfile
+
+            cProfile.runctx("clock.run(main(), speedup=1.0)", globals(), {"clock": clock, "main": main},
+                            spec["profile"])
+        else:
+            clock.run(main(), speedup=1.0)
+    finally:
+        proc = out.pop("_burner", None)
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+    # Peak RSS of this process: VmHWM (this mm's high-water mark). getrusage's ru_maxrss is kept too, but on
+    # Linux it carries the spawning parent's peak across exec (subprocess uses vfork), so it can overstate.
+    out["ru_maxrss_kb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    out["maxrss_kb"] = out["ru_maxrss_kb"]
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                out["maxrss_kb"] = int(line.split()[1])
+    except OSError:
+        pass
+    if rerun_path and os.path.exists(rerun_path):
+        out["rrd_bytes"] = os.path.getsize(rerun_path)
+        os.unlink(rerun_path)
+    print("RESULT " + json.dumps(out, default=float), flush=True)
+
+
+if __name__ == "__main__":
+    role = sys.argv[1]
+    if role == "relay":
+        relay_main(int(sys.argv[2]), sys.argv[3])
+    elif role == "outlet":
+        outlet_main(sys.argv[2], sys.argv[3])
+    elif role == "gcs":
+        gcs_main(json.loads(sys.argv[2]))
+    else:
+        raise SystemExit(f"unknown role {role!r}")
