@@ -393,8 +393,11 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     arbiter_stale = run.prep.config.control.switching.score.stale_s
     stale = next(s for s in after_kill if s.bci is None)
     handed = next(s for s in after_kill if s.holder == "assistant")
-    assert stale.t_s - killed <= max_age + 0.3, (stale.t_s - killed)
-    assert handed.t_s - killed <= arbiter_stale + 0.3, (handed.t_s - killed)
+    last_cmd = max(e.t_s for e in run.prep.law.filter.log.entries
+                   if e.action == "accepted" and e.t_s <= stale.t_s)
+    assert last_cmd <= killed + 0.5                      # nothing new arrived once the outlet was gone
+    assert stale.t_s - last_cmd <= max_age + 0.3, (stale.t_s - last_cmd)
+    assert arbiter_stale - 0.2 <= handed.t_s - last_cmd <= arbiter_stale + 0.3, (handed.t_s - last_cmd)
     assert handed.bci is None
     log_text = caplog.text
     assert "authority -> assistant" in log_text
@@ -406,8 +409,8 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     assert brain_again is not None
     assert run.prep.adapter.losses >= 1 and run.prep.adapter.connections >= 2
     assert "lsl stream lost" in log_text
-    print(f"lsl kill/restart: stale {stale.t_s - killed:.2f} s after the kill (max age {max_age:g} s), "
-          f"assistant {handed.t_s - killed:.2f} s after (arbiter stale age {arbiter_stale:g} s), "
+    print(f"lsl kill/restart: stale {stale.t_s - last_cmd:.2f} s after the last command (max age {max_age:g} s), "
+          f"assistant {handed.t_s - last_cmd:.2f} s after it (arbiter stale age {arbiter_stale:g} s), "
           f"brain input back {back.t_s - restarted:.1f} s after the restart, brain authority again at "
           f"+{brain_again.t_s - restarted:.1f} s; wall {wall:.1f} s")
 
