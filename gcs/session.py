@@ -78,6 +78,12 @@ class SessionConfig:
     telemetry_hz: float = 20.0           # LOCAL_POSITION_NED / ATTITUDE
     status_hz: float = 2.0               # SYS_STATUS, GPS, EXTENDED_SYS_STATE, estimator status
     stream_request_period_s: float = 2.0  # re-ask for missing telemetry this often
+    # high-rate messages the GCS never reads; switched off on our link only (intervals are per link on PX4 and
+    # ArduPilot), which saves most of the downlink on a telemetry radio. Empty = leave the vehicle's defaults.
+    unused_streams: tuple[int, ...] = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                                       mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                       mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                                       mavlink.MAVLINK_MSG_ID_VFR_HUD)
 
     def __post_init__(self) -> None:
         for name in ("link_timeout_s", "ack_timeout_s", "in_progress_timeout_s", "mode_confirm_s", "telemetry_hz",
@@ -127,6 +133,7 @@ class VehicleSession:
         self._wake = asyncio.Event()
         self._first_hb = asyncio.Event()
         self._streams_requested_s: float | None = None
+        self._trimmed = False                  # unused streams switched off once (and again if they reappear)
         self._home_requested_s: float | None = None
         link.add_handler(self._on_message)
 
@@ -337,6 +344,10 @@ class VehicleSession:
                     self.target_system, self.target_component, stream_id, max(1, int(round(hz))), 1))
         for msg_id, hz in streams:
             self._send_command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+        for msg_id in self.config.unused_streams:
+            if self.seen_within(msg_id, self.config.stream_request_period_s + 1.0) or not self._trimmed:
+                self._send_command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+        self._trimmed = True
 
     # ---- commands ---------------------------------------------------------------------------------------------
     def _param(self, value: float | None) -> float:
