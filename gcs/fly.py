@@ -267,7 +267,7 @@ def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
             from bci_adapters.replay import ReplayWriter
 
             recorder = ReplayWriter(prep.record)
-        tasks.append(bci_task(prep.adapter, prep.law, recorder, start_phase="track"))
+        tasks.append(bci_task(prep.adapter, prep.law, recorder, start_phase="track", entered=True))
     if view is not None:
         from gcs import status
 
@@ -285,8 +285,10 @@ async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None,
                        handle_signals: bool = False) -> Any:
     """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd).
     Returns `(FlightResult, summary dict)`."""
+    import contextlib
     import dataclasses
 
+    from gcs.errors import FlightError
     from gcs.flight import Flight
 
     config = prep.flight_config if connect is None else dataclasses.replace(prep.flight_config, connect=connect)
@@ -296,7 +298,15 @@ async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None,
     prep.holder["flight"] = flight
     uninstall = flight.install_signal_handlers() if handle_signals else (lambda: None)
     try:
-        result = await flight.run()
+        async with contextlib.AsyncExitStack() as stack:
+            if prep.adapter is not None:
+                # the BCI source first (an LSL resolve, a terminal, a zenoh session): a source that is
+                # not there ends the command before the vehicle link opens, let alone arms
+                try:
+                    await stack.enter_async_context(prep.adapter)
+                except UserError as exc:
+                    raise FlightError(f"BCI source {getattr(prep.adapter, 'name', '?')}: {exc}") from None
+            result = await flight.run()
     finally:
         uninstall()
     summary = result.summary()

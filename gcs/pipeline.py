@@ -11,6 +11,7 @@ than the loop's.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 from typing import Any
 
@@ -18,6 +19,7 @@ from bci_adapters.base import AdapterContext
 from bci_adapters.hygiene import CommandFilter, CommandLog
 from controllers.shared import ControlConfig, ControlLaw, ControlOutput
 from controllers.trajectory import Reference
+from gcs.errors import FlightError, UserError
 from gcs.topic import Topic
 from gcs.types import Authority, BciCommand, Intent, Setpoint, VehicleState
 
@@ -120,13 +122,14 @@ class SharedControl:
 
 
 def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
-             start_phase: str | None = None):  # type: ignore[no-untyped-def]
+             start_phase: str | None = None, entered: bool = False):  # type: ignore[no-untyped-def]
     """A flight extra task: pump `adapter`'s commands (through `recorder`) into `control`.
 
     The adapter is opened at once (a stream that cannot be found fails before takeoff). With
     `start_phase` (e.g. "track") its commands are read only once `flight.phase` reaches it, so a replay
     file's t = 0 and a recording's t0 are the start of that phase; what a live source sent before is
-    read then and, being old, counts as stale.
+    read then and, being old, counts as stale. With `entered` the caller has opened the adapter already
+    (`brainpilot fly` does, so a missing stream fails before the vehicle link opens) and closes it.
     """
 
     def on_land(flight: Any, cmd: BciCommand, now: float) -> None:
@@ -148,7 +151,7 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
         loop = asyncio.get_running_loop()
         control.streamer = flight.streamer
         try:
-            async with adapter:
+            async with (contextlib.nullcontext(adapter) if entered else adapter):
                 if start_phase is not None:
                     while getattr(flight, "phase", start_phase) != start_phase:
                         await asyncio.sleep(0.05)
@@ -165,6 +168,8 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
             log.info("BCI source %s ended; the assistant/hold takes over when the last command goes stale",
                      getattr(adapter, "name", "?"))
             await asyncio.Event().wait()      # the flight, not the source, decides when we stop
+        except UserError as exc:              # e.g. keyboard: input is not a terminal (found only on open)
+            raise FlightError(f"BCI source {getattr(adapter, 'name', '?')}: {exc}") from None
         finally:
             if recorder is not None:
                 recorder.close()

@@ -261,3 +261,15 @@ def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
     text = logf.read_text()
     assert " DEBUG " in text and " INFO " in text and "bci accepted" in text   # the file logs everything
     assert done.stderr.strip() == ""                                         # -q: errors only
+
+
+def test_missing_lsl_stream_ends_fly_before_the_vehicle_link_opens():
+    # the heartbeat timeout is shorter than the LSL resolve timeout: had the link opened first, the error
+    # would be "no heartbeat"
+    port = free_port()
+    done = subprocess.run([BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--control", "shared",
+                           "--bci", "lsl:name=bp-nobody-here,timeout=0.5", "--heartbeat-timeout", "0.2"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    err = done.stderr.strip()
+    assert "no LSL stream" in err and "heartbeat" not in err and "Traceback" not in err, err
