@@ -553,3 +553,20 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
     assert {"state", "setpoint", "bci"} <= kinds, (kinds, seen[-500:])
     print(f"zenoh brain: {figures}, {received} of {feeder.sent} commands; --zenoh viewer got "
           f"{len(seen.splitlines())} samples of {sorted(kinds)}; wall {wall:.1f} s")
+
+
+@pytest.mark.parametrize("control,bci", [("auto", None), ("blend", "sim:accuracy=0.8,period=1.0,latency=0.3,seed=1")])
+def test_auto_and_blend_fly_through_the_fly_wiring(control, bci):
+    argv = ["--control", control, "--track", "line", "--speed", "4"] + (["--bci", bci] if bci else [])
+    run = run_flight(argv, VIRTUAL)
+    s = run.summary
+    assert s["completed"], s["exit_reason"]
+    assert s["control"] == control and s["rms_cross_track_m"] < 1.0
+    if control == "auto":                       # the assistant alone; a --bci would be ignored
+        assert s["bci_commands_received"] == 0 and s["bci_authority_fraction"] == 0.0
+        assert all(x.holder == "assistant" for x in run.track_samples() if x.holder)
+    else:                                       # the blend shares authority: 0 < alpha < alpha_max
+        assert s["bci_commands_received"] >= 10
+        alpha_max = run.prep.config.control.blending.alpha_max
+        assert 0.05 < s["bci_authority_fraction"] < alpha_max
+        assert max(x.alpha for x in run.track_samples() if x.alpha is not None) <= alpha_max + 1e-9
