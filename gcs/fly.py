@@ -60,6 +60,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
                              "sim:accuracy=P,period=S,latency=S,seed=N | zenoh:KEYEXPR[,connect=ENDPOINT]; "
                              "commands are read from the start of the track phase (a replay's t=0); "
+                             "a 'land' command (keyboard q) ends the flight with a landing; "
                              "ignored by autopilot/auto")
     parser.add_argument("--record", metavar="FILE", default=None,
                         help="record the BCI commands received to FILE (.csv or .jsonl replay format; "
@@ -93,6 +94,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from gcs.logsetup import add_logging_flags
 
     add_logging_flags(parser)
+    for action in parser._actions:         # fly's console starts at warnings (the status shows the rest)
+        if action.dest == "verbose":
+            action.help = "more log output: -v info (mode changes, authority switches), -vv debug"
+        elif action.dest == "quiet":
+            action.help = "less log output: -q errors only"
 
 
 def _flag_keys() -> dict[str, str]:
