@@ -49,7 +49,7 @@ class ScoreConfig:
     speed_ok_m_s: float = 4.0            # the speed component grows from 0 here ...
     speed_limit_m_s: float = 7.0         # ... to 1 here
     fence_near_m: float = 20.0           # the fence component grows from 0 here to 1 at the fence
-    stale_s: float = 2.5                 # a command older than this is stale
+    stale_s: float = 1.25                # no command for this long = stale: the hygiene max age (1 s) + 25 % jitter
     min_confidence: float = 0.3          # below this the brain never holds authority
 
 

@@ -25,6 +25,7 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("itr_bits_per_min", "ITR [bit/min]", "{:.1f}"),
 )
 SERIES_KEYS = ("path_ned_m", "cross_track_series", "reference_ned_m")
+CONTROL_ORDER = ("brain", "shared", "blend", "auto", "fixed", "autopilot")
 
 
 def _mean_sd(values: list[float]) -> tuple[float, float]:
@@ -43,7 +44,12 @@ def group_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         acc = r.get("accuracy")
         groups[(r["control"], math.nan if acc is None else float(acc))].append(r)
     rows = []
-    for (control, acc), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+    def order(item):  # type: ignore[no-untyped-def]
+        control, acc = item[0]
+        rank = CONTROL_ORDER.index(control) if control in CONTROL_ORDER else len(CONTROL_ORDER)
+        return (math.isnan(acc), acc if not math.isnan(acc) else 0.0, rank, control)
+
+    for (control, acc), rs in sorted(groups.items(), key=order):
         row: dict[str, Any] = {"control": control, "accuracy": acc, "n": len(rs)}
         for key, _, _ in METRICS:
             m, sd = _mean_sd([float(r[key]) if r.get(key) is not None else math.nan for r in rs])
