@@ -164,6 +164,9 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
                     if cmd.intent is Intent.LAND:
                         on_land(flight, cmd, now)
                         continue
+                    if getattr(flight, "phase", "track") != "track":
+                        control.filter.push(cmd, now)     # counted and logged, but the track is over: no setpoint
+                        continue
                     control.on_command(cmd, now)
             log.info("BCI source %s ended; the assistant/hold takes over when the last command goes stale",
                      getattr(adapter, "name", "?"))
