@@ -1,15 +1,16 @@
 """Link budget: uplink/downlink bytes/s at default rates, what fits a 57600-baud SiK radio, and the GCS keeping
 its uplink under `--link-budget`.
 
-Method: (1) a real-time flight at the defaults of `brainpilot fly` (`--control autopilot`, 20 Hz setpoints)
+Method: (1) real-time flights at the defaults of `brainpilot fly` (`--control autopilot`, 20 Hz setpoints)
 against `brainpilot sim` over UDP (PX4 ONBOARD telemetry profile, the API link's default); probes on
-`MavlinkLink` count every frame's bytes each way over a 10 s window on the track, per message type.
+`MavlinkLink` count every frame's bytes each way over a 10 s window on the track, per message type. Twice,
+side by side: as shipped (the session switches off the high-rate streams it never reads on its own link,
+`SessionConfig.unused_streams`) and with the vehicle's default streams left on (`unused_streams=()`).
 (2) The highest setpoint rate that fits a 57600-baud telemetry radio, from the measured SET_POSITION_TARGET
 frame size and the measured non-setpoint uplink, against the SiK figures in
 /work/shared/research/mavlink-notes.md §9: UART 57600 8N1 = 5760 B/s per direction; air 64 kbps with ECC
 off, ~90 % usable = ~7200 B/s of TDM air time shared by both directions; PX4 caps its own serial downlink at
-baud/20 = 2880 B/s (NORMAL profile ~2840 B/s). The mock's UDP downlink (ONBOARD) is far above any radio, so
-the radio rows use PX4's serial cap, and the measured ONBOARD downlink is shown for contrast.
+baud/20 = 2880 B/s (NORMAL profile ~2840 B/s). Scenarios: each measured downlink, PX4's serial cap, none.
 (3) `brainpilot fly --stream-rate 50 --link-budget 2000 --tlog F` as a subprocess against `brainpilot sim`;
 the uplink is counted from the .tlog (frames with our sysid 245) between the first and last setpoint.
 """
@@ -31,8 +32,9 @@ BUDGET_B_S = 2000.0
 GCS_SYSID = 245
 
 
-def _default_rates() -> dict:
-    res = fly_measured({"rate_hz": 20.0, "control": "autopilot", "measure_s": 10.0, "count_types": True})
+def _default_rates(keep_vehicle_streams: bool = False) -> dict:
+    res = fly_measured({"rate_hz": 20.0, "control": "autopilot", "measure_s": 10.0, "count_types": True,
+                        "keep_vehicle_streams": keep_vehicle_streams})
     w = res["window_wall_s"]
     up_types = {k: {"n": n, "bytes": b, "frame_b": b / n, "b_s": b / w} for k, (n, b) in res["up_types"].items()}
     down_types = {k: {"n": n, "bytes": b, "frame_b": b / n, "hz": n / w, "b_s": b / w}
@@ -41,12 +43,15 @@ def _default_rates() -> dict:
             "uplink_by_type": up_types, "downlink_by_type": down_types, "setpoint_rate_hz": res["rate_hz"]}
 
 
-def _radio_fit(d: dict) -> dict:
+def _radio_fit(d: dict, untrimmed_downlink_b_s: float | None = None) -> dict:
     sp = d["uplink_by_type"][SPTLN]["frame_b"]
     other_up = d["uplink_b_s"] - d["uplink_by_type"][SPTLN]["b_s"]
     rows = {}
-    for name, down in (("px4_serial_cap_2880", PX4_SERIAL_CAP_B_S), ("no_downlink", 0.0),
-                       ("mock_onboard_measured", d["downlink_b_s"])):
+    scenarios = [("measured_downlink", d["downlink_b_s"]), ("px4_serial_cap_2880", PX4_SERIAL_CAP_B_S),
+                 ("no_downlink", 0.0)]
+    if untrimmed_downlink_b_s is not None:
+        scenarios.insert(1, ("measured_downlink_untrimmed", untrimmed_downlink_b_s))
+    for name, down in scenarios:
         air_left = AIR_B_S - down - other_up
         up_left = min(UART_B_S - other_up, air_left)
         rows[name] = {"downlink_b_s": down, "uplink_left_b_s": up_left,
@@ -107,13 +112,20 @@ def _budget_flight() -> dict:
     return res
 
 
+def _print_rates(name: str, d: dict) -> None:
+    print(f"   {name} ({d['window_s']:.1f} s): uplink {d['uplink_b_s']:.0f} B/s, downlink {d['downlink_b_s']:.0f} B/s")
+    top = sorted(d["downlink_by_type"].items(), key=lambda kv: -kv[1]["b_s"])[:6]
+    print("     downlink by type: " + ", ".join(f"{k} {v['hz']:.0f} Hz x {v['frame_b']:.0f} B" for k, v in top))
+
+
 def main() -> None:
     d = _default_rates()
-    print(f"   defaults (autopilot control, 20 Hz setpoints, PX4 ONBOARD telemetry over UDP, {d['window_s']:.1f} s):"
-          f" uplink {d['uplink_b_s']:.0f} B/s, downlink {d['downlink_b_s']:.0f} B/s")
-    top = sorted(d["downlink_by_type"].items(), key=lambda kv: -kv[1]["b_s"])[:6]
-    print("   downlink by type: " + ", ".join(f"{k} {v['hz']:.0f} Hz x {v['frame_b']:.0f} B" for k, v in top))
-    fit = _radio_fit(d)
+    _print_rates("defaults (autopilot control, 20 Hz setpoints, session trims unread streams)", d)
+    raw = _default_rates(keep_vehicle_streams=True)
+    _print_rates("same, vehicle's default streams left on", raw)
+    ratio = raw["downlink_b_s"] / d["downlink_b_s"]
+    print(f"     downlink untrimmed / trimmed: {ratio:.2f}x (side by side)")
+    fit = _radio_fit(d, raw["downlink_b_s"])
     print(f"   SET_POSITION_TARGET_LOCAL_NED frame {fit['setpoint_frame_b']:.0f} B; other uplink "
           f"{fit['other_uplink_b_s']:.0f} B/s")
     for name, row in fit["scenarios"].items():
@@ -122,8 +134,9 @@ def main() -> None:
     b = _budget_flight()
     print(f"   `{b['command']}`: exit {b['exit_code']}; setpoints {b['setpoint_hz']:.1f} Hz = {b['setpoint_b_s']:.0f} B/s,"
           f" total uplink {b['uplink_b_s']:.0f} B/s (budget {BUDGET_B_S:.0f}) over {b['window_s']:.1f} s")
-    write("link_budget", {"method": __doc__.split("Method: ")[1].strip(), "defaults": d, "radio_57600": fit,
-                          "budget_flight": {"budget_b_s": BUDGET_B_S, "requested_hz": 50.0, **b}})
+    write("link_budget", {"method": __doc__.split("Method: ")[1].strip(), "defaults": d,
+                          "defaults_untrimmed_streams": raw, "downlink_ratio_untrimmed_over_trimmed": ratio,
+                          "radio_57600": fit, "budget_flight": {"budget_b_s": BUDGET_B_S, "requested_hz": 50.0, **b}})
 
 
 if __name__ == "__main__":

@@ -220,6 +220,10 @@ def gcs_main(spec: dict) -> None:
                               control=control, stream_hz=float(spec.get("rate_hz", 20.0)),
                               budget_bytes_s=spec.get("budget_bytes_s"), signal_action="hold",
                               heartbeat_timeout_s=15.0, ready_timeout_s=30.0)
+        if spec.get("keep_vehicle_streams"):          # leave the vehicle's default telemetry untrimmed
+            import dataclasses
+
+            config = dataclasses.replace(config, session=dataclasses.replace(config.session, unused_streams=()))
         law, extra = None, []
         if control != "autopilot":
             from bci_adapters import registry

@@ -57,9 +57,10 @@ def test_radio_fit_matches_the_notes_arithmetic():
 
     d = {"uplink_b_s": 1321.0, "downlink_b_s": 7278.0,
          "uplink_by_type": {"SET_POSITION_TARGET_LOCAL_NED": {"frame_b": 65.0, "b_s": 1300.0}}}
-    fit = _radio_fit(d)
+    fit = _radio_fit(d, 7278.0)
     rows = fit["scenarios"]
     # mavlink-notes §9: PX4 telemetry with ECC off leaves ~4300 B/s -> ~66 Hz; no downlink: UART-bound 88 Hz
     assert rows["px4_serial_cap_2880"]["max_setpoint_hz"] == pytest.approx((7200 - 2880 - 21) / 65)
     assert round(rows["no_downlink"]["max_setpoint_hz"]) == 88
-    assert rows["mock_onboard_measured"]["max_setpoint_hz"] == 0.0
+    assert rows["measured_downlink_untrimmed"]["max_setpoint_hz"] == 0.0     # 7278 B/s leaves no air time
+    assert rows["measured_downlink"]["max_setpoint_hz"] == 0.0
