@@ -48,6 +48,15 @@ class BciAdapter(Protocol):
     def commands(self) -> AsyncIterator[BciCommand]: ...
 
 
+async def drain(queue) -> AsyncIterator[BciCommand]:  # type: ignore[no-untyped-def]
+    """Yield commands a thread-edge adapter put on `queue` until it puts None (the source ended)."""
+    while True:
+        cmd = await queue.get()
+        if cmd is None:
+            return
+        yield cmd
+
+
 def parse_kv(args: str, spec_name: str, allowed: dict[str, Callable[[str], Any]],
              flags: frozenset[str] = frozenset()) -> dict[str, Any]:
     """Parse "k=v,k2=v2,flag" against `allowed` converters; one-line UserError naming the bad field."""

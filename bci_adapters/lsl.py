@@ -38,7 +38,7 @@ from gcs.errors import FlightError, UserError
 from gcs.types import BciCommand, Intent
 
 from . import labels
-from .base import AdapterContext, parse_kv
+from .base import AdapterContext, drain, parse_kv
 from .hygiene import DROPPED, RECEIVED, CommandLog
 
 log = logging.getLogger(__name__)
@@ -246,10 +246,7 @@ class LslAdapter:
 
     async def commands(self) -> AsyncIterator[BciCommand]:
         assert self._queue is not None, "use 'async with adapter' first"
-        while True:
-            cmd = await self._queue.get()
-            if cmd is None:
-                return
+        async for cmd in drain(self._queue):
             yield cmd
 
     # -- thread (the only code that calls blocking pylsl functions) ---------------------------------

@@ -28,7 +28,7 @@ from typing import Any, Self
 from gcs.errors import UserError
 from gcs.types import BciCommand
 
-from .base import AdapterContext, parse_kv
+from .base import AdapterContext, drain, parse_kv
 from .hygiene import DROPPED, RECEIVED, CommandLog
 
 log = logging.getLogger(__name__)
@@ -226,10 +226,7 @@ class ZenohAdapter:
 
     async def commands(self) -> AsyncIterator[BciCommand]:
         assert self._queue is not None, "use 'async with adapter' first"
-        while True:
-            cmd = await self._queue.get()
-            if cmd is None:
-                return
+        async for cmd in drain(self._queue):
             yield cmd
 
 
