@@ -149,9 +149,10 @@ class StreamerSection:
 @dataclass(frozen=True, slots=True)
 class RerunSection:
     mode: str = _f("off", "--rerun: spawn | connect[=URL] | save=FILE | off (or '+'-joined)")
-    state_hz: float = _f(20.0, "vehicle pose rate in the recording", gt=0)
-    control_hz: float = _f(20.0, "controller diagnostics rate in the recording", gt=0)
-    path_hz: float = _f(5.0, "flown-path refresh rate", gt=0)
+    state_hz: float = _f(10.0, "vehicle pose rate in the recording (Rerun costs CPU: keep it modest)", gt=0)
+    setpoint_hz: float = _f(10.0, "setpoint rate in the recording", gt=0)
+    control_hz: float = _f(10.0, "controller diagnostics and authority rate in the recording", gt=0)
+    path_hz: float = _f(2.0, "flown-path refresh rate", gt=0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -590,7 +591,8 @@ def command_filter_kwargs(config: Config) -> dict[str, Any]:
 def rerun_kwargs(config: Config) -> dict[str, Any]:
     """Keyword arguments for `gcs.viz.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
     r = config.rerun
-    return {"mode": r.mode, "state_hz": r.state_hz, "control_hz": r.control_hz, "path_hz": r.path_hz}
+    return {"mode": r.mode, "state_hz": r.state_hz, "setpoint_hz": r.setpoint_hz, "control_hz": r.control_hz,
+            "authority_hz": r.control_hz, "path_hz": r.path_hz}
 
 
 # dotted keys the standard `fly` flags map onto (argparse dest → dotted key), for the composition root

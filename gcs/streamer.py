@@ -12,6 +12,7 @@ import asyncio
 import dataclasses
 import logging
 import math
+from collections import deque
 
 from gcs.link import codec
 from gcs.link.codec import Autopilot
@@ -25,6 +26,8 @@ SPTLN_FRAME_BYTES = 65          # SET_POSITION_TARGET_LOCAL_NED, MAVLink 2 unsig
 DEFAULT_RATE_HZ = 20.0
 DEFAULT_STALE_S = 0.5
 MIN_RATE_HZ = 2.0               # PX4 leaves offboard below ~2 Hz
+OTHER_UPLINK_B_S = 21.0 + 15.0  # GCS heartbeat (21 B at 1 Hz) + an allowance for commands and requests
+IMMEDIATE_SHARE = 0.25          # immediate sends may exceed the periodic rate by this share over any 1 s
 
 
 class SetpointStreamer:
@@ -38,16 +41,20 @@ class SetpointStreamer:
         self.envelope = envelope or SafetyEnvelope()
         self.requested_rate_hz = float(rate_hz)
         self.rate_hz = float(rate_hz)
+        self.budget_bytes_s = budget_bytes_s
         if budget_bytes_s is not None:
             if not budget_bytes_s > 0:
                 raise ValueError(f"budget_bytes_s must be > 0, got {budget_bytes_s!r}")
-            self.rate_hz = min(self.rate_hz, budget_bytes_s / SPTLN_FRAME_BYTES)
+            # the budget covers the whole uplink: the 1 Hz heartbeat and command traffic come first, and
+            # immediate sends (fresh BCI commands) may add IMMEDIATE_SHARE on top of the periodic rate
+            spare = budget_bytes_s - OTHER_UPLINK_B_S
+            self.rate_hz = min(self.rate_hz, spare / (SPTLN_FRAME_BYTES * (1.0 + IMMEDIATE_SHARE)))
             if self.rate_hz < rate_hz:
                 log.warning("setpoint rate limited to %.1f Hz by the link budget of %.0f B/s", self.rate_hz,
                             budget_bytes_s)
             if self.rate_hz < MIN_RATE_HZ:
-                raise ValueError(f"link budget {budget_bytes_s:g} B/s allows only {self.rate_hz:.1f} Hz of "
-                                 f"setpoints; PX4 needs >= {MIN_RATE_HZ:g} Hz")
+                raise ValueError(f"link budget {budget_bytes_s:g} B/s allows only {max(self.rate_hz, 0.0):.1f} Hz "
+                                 f"of setpoints; PX4 needs >= {MIN_RATE_HZ:g} Hz")
         self.stale_s = float(stale_s)
         self.source: Topic[Setpoint] | None = None     # optional: read the newest value from a topic
         self.sent: Topic[Setpoint] = Topic("setpoint_sent")   # what actually left (after safety)
@@ -63,6 +70,8 @@ class SetpointStreamer:
         self._next_t = 0.0
         self._last_send_t: float | None = None
         self.immediate_sends = 0
+        self._immediate_times: deque[float] = deque()   # immediate sends within the last second
+        self._last_chosen: Setpoint | None = None
 
     # ---- producer side ------------------------------------------------------------------------------------------
     def submit(self, sp: Setpoint) -> None:
@@ -110,6 +119,7 @@ class SetpointStreamer:
         """The setpoint to send now (before safety) and whether it is the stale-hold. Pure apart from the
         hold latch."""
         sp = self.newest()
+        self._last_chosen = sp
         if sp is not None and (now_s - sp.t_s <= self.stale_s or _is_hold(sp)):
             self._hold = None
             return sp, False
@@ -137,18 +147,22 @@ class SetpointStreamer:
     def send_now(self) -> bool:
         """Send the newest setpoint at once (a fresh BCI command must not wait for the next tick).
 
-        The periodic schedule restarts from here, so the rate (and the link budget) still holds: an
-        immediate send closer than a quarter period to the previous one is left to the next tick.
+        The periodic schedule restarts from here, so a command costs at most one extra frame. Over any
+        second at most IMMEDIATE_SHARE x rate immediate sends happen (at least one; the link budget
+        reserves that share); beyond it a command waits for the next tick.
         """
         loop = asyncio.get_running_loop()
         now = loop.time()
-        period = 1.0 / self.rate_hz
-        if self._last_send_t is not None and now - self._last_send_t < 0.25 * period:
-            return False
+        window = self._immediate_times
+        while window and now - window[0] >= 1.0:
+            window.popleft()
+        if len(window) + 1 > max(1.0, self.rate_hz * IMMEDIATE_SHARE) or self.newest() is self._last_chosen:
+            return False        # over the share of immediate sends, or nothing new to send
         if not self._tick(now):
             return False
+        window.append(now)
         self.immediate_sends += 1
-        self._next_t = now + period
+        self._next_t = now + 1.0 / self.rate_hz
         return True
 
     def _tick(self, now: float) -> bool:

@@ -276,7 +276,11 @@ def test_streamer_budget_bounds_the_rate():
     s = object()
     with pytest.raises(ValueError, match="budget"):
         SetpointStreamer(s, rate_hz=20.0, budget_bytes_s=100.0)
-    assert SetpointStreamer(s, rate_hz=50.0, budget_bytes_s=1300.0).rate_hz == pytest.approx(20.0)
+    # the whole uplink fits: setpoints (+ the share of immediate sends) after the heartbeat and commands
+    from gcs.streamer import IMMEDIATE_SHARE, OTHER_UPLINK_B_S, SPTLN_FRAME_BYTES
+    rate = SetpointStreamer(s, rate_hz=50.0, budget_bytes_s=1300.0).rate_hz
+    assert rate == pytest.approx((1300.0 - OTHER_UPLINK_B_S) / (SPTLN_FRAME_BYTES * (1 + IMMEDIATE_SHARE)))
+    assert rate * SPTLN_FRAME_BYTES * (1 + IMMEDIATE_SHARE) + OTHER_UPLINK_B_S <= 1300.0 + 1e-9
 
 
 def test_streamer_is_silent_while_the_link_is_lost():

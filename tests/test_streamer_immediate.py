@@ -39,18 +39,22 @@ def test_send_now_sends_immediately_and_restarts_the_schedule():
         t_cmd = loop.time()
         st.submit(Setpoint(t_s=t_cmd, vel_ned_m_s=(0.0, 2.0, 0.0), yaw_rad=0.0))
         assert st.send_now() is True
-        assert st.send_now() is False                # too close to the previous send: left to the next tick
+        same = st.send_now()                          # nothing new since: nothing sent
+        burst = []
+        for k in range(30):                           # a burst of new commands: the rate share caps it
+            st.submit(Setpoint(t_s=t_cmd, vel_ned_m_s=(0.0, 2.0 + k * 1e-3, 0.0), yaw_rad=0.0))
+            burst.append(st.send_now())
         await asyncio.sleep(1.0)
         task.cancel()
-        return t_cmd, s.link.sent, st
+        return t_cmd, s.link.sent, st, burst, same
 
-    t_cmd, sent, st = clock.run(main(), float("inf"))
+    t_cmd, sent, st, burst, same = clock.run(main(), float("inf"))
+    assert same is False
     first_new = next(t for t, m in sent if m.vy > 1.5)
     assert first_new == t_cmd                         # no wait for the next stream tick
     times = [t for t, _ in sent]
-    gaps = [b - a for a, b in zip(times, times[1:])]
-    assert min(gaps) >= 0.05 * 0.25 - 1e-9            # never faster than a quarter period
     after = [t for t in times if t > t_cmd]
     assert after and abs(after[0] - t_cmd - 0.05) < 1e-6   # the schedule restarted from the immediate send
-    assert st.immediate_sends == 1
-    assert 19 <= len(sent) <= 28                      # ~20 Hz over 1.32 s plus one extra
+    assert st.immediate_sends == 1 + sum(burst) and sum(burst) == 4   # 20 Hz x 25 % = 5 per second
+    for t0 in times:                                  # over any 1 s window: the rate plus its share
+        assert sum(1 for t in times if t0 <= t < t0 + 1.0) <= 20 * 1.25 + 1
