@@ -9,9 +9,8 @@ brain mode up/down set the commanded vertical velocity to -/+0.5 m/s at once, so
 every SET_POSITION_TARGET_LOCAL_NED on arrival (monotonic clock, shared by all processes) and forwards it to
 the mock. Latency = arrival - push. In each flight the GCS cycles 3 s blocks of
 - `immediate`: the shipped path (`SharedControl.on_command` recomputes and calls `SetpointStreamer.send_now()`,
-  which skips the immediate send when the previous send is less than a quarter period old);
-- `next_tick`: the plain fixed-rate alternative (`send_now` hidden: the command waits for the next stream tick);
-- `immediate_unguarded`: a benchmark-only variant, `send_now` with that quarter-period guard lifted,
+  which sends at once unless immediate sends already used their 25 % share of the rate in the last second);
+- `next_tick`: the plain fixed-rate alternative (`send_now` hidden: the command waits for the next stream tick),
 so they are compared side by side on the same flight. Cases: 20 and 50 Hz, Rerun recording off and on
 (`gcs.viz.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `on_command` (LSL transport and the
 adapter thread's hand-over to the loop) and `on_command` -> arrival (the GCS + socket).
@@ -76,7 +75,7 @@ def main() -> None:
             a["immediate_sends"] = res.get("immediate_sends")
             a["setpoints_sent"] = res.get("setpoints_sent")
             results["cases"][key] = a
-            for mode in ("immediate", "next_tick", "immediate_unguarded"):
+            for mode in ("immediate", "next_tick"):
                 s = a.get(mode, {}).get("total_ms", {"n": 0})
                 if not s.get("n"):
                     print(f"   {key:>18} {mode:>9}: no samples")

@@ -261,15 +261,8 @@ def gcs_main(spec: dict) -> None:
             sent0 = fl.streamer.setpoints_sent
             imm0 = fl.streamer.immediate_sends
             if toggle_s:
-                # cycle the BCI send path in blocks: shipped send_now / plain next tick / send_now without the
-                # quarter-period guard (benchmark-only variant: what removing the guard would buy)
-                guarded = fl.streamer.send_now
-
-                def unguarded() -> bool:
-                    fl.streamer._last_send_t = None
-                    return guarded()
-
-                modes = ("immediate", "next_tick", "immediate_unguarded")
+                # cycle the BCI send path in blocks: shipped send_now / the plain next-tick alternative
+                modes = ("immediate", "next_tick")
                 k = 0
                 end = w0 + measure_s
                 while time.monotonic() < end - 0.5:
@@ -277,8 +270,6 @@ def gcs_main(spec: dict) -> None:
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
                         fl.streamer.send_now = None          # SharedControl.on_command then only submits
-                    elif mode == "immediate_unguarded":
-                        fl.streamer.send_now = unguarded
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
