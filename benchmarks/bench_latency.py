@@ -1,7 +1,7 @@
 """BCI -> setpoint latency: from a pylsl outlet's push to the first SET_POSITION_TARGET_LOCAL_NED reflecting it
 arriving on the mock's side of a real UDP socket.
 
-Method (benchmarks/rig.py): a pylsl outlet process pushes "up"/"down" markers alternately every 0.1-0.2 s
+Method (benchmarks/rig.py): a pylsl outlet process pushes "up"/"down" markers alternately every 0.25-0.45 s
 (random gaps, so pushes land anywhere between stream ticks) and logs `time.monotonic()` just before each
 `push_sample`. The GCS child flies `--control brain` with `--bci lsl:name=...` against `brainpilot sim`; in
 brain mode up/down set the commanded vertical velocity to -/+0.5 m/s at once, so the first setpoint whose
@@ -24,7 +24,7 @@ import tempfile
 from benchmarks.common import spread, write
 from benchmarks.rig import fly_measured
 
-MEASURE_S = 18.0
+MEASURE_S = 24.0
 TOGGLE_S = 3.0
 TARGET_P99_MS = 5.0
 

@@ -178,7 +178,8 @@ def relay_main(gcs_port: int, out_path: str) -> None:
 
 
 def outlet_main(name: str, out_path: str) -> None:
-    """Push 'up'/'down' alternately every 0.1-0.2 s (random, so pushes fall anywhere between stream ticks)."""
+    """Push 'up'/'down' alternately every 0.25-0.45 s (random, so pushes fall anywhere between stream ticks;
+    about 3 commands/s, above any real BCI decoder's rate, and within the streamer's share of immediate sends)."""
     import pylsl
 
     flag = {"stop": False}
@@ -190,7 +191,7 @@ def outlet_main(name: str, out_path: str) -> None:
     print("OUTLET", flush=True)
     label = "down"
     while not flag["stop"]:
-        time.sleep(rng.uniform(0.1, 0.2))
+        time.sleep(rng.uniform(0.25, 0.45))
         label = "up" if label == "down" else "down"
         t = time.monotonic()
         outlet.push_sample([label])
