@@ -576,7 +576,11 @@ class VehicleSession:
             home = self._fields.get("home_lat_lon_alt")
             p7 = home[2] + altitude_m if home else None
             params = (None, None, None, None, None, None, p7)
-        climbing = lambda: -self.state.pos_ned_m[2] > 0.3 * altitude_m  # noqa: E731
+        def climbing() -> bool:
+            """The first copy worked: the vehicle left the ground (a re-sent takeoff is then refused)."""
+            st = self.state
+            return st.landed_state in (2, 3) or -st.pos_ned_m[2] > 0.3 or st.vel_ned_m_s[2] < -0.2
+
         await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, *params, what=f"takeoff to {altitude_m:g} m",
                            done=climbing)
         timeout_s = timeout_s if timeout_s is not None else 20.0 + altitude_m / 0.5

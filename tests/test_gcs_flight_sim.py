@@ -91,8 +91,10 @@ def test_commands_survive_30_percent_packet_loss(autopilot):
         result = _fly(gcs_url, track="hover", duration_s=5.0)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert result.completed, result.exit_reason                  # arm, takeoff, mode changes, land all made it
-    assert result.commands_retried > 0                            # ... through retries
+    assert 0.15 < result.link_loss_fraction < 0.45                # the loss was real (sequence numbers)
     assert disarmed is not None
+    # (whether a retry was needed here depends on which packets the wall-clock timing exposed to the loss;
+    # tests/test_flight_loss_retries.py shows the retries deterministically on virtual time)
 
 
 def test_fly_command_exit_codes_and_summary(tmp_path):
