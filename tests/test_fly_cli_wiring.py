@@ -40,7 +40,7 @@ def _subparsers(parser: argparse.ArgumentParser, prefix: str = "brainpilot"):  #
 def test_every_flag_of_every_subcommand_has_help():
     parser = build_parser()
     commands = dict(_subparsers(parser))
-    for name in ("sim", "fly", "experiment", "config", "bci-publish"):
+    for name in ("sim", "fly", "experiment", "demo", "config", "bci-publish"):
         assert f"brainpilot {name}" in commands, sorted(commands)
     missing = []
     for prog, p in commands.items():
