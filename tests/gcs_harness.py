@@ -10,7 +10,11 @@ import warnings
 
 from gcs import clock
 
-SLOW_CALLBACK_WALL_S = 0.05
+# A callback that blocks on I/O or sleeps holds the loop for its whole timeout (0.25 s and up); on a shared
+# 2-core CI machine the OS alone can deschedule this process for ~0.1 s, so a tighter wall-clock bound reports
+# the machine, not our code (a CI run failed on a 75 ms preemption at 10x speedup). CPU-heavy ticks are measured
+# in benchmarks/, not here.
+SLOW_CALLBACK_WALL_S = 0.25
 
 
 class _Collect(logging.Handler):
@@ -23,8 +27,8 @@ class _Collect(logging.Handler):
 
 
 def run_debug(coro_fn, speedup: float = math.inf):  # type: ignore[no-untyped-def]
-    """`coro_fn()` on `clock.make_loop(speedup)` with debug on; slow_callback_duration = 50 ms of wall time
-    (in loop seconds that is 0.05 x speedup on a scaled loop). Asserts that asyncio warned about nothing."""
+    """`coro_fn()` on `clock.make_loop(speedup)` with debug on; slow_callback_duration = 0.25 s of wall time
+    (in loop seconds that is 0.25 x speedup on a scaled loop). Asserts that asyncio warned about nothing."""
     # the test process holds many long-lived objects (pytest, hypothesis): freeze them so a full GC pass
     # inside a callback does not masquerade as our code blocking the loop
     gc.collect()
