@@ -31,8 +31,11 @@ from collections.abc import Callable, Iterable, Sequence
 import numpy as np
 
 from gcs.clock import speedup_of
+from sitl_mock.autopilot import Autopilot
 from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
 from sitl_mock.loopback import LoopbackEnd
+from sitl_mock.params import ParamTable
+from sitl_mock.sim import Simulator
 from sitl_mock.transports import LinkFaults, Transport, open_transport
 
 log = logging.getLogger(__name__)
@@ -99,10 +102,6 @@ class MockVehicle:
         await self.stop()
 
     async def start(self) -> None:
-        from sitl_mock.autopilot import Autopilot
-        from sitl_mock.params import ParamTable
-        from sitl_mock.sim import Simulator
-
         rng = np.random.default_rng(self.seed)
         sim_seed, link_seed = (int(v) for v in rng.integers(0, 2**63 - 1, size=2))
         self.sim = Simulator(physics_hz=self.physics_hz, seed=sim_seed)
