@@ -7,7 +7,10 @@ entity carries `ViewCoordinates.FRD`: x north/forward, y east/right, z down, so 
 Off the control path: every `RerunSink.log_*` method is cheap and non-blocking. It rate-limits on the
 caller's thread (a few float compares), then appends a small tuple to a bounded queue; one worker thread
 owns the recording stream, opens the sinks (spawning a viewer or connecting can take seconds), and does all
-rerun calls. When the queue is full the oldest item is dropped and counted. Any exception inside the sink
+rerun calls. The worker is not woken per row: it wakes every `flush_period_s` (0.5 s; at once on close or when
+the queue passes half full), collects the temporal rows of each entity (scalars, poses, points, arrows, text) and
+sends each entity's rows with one columnar `send_columns` call on both timelines; static items and line strips
+are logged one by one. When the queue is full the oldest item is dropped and counted. Any exception inside the sink
 is caught and logged once per method; a viewer that is absent, slow or crashes never reaches the flight.
 
 Time: every row is stamped on two timelines: `vehicle_time` (seconds on the vehicle clock, from
@@ -75,6 +78,8 @@ _COLORS = {
     "arms": (40, 40, 40), "rotors": (90, 90, 220), "heading": (230, 30, 30),
     "measured": (30, 144, 255), "setpoint_series": (255, 165, 0), "controller": (60, 179, 113),
 }
+# temporal rows of these kinds are batched per entity and sent with `send_columns` every flush period
+_COLUMNAR_KINDS = frozenset({"scalar", "pose", "points", "arrow", "text"})
 
 
 # --------------------------------------------------------------------------------------------- mode
@@ -316,14 +321,15 @@ class RerunSink:
     `control_hz` (gains, errors, controller velocity), `authority_hz` (α, holder, score; a switch is always
     logged, with its event), `path_hz` (re-log of the current flown-path segment, points `path_spacing_m`
     apart); every BCI command is logged. At most `queue_max` rows wait for the worker (oldest dropped,
-    counted in `dropped`). Use as a context manager or call `close()`.
+    counted in `dropped`). The worker sends what was queued every `flush_period_s` s of wall time (a live viewer
+    lags by up to that much) and everything on `close()`. Use as a context manager or call `close()`.
     """
 
     def __init__(self, mode: RerunMode | str = "off", application_id: str = APPLICATION_ID, *,
                  recording_id: str | None = None, state_hz: float = 20.0, setpoint_hz: float = 20.0,
                  control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0,
                  path_spacing_m: float = 0.25, path_segment_points: int = 256, queue_max: int = 20000, send_blueprint: bool = True,
-                 spawn_port: int = 9876, glyph_arm_m: float = 0.5) -> None:
+                 spawn_port: int = 9876, glyph_arm_m: float = 0.5, flush_period_s: float = 0.5) -> None:
         self.mode = parse_rerun_mode(mode) if isinstance(mode, str) else mode
         self.application_id = application_id
         self.recording_id = recording_id
@@ -340,6 +346,8 @@ class RerunSink:
         self.rate_limited = 0      # calls skipped by the rate limits
         self.errors: collections.Counter[str] = collections.Counter()
         self._queue: collections.deque = collections.deque(maxlen=max(16, int(queue_max)))
+        self.flush_period_s = max(0.01, float(flush_period_s))
+        self._high_water = self._queue.maxlen // 2     # wake the worker early only past this many rows
         self._wake = threading.Event()
         self._closing = False
         self._limiter = _RateLimiter()
@@ -390,11 +398,14 @@ class RerunSink:
             self._offset_s = offset
 
     def _push(self, item: tuple) -> None:
-        if len(self._queue) == self._queue.maxlen:
+        queue = self._queue
+        n = len(queue)
+        if n == queue.maxlen:
             self.dropped += 1
-        self._queue.append(item)
+        queue.append(item)
         self.logged += 1
-        self._wake.set()
+        if n >= self._high_water and not self._wake.is_set():
+            self._wake.set()        # no wake per row: the worker polls every flush_period_s
 
     def _emit(self, t_s: float | None, entity: str, kind: str, *payload: Any) -> None:
         """Queue one row; t_s None = static."""
@@ -675,21 +686,29 @@ class RerunSink:
             self._note_error("open")
             self.enabled = False
             return
+        import numpy as np
         import rerun as rr
 
+        batches: dict[str, _Batch] = {}
         try:
             while True:
-                self._wake.wait(0.5)
+                # a timed wait, not a wake per row: callers set the event only on close or at the high-water mark
+                self._wake.wait(self.flush_period_s)
                 self._wake.clear()
-                while self._queue:
-                    item = self._queue.popleft()
+                closing = self._closing
+                queue = self._queue
+                for _ in range(len(queue)):
+                    item = queue.popleft()
                     try:
-                        self._write(rr, rec, item)
+                        self._take(rr, np, rec, item, batches)
                     except Exception:  # noqa: BLE001
                         self._note_error(f"write {item[3]}")
-                if self._closing and not self._queue:
+                self._flush_batches(rr, np, rec, batches)
+                if closing and not queue:
                     break
         finally:
+            with contextlib.suppress(Exception):
+                self._flush_batches(rr, np, rec, batches)
             try:
                 rec.flush(timeout_sec=5.0)
             except Exception:  # noqa: BLE001 - an unreachable viewer must not lose the file
@@ -697,7 +716,71 @@ class RerunSink:
             with contextlib.suppress(Exception):
                 rec.disconnect()
 
+    def _take(self, rr: Any, np: Any, rec: Any, item: tuple, batches: dict[str, _Batch]) -> None:
+        """Append a temporal row of a columnar kind to its entity's batch; log anything else at once."""
+        t_vehicle, t_session, entity, kind, payload = item
+        if t_vehicle is not None and kind in _COLUMNAR_KINDS:
+            batch = batches.get(entity)
+            if batch is None or batch.kind != kind:
+                if batch is not None:       # an entity that changed kind: keep its rows, in order
+                    self._flush_one(rr, np, rec, entity, batch)
+                batch = batches[entity] = _Batch(kind)
+            batch.t_vehicle.append(t_vehicle)
+            batch.t_session.append(t_session)
+            batch.payloads.append(payload)
+            return
+        self._write(rr, rec, item)
+
+    def _flush_batches(self, rr: Any, np: Any, rec: Any, batches: dict[str, _Batch]) -> None:
+        for entity, batch in list(batches.items()):
+            del batches[entity]
+            try:
+                self._flush_one(rr, np, rec, entity, batch)
+            except Exception:  # noqa: BLE001
+                self._note_error(f"write {batch.kind}")
+
+    @staticmethod
+    def _flush_one(rr: Any, np: Any, rec: Any, entity: str, batch: _Batch) -> None:
+        """One `send_columns` call for all rows of one entity, stamped on both timelines."""
+        n = len(batch.payloads)
+        if n == 0:
+            return
+        indexes = [rr.TimeColumn(VEHICLE_TIMELINE, duration=np.asarray(batch.t_vehicle, dtype=np.float64)),
+                   rr.TimeColumn(SESSION_TIMELINE, duration=np.asarray(batch.t_session, dtype=np.float64))]
+        kind, payloads = batch.kind, batch.payloads
+        if kind == "scalar":
+            values = [p[0] for p in payloads]
+            if all(isinstance(v, float) for v in values):
+                columns = rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64))
+            else:                       # rows of several series (gains: one per axis)
+                rows = [list(v) if isinstance(v, (list, tuple)) else [float(v)] for v in values]
+                flat = np.asarray([x for row in rows for x in row], dtype=np.float64)
+                columns = rr.Scalars.columns(scalars=flat).partition([len(row) for row in rows])
+        elif kind == "pose":
+            columns = rr.Transform3D.columns(
+                translation=np.asarray([p[0] for p in payloads], dtype=np.float32),
+                quaternion=np.asarray([p[1] for p in payloads], dtype=np.float32))
+        elif kind == "points":
+            # each row holds one or more points; colour and radius repeat per point
+            counts = [len(p[0]) for p in payloads]
+            positions = np.asarray([pt for p in payloads for pt in p[0]], dtype=np.float32).reshape(-1, 3)
+            colors = np.asarray([p[1] for p in payloads for _ in p[0]], dtype=np.uint8).reshape(-1, 3)
+            radii = np.asarray([p[2] for p in payloads for _ in p[0]], dtype=np.float32)
+            columns = rr.Points3D.columns(positions=positions, colors=colors, radii=radii).partition(counts)
+        elif kind == "arrow":
+            columns = rr.Arrows3D.columns(
+                origins=np.asarray([p[0] for p in payloads], dtype=np.float32),
+                vectors=np.asarray([p[1] for p in payloads], dtype=np.float32),
+                colors=np.tile(np.asarray(_COLORS["setpoint"], dtype=np.uint8), (n, 1)),
+                radii=np.full(n, 0.05, dtype=np.float32))
+        elif kind == "text":
+            columns = rr.TextLog.columns(text=[p[0] for p in payloads], level=[p[1] for p in payloads])
+        else:
+            raise ValueError(f"unknown columnar kind {kind!r}")
+        rec.send_columns(entity, indexes=indexes, columns=columns)
+
     def _write(self, rr: Any, rec: Any, item: tuple) -> None:
+        """Log one row with `rec.log` (static items and the rare kinds that are not batched)."""
         t_vehicle, t_session, entity, kind, payload = item
         static = t_vehicle is None
         if not static and (t_vehicle, t_session) != self._worker_time:
@@ -713,19 +796,20 @@ class RerunSink:
                     else rr.SeriesLines(names=name), static=True)
         elif kind == "pose":
             pos, quat = payload
-            rec.log(entity, rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=quat)))
+            rec.log(entity, rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=quat)), static=static)
         elif kind == "strips":
             strips, color, radius, labels = payload
             rec.log(entity, rr.LineStrips3D(strips, colors=color, radii=radius, labels=labels), static=static)
         elif kind == "points":
             pts, color, radius = payload
-            rec.log(entity, rr.Points3D(pts, colors=color, radii=radius))
+            rec.log(entity, rr.Points3D(pts, colors=color, radii=radius), static=static)
         elif kind == "arrow":
             origin, vec = payload
-            rec.log(entity, rr.Arrows3D(origins=[origin], vectors=[vec], colors=_COLORS["setpoint"], radii=0.05))
+            rec.log(entity, rr.Arrows3D(origins=[origin], vectors=[vec], colors=_COLORS["setpoint"], radii=0.05),
+                    static=static)
         elif kind == "text":
             text, level = payload
-            rec.log(entity, rr.TextLog(text, level=level))
+            rec.log(entity, rr.TextLog(text, level=level), static=static)
         elif kind == "glyph":
             glyph = payload[0]
             rec.log(f"{entity}/arms", rr.LineStrips3D(glyph["arms"], colors=_COLORS["arms"], radii=0.03),
@@ -736,6 +820,18 @@ class RerunSink:
                                                          radii=0.03), static=True)
         else:
             raise ValueError(f"unknown item kind {kind!r}")
+
+
+class _Batch:
+    """Temporal rows of one entity waiting for the worker's next `send_columns` (worker thread only)."""
+
+    __slots__ = ("kind", "t_vehicle", "t_session", "payloads")
+
+    def __init__(self, kind: str) -> None:
+        self.kind = kind
+        self.t_vehicle: list[float] = []
+        self.t_session: list[float] = []
+        self.payloads: list[tuple] = []
 
 
 # ------------------------------------------------------------------------------ wiring into a Flight
