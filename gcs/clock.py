@@ -19,7 +19,8 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
-_EPOLL_RESOLUTION_S = 0.002
+_EPOLL_RESOLUTION_S = 0.002    # shorter waits do not use epoll's timeout at all
+_EPOLL_SLACK_S = 0.0011        # epoll's timeout granularity (1 ms, rounded up) plus margin
 
 
 class ScaledTimeLoop(asyncio.SelectorEventLoop):
@@ -39,14 +40,23 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
             if timeout is None:
                 return select(None)
             wall = timeout / factor
-            if wall >= _EPOLL_RESOLUTION_S or wall <= 0:
-                return select(wall)
-            # epoll rounds timeouts up to whole milliseconds: at high speedups that would stretch every
-            # short timer to 1 ms of wall time, so short waits poll, sleep precisely, and poll again.
-            events = select(0)
+            if wall <= 0:
+                return select(0)
+            # epoll rounds every timeout up to a whole millisecond, so a timer would fire 0-1 ms late (1 ms of
+            # jitter on a 50 Hz stream, and at high speedups every short timer stretched to 1 ms of wall
+            # time). Wait on epoll for all but the last millisecond, then sleep the rest precisely and poll
+            # again: I/O during the long part still wakes the loop at once; in the last millisecond it waits
+            # at most that millisecond, right before the timer runs anyway.
+            deadline = time.monotonic() + wall
+            if wall >= _EPOLL_RESOLUTION_S:
+                events = select(wall - _EPOLL_SLACK_S)
+            else:
+                events = select(0)
             if events:
                 return events
-            time.sleep(wall)
+            rest = deadline - time.monotonic()
+            if rest > 0:
+                time.sleep(rest)
             return select(0)
 
         self._selector.select = scaled_select  # type: ignore[method-assign]

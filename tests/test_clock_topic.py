@@ -48,6 +48,41 @@ def test_scaled_loop_scales_sleep_and_clock():
         loop.close()
 
 
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_scaled_loop_timers_never_fire_early_and_io_still_wakes_it(speedup):
+    """The loop waits on epoll for all but the last millisecond and sleeps the rest: timers must still never
+    fire before their time, and a datagram arriving during a long wait must wake the loop at once."""
+    import socket
+    import threading
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        early = []
+        for i in range(40):
+            wait = 0.0005 + 0.0073 * (i % 5)            # below and above epoll's 2 ms threshold
+            due = loop.time() + wait
+            await asyncio.sleep(wait)
+            early.append(due - loop.time())
+        rx, tx = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            rx.setblocking(False)
+            got = asyncio.Event()
+            loop.add_reader(rx.fileno(), lambda: (rx.recv(16), got.set()))
+            threading.Timer(0.05, tx.send, args=(b"x",)).start()   # a peer writes 50 ms (wall) from now
+            w0 = time.monotonic()
+            await asyncio.wait_for(got.wait(), timeout=30.0 * speedup)
+            woke_after_wall = time.monotonic() - w0
+            loop.remove_reader(rx.fileno())
+        finally:
+            rx.close()
+            tx.close()
+        return max(early), woke_after_wall
+
+    worst_early_s, woke_after_wall = clock.run(main(), speedup)
+    assert worst_early_s <= 1e-9                        # never before its time
+    assert woke_after_wall < 5.0                        # woken by the datagram, not by the 30 s timeout
+
+
 def test_scaled_loop_rejects_bad_speedup():
     with pytest.raises(ValueError):
         clock.ScaledTimeLoop(0)
