@@ -7,8 +7,8 @@ entity carries `ViewCoordinates.FRD`: x north/forward, y east/right, z down, so 
 Off the control path: every `RerunSink.log_*` method is cheap and non-blocking. It rate-limits on the
 caller's thread (a few float compares), then appends a small tuple to a bounded queue; one worker thread
 owns the recording stream, opens the sinks (spawning a viewer or connecting can take seconds), and does all
-rerun calls. The worker is not woken per row: it wakes every `flush_period_s` (0.5 s; at once on close or when
-the queue passes half full), collects the temporal rows of each entity (scalars, poses, points, arrows, text) and
+rerun calls. The worker is not woken per row: it wakes every `flush_period_s` (0.5 s with a viewer, 2 s when
+only saving a file; at once on close or when the queue passes half full), collects the temporal rows of each entity (scalars, poses, points, arrows, text) and
 sends each entity's rows with one columnar `send_columns` call on both timelines; static items and line strips
 are logged one by one. When the queue is full the oldest item is dropped and counted. Any exception inside the sink
 is caught and logged once per method; a viewer that is absent, slow or crashes never reaches the flight.
@@ -79,6 +79,9 @@ _COLORS = {
     "measured": (30, 144, 255), "setpoint_series": (255, 165, 0), "controller": (60, 179, 113),
 }
 # temporal rows of these kinds are batched per entity and sent with `send_columns` every flush period
+# (each send costs ~0.3-0.5 ms of CPU whatever its row count, so fewer, longer batches are cheaper)
+LIVE_FLUSH_PERIOD_S = 0.5         # a viewer is attached (spawn/connect): it lags by up to this
+FILE_FLUSH_PERIOD_S = 2.0         # save=FILE only: nobody watches live
 _COLUMNAR_KINDS = frozenset({"scalar", "pose", "points", "arrow", "text"})
 
 
@@ -130,6 +133,11 @@ def parse_rerun_mode(text: str, flag: str = "--rerun") -> RerunMode:
         else:
             raise UserError(f"{flag}: expected spawn, connect[=URL], save=FILE or off, got {part.strip()!r}")
     return RerunMode(spawn=spawn, connect_url=url, save_path=path)
+
+
+def default_flush_period_s(mode: RerunMode) -> float:
+    """How long the sink's worker batches rows: a viewer shows them late by up to this; a file has no live reader."""
+    return LIVE_FLUSH_PERIOD_S if (mode.spawn or mode.connect_url is not None) else FILE_FLUSH_PERIOD_S
 
 
 def display_available(environ: Mapping[str, str] | None = None) -> bool:
@@ -321,15 +329,16 @@ class RerunSink:
     `control_hz` (gains, errors, controller velocity), `authority_hz` (α, holder, score; a switch is always
     logged, with its event), `path_hz` (re-log of the current flown-path segment, points `path_spacing_m`
     apart); every BCI command is logged. At most `queue_max` rows wait for the worker (oldest dropped,
-    counted in `dropped`). The worker sends what was queued every `flush_period_s` s of wall time (a live viewer
-    lags by up to that much) and everything on `close()`. Use as a context manager or call `close()`.
+    counted in `dropped`). The worker sends what was queued every `flush_period_s` s of wall time (default
+    `LIVE_FLUSH_PERIOD_S` with a viewer, which lags by up to that much, else `FILE_FLUSH_PERIOD_S`) and everything
+    on `close()`. Use as a context manager or call `close()`.
     """
 
     def __init__(self, mode: RerunMode | str = "off", application_id: str = APPLICATION_ID, *,
                  recording_id: str | None = None, state_hz: float = 20.0, setpoint_hz: float = 20.0,
                  control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0,
                  path_spacing_m: float = 0.25, path_segment_points: int = 256, queue_max: int = 20000, send_blueprint: bool = True,
-                 spawn_port: int = 9876, glyph_arm_m: float = 0.5, flush_period_s: float = 0.5) -> None:
+                 spawn_port: int = 9876, glyph_arm_m: float = 0.5, flush_period_s: float | None = None) -> None:
         self.mode = parse_rerun_mode(mode) if isinstance(mode, str) else mode
         self.application_id = application_id
         self.recording_id = recording_id
@@ -346,7 +355,8 @@ class RerunSink:
         self.rate_limited = 0      # calls skipped by the rate limits
         self.errors: collections.Counter[str] = collections.Counter()
         self._queue: collections.deque = collections.deque(maxlen=max(16, int(queue_max)))
-        self.flush_period_s = max(0.01, float(flush_period_s))
+        self.flush_period_s = max(0.01, float(default_flush_period_s(self.mode) if flush_period_s is None
+                                              else flush_period_s))
         self._high_water = self._queue.maxlen // 2     # wake the worker early only past this many rows
         self._wake = threading.Event()
         self._closing = False
@@ -732,21 +742,31 @@ class RerunSink:
         self._write(rr, rec, item)
 
     def _flush_batches(self, rr: Any, np: Any, rec: Any, batches: dict[str, _Batch]) -> None:
+        # entities logged by one call (velocity n/e/d, kp/ki/kd, …) share their timestamps: build each
+        # distinct pair of time columns once per flush (new arrow arrays are the costly part of a send)
+        time_columns: dict[tuple, list] = {}
         for entity, batch in list(batches.items()):
             del batches[entity]
             try:
-                self._flush_one(rr, np, rec, entity, batch)
+                self._flush_one(rr, np, rec, entity, batch, time_columns)
             except Exception:  # noqa: BLE001
                 self._note_error(f"write {batch.kind}")
 
     @staticmethod
-    def _flush_one(rr: Any, np: Any, rec: Any, entity: str, batch: _Batch) -> None:
+    def _flush_one(rr: Any, np: Any, rec: Any, entity: str, batch: _Batch,
+                   time_columns: dict[tuple, list] | None = None) -> None:
         """One `send_columns` call for all rows of one entity, stamped on both timelines."""
         n = len(batch.payloads)
         if n == 0:
             return
-        indexes = [rr.TimeColumn(VEHICLE_TIMELINE, duration=np.asarray(batch.t_vehicle, dtype=np.float64)),
-                   rr.TimeColumn(SESSION_TIMELINE, duration=np.asarray(batch.t_session, dtype=np.float64))]
+        key = (tuple(batch.t_vehicle), tuple(batch.t_session))
+        indexes = time_columns.get(key) if time_columns is not None else None
+        if indexes is None:
+            indexes = [rr.TimeColumn(name, duration=np.rint(np.asarray(ts, dtype=np.float64) * 1e9)
+                                     .astype(np.int64).astype("timedelta64[ns]"))
+                       for name, ts in ((VEHICLE_TIMELINE, key[0]), (SESSION_TIMELINE, key[1]))]
+            if time_columns is not None:
+                time_columns[key] = indexes
         kind, payloads = batch.kind, batch.payloads
         if kind == "scalar":
             values = [p[0] for p in payloads]

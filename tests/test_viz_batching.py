@@ -127,3 +127,13 @@ def test_worker_wakes_early_at_the_high_water_mark(tmp_path):
     finally:
         sink.close(timeout_s=30.0)
     assert len(temporal_rows(path, "/events/log")) == 40
+
+
+def test_flush_period_defaults_by_mode(tmp_path):
+    assert viz.default_flush_period_s(viz.parse_rerun_mode("save=a.rrd")) == viz.FILE_FLUSH_PERIOD_S
+    for live in ("spawn", "connect", "spawn+save=a.rrd", "connect+save=a.rrd"):
+        assert viz.default_flush_period_s(viz.parse_rerun_mode(live)) == viz.LIVE_FLUSH_PERIOD_S, live
+    assert viz.LIVE_FLUSH_PERIOD_S < viz.FILE_FLUSH_PERIOD_S
+    with viz.RerunSink(f"save={tmp_path / 'a.rrd'}") as file_only:
+        assert file_only.flush_period_s == viz.FILE_FLUSH_PERIOD_S
+    assert viz.RerunSink("off", flush_period_s=0.1).flush_period_s == 0.1
