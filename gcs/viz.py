@@ -733,7 +733,7 @@ class RerunSink:
             batch = batches.get(entity)
             if batch is None or batch.kind != kind:
                 if batch is not None:       # an entity that changed kind: keep its rows, in order
-                    self._flush_one(rr, np, rec, entity, batch)
+                    self._flush_entity(rr, np, rec, entity, batches.pop(entity), None)
                 batch = batches[entity] = _Batch(kind)
             batch.t_vehicle.append(t_vehicle)
             batch.t_session.append(t_session)
@@ -747,10 +747,19 @@ class RerunSink:
         time_columns: dict[tuple, list] = {}
         for entity, batch in list(batches.items()):
             del batches[entity]
-            try:
-                self._flush_one(rr, np, rec, entity, batch, time_columns)
-            except Exception:  # noqa: BLE001
-                self._note_error(f"write {batch.kind}")
+            self._flush_entity(rr, np, rec, entity, batch, time_columns)
+
+    def _flush_entity(self, rr: Any, np: Any, rec: Any, entity: str, batch: _Batch,
+                      time_columns: dict[tuple, list] | None) -> None:
+        try:
+            self._flush_one(rr, np, rec, entity, batch, time_columns)
+        except Exception:  # noqa: BLE001 - one bad row must not cost the batch: fall back to row by row
+            self._note_error(f"write {batch.kind}")
+            for t_vehicle, t_session, payload in zip(batch.t_vehicle, batch.t_session, batch.payloads):
+                try:
+                    self._write(rr, rec, (t_vehicle, t_session, entity, batch.kind, payload))
+                except Exception:  # noqa: BLE001
+                    self._note_error(f"write {batch.kind}")
 
     @staticmethod
     def _flush_one(rr: Any, np: Any, rec: Any, entity: str, batch: _Batch,

@@ -137,3 +137,23 @@ def test_flush_period_defaults_by_mode(tmp_path):
     with viz.RerunSink(f"save={tmp_path / 'a.rrd'}") as file_only:
         assert file_only.flush_period_s == viz.FILE_FLUSH_PERIOD_S
     assert viz.RerunSink("off", flush_period_s=0.1).flush_period_s == 0.1
+
+
+@pytest.mark.filterwarnings("ignore:ScalarBatch")    # rerun warns about the bad row it keeps empty
+def test_a_bad_row_costs_only_itself(tmp_path, caplog):
+    """A row the columnar path cannot convert is counted and logged once; the other rows of its batch arrive."""
+    import logging
+
+    path = tmp_path / "bad_row.rrd"
+    with caplog.at_level(logging.WARNING, logger="gcs.viz"):
+        with viz.RerunSink(f"save={path}") as sink:
+            for i in range(10):
+                sink._emit(0.1 * i, "/plots/test/series", "scalar", float(i))
+            sink._emit(1.0, "/plots/test/series", "scalar", "not a number")      # a caller bug past the checks
+            for i in range(11, 20):
+                sink._emit(0.1 * i, "/plots/test/series", "scalar", float(i))
+    assert sink.errors["write scalar"] >= 1
+    assert len([r for r in caplog.records if "write scalar failed" in r.getMessage()]) == 1
+    # rerun's own non-strict mode keeps the bad row as an empty one (as the row-by-row writer always did)
+    values = [r["Scalars:scalars"] for r in temporal_rows(path, "/plots/test/series")]
+    assert [v for v in values if v] == [[float(i)] for i in range(20) if i != 10]
