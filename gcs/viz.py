@@ -8,10 +8,11 @@ Off the control path: every `RerunSink.log_*` method is cheap and non-blocking. 
 caller's thread (a few float compares), then appends a small tuple to a bounded queue; one worker thread
 owns the recording stream, opens the sinks (spawning a viewer or connecting can take seconds), and does all
 rerun calls. The worker is not woken per row: it wakes every `flush_period_s` (0.5 s with a viewer, 2 s when
-only saving a file; at once on close or when the queue passes half full), collects the temporal rows of each entity (scalars, poses, points, arrows, text) and
-sends each entity's rows with one columnar `send_columns` call on both timelines; static items and line strips
-are logged one by one. When the queue is full the oldest item is dropped and counted. Any exception inside the sink
-is caught and logged once per method; a viewer that is absent, slow or crashes never reaches the flight.
+only saving a file; at once on close or when the queue passes half full), collects the temporal rows of each
+entity (scalars, poses, points, arrows, text) and sends them with one columnar `send_columns` call on both
+timelines; static items and line strips are logged one by one (and a batch that fails to convert falls back to
+row by row). When the queue is full the oldest item is dropped and counted. Any exception inside the sink is
+caught and logged once per method; a viewer that is absent, slow or crashes never reaches the flight.
 
 Time: every row is stamped on two timelines: `vehicle_time` (seconds on the vehicle clock, from
 `VehicleState.time_boot_ms`; session timestamps `t_s` are mapped onto it with the offset learnt from the
@@ -337,8 +338,9 @@ class RerunSink:
     def __init__(self, mode: RerunMode | str = "off", application_id: str = APPLICATION_ID, *,
                  recording_id: str | None = None, state_hz: float = 20.0, setpoint_hz: float = 20.0,
                  control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0,
-                 path_spacing_m: float = 0.25, path_segment_points: int = 256, queue_max: int = 20000, send_blueprint: bool = True,
-                 spawn_port: int = 9876, glyph_arm_m: float = 0.5, flush_period_s: float | None = None) -> None:
+                 path_spacing_m: float = 0.25, path_segment_points: int = 256, queue_max: int = 20000,
+                 send_blueprint: bool = True, spawn_port: int = 9876, glyph_arm_m: float = 0.5,
+                 flush_period_s: float | None = None) -> None:
         self.mode = parse_rerun_mode(mode) if isinstance(mode, str) else mode
         self.application_id = application_id
         self.recording_id = recording_id
