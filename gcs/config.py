@@ -198,11 +198,12 @@ _SAFETY_DOCS = {
     "max_speed_up_m_s": "climb rate limit",
     "max_speed_down_m_s": "descent rate limit",
     "return_gain_1_s": "inward speed per metre beyond the braking line",
+    "max_lead_s": "a position setpoint leads the vehicle by at most the speed limit times this (s)",
 }
 _SAFETY_RULES: dict[str, dict[str, Any]] = {
     "fence": {"choices": ("cylinder", "box", "none")},
     **{k: {"gt": 0} for k in ("fence_radius_m", "fence_margin_m", "brake_decel_m_s2", "max_speed_xy_m_s",
-                              "max_speed_up_m_s", "max_speed_down_m_s", "return_gain_1_s")},
+                              "max_speed_up_m_s", "max_speed_down_m_s", "return_gain_1_s", "max_lead_s")},
     "max_alt_m": {"gt": 0},
 }
 

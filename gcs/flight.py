@@ -255,6 +255,7 @@ class Flight:
             self.phase = "ready"
             await self._until_abort(s.wait_ready(cfg.ready_timeout_s))
             self.phase = "arm"
+            self._set_origin()
             if ap == Autopilot.ARDUPILOT:
                 await s.set_mode("GUIDED")        # only once the EKF uses GPS: wait_ready checked that
             await self._until_abort(s.arm(retry_for_s=cfg.arm_retry_s))
@@ -283,6 +284,19 @@ class Flight:
         if not self.result.exit_reason:
             self.result.completed = True
             self.result.exit_reason = "completed"
+
+    def _set_origin(self) -> None:
+        """Anchor the flight frame (track, fence, altitudes) at the take-off point, not at the autopilot's local
+        origin (its EKF origin: fixed at the first GPS fix on ArduPilot, drifting with the baro on PX4)."""
+        s = self.session
+        if not s.armed and s.state.landed_state in (0, 1):     # disarmed on the ground: where home will be
+            origin, where = s.local_position_ned_m(), "take-off point"
+        elif s.home_local_ned_m is not None:                   # already armed: the autopilot's home
+            origin, where = s.home_local_ned_m, "home"
+        else:
+            return
+        s.set_origin(origin)
+        log.info("flight frame origin = %s at local NED (%.2f, %.2f, %.2f) m", where, *origin)
 
     async def _until_abort(self, aw: Awaitable[Any]) -> Any:
         task = asyncio.ensure_future(aw)

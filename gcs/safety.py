@@ -1,9 +1,11 @@
 """The safety envelope every setpoint passes through before it leaves the GCS (pure, no I/O).
 
 Owns: geofence (cylinder or box around home, with a braking margin that slows outward motion before the
-fence and pushes back inside it), altitude ceiling/floor, horizontal/vertical speed limits and the e-stop.
+fence and pushes back inside it), altitude ceiling/floor, horizontal/vertical speed limits, how far a position
+setpoint may lead the vehicle, and the e-stop.
 Whatever the BCI or a controller asks, the output obeys these limits; each clamp is counted by kind.
-Frames: local NED, metres, origin = home. Altitudes are metres above home (alt = -down).
+Frames: the flight frame (local NED, metres, origin = the take-off point, i.e. home; `VehicleSession.origin_ned_m`
+maps it to the autopilot's local frame). Altitudes are metres above home (alt = -down).
 """
 from __future__ import annotations
 
@@ -32,12 +34,16 @@ class SafetyConfig:
     max_speed_up_m_s: float = 2.5
     max_speed_down_m_s: float = 1.5
     return_gain_1_s: float = 0.5            # inward speed per metre beyond the braking line
+    # A position setpoint is flown by the autopilot's own position loop (P about 1 /s on PX4 and ArduPilot) at
+    # up to its cruise speed (PX4 MPC_XY_VEL_MAX 12 m/s, ArduCopter WPNAV_SPEED 10 m/s), whatever our speed
+    # limits say: so a position may lead the vehicle by at most the speed limit times this many seconds.
+    max_lead_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.fence not in ("cylinder", "box", "none"):
             raise ValueError(f"fence must be cylinder, box or none, got {self.fence!r}")
         for name in ("fence_radius_m", "fence_margin_m", "brake_decel_m_s2", "max_speed_xy_m_s",
-                     "max_speed_up_m_s", "max_speed_down_m_s", "return_gain_1_s"):
+                     "max_speed_up_m_s", "max_speed_down_m_s", "return_gain_1_s", "max_lead_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -118,7 +124,7 @@ class SafetyEnvelope:
             cy, sy = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
             vel = (cy * vel[0] - sy * vel[1], sy * vel[0] + cy * vel[1], vel[2])
         if pos is not None:
-            pos = self._clamp_position(pos, note)
+            pos = self._clamp_position(self._clamp_lead(pos, state.pos_ned_m, note), note)
         if vel is not None:
             vel, braked = self._clamp_velocity(vel, state.pos_ned_m, note)
             if braked and acc is not None:
@@ -165,6 +171,31 @@ class SafetyEnvelope:
             note("min_altitude")
             alt = c.min_alt_m
         return (n, e, -alt)
+
+    def _clamp_lead(self, pos, vehicle, note):
+        """Pull a position setpoint towards the vehicle so it leads by at most speed limit x max_lead_s (a far
+        jump would otherwise be flown at the autopilot's cruise speed). The fence and altitude clamps come
+        after it and always win; they are nearest-point projections onto convex sets, so with the vehicle
+        inside the envelope they keep the lead bound too."""
+        c = self.config
+        if not all(math.isfinite(x) for x in vehicle):
+            return pos
+        dn, de, dd = pos[0] - vehicle[0], pos[1] - vehicle[1], pos[2] - vehicle[2]
+        h = math.hypot(dn, de)
+        h_max = c.max_speed_xy_m_s * c.max_lead_s
+        clamped = False
+        if h > h_max:
+            k = h_max / h
+            dn, de = dn * k, de * k
+            clamped = True
+        d_max = (c.max_speed_down_m_s if dd > 0 else c.max_speed_up_m_s) * c.max_lead_s
+        if abs(dd) > d_max:
+            dd = math.copysign(d_max, dd)
+            clamped = True
+        if not clamped:
+            return pos
+        note("position_lead")
+        return (vehicle[0] + dn, vehicle[1] + de, vehicle[2] + dd)
 
     def _clamp_velocity(self, vel, pos, note):
         c = self.config

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -27,7 +28,7 @@ from gcs.link import codec
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
 from gcs.topic import Topic
-from gcs.types import VehicleState
+from gcs.types import Setpoint, SetpointFrame, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +125,13 @@ class VehicleSession:
         self.sensors_health = 0
         self.estimator_flags: int | None = None
         self.home_local_ned_m: tuple[float, float, float] | None = None
+        # The flight frame: VehicleState.pos_ned_m is the vehicle's LOCAL_POSITION_NED minus this origin, and
+        # outgoing position setpoints get it added back (gcs.streamer). The autopilot's local origin is the EKF
+        # origin, not home: ArduPilot fixes it at the first GPS fix and never moves it, PX4's z drifts with the
+        # baro; a vehicle carried after power-on sits metres away from it. `set_origin` (the Flight calls it on
+        # the ground just before arming, where both autopilots set home) makes tracks, fence and altitudes
+        # relative to the take-off point.
+        self.origin_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.position_fresh = asyncio.Event()   # set on every new LOCAL_POSITION_NED; readers clear it
         self._fields: dict[str, Any] = {}
         self._seen: dict[int, float] = {}       # msg id -> session time last received
@@ -138,6 +146,26 @@ class VehicleSession:
         link.add_handler(self._on_message)
 
     # ---- state ------------------------------------------------------------------------------------------------
+    def set_origin(self, local_ned_m: tuple[float, float, float]) -> None:
+        """Make `local_ned_m` (the autopilot's local frame) the flight frame's origin (see `origin_ned_m`)."""
+        o = tuple(float(v) for v in local_ned_m)
+        if len(o) != 3 or not all(math.isfinite(v) for v in o):
+            raise ValueError(f"origin must be a finite NED 3-vector, got {local_ned_m!r}")
+        self.origin_ned_m = o  # type: ignore[assignment]
+        self._publish(self._now())
+
+    def local_position_ned_m(self) -> tuple[float, float, float]:
+        """The newest position in the autopilot's own local frame (not shifted by the origin)."""
+        return self._fields.get("pos_ned_m", (0.0, 0.0, 0.0))
+
+    def to_vehicle_frame(self, sp: Setpoint) -> Setpoint:
+        """A flight-frame setpoint in the autopilot's local frame (positions shifted; velocities are not)."""
+        o = self.origin_ned_m
+        if sp.pos_ned_m is None or o == (0.0, 0.0, 0.0) or sp.frame == SetpointFrame.BODY_NED:
+            return sp
+        p = sp.pos_ned_m
+        return dataclasses.replace(sp, pos_ned_m=(p[0] + o[0], p[1] + o[1], p[2] + o[2]))
+
     def _now(self) -> float:
         return asyncio.get_running_loop().time()
 
@@ -150,9 +178,10 @@ class VehicleSession:
         f = self._fields
         age = now - self.last_rx_s if self.last_rx_s is not None else math.inf
         loss = self.link.loss_of(self.target_system, self.target_component) if self.target_system else 0.0
+        p, o = f.get("pos_ned_m", (0.0, 0.0, 0.0)), self.origin_ned_m
         return VehicleState(
             t_s=f.get("t_s", now), time_boot_ms=f.get("time_boot_ms", 0),
-            pos_ned_m=f.get("pos_ned_m", (0.0, 0.0, 0.0)), vel_ned_m_s=f.get("vel_ned_m_s", (0.0, 0.0, 0.0)),
+            pos_ned_m=(p[0] - o[0], p[1] - o[1], p[2] - o[2]), vel_ned_m_s=f.get("vel_ned_m_s", (0.0, 0.0, 0.0)),
             roll_rad=f.get("roll_rad", 0.0), pitch_rad=f.get("pitch_rad", 0.0), yaw_rad=f.get("yaw_rad", 0.0),
             yaw_rate_rad_s=f.get("yaw_rate_rad_s", 0.0), armed=self.armed, mode=self.mode,
             custom_mode=self.custom_mode, landed_state=f.get("landed_state", 0),

@@ -177,15 +177,17 @@ class SetpointStreamer:
             safe = _replace_yaw(safe, codec.wrap_pi(safe.yaw_rad))
         if self._t0 is None:
             self._t0 = now
-        try:
-            fields = codec.setpoint_fields(safe, s.autopilot or Autopilot.PX4, int((now - self._t0) * 1000),
-                                           s.target_system, s.target_component)
+        boot_ms = int((now - self._t0) * 1000)
+        autopilot = s.autopilot or Autopilot.PX4
+        try:       # positions leave in the autopilot's local frame (the session's origin added back)
+            fields = codec.setpoint_fields(s.to_vehicle_frame(safe), autopilot, boot_ms, s.target_system,
+                                           s.target_component)
         except codec.SetpointError as exc:
             self.rejected += 1
             if self.rejected == 1:
                 log.error("setpoint not sendable (%s): holding instead", exc)
-            fields = codec.setpoint_fields(self.envelope.hold_setpoint(now, state), s.autopilot or Autopilot.PX4,
-                                           int((now - self._t0) * 1000), s.target_system, s.target_component)
+            fields = codec.setpoint_fields(s.to_vehicle_frame(self.envelope.hold_setpoint(now, state)), autopilot,
+                                           boot_ms, s.target_system, s.target_component)
         s.link.send(s.link.mav.set_position_target_local_ned_encode(**fields))
         self.setpoints_sent += 1
         self.holds_sent += is_hold

@@ -82,3 +82,22 @@ def test_body_velocity_is_rotated_to_ned_before_limits():
 def test_bad_config_rejected(kwargs):
     with pytest.raises(ValueError):
         SafetyConfig(**kwargs)
+
+
+def test_a_far_position_setpoint_is_pulled_to_within_one_second_of_flight():
+    """The autopilot flies a position setpoint at its own cruise speed: a 150 m jump (e.g. back to a local
+    origin the vehicle was carried away from) must leave as a point at most speed limit x max_lead_s away."""
+    cfg = SafetyConfig(max_speed_xy_m_s=5.0, max_speed_up_m_s=2.0, max_speed_down_m_s=1.0, max_lead_s=1.0)
+    env = SafetyEnvelope(cfg)
+    out = env.apply(Setpoint(t_s=0.0, pos_ned_m=(-150.0, 20.0, -5.0), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
+    n, e, d = out.pos_ned_m
+    assert math.hypot(n, e) == pytest.approx(5.0)
+    assert math.atan2(e, n) == pytest.approx(math.atan2(20.0, -150.0))      # same direction, shorter
+    assert env.clamps["position_lead"] == 1
+    climb = env.apply(Setpoint(t_s=0.0, pos_ned_m=(0.0, 0.0, -25.0), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
+    assert -climb.pos_ned_m[2] == pytest.approx(7.0)                          # 5 m + 2 m/s x 1 s
+    sink = env.apply(Setpoint(t_s=0.0, pos_ned_m=(0.0, 0.0, -1.5), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
+    assert -sink.pos_ned_m[2] == pytest.approx(4.0)                           # 5 m - 1 m/s x 1 s
+    near = env.apply(Setpoint(t_s=0.0, pos_ned_m=(3.0, -2.0, -5.5), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
+    assert near.pos_ned_m == pytest.approx((3.0, -2.0, -5.5))                # normal tracking: untouched
+    assert env.clamps["position_lead"] == 3

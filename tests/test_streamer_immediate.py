@@ -26,6 +26,10 @@ class _Session:
         self.target_system, self.target_component = 1, 1
         self.state = VehicleState(t_s=0.0, pos_ned_m=(0.0, 0.0, -5.0))
 
+    @staticmethod
+    def to_vehicle_frame(sp):  # the flight frame's origin is the autopilot's local origin here
+        return sp
+
 
 def test_send_now_sends_immediately_and_restarts_the_schedule():
     async def main():
