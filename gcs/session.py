@@ -79,6 +79,10 @@ class SessionConfig:
     telemetry_hz: float = 20.0           # LOCAL_POSITION_NED / ATTITUDE
     status_hz: float = 2.0               # SYS_STATUS, GPS, EXTENDED_SYS_STATE, estimator status
     stream_request_period_s: float = 2.0  # re-ask for missing telemetry this often
+    # the vehicle is this component of the first system whose HEARTBEAT says autopilot (QGC and MAVSDK use
+    # compid 1 too): a Remote ID module, gimbal or companion shares the autopilot's sysid and may even beat
+    # with MAV_AUTOPILOT_ARDUPILOTMEGA; their traffic neither keeps the link alive nor feeds the state
+    target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1
     # high-rate messages the GCS never reads; switched off on our link only (intervals are per link on PX4 and
     # ArduPilot), which saves most of the downlink on a telemetry radio. Empty = leave the vehicle's defaults.
     unused_streams: tuple[int, ...] = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -91,6 +95,8 @@ class SessionConfig:
                      "status_hz", "stream_request_period_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 1 <= self.target_component <= 255:
+            raise ValueError(f"target_component must be 1..255, got {self.target_component!r}")
         if self.retries < 0 or self.mode_attempts < 1:
             raise ValueError("retries must be >= 0 and mode_attempts >= 1")
 
@@ -117,6 +123,7 @@ class VehicleSession:
         self.last_rx_s: float | None = None
         self.link_ok = False                 # heard from the vehicle within link_timeout_s
         self.link_losses = 0
+        self.other_component_msgs = 0        # from the vehicle's sysid but not its autopilot: ignored
         self.commands_sent = 0
         self.commands_retried = 0
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=64)
@@ -201,8 +208,10 @@ class VehicleSession:
 
     # ---- receive ----------------------------------------------------------------------------------------------
     def _is_vehicle_heartbeat(self, msg: Any) -> bool:
-        return msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in (
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+        return (msg.get_srcComponent() == self.config.target_component
+                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in (
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB,
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_ODID, mavlink.MAV_TYPE_CAMERA))
 
     def _on_message(self, msg: Any) -> None:
         mtype = msg.get_type()
@@ -214,6 +223,11 @@ class VehicleSession:
             log.info("vehicle %d/%d: %s (type %d)", src, self.target_component, self.autopilot.value, msg.type)
             self._event("autopilot", self.autopilot.value)
         if not self.target_system or src != self.target_system:
+            return
+        if msg.get_srcComponent() != self.target_component:
+            self.other_component_msgs += 1
+            if mtype == "STATUSTEXT":            # e.g. a Remote ID module's complaint: worth a log line, no more
+                log.info("vehicle component %d: %s", msg.get_srcComponent(), codec.statustext_text(msg))
             return
         now = self._now()
         self._seen[msg.get_msgId()] = now
@@ -231,8 +245,6 @@ class VehicleSession:
             handler(msg, now)
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
-        if msg.get_srcComponent() != self.target_component:
-            return
         self.heartbeats += 1
         self.last_heartbeat_s = now
         self.base_mode, self.system_status = msg.base_mode, msg.system_status

@@ -1,0 +1,118 @@
+"""Protocol-review fixes in gcs.session, shown against the in-process mock (virtual time) with extra MAVLink
+peers (their own pymavlink MAVLink instances) on the same loopback link: a second component of the vehicle's
+system, a second GCS, a rebooting autopilot."""
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs import clock
+from gcs.link.codec import Autopilot
+from gcs.link.mavlink_link import MavlinkLink
+from gcs.session import CommandError, SessionConfig, VehicleSession
+from sitl_mock.loopback import LoopbackEnd, loopback_pair
+from sitl_mock.runner import MockVehicle
+
+LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+class _Sink:
+    def __init__(self, end: LoopbackEnd) -> None:
+        self.end = end
+
+    def write(self, buf: bytes) -> None:
+        self.end.send(bytes(buf))
+
+
+def peer(end: LoopbackEnd, sysid: int, compid: int) -> mavlink.MAVLink:
+    """Another MAVLink sender on `end` (what it sends reaches the other end of the loopback pair)."""
+    return mavlink.MAVLink(_Sink(end), srcSystem=sysid, srcComponent=compid)
+
+
+async def _session(gcs_end: LoopbackEnd, config: SessionConfig | None = None):
+    link = MavlinkLink(gcs_end)
+    session = VehicleSession(link, config)
+    await link.open()
+    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
+    return link, session, tasks
+
+
+async def _stop(link, session, tasks) -> None:
+    for t in tasks:
+        t.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    session.close()
+    link.close()
+
+
+def _events(session: VehicleSession, out: list) -> asyncio.Task:
+    async def watch():
+        async for ev in session.events.subscribe(maxsize=64):
+            out.append((ev.kind, ev.t_s, ev.text))
+    return asyncio.create_task(watch())
+
+
+# ---- 1: lock onto the autopilot component -----------------------------------------------------------------------
+def test_remote_id_component_neither_chosen_as_vehicle_nor_keeps_the_link_alive():
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        odid = peer(vehicle_end, 1, 236)      # an ArduRemoteID module: same sysid, beats as ArduPilot
+
+        async def beacon():
+            while True:
+                odid.send(odid.heartbeat_encode(mavlink.MAV_TYPE_ODID, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
+                                                mavlink.MAV_STATE_ACTIVE))
+                odid.send(odid.statustext_encode(mavlink.MAV_SEVERITY_INFO, b"RemoteID: ok"))
+                await asyncio.sleep(0.2)
+
+        link, session, tasks = await _session(gcs_end)
+        tasks.append(asyncio.create_task(beacon()))
+        events: list = []
+        tasks.append(_events(session, events))
+        await asyncio.sleep(0.5)               # the module beats first (it boots faster than the autopilot)
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.2) as vehicle:
+                await session.wait_heartbeat(5.0)
+                picked = (session.target_system, session.target_component, session.autopilot)
+                await asyncio.sleep(2.0)
+                assert session.link_ok
+                t_out = asyncio.get_running_loop().time()
+                vehicle.set_link_outage(True)     # the autopilot falls silent; the module keeps talking
+                await asyncio.sleep(2.0)
+                lost = [t for k, t, _ in events if k == "link_lost"]
+                return picked, lost, t_out, session.link_ok, getattr(session, "other_component_msgs", 0), session.mode
+        finally:
+            await _stop(link, session, tasks)
+
+    picked, lost, t_out, link_ok, others, mode = clock.run(main(), float("inf"))
+    assert picked == (1, 1, Autopilot.PX4)
+    assert not link_ok and len(lost) == 1 and 0 < lost[0] - t_out <= 1.5
+    assert others >= 20
+    assert mode != "UNKNOWN"      # the mode came from the autopilot's heartbeats
+
+
+def test_command_ack_from_another_component_does_not_answer_our_command():
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        gimbal = peer(vehicle_end, 1, 154)
+        link, session, tasks = await _session(gcs_end, SessionConfig(ack_timeout_s=0.3, retries=0))
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.2):
+                await session.wait_heartbeat(5.0)
+                await asyncio.sleep(1.0)
+                # the autopilot never hears the command (uplink dropped), but a gimbal ACKs that command id
+                original = link.transport.send
+                link.transport.send = lambda data: None
+                loop = asyncio.get_running_loop()
+                loop.call_later(0.05, lambda: gimbal.send(gimbal.command_ack_encode(
+                    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, link.sysid, link.compid)))
+                with pytest.raises(CommandError) as exc:
+                    await session.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3, what="set mode")
+                link.transport.send = original
+                return exc.value.result
+        finally:
+            await _stop(link, session, tasks)
+
+    assert clock.run(main(), float("inf")) is None      # no ACK from the autopilot: not the gimbal's ACCEPTED
