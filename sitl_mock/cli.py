@@ -60,6 +60,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="one-way delay in simulated seconds, each direction (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="N",
                         help="random seed for sensor noise, gusts and link loss (default 0)")
+    parser.add_argument("--local-offset", metavar="N,E,D", default="0,0,0", dest="local_offset",
+                        help="where the vehicle sits in its own local frame (LOCAL_POSITION_NED) on the ground, "
+                             "m: as when it was carried after its EKF origin was set, or the baro drifted "
+                             "(default 0,0,0)")
     parser.add_argument("--boot-time", type=float, default=None, metavar="S", dest="boot_time",
                         help="simulated seconds from boot until the vehicle is armable (default: the "
                              "autopilot personality's own figure)")
@@ -79,6 +83,9 @@ def _validate(args: argparse.Namespace) -> dict:
     if max(abs(v) for v in wind) > 30:
         raise UserError(f"--wind {args.wind!r}: components must be within +-30 m/s")
     gust = _number("--gust", args.gust, 0.0, 20.0)
+    local_offset = _floats("--local-offset", args.local_offset, 3)
+    if max(abs(v) for v in local_offset) > 10000:
+        raise UserError(f"--local-offset {args.local_offset!r}: components must be within +-10000 m")
     loss = _number("--loss", args.loss, 0.0, 1.0)
     latency = _number("--latency", args.latency, 0.0, 10.0)
     if args.boot_time is not None:
@@ -88,7 +95,8 @@ def _validate(args: argparse.Namespace) -> dict:
     urls = args.mavlink
     for url in urls or ():
         parse_url(url)
-    return dict(speedup=speedup, home=home, wind=wind, gust=gust, loss=loss, latency=latency, urls=urls)
+    return dict(speedup=speedup, home=home, wind=wind, gust=gust, loss=loss, latency=latency, urls=urls,
+                local_offset=local_offset)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -122,7 +130,8 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
 
     vehicle = MockVehicle(args.autopilot, opts["urls"], home=opts["home"], seed=args.seed, wind=opts["wind"],
                           gust=opts["gust"], loss=opts["loss"], latency_s=opts["latency"],
-                          boot_to_armable_s=args.boot_time, on_event=on_event)
+                          boot_to_armable_s=args.boot_time, on_event=on_event,
+                          local_offset_ned_m=opts["local_offset"])
     await vehicle.start()
     try:
         lat, lon, alt = vehicle.home

@@ -162,9 +162,17 @@ class MavlinkEndpoint:
     """
 
     def __init__(self, personality: str, sim, autopilot, params, *, unix_epoch_s: float = 1.7e9,
-                 uid: int = 1) -> None:
+                 uid: int = 1, local_offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"personality must be px4 or ardupilot, got {personality!r}")
+        off = tuple(float(v) for v in local_offset_ned_m)
+        if len(off) != 3 or not all(math.isfinite(v) for v in off):
+            raise ValueError(f"local_offset_ned_m must be a finite NED 3-vector, got {local_offset_ned_m!r}")
+        # Where the vehicle sits in its own local frame relative to the simulation's origin: the real local
+        # frame is the EKF origin (ArduPilot: first GPS fix, never moved; PX4: baro-drifting z), so a vehicle
+        # carried after power-on reports LOCAL_POSITION_NED metres from 0 on the ground. Applied here, at the
+        # MAVLink boundary only: local positions out (+offset), LOCAL_NED position targets in (-offset).
+        self.local_offset_ned_m = off
         self.personality = personality
         self.sim = sim
         self.autopilot = autopilot
@@ -489,7 +497,11 @@ class MavlinkEndpoint:
     def _on_sptln(self, link: Link, m, _) -> None:
         if not self._for_us(m.target_system, m.target_component):
             return
-        vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw, m.yaw_rate)
+        x, y, z = m.x, m.y, m.z
+        if m.coordinate_frame == M.MAV_FRAME_LOCAL_NED:       # absolute local position: into the sim's frame
+            ox, oy, oz = self.local_offset_ned_m
+            x, y, z = x - ox, y - oy, z - oz
+        vals = (x, y, z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw, m.yaw_rate)
         if self._setpoint_invalid("SET_POSITION_TARGET_LOCAL_NED",
                                   self._used(m.type_mask, vals, self._POS_BITS)):
             return
@@ -746,7 +758,13 @@ class MavlinkEndpoint:
 
     def _msg_local_position_ned(self, now_s: float):
         k = self._kin()
-        return M.MAVLink_local_position_ned_message(self._boot_ms(now_s), *k.pos_ned_m, *k.vel_ned_m_s)
+        return M.MAVLink_local_position_ned_message(self._boot_ms(now_s), *self._local(k.pos_ned_m),
+                                                    *k.vel_ned_m_s)
+
+    def _local(self, pos_ned_m) -> tuple[float, float, float]:
+        """A simulation-frame position in the vehicle's reported local frame."""
+        ox, oy, oz = self.local_offset_ned_m
+        return (pos_ned_m[0] + ox, pos_ned_m[1] + oy, pos_ned_m[2] + oz)
 
     def _msg_global_position_int(self, now_s: float):
         k = self._kin()
@@ -776,7 +794,8 @@ class MavlinkEndpoint:
         if t is None:
             return None
         return M.MAVLink_position_target_local_ned_message(
-            self._boot_ms(now_s), int(getattr(t, "frame", 1)), int(t.type_mask), *_nz(t.pos_ned_m), *_nz(t.vel_ned_m_s),
+            self._boot_ms(now_s), int(getattr(t, "frame", 1)), int(t.type_mask), *self._local(_nz(t.pos_ned_m)),
+            *_nz(t.vel_ned_m_s),
             *_nz(t.acc_ned_m_s2), _nz1(t.yaw_rad), _nz1(t.yaw_rate_rad_s))
 
     def _msg_position_target_global_int(self, now_s: float):
@@ -803,8 +822,9 @@ class MavlinkEndpoint:
         if home is None:
             return None
         lat, lon, alt = home
+        hx, hy, hz = self._local(self.autopilot.home_local_ned_m)     # home in the local frame (PX4, AP >= 4.3)
         return M.MAVLink_home_position_message(_deg7(lat), _deg7(lon), _clamp_int(alt * 1000.0, -2**31, 2**31 - 1),
-                                               0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                               hx, hy, hz, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                                int(now_s * 1e6))
 
     def _msg_extended_sys_state(self, now_s: float):

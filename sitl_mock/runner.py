@@ -65,7 +65,8 @@ class MockVehicle:
                  *, home: tuple[float, float, float] | None = None, seed: int = 0,
                  wind: Sequence[float] = (0.0, 0.0, 0.0), gust: float = 0.0, loss: float = 0.0,
                  latency_s: float = 0.0, boot_to_armable_s: float | None = None, physics_hz: int = 250,
-                 wake_wall_s: float = 0.004, on_event: Callable[[float, str], None] | None = None) -> None:
+                 wake_wall_s: float = 0.004, on_event: Callable[[float, str], None] | None = None,
+                 local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {autopilot!r}")
@@ -80,6 +81,7 @@ class MockVehicle:
         self.physics_hz = physics_hz
         self.wake_wall_s = float(wake_wall_s)
         self.on_event = on_event
+        self.local_offset_ned_m = tuple(float(v) for v in local_offset_ned_m)
         self.events: list[tuple[float, str]] = []
         self.transports: list[Transport] = []
         self.sim = None
@@ -117,7 +119,7 @@ class MockVehicle:
                     break
         self.autopilot = Autopilot(self.personality, self.sim, self.params, self.home, **kwargs)
         self.endpoint = MavlinkEndpoint(self.personality, self.sim, self.autopilot, self.params,
-                                        uid=self.seed + 0x5EED)
+                                        uid=self.seed + 0x5EED, local_offset_ned_m=self.local_offset_ned_m)
         link_rng = np.random.default_rng(link_seed)
         try:
             for target in self.targets:

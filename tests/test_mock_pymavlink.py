@@ -136,7 +136,8 @@ def test_sim_command_exit_codes_and_sigterm():
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     for flags, name in ((["--speedup", "0"], "--speedup"), (["--wind", "1,2"], "--wind"),
                         (["--loss", "1.5"], "--loss"), (["--mavlink", "udpout:127.0.0.1"], "--mavlink"),
-                        (["--home", "91,0,0"], "--home"), (["--autopilot", "inav"], "--autopilot")):
+                        (["--home", "91,0,0"], "--home"), (["--autopilot", "inav"], "--autopilot"),
+                        (["--local-offset", "1,2"], "--local-offset"), (["--local-offset", "1,x,0"], "--local-offset")):
         p = subprocess.run([sys.executable, "-m", "sitl_mock", *flags], capture_output=True, text=True,
                            timeout=30, env=env)
         assert p.returncode == 2, (flags, p.stderr)
@@ -144,7 +145,7 @@ def test_sim_command_exit_codes_and_sigterm():
         assert name in lines[-1] and "Traceback" not in p.stderr, p.stderr
     p = subprocess.run([sys.executable, "-m", "sitl_mock", "--help"], capture_output=True, text=True, timeout=30)
     for flag in ("--autopilot", "--mavlink", "--speedup", "--home", "--wind", "--gust", "--loss", "--latency",
-                 "--seed"):
+                 "--seed", "--local-offset", "--boot-time"):
         assert flag in p.stdout
     # `brainpilot sim` is the same command
     p = subprocess.run([sys.executable, "-m", "gcs", "sim", "--latency", "-1"], capture_output=True, text=True,
