@@ -79,6 +79,13 @@ class SessionConfig:
     telemetry_hz: float = 20.0           # LOCAL_POSITION_NED / ATTITUDE
     status_hz: float = 2.0               # SYS_STATUS, GPS, EXTENDED_SYS_STATE, estimator status
     stream_request_period_s: float = 2.0  # re-ask for missing telemetry this often
+    # a wanted stream arriving below rate_floor x its rate over rate_window_s (allowing for measured loss) is
+    # asked for again: another GCS on the vehicle (MAVProxy re-sends REQUEST_DATA_STREAM ALL 4 Hz every 15 s,
+    # which resets ArduPilot's SET_MESSAGE_INTERVAL) silently lowers it. Re-requests back off 2x per failed
+    # try up to rate_backoff_max_s (a radio that cannot carry the rate must not be nagged every window).
+    rate_window_s: float = 2.0
+    rate_floor: float = 0.7
+    rate_backoff_max_s: float = 16.0
     # the vehicle is this component of the first system whose HEARTBEAT says autopilot (QGC and MAVSDK use
     # compid 1 too): a Remote ID module, gimbal or companion shares the autopilot's sysid and may even beat
     # with MAV_AUTOPILOT_ARDUPILOTMEGA; their traffic neither keeps the link alive nor feeds the state
@@ -92,7 +99,7 @@ class SessionConfig:
 
     def __post_init__(self) -> None:
         for name in ("link_timeout_s", "ack_timeout_s", "in_progress_timeout_s", "mode_confirm_s", "telemetry_hz",
-                     "status_hz", "stream_request_period_s"):
+                     "status_hz", "stream_request_period_s", "rate_window_s", "rate_floor", "rate_backoff_max_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 1 <= self.target_component <= 255:
@@ -150,6 +157,10 @@ class VehicleSession:
         self._streams_requested_s: float | None = None
         self._trimmed = False                  # unused streams switched off once (and again if they reappear)
         self._home_requested_s: float | None = None
+        self._arrivals: dict[int, deque[float]] = {}      # wanted msg id -> arrival times within rate_window_s
+        self._rate_asked_s: dict[int, float] = {}         # wanted msg id -> when its interval was last requested
+        self._rate_backoff_s: dict[int, float] = {}       # wanted msg id -> wait before the next low-rate re-ask
+        self.rate_rerequests = 0
         link.add_handler(self._on_message)
 
     # ---- state ------------------------------------------------------------------------------------------------
@@ -230,7 +241,11 @@ class VehicleSession:
                 log.info("vehicle component %d: %s", msg.get_srcComponent(), codec.statustext_text(msg))
             return
         now = self._now()
-        self._seen[msg.get_msgId()] = now
+        msg_id = msg.get_msgId()
+        self._seen[msg_id] = now
+        arrivals = self._arrivals.get(msg_id)
+        if arrivals is not None:
+            arrivals.append(now)
         self.last_rx_s = now
         if not self.link_ok:
             was_lost = self.link_losses > 0
@@ -368,10 +383,38 @@ class VehicleSession:
             elif self._streams_requested_s is None:
                 self._request_streams(self._wanted_streams())
             self._streams_requested_s = now
+        self._check_rates(now)
         if "home_lat_lon_alt" not in self._fields and (
                 self._home_requested_s is None or now - self._home_requested_s >= period):
             self._send_command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
             self._home_requested_s = now
+
+    def _check_rates(self, now: float) -> None:
+        """Re-ask for wanted streams that flow, but too slowly (see SessionConfig.rate_window_s)."""
+        cfg = self.config
+        loss = self.link.loss_of(self.target_system, self.target_component)
+        slow = []
+        for msg_id, hz in self._wanted_streams():
+            arrivals = self._arrivals.setdefault(msg_id, deque())
+            window = max(cfg.rate_window_s, 3.0 / hz)
+            while arrivals and now - arrivals[0] > window:
+                arrivals.popleft()
+            asked = self._rate_asked_s.get(msg_id)
+            if asked is None or not arrivals:
+                continue                 # never asked yet (the request is on its way) / missing: not a rate issue
+            if len(arrivals) >= cfg.rate_floor * hz * window * (1.0 - loss):
+                self._rate_backoff_s.pop(msg_id, None)
+                continue
+            wait = self._rate_backoff_s.get(msg_id, window)
+            if now - asked >= max(wait, window):   # judged on a whole window since our last request
+                slow.append((msg_id, hz, len(arrivals) / window))
+                self._rate_backoff_s[msg_id] = min(2.0 * wait, cfg.rate_backoff_max_s)
+        for msg_id, hz, got in slow:
+            log.warning("%s arrives at %.1f Hz, asked for %.0f Hz (another GCS?): asking again",
+                        mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else msg_id, got, hz)
+            self._send_command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            self._rate_asked_s[msg_id] = now
+            self.rate_rerequests += 1
 
     def _request_streams(self, streams: list[tuple[int, float]]) -> None:
         if self.autopilot == Autopilot.ARDUPILOT:
@@ -383,8 +426,10 @@ class VehicleSession:
             for stream_id, hz in groups:
                 self.link.send(self.link.mav.request_data_stream_encode(
                     self.target_system, self.target_component, stream_id, max(1, int(round(hz))), 1))
+        now = self._now()
         for msg_id, hz in streams:
             self._send_command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            self._rate_asked_s[msg_id] = now
         for msg_id in self.config.unused_streams:
             if self.seen_within(msg_id, self.config.stream_request_period_s + 1.0) or not self._trimmed:
                 self._send_command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)

@@ -116,3 +116,52 @@ def test_command_ack_from_another_component_does_not_answer_our_command():
             await _stop(link, session, tasks)
 
     assert clock.run(main(), float("inf")) is None      # no ACK from the autopilot: not the gimbal's ACCEPTED
+
+
+# ---- 2: stream rates lowered by another GCS are restored ----------------------------------------------------------
+def _rate_after_other_gcs(personality: str, lower) -> tuple[float, float, float, int]:  # type: ignore[no-untyped-def]
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        mavproxy = peer(gcs_end, 255, 190)     # a second GCS on the same vehicle link
+        link, session, tasks = await _session(gcs_end)
+        arrivals: list[float] = []
+        loop = asyncio.get_running_loop()
+        link.add_handler(lambda m: arrivals.append(loop.time()) if m.get_msgId() == LPN else None)
+
+        def rate(t0: float, t1: float) -> float:
+            return sum(t0 <= t < t1 for t in arrivals) / (t1 - t0)
+        try:
+            async with MockVehicle(personality, [vehicle_end], seed=2, boot_to_armable_s=0.2):
+                await session.wait_heartbeat(5.0)
+                await asyncio.sleep(5.0)
+                t = loop.time()
+                before = rate(t - 2.0, t)
+                lower(mavproxy)
+                await asyncio.sleep(0.5)
+                lowered = rate(t + 0.1, t + 0.5)
+                await asyncio.sleep(3.5)                # restored "within a few seconds" ...
+                await asyncio.sleep(2.0)
+                t2 = loop.time()
+                return before, lowered, rate(t2 - 2.0, t2), getattr(session, "rate_rerequests", 1)
+        finally:
+            await _stop(link, session, tasks)
+    return clock.run(main(), float("inf"))
+
+
+def test_ardupilot_rate_lowered_by_mavproxy_request_data_stream_is_restored():
+    def lower(mp):
+        # what MAVProxy sends every 15 s: REQUEST_DATA_STREAM ALL at 4 Hz (the mock honours it for ArduPilot)
+        mp.send(mp.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_ALL, 4, 1))
+    before, lowered, after, rerequests = _rate_after_other_gcs("ardupilot", lower)
+    assert before == pytest.approx(20.0, abs=2.0)
+    assert lowered == pytest.approx(4.0, abs=2.6)         # the other GCS did lower it ...
+    assert after == pytest.approx(20.0, abs=2.0)          # ... and the session brought it back
+    assert 1 <= rerequests <= 6                           # LOCAL_POSITION_NED, ATTITUDE (+ a few), not a flood
+
+
+def test_px4_rate_lowered_by_another_gcs_set_message_interval_is_restored():
+    def lower(mp):
+        mp.send(mp.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, LPN, 250_000, 0, 0, 0, 0, 0))
+    before, lowered, after, rerequests = _rate_after_other_gcs("px4", lower)
+    assert before == pytest.approx(20.0, abs=2.0) and lowered == pytest.approx(4.0, abs=2.6)
+    assert after == pytest.approx(20.0, abs=2.0) and 1 <= rerequests <= 3
