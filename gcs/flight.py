@@ -25,6 +25,7 @@ from controllers.trajectory import Reference, ReferenceGenerator, make_track
 from gcs.errors import FlightError
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
+from gcs.params import read_param
 from gcs.safety import SafetyConfig, SafetyEnvelope
 from gcs.session import CommandError, LinkLostError, SessionConfig, VehicleSession
 from gcs.streamer import SetpointStreamer
@@ -114,6 +115,7 @@ class FlightResult:
     bci_authority_fraction: float = 0.0
     switches: int = 0
     autopilot: str = ""
+    gcs_failsafe: str = ""               # ArduPilot: FS_GCS_ENABLE as read at connect ("off", "unknown", ...)
     clamps: dict = field(default_factory=dict)
     stale_holds: int = 0
     link_loss_fraction: float = 0.0
@@ -252,6 +254,8 @@ class Flight:
             if ap == Autopilot.GENERIC:
                 raise FlightError("vehicle's autopilot is neither PX4 nor ArduPilot; cannot choose mode encodings")
             self.result.autopilot = ap.value
+            if ap == Autopilot.ARDUPILOT:
+                await self._until_abort(self._match_ardupilot_gcs_sysid())
             self.phase = "ready"
             await self._until_abort(s.wait_ready(cfg.ready_timeout_s))
             self.phase = "arm"
@@ -284,6 +288,34 @@ class Flight:
         if not self.result.exit_reason:
             self.result.completed = True
             self.result.exit_reason = "completed"
+
+    async def _match_ardupilot_gcs_sysid(self) -> None:
+        """ArduCopter's GCS failsafe counts only heartbeats from sysid SYSID_MYGCS (MAV_GCS_SYSID from 4.6;
+        default 255): from any other sysid a lost link never triggers it and the vehicle holds its last target
+        indefinitely. With our sysid left at its default, take the vehicle's; a sysid the user chose is kept,
+        with a warning when the failsafe is on and cannot see us."""
+        s, link = self.session, self.link
+        mygcs = None
+        for name in ("SYSID_MYGCS", "MAV_GCS_SYSID"):
+            mygcs = await read_param(link, s.target_system, s.target_component, name)
+            if mygcs is not None:
+                break
+        if mygcs is None or not 1 <= int(mygcs) <= 255:
+            log.warning("could not read SYSID_MYGCS: the vehicle's GCS failsafe may not count this ground station")
+            return
+        mygcs = int(mygcs)
+        fs = await read_param(link, s.target_system, s.target_component, "FS_GCS_ENABLE")
+        self.result.gcs_failsafe = "off" if fs == 0 else ("unknown" if fs is None else f"FS_GCS_ENABLE={fs:g}")
+        if mygcs == link.sysid:
+            return
+        if self.config.sysid == DEFAULT_SYSID:
+            log.info("ArduPilot listens for its ground station on sysid %d (SYSID_MYGCS): using it instead of %d",
+                     mygcs, link.sysid)
+            link.sysid = mygcs
+            link.mav.srcSystem = mygcs
+        elif fs != 0:
+            log.warning("ArduPilot's GCS failsafe (FS_GCS_ENABLE=%s) counts only sysid %d; with --sysid %d a lost "
+                        "link will never trigger it", "?" if fs is None else f"{fs:g}", mygcs, link.sysid)
 
     def _set_origin(self) -> None:
         """Anchor the flight frame (track, fence, altitudes) at the take-off point, not at the autopilot's local
