@@ -37,6 +37,8 @@ RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUP
                 9: "UNSUPPORTED_MAV_FRAME"}
 SEVERITY_WARNING = 4
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+REBOOT_BACKSTEP_MS = 5000      # time_boot_ms stepping back further than this means the autopilot restarted
+ESTIMATOR_MAX_AGE_S = 3.0      # wait_ready trusts an EKF_STATUS_REPORT/ESTIMATOR_STATUS at most this old
 
 
 class CommandError(FlightError):
@@ -63,7 +65,7 @@ class SessionEvent:
     """Something the flight (or a UI) should hear about at once."""
 
     t_s: float
-    kind: str              # link_lost | link_regained | mode | armed | statustext | autopilot
+    kind: str              # link_lost | link_regained | mode | armed | statustext | autopilot | rebooted
     text: str
     data: dict = field(default_factory=dict)
 
@@ -161,6 +163,9 @@ class VehicleSession:
         self._rate_asked_s: dict[int, float] = {}         # wanted msg id -> when its interval was last requested
         self._rate_backoff_s: dict[int, float] = {}       # wanted msg id -> wait before the next low-rate re-ask
         self.rate_rerequests = 0
+        self._last_boot_ms: dict[int, int] = {}           # msg id -> newest time_boot_ms accepted
+        self.reboots = 0
+        self.stale_samples = 0                            # older than the newest (reordered/duplicated): dropped
         link.add_handler(self._on_message)
 
     # ---- state ------------------------------------------------------------------------------------------------
@@ -279,13 +284,53 @@ class VehicleSession:
         self._heartbeat_waiters.clear()
         self._publish(now)
 
+    def _fresh_sample(self, msg: Any, now: float) -> bool:
+        """False for a sample older than the newest one (a duplicate or reordered frame, e.g. via a redundant
+        link): readers never see time go backwards. A drop of more than REBOOT_BACKSTEP_MS is a reboot."""
+        msg_id, t_ms = msg.get_msgId(), msg.time_boot_ms
+        last = self._last_boot_ms.get(msg_id)
+        if last is not None and t_ms <= last:
+            if last - t_ms <= REBOOT_BACKSTEP_MS:
+                self.stale_samples += 1
+                return False
+            self._on_reboot(now, last, t_ms)
+        self._last_boot_ms[msg_id] = t_ms
+        return True
+
+    def _on_reboot(self, now: float, last_ms: int, t_ms: int) -> None:
+        """The autopilot restarted: what we knew about it (state, estimator, home, our stream requests) is gone.
+        The flight-frame origin stays (it is the Flight's to move)."""
+        self.reboots += 1
+        log.warning("vehicle rebooted (time_boot_ms %d -> %d): state cleared, telemetry and home re-requested",
+                    last_ms, t_ms)
+        self._fields.clear()
+        self._last_boot_ms.clear()
+        self.estimator_flags = None
+        self.home_local_ned_m = None
+        self.sensors_present = self.sensors_health = 0
+        for msg_id in list(self._seen):
+            if msg_id != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                del self._seen[msg_id]
+        self._arrivals.clear()
+        self._rate_asked_s.clear()
+        self._rate_backoff_s.clear()
+        self._streams_requested_s = None
+        self._home_requested_s = None
+        self._trimmed = False
+        self._event("rebooted", f"vehicle rebooted (time_boot_ms {last_ms} -> {t_ms})", last_ms=last_ms, t_ms=t_ms)
+        self._wake.set()
+
     def _on_local_position_ned(self, msg: Any, now: float) -> None:
+        if not self._fresh_sample(msg, now):
+            return
         self._fields.update(t_s=now, time_boot_ms=msg.time_boot_ms, pos_ned_m=(msg.x, msg.y, msg.z),
                             vel_ned_m_s=(msg.vx, msg.vy, msg.vz))
         self.position_fresh.set()
         self._publish(now)
 
     def _on_attitude(self, msg: Any, now: float) -> None:
+        if not self._fresh_sample(msg, now):
+            return
         self._fields.update(roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw, yaw_rate_rad_s=msg.yawspeed)
 
     def _on_sys_status(self, msg: Any, now: float) -> None:
@@ -550,6 +595,9 @@ class VehicleSession:
             flags = self.estimator_flags
             if flags is None:
                 problems.append("no EKF_STATUS_REPORT")
+            elif not self.seen_within(mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+                                      max(ESTIMATOR_MAX_AGE_S, 3.0 / self.config.status_hz)):
+                problems.append("EKF_STATUS_REPORT stale")
             elif not flags & mavlink.EKF_POS_HORIZ_ABS or flags & mavlink.EKF_CONST_POS_MODE:
                 problems.append("EKF not using GPS yet")
         return problems

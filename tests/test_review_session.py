@@ -165,3 +165,110 @@ def test_px4_rate_lowered_by_another_gcs_set_message_interval_is_restored():
     before, lowered, after, rerequests = _rate_after_other_gcs("px4", lower)
     assert before == pytest.approx(20.0, abs=2.0) and lowered == pytest.approx(4.0, abs=2.6)
     assert after == pytest.approx(20.0, abs=2.0) and 1 <= rerequests <= 3
+
+
+# ---- 3: reboot (time_boot_ms backwards) and reordered samples ------------------------------------------------------
+def test_reboot_clears_vehicle_state_rerequests_streams_and_is_announced():
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        link, session, tasks = await _session(gcs_end)
+        events: list = []
+        tasks.append(_events(session, events))
+        loop = asyncio.get_running_loop()
+        quats: list[float] = []
+        link.add_handler(lambda m: quats.append(loop.time()) if m.get_type() == "ATTITUDE_QUATERNION" else None)
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=3, boot_to_armable_s=0.2):
+                await session.wait_heartbeat(5.0)
+                await session.wait_ready(20.0)
+                await asyncio.sleep(6.0)                     # > 5 s of vehicle time since boot
+                session.set_origin(session.local_position_ned_m())
+                origin = session.origin_ned_m
+                assert session.state.home_lat_lon_alt is not None
+            # the autopilot restarts at once (same link, no outage long enough to be a link loss)
+            snap: list = []
+
+            def on_reboot(m):                                # runs right after the session's own handler
+                if getattr(session, "reboots", 0) and not snap:
+                    snap.append((session.state.home_lat_lon_alt, session._ready_problems(loop.time()),
+                                 session.state.time_boot_ms))
+            link.add_handler(on_reboot)
+            async with MockVehicle("px4", [vehicle_end], seed=4, boot_to_armable_s=0.2):
+                t_reboot = loop.time()
+                await session.wait_until(lambda: bool(snap), 2.0)
+                right_after = snap[0] if snap else (session.state.home_lat_lon_alt, [], session.state.time_boot_ms)
+                await asyncio.sleep(5.0)
+                quats_late = sum(t > loop.time() - 2.0 for t in quats)
+                home_again = session.state.home_lat_lon_alt
+                await session.wait_ready(10.0)
+                return (events, t_reboot, right_after, quats_late, home_again, origin, session.origin_ned_m,
+                        session.link_losses)
+        finally:
+            await _stop(link, session, tasks)
+
+    events, t_reboot, right_after, quats_late, home_again, origin, origin_after, losses = \
+        clock.run(main(), float("inf"))
+    rebooted = [(t, txt) for k, t, txt in events if k == "rebooted"]
+    assert len(rebooted) == 1 and rebooted[0][0] - t_reboot < 1.0, events
+    home, problems, boot_ms = right_after
+    assert home is None and "home position not set" in problems and boot_ms < 2000
+    assert quats_late == 0               # PX4 restarted with its defaults: our trimming was re-sent
+    assert home_again is not None        # home re-requested and received
+    assert origin_after == origin and losses == 0
+
+
+def test_reordered_or_duplicated_samples_never_move_time_backwards():
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        twin = peer(vehicle_end, 1, 1)      # the same autopilot heard again via a slower redundant link
+        link, session, tasks = await _session(gcs_end)
+        boot_ms: list[int] = []
+
+        async def watch():
+            async for st in session.states.subscribe(maxsize=1000):
+                boot_ms.append(st.time_boot_ms)
+        tasks.append(asyncio.create_task(watch()))
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=5, boot_to_armable_s=0.2):
+                await session.wait_heartbeat(5.0)
+                await asyncio.sleep(2.0)
+                for k in range(10):
+                    newest = session.state.time_boot_ms
+                    twin.send(twin.local_position_ned_encode(newest - 300, 99.0, 99.0, -99.0, 0, 0, 0))
+                    twin.send(twin.local_position_ned_encode(newest, 99.0, 99.0, -99.0, 0, 0, 0))
+                    twin.send(twin.attitude_encode(newest - 100, 3.0, 0, 0, 0, 0, 0))
+                    await asyncio.sleep(0.13)
+                    assert session.local_position_ned_m()[0] != 99.0 and session.state.roll_rad != 3.0
+                await asyncio.sleep(0.5)
+                return boot_ms, getattr(session, "reboots", 0), getattr(session, "stale_samples", 0)
+        finally:
+            await _stop(link, session, tasks)
+
+    boot_ms, reboots, stale = clock.run(main(), float("inf"))
+    assert len(boot_ms) > 40 and all(b >= a for a, b in zip(boot_ms, boot_ms[1:]))
+    assert reboots == 0 and stale >= 20
+
+
+def test_wait_ready_needs_a_recent_ekf_status_report():
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        link, session, tasks = await _session(gcs_end)
+        try:
+            async with MockVehicle("ardupilot", [vehicle_end], seed=6, boot_to_armable_s=0.2):
+                await session.wait_heartbeat(5.0)
+                await session.wait_ready(30.0)
+                # from now on EKF_STATUS_REPORT never reaches the session (everything else does)
+                link.remove_handler(session._on_message)
+                link.add_handler(lambda m: None if m.get_type() == "EKF_STATUS_REPORT" else session._on_message(m))
+                await asyncio.sleep(2.0)
+                fresh = session._ready_problems(asyncio.get_running_loop().time())
+                await asyncio.sleep(2.0)
+                stale = session._ready_problems(asyncio.get_running_loop().time())
+                with pytest.raises(Exception, match="EKF_STATUS_REPORT stale"):
+                    await session.wait_ready(2.0)
+                return fresh, stale, session.estimator_flags
+        finally:
+            await _stop(link, session, tasks)
+
+    fresh, stale, flags = clock.run(main(), float("inf"))
+    assert fresh == [] and flags is not None and stale == ["EKF_STATUS_REPORT stale"]
