@@ -257,24 +257,33 @@ class TcpTransport(_Base):
             self._task.cancel()
 
 
-class SerialTransport(_Base):
-    """A serial device or pty opened non-blocking and driven by `loop.add_reader` (no threads)."""
+_HANGUP_ERRNOS = (errno.EIO, errno.ENXIO, errno.ENODEV, errno.EBADF)
 
-    def __init__(self, endpoint: Endpoint) -> None:
+
+class SerialTransport(_Base):
+    """A serial device or pty opened non-blocking and driven by `loop.add_reader` (no threads).
+
+    A hang-up (USB autopilot rebooted or unplugged, pty whose other side closed: reads return b'' or fail
+    with EIO/ENXIO/ENODEV) closes the device and reopens it every `retry_s` until it is back, as TcpTransport
+    reconnects; `connected` is False meanwhile. Only the first open failing is a UserError.
+    """
+
+    def __init__(self, endpoint: Endpoint, retry_s: float = 0.5) -> None:
         super().__init__()
         self.endpoint = endpoint
         self.description = str(endpoint)
+        self.retry_s = retry_s
         self._fd: int | None = None
         self._out = bytearray()
         self._writing = False
+        self._closed = False
+        self._reopen_task: asyncio.Task[None] | None = None
+        self.hangups = 0
+        self.reopens = 0
 
-    async def open(self) -> None:
+    def _open_fd(self) -> int:
         import termios
-        try:
-            fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError as exc:
-            raise UserError(f"--connect {self.description}: cannot open {self.endpoint.device}: "
-                            f"{exc.strerror}") from None
+        fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         try:
             attrs = termios.tcgetattr(fd)
             attrs[0] = 0                                    # iflag: raw
@@ -288,6 +297,17 @@ class SerialTransport(_Base):
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
         except termios.error:
             pass  # not a tty (e.g. a FIFO in tests): raw bytes still flow
+        return fd
+
+    async def open(self) -> None:
+        try:
+            fd = self._open_fd()
+        except OSError as exc:
+            raise UserError(f"--connect {self.description}: cannot open {self.endpoint.device}: "
+                            f"{exc.strerror}") from None
+        self._attach(fd)
+
+    def _attach(self, fd: int) -> None:
         self._fd = fd
         asyncio.get_running_loop().add_reader(fd, self._on_readable)
 
@@ -300,14 +320,44 @@ class SerialTransport(_Base):
             return
         try:
             data = os.read(self._fd, 4096)
-        except BlockingIOError:
+        except (BlockingIOError, InterruptedError):
             return
         except OSError as exc:
-            if exc.errno == errno.EIO:  # pty whose other side closed
+            if exc.errno in _HANGUP_ERRNOS:
+                self._hangup(exc.strerror or str(exc))
                 return
             raise
-        if data:
-            self._deliver(data)
+        if not data:            # readable but nothing to read: end of file, the device is gone
+            self._hangup("end of file")
+            return
+        self._deliver(data)
+
+    def _hangup(self, why: str) -> None:
+        """Close the dead device (a reader on it would spin the loop) and keep reopening it."""
+        self.hangups += 1
+        log.warning("serial %s hung up (%s); reopening every %g s", self.description, why, self.retry_s)
+        self._detach()
+        self._out.clear()
+        if not self._closed and (self._reopen_task is None or self._reopen_task.done()):
+            self._reopen_task = asyncio.get_running_loop().create_task(
+                self._reopen(), name=f"serial reopen {self.description}")
+
+    async def _reopen(self) -> None:
+        while not self._closed and self._fd is None:
+            await asyncio.sleep(self.retry_s)
+            if self._closed:
+                return
+            try:
+                fd = self._open_fd()
+            except OSError as exc:
+                log.debug("serial reopen %s: %s", self.description, exc.strerror or exc)
+                continue
+            except Exception:  # never let the reopen loop die silently (it is not in a TaskGroup)
+                log.exception("serial %s: unexpected error on reopen", self.description)
+                continue
+            self.reopens += 1
+            log.info("serial %s reopened", self.description)
+            self._attach(fd)
 
     def send(self, data: bytes) -> None:
         if self._fd is None:
@@ -327,6 +377,9 @@ class SerialTransport(_Base):
             except BlockingIOError:
                 n = 0
             except OSError as exc:
+                if exc.errno in _HANGUP_ERRNOS:
+                    self._hangup(exc.strerror or str(exc))
+                    return
                 log.warning("serial write %s: %s", self.description, exc)
                 self._out.clear()
                 n = 0
@@ -341,7 +394,7 @@ class SerialTransport(_Base):
             loop.remove_writer(self._fd)
             self._writing = False
 
-    def close(self) -> None:
+    def _detach(self) -> None:
         if self._fd is None:
             return
         fd, self._fd = self._fd, None
@@ -350,7 +403,15 @@ class SerialTransport(_Base):
             loop.remove_reader(fd)
             if self._writing:
                 loop.remove_writer(fd)
-        os.close(fd)
+        self._writing = False
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+    def close(self) -> None:
+        self._closed = True
+        if self._reopen_task is not None:
+            self._reopen_task.cancel()
+        self._detach()
 
 
 class LoopbackTransport(_Base):
