@@ -4,7 +4,12 @@ Owns: the send rate (default 20 Hz, bounded by a link budget in bytes/s), stalen
 than `stale_s` becomes hold-at-the-position-where-it-went-stale: an old velocity is never replayed), passing
 every outgoing setpoint through `gcs.safety.SafetyEnvelope` (clamps are counted there), and proof of life for
 PX4 offboard (`streaming_for_s`). Producers just `submit()` (or publish to `source`); they never wait on us.
-Must not: change modes, decide policy, or send while the link is lost.
+Downlink grace (opt-in, `downlink_grace_s`): a downlink that goes quiet (SiK radio stream slowdown, PX4 rate
+scaling) is reported lost by the session after its link_timeout_s, but the uplink may well be fine; stopping the
+stream then makes PX4 leave OFFBOARD one COM_OF_LOSS_T later. With a grace the streamer keeps sending a position
+hold at the last known position for that much longer (QGC declares loss after 3.5 s, MAVSDK after 3 s), then
+goes silent. Over a real two-way outage the holds are simply lost.
+Must not: change modes, decide policy, or send while the link is lost beyond the grace.
 """
 from __future__ import annotations
 
@@ -28,15 +33,22 @@ DEFAULT_STALE_S = 0.5
 MIN_RATE_HZ = 2.0               # PX4 leaves offboard below ~2 Hz
 OTHER_UPLINK_B_S = 21.0 + 15.0  # GCS heartbeat (21 B at 1 Hz) + an allowance for commands and requests
 IMMEDIATE_SHARE = 0.25          # immediate sends may exceed the periodic rate by this share over any 1 s
+DOWNLINK_GRACE_S = 1.3          # suggested grace: with the session's 1.5 s link timeout, holds for 2.8 s of silence
 
 
 class SetpointStreamer:
     """Streams the newest setpoint to `session`'s vehicle. Run `run()` as a long-lived task."""
 
     def __init__(self, session, envelope: SafetyEnvelope | None = None, rate_hz: float = DEFAULT_RATE_HZ,  # type: ignore[no-untyped-def]
-                 stale_s: float = DEFAULT_STALE_S, budget_bytes_s: float | None = None) -> None:
+                 stale_s: float = DEFAULT_STALE_S, budget_bytes_s: float | None = None,
+                 downlink_grace_s: float = 0.0) -> None:
         if not rate_hz > 0 or not stale_s > 0:
             raise ValueError(f"rate_hz and stale_s must be > 0, got {rate_hz!r}, {stale_s!r}")
+        if not 0.0 <= downlink_grace_s <= 5.0:
+            raise ValueError(f"downlink_grace_s must be in 0..5 s, got {downlink_grace_s!r}")
+        self.downlink_grace_s = float(downlink_grace_s)
+        self._blind_hold: Setpoint | None = None
+        self.blind_holds_sent = 0          # holds sent while the downlink was quiet (within the grace)
         self.session = session
         self.envelope = envelope or SafetyEnvelope()
         self.requested_rate_hz = float(rate_hz)
@@ -153,6 +165,8 @@ class SetpointStreamer:
         """
         loop = asyncio.get_running_loop()
         now = loop.time()
+        if not self.session.link_ok:
+            return False        # blind holds (downlink grace) go out at the periodic rate only
         window = self._immediate_times
         while window and now - window[0] >= 1.0:
             window.popleft()
@@ -165,13 +179,36 @@ class SetpointStreamer:
         self._next_t = now + 1.0 / self.rate_hz
         return True
 
+    def _in_grace(self, now: float) -> bool:
+        """The link counts as lost, but we were streaming and the downlink has been quiet for less than the
+        session's link timeout + downlink_grace_s."""
+        s = self.session
+        last_rx = getattr(s, "last_rx_s", None)
+        return (self.downlink_grace_s > 0 and self._streaming_since is not None and last_rx is not None
+                and now - last_rx < s.config.link_timeout_s + self.downlink_grace_s)
+
     def _tick(self, now: float) -> bool:
         s = self.session
-        if not self._enabled or not s.link_ok or s.autopilot is None:
+        blind = False
+        if self._enabled and not s.link_ok and s.autopilot is not None and self._in_grace(now):
+            blind = True
+        elif not self._enabled or not s.link_ok or s.autopilot is None:
             self._streaming_since = None
+            self._blind_hold = None
             return False
+        else:
+            self._blind_hold = None
         state = s.state
-        sp, is_hold = self.choose(now, state)
+        if blind:
+            if self._blind_hold is None:
+                log.warning("no data from the vehicle: streaming a hold at the last known position for up to %.1f s",
+                            s.config.link_timeout_s + self.downlink_grace_s - (now - s.last_rx_s))
+                self._blind_hold = Setpoint(t_s=now, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0),
+                                            yaw_rad=state.yaw_rad)
+            sp, is_hold = self._blind_hold, True
+            self.blind_holds_sent += 1
+        else:
+            sp, is_hold = self.choose(now, state)
         safe = self.envelope.apply(sp, state, count=not is_hold)
         if safe.yaw_rad is not None:
             safe = _replace_yaw(safe, codec.wrap_pi(safe.yaw_rad))

@@ -12,6 +12,7 @@ from gcs import clock
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
 from gcs.session import CommandError, SessionConfig, VehicleSession
+from gcs.streamer import DOWNLINK_GRACE_S, SetpointStreamer
 from sitl_mock.loopback import LoopbackEnd, loopback_pair
 from sitl_mock.runner import MockVehicle
 
@@ -272,3 +273,63 @@ def test_wait_ready_needs_a_recent_ekf_status_report():
 
     fresh, stale, flags = clock.run(main(), float("inf"))
     assert fresh == [] and flags is not None and stale == ["EKF_STATUS_REPORT stale"]
+
+
+# ---- 5: a downlink hiccup must not end OFFBOARD --------------------------------------------------------------------
+def _downlink_hiccup(grace_s: float, quiet_s: float):  # type: ignore[no-untyped-def]
+
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        link, session, tasks = await _session(gcs_end)
+        events: list = []
+        tasks.append(_events(session, events))
+        loop = asyncio.get_running_loop()
+        streamer = SetpointStreamer(session, downlink_grace_s=grace_s)
+        tasks.append(asyncio.create_task(streamer.run()))
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=7, boot_to_armable_s=0.2) as vehicle:
+                await session.wait_heartbeat(5.0)
+                await session.wait_ready(30.0)
+                await session.arm()
+                await session.takeoff(5.0)
+                await session.start_offboard(streamer)
+                await asyncio.sleep(2.0)
+                assert vehicle.autopilot.mode_name == "OFFBOARD"
+                t_quiet = loop.time()
+                vehicle_end.blocked = True             # downlink only: the vehicle still hears us
+                modes = []
+                sent = []
+                for _ in range(int(quiet_s / 0.25)):
+                    await asyncio.sleep(0.25)
+                    modes.append(vehicle.autopilot.mode_name)
+                    sent.append((loop.time() - t_quiet, streamer.setpoints_sent))
+                vehicle_end.blocked = False
+                await asyncio.sleep(1.0)
+                lost = [t - t_quiet for k, t, _ in events if k == "link_lost"]
+                return modes, lost, sent, session.mode, -session.state.pos_ned_m[2]
+        finally:
+            await _stop(link, session, tasks)
+    return clock.run(main(), float("inf"))
+
+
+def test_downlink_hiccup_keeps_offboard_with_grace():
+    modes, lost, sent, mode_after, alt = _downlink_hiccup(grace_s=DOWNLINK_GRACE_S, quiet_s=2.5)
+    assert len(lost) == 1 and lost[0] <= 1.5                    # still reported within 1.5 s
+    assert set(modes) == {"OFFBOARD"} and mode_after == "OFFBOARD"
+    assert abs(alt - 5.0) < 1.0
+
+
+def test_downlink_silence_beyond_the_grace_stops_the_stream():
+    modes, lost, sent, _, _ = _downlink_hiccup(grace_s=DOWNLINK_GRACE_S, quiet_s=5.0)
+    assert len(lost) == 1 and lost[0] <= 1.5
+    n_at = {round(t, 2): n for t, n in sent}
+    assert n_at[2.75] - n_at[1.75] >= 15                       # holds kept flowing after the loss report ...
+    assert n_at[3.0] == n_at[5.0]                               # ... until 1.5 + 1.3 s of downlink silence
+    assert modes[-1] != "OFFBOARD"        # PX4 then leaves OFFBOARD (COM_OF_LOSS_T) as it should
+
+
+def test_without_grace_a_downlink_hiccup_ends_offboard():
+    """The behaviour the grace fixes (and the default until the Flight opts in)."""
+    modes, lost, _, _, _ = _downlink_hiccup(grace_s=0.0, quiet_s=2.75)
+    assert len(lost) == 1 and lost[0] <= 1.5
+    assert modes[-1] != "OFFBOARD"
