@@ -265,6 +265,7 @@ class VehicleSession:
             handler(msg, now)
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
+        self.link.pin_sender()            # udpin: the vehicle's address, not whoever sent last
         self.heartbeats += 1
         self.last_heartbeat_s = now
         self.base_mode, self.system_status = msg.base_mode, msg.system_status

@@ -101,3 +101,74 @@ async def test_serial_close_stops_reopening(tmp_path):
     task = tr._reopen_task
     await asyncio.sleep(0.05)
     assert task is not None and task.done()
+
+
+# ---- 6: udpin replies to the vehicle, not to whoever sent last ------------------------------------------------------
+class _Peer(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.msgs: list = []
+
+    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
+        self.msgs.extend(m for m in (self.rx.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+
+
+class _UdpSink:
+    def __init__(self, tr: asyncio.DatagramTransport, addr: tuple[str, int]) -> None:
+        self.tr, self.addr = tr, addr
+
+    def write(self, buf: bytes) -> None:
+        self.tr.sendto(bytes(buf), self.addr)
+
+
+async def test_udpin_second_sender_does_not_steal_the_uplink():
+    from gcs.link.mavlink_link import MavlinkLink
+    from gcs.session import VehicleSession
+    from tests.conftest import free_port
+
+    port = free_port()
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", heartbeat_period_s=0.1)
+    session = VehicleSession(link)
+    await link.open()
+    loop = asyncio.get_running_loop()
+    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
+    peers = []
+    try:
+        for _ in range(2):
+            tr, proto = await loop.create_datagram_endpoint(_Peer, local_addr=("127.0.0.1", 0))
+            peers.append((tr, proto))
+        (vtr, vehicle), (itr, intruder) = peers
+        vmav = mavlink.MAVLink(_UdpSink(vtr, ("127.0.0.1", port)), srcSystem=1, srcComponent=1)
+        imav = mavlink.MAVLink(_UdpSink(itr, ("127.0.0.1", port)), srcSystem=255, srcComponent=190)
+
+        async def beat(mav, hb, period_s):  # type: ignore[no-untyped-def]
+            while True:
+                mav.send(hb)
+                await asyncio.sleep(period_s)
+        tasks.append(asyncio.create_task(beat(vmav, vmav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY), 0.2)))
+        await session.wait_heartbeat(2.0)
+        # a second GCS (QGC/MAVProxy) starts sending to the same port, more often than the vehicle
+        tasks.append(asyncio.create_task(beat(imav, imav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE), 0.05)))
+        await asyncio.sleep(0.3)
+        n_vehicle = len(vehicle.msgs)
+        await asyncio.sleep(1.0)
+        got_vehicle = len(vehicle.msgs) - n_vehicle
+        got_intruder = len(intruder.msgs)
+        stats = link.senders.get((255, 190))
+        return_value = (got_vehicle, got_intruder, stats.received if stats else 0,
+                        getattr(link.transport, "other_peer_datagrams", 0))
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        session.close()
+        link.close()
+        for tr, _ in peers:
+            tr.close()
+    got_vehicle, got_intruder, intruder_parsed, other = return_value
+    assert got_vehicle >= 8            # our 10 Hz heartbeat (and requests) keep reaching the vehicle
+    assert got_intruder == 0           # nothing of ours went to the second sender
+    assert intruder_parsed >= 15 and other >= 15     # its traffic is still parsed, and counted

@@ -188,6 +188,13 @@ class MavlinkLink:
                 except Exception:  # a buggy reader must not take the link down
                     log.exception("handler %r failed on %s", handler, msg.get_type())
 
+    def pin_sender(self) -> None:
+        """From a handler: the peer that sent the message being handled is the vehicle; on transports with
+        several peers (udpin) replies go only there from now on."""
+        pin = getattr(self.transport, "pin_current_source", None)
+        if pin is not None:
+            pin()
+
     def loss_of(self, sysid: int, compid: int) -> float:
         stats = self.senders.get((sysid, compid))
         return stats.loss if stats else 0.0

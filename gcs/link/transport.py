@@ -142,7 +142,14 @@ class _Datagram(asyncio.DatagramProtocol):
 
 
 class UdpTransport(_Base):
-    """`udpin` binds and answers whoever sent last; `udpout` sends to a fixed address from an ephemeral port."""
+    """`udpin` binds and answers whoever sent last until told which peer is the vehicle; `udpout` sends to a
+    fixed address from an ephemeral port.
+
+    udpin pinning: while delivering a datagram, `pin_current_source()` makes its sender the only reply address
+    (the session calls it, through `MavlinkLink.pin_sender`, on every HEARTBEAT of its vehicle, so the pin
+    follows the vehicle if its address changes). Datagrams from other peers (a second GCS, a tool) are still
+    delivered, and counted in `other_peer_datagrams`, but never redirect the uplink.
+    """
 
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__()
@@ -151,6 +158,10 @@ class UdpTransport(_Base):
         self._tr: asyncio.DatagramTransport | None = None
         self._remote: tuple[str, int] | None = (
             (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None)
+        self._pinned = False
+        self._rx_addr: tuple[str, int] | None = None     # sender of the datagram being delivered
+        self.peers: dict[tuple[str, int], int] = {}      # udpin: datagrams per sender address
+        self.other_peer_datagrams = 0
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -169,9 +180,30 @@ class UdpTransport(_Base):
         return self._tr is not None and self._remote is not None
 
     def _on_datagram(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
+        addr = (addr[0], addr[1])
         if self.endpoint.kind == "udpin":
-            self._remote = (addr[0], addr[1])
-        self._deliver(data)
+            self.peers[addr] = self.peers.get(addr, 0) + 1
+            if not self._pinned:
+                self._remote = addr
+            elif addr != self._remote:
+                self.other_peer_datagrams += 1
+        self._rx_addr = addr
+        try:
+            self._deliver(data)
+        finally:
+            self._rx_addr = None
+
+    def pin_current_source(self) -> None:
+        """udpin: reply only to the sender of the datagram being delivered (call from the receiver)."""
+        addr = self._rx_addr
+        if self.endpoint.kind != "udpin" or addr is None or (self._pinned and addr == self._remote):
+            return
+        if self._pinned:
+            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr,
+                        *self._remote)  # type: ignore[misc]
+        else:
+            log.info("udp %s: vehicle at %s:%d", self.description, *addr)
+        self._remote, self._pinned = addr, True
 
     def send(self, data: bytes) -> None:
         if self._tr is None or self._remote is None or self._tr.is_closing():
