@@ -6,6 +6,8 @@ import asyncio
 import os
 import resource
 
+import pytest
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.transport import SerialTransport, make_transport
@@ -172,3 +174,77 @@ async def test_udpin_second_sender_does_not_steal_the_uplink():
     assert got_vehicle >= 8            # our 10 Hz heartbeat (and requests) keep reaching the vehicle
     assert got_intruder == 0           # nothing of ours went to the second sender
     assert intruder_parsed >= 15 and other >= 15     # its traffic is still parsed, and counted
+
+
+# ---- 7: loss estimates across long gaps, duplicates apart -----------------------------------------------------------
+def _feed(stats, frames):  # type: ignore[no-untyped-def]
+    for seq, t in frames:
+        stats.update(seq % 256, t)
+
+
+def test_a_3_s_outage_at_100_hz_counts_about_300_lost_frames():
+    from gcs.link.mavlink_link import SenderStats
+    s = SenderStats()
+    frames = [(n, n * 0.01) for n in range(1000)]                     # 10 s at 100 Hz ...
+    frames = [f for f in frames if not 400 <= f[0] < 700]             # ... with 3 s (300 frames) lost
+    _feed(s, frames)
+    assert s.received == 700
+    assert 280 <= s.lost <= 320, s.lost                               # seq alone says 44 (300 mod 256)
+    assert s.loss == pytest.approx(0.3, abs=0.02)
+
+
+def test_exactly_256_frames_lost_is_not_zero_loss():
+    from gcs.link.mavlink_link import SenderStats
+    s = SenderStats()
+    frames = [(n, n * 0.01) for n in range(600) if not 200 <= n < 456]   # 2.56 s, seq gap 0 mod 256
+    _feed(s, frames)
+    assert 240 <= s.lost <= 272, s.lost
+
+
+def test_duplicates_are_counted_apart_and_a_restart_is_followed():
+    from gcs.link.mavlink_link import SenderStats
+    s = SenderStats()
+    t = 0.0
+    for n in range(50):
+        s.update(n, t)
+        if n % 5 == 0:
+            s.update(n, t + 0.001)                    # the same frame again via a second radio
+        if n % 7 == 0 and n:
+            s.update(n - 1, t + 0.002)                # a late copy of the one before
+        t += 0.02
+    assert s.lost == 0 and s.received == 50 and s.duplicates == 10 + 7
+    for n in range(20):                               # the sender rebooted: seq restarts at 0
+        s.update(n, t)
+        t += 0.02
+    assert s.lost == 0 and s.received == 70 and s.duplicates == 17
+
+
+def test_link_loss_of_the_mock_through_a_3_s_outage():
+    from gcs import clock
+    from gcs.link.mavlink_link import MavlinkLink
+    from sitl_mock.loopback import loopback_pair
+    from sitl_mock.runner import MockVehicle
+
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        link = MavlinkLink(gcs_end)
+        await link.open()
+        task = asyncio.create_task(link.run())
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=8, boot_to_armable_s=0.2) as vehicle:
+                await asyncio.sleep(5.0)
+                sent0 = vehicle.endpoint.links[0].mav.total_packets_sent
+                rx0 = link.senders[(1, 1)].received
+                vehicle.outage(3.0)
+                await asyncio.sleep(8.0)
+                sent = vehicle.endpoint.links[0].mav.total_packets_sent - sent0
+                rx = link.senders[(1, 1)].received - rx0
+                return sent, rx, link.senders[(1, 1)]
+        finally:
+            task.cancel()
+            link.close()
+
+    sent, rx, stats = clock.run(main(), float("inf"))
+    true_lost = sent - rx
+    assert true_lost > 256                                   # a gap that seq numbers alone cannot measure
+    assert stats.lost == pytest.approx(true_lost, rel=0.1), (stats.lost, true_lost)

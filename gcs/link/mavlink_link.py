@@ -35,26 +35,84 @@ TLOG_FLUSH_PERIOD_S = 0.5
 Handler = Callable[[Any], None]
 
 
+LONG_GAP_S = 0.5          # silence after which lost frames are estimated from the sender's rate, not seq alone
+_RATE_ALPHA = 0.05        # EWMA weight of one inter-arrival time in the rate estimate
+_RATE_MIN_SAMPLES = 10
+
+
 @dataclass(slots=True)
 class SenderStats:
-    """Sequence-number bookkeeping for one (sysid, compid) sender."""
+    """Sequence-number bookkeeping for one (sysid, compid) sender.
+
+    A short gap counts `(seq - last - 1) mod 256` frames lost. After a silence of more than LONG_GAP_S (an
+    outage: 256 or more frames may be gone, which seq alone cannot tell) the count is the one congruent to
+    the seq gap mod 256 that is nearest to what the sender's observed rate (corrected for loss) would have
+    sent meanwhile. A frame behind the newest (duplicate via a redundant link, reordered) counts in
+    `duplicates`, neither received nor lost; three such frames in a row in order are a sender restart.
+    """
 
     received: int = 0
     lost: int = 0
+    duplicates: int = 0
     last_seq: int | None = None
+    last_rx_s: float | None = None
+    _mean_dt_s: float | None = None
+    _dt_samples: int = 0
+    _behind_seq: int | None = None
+    _behind_run: int = 0
 
     @property
     def loss(self) -> float:
         total = self.received + self.lost
         return self.lost / total if total else 0.0
 
-    def update(self, seq: int) -> None:
-        if self.last_seq is not None:
-            gap = (seq - self.last_seq - 1) % 256
-            if gap < 128:          # a large "gap" is a duplicate/reordered frame or a peer reboot: ignore
-                self.lost += gap
+    @property
+    def rate_hz(self) -> float:
+        """Frames per second received from this sender (0 until enough frames were seen)."""
+        if self._dt_samples < _RATE_MIN_SAMPLES or not self._mean_dt_s:
+            return 0.0
+        return 1.0 / self._mean_dt_s
+
+    def update(self, seq: int, now_s: float | None = None) -> None:
+        if self.last_seq is None:
+            self._accept(seq, now_s, None)
+            return
+        gap = (seq - self.last_seq - 1) % 256
+        dt = now_s - self.last_rx_s if now_s is not None and self.last_rx_s is not None else 0.0
+        if dt > LONG_GAP_S and self.rate_hz > 0:
+            sent_between = self.rate_hz / max(0.1, 1.0 - self.loss) * dt - 1.0
+            k = max(0, round((sent_between - gap) / 256))
+            if gap < 128 or k > 0 or sent_between >= 64:
+                self.lost += gap + 256 * k
+                self._accept(seq, now_s, None)
+                return
+        elif gap < 128:
+            self.lost += gap
+            self._accept(seq, now_s, dt if dt <= LONG_GAP_S else None)
+            return
+        self._behind(seq, now_s)
+
+    def _accept(self, seq: int, now_s: float | None, dt: float | None) -> None:
         self.last_seq = seq
         self.received += 1
+        self._behind_seq, self._behind_run = None, 0
+        if now_s is not None:
+            if dt is not None and self.last_rx_s is not None:
+                self._mean_dt_s = dt if self._mean_dt_s is None else self._mean_dt_s + _RATE_ALPHA * (dt - self._mean_dt_s)
+                self._dt_samples += 1
+            self.last_rx_s = now_s
+
+    def _behind(self, seq: int, now_s: float | None) -> None:
+        """A frame at or behind the newest: a duplicate or late copy, unless the sender restarted its seq."""
+        run_on = self._behind_seq is not None and seq == (self._behind_seq + 1) % 256
+        self._behind_run = self._behind_run + 1 if run_on else 1
+        self._behind_seq = seq
+        if self._behind_run < 3:
+            self.duplicates += 1
+            return
+        self.duplicates -= 2                     # the two before were the restart's first frames, not copies
+        self.received += 2
+        self._accept(seq, now_s, None)
 
 
 class TlogWriter:
@@ -181,7 +239,7 @@ class MavlinkLink:
             stats = self.senders.get(key)
             if stats is None:
                 stats = self.senders[key] = SenderStats()
-            stats.update(msg.get_seq())
+            stats.update(msg.get_seq(), now)
             for handler in list(self._handlers):
                 try:
                     handler(msg)
