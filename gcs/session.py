@@ -6,6 +6,10 @@ into `gcs.types.VehicleState` published on a `Topic` (drop-oldest fan-out, so sl
 the command protocol (COMMAND_ACK matching, retries with the confirmation counter, IN_PROGRESS, timeouts,
 `CommandError` with MAV_RESULT and the autopilot's STATUSTEXT reason), the mode/arm/takeoff/land verbs with their
 per-autopilot quirks (mavlink-notes §2-§4), readiness and link-loss detection.
+The vehicle is one component (compid 1 unless configured): other components sharing its sysid (Remote ID,
+gimbal, companion) are ignored. Wanted streams are watched for rate (re-asked when another GCS lowers them);
+samples older than the newest are dropped, and time_boot_ms stepping back > 5 s is a reboot (state cleared,
+everything re-requested, a "rebooted" event).
 Must not: stream setpoints (that is `gcs.streamer`), decide flight policy (`gcs.flight`), block, or read any clock
 but the loop's.
 """
@@ -38,7 +42,7 @@ RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUP
 SEVERITY_WARNING = 4
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 REBOOT_BACKSTEP_MS = 5000      # time_boot_ms stepping back further than this means the autopilot restarted
-ESTIMATOR_MAX_AGE_S = 3.0      # wait_ready trusts an EKF_STATUS_REPORT/ESTIMATOR_STATUS at most this old
+ESTIMATOR_MAX_AGE_S = 3.0      # wait_ready trusts an EKF_STATUS_REPORT (ArduPilot) at most this old
 
 
 class CommandError(FlightError):
