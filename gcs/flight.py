@@ -28,7 +28,7 @@ from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
 from gcs.params import read_param
 from gcs.safety import SafetyConfig, SafetyEnvelope
 from gcs.session import CommandError, LinkLostError, SessionConfig, VehicleSession
-from gcs.streamer import SetpointStreamer
+from gcs.streamer import DOWNLINK_GRACE_S, SetpointStreamer
 from gcs.topic import Topic
 from gcs.types import Setpoint, VehicleState
 
@@ -163,8 +163,9 @@ class Flight:
         self.envelope = SafetyEnvelope(config.safety)
         self.link = MavlinkLink(config.connect, sysid=config.sysid, compid=config.compid, tlog=config.tlog)
         self.session = VehicleSession(self.link, config.session)
+        # downlink grace: a 1.5-2.8 s telemetry hiccup (radio stream slowdown) must not end PX4's OFFBOARD
         self.streamer = SetpointStreamer(self.session, self.envelope, config.stream_hz, config.stale_s,
-                                         config.budget_bytes_s)
+                                         config.budget_bytes_s, downlink_grace_s=DOWNLINK_GRACE_S)
         self.result = FlightResult(control=self.law.name, track=config.track)
         self.metrics = _Metrics()
         self.phase = "init"
@@ -352,9 +353,12 @@ class Flight:
         cfg, s = self.config, self.session
         loop = asyncio.get_running_loop()
         offboard = s.mode_name("offboard")
+        reboots = s.reboots
         while True:
             if self._abort_reason is not None:
                 raise FlightError(self._abort_reason)
+            if s.reboots != reboots:
+                raise FlightError("the autopilot rebooted during the flight (time_boot_ms went back)")
             if self.control_task is not None and self.control_task.done():
                 if self.control_task.cancelled():
                     raise FlightError("control loop stopped")
@@ -414,8 +418,8 @@ class Flight:
                 await asyncio.wait_for(s.position_fresh.wait(), 0.2)
             s.position_fresh.clear()
             state = s.state
-            if not s.link_ok or state.time_boot_ms == last_boot_ms:
-                continue
+            if not s.link_ok or (last_boot_ms is not None and state.time_boot_ms <= last_boot_ms):
+                continue                                # nothing new (or a reboot: the supervisor ends the flight)
             if t0_boot_ms is None:
                 t0_boot_ms = last_boot_ms = state.time_boot_ms
                 reset = getattr(self.law, "reset", None)

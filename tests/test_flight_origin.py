@@ -62,3 +62,35 @@ def test_track_fence_and_altitude_are_relative_to_the_take_off_point(autopilot, 
     assert flight.envelope.fence_clamps == 0
     assert flight.envelope.clamps["position_lead"] == 0
     assert math.isfinite(result.rms_altitude_error_m) and result.rms_altitude_error_m < 0.5
+
+
+def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
+    """time_boot_ms stepping back means the autopilot restarted (in the air: it lost its state and its
+    setpoints): the flight must end, saying so, not keep streaming a track into a fresh autopilot."""
+    holder: list = []
+
+    async def main():
+        a, b = loopback_pair()
+        first = MockVehicle("px4", [b], seed=1)
+        await first.start()
+
+        async def reboot(flight):  # noqa: ANN001
+            while not (flight.phase == "track" and flight.result.duration_s >= 6.0):
+                await asyncio.sleep(0.05)
+            await first.stop()
+            second = MockVehicle("px4", [b], seed=2, boot_to_armable_s=0.2)
+            await second.start()
+            holder.append(second)
+            await asyncio.Event().wait()
+
+        try:
+            flight = Flight(FlightConfig(connect=a, track="line", speed_m_s=3.0), extra_tasks=[reboot])
+            return await flight.run(), flight
+        finally:
+            for v in (first, *holder):
+                await v.stop()
+
+    result, flight = run_debug(main)
+    assert not result.completed
+    assert "rebooted" in result.exit_reason
+    assert flight.session.reboots == 1
