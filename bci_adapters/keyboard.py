@@ -233,7 +233,8 @@ class KeyboardAdapter:
         while True:
             if self.latch and last is not None and last.intent is not Intent.LAND:
                 try:
-                    cmd = await asyncio.wait_for(self._queue.get(), self.repeat_s)
+                    async with asyncio.timeout(self.repeat_s):
+                        cmd = await self._queue.get()
                 except TimeoutError:
                     last = BciCommand(t_s=self._loop.time(), intent=last.intent, confidence=last.confidence,
                                       source=self.name, label=last.label)

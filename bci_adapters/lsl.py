@@ -221,7 +221,8 @@ class LslAdapter:
         if self.wait:
             try:
                 # timeout is wall time (LSL's clock); on a scaled loop that is more loop seconds
-                await asyncio.wait_for(asyncio.shield(self._first), self.timeout_s * min(speedup_of(), 1e6))
+                async with asyncio.timeout(self.timeout_s * min(speedup_of(), 1e6)):
+                    await asyncio.shield(self._first)
             except TimeoutError:
                 await self._shutdown()
                 raise FlightError(f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s "

@@ -173,6 +173,7 @@ class Flight:
         self._abort_reason: str | None = None
         self._abort = asyncio.Event()
         self.control_task: asyncio.Task | None = None
+        self._control_stop = False
         self.last_reference: Reference | None = None
         # optional: the track counts as finished only when this says so (e.g. the vehicle itself flew the
         # whole lap); the flight then goes on for at most `overtime_s` after the reference has ended
@@ -279,10 +280,12 @@ class Flight:
             self.result.exit_reason = self.result.exit_reason or str(exc)
             log.info("flight ends: %s", exc)          # the caller reports exit_reason once
         finally:
-            if self.control_task is not None:
+            self._control_stop = True                # the control loop never submits again, even if a
+            if self.control_task is not None:        # cancellation were lost on its way in
                 self.control_task.cancel()
                 with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await self.control_task
+                    async with asyncio.timeout(1.0):
+                        await self.control_task
             self.streamer.hold_position()          # expected end of the producer: hold, quietly
             if self.airborne or s.armed:
                 await self._end_safely()
@@ -414,9 +417,15 @@ class Flight:
         last_boot_ms: int | None = None
         s.position_fresh.clear()
         while True:
+            # asyncio.timeout, not wait_for: Python 3.11's wait_for swallows a cancellation that arrives in
+            # the same loop pass as a new sample, and this loop then flew on to the end of the track after a
+            # landing was asked for (seen under load in the keyboard 'q' test)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(s.position_fresh.wait(), 0.2)
+                async with asyncio.timeout(0.2):
+                    await s.position_fresh.wait()
             s.position_fresh.clear()
+            if self._control_stop:
+                return
             state = s.state
             if not s.link_ok or (last_boot_ms is not None and state.time_boot_ms <= last_boot_ms):
                 continue                                # nothing new (or a reboot: the supervisor ends the flight)

@@ -35,7 +35,8 @@ async def read_param(link: MavlinkLink, target_system: int, target_component: in
             link.send(link.mav.param_request_read_encode(target_system, target_component,
                                                         name.encode("ascii"), -1))
             with contextlib.suppress(TimeoutError):
-                return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+                async with asyncio.timeout(timeout_s):
+                    return await asyncio.shield(fut)
         return None
     finally:
         link.remove_handler(on_message)

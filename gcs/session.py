@@ -403,8 +403,11 @@ class VehicleSession:
             if self.link_ok and self.last_rx_s is not None:
                 wake = min(wake, self.last_rx_s + cfg.link_timeout_s)
             self._wake.clear()
+            # asyncio.timeout, not wait_for: Python 3.11's wait_for swallows a cancellation that arrives
+            # together with the awaited result, and a long-lived task must always stop when cancelled
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), max(1e-3, wake - loop.time()))
+                async with asyncio.timeout(max(1e-3, wake - loop.time())):
+                    await self._wake.wait()
 
     def _wanted_streams(self) -> list[tuple[int, float]]:
         c = self.config
@@ -526,7 +529,8 @@ class VehicleSession:
                 wait = timeout_s
                 while True:
                     try:
-                        ack = await asyncio.wait_for(asyncio.shield(fut), wait)
+                        async with asyncio.timeout(wait):
+                            ack = await asyncio.shield(fut)
                     except TimeoutError:
                         ack = None
                         break
@@ -559,7 +563,8 @@ class VehicleSession:
     async def wait_heartbeat(self, timeout_s: float) -> Autopilot:
         """Wait for the first vehicle HEARTBEAT; FlightError naming the link if none arrives."""
         try:
-            await asyncio.wait_for(self._first_hb.wait(), timeout_s)
+            async with asyncio.timeout(timeout_s):
+                await self._first_hb.wait()
         except TimeoutError:
             raise FlightError(f"no heartbeat from {self.link.transport.description} in {timeout_s:g} s") from None
         assert self.autopilot is not None
@@ -570,7 +575,8 @@ class VehicleSession:
         fut = asyncio.get_running_loop().create_future()
         self._heartbeat_waiters.append(fut)
         try:
-            await asyncio.wait_for(fut, timeout_s)
+            async with asyncio.timeout(timeout_s):
+                await fut
             return True
         except TimeoutError:
             return False
