@@ -449,13 +449,13 @@ class VehicleSession:
         slow = []
         for msg_id, hz in self._wanted_streams():
             arrivals = self._arrivals.setdefault(msg_id, deque())
-            window = max(cfg.rate_window_s, 3.0 / hz)
+            window = max(cfg.rate_window_s, 10.0 / hz)     # >= 10 expected arrivals: counting is not noise
             while arrivals and now - arrivals[0] > window:
                 arrivals.popleft()
             asked = self._rate_asked_s.get(msg_id)
             if asked is None or not arrivals:
                 continue                 # never asked yet (the request is on its way) / missing: not a rate issue
-            if len(arrivals) >= cfg.rate_floor * hz * window * (1.0 - loss):
+            if len(arrivals) + 1 >= cfg.rate_floor * hz * window * (1.0 - loss):   # +1: window-edge quantization
                 self._rate_backoff_s.pop(msg_id, None)
                 continue
             wait = self._rate_backoff_s.get(msg_id, window)

@@ -62,6 +62,7 @@ def test_track_fence_and_altitude_are_relative_to_the_take_off_point(autopilot, 
     assert flight.envelope.fence_clamps == 0
     assert flight.envelope.clamps["position_lead"] == 0
     assert math.isfinite(result.rms_altitude_error_m) and result.rms_altitude_error_m < 0.5
+    assert flight.session.rate_rerequests == 0                  # every stream at its rate: no false alarms
 
 
 def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
