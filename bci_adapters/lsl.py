@@ -48,6 +48,7 @@ PULL_TIMEOUT_S = 0.1
 CORRECTION_REFRESH_S = 5.0
 PROB_SUM_TOLERANCE = 0.05
 QUEUE_MAX = 1000
+CLOCK_SANITY_S = 30.0           # a first sample further than this from local_clock() is on another clock
 STREAM = "stream"               # CommandLog action for stream events (connected, lost, silent, resumed)
 
 
@@ -75,7 +76,8 @@ class SampleDecoder:
     """Turns one LSL sample into (label, confidence, probabilities); raises ValueError if malformed."""
 
     def __init__(self, channel_format: int, channel_count: int, channel_labels: list[str],
-                 classes: tuple[str, ...] | None, code_map: dict[int, Intent] | None) -> None:
+                 classes: tuple[str, ...] | None, code_map: dict[int, Intent] | None,
+                 nominal_srate: float = 0.0) -> None:
         import pylsl
 
         self.code_map = code_map
@@ -95,6 +97,11 @@ class SampleDecoder:
             self.classes = names
         else:
             self.kind = "codes"         # a single float channel carrying integer codes
+            if nominal_srate > 0:
+                # a regular-rate float channel is a signal (e.g. OpenViBE's LSL Export of a classifier's
+                # distance), not a marker stream: every sample would fail as "not an integer code"
+                self.problem = (f"single float channel at {nominal_srate:g} Hz looks like a signal, not "
+                                f"markers: send int/string markers, or give classes=a+b for probabilities")
 
     def __call__(self, sample: list[Any]) -> tuple[str, float, tuple[tuple[str, float], ...] | None]:
         if self.problem:
@@ -185,6 +192,10 @@ class LslAdapter:
         self._queue: asyncio.Queue[BciCommand | None] | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._pinned: tuple[str, str] | None = None          # (source_id, host) of the stream first opened
+        self._ambiguous_reported: tuple | None = None
+        self._clock_checked = False
+        self._by_arrival = False
         self._first: asyncio.Future[None] | None = None
         self._decoder: SampleDecoder | None = None
         self._decoder_gen = 0
@@ -225,6 +236,9 @@ class LslAdapter:
                     await asyncio.shield(self._first)
             except TimeoutError:
                 await self._shutdown()
+                ambiguous = [e.detail for e in self.events if e.kind == "error" and "streams match" in e.detail]
+                if ambiguous:
+                    raise FlightError(f"lsl: {ambiguous[-1]}") from None
                 raise FlightError(f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s "
                                   f"(is the decoder's outlet running? across machines see KnownPeers in "
                                   f"docs/adapters.md)") from None
@@ -275,17 +289,23 @@ class LslAdapter:
                 continue
             if not infos:
                 continue
+            infos = self._choose(infos, pred)
+            if not infos:
+                self._stop.wait(RESOLVE_CHUNK_S)
+                continue
             inlet = None
             try:
                 inlet = pylsl.StreamInlet(infos[0], max_buflen=30, recover=False)
                 info = inlet.info(timeout=2.0)
+                if self._pinned is None:
+                    self._pinned = (info.source_id(), info.hostname())
                 channel_labels = []
                 ch = info.desc().child("channels").child("channel")
                 while not ch.empty():
                     channel_labels.append(ch.child_value("label"))
                     ch = ch.next_sibling()
                 decoder = SampleDecoder(info.channel_format(), info.channel_count(), channel_labels,
-                                        self.classes, self.code_map)
+                                        self.classes, self.code_map, nominal_srate=info.nominal_srate())
                 correction = inlet.time_correction(timeout=2.0)
                 corrected_at = pylsl.local_clock()
                 desc = (f"name={info.name()!r} type={info.type()!r} source_id={info.source_id()!r} "
@@ -338,10 +358,34 @@ class LslAdapter:
         ev = StreamEvent(self._now(), kind, detail)
         self.events.append(ev)
         self.log.record(ev.t_s, STREAM, kind, source=self.name, detail=detail)
-        (log.warning if kind in ("lost", "silent", "error") else log.info)("lsl stream %s: %s", kind, detail)
+        (log.warning if kind in ("lost", "silent", "error", "clock") else log.info)("lsl stream %s: %s", kind, detail)
+
+    def _choose(self, infos: list[Any], pred: str) -> list[Any]:
+        """The one stream to open, or [] (reported once) when several different outlets match: OpenViBE's
+        Acquisition Server and its LSL Export box are both `openvibeMarkers` by default, and following the
+        experiment's cue stimulations instead of the classifier must never happen silently. A stream seen
+        before (same source_id and host) wins over newcomers."""
+        ident = {(i.source_id(), i.hostname(), i.uid()): i for i in infos}
+        if len(ident) == 1:
+            self._ambiguous_reported = None
+            return [infos[0]]
+        if self._pinned is not None:
+            same = [i for (sid, host, _), i in ident.items() if (sid, host) == self._pinned and sid]
+            if len(same) == 1:
+                return same
+        key = tuple(sorted(ident))
+        if key != self._ambiguous_reported:
+            self._ambiguous_reported = key
+            listed = "; ".join(f"name={i.name()!r} type={i.type()!r} source_id={i.source_id()!r} "
+                               f"host={i.hostname()!r}" for i in ident.values())
+            self._post(self._on_event, "error", f"{len(ident)} LSL streams match {pred}: {listed}; "
+                                                f"give source_id= or a unique stream name (not connecting)")
+        return []
 
     def _on_connected(self, decoder: SampleDecoder, desc: str) -> None:
         self._decoder = decoder
+        self._clock_checked = False
+        self._by_arrival = False
         self.connected = True
         self.connections += 1
         self._on_event("connected", desc)
@@ -360,7 +404,16 @@ class LslAdapter:
         assert self._loop is not None and self._queue is not None
         now = self._loop.time()
         # LSL-clock age of the sample (corrected into this machine's LSL clock), mapped onto the session clock.
-        age_s = max(0.0, pylsl.local_clock() - (stamp + correction))
+        age_s = pylsl.local_clock() - (stamp + correction)
+        if not self._clock_checked:
+            self._clock_checked = True
+            if abs(age_s) > CLOCK_SANITY_S:
+                # not LSL's clock (Timeflux pushes epoch nanoseconds, OpenViBE with LSL_UseOVTimestamps pushes
+                # scenario seconds): judging age by it would make every command fresh or every one stale
+                self._by_arrival = True
+                self._on_event("clock", f"outlet stamps are {age_s:+.1f} s off LSL's clock: not local_clock(); "
+                                        f"timing this connection's commands by arrival instead")
+        age_s = 0.0 if self._by_arrival else max(0.0, age_s)
         t_s = now - age_s * min(speedup_of(self._loop), 1e6)
         decoder = self._decoder
         try:

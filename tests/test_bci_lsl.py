@@ -196,3 +196,42 @@ async def test_nowait_opens_at_once_and_picks_the_stream_up_later():
         finally:
             stop(proc)
     assert [c.intent for c in cmds] == [Intent.UP, Intent.UP] and adapter.connections == 1
+
+
+async def test_two_outlets_with_one_name_are_refused_not_picked_at_random():
+    """OpenViBE's Acquisition Server and its LSL Export box are both 'openvibeMarkers' by default: following
+    the experiment's cue stimulations instead of the classifier must not happen silently."""
+    name, sid = unique()
+    first = await start_outlet("markers", name, sid + "-a", "left")
+    second = await start_outlet("markers", name, sid + "-b", "right")
+    try:
+        adapter = open_adapter(f"lsl:name={name},timeout=3")
+        with pytest.raises(FlightError, match=r"2 LSL streams match .*source_id") as exc:
+            async with adapter:
+                pass
+        assert sid + "-a" in str(exc.value) and sid + "-b" in str(exc.value)
+        # naming the source picks one
+        adapter = open_adapter(f"lsl:name={name},source_id={sid}-b,timeout=5")
+        async with adapter:
+            cmds = await take(adapter, 3)
+        assert {c.intent for c in cmds} == {Intent.RIGHT}
+    finally:
+        stop(first)
+        stop(second)
+
+
+async def test_stamps_off_lsls_clock_are_timed_by_arrival_and_reported():
+    """Timeflux pushes epoch nanoseconds as LSL stamps: clamping that age would make every command look
+    fresh (or, with scenario seconds, every one stale). The adapter says so once and times by arrival."""
+    name, sid = unique()
+    proc = await start_outlet("epoch-markers", name, sid, "forward")
+    try:
+        adapter = open_adapter(f"lsl:name={name},timeout=5")
+        async with adapter:
+            cmds = await take(adapter, 4)
+            now = asyncio.get_running_loop().time()
+        assert all(now - 1.0 < c.t_s <= now for c in cmds)          # arrival time, not 1.7e18 s of "age"
+        assert [e.kind for e in adapter.events].count("clock") == 1
+        assert "off LSL's clock" in next(e.detail for e in adapter.events if e.kind == "clock")
+    finally:
+        stop(proc)

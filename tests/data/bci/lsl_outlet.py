@@ -1,9 +1,10 @@
 """Test helper run in its own process: a pylsl outlet publishing decoded BCI commands.
 
-usage: lsl_outlet.py markers|probs|codes NAME SOURCE_ID LABEL[,LABEL...] [PERIOD_S]
+usage: lsl_outlet.py markers|epoch-markers|probs|codes NAME SOURCE_ID LABEL[,LABEL...] [PERIOD_S]
 Prints "ready" once the outlet exists, then pushes one sample per period, cycling through the labels
 (probs: one channel per class "forward,left,right,hover", p=0.7 on the label's class;
-labels "bad"/"nan" push malformed vectors), until killed.
+labels "bad"/"nan" push malformed vectors; epoch-markers: string markers stamped with Unix-epoch nanoseconds,
+as Timeflux's Send node does, instead of LSL's clock), until killed.
 """
 import sys
 import time
@@ -14,7 +15,7 @@ kind, name, source_id, seq = sys.argv[1:5]
 period = float(sys.argv[5]) if len(sys.argv) > 5 else 0.05
 labels = seq.split(",")
 classes = ["forward", "left", "right", "hover"]
-if kind == "markers":
+if kind in ("markers", "epoch-markers"):
     info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", source_id)
 elif kind == "codes":
     info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, "int32", source_id)
@@ -30,6 +31,8 @@ while True:
     label = labels[i % len(labels)]
     if kind == "markers":
         outlet.push_sample([label])
+    elif kind == "epoch-markers":
+        outlet.push_sample([label], float(time.time_ns()))
     elif kind == "codes":
         outlet.push_sample([int(label)])
     else:
