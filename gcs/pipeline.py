@@ -27,6 +27,8 @@ log = logging.getLogger(__name__)
 
 NOMINAL_DT_S = 1.0 / 30.0      # used for the very first step, before two vehicle stamps exist
 MIN_DT_S = 1e-3                # floor of a step's dt (an extra step right before a regular one)
+LAND_CONFIRMATIONS = 2          # a decoder (not the keyboard) must say LAND this many times ...
+LAND_CONFIRM_S = 2.0            # ... within this many seconds before the flight lands
 
 
 class SharedControl:
@@ -132,6 +134,8 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
     (`brainpilot fly` does, so a missing stream fails before the vehicle link opens) and closes it.
     """
 
+    land_seen: list[float] = []
+
     def on_land(flight: Any, cmd: BciCommand, now: float) -> None:
         """'land' is a GCS action, not a setpoint (keyboard q, a decoder's land class): end the flight."""
         flog = control.filter.log
@@ -141,6 +145,19 @@ def bci_task(adapter: Any, control: SharedControl, recorder: Any = None,
             flog.record(now, "gated", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
                         confidence=cmd.confidence, detail="stale or below min_confidence")
             return
+        # A key press is deliberate; a decoder's single LAND decision may be one stray trigger or class
+        # index (integer codes carry confidence 1.0): those must be confirmed by a second one within
+        # LAND_CONFIRM_S before the flight ends.
+        if cmd.source != "keyboard":
+            recent = [t for t in land_seen if now - t <= LAND_CONFIRM_S]
+            land_seen[:] = recent + [now]
+            if len(land_seen) < LAND_CONFIRMATIONS:
+                flog.record(now, "gated", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
+                            confidence=cmd.confidence,
+                            detail=f"{len(land_seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s")
+                log.info("BCI land decision %d/%d from %s: waiting for confirmation", len(land_seen),
+                         LAND_CONFIRMATIONS, cmd.source or "bci")
+                return
         flog.record(now, "accepted", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
                     confidence=cmd.confidence)
         log.warning("BCI operator asked to land (%s)", cmd.source or "bci")

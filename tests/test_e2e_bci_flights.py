@@ -570,3 +570,19 @@ def test_auto_and_blend_fly_through_the_fly_wiring(control, bci):
         alpha_max = run.prep.config.control.blending.alpha_max
         assert 0.05 < s["bci_authority_fraction"] < alpha_max
         assert max(x.alpha for x in run.track_samples() if x.alpha is not None) <= alpha_max + 1e-9
+
+
+def test_a_single_decoder_land_is_not_enough_two_within_two_seconds_land(tmp_path):
+    """A decoder's LAND may be one stray trigger (integer codes carry confidence 1.0): it must be confirmed
+    by a second LAND within 2 s; the keyboard's 'q' (a deliberate key) lands at once (test above)."""
+    fwd = [(round(0.5 * i, 3), "forward", 0.9) for i in range(2, 20)]
+    once = write_replay(tmp_path / "once.csv", sorted(fwd + [(4.25, "land", 0.95)]))
+    run = run_flight(["--control", "shared", "--bci", f"replay:{once}", "--duration", "12"], VIRTUAL)
+    assert run.result.completed, run.result.exit_reason
+    log = run.prep.law.filter.log
+    assert log.count("gated", "land") == 1 and log.count("accepted", "land") == 0
+    twice = write_replay(tmp_path / "twice.csv", sorted(fwd + [(4.25, "land", 0.95), (5.25, "land", 0.95)]))
+    run = run_flight(["--control", "shared", "--bci", f"replay:{twice}", "--duration", "12"], VIRTUAL)
+    assert not run.result.completed and "land requested by the BCI operator" in run.result.exit_reason
+    assert 5.0 <= run.result.duration_s <= 6.5
+    assert run.samples[-1].phase in ("landing", "landed")
