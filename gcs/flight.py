@@ -315,8 +315,7 @@ class Flight:
         if self.config.sysid == DEFAULT_SYSID:
             log.info("ArduPilot listens for its ground station on sysid %d (SYSID_MYGCS): using it instead of %d",
                      mygcs, link.sysid)
-            link.sysid = mygcs
-            link.mav.srcSystem = mygcs
+            link.set_sysid(mygcs)
         elif fs != 0:
             log.warning("ArduPilot's GCS failsafe (FS_GCS_ENABLE=%s) counts only sysid %d; with --sysid %d a lost "
                         "link will never trigger it", "?" if fs is None else f"{fs:g}", mygcs, link.sysid)

@@ -183,20 +183,17 @@ class SetpointStreamer:
         """The link counts as lost, but we were streaming and the downlink has been quiet for less than the
         session's link timeout + downlink_grace_s."""
         s = self.session
-        last_rx = getattr(s, "last_rx_s", None)
-        return (self.downlink_grace_s > 0 and self._streaming_since is not None and last_rx is not None
-                and now - last_rx < s.config.link_timeout_s + self.downlink_grace_s)
+        return (self.downlink_grace_s > 0 and self._streaming_since is not None and s.last_rx_s is not None
+                and now - s.last_rx_s < s.config.link_timeout_s + self.downlink_grace_s)
 
     def _tick(self, now: float) -> bool:
         s = self.session
-        blind = False
-        if self._enabled and not s.link_ok and s.autopilot is not None and self._in_grace(now):
-            blind = True
-        elif not self._enabled or not s.link_ok or s.autopilot is None:
+        if not self._enabled or s.autopilot is None or not (s.link_ok or self._in_grace(now)):
             self._streaming_since = None
             self._blind_hold = None
             return False
-        else:
+        blind = not s.link_ok               # within the downlink grace: hold at the last known position
+        if not blind:
             self._blind_hold = None
         state = s.state
         if blind:

@@ -40,6 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gcs.errors import UserError
 from gcs.types import Authority, BciCommand, Setpoint, SetpointFrame, VehicleState
 
@@ -698,7 +700,6 @@ class RerunSink:
             self._note_error("open")
             self.enabled = False
             return
-        import numpy as np
         import rerun as rr
 
         batches: dict[str, _Batch] = {}
@@ -712,15 +713,15 @@ class RerunSink:
                 for _ in range(len(queue)):
                     item = queue.popleft()
                     try:
-                        self._take(rr, np, rec, item, batches)
+                        self._take(rr, rec, item, batches)
                     except Exception:  # noqa: BLE001
                         self._note_error(f"write {item[3]}")
-                self._flush_batches(rr, np, rec, batches)
+                self._flush_batches(rr, rec, batches)
                 if closing and not queue:
                     break
         finally:
             with contextlib.suppress(Exception):
-                self._flush_batches(rr, np, rec, batches)
+                self._flush_batches(rr, rec, batches)
             try:
                 rec.flush(timeout_sec=5.0)
             except Exception:  # noqa: BLE001 - an unreachable viewer must not lose the file
@@ -728,14 +729,14 @@ class RerunSink:
             with contextlib.suppress(Exception):
                 rec.disconnect()
 
-    def _take(self, rr: Any, np: Any, rec: Any, item: tuple, batches: dict[str, _Batch]) -> None:
+    def _take(self, rr: Any, rec: Any, item: tuple, batches: dict[str, _Batch]) -> None:
         """Append a temporal row of a columnar kind to its entity's batch; log anything else at once."""
         t_vehicle, t_session, entity, kind, payload = item
         if t_vehicle is not None and kind in _COLUMNAR_KINDS:
             batch = batches.get(entity)
             if batch is None or batch.kind != kind:
                 if batch is not None:       # an entity that changed kind: keep its rows, in order
-                    self._flush_entity(rr, np, rec, entity, batches.pop(entity), None)
+                    self._flush_entity(rr, rec, entity, batches.pop(entity), None)
                 batch = batches[entity] = _Batch(kind)
             batch.t_vehicle.append(t_vehicle)
             batch.t_session.append(t_session)
@@ -743,18 +744,18 @@ class RerunSink:
             return
         self._write(rr, rec, item)
 
-    def _flush_batches(self, rr: Any, np: Any, rec: Any, batches: dict[str, _Batch]) -> None:
+    def _flush_batches(self, rr: Any, rec: Any, batches: dict[str, _Batch]) -> None:
         # entities logged by one call (velocity n/e/d, kp/ki/kd, …) share their timestamps: build each
         # distinct pair of time columns once per flush (new arrow arrays are the costly part of a send)
         time_columns: dict[tuple, list] = {}
         for entity, batch in list(batches.items()):
             del batches[entity]
-            self._flush_entity(rr, np, rec, entity, batch, time_columns)
+            self._flush_entity(rr, rec, entity, batch, time_columns)
 
-    def _flush_entity(self, rr: Any, np: Any, rec: Any, entity: str, batch: _Batch,
+    def _flush_entity(self, rr: Any, rec: Any, entity: str, batch: _Batch,
                       time_columns: dict[tuple, list] | None) -> None:
         try:
-            self._flush_one(rr, np, rec, entity, batch, time_columns)
+            self._flush_one(rr, rec, entity, batch, time_columns)
         except Exception:  # noqa: BLE001 - one bad row must not cost the batch: fall back to row by row
             self._note_error(f"write {batch.kind}")
             for t_vehicle, t_session, payload in zip(batch.t_vehicle, batch.t_session, batch.payloads):
@@ -764,7 +765,7 @@ class RerunSink:
                     self._note_error(f"write {batch.kind}")
 
     @staticmethod
-    def _flush_one(rr: Any, np: Any, rec: Any, entity: str, batch: _Batch,
+    def _flush_one(rr: Any, rec: Any, entity: str, batch: _Batch,
                    time_columns: dict[tuple, list] | None = None) -> None:
         """One `send_columns` call for all rows of one entity, stamped on both timelines."""
         n = len(batch.payloads)

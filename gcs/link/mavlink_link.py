@@ -246,6 +246,13 @@ class MavlinkLink:
                 except Exception:  # a buggy reader must not take the link down
                     log.exception("handler %r failed on %s", handler, msg.get_type())
 
+    def set_sysid(self, sysid: int) -> None:
+        """Our MAVLink system id from now on (frames we send, and the target our ACKs are addressed to)."""
+        if not 1 <= int(sysid) <= 255:
+            raise ValueError(f"sysid must be 1..255, got {sysid!r}")
+        self.sysid = int(sysid)
+        self.mav.srcSystem = int(sysid)
+
     def pin_sender(self) -> None:
         """From a handler: the peer that sent the message being handled is the vehicle; on transports with
         several peers (udpin) replies go only there from now on."""
