@@ -7,7 +7,7 @@ provides:
         name = "mine"
         @classmethod
         def from_spec(cls, args: str, context: AdapterContext) -> "MyAdapter": ...
-            # parse "k=v,k2=v2" (the part after "mine:"); raise gcs.errors.UserError on bad input
+            # parse "k=v,k2=v2" (the part after "mine:"); raise gcs.core.errors.UserError on bad input
         async def __aenter__(self) -> "MyAdapter": ...   # open devices/streams here, never in __init__
         async def __aexit__(self, *exc) -> None: ...
         def commands(self) -> AsyncIterator[BciCommand]: ...  # ends when the source ends
@@ -21,7 +21,7 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, Self
 
-from gcs.types import BciCommand, VehicleState
+from gcs.core.types import BciCommand, VehicleState
 
 
 @dataclass
@@ -60,7 +60,7 @@ async def drain(queue) -> AsyncIterator[BciCommand]:  # type: ignore[no-untyped-
 def parse_kv(args: str, spec_name: str, allowed: dict[str, Callable[[str], Any]],
              flags: frozenset[str] = frozenset()) -> dict[str, Any]:
     """Parse "k=v,k2=v2,flag" against `allowed` converters; one-line UserError naming the bad field."""
-    from gcs.errors import UserError
+    from gcs.core.errors import UserError
 
     out: dict[str, Any] = {}
     if not args:

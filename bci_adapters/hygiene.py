@@ -22,7 +22,7 @@ from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from gcs.types import DEFAULT_VOCABULARY, BciCommand, Intent
+from gcs.core.types import DEFAULT_VOCABULARY, BciCommand, Intent
 
 from . import labels
 

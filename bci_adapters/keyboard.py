@@ -27,8 +27,8 @@ import tty
 from collections.abc import AsyncIterator
 from typing import Self
 
-from gcs.errors import UserError
-from gcs.types import DEFAULT_VOCABULARY, BciCommand, Intent
+from gcs.core.errors import UserError
+from gcs.core.types import DEFAULT_VOCABULARY, BciCommand, Intent
 
 from .base import AdapterContext, parse_kv
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 
-from gcs.types import DEFAULT_VOCABULARY, Intent
+from gcs.core.types import DEFAULT_VOCABULARY, Intent
 
 # Synonyms seen in decoders and toolkits, normalised. Every Intent's own value maps to itself.
 SYNONYMS: dict[str, Intent] = {

@@ -33,9 +33,9 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any, Self
 
-from gcs.clock import speedup_of
-from gcs.errors import FlightError, UserError
-from gcs.types import BciCommand, Intent
+from gcs.core.clock import speedup_of
+from gcs.core.errors import FlightError, UserError
+from gcs.core.types import BciCommand, Intent
 
 from . import labels
 from .base import AdapterContext, drain, parse_kv

@@ -11,7 +11,7 @@ import re
 from importlib import metadata
 from typing import Any
 
-from gcs.errors import UserError
+from gcs.core.errors import UserError
 
 from .base import AdapterContext
 

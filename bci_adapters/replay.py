@@ -13,7 +13,7 @@ with keys `t_s`, `label`, `confidence` and optionally `probabilities` ({class: p
 
 Loading validates everything up front (before a flight connects) and stops at the first problem with one
 line `FILE:LINE: field 'NAME': expected ..., got ...` (a `UserError`, exit 2). Playback only sleeps on the
-running loop's clock, so it runs at 1x live and at any speed on `gcs.clock`'s scaled or virtual loops.
+running loop's clock, so it runs at 1x live and at any speed on `gcs.core.clock`'s scaled or virtual loops.
 This module must not read any other clock.
 """
 from __future__ import annotations
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Self
 
-from gcs.errors import UserError
-from gcs.types import BciCommand, Intent
+from gcs.core.errors import UserError
+from gcs.core.types import BciCommand, Intent
 
 from . import labels
 from .base import AdapterContext, parse_kv

@@ -13,7 +13,7 @@ from typing import Self
 
 from bci_adapters.base import AdapterContext, parse_kv
 from bci_adapters.sim_operator import Decision, OperatorConfig, SimOperator
-from gcs.types import BciCommand
+from gcs.core.types import BciCommand
 
 
 class SimOperatorAdapter:
@@ -30,7 +30,7 @@ class SimOperatorAdapter:
 
     @classmethod
     def from_spec(cls, args: str, context: AdapterContext) -> Self:
-        from gcs.errors import UserError
+        from gcs.core.errors import UserError
 
         kv = parse_kv(args, "sim", {"accuracy": float, "period": float, "latency": float, "seed": int,
                                     "lookahead": float})

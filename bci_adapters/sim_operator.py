@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.types import DEFAULT_VOCABULARY, Intent
+from gcs.core.types import DEFAULT_VOCABULARY, Intent
 
 Vec3 = tuple[float, float, float]
 

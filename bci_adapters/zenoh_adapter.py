@@ -25,8 +25,8 @@ import time
 from collections.abc import AsyncIterator, Iterable
 from typing import Any, Self
 
-from gcs.errors import UserError
-from gcs.types import BciCommand
+from gcs.core.errors import UserError
+from gcs.core.types import BciCommand
 
 from .base import AdapterContext, drain, parse_kv
 from .hygiene import DROPPED, RECEIVED, CommandLog

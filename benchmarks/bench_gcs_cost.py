@@ -1,7 +1,7 @@
 """GCS cost: CPU per control tick, process CPU % and peak RSS during a real-time flight.
 
 Method (benchmarks/rig.py): the GCS runs alone in its own process (`python -m benchmarks.rig gcs`, the same
-`gcs.flight.Flight` and loop as `brainpilot fly`) with the full shared-control pipeline: `--control shared`,
+`gcs.flight.flight.Flight` and loop as `brainpilot fly`) with the full shared-control pipeline: `--control shared`,
 the simulated operator `--bci sim:accuracy=0.8,period=1.0,latency=0.3,seed=0`, fuzzy-PID assistant and arbiter,
 against `brainpilot sim` (another process) over UDP at 1x (PX4 ONBOARD telemetry: ~340 messages/s to parse).
 Over a MEASURE_S window on the track: process CPU % = `time.process_time()` delta / wall delta (every thread,

@@ -86,8 +86,8 @@ def _startup_to_armable(boot_s: float = 0.5) -> float:
 
 
 def _lockstep_60s() -> float:
-    from gcs.clock import run
-    from sitl_mock.loopback import loopback_pair
+    from gcs.core.clock import run
+    from gcs.core.loopback import loopback_pair
     from sitl_mock.runner import MockVehicle
 
     async def scenario():

@@ -1,6 +1,6 @@
 """Tracking: the experiment's table (RMS / max cross-track, altitude error, lap time per control mode).
 
-Method: `gcs.experiment.build_matrix` + `run_matrix`, i.e. `brainpilot experiment runway --trials 1` for every
+Method: `gcs.app.experiment.build_matrix` + `run_matrix`, i.e. `brainpilot experiment runway --trials 1` for every
 mode (brain, shared, blend at BCI accuracy 0.8; auto, fixed, autopilot), calm air, seed 0: one lap of the
 paper's runway per mode on the bundled mock, GCS and mock in one process on `VirtualTimeLoop` (lock-step,
 deterministic for its seed), over two worker processes. Figures are simulated, so they do not depend on the
@@ -13,8 +13,8 @@ import math
 import time
 
 from benchmarks.common import write
-from gcs.experiment import ALL_CONTROLS, build_matrix, run_matrix
-from gcs.report import METRICS, SERIES_KEYS, format_table, group_rows
+from gcs.app.experiment import ALL_CONTROLS, build_matrix, run_matrix
+from gcs.app.report import METRICS, SERIES_KEYS, format_table, group_rows
 
 
 def main() -> None:

@@ -3,8 +3,8 @@
 Owns the processes a measured flight needs and always ends them: the mock (`SimProcess`), an optional UDP
 relay between mock and GCS that timestamps every SET_POSITION_TARGET_LOCAL_NED on arrival (the "mock side"
 of a latency measurement), an optional pylsl outlet pushing up/down markers with their push times, an optional
-CPU burner, and the GCS child (`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.Flight`
-on the same loop `brainpilot fly` uses (`gcs.clock.run`, real time) and prints one `RESULT {json}` line.
+CPU burner, and the GCS child (`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.flight.Flight`
+on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real time) and prints one `RESULT {json}` line.
 
 Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine). These
 are measurement probes, not control logic: the GCS itself still reads only its loop clock.
@@ -203,8 +203,8 @@ def gcs_main(spec: dict) -> None:
     import asyncio
     import resource
 
-    from gcs import clock
-    from gcs.flight import Flight, FlightConfig
+    from gcs.core import clock
+    from gcs.flight.flight import Flight, FlightConfig
 
     measure_s = float(spec.get("measure_s", 20.0))
     warmup_s = float(spec.get("warmup_s", 1.0))
@@ -229,7 +229,7 @@ def gcs_main(spec: dict) -> None:
         if control != "autopilot":
             from bci_adapters import registry
             from controllers.trajectory import make_track
-            from gcs import pipeline
+            from gcs.flight.flight import pipeline
 
             track = make_track(config.track, altitude_m=config.altitude_m)
             law = pipeline.SharedControl(control, track=track)
@@ -239,7 +239,7 @@ def gcs_main(spec: dict) -> None:
                 extra.append(pipeline.bci_task(adapter, law))
         sink = None
         if rerun_path:
-            from gcs import viz
+            from gcs.sinks import rerun_sink as viz
 
             sink = viz.RerunSink(f"save={rerun_path}")
             extra.append(viz.flight_task(sink))

@@ -17,7 +17,7 @@ means "at its limit", and the score is the worst component (the paper's "current
   rate-limited upwards and cut to 0 at once on a bad stream; `blend` mixes the two velocity commands.
   A blend has no discrete switches (its Authority.holder is "blend", extra["majority"] says who leads).
 
-Every decision is a `gcs.types.Authority` (alpha, holder, score, reason; extra: switched, components). Pure:
+Every decision is a `gcs.core.types.Authority` (alpha, holder, score, reason; extra: switched, components). Pure:
 time advances only by `dt_s`; `t_s` in the Authority is the arbiter's own elapsed time.
 """
 from __future__ import annotations
@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gcs.types import Authority, Vec3
+from gcs.core.types import Authority, Vec3
 
 
 @dataclass(frozen=True, slots=True)

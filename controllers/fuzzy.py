@@ -17,7 +17,7 @@ with F(h) = h - h^2/2 (area of a clipped unit ramp), G(h) = h/2 - h^3/6 (its fir
 2 c_k F for an interior set peaking at c_k, A = F, M = -(2F + G) for NB and M = 2F + G for PB, and D(c) =
 c - c^2 the area of the overlap of two neighbouring clipped ramps. The centroid is moment / area; the area
 is never zero (the strongest rule fires at >= 1/2). A sampled Mamdani engine (scikit-fuzzy) converges to the
-same value as its universe is refined; tests/test_fuzzy.py checks the two agree within 1e-3.
+same value as its universe is refined; tests/unit/controllers/test_fuzzy.py checks the two agree within 1e-3.
 """
 from __future__ import annotations
 

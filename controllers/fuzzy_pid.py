@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 from controllers.fuzzy import GainTuner
 from controllers.pid import Pid, PidGains, PidLimits, PidState, PidTerms
 from controllers.trajectory import Reference
-from gcs.types import Vec3
+from gcs.core.types import Vec3
 
 AXES = ("n", "e", "d")
 

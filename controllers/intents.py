@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, replace
 
 from controllers.fuzzy_pid import VelocityCommand
-from gcs.types import BciCommand, Intent
+from gcs.core.types import BciCommand, Intent
 
 TURNS = {Intent.LEFT: -1.0, Intent.RIGHT: 1.0, Intent.YAW_LEFT: -1.0, Intent.YAW_RIGHT: 1.0}
 

@@ -10,7 +10,7 @@
 - `blend`: alpha * brain + (1 - alpha) * assistant (`BlendArbiter`).
 `bci` is the GCS's hygiene-filtered command: None = no fresh command this tick; a command handed over on
 several ticks counts once (by its t_s). The output speed is always within the configured limits. Pure:
-no I/O, no clock; the GCS turns `ControlOutput` into a `gcs.types.Setpoint` and stamps authority times.
+no I/O, no clock; the GCS turns `ControlOutput` into a `gcs.core.types.Setpoint` and stamps authority times.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from controllers.fuzzy_pid import (FixedPositionController, FuzzyPositionControl
                                    PositionControllerState, VelocityCommand, limit_velocity)
 from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
 from controllers.trajectory import Reference
-from gcs.types import Authority, BciCommand, Vec3
+from gcs.core.types import Authority, BciCommand, Vec3
 
 MODES = ("brain", "auto", "shared", "blend", "autopilot", "fixed")
 

@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from gcs.types import Vec3
+from gcs.core.types import Vec3
 
 TWO_PI = 2.0 * math.pi
 

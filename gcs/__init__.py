@@ -1,5 +1,5 @@
-"""brainpilot ground station: MAVLink link, vehicle session, setpoint streaming, safety, flight wiring.
+"""brainpilot ground station, in layers: `core` → `link` → `vehicle` → `flight` → `sinks` → `app`.
 
-Only this package wires components together; `controllers/` stays pure and `bci_adapters/` only produces
-commands.
+Each layer imports only the layers below it (checked by import-linter, `make test`); `controllers/`,
+`bci_adapters/` and `sitl_mock/` import only `gcs.core`. See docs/architecture.md.
 """

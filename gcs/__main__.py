@@ -1,5 +1,5 @@
 import sys
 
-from gcs.cli import main
+from gcs.app.cli import main
 
 sys.exit(main())

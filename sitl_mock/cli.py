@@ -12,7 +12,7 @@ import math
 import signal
 import sys
 
-from gcs.errors import UserError
+from gcs.core.errors import UserError
 
 
 def _floats(flag: str, text: str, n: int) -> tuple[float, ...]:
@@ -100,7 +100,7 @@ def _validate(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.clock import make_loop
+    from gcs.core.clock import make_loop
 
     opts = _validate(args)
     loop = make_loop(opts["speedup"])

@@ -30,10 +30,10 @@ from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
-from gcs.clock import speedup_of
+from gcs.core.clock import speedup_of
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
-from sitl_mock.loopback import LoopbackEnd
+from gcs.core.loopback import LoopbackEnd
 from sitl_mock.params import ParamTable
 from sitl_mock.sim import Simulator
 from sitl_mock.transports import LinkFaults, Transport, open_transport

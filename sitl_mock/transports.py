@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.errors import UserError
-from sitl_mock.loopback import LoopbackEnd
+from gcs.core.errors import UserError
+from gcs.core.loopback import LoopbackEnd
 
 Receiver = Callable[[bytes, object], None]
 
@@ -168,7 +168,7 @@ class Transport:
 
 
 class LoopbackTransport(Transport):
-    """The vehicle side of a `sitl_mock.loopback` pair (the GCS holds the other end)."""
+    """The vehicle side of a `gcs.core.loopback` pair (the GCS holds the other end)."""
 
     kind = "loopback"
     datagram = True

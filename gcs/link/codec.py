@@ -9,7 +9,7 @@ from __future__ import annotations
 import enum
 import math
 
-from gcs.types import Setpoint, SetpointFrame
+from gcs.core.types import Setpoint, SetpointFrame
 
 # POSITION_TARGET_TYPEMASK bits: a set bit means "ignore this field".
 IGNORE_X, IGNORE_Y, IGNORE_Z = 1, 2, 4

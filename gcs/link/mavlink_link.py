@@ -3,7 +3,7 @@
 Owns: framing/parsing (only through `pymavlink.dialects.v20.ardupilotmega`), our system/component ids, the 1 Hz
 GCS HEARTBEAT (type GCS, autopilot INVALID), per-sender packet-loss estimates from sequence numbers, and the
 `.tlog` of both directions (8-byte big-endian µs timestamp + raw frame, the MAVProxy/QGC format).
-Must not: interpret messages (that is `gcs.session`), block the loop, or read any clock but the loop's.
+Must not: interpret messages (that is `gcs.vehicle.session`), block the loop, or read any clock but the loop's.
 
 Ids: default sysid 245 / compid 190, MAVSDK's GCS ids, so a QGroundControl (255/190) on the same vehicle is not
 confused with us. ArduCopter's GCS failsafe only counts traffic from SYSID_MYGCS (default 255): pass

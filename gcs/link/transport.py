@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from gcs.errors import UserError
+from gcs.core.errors import UserError
 
 log = logging.getLogger(__name__)
 
@@ -447,7 +447,7 @@ class SerialTransport(_Base):
 
 
 class LoopbackTransport(_Base):
-    """Adapts a `sitl_mock.loopback.LoopbackEnd` (in-process flights, any loop incl. virtual time)."""
+    """Adapts a `gcs.core.loopback.LoopbackEnd` (in-process flights, any loop incl. virtual time)."""
 
     def __init__(self, end) -> None:  # type: ignore[no-untyped-def]
         super().__init__()

@@ -5,8 +5,8 @@ import asyncio
 
 from bci_adapters.base import AdapterContext, parse_kv
 from bci_adapters.labels import map_label
-from gcs.errors import UserError
-from gcs.types import BciCommand
+from gcs.core.errors import UserError
+from gcs.core.types import BciCommand
 
 
 class CountdownAdapter:

@@ -1,0 +1,63 @@
+"""The `brainpilot` command line: one subcommand per role, each owned by its module.
+
+Each subcommand module provides `configure(parser)` (adds its flags) and `run(args) -> int`. User mistakes
+(`gcs.core.errors.UserError`, argparse errors) exit 2 with one line; flight failures exit non-zero with one line.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+# name -> (module, help). Modules import heavy optional dependencies lazily, inside `run`.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("sitl_mock.cli", "run the bundled mock autopilot (PX4 or ArduPilot personality)"),
+    "fly": ("gcs.app.fly", "fly one flight against any MAVLink autopilot"),
+    "experiment": ("gcs.app.experiment", "run the paper's runway experiment on the bundled mock"),
+    "demo": ("gcs.app.demo", "shared-control runway flight on the mock with a Rerun recording"),
+    "config": ("gcs.app.config", "inspect the effective configuration"),
+    "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="brainpilot",
+        description="Fly a quadrotor with a brain-computer interface, with fuzzy-PID shared control.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:  # a subcommand whose module is missing must not break the others
+            logging.getLogger(__name__).debug("subcommand %s unavailable: %s", name, exc)
+            continue
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.configure(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from gcs.core.errors import FlightError, UserError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args._run(args)
+    except UserError as exc:
+        print(f"brainpilot {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except FlightError as exc:
+        print(f"brainpilot {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"brainpilot {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

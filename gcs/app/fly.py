@@ -1,0 +1,381 @@
+"""`brainpilot fly`: one flight against any MAVLink autopilot (PX4 or ArduPilot, real, SITL or the mock).
+
+Owns: the command's flags (CONTRACTS.md "brainpilot fly") and the composition root of a flight: the
+effective configuration (`--config FILE`, flags override the file), validating everything before anything
+connects (one line, exit 2 — including the `--bci` spec and a replay file, through
+`bci_adapters.registry.open_adapter`), then wiring the control law (`gcs.flight.pipeline.SharedControl` for
+auto/brain/shared/blend, the autopilot baseline otherwise), the BCI pump (with the `--record` tap), the live
+terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun_sink`), the optional zenoh telemetry bridge
+(`gcs.sinks.zenoh_bridge`, when installed), logging (`gcs.app.logsetup`), and running `gcs.flight.flight.Flight` on a loop
+scaled by `--speedup`; finally the one-line outcome and `--summary-json`.
+
+`prepare(args)` does all validation and returns a `Prepared`; `fly_prepared(prep, connect=...)` is the
+coroutine (tests run it in-process against a loopback mock). Must not: contain flight or control logic.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gcs.core.errors import UserError
+
+TRACKS = ("runway", "hover", "line", "square")
+CONTROLS = ("autopilot", "auto", "brain", "shared", "blend")
+BCI_CONTROLS = ("brain", "shared", "blend")
+MAX_ALTITUDE_M = 120.0
+FLY_DEFAULT_LOG_LEVEL = "warning"     # the live status shows the rest; -v adds info, -vv debug
+
+log = logging.getLogger(__name__)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The flags. Every flag that the config file can also set defaults to None: the file (or the config's
+    own default, shown in brackets) fills in what the command line leaves out."""
+    parser.epilog = ("Defaults in [brackets] come from the configuration (see `brainpilot config show`); "
+                     "a flag overrides --config FILE, which overrides the defaults.")
+    parser.add_argument("--connect", metavar="URL", default=None,
+                        help="vehicle link: udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, or MAVSDK style "
+                             "udpin://H:P, udpout://H:P, tcp://H:P, tcpout://H:P, serial://DEV:BAUD "
+                             "[udpin:0.0.0.0:14540]")
+    parser.add_argument("--track", metavar="NAME", default=None,
+                        help=f"track to fly: {' | '.join(TRACKS)} [runway]")
+    parser.add_argument("--altitude", type=float, default=None, metavar="M", help="track altitude above home [5]")
+    parser.add_argument("--speed", type=float, default=None, metavar="M_S", help="reference speed [3 m/s]")
+    parser.add_argument("--laps", type=int, default=None, metavar="N", help="laps of a closed track [1]")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="end the flight after S seconds on the track (required for hover)")
+    parser.add_argument("--control", default=None, metavar="MODE",
+                        help="autopilot (reference pos+vel to the autopilot's own controller) | auto (fuzzy-PID "
+                             "assistant alone) | brain (BCI commands alone) | shared (switching between brain "
+                             "and assistant) | blend (weighted mix); brain/shared/blend need --bci [autopilot]")
+    parser.add_argument("--bci", metavar="SPEC", default=None,
+                        help="BCI source for brain/shared/blend: lsl:name=NAME[,type=T][,source_id=ID]"
+                             "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
+                             "sim:accuracy=P,period=S,latency=S,seed=N | zenoh:KEYEXPR[,connect=ENDPOINT]; "
+                             "commands are read from the start of the track phase (a replay's t=0); "
+                             "a 'land' command (keyboard q) ends the flight with a landing; "
+                             "ignored by autopilot/auto")
+    parser.add_argument("--record", metavar="FILE", default=None,
+                        help="record the BCI commands received to FILE (.csv or .jsonl replay format; "
+                             "play it back with --bci replay:FILE)")
+    parser.add_argument("--speedup", type=float, default=None, metavar="N",
+                        help="run every GCS timer N times faster (use the simulator's speedup) [1]")
+    parser.add_argument("--tlog", metavar="FILE", default=None, help="write a .tlog of both directions")
+    parser.add_argument("--summary-json", metavar="FILE", default=None, help="write the flight summary as JSON")
+    parser.add_argument("--rerun", metavar="MODE", default=None,
+                        help="Rerun view/recording: spawn | connect[=URL] | save=FILE | off, or '+'-joined "
+                             "(e.g. spawn+save=f.rrd) [off]")
+    parser.add_argument("--config", metavar="FILE", default=None, help="configuration file (TOML)")
+    parser.add_argument("--zenoh", metavar="ENDPOINT", default=None,
+                        help="publish telemetry (state, setpoints, authority, BCI events) over zenoh to "
+                             "ENDPOINT, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--link-policy", metavar="POLICY", default=None,
+                        help="after a link loss: resume (the track once the link is back) | abort (and land) "
+                             "[resume]")
+    parser.add_argument("--on-signal", metavar="ACTION", default=None,
+                        help="what Ctrl-C / SIGTERM does before exit: land | hold [land]")
+    parser.add_argument("--sysid", type=int, default=None, metavar="ID",
+                        help="our MAVLink system id [245] (ArduPilot's GCS failsafe listens to SYSID_MYGCS=255)")
+    parser.add_argument("--stream-rate", type=float, default=None, metavar="HZ", help="setpoint rate [20 Hz]")
+    parser.add_argument("--link-budget", type=float, default=None, metavar="B_S",
+                        help="uplink budget in bytes/s; bounds the setpoint rate (65 B per setpoint)")
+    parser.add_argument("--heartbeat-timeout", type=float, default=None, metavar="S",
+                        help="give up when no vehicle heartbeat arrives in S seconds [30]")
+    parser.add_argument("--status", metavar="WHEN", default="auto", choices=("auto", "panel", "lines", "off"),
+                        help="live status: auto (a panel on a terminal, plain lines when piped) | panel | "
+                             "lines | off (default auto)")
+    from gcs.app.logsetup import add_logging_flags
+
+    add_logging_flags(parser)
+    for action in parser._actions:         # fly's console starts at warnings (the status shows the rest)
+        if action.dest == "verbose":
+            action.help = "more log output: -v info (mode changes, authority switches), -vv debug"
+        elif action.dest == "quiet":
+            action.help = "less log output: -q errors only"
+
+
+def _flag_keys() -> dict[str, str]:
+    from gcs.app.config import FLAG_KEYS
+
+    return {**FLAG_KEYS, "link_budget": "streamer.link_budget_b_s"}
+
+
+@dataclass
+class Prepared:
+    """Everything a flight needs, validated; nothing opened or connected yet."""
+
+    config: Any                                   # gcs.app.config.Config (effective)
+    flight_config: Any                            # gcs.flight.flight.FlightConfig
+    control: str
+    track: Any
+    law: Any = None                               # SharedControl, or None for the autopilot baseline
+    adapter: Any = None                           # unopened BCI adapter
+    holder: dict = field(default_factory=dict)    # adapter_context's flight holder
+    record: str | None = None
+    rerun_mode: str = "off"
+    zenoh_endpoint: str | None = None
+    zenoh_vehicle: str = "vehicle1"
+    zenoh_task: Any = None                        # gcs.sinks.zenoh_bridge.flight_task(...), validated
+    speedup: float = 1.0
+    summary_json: str | None = None
+    log_level: str = FLY_DEFAULT_LOG_LEVEL
+    log_file: str | None = None
+
+
+def _explicit_log_level(path: str | None) -> str | None:
+    """The `[logging] level` the config file sets itself (None when the file leaves it at the default)."""
+    if not path:
+        return None
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    section = data.get("logging")
+    return section.get("level") if isinstance(section, dict) else None
+
+
+def _check_positive(flag: str, value: Any) -> None:
+    if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise UserError(f"{flag} {value!r}: must be a positive number")
+
+
+def prepare(args: argparse.Namespace) -> Prepared:
+    """Validate flags + config (UserError, before anything connects) and build the unopened pieces."""
+    from gcs.app.config import command_filter_kwargs, config_from_args, to_flight_config
+
+    # checks that name the flag itself, before the config merge restates them
+    if args.control is not None and args.control not in CONTROLS:
+        raise UserError(f"--control {args.control!r}: unknown control mode (known: {', '.join(CONTROLS)})")
+    if args.track is not None and args.track not in TRACKS:
+        raise UserError(f"--track {args.track!r}: unknown track (known: {', '.join(TRACKS)})")
+    for flag, value, choices in (("--link-policy", args.link_policy, ("resume", "abort")),
+                                 ("--on-signal", args.on_signal, ("land", "hold"))):
+        if value is not None and value not in choices:
+            raise UserError(f"{flag} {value!r}: expected {' or '.join(choices)}")
+    for flag, value in (("--altitude", args.altitude), ("--speed", args.speed), ("--speedup", args.speedup),
+                        ("--stream-rate", args.stream_rate), ("--heartbeat-timeout", args.heartbeat_timeout),
+                        ("--duration", args.duration)):
+        _check_positive(flag, value)
+    if args.link_budget is not None and not (math.isfinite(args.link_budget) and args.link_budget > 0):
+        raise UserError(f"--link-budget {args.link_budget!r}: must be a positive number of bytes/s")
+    if args.laps is not None and args.laps < 1:
+        raise UserError(f"--laps {args.laps}: must be >= 1")
+    if args.sysid is not None and not 1 <= args.sysid <= 255:
+        raise UserError(f"--sysid {args.sysid}: must be 1..255")
+    if args.connect is not None:
+        from gcs.link.transport import parse_url
+
+        try:
+            kind = parse_url(args.connect).kind
+        except UserError:
+            raise
+        except ValueError as exc:
+            raise UserError(f"--connect {args.connect}: {exc}") from None
+        if kind == "tcpin":
+            raise UserError(f"--connect {args.connect}: the GCS connects to the vehicle; use tcp:HOST:PORT")
+
+    keys = _flag_keys()
+    if args.altitude is not None:
+        # documented (docs/safety.md): --altitude raises the ceiling to at least altitude + 5 m, up to 120 m
+        if args.altitude > MAX_ALTITUDE_M:
+            raise UserError(f"--altitude {args.altitude:g}: above {MAX_ALTITUDE_M:g} m")
+        from gcs.app.config import load_config
+
+        ceiling = load_config(getattr(args, "config", None)).safety.max_alt_m
+        args = argparse.Namespace(**vars(args), fly_ceiling=max(ceiling, args.altitude + 5.0))
+        keys["fly_ceiling"] = "safety.max_alt_m"
+    cfg = config_from_args(args, keys)
+
+    from gcs.link.transport import parse_url
+    from gcs.flight.streamer import MIN_RATE_HZ, SPTLN_FRAME_BYTES
+
+    if args.connect is None and parse_url(cfg.connection.url).kind == "tcpin":
+        raise UserError(f"[connection] url = {cfg.connection.url}: the GCS connects to the vehicle; use tcp:")
+    budget = cfg.streamer.link_budget_b_s
+    if budget is not None and budget / SPTLN_FRAME_BYTES < MIN_RATE_HZ:
+        raise UserError(f"--link-budget {budget:g}: allows under {MIN_RATE_HZ:g} setpoints/s "
+                        f"({SPTLN_FRAME_BYTES} B each); PX4 leaves offboard below that")
+    if cfg.track.name == "hover" and cfg.flight.duration_s is None:
+        raise UserError("--track hover needs --duration S (a hover has no end of its own)")
+    for flag, path in (("--tlog", cfg.flight.tlog), ("--summary-json", cfg.flight.summary_json),
+                       ("--record", cfg.flight.record), ("--log-file", cfg.logging.file)):
+        if path and not Path(path).expanduser().resolve().parent.is_dir():
+            raise UserError(f"{flag} {path}: directory does not exist")
+
+    control = cfg.flight.control
+    spec = cfg.bci.spec
+    if control in BCI_CONTROLS and not spec:
+        raise UserError(f"--control {control} needs a BCI source: --bci SPEC (e.g. --bci keyboard, "
+                        "--bci lsl:name=NAME, --bci replay:FILE)")
+    if cfg.flight.record and control not in BCI_CONTROLS:
+        raise UserError(f"--record {cfg.flight.record}: nothing to record with --control {control} "
+                        "(BCI commands are only read in brain, shared and blend)")
+    if cfg.flight.record:
+        from bci_adapters.replay import kind_for
+
+        kind_for(cfg.flight.record)          # .csv or .jsonl, else one line naming --record
+
+    from controllers.trajectory import make_track
+
+    try:
+        track = make_track(cfg.track.name, altitude_m=cfg.track.altitude_m, **cfg.track.dims())
+    except ValueError as exc:
+        raise UserError(f"[track] {cfg.track.name}: {exc}") from None
+    flight_config = to_flight_config(cfg)
+
+    prep = Prepared(config=cfg, flight_config=flight_config, control=control, track=track,
+                    record=cfg.flight.record, rerun_mode=cfg.rerun.mode, zenoh_endpoint=cfg.zenoh.endpoint,
+                    zenoh_vehicle=cfg.zenoh.vehicle, speedup=cfg.flight.speedup,
+                    summary_json=cfg.flight.summary_json,
+                    log_level=_explicit_log_level(getattr(args, "config", None)) or FLY_DEFAULT_LOG_LEVEL,
+                    log_file=cfg.logging.file)
+    if control != "autopilot":
+        from bci_adapters.hygiene import CommandFilter, CommandLog
+        from gcs.flight.pipeline import SharedControl, adapter_context
+
+        command_log = CommandLog()
+        prep.law = SharedControl(control, cfg.control, track,
+                                 CommandFilter(log=command_log, **command_filter_kwargs(cfg)))
+        if control in BCI_CONTROLS:
+            from bci_adapters.registry import open_adapter
+
+            ctx, prep.holder = adapter_context(track, cfg.track.speed_m_s, cfg.track.altitude_m, command_log,
+                                               zenoh_endpoint=cfg.zenoh.endpoint)
+            prep.adapter = open_adapter(spec, ctx)   # validates the spec (and loads a replay file) now
+    elif spec:
+        log.info("--bci %s ignored: --control %s reads no BCI commands", spec, control)
+    if prep.zenoh_endpoint:
+        try:
+            from gcs.sinks import zenoh_bridge as bridge_zenoh
+        except ImportError:
+            raise UserError(f"--zenoh {prep.zenoh_endpoint}: the zenoh telemetry bridge (gcs.sinks.zenoh_bridge) "
+                            "is not available in this installation") from None
+        # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
+        prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
+    return prep
+
+
+def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
+    """The flight's extra tasks for `prep`: BCI pump (+ --record), status, Rerun, zenoh bridge."""
+    tasks: list = []
+    if prep.adapter is not None:
+        from gcs.flight.pipeline import bci_task
+
+        recorder = None
+        if prep.record:
+            from bci_adapters.replay import ReplayWriter
+
+            recorder = ReplayWriter(prep.record)
+        tasks.append(bci_task(prep.adapter, prep.law, recorder, start_phase="track", entered=True))
+    if view is not None:
+        from gcs.sinks import status
+
+        tasks.append(status.flight_task(view))
+    if sink is not None:
+        from gcs.sinks import rerun_sink as viz
+
+        tasks.append(viz.flight_task(sink))
+    if prep.zenoh_task is not None:
+        tasks.append(prep.zenoh_task)
+    return tasks
+
+
+async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
+                       handle_signals: bool = False) -> Any:
+    """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd).
+    Returns `(FlightResult, summary dict)`."""
+    import contextlib
+    import dataclasses
+
+    from gcs.core.errors import FlightError
+    from gcs.flight.flight import Flight
+
+    config = prep.flight_config if connect is None else dataclasses.replace(prep.flight_config, connect=connect)
+    flight = Flight(config, control_law=prep.law, extra_tasks=flight_tasks(prep, view, sink))
+    if prep.law is not None:
+        prep.law.fence_margin = flight.envelope.fence_margin_m
+    prep.holder["flight"] = flight
+    uninstall = flight.install_signal_handlers() if handle_signals else (lambda: None)
+    try:
+        async with contextlib.AsyncExitStack() as stack:
+            if prep.adapter is not None:
+                # the BCI source first (an LSL resolve, a terminal, a zenoh session): a source that is
+                # not there ends the command before the vehicle link opens, let alone arms
+                try:
+                    await stack.enter_async_context(prep.adapter)
+                except UserError as exc:
+                    raise FlightError(f"BCI source {getattr(prep.adapter, 'name', '?')}: {exc}") from None
+            result = await flight.run()
+    finally:
+        uninstall()
+    summary = result.summary()
+    if prep.law is not None:
+        summary.update(prep.law.summary_fields())
+        result.bci_commands_received = summary["bci_commands_received"]
+        result.bci_authority_fraction = summary["bci_authority_fraction"]
+        result.switches = summary["switches"]
+    return result, summary
+
+
+def _status_view(args: argparse.Namespace, prep: Prepared, console: Any) -> Any:
+    from gcs.sinks.status import StatusView
+
+    mode = getattr(args, "status", "auto")
+    if mode == "off":
+        return None
+    is_tty = {"panel": True, "lines": False}.get(mode)
+    return StatusView(console=console, is_tty=is_tty, title=f"brainpilot fly · {prep.control}",
+                      link_timeout_s=prep.config.connection.link_timeout_s)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs.core import clock
+    from gcs.app.logsetup import setup_logging
+
+    prep = prepare(args)
+    console = None
+    try:
+        from rich.console import Console
+
+        console = Console()
+    except ImportError:  # pragma: no cover - rich is a dependency
+        pass
+    view = _status_view(args, prep, console)
+    setup_logging(args, console if view is not None and view.is_tty else None, default_level=prep.log_level,
+                  log_file=prep.log_file)
+    sink = None
+    if prep.rerun_mode and prep.rerun_mode != "off":
+        from gcs.sinks import rerun_sink as viz
+        from gcs.app.config import rerun_kwargs
+
+        sink = viz.RerunSink(**rerun_kwargs(prep.config))
+    try:
+        if view is not None:
+            view.start()
+        result, summary = clock.run(fly_prepared(prep, view=view, sink=sink, handle_signals=True),
+                                    speedup=prep.speedup)
+    finally:
+        if view is not None:
+            view.stop()
+        if sink is not None:
+            sink.close()
+    if prep.summary_json:
+        Path(prep.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    if result.completed:
+        ct = summary["rms_cross_track_m"]
+        extra = ""
+        if prep.control in BCI_CONTROLS:
+            extra = (f", {summary['bci_commands_received']} BCI commands, brain authority "
+                     f"{summary['bci_authority_fraction']:.0%}, {summary['switches']} switches")
+        print(f"brainpilot fly: completed {prep.config.track.name} ({result.laps} lap(s), {result.duration_s:.1f} s, "
+              f"RMS cross-track {ct:.2f} m{extra})" if ct is not None else "brainpilot fly: completed")
+        return 0
+    print(f"brainpilot fly: {result.exit_reason}", file=sys.stderr)
+    return 1

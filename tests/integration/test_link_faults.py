@@ -1,0 +1,250 @@
+"""Protocol-review fixes in gcs.link: a serial device that hangs up, udpin with a second sender, loss estimates
+across long gaps."""
+from __future__ import annotations
+
+import asyncio
+import os
+import resource
+
+import pytest
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.transport import SerialTransport, make_transport
+
+
+def _pty() -> tuple[int, str]:
+    master, slave = os.openpty()
+    os.set_blocking(master, False)
+    name = os.ttyname(slave)
+    os.close(slave)          # only the transport holds the device side
+    return master, name
+
+
+async def _read_all(fd: int, want: int, timeout_s: float = 2.0) -> bytes:
+    data = b""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while len(data) < want and loop.time() < end:
+        try:
+            data += os.read(fd, 4096)
+        except BlockingIOError:
+            await asyncio.sleep(0.01)
+    return data
+
+
+# ---- 4: serial hang-up ---------------------------------------------------------------------------------------------
+async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(tmp_path):
+    master, name = _pty()
+    dev = tmp_path / "ttyAutopilot"          # a stable name (like /dev/serial/by-id/...) we can repoint
+    dev.symlink_to(name)
+    tr = make_transport(f"{dev},115200")
+    assert isinstance(tr, SerialTransport)
+    got: asyncio.Queue[bytes] = asyncio.Queue()
+    tr.set_receiver(got.put_nowait)
+    wakeups = [0]
+    on_readable = tr._on_readable
+
+    def counting() -> None:
+        wakeups[0] += 1
+        on_readable()
+    tr._on_readable = counting               # what the transport registers with loop.add_reader
+    await tr.open()
+    master2 = None
+    try:
+        os.write(master, b"\xfdbefore")
+        assert await asyncio.wait_for(got.get(), 2) == b"\xfdbefore"
+        assert tr.connected
+
+        os.close(master)                     # the autopilot rebooted / the USB cable was pulled
+        master = None
+        cpu0 = resource.getrusage(resource.RUSAGE_SELF).ru_utime
+        w0 = wakeups[0]
+        await asyncio.sleep(0.4)
+        n = wakeups[0] - w0
+        cpu = resource.getrusage(resource.RUSAGE_SELF).ru_utime - cpu0
+        assert n <= 3, n                      # the reviewer measured ~150k callbacks in 0.5 s before the fix
+        assert cpu < 0.2, cpu
+        assert not tr.connected and getattr(tr, "hangups", 0) == 1
+        tr.send(b"dropped while disconnected")   # must not raise
+
+        await asyncio.sleep(0.6)              # reopen attempts on a path that is gone fail quietly
+        assert not tr.connected
+
+        master2, name2 = _pty()               # the device is back (under a new pty name)
+        dev.unlink()
+        dev.symlink_to(name2)
+        loop = asyncio.get_running_loop()
+        end = loop.time() + 3.0
+        while not tr.connected and loop.time() < end:
+            await asyncio.sleep(0.05)
+        assert tr.connected and tr.reopens == 1
+        os.write(master2, b"\xfdafter")
+        assert await asyncio.wait_for(got.get(), 2) == b"\xfdafter"
+        tr.send(b"uplink" * 10)
+        assert await _read_all(master2, 60) == b"uplink" * 10
+    finally:
+        tr.close()
+        for fd in (master, master2):
+            if fd is not None:
+                os.close(fd)
+
+
+async def test_serial_close_stops_reopening(tmp_path):
+    master, name = _pty()
+    dev = tmp_path / "tty"
+    dev.symlink_to(name)
+    tr = make_transport(f"{dev},57600")
+    await tr.open()
+    os.close(master)
+    await asyncio.sleep(0.1)
+    assert not tr.connected
+    tr.close()
+    task = tr._reopen_task
+    await asyncio.sleep(0.05)
+    assert task is not None and task.done()
+
+
+# ---- 6: udpin replies to the vehicle, not to whoever sent last ------------------------------------------------------
+class _Peer(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.msgs: list = []
+
+    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
+        self.msgs.extend(m for m in (self.rx.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+
+
+class _UdpSink:
+    def __init__(self, tr: asyncio.DatagramTransport, addr: tuple[str, int]) -> None:
+        self.tr, self.addr = tr, addr
+
+    def write(self, buf: bytes) -> None:
+        self.tr.sendto(bytes(buf), self.addr)
+
+
+async def test_udpin_second_sender_does_not_steal_the_uplink():
+    from gcs.link.mavlink_link import MavlinkLink
+    from gcs.vehicle.session import VehicleSession
+    from tests.support.ports import free_port
+
+    port = free_port()
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", heartbeat_period_s=0.1)
+    session = VehicleSession(link)
+    await link.open()
+    loop = asyncio.get_running_loop()
+    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
+    peers = []
+    try:
+        for _ in range(2):
+            tr, proto = await loop.create_datagram_endpoint(_Peer, local_addr=("127.0.0.1", 0))
+            peers.append((tr, proto))
+        (vtr, vehicle), (itr, intruder) = peers
+        vmav = mavlink.MAVLink(_UdpSink(vtr, ("127.0.0.1", port)), srcSystem=1, srcComponent=1)
+        imav = mavlink.MAVLink(_UdpSink(itr, ("127.0.0.1", port)), srcSystem=255, srcComponent=190)
+
+        async def beat(mav, hb, period_s):  # type: ignore[no-untyped-def]
+            while True:
+                mav.send(hb)
+                await asyncio.sleep(period_s)
+        tasks.append(asyncio.create_task(beat(vmav, vmav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY), 0.2)))
+        await session.wait_heartbeat(2.0)
+        # a second GCS (QGC/MAVProxy) starts sending to the same port, more often than the vehicle
+        tasks.append(asyncio.create_task(beat(imav, imav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE), 0.05)))
+        await asyncio.sleep(0.3)
+        n_vehicle = len(vehicle.msgs)
+        await asyncio.sleep(1.0)
+        got_vehicle = len(vehicle.msgs) - n_vehicle
+        got_intruder = len(intruder.msgs)
+        stats = link.senders.get((255, 190))
+        return_value = (got_vehicle, got_intruder, stats.received if stats else 0,
+                        getattr(link.transport, "other_peer_datagrams", 0))
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        session.close()
+        link.close()
+        for tr, _ in peers:
+            tr.close()
+    got_vehicle, got_intruder, intruder_parsed, other = return_value
+    assert got_vehicle >= 8            # our 10 Hz heartbeat (and requests) keep reaching the vehicle
+    assert got_intruder == 0           # nothing of ours went to the second sender
+    assert intruder_parsed >= 15 and other >= 15     # its traffic is still parsed, and counted
+
+
+# ---- 7: loss estimates across long gaps, duplicates apart -----------------------------------------------------------
+def _feed(stats, frames):  # type: ignore[no-untyped-def]
+    for seq, t in frames:
+        stats.update(seq % 256, t)
+
+
+def test_a_3_s_outage_at_100_hz_counts_about_300_lost_frames():
+    from gcs.link.mavlink_link import SenderStats
+    s = SenderStats()
+    frames = [(n, n * 0.01) for n in range(1000)]                     # 10 s at 100 Hz ...
+    frames = [f for f in frames if not 400 <= f[0] < 700]             # ... with 3 s (300 frames) lost
+    _feed(s, frames)
+    assert s.received == 700
+    assert 280 <= s.lost <= 320, s.lost                               # seq alone says 44 (300 mod 256)
+    assert s.loss == pytest.approx(0.3, abs=0.02)
+
+
+def test_exactly_256_frames_lost_is_not_zero_loss():
+    from gcs.link.mavlink_link import SenderStats
+    s = SenderStats()
+    frames = [(n, n * 0.01) for n in range(600) if not 200 <= n < 456]   # 2.56 s, seq gap 0 mod 256
+    _feed(s, frames)
+    assert 240 <= s.lost <= 272, s.lost
+
+
+def test_duplicates_are_counted_apart_and_a_restart_is_followed():
+    from gcs.link.mavlink_link import SenderStats
+    s = SenderStats()
+    t = 0.0
+    for n in range(50):
+        s.update(n, t)
+        if n % 5 == 0:
+            s.update(n, t + 0.001)                    # the same frame again via a second radio
+        if n % 7 == 0 and n:
+            s.update(n - 1, t + 0.002)                # a late copy of the one before
+        t += 0.02
+    assert s.lost == 0 and s.received == 50 and s.duplicates == 10 + 7
+    for n in range(20):                               # the sender rebooted: seq restarts at 0
+        s.update(n, t)
+        t += 0.02
+    assert s.lost == 0 and s.received == 70 and s.duplicates == 17
+
+
+def test_link_loss_of_the_mock_through_a_3_s_outage():
+    from gcs.core import clock
+    from gcs.link.mavlink_link import MavlinkLink
+    from gcs.core.loopback import loopback_pair
+    from sitl_mock.runner import MockVehicle
+
+    async def main():
+        gcs_end, vehicle_end = loopback_pair()
+        link = MavlinkLink(gcs_end)
+        await link.open()
+        task = asyncio.create_task(link.run())
+        try:
+            async with MockVehicle("px4", [vehicle_end], seed=8, boot_to_armable_s=0.2) as vehicle:
+                await asyncio.sleep(5.0)
+                sent0 = vehicle.endpoint.links[0].mav.total_packets_sent
+                rx0 = link.senders[(1, 1)].received
+                vehicle.outage(3.0)
+                await asyncio.sleep(8.0)
+                sent = vehicle.endpoint.links[0].mav.total_packets_sent - sent0
+                rx = link.senders[(1, 1)].received - rx0
+                return sent, rx, link.senders[(1, 1)]
+        finally:
+            task.cancel()
+            link.close()
+
+    sent, rx, stats = clock.run(main(), float("inf"))
+    true_lost = sent - rx
+    assert true_lost > 256                                   # a gap that seq numbers alone cannot measure
+    assert stats.lost == pytest.approx(true_lost, rel=0.1), (stats.lost, true_lost)

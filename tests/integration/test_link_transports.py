@@ -1,0 +1,212 @@
+"""gcs.link.transport + gcs.link.mavlink_link: URL parsing, UDP/TCP/pty transports, heartbeat, loss, tlog."""
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.core import clock
+from gcs.core.errors import UserError
+from gcs.link.mavlink_link import MavlinkLink, SenderStats
+from gcs.link.transport import Endpoint, SerialTransport, TcpTransport, UdpTransport, make_transport, parse_url
+from gcs.core.loopback import loopback_pair
+from tests.support.ports import free_port
+from tests.support.fakes import FakeVehicle
+
+VENV_BIN = Path(sys.executable).parent
+
+
+@pytest.mark.parametrize("url,expected", [
+    ("udpin:0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
+    ("udpin::14540", Endpoint("udpin", "0.0.0.0", 14540)),
+    ("udp:127.0.0.1:14550", Endpoint("udpin", "127.0.0.1", 14550)),
+    ("udpout:127.0.0.1:14580", Endpoint("udpout", "127.0.0.1", 14580)),
+    ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
+    ("udpin://0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
+    ("udpin://:14540", Endpoint("udpin", "0.0.0.0", 14540)),
+    ("udpout://10.0.0.2:14550", Endpoint("udpout", "10.0.0.2", 14550)),
+    ("tcp://127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
+    ("tcpout://127.0.0.1:5762", Endpoint("tcp", "127.0.0.1", 5762)),
+    ("serial:///dev/ttyUSB0:57600", Endpoint("serial", device="/dev/ttyUSB0", baud=57600)),
+    ("/dev/ttyACM0,115200", Endpoint("serial", device="/dev/ttyACM0", baud=115200)),
+    ("/dev/ttyUSB1", Endpoint("serial", device="/dev/ttyUSB1", baud=57600)),
+])
+def test_parse_url_accepts_both_styles(url, expected):
+    assert parse_url(url) == expected
+
+
+@pytest.mark.parametrize("url,fragment", [
+    ("", "empty"), ("udpin:0.0.0.0", "PORT"), ("tcp:host:notaport", "not a number"), ("udpout:h:70000", "range"),
+    ("/dev/ttyUSB0,12345", "baud"), ("http://x:1", "unknown"), ("foo", "unknown"),
+])
+def test_parse_url_rejects_with_one_line(url, fragment):
+    with pytest.raises(UserError, match=fragment) as info:
+        parse_url(url)
+    assert "\n" not in str(info.value)
+
+
+async def test_udp_out_to_in_both_ways():
+    port = free_port()
+    server = UdpTransport(parse_url(f"udpin:127.0.0.1:{port}"))
+    client = UdpTransport(parse_url(f"udpout:127.0.0.1:{port}"))
+    got_s, got_c = asyncio.Queue(), asyncio.Queue()
+    server.set_receiver(got_s.put_nowait)
+    client.set_receiver(got_c.put_nowait)
+    await server.open()
+    await client.open()
+    try:
+        server.send(b"dropped: udpin cannot talk first")
+        client.send(b"hello")
+        assert await asyncio.wait_for(got_s.get(), 2) == b"hello"
+        server.send(b"back")                       # answers the last sender
+        assert await asyncio.wait_for(got_c.get(), 2) == b"back"
+        assert server.bytes_sent == 4 and client.bytes_received == 4
+    finally:
+        server.close()
+        client.close()
+
+
+async def test_tcp_client_reconnects_after_the_server_restarts():
+    port = free_port(socket.SOCK_STREAM)
+    received = asyncio.Queue()
+
+    async def handle(reader, writer):
+        writer.write(b"hi")
+        await writer.drain()
+        received.put_nowait(await reader.read(100))
+        writer.close()
+
+    server = await asyncio.start_server(handle, "127.0.0.1", port)
+    client = TcpTransport(parse_url(f"tcp:127.0.0.1:{port}"), retry_s=0.05)
+    got = asyncio.Queue()
+    client.set_receiver(got.put_nowait)
+    await client.open()
+    try:
+        assert await asyncio.wait_for(got.get(), 2) == b"hi"
+        client.send(b"one")
+        assert await asyncio.wait_for(received.get(), 2) == b"one"
+        # the server closed that connection: the client must come back by itself
+        assert await asyncio.wait_for(got.get(), 2) == b"hi"
+        client.send(b"two")
+        assert await asyncio.wait_for(received.get(), 2) == b"two"
+    finally:
+        client.close()
+        server.close()
+        await server.wait_closed()
+
+
+async def test_serial_transport_over_a_pty_pair():
+    master, slave = os.openpty()
+    os.set_blocking(master, False)
+    name = os.ttyname(slave)
+    tr = make_transport(f"{name},115200")
+    assert isinstance(tr, SerialTransport)
+    got = asyncio.Queue()
+    tr.set_receiver(got.put_nowait)
+    await tr.open()
+    try:
+        os.write(master, b"\xfdabc")
+        assert await asyncio.wait_for(got.get(), 2) == b"\xfdabc"
+        tr.send(b"xyz" * 100)
+        data = b""
+        for _ in range(100):
+            try:
+                data += os.read(master, 4096)
+            except BlockingIOError:
+                pass
+            if len(data) >= 300:
+                break
+            await asyncio.sleep(0.01)
+        assert data == b"xyz" * 100
+    finally:
+        tr.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_serial_open_failure_is_a_user_error():
+    async def main():
+        await make_transport("/dev/does-not-exist-xyz,57600").open()
+    with pytest.raises(UserError, match="cannot open"):
+        asyncio.run(main())
+
+
+def test_sequence_loss_estimate():
+    s = SenderStats()
+    for seq in [250, 251, 252, 255, 0, 1, 5]:      # lost 253, 254, 2, 3, 4 (wrap included)
+        s.update(seq)
+    assert (s.received, s.lost) == (7, 5)
+    assert s.loss == pytest.approx(5 / 12)
+    s.update(4)                                    # a duplicate/reordered frame is not counted as 255 lost
+    assert s.lost == 5
+
+
+def test_heartbeat_ids_and_loss_over_loopback_and_tlog(tmp_path):
+    tlog = tmp_path / "flight.tlog"
+
+    async def main():
+        gcs_end, veh_end = loopback_pair()
+        veh_end.loss = 0.25                       # vehicle -> GCS direction
+        link = MavlinkLink(gcs_end, sysid=200, compid=191, tlog=tlog)
+        vehicle = FakeVehicle(veh_end)
+        await link.open()
+        tasks = [asyncio.create_task(link.run()), asyncio.create_task(vehicle.run())]
+        await asyncio.sleep(30.0)
+        for t in tasks:
+            t.cancel()
+        link.close()
+        return link, vehicle
+
+    link, vehicle = clock.run(main(), speedup=float("inf"))
+    hbs = vehicle.of_type("HEARTBEAT")
+    assert 29 <= len(hbs) <= 32                    # 1 Hz over 30 s of virtual time
+    hb = hbs[0]
+    assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID)
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (200, 191)
+    assert 0.18 < link.loss_of(1, 1) < 0.32
+    # tlog: 8-byte big-endian µs stamp + frame, both directions, monotonic stamps
+    data = tlog.read_bytes()
+    stamps, sources, i = [], set(), 0
+    parser = mavlink.MAVLink(None)
+    while i < len(data):
+        (stamp,) = struct.unpack(">Q", data[i:i + 8])
+        length = data[i + 9]
+        frame = data[i + 8:i + 8 + 12 + length + (13 if data[i + 10] & 1 else 0)]
+        (msg,) = parser.parse_buffer(frame)
+        stamps.append(stamp)
+        sources.add(msg.get_srcSystem())
+        i += 8 + len(frame)
+    assert sources == {1, 200}
+    assert stamps == sorted(stamps) and 29e6 < stamps[-1] - stamps[0] < 31e6
+
+
+def test_tlog_opens_with_mavlogdump(tmp_path):
+    tlog = tmp_path / "t.tlog"
+
+    async def main():
+        gcs_end, veh_end = loopback_pair()
+        link = MavlinkLink(gcs_end, tlog=tlog)
+        vehicle = FakeVehicle(veh_end)
+        await link.open()
+        tasks = [asyncio.create_task(link.run()), asyncio.create_task(vehicle.run())]
+        await asyncio.sleep(3.0)
+        # flushed within a second, before close
+        assert tlog.stat().st_size > 0
+        for t in tasks:
+            t.cancel()
+        link.close()
+
+    clock.run(main(), speedup=float("inf"))
+    out = subprocess.run([str(VENV_BIN / "mavlogdump.py"), "--types", "HEARTBEAT", str(tlog)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stdout.splitlines() if "HEARTBEAT" in ln]
+    assert any("MAV_TYPE_GCS" in ln or "type : 6" in ln for ln in lines)
+    assert any("MAV_TYPE_QUADROTOR" in ln or "type : 2" in ln for ln in lines)

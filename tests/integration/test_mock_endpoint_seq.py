@@ -1,0 +1,47 @@
+"""The mock's MAVLink frames carry a per-link sequence number that advances by one per frame (mod 256)."""
+from __future__ import annotations
+
+import asyncio
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.core.clock import run
+from gcs.core.loopback import loopback_pair
+from sitl_mock.runner import MockVehicle
+
+VIRTUAL = float("inf")
+
+
+def _frames(personality: str, seconds: float) -> list:
+    """Every frame the vehicle sent on one loopback link in `seconds` of virtual time, in order."""
+    frames: list = []
+
+    async def scenario():
+        a, b = loopback_pair()
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+
+        def feed(data: bytes) -> None:
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    frames.append(m)
+
+        a.set_receiver(feed)
+        gcs = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        async with MockVehicle(personality, [b], seed=2):
+            for _ in range(int(seconds)):
+                a.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                         0, 0, 4, 3).pack(gcs))
+                await asyncio.sleep(1.0)
+
+    run(scenario(), speedup=VIRTUAL)
+    return frames
+
+
+def test_consecutive_frames_have_increasing_sequence_numbers():
+    for personality in ("px4", "ardupilot"):
+        frames = _frames(personality, 4.0)
+        assert len(frames) > 300 if personality == "px4" else len(frames) >= 3, (personality, len(frames))
+        seqs = [m.get_seq() for m in frames]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), (personality, seqs[:20])
+        assert len(set(seqs)) == min(256, len(seqs))             # not all 0: wraps through every value

@@ -1,0 +1,237 @@
+"""LSL adapter against real pylsl outlets in other processes: markers, probabilities, codes, loss, recovery."""
+from __future__ import annotations
+
+import asyncio
+import math
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pylsl")
+
+from bci_adapters.hygiene import CommandFilter, CommandLog  # noqa: E402
+from bci_adapters.lsl import LslAdapter  # noqa: E402
+from bci_adapters.registry import open_adapter  # noqa: E402
+from gcs.core.errors import FlightError, UserError  # noqa: E402
+from gcs.core.types import Intent  # noqa: E402
+
+OUTLET = Path(__file__).resolve().parents[1] / "data" / "bci" / "lsl_outlet.py"
+
+
+async def start_outlet(kind: str, name: str, source_id: str, labels: str, period: float = 0.05) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, str(OUTLET), kind, name, source_id, labels, str(period)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 10)
+    assert line.strip() == "ready"
+    return proc
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(timeout=5)
+
+
+def unique() -> tuple[str, str]:
+    tag = uuid.uuid4().hex[:10]
+    return f"bp-test-{tag}", f"bp-sid-{tag}"
+
+
+async def take(adapter, n: int, timeout: float = 5.0):
+    out = []
+    async def run():
+        async for cmd in adapter.commands():
+            out.append(cmd)
+            if len(out) >= n:
+                return
+    await asyncio.wait_for(run(), timeout)
+    return out
+
+
+async def test_string_markers_yield_intents_on_session_clock():
+    name, sid = unique()
+    proc = await start_outlet("markers", name, sid, "forward,left,jump,right:0.6")
+    try:
+        shared = CommandLog()
+        adapter = open_adapter(f"lsl:name={name},timeout=5")
+        adapter.log = shared
+        async with adapter:
+            cmds = await take(adapter, 6)
+            loop = asyncio.get_running_loop()
+            now = loop.time()
+        assert {c.intent for c in cmds} == {Intent.FORWARD, Intent.LEFT, Intent.RIGHT}
+        rights = [c for c in cmds if c.intent is Intent.RIGHT]
+        assert rights and all(c.confidence == pytest.approx(0.6) for c in rights)
+        assert all(c.confidence == 1.0 for c in cmds if c.intent is not Intent.RIGHT)
+        for c in cmds:
+            assert c.source == "lsl" and c.raw_timestamp is not None and math.isfinite(c.clock_offset_s)
+            assert abs(c.clock_offset_s) < 0.1           # same machine: tiny correction
+            assert now - 2.0 < c.t_s <= now
+        assert all(b.t_s >= a.t_s - 0.01 for a, b in zip(cmds, cmds[1:]))
+        assert adapter.unknown >= 1 and shared.count("dropped", "unknown_label") == adapter.unknown
+        assert adapter.connections == 1 and "kind=strings" in adapter.events[0].detail
+    finally:
+        stop(proc)
+
+
+async def test_probability_stream_uses_channel_labels_argmax():
+    name, sid = unique()
+    proc = await start_outlet("probs", name, sid, "right,bad,right,nan,hover")
+    try:
+        async with open_adapter(f"lsl:name={name},type=Signal,timeout=5") as adapter:
+            cmds = await take(adapter, 6)
+        assert adapter.malformed >= 2 and adapter.log.count("dropped", "malformed") == adapter.malformed
+        assert {c.intent for c in cmds} == {Intent.RIGHT, Intent.HOVER}
+        for c in cmds:
+            assert c.confidence == pytest.approx(0.7, abs=1e-5)
+            assert [k for k, _ in c.probabilities] == ["forward", "left", "right", "hover"]
+            assert sum(p for _, p in c.probabilities) == pytest.approx(1.0)
+            assert c.label == c.intent.value
+    finally:
+        stop(proc)
+
+
+async def test_probability_stream_with_class_mapping_from_spec():
+    name, sid = unique()
+    proc = await start_outlet("probs", name, sid, "left")
+    try:
+        # rename the four channels: the argmax channel (index 1) becomes 'rest' -> hover
+        async with open_adapter(f"lsl:source_id={sid},classes=up+rest+down+forward,timeout=5") as adapter:
+            cmds = await take(adapter, 3)
+        assert all(c.intent is Intent.HOVER and c.label == "rest" for c in cmds)
+    finally:
+        stop(proc)
+
+
+async def test_integer_codes_mapped_by_table():
+    name, sid = unique()
+    proc = await start_outlet("codes", name, sid, "769,770,99,1")
+    try:
+        # two inlets on one outlet: the default table, and a replacement table from the spec
+        async with open_adapter(f"lsl:name={name},timeout=5") as default, \
+                open_adapter(f"lsl:name={name},map=99:up+1:down,timeout=5") as custom:
+            cmds, mapped = await asyncio.gather(take(default, 6), take(custom, 4))
+        assert {c.intent for c in cmds} == {Intent.LEFT, Intent.RIGHT, Intent.FORWARD}
+        assert default.unknown >= 1                       # 99 is not in the default table
+        assert {c.intent for c in mapped} == {Intent.UP, Intent.DOWN}
+        assert custom.unknown >= 2                        # 769/770 are not in the replacement table
+    finally:
+        stop(proc)
+
+
+async def test_stream_loss_detected_and_recovered():
+    name, sid = unique()
+    proc = await start_outlet("markers", name, sid, "forward")
+    loop = asyncio.get_running_loop()
+    filt = CommandFilter(max_age_s=0.5)
+    try:
+        async with open_adapter(f"lsl:name={name},source_id={sid},timeout=5") as adapter:
+            async def pump():
+                async for cmd in adapter.commands():
+                    filt.push(cmd, loop.time())
+            task = asyncio.create_task(pump())
+            try:
+                await asyncio.sleep(0.5)
+                assert filt.current(loop.time()) is not None
+                stop(proc)
+                for _ in range(50):
+                    if adapter.losses:
+                        break
+                    await asyncio.sleep(0.1)
+                assert adapter.losses == 1 and not adapter.connected
+                assert any(e.kind == "lost" for e in adapter.events)
+                assert adapter.log.count("stream", "lost") == 1
+                await asyncio.sleep(0.6)
+                assert filt.current(loop.time()) is None      # stale: no command
+                proc = await start_outlet("markers", name, sid, "left")
+                for _ in range(100):
+                    cur = filt.current(loop.time())
+                    if cur is not None and cur.intent is Intent.LEFT:
+                        break
+                    await asyncio.sleep(0.1)
+                assert cur is not None and cur.intent is Intent.LEFT
+                assert adapter.connections == 2 and adapter.connected
+            finally:
+                task.cancel()
+    finally:
+        stop(proc)
+
+
+async def test_no_stream_fails_within_timeout():
+    name, _ = unique()
+    adapter = open_adapter(f"lsl:name={name},timeout=0.5")
+    with pytest.raises(FlightError, match="no LSL stream"):
+        async with adapter:
+            pass
+    assert adapter._thread is None
+
+
+@pytest.mark.parametrize("spec, field", [
+    ("lsl:", "at least one of"),
+    ("lsl:name=x,timeout=-1", "timeout"),
+    ("lsl:name=x,classes=left+jump", "classes"),
+    ("lsl:name=x,map=abc:left", "map"),
+    ("lsl:name=x,colour=red", "colour"),
+    ("lsl:name=it's", "name"),
+])
+def test_bad_specs_rejected(spec, field):
+    with pytest.raises(UserError, match=field):
+        open_adapter(spec)
+
+
+def test_adapter_class_is_registered():
+    assert isinstance(open_adapter("lsl:name=x"), LslAdapter)
+
+
+async def test_nowait_opens_at_once_and_picks_the_stream_up_later():
+    name, sid = unique()
+    async with open_adapter(f"lsl:name={name},nowait") as adapter:
+        assert not adapter.connected
+        proc = await start_outlet("markers", name, sid, "up")
+        try:
+            cmds = await take(adapter, 2)
+        finally:
+            stop(proc)
+    assert [c.intent for c in cmds] == [Intent.UP, Intent.UP] and adapter.connections == 1
+
+
+async def test_two_outlets_with_one_name_are_refused_not_picked_at_random():
+    """OpenViBE's Acquisition Server and its LSL Export box are both 'openvibeMarkers' by default: following
+    the experiment's cue stimulations instead of the classifier must not happen silently."""
+    name, sid = unique()
+    first = await start_outlet("markers", name, sid + "-a", "left")
+    second = await start_outlet("markers", name, sid + "-b", "right")
+    try:
+        adapter = open_adapter(f"lsl:name={name},timeout=3")
+        with pytest.raises(FlightError, match=r"2 LSL streams match .*source_id") as exc:
+            async with adapter:
+                pass
+        assert sid + "-a" in str(exc.value) and sid + "-b" in str(exc.value)
+        # naming the source picks one
+        adapter = open_adapter(f"lsl:name={name},source_id={sid}-b,timeout=5")
+        async with adapter:
+            cmds = await take(adapter, 3)
+        assert {c.intent for c in cmds} == {Intent.RIGHT}
+    finally:
+        stop(first)
+        stop(second)
+
+
+async def test_stamps_off_lsls_clock_are_timed_by_arrival_and_reported():
+    """Timeflux pushes epoch nanoseconds as LSL stamps: clamping that age would make every command look
+    fresh (or, with scenario seconds, every one stale). The adapter says so once and times by arrival."""
+    name, sid = unique()
+    proc = await start_outlet("epoch-markers", name, sid, "forward")
+    try:
+        adapter = open_adapter(f"lsl:name={name},timeout=5")
+        async with adapter:
+            cmds = await take(adapter, 4)
+            now = asyncio.get_running_loop().time()
+        assert all(now - 1.0 < c.t_s <= now for c in cmds)          # arrival time, not 1.7e18 s of "age"
+        assert [e.kind for e in adapter.events].count("clock") == 1
+        assert "off LSL's clock" in next(e.detail for e in adapter.events if e.kind == "clock")
+    finally:
+        stop(proc)

@@ -1,0 +1,1 @@
+"""unit/bci_adapters tests."""

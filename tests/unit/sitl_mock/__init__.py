@@ -1,0 +1,1 @@
+"""unit/sitl_mock tests."""
