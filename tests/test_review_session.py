@@ -191,7 +191,7 @@ def test_reboot_clears_vehicle_state_rerequests_streams_and_is_announced():
 
             def on_reboot(m):                                # runs right after the session's own handler
                 if getattr(session, "reboots", 0) and not snap:
-                    snap.append((session.state.home_lat_lon_alt, session._ready_problems(loop.time()),
+                    snap.append((session.state.home_lat_lon_alt, session.readiness.problems(loop.time()),
                                  session.state.time_boot_ms))
             link.add_handler(on_reboot)
             async with MockVehicle("px4", [vehicle_end], seed=4, boot_to_armable_s=0.2):
@@ -262,9 +262,9 @@ def test_wait_ready_needs_a_recent_ekf_status_report():
                 link.remove_handler(session._on_message)
                 link.add_handler(lambda m: None if m.get_type() == "EKF_STATUS_REPORT" else session._on_message(m))
                 await asyncio.sleep(2.0)
-                fresh = session._ready_problems(asyncio.get_running_loop().time())
+                fresh = session.readiness.problems(asyncio.get_running_loop().time())
                 await asyncio.sleep(2.0)
-                stale = session._ready_problems(asyncio.get_running_loop().time())
+                stale = session.readiness.problems(asyncio.get_running_loop().time())
                 with pytest.raises(Exception, match="EKF_STATUS_REPORT stale"):
                     await session.wait_ready(2.0)
                 return fresh, stale, session.estimator_flags

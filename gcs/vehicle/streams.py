@@ -1,0 +1,144 @@
+"""Telemetry requests: which streams the session wants from the vehicle, at what rates, and keeping them flowing.
+
+Owns: the wanted streams (position and attitude at `telemetry_hz`; status, GPS, landed state and the estimator
+status at `status_hz`; BATTERY_STATUS at 1 Hz), asking for them (SET_MESSAGE_INTERVAL, plus REQUEST_DATA_STREAM
+groups first on ArduPilot), re-asking for missing ones every `stream_request_period_s` and after an outage or a
+reboot, the rate watch (a wanted stream flowing below `rate_floor` of its rate, e.g. lowered by another GCS, is
+asked for again with back-off), switching off `unused_streams` on our link, and asking for HOME_POSITION until
+it is known.
+Must not: decode telemetry, wait for ACKs (requests are fire-and-forget, re-sent until the data flows), block,
+or read any clock but the loop's.
+"""
+from __future__ import annotations
+
+import logging
+from collections import deque
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.clock import now
+from gcs.link.codec import Autopilot
+from gcs.link.mavlink_link import MavlinkLink
+from gcs.vehicle.commands import Commands
+from gcs.vehicle.config import SessionConfig
+from gcs.vehicle.watch import LinkWatch
+
+log = logging.getLogger(__name__)
+
+# missing one of these is worth a new request at once (the others are re-asked with them or after an outage)
+ESSENTIAL_STREAMS = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                     mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT)
+
+
+class Streams:
+    """The telemetry the session asks `watch`'s vehicle for. `maintain` from the session's task, `arrived` on
+    every message from the vehicle."""
+
+    def __init__(self, link: MavlinkLink, config: SessionConfig, watch: LinkWatch, commands: Commands) -> None:
+        self.link = link
+        self.config = config
+        self._watch = watch
+        self._commands = commands
+        self.rate_rerequests = 0
+        self._requested_s: float | None = None         # when missing streams were last checked (None: ask all)
+        self._trimmed = False                  # unused streams switched off once (and again if they reappear)
+        self._home_requested_s: float | None = None
+        self._arrivals: dict[int, deque[float]] = {}      # wanted msg id -> arrival times within rate_window_s
+        self._rate_asked_s: dict[int, float] = {}         # wanted msg id -> when its interval was last requested
+        self._rate_backoff_s: dict[int, float] = {}       # wanted msg id -> wait before the next low-rate re-ask
+
+    def arrived(self, msg_id: int, now_s: float) -> None:
+        arrivals = self._arrivals.get(msg_id)
+        if arrivals is not None:
+            arrivals.append(now_s)
+
+    def request_again(self) -> None:
+        """Ask for everything at the next `maintain` (the link came back: the vehicle may have rebooted)."""
+        self._requested_s = None
+
+    def forget(self) -> None:
+        """The vehicle rebooted: our requests (and what we measured of them) died with it."""
+        self._arrivals.clear()
+        self._rate_asked_s.clear()
+        self._rate_backoff_s.clear()
+        self._requested_s = None
+        self._home_requested_s = None
+        self._trimmed = False
+
+    def wanted(self) -> list[tuple[int, float]]:
+        """(msg id, Hz) the session reads."""
+        c = self.config
+        wanted = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, c.telemetry_hz),
+                  (mavlink.MAVLINK_MSG_ID_ATTITUDE, c.telemetry_hz),
+                  (mavlink.MAVLINK_MSG_ID_SYS_STATUS, c.status_hz),
+                  (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, c.status_hz),
+                  (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, c.status_hz),
+                  (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0)]
+        if self._watch.autopilot == Autopilot.ARDUPILOT:
+            wanted.append((mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, c.status_hz))
+        else:
+            wanted.append((mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, c.status_hz))
+        return wanted
+
+    def maintain(self, now_s: float, home_known: bool) -> None:
+        """Ask for telemetry that is not flowing (fire-and-forget: re-sent every period until it arrives)."""
+        period = self.config.stream_request_period_s
+        if self._requested_s is None or now_s - self._requested_s >= period:
+            missing = [(mid, hz) for mid, hz in self.wanted()
+                       if not self._watch.seen_within(mid, max(3.0 / hz, 1.0) + period)]
+            if missing and (self._requested_s is None or any(m in ESSENTIAL_STREAMS for m, _ in missing)):
+                self._request(missing)
+            elif self._requested_s is None:
+                self._request(self.wanted())
+            self._requested_s = now_s
+        self._check_rates(now_s)
+        if not home_known and (self._home_requested_s is None or now_s - self._home_requested_s >= period):
+            self._commands.send_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            self._home_requested_s = now_s
+
+    def _check_rates(self, now_s: float) -> None:
+        """Re-ask for wanted streams that flow, but too slowly (see SessionConfig.rate_window_s)."""
+        cfg = self.config
+        loss = self._watch.loss()
+        slow = []
+        for msg_id, hz in self.wanted():
+            arrivals = self._arrivals.setdefault(msg_id, deque())
+            window = max(cfg.rate_window_s, 10.0 / hz)     # >= 10 expected arrivals: counting is not noise
+            while arrivals and now_s - arrivals[0] > window:
+                arrivals.popleft()
+            asked = self._rate_asked_s.get(msg_id)
+            if asked is None or not arrivals:
+                continue                 # never asked yet (the request is on its way) / missing: not a rate issue
+            if len(arrivals) + 1 >= cfg.rate_floor * hz * window * (1.0 - loss):   # +1: window-edge quantization
+                self._rate_backoff_s.pop(msg_id, None)
+                continue
+            wait = self._rate_backoff_s.get(msg_id, window)
+            if now_s - asked >= max(wait, window):   # judged on a whole window since our last request
+                slow.append((msg_id, hz, len(arrivals) / window))
+                self._rate_backoff_s[msg_id] = min(2.0 * wait, cfg.rate_backoff_max_s)
+        for msg_id, hz, got in slow:
+            log.warning("%s arrives at %.1f Hz, asked for %.0f Hz (another GCS?): asking again",
+                        mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else msg_id, got, hz)
+            self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            self._rate_asked_s[msg_id] = now_s
+            self.rate_rerequests += 1
+
+    def _request(self, streams: list[tuple[int, float]]) -> None:
+        w = self._watch
+        if w.autopilot == Autopilot.ARDUPILOT:
+            # legacy groups first (ArduCopter streams nothing but HEARTBEAT until asked), then per-message rates
+            groups = [(mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, self.config.status_hz),
+                      (mavlink.MAV_DATA_STREAM_POSITION, self.config.telemetry_hz),
+                      (mavlink.MAV_DATA_STREAM_EXTRA1, self.config.telemetry_hz),
+                      (mavlink.MAV_DATA_STREAM_EXTRA3, self.config.status_hz)]
+            for stream_id, hz in groups:
+                self.link.send(self.link.mav.request_data_stream_encode(
+                    w.target_system, w.target_component, stream_id, max(1, int(round(hz))), 1))
+        asked_s = now()
+        for msg_id, hz in streams:
+            self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            self._rate_asked_s[msg_id] = asked_s
+        for msg_id in self.config.unused_streams:
+            if w.seen_within(msg_id, self.config.stream_request_period_s + 1.0) or not self._trimmed:
+                self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+        self._trimmed = True
