@@ -1,0 +1,93 @@
+"""gcs.vehicle.watch: which component is the vehicle, and the link-loss watch, fed frames directly (virtual time)."""
+from __future__ import annotations
+
+import asyncio
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs import clock
+from gcs.link.codec import Autopilot
+from gcs.link.mavlink_link import MavlinkLink
+from gcs.topic import Topic
+from gcs.vehicle.config import SessionConfig
+from gcs.vehicle.events import EventKind, SessionEvent
+from gcs.vehicle.watch import LinkWatch
+from sitl_mock.loopback import loopback_pair
+
+HB, LPN = mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+def _frame(sysid: int, compid: int, msg):
+    """`msg` as received from sysid/compid (packed and parsed, so the header is real)."""
+    buf = msg.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid))
+    return mavlink.MAVLink(None).parse_char(buf)
+
+
+def _heartbeat(mav_type: int, autopilot: int):
+    return mavlink.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+
+
+def _position():
+    return mavlink.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _run(scenario):
+    async def main():
+        events: Topic[SessionEvent] = Topic("events")
+        got: list[SessionEvent] = []
+
+        async def collect():
+            async for ev in events.subscribe(maxsize=32):
+                got.append(ev)
+        task = asyncio.create_task(collect())
+        await asyncio.sleep(0)
+        gcs_end, _ = loopback_pair()
+        try:
+            return await scenario(LinkWatch(MavlinkLink(gcs_end), SessionConfig(), events)), got
+        finally:
+            await asyncio.sleep(0)
+            task.cancel()
+    return clock.run(main(), speedup=float("inf"))
+
+
+def test_the_first_autopilot_heartbeat_of_component_1_picks_the_vehicle():
+    async def scenario(w: LinkWatch):
+        ours = _frame(245, 190, _heartbeat(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID))
+        remote_id = _frame(1, 236, _heartbeat(mavlink.MAV_TYPE_ODID, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))
+        before = (w.accept(ours), w.accept(remote_id), w.target_system)
+        picked = w.accept(_frame(1, 1, _heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)))
+        later = _frame(2, 1, _heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))
+        after = (w.accept(remote_id), w.accept(_frame(1, 236, _position())), w.accept(later),
+                 w.accept(_frame(1, 1, _position())))
+        return before, picked, after, (w.target_system, w.target_component, w.autopilot, w.vehicle_type), w
+
+    (before, picked, after, identity, w), events = _run(scenario)
+    assert before == (False, False, 0)
+    assert picked and identity == (1, 1, Autopilot.PX4, mavlink.MAV_TYPE_QUADROTOR)
+    assert after == (False, False, False, True)              # other components and systems are not the vehicle
+    assert w.other_component_msgs == 2
+    assert [(e.kind, e.text) for e in events] == [(EventKind.AUTOPILOT, "px4")]
+
+
+def test_silence_for_the_timeout_is_a_loss_and_the_next_message_regains_the_link():
+    async def scenario(w: LinkWatch):
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        first = w.heard(HB, t0)                              # first contact is not a regain
+        w.heard(LPN, t0)
+        early = w.check_silence(t0 + 1.4)
+        lost = w.check_silence(t0 + 1.5)
+        again = w.check_silence(t0 + 3.0)                    # reported once
+        ok_while_lost = w.link_ok
+        await asyncio.sleep(0.5)
+        seen = (w.seen_within(LPN, 0.6), w.seen_within(LPN, 0.4))
+        w.forget_telemetry()
+        forgotten = (w.seen_within(HB, 1.0), w.seen_within(LPN, 1.0))
+        regained = w.heard(HB, loop.time())
+        return (first, early, lost, again, ok_while_lost, regained, w.link_ok, w.link_losses), seen, forgotten
+
+    (flags, seen, forgotten), events = _run(scenario)
+    assert flags == (False, False, True, False, False, True, True, 1)
+    assert seen == (True, False) and forgotten == (True, False)
+    assert [e.kind for e in events] == ["link_lost", "link_regained"]
+    assert events[0].text == "no data from the vehicle for 1.5 s"
