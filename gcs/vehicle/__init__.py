@@ -1,7 +1,10 @@
-"""One vehicle behind a MAVLink link.
+"""The vehicle layer: one vehicle as seen through one MAVLink link (the `VehicleSession` facade composes it).
 
-Owns: autopilot detection, telemetry decoded into typed `VehicleState` on topics, stream requests and the
-rate watch, commands with ACK/retry and the mode/arm/takeoff/land verbs, the flight frame's origin,
-readiness and the link-loss watch (`session.VehicleSession` is the facade).
-Must not: stream setpoints, decide flight policy, or import `gcs.flight`, `gcs.sinks` or `gcs.app`.
+Owns: that vehicle's state (`telemetry`: HEARTBEAT and telemetry decoded into `gcs.core.types.VehicleState`, reboots,
+stale samples; `watch`: which component is the vehicle and whether it is still heard), its telemetry streams
+(`streams`), its commands (`commands`: COMMAND_LONG with ACKs and retries), its frames (`frames`: the flight
+frame's origin), its readiness checks (`readiness`), and the vocabularies around them (`events`, `modes`,
+`config`).
+Must not: stream setpoints (`gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), import the flight, sinks or app
+layers, block the loop, or read any clock but the loop's.
 """
