@@ -9,7 +9,9 @@
   bumpless hand-over both ways (the PID's integrators and the pilot's heading/speed are reseeded);
 - `blend`: alpha * brain + (1 - alpha) * assistant (`BlendArbiter`).
 `bci` is the GCS's hygiene-filtered command: None = no fresh command this tick; a command handed over on
-several ticks counts once (by its t_s). The output speed is always within the configured limits. Pure:
+several ticks counts once (by its t_s). `fence_margin_m` is the distance inside the GCS's geofence (its safety
+envelope's, the one fence) for the arbiters' fence score; without it no fence is scored. The output speed is
+always within the configured limits. Pure:
 no I/O, no clock; the GCS turns `ControlOutput` into a `gcs.types.Setpoint` and stamps authority times.
 """
 from __future__ import annotations
@@ -37,7 +39,6 @@ class ControlConfig:
     blending: BlendConfig = BlendConfig()
     max_speed_xy_m_s: float = 8.0
     max_speed_z_m_s: float = 2.0
-    fence_radius_m: float = 300.0            # for the arbiter's fence score when the GCS gives no margin
     blend_heading_follow_s: float = 2.0      # blend: the pilot's heading relaxes to the vehicle's
 
 
@@ -110,8 +111,8 @@ class ControlLaw:
             c, s = math.cos(ref.yaw_rad), math.sin(ref.yaw_rad)
             xt, along = -s * dn + c * de, c * dn + s * de
             alt = -(pos[2] - ref.pos_ned_m[2])
-        if fence_margin_m is None:
-            fence_margin_m = self.config.fence_radius_m - math.hypot(pos[0], pos[1])
+        if fence_margin_m is None:      # no fence known: the GCS passes its safety envelope's margin
+            fence_margin_m = math.inf
         speed = math.hypot(vel[0], vel[1])
         if s_m is not None:
             path_heading = self.track.heading_at(s_m)

@@ -102,9 +102,8 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     gcs_end, vehicle_end = loopback_pair()
     track = make_track(spec.track, altitude_m=spec.altitude_m)
     safety = SafetyConfig()
-    control_cfg = ControlConfig(fence_radius_m=safety.fence_radius_m)
     command_log = CommandLog()
-    law = SharedControl(spec.control, control_cfg, track, CommandFilter(log=command_log))
+    law = SharedControl(spec.control, ControlConfig(), track, CommandFilter(log=command_log))
     extra_tasks = []
     adapter = None
     holder: dict = {}

@@ -19,18 +19,15 @@ import json
 import logging
 import math
 import sys
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.config import CONTROLS, TRACKS, Config
 from gcs.errors import UserError
 
-TRACKS = ("runway", "hover", "line", "square")
-CONTROLS = ("autopilot", "auto", "brain", "shared", "blend")
 BCI_CONTROLS = ("brain", "shared", "blend")
 MAX_ALTITUDE_M = 120.0
-FLY_DEFAULT_LOG_LEVEL = "warning"     # the live status shows the rest; -v adds info, -vv debug
 
 log = logging.getLogger(__name__)
 
@@ -38,23 +35,27 @@ log = logging.getLogger(__name__)
 def configure(parser: argparse.ArgumentParser) -> None:
     """The flags. Every flag that the config file can also set defaults to None: the file (or the config's
     own default, shown in brackets) fills in what the command line leaves out."""
+    d = Config()                    # the defaults in [brackets] are the config's
     parser.epilog = ("Defaults in [brackets] come from the configuration (see `brainpilot config show`); "
                      "a flag overrides --config FILE, which overrides the defaults.")
     parser.add_argument("--connect", metavar="URL", default=None,
                         help="vehicle link: udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, or MAVSDK style "
                              "udpin://H:P, udpout://H:P, tcp://H:P, tcpout://H:P, serial://DEV:BAUD "
-                             "[udpin:0.0.0.0:14540]")
+                             f"[{d.connection.url}]")
     parser.add_argument("--track", metavar="NAME", default=None,
-                        help=f"track to fly: {' | '.join(TRACKS)} [runway]")
-    parser.add_argument("--altitude", type=float, default=None, metavar="M", help="track altitude above home [5]")
-    parser.add_argument("--speed", type=float, default=None, metavar="M_S", help="reference speed [3 m/s]")
-    parser.add_argument("--laps", type=int, default=None, metavar="N", help="laps of a closed track [1]")
+                        help=f"track to fly: {' | '.join(TRACKS)} [{d.track.name}]")
+    parser.add_argument("--altitude", type=float, default=None, metavar="M",
+                        help=f"track altitude above home [{d.track.altitude_m:g}]")
+    parser.add_argument("--speed", type=float, default=None, metavar="M_S",
+                        help=f"reference speed [{d.track.speed_m_s:g} m/s]")
+    parser.add_argument("--laps", type=int, default=None, metavar="N", help=f"laps of a closed track [{d.track.laps}]")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="end the flight after S seconds on the track (required for hover)")
     parser.add_argument("--control", default=None, metavar="MODE",
                         help="autopilot (reference pos+vel to the autopilot's own controller) | auto (fuzzy-PID "
                              "assistant alone) | brain (BCI commands alone) | shared (switching between brain "
-                             "and assistant) | blend (weighted mix); brain/shared/blend need --bci [autopilot]")
+                             "and assistant) | blend (weighted mix); brain/shared/blend need --bci "
+                             f"[{d.flight.control}]")
     parser.add_argument("--bci", metavar="SPEC", default=None,
                         help="BCI source for brain/shared/blend: lsl:name=NAME[,type=T][,source_id=ID]"
                              "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
@@ -66,35 +67,40 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="record the BCI commands received to FILE (.csv or .jsonl replay format; "
                              "play it back with --bci replay:FILE)")
     parser.add_argument("--speedup", type=float, default=None, metavar="N",
-                        help="run every GCS timer N times faster (use the simulator's speedup) [1]")
+                        help="run every GCS timer N times faster (use the simulator's speedup) "
+                             f"[{d.flight.speedup:g}]")
     parser.add_argument("--tlog", metavar="FILE", default=None, help="write a .tlog of both directions")
     parser.add_argument("--summary-json", metavar="FILE", default=None, help="write the flight summary as JSON")
     parser.add_argument("--rerun", metavar="MODE", default=None,
                         help="Rerun view/recording: spawn | connect[=URL] | save=FILE | off, or '+'-joined "
-                             "(e.g. spawn+save=f.rrd) [off]")
+                             f"(e.g. spawn+save=f.rrd) [{d.rerun.mode}]")
     parser.add_argument("--config", metavar="FILE", default=None, help="configuration file (TOML)")
     parser.add_argument("--zenoh", metavar="ENDPOINT", default=None,
                         help="publish telemetry (state, setpoints, authority, BCI events) over zenoh to "
                              "ENDPOINT, e.g. tcp/127.0.0.1:7447")
     parser.add_argument("--link-policy", metavar="POLICY", default=None,
                         help="after a link loss: resume (the track once the link is back) | abort (and land) "
-                             "[resume]")
+                             f"[{d.flight.link_policy}]")
     parser.add_argument("--on-signal", metavar="ACTION", default=None,
-                        help="what Ctrl-C / SIGTERM does before exit: land | hold [land]")
+                        help=f"what Ctrl-C / SIGTERM does before exit: land | hold [{d.flight.on_signal}]")
     parser.add_argument("--sysid", type=int, default=None, metavar="ID",
-                        help="our MAVLink system id [245] (ArduPilot's GCS failsafe listens to SYSID_MYGCS=255)")
-    parser.add_argument("--stream-rate", type=float, default=None, metavar="HZ", help="setpoint rate [20 Hz]")
+                        help=f"our MAVLink system id [{d.connection.sysid}] (ArduPilot's GCS failsafe listens to "
+                             "SYSID_MYGCS=255)")
+    parser.add_argument("--stream-rate", type=float, default=None, metavar="HZ",
+                        help=f"setpoint rate [{d.streamer.rate_hz:g} Hz]")
     parser.add_argument("--link-budget", type=float, default=None, metavar="B_S",
                         help="uplink budget in bytes/s; bounds the setpoint rate (65 B per setpoint)")
     parser.add_argument("--heartbeat-timeout", type=float, default=None, metavar="S",
-                        help="give up when no vehicle heartbeat arrives in S seconds [30]")
+                        help="give up when no vehicle heartbeat arrives in S seconds "
+                             f"[{d.connection.heartbeat_timeout_s:g}]")
     parser.add_argument("--status", metavar="WHEN", default="auto", choices=("auto", "panel", "lines", "off"),
                         help="live status: auto (a panel on a terminal, plain lines when piped) | panel | "
                              "lines | off (default auto)")
     from gcs.logsetup import add_logging_flags
 
     add_logging_flags(parser)
-    for action in parser._actions:         # fly's console starts at warnings (the status shows the rest)
+    # the console starts at [logging] level, by default warning (the live status shows the rest)
+    for action in parser._actions:
         if action.dest == "verbose":
             action.help = "more log output: -v info (mode changes, authority switches), -vv debug"
         elif action.dest == "quiet":
@@ -115,30 +121,19 @@ class Prepared:
     flight_config: Any                            # gcs.flight.FlightConfig
     control: str
     track: Any
+    # from the effective config (no defaults of their own: those are the config's)
+    record: str | None
+    rerun_mode: str
+    zenoh_endpoint: str | None
+    zenoh_vehicle: str
+    speedup: float
+    summary_json: str | None
+    log_level: str                                # [logging] level
+    log_file: str | None
     law: Any = None                               # SharedControl, or None for the autopilot baseline
     adapter: Any = None                           # unopened BCI adapter
     holder: dict = field(default_factory=dict)    # adapter_context's flight holder
-    record: str | None = None
-    rerun_mode: str = "off"
-    zenoh_endpoint: str | None = None
-    zenoh_vehicle: str = "vehicle1"
     zenoh_task: Any = None                        # gcs.bridge_zenoh.flight_task(...), validated
-    speedup: float = 1.0
-    summary_json: str | None = None
-    log_level: str = FLY_DEFAULT_LOG_LEVEL
-    log_file: str | None = None
-
-
-def _explicit_log_level(path: str | None) -> str | None:
-    """The `[logging] level` the config file sets itself (None when the file leaves it at the default)."""
-    if not path:
-        return None
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    section = data.get("logging")
-    return section.get("level") if isinstance(section, dict) else None
 
 
 def _check_positive(flag: str, value: Any) -> None:
@@ -233,9 +228,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     prep = Prepared(config=cfg, flight_config=flight_config, control=control, track=track,
                     record=cfg.flight.record, rerun_mode=cfg.rerun.mode, zenoh_endpoint=cfg.zenoh.endpoint,
                     zenoh_vehicle=cfg.zenoh.vehicle, speedup=cfg.flight.speedup,
-                    summary_json=cfg.flight.summary_json,
-                    log_level=_explicit_log_level(getattr(args, "config", None)) or FLY_DEFAULT_LOG_LEVEL,
-                    log_file=cfg.logging.file)
+                    summary_json=cfg.flight.summary_json, log_level=cfg.logging.level, log_file=cfg.logging.file)
     if control != "autopilot":
         from bci_adapters.hygiene import CommandFilter, CommandLog
         from gcs.pipeline import SharedControl, adapter_context
@@ -287,14 +280,11 @@ def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
     return tasks
 
 
-async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
-                       handle_signals: bool = False) -> Any:
-    """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd).
-    Returns `(FlightResult, summary dict)`."""
-    import contextlib
+def build_flight(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None) -> Any:
+    """The `gcs.flight.Flight` for `prep` (nothing opened yet), its control law scoring against the flight's
+    own safety envelope — the one fence, `[safety]`. `connect` overrides the link (e.g. a LoopbackEnd)."""
     import dataclasses
 
-    from gcs.errors import FlightError
     from gcs.flight import Flight
 
     config = prep.flight_config if connect is None else dataclasses.replace(prep.flight_config, connect=connect)
@@ -302,6 +292,18 @@ async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None,
     if prep.law is not None:
         prep.law.fence_margin = flight.envelope.fence_margin_m
     prep.holder["flight"] = flight
+    return flight
+
+
+async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
+                       handle_signals: bool = False) -> Any:
+    """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd).
+    Returns `(FlightResult, summary dict)`."""
+    import contextlib
+
+    from gcs.errors import FlightError
+
+    flight = build_flight(prep, connect=connect, view=view, sink=sink)
     uninstall = flight.install_signal_handlers() if handle_signals else (lambda: None)
     try:
         async with contextlib.AsyncExitStack() as stack:

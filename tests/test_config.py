@@ -15,6 +15,7 @@ from gcs import cli, config
 from gcs.errors import UserError
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "docs" / "brainpilot.example.toml"
+SCHEMA = EXAMPLE.with_name("brainpilot.schema.json")
 
 
 def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
@@ -104,6 +105,9 @@ BAD_CONFIGS = {
     "altitude_above_ceiling": ("[track]\naltitude_m = 40.0\n",
                                r"\[track\] altitude_m = 40.0: must lie within \[safety\] min_alt_m..max_alt_m"),
     "sysid_range": ("[connection]\nsysid = 300\n", r"\[connection\] sysid = 300: must be <= 255"),
+    # one fence: the arbiters score against [safety]; the old second setting names its replacement
+    "control_fence_removed": ("[control]\nfence_radius_m = 50.0\n",
+                              r"\[control\] fence_radius_m = 50.0: removed: .*set \[safety\] fence_radius_m"),
 }
 
 
@@ -259,3 +263,79 @@ def test_rerun_kwargs_build_a_sink():
     cfg = config.loads_config('[rerun]\nmode = "off"\nstate_hz = 10.0\n')
     sink = viz.RerunSink(**config.rerun_kwargs(cfg))
     assert sink.state_hz == 10.0 and not sink.enabled
+
+
+# ------------------------------------------------------------------ JSON Schema, one fence, log level
+
+def test_schema_command_prints_the_shipped_json_schema(capsys):
+    code, out, _ = run_cli(["config", "schema"], capsys)
+    assert code == 0
+    schema = json.loads(out)
+    assert schema["$schema"].startswith("https://json-schema.org/")
+    assert list(schema["properties"]) == [f.name for f in dataclasses.fields(config.Config)]
+    assert schema["additionalProperties"] is False
+    safety = schema["$defs"][schema["properties"]["safety"]["$ref"].rpartition("/")[2]]
+    assert safety["properties"]["fence_radius_m"] == {
+        "default": 300.0, "description": "cylinder radius around home", "exclusiveMinimum": 0,
+        "title": "fence_radius_m", "type": "number"}
+    # nested defaults are the ones at that place (the vertical axis's own gains), not the class defaults
+    vertical = schema["$defs"]["ConfigControlPositionVerticalBase"]["properties"]
+    assert vertical["kp"]["default"] == config.Config().control.position.vertical.base.kp == 1.0
+    # the shipped schema (the example's `#:schema` line names it) is the generated one (compared as JSON:
+    # pydantic versions differ in writing 0 or 0.0)
+    assert json.loads(SCHEMA.read_text()) == schema, \
+        "regenerate: python -m gcs.config schema > docs/brainpilot.schema.json"
+    assert EXAMPLE.read_text().startswith(f"#:schema ./{SCHEMA.name}\n")
+
+
+def test_defaults_are_the_consumers_own():
+    """One place per default: the config's defaults build exactly the consumers' default configs."""
+    from bci_adapters.hygiene import CommandFilter
+    from gcs.flight import FlightConfig
+    from gcs.link.mavlink_link import DEFAULT_SYSID
+
+    fc = config.to_flight_config(config.Config())
+    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims)     # session, safety, ids, timeouts
+    assert fc.sysid == DEFAULT_SYSID
+    defaults = CommandFilter()
+    assert config.command_filter_kwargs(config.Config()) == {
+        k: getattr(defaults, k) for k in ("max_age_s", "min_confidence", "dwell", "refractory_s")}
+
+
+def test_set_safety_fence_radius_reaches_the_arbiter(tmp_path, capsys):
+    """`--set safety.fence_radius_m=50`: `fly` with that config scores the arbiter against 50 m, not 300."""
+    from gcs import fly
+    from gcs.types import VehicleState
+    from sitl_mock.loopback import loopback_pair
+
+    code, out, _ = run_cli(["config", "show", "--set", "safety.fence_radius_m=50"], capsys)
+    assert code == 0 and "fence_radius_m = 50.0" in out
+    path = tmp_path / "fence.toml"
+    path.write_text(out)
+    args = cli.build_parser().parse_args(["fly", "--config", str(path), "--control", "shared",
+                                          "--bci", "sim:accuracy=0.8,seed=0"])
+    prep = fly.prepare(args)
+    assert "fence_radius_m" not in config.to_dict(prep.config)["control"]       # one fence
+    flight = fly.build_flight(prep, connect=loopback_pair()[0])
+    prep.law.step(1.0, 0.05, VehicleState(t_s=1.0, pos_ned_m=(45.0, 0.0, -5.0)), flight.reference.at(0.0))
+    assert prep.law.output.diagnostics["status"].fence_margin_m == pytest.approx(5.0)
+    code, _, err = run_cli(["config", "show", "--set", "control.fence_radius_m=50"], capsys)
+    assert code == 2 and "set [safety] fence_radius_m" in err and len(err.strip().splitlines()) == 1
+
+
+def test_show_reports_the_log_level_fly_uses(tmp_path, capsys):
+    import logging
+
+    from gcs import fly
+    from gcs.logsetup import level_from_args
+
+    code, out, _ = run_cli(["config", "show", "--json"], capsys)
+    shown = json.loads(out)["logging"]["level"]
+    assert shown == "warning"
+    args = cli.build_parser().parse_args(["fly"])
+    prep = fly.prepare(args)
+    assert prep.log_level == shown and level_from_args(args, prep.log_level) == logging.WARNING
+    path = tmp_path / "c.toml"
+    path.write_text('[logging]\nlevel = "info"\n')
+    prep = fly.prepare(cli.build_parser().parse_args(["fly", "--config", str(path), "-v"]))
+    assert prep.log_level == "info"

@@ -1,0 +1,275 @@
+"""The configuration's validators, JSON Schema and one-line errors: pydantic v2 over `gcs.config_schema`.
+
+Owns: one pydantic model per table of the tree, generated (once, lazily) from that table's dataclass — its
+fields, type hints and defaults (the nested defaults at that place, e.g. the vertical axis's own gains) —
+plus the rules of `gcs.config_schema`; each model converts to its dataclass after validation, so
+`validate(data)` returns the `Config` tree of the consumers' own types. Scalars are strict (no "2" for 2,
+no 1.5 for an integer, no true for a number), floats finite, unknown keys forbidden. `json_schema()` is the
+same models as a JSON Schema for editors; `one_line(error, …)` turns a `pydantic.ValidationError` into the
+config's one line, e.g. `config.toml: [safety] max_alt_m = -3: must be > 0`.
+Must not: read files or know about flags (callers pass their names), and is the only config module that
+imports pydantic.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import math
+import sys
+import types
+import typing
+from collections.abc import Mapping
+from functools import cache
+from itertools import takewhile
+from typing import Annotated, Any, Literal, Optional
+
+from pydantic import (AfterValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError, create_model,
+                      model_validator)
+from pydantic.json_schema import GenerateJsonSchema
+from pydantic_core import PydanticCustomError
+
+from gcs import config_schema as schema
+
+RULE_ERROR = "config_rule"           # pydantic error type of the rules in gcs.config_schema
+SCHEMA_URI = "https://json-schema.org/draft/2020-12/schema"
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    """Resolved annotations of a dataclass, in its own module's namespace."""
+    module = sys.modules.get(cls.__module__)
+    return typing.get_type_hints(cls, globalns=vars(module) if module else None)
+
+
+def _fail(reason: str, **ctx: Any) -> typing.NoReturn:
+    raise PydanticCustomError(RULE_ERROR, "{reason}", {"reason": reason, **ctx})
+
+
+def _check(check: Any) -> AfterValidator:
+    def run(value: Any) -> Any:
+        reason = check(value) if value is not None else None
+        if reason:
+            _fail(reason)
+        return value
+    return AfterValidator(run)
+
+
+def _optional_inner(hint: Any) -> Any | None:
+    """T for `T | None`, else None."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint):
+        (inner,) = [a for a in typing.get_args(hint) if a is not type(None)]
+        return inner
+    return None
+
+
+def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
+    """The pydantic type of one key: the dataclass's type hint with the key's rules."""
+    inner = _optional_inner(hint)
+    if inner is not None:
+        return Optional[_leaf_type(inner, rules)]
+    if "choices" in rules:
+        t: Any = Literal[tuple(rules["choices"])]
+    elif isinstance(hint, type) and issubclass(hint, enum.Enum):
+        t = hint                                  # by value: "hover" -> Intent.HOVER
+    elif hint in (bool, int, float, str):
+        meta: list[Any] = [Strict()]
+        bounds = {k: rules[k] for k in ("gt", "ge", "lt", "le") if k in rules}
+        if bounds:
+            meta.append(Field(**bounds))
+        if rules.get("nonempty"):
+            meta.append(Field(pattern=r"\S"))
+        t = Annotated[(hint, *meta)]
+    elif typing.get_origin(hint) is tuple:        # a TOML array of fixed length
+        t = tuple[tuple(_leaf_type(a, {}) for a in typing.get_args(hint))]
+    else:
+        raise TypeError(f"unsupported config type {hint!r}")
+    if "check" in rules:
+        t = Annotated[t, _check(rules["check"])]
+    return t
+
+
+def _cross(rule: Any) -> Any:
+    def check(self: Any) -> Any:
+        problem = rule(self)
+        if problem is not None:
+            key, value, reason = problem
+            _fail(reason, key=key, value=value)
+        return self
+    return model_validator(mode="after")(check)
+
+
+def _table_type(cls: type, default: Any, path: tuple[str, ...]) -> Any:
+    """A pydantic model for the table at `path` (dataclass `cls`, defaults from `default`), validating to `cls`."""
+    hints = _hints(cls)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        rules = schema.rules_of(cls, f)
+        hint, value = hints[f.name], getattr(default, f.name)
+        extra: dict[str, Any] = {"description": rules.get("doc") or None}
+        if dataclasses.is_dataclass(hint):
+            t = _table_type(hint, value, (*path, f.name))
+        else:
+            t = _leaf_type(hint, rules)
+            if rules.get("example") is not None:
+                extra["examples"] = [rules["example"]]
+        fields[f.name] = (t, Field(default=value, **extra))
+    rule = schema.CROSS_RULES.get(cls)
+    name = "Config" + "".join(p.title().replace("_", "") for p in path)
+    title = f"[{'.'.join(path)}]" if path else "brainpilot configuration"
+    model = create_model(name, __config__=ConfigDict(extra="forbid", allow_inf_nan=False, title=title,
+                                                     field_title_generator=lambda key, _info: key),
+                         __doc__=f"{cls.__module__}.{cls.__qualname__}",
+                         __validators__={"cross_rules": _cross(rule)} if rule else None, **fields)
+    names = [f.name for f in dataclasses.fields(cls)]
+    return Annotated[model, AfterValidator(lambda m: cls(**{n: getattr(m, n) for n in names}))]
+
+
+@cache
+def _adapter() -> TypeAdapter:
+    return TypeAdapter(_table_type(schema.Config, schema.Config(), ()))
+
+
+def validate(data: Mapping[str, Any]) -> schema.Config:
+    """The `Config` for `data` (a parsed TOML document: absent keys keep their defaults).
+    Raises `pydantic.ValidationError`; `one_line` words it."""
+    return _adapter().validate_python(data)
+
+
+class _TomlJsonSchema(GenerateJsonSchema):
+    """TOML has no null (an unset key is left out), and a table's defaults sit on its own keys."""
+
+    def nullable_schema(self, schema: Any) -> Any:
+        return self.generate_inner(schema["schema"])
+
+    def default_schema(self, schema: Any) -> Any:
+        out = super().default_schema(schema)
+        if out.get("default") is None or isinstance(out.get("default"), dict):
+            out.pop("default", None)
+        return out
+
+
+def json_schema() -> dict[str, Any]:
+    """JSON Schema of the config file (for taplo / VS Code: `#:schema ./brainpilot.schema.json`)."""
+    return {"$schema": SCHEMA_URI, **_adapter().json_schema(schema_generator=_TomlJsonSchema)}
+
+
+# ------------------------------------------------------------------------------------ one-line errors
+
+_NOVALUE, _TABLE = object(), object()
+_SIMPLE = {"int_type": "expected an integer", "float_type": "expected a number",
+           "bool_type": "expected true or false", "string_type": "expected a string",
+           "finite_number": "must be a finite number", "string_pattern_mismatch": "must not be empty",
+           "model_type": "expected a table", "model_attributes_type": "expected a table"}
+_BOUNDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+
+
+def show(value: Any) -> str:
+    """A value as the error line shows it (TOML-like)."""
+    if isinstance(value, enum.Enum):
+        return show(value.value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float) and math.isnan(value):
+        return "nan"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(show(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{…}"
+    return str(value)
+
+
+def _node(path: tuple[str, ...]) -> Any:
+    """The dataclass of the table at `path`, `(hint, rules)` of the key at `path`, or None if there is none."""
+    cls: Any = schema.Config
+    for i, part in enumerate(path):
+        f = {f.name: f for f in dataclasses.fields(cls)}.get(part)
+        if f is None:
+            return None
+        hint = _hints(cls)[part]
+        if dataclasses.is_dataclass(hint):
+            cls = hint
+        elif i == len(path) - 1:
+            return hint, schema.rules_of(cls, f)
+        else:
+            return None
+    return cls
+
+
+def _lookup(data: Any, path: tuple[str, ...]) -> Any:
+    for part in path:
+        if not isinstance(data, Mapping) or part not in data:
+            return _NOVALUE
+        data = data[part]
+    return data
+
+
+def _reason(err: Mapping[str, Any], hint: Any, rules: Mapping[str, Any]) -> str:
+    kind, ctx = err["type"], err.get("ctx") or {}
+    if kind in _SIMPLE:
+        return _SIMPLE[kind]
+    if kind in _BOUNDS:
+        (bound,) = ctx.values()
+        return f"must be {_BOUNDS[kind]} {bound:g}"
+    if kind in ("literal_error", "enum"):
+        hint = _optional_inner(hint) or hint
+        choices = rules.get("choices") or [m.value for m in hint]
+        return f"expected one of {', '.join(map(str, choices))}"
+    msg = str(err.get("msg", kind))
+    return msg[:1].lower() + msg[1:]
+
+
+def _explain(err: Mapping[str, Any], data: Mapping[str, Any]) -> tuple[tuple[str, ...], Any, str]:
+    """(path of the key or table, value to show, reason) for one pydantic error."""
+    loc = tuple(err["loc"])
+    path = tuple(takewhile(lambda p: isinstance(p, str), loc))
+    index = loc[len(path)] if len(loc) > len(path) else None
+    raw = _lookup(data, path)
+    value = raw if raw is not _NOVALUE else err.get("input", _NOVALUE)
+    kind, ctx = err["type"], err.get("ctx") or {}
+    if kind == RULE_ERROR:
+        if "key" in ctx:
+            return (*path, *str(ctx["key"]).split(".")), ctx["value"], ctx["reason"]
+        return path, value, ctx["reason"]
+    if kind == "extra_forbidden":
+        dotted = ".".join(path)
+        if dotted in schema.REMOVED:
+            return path, value, schema.REMOVED[dotted]
+        table = _node(path[:-1])
+        known = ", ".join(f.name for f in dataclasses.fields(table)) if dataclasses.is_dataclass(table) else ""
+        if len(path) == 1:
+            return path, _TABLE, f"unknown section (known: {known})"
+        return path, _NOVALUE, f"unknown key (known: {known})"
+    if kind == "value_error":            # a consumer's own check (its __post_init__) on the whole table
+        return path, _TABLE, str(err.get("msg", "")).removeprefix("Value error, ")
+    node = _node(path)
+    if not isinstance(node, tuple):      # a table
+        return path, value, _SIMPLE.get(kind) or _reason(err, None, {})
+    hint, rules = node
+    if isinstance(value, Mapping):
+        return path, value, "expected a value, not a table"
+    if typing.get_origin(_optional_inner(hint) or hint) is tuple:
+        n = len(typing.get_args(_optional_inner(hint) or hint))
+        if index is not None and kind != "missing":
+            return path, value, f"list item {show(err.get('input'))}: {_reason(err, float, {})}"
+        return path, value, f"expected a list of {n} numbers"
+    return path, value, _reason(err, hint, rules)
+
+
+def one_line(exc: ValidationError, source: str, data: Mapping[str, Any], *,
+             names: Mapping[str, str] | None = None, given: Mapping[str, Any] | None = None) -> str:
+    """The first error as `SOURCE: [section] key = value: reason`; when the failing key came from a flag
+    (`names[dotted] = "--speed"`, `given[dotted]` its value) as `--speed VALUE: reason`."""
+    path, value, reason = _explain(exc.errors(include_url=False)[0], data)
+    dotted = ".".join(path)
+    if names and given and dotted in names and given.get(dotted) is not None:
+        return f"{names[dotted]} {show(given[dotted])}: {reason}"
+    if value is _TABLE:
+        where = f"[{dotted}]"
+    else:
+        section, key = ".".join(path[:-1]), path[-1]
+        where = f"[{section}] {key}" if section else key
+        if value is not _NOVALUE:
+            where += f" = {show(value)}"
+    return f"{source}: {where}: {reason}"
