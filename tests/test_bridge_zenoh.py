@@ -116,8 +116,7 @@ async def _fly(control: str, extra_task, length_m: float = 30.0):  # type: ignor
     holder: dict = {}
     if control != "autopilot":
         command_log = CommandLog()
-        law = SharedControl(control, ControlConfig(fence_radius_m=safety.fence_radius_m), track,
-                            CommandFilter(log=command_log))
+        law = SharedControl(control, ControlConfig(), track, CommandFilter(log=command_log))
         ctx, holder = adapter_context(track, 3.0, 5.0, command_log)
         adapter = SimOperatorAdapter(OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3), ctx)
         extra.append(bci_task(adapter, law))
