@@ -32,7 +32,7 @@ from pydantic_core import PydanticCustomError
 from gcs import config_schema as schema
 
 RULE_ERROR = "config_rule"           # pydantic error type of the rules in gcs.config_schema
-SCHEMA_URI = "https://json-schema.org/draft/2020-12/schema"
+SCHEMA_URI = "http://json-schema.org/draft-07/schema#"   # the dialect TOML editors (taplo) read everywhere
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -136,7 +136,8 @@ def validate(data: Mapping[str, Any]) -> schema.Config:
 
 
 class _TomlJsonSchema(GenerateJsonSchema):
-    """TOML has no null (an unset key is left out), and a table's defaults sit on its own keys."""
+    """TOML has no null (an unset key is left out), a table's defaults sit on its own keys, and a fixed-length
+    array is draft-07's `items: [...]` (pydantic writes 2020-12's `prefixItems`)."""
 
     def nullable_schema(self, schema: Any) -> Any:
         return self.generate_inner(schema["schema"])
@@ -147,10 +148,30 @@ class _TomlJsonSchema(GenerateJsonSchema):
             out.pop("default", None)
         return out
 
+    def tuple_schema(self, schema: Any) -> Any:
+        out = super().tuple_schema(schema)
+        if "prefixItems" in out:
+            out["items"], out["additionalItems"] = out.pop("prefixItems"), False
+        return out
+
 
 def json_schema() -> dict[str, Any]:
     """JSON Schema of the config file (for taplo / VS Code: `#:schema ./brainpilot.schema.json`)."""
-    return {"$schema": SCHEMA_URI, **_adapter().json_schema(schema_generator=_TomlJsonSchema)}
+    out = _adapter().json_schema(schema_generator=_TomlJsonSchema, ref_template="#/definitions/{model}")
+    return _wrap_refs({"$schema": SCHEMA_URI, "definitions": out.pop("$defs"), **out})
+
+
+def _wrap_refs(node: Any) -> Any:
+    """draft-07 ignores the siblings of a `$ref` (a table's description): wrap it in `allOf`, as pydantic
+    itself does before 2.9."""
+    if isinstance(node, list):
+        return [_wrap_refs(v) for v in node]
+    if not isinstance(node, dict):
+        return node
+    node = {k: _wrap_refs(v) for k, v in node.items()}
+    if "$ref" in node and len(node) > 1:
+        node["allOf"] = [{"$ref": node.pop("$ref")}]
+    return node
 
 
 # ------------------------------------------------------------------------------------ one-line errors

@@ -271,15 +271,15 @@ def test_schema_command_prints_the_shipped_json_schema(capsys):
     code, out, _ = run_cli(["config", "schema"], capsys)
     assert code == 0
     schema = json.loads(out)
-    assert schema["$schema"].startswith("https://json-schema.org/")
+    assert schema["$schema"] == "http://json-schema.org/draft-07/schema#"     # what taplo reads
     assert list(schema["properties"]) == [f.name for f in dataclasses.fields(config.Config)]
     assert schema["additionalProperties"] is False
-    safety = schema["$defs"][schema["properties"]["safety"]["$ref"].rpartition("/")[2]]
+    safety = schema["definitions"][schema["properties"]["safety"]["allOf"][0]["$ref"].rpartition("/")[2]]
     assert safety["properties"]["fence_radius_m"] == {
         "default": 300.0, "description": "cylinder radius around home", "exclusiveMinimum": 0,
         "title": "fence_radius_m", "type": "number"}
     # nested defaults are the ones at that place (the vertical axis's own gains), not the class defaults
-    vertical = schema["$defs"]["ConfigControlPositionVerticalBase"]["properties"]
+    vertical = schema["definitions"]["ConfigControlPositionVerticalBase"]["properties"]
     assert vertical["kp"]["default"] == config.Config().control.position.vertical.base.kp == 1.0
     # the shipped schema (the example's `#:schema` line names it) is the generated one (compared as JSON:
     # pydantic versions differ in writing 0 or 0.0)
