@@ -65,14 +65,9 @@ def loads_config(text: str | bytes, source: str = "<config>") -> Config:
 
 def _validate(data: Mapping[str, Any], source: str, names: Mapping[str, str] | None = None,
               given: Mapping[str, Any] | None = None) -> Config:
-    from pydantic import ValidationError
+    from gcs.config_model import validate    # pydantic: imported when a config is checked, not by every command
 
-    from gcs import config_model
-
-    try:
-        return config_model.validate(data)
-    except ValidationError as exc:
-        raise UserError(config_model.one_line(exc, source, data, names=names, given=given)) from None
+    return validate(data, source, names=names, given=given)
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -3,12 +3,12 @@
 Owns: one pydantic model per table of the tree, generated (once, lazily) from that table's dataclass — its
 fields, type hints and defaults (the nested defaults at that place, e.g. the vertical axis's own gains) —
 plus the rules of `gcs.config_schema`; each model converts to its dataclass after validation, so
-`validate(data)` returns the `Config` tree of the consumers' own types. Scalars are strict (no "2" for 2,
+`validate(data, source)` returns the `Config` tree of the consumers' own types. Scalars are strict (no "2" for 2,
 no 1.5 for an integer, no true for a number), floats finite, unknown keys forbidden. `json_schema()` is the
 same models as a JSON Schema for editors; `one_line(error, …)` turns a `pydantic.ValidationError` into the
-config's one line, e.g. `config.toml: [safety] max_alt_m = -3: must be > 0`.
-Must not: read files or know about flags (callers pass their names), and is the only config module that
-imports pydantic.
+config's one-line `UserError`, e.g. `config.toml: [safety] max_alt_m = -3: must be > 0`.
+Must not: read files or know about flags (callers pass their names). The one config module that imports
+pydantic (`gcs.config` imports it only when a config is checked).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import typing
 from collections.abc import Mapping
 from functools import cache
 from itertools import takewhile
-from typing import Annotated, Any, Literal, Optional
+from typing import Annotated, Any, Literal
 
 from pydantic import (AfterValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError, create_model,
                       model_validator)
@@ -30,6 +30,7 @@ from pydantic.json_schema import GenerateJsonSchema
 from pydantic_core import PydanticCustomError
 
 from gcs import config_schema as schema
+from gcs.errors import UserError
 
 RULE_ERROR = "config_rule"           # pydantic error type of the rules in gcs.config_schema
 SCHEMA_URI = "http://json-schema.org/draft-07/schema#"   # the dialect TOML editors (taplo) read everywhere
@@ -66,7 +67,7 @@ def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
     """The pydantic type of one key: the dataclass's type hint with the key's rules."""
     inner = _optional_inner(hint)
     if inner is not None:
-        return Optional[_leaf_type(inner, rules)]
+        return _leaf_type(inner, rules) | None
     if "choices" in rules:
         t: Any = Literal[tuple(rules["choices"])]
     elif isinstance(hint, type) and issubclass(hint, enum.Enum):
@@ -80,7 +81,7 @@ def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
             meta.append(Field(pattern=r"\S"))
         t = Annotated[(hint, *meta)]
     elif typing.get_origin(hint) is tuple:        # a TOML array of fixed length
-        t = tuple[tuple(_leaf_type(a, {}) for a in typing.get_args(hint))]
+        t = tuple[tuple(_leaf_type(a, {}) for a in typing.get_args(hint))]  # type: ignore[misc]
     else:
         raise TypeError(f"unsupported config type {hint!r}")
     if "check" in rules:
@@ -98,13 +99,14 @@ def _cross(rule: Any) -> Any:
     return model_validator(mode="after")(check)
 
 
-def _table_type(cls: type, default: Any, path: tuple[str, ...]) -> Any:
+def _table_type(cls: Any, default: Any, path: tuple[str, ...]) -> Any:
     """A pydantic model for the table at `path` (dataclass `cls`, defaults from `default`), validating to `cls`."""
     hints = _hints(cls)
     fields: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         rules = schema.rules_of(cls, f)
-        hint, value = hints[f.name], getattr(default, f.name)
+        hint: Any = hints[f.name]
+        value = getattr(default, f.name)
         extra: dict[str, Any] = {"description": rules.get("doc") or None}
         if dataclasses.is_dataclass(hint):
             t = _table_type(hint, value, (*path, f.name))
@@ -129,10 +131,14 @@ def _adapter() -> TypeAdapter:
     return TypeAdapter(_table_type(schema.Config, schema.Config(), ()))
 
 
-def validate(data: Mapping[str, Any]) -> schema.Config:
-    """The `Config` for `data` (a parsed TOML document: absent keys keep their defaults).
-    Raises `pydantic.ValidationError`; `one_line` words it."""
-    return _adapter().validate_python(data)
+def validate(data: Mapping[str, Any], source: str = "<config>", *, names: Mapping[str, str] | None = None,
+             given: Mapping[str, Any] | None = None) -> schema.Config:
+    """The `Config` for `data` (a parsed TOML document: absent keys keep their defaults). A UserError worded
+    by `one_line` (naming `source`, or the flag in `names` that gave the failing key) on the first problem."""
+    try:
+        return _adapter().validate_python(data)
+    except ValidationError as exc:
+        raise UserError(one_line(exc, source, data, names=names, given=given)) from None
 
 
 class _TomlJsonSchema(GenerateJsonSchema):
@@ -162,8 +168,8 @@ def json_schema() -> dict[str, Any]:
 
 
 def _wrap_refs(node: Any) -> Any:
-    """draft-07 ignores the siblings of a `$ref` (a table's description): wrap it in `allOf`, as pydantic
-    itself does before 2.9."""
+    """draft-07 ignores the siblings of a `$ref` (a table's description): wrap it in `allOf`, as older pydantic
+    releases do themselves (so the shipped schema does not depend on the pydantic version)."""
     if isinstance(node, list):
         return [_wrap_refs(v) for v in node]
     if not isinstance(node, dict):

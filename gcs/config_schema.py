@@ -276,8 +276,8 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "velocity_feedforward": ("add the reference velocity to the PID output", {}),
     "acceleration_feedforward": ("send the reference acceleration (centripetal on arcs) as feed-forward", {}),
     "d_filter_tau_s": ("time constant of the derivative low-pass", {"ge": 0}),
-    "bumpless_tau_s": ("hand-over: the offset to the PID's own command decays with this time constant "
-                       "(0 = none)", {"ge": 0}),
+    "bumpless_tau_s": ("hand-over: the offset to the PID's own command decays with this time constant (0 = none)",
+                       {"ge": 0}),
     "cruise_speed_m_s": ("speed of a brain 'forward'", {"ge": 0}),
     "turn_rate_rad_s": ("yaw rate of a brain 'left'/'right'", {"ge": 0}),
     "climb_rate_m_s": ("climb/descent rate of a brain 'up'/'down'", {"ge": 0}),
@@ -341,8 +341,8 @@ Problem = tuple[str, Any, str] | None
 def _config_rules(c: Any) -> Problem:
     track, safety = c.track, c.safety
     if not safety.min_alt_m <= track.altitude_m <= safety.max_alt_m:
-        return ("track.altitude_m", track.altitude_m, "must lie within [safety] min_alt_m..max_alt_m "
-                f"({safety.min_alt_m:g}..{safety.max_alt_m:g})")
+        return ("track.altitude_m", track.altitude_m,
+                f"must lie within [safety] min_alt_m..max_alt_m ({safety.min_alt_m:g}..{safety.max_alt_m:g})")
     return None
 
 
@@ -352,8 +352,7 @@ def _safety_rules(s: Any) -> Problem:
     for name in ("fence_north_m", "fence_east_m"):
         lo, hi = getattr(s, name)
         if not hi - lo > 2 * s.fence_margin_m:
-            return (name, [lo, hi], "expected [min, max] with max - min > "
-                    f"2 * fence_margin_m ({2 * s.fence_margin_m:g})")
+            return name, [lo, hi], f"expected [min, max] with max - min > 2 * fence_margin_m ({2 * s.fence_margin_m:g})"
     return None
 
 

@@ -330,6 +330,7 @@ def test_show_reports_the_log_level_fly_uses(tmp_path, capsys):
     from gcs.logsetup import level_from_args
 
     code, out, _ = run_cli(["config", "show", "--json"], capsys)
+    assert code == 0
     shown = json.loads(out)["logging"]["level"]
     assert shown == "warning"
     args = cli.build_parser().parse_args(["fly"])
