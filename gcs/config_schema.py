@@ -28,6 +28,7 @@ from gcs.errors import UserError
 from gcs.flight import LINK_POLICIES, SIGNAL_ACTIONS, FlightConfig
 from gcs.safety import SafetyConfig
 from gcs.session import SessionConfig
+from gcs.streamer import MIN_RATE_HZ
 
 TRACKS = TRACK_NAMES
 CONTROLS = ("autopilot", "auto", "brain", "shared", "blend")
@@ -188,8 +189,8 @@ class BciSection:
 
 @dataclass(frozen=True, slots=True)
 class StreamerSection:
-    rate_hz: float = _f(default_of(_FC, "stream_hz"), "setpoint rate (--stream-rate); PX4 leaves offboard below "
-                        "2 Hz", ge=2, le=200)
+    rate_hz: float = _f(default_of(_FC, "stream_hz"), f"setpoint rate (--stream-rate); PX4 leaves offboard below "
+                        f"{MIN_RATE_HZ:g} Hz", ge=MIN_RATE_HZ, le=200)
     stale_s: float = _f(default_of(_FC, "stale_s"), "a newest setpoint older than this becomes hold-at-position",
                         gt=0)
     link_budget_b_s: float | None = _f(default_of(_FC, "budget_bytes_s"), "uplink budget in bytes/s that bounds "
