@@ -29,7 +29,7 @@ from pydantic import (AfterValidator, ConfigDict, Field, Strict, TypeAdapter, Va
 from pydantic.json_schema import GenerateJsonSchema
 from pydantic_core import PydanticCustomError
 
-from gcs import config_schema as schema
+from gcs.config_schema import CROSS_RULES, REMOVED, Config, rules_of
 from gcs.errors import UserError
 
 RULE_ERROR = "config_rule"           # pydantic error type of the rules in gcs.config_schema
@@ -104,7 +104,7 @@ def _table_type(cls: Any, default: Any, path: tuple[str, ...]) -> Any:
     hints = _hints(cls)
     fields: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
-        rules = schema.rules_of(cls, f)
+        rules = rules_of(cls, f)
         hint: Any = hints[f.name]
         value = getattr(default, f.name)
         extra: dict[str, Any] = {"description": rules.get("doc") or None}
@@ -115,7 +115,7 @@ def _table_type(cls: Any, default: Any, path: tuple[str, ...]) -> Any:
             if rules.get("example") is not None:
                 extra["examples"] = [rules["example"]]
         fields[f.name] = (t, Field(default=value, **extra))
-    rule = schema.CROSS_RULES.get(cls)
+    rule = CROSS_RULES.get(cls)
     name = "Config" + "".join(p.title().replace("_", "") for p in path)
     title = f"[{'.'.join(path)}]" if path else "brainpilot configuration"
     model = create_model(name, __config__=ConfigDict(extra="forbid", allow_inf_nan=False, title=title,
@@ -128,11 +128,11 @@ def _table_type(cls: Any, default: Any, path: tuple[str, ...]) -> Any:
 
 @cache
 def _adapter() -> TypeAdapter:
-    return TypeAdapter(_table_type(schema.Config, schema.Config(), ()))
+    return TypeAdapter(_table_type(Config, Config(), ()))
 
 
 def validate(data: Mapping[str, Any], source: str = "<config>", *, names: Mapping[str, str] | None = None,
-             given: Mapping[str, Any] | None = None) -> schema.Config:
+             given: Mapping[str, Any] | None = None) -> Config:
     """The `Config` for `data` (a parsed TOML document: absent keys keep their defaults). A UserError worded
     by `one_line` (naming `source`, or the flag in `names` that gave the failing key) on the first problem."""
     try:
@@ -209,7 +209,7 @@ def show(value: Any) -> str:
 
 def _node(path: tuple[str, ...]) -> Any:
     """The dataclass of the table at `path`, `(hint, rules)` of the key at `path`, or None if there is none."""
-    cls: Any = schema.Config
+    cls: Any = Config
     for i, part in enumerate(path):
         f = {f.name: f for f in dataclasses.fields(cls)}.get(part)
         if f is None:
@@ -218,7 +218,7 @@ def _node(path: tuple[str, ...]) -> Any:
         if dataclasses.is_dataclass(hint):
             cls = hint
         elif i == len(path) - 1:
-            return hint, schema.rules_of(cls, f)
+            return hint, rules_of(cls, f)
         else:
             return None
     return cls
@@ -261,8 +261,8 @@ def _explain(err: Mapping[str, Any], data: Mapping[str, Any]) -> tuple[tuple[str
         return path, value, ctx["reason"]
     if kind == "extra_forbidden":
         dotted = ".".join(path)
-        if dotted in schema.REMOVED:
-            return path, value, schema.REMOVED[dotted]
+        if dotted in REMOVED:
+            return path, value, REMOVED[dotted]
         table = _node(path[:-1])
         known = ", ".join(f.name for f in dataclasses.fields(table)) if dataclasses.is_dataclass(table) else ""
         if len(path) == 1:
