@@ -15,6 +15,7 @@ provides:
 Commands carry `t_s` on the session clock (`loop.time()`). Adapters never block the event loop:
 blocking libraries run in one thread that hands data in with `loop.call_soon_threadsafe`.
 """
+
 from __future__ import annotations
 
 from collections.abc import AsyncIterator, Callable
@@ -28,8 +29,8 @@ from gcs.core.types import BciCommand, VehicleState
 class AdapterContext:
     """What the session offers adapters. Most adapters ignore it; the simulated operator watches."""
 
-    state: Callable[[], VehicleState | None] = lambda: None   # latest vehicle state
-    track: Any = None                                          # controllers.trajectory track, if flying one
+    state: Callable[[], VehicleState | None] = lambda: None  # latest vehicle state
+    track: Any = None  # controllers.trajectory track, if flying one
     cruise_speed_m_s: float = 3.0
     altitude_m: float = 5.0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -57,8 +58,9 @@ async def drain(queue) -> AsyncIterator[BciCommand]:  # type: ignore[no-untyped-
         yield cmd
 
 
-def parse_kv(args: str, spec_name: str, allowed: dict[str, Callable[[str], Any]],
-             flags: frozenset[str] = frozenset()) -> dict[str, Any]:
+def parse_kv(
+    args: str, spec_name: str, allowed: dict[str, Callable[[str], Any]], flags: frozenset[str] = frozenset()
+) -> dict[str, Any]:
     """Parse "k=v,k2=v2,flag" against `allowed` converters; one-line UserError naming the bad field."""
     from gcs.core.errors import UserError
 

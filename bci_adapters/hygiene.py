@@ -14,6 +14,7 @@ the pure `CommandFilter`. No clock is read here: callers pass `now_s` (session c
 `current(now_s)` is the last accepted command while it is younger than `max_age_s`, else None: a stale
 command counts as no command, so the arbiter gives authority to the assistant or holds.
 """
+
 from __future__ import annotations
 
 import logging
@@ -29,7 +30,7 @@ from . import labels
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_AGE_S = 1.0
-FUTURE_TOLERANCE_S = 0.1        # clock-correction jitter tolerated before a stamp counts as "from the future"
+FUTURE_TOLERANCE_S = 0.1  # clock-correction jitter tolerated before a stamp counts as "from the future"
 
 RECEIVED, ACCEPTED, DROPPED, GATED, STALE = "received", "accepted", "dropped", "gated", "stale"
 
@@ -38,7 +39,7 @@ RECEIVED, ACCEPTED, DROPPED, GATED, STALE = "received", "accepted", "dropped", "
 class LogEntry:
     """One hygiene event. `action` is received|accepted|dropped|gated|stale; `reason` is a short code."""
 
-    t_s: float                  # session clock when it happened, s
+    t_s: float  # session clock when it happened, s
     action: str
     reason: str
     source: str = ""
@@ -59,10 +60,28 @@ class CommandLog:
         self.entries: deque[LogEntry] = deque(maxlen=maxlen)
         self.counts: Counter[tuple[str, str]] = Counter()
 
-    def record(self, t_s: float, action: str, reason: str, *, source: str = "", label: str = "",
-               intent: Intent | str | None = None, confidence: float = float("nan"), detail: str = "") -> None:
-        entry = LogEntry(t_s, action, reason, source, label,
-                         intent.value if isinstance(intent, Intent) else (intent or ""), confidence, detail)
+    def record(
+        self,
+        t_s: float,
+        action: str,
+        reason: str,
+        *,
+        source: str = "",
+        label: str = "",
+        intent: Intent | str | None = None,
+        confidence: float = float("nan"),
+        detail: str = "",
+    ) -> None:
+        entry = LogEntry(
+            t_s,
+            action,
+            reason,
+            source,
+            label,
+            intent.value if isinstance(intent, Intent) else (intent or ""),
+            confidence,
+            detail,
+        )
         self.entries.append(entry)
         self.counts[(action, reason)] += 1
         level = logging.DEBUG if action in (RECEIVED, ACCEPTED) else logging.INFO
@@ -85,9 +104,16 @@ class CommandLog:
 class CommandFilter:
     """Decides the operator's current command from a stream of `BciCommand`s (pure; time passed in)."""
 
-    def __init__(self, *, max_age_s: float = DEFAULT_MAX_AGE_S, min_confidence: float = 0.0, dwell: int = 1,
-                 refractory_s: float = 0.0, vocabulary: Iterable[Intent] | None = DEFAULT_VOCABULARY,
-                 log: CommandLog | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        max_age_s: float = DEFAULT_MAX_AGE_S,
+        min_confidence: float = 0.0,
+        dwell: int = 1,
+        refractory_s: float = 0.0,
+        vocabulary: Iterable[Intent] | None = DEFAULT_VOCABULARY,
+        log: CommandLog | None = None,
+    ) -> None:
         if not max_age_s > 0:
             raise ValueError(f"max_age_s must be > 0, got {max_age_s!r}")
         if not 0.0 <= min_confidence <= 1.0:
@@ -115,8 +141,12 @@ class CommandFilter:
         rec = self.log.record
         kw = dict(source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence)
         rec(now, RECEIVED, "sample", **kw)
-        if not (math.isfinite(cmd.t_s) and isinstance(cmd.confidence, (int, float))
-                and math.isfinite(cmd.confidence) and 0.0 <= cmd.confidence <= 1.0):
+        if not (
+            math.isfinite(cmd.t_s)
+            and isinstance(cmd.confidence, (int, float))
+            and math.isfinite(cmd.confidence)
+            and 0.0 <= cmd.confidence <= 1.0
+        ):
             rec(now, DROPPED, "malformed", detail=f"t_s={cmd.t_s!r} confidence={cmd.confidence!r}", **kw)
             return False
         if not isinstance(cmd.intent, Intent) or (self.vocabulary is not None and cmd.intent not in self.vocabulary):
@@ -135,7 +165,7 @@ class CommandFilter:
             return False
         current = self._current
         if current is not None and cmd.intent == current.intent and self._is_fresh(current, now):
-            self._current = cmd             # a repeat refreshes the current command
+            self._current = cmd  # a repeat refreshes the current command
             self._candidate, self._streak = cmd.intent, self.dwell
             rec(now, ACCEPTED, "repeat", **kw)
             return True
@@ -156,15 +186,17 @@ class CommandFilter:
         rec(now, ACCEPTED, "new_intent", **kw)
         return True
 
-    def push_label(self, t_s: float, label: str, confidence: float, source: str, now_s: float | None = None,
-                   **fields: object) -> bool:
+    def push_label(
+        self, t_s: float, label: str, confidence: float, source: str, now_s: float | None = None, **fields: object
+    ) -> bool:
         """Map a raw label first (unknown → dropped and counted), then `push`."""
         intent = labels.map_label(label)
         if intent is None:
             self.reject_label(t_s if now_s is None else now_s, label, source)
             return False
-        return self.push(BciCommand(t_s=t_s, intent=intent, confidence=confidence, source=source, label=label,
-                                    **fields), now_s)  # type: ignore[arg-type]
+        return self.push(
+            BciCommand(t_s=t_s, intent=intent, confidence=confidence, source=source, label=label, **fields), now_s
+        )  # type: ignore[arg-type]
 
     def reject_label(self, now_s: float, label: str, source: str, detail: str = "") -> None:
         """Count a label that maps to no intent (adapters call this through their shared `CommandLog`)."""
@@ -179,10 +211,18 @@ class CommandFilter:
             return None
         if self._is_fresh(cmd, now_s):
             return cmd
-        if self._was_fresh:                 # log the transition to stale once
+        if self._was_fresh:  # log the transition to stale once
             self._was_fresh = False
-            self.log.record(now_s, STALE, "max_age", source=cmd.source, label=cmd.label, intent=cmd.intent,
-                            confidence=cmd.confidence, detail=f"age {now_s - cmd.t_s:.3f} s > {self.max_age_s} s")
+            self.log.record(
+                now_s,
+                STALE,
+                "max_age",
+                source=cmd.source,
+                label=cmd.label,
+                intent=cmd.intent,
+                confidence=cmd.confidence,
+                detail=f"age {now_s - cmd.t_s:.3f} s > {self.max_age_s} s",
+            )
             self._reset_streak()
         return None
 

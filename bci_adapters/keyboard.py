@@ -14,6 +14,7 @@ also after an exception (plus an atexit fallback). Each key press is one command
 overlapping confidences and class probabilities as a real decoder gives; hover, land and keys outside the
 default vocabulary are never corrupted.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -33,14 +34,27 @@ from gcs.core.types import DEFAULT_VOCABULARY, BciCommand, Intent
 from .base import AdapterContext, parse_kv
 
 KEYMAP: dict[bytes, Intent] = {
-    b"\x1b[A": Intent.FORWARD, b"\x1bOA": Intent.FORWARD, b"w": Intent.FORWARD,
-    b"\x1b[D": Intent.LEFT, b"\x1bOD": Intent.LEFT, b"a": Intent.LEFT,
-    b"\x1b[C": Intent.RIGHT, b"\x1bOC": Intent.RIGHT, b"d": Intent.RIGHT,
-    b"\x1b[B": Intent.HOVER, b"\x1bOB": Intent.HOVER, b"s": Intent.HOVER, b" ": Intent.HOVER,
-    b"r": Intent.UP, b"\x1b[5~": Intent.UP,
-    b"f": Intent.DOWN, b"\x1b[6~": Intent.DOWN,
-    b"z": Intent.YAW_LEFT, b",": Intent.YAW_LEFT,
-    b"x": Intent.YAW_RIGHT, b".": Intent.YAW_RIGHT,
+    b"\x1b[A": Intent.FORWARD,
+    b"\x1bOA": Intent.FORWARD,
+    b"w": Intent.FORWARD,
+    b"\x1b[D": Intent.LEFT,
+    b"\x1bOD": Intent.LEFT,
+    b"a": Intent.LEFT,
+    b"\x1b[C": Intent.RIGHT,
+    b"\x1bOC": Intent.RIGHT,
+    b"d": Intent.RIGHT,
+    b"\x1b[B": Intent.HOVER,
+    b"\x1bOB": Intent.HOVER,
+    b"s": Intent.HOVER,
+    b" ": Intent.HOVER,
+    b"r": Intent.UP,
+    b"\x1b[5~": Intent.UP,
+    b"f": Intent.DOWN,
+    b"\x1b[6~": Intent.DOWN,
+    b"z": Intent.YAW_LEFT,
+    b",": Intent.YAW_LEFT,
+    b"x": Intent.YAW_RIGHT,
+    b".": Intent.YAW_RIGHT,
     b"q": Intent.LAND,
 }
 NEVER_CORRUPTED = frozenset({Intent.HOVER, Intent.LAND})
@@ -51,23 +65,23 @@ def split_keys(buf: bytes) -> tuple[list[bytes], bytes]:
     keys: list[bytes] = []
     i = 0
     while i < len(buf):
-        b = buf[i:i + 1]
+        b = buf[i : i + 1]
         if b != b"\x1b":
             keys.append(b.lower())
             i += 1
             continue
         if i + 1 >= len(buf):
-            return keys, buf[i:]                      # lone ESC so far: wait for the rest
-        intro = buf[i + 1:i + 2]
+            return keys, buf[i:]  # lone ESC so far: wait for the rest
+        intro = buf[i + 1 : i + 2]
         if intro not in (b"[", b"O"):
-            i += 1                                    # bare ESC key: ignore it
+            i += 1  # bare ESC key: ignore it
             continue
         j = i + 2
         while j < len(buf) and not (0x40 <= buf[j] <= 0x7E):
             j += 1
         if j >= len(buf):
-            return keys, buf[i:]                      # incomplete escape sequence
-        keys.append(buf[i:j + 1])
+            return keys, buf[i:]  # incomplete escape sequence
+        keys.append(buf[i : j + 1])
         i = j + 1
     return keys, b""
 
@@ -77,8 +91,16 @@ class KeyboardAdapter:
 
     name = "keyboard"
 
-    def __init__(self, fd: int | None = None, *, noisy: float = 0.0, seed: int = 0, latch: bool = False,
-                 repeat_s: float = 0.25, tty_path: str | None = None) -> None:
+    def __init__(
+        self,
+        fd: int | None = None,
+        *,
+        noisy: float = 0.0,
+        seed: int = 0,
+        latch: bool = False,
+        repeat_s: float = 0.25,
+        tty_path: str | None = None,
+    ) -> None:
         self._fd_arg = fd
         self.tty_path = tty_path
         self.noisy = float(noisy)
@@ -112,15 +134,21 @@ class KeyboardAdapter:
                 raise ValueError("expected a number > 0")
             return x
 
-        opts = parse_kv(args, "keyboard", {"noisy": prob, "seed": int, "repeat": positive, "tty": str},
-                        flags=frozenset({"latch"}))
+        opts = parse_kv(
+            args, "keyboard", {"noisy": prob, "seed": int, "repeat": positive, "tty": str}, flags=frozenset({"latch"})
+        )
         path = opts.get("tty")
         if path is None and not (sys.stdin is not None and sys.stdin.isatty()):
             raise UserError("--bci keyboard: stdin is not a terminal (run in a terminal, or give tty=PATH)")
         if path is not None and not os.path.exists(path):
             raise UserError(f"--bci keyboard: tty {path!r} does not exist")
-        return cls(noisy=opts.get("noisy", 0.0), seed=opts.get("seed", 0), latch=opts.get("latch", False),
-                   repeat_s=opts.get("repeat", 0.25), tty_path=path)
+        return cls(
+            noisy=opts.get("noisy", 0.0),
+            seed=opts.get("seed", 0),
+            latch=opts.get("latch", False),
+            repeat_s=opts.get("repeat", 0.25),
+            tty_path=path,
+        )
 
     # -- terminal ----------------------------------------------------------------------------------
     async def __aenter__(self) -> Self:
@@ -183,7 +211,7 @@ class KeyboardAdapter:
         except BlockingIOError:
             return
         except OSError:
-            data = b""                               # EIO: the pty master closed; anything else: tty gone
+            data = b""  # EIO: the pty master closed; anything else: tty gone
         if not data:
             self._loop.remove_reader(self.fd)
             self._queue.put_nowait(None)
@@ -206,15 +234,16 @@ class KeyboardAdapter:
             decoder = self._decoder()
             if decoder is not None:
                 decoded, correct, confidence, probs = decoder.decode(self._presses, intent)
-            else:                                   # sim_operator unavailable: uniform confusion, same shape
+            else:  # sim_operator unavailable: uniform confusion, same shape
                 correct = self.rng.random() >= self.noisy
                 decoded = intent if correct else self.rng.choice([i for i in DEFAULT_VOCABULARY if i != intent])
                 confidence = self.rng.uniform(0.6, 0.95) if correct else self.rng.uniform(0.35, 0.7)
             if decoded != intent:
                 self.corrupted += 1
             intent = decoded
-        return BciCommand(t_s=now, intent=intent, confidence=confidence, source=self.name, label=intent.value,
-                          probabilities=probs)
+        return BciCommand(
+            t_s=now, intent=intent, confidence=confidence, source=self.name, label=intent.value, probabilities=probs
+        )
 
     def _decoder(self):  # type: ignore[no-untyped-def]
         if self._sim is None:
@@ -223,8 +252,9 @@ class KeyboardAdapter:
             except ImportError:
                 self._sim = False
             else:
-                self._sim = SimOperator(OperatorConfig(accuracy=1.0 - self.noisy, seed=self.seed,
-                                                       vocabulary=DEFAULT_VOCABULARY))
+                self._sim = SimOperator(
+                    OperatorConfig(accuracy=1.0 - self.noisy, seed=self.seed, vocabulary=DEFAULT_VOCABULARY)
+                )
         return self._sim or None
 
     async def commands(self) -> AsyncIterator[BciCommand]:
@@ -236,8 +266,13 @@ class KeyboardAdapter:
                     async with asyncio.timeout(self.repeat_s):
                         cmd = await self._queue.get()
                 except TimeoutError:
-                    last = BciCommand(t_s=self._loop.time(), intent=last.intent, confidence=last.confidence,
-                                      source=self.name, label=last.label)
+                    last = BciCommand(
+                        t_s=self._loop.time(),
+                        intent=last.intent,
+                        confidence=last.confidence,
+                        source=self.name,
+                        label=last.label,
+                    )
                     yield last
                     continue
             else:

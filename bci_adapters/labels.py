@@ -7,6 +7,7 @@ Labels are normalised before lookup: surrounding whitespace stripped, lower-case
 Integer marker codes (OpenViBE stimulations, BCI2000 states, any decoder's class index) map through a code
 table; `DEFAULT_MARKER_CODES` is documented in docs/adapters.md and can be overridden per stream.
 """
+
 from __future__ import annotations
 
 import re
@@ -18,32 +19,68 @@ from gcs.core.types import DEFAULT_VOCABULARY, Intent
 SYNONYMS: dict[str, Intent] = {
     **{i.value: i for i in Intent},
     # forward
-    "fwd": Intent.FORWARD, "ahead": Intent.FORWARD, "go": Intent.FORWARD, "straight": Intent.FORWARD,
-    "push": Intent.FORWARD, "feet": Intent.FORWARD, "foot": Intent.FORWARD, "both_feet": Intent.FORWARD,
+    "fwd": Intent.FORWARD,
+    "ahead": Intent.FORWARD,
+    "go": Intent.FORWARD,
+    "straight": Intent.FORWARD,
+    "push": Intent.FORWARD,
+    "feet": Intent.FORWARD,
+    "foot": Intent.FORWARD,
+    "both_feet": Intent.FORWARD,
     # left / right (motor-imagery class names)
-    "l": Intent.LEFT, "left_hand": Intent.LEFT, "lh": Intent.LEFT, "mi_left": Intent.LEFT,
-    "r": Intent.RIGHT, "right_hand": Intent.RIGHT, "rh": Intent.RIGHT, "mi_right": Intent.RIGHT,
+    "l": Intent.LEFT,
+    "left_hand": Intent.LEFT,
+    "lh": Intent.LEFT,
+    "mi_left": Intent.LEFT,
+    "r": Intent.RIGHT,
+    "right_hand": Intent.RIGHT,
+    "rh": Intent.RIGHT,
+    "mi_right": Intent.RIGHT,
     # vertical
-    "ascend": Intent.UP, "climb": Intent.UP, "rise": Intent.UP,
-    "descend": Intent.DOWN, "sink": Intent.DOWN,
+    "ascend": Intent.UP,
+    "climb": Intent.UP,
+    "rise": Intent.UP,
+    "descend": Intent.DOWN,
+    "sink": Intent.DOWN,
     # hold still
-    "hold": Intent.HOVER, "stop": Intent.HOVER, "rest": Intent.HOVER, "idle": Intent.HOVER,
-    "neutral": Intent.HOVER, "stay": Intent.HOVER, "none": Intent.HOVER, "brake": Intent.HOVER,
+    "hold": Intent.HOVER,
+    "stop": Intent.HOVER,
+    "rest": Intent.HOVER,
+    "idle": Intent.HOVER,
+    "neutral": Intent.HOVER,
+    "stay": Intent.HOVER,
+    "none": Intent.HOVER,
+    "brake": Intent.HOVER,
     # yaw
-    "turn_left": Intent.YAW_LEFT, "rotate_left": Intent.YAW_LEFT, "ccw": Intent.YAW_LEFT,
-    "turn_right": Intent.YAW_RIGHT, "rotate_right": Intent.YAW_RIGHT, "cw": Intent.YAW_RIGHT,
+    "turn_left": Intent.YAW_LEFT,
+    "rotate_left": Intent.YAW_LEFT,
+    "ccw": Intent.YAW_LEFT,
+    "turn_right": Intent.YAW_RIGHT,
+    "rotate_right": Intent.YAW_RIGHT,
+    "cw": Intent.YAW_RIGHT,
     # land
     "landing": Intent.LAND,
     # OpenViBE stimulation names, as string markers
-    "ovtk_gdf_left": Intent.LEFT, "ovtk_gdf_right": Intent.RIGHT, "ovtk_gdf_foot": Intent.FORWARD,
+    "ovtk_gdf_left": Intent.LEFT,
+    "ovtk_gdf_right": Intent.RIGHT,
+    "ovtk_gdf_foot": Intent.FORWARD,
 }
 
 # Integer marker codes. 0..8: brainpilot's class indices; 769..771: OpenViBE/GDF motor-imagery stimulations
 # (OVTK_GDF_Left 0x301, OVTK_GDF_Right 0x302, OVTK_GDF_Foot 0x303).
 DEFAULT_MARKER_CODES: dict[int, Intent] = {
-    0: Intent.HOVER, 1: Intent.FORWARD, 2: Intent.LEFT, 3: Intent.RIGHT, 4: Intent.UP, 5: Intent.DOWN,
-    6: Intent.YAW_LEFT, 7: Intent.YAW_RIGHT, 8: Intent.LAND,
-    0x301: Intent.LEFT, 0x302: Intent.RIGHT, 0x303: Intent.FORWARD,
+    0: Intent.HOVER,
+    1: Intent.FORWARD,
+    2: Intent.LEFT,
+    3: Intent.RIGHT,
+    4: Intent.UP,
+    5: Intent.DOWN,
+    6: Intent.YAW_LEFT,
+    7: Intent.YAW_RIGHT,
+    8: Intent.LAND,
+    0x301: Intent.LEFT,
+    0x302: Intent.RIGHT,
+    0x303: Intent.FORWARD,
 }
 
 _NORMALISE = re.compile(r"[\s\-]+")

@@ -22,6 +22,7 @@ Stream loss (inlet lost) is detected, logged and counted; the thread resolves ag
 the outlet returns. Malformed samples and unknown labels are dropped and counted in the `CommandLog`.
 Use on a real-time (or scaled) loop: LSL's clock is wall time.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -43,13 +44,13 @@ from .hygiene import DROPPED, RECEIVED, CommandLog
 
 log = logging.getLogger(__name__)
 
-RESOLVE_CHUNK_S = 0.3           # one resolve round (minimum=0: liblsl waits it out; minimum=1 overstays)
+RESOLVE_CHUNK_S = 0.3  # one resolve round (minimum=0: liblsl waits it out; minimum=1 overstays)
 PULL_TIMEOUT_S = 0.1
 CORRECTION_REFRESH_S = 5.0
 PROB_SUM_TOLERANCE = 0.05
 QUEUE_MAX = 1000
-CLOCK_SANITY_S = 30.0           # a first sample further than this from local_clock() is on another clock
-STREAM = "stream"               # CommandLog action for stream events (connected, lost, silent, resumed)
+CLOCK_SANITY_S = 30.0  # a first sample further than this from local_clock() is on another clock
+STREAM = "stream"  # CommandLog action for stream events (connected, lost, silent, resumed)
 
 
 def _positive(text: str) -> float:
@@ -67,17 +68,23 @@ def _xpath_value(text: str) -> str:
 
 @dataclass(frozen=True, slots=True)
 class StreamEvent:
-    t_s: float                  # session clock
-    kind: str                   # connected | lost | silent | resumed | error
+    t_s: float  # session clock
+    kind: str  # connected | lost | silent | resumed | error
     detail: str
 
 
 class SampleDecoder:
     """Turns one LSL sample into (label, confidence, probabilities); raises ValueError if malformed."""
 
-    def __init__(self, channel_format: int, channel_count: int, channel_labels: list[str],
-                 classes: tuple[str, ...] | None, code_map: dict[int, Intent] | None,
-                 nominal_srate: float = 0.0) -> None:
+    def __init__(
+        self,
+        channel_format: int,
+        channel_count: int,
+        channel_labels: list[str],
+        classes: tuple[str, ...] | None,
+        code_map: dict[int, Intent] | None,
+        nominal_srate: float = 0.0,
+    ) -> None:
         import pylsl
 
         self.code_map = code_map
@@ -92,16 +99,20 @@ class SampleDecoder:
             self.kind = "probabilities"
             names = tuple(classes) if classes else tuple(channel_labels)
             if len(names) != channel_count or not all(names):
-                self.problem = (f"stream has {channel_count} channels but {len(names)} class names "
-                                f"(give classes=a+b+... or channel labels in the stream's desc)")
+                self.problem = (
+                    f"stream has {channel_count} channels but {len(names)} class names "
+                    f"(give classes=a+b+... or channel labels in the stream's desc)"
+                )
             self.classes = names
         else:
-            self.kind = "codes"         # a single float channel carrying integer codes
+            self.kind = "codes"  # a single float channel carrying integer codes
             if nominal_srate > 0:
                 # a regular-rate float channel is a signal (e.g. OpenViBE's LSL Export of a classifier's
                 # distance), not a marker stream: every sample would fail as "not an integer code"
-                self.problem = (f"single float channel at {nominal_srate:g} Hz looks like a signal, not "
-                                f"markers: send int/string markers, or give classes=a+b for probabilities")
+                self.problem = (
+                    f"single float channel at {nominal_srate:g} Hz looks like a signal, not "
+                    f"markers: send int/string markers, or give classes=a+b for probabilities"
+                )
 
     def __call__(self, sample: list[Any]) -> tuple[str, float, tuple[tuple[str, float], ...] | None]:
         if self.problem:
@@ -168,10 +179,19 @@ class LslAdapter:
 
     name = "lsl"
 
-    def __init__(self, *, stream_name: str | None = None, stream_type: str | None = None,
-                 source_id: str | None = None, timeout_s: float = 5.0, classes: tuple[str, ...] | None = None,
-                 code_map: dict[int, Intent] | None = None, silence_s: float = 2.0, wait: bool = True,
-                 log: CommandLog | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        stream_name: str | None = None,
+        stream_type: str | None = None,
+        source_id: str | None = None,
+        timeout_s: float = 5.0,
+        classes: tuple[str, ...] | None = None,
+        code_map: dict[int, Intent] | None = None,
+        silence_s: float = 2.0,
+        wait: bool = True,
+        log: CommandLog | None = None,
+    ) -> None:
         if not (stream_name or stream_type or source_id):
             raise UserError("--bci lsl: give at least one of name=, type=, source_id=")
         self.stream_name, self.stream_type, self.source_id = stream_name, stream_type, source_id
@@ -192,7 +212,7 @@ class LslAdapter:
         self._queue: asyncio.Queue[BciCommand | None] | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._pinned: tuple[str, str] | None = None          # (source_id, host) of the stream first opened
+        self._pinned: tuple[str, str] | None = None  # (source_id, host) of the stream first opened
         self._ambiguous_reported: tuple | None = None
         self._clock_checked = False
         self._by_arrival = False
@@ -202,23 +222,43 @@ class LslAdapter:
 
     @classmethod
     def from_spec(cls, args: str, context: AdapterContext | None = None) -> Self:
-        opts = parse_kv(args, "lsl", {
-            "name": _xpath_value, "type": _xpath_value, "source_id": _xpath_value, "timeout": _positive,
-            "classes": labels.parse_class_list, "map": labels.parse_code_map, "silence": _positive,
-        }, flags=frozenset({"nowait"}))
+        opts = parse_kv(
+            args,
+            "lsl",
+            {
+                "name": _xpath_value,
+                "type": _xpath_value,
+                "source_id": _xpath_value,
+                "timeout": _positive,
+                "classes": labels.parse_class_list,
+                "map": labels.parse_code_map,
+                "silence": _positive,
+            },
+            flags=frozenset({"nowait"}),
+        )
         try:
             import pylsl  # noqa: F401
         except ImportError as exc:
             raise UserError(f"--bci lsl: pylsl is not installed ({exc}); pip install 'brainpilot[lsl]'") from None
         context = context or AdapterContext()
-        return cls(stream_name=opts.get("name"), stream_type=opts.get("type"), source_id=opts.get("source_id"),
-                   timeout_s=opts.get("timeout", 5.0), classes=opts.get("classes"), code_map=opts.get("map"),
-                   silence_s=opts.get("silence", 2.0), wait=not opts.get("nowait", False),
-                   log=context.extra.get("command_log"))
+        return cls(
+            stream_name=opts.get("name"),
+            stream_type=opts.get("type"),
+            source_id=opts.get("source_id"),
+            timeout_s=opts.get("timeout", 5.0),
+            classes=opts.get("classes"),
+            code_map=opts.get("map"),
+            silence_s=opts.get("silence", 2.0),
+            wait=not opts.get("nowait", False),
+            log=context.extra.get("command_log"),
+        )
 
     def predicate(self) -> str:
-        parts = [f"{k}='{v}'" for k, v in (("name", self.stream_name), ("type", self.stream_type),
-                                           ("source_id", self.source_id)) if v]
+        parts = [
+            f"{k}='{v}'"
+            for k, v in (("name", self.stream_name), ("type", self.stream_type), ("source_id", self.source_id))
+            if v
+        ]
         return " and ".join(parts)
 
     # -- lifecycle -----------------------------------------------------------------------------------
@@ -239,9 +279,11 @@ class LslAdapter:
                 ambiguous = [e.detail for e in self.events if e.kind == "error" and "streams match" in e.detail]
                 if ambiguous:
                     raise FlightError(f"lsl: {ambiguous[-1]}") from None
-                raise FlightError(f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s "
-                                  f"(is the decoder's outlet running? across machines see KnownPeers in "
-                                  f"docs/adapters.md)") from None
+                raise FlightError(
+                    f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s "
+                    f"(is the decoder's outlet running? across machines see KnownPeers in "
+                    f"docs/adapters.md)"
+                ) from None
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -271,7 +313,7 @@ class LslAdapter:
             return False
         try:
             loop.call_soon_threadsafe(fn, *args)
-        except RuntimeError:                 # loop closed meanwhile
+        except RuntimeError:  # loop closed meanwhile
             return False
         return True
 
@@ -283,7 +325,7 @@ class LslAdapter:
         while not self._stop.is_set():
             try:
                 infos = pylsl.resolve_bypred(pred, 0, RESOLVE_CHUNK_S)
-            except Exception as exc:                        # noqa: BLE001 - report, back off, retry
+            except Exception as exc:  # noqa: BLE001 - report, back off, retry
                 self._post(self._on_event, "error", f"resolve failed: {exc}")
                 self._stop.wait(RESOLVE_CHUNK_S)
                 continue
@@ -304,13 +346,21 @@ class LslAdapter:
                 while not ch.empty():
                     channel_labels.append(ch.child_value("label"))
                     ch = ch.next_sibling()
-                decoder = SampleDecoder(info.channel_format(), info.channel_count(), channel_labels,
-                                        self.classes, self.code_map, nominal_srate=info.nominal_srate())
+                decoder = SampleDecoder(
+                    info.channel_format(),
+                    info.channel_count(),
+                    channel_labels,
+                    self.classes,
+                    self.code_map,
+                    nominal_srate=info.nominal_srate(),
+                )
                 correction = inlet.time_correction(timeout=2.0)
                 corrected_at = pylsl.local_clock()
-                desc = (f"name={info.name()!r} type={info.type()!r} source_id={info.source_id()!r} "
-                        f"channels={info.channel_count()} kind={decoder.kind} classes={list(decoder.classes)} "
-                        f"time_correction={correction:+.6f} s")
+                desc = (
+                    f"name={info.name()!r} type={info.type()!r} source_id={info.source_id()!r} "
+                    f"channels={info.channel_count()} kind={decoder.kind} classes={list(decoder.classes)} "
+                    f"time_correction={correction:+.6f} s"
+                )
                 if decoder.problem:
                     desc += f" PROBLEM: {decoder.problem}"
                 self._post(self._on_connected, decoder, desc)
@@ -331,21 +381,21 @@ class LslAdapter:
                     if now - corrected_at > CORRECTION_REFRESH_S:
                         try:
                             correction = inlet.time_correction(timeout=0.5)
-                        except Exception:                   # noqa: BLE001 - keep the last correction
+                        except Exception:  # noqa: BLE001 - keep the last correction
                             pass
                         corrected_at = now
                     if not self._post(self._on_sample, list(sample), float(stamp), float(correction)):
                         return
             except LostError:
                 self._post(self._on_lost, "inlet lost (outlet gone)")
-            except Exception as exc:                        # noqa: BLE001 - any pylsl failure = stream loss
+            except Exception as exc:  # noqa: BLE001 - any pylsl failure = stream loss
                 self._post(self._on_lost, f"{type(exc).__name__}: {exc}")
                 self._stop.wait(RESOLVE_CHUNK_S)
             finally:
                 if inlet is not None:
                     try:
                         inlet.close_stream()
-                    except Exception:                       # noqa: BLE001
+                    except Exception:  # noqa: BLE001
                         pass
                     del inlet
 
@@ -376,10 +426,16 @@ class LslAdapter:
         key = tuple(sorted(ident))
         if key != self._ambiguous_reported:
             self._ambiguous_reported = key
-            listed = "; ".join(f"name={i.name()!r} type={i.type()!r} source_id={i.source_id()!r} "
-                               f"host={i.hostname()!r}" for i in ident.values())
-            self._post(self._on_event, "error", f"{len(ident)} LSL streams match {pred}: {listed}; "
-                                                f"give source_id= or a unique stream name (not connecting)")
+            listed = "; ".join(
+                f"name={i.name()!r} type={i.type()!r} source_id={i.source_id()!r} host={i.hostname()!r}"
+                for i in ident.values()
+            )
+            self._post(
+                self._on_event,
+                "error",
+                f"{len(ident)} LSL streams match {pred}: {listed}; "
+                f"give source_id= or a unique stream name (not connecting)",
+            )
         return []
 
     def _on_connected(self, decoder: SampleDecoder, desc: str) -> None:
@@ -411,8 +467,11 @@ class LslAdapter:
                 # not LSL's clock (Timeflux pushes epoch nanoseconds, OpenViBE with LSL_UseOVTimestamps pushes
                 # scenario seconds): judging age by it would make every command fresh or every one stale
                 self._by_arrival = True
-                self._on_event("clock", f"outlet stamps are {age_s:+.1f} s off LSL's clock: not local_clock(); "
-                                        f"timing this connection's commands by arrival instead")
+                self._on_event(
+                    "clock",
+                    f"outlet stamps are {age_s:+.1f} s off LSL's clock: not local_clock(); "
+                    f"timing this connection's commands by arrival instead",
+                )
         age_s = 0.0 if self._by_arrival else max(0.0, age_s)
         t_s = now - age_s * min(speedup_of(self._loop), 1e6)
         decoder = self._decoder
@@ -431,8 +490,16 @@ class LslAdapter:
             self.log.record(now, RECEIVED, "sample", source=self.name, label=label)
             self.log.record(now, DROPPED, "unknown_label", source=self.name, label=label, confidence=confidence)
             return
-        cmd = BciCommand(t_s=t_s, intent=intent, confidence=confidence, source=self.name, label=label,
-                         probabilities=probs, raw_timestamp=stamp, clock_offset_s=correction)
+        cmd = BciCommand(
+            t_s=t_s,
+            intent=intent,
+            confidence=confidence,
+            source=self.name,
+            label=label,
+            probabilities=probs,
+            raw_timestamp=stamp,
+            clock_offset_s=correction,
+        )
         if self._queue.full():
             self.overflow += 1
             self._queue.get_nowait()

@@ -5,6 +5,7 @@ an entry point in group `brainpilot.bci_adapters`; the class's `from_spec(ARGS, 
 (and e.g. loads a replay file) and returns an *unopened* adapter, so every bad spec fails with one-line
 `UserError` before anything connects. Opening (`async with adapter`) is the caller's job.
 """
+
 from __future__ import annotations
 
 import re
@@ -71,8 +72,10 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     if not argv:
-        print(f"usage: python -m bci_adapters.registry SPEC...  (known: {', '.join(sorted(available()))})",
-              file=sys.stderr)
+        print(
+            f"usage: python -m bci_adapters.registry SPEC...  (known: {', '.join(sorted(available()))})",
+            file=sys.stderr,
+        )
         return 2
     for spec in argv:
         try:

@@ -16,6 +16,7 @@ line `FILE:LINE: field 'NAME': expected ..., got ...` (a `UserError`, exit 2). P
 running loop's clock, so it runs at 1x live and at any speed on `gcs.core.clock`'s scaled or virtual loops.
 This module must not read any other clock.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -65,7 +66,7 @@ class ReplayEntry:
 @dataclass(frozen=True, slots=True)
 class ReplayFile:
     path: str
-    kind: str                       # "csv" | "jsonl"
+    kind: str  # "csv" | "jsonl"
     version: int
     entries: tuple[ReplayEntry, ...]
 
@@ -85,7 +86,9 @@ def _shown(value: Any) -> str:
 
 
 # -- field validation (shared by CSV, JSON Lines and zenoh payloads) ----------------------------------
-def _number(field: str, value: Any, *, lo: float | None = None, hi: float | None = None, what: str = "a number") -> float:
+def _number(
+    field: str, value: Any, *, lo: float | None = None, hi: float | None = None, what: str = "a number"
+) -> float:
     if isinstance(value, bool) or value is None:
         raise RecordError(field, f"expected {what}, got {_shown(value)}")
     if isinstance(value, str):
@@ -113,8 +116,7 @@ def _label(value: Any) -> tuple[str, Intent]:
         raise RecordError("label", f"expected a label ({', '.join(labels.known_labels())}), got {_shown(value)}")
     intent = labels.map_label(value)
     if intent is None:
-        raise RecordError("label", f"expected a known label ({', '.join(labels.known_labels())}), "
-                                   f"got {_shown(value)}")
+        raise RecordError("label", f"expected a known label ({', '.join(labels.known_labels())}), got {_shown(value)}")
     return value.strip(), intent
 
 
@@ -156,9 +158,16 @@ def parse_record(obj: Any, *, allow_extra: Iterable[str] = ()) -> ReplayEntry:
     source = obj.get("source")
     if source is not None and not isinstance(source, str):
         raise RecordError("source", f"expected a string, got {_shown(source)}")
-    return ReplayEntry(t_s, label, intent, confidence, probs, source,
-                       _optional_number("raw_timestamp", obj.get("raw_timestamp")),
-                       _optional_number("clock_offset_s", obj.get("clock_offset_s")))
+    return ReplayEntry(
+        t_s,
+        label,
+        intent,
+        confidence,
+        probs,
+        source,
+        _optional_number("raw_timestamp", obj.get("raw_timestamp")),
+        _optional_number("clock_offset_s", obj.get("clock_offset_s")),
+    )
 
 
 # -- loading ------------------------------------------------------------------------------------------
@@ -173,10 +182,14 @@ def _decode(path: str, data: bytes) -> str:
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise _fail(path, data.count(b"\n", 0, exc.start) + 1, "encoding",
-                    f"expected UTF-8 text, got byte 0x{data[exc.start]:02x}") from None
+        raise _fail(
+            path,
+            data.count(b"\n", 0, exc.start) + 1,
+            "encoding",
+            f"expected UTF-8 text, got byte 0x{data[exc.start]:02x}",
+        ) from None
     for lineno, line in enumerate(text.split("\n"), 1):
-        bad = next((c for c in line if (ord(c) < 32 and c not in "\t\r") or ord(c) == 0x7f), None)
+        bad = next((c for c in line if (ord(c) < 32 and c not in "\t\r") or ord(c) == 0x7F), None)
         if bad is not None:
             raise _fail(path, lineno, "encoding", f"expected text, got control character 0x{ord(bad):02x}")
     return text
@@ -205,10 +218,12 @@ def loads(data: bytes | str, path: str = "<replay>") -> ReplayFile:
     lines = text.split("\n")
     truncated_end = bool(lines) and lines[-1] != ""
     if not truncated_end and lines:
-        lines.pop()                             # final newline
+        lines.pop()  # final newline
     lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
     if not lines or not any(ln.strip() for ln in lines):
-        raise _fail(path, 1, "header", f"expected {CSV_HEADER!r} (CSV) or {JSONL_HEADER} (JSON Lines), got an empty file")
+        raise _fail(
+            path, 1, "header", f"expected {CSV_HEADER!r} (CSV) or {JSONL_HEADER} (JSON Lines), got an empty file"
+        )
     first = lines[0].strip()
     if first.startswith("{"):
         return _load_jsonl(path, lines, truncated_end)
@@ -242,7 +257,7 @@ def _load_csv(path: str, lines: list[str]) -> ReplayFile:
         if stripped.startswith("#"):
             if _CSV_HEADER_RE.match(stripped) or FORMAT in stripped:
                 raise _fail(path, lineno, "header", "expected one format header, got a duplicate header")
-            continue                            # comment
+            continue  # comment
         try:
             cells = next(csv.reader([line], strict=True))
         except csv.Error as exc:
@@ -260,7 +275,7 @@ def _load_csv(path: str, lines: list[str]) -> ReplayFile:
             raise _fail(path, lineno, "columns", f"expected {len(columns)} columns, got {len(cells)}")
         row = dict(zip(columns, cells))
         try:
-            pairs = [(c[len(PROB_PREFIX):], row[c]) for c in columns if c.startswith(PROB_PREFIX)]
+            pairs = [(c[len(PROB_PREFIX) :], row[c]) for c in columns if c.startswith(PROB_PREFIX)]
             filled = [(n, v) for n, v in pairs if v != ""]
             if filled and len(filled) != len(pairs):
                 empty = next(PROB_PREFIX + n for n, v in pairs if v == "")
@@ -272,8 +287,16 @@ def _load_csv(path: str, lines: list[str]) -> ReplayFile:
             entry = parse_record(record)
             if filled:
                 probs = _probabilities(filled, lambda name: PROB_PREFIX + name)
-                entry = ReplayEntry(entry.t_s, entry.label, entry.intent, entry.confidence, probs, entry.source,
-                                    entry.raw_timestamp, entry.clock_offset_s)
+                entry = ReplayEntry(
+                    entry.t_s,
+                    entry.label,
+                    entry.intent,
+                    entry.confidence,
+                    probs,
+                    entry.source,
+                    entry.raw_timestamp,
+                    entry.clock_offset_s,
+                )
         except RecordError as exc:
             raise _fail(path, lineno, exc.field, str(exc)) from None
         _check_time(path, lineno, entry, prev, row["t_s"])
@@ -288,8 +311,12 @@ def _load_csv(path: str, lines: list[str]) -> ReplayFile:
 
 def _csv_columns(path: str, lineno: int, cells: list[str]) -> list[str]:
     if cells[:3] != list(REQUIRED_FIELDS):
-        raise _fail(path, lineno, "columns", f"expected a column header starting "
-                                             f"'{','.join(REQUIRED_FIELDS)}', got {_shown(','.join(cells))}")
+        raise _fail(
+            path,
+            lineno,
+            "columns",
+            f"expected a column header starting '{','.join(REQUIRED_FIELDS)}', got {_shown(','.join(cells))}",
+        )
     seen: set[str] = set()
     for c in cells:
         if c in seen:
@@ -299,8 +326,12 @@ def _csv_columns(path: str, lineno: int, cells: list[str]) -> list[str]:
             continue
         if c.startswith(PROB_PREFIX) and len(c) > len(PROB_PREFIX):
             continue
-        raise _fail(path, lineno, "columns", f"expected t_s, label, confidence, p_CLASS, "
-                                             f"{', '.join(OPTIONAL_FIELDS)}; got unknown column {c!r}")
+        raise _fail(
+            path,
+            lineno,
+            "columns",
+            f"expected t_s, label, confidence, p_CLASS, {', '.join(OPTIONAL_FIELDS)}; got unknown column {c!r}",
+        )
     return cells
 
 
@@ -398,9 +429,16 @@ class ReplayAdapter:
                 if delay > 0:
                     await asyncio.sleep(delay)
                 self.commands_sent += 1
-                yield BciCommand(t_s=loop.time(), intent=e.intent, confidence=e.confidence, source=self.name,
-                                 label=e.label, probabilities=e.probabilities, raw_timestamp=e.t_s,
-                                 clock_offset_s=t0 + offset / self.speed)
+                yield BciCommand(
+                    t_s=loop.time(),
+                    intent=e.intent,
+                    confidence=e.confidence,
+                    source=self.name,
+                    label=e.label,
+                    probabilities=e.probabilities,
+                    raw_timestamp=e.t_s,
+                    clock_offset_s=t0 + offset / self.speed,
+                )
             if not self.loop:
                 return
             offset += self.period_s()
@@ -459,7 +497,7 @@ class ReplayWriter:
     def close(self) -> None:
         if self._file is not None:
             if self.kind == "csv" and self._classes is None:
-                self._file.write(",".join(REQUIRED_FIELDS) + "\n")     # keep an empty recording well-formed
+                self._file.write(",".join(REQUIRED_FIELDS) + "\n")  # keep an empty recording well-formed
             self._file.close()
             self._file = None
 
@@ -488,12 +526,14 @@ class ReplayWriter:
                 self._file.write(",".join(cols) + "\n")
             probs = dict(cmd.probabilities or ())
             if probs and set(probs) != set(self._classes):
-                probs = {}                       # class set changed: CSV cannot hold it (see docstring)
+                probs = {}  # class set changed: CSV cannot hold it (see docstring)
             cells = [repr(t), cmd.intent.value, repr(float(cmd.confidence))]
             cells += [repr(float(probs[c])) if probs else "" for c in self._classes]
-            cells += [cmd.source.replace(",", "_"),
-                      "" if cmd.raw_timestamp is None else repr(float(cmd.raw_timestamp)),
-                      "" if cmd.clock_offset_s is None else repr(float(cmd.clock_offset_s))]
+            cells += [
+                cmd.source.replace(",", "_"),
+                "" if cmd.raw_timestamp is None else repr(float(cmd.raw_timestamp)),
+                "" if cmd.clock_offset_s is None else repr(float(cmd.clock_offset_s)),
+            ]
             self._file.write(",".join(cells) + "\n")
         self._file.flush()
         self.written += 1

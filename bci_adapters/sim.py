@@ -4,6 +4,7 @@ what a skilled pilot would, passes it through the decoder model, and emits the d
 seconds later, stamped with `loop.time()`. Deterministic for a seed and a flight. Waits only with the event
 loop's timers (works on real, scaled and virtual time); never blocks.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -23,7 +24,7 @@ class SimOperatorAdapter:
         self.config = config
         self.context = context
         self.operator = SimOperator(config)
-        self.decisions: list[Decision] = []        # every decision made (for statistics and tests)
+        self.decisions: list[Decision] = []  # every decision made (for statistics and tests)
         self._queue: asyncio.Queue[BciCommand] | None = None
         self._task: asyncio.Task | None = None
         self._handles: list[asyncio.TimerHandle] = []
@@ -32,10 +33,16 @@ class SimOperatorAdapter:
     def from_spec(cls, args: str, context: AdapterContext) -> Self:
         from gcs.core.errors import UserError
 
-        kv = parse_kv(args, "sim", {"accuracy": float, "period": float, "latency": float, "seed": int,
-                                    "lookahead": float})
-        fields = {"accuracy": "accuracy", "period": "period_s", "latency": "latency_s", "seed": "seed",
-                  "lookahead": "lookahead_m"}
+        kv = parse_kv(
+            args, "sim", {"accuracy": float, "period": float, "latency": float, "seed": int, "lookahead": float}
+        )
+        fields = {
+            "accuracy": "accuracy",
+            "period": "period_s",
+            "latency": "latency_s",
+            "seed": "seed",
+            "lookahead": "lookahead_m",
+        }
         try:
             config = OperatorConfig(**{fields[k]: v for k, v in kv.items()})
         except ValueError as exc:
@@ -83,8 +90,9 @@ class SimOperatorAdapter:
                 await asyncio.sleep(delay)
             state = self.context.state()
             if state is not None:
-                d = self.operator.decide(k, state.pos_ned_m, state.vel_ned_m_s, state.yaw_rad, self.context.track,
-                                         hint_s_m=hint)
+                d = self.operator.decide(
+                    k, state.pos_ned_m, state.vel_ned_m_s, state.yaw_rad, self.context.track, hint_s_m=hint
+                )
                 hint = d.s_m
                 self.decisions.append(d)
                 self._handles = [h for h in self._handles if not h.cancelled()][-64:]
@@ -94,8 +102,16 @@ class SimOperatorAdapter:
     def _emit(self, d: Decision) -> None:
         assert self._queue is not None
         t = asyncio.get_running_loop().time()
-        self._queue.put_nowait(BciCommand(t_s=t, intent=d.decoded, confidence=d.confidence, source=self.name,
-                                          label=d.decoded.value, probabilities=d.probabilities))
+        self._queue.put_nowait(
+            BciCommand(
+                t_s=t,
+                intent=d.decoded,
+                confidence=d.confidence,
+                source=self.name,
+                label=d.decoded.value,
+                probabilities=d.probabilities,
+            )
+        )
 
     async def commands(self) -> AsyncIterator[BciCommand]:
         if self._queue is None:
@@ -109,5 +125,5 @@ class SimOperatorAdapter:
                 yield get.result()
                 continue
             get.cancel()
-            self._task.result()        # the decision task ended: re-raise its error
+            self._task.result()  # the decision task ended: re-raise its error
             return

@@ -12,6 +12,7 @@ Decision k uses its own generator seeded from (seed, k), so a run is reproducibl
 the calls. Timing (one decision per `period_s`, emitted `latency_s` after the observation) belongs to the
 adapter, `bci_adapters.sim`. `itr_bits_per_min` is Wolpaw's information transfer rate.
 """
+
 from __future__ import annotations
 
 import math
@@ -55,8 +56,8 @@ class OperatorConfig:
     lookahead_m: float = 12.0
     heading_tol_rad: float = math.radians(6.0)
     alt_tol_m: float = 0.4
-    correct_confidence: tuple[float, float] = (6.0, 2.5)    # Beta(a, b): mean 0.71
-    wrong_confidence: tuple[float, float] = (3.5, 3.5)      # Beta(a, b): mean 0.50
+    correct_confidence: tuple[float, float] = (6.0, 2.5)  # Beta(a, b): mean 0.71
+    wrong_confidence: tuple[float, float] = (3.5, 3.5)  # Beta(a, b): mean 0.50
     confusion: tuple[tuple[float, ...], ...] | None = None  # rows: intended, cols: decoded (vocabulary order)
 
     def __post_init__(self) -> None:
@@ -90,7 +91,7 @@ class Decision:
     heading_error_rad: float = 0.0
     altitude_error_m: float = 0.0
     cross_track_m: float = 0.0
-    s_m: float | None = None              # where the pilot saw the vehicle on the track (a hint for the next)
+    s_m: float | None = None  # where the pilot saw the vehicle on the track (a hint for the next)
 
 
 def _wrap(a: float) -> float:
@@ -107,8 +108,9 @@ class SimOperator:
     def __init__(self, config: OperatorConfig = OperatorConfig()) -> None:
         self.config = config
 
-    def intended(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3, yaw_rad: float, track, hint_s_m: float | None = None
-                 ) -> tuple[Intent, float, float, float, float | None]:
+    def intended(
+        self, pos_ned_m: Vec3, vel_ned_m_s: Vec3, yaw_rad: float, track, hint_s_m: float | None = None
+    ) -> tuple[Intent, float, float, float, float | None]:
         """(intent, heading error, altitude error, cross-track, track s) a skilled pilot would choose now.
 
         Pass the previous decision's `s_m` as `hint_s_m` to keep the projection on the segment being flown.
@@ -118,19 +120,25 @@ class SimOperator:
         if track is None:
             return (Intent.HOVER if _has(vocab, Intent.HOVER) else vocab[0]), 0.0, 0.0, 0.0, None
         pr = track.project(pos_ned_m, hint_s_m=hint_s_m)
-        alt_err = pr.altitude_error_m                           # + = too high
+        alt_err = pr.altitude_error_m  # + = too high
         speed = math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
         heading = math.atan2(vel_ned_m_s[1], vel_ned_m_s[0]) if speed > 0.5 else yaw_rad
         if track.length_m > 0:
             target, _, _ = track.point(pr.s_m + cfg.lookahead_m)
             bearing = math.atan2(target[1] - pos_ned_m[1], target[0] - pos_ned_m[0])
-            herr = _wrap(bearing - heading)                     # + = target is to the right
+            herr = _wrap(bearing - heading)  # + = target is to the right
         else:
             herr = 0.0
         if abs(alt_err) > cfg.alt_tol_m and _has(vocab, Intent.UP) and _has(vocab, Intent.DOWN):
             return (Intent.DOWN if alt_err > 0 else Intent.UP), herr, alt_err, pr.cross_track_m, pr.s_m
-        if track.length_m <= 0:                                  # the hover track: hold still
-            return (Intent.HOVER if _has(vocab, Intent.HOVER) else Intent.FORWARD), 0.0, alt_err, pr.cross_track_m, pr.s_m
+        if track.length_m <= 0:  # the hover track: hold still
+            return (
+                (Intent.HOVER if _has(vocab, Intent.HOVER) else Intent.FORWARD),
+                0.0,
+                alt_err,
+                pr.cross_track_m,
+                pr.s_m,
+            )
         if abs(herr) > cfg.heading_tol_rad:
             return (Intent.RIGHT if herr > 0 else Intent.LEFT), herr, alt_err, pr.cross_track_m, pr.s_m
         return Intent.FORWARD, herr, alt_err, pr.cross_track_m, pr.s_m
@@ -155,7 +163,7 @@ class SimOperator:
         correct = j == i
         a, b = cfg.correct_confidence if correct else cfg.wrong_confidence
         conf = float(rng.beta(a, b))
-        rest = rng.dirichlet(np.full(n - 1, 2.0)) * (1.0 - conf)    # the decoder's posterior over the others
+        rest = rng.dirichlet(np.full(n - 1, 2.0)) * (1.0 - conf)  # the decoder's posterior over the others
         probs, r = [], 0
         for c in range(n):
             if c == j:
@@ -165,8 +173,9 @@ class SimOperator:
                 r += 1
         return vocab[j], correct, conf, tuple(probs)
 
-    def decide(self, k: int, pos_ned_m: Vec3, vel_ned_m_s: Vec3, yaw_rad: float, track,
-               hint_s_m: float | None = None) -> Decision:
+    def decide(
+        self, k: int, pos_ned_m: Vec3, vel_ned_m_s: Vec3, yaw_rad: float, track, hint_s_m: float | None = None
+    ) -> Decision:
         """Decision k from what the pilot sees now (the caller emits it `latency_s` later)."""
         intent, herr, aerr, xt, s = self.intended(pos_ned_m, vel_ned_m_s, yaw_rad, track, hint_s_m)
         decoded, correct, conf, probs = self.decode(k, intent)

@@ -12,6 +12,7 @@ on the session clock; the publisher's `t_s` is kept as `raw_timestamp` (the two 
 Zenoh callbacks run on zenoh's threads and only hand bytes to the loop with `loop.call_soon_threadsafe`;
 malformed payloads and unknown labels are dropped and counted.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,7 +62,7 @@ def check_keyexpr(text: str) -> str:
 
     try:
         zenoh.KeyExpr(text)
-    except Exception as exc:                           # zenoh.ZError
+    except Exception as exc:  # zenoh.ZError
         raise ValueError(str(exc).split(" at /")[0]) from None
     return text
 
@@ -109,8 +110,14 @@ class ZenohAdapter:
 
     name = "zenoh"
 
-    def __init__(self, keyexpr: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...] = (),
-                 log: CommandLog | None = None) -> None:
+    def __init__(
+        self,
+        keyexpr: str,
+        *,
+        connect: tuple[str, ...] = (),
+        listen: tuple[str, ...] = (),
+        log: CommandLog | None = None,
+    ) -> None:
         self.keyexpr = keyexpr
         self.connect = connect if (connect or listen) else (DEFAULT_ENDPOINT,)
         self.listen = listen
@@ -137,7 +144,9 @@ class ZenohAdapter:
         try:
             import zenoh  # noqa: F401
         except ImportError as exc:
-            raise UserError(f"--bci zenoh: eclipse-zenoh is not installed ({exc}); pip install 'brainpilot[bus]'") from None
+            raise UserError(
+                f"--bci zenoh: eclipse-zenoh is not installed ({exc}); pip install 'brainpilot[bus]'"
+            ) from None
         try:
             check_keyexpr(keyexpr)
         except ValueError as exc:
@@ -159,12 +168,15 @@ class ZenohAdapter:
         config = make_config(self.connect, self.listen)
         try:
             self._session = await self._loop.run_in_executor(None, zenoh.open, config)
-        except Exception as exc:                           # zenoh.ZError: e.g. listen port in use
-            raise UserError(f"--bci zenoh: cannot open a zenoh session "
-                            f"(connect={list(self.connect)}, listen={list(self.listen)}): "
-                            f"{str(exc).split(' at /')[0]}") from None
+        except Exception as exc:  # zenoh.ZError: e.g. listen port in use
+            raise UserError(
+                f"--bci zenoh: cannot open a zenoh session "
+                f"(connect={list(self.connect)}, listen={list(self.listen)}): "
+                f"{str(exc).split(' at /')[0]}"
+            ) from None
         self._subscriber = await self._loop.run_in_executor(
-            None, lambda: self._session.declare_subscriber(self.keyexpr, self._on_sample_thread))
+            None, lambda: self._session.declare_subscriber(self.keyexpr, self._on_sample_thread)
+        )
         log.info("zenoh: subscribed to %s (connect=%s listen=%s)", self.keyexpr, self.connect, self.listen)
         return self
 
@@ -194,7 +206,7 @@ class ZenohAdapter:
             return
         try:
             loop.call_soon_threadsafe(self._on_payload, sample.payload.to_bytes())
-        except RuntimeError:                               # loop closed meanwhile
+        except RuntimeError:  # loop closed meanwhile
             pass
 
     def _on_payload(self, data: bytes) -> None:
@@ -216,8 +228,15 @@ class ZenohAdapter:
             self.log.record(now, DROPPED, reason, source=self.name, label=shown, detail=f"{exc.field}: {exc}")
             return
         e = decoded["entry"]
-        cmd = BciCommand(t_s=now, intent=e.intent, confidence=e.confidence, source=self.name, label=e.label,
-                         probabilities=e.probabilities, raw_timestamp=decoded["raw_t"])
+        cmd = BciCommand(
+            t_s=now,
+            intent=e.intent,
+            confidence=e.confidence,
+            source=self.name,
+            label=e.label,
+            probabilities=e.probabilities,
+            raw_timestamp=decoded["raw_t"],
+        )
         if self._queue.full():
             self.overflow += 1
             self._queue.get_nowait()
@@ -231,8 +250,13 @@ class ZenohAdapter:
 
 
 # -- publisher (a standalone tool: it may block; it never runs inside the GCS event loop) ---------------
-def encode(label: str, confidence: float = 1.0, probabilities: dict[str, float] | None = None,
-           t_s: float | None = None, source: str | None = None) -> bytes:
+def encode(
+    label: str,
+    confidence: float = 1.0,
+    probabilities: dict[str, float] | None = None,
+    t_s: float | None = None,
+    source: str | None = None,
+) -> bytes:
     """Validate and serialise one command in the payload schema (RecordError on bad input)."""
     from .replay import parse_record
 
@@ -255,8 +279,9 @@ def encode(label: str, confidence: float = 1.0, probabilities: dict[str, float] 
 class CommandPublisher:
     """Publishes commands on KEYEXPR. `with CommandPublisher(key, listen=[...]) as pub: pub.publish("left", 0.8)`."""
 
-    def __init__(self, keyexpr: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
-                 source: str = "bci-publish") -> None:
+    def __init__(
+        self, keyexpr: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (), source: str = "bci-publish"
+    ) -> None:
         self.keyexpr = check_keyexpr(keyexpr)
         self.connect = tuple(check_endpoint(e) for e in connect)
         self.listen = tuple(check_endpoint(e) for e in listen)
@@ -273,7 +298,7 @@ class CommandPublisher:
 
         try:
             self._session = zenoh.open(make_config(self.connect, self.listen))
-        except Exception as exc:                            # zenoh.ZError
+        except Exception as exc:  # zenoh.ZError
             raise UserError(f"bci-publish: cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
         self._publisher = self._session.declare_publisher(self.keyexpr)
         return self
@@ -295,8 +320,13 @@ class CommandPublisher:
                 return False
             time.sleep(0.02)
 
-    def publish(self, label: str, confidence: float = 1.0, probabilities: dict[str, float] | None = None,
-                t_s: float | None = None) -> None:
+    def publish(
+        self,
+        label: str,
+        confidence: float = 1.0,
+        probabilities: dict[str, float] | None = None,
+        t_s: float | None = None,
+    ) -> None:
         stamp = time.monotonic() - self._t0 if t_s is None else t_s
         self.publish_raw(encode(label, confidence, probabilities, stamp, self.source))
 
@@ -306,9 +336,17 @@ class CommandPublisher:
         self.sent += 1
 
 
-def publish_commands(keyexpr: str, commands: Iterable[Any], *, connect: Iterable[str] = (),
-                     listen: Iterable[str] = (), pace: bool = True, speed: float = 1.0,
-                     wait_s: float = 5.0, linger_s: float = 0.5) -> int:
+def publish_commands(
+    keyexpr: str,
+    commands: Iterable[Any],
+    *,
+    connect: Iterable[str] = (),
+    listen: Iterable[str] = (),
+    pace: bool = True,
+    speed: float = 1.0,
+    wait_s: float = 5.0,
+    linger_s: float = 0.5,
+) -> int:
     """Publish commands (ReplayEntry, BciCommand or dicts with label/confidence/[probabilities]/[t_s]).
 
     With `pace`, items with `t_s` are sent at their recorded times / `speed` after the first subscriber
@@ -331,17 +369,27 @@ def publish_commands(keyexpr: str, commands: Iterable[Any], *, connect: Iterable
                 if delay > 0:
                     time.sleep(delay)
             pub.publish(label, conf, probs)
-        time.sleep(linger_s)                                 # let the last samples leave before closing
+        time.sleep(linger_s)  # let the last samples leave before closing
         return pub.sent
 
 
 # -- `brainpilot bci-publish` -----------------------------------------------------------------------------
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("keyexpr", metavar="KEYEXPR", help="zenoh key expression, e.g. brainpilot/bci")
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help=f"endpoint to connect to, e.g. {DEFAULT_ENDPOINT} (repeatable)")
-    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, e.g. {DEFAULT_ENDPOINT} (repeatable)",
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--label", help="publish this label (see --repeat/--period)")
     src.add_argument("--from-replay", metavar="FILE", help="publish a replay file, paced by its t_s")
@@ -349,10 +397,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=1, help="how many times to send --label (default 1)")
     parser.add_argument("--period", type=float, default=0.5, help="seconds between --label repeats (default 0.5)")
     parser.add_argument("--speed", type=float, default=1.0, help="replay speed factor for --from-replay")
-    parser.add_argument("--wait", type=float, default=5.0,
-                        help="seconds to wait for a subscriber before publishing (0 = don't wait)")
-    parser.epilog = ("Without --label or --from-replay, reads stdin: one command per line, 'LABEL [CONFIDENCE]' "
-                     "or a JSON object {\"label\": ..., \"confidence\": ..., \"probabilities\": {...}}.")
+    parser.add_argument(
+        "--wait", type=float, default=5.0, help="seconds to wait for a subscriber before publishing (0 = don't wait)"
+    )
+    parser.epilog = (
+        "Without --label or --from-replay, reads stdin: one command per line, 'LABEL [CONFIDENCE]' "
+        'or a JSON object {"label": ..., "confidence": ..., "probabilities": {...}}.'
+    )
 
 
 def _stdin_commands(stream: Any) -> Iterable[dict[str, Any]]:
@@ -367,7 +418,7 @@ def _stdin_commands(stream: Any) -> Iterable[dict[str, Any]]:
                 obj = json.loads(line)
                 if not isinstance(obj, dict) or "label" not in obj:
                     raise ValueError("expected a JSON object with a label")
-                obj.pop("t_s", None)                       # stdin lines are sent as they arrive
+                obj.pop("t_s", None)  # stdin lines are sent as they arrive
             else:
                 parts = line.split()
                 if len(parts) > 2:
@@ -404,13 +455,15 @@ def run(args: argparse.Namespace) -> int:
             encode(args.label, args.confidence)
         except RecordError as exc:
             raise UserError(f"--{'label' if exc.field == 'label' else 'confidence'}: {exc}") from None
-        items = [{"label": args.label, "confidence": args.confidence, "t_s": k * args.period}
-                 for k in range(args.repeat)]
+        items = [
+            {"label": args.label, "confidence": args.confidence, "t_s": k * args.period} for k in range(args.repeat)
+        ]
     elif args.from_replay is not None:
         items = load(args.from_replay).entries
     else:
         items, pace = _stdin_commands(sys.stdin), False
-    sent = publish_commands(args.keyexpr, items, connect=args.connect, listen=args.listen, pace=pace,
-                            speed=args.speed, wait_s=args.wait)
+    sent = publish_commands(
+        args.keyexpr, items, connect=args.connect, listen=args.listen, pace=pace, speed=args.speed, wait_s=args.wait
+    )
     print(f"bci-publish: sent {sent} command(s) on {args.keyexpr}", file=sys.stderr)
     return 0

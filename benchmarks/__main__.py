@@ -1,4 +1,5 @@
 """`make bench`: run every benchmark module in benchmarks/ and write benchmarks/results/*.json."""
+
 from __future__ import annotations
 
 import importlib

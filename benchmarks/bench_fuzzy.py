@@ -1,4 +1,5 @@
 """Fuzzy gain tuner: scalar and vectorised evaluations/s, and error and speed against scikit-fuzzy's control API."""
+
 from __future__ import annotations
 
 import time
@@ -22,8 +23,11 @@ def _skfuzzy_sim(step: float = 0.001):
         for k, lab in enumerate(LABELS):
             c = k - 3
             var[lab] = fuzz.trimf(u, [max(c - 1, -3), c, min(c + 1, 3)])
-    rules = [ctrl.Rule(e[a] & ec[b], tuple(o[t[i][j]] for o, t in zip(outs, (KP_RULES, KI_RULES, KD_RULES))))
-             for i, a in enumerate(LABELS) for j, b in enumerate(LABELS)]
+    rules = [
+        ctrl.Rule(e[a] & ec[b], tuple(o[t[i][j]] for o, t in zip(outs, (KP_RULES, KI_RULES, KD_RULES))))
+        for i, a in enumerate(LABELS)
+        for j, b in enumerate(LABELS)
+    ]
     return ctrl.ControlSystemSimulation(ctrl.ControlSystem(rules), cache=False)
 
 
@@ -53,8 +57,7 @@ def main() -> None:
 
     # scikit-fuzzy control API (fine universe): a few points only, it is slow
     sim = _skfuzzy_sim()
-    few = [(0.37, -1.21), (-2.5, 2.9), (3.0, -3.0), (1.5, 0.5), (-0.8, 0.05), (2.2, -2.7), (-1.3, 1.7),
-           (0.0, 0.0)]
+    few = [(0.37, -1.21), (-2.5, 2.9), (3.0, -3.0), (1.5, 0.5), (-0.8, 0.05), (2.2, -2.7), (-1.3, 1.7), (0.0, 0.0)]
     sk_ms, errs = [], []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -68,16 +71,26 @@ def main() -> None:
             errs.append(float(np.abs(np.array(tuner.infer(a, b)) - ref).max()))
     sk = spread(sk_ms)
     ratio = sk["median"] * 1e3 / scalar_us["median"]
-    print(f"   scalar: {scalar_us['median']:.2f} us/eval (min {scalar_us['min']:.2f}) = "
-          f"{1e6 / scalar_us['median']:.0f} evals/s")
+    print(
+        f"   scalar: {scalar_us['median']:.2f} us/eval (min {scalar_us['min']:.2f}) = "
+        f"{1e6 / scalar_us['median']:.0f} evals/s"
+    )
     print(f"   vectorised: {vec['median']:.3g} evals/s (max {vec['max']:.3g})")
     print(f"   scikit-fuzzy control API: {sk['median']:.1f} ms/eval; speed ratio {ratio:.3g}x (scalar)")
     print(f"   max |error| vs scikit-fuzzy on {len(few)} points: {max(errs):.2e}")
-    write("fuzzy", {
-        "scalar_us_per_eval": scalar_us, "scalar_evals_per_s": 1e6 / scalar_us["median"],
-        "vector_evals_per_s": vec, "skfuzzy_ms_per_eval": sk, "speed_ratio_scalar": ratio,
-        "max_abs_error_vs_skfuzzy": max(errs), "skfuzzy_points": few, "skfuzzy_universe_step": 0.001,
-    })
+    write(
+        "fuzzy",
+        {
+            "scalar_us_per_eval": scalar_us,
+            "scalar_evals_per_s": 1e6 / scalar_us["median"],
+            "vector_evals_per_s": vec,
+            "skfuzzy_ms_per_eval": sk,
+            "speed_ratio_scalar": ratio,
+            "max_abs_error_vs_skfuzzy": max(errs),
+            "skfuzzy_points": few,
+            "skfuzzy_universe_step": 0.001,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ so they are compared side by side on the same flight. Cases: 20 and 50 Hz, Rerun
 (`gcs.sinks.rerun_sink.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `on_command` (LSL transport and the
 adapter thread's hand-over to the loop) and `on_command` -> arrival (the GCS + socket).
 """
+
 from __future__ import annotations
 
 import bisect
@@ -61,15 +62,29 @@ def analyse(res: dict) -> dict:
 
 
 def main() -> None:
-    results: dict = {"method": __doc__.split("Method (benchmarks/rig.py): ")[1].strip(), "target_p99_ms": TARGET_P99_MS,
-                     "measure_s_per_flight": MEASURE_S, "cases": {}}
+    results: dict = {
+        "method": __doc__.split("Method (benchmarks/rig.py): ")[1].strip(),
+        "target_p99_ms": TARGET_P99_MS,
+        "measure_s_per_flight": MEASURE_S,
+        "cases": {},
+    }
     for rate in (20.0, 50.0):
         for rerun in (False, True):
             name = f"lat-{os.getpid()}-{int(rate)}-{int(rerun)}"
             rrd = os.path.join(tempfile.gettempdir(), f"{name}.rrd") if rerun else None
-            res = fly_measured({"rate_hz": rate, "control": "brain", "bci": f"lsl:name={name}", "altitude_m": 5.0,
-                                "measure_s": MEASURE_S, "toggle_send_now_s": TOGGLE_S, "rerun": rrd},
-                               relay=True, outlet=name)
+            res = fly_measured(
+                {
+                    "rate_hz": rate,
+                    "control": "brain",
+                    "bci": f"lsl:name={name}",
+                    "altitude_m": 5.0,
+                    "measure_s": MEASURE_S,
+                    "toggle_send_now_s": TOGGLE_S,
+                    "rerun": rrd,
+                },
+                relay=True,
+                outlet=name,
+            )
             a = analyse(res)
             key = f"{int(rate)}hz_rerun_{'on' if rerun else 'off'}"
             a["immediate_sends"] = res.get("immediate_sends")
@@ -81,9 +96,11 @@ def main() -> None:
                     print(f"   {key:>18} {mode:>9}: no samples")
                     continue
                 lsl, gcs = a[mode]["lsl_ms"], a[mode]["gcs_ms"]
-                print(f"   {key:>18} {mode:>9}: push->arrival p50 {s['median']:6.2f} p99 {s['p99']:6.2f} "
-                      f"max {s['max']:6.2f} ms (n={s['n']}); LSL p50 {lsl['median']:.2f} p99 {lsl['p99']:.2f}, "
-                      f"GCS p50 {gcs['median']:.2f} p99 {gcs['p99']:.2f} ms")
+                print(
+                    f"   {key:>18} {mode:>9}: push->arrival p50 {s['median']:6.2f} p99 {s['p99']:6.2f} "
+                    f"max {s['max']:6.2f} ms (n={s['n']}); LSL p50 {lsl['median']:.2f} p99 {lsl['p99']:.2f}, "
+                    f"GCS p50 {gcs['median']:.2f} p99 {gcs['p99']:.2f} ms"
+                )
             imm = a.get("immediate", {}).get("total_ms", {}).get("median")
             nxt = a.get("next_tick", {}).get("total_ms", {}).get("median")
             if imm and nxt:

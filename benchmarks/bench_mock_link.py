@@ -4,6 +4,7 @@ Figures: achieved speedup (vehicle seconds per wall second, from time_boot_ms) f
 10/30/100 on one PX4 ONBOARD-profile link, the telemetry message rate that came with it, start-to-armable
 wall time of a subprocess with a fast boot, and the wall time of a 60 s lock-step (VirtualTimeLoop) run.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -32,8 +33,9 @@ def _measure_speedup(requested: float, wall_s: float = 3.0) -> dict:
     parser.robust_parsing = True
     samples: list[tuple[float, int]] = []
     n_msgs = 0
-    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(requested),
-                    "--boot-time", "1"):
+    with SimProcess(
+        "--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(requested), "--boot-time", "1"
+    ):
         t_end = time.monotonic() + wall_s + 1.0
         peer = None
         while time.monotonic() < t_end:
@@ -57,8 +59,12 @@ def _measure_speedup(requested: float, wall_s: float = 3.0) -> dict:
         return {"requested": requested, "achieved": 0.0, "msgs_per_wall_s": 0.0}
     (ta, ma), (tb, mb) = kept[0], kept[-1]
     achieved = (mb - ma) / 1000.0 / (tb - ta)
-    return {"requested": requested, "achieved": achieved, "attitude_msgs": len(kept),
-            "msgs_per_wall_s": n_msgs / (wall_s + 1.0)}
+    return {
+        "requested": requested,
+        "achieved": achieved,
+        "attitude_msgs": len(kept),
+        "msgs_per_wall_s": n_msgs / (wall_s + 1.0),
+    }
 
 
 def _startup_to_armable(boot_s: float = 0.5) -> float:
@@ -104,15 +110,19 @@ def _lockstep_60s() -> float:
 def main() -> None:
     results = [_measure_speedup(s) for s in (10.0, 30.0, 100.0)]
     for r in results:
-        print(f"  --speedup {r['requested']:>5.0f}: achieved {r['achieved']:6.1f}x over UDP, "
-              f"{r['msgs_per_wall_s']:7.0f} msgs/wall s")
+        print(
+            f"  --speedup {r['requested']:>5.0f}: achieved {r['achieved']:6.1f}x over UDP, "
+            f"{r['msgs_per_wall_s']:7.0f} msgs/wall s"
+        )
     armable = {str(b): _startup_to_armable(b) for b in (0.0, 0.5)}
     for b, t in armable.items():
         print(f"  process spawn -> SYS_STATUS armable, --boot-time {b}: {t:.2f} s wall")
     lockstep = _lockstep_60s()
     print(f"  60 sim s lock-step on VirtualTimeLoop + loopback: {lockstep:.2f} s wall")
-    write("mock_link", {"speedup_over_udp": results, "startup_to_armable_wall_s": armable,
-                        "lockstep_60s_wall_s": lockstep})
+    write(
+        "mock_link",
+        {"speedup_over_udp": results, "startup_to_armable_wall_s": armable, "lockstep_60s_wall_s": lockstep},
+    )
 
 
 if __name__ == "__main__":

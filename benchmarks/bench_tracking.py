@@ -7,6 +7,7 @@ deterministic for its seed), over two worker processes. Figures are simulated, s
 machine's load; the wall time does. One trial per mode, so no spread across trials: `brainpilot experiment
 runway --trials N` gives mean ± sd.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,14 +27,37 @@ def main() -> None:
     table = format_table(rows)
     print("\n".join("   " + line for line in table.splitlines()))
     print(f"   {len(runs)} flights in {wall:.1f} s wall")
-    keys = ["control", "accuracy", "completed", "flight_completed", "exit_reason", "rms_cross_track_m",
-            "max_cross_track_m", "rms_altitude_error_m", "lap_time_s", "bci_authority_fraction", "switches",
-            "switches_per_min", "itr_bits_per_min", "setpoints_sent", "wall_s"]
+    keys = [
+        "control",
+        "accuracy",
+        "completed",
+        "flight_completed",
+        "exit_reason",
+        "rms_cross_track_m",
+        "max_cross_track_m",
+        "rms_altitude_error_m",
+        "lap_time_s",
+        "bci_authority_fraction",
+        "switches",
+        "switches_per_min",
+        "itr_bits_per_min",
+        "setpoints_sent",
+        "wall_s",
+    ]
     records = [{k: r.get(k) for k in keys} for r in runs]
     clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()} for row in rows]
-    write("tracking", {"method": __doc__.split("Method: ")[1].strip(), "metrics": [m[0] for m in METRICS],
-                       "rows": clean, "runs": records, "table_md": table, "wall_s": wall,
-                       "series_keys_dropped": list(SERIES_KEYS)})
+    write(
+        "tracking",
+        {
+            "method": __doc__.split("Method: ")[1].strip(),
+            "metrics": [m[0] for m in METRICS],
+            "rows": clean,
+            "runs": records,
+            "table_md": table,
+            "wall_s": wall,
+            "series_keys_dropped": list(SERIES_KEYS),
+        },
+    )
 
 
 if __name__ == "__main__":

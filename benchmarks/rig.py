@@ -10,6 +10,7 @@ Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock f
 are measurement probes, not control logic: the GCS itself still reads only its loop clock.
 Layout: sim --udpout--> relay:B ; relay:A --> GCS udpin:G ; GCS replies to A ; relay forwards them to the sim.
 """
+
 from __future__ import annotations
 
 import json
@@ -50,8 +51,14 @@ def _end(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 @contextmanager
 def child(args: list[str], ready: str | None = None, timeout_s: float = 15.0):
     """Popen `args` (stdout piped); wait for a line starting with `ready`; always terminated on exit."""
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         line = ""
         if ready is not None:
@@ -70,8 +77,10 @@ BURNER_MAX_S = 120.0
 
 def burner_args(max_s: float = BURNER_MAX_S) -> list[str]:
     """A process spinning on one core; it also ends by itself after `max_s` in case its owner died."""
-    code = ("import time\nprint('BURN', flush=True)\nend = time.monotonic() + %r\n"
-            "while time.monotonic() < end: pass" % float(max_s))
+    code = (
+        "import time\nprint('BURN', flush=True)\nend = time.monotonic() + %r\n"
+        "while time.monotonic() < end: pass" % float(max_s)
+    )
     return [PY, "-c", code]
 
 
@@ -82,8 +91,15 @@ def burner():
         yield proc
 
 
-def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, busy: bool = False,
-                 sim_args: tuple[str, ...] = (), timeout_s: float = 120.0) -> dict:
+def fly_measured(
+    spec: dict,
+    *,
+    relay: bool = False,
+    outlet: str | None = None,
+    busy: bool = False,
+    sim_args: tuple[str, ...] = (),
+    timeout_s: float = 120.0,
+) -> dict:
     """One measured flight; returns the GCS child's RESULT plus `relay` / `outlet` logs when used."""
     from sitl_mock.runner import SimProcess
 
@@ -93,18 +109,26 @@ def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, 
     with ExitStack() as stack:
         sim_port = gcs_port
         if relay:
-            _, line = stack.enter_context(child([PY, "-m", "benchmarks.rig", "relay", str(gcs_port),
-                                                 str(tmp / "relay.json")], ready="RELAY"))
+            _, line = stack.enter_context(
+                child([PY, "-m", "benchmarks.rig", "relay", str(gcs_port), str(tmp / "relay.json")], ready="RELAY")
+            )
             sim_port = int(line.split()[1])
         if outlet:
-            stack.enter_context(child([PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json")],
-                                      ready="OUTLET"))
-        stack.enter_context(SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}",
-                                       "--boot-time", "0", *sim_args))
+            stack.enter_context(
+                child([PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json")], ready="OUTLET")
+            )
+        stack.enter_context(
+            SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}", "--boot-time", "0", *sim_args)
+        )
         if busy:
             stack.enter_context(burner())
-        proc = subprocess.Popen([PY, "-m", "benchmarks.rig", "gcs", json.dumps(spec)], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        proc = subprocess.Popen(
+            [PY, "-m", "benchmarks.rig", "gcs", json.dumps(spec)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
         try:
             out, err = proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -130,9 +154,11 @@ def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, 
 
 # ---- child roles ------------------------------------------------------------------------------------------------
 
+
 def _on_term(flag: dict):
     def handler(signum, frame):  # noqa: ARG001
         flag["stop"] = True
+
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
 
@@ -144,15 +170,15 @@ def relay_main(gcs_port: int, out_path: str) -> None:
 
     flag = {"stop": False}
     _on_term(flag)
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # GCS side
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # sim side
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # GCS side
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # sim side
     a.bind(("127.0.0.1", 0))
     b.bind(("127.0.0.1", 0))
     gcs_addr = ("127.0.0.1", gcs_port)
     sim_addr = None
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    arrivals: list[tuple[float, float, float, float]] = []     # (t_mono, vx, vy, vz)
+    arrivals: list[tuple[float, float, float, float]] = []  # (t_mono, vx, vy, vz)
     up_bytes = down_bytes = 0
     print(f"RELAY {b.getsockname()[1]}", flush=True)
     while not flag["stop"]:
@@ -216,12 +242,19 @@ def gcs_main(spec: dict) -> None:
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
-        config = FlightConfig(connect=f"udpin:127.0.0.1:{spec['gcs_port']}", track=spec.get("track", "runway"),
-                              altitude_m=float(spec.get("altitude_m", 3.0)), duration_s=measure_s + warmup_s + 30.0,
-                              control=control, stream_hz=float(spec.get("rate_hz", 20.0)),
-                              budget_bytes_s=spec.get("budget_bytes_s"), signal_action="hold",
-                              heartbeat_timeout_s=15.0, ready_timeout_s=30.0)
-        if spec.get("keep_vehicle_streams"):          # leave the vehicle's default telemetry untrimmed
+        config = FlightConfig(
+            connect=f"udpin:127.0.0.1:{spec['gcs_port']}",
+            track=spec.get("track", "runway"),
+            altitude_m=float(spec.get("altitude_m", 3.0)),
+            duration_s=measure_s + warmup_s + 30.0,
+            control=control,
+            stream_hz=float(spec.get("rate_hz", 20.0)),
+            budget_bytes_s=spec.get("budget_bytes_s"),
+            signal_action="hold",
+            heartbeat_timeout_s=15.0,
+            ready_timeout_s=30.0,
+        )
+        if spec.get("keep_vehicle_streams"):  # leave the vehicle's default telemetry untrimmed
             import dataclasses
 
             config = dataclasses.replace(config, session=dataclasses.replace(config.session, unused_streams=()))
@@ -244,8 +277,16 @@ def gcs_main(spec: dict) -> None:
             sink = viz.RerunSink(f"save={rerun_path}")
             extra.append(viz.flight_task(sink))
 
-        probe: dict = {"sends": [], "commands": [], "phases": [], "step_cpu": [], "up_bytes": 0, "down_bytes": 0,
-                       "up_types": {}, "down_types": {}}
+        probe: dict = {
+            "sends": [],
+            "commands": [],
+            "phases": [],
+            "step_cpu": [],
+            "up_bytes": 0,
+            "down_bytes": 0,
+            "up_types": {},
+            "down_types": {},
+        }
         flight: Flight | None = None
 
         async def measure(fl: Flight) -> None:
@@ -270,7 +311,7 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        fl.streamer.send_now = None          # SharedControl.on_command then only submits
+                        fl.streamer.send_now = None  # SharedControl.on_command then only submits
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -293,14 +334,22 @@ def gcs_main(spec: dict) -> None:
                 await asyncio.sleep(measure_s)
             w1, c1 = time.monotonic(), time.process_time()
             probe["measuring"] = False
-            out.update(window_wall_s=w1 - w0, window_cpu_s=c1 - c0, window_t0=w0, window_t1=w1,
-                       setpoints_sent=fl.streamer.setpoints_sent - sent0,
-                       immediate_sends=fl.streamer.immediate_sends - imm0,
-                       rate_hz=fl.streamer.rate_hz, requested_rate_hz=fl.streamer.requested_rate_hz,
-                       control_steps=len(probe["step_cpu"]) - n_steps0,
-                       law_ticks=(fl.law.ticks - ticks0) if ticks0 is not None else None,
-                       up_bytes=probe["up_bytes"] - up0, down_bytes=probe["down_bytes"] - down0,
-                       up_types=dict(probe["up_types"]), down_types=dict(probe["down_types"]))
+            out.update(
+                window_wall_s=w1 - w0,
+                window_cpu_s=c1 - c0,
+                window_t0=w0,
+                window_t1=w1,
+                setpoints_sent=fl.streamer.setpoints_sent - sent0,
+                immediate_sends=fl.streamer.immediate_sends - imm0,
+                rate_hz=fl.streamer.rate_hz,
+                requested_rate_hz=fl.streamer.requested_rate_hz,
+                control_steps=len(probe["step_cpu"]) - n_steps0,
+                law_ticks=(fl.law.ticks - ticks0) if ticks0 is not None else None,
+                up_bytes=probe["up_bytes"] - up0,
+                down_bytes=probe["down_bytes"] - down0,
+                up_types=dict(probe["up_types"]),
+                down_types=dict(probe["down_types"]),
+            )
             fl.request_abort("benchmark window over")
 
         measure.__name__ = "measure"
@@ -383,11 +432,12 @@ def gcs_main(spec: dict) -> None:
             out["rerun_stats"] = sink.stats
 
     try:
-        if spec.get("profile"):                  # cProfile the whole GCS process (for docs/performance.md)
+        if spec.get("profile"):  # cProfile the whole GCS process (for docs/performance.md)
             import cProfile
 
-            cProfile.runctx("clock.run(main(), speedup=1.0)", globals(), {"clock": clock, "main": main},
-                            spec["profile"])
+            cProfile.runctx(
+                "clock.run(main(), speedup=1.0)", globals(), {"clock": clock, "main": main}, spec["profile"]
+            )
         else:
             clock.run(main(), speedup=1.0)
     finally:

@@ -20,6 +20,7 @@ means "at its limit", and the score is the worst component (the paper's "current
 Every decision is a `gcs.core.types.Authority` (alpha, holder, score, reason; extra: switched, components). Pure:
 time advances only by `dt_s`; `t_s` in the Authority is the arbiter's own elapsed time.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,12 +33,12 @@ from gcs.core.types import Authority, Vec3
 class FlightStatus:
     cross_track_m: float = 0.0
     altitude_error_m: float = 0.0
-    along_track_m: float = 0.0          # vehicle ahead (+) / behind (-) of the reference, along the path
+    along_track_m: float = 0.0  # vehicle ahead (+) / behind (-) of the reference, along the path
     speed_m_s: float = 0.0
-    heading_error_rad: float = 0.0      # course over ground minus the path's heading (0 when slow)
-    fence_margin_m: float = math.inf    # distance inside the geofence
-    bci_confidence: float = 0.0         # of the command acting now, 0..1
-    bci_age_s: float = math.inf         # since that command arrived (inf = none yet)
+    heading_error_rad: float = 0.0  # course over ground minus the path's heading (0 when slow)
+    fence_margin_m: float = math.inf  # distance inside the geofence
+    bci_confidence: float = 0.0  # of the command acting now, 0..1
+    bci_age_s: float = math.inf  # since that command arrived (inf = none yet)
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,11 +47,11 @@ class ScoreConfig:
     altitude_limit_m: float = 1.0
     along_track_limit_m: float = 15.0
     heading_limit_rad: float = math.radians(30.0)
-    speed_ok_m_s: float = 4.0            # the speed component grows from 0 here ...
-    speed_limit_m_s: float = 7.0         # ... to 1 here
-    fence_near_m: float = 20.0           # the fence component grows from 0 here to 1 at the fence
-    stale_s: float = 1.25                # no command for this long = stale: the hygiene max age (1 s) + 25 % jitter
-    min_confidence: float = 0.3          # below this the brain never holds authority
+    speed_ok_m_s: float = 4.0  # the speed component grows from 0 here ...
+    speed_limit_m_s: float = 7.0  # ... to 1 here
+    fence_near_m: float = 20.0  # the fence component grows from 0 here to 1 at the fence
+    stale_s: float = 1.25  # no command for this long = stale: the hygiene max age (1 s) + 25 % jitter
+    min_confidence: float = 0.3  # below this the brain never holds authority
 
 
 def score_components(s: FlightStatus, c: ScoreConfig) -> dict[str, float]:
@@ -70,7 +71,7 @@ def score_status(s: FlightStatus, c: ScoreConfig) -> tuple[float, str, dict[str,
     comp = score_components(s, c)
     name = max(comp, key=lambda k: comp[k])
     value = comp[name]
-    if value != value:            # NaN in the status: treat as the worst case
+    if value != value:  # NaN in the status: treat as the worst case
         value = math.inf
     return value, name, comp
 
@@ -89,12 +90,13 @@ def stream_problem(s: FlightStatus, c: ScoreConfig) -> str:
 
 # --- switching --------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class SwitchingConfig:
-    score: ScoreConfig = ScoreConfig(cross_track_limit_m=1.0)     # take over at 1 m off the track
-    threshold: float = 1.0               # score at which the assistant takes over
-    release: float = 0.35                # score below which the brain may have it back (hysteresis)
-    hard_threshold: float = 1.5          # score that overrides the brain's dwell
+    score: ScoreConfig = ScoreConfig(cross_track_limit_m=1.0)  # take over at 1 m off the track
+    threshold: float = 1.0  # score at which the assistant takes over
+    release: float = 0.35  # score below which the brain may have it back (hysteresis)
+    hard_threshold: float = 1.5  # score that overrides the brain's dwell
     brain_dwell_s: float = 2.0
     assistant_dwell_s: float = 4.0
 
@@ -107,11 +109,11 @@ class SwitchingConfig:
 
 @dataclass(frozen=True, slots=True)
 class ArbiterState:
-    holder: str = "assistant"            # "brain" | "assistant"
-    since_switch_s: float = 0.0          # time since the last switch (the start counts as one)
-    t_s: float = 0.0                     # arbiter's elapsed time
+    holder: str = "assistant"  # "brain" | "assistant"
+    since_switch_s: float = 0.0  # time since the last switch (the start counts as one)
+    t_s: float = 0.0  # arbiter's elapsed time
     switches: int = 0
-    alpha: float = 0.0                   # blend only
+    alpha: float = 0.0  # blend only
 
 
 class SwitchingArbiter:
@@ -147,22 +149,25 @@ class SwitchingArbiter:
             else:
                 reason = "assistant holds"
         switched = holder != state.holder
-        new = ArbiterState(holder, 0.0 if switched else since, t, state.switches + int(switched),
-                           1.0 if holder == "brain" else 0.0)
-        auth = Authority(t, new.alpha, holder, score, reason,
-                         {"switched": switched, "components": comp, "switches": new.switches})
+        new = ArbiterState(
+            holder, 0.0 if switched else since, t, state.switches + int(switched), 1.0 if holder == "brain" else 0.0
+        )
+        auth = Authority(
+            t, new.alpha, holder, score, reason, {"switched": switched, "components": comp, "switches": new.switches}
+        )
         return new, auth
 
 
 # --- blending ---------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class BlendConfig:
     score: ScoreConfig = ScoreConfig()
-    full_authority_score: float = 0.3    # at or below this score the brain may have full authority
-    zero_authority_score: float = 1.0    # at or above it, none
-    alpha_max: float = 0.8               # the assistant always keeps some say
-    rise_per_s: float = 0.5              # alpha rises at most this fast (falls instantly)
+    full_authority_score: float = 0.3  # at or below this score the brain may have full authority
+    zero_authority_score: float = 1.0  # at or above it, none
+    alpha_max: float = 0.8  # the assistant always keeps some say
+    rise_per_s: float = 0.5  # alpha rises at most this fast (falls instantly)
 
 
 class BlendArbiter:
@@ -195,8 +200,14 @@ class BlendArbiter:
         majority = "brain" if alpha >= 0.5 else "assistant"
         # a blend never switches: authority moves continuously (switches stays 0)
         new = ArbiterState("blend", state.since_switch_s + dt_s, t, state.switches, alpha)
-        auth = Authority(t, alpha, "blend", score, reason,
-                         {"switched": False, "components": comp, "majority": majority, "switches": new.switches})
+        auth = Authority(
+            t,
+            alpha,
+            "blend",
+            score,
+            reason,
+            {"switched": False, "components": comp, "majority": majority, "switches": new.switches},
+        )
         return new, auth
 
 

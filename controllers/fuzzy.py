@@ -19,6 +19,7 @@ c - c^2 the area of the overlap of two neighbouring clipped ramps. The centroid 
 is never zero (the strongest rule fires at >= 1/2). A sampled Mamdani engine (scikit-fuzzy) converges to the
 same value as its universe is refined; tests/unit/controllers/test_fuzzy.py checks the two agree within 1e-3.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -91,21 +92,26 @@ def _plan(corner_sets: list[int]) -> tuple[tuple, tuple]:
     for k in distinct:
         corners = tuple(c for c in range(4) if corner_sets[c] == k)
         if k == 0:
-            slots.append((corners, 1.0, -2.0, -1.0))        # NB: area F, moment -(2F + G)
+            slots.append((corners, 1.0, -2.0, -1.0))  # NB: area F, moment -(2F + G)
         elif k == 6:
-            slots.append((corners, 1.0, 2.0, 1.0))          # PB: area F, moment 2F + G
+            slots.append((corners, 1.0, 2.0, 1.0))  # PB: area F, moment 2F + G
         else:
             slots.append((corners, 2.0, 2.0 * (k - 3), 0.0))  # interior: area 2F, moment 2 c_k F
-    pairs = tuple((a, b, distinct[a] - 2.5) for a in range(len(distinct)) for b in range(len(distinct))
-                  if distinct[b] == distinct[a] + 1)
+    pairs = tuple(
+        (a, b, distinct[a] - 2.5)
+        for a in range(len(distinct))
+        for b in range(len(distinct))
+        if distinct[b] == distinct[a] + 1
+    )
     return tuple(slots), pairs
 
 
 class GainTuner:
     """Mamdani fuzzy inference of (dKp, dKi, dKd) on [-3, 3] from three 7 x 7 rule tables (rows e, cols ec)."""
 
-    def __init__(self, kp_rules: Sequence[Sequence[str]], ki_rules: Sequence[Sequence[str]],
-                 kd_rules: Sequence[Sequence[str]]) -> None:
+    def __init__(
+        self, kp_rules: Sequence[Sequence[str]], ki_rules: Sequence[Sequence[str]], kd_rules: Sequence[Sequence[str]]
+    ) -> None:
         tables = []
         for name, table in (("kp", kp_rules), ("ki", ki_rules), ("kd", kd_rules)):
             rows = [tuple(r) for r in table]
@@ -119,10 +125,20 @@ class GainTuner:
         self._idx = np.array([[[_INDEX[c] for c in r] for r in t] for t in tables], dtype=np.intp)  # (3, 7, 7)
         # per cell (i, j) of the input grid: the output set of each of the four corner rules, per table
         self._flat_corner = np.array(
-            [[[t * 7 + self._idx[t, i + a, j + b] for t in range(3)] for a in (0, 1) for b in (0, 1)]
-             for i in range(6) for j in range(6)], dtype=np.intp)                  # (36 cells, 4, 3)
-        self._plans = [[tuple(_plan([int(self._idx[t, i + a, j + b]) for a in (0, 1) for b in (0, 1)])
-                              for t in range(3)) for j in range(6)] for i in range(6)]
+            [
+                [[t * 7 + self._idx[t, i + a, j + b] for t in range(3)] for a in (0, 1) for b in (0, 1)]
+                for i in range(6)
+                for j in range(6)
+            ],
+            dtype=np.intp,
+        )  # (36 cells, 4, 3)
+        self._plans = [
+            [
+                tuple(_plan([int(self._idx[t, i + a, j + b]) for a in (0, 1) for b in (0, 1)]) for t in range(3))
+                for j in range(6)
+            ]
+            for i in range(6)
+        ]
 
     @classmethod
     def paper(cls) -> GainTuner:
@@ -174,8 +190,8 @@ class GainTuner:
         x = np.clip(e.reshape(-1), -3.0, 3.0) + 3.0
         y = np.clip(ec.reshape(-1), -3.0, 3.0) + 3.0
         out = np.empty((x.size, 3))
-        for a in range(0, x.size, _CHUNK):     # cache-sized blocks: ~2x faster than one big pass
-            out[a:a + _CHUNK] = self._block(x[a:a + _CHUNK], y[a:a + _CHUNK])
+        for a in range(0, x.size, _CHUNK):  # cache-sized blocks: ~2x faster than one big pass
+            out[a : a + _CHUNK] = self._block(x[a : a + _CHUNK], y[a : a + _CHUNK])
         out = out.T.reshape((3, *shape))
         return out[0], out[1], out[2]
 
@@ -189,7 +205,7 @@ class GainTuner:
         gc = 1.0 - fc
         n = x.size
         # heights h[n, table, set] = max strength of the rules naming the set (scatter-max over 4 corners)
-        off = self._flat_corner[i * 6 + j]                    # (n, 4, 3) offsets table*7 + set
+        off = self._flat_corner[i * 6 + j]  # (n, 4, 3) offsets table*7 + set
         off += (np.arange(n) * 21)[:, None, None]
         h = np.zeros(n * 21)
         h[off[:, 0, :]] = np.minimum(ge, gc)[:, None]
@@ -197,14 +213,14 @@ class GainTuner:
             ix = off[:, c, :]
             h[ix] = np.maximum(h[ix], w[:, None])
         h = h.reshape(n, 3, 7)
-        f = h * (1.0 - 0.5 * h)                                # F(h), area of a clipped unit ramp
+        f = h * (1.0 - 0.5 * h)  # F(h), area of a clipped unit ramp
         h0 = h[:, :, 0]
         h6 = h[:, :, 6]
         c = np.minimum(h[:, :, :-1], h[:, :, 1:])
         np.minimum(c, 0.5, out=c)
-        d = c * (1.0 - c)                                      # D, overlap of neighbouring sets
+        d = c * (1.0 - c)  # D, overlap of neighbouring sets
         # moment: 2 c_k F for interior sets, -(2F + G) for NB, 2F + G for PB, G(h) = h/2 - h^3/6
-        num = f @ _MOMENT_F - d @ _MID + 0.5 * (h6 - h0) - (h6 ** 3 - h0 ** 3) / 6.0
+        num = f @ _MOMENT_F - d @ _MID + 0.5 * (h6 - h0) - (h6**3 - h0**3) / 6.0
         den = f @ _AREA_F - d.sum(axis=-1)
         return num / den
 

@@ -12,6 +12,7 @@ one, and the difference to the PID's own command is an offset that decays with `
 re-seeded integrator: a plain re-seeded integral with the small Ki the fuzzy rules give at large errors
 would hold the vehicle off the track for a minute). Pure: no I/O, no clock.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,13 +31,13 @@ class AxisConfig:
     """Base gains (velocity m/s per m of error etc.), fuzzy scalings and the limits of one axis."""
 
     base: PidGains = PidGains(kp=1.5, ki=0.1, kd=0.1)
-    alpha_p: float = 0.3          # Kp = Kp0 + alpha_p * dKp, dKp in [-3, 3]
+    alpha_p: float = 0.3  # Kp = Kp0 + alpha_p * dKp, dKp in [-3, 3]
     alpha_i: float = 0.05
     alpha_d: float = 0.03
-    e_max_m: float = 0.3          # |e| that maps onto the edge of the universe (ke = 3 / e_max)
-    ec_max_m_s: float = 0.5       # |ec| that maps onto the edge (kec = 3 / ec_max)
-    correction_max_m_s: float = 2.0   # limit of the PID part of the velocity command
-    integral_max_m_s: float = 1.0     # limit of the integral term
+    e_max_m: float = 0.3  # |e| that maps onto the edge of the universe (ke = 3 / e_max)
+    ec_max_m_s: float = 0.5  # |ec| that maps onto the edge (kec = 3 / ec_max)
+    correction_max_m_s: float = 2.0  # limit of the PID part of the velocity command
+    integral_max_m_s: float = 1.0  # limit of the integral term
 
     @property
     def ke(self) -> float:
@@ -56,7 +57,7 @@ class PositionControllerConfig:
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
     d_filter_tau_s: float = 0.05
-    bumpless_tau_s: float = 1.0       # the hand-over offset decays with this time constant
+    bumpless_tau_s: float = 1.0  # the hand-over offset decays with this time constant
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,7 +73,7 @@ class VelocityCommand:
 @dataclass(frozen=True, slots=True)
 class PositionControllerState:
     axes: tuple[PidState, PidState, PidState] = (PidState(), PidState(), PidState())
-    gains: tuple[PidGains, PidGains, PidGains] | None = None      # gains used at the last step
+    gains: tuple[PidGains, PidGains, PidGains] | None = None  # gains used at the last step
     last_error_m: Vec3 = (0.0, 0.0, 0.0)
     last_ref_vel_m_s: Vec3 = (0.0, 0.0, 0.0)
     bump_m_s: Vec3 = (0.0, 0.0, 0.0)  # hand-over offset, decaying with bumpless_tau_s
@@ -100,9 +101,13 @@ class _PositionController:
         self.config = config
         self.axis_config = (config.horizontal, config.horizontal, config.vertical)
         self.pids = tuple(
-            Pid(a.base, PidLimits(-a.correction_max_m_s, a.correction_max_m_s, -a.integral_max_m_s,
-                                  a.integral_max_m_s), config.d_filter_tau_s)
-            for a in self.axis_config)
+            Pid(
+                a.base,
+                PidLimits(-a.correction_max_m_s, a.correction_max_m_s, -a.integral_max_m_s, a.integral_max_m_s),
+                config.d_filter_tau_s,
+            )
+            for a in self.axis_config
+        )
 
     def initial_state(self) -> PositionControllerState:
         return PositionControllerState()
@@ -110,8 +115,9 @@ class _PositionController:
     def gains_for(self, e: Vec3, ec: Vec3) -> tuple[tuple[PidGains, ...], dict]:
         return tuple(a.base for a in self.axis_config), {}
 
-    def step(self, state: PositionControllerState, ref: Reference, pos_ned_m: Vec3, vel_ned_m_s: Vec3,
-             dt_s: float) -> tuple[PositionControllerState, VelocityCommand, dict]:
+    def step(
+        self, state: PositionControllerState, ref: Reference, pos_ned_m: Vec3, vel_ned_m_s: Vec3, dt_s: float
+    ) -> tuple[PositionControllerState, VelocityCommand, dict]:
         cfg = self.config
         e = tuple(ref.pos_ned_m[k] - pos_ned_m[k] for k in range(3))
         ec = tuple(ref.vel_ned_m_s[k] - vel_ned_m_s[k] for k in range(3))
@@ -119,29 +125,44 @@ class _PositionController:
         new_axes, outs, terms = [], [], []
         for k in range(3):
             # setpoint 0 on measurement (pos - ref): derivative = d(error)/dt = ref vel - vel, measured
-            s, u, t = self.pids[k].step(state.axes[k], 0.0, -e[k], dt_s, gains_override=gains[k],
-                                        measurement_rate=-ec[k])
+            s, u, t = self.pids[k].step(
+                state.axes[k], 0.0, -e[k], dt_s, gains_override=gains[k], measurement_rate=-ec[k]
+            )
             new_axes.append(s)
             outs.append(u)
             terms.append(t)
         ff = ref.vel_ned_m_s if cfg.velocity_feedforward else (0.0, 0.0, 0.0)
         bump = state.bump_m_s
-        vel = limit_velocity(tuple(ff[k] + outs[k] + bump[k] for k in range(3)), cfg.max_speed_xy_m_s,
-                             cfg.max_speed_z_m_s)
+        vel = limit_velocity(
+            tuple(ff[k] + outs[k] + bump[k] for k in range(3)), cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s
+        )
         decay = math.exp(-dt_s / cfg.bumpless_tau_s) if cfg.bumpless_tau_s > 0 else 0.0
         bump = tuple(b * decay if abs(b * decay) > 1e-6 else 0.0 for b in bump)
         acc = ref.acc_ned_m_s2 if cfg.acceleration_feedforward else None
         cmd = VelocityCommand(vel, acc, ref.yaw_rad, ref.yaw_rate_rad_s)
         new = PositionControllerState(tuple(new_axes), tuple(gains), e, ref.vel_ned_m_s, bump, state.steps + 1)
         diag = {
-            "kp": tuple(g.kp for g in gains), "ki": tuple(g.ki for g in gains), "kd": tuple(g.kd for g in gains),
-            "e": e, "ec": ec, "p": tuple(t.p for t in terms), "i": tuple(t.i for t in terms),
-            "d": tuple(t.d for t in terms), "terms": tuple(terms), **extra,
+            "kp": tuple(g.kp for g in gains),
+            "ki": tuple(g.ki for g in gains),
+            "kd": tuple(g.kd for g in gains),
+            "e": e,
+            "ec": ec,
+            "p": tuple(t.p for t in terms),
+            "i": tuple(t.i for t in terms),
+            "d": tuple(t.d for t in terms),
+            "terms": tuple(terms),
+            **extra,
         }
         return new, cmd, diag
 
-    def reseed(self, state: PositionControllerState, applied_vel_ned_m_s: Vec3, ref: Reference | None = None,
-               pos_ned_m: Vec3 | None = None, vel_ned_m_s: Vec3 | None = None) -> PositionControllerState:
+    def reseed(
+        self,
+        state: PositionControllerState,
+        applied_vel_ned_m_s: Vec3,
+        ref: Reference | None = None,
+        pos_ned_m: Vec3 | None = None,
+        vel_ned_m_s: Vec3 | None = None,
+    ) -> PositionControllerState:
         """Bumpless hand-over: the next command continues from the applied velocity, then converges (tau).
 
         With `ref`, `pos_ned_m` and `vel_ned_m_s` (the values the next `step` will see) the match is exact;
@@ -185,8 +206,9 @@ class FuzzyPositionController(_PositionController):
 
     name = "fuzzy"
 
-    def __init__(self, config: PositionControllerConfig = PositionControllerConfig(),
-                 tuner: GainTuner | None = None) -> None:
+    def __init__(
+        self, config: PositionControllerConfig = PositionControllerConfig(), tuner: GainTuner | None = None
+    ) -> None:
         super().__init__(config)
         self.tuner = tuner or GainTuner.paper()
 
@@ -195,10 +217,24 @@ class FuzzyPositionController(_PositionController):
         for k, a in enumerate(self.axis_config):
             dkp, dki, dkd = self.tuner.infer(a.ke * e[k], a.kec * ec[k])
             deltas.append((dkp, dki, dkd))
-            gains.append(PidGains(max(0.0, a.base.kp + a.alpha_p * dkp), max(0.0, a.base.ki + a.alpha_i * dki),
-                                  max(0.0, a.base.kd + a.alpha_d * dkd)))
+            gains.append(
+                PidGains(
+                    max(0.0, a.base.kp + a.alpha_p * dkp),
+                    max(0.0, a.base.ki + a.alpha_i * dki),
+                    max(0.0, a.base.kd + a.alpha_d * dkd),
+                )
+            )
         return tuple(gains), {"dk": tuple(deltas)}
 
 
-__all__ = ["AXES", "AxisConfig", "FixedPositionController", "FuzzyPositionController", "PositionControllerConfig",
-           "PositionControllerState", "VelocityCommand", "limit_velocity", "PidTerms"]
+__all__ = [
+    "AXES",
+    "AxisConfig",
+    "FixedPositionController",
+    "FuzzyPositionController",
+    "PositionControllerConfig",
+    "PositionControllerState",
+    "VelocityCommand",
+    "limit_velocity",
+    "PidTerms",
+]

@@ -12,6 +12,7 @@ straight at its current heading (`idle`), and with no command for `stop_after_s`
 when its `t_s` differs from the previous one (the GCS may hand the same fresh command over several ticks).
 Pure: no clock, no I/O; time advances only through `dt_s`.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,10 +29,10 @@ class IntentConfig:
     cruise_speed_m_s: float = 3.0
     turn_rate_rad_s: float = math.radians(10.0)
     climb_rate_m_s: float = 0.5
-    accel_m_s2: float = 1.0           # how fast the commanded speed changes
-    hold_s: float = 1.0               # how long one command acts
-    idle: Intent = Intent.FORWARD     # what the pilot does when no command acts
-    stop_after_s: float = 5.0         # no command at all for this long: hover
+    accel_m_s2: float = 1.0  # how fast the commanded speed changes
+    hold_s: float = 1.0  # how long one command acts
+    idle: Intent = Intent.FORWARD  # what the pilot does when no command acts
+    stop_after_s: float = 5.0  # no command at all for this long: hover
 
     def __post_init__(self) -> None:
         for name in ("cruise_speed_m_s", "turn_rate_rad_s", "climb_rate_m_s", "accel_m_s2", "hold_s", "stop_after_s"):
@@ -42,12 +43,12 @@ class IntentConfig:
 
 @dataclass(frozen=True, slots=True)
 class BrainPilotState:
-    heading_rad: float = 0.0          # NED, 0 = north, + = clockwise
-    speed_m_s: float = 0.0            # commanded horizontal speed
-    intent: Intent = Intent.HOVER     # the intent acting now
-    command_age_s: float = math.inf   # time since the acting command arrived
+    heading_rad: float = 0.0  # NED, 0 = north, + = clockwise
+    speed_m_s: float = 0.0  # commanded horizontal speed
+    intent: Intent = Intent.HOVER  # the intent acting now
+    command_age_s: float = math.inf  # time since the acting command arrived
     last_command_t_s: float | None = None
-    commands: int = 0                 # distinct commands received
+    commands: int = 0  # distinct commands received
 
 
 def _wrap(a: float) -> float:
@@ -65,7 +66,9 @@ class BrainPilot:
 
     def reseed(self, state: BrainPilotState, heading_rad: float, speed_m_s: float) -> BrainPilotState:
         """Bumpless hand-over to the brain: continue from the vehicle's current heading and speed."""
-        return replace(state, heading_rad=_wrap(heading_rad), speed_m_s=max(0.0, min(speed_m_s, 2 * self.config.cruise_speed_m_s)))
+        return replace(
+            state, heading_rad=_wrap(heading_rad), speed_m_s=max(0.0, min(speed_m_s, 2 * self.config.cruise_speed_m_s))
+        )
 
     def acting_intent(self, state: BrainPilotState) -> Intent:
         cfg = self.config
@@ -75,12 +78,14 @@ class BrainPilot:
             return Intent.HOVER
         return cfg.idle
 
-    def step(self, state: BrainPilotState, bci: BciCommand | None, dt_s: float
-             ) -> tuple[BrainPilotState, VelocityCommand, dict]:
+    def step(
+        self, state: BrainPilotState, bci: BciCommand | None, dt_s: float
+    ) -> tuple[BrainPilotState, VelocityCommand, dict]:
         cfg = self.config
         if bci is not None and bci.t_s != state.last_command_t_s:
-            state = replace(state, intent=bci.intent, command_age_s=0.0, last_command_t_s=bci.t_s,
-                            commands=state.commands + 1)
+            state = replace(
+                state, intent=bci.intent, command_age_s=0.0, last_command_t_s=bci.t_s, commands=state.commands + 1
+            )
         intent = self.acting_intent(state)
         turn = TURNS.get(intent, 0.0) * cfg.turn_rate_rad_s
         if intent in (Intent.HOVER, Intent.LAND, Intent.YAW_LEFT, Intent.YAW_RIGHT):
@@ -97,7 +102,7 @@ class BrainPilot:
         new = replace(state, heading_rad=heading, speed_m_s=speed, command_age_s=state.command_age_s + dt_s)
         c, s = math.cos(heading), math.sin(heading)
         a_t = (speed - state.speed_m_s) / dt_s if dt_s > 0 else 0.0
-        a_n = speed * turn                        # centripetal, to the right for a right turn
+        a_n = speed * turn  # centripetal, to the right for a right turn
         acc = (a_t * c - a_n * s, a_t * s + a_n * c, 0.0)
         cmd = VelocityCommand((speed * c, speed * s, climb), acc, heading, turn)
         return new, cmd, {"intent": intent.value, "heading_rad": heading, "speed_m_s": speed}

@@ -7,6 +7,7 @@ integration (it stops integrating while the output is saturated in the error's d
 bumpless transfer (`reseed`: choose the integral so the output equals a command that was applied while the
 PID had no authority). The P/I/D terms of every step are returned for plotting.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,9 +33,9 @@ class PidLimits:
 
 @dataclass(frozen=True, slots=True)
 class PidState:
-    integral: float = 0.0                 # the integral term (already multiplied by ki), output units
+    integral: float = 0.0  # the integral term (already multiplied by ki), output units
     prev_measurement: float | None = None
-    d_filtered: float = 0.0               # low-passed d(error)/dt = -d(measurement)/dt, per second
+    d_filtered: float = 0.0  # low-passed d(error)/dt = -d(measurement)/dt, per second
     last_output: float = 0.0
 
 
@@ -44,7 +45,7 @@ class PidTerms:
     i: float
     d: float
     error: float
-    unsaturated: float                    # p + i + d before the output limits
+    unsaturated: float  # p + i + d before the output limits
     output: float
     saturated: bool
 
@@ -52,8 +53,9 @@ class PidTerms:
 class Pid:
     """`Pid(gains, limits, d_filter_tau_s).step(state, setpoint, measurement, dt_s) -> (state, output, terms)`."""
 
-    def __init__(self, gains: PidGains = PidGains(), limits: PidLimits = PidLimits(),
-                 d_filter_tau_s: float = 0.05) -> None:
+    def __init__(
+        self, gains: PidGains = PidGains(), limits: PidLimits = PidLimits(), d_filter_tau_s: float = 0.05
+    ) -> None:
         if limits.out_min > limits.out_max or limits.i_min > limits.i_max:
             raise ValueError(f"PID limits are inverted: {limits}")
         if d_filter_tau_s < 0:
@@ -65,9 +67,15 @@ class Pid:
     def initial_state(self) -> PidState:
         return PidState()
 
-    def step(self, state: PidState, setpoint: float, measurement: float, dt_s: float,
-             gains_override: PidGains | None = None, measurement_rate: float | None = None
-             ) -> tuple[PidState, float, PidTerms]:
+    def step(
+        self,
+        state: PidState,
+        setpoint: float,
+        measurement: float,
+        dt_s: float,
+        gains_override: PidGains | None = None,
+        measurement_rate: float | None = None,
+    ) -> tuple[PidState, float, PidTerms]:
         """One control step of dt_s seconds.
 
         measurement_rate: d(measurement)/dt if the caller measures it (then no differencing is done).
@@ -85,8 +93,11 @@ class Pid:
         else:
             raw = -(measurement - state.prev_measurement) / dt_s
         a = dt_s / (self.d_filter_tau_s + dt_s)
-        d_f = raw if state.prev_measurement is None and measurement_rate is not None else (
-            state.d_filtered + a * (raw - state.d_filtered))
+        d_f = (
+            raw
+            if state.prev_measurement is None and measurement_rate is not None
+            else (state.d_filtered + a * (raw - state.d_filtered))
+        )
         p = g.kp * error
         d = g.kd * d_f
         # conditional integration: integrate only if that does not push a saturated output further out
@@ -99,8 +110,14 @@ class Pid:
         new = PidState(i_new, measurement, d_f, out)
         return new, out, PidTerms(p, i_new, d, error, u, out, out != u)
 
-    def reseed(self, state: PidState, applied_output: float, setpoint: float, measurement: float,
-               gains_override: PidGains | None = None) -> PidState:
+    def reseed(
+        self,
+        state: PidState,
+        applied_output: float,
+        setpoint: float,
+        measurement: float,
+        gains_override: PidGains | None = None,
+    ) -> PidState:
         """Bumpless transfer: the integral that makes the next output equal `applied_output`.
 
         Call it when this PID takes authority back; the next `step` at the same error continues from the

@@ -12,16 +12,30 @@
 several ticks counts once (by its t_s). The output speed is always within the configured limits. Pure:
 no I/O, no clock; the GCS turns `ControlOutput` into a `gcs.core.types.Setpoint` and stamps authority times.
 """
+
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from controllers.arbiter import (ArbiterState, BlendArbiter, BlendConfig, FlightStatus, SwitchingArbiter,
-                                 SwitchingConfig, blend)
-from controllers.fuzzy_pid import (FixedPositionController, FuzzyPositionController, PositionControllerConfig,
-                                   PositionControllerState, VelocityCommand, limit_velocity)
+from controllers.arbiter import (
+    ArbiterState,
+    BlendArbiter,
+    BlendConfig,
+    FlightStatus,
+    SwitchingArbiter,
+    SwitchingConfig,
+    blend,
+)
+from controllers.fuzzy_pid import (
+    FixedPositionController,
+    FuzzyPositionController,
+    PositionControllerConfig,
+    PositionControllerState,
+    VelocityCommand,
+    limit_velocity,
+)
 from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
 from controllers.trajectory import Reference
 from gcs.core.types import Authority, BciCommand, Vec3
@@ -37,8 +51,8 @@ class ControlConfig:
     blending: BlendConfig = BlendConfig()
     max_speed_xy_m_s: float = 8.0
     max_speed_z_m_s: float = 2.0
-    fence_radius_m: float = 300.0            # for the arbiter's fence score when the GCS gives no margin
-    blend_heading_follow_s: float = 2.0      # blend: the pilot's heading relaxes to the vehicle's
+    fence_radius_m: float = 300.0  # for the arbiter's fence score when the GCS gives no margin
+    blend_heading_follow_s: float = 2.0  # blend: the pilot's heading relaxes to the vehicle's
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,11 +107,13 @@ class ControlLaw:
         arb = self.blending.initial_state() if self.mode == "blend" else self.switching.initial_state()
         if self.mode == "brain":
             arb = replace(arb, holder="brain", alpha=1.0)
-        return ControlLawState(assistant=self.assistant.initial_state(),
-                               brain=self.pilot.initial_state(heading_rad=yaw_rad), arbiter=arb)
+        return ControlLawState(
+            assistant=self.assistant.initial_state(), brain=self.pilot.initial_state(heading_rad=yaw_rad), arbiter=arb
+        )
 
-    def status(self, state: ControlLawState, ref: Reference, pos: Vec3, vel: Vec3,
-               fence_margin_m: float | None) -> tuple[FlightStatus, float | None]:
+    def status(
+        self, state: ControlLawState, ref: Reference, pos: Vec3, vel: Vec3, fence_margin_m: float | None
+    ) -> tuple[FlightStatus, float | None]:
         """The flight status the arbiters judge (and the track position, for the next hint)."""
         s_m = None
         if self.track is not None and getattr(self.track, "length_m", 0.0) > 0:
@@ -105,7 +121,7 @@ class ControlLaw:
             pr = self.track.project(pos, hint_s_m=hint)
             xt, alt, s_m = pr.cross_track_m, pr.altitude_error_m, pr.s_m
             along = pr.s_m - ref.s_m
-        else:           # no track: errors in the reference's own frame
+        else:  # no track: errors in the reference's own frame
             dn, de = pos[0] - ref.pos_ned_m[0], pos[1] - ref.pos_ned_m[1]
             c, s = math.cos(ref.yaw_rad), math.sin(ref.yaw_rad)
             xt, along = -s * dn + c * de, c * dn + s * de
@@ -121,18 +137,30 @@ class ControlLaw:
         age = state.brain.command_age_s
         return FlightStatus(xt, alt, along, speed, herr, fence_margin_m, state.bci_confidence, age), s_m
 
-    def step(self, state: ControlLawState, ref: Reference, pos_ned_m: Vec3, vel_ned_m_s: Vec3, yaw_rad: float,
-             bci: BciCommand | None, dt_s: float, fence_margin_m: float | None = None
-             ) -> tuple[ControlLawState, ControlOutput]:
+    def step(
+        self,
+        state: ControlLawState,
+        ref: Reference,
+        pos_ned_m: Vec3,
+        vel_ned_m_s: Vec3,
+        yaw_rad: float,
+        bci: BciCommand | None,
+        dt_s: float,
+        fence_margin_m: float | None = None,
+    ) -> tuple[ControlLawState, ControlOutput]:
         if not dt_s > 0:
             raise ValueError(f"control dt_s must be > 0, got {dt_s!r}")
         cfg = self.config
         mode = self.mode
         t = state.t_s + dt_s
         if not state.started:
-            state = replace(state, started=True,
-                            brain=self.pilot.reseed(state.brain, _heading_of(vel_ned_m_s, yaw_rad),
-                                                    math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])))
+            state = replace(
+                state,
+                started=True,
+                brain=self.pilot.reseed(
+                    state.brain, _heading_of(vel_ned_m_s, yaw_rad), math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
+                ),
+            )
         if bci is not None and bci.t_s != state.brain.last_command_t_s:
             state = replace(state, bci_confidence=float(bci.confidence))
         diag: dict[str, Any] = {"mode": mode}
@@ -185,7 +213,9 @@ class ControlLaw:
         alpha = arb.alpha
         b_state = state.brain
         follow = min(1.0, (1.0 - alpha) * dt_s / max(cfg.blend_heading_follow_s, 1e-9))
-        b_state = replace(b_state, heading_rad=_wrap(b_state.heading_rad + follow * _wrap(heading - b_state.heading_rad)))
+        b_state = replace(
+            b_state, heading_rad=_wrap(b_state.heading_rad + follow * _wrap(heading - b_state.heading_rad))
+        )
         b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
         a_state, a_cmd, a_diag = self.assistant.step(state.assistant, ref, pos_ned_m, vel_ned_m_s, dt_s)
         vel = blend(alpha, b_cmd.vel_ned_m_s, a_cmd.vel_ned_m_s)
@@ -196,8 +226,9 @@ class ControlLaw:
         new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
         return self._out(new, cmd, auth, diag)
 
-    def _out(self, state: ControlLawState, cmd: VelocityCommand, auth: Authority, diag: dict
-             ) -> tuple[ControlLawState, ControlOutput]:
+    def _out(
+        self, state: ControlLawState, cmd: VelocityCommand, auth: Authority, diag: dict
+    ) -> tuple[ControlLawState, ControlOutput]:
         cfg = self.config
         vel = limit_velocity(cmd.vel_ned_m_s, cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s)
         state = replace(state, applied_vel_ned_m_s=vel)

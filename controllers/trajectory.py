@@ -13,6 +13,7 @@ A track is a chain of straight and circular-arc segments in the horizontal NED p
 centripetal acceleration on arcs and lap counting. `make_track(name, altitude_m, **dims)` builds the paper's
 runway and the hover, line and square tracks. Every dimension is a parameter; nothing here reads a clock.
 """
+
 from __future__ import annotations
 
 import math
@@ -88,6 +89,7 @@ class Track(Protocol):
 
 # --- segments -------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class _Line:
     s0_m: float
@@ -113,15 +115,20 @@ class _Arc:
     length_m: float
     centre_ne: tuple[float, float]
     radius_m: float
-    theta0_rad: float     # angle of the start point seen from the centre (atan2(e, n))
-    direction: int        # +1 = right turn (theta increasing), -1 = left turn
+    theta0_rad: float  # angle of the start point seen from the centre (atan2(e, n))
+    direction: int  # +1 = right turn (theta increasing), -1 = left turn
 
     def point(self, u_m: float) -> tuple[float, float, float, float, float]:
         th = self.theta0_rad + self.direction * u_m / self.radius_m
         c, s = math.cos(th), math.sin(th)
         d = self.direction
-        return (self.centre_ne[0] + self.radius_m * c, self.centre_ne[1] + self.radius_m * s,
-                -d * s, d * c, d / self.radius_m)
+        return (
+            self.centre_ne[0] + self.radius_m * c,
+            self.centre_ne[1] + self.radius_m * s,
+            -d * s,
+            d * c,
+            d / self.radius_m,
+        )
 
     def nearest(self, n: float, e: float, lo_m: float, hi_m: float) -> float:
         dn, de = n - self.centre_ne[0], e - self.centre_ne[1]
@@ -144,16 +151,23 @@ class PathTrack:
     `.arc(radius_m, angle_rad, turn)`; or use `make_track`.
     """
 
-    def __init__(self, name: str, start_ne_m: tuple[float, float] = (0.0, 0.0), heading_rad: float = 0.0,
-                 altitude_m: float = 5.0, closed: bool = True, window_m: float = 30.0,
-                 relock_m: float = 20.0) -> None:
+    def __init__(
+        self,
+        name: str,
+        start_ne_m: tuple[float, float] = (0.0, 0.0),
+        heading_rad: float = 0.0,
+        altitude_m: float = 5.0,
+        closed: bool = True,
+        window_m: float = 30.0,
+        relock_m: float = 20.0,
+    ) -> None:
         self.name = name
         self.altitude_m = float(altitude_m)
         self.closed = closed
         self.start_ne_m = (float(start_ne_m[0]), float(start_ne_m[1]))
         self.heading_rad = float(heading_rad)
-        self.window_m = float(window_m)      # hint search half-width along the path, m
-        self.relock_m = float(relock_m)      # fall back to the global nearest point when it is this much closer
+        self.window_m = float(window_m)  # hint search half-width along the path, m
+        self.relock_m = float(relock_m)  # fall back to the global nearest point when it is this much closer
         self._segments: list[_Line | _Arc] = []
         self._end_ne = self.start_ne_m
         self._end_heading = self.heading_rad
@@ -222,8 +236,9 @@ class PathTrack:
         n = max(2, int(math.ceil(self.length_m / step_m)) + 1)
         return [self.point(self.length_m * i / (n - 1))[0] for i in range(n)]
 
-    def _candidate(self, seg: _Line | _Arc, n: float, e: float, lo: float, hi: float
-                   ) -> tuple[float, float, float, float, float, float]:
+    def _candidate(
+        self, seg: _Line | _Arc, n: float, e: float, lo: float, hi: float
+    ) -> tuple[float, float, float, float, float, float]:
         u = seg.nearest(n, e, lo, hi)
         pn, pe, tn, te, _ = seg.point(u)
         dn, de = n - pn, e - pe
@@ -252,7 +267,7 @@ class PathTrack:
                     best = local
         dist2, s, pn, pe, tn, te = best
         dn, de = n - pn, e - pe
-        cross = -te * dn + tn * de      # right normal of the tangent (tn, te) is (-te, tn)
+        cross = -te * dn + tn * de  # right normal of the tangent (tn, te) is (-te, tn)
         along = tn * dn + te * de
         if self.closed:
             s = s % self.length_m
@@ -293,8 +308,13 @@ class PointTrack:
     closed = False
     length_m = 0.0
 
-    def __init__(self, name: str = "hover", point_ne_m: tuple[float, float] = (0.0, 0.0),
-                 heading_rad: float = 0.0, altitude_m: float = 5.0) -> None:
+    def __init__(
+        self,
+        name: str = "hover",
+        point_ne_m: tuple[float, float] = (0.0, 0.0),
+        heading_rad: float = 0.0,
+        altitude_m: float = 5.0,
+    ) -> None:
         self.name = name
         self.point_ne_m = (float(point_ne_m[0]), float(point_ne_m[1]))
         self.heading_rad = float(heading_rad)
@@ -313,8 +333,13 @@ class PointTrack:
     def project(self, pos_ned_m: Vec3, hint_s_m: float | None = None) -> Projection:
         c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
         dn, de = pos_ned_m[0] - self.point_ne_m[0], pos_ned_m[1] - self.point_ne_m[1]
-        return Projection(0.0, -s * dn + c * de, c * dn + s * de, -pos_ned_m[2] - self.altitude_m,
-                          (self.point_ne_m[0], self.point_ne_m[1], -self.altitude_m))
+        return Projection(
+            0.0,
+            -s * dn + c * de,
+            c * dn + s * de,
+            -pos_ned_m[2] - self.altitude_m,
+            (self.point_ne_m[0], self.point_ne_m[1], -self.altitude_m),
+        )
 
 
 TRACK_NAMES = ("runway", "hover", "line", "square")
@@ -340,7 +365,9 @@ def make_track(name: str, altitude_m: float = 5.0, **dims: object) -> PathTrack 
     allowed = {**_DIMS[name], **_COMMON}
     unknown = sorted(set(dims) - set(allowed))
     if unknown:
-        raise ValueError(f"track {name}: unknown dimension(s) {', '.join(unknown)} (known: {', '.join(sorted(allowed))})")
+        raise ValueError(
+            f"track {name}: unknown dimension(s) {', '.join(unknown)} (known: {', '.join(sorted(allowed))})"
+        )
     p: dict = {**allowed, **dims}
     if not (math.isfinite(float(altitude_m))):
         raise ValueError(f"track {name}: altitude must be finite, got {altitude_m!r}")
@@ -353,8 +380,12 @@ def make_track(name: str, altitude_m: float = 5.0, **dims: object) -> PathTrack 
     if name == "runway":
         t = PathTrack("runway", start, heading, altitude_m, closed=True)
         r = float(p["radius_m"])
-        return (t.straight(float(p["straight_m"])).arc(r, math.pi, str(p["turn"]))
-                .straight(float(p["straight_m"])).arc(r, math.pi, str(p["turn"])))
+        return (
+            t.straight(float(p["straight_m"]))
+            .arc(r, math.pi, str(p["turn"]))
+            .straight(float(p["straight_m"]))
+            .arc(r, math.pi, str(p["turn"]))
+        )
     # square
     side, r = float(p["side_m"]), float(p["corner_radius_m"])
     if not side > 2 * r:
@@ -373,6 +404,7 @@ def make_track(name: str, altitude_m: float = 5.0, **dims: object) -> PathTrack 
 
 # --- reference ------------------------------------------------------------------------------------------
 
+
 class ReferenceGenerator:
     """A reference point moving along `track` at `speed_m_s` for `laps` laps (open tracks: once).
 
@@ -382,8 +414,9 @@ class ReferenceGenerator:
     (the caller decides the duration). Pure: `at(t_s)` depends on t_s only.
     """
 
-    def __init__(self, track: PathTrack | PointTrack, speed_m_s: float = 3.0, laps: int = 1,
-                 ramp_s: float = 4.0) -> None:
+    def __init__(
+        self, track: PathTrack | PointTrack, speed_m_s: float = 3.0, laps: int = 1, ramp_s: float = 4.0
+    ) -> None:
         if not speed_m_s > 0:
             raise ValueError(f"reference speed must be > 0 m/s, got {speed_m_s!r}")
         if int(laps) < 1:
@@ -428,5 +461,16 @@ class ReferenceGenerator:
         acc = (a_t * tn - a_c * te, a_t * te + a_c * tn, 0.0)
         L = self.track.length_m
         lap = min(self.laps, int((s + 1e-9) // L)) if L > 0 else 0
-        return Reference(float(t_s), pos, (v * tn, v * te, 0.0), acc, math.atan2(te, tn), s, lap, done,
-                         yaw_rate_rad_s=v * k, speed_m_s=v, curvature_1_m=k)
+        return Reference(
+            float(t_s),
+            pos,
+            (v * tn, v * te, 0.0),
+            acc,
+            math.atan2(te, tn),
+            s,
+            lap,
+            done,
+            yaw_rate_rad_s=v * k,
+            speed_m_s=v,
+            curvature_1_m=k,
+        )

@@ -10,6 +10,7 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
   timer (trio's MockClock idea). Use it with in-memory transports only: an in-process mock and GCS run a
   60 s flight in a fraction of a second, deterministically.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -19,8 +20,8 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
-_EPOLL_RESOLUTION_S = 0.002    # shorter waits do not use epoll's timeout at all
-_EPOLL_SLACK_S = 0.0011        # epoll's timeout granularity (1 ms, rounded up) plus margin
+_EPOLL_RESOLUTION_S = 0.002  # shorter waits do not use epoll's timeout at all
+_EPOLL_SLACK_S = 0.0011  # epoll's timeout granularity (1 ms, rounded up) plus margin
 
 
 class ScaledTimeLoop(asyncio.SelectorEventLoop):

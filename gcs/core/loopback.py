@@ -4,6 +4,7 @@ Each end has `send(data)` and `set_receiver(callback)`; delivery happens on the 
 `call_soon`/`call_later`, never re-entrantly, with optional latency and a drop probability drawn from an
 injected numpy Generator. Works on any loop, including `gcs.core.clock.VirtualTimeLoop`.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -22,7 +23,7 @@ class LoopbackEnd:
         self.latency_s = 0.0
         self.loss = 0.0
         self.rng: np.random.Generator = np.random.default_rng(0)
-        self.blocked = False          # simulate an outage: everything sent is dropped
+        self.blocked = False  # simulate an outage: everything sent is dropped
         self.closed = False
         self.bytes_sent = 0
 

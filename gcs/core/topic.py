@@ -4,6 +4,7 @@ Publishing never blocks and never waits for readers: each subscriber has its own
 is full, the oldest value is dropped (a slow Rerun or zenoh sink can never stall the control path).
 `close()` ends every subscriber's iteration (trio channel semantics on asyncio.Queue).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -21,7 +22,7 @@ class Topic(Generic[T]):
         self._queues: list[asyncio.Queue] = []
         self._closed = False
         self.published = 0
-        self.dropped = 0           # values a slow subscriber never saw
+        self.dropped = 0  # values a slow subscriber never saw
 
     def latest(self) -> T | None:
         return self._latest
@@ -39,7 +40,7 @@ class Topic(Generic[T]):
 
     async def subscribe(self, maxsize: int = 1, replay_latest: bool = False) -> AsyncIterator[T]:
         """Iterate over published values; at most `maxsize` are buffered (drop-oldest)."""
-        q: asyncio.Queue = asyncio.Queue()   # bounded by hand: `limit` values, plus the close marker
+        q: asyncio.Queue = asyncio.Queue()  # bounded by hand: `limit` values, plus the close marker
         q.limit = max(1, maxsize)  # type: ignore[attr-defined]
         if replay_latest and self._latest is not None:
             q.put_nowait(self._latest)

@@ -3,6 +3,7 @@
 Frames: NED is the local earth frame (x north, y east, z down, metres, origin = home). Times `t_s` are
 seconds on the session clock (`asyncio.get_running_loop().time()`, see `gcs.core.clock`).
 """
+
 from __future__ import annotations
 
 import enum
@@ -26,7 +27,12 @@ class Intent(str, enum.Enum):
 
 
 DEFAULT_VOCABULARY: tuple[Intent, ...] = (
-    Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.UP, Intent.DOWN, Intent.HOVER,
+    Intent.FORWARD,
+    Intent.LEFT,
+    Intent.RIGHT,
+    Intent.UP,
+    Intent.DOWN,
+    Intent.HOVER,
 )
 
 
@@ -34,13 +40,13 @@ DEFAULT_VOCABULARY: tuple[Intent, ...] = (
 class BciCommand:
     """One decoded command, already mapped onto the session clock by its adapter."""
 
-    t_s: float                      # session clock, s
+    t_s: float  # session clock, s
     intent: Intent
-    confidence: float               # 0..1
-    source: str                     # adapter name, e.g. "lsl", "replay", "sim"
-    label: str = ""                 # raw label as received (before vocabulary mapping)
+    confidence: float  # 0..1
+    source: str  # adapter name, e.g. "lsl", "replay", "sim"
+    label: str = ""  # raw label as received (before vocabulary mapping)
     probabilities: tuple[tuple[str, float], ...] | None = None  # (class, p) pairs, sum 1
-    raw_timestamp: float | None = None   # timestamp in the source's own clock (e.g. LSL), s
+    raw_timestamp: float | None = None  # timestamp in the source's own clock (e.g. LSL), s
     clock_offset_s: float | None = None  # correction applied to raw_timestamp (e.g. LSL time_correction)
 
 
@@ -73,8 +79,8 @@ class Authority:
 
     t_s: float
     alpha: float
-    holder: str                     # "brain" | "assistant" | "blend"
-    score: float = 0.0              # arbiter's flight-status score
+    holder: str  # "brain" | "assistant" | "blend"
+    score: float = 0.0  # arbiter's flight-status score
     reason: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -86,8 +92,8 @@ class VehicleState:
     Position/velocity are LOCAL_POSITION_NED (origin = the autopilot's local origin, usually home).
     """
 
-    t_s: float                          # session clock when the newest sample arrived, s
-    time_boot_ms: int = 0               # vehicle clock of the newest position sample
+    t_s: float  # session clock when the newest sample arrived, s
+    time_boot_ms: int = 0  # vehicle clock of the newest position sample
     pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
     vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     roll_rad: float = 0.0
@@ -95,13 +101,13 @@ class VehicleState:
     yaw_rad: float = 0.0
     yaw_rate_rad_s: float = 0.0
     armed: bool = False
-    mode: str = "UNKNOWN"               # decoded name, e.g. "OFFBOARD", "AUTO.LOITER", "GUIDED"
+    mode: str = "UNKNOWN"  # decoded name, e.g. "OFFBOARD", "AUTO.LOITER", "GUIDED"
     custom_mode: int = 0
-    landed_state: int = 0               # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
+    landed_state: int = 0  # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
     battery_v: float = float("nan")
     battery_pct: float = float("nan")
     gps_fix: int = 0
     satellites: int = 0
     home_lat_lon_alt: tuple[float, float, float] | None = None
-    link_age_s: float = float("inf")    # time since the last packet from the vehicle
-    link_loss: float = 0.0              # fraction of packets lost (sequence numbers)
+    link_age_s: float = float("inf")  # time since the last packet from the vehicle
+    link_loss: float = 0.0  # fraction of packets lost (sequence numbers)

@@ -4,6 +4,7 @@ Owns the per-autopilot rules that real users trip over (mavlink-notes §2, §4):
 autopilot accepts, PX4's packed custom_mode vs ArduCopter's mode numbers, how DO_SET_MODE is parameterised.
 Must not: do I/O, hold state, or read a clock (callers pass `time_boot_ms`).
 """
+
 from __future__ import annotations
 
 import enum
@@ -86,46 +87,94 @@ def type_mask_for(sp: Setpoint, autopilot: Autopilot) -> tuple[int, int]:
     return mask, int(frame)
 
 
-def setpoint_fields(sp: Setpoint, autopilot: Autopilot, time_boot_ms: int, target_system: int,
-                    target_component: int) -> dict[str, float | int]:
+def setpoint_fields(
+    sp: Setpoint, autopilot: Autopilot, time_boot_ms: int, target_system: int, target_component: int
+) -> dict[str, float | int]:
     """Keyword arguments for `mav.set_position_target_local_ned_encode` (ignored fields are sent as 0)."""
     mask, frame = type_mask_for(sp, autopilot)
     pos = sp.pos_ned_m or (0.0, 0.0, 0.0)
     vel = sp.vel_ned_m_s or (0.0, 0.0, 0.0)
     acc = sp.acc_ned_m_s2 or (0.0, 0.0, 0.0)
     return dict(
-        time_boot_ms=int(time_boot_ms) & 0xFFFFFFFF, target_system=target_system,
-        target_component=target_component, coordinate_frame=frame, type_mask=mask,
-        x=float(pos[0]), y=float(pos[1]), z=float(pos[2]),
-        vx=float(vel[0]), vy=float(vel[1]), vz=float(vel[2]),
-        afx=float(acc[0]), afy=float(acc[1]), afz=float(acc[2]),
-        yaw=float(sp.yaw_rad or 0.0), yaw_rate=float(sp.yaw_rate_rad_s or 0.0),
+        time_boot_ms=int(time_boot_ms) & 0xFFFFFFFF,
+        target_system=target_system,
+        target_component=target_component,
+        coordinate_frame=frame,
+        type_mask=mask,
+        x=float(pos[0]),
+        y=float(pos[1]),
+        z=float(pos[2]),
+        vx=float(vel[0]),
+        vy=float(vel[1]),
+        vz=float(vel[2]),
+        afx=float(acc[0]),
+        afy=float(acc[1]),
+        afz=float(acc[2]),
+        yaw=float(sp.yaw_rad or 0.0),
+        yaw_rate=float(sp.yaw_rate_rad_s or 0.0),
     )
 
 
 # ---- flight modes -------------------------------------------------------------------------------------------
 
-PX4_MODES: dict[str, tuple[int, int]] = {      # name -> (main_mode, sub_mode); custom_mode = main<<16 | sub<<24
-    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0),
-    "AUTO.READY": (4, 1), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3), "AUTO.MISSION": (4, 4),
-    "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "AUTO.FOLLOW_TARGET": (4, 8), "AUTO.PRECLAND": (4, 9),
-    "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0), "RATTITUDE": (8, 0),
+PX4_MODES: dict[str, tuple[int, int]] = {  # name -> (main_mode, sub_mode); custom_mode = main<<16 | sub<<24
+    "MANUAL": (1, 0),
+    "ALTCTL": (2, 0),
+    "POSCTL": (3, 0),
+    "AUTO.READY": (4, 1),
+    "AUTO.TAKEOFF": (4, 2),
+    "AUTO.LOITER": (4, 3),
+    "AUTO.MISSION": (4, 4),
+    "AUTO.RTL": (4, 5),
+    "AUTO.LAND": (4, 6),
+    "AUTO.FOLLOW_TARGET": (4, 8),
+    "AUTO.PRECLAND": (4, 9),
+    "ACRO": (5, 0),
+    "OFFBOARD": (6, 0),
+    "STABILIZED": (7, 0),
+    "RATTITUDE": (8, 0),
 }
 
 ARDUCOPTER_MODES: dict[str, int] = {
-    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "CIRCLE": 7,
-    "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18,
-    "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24,
-    "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28,
+    "STABILIZE": 0,
+    "ACRO": 1,
+    "ALT_HOLD": 2,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "CIRCLE": 7,
+    "LAND": 9,
+    "DRIFT": 11,
+    "SPORT": 13,
+    "FLIP": 14,
+    "AUTOTUNE": 15,
+    "POSHOLD": 16,
+    "BRAKE": 17,
+    "THROW": 18,
+    "AVOID_ADSB": 19,
+    "GUIDED_NOGPS": 20,
+    "SMART_RTL": 21,
+    "FLOWHOLD": 22,
+    "FOLLOW": 23,
+    "ZIGZAG": 24,
+    "SYSTEMID": 25,
+    "AUTOROTATE": 26,
+    "AUTO_RTL": 27,
+    "TURTLE": 28,
 }
 _ARDUCOPTER_NAMES = {v: k for k, v in ARDUCOPTER_MODES.items()}
 
 # Role -> mode name per autopilot (MAVSDK's mapping for Copter).
 ROLE_MODES: dict[Autopilot, dict[str, str]] = {
-    Autopilot.PX4: {"offboard": "OFFBOARD", "hold": "AUTO.LOITER", "land": "AUTO.LAND", "rtl": "AUTO.RTL",
-                    "takeoff": "AUTO.TAKEOFF"},
-    Autopilot.ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "rtl": "RTL",
-                          "takeoff": "GUIDED"},
+    Autopilot.PX4: {
+        "offboard": "OFFBOARD",
+        "hold": "AUTO.LOITER",
+        "land": "AUTO.LAND",
+        "rtl": "AUTO.RTL",
+        "takeoff": "AUTO.TAKEOFF",
+    },
+    Autopilot.ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "rtl": "RTL", "takeoff": "GUIDED"},
 }
 
 
@@ -175,6 +224,7 @@ def set_mode_params(autopilot: Autopilot, name: str, armed: bool = False) -> tup
 
 
 # ---- telemetry decode helpers ---------------------------------------------------------------------------------
+
 
 def is_armed(base_mode: int) -> bool:
     return bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED)

@@ -9,6 +9,7 @@ Ids: default sysid 245 / compid 190, MAVSDK's GCS ids, so a QGroundControl (255/
 confused with us. ArduCopter's GCS failsafe only counts traffic from SYSID_MYGCS (default 255): pass
 `sysid=255` if this GCS must keep that failsafe timer alive.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -35,8 +36,8 @@ TLOG_FLUSH_PERIOD_S = 0.5
 Handler = Callable[[Any], None]
 
 
-LONG_GAP_S = 0.5          # silence after which lost frames are estimated from the sender's rate, not seq alone
-_RATE_ALPHA = 0.05        # EWMA weight of one inter-arrival time in the rate estimate
+LONG_GAP_S = 0.5  # silence after which lost frames are estimated from the sender's rate, not seq alone
+_RATE_ALPHA = 0.05  # EWMA weight of one inter-arrival time in the rate estimate
 _RATE_MIN_SAMPLES = 10
 
 
@@ -98,7 +99,9 @@ class SenderStats:
         self._behind_seq, self._behind_run = None, 0
         if now_s is not None:
             if dt is not None and self.last_rx_s is not None:
-                self._mean_dt_s = dt if self._mean_dt_s is None else self._mean_dt_s + _RATE_ALPHA * (dt - self._mean_dt_s)
+                self._mean_dt_s = (
+                    dt if self._mean_dt_s is None else self._mean_dt_s + _RATE_ALPHA * (dt - self._mean_dt_s)
+                )
                 self._dt_samples += 1
             self.last_rx_s = now_s
 
@@ -110,7 +113,7 @@ class SenderStats:
         if self._behind_run < 3:
             self.duplicates += 1
             return
-        self.duplicates -= 2                     # the two before were the restart's first frames, not copies
+        self.duplicates -= 2  # the two before were the restart's first frames, not copies
         self.received += 2
         self._accept(seq, now_s, None)
 
@@ -160,8 +163,14 @@ class _Writer:
 class MavlinkLink:
     """A transport + pymavlink codec. Call `await open()`, run `run()` as a long-lived task, `send(msg)`."""
 
-    def __init__(self, target: Any, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_COMPID,
-                 tlog: str | Path | None = None, heartbeat_period_s: float = HEARTBEAT_PERIOD_S) -> None:
+    def __init__(
+        self,
+        target: Any,
+        sysid: int = DEFAULT_SYSID,
+        compid: int = DEFAULT_COMPID,
+        tlog: str | Path | None = None,
+        heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
+    ) -> None:
         if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
             raise ValueError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
         self.transport: Transport = target if _is_transport(target) else make_transport(target)
@@ -278,8 +287,11 @@ class MavlinkLink:
         self.transport.send(frame)
 
     def send_heartbeat(self) -> None:
-        self.mav.send(self.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+        self.mav.send(
+            self.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+            )
+        )
 
     def _now(self) -> float:
         loop = self._loop or asyncio.get_running_loop()

@@ -5,6 +5,7 @@ Owns: parsing connection URLs (pymavlink style `udpin:H:P`, `udpout:H:P`, `tcp:H
 Every transport has `await open()`, a non-blocking `send(data)`, `set_receiver(cb)` (called on the loop with raw
 bytes) and `close()`. Must not: parse MAVLink, block the loop, or read a clock.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -23,8 +24,24 @@ log = logging.getLogger(__name__)
 
 Receiver = Callable[[bytes], None]
 
-_BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000,
-          1500000, 2000000, 3000000)
+_BAUDS = (
+    1200,
+    2400,
+    4800,
+    9600,
+    19200,
+    38400,
+    57600,
+    115200,
+    230400,
+    460800,
+    500000,
+    921600,
+    1000000,
+    1500000,
+    2000000,
+    3000000,
+)
 
 
 class Transport(Protocol):
@@ -85,8 +102,10 @@ def parse_url(url: str) -> Endpoint:
         return Endpoint("serial", device=dev, baud=_baud(baud, url))
     if text.startswith("/dev/") or text.upper().startswith("COM"):
         return Endpoint("serial", device=text, baud=57600)
-    raise UserError(f"--connect {url!r}: unknown connection URL (expected udpin:H:P, udpout:H:P, tcp:H:P, "
-                    f"DEVICE,BAUD, udpin://H:P, tcp://H:P or serial://DEV:BAUD)")
+    raise UserError(
+        f"--connect {url!r}: unknown connection URL (expected udpin:H:P, udpout:H:P, tcp:H:P, "
+        f"DEVICE,BAUD, udpin://H:P, tcp://H:P or serial://DEV:BAUD)"
+    )
 
 
 def _host_port(rest: str, url: str, default_host: str) -> tuple[str, int]:
@@ -156,11 +175,10 @@ class UdpTransport(_Base):
         self.endpoint = endpoint
         self.description = str(endpoint)
         self._tr: asyncio.DatagramTransport | None = None
-        self._remote: tuple[str, int] | None = (
-            (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None)
+        self._remote: tuple[str, int] | None = (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         self._pinned = False
-        self._rx_addr: tuple[str, int] | None = None     # sender of the datagram being delivered
-        self.peers: dict[tuple[str, int], int] = {}      # udpin: datagrams per sender address
+        self._rx_addr: tuple[str, int] | None = None  # sender of the datagram being delivered
+        self.peers: dict[tuple[str, int], int] = {}  # udpin: datagrams per sender address
         self.other_peer_datagrams = 0
 
     async def open(self) -> None:
@@ -168,10 +186,12 @@ class UdpTransport(_Base):
         try:
             if self.endpoint.kind == "udpin":
                 self._tr, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagram(self), local_addr=(self.endpoint.host, self.endpoint.port))
+                    lambda: _Datagram(self), local_addr=(self.endpoint.host, self.endpoint.port)
+                )
             else:
                 self._tr, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagram(self), remote_addr=(self.endpoint.host, self.endpoint.port))
+                    lambda: _Datagram(self), remote_addr=(self.endpoint.host, self.endpoint.port)
+                )
         except OSError as exc:
             raise UserError(f"--connect {self.description}: cannot open UDP socket: {exc.strerror or exc}") from None
 
@@ -199,8 +219,7 @@ class UdpTransport(_Base):
         if self.endpoint.kind != "udpin" or addr is None or (self._pinned and addr == self._remote):
             return
         if self._pinned:
-            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr,
-                        *self._remote)  # type: ignore[misc]
+            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr, *self._remote)  # type: ignore[misc]
         else:
             log.info("udp %s: vehicle at %s:%d", self.description, *addr)
         self._remote, self._pinned = addr, True
@@ -251,8 +270,9 @@ class TcpTransport(_Base):
         while not self._closed:
             try:
                 self._lost.clear()
-                self._tr, _ = await loop.create_connection(lambda: _Stream(self), self.endpoint.host,
-                                                           self.endpoint.port)
+                self._tr, _ = await loop.create_connection(
+                    lambda: _Stream(self), self.endpoint.host, self.endpoint.port
+                )
                 log.info("tcp connected to %s", self.description)
                 await self._lost.wait()
                 self._tr = None
@@ -315,13 +335,14 @@ class SerialTransport(_Base):
 
     def _open_fd(self) -> int:
         import termios
+
         fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         try:
             attrs = termios.tcgetattr(fd)
-            attrs[0] = 0                                    # iflag: raw
-            attrs[1] = 0                                    # oflag
+            attrs[0] = 0  # iflag: raw
+            attrs[1] = 0  # oflag
             attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
-            attrs[3] = 0                                    # lflag: no echo, non-canonical
+            attrs[3] = 0  # lflag: no echo, non-canonical
             speed = getattr(termios, f"B{self.endpoint.baud}", termios.B57600)
             attrs[4] = attrs[5] = speed
             attrs[6][termios.VMIN] = 0
@@ -335,8 +356,9 @@ class SerialTransport(_Base):
         try:
             fd = self._open_fd()
         except OSError as exc:
-            raise UserError(f"--connect {self.description}: cannot open {self.endpoint.device}: "
-                            f"{exc.strerror}") from None
+            raise UserError(
+                f"--connect {self.description}: cannot open {self.endpoint.device}: {exc.strerror}"
+            ) from None
         self._attach(fd)
 
     def _attach(self, fd: int) -> None:
@@ -359,7 +381,7 @@ class SerialTransport(_Base):
                 self._hangup(exc.strerror or str(exc))
                 return
             raise
-        if not data:            # readable but nothing to read: end of file, the device is gone
+        if not data:  # readable but nothing to read: end of file, the device is gone
             self._hangup("end of file")
             return
         self._deliver(data)
@@ -372,7 +394,8 @@ class SerialTransport(_Base):
         self._out.clear()
         if not self._closed and (self._reopen_task is None or self._reopen_task.done()):
             self._reopen_task = asyncio.get_running_loop().create_task(
-                self._reopen(), name=f"serial reopen {self.description}")
+                self._reopen(), name=f"serial reopen {self.description}"
+            )
 
     async def _reopen(self) -> None:
         while not self._closed and self._fd is None:
@@ -480,5 +503,7 @@ def make_transport(target) -> Transport:  # type: ignore[no-untyped-def]
         return TcpTransport(ep)
     if ep.kind == "serial":
         return SerialTransport(ep)
-    raise UserError(f"--connect {ep}: {ep.kind} (server) connections are not supported by the GCS; "
-                    f"use tcp:HOST:PORT to connect to the vehicle")
+    raise UserError(
+        f"--connect {ep}: {ep.kind} (server) connections are not supported by the GCS; "
+        f"use tcp:HOST:PORT to connect to the vehicle"
+    )

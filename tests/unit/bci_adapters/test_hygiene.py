@@ -1,4 +1,5 @@
 """CommandFilter: staleness, confidence gate, dwell, refractory, unknown labels, and the log of reasons."""
+
 from __future__ import annotations
 
 import math
@@ -17,14 +18,14 @@ def cmd(t, intent=Intent.LEFT, conf=0.9, source="test", label=""):
 
 
 def test_stale_command_counts_as_no_command():
-    f = CommandFilter()                                   # default max age 1 s
+    f = CommandFilter()  # default max age 1 s
     assert f.current(0.0) is None
     assert f.push(cmd(10.0), 10.0)
     assert f.current(10.5).intent is Intent.LEFT
     assert f.current(11.0) is not None
     assert f.current(11.001) is None
     assert f.current(12.0) is None
-    assert f.log.count("stale", "max_age") == 1          # the transition is logged once
+    assert f.log.count("stale", "max_age") == 1  # the transition is logged once
     assert f.push(cmd(12.0, Intent.RIGHT), 12.0) and f.current(12.2).intent is Intent.RIGHT
 
 
@@ -48,7 +49,7 @@ def test_malformed_and_unknown_labels_rejected_and_counted():
     f = CommandFilter()
     assert not f.push(cmd(0.0, conf=math.nan))
     assert not f.push(cmd(0.0, conf=1.5))
-    assert not f.push(cmd(0.0, Intent.LAND))             # not in the default vocabulary
+    assert not f.push(cmd(0.0, Intent.LAND))  # not in the default vocabulary
     assert not f.push_label(0.0, "backflip", 0.9, "lsl")
     assert f.push_label(0.1, "Left-Hand", 0.9, "lsl") and f.current(0.1).intent is Intent.LEFT
     c = f.counters()
@@ -70,7 +71,7 @@ def test_dwell_needs_k_consistent_decisions():
     assert not f.push(cmd(0.4, Intent.FORWARD))
     assert not f.push(cmd(0.5, Intent.RIGHT))
     assert f.current(0.5).intent is Intent.LEFT
-    assert f.push(cmd(0.6, Intent.LEFT))                 # repeats of the current intent refresh it
+    assert f.push(cmd(0.6, Intent.LEFT))  # repeats of the current intent refresh it
     assert not f.push(cmd(0.7, Intent.RIGHT)) and not f.push(cmd(0.8, Intent.RIGHT))
     assert f.push(cmd(0.9, Intent.RIGHT)) and f.current(0.9).intent is Intent.RIGHT
     assert f.log.count("gated", "dwell") == 7
@@ -80,7 +81,7 @@ def test_refractory_blocks_changes_but_not_repeats():
     f = CommandFilter(refractory_s=1.0)
     assert f.push(cmd(0.0, Intent.LEFT))
     assert not f.push(cmd(0.5, Intent.RIGHT))
-    assert f.push(cmd(0.6, Intent.LEFT))                 # repeat refreshes
+    assert f.push(cmd(0.6, Intent.LEFT))  # repeat refreshes
     assert f.current(1.5).intent is Intent.LEFT
     assert f.push(cmd(1.0, Intent.RIGHT), 1.0)
     assert f.log.count("gated", "refractory") == 1
@@ -89,7 +90,7 @@ def test_refractory_blocks_changes_but_not_repeats():
 def test_shared_log_between_adapter_and_filter():
     shared = CommandLog()
     f = CommandFilter(log=shared)
-    shared.record(0.0, "dropped", "malformed", source="lsl")   # as an adapter would
+    shared.record(0.0, "dropped", "malformed", source="lsl")  # as an adapter would
     f.push(cmd(0.0))
     assert shared.summary() == {"dropped.malformed": 1, "received": 1, "accepted": 1}
 
@@ -113,9 +114,14 @@ def test_labels_tables():
         parse_class_list("left+left")
 
 
-events = st.lists(st.tuples(st.floats(0.0, 0.8), st.sampled_from(list(Intent)),
-                            st.one_of(st.floats(0, 1), st.just(math.nan), st.floats(1.01, 5))),
-                  max_size=60)
+events = st.lists(
+    st.tuples(
+        st.floats(0.0, 0.8),
+        st.sampled_from(list(Intent)),
+        st.one_of(st.floats(0, 1), st.just(math.nan), st.floats(1.01, 5)),
+    ),
+    max_size=60,
+)
 
 
 @settings(max_examples=200, deadline=None)

@@ -1,4 +1,5 @@
 """Spec parsing, entry-point discovery (including a third-party plugin) and one-line errors."""
+
 from __future__ import annotations
 
 import subprocess
@@ -66,7 +67,7 @@ def test_third_party_plugin_found_by_spec_name(tmp_path, monkeypatch):
     assert [c.intent for c in cmds] == [Intent.LEFT] * 4
     assert [round(c.t_s, 6) for c in cmds] == [0.1, 0.2, 0.3, 0.4]
     with pytest.raises(UserError, match="myplugin"):
-        open_adapter("myplugin:label=jump")              # the plugin's own validation, still one line
+        open_adapter("myplugin:label=jump")  # the plugin's own validation, still one line
 
 
 def test_plugin_that_fails_to_import_is_a_user_error(tmp_path, monkeypatch):
@@ -76,13 +77,23 @@ def test_plugin_that_fails_to_import_is_a_user_error(tmp_path, monkeypatch):
 
 
 def test_validate_cli_exit_codes():
-    good = subprocess.run([sys.executable, "-m", "bci_adapters.registry",
-                           "replay:docs/examples/replay_demo.jsonl,speed=2"],
-                          capture_output=True, text=True, cwd=ROOT, timeout=30)
+    good = subprocess.run(
+        [sys.executable, "-m", "bci_adapters.registry", "replay:docs/examples/replay_demo.jsonl,speed=2"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=30,
+    )
     assert good.returncode == 0 and "ReplayAdapter" in good.stdout
-    bad = subprocess.run([sys.executable, "-m", "bci_adapters.registry",
-                          "replay:tests/data/replay_bad/unknown_label.csv"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=30)
+    bad = subprocess.run(
+        [sys.executable, "-m", "bci_adapters.registry", "replay:tests/data/replay_bad/unknown_label.csv"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=30,
+    )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
-    assert bad.stderr.strip() == ("error: tests/data/replay_bad/unknown_label.csv:4: field 'label': expected a known "
-                                  "label (forward, left, right, up, down, hover, yaw_left, yaw_right, land), got 'jump'")
+    assert bad.stderr.strip() == (
+        "error: tests/data/replay_bad/unknown_label.csv:4: field 'label': expected a known "
+        "label (forward, left, right, up, down, hover, yaw_left, yaw_right, land), got 'jump'"
+    )

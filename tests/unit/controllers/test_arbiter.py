@@ -1,4 +1,5 @@
 """Shared-control arbiters and the ControlLaw: bounds, bad streams, dwell/hysteresis, limits, hand-over."""
+
 from __future__ import annotations
 
 import math
@@ -8,8 +9,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.arbiter import (BlendArbiter, BlendConfig, FlightStatus, ScoreConfig, SwitchingArbiter,
-                                 SwitchingConfig, blend, score_status, stream_problem)
+from controllers.arbiter import (
+    BlendArbiter,
+    BlendConfig,
+    FlightStatus,
+    ScoreConfig,
+    SwitchingArbiter,
+    SwitchingConfig,
+    blend,
+    score_status,
+    stream_problem,
+)
 from controllers.shared import MODES, ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import Authority, BciCommand, Intent
@@ -18,14 +28,27 @@ DT = 0.05
 
 statuses = st.builds(
     FlightStatus,
-    cross_track_m=st.floats(-5, 5), altitude_error_m=st.floats(-3, 3), along_track_m=st.floats(-30, 30),
-    speed_m_s=st.floats(0, 10), heading_error_rad=st.floats(-3.2, 3.2), fence_margin_m=st.one_of(st.floats(-5, 100), st.just(math.inf)),
-    bci_confidence=st.floats(0, 1), bci_age_s=st.one_of(st.floats(0, 5), st.just(math.inf)))
+    cross_track_m=st.floats(-5, 5),
+    altitude_error_m=st.floats(-3, 3),
+    along_track_m=st.floats(-30, 30),
+    speed_m_s=st.floats(0, 10),
+    heading_error_rad=st.floats(-3.2, 3.2),
+    fence_margin_m=st.one_of(st.floats(-5, 100), st.just(math.inf)),
+    bci_confidence=st.floats(0, 1),
+    bci_age_s=st.one_of(st.floats(0, 5), st.just(math.inf)),
+)
 
 
 def good(**kw) -> FlightStatus:
-    base = dict(cross_track_m=0.0, altitude_error_m=0.0, along_track_m=0.0, speed_m_s=3.0,
-                fence_margin_m=200.0, bci_confidence=0.8, bci_age_s=0.2)
+    base = dict(
+        cross_track_m=0.0,
+        altitude_error_m=0.0,
+        along_track_m=0.0,
+        speed_m_s=3.0,
+        fence_margin_m=200.0,
+        bci_confidence=0.8,
+        bci_age_s=0.2,
+    )
     base.update(kw)
     return FlightStatus(**base)
 
@@ -54,7 +77,7 @@ def test_score_is_the_worst_component():
 
 
 def test_switching_hands_over_with_hysteresis_and_dwell():
-    s, auths = run_switching([good()] * 100)                   # 5 s of good flight: the brain takes over
+    s, auths = run_switching([good()] * 100)  # 5 s of good flight: the brain takes over
     assert auths[0].holder == "assistant" and auths[-1].holder == "brain"
     assert sum(a.extra["switched"] for a in auths) == 1 and isinstance(auths[-1], Authority)
     # score between release and threshold: nobody switches
@@ -63,8 +86,7 @@ def test_switching_hands_over_with_hysteresis_and_dwell():
     _, a2 = run_switching([good()] * 100 + mid)
     assert all(a.holder == "brain" for a in a2[100:])
     # deviation beyond the threshold: the assistant takes over, and keeps it until below release
-    seq = ([good()] * 200 + [good(cross_track_m=1.1 * lim)] * 10 + [good(cross_track_m=0.6 * lim)] * 200
-           + [good()] * 100)
+    seq = [good()] * 200 + [good(cross_track_m=1.1 * lim)] * 10 + [good(cross_track_m=0.6 * lim)] * 200 + [good()] * 100
     _, a3 = run_switching(seq)
     holders = [a.holder for a in a3]
     assert holders[199] == "brain" and holders[200] == "assistant"
@@ -76,13 +98,13 @@ def test_switching_hands_over_with_hysteresis_and_dwell():
 
 def test_brain_dwell_delays_a_soft_handover_but_not_a_hard_one():
     cfg = SwitchingConfig()
-    s, _ = run_switching([good()] * 81)                        # brain took over at 4 s (tick 80)
+    s, _ = run_switching([good()] * 81)  # brain took over at 4 s (tick 80)
     assert s.holder == "brain" and s.since_switch_s < cfg.brain_dwell_s
     arb = SwitchingArbiter(cfg)
     lim = cfg.score.cross_track_limit_m
-    s_soft, a = arb.step(s, good(cross_track_m=1.2 * lim), DT)   # score 1.2: soft, dwell not over
+    s_soft, a = arb.step(s, good(cross_track_m=1.2 * lim), DT)  # score 1.2: soft, dwell not over
     assert a.holder == "brain"
-    s_hard, a = arb.step(s, good(cross_track_m=1.7 * lim), DT)   # score 1.7: hard
+    s_hard, a = arb.step(s, good(cross_track_m=1.7 * lim), DT)  # score 1.7: hard
     assert a.holder == "assistant" and a.extra["switched"]
     _, a = arb.step(s, good(bci_confidence=0.0), DT)
     assert a.holder == "assistant" and "confidence" in a.reason
@@ -95,10 +117,10 @@ def test_switching_properties(seq):
     c = ScoreConfig()
     for status, a in zip(seq, auths):
         assert a.alpha in (0.0, 1.0) and a.holder in ("brain", "assistant")
-        if stream_problem(status, c):                           # zero confidence, stale or absent: assistant
+        if stream_problem(status, c):  # zero confidence, stale or absent: assistant
             assert a.holder == "assistant" and a.alpha == 0.0
     duration = len(seq) * DT
-    assert s.switches <= duration / 2.0 + 1                     # never more than one switch per 2 s on average
+    assert s.switches <= duration / 2.0 + 1  # never more than one switch per 2 s on average
 
 
 @settings(max_examples=200, deadline=None)
@@ -125,6 +147,7 @@ def test_blend_alpha_falls_with_the_score_and_rises_with_confidence():
         for _ in range(200):
             s, a = arb.step(s, status, DT)
         return a.alpha
+
     assert settle(good(cross_track_m=0.1)) == pytest.approx(BlendConfig().alpha_max * math.sqrt((0.8 - 0.3) / 0.7))
     assert settle(good(cross_track_m=1.2)) < settle(good(cross_track_m=0.6)) < settle(good(cross_track_m=0.1))
     assert settle(good(cross_track_m=2.0)) == 0.0
@@ -145,13 +168,23 @@ TRACK = make_track("runway")
 GEN = ReferenceGenerator(TRACK, speed_m_s=3.0)
 vec3 = st.tuples(st.floats(-400, 400), st.floats(-400, 400), st.floats(-50, 5))
 vel3 = st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-5, 5))
-cmds = st.one_of(st.none(), st.builds(BciCommand, t_s=st.floats(0, 1000), intent=st.sampled_from(list(Intent)),
-                                      confidence=st.floats(0, 1), source=st.just("test")))
+cmds = st.one_of(
+    st.none(),
+    st.builds(
+        BciCommand,
+        t_s=st.floats(0, 1000),
+        intent=st.sampled_from(list(Intent)),
+        confidence=st.floats(0, 1),
+        source=st.just("test"),
+    ),
+)
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.sampled_from(MODES), st.lists(st.tuples(st.floats(0, 300), vec3, vel3, st.floats(-4, 4), cmds),
-                                        min_size=1, max_size=30))
+@given(
+    st.sampled_from(MODES),
+    st.lists(st.tuples(st.floats(0, 300), vec3, vel3, st.floats(-4, 4), cmds), min_size=1, max_size=30),
+)
 def test_control_law_output_never_exceeds_the_limits(mode, ticks):
     cfg = ControlConfig()
     law = ControlLaw(mode, cfg, TRACK)
@@ -190,22 +223,24 @@ def test_shared_gives_the_brain_authority_and_takes_it_back_when_the_stream_stop
         s, out = law.step(s, ref, ref.pos_ned_m, ref.vel_ned_m_s, ref.yaw_rad, bci, DT)
         alphas.append(out.authority.alpha)
     alphas = np.array(alphas)
-    assert alphas[150:290].min() == 1.0                         # brain flies from ~4 s
+    assert alphas[150:290].min() == 1.0  # brain flies from ~4 s
     stale = ScoreConfig().stale_s
-    assert alphas[int((15 + stale + 0.2) / DT):].max() == 0.0   # stale stream: the assistant, at once
+    assert alphas[int((15 + stale + 0.2) / DT) :].max() == 0.0  # stale stream: the assistant, at once
 
 
 def test_hand_over_to_the_assistant_is_bumpless():
     law = ControlLaw("shared", ControlConfig(), TRACK)
     s = law.initial_state()
     ref = None
-    for i in range(120):                                        # brain flying straight, 6 s
+    for i in range(120):  # brain flying straight, 6 s
         ref = GEN.at(i * DT)
-        s, out = law.step(s, ref, ref.pos_ned_m, ref.vel_ned_m_s, 0.0, BciCommand(i // 20, Intent.FORWARD, 0.9, "t"), DT)
+        s, out = law.step(
+            s, ref, ref.pos_ned_m, ref.vel_ned_m_s, 0.0, BciCommand(i // 20, Intent.FORWARD, 0.9, "t"), DT
+        )
     assert out.authority.holder == "brain"
     applied = out.vel_ned_m_s
     ref = GEN.at(120 * DT)
-    off = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 2.5, ref.pos_ned_m[2])     # suddenly 2.5 m right: hard hand-over
+    off = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 2.5, ref.pos_ned_m[2])  # suddenly 2.5 m right: hard hand-over
     s2, out2 = law.step(s, ref, off, applied, 0.0, BciCommand(6, Intent.FORWARD, 0.9, "t"), DT)
     assert out2.authority.holder == "assistant" and out2.authority.extra["switched"]
     assert np.linalg.norm(np.subtract(out2.vel_ned_m_s, applied)) < 0.2

@@ -1,4 +1,5 @@
 """The fuzzy gain tuner: tables equal the paper's, exact against scikit-fuzzy, broadcasting, symmetries."""
+
 from __future__ import annotations
 
 import re
@@ -11,10 +12,10 @@ from hypothesis import strategies as st
 
 from controllers.fuzzy import KD_RULES, KI_RULES, KP_RULES, LABELS, GainTuner, memberships
 
-fuzz = pytest.importorskip("skfuzzy")          # test-only dependency (pyproject [test] extra)
+fuzz = pytest.importorskip("skfuzzy")  # test-only dependency (pyproject [test] extra)
 
 TABLES_MD = Path(__file__).resolve().parents[2] / "data" / "paper_fuzzy_tables.md"
-STEP = 0.002          # fine enough: the sampled engine is within ~1e-5 of the exact centroid
+STEP = 0.002  # fine enough: the sampled engine is within ~1e-5 of the exact centroid
 U = np.round(np.arange(-3.0, 3.0 + STEP / 2, STEP), 10)
 
 
@@ -58,6 +59,7 @@ def test_memberships_form_a_partition_of_unity():
 
 # --- reference Mamdani engine built from scikit-fuzzy ----------------------------------------------------
 
+
 def _mf(label: str) -> np.ndarray:
     c = LABELS.index(label) - 3
     return fuzz.trimf(U, [max(c - 1, -3), c, min(c + 1, 3)])
@@ -82,7 +84,7 @@ def skfuzzy_reference(e: np.ndarray, ec: np.ndarray) -> np.ndarray:
                 if rows.size:
                     agg[rows] = np.fmax(agg[rows], np.fmin(w[rows, None], MF[table[i][j]][None, :]))
         out[t] = centroid_rows(agg)
-        for r in range(0, e.size, max(1, e.size // 7)):      # spot-check against skfuzzy's own (slow) centroid
+        for r in range(0, e.size, max(1, e.size // 7)):  # spot-check against skfuzzy's own (slow) centroid
             assert abs(out[t, r] - fuzz.defuzz(U, agg[r], "centroid")) < 1e-9
     return out
 
@@ -98,14 +100,18 @@ def centroid_rows(mfx: np.ndarray) -> np.ndarray:
 
 def skfuzzy_control_system():
     from skfuzzy import control as ctrl
+
     e = ctrl.Antecedent(U, "e")
     ec = ctrl.Antecedent(U, "ec")
     outs = [ctrl.Consequent(U, name, defuzzify_method="centroid") for name in ("dkp", "dki", "dkd")]
     for var in (e, ec, *outs):
         for lab in LABELS:
             var[lab] = MF[lab]
-    rules = [ctrl.Rule(e[a] & ec[b], tuple(o[t[i][j]] for o, t in zip(outs, (KP_RULES, KI_RULES, KD_RULES))))
-             for i, a in enumerate(LABELS) for j, b in enumerate(LABELS)]
+    rules = [
+        ctrl.Rule(e[a] & ec[b], tuple(o[t[i][j]] for o, t in zip(outs, (KP_RULES, KI_RULES, KD_RULES))))
+        for i, a in enumerate(LABELS)
+        for j, b in enumerate(LABELS)
+    ]
     return ctrl.ControlSystemSimulation(ctrl.ControlSystem(rules))
 
 
@@ -125,7 +131,7 @@ def test_exact_against_scikit_fuzzy_over_the_whole_square():
     assert np.abs(np.array(tuner.infer(x, y)) - skfuzzy_reference(x, y)).max() < 1e-3
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")   # inside skfuzzy.control with numpy 2
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # inside skfuzzy.control with numpy 2
 def test_reference_engine_matches_the_scikit_fuzzy_control_api():
     sim = skfuzzy_control_system()
     tuner = GainTuner.paper()
@@ -140,6 +146,7 @@ def test_reference_engine_matches_the_scikit_fuzzy_control_api():
 
 
 # --- API shape and properties -----------------------------------------------------------------------------
+
 
 def test_floats_in_floats_out_and_arrays_broadcast():
     tuner = GainTuner.paper()
@@ -169,14 +176,15 @@ def test_at_a_rule_peak_the_output_is_that_rules_set_centroid():
     # e = ZO, ec = ZO fires one rule at 1: Kp -> NS (peak -1), Ki -> PB (half triangle: centroid 3 - 1/3)
     dkp, dki, dkd = tuner.infer(0.0, 0.0)
     assert dkp == pytest.approx(-1.0) and dki == pytest.approx(3 - 1 / 3) and dkd == pytest.approx(-2.0)
-    dkp, dki, dkd = tuner.infer(-3.0, -3.0)        # NB, NB: PB, NB, PB
+    dkp, dki, dkd = tuner.infer(-3.0, -3.0)  # NB, NB: PB, NB, PB
     assert dkp == pytest.approx(3 - 1 / 3) and dki == pytest.approx(-3 + 1 / 3) and dkd == pytest.approx(3 - 1 / 3)
 
 
 def test_odd_table_gives_an_odd_surface_and_constant_table_a_constant():
     def lab(k):
         return LABELS[min(max(k, 0), 6)]
-    odd = [[lab(i + j - 3) for j in range(7)] for i in range(7)]        # the textbook antisymmetric table
+
+    odd = [[lab(i + j - 3) for j in range(7)] for i in range(7)]  # the textbook antisymmetric table
     const = [["PS"] * 7 for _ in range(7)]
     tuner = GainTuner(odd, const, odd)
     x = np.linspace(-3, 3, 61)
@@ -193,8 +201,8 @@ def test_symmetries_the_paper_tables_imply():
     x = np.linspace(-3, 3, 121)
     E, C = np.meshgrid(x, x, indexing="ij")
     kp, ki, kd = (np.asarray(v) for v in tuner.infer(E, C))
-    kp_m, ki_m, kd_m = (np.asarray(v) for v in tuner.infer(-E, C))      # mirrored e
-    kp_c, ki_c, kd_c = (np.asarray(v) for v in tuner.infer(E, -C))      # mirrored ec
+    kp_m, ki_m, kd_m = (np.asarray(v) for v in tuner.infer(-E, C))  # mirrored e
+    kp_c, ki_c, kd_c = (np.asarray(v) for v in tuner.infer(E, -C))  # mirrored ec
     inner = np.abs(E) <= 1.0 + 1e-12
     # rows NS == PS and ZO palindromic in Kp and Kd: symmetric in e and in ec for |e| <= 1
     assert np.allclose(kp[inner], kp_m[inner]) and np.allclose(kp[inner], kp_c[inner])
@@ -216,4 +224,4 @@ def test_outputs_bounded_and_continuous(e, ec, de, dc):
     b = tuner.infer(e + de, ec + dc)
     for u, v in zip(a, b):
         assert -3.0 < u < 3.0
-        assert abs(u - v) <= 25.0 * (abs(de) + abs(dc)) + 1e-12     # Lipschitz (slopes reach ~11 near set edges)
+        assert abs(u - v) <= 25.0 * (abs(de) + abs(dc)) + 1e-12  # Lipschitz (slopes reach ~11 near set edges)

@@ -1,4 +1,5 @@
 """Fuzzy-PID and fixed-gain outer loops: gains, quantisation, feed-forward, limits, bumpless reseed."""
+
 from __future__ import annotations
 
 import math
@@ -9,8 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers.fuzzy import GainTuner
-from controllers.fuzzy_pid import (AxisConfig, FixedPositionController, FuzzyPositionController,
-                                   PositionControllerConfig, limit_velocity)
+from controllers.fuzzy_pid import (
+    AxisConfig,
+    FixedPositionController,
+    FuzzyPositionController,
+    PositionControllerConfig,
+    limit_velocity,
+)
 from controllers.pid import PidGains
 from controllers.trajectory import Reference, ReferenceGenerator, make_track
 
@@ -43,8 +49,13 @@ def test_fuzzy_gains_follow_the_tuner_with_quantisation():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.tuples(*[st.floats(-20, 20)] * 3), st.tuples(*[st.floats(-20, 20)] * 3),
-       st.floats(0, 3), st.floats(0, 1), st.floats(0, 1))
+@given(
+    st.tuples(*[st.floats(-20, 20)] * 3),
+    st.tuples(*[st.floats(-20, 20)] * 3),
+    st.floats(0, 3),
+    st.floats(0, 1),
+    st.floats(0, 1),
+)
 def test_gains_are_never_negative(e, ec, ap, ai, ad):
     axis = AxisConfig(base=PidGains(0.1, 0.01, 0.01), alpha_p=ap, alpha_i=ai, alpha_d=ad)
     ctl = FuzzyPositionController(PositionControllerConfig(horizontal=axis, vertical=axis))
@@ -68,8 +79,9 @@ def test_on_the_reference_the_command_is_the_feed_forward():
         assert cmd.vel_ned_m_s == pytest.approx(r.vel_ned_m_s)
         assert cmd.acc_ned_m_s2 == r.acc_ned_m_s2 and cmd.yaw_rad == 0.46 and cmd.yaw_rate_rad_s == 0.01
         assert set(diag) >= {"kp", "ki", "kd", "e", "ec", "p", "i", "d", "terms"}
-    no_ff = FuzzyPositionController(PositionControllerConfig(velocity_feedforward=False,
-                                                             acceleration_feedforward=False))
+    no_ff = FuzzyPositionController(
+        PositionControllerConfig(velocity_feedforward=False, acceleration_feedforward=False)
+    )
     _, cmd, _ = no_ff.step(no_ff.initial_state(), r, r.pos_ned_m, r.vel_ned_m_s, 0.05)
     assert cmd.vel_ned_m_s == pytest.approx((0, 0, 0)) and cmd.acc_ned_m_s2 is None
 
@@ -78,8 +90,8 @@ def test_position_error_drives_a_correction_towards_the_reference():
     ctl = FuzzyPositionController()
     _, cmd, diag = ctl.step(ctl.initial_state(), ref_at(pos=(0, 0, -5)), (0.0, -0.5, -4.0), (0, 0, 0), 0.05)
     assert cmd.vel_ned_m_s[0] == pytest.approx(0.0, abs=1e-9)
-    assert cmd.vel_ned_m_s[1] > 0.3                             # east, back to the line
-    assert cmd.vel_ned_m_s[2] < -0.3                            # up (NED down negative)
+    assert cmd.vel_ned_m_s[1] > 0.3  # east, back to the line
+    assert cmd.vel_ned_m_s[2] < -0.3  # up (NED down negative)
     assert diag["e"] == pytest.approx((0.0, 0.5, -1.0))
 
 
@@ -108,7 +120,7 @@ def test_reseed_is_bumpless():
     r = ref_at(pos=(0, 0, -5), vel=(3.0, 0.0, 0.0))
     pos, vel = (0.0, -1.2, -5.3), (2.0, 1.0, 0.0)
     s, cmd0, _ = ctl.step(s, r, pos, vel, 0.05)
-    applied = (2.5, 0.8, 0.1)                                   # what the brain was flying
+    applied = (2.5, 0.8, 0.1)  # what the brain was flying
     s = ctl.reseed(s, applied)
     s, cmd, _ = ctl.step(s, r, pos, vel, 0.05)
     assert np.allclose(cmd.vel_ned_m_s, applied, atol=0.05)
@@ -141,4 +153,4 @@ def test_tracks_the_runway_through_a_velocity_loop():
     fixed = _track_runway(FixedPositionController())
     assert fuzzy < 0.1 and fixed < 0.1
     no_acc = _track_runway(FuzzyPositionController(PositionControllerConfig(acceleration_feedforward=False)))
-    assert fuzzy < no_acc                                       # acceleration feed-forward helps on the arc
+    assert fuzzy < no_acc  # acceleration feed-forward helps on the arc

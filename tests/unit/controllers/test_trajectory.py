@@ -1,4 +1,5 @@
 """Tracks, projection and the reference generator (controllers.trajectory)."""
+
 from __future__ import annotations
 
 import math
@@ -6,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from controllers.trajectory import (PathTrack, PointTrack, Projection, Reference, ReferenceGenerator,
-                                    make_track)
+from controllers.trajectory import PathTrack, PointTrack, Projection, Reference, ReferenceGenerator, make_track
 
 RUNWAY_L = 400.0 + 2 * math.pi * 50.0
 
@@ -18,17 +18,18 @@ def close(a, b, tol=1e-6):
 
 # --- geometry ---------------------------------------------------------------------------------------------
 
+
 def test_runway_default_geometry_matches_the_paper():
     t = make_track("runway")
     assert t.closed and t.altitude_m == 5.0
     assert t.length_m == pytest.approx(RUNWAY_L)
     arc = math.pi * 50.0
-    assert arc == pytest.approx(157.08, abs=0.01)          # the paper's 157 m arc
+    assert arc == pytest.approx(157.08, abs=0.01)  # the paper's 157 m arc
     p, tan, k = t.point(0.0)
-    assert close(p, (0, 0, -5)) and close(tan, (1, 0, 0)) and k == 0.0    # home, due north
+    assert close(p, (0, 0, -5)) and close(tan, (1, 0, 0)) and k == 0.0  # home, due north
     p, tan, k = t.point(200.0)
     assert close(p, (200, 0, -5)) and close(tan, (1, 0, 0))
-    p, tan, k = t.point(200.0 + arc / 2)                    # apex of the first arc: centre is east
+    p, tan, k = t.point(200.0 + arc / 2)  # apex of the first arc: centre is east
     assert close(p, (250, 50, -5)) and close(tan, (0, 1, 0)) and k == pytest.approx(1 / 50)
     p, tan, k = t.point(200.0 + arc)
     assert close(p, (200, 100, -5)) and close(tan, (-1, 0, 0))
@@ -38,16 +39,23 @@ def test_runway_default_geometry_matches_the_paper():
     assert close(p, (-50, 50, -5)) and close(tan, (0, -1, 0)) and k == pytest.approx(1 / 50)
     p, tan, _ = t.point(RUNWAY_L)
     assert close(p, (0, 0, -5)) and close(tan, (1, 0, 0))
-    assert close(t.point(RUNWAY_L + 10.0)[0], t.point(10.0)[0])     # wraps
+    assert close(t.point(RUNWAY_L + 10.0)[0], t.point(10.0)[0])  # wraps
 
 
 def test_runway_dimensions_are_parameters():
-    t = make_track("runway", altitude_m=8.0, straight_m=100.0, radius_m=30.0, turn="left",
-                   heading_rad=math.pi / 2, start_ne_m=(10.0, 20.0))
+    t = make_track(
+        "runway",
+        altitude_m=8.0,
+        straight_m=100.0,
+        radius_m=30.0,
+        turn="left",
+        heading_rad=math.pi / 2,
+        start_ne_m=(10.0, 20.0),
+    )
     assert t.length_m == pytest.approx(200 + 60 * math.pi)
     p, tan, k = t.point(0.0)
-    assert close(p, (10, 20, -8)) and close(tan, (0, 1, 0))            # heading east
-    p, tan, k = t.point(100 + 15 * math.pi)                            # left of east is north
+    assert close(p, (10, 20, -8)) and close(tan, (0, 1, 0))  # heading east
+    p, tan, k = t.point(100 + 15 * math.pi)  # left of east is north
     assert close(p, (40, 150, -8)) and k == pytest.approx(-1 / 30)
     assert close(t.point(t.length_m)[0], (10, 20, -8))
 
@@ -70,7 +78,7 @@ def test_square_and_line_and_hover_shapes():
     sq = make_track("square", side_m=40.0, corner_radius_m=4.0)
     assert sq.length_m == pytest.approx(4 * 32 + 2 * math.pi * 4)
     assert close(sq.point(sq.length_m)[0], sq.point(0.0)[0])
-    assert close(sq.point(32.0 + 2 * math.pi)[1], (0, 1, 0))          # after the first (right) corner: east
+    assert close(sq.point(32.0 + 2 * math.pi)[1], (0, 1, 0))  # after the first (right) corner: east
     sharp = make_track("square", side_m=10.0, corner_radius_m=0.0)
     assert sharp.length_m == pytest.approx(40.0)
     assert close(sharp.point(15.0)[0], (10, 5, -5)) and close(sharp.point(40.0)[0], (0, 0, -5))
@@ -93,6 +101,7 @@ def test_bad_track_names_and_dims_are_rejected_with_a_message():
 
 
 # --- projection -------------------------------------------------------------------------------------------
+
 
 def test_projection_recovers_arc_length_and_signed_cross_track():
     rng = np.random.default_rng(1)
@@ -119,15 +128,15 @@ def test_projection_recovers_arc_length_and_signed_cross_track():
 
 def test_cross_track_sign_is_right_of_travel():
     t = make_track("runway")
-    assert t.project((100.0, 2.0, -5.0)).cross_track_m == pytest.approx(2.0)     # heading north, east = right
+    assert t.project((100.0, 2.0, -5.0)).cross_track_m == pytest.approx(2.0)  # heading north, east = right
     assert t.project((100.0, -2.0, -5.0)).cross_track_m == pytest.approx(-2.0)
-    assert t.project((100.0, 98.0, -5.0)).cross_track_m == pytest.approx(2.0)    # heading south, west = right
-    assert t.project((250.5, 50.0, -5.0)).cross_track_m == pytest.approx(-0.5)   # outside the right turn
+    assert t.project((100.0, 98.0, -5.0)).cross_track_m == pytest.approx(2.0)  # heading south, west = right
+    assert t.project((250.5, 50.0, -5.0)).cross_track_m == pytest.approx(-0.5)  # outside the right turn
 
 
 def test_hint_keeps_the_segment_between_the_straights():
     t = make_track("runway")
-    mid = (100.0, 50.0, -5.0)                     # equidistant from both straights
+    mid = (100.0, 50.0, -5.0)  # equidistant from both straights
     a = t.project(mid, hint_s_m=100.0)
     b = t.project(mid, hint_s_m=457.0)
     assert a.s_m == pytest.approx(100.0) and a.cross_track_m == pytest.approx(50.0)
@@ -143,11 +152,11 @@ def test_hint_keeps_the_segment_between_the_straights():
 
 def test_projection_is_robust_at_the_start_finish_join():
     t = make_track("runway")
-    before = (-1.0, 0.5, -5.0)                    # just before the finish, on the last arc
+    before = (-1.0, 0.5, -5.0)  # just before the finish, on the last arc
     p = t.project(before)
     assert 0.0 <= p.s_m < t.length_m and p.s_m == pytest.approx(t.length_m - 1.01, abs=0.01)
     assert p.cross_track_m == pytest.approx(0.49, abs=0.01)
-    assert t.project(before, hint_s_m=0.5).s_m == pytest.approx(-1.01, abs=0.01)      # unwrapped near hint
+    assert t.project(before, hint_s_m=0.5).s_m == pytest.approx(-1.01, abs=0.01)  # unwrapped near hint
     assert t.project(before, hint_s_m=t.length_m).s_m == pytest.approx(t.length_m - 1.01, abs=0.01)
     after = (0.5, 0.0, -5.0)
     assert t.project(after, hint_s_m=t.length_m - 0.3).s_m == pytest.approx(t.length_m + 0.5)
@@ -171,6 +180,7 @@ def test_open_line_and_hover_measure_along_track_past_the_ends():
 
 # --- reference generator ----------------------------------------------------------------------------------
 
+
 def _run(gen: ReferenceGenerator, dt: float = 0.05, t_end: float | None = None) -> list[Reference]:
     t_end = gen.duration_s + 2.0 if t_end is None else t_end
     return [gen.at(i * dt) for i in range(int(t_end / dt) + 1)]
@@ -185,7 +195,7 @@ def test_reference_starts_at_rest_ramps_smoothly_and_cruises():
     refs = _run(gen, dt=0.05)
     v = np.array([r.vel_ned_m_s for r in refs])
     dv = np.linalg.norm(np.diff(v, axis=0), axis=1)
-    assert dv.max() < 0.05 * 1.3                       # |a| <= ~1.2 m/s^2: no velocity step anywhere
+    assert dv.max() < 0.05 * 1.3  # |a| <= ~1.2 m/s^2: no velocity step anywhere
     speeds = np.linalg.norm(v, axis=1)
     assert speeds.max() == pytest.approx(3.0, abs=1e-9)
     assert gen.at(100.0).speed_m_s == pytest.approx(3.0)
@@ -202,7 +212,7 @@ def test_reference_velocity_and_acceleration_are_derivatives():
         assert close(vel_fd, b.vel_ned_m_s, 1e-4)
         assert close(acc_fd, b.acc_ned_m_s2, 1e-3)
         assert b.yaw_rad == pytest.approx(math.atan2(b.vel_ned_m_s[1], b.vel_ned_m_s[0]), abs=1e-9)
-    arc = gen.at(80.0)                                  # on the first arc at cruise: centripetal, towards centre
+    arc = gen.at(80.0)  # on the first arc at cruise: centripetal, towards centre
     assert arc.curvature_1_m == pytest.approx(0.02)
     assert np.linalg.norm(arc.acc_ned_m_s2) == pytest.approx(9.0 / 50.0)
     to_centre = np.array([200.0, 50.0]) - np.array(arc.pos_ned_m[:2])
