@@ -477,7 +477,7 @@ class ReplayWriter:
 
     def open(self) -> Self:
         try:
-            self._file = open(self.path, "w", encoding="utf-8", newline="")
+            self._file = open(self.path, "w", encoding="utf-8", newline="")  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise UserError(f"--record {self.path}: cannot write ({exc.strerror or exc})") from None
         if self.t0_s is None:

@@ -62,7 +62,7 @@ def check_keyexpr(text: str) -> str:
 
     try:
         zenoh.KeyExpr(text)
-    except Exception as exc:  # zenoh.ZError
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError, or whatever else the native bindings raise
         raise ValueError(str(exc).split(" at /")[0]) from None
     return text
 
@@ -168,7 +168,7 @@ class ZenohAdapter:
         config = make_config(self.connect, self.listen)
         try:
             self._session = await self._loop.run_in_executor(None, zenoh.open, config)
-        except Exception as exc:  # zenoh.ZError: e.g. listen port in use
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError: e.g. listen port in use
             raise UserError(
                 f"--bci zenoh: cannot open a zenoh session "
                 f"(connect={list(self.connect)}, listen={list(self.listen)}): "
@@ -298,7 +298,7 @@ class CommandPublisher:
 
         try:
             self._session = zenoh.open(make_config(self.connect, self.listen))
-        except Exception as exc:  # zenoh.ZError
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError
             raise UserError(f"bci-publish: cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
         self._publisher = self._session.declare_publisher(self.keyexpr)
         return self

@@ -19,7 +19,7 @@ def main(argv: list[str]) -> int:
         print(f"== {name}", flush=True)
         try:
             importlib.import_module(f"benchmarks.{name}").main()
-        except Exception as exc:  # report and continue with the others
+        except Exception as exc:  # noqa: BLE001 - report and continue with the others
             failed += 1
             print(f"!! {name} failed: {exc!r}", flush=True)
         print(f"== {name} done in {time.perf_counter() - t0:.1f} s", flush=True)

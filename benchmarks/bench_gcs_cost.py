@@ -8,7 +8,8 @@ Over a MEASURE_S window on the track: process CPU % = `time.process_time()` delt
 including Rerun's worker); CPU per control tick = that CPU / control steps (everything the process does per
 tick) and, separately, `time.thread_time()` around the control law's `step` (the law alone). Peak RSS = VmHWM
 of the GCS process at exit (/proc/self/status; `getrusage(RUSAGE_SELF).ru_maxrss` is recorded as well, but on
-Linux it inherits the spawning benchmark process's peak across exec, so it overstates). Absolute figures on a shared machine.
+Linux it inherits the spawning benchmark process's peak across exec, so it overstates). Absolute figures on a shared
+machine.
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ the mock. Latency = arrival - push. In each flight the GCS cycles 3 s blocks of
   which sends at once unless immediate sends already used their 25 % share of the rate in the last second);
 - `next_tick`: the plain fixed-rate alternative (`send_now` hidden: the command waits for the next stream tick),
 so they are compared side by side on the same flight. Cases: 20 and 50 Hz, Rerun recording off and on
-(`gcs.sinks.rerun_sink.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `on_command` (LSL transport and the
-adapter thread's hand-over to the loop) and `on_command` -> arrival (the GCS + socket).
+(`gcs.sinks.rerun_sink.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `on_command` (LSL transport and
+the adapter thread's hand-over to the loop) and `on_command` -> arrival (the GCS + socket).
 """
 
 from __future__ import annotations

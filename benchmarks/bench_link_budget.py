@@ -181,8 +181,9 @@ def main() -> None:
         )
     b = _budget_flight()
     print(
-        f"   `{b['command']}`: exit {b['exit_code']}; setpoints {b['setpoint_hz']:.1f} Hz = {b['setpoint_b_s']:.0f} B/s,"
-        f" total uplink {b['uplink_b_s']:.0f} B/s (budget {BUDGET_B_S:.0f}) over {b['window_s']:.1f} s"
+        f"   `{b['command']}`: exit {b['exit_code']}; setpoints {b['setpoint_hz']:.1f} Hz"
+        f" = {b['setpoint_b_s']:.0f} B/s, total uplink {b['uplink_b_s']:.0f} B/s (budget {BUDGET_B_S:.0f})"
+        f" over {b['window_s']:.1f} s"
     )
     write(
         "link_budget",

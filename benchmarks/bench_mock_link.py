@@ -41,7 +41,7 @@ def _measure_speedup(requested: float, wall_s: float = 3.0) -> dict:
         while time.monotonic() < t_end:
             try:
                 data, addr = sock.recvfrom(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             if peer is None:
                 peer = addr
@@ -79,7 +79,7 @@ def _startup_to_armable(boot_s: float = 0.5) -> float:
         while time.monotonic() - t0 < 20.0:
             try:
                 data, addr = sock.recvfrom(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             for m in parser.parse_buffer(data) or []:
                 if m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import partial
 
 from benchmarks.common import spread, write
 from sitl_mock.sim import Simulator, Target
@@ -70,9 +71,9 @@ def main() -> None:
     results: dict = {"sim_seconds_per_run": SIM_SECONDS, "repeats": REPEATS, "unit": "simulated s per wall s"}
     for hz in (250, 500):
         for name, fn in (
-            ("hover", lambda: _hover(hz)),
-            ("track", lambda: _track(hz)),
-            ("track_gusts", lambda: _track(hz, 1.5)),
+            ("hover", partial(_hover, hz)),
+            ("track", partial(_track, hz)),
+            ("track_gusts", partial(_track, hz, 1.5)),
         ):
             samples = [fn() for _ in range(REPEATS)]
             wall, cpu = spread(s[0] for s in samples), spread(s[1] for s in samples)

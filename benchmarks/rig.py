@@ -78,8 +78,9 @@ BURNER_MAX_S = 120.0
 def burner_args(max_s: float = BURNER_MAX_S) -> list[str]:
     """A process spinning on one core; it also ends by itself after `max_s` in case its owner died."""
     code = (
-        "import time\nprint('BURN', flush=True)\nend = time.monotonic() + %r\n"
-        "while time.monotonic() < end: pass" % float(max_s)
+        "import time\nprint('BURN', flush=True)\n"
+        f"end = time.monotonic() + {float(max_s)!r}\n"
+        "while time.monotonic() < end: pass"
     )
     return [PY, "-c", code]
 
@@ -156,7 +157,7 @@ def fly_measured(
 
 
 def _on_term(flag: dict):
-    def handler(signum, frame):  # noqa: ARG001
+    def handler(signum, frame):
         flag["stop"] = True
 
     signal.signal(signal.SIGTERM, handler)
@@ -241,7 +242,6 @@ def gcs_main(spec: dict) -> None:
     out: dict = {"spec": spec}
 
     async def main() -> None:
-        loop = asyncio.get_running_loop()
         config = FlightConfig(
             connect=f"udpin:127.0.0.1:{spec['gcs_port']}",
             track=spec.get("track", "runway"),

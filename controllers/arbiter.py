@@ -83,7 +83,7 @@ def stream_problem(s: FlightStatus, c: ScoreConfig) -> str:
     if s.bci_age_s > c.stale_s:
         return "BCI stale"
     conf = s.bci_confidence
-    if not (conf == conf) or conf <= 0.0 or conf < c.min_confidence:
+    if conf != conf or conf <= 0.0 or conf < c.min_confidence:
         return "BCI confidence low"
     return ""
 

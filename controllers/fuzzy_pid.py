@@ -232,9 +232,9 @@ __all__ = [
     "AxisConfig",
     "FixedPositionController",
     "FuzzyPositionController",
+    "PidTerms",
     "PositionControllerConfig",
     "PositionControllerState",
     "VelocityCommand",
     "limit_velocity",
-    "PidTerms",
 ]

@@ -129,10 +129,7 @@ class ControlLaw:
         if fence_margin_m is None:
             fence_margin_m = self.config.fence_radius_m - math.hypot(pos[0], pos[1])
         speed = math.hypot(vel[0], vel[1])
-        if s_m is not None:
-            path_heading = self.track.heading_at(s_m)
-        else:
-            path_heading = ref.yaw_rad
+        path_heading = self.track.heading_at(s_m) if s_m is not None else ref.yaw_rad
         herr = _wrap(math.atan2(vel[1], vel[0]) - path_heading) if speed > 0.5 else 0.0
         age = state.brain.command_age_s
         return FlightStatus(xt, alt, along, speed, herr, fence_margin_m, state.bci_confidence, age), s_m

@@ -211,10 +211,7 @@ class PathTrack:
 
     # queries
     def _local(self, s_m: float) -> tuple[_Line | _Arc, float]:
-        if self.closed:
-            s_m = s_m % self.length_m
-        else:
-            s_m = min(max(s_m, 0.0), self.length_m)
+        s_m = s_m % self.length_m if self.closed else min(max(s_m, 0.0), self.length_m)
         for seg in self._segments:
             if s_m <= seg.s0_m + seg.length_m:
                 return seg, max(s_m - seg.s0_m, 0.0)
@@ -262,10 +259,9 @@ class PathTrack:
         assert best is not None
         if hint_s_m is not None and math.isfinite(hint_s_m):
             local = self._windowed(n, e, float(hint_s_m))
-            if local is not None:
-                if math.sqrt(local[0]) <= math.sqrt(best[0]) + self.relock_m:
-                    best = local
-        dist2, s, pn, pe, tn, te = best
+            if local is not None and math.sqrt(local[0]) <= math.sqrt(best[0]) + self.relock_m:
+                best = local
+        _dist2, s, pn, pe, tn, te = best
         dn, de = n - pn, e - pe
         cross = -te * dn + tn * de  # right normal of the tangent (tn, te) is (-te, tn)
         along = tn * dn + te * de

@@ -49,10 +49,7 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
             # again: I/O during the long part still wakes the loop at once; in the last millisecond it waits
             # at most that millisecond, right before the timer runs anyway.
             deadline = time.monotonic() + wall
-            if wall >= _EPOLL_RESOLUTION_S:
-                events = select(wall - _EPOLL_SLACK_S)
-            else:
-                events = select(0)
+            events = select(wall - _EPOLL_SLACK_S) if wall >= _EPOLL_RESOLUTION_S else select(0)
             if events:
                 return events
             rest = deadline - time.monotonic()

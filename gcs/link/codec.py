@@ -37,7 +37,7 @@ class Autopilot(str, enum.Enum):
     GENERIC = "generic"
 
     @classmethod
-    def from_heartbeat(cls, autopilot_field: int) -> "Autopilot":
+    def from_heartbeat(cls, autopilot_field: int) -> Autopilot:
         if autopilot_field == MAV_AUTOPILOT_PX4:
             return cls.PX4
         if autopilot_field == MAV_AUTOPILOT_ARDUPILOTMEGA:

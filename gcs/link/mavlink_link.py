@@ -153,7 +153,7 @@ class TlogWriter:
 class _Writer:
     """File-like sink pymavlink writes packed frames into: one frame per call."""
 
-    def __init__(self, link: "MavlinkLink") -> None:
+    def __init__(self, link: MavlinkLink) -> None:
         self.link = link
 
     def write(self, buf: bytes) -> None:

@@ -11,8 +11,6 @@ import contextlib
 import logging
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
 from gcs.link.mavlink_link import MavlinkLink
 
 log = logging.getLogger(__name__)

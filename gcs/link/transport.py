@@ -149,7 +149,7 @@ class _Base:
 
 
 class _Datagram(asyncio.DatagramProtocol):
-    def __init__(self, owner: "UdpTransport") -> None:
+    def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
@@ -239,7 +239,7 @@ class UdpTransport(_Base):
 
 
 class _Stream(asyncio.Protocol):
-    def __init__(self, owner: "TcpTransport") -> None:
+    def __init__(self, owner: TcpTransport) -> None:
         self.owner = owner
 
     def data_received(self, data: bytes) -> None:

@@ -251,7 +251,7 @@ def test_record_then_replay_reproduces_the_command_sequence(tmp_path, suffix):
     live, played, path = _record_then_replay(tmp_path, suffix, items)
     assert len(played) == len(live) == 4
     t_live = [c.t_s for _, c in live]
-    for (t_rel, cmd), lv in zip(played, live):
+    for (_t_rel, cmd), lv in zip(played, live):
         assert (cmd.intent, cmd.confidence, cmd.probabilities) == (lv[1].intent, lv[1].confidence, lv[1].probabilities)
     assert [t for t, _ in played] == pytest.approx([t - t_live[0] + 3.25 for t in t_live], abs=1e-9)
     rec = load(path)

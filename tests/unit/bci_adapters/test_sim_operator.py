@@ -63,7 +63,7 @@ def test_decoder_accuracy_confusion_and_confidence():
     c_ok, c_bad = conf[correct], conf[~correct]
     assert c_ok.mean() > c_bad.mean() + 0.1  # higher for correct decodes on average ...
     assert c_bad.max() > np.percentile(c_ok, 25)  # ... but overlapping
-    for _, _, c, probs in decoded[:50]:
+    for _, _, _c, probs in decoded[:50]:
         assert sum(p for _, p in probs) == pytest.approx(1.0) and len(probs) == 6
     # a given confusion matrix is honoured
     m = np.full((6, 6), 0.0)
@@ -149,7 +149,7 @@ def test_adapter_with_latency_longer_than_the_period_and_no_vehicle_yet():
             None if calls["n"] <= 3 else VehicleState(t_s=0.0, pos_ned_m=(10.0, 0.0, -5.0), vel_ned_m_s=(3.0, 0.0, 0.0))
         )
 
-    out, ad = clock.run(_collect("period=0.5,latency=1.2,seed=2", 6, state_fn, track), speedup=float("inf"))
+    out, _ad = clock.run(_collect("period=0.5,latency=1.2,seed=2", 6, state_fn, track), speedup=float("inf"))
     times = np.array([t for t, _ in out])
     assert np.allclose(times, (np.arange(4, 10) * 0.5) + 1.2, atol=1e-6)  # no decisions without a vehicle
     assert np.all(np.diff(times) > 0)

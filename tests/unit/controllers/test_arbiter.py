@@ -65,7 +65,7 @@ def run_switching(seq, arb=None):
 
 def test_score_is_the_worst_component():
     c = ScoreConfig()
-    score, worst, comp = score_status(good(cross_track_m=-0.75), c)
+    score, worst, _comp = score_status(good(cross_track_m=-0.75), c)
     assert worst == "cross_track" and score == pytest.approx(0.5)
     score, worst, _ = score_status(good(fence_margin_m=5.0), c)
     assert worst == "fence" and score == pytest.approx(0.75)
@@ -77,7 +77,7 @@ def test_score_is_the_worst_component():
 
 
 def test_switching_hands_over_with_hysteresis_and_dwell():
-    s, auths = run_switching([good()] * 100)  # 5 s of good flight: the brain takes over
+    _s, auths = run_switching([good()] * 100)  # 5 s of good flight: the brain takes over
     assert auths[0].holder == "assistant" and auths[-1].holder == "brain"
     assert sum(a.extra["switched"] for a in auths) == 1 and isinstance(auths[-1], Authority)
     # score between release and threshold: nobody switches
@@ -102,9 +102,9 @@ def test_brain_dwell_delays_a_soft_handover_but_not_a_hard_one():
     assert s.holder == "brain" and s.since_switch_s < cfg.brain_dwell_s
     arb = SwitchingArbiter(cfg)
     lim = cfg.score.cross_track_limit_m
-    s_soft, a = arb.step(s, good(cross_track_m=1.2 * lim), DT)  # score 1.2: soft, dwell not over
+    _s_soft, a = arb.step(s, good(cross_track_m=1.2 * lim), DT)  # score 1.2: soft, dwell not over
     assert a.holder == "brain"
-    s_hard, a = arb.step(s, good(cross_track_m=1.7 * lim), DT)  # score 1.7: hard
+    _s_hard, a = arb.step(s, good(cross_track_m=1.7 * lim), DT)  # score 1.7: hard
     assert a.holder == "assistant" and a.extra["switched"]
     _, a = arb.step(s, good(bci_confidence=0.0), DT)
     assert a.holder == "assistant" and "confidence" in a.reason
@@ -241,7 +241,7 @@ def test_hand_over_to_the_assistant_is_bumpless():
     applied = out.vel_ned_m_s
     ref = GEN.at(120 * DT)
     off = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 2.5, ref.pos_ned_m[2])  # suddenly 2.5 m right: hard hand-over
-    s2, out2 = law.step(s, ref, off, applied, 0.0, BciCommand(6, Intent.FORWARD, 0.9, "t"), DT)
+    _s2, out2 = law.step(s, ref, off, applied, 0.0, BciCommand(6, Intent.FORWARD, 0.9, "t"), DT)
     assert out2.authority.holder == "assistant" and out2.authority.extra["switched"]
     assert np.linalg.norm(np.subtract(out2.vel_ned_m_s, applied)) < 0.2
     # without reseeding, the PID's own command would have jumped

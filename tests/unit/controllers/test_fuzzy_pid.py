@@ -31,7 +31,7 @@ def test_fuzzy_gains_follow_the_tuner_with_quantisation():
     tuner = GainTuner.paper()
     h = cfg.horizontal
     e, ec = (0.2, -0.5, 0.1), (0.1, 0.3, -0.2)
-    gains, extra = ctl.gains_for(e, ec)
+    gains, _extra = ctl.gains_for(e, ec)
     for k, a in enumerate((h, h, cfg.vertical)):
         dkp, dki, dkd = tuner.infer(a.ke * e[k], a.kec * ec[k])
         assert gains[k].kp == pytest.approx(max(0, a.base.kp + a.alpha_p * dkp))
@@ -75,7 +75,7 @@ def test_fixed_controller_keeps_base_gains():
 def test_on_the_reference_the_command_is_the_feed_forward():
     for ctl in (FuzzyPositionController(), FixedPositionController()):
         r = ref_at(pos=(10, 5, -5), vel=(2.0, 1.0, 0.0), acc=(0.1, -0.2, 0.0), yaw=0.46)
-        s, cmd, diag = ctl.step(ctl.initial_state(), r, r.pos_ned_m, r.vel_ned_m_s, 0.05)
+        _s, cmd, diag = ctl.step(ctl.initial_state(), r, r.pos_ned_m, r.vel_ned_m_s, 0.05)
         assert cmd.vel_ned_m_s == pytest.approx(r.vel_ned_m_s)
         assert cmd.acc_ned_m_s2 == r.acc_ned_m_s2 and cmd.yaw_rad == 0.46 and cmd.yaw_rate_rad_s == 0.01
         assert set(diag) >= {"kp", "ki", "kd", "e", "ec", "p", "i", "d", "terms"}

@@ -17,7 +17,7 @@ def test_terms_add_up_and_state_is_frozen():
     s1, u, t = pid.step(s0, 1.0, 0.0, 0.1)
     assert t.p == pytest.approx(2.0) and t.i == pytest.approx(0.05) and t.d == 0.0  # no kick on first step
     assert u == pytest.approx(t.p + t.i + t.d) and not t.saturated
-    s2, u2, t2 = pid.step(s1, 1.0, 0.2, 0.1)  # measurement rose 0.2 in 0.1 s
+    s2, _u2, t2 = pid.step(s1, 1.0, 0.2, 0.1)  # measurement rose 0.2 in 0.1 s
     assert t2.d == pytest.approx(0.1 * -2.0) and t2.p == pytest.approx(1.6)
     assert t2.i == pytest.approx(0.05 + 0.5 * 0.8 * 0.1)
     with pytest.raises(AttributeError):
@@ -46,7 +46,7 @@ def test_derivative_low_pass_and_measured_rate():
     assert outs[0] > -0.1  # filtered: no instant jump
     assert outs[int(tau / 0.01)] == pytest.approx(-(1 - math.exp(-1)), abs=0.03)
     assert outs[-1] == pytest.approx(-1.0, abs=1e-3)
-    s2, u2, _ = Pid(PidGains(0, 0, 2.0)).step(PidState(), 0.0, 0.0, 0.05, measurement_rate=0.5)
+    _s2, u2, _ = Pid(PidGains(0, 0, 2.0)).step(PidState(), 0.0, 0.0, 0.05, measurement_rate=0.5)
     assert u2 == pytest.approx(-1.0)  # measured rate used directly on the first step
 
 
@@ -75,7 +75,7 @@ def test_gain_change_does_not_bump_the_integral_term():
     s = pid.initial_state()
     for _ in range(10):
         s, u, _ = pid.step(s, 1.0, 0.0, 0.1)
-    s2, u2, _ = pid.step(s, 0.0, 0.0, 0.1, gains_override=PidGains(0.0, 5.0, 0.0))
+    _s2, u2, _ = pid.step(s, 0.0, 0.0, 0.1, gains_override=PidGains(0.0, 5.0, 0.0))
     assert u2 == pytest.approx(u)  # the integral term is stored, not the sum
 
 
@@ -84,7 +84,7 @@ def test_bumpless_reseed():
     s = pid.initial_state()
     s, u, _ = pid.step(s, 1.0, 0.3, 0.05)
     s = pid.reseed(s, applied_output=0.9, setpoint=1.0, measurement=0.3)
-    s, u, t = pid.step(s, 1.0, 0.3, 0.05)
+    s, u, _t = pid.step(s, 1.0, 0.3, 0.05)
     assert u == pytest.approx(0.9 + 0.4 * 0.7 * 0.05, abs=1e-9)  # continues from the applied command
     s = pid.reseed(s, applied_output=50.0, setpoint=1.0, measurement=0.3)
     assert s.integral == pytest.approx(3.0 - 1.5 * 0.7)  # the applied command clamped to the output limit

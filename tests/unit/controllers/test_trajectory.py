@@ -92,7 +92,7 @@ def test_square_and_line_and_hover_shapes():
 def test_bad_track_names_and_dims_are_rejected_with_a_message():
     with pytest.raises(ValueError, match="unknown track 'oval'"):
         make_track("oval")
-    with pytest.raises(ValueError, match="unknown dimension.*radius"):
+    with pytest.raises(ValueError, match=r"unknown dimension.*radius"):
         make_track("line", radius_m=3.0)
     with pytest.raises(ValueError, match="radius"):
         make_track("runway", radius_m=-1.0)
