@@ -207,12 +207,12 @@ class GainTuner:
         # heights h[n, table, set] = max strength of the rules naming the set (scatter-max over 4 corners)
         off = self._flat_corner[i * 6 + j]  # (n, 4, 3) offsets table*7 + set
         off += (np.arange(n) * 21)[:, None, None]
-        h = np.zeros(n * 21)
-        h[off[:, 0, :]] = np.minimum(ge, gc)[:, None]
-        for c, w in ((1, np.minimum(ge, fc)), (2, np.minimum(fe, gc)), (3, np.minimum(fe, fc))):
-            ix = off[:, c, :]
-            h[ix] = np.maximum(h[ix], w[:, None])
-        h = h.reshape(n, 3, 7)
+        flat = np.zeros(n * 21)
+        flat[off[:, 0, :]] = np.minimum(ge, gc)[:, None]
+        for corner, w in ((1, np.minimum(ge, fc)), (2, np.minimum(fe, gc)), (3, np.minimum(fe, fc))):
+            ix = off[:, corner, :]
+            flat[ix] = np.maximum(flat[ix], w[:, None])
+        h = flat.reshape(n, 3, 7)
         f = h * (1.0 - 0.5 * h)  # F(h), area of a clipped unit ramp
         h0 = h[:, :, 0]
         h6 = h[:, :, 6]

@@ -17,11 +17,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import cast
 
 from controllers.fuzzy import GainTuner
 from controllers.pid import Pid, PidGains, PidLimits, PidState, PidTerms
 from controllers.trajectory import Reference
 from gcs.core.types import Vec3
+
+# per axis (north, east, down); built with tuple(... for k in range(3)), which mypy sees as tuple[X, ...]
+Axes3 = tuple[PidState, PidState, PidState]
+Gains3 = tuple[PidGains, PidGains, PidGains]
 
 AXES = ("n", "e", "d")
 
@@ -72,8 +77,8 @@ class VelocityCommand:
 
 @dataclass(frozen=True, slots=True)
 class PositionControllerState:
-    axes: tuple[PidState, PidState, PidState] = (PidState(), PidState(), PidState())
-    gains: tuple[PidGains, PidGains, PidGains] | None = None  # gains used at the last step
+    axes: Axes3 = (PidState(), PidState(), PidState())
+    gains: Gains3 | None = None  # gains used at the last step
     last_error_m: Vec3 = (0.0, 0.0, 0.0)
     last_ref_vel_m_s: Vec3 = (0.0, 0.0, 0.0)
     bump_m_s: Vec3 = (0.0, 0.0, 0.0)  # hand-over offset, decaying with bumpless_tau_s
@@ -112,15 +117,15 @@ class _PositionController:
     def initial_state(self) -> PositionControllerState:
         return PositionControllerState()
 
-    def gains_for(self, e: Vec3, ec: Vec3) -> tuple[tuple[PidGains, ...], dict]:
-        return tuple(a.base for a in self.axis_config), {}
+    def gains_for(self, e: Vec3, ec: Vec3) -> tuple[Gains3, dict]:
+        return cast(Gains3, tuple(a.base for a in self.axis_config)), {}
 
     def step(
         self, state: PositionControllerState, ref: Reference, pos_ned_m: Vec3, vel_ned_m_s: Vec3, dt_s: float
     ) -> tuple[PositionControllerState, VelocityCommand, dict]:
         cfg = self.config
-        e = tuple(ref.pos_ned_m[k] - pos_ned_m[k] for k in range(3))
-        ec = tuple(ref.vel_ned_m_s[k] - vel_ned_m_s[k] for k in range(3))
+        e = cast(Vec3, tuple(ref.pos_ned_m[k] - pos_ned_m[k] for k in range(3)))
+        ec = cast(Vec3, tuple(ref.vel_ned_m_s[k] - vel_ned_m_s[k] for k in range(3)))
         gains, extra = self.gains_for(e, ec)
         new_axes, outs, terms = [], [], []
         for k in range(3):
@@ -134,13 +139,15 @@ class _PositionController:
         ff = ref.vel_ned_m_s if cfg.velocity_feedforward else (0.0, 0.0, 0.0)
         bump = state.bump_m_s
         vel = limit_velocity(
-            tuple(ff[k] + outs[k] + bump[k] for k in range(3)), cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s
+            cast(Vec3, tuple(ff[k] + outs[k] + bump[k] for k in range(3))), cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s
         )
         decay = math.exp(-dt_s / cfg.bumpless_tau_s) if cfg.bumpless_tau_s > 0 else 0.0
-        bump = tuple(b * decay if abs(b * decay) > 1e-6 else 0.0 for b in bump)
+        bump = cast(Vec3, tuple(b * decay if abs(b * decay) > 1e-6 else 0.0 for b in bump))
         acc = ref.acc_ned_m_s2 if cfg.acceleration_feedforward else None
         cmd = VelocityCommand(vel, acc, ref.yaw_rad, ref.yaw_rate_rad_s)
-        new = PositionControllerState(tuple(new_axes), tuple(gains), e, ref.vel_ned_m_s, bump, state.steps + 1)
+        new = PositionControllerState(
+            cast(Axes3, tuple(new_axes)), cast(Gains3, tuple(gains)), e, ref.vel_ned_m_s, bump, state.steps + 1
+        )
         diag = {
             "kp": tuple(g.kp for g in gains),
             "ki": tuple(g.ki for g in gains),
@@ -170,29 +177,29 @@ class _PositionController:
         """
         axes = list(state.axes)
         if ref is not None and pos_ned_m is not None and vel_ned_m_s is not None:
-            err = tuple(ref.pos_ned_m[k] - pos_ned_m[k] for k in range(3))
-            ec = tuple(ref.vel_ned_m_s[k] - vel_ned_m_s[k] for k in range(3))
+            err = cast(Vec3, tuple(ref.pos_ned_m[k] - pos_ned_m[k] for k in range(3)))
+            ec = cast(Vec3, tuple(ref.vel_ned_m_s[k] - vel_ned_m_s[k] for k in range(3)))
             vref = ref.vel_ned_m_s
             gains, _ = self.gains_for(err, ec)
             # the derivative the next step will see (measured rate, see `step`)
             axes = [replace(a, d_filtered=ec[k], prev_measurement=-err[k]) for k, a in enumerate(axes)]
         else:
             err, vref = state.last_error_m, state.last_ref_vel_m_s
-            gains = state.gains or tuple(a.base for a in self.axis_config)
+            gains = state.gains or cast(Gains3, tuple(a.base for a in self.axis_config))
         if not self.config.velocity_feedforward:
             vref = (0.0, 0.0, 0.0)
         # The integrals restart from zero (while another holder flew they integrated errors that are not
         # the assistant's) and the whole difference to the applied command becomes an offset that decays
         # with bumpless_tau_s: the output is continuous, and no hand-over error is left stored in an
         # integrator to hold the vehicle off the track (a re-seeded integral with small Ki decays only slowly).
-        new_axes = tuple(replace(axes[k], integral=0.0) for k in range(3))
+        new_axes = cast(Axes3, tuple(replace(axes[k], integral=0.0) for k in range(3)))
         bump = []
         for k in range(3):
             pid_out = gains[k].kp * err[k] + gains[k].kd * new_axes[k].d_filtered
             lim = self.pids[k].limits
             pid_out = min(max(pid_out, lim.out_min), lim.out_max)
             bump.append(applied_vel_ned_m_s[k] - vref[k] - pid_out)
-        return replace(state, axes=new_axes, bump_m_s=tuple(bump))
+        return replace(state, axes=new_axes, bump_m_s=cast(Vec3, tuple(bump)))
 
 
 class FixedPositionController(_PositionController):
@@ -212,7 +219,7 @@ class FuzzyPositionController(_PositionController):
         super().__init__(config)
         self.tuner = tuner or GainTuner.paper()
 
-    def gains_for(self, e: Vec3, ec: Vec3) -> tuple[tuple[PidGains, ...], dict]:
+    def gains_for(self, e: Vec3, ec: Vec3) -> tuple[Gains3, dict]:
         gains, deltas = [], []
         for k, a in enumerate(self.axis_config):
             dkp, dki, dkd = self.tuner.infer(a.ke * e[k], a.kec * ec[k])
@@ -224,7 +231,7 @@ class FuzzyPositionController(_PositionController):
                     max(0.0, a.base.kd + a.alpha_d * dkd),
                 )
             )
-        return tuple(gains), {"dk": tuple(deltas)}
+        return cast(Gains3, tuple(gains)), {"dk": tuple(deltas)}
 
 
 __all__ = [

@@ -367,7 +367,7 @@ def make_track(name: str, altitude_m: float = 5.0, **dims: object) -> PathTrack 
     p: dict = {**allowed, **dims}
     if not (math.isfinite(float(altitude_m))):
         raise ValueError(f"track {name}: altitude must be finite, got {altitude_m!r}")
-    start = tuple(float(x) for x in p["start_ne_m"])  # type: ignore[union-attr]
+    start: tuple[float, float] = tuple(float(x) for x in p["start_ne_m"])  # type: ignore[assignment]  # (north, east)
     heading = float(p["heading_rad"])
     if name == "hover":
         return PointTrack("hover", start, heading, altitude_m)

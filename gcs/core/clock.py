@@ -14,6 +14,7 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
 from __future__ import annotations
 
 import asyncio
+import selectors
 import time
 from collections.abc import Coroutine
 from typing import Any, TypeVar
@@ -34,10 +35,11 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
             raise ValueError(f"speedup must be > 0, got {speedup!r}")
         self.speedup = float(speedup)
         self._t0 = time.monotonic()
-        select = self._selector.select
+        selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
+        select = selector.select
         factor = self.speedup
 
-        def scaled_select(timeout: float | None = None):  # type: ignore[no-untyped-def]
+        def scaled_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
             if timeout is None:
                 return select(None)
             wall = timeout / factor
@@ -57,7 +59,7 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
                 time.sleep(rest)
             return select(0)
 
-        self._selector.select = scaled_select  # type: ignore[method-assign]
+        selector.select = scaled_select  # type: ignore[method-assign]  # every wait of the loop passes here
 
     def time(self) -> float:
         return (time.monotonic() - self._t0) * self.speedup
@@ -76,9 +78,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def __init__(self, start_s: float = 0.0) -> None:
         super().__init__()
         self._now = float(start_s)
-        select = self._selector.select
+        selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
+        select = selector.select
 
-        def virtual_select(timeout: float | None = None):  # type: ignore[no-untyped-def]
+        def virtual_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
             events = select(0)
             if events or timeout is None:
                 return events if events or timeout == 0 else select(None)
@@ -86,7 +89,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
                 self._now += timeout
             return events
 
-        self._selector.select = virtual_select  # type: ignore[method-assign]
+        selector.select = virtual_select  # type: ignore[method-assign]  # every wait of the loop passes here
 
     def time(self) -> float:
         return self._now

@@ -15,11 +15,19 @@ T = TypeVar("T")
 _CLOSED = object()
 
 
+class _Mailbox(asyncio.Queue[object]):
+    """One subscriber's queue: unbounded, kept to `limit` values by `Topic.publish` (plus the close marker)."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__()
+        self.limit = limit
+
+
 class Topic(Generic[T]):
     def __init__(self, name: str = "") -> None:
         self.name = name
         self._latest: T | None = None
-        self._queues: list[asyncio.Queue] = []
+        self._queues: list[_Mailbox] = []
         self._closed = False
         self.published = 0
         self.dropped = 0  # values a slow subscriber never saw
@@ -40,8 +48,7 @@ class Topic(Generic[T]):
 
     async def subscribe(self, maxsize: int = 1, replay_latest: bool = False) -> AsyncIterator[T]:
         """Iterate over published values; at most `maxsize` are buffered (drop-oldest)."""
-        q: asyncio.Queue = asyncio.Queue()  # bounded by hand: `limit` values, plus the close marker
-        q.limit = max(1, maxsize)  # type: ignore[attr-defined]
+        q = _Mailbox(max(1, maxsize))
         if replay_latest and self._latest is not None:
             q.put_nowait(self._latest)
         self._queues.append(q)
@@ -50,7 +57,7 @@ class Topic(Generic[T]):
                 value = await q.get()
                 if value is _CLOSED:
                     return
-                yield value
+                yield value  # type: ignore[misc]  # anything but the close marker was published as a T
         finally:
             if q in self._queues:
                 self._queues.remove(q)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Any
 
 from gcs.core.types import Setpoint, SetpointFrame
 
@@ -235,7 +236,7 @@ def wrap_pi(angle_rad: float) -> float:
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def statustext_text(msg) -> str:  # type: ignore[no-untyped-def]
+def statustext_text(msg: Any) -> str:
     """STATUSTEXT.text as str (pymavlink gives str or bytes depending on version), NULs stripped."""
     text = msg.text
     if isinstance(text, bytes):

@@ -16,9 +16,12 @@ import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from gcs.core.errors import UserError
+
+if TYPE_CHECKING:
+    from gcs.core.loopback import LoopbackEnd
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +155,7 @@ class _Datagram(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
-    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         self.owner._on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:
@@ -199,7 +202,7 @@ class UdpTransport(_Base):
     def connected(self) -> bool:
         return self._tr is not None and self._remote is not None
 
-    def _on_datagram(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
+    def _on_datagram(self, data: bytes, addr: tuple[Any, ...]) -> None:
         addr = (addr[0], addr[1])
         if self.endpoint.kind == "udpin":
             self.peers[addr] = self.peers.get(addr, 0) + 1
@@ -219,7 +222,7 @@ class UdpTransport(_Base):
         if self.endpoint.kind != "udpin" or addr is None or (self._pinned and addr == self._remote):
             return
         if self._pinned:
-            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr, *self._remote)  # type: ignore[misc]
+            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr, *self._remote)  # type: ignore[misc]  # pinned: _remote is set
         else:
             log.info("udp %s: vehicle at %s:%d", self.description, *addr)
         self._remote, self._pinned = addr, True
@@ -472,7 +475,7 @@ class SerialTransport(_Base):
 class LoopbackTransport(_Base):
     """Adapts a `gcs.core.loopback.LoopbackEnd` (in-process flights, any loop incl. virtual time)."""
 
-    def __init__(self, end) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, end: LoopbackEnd) -> None:
         super().__init__()
         self.end = end
         self.description = f"loopback:{getattr(end, 'name', 'end')}"
@@ -492,7 +495,7 @@ class LoopbackTransport(_Base):
         self.end.set_receiver(None)
 
 
-def make_transport(target) -> Transport:  # type: ignore[no-untyped-def]
+def make_transport(target: str | Endpoint | LoopbackEnd) -> Transport:
     """A transport for a URL string, an `Endpoint`, or a loopback end (anything with send/set_receiver)."""
     if hasattr(target, "send") and hasattr(target, "set_receiver") and not isinstance(target, (str, Endpoint)):
         return LoopbackTransport(target)
