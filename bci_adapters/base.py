@@ -18,6 +18,7 @@ blocking libraries run in one thread that hands data in with `loop.call_soon_thr
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, Self
@@ -49,7 +50,7 @@ class BciAdapter(Protocol):
     def commands(self) -> AsyncIterator[BciCommand]: ...
 
 
-async def drain(queue) -> AsyncIterator[BciCommand]:  # type: ignore[no-untyped-def]
+async def drain(queue: asyncio.Queue[BciCommand | None]) -> AsyncIterator[BciCommand]:
     """Yield commands a thread-edge adapter put on `queue` until it puts None (the source ended)."""
     while True:
         cmd = await queue.get()

@@ -22,6 +22,7 @@ import math
 from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 from gcs.core.types import DEFAULT_VOCABULARY, BciCommand, Intent
 
@@ -139,7 +140,7 @@ class CommandFilter:
         """Offer one command (arrived at `now_s`, default `cmd.t_s`). True if it is now the current one."""
         now = cmd.t_s if now_s is None else now_s
         rec = self.log.record
-        kw = dict(source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence)
+        kw: dict[str, Any] = dict(source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence)
         rec(now, RECEIVED, "sample", **kw)
         if not (
             math.isfinite(cmd.t_s)
@@ -187,7 +188,7 @@ class CommandFilter:
         return True
 
     def push_label(
-        self, t_s: float, label: str, confidence: float, source: str, now_s: float | None = None, **fields: object
+        self, t_s: float, label: str, confidence: float, source: str, now_s: float | None = None, **fields: Any
     ) -> bool:
         """Map a raw label first (unknown → dropped and counted), then `push`."""
         intent = labels.map_label(label)
@@ -196,7 +197,7 @@ class CommandFilter:
             return False
         return self.push(
             BciCommand(t_s=t_s, intent=intent, confidence=confidence, source=source, label=label, **fields), now_s
-        )  # type: ignore[arg-type]
+        )
 
     def reject_label(self, now_s: float, label: str, source: str, detail: str = "") -> None:
         """Count a label that maps to no intent (adapters call this through their shared `CommandLog`)."""

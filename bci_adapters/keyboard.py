@@ -26,12 +26,15 @@ import sys
 import termios
 import tty
 from collections.abc import AsyncIterator
-from typing import Self
+from typing import TYPE_CHECKING, Literal, Self
 
 from gcs.core.errors import UserError
 from gcs.core.types import DEFAULT_VOCABULARY, BciCommand, Intent
 
 from .base import AdapterContext, parse_kv
+
+if TYPE_CHECKING:
+    from .sim_operator import SimOperator
 
 KEYMAP: dict[bytes, Intent] = {
     b"\x1b[A": Intent.FORWARD,
@@ -107,7 +110,7 @@ class KeyboardAdapter:
         self.seed = int(seed)
         self.rng = random.Random(seed)
         self._presses = 0
-        self._sim = None
+        self._sim: SimOperator | Literal[False] | None = None  # False: sim_operator unavailable
         self.latch = latch
         self.repeat_s = float(repeat_s)
         self.keys_pressed = 0
@@ -245,7 +248,7 @@ class KeyboardAdapter:
             t_s=now, intent=intent, confidence=confidence, source=self.name, label=intent.value, probabilities=probs
         )
 
-    def _decoder(self):  # type: ignore[no-untyped-def]
+    def _decoder(self) -> SimOperator | None:
         if self._sim is None:
             try:
                 from .sim_operator import OperatorConfig, SimOperator

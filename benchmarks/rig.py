@@ -24,6 +24,7 @@ import tempfile
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
+from typing import Any
 
 PY = sys.executable
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,6 +60,7 @@ def child(args: list[str], ready: str | None = None, timeout_s: float = 15.0):
         cwd=ROOT,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
+    assert proc.stdout is not None  # stdout=PIPE
     try:
         line = ""
         if ready is not None:
@@ -262,7 +264,7 @@ def gcs_main(spec: dict) -> None:
         if control != "autopilot":
             from bci_adapters import registry
             from controllers.trajectory import make_track
-            from gcs.flight.flight import pipeline
+            from gcs.flight import pipeline
 
             track = make_track(config.track, altitude_m=config.altitude_m)
             law = pipeline.SharedControl(control, track=track)
@@ -311,7 +313,8 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        fl.streamer.send_now = None  # SharedControl.on_command then only submits
+                        # SharedControl.on_command then only submits
+                        fl.streamer.send_now = None  # type: ignore[method-assign,assignment]  # hides the method
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -344,7 +347,7 @@ def gcs_main(spec: dict) -> None:
                 rate_hz=fl.streamer.rate_hz,
                 requested_rate_hz=fl.streamer.requested_rate_hz,
                 control_steps=len(probe["step_cpu"]) - n_steps0,
-                law_ticks=(fl.law.ticks - ticks0) if ticks0 is not None else None,
+                law_ticks=(getattr(fl.law, "ticks", 0) - ticks0) if ticks0 is not None else None,
                 up_bytes=probe["up_bytes"] - up0,
                 down_bytes=probe["down_bytes"] - down0,
                 up_types=dict(probe["up_types"]),
@@ -363,7 +366,7 @@ def gcs_main(spec: dict) -> None:
         link = flight.link
         send0, outgoing0, on_bytes0 = link.send, link._on_outgoing, link._on_bytes
 
-        def send(msg):  # type: ignore[no-untyped-def]
+        def send(msg: Any) -> None:
             send0(msg)
             if probe.get("measuring") and msg.get_type() == SPTLN:
                 probe["sends"].append(time.monotonic())
@@ -378,7 +381,8 @@ def gcs_main(spec: dict) -> None:
             if probe.get("measuring"):
                 probe["down_bytes"] += len(data)
 
-        link.send, link._on_outgoing, link._on_bytes = send, on_outgoing, on_bytes
+        probes = send, on_outgoing, on_bytes
+        link.send, link._on_outgoing, link._on_bytes = probes  # type: ignore[method-assign]  # wrap the link's own
         if count_types:
             from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -392,32 +396,32 @@ def gcs_main(spec: dict) -> None:
                         n, b = probe["up_types"].get(k, (0, 0))
                         probe["up_types"][k] = (n + 1, b + len(frame))
 
-            def typed(msg) -> None:  # type: ignore[no-untyped-def]
+            def typed(msg: Any) -> None:
                 if probe.get("measuring"):
                     k = msg.get_type()
                     n, b = probe["down_types"].get(k, (0, 0))
                     probe["down_types"][k] = (n + 1, b + len(msg.get_msgbuf()))
 
-            link._on_outgoing = on_outgoing_typed
+            link._on_outgoing = on_outgoing_typed  # type: ignore[method-assign]  # a probe, as above
             link.add_handler(typed)
         step0 = flight.law.step
 
-        def step(*a, **kw):  # type: ignore[no-untyped-def]
+        def step(*a: Any, **kw: Any) -> Any:
             c = time.thread_time()
             r = step0(*a, **kw)
             if probe.get("measuring"):
                 probe["step_cpu"].append(time.thread_time() - c)
             return r
 
-        flight.law.step = step
+        flight.law.step = step  # type: ignore[method-assign]  # a probe around the law's own step
         if law is not None:
             on_cmd0 = law.on_command
 
-            def on_command(cmd, now_s):  # type: ignore[no-untyped-def]
+            def on_command(cmd: Any, now_s: float) -> Any:
                 probe["commands"].append((time.monotonic(), cmd.intent.value))
                 return on_cmd0(cmd, now_s)
 
-            law.on_command = on_command
+            law.on_command = on_command  # type: ignore[method-assign]  # a probe around the law's own on_command
         try:
             result = await flight.run()
         finally:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 from gcs.core.types import Authority, Vec3
 
@@ -214,4 +215,4 @@ class BlendArbiter:
 def blend(alpha: float, brain: Vec3, assistant: Vec3) -> Vec3:
     """alpha * brain + (1 - alpha) * assistant, alpha clipped to [0, 1]."""
     a = min(max(float(alpha), 0.0), 1.0)
-    return tuple(a * b + (1.0 - a) * s for b, s in zip(brain, assistant))  # type: ignore[return-value]
+    return cast(Vec3, tuple(a * b + (1.0 - a) * s for b, s in zip(brain, assistant)))

@@ -222,7 +222,9 @@ class UdpTransport(_Base):
         if self.endpoint.kind != "udpin" or addr is None or (self._pinned and addr == self._remote):
             return
         if self._pinned:
-            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr, *self._remote)  # type: ignore[misc]  # pinned: _remote is set
+            was = self._remote
+            assert was is not None  # set whenever _pinned is
+            log.warning("udp %s: the vehicle now talks from %s:%d (was %s:%d)", self.description, *addr, *was)
         else:
             log.info("udp %s: vehicle at %s:%d", self.description, *addr)
         self._remote, self._pinned = addr, True

@@ -21,7 +21,7 @@ def test_terms_add_up_and_state_is_frozen():
     assert t2.d == pytest.approx(0.1 * -2.0) and t2.p == pytest.approx(1.6)
     assert t2.i == pytest.approx(0.05 + 0.5 * 0.8 * 0.1)
     with pytest.raises(AttributeError):
-        s2.integral = 3.0  # type: ignore[misc]
+        s2.integral = 3.0  # type: ignore[misc]  # frozen: the point of the test
     assert s0 == PidState()  # inputs untouched
 
 
