@@ -21,6 +21,8 @@ The raw stamp and the correction are kept in `BciCommand.raw_timestamp` / `clock
 Stream loss (inlet lost) is detected, logged and counted; the thread resolves again and input resumes when
 the outlet returns. Malformed samples and unknown labels are dropped and counted in the `CommandLog`.
 Use on a real-time (or scaled) loop: LSL's clock is wall time.
+
+liblsl's own log: see `quiet_liblsl` (its INFO lines are kept off stderr unless the user configures LSL).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import asyncio
 import json
 import logging
 import math
+import os
+import tempfile
 import threading
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -51,6 +55,63 @@ PROB_SUM_TOLERANCE = 0.05
 QUEUE_MAX = 1000
 CLOCK_SANITY_S = 30.0  # a first sample further than this from local_clock() is on another clock
 STREAM = "stream"  # CommandLog action for stream events (connected, lost, silent, resumed)
+
+
+# liblsl logs to stderr (loguru) at INFO unless configured otherwise, so its first use in a process prints
+# "... api_config.cpp:126   INFO| Loaded default config". That line appears only when liblsl finds no
+# configuration and runs on its defaults; we then hand it those same defaults with the log level lowered to
+# loguru's WARNING (-1): liblsl's warnings and errors (a socket it cannot open, a broken transmission) still
+# show, its INFO lines do not. A configuration of the user's (LSLAPICFG, or lsl_api.cfg in the working
+# directory, ~/lsl_api/ or /etc/lsl_api/: liblsl's search order) is left alone, its log level included;
+# `[log] level = 0` there brings the INFO lines back.
+LIBLSL_QUIET_CONFIG = "[log]\nlevel = -1\n"
+LIBLSL_CONFIG_FILES = ("lsl_api.cfg", "~/lsl_api/lsl_api.cfg", "/etc/lsl_api/lsl_api.cfg")
+_liblsl_quieted = False
+
+
+def user_lsl_config() -> str | None:
+    """The LSL configuration of the user's that liblsl would read in this process (None: liblsl's defaults)."""
+    env = os.environ.get("LSLAPICFG")
+    if env:
+        return env
+    for name in LIBLSL_CONFIG_FILES:
+        path = os.path.expanduser(name)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def quiet_liblsl() -> None:
+    """Keep liblsl's INFO lines off stderr (see LIBLSL_QUIET_CONFIG); call before this process first uses LSL.
+
+    Once per process; a no-op where the user has an LSL configuration or liblsl has already read its own.
+    Raises ImportError without pylsl.
+    """
+    global _liblsl_quieted
+    import pylsl
+
+    if _liblsl_quieted:
+        return
+    _liblsl_quieted = True
+    if user_lsl_config() is not None:
+        return
+    set_config_content = getattr(pylsl, "set_config_content", None)  # pylsl >= 1.18.2 on liblsl >= 1.17.6
+    if set_config_content is not None:
+        try:
+            set_config_content(LIBLSL_QUIET_CONFIG)
+            return
+        except RuntimeError:  # pylsl on an older liblsl (PYLSL_LIB): fall through
+            pass
+    # Older pylsl or liblsl: LSLAPICFG, which liblsl reads once, when it loads its configuration. Set it only
+    # while protocol_version() makes liblsl do that, so no child process inherits it.
+    with tempfile.NamedTemporaryFile("w", prefix="brainpilot-liblsl-", suffix=".cfg", delete=False) as f:
+        f.write(LIBLSL_QUIET_CONFIG)
+    os.environ["LSLAPICFG"] = f.name
+    try:
+        pylsl.protocol_version()
+    finally:
+        del os.environ["LSLAPICFG"]
+        os.unlink(f.name)
 
 
 def _positive(text: str) -> float:
@@ -237,7 +298,7 @@ class LslAdapter:
             flags=frozenset({"nowait"}),
         )
         try:
-            import pylsl  # noqa: F401
+            quiet_liblsl()
         except ImportError as exc:
             raise UserError(f"--bci lsl: pylsl is not installed ({exc}); pip install 'brainpilot[lsl]'") from None
         context = context or AdapterContext()
@@ -267,6 +328,7 @@ class LslAdapter:
         self._queue = asyncio.Queue(maxsize=QUEUE_MAX)
         self._first = self._loop.create_future()
         self._stop.clear()
+        quiet_liblsl()  # before the thread's first resolve (an adapter built without from_spec)
         self._thread = threading.Thread(target=self._run, name=f"lsl-{self.predicate()}", daemon=True)
         self._thread.start()
         if self.wait:

@@ -211,6 +211,9 @@ def outlet_main(name: str, out_path: str) -> None:
     about 3 commands/s, above any real BCI decoder's rate, and within the streamer's share of immediate sends)."""
     import pylsl
 
+    from bci_adapters.lsl import quiet_liblsl
+
+    quiet_liblsl()
     flag = {"stop": False}
     _on_term(flag)
     info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, f"bench-{os.getpid()}")

@@ -6,11 +6,15 @@ Prints "ready" once the outlet exists, then pushes one sample per period, cyclin
 labels "bad"/"nan" push malformed vectors; epoch-markers: string markers stamped with Unix-epoch nanoseconds,
 as Timeflux's Send node does, instead of LSL's clock), until killed.
 """
+
 import sys
 import time
 
 import pylsl
 
+from bci_adapters.lsl import quiet_liblsl
+
+quiet_liblsl()  # no liblsl INFO line on this helper's stderr either
 kind, name, source_id, seq = sys.argv[1:5]
 period = float(sys.argv[5]) if len(sys.argv) > 5 else 0.05
 labels = seq.split(",")
@@ -36,7 +40,7 @@ while True:
     elif kind == "codes":
         outlet.push_sample([int(label)])
     else:
-        if label == "bad":                      # malformed: sums to 2
+        if label == "bad":  # malformed: sums to 2
             p = [0.5] * len(classes)
         elif label == "nan":
             p = [float("nan")] * len(classes)
