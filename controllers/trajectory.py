@@ -230,7 +230,7 @@ class PathTrack:
 
     def sample(self, step_m: float = 1.0) -> list[Vec3]:
         """Points every ~step_m along the track (for plots), both ends included."""
-        n = max(2, int(math.ceil(self.length_m / step_m)) + 1)
+        n = max(2, math.ceil(self.length_m / step_m) + 1)
         return [self.point(self.length_m * i / (n - 1))[0] for i in range(n)]
 
     def _candidate(
