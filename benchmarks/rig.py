@@ -10,6 +10,7 @@ Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock f
 are measurement probes, not control logic: the GCS itself still reads only its loop clock.
 Layout: sim --udpout--> relay:B ; relay:A --> GCS udpin:G ; GCS replies to A ; relay forwards them to the sim.
 """
+
 from __future__ import annotations
 
 import json
@@ -23,6 +24,7 @@ import tempfile
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
+from typing import Any
 
 PY = sys.executable
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,8 +52,15 @@ def _end(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 @contextmanager
 def child(args: list[str], ready: str | None = None, timeout_s: float = 15.0):
     """Popen `args` (stdout piped); wait for a line starting with `ready`; always terminated on exit."""
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None  # stdout=PIPE
     try:
         line = ""
         if ready is not None:
@@ -70,8 +79,11 @@ BURNER_MAX_S = 120.0
 
 def burner_args(max_s: float = BURNER_MAX_S) -> list[str]:
     """A process spinning on one core; it also ends by itself after `max_s` in case its owner died."""
-    code = ("import time\nprint('BURN', flush=True)\nend = time.monotonic() + %r\n"
-            "while time.monotonic() < end: pass" % float(max_s))
+    code = (
+        "import time\nprint('BURN', flush=True)\n"
+        f"end = time.monotonic() + {float(max_s)!r}\n"
+        "while time.monotonic() < end: pass"
+    )
     return [PY, "-c", code]
 
 
@@ -82,8 +94,15 @@ def burner():
         yield proc
 
 
-def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, busy: bool = False,
-                 sim_args: tuple[str, ...] = (), timeout_s: float = 120.0) -> dict:
+def fly_measured(
+    spec: dict,
+    *,
+    relay: bool = False,
+    outlet: str | None = None,
+    busy: bool = False,
+    sim_args: tuple[str, ...] = (),
+    timeout_s: float = 120.0,
+) -> dict:
     """One measured flight; returns the GCS child's RESULT plus `relay` / `outlet` logs when used."""
     from sitl_mock.runner import SimProcess
 
@@ -93,18 +112,26 @@ def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, 
     with ExitStack() as stack:
         sim_port = gcs_port
         if relay:
-            _, line = stack.enter_context(child([PY, "-m", "benchmarks.rig", "relay", str(gcs_port),
-                                                 str(tmp / "relay.json")], ready="RELAY"))
+            _, line = stack.enter_context(
+                child([PY, "-m", "benchmarks.rig", "relay", str(gcs_port), str(tmp / "relay.json")], ready="RELAY")
+            )
             sim_port = int(line.split()[1])
         if outlet:
-            stack.enter_context(child([PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json")],
-                                      ready="OUTLET"))
-        stack.enter_context(SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}",
-                                       "--boot-time", "0", *sim_args))
+            stack.enter_context(
+                child([PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json")], ready="OUTLET")
+            )
+        stack.enter_context(
+            SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}", "--boot-time", "0", *sim_args)
+        )
         if busy:
             stack.enter_context(burner())
-        proc = subprocess.Popen([PY, "-m", "benchmarks.rig", "gcs", json.dumps(spec)], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        proc = subprocess.Popen(
+            [PY, "-m", "benchmarks.rig", "gcs", json.dumps(spec)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
         try:
             out, err = proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -130,9 +157,11 @@ def fly_measured(spec: dict, *, relay: bool = False, outlet: str | None = None, 
 
 # ---- child roles ------------------------------------------------------------------------------------------------
 
+
 def _on_term(flag: dict):
-    def handler(signum, frame):  # noqa: ARG001
+    def handler(signum, frame):
         flag["stop"] = True
+
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
 
@@ -144,15 +173,15 @@ def relay_main(gcs_port: int, out_path: str) -> None:
 
     flag = {"stop": False}
     _on_term(flag)
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # GCS side
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # sim side
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # GCS side
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # sim side
     a.bind(("127.0.0.1", 0))
     b.bind(("127.0.0.1", 0))
     gcs_addr = ("127.0.0.1", gcs_port)
     sim_addr = None
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    arrivals: list[tuple[float, float, float, float]] = []     # (t_mono, vx, vy, vz)
+    arrivals: list[tuple[float, float, float, float]] = []  # (t_mono, vx, vy, vz)
     up_bytes = down_bytes = 0
     print(f"RELAY {b.getsockname()[1]}", flush=True)
     while not flag["stop"]:
@@ -182,6 +211,9 @@ def outlet_main(name: str, out_path: str) -> None:
     about 3 commands/s, above any real BCI decoder's rate, and within the streamer's share of immediate sends)."""
     import pylsl
 
+    from bci_adapters.lsl import quiet_liblsl
+
+    quiet_liblsl()
     flag = {"stop": False}
     _on_term(flag)
     info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, f"bench-{os.getpid()}")
@@ -215,13 +247,19 @@ def gcs_main(spec: dict) -> None:
     out: dict = {"spec": spec}
 
     async def main() -> None:
-        loop = asyncio.get_running_loop()
-        config = FlightConfig(connect=f"udpin:127.0.0.1:{spec['gcs_port']}", track=spec.get("track", "runway"),
-                              altitude_m=float(spec.get("altitude_m", 3.0)), duration_s=measure_s + warmup_s + 30.0,
-                              control=control, stream_hz=float(spec.get("rate_hz", 20.0)),
-                              budget_bytes_s=spec.get("budget_bytes_s"), signal_action="hold",
-                              heartbeat_timeout_s=15.0, ready_timeout_s=30.0)
-        if spec.get("keep_vehicle_streams"):          # leave the vehicle's default telemetry untrimmed
+        config = FlightConfig(
+            connect=f"udpin:127.0.0.1:{spec['gcs_port']}",
+            track=spec.get("track", "runway"),
+            altitude_m=float(spec.get("altitude_m", 3.0)),
+            duration_s=measure_s + warmup_s + 30.0,
+            control=control,
+            stream_hz=float(spec.get("rate_hz", 20.0)),
+            budget_bytes_s=spec.get("budget_bytes_s"),
+            signal_action="hold",
+            heartbeat_timeout_s=15.0,
+            ready_timeout_s=30.0,
+        )
+        if spec.get("keep_vehicle_streams"):  # leave the vehicle's default telemetry untrimmed
             import dataclasses
 
             config = dataclasses.replace(config, session=dataclasses.replace(config.session, unused_streams=()))
@@ -229,7 +267,7 @@ def gcs_main(spec: dict) -> None:
         if control != "autopilot":
             from bci_adapters import registry
             from controllers.trajectory import make_track
-            from gcs.flight.flight import pipeline
+            from gcs.flight import pipeline
 
             track = make_track(config.track, altitude_m=config.altitude_m)
             law = pipeline.SharedControl(control, track=track)
@@ -244,8 +282,16 @@ def gcs_main(spec: dict) -> None:
             sink = viz.RerunSink(f"save={rerun_path}")
             extra.append(viz.flight_task(sink))
 
-        probe: dict = {"sends": [], "commands": [], "phases": [], "step_cpu": [], "up_bytes": 0, "down_bytes": 0,
-                       "up_types": {}, "down_types": {}}
+        probe: dict = {
+            "sends": [],
+            "commands": [],
+            "phases": [],
+            "step_cpu": [],
+            "up_bytes": 0,
+            "down_bytes": 0,
+            "up_types": {},
+            "down_types": {},
+        }
         flight: Flight | None = None
 
         async def measure(fl: Flight) -> None:
@@ -270,7 +316,8 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        fl.streamer.send_now = None          # SharedControl.on_command then only submits
+                        # SharedControl.on_command then only submits
+                        fl.streamer.send_now = None  # type: ignore[method-assign,assignment]  # hides the method
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -293,14 +340,22 @@ def gcs_main(spec: dict) -> None:
                 await asyncio.sleep(measure_s)
             w1, c1 = time.monotonic(), time.process_time()
             probe["measuring"] = False
-            out.update(window_wall_s=w1 - w0, window_cpu_s=c1 - c0, window_t0=w0, window_t1=w1,
-                       setpoints_sent=fl.streamer.setpoints_sent - sent0,
-                       immediate_sends=fl.streamer.immediate_sends - imm0,
-                       rate_hz=fl.streamer.rate_hz, requested_rate_hz=fl.streamer.requested_rate_hz,
-                       control_steps=len(probe["step_cpu"]) - n_steps0,
-                       law_ticks=(fl.law.ticks - ticks0) if ticks0 is not None else None,
-                       up_bytes=probe["up_bytes"] - up0, down_bytes=probe["down_bytes"] - down0,
-                       up_types=dict(probe["up_types"]), down_types=dict(probe["down_types"]))
+            out.update(
+                window_wall_s=w1 - w0,
+                window_cpu_s=c1 - c0,
+                window_t0=w0,
+                window_t1=w1,
+                setpoints_sent=fl.streamer.setpoints_sent - sent0,
+                immediate_sends=fl.streamer.immediate_sends - imm0,
+                rate_hz=fl.streamer.rate_hz,
+                requested_rate_hz=fl.streamer.requested_rate_hz,
+                control_steps=len(probe["step_cpu"]) - n_steps0,
+                law_ticks=(getattr(fl.law, "ticks", 0) - ticks0) if ticks0 is not None else None,
+                up_bytes=probe["up_bytes"] - up0,
+                down_bytes=probe["down_bytes"] - down0,
+                up_types=dict(probe["up_types"]),
+                down_types=dict(probe["down_types"]),
+            )
             fl.request_abort("benchmark window over")
 
         measure.__name__ = "measure"
@@ -314,7 +369,7 @@ def gcs_main(spec: dict) -> None:
         link = flight.link
         send0, outgoing0, on_bytes0 = link.send, link._on_outgoing, link._on_bytes
 
-        def send(msg):  # type: ignore[no-untyped-def]
+        def send(msg: Any) -> None:
             send0(msg)
             if probe.get("measuring") and msg.get_type() == SPTLN:
                 probe["sends"].append(time.monotonic())
@@ -329,7 +384,8 @@ def gcs_main(spec: dict) -> None:
             if probe.get("measuring"):
                 probe["down_bytes"] += len(data)
 
-        link.send, link._on_outgoing, link._on_bytes = send, on_outgoing, on_bytes
+        probes = send, on_outgoing, on_bytes
+        link.send, link._on_outgoing, link._on_bytes = probes  # type: ignore[method-assign]  # wrap the link's own
         if count_types:
             from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -343,32 +399,32 @@ def gcs_main(spec: dict) -> None:
                         n, b = probe["up_types"].get(k, (0, 0))
                         probe["up_types"][k] = (n + 1, b + len(frame))
 
-            def typed(msg) -> None:  # type: ignore[no-untyped-def]
+            def typed(msg: Any) -> None:
                 if probe.get("measuring"):
                     k = msg.get_type()
                     n, b = probe["down_types"].get(k, (0, 0))
                     probe["down_types"][k] = (n + 1, b + len(msg.get_msgbuf()))
 
-            link._on_outgoing = on_outgoing_typed
+            link._on_outgoing = on_outgoing_typed  # type: ignore[method-assign]  # a probe, as above
             link.add_handler(typed)
         step0 = flight.law.step
 
-        def step(*a, **kw):  # type: ignore[no-untyped-def]
+        def step(*a: Any, **kw: Any) -> Any:
             c = time.thread_time()
             r = step0(*a, **kw)
             if probe.get("measuring"):
                 probe["step_cpu"].append(time.thread_time() - c)
             return r
 
-        flight.law.step = step
+        flight.law.step = step  # type: ignore[method-assign]  # a probe around the law's own step
         if law is not None:
             on_cmd0 = law.on_command
 
-            def on_command(cmd, now_s):  # type: ignore[no-untyped-def]
+            def on_command(cmd: Any, now_s: float) -> Any:
                 probe["commands"].append((time.monotonic(), cmd.intent.value))
                 return on_cmd0(cmd, now_s)
 
-            law.on_command = on_command
+            law.on_command = on_command  # type: ignore[method-assign]  # a probe around the law's own on_command
         try:
             result = await flight.run()
         finally:
@@ -383,11 +439,12 @@ def gcs_main(spec: dict) -> None:
             out["rerun_stats"] = sink.stats
 
     try:
-        if spec.get("profile"):                  # cProfile the whole GCS process (for docs/performance.md)
+        if spec.get("profile"):  # cProfile the whole GCS process (for docs/performance.md)
             import cProfile
 
-            cProfile.runctx("clock.run(main(), speedup=1.0)", globals(), {"clock": clock, "main": main},
-                            spec["profile"])
+            cProfile.runctx(
+                "clock.run(main(), speedup=1.0)", globals(), {"clock": clock, "main": main}, spec["profile"]
+            )
         else:
             clock.run(main(), speedup=1.0)
     finally:

@@ -4,6 +4,7 @@ Owns: `wrap_pi`, `euler_to_quat_wxyz`, `quat_wxyz_to_euler` (aerospace ZYX conve
 floats in radians. Every package uses these instead of its own copy, so a convention is fixed in one place.
 Must not: hold state, import anything but the standard library.
 """
+
 from __future__ import annotations
 
 import math
@@ -21,10 +22,12 @@ def euler_to_quat_wxyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tup
     cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
     cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
     cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 def quat_wxyz_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:

@@ -10,17 +10,19 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
   timer (trio's MockClock idea). Use it with in-memory transports only: an in-process mock and GCS run a
   60 s flight in a fraction of a second, deterministically.
 """
+
 from __future__ import annotations
 
 import asyncio
+import selectors
 import time
 from collections.abc import Coroutine
 from typing import Any, TypeVar
 
 T = TypeVar("T")
 
-_EPOLL_RESOLUTION_S = 0.002    # shorter waits do not use epoll's timeout at all
-_EPOLL_SLACK_S = 0.0011        # epoll's timeout granularity (1 ms, rounded up) plus margin
+_EPOLL_RESOLUTION_S = 0.002  # shorter waits do not use epoll's timeout at all
+_EPOLL_SLACK_S = 0.0011  # epoll's timeout granularity (1 ms, rounded up) plus margin
 
 
 class ScaledTimeLoop(asyncio.SelectorEventLoop):
@@ -33,10 +35,11 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
             raise ValueError(f"speedup must be > 0, got {speedup!r}")
         self.speedup = float(speedup)
         self._t0 = time.monotonic()
-        select = self._selector.select
+        selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
+        select = selector.select
         factor = self.speedup
 
-        def scaled_select(timeout: float | None = None):  # type: ignore[no-untyped-def]
+        def scaled_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
             if timeout is None:
                 return select(None)
             wall = timeout / factor
@@ -48,10 +51,7 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
             # again: I/O during the long part still wakes the loop at once; in the last millisecond it waits
             # at most that millisecond, right before the timer runs anyway.
             deadline = time.monotonic() + wall
-            if wall >= _EPOLL_RESOLUTION_S:
-                events = select(wall - _EPOLL_SLACK_S)
-            else:
-                events = select(0)
+            events = select(wall - _EPOLL_SLACK_S) if wall >= _EPOLL_RESOLUTION_S else select(0)
             if events:
                 return events
             rest = deadline - time.monotonic()
@@ -59,7 +59,7 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
                 time.sleep(rest)
             return select(0)
 
-        self._selector.select = scaled_select  # type: ignore[method-assign]
+        selector.select = scaled_select  # type: ignore[method-assign]  # every wait of the loop passes here
 
     def time(self) -> float:
         return (time.monotonic() - self._t0) * self.speedup
@@ -78,9 +78,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def __init__(self, start_s: float = 0.0) -> None:
         super().__init__()
         self._now = float(start_s)
-        select = self._selector.select
+        selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
+        select = selector.select
 
-        def virtual_select(timeout: float | None = None):  # type: ignore[no-untyped-def]
+        def virtual_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
             events = select(0)
             if events or timeout is None:
                 return events if events or timeout == 0 else select(None)
@@ -88,7 +89,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
                 self._now += timeout
             return events
 
-        self._selector.select = virtual_select  # type: ignore[method-assign]
+        selector.select = virtual_select  # type: ignore[method-assign]  # every wait of the loop passes here
 
     def time(self) -> float:
         return self._now
