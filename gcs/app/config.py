@@ -13,6 +13,7 @@ Every bad input is one `gcs.core.errors.UserError` line naming file, section, ke
 absent keeps its default; optional keys (default "unset") are simply left out of the file.
 Must not: open connections, import heavy optional dependencies, or read clocks.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,9 +28,26 @@ from typing import Any
 
 import tomlkit
 
-from gcs.app.config_schema import (CONTROLS, LOG_LEVELS, REMOVED, TRACKS, TURNS, BciSection, Config,  # noqa: F401
-                               ConnectionConfig, FlightSection, LineDims, LoggingSection, RerunSection,
-                               RunwayDims, SquareDims, StreamerSection, TrackSection, ZenohSection, rules_of)
+from gcs.app.config_schema import (  # noqa: F401
+    CONTROLS,
+    LOG_LEVELS,
+    REMOVED,
+    TRACKS,
+    TURNS,
+    BciSection,
+    Config,
+    ConnectionConfig,
+    FlightSection,
+    LineDims,
+    LoggingSection,
+    RerunSection,
+    RunwayDims,
+    SquareDims,
+    StreamerSection,
+    TrackSection,
+    ZenohSection,
+    rules_of,
+)
 from gcs.core.errors import UserError
 
 # ---------------------------------------------------------------------------------------- load
@@ -63,9 +81,10 @@ def loads_config(text: str | bytes, source: str = "<config>") -> Config:
     return _validate(data, source)
 
 
-def _validate(data: Mapping[str, Any], source: str, names: Mapping[str, str] | None = None,
-              given: Mapping[str, Any] | None = None) -> Config:
-    from gcs.app.config_model import validate    # pydantic: imported when a config is checked, not by every command
+def _validate(
+    data: Mapping[str, Any], source: str, names: Mapping[str, str] | None = None, given: Mapping[str, Any] | None = None
+) -> Config:
+    from gcs.app.config_model import validate  # pydantic: imported when a config is checked, not by every command
 
     return validate(data, source, names=names, given=given)
 
@@ -95,8 +114,13 @@ def get(config: Config, dotted: str) -> Any:
     return obj
 
 
-def apply_overrides(config: Config, overrides: Mapping[str, Any], *, names: Mapping[str, str] | None = None,
-                    source: str = "command line") -> Config:
+def apply_overrides(
+    config: Config,
+    overrides: Mapping[str, Any],
+    *,
+    names: Mapping[str, str] | None = None,
+    source: str = "command line",
+) -> Config:
     """A new Config with `overrides` (dotted key → value) applied on top: flags win over the file.
 
     Values that are None are skipped (an argparse flag left at default None does not override the file).
@@ -121,26 +145,46 @@ def apply_overrides(config: Config, overrides: Mapping[str, Any], *, names: Mapp
 
 # ------------------------------------------------------------------ adapters to the consumers' configs
 
+
 def to_flight_config(config: Config, connect: Any = None) -> Any:
     """`gcs.flight.flight.FlightConfig` for this config (`connect` overrides `connection.url`, e.g. a LoopbackEnd)."""
     from gcs.flight.flight import FlightConfig
     from gcs.vehicle.session import SessionConfig
 
     c = config
-    session = SessionConfig(link_timeout_s=c.connection.link_timeout_s, ack_timeout_s=c.connection.ack_timeout_s,
-                            retries=c.connection.retries, telemetry_hz=c.connection.telemetry_hz,
-                            status_hz=c.connection.status_hz)
+    session = SessionConfig(
+        link_timeout_s=c.connection.link_timeout_s,
+        ack_timeout_s=c.connection.ack_timeout_s,
+        retries=c.connection.retries,
+        telemetry_hz=c.connection.telemetry_hz,
+        status_hz=c.connection.status_hz,
+    )
     try:
         return FlightConfig(
-            connect=c.connection.url if connect is None else connect, track=c.track.name,
-            altitude_m=c.track.altitude_m, speed_m_s=c.track.speed_m_s, laps=c.track.laps,
-            duration_s=c.flight.duration_s, control=c.flight.control, tlog=c.flight.tlog,
-            link_policy=c.flight.link_policy, signal_action=c.flight.on_signal,
-            heartbeat_timeout_s=c.connection.heartbeat_timeout_s, ready_timeout_s=c.flight.ready_timeout_s,
-            arm_retry_s=c.flight.arm_retry_s, link_wait_s=c.flight.link_wait_s,
-            land_timeout_s=c.flight.land_timeout_s, stream_hz=c.streamer.rate_hz, stale_s=c.streamer.stale_s,
-            budget_bytes_s=c.streamer.link_budget_b_s, sysid=c.connection.sysid, compid=c.connection.compid,
-            session=session, safety=c.safety, track_dims=c.track.dims())
+            connect=c.connection.url if connect is None else connect,
+            track=c.track.name,
+            altitude_m=c.track.altitude_m,
+            speed_m_s=c.track.speed_m_s,
+            laps=c.track.laps,
+            duration_s=c.flight.duration_s,
+            control=c.flight.control,
+            tlog=c.flight.tlog,
+            link_policy=c.flight.link_policy,
+            signal_action=c.flight.on_signal,
+            heartbeat_timeout_s=c.connection.heartbeat_timeout_s,
+            ready_timeout_s=c.flight.ready_timeout_s,
+            arm_retry_s=c.flight.arm_retry_s,
+            link_wait_s=c.flight.link_wait_s,
+            land_timeout_s=c.flight.land_timeout_s,
+            stream_hz=c.streamer.rate_hz,
+            stale_s=c.streamer.stale_s,
+            budget_bytes_s=c.streamer.link_budget_b_s,
+            sysid=c.connection.sysid,
+            compid=c.connection.compid,
+            session=session,
+            safety=c.safety,
+            track_dims=c.track.dims(),
+        )
     except ValueError as exc:
         raise UserError(f"config: {exc}") from None
 
@@ -148,15 +192,25 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
 def command_filter_kwargs(config: Config) -> dict[str, Any]:
     """Keyword arguments for `bci_adapters.hygiene.CommandFilter` from `[bci]`."""
     b = config.bci
-    return {"max_age_s": b.max_age_s, "min_confidence": b.min_confidence, "dwell": b.dwell,
-            "refractory_s": b.refractory_s}
+    return {
+        "max_age_s": b.max_age_s,
+        "min_confidence": b.min_confidence,
+        "dwell": b.dwell,
+        "refractory_s": b.refractory_s,
+    }
 
 
 def rerun_kwargs(config: Config) -> dict[str, Any]:
     """Keyword arguments for `gcs.sinks.rerun_sink.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
     r = config.rerun
-    return {"mode": r.mode, "state_hz": r.state_hz, "setpoint_hz": r.setpoint_hz, "control_hz": r.control_hz,
-            "authority_hz": r.control_hz, "path_hz": r.path_hz}
+    return {
+        "mode": r.mode,
+        "state_hz": r.state_hz,
+        "setpoint_hz": r.setpoint_hz,
+        "control_hz": r.control_hz,
+        "authority_hz": r.control_hz,
+        "path_hz": r.path_hz,
+    }
 
 
 # dotted keys the standard `fly` flags map onto (argparse dest → dotted key), for the composition root
@@ -278,23 +332,39 @@ def schema_json() -> str:
 
 # ---------------------------------------------------------------------------------------- command
 
+
 def configure(parser: argparse.ArgumentParser) -> None:
     """`brainpilot config show [--config FILE] [--set KEY=VALUE]... [--json]`, `example`, `schema`."""
     sub = parser.add_subparsers(dest="config_command", metavar="ACTION")
     sub.required = True
-    show = sub.add_parser("show", help="print the effective configuration (defaults < file < --set)",
-                          description="Print the effective configuration: the defaults, overridden by "
-                                      "--config FILE, overridden by each --set.")
+    show = sub.add_parser(
+        "show",
+        help="print the effective configuration (defaults < file < --set)",
+        description="Print the effective configuration: the defaults, overridden by "
+        "--config FILE, overridden by each --set.",
+    )
     show.add_argument("--config", metavar="FILE", default=None, help="configuration file (TOML)")
-    show.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set_values",
-                      help="override a dotted key, e.g. --set track.speed_m_s=5 (VALUE is TOML: "
-                           "numbers, true/false, \"strings\", [lists]; bare words are strings); repeatable")
+    show.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        dest="set_values",
+        help="override a dotted key, e.g. --set track.speed_m_s=5 (VALUE is TOML: "
+        'numbers, true/false, "strings", [lists]; bare words are strings); repeatable',
+    )
     show.add_argument("--json", action="store_true", help="print JSON instead of TOML")
-    sub.add_parser("example", help="print the commented example configuration",
-                   description="Print the commented example configuration (all defaults).")
-    sub.add_parser("schema", help="print the JSON Schema of the configuration file (for editors)",
-                   description="Print the JSON Schema of the configuration file, for editors that check "
-                               f"TOML against one (taplo, VS Code): start the file with #:schema ./{SCHEMA_FILE}.")
+    sub.add_parser(
+        "example",
+        help="print the commented example configuration",
+        description="Print the commented example configuration (all defaults).",
+    )
+    sub.add_parser(
+        "schema",
+        help="print the JSON Schema of the configuration file (for editors)",
+        description="Print the JSON Schema of the configuration file, for editors that check "
+        f"TOML against one (taplo, VS Code): start the file with #:schema ./{SCHEMA_FILE}.",
+    )
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:

@@ -10,6 +10,7 @@ config's one-line `UserError`, e.g. `config.toml: [safety] max_alt_m = -3: must 
 Must not: read files or know about flags (callers pass their names). The one config module that imports
 pydantic (`gcs.app.config` imports it only when a config is checked).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -24,16 +25,24 @@ from functools import cache
 from itertools import takewhile
 from typing import Annotated, Any, Literal
 
-from pydantic import (AfterValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError, create_model,
-                      model_validator)
+from pydantic import (
+    AfterValidator,
+    ConfigDict,
+    Field,
+    Strict,
+    TypeAdapter,
+    ValidationError,
+    create_model,
+    model_validator,
+)
 from pydantic.json_schema import GenerateJsonSchema
 from pydantic_core import PydanticCustomError
 
 from gcs.app.config_schema import CROSS_RULES, REMOVED, Config, rules_of
 from gcs.core.errors import UserError
 
-RULE_ERROR = "config_rule"           # pydantic error type of the rules in gcs.app.config_schema
-SCHEMA_URI = "http://json-schema.org/draft-07/schema#"   # the dialect TOML editors (taplo) read everywhere
+RULE_ERROR = "config_rule"  # pydantic error type of the rules in gcs.app.config_schema
+SCHEMA_URI = "http://json-schema.org/draft-07/schema#"  # the dialect TOML editors (taplo) read everywhere
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -52,6 +61,7 @@ def _check(check: Any) -> AfterValidator:
         if reason:
             _fail(reason)
         return value
+
     return AfterValidator(run)
 
 
@@ -71,7 +81,7 @@ def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
     if "choices" in rules:
         t: Any = Literal[tuple(rules["choices"])]
     elif isinstance(hint, type) and issubclass(hint, enum.Enum):
-        t = hint                                  # by value: "hover" -> Intent.HOVER
+        t = hint  # by value: "hover" -> Intent.HOVER
     elif hint in (bool, int, float, str):
         meta: list[Any] = [Strict()]
         bounds = {k: rules[k] for k in ("gt", "ge", "lt", "le") if k in rules}
@@ -80,7 +90,7 @@ def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
         if rules.get("nonempty"):
             meta.append(Field(pattern=r"\S"))
         t = Annotated[(hint, *meta)]
-    elif typing.get_origin(hint) is tuple:        # a TOML array of fixed length
+    elif typing.get_origin(hint) is tuple:  # a TOML array of fixed length
         t = tuple[tuple(_leaf_type(a, {}) for a in typing.get_args(hint))]  # type: ignore[misc]
     else:
         raise TypeError(f"unsupported config type {hint!r}")
@@ -96,6 +106,7 @@ def _cross(rule: Any) -> Any:
             key, value, reason = problem
             _fail(reason, key=key, value=value)
         return self
+
     return model_validator(mode="after")(check)
 
 
@@ -118,10 +129,15 @@ def _table_type(cls: Any, default: Any, path: tuple[str, ...]) -> Any:
     rule = CROSS_RULES.get(cls)
     name = "Config" + "".join(p.title().replace("_", "") for p in path)
     title = f"[{'.'.join(path)}]" if path else "brainpilot configuration"
-    model = create_model(name, __config__=ConfigDict(extra="forbid", allow_inf_nan=False, title=title,
-                                                     field_title_generator=lambda key, _info: key),
-                         __doc__=f"{cls.__module__}.{cls.__qualname__}",
-                         __validators__={"cross_rules": _cross(rule)} if rule else None, **fields)
+    model = create_model(
+        name,
+        __config__=ConfigDict(
+            extra="forbid", allow_inf_nan=False, title=title, field_title_generator=lambda key, _info: key
+        ),
+        __doc__=f"{cls.__module__}.{cls.__qualname__}",
+        __validators__={"cross_rules": _cross(rule)} if rule else None,
+        **fields,
+    )
     names = [f.name for f in dataclasses.fields(cls)]
     return Annotated[model, AfterValidator(lambda m: cls(**{n: getattr(m, n) for n in names}))]
 
@@ -131,8 +147,13 @@ def _adapter() -> TypeAdapter:
     return TypeAdapter(_table_type(Config, Config(), ()))
 
 
-def validate(data: Mapping[str, Any], source: str = "<config>", *, names: Mapping[str, str] | None = None,
-             given: Mapping[str, Any] | None = None) -> Config:
+def validate(
+    data: Mapping[str, Any],
+    source: str = "<config>",
+    *,
+    names: Mapping[str, str] | None = None,
+    given: Mapping[str, Any] | None = None,
+) -> Config:
     """The `Config` for `data` (a parsed TOML document: absent keys keep their defaults). A UserError worded
     by `one_line` (naming `source`, or the flag in `names` that gave the failing key) on the first problem."""
     try:
@@ -183,10 +204,16 @@ def _wrap_refs(node: Any) -> Any:
 # ------------------------------------------------------------------------------------ one-line errors
 
 _NOVALUE, _TABLE = object(), object()
-_SIMPLE = {"int_type": "expected an integer", "float_type": "expected a number",
-           "bool_type": "expected true or false", "string_type": "expected a string",
-           "finite_number": "must be a finite number", "string_pattern_mismatch": "must not be empty",
-           "model_type": "expected a table", "model_attributes_type": "expected a table"}
+_SIMPLE = {
+    "int_type": "expected an integer",
+    "float_type": "expected a number",
+    "bool_type": "expected true or false",
+    "string_type": "expected a string",
+    "finite_number": "must be a finite number",
+    "string_pattern_mismatch": "must not be empty",
+    "model_type": "expected a table",
+    "model_attributes_type": "expected a table",
+}
 _BOUNDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
 
 
@@ -268,10 +295,10 @@ def _explain(err: Mapping[str, Any], data: Mapping[str, Any]) -> tuple[tuple[str
         if len(path) == 1:
             return path, _TABLE, f"unknown section (known: {known})"
         return path, _NOVALUE, f"unknown key (known: {known})"
-    if kind == "value_error":            # a consumer's own check (its __post_init__) on the whole table
+    if kind == "value_error":  # a consumer's own check (its __post_init__) on the whole table
         return path, _TABLE, str(err.get("msg", "")).removeprefix("Value error, ")
     node = _node(path)
-    if not isinstance(node, tuple):      # a table
+    if not isinstance(node, tuple):  # a table
         return path, value, _SIMPLE.get(kind) or _reason(err, None, {})
     hint, rules = node
     if isinstance(value, Mapping):
@@ -284,8 +311,14 @@ def _explain(err: Mapping[str, Any], data: Mapping[str, Any]) -> tuple[tuple[str
     return path, value, _reason(err, hint, rules)
 
 
-def one_line(exc: ValidationError, source: str, data: Mapping[str, Any], *,
-             names: Mapping[str, str] | None = None, given: Mapping[str, Any] | None = None) -> str:
+def one_line(
+    exc: ValidationError,
+    source: str,
+    data: Mapping[str, Any],
+    *,
+    names: Mapping[str, str] | None = None,
+    given: Mapping[str, Any] | None = None,
+) -> str:
     """The first error as `SOURCE: [section] key = value: reason`; when the failing key came from a flag
     (`names[dotted] = "--speed"`, `given[dotted]` its value) as `--speed VALUE: reason`."""
     path, value, reason = _explain(exc.errors(include_url=False)[0], data)

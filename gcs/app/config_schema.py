@@ -11,6 +11,7 @@ defined here. Rules are plain data (`gt`/`ge`/`lt`/`le`, `choices`, `nonempty`, 
 `gcs.app.config_model` turns into pydantic validators and the JSON Schema.
 Must not: import pydantic (`gcs.app.config_model` does), read files, open connections, or read clocks.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,8 +28,8 @@ from controllers.trajectory import TRACK_NAMES
 from gcs.core.errors import UserError
 from gcs.flight.flight import LINK_POLICIES, SIGNAL_ACTIONS, FlightConfig
 from gcs.flight.safety import SafetyConfig
-from gcs.vehicle.session import SessionConfig
 from gcs.flight.streamer import MIN_RATE_HZ
+from gcs.vehicle.session import SessionConfig
 
 TRACKS = TRACK_NAMES
 CONTROLS = ("autopilot", "auto", "brain", "shared", "blend")
@@ -60,7 +61,9 @@ def _sub(cls: type, doc: str) -> Any:
 
 
 def _check_rerun_mode(value: str) -> str | None:
-    from gcs.sinks.rerun_sink import parse_rerun_mode   # light: gcs.sinks.rerun_sink imports rerun only inside its worker
+    from gcs.sinks.rerun_sink import (
+        parse_rerun_mode,  # light: gcs.sinks.rerun_sink imports rerun only inside its worker
+    )
 
     try:
         parse_rerun_mode(value, flag="mode")
@@ -88,48 +91,72 @@ _FC, _SC, _CF = FlightConfig, SessionConfig, CommandFilter
 
 # --------------------------------------------------------------------------------------- sections
 
+
 @dataclass(frozen=True, slots=True)
 class ConnectionConfig:
-    url: str = _f("udpin:0.0.0.0:14540", "vehicle link (--connect): udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, "
-                  "udpin://, tcp://, serial://", nonempty=True)
-    sysid: int = _f(default_of(_FC, "sysid"), "our MAVLink system id (ArduPilot's GCS failsafe only counts "
-                    "SYSID_MYGCS, default 255)", ge=1, le=255)
-    compid: int = _f(default_of(_FC, "compid"), "our MAVLink component id (190 = MAV_COMP_ID_MISSIONPLANNER)",
-                     ge=1, le=255)
-    heartbeat_timeout_s: float = _f(default_of(_FC, "heartbeat_timeout_s"),
-                                    "give up when no vehicle heartbeat arrives within this", gt=0)
+    url: str = _f(
+        "udpin:0.0.0.0:14540",
+        "vehicle link (--connect): udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, udpin://, tcp://, serial://",
+        nonempty=True,
+    )
+    sysid: int = _f(
+        default_of(_FC, "sysid"),
+        "our MAVLink system id (ArduPilot's GCS failsafe only counts SYSID_MYGCS, default 255)",
+        ge=1,
+        le=255,
+    )
+    compid: int = _f(
+        default_of(_FC, "compid"), "our MAVLink component id (190 = MAV_COMP_ID_MISSIONPLANNER)", ge=1, le=255
+    )
+    heartbeat_timeout_s: float = _f(
+        default_of(_FC, "heartbeat_timeout_s"), "give up when no vehicle heartbeat arrives within this", gt=0
+    )
     link_timeout_s: float = _f(default_of(_SC, "link_timeout_s"), "vehicle silence that counts as link loss", gt=0)
     ack_timeout_s: float = _f(default_of(_SC, "ack_timeout_s"), "COMMAND_ACK wait per try", gt=0)
     retries: int = _f(default_of(_SC, "retries"), "command retries after the first try", ge=0, le=100)
-    telemetry_hz: float = _f(default_of(_SC, "telemetry_hz"), "requested LOCAL_POSITION_NED / ATTITUDE rate",
-                             gt=0, le=200)
-    status_hz: float = _f(default_of(_SC, "status_hz"), "requested SYS_STATUS / GPS / EXTENDED_SYS_STATE rate",
-                          gt=0, le=50)
+    telemetry_hz: float = _f(
+        default_of(_SC, "telemetry_hz"), "requested LOCAL_POSITION_NED / ATTITUDE rate", gt=0, le=200
+    )
+    status_hz: float = _f(
+        default_of(_SC, "status_hz"), "requested SYS_STATUS / GPS / EXTENDED_SYS_STATE rate", gt=0, le=50
+    )
 
 
 @dataclass(frozen=True, slots=True)
 class FlightSection:
-    control: str = _f(default_of(_FC, "control"), "control mode (--control): autopilot | auto | brain | shared | "
-                      "blend", choices=CONTROLS)
-    duration_s: float | None = _f(default_of(_FC, "duration_s"), "end the flight after this long on the track "
-                                  "(--duration; required for hover)", gt=0, example=120.0)
+    control: str = _f(
+        default_of(_FC, "control"),
+        "control mode (--control): autopilot | auto | brain | shared | blend",
+        choices=CONTROLS,
+    )
+    duration_s: float | None = _f(
+        default_of(_FC, "duration_s"),
+        "end the flight after this long on the track (--duration; required for hover)",
+        gt=0,
+        example=120.0,
+    )
     speedup: float = _f(1.0, "run every GCS timer this many times faster (--speedup; match the simulator)", gt=0)
     link_policy: str = _f(default_of(_FC, "link_policy"), "after a link loss: resume | abort", choices=LINK_POLICIES)
-    on_signal: str = _f(default_of(_FC, "signal_action"), "what Ctrl-C / SIGTERM does before exit: land | hold",
-                        choices=SIGNAL_ACTIONS)
-    ready_timeout_s: float = _f(default_of(_FC, "ready_timeout_s"),
-                                "wait this long for the vehicle to be ready (estimator, home, armable)", gt=0)
-    arm_retry_s: float = _f(default_of(_FC, "arm_retry_s"), "keep retrying boot-time arming refusals this long",
-                            ge=0)
-    link_wait_s: float = _f(default_of(_FC, "link_wait_s"),
-                            "after a link loss: how long to wait for the link to come back", gt=0)
-    land_timeout_s: float = _f(default_of(_FC, "land_timeout_s"),
-                               "after LAND: how long to wait for touchdown and disarm", gt=0)
-    tlog: str | None = _f(default_of(_FC, "tlog"), "write a .tlog of both directions to this file (--tlog)",
-                          example="flight.tlog")
+    on_signal: str = _f(
+        default_of(_FC, "signal_action"), "what Ctrl-C / SIGTERM does before exit: land | hold", choices=SIGNAL_ACTIONS
+    )
+    ready_timeout_s: float = _f(
+        default_of(_FC, "ready_timeout_s"),
+        "wait this long for the vehicle to be ready (estimator, home, armable)",
+        gt=0,
+    )
+    arm_retry_s: float = _f(default_of(_FC, "arm_retry_s"), "keep retrying boot-time arming refusals this long", ge=0)
+    link_wait_s: float = _f(
+        default_of(_FC, "link_wait_s"), "after a link loss: how long to wait for the link to come back", gt=0
+    )
+    land_timeout_s: float = _f(
+        default_of(_FC, "land_timeout_s"), "after LAND: how long to wait for touchdown and disarm", gt=0
+    )
+    tlog: str | None = _f(
+        default_of(_FC, "tlog"), "write a .tlog of both directions to this file (--tlog)", example="flight.tlog"
+    )
     record: str | None = _f(None, "record the session to this file (--record)", example="session.jsonl")
-    summary_json: str | None = _f(None, "write the flight summary as JSON (--summary-json)",
-                                  example="summary.json")
+    summary_json: str | None = _f(None, "write the flight summary as JSON (--summary-json)", example="summary.json")
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,7 +193,7 @@ class TrackSection:
     def dims(self) -> dict[str, Any]:
         """Keyword arguments for `controllers.trajectory.make_track(name, altitude_m, **dims)`."""
         out: dict[str, Any] = {"heading_rad": math.radians(self.heading_deg), "start_ne_m": self.start_ne_m}
-        sub = {"runway": self.runway, "line": self.line, "square": self.square}.get(self.name)
+        sub: Any = {"runway": self.runway, "line": self.line, "square": self.square}.get(self.name)
         if sub is not None:
             out.update(dataclasses.asdict(sub))
         return out
@@ -174,34 +201,45 @@ class TrackSection:
 
 @dataclass(frozen=True, slots=True)
 class BciSection:
-    spec: str | None = _f(None, "BCI source (--bci), e.g. sim:accuracy=0.8,period=1.0,latency=0.3,seed=0, "
-                          "lsl:name=NAME, replay:FILE, keyboard, zenoh:KEYEXPR", check=_check_bci_spec,
-                          example="sim:accuracy=0.8,period=1.0,latency=0.3,seed=0")
-    max_age_s: float = _f(default_of(_CF, "max_age_s"), "a command older than this is stale (the assistant takes "
-                          "over)", gt=0)
-    min_confidence: float = _f(default_of(_CF, "min_confidence"), "commands below this confidence are dropped",
-                               ge=0, le=1)
-    dwell: int = _f(default_of(_CF, "dwell"), "identical consecutive decisions needed before a new command is "
-                    "accepted", ge=1)
-    refractory_s: float = _f(default_of(_CF, "refractory_s"), "minimum time between two accepted command changes",
-                             ge=0)
+    spec: str | None = _f(
+        None,
+        "BCI source (--bci), e.g. sim:accuracy=0.8,period=1.0,latency=0.3,seed=0, "
+        "lsl:name=NAME, replay:FILE, keyboard, zenoh:KEYEXPR",
+        check=_check_bci_spec,
+        example="sim:accuracy=0.8,period=1.0,latency=0.3,seed=0",
+    )
+    max_age_s: float = _f(
+        default_of(_CF, "max_age_s"), "a command older than this is stale (the assistant takes over)", gt=0
+    )
+    min_confidence: float = _f(
+        default_of(_CF, "min_confidence"), "commands below this confidence are dropped", ge=0, le=1
+    )
+    dwell: int = _f(
+        default_of(_CF, "dwell"), "identical consecutive decisions needed before a new command is accepted", ge=1
+    )
+    refractory_s: float = _f(default_of(_CF, "refractory_s"), "minimum time between two accepted command changes", ge=0)
 
 
 @dataclass(frozen=True, slots=True)
 class StreamerSection:
-    rate_hz: float = _f(default_of(_FC, "stream_hz"), f"setpoint rate (--stream-rate); PX4 leaves offboard below "
-                        f"{MIN_RATE_HZ:g} Hz", ge=MIN_RATE_HZ, le=200)
-    stale_s: float = _f(default_of(_FC, "stale_s"), "a newest setpoint older than this becomes hold-at-position",
-                        gt=0)
-    link_budget_b_s: float | None = _f(default_of(_FC, "budget_bytes_s"), "uplink budget in bytes/s that bounds "
-                                       "the rate (65 B per setpoint); e.g. 1500 on a 57600-baud radio", gt=0,
-                                       example=1500.0)
+    rate_hz: float = _f(
+        default_of(_FC, "stream_hz"),
+        f"setpoint rate (--stream-rate); PX4 leaves offboard below {MIN_RATE_HZ:g} Hz",
+        ge=MIN_RATE_HZ,
+        le=200,
+    )
+    stale_s: float = _f(default_of(_FC, "stale_s"), "a newest setpoint older than this becomes hold-at-position", gt=0)
+    link_budget_b_s: float | None = _f(
+        default_of(_FC, "budget_bytes_s"),
+        "uplink budget in bytes/s that bounds the rate (65 B per setpoint); e.g. 1500 on a 57600-baud radio",
+        gt=0,
+        example=1500.0,
+    )
 
 
 @dataclass(frozen=True, slots=True)
 class RerunSection:
-    mode: str = _f("off", "--rerun: spawn | connect[=URL] | save=FILE | off (or '+'-joined)",
-                   check=_check_rerun_mode)
+    mode: str = _f("off", "--rerun: spawn | connect[=URL] | save=FILE | off (or '+'-joined)", check=_check_rerun_mode)
     state_hz: float = _f(10.0, "vehicle pose rate in the recording (Rerun costs CPU: keep it modest)", gt=0)
     setpoint_hz: float = _f(10.0, "setpoint rate in the recording", gt=0)
     control_hz: float = _f(10.0, "controller diagnostics and authority rate in the recording", gt=0)
@@ -218,8 +256,12 @@ class ZenohSection:
 class LoggingSection:
     # `brainpilot fly` is the one command that reads this section; its console starts at warnings (the live
     # status shows the rest), so that is the default `config show` reports and `fly` uses
-    level: str = _f("warning", "console log level of `brainpilot fly`: debug | info | warning | error (-v / -q "
-                    "shift it; the live status shows the rest)", choices=LOG_LEVELS)
+    level: str = _f(
+        "warning",
+        "console log level of `brainpilot fly`: debug | info | warning | error (-v / -q "
+        "shift it; the live status shows the rest)",
+        choices=LOG_LEVELS,
+    )
     file: str | None = _f(None, "also log (at debug level) to this file (--log-file)", example="brainpilot.log")
 
 
@@ -228,11 +270,13 @@ class Config:
     connection: ConnectionConfig = _sub(ConnectionConfig, "the MAVLink link")
     flight: FlightSection = _sub(FlightSection, "the flight")
     track: TrackSection = _sub(TrackSection, "the track and its reference")
-    control: ControlConfig = _sub(ControlConfig, "the control law: fuzzy-PID assistant, BCI intents, arbiters "
-                                  "(controllers.shared.ControlConfig)")
+    control: ControlConfig = _sub(
+        ControlConfig, "the control law: fuzzy-PID assistant, BCI intents, arbiters (controllers.shared.ControlConfig)"
+    )
     bci: BciSection = _sub(BciSection, "the BCI source and command hygiene")
-    safety: SafetyConfig = _sub(SafetyConfig, "safety envelope and geofence (around home, local NED); the "
-                                "arbiters score against this fence too")
+    safety: SafetyConfig = _sub(
+        SafetyConfig, "safety envelope and geofence (around home, local NED); the arbiters score against this fence too"
+    )
     streamer: StreamerSection = _sub(StreamerSection, "setpoint stream")
     rerun: RerunSection = _sub(RerunSection, "Rerun recording / live view")
     zenoh: ZenohSection = _sub(ZenohSection, "zenoh telemetry out")
@@ -268,8 +312,7 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "alpha_i": ("fuzzy scaling αi: Ki = Ki0 + αi·ΔKi", {"ge": 0}),
     "alpha_d": ("fuzzy scaling αd: Kd = Kd0 + αd·ΔKd", {"ge": 0}),
     "e_max_m": ("quantization: |e| that maps onto the edge of [-3, 3] (factor ke = 3 / e_max_m)", {"gt": 0}),
-    "ec_max_m_s": ("quantization: |ec| that maps onto the edge of [-3, 3] (factor kec = 3 / ec_max_m_s)",
-                   {"gt": 0}),
+    "ec_max_m_s": ("quantization: |ec| that maps onto the edge of [-3, 3] (factor kec = 3 / ec_max_m_s)", {"gt": 0}),
     "correction_max_m_s": ("limit of the PID part of the velocity command", {"gt": 0}),
     "integral_max_m_s": ("limit of the integral term", {"ge": 0}),
     "max_speed_xy_m_s": ("horizontal speed limit of the velocity command", {"gt": 0}),
@@ -277,8 +320,10 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "velocity_feedforward": ("add the reference velocity to the PID output", {}),
     "acceleration_feedforward": ("send the reference acceleration (centripetal on arcs) as feed-forward", {}),
     "d_filter_tau_s": ("time constant of the derivative low-pass", {"ge": 0}),
-    "bumpless_tau_s": ("hand-over: the offset to the PID's own command decays with this time constant (0 = none)",
-                       {"ge": 0}),
+    "bumpless_tau_s": (
+        "hand-over: the offset to the PID's own command decays with this time constant (0 = none)",
+        {"ge": 0},
+    ),
     "cruise_speed_m_s": ("speed of a brain 'forward'", {"ge": 0}),
     "turn_rate_rad_s": ("yaw rate of a brain 'left'/'right'", {"ge": 0}),
     "climb_rate_m_s": ("climb/descent rate of a brain 'up'/'down'", {"ge": 0}),
@@ -292,8 +337,10 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "heading_limit_rad": ("heading error (course over ground vs the path) that scores 1", {"gt": 0}),
     "speed_ok_m_s": ("the speed component of the score grows from 0 at this speed …", {"ge": 0}),
     "speed_limit_m_s": ("… to 1 at this speed", {"gt": 0}),
-    "fence_near_m": ("the fence component grows from 0 this far inside the [safety] fence to 1 at the fence",
-                     {"gt": 0}),
+    "fence_near_m": (
+        "the fence component grows from 0 this far inside the [safety] fence to 1 at the fence",
+        {"gt": 0},
+    ),
     "stale_s": ("a BCI command older than this is stale (assistant at once)", {"gt": 0}),
     "min_confidence": ("a BCI confidence below this hands over to the assistant at once", {"ge": 0, "le": 1}),
     "threshold": ("switching threshold: above this score the assistant takes over", {"gt": 0}),
@@ -319,7 +366,7 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
 # keys that existed once: a config that still sets one gets this instead of "unknown key"
 REMOVED: dict[str, str] = {
     "control.fence_radius_m": "removed: the arbiters score against the safety fence; "
-                              "set [safety] fence_radius_m instead",
+    "set [safety] fence_radius_m instead",
 }
 
 
@@ -342,8 +389,11 @@ Problem = tuple[str, Any, str] | None
 def _config_rules(c: Any) -> Problem:
     track, safety = c.track, c.safety
     if not safety.min_alt_m <= track.altitude_m <= safety.max_alt_m:
-        return ("track.altitude_m", track.altitude_m,
-                f"must lie within [safety] min_alt_m..max_alt_m ({safety.min_alt_m:g}..{safety.max_alt_m:g})")
+        return (
+            "track.altitude_m",
+            track.altitude_m,
+            f"must lie within [safety] min_alt_m..max_alt_m ({safety.min_alt_m:g}..{safety.max_alt_m:g})",
+        )
     return None
 
 
@@ -367,8 +417,11 @@ def _switching_rules(s: Any) -> Problem:
 
 def _blend_rules(b: Any) -> Problem:
     if not b.full_authority_score < b.zero_authority_score:
-        return ("full_authority_score", b.full_authority_score,
-                f"must be < zero_authority_score ({b.zero_authority_score:g})")
+        return (
+            "full_authority_score",
+            b.full_authority_score,
+            f"must be < zero_authority_score ({b.zero_authority_score:g})",
+        )
     return None
 
 
@@ -379,6 +432,9 @@ def _square_rules(s: Any) -> Problem:
 
 
 CROSS_RULES: dict[type, Callable[[Any], Problem]] = {
-    Config: _config_rules, SafetyConfig: _safety_rules, SwitchingConfig: _switching_rules,
-    BlendConfig: _blend_rules, SquareDims: _square_rules,
+    Config: _config_rules,
+    SafetyConfig: _safety_rules,
+    SwitchingConfig: _switching_rules,
+    BlendConfig: _blend_rules,
+    SquareDims: _square_rules,
 }

@@ -6,6 +6,7 @@ appear above a live `gcs.sinks.status.StatusView` panel drawn on the same consol
 `LEVEL name: message` lines otherwise. `--log-file` always records DEBUG with timestamps, whatever -v/-q.
 Must not: configure anything at import time.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,7 +17,7 @@ from typing import Any
 
 from gcs.core.errors import UserError
 
-LEVELS = (logging.ERROR, logging.WARNING, logging.INFO, logging.DEBUG)   # -qq, -q, default, -v
+LEVELS = (logging.ERROR, logging.WARNING, logging.INFO, logging.DEBUG)  # -qq, -q, default, -v
 DEFAULT_INDEX = 2
 _MARK = "_brainpilot_handler"
 
@@ -24,12 +25,17 @@ _MARK = "_brainpilot_handler"
 def add_logging_flags(parser: argparse.ArgumentParser) -> None:
     """Add `-v/--verbose` (repeatable), `-q/--quiet` (repeatable) and `--log-file FILE`."""
     group = parser.add_argument_group("logging")
-    group.add_argument("-v", "--verbose", action="count", default=0,
-                       help="more log output (-v: debug)")
-    group.add_argument("-q", "--quiet", action="count", default=0,
-                       help="less log output (-q: warnings and errors only, -qq: errors only)")
-    group.add_argument("--log-file", metavar="FILE", default=None,
-                       help="also write a DEBUG log with timestamps to FILE")
+    group.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-v: debug)")
+    group.add_argument(
+        "-q",
+        "--quiet",
+        action="count",
+        default=0,
+        help="less log output (-q: warnings and errors only, -qq: errors only)",
+    )
+    group.add_argument(
+        "--log-file", metavar="FILE", default=None, help="also write a DEBUG log with timestamps to FILE"
+    )
 
 
 def level_from_args(args: argparse.Namespace, default: str | int | None = None) -> int:
@@ -40,7 +46,7 @@ def level_from_args(args: argparse.Namespace, default: str | int | None = None) 
         if lvl not in LEVELS:
             raise UserError(f"logging level {default!r}: expected debug, info, warning or error")
         base = LEVELS.index(lvl)
-    verbose = int(getattr(args, "verbose", 0) or 0)   # tolerates an older store_true -v (True → 1)
+    verbose = int(getattr(args, "verbose", 0) or 0)  # tolerates an older store_true -v (True → 1)
     quiet = int(getattr(args, "quiet", 0) or 0)
     return LEVELS[max(0, min(len(LEVELS) - 1, base + verbose - quiet))]
 
@@ -51,7 +57,7 @@ class _StderrHandler(logging.StreamHandler):
     def __init__(self) -> None:
         super().__init__(sys.stderr)
 
-    @property  # type: ignore[override]
+    @property
     def stream(self) -> Any:
         return sys.stderr
 
@@ -60,8 +66,13 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
-def setup_logging(args: argparse.Namespace, console: Any = None, *, default_level: str | int | None = None,
-                  log_file: str | Path | None = None) -> int:
+def setup_logging(
+    args: argparse.Namespace,
+    console: Any = None,
+    *,
+    default_level: str | int | None = None,
+    log_file: str | Path | None = None,
+) -> int:
     """Install the console (and file) handlers on the root logger; returns the console level.
 
     `console`: a rich Console shared with the status view (used when it is a terminal). `default_level`:

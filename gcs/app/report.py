@@ -4,6 +4,7 @@ Pure file output; knows nothing about flying. A run record is a dict with the `b
 fields plus `accuracy`, `trial`, `itr_bits_per_min`, and optionally `path_ned_m` / `cross_track_series`
 (lists used for plots, stripped from summary.json).
 """
+
 from __future__ import annotations
 
 import csv
@@ -44,7 +45,8 @@ def group_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         acc = r.get("accuracy")
         groups[(r["control"], math.nan if acc is None else float(acc))].append(r)
     rows = []
-    def order(item):  # type: ignore[no-untyped-def]
+
+    def order(item):
         control, acc = item[0]
         rank = CONTROL_ORDER.index(control) if control in CONTROL_ORDER else len(CONTROL_ORDER)
         return (math.isnan(acc), acc if not math.isnan(acc) else 0.0, rank, control)
@@ -77,8 +79,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def write_reports(runs: list[dict[str, Any]], out_dir: Path, title: str = "Runway experiment",
-                  notes: str = "") -> list[dict[str, Any]]:
+def write_reports(
+    runs: list[dict[str, Any]], out_dir: Path, title: str = "Runway experiment", notes: str = ""
+) -> list[dict[str, Any]]:
     out_dir.mkdir(parents=True, exist_ok=True)
     records = [{k: v for k, v in r.items() if k not in SERIES_KEYS} for r in runs]
     (out_dir / "summary.json").write_text(json.dumps(records, indent=2, default=float) + "\n")
@@ -115,8 +118,14 @@ def plot_runs(runs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     seen = set()
     for r in with_paths:
         c = r["control"]
-        ax.plot([p[1] for p in r["path_ned_m"]], [p[0] for p in r["path_ned_m"]], color=colours[c], lw=0.8,
-                alpha=0.7, label=None if c in seen else c)
+        ax.plot(
+            [p[1] for p in r["path_ned_m"]],
+            [p[0] for p in r["path_ned_m"]],
+            color=colours[c],
+            lw=0.8,
+            alpha=0.7,
+            label=None if c in seen else c,
+        )
         seen.add(c)
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
@@ -133,8 +142,14 @@ def plot_runs(runs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
         series = r.get("cross_track_series") or []
         if series:
             c = r["control"]
-            ax.plot([s[0] for s in series], [s[1] for s in series], color=colours[c], lw=0.7, alpha=0.7,
-                    label=None if c in seen else c)
+            ax.plot(
+                [s[0] for s in series],
+                [s[1] for s in series],
+                color=colours[c],
+                lw=0.7,
+                alpha=0.7,
+                label=None if c in seen else c,
+            )
             seen.add(c)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cross-track error [m]")

@@ -5,6 +5,7 @@ stale samples; `watch`: which component is the vehicle and whether it is still h
 (`streams`), its commands (`commands`: COMMAND_LONG with ACKs and retries), its frames (`frames`: the flight
 frame's origin), its readiness checks (`readiness`), and the vocabularies around them (`events`, `modes`,
 `config`).
-Must not: stream setpoints (`gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), import the flight, sinks or app
+Must not: stream setpoints (`gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), import the
+flight, sinks or app
 layers, block the loop, or read any clock but the loop's.
 """

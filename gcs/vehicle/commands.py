@@ -7,6 +7,7 @@ command of each kind in flight at a time, `CommandError` (MAV_RESULT and the aut
 Must not: know what a command means (the session's verbs do), decode other telemetry, block, or read any clock
 but the loop's.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -26,9 +27,18 @@ from gcs.vehicle.watch import LinkWatch
 
 log = logging.getLogger(__name__)
 
-RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-                5: "IN_PROGRESS", 6: "CANCELLED", 7: "COMMAND_LONG_ONLY", 8: "COMMAND_INT_ONLY",
-                9: "UNSUPPORTED_MAV_FRAME"}
+RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+    7: "COMMAND_LONG_ONLY",
+    8: "COMMAND_INT_ONLY",
+    9: "UNSUPPORTED_MAV_FRAME",
+}
 
 
 class CommandError(FlightError):
@@ -40,7 +50,7 @@ class CommandError(FlightError):
         self.reason = reason
         self.detail = detail
         res = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
-        text = f"{what} {detail or 'failed'} ({res})"      # detail reads as a predicate: "denied", "failed: ..."
+        text = f"{what} {detail or 'failed'} ({res})"  # detail reads as a predicate: "denied", "failed: ..."
         if reason:
             text += f": {reason}"
         super().__init__(text)
@@ -58,22 +68,25 @@ class Commands:
         self.config = config
         self._watch = watch
         self._texts = texts
-        self.sent = 0                        # COMMAND_LONG frames, re-sends included
-        self.retried = 0                     # re-sends after an ACK timeout
+        self.sent = 0  # COMMAND_LONG frames, re-sends included
+        self.retried = 0  # re-sends after an ACK timeout
         self._acks: dict[int, asyncio.Future] = {}
         self._locks: dict[int, asyncio.Lock] = {}
 
     def _param(self, value: float | None) -> float:
         if value is not None:
             return float(value)
-        return math.nan if self._watch.autopilot == Autopilot.PX4 else 0.0   # MAVSDK's convention for unset params
+        return math.nan if self._watch.autopilot == Autopilot.PX4 else 0.0  # MAVSDK's convention for unset params
 
     def send_long(self, command: int, *params: float | None, confirmation: int = 0) -> None:
         """Send one COMMAND_LONG (fire and forget); missing params count as unset."""
         p = [self._param(v) for v in params] + [self._param(None)] * (7 - len(params))
         self.sent += 1
-        self.link.send(self.link.mav.command_long_encode(
-            self._watch.target_system, self._watch.target_component, command, confirmation, *p))
+        self.link.send(
+            self.link.mav.command_long_encode(
+                self._watch.target_system, self._watch.target_component, command, confirmation, *p
+            )
+        )
 
     def on_ack(self, msg: Any, now_s: float) -> None:
         tgt = getattr(msg, "target_system", 0)
@@ -90,9 +103,15 @@ class Commands:
         if not self._watch.link_ok:
             raise LinkLostError(f"{what}: link lost")
 
-    async def command(self, command: int, *params: float | None, what: str = "",
-                      done: Callable[[], bool] | None = None, retries: int | None = None,
-                      timeout_s: float | None = None) -> Any:
+    async def command(
+        self,
+        command: int,
+        *params: float | None,
+        what: str = "",
+        done: Callable[[], bool] | None = None,
+        retries: int | None = None,
+        timeout_s: float | None = None,
+    ) -> Any:
         """Send COMMAND_LONG and wait for its ACK; returns the ACK (or None when `done()` confirmed it).
 
         Re-sent with confirmation+1 on every ACK timeout. After an IN_PROGRESS ack it waits up to

@@ -5,6 +5,7 @@ working), the `SessionEvent` value and `announce` (stamped with the loop's clock
 STATUSTEXTs (logged, announced) and the reason a refusal carries (`StatusTexts.reason_since`).
 Must not: decide what an event means for the flight, block, or read any clock but the loop's.
 """
+
 from __future__ import annotations
 
 import enum
@@ -14,29 +15,29 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gcs.core.clock import now
-from gcs.link import codec
 from gcs.core.topic import Topic
+from gcs.link import codec
 
 log = logging.getLogger(__name__)
 
-SEVERITY_WARNING = 4           # MAV_SEVERITY_WARNING: this and more severe are logged as warnings
+SEVERITY_WARNING = 4  # MAV_SEVERITY_WARNING: this and more severe are logged as warnings
 
 
 class EventKind(enum.StrEnum):
-    AUTOPILOT = "autopilot"            # the vehicle was found; text: px4 | ardupilot | generic
+    AUTOPILOT = "autopilot"  # the vehicle was found; text: px4 | ardupilot | generic
     LINK_LOST = "link_lost"
     LINK_REGAINED = "link_regained"
-    MODE = "mode"                      # text: the new mode; data: previous
-    ARMED = "armed"                    # text: armed | disarmed
-    STATUSTEXT = "statustext"          # text: the autopilot's message; data: severity
-    REBOOTED = "rebooted"              # data: last_ms, t_ms (time_boot_ms before and after)
+    MODE = "mode"  # text: the new mode; data: previous
+    ARMED = "armed"  # text: armed | disarmed
+    STATUSTEXT = "statustext"  # text: the autopilot's message; data: severity
+    REBOOTED = "rebooted"  # data: last_ms, t_ms (time_boot_ms before and after)
 
 
 @dataclass(frozen=True, slots=True)
 class SessionEvent:
     """Something the flight (or a UI) should hear about at once."""
 
-    t_s: float                         # session clock, s
+    t_s: float  # session clock, s
     kind: EventKind
     text: str
     data: dict = field(default_factory=dict)
@@ -64,5 +65,5 @@ class StatusTexts:
         """The autopilot's most telling STATUSTEXT since t0 (warnings first), '' if none."""
         recent = [(t, sev, txt) for t, sev, txt in self.recent if t >= t0_s - 0.5]
         warn = [r for r in recent if r[1] <= SEVERITY_WARNING]
-        pick = (warn or recent)
+        pick = warn or recent
         return pick[-1][2] if pick else ""

@@ -8,6 +8,7 @@ makes tracks, fence and altitudes relative to the take-off point.
 Owns: the origin (autopilot local NED, metres; (0, 0, 0) until set) and the conversions both ways.
 Must not: decide where the origin goes (the Flight does), hold telemetry, or do I/O.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,7 +28,7 @@ class FlightFrame:
         o = tuple(float(v) for v in local_ned_m)
         if len(o) != 3 or not all(math.isfinite(v) for v in o):
             raise ValueError(f"origin must be a finite NED 3-vector, got {local_ned_m!r}")
-        self.origin_ned_m = o  # type: ignore[assignment]
+        self.origin_ned_m = o
 
     def to_flight_frame(self, local_ned_m: Vec3) -> Vec3:
         """A position in the autopilot's local frame, in the flight frame."""

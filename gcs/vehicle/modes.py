@@ -3,6 +3,7 @@
 Owns: `ModeRole` (a StrEnum: "offboard", "land", ... as plain strings keep working) and `mode_for`.
 Must not: change modes (the session's verbs do) or hold state.
 """
+
 from __future__ import annotations
 
 import enum
@@ -12,11 +13,11 @@ from gcs.link.codec import Autopilot
 
 
 class ModeRole(enum.StrEnum):
-    OFFBOARD = "offboard"        # the GCS's setpoints fly the vehicle (PX4 OFFBOARD, ArduPilot GUIDED)
-    HOLD = "hold"                # hold position (AUTO.LOITER / LOITER)
+    OFFBOARD = "offboard"  # the GCS's setpoints fly the vehicle (PX4 OFFBOARD, ArduPilot GUIDED)
+    HOLD = "hold"  # hold position (AUTO.LOITER / LOITER)
     LAND = "land"
     RTL = "rtl"
-    TAKEOFF = "takeoff"          # the autopilot's own climb (AUTO.TAKEOFF / GUIDED)
+    TAKEOFF = "takeoff"  # the autopilot's own climb (AUTO.TAKEOFF / GUIDED)
 
 
 def mode_for(autopilot: Autopilot | None, role: ModeRole | str) -> str:

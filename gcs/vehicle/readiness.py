@@ -5,6 +5,7 @@ on ArduPilot a recent EKF_STATUS_REPORT saying the EKF uses GPS) and `wait`, whi
 at the timeout, with the autopilot's reason.
 Must not: command the vehicle, block, or read any clock but the loop's.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -21,7 +22,7 @@ from gcs.vehicle.watch import LinkWatch
 
 log = logging.getLogger(__name__)
 
-ESTIMATOR_MAX_AGE_S = 3.0      # readiness trusts an EKF_STATUS_REPORT (ArduPilot) at most this old
+ESTIMATOR_MAX_AGE_S = 3.0  # readiness trusts an EKF_STATUS_REPORT (ArduPilot) at most this old
 POLL_S = 0.1
 PREARM_FAILING = "pre-arm checks failing"
 
@@ -52,8 +53,9 @@ class Readiness:
             flags = t.estimator_flags
             if flags is None:
                 problems.append("no EKF_STATUS_REPORT")
-            elif not w.seen_within(mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-                                   max(ESTIMATOR_MAX_AGE_S, 3.0 / self.config.status_hz)):
+            elif not w.seen_within(
+                mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, max(ESTIMATOR_MAX_AGE_S, 3.0 / self.config.status_hz)
+            ):
                 problems.append("EKF_STATUS_REPORT stale")
             elif not flags & mavlink.EKF_POS_HORIZ_ABS or flags & mavlink.EKF_CONST_POS_MODE:
                 problems.append("EKF not using GPS yet")
@@ -83,6 +85,8 @@ class Readiness:
                 only_prearm_since = None
             if now_s >= deadline:
                 reason = self._texts.reason_since(t0)
-                raise FlightError(f"vehicle not ready after {timeout_s:g} s: {', '.join(problems)}"
-                                  + (f" ({reason})" if reason else ""))
+                raise FlightError(
+                    f"vehicle not ready after {timeout_s:g} s: {', '.join(problems)}"
+                    + (f" ({reason})" if reason else "")
+                )
             await asyncio.sleep(POLL_S)

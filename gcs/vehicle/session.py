@@ -7,9 +7,10 @@ requests and the rate watch), `Commands` (COMMAND_LONG with ACKs, retries, IN_PR
 message from the link through them in one fixed order, the long-lived `run()` task, and the mode/arm/takeoff/land
 verbs with their per-autopilot quirks (mavlink-notes §2-§4). The parts' public state reads through properties
 here, under the names it always had.
-Must not: stream setpoints (that is `gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), block, or read any clock
-but the loop's.
+Must not: stream setpoints (that is `gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), block,
+or read any clock but the loop's.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -22,11 +23,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core.clock import now
 from gcs.core.errors import FlightError
+from gcs.core.topic import Topic
+from gcs.core.types import Setpoint, Vec3, VehicleState
 from gcs.link import codec
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
-from gcs.core.topic import Topic
-from gcs.core.types import Setpoint, Vec3, VehicleState
 from gcs.vehicle.commands import RESULT_NAMES, CommandError, Commands, LinkLostError
 from gcs.vehicle.config import SessionConfig
 from gcs.vehicle.events import EventKind, SessionEvent, StatusTexts
@@ -37,12 +38,20 @@ from gcs.vehicle.streams import Streams
 from gcs.vehicle.telemetry import Telemetry
 from gcs.vehicle.watch import LinkWatch
 
-__all__ = ["RESULT_NAMES", "CommandError", "EventKind", "LinkLostError", "ModeRole", "SessionConfig",
-           "SessionEvent", "VehicleSession"]
+__all__ = [
+    "RESULT_NAMES",
+    "CommandError",
+    "EventKind",
+    "LinkLostError",
+    "ModeRole",
+    "SessionConfig",
+    "SessionEvent",
+    "VehicleSession",
+]
 
 log = logging.getLogger(__name__)
 
-LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4   # MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
 
 
 class VehicleSession:
@@ -60,8 +69,11 @@ class VehicleSession:
         self.streams = Streams(link, self.config, self.watch, self.commands)
         self.telemetry = Telemetry(self.watch, self.frame, self.streams, self.states, self.events)
         self.readiness = Readiness(self.config, self.watch, self.telemetry, self.texts)
-        self._handlers = {**self.telemetry.handlers, "STATUSTEXT": self.texts.on_statustext,
-                          "COMMAND_ACK": self.commands.on_ack}
+        self._handlers = {
+            **self.telemetry.handlers,
+            "STATUSTEXT": self.texts.on_statustext,
+            "COMMAND_ACK": self.commands.on_ack,
+        }
         link.add_handler(self._on_message)
 
     # ---- the parts' state, under its old names --------------------------------------------------------------
@@ -213,7 +225,7 @@ class VehicleSession:
         msg_id = msg.get_msgId()
         self.streams.arrived(msg_id, now_s)
         if self.watch.heard(msg_id, now_s):
-            self.streams.request_again()      # the link came back: the vehicle may have rebooted
+            self.streams.request_again()  # the link came back: the vehicle may have rebooted
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
             handler(msg, now_s)
@@ -230,13 +242,18 @@ class VehicleSession:
             await self.watch.wait_next_check(now_s)
 
     # ---- commands and waits ---------------------------------------------------------------------------------
-    async def command(self, command: int, *params: float | None, what: str = "",
-                      done: Callable[[], bool] | None = None, retries: int | None = None,
-                      timeout_s: float | None = None) -> Any:
+    async def command(
+        self,
+        command: int,
+        *params: float | None,
+        what: str = "",
+        done: Callable[[], bool] | None = None,
+        retries: int | None = None,
+        timeout_s: float | None = None,
+    ) -> Any:
         """Send COMMAND_LONG and wait for its ACK; returns the ACK (or None when `done()` confirmed it).
         See `gcs.vehicle.commands.Commands.command`."""
-        return await self.commands.command(command, *params, what=what, done=done, retries=retries,
-                                           timeout_s=timeout_s)
+        return await self.commands.command(command, *params, what=what, done=done, retries=retries, timeout_s=timeout_s)
 
     async def wait_heartbeat(self, timeout_s: float) -> Autopilot:
         """Wait for the first vehicle HEARTBEAT; FlightError naming the link if none arrives."""
@@ -285,19 +302,29 @@ class VehicleSession:
             raise CommandError(f"set mode {name}", mavlink.MAV_RESULT_DENIED, detail=f"failed: {exc.args[0]}") from None
         if self.custom_mode == target and self.heartbeats:
             return
-        if (not force and self.state.landed_state == LANDED_LANDING and self.mode == self.mode_name(ModeRole.LAND)):
+        if not force and self.state.landed_state == LANDED_LANDING and self.mode == self.mode_name(ModeRole.LAND):
             raise CommandError(f"set mode {name}", None, detail="refused: the vehicle is landing")
         p1, p2, p3 = codec.set_mode_params(ap, name, self.armed)
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         for attempt in range(self.config.mode_attempts):
-            await self.command(mavlink.MAV_CMD_DO_SET_MODE, p1, p2, p3, what=f"set mode {name}",
-                               done=lambda: self.custom_mode == target)
+            await self.command(
+                mavlink.MAV_CMD_DO_SET_MODE,
+                p1,
+                p2,
+                p3,
+                what=f"set mode {name}",
+                done=lambda: self.custom_mode == target,
+            )
             if await self.wait_until(lambda: self.custom_mode == target, self.config.mode_confirm_s):
                 return
             log.warning("mode %s acknowledged but HEARTBEAT still says %s (attempt %d)", name, self.mode, attempt + 1)
-        raise CommandError(f"set mode {name}", mavlink.MAV_RESULT_ACCEPTED, self.reason_since(t0),
-                           f"acknowledged but the vehicle stayed in {self.mode}")
+        raise CommandError(
+            f"set mode {name}",
+            mavlink.MAV_RESULT_ACCEPTED,
+            self.reason_since(t0),
+            f"acknowledged but the vehicle stayed in {self.mode}",
+        )
 
     async def arm(self, retry_for_s: float = 0.0) -> None:
         """Arm; while `retry_for_s` lasts, TEMPORARILY_REJECTED/DENIED/FAILED (boot-time checks) are retried
@@ -314,24 +341,38 @@ class VehicleSession:
                     return
                 unconfirmed += 1
                 if unconfirmed >= self.config.mode_attempts:
-                    raise CommandError("arming", mavlink.MAV_RESULT_ACCEPTED, self.reason_since(t0),
-                                       "acknowledged but the vehicle never reported armed")
+                    raise CommandError(
+                        "arming",
+                        mavlink.MAV_RESULT_ACCEPTED,
+                        self.reason_since(t0),
+                        "acknowledged but the vehicle never reported armed",
+                    )
                 log.warning("arm acknowledged but HEARTBEAT does not say armed; re-sending")
             except CommandError as exc:
-                retryable = exc.result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED,
-                                           mavlink.MAV_RESULT_FAILED)
+                retryable = exc.result in (
+                    mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                    mavlink.MAV_RESULT_DENIED,
+                    mavlink.MAV_RESULT_FAILED,
+                )
                 if not retryable or loop.time() + 1.0 > deadline:
-                    raise CommandError("arming", exc.result, exc.reason,
-                                       exc.detail or ("denied" if retryable else "")) from None
-                log.warning("arming refused (%s)%s; retrying", RESULT_NAMES.get(exc.result or 0, exc.result),
-                            f": {exc.reason}" if exc.reason else "")
+                    raise CommandError(
+                        "arming", exc.result, exc.reason, exc.detail or ("denied" if retryable else "")
+                    ) from None
+                log.warning(
+                    "arming refused (%s)%s; retrying",
+                    RESULT_NAMES.get(exc.result or 0, exc.result),
+                    f": {exc.reason}" if exc.reason else "",
+                )
                 await asyncio.sleep(1.0)
 
     async def disarm(self, force: bool = False) -> None:
-        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, what="disarm",
-                           done=lambda: not self.armed)
+        await self.command(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, what="disarm", done=lambda: not self.armed
+        )
         if not await self.wait_until(lambda: not self.armed, self.config.mode_confirm_s):
-            raise CommandError("disarm", mavlink.MAV_RESULT_ACCEPTED, detail="acknowledged but the vehicle is still armed")
+            raise CommandError(
+                "disarm", mavlink.MAV_RESULT_ACCEPTED, detail="acknowledged but the vehicle is still armed"
+            )
 
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
         """Climb to `altitude_m` above home and return once the climb has ended.
@@ -344,20 +385,21 @@ class VehicleSession:
         if self.autopilot == Autopilot.ARDUPILOT:
             if self.mode != "GUIDED":
                 await self.set_mode("GUIDED")
-            p7 = altitude_m
+            p7: float | None = altitude_m
             params: tuple[float | None, ...] = (0, 0, 0, 0, 0, 0, p7)
         else:
             home = self.telemetry.home_lat_lon_alt
             p7 = home[2] + altitude_m if home else None
             params = (None, None, None, None, None, None, p7)
+
         def climbing() -> bool:
             """The first copy worked: the vehicle left the ground (a re-sent takeoff is then refused)."""
             st = self.state
-            return (st.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF) or -st.pos_ned_m[2] > 0.3
-                    or st.vel_ned_m_s[2] < -0.2)
+            return (
+                st.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF) or -st.pos_ned_m[2] > 0.3 or st.vel_ned_m_s[2] < -0.2
+            )
 
-        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, *params, what=f"takeoff to {altitude_m:g} m",
-                           done=climbing)
+        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, *params, what=f"takeoff to {altitude_m:g} m", done=climbing)
         timeout_s = timeout_s if timeout_s is not None else 20.0 + altitude_m / 0.5
 
         def climb_over() -> bool:
@@ -365,19 +407,33 @@ class VehicleSession:
             return -s.pos_ned_m[2] >= altitude_m - max(0.3, 0.05 * altitude_m) and abs(s.vel_ned_m_s[2]) < 0.3
 
         if not await self.wait_until(climb_over, timeout_s):
-            raise CommandError(f"takeoff to {altitude_m:g} m", mavlink.MAV_RESULT_ACCEPTED,
-                               self.reason_since(now() - timeout_s),
-                               f"stalled: altitude {-self.state.pos_ned_m[2]:.1f} m after {timeout_s:g} s")
+            raise CommandError(
+                f"takeoff to {altitude_m:g} m",
+                mavlink.MAV_RESULT_ACCEPTED,
+                self.reason_since(now() - timeout_s),
+                f"stalled: altitude {-self.state.pos_ned_m[2]:.1f} m after {timeout_s:g} s",
+            )
         if self.autopilot == Autopilot.PX4:
             await self.wait_until(lambda: self.mode != "AUTO.TAKEOFF", 5.0)
 
     async def land(self) -> None:
         if self.autopilot == Autopilot.PX4:
             target = codec.encode_mode(Autopilot.PX4, "AUTO.LAND")
-            await self.command(mavlink.MAV_CMD_NAV_LAND, None, None, None, None, None, None, None, what="land",
-                               done=lambda: self.custom_mode == target)
-            if not await self.wait_until(lambda: self.custom_mode == target or not self.armed,
-                                         self.config.mode_confirm_s):
+            await self.command(
+                mavlink.MAV_CMD_NAV_LAND,
+                None,
+                None,
+                None,
+                None,
+                None,
+                None,
+                None,
+                what="land",
+                done=lambda: self.custom_mode == target,
+            )
+            if not await self.wait_until(
+                lambda: self.custom_mode == target or not self.armed, self.config.mode_confirm_s
+            ):
                 await self.set_mode("AUTO.LAND")
         else:
             await self.set_mode(self.mode_name(ModeRole.LAND), force=True)

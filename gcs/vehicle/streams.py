@@ -9,6 +9,7 @@ it is known.
 Must not: decode telemetry, wait for ACKs (requests are fire-and-forget, re-sent until the data flows), block,
 or read any clock but the loop's.
 """
+
 from __future__ import annotations
 
 import logging
@@ -26,8 +27,12 @@ from gcs.vehicle.watch import LinkWatch
 log = logging.getLogger(__name__)
 
 # missing one of these is worth a new request at once (the others are re-asked with them or after an outage)
-ESSENTIAL_STREAMS = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-                     mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT)
+ESSENTIAL_STREAMS = (
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+)
 
 
 class Streams:
@@ -40,12 +45,12 @@ class Streams:
         self._watch = watch
         self._commands = commands
         self.rate_rerequests = 0
-        self._requested_s: float | None = None         # when missing streams were last checked (None: ask all)
-        self._trimmed = False                  # unused streams switched off once (and again if they reappear)
+        self._requested_s: float | None = None  # when missing streams were last checked (None: ask all)
+        self._trimmed = False  # unused streams switched off once (and again if they reappear)
         self._home_requested_s: float | None = None
-        self._arrivals: dict[int, deque[float]] = {}      # wanted msg id -> arrival times within rate_window_s
-        self._rate_asked_s: dict[int, float] = {}         # wanted msg id -> when its interval was last requested
-        self._rate_backoff_s: dict[int, float] = {}       # wanted msg id -> wait before the next low-rate re-ask
+        self._arrivals: dict[int, deque[float]] = {}  # wanted msg id -> arrival times within rate_window_s
+        self._rate_asked_s: dict[int, float] = {}  # wanted msg id -> when its interval was last requested
+        self._rate_backoff_s: dict[int, float] = {}  # wanted msg id -> wait before the next low-rate re-ask
 
     def arrived(self, msg_id: int, now_s: float) -> None:
         arrivals = self._arrivals.get(msg_id)
@@ -68,12 +73,14 @@ class Streams:
     def wanted(self) -> list[tuple[int, float]]:
         """(msg id, Hz) the session reads."""
         c = self.config
-        wanted = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, c.telemetry_hz),
-                  (mavlink.MAVLINK_MSG_ID_ATTITUDE, c.telemetry_hz),
-                  (mavlink.MAVLINK_MSG_ID_SYS_STATUS, c.status_hz),
-                  (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, c.status_hz),
-                  (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, c.status_hz),
-                  (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0)]
+        wanted = [
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, c.telemetry_hz),
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, c.telemetry_hz),
+            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, c.status_hz),
+            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, c.status_hz),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, c.status_hz),
+            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0),
+        ]
         if self._watch.autopilot == Autopilot.ARDUPILOT:
             wanted.append((mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, c.status_hz))
         else:
@@ -84,8 +91,9 @@ class Streams:
         """Ask for telemetry that is not flowing (fire-and-forget: re-sent every period until it arrives)."""
         period = self.config.stream_request_period_s
         if self._requested_s is None or now_s - self._requested_s >= period:
-            missing = [(mid, hz) for mid, hz in self.wanted()
-                       if not self._watch.seen_within(mid, max(3.0 / hz, 1.0) + period)]
+            missing = [
+                (mid, hz) for mid, hz in self.wanted() if not self._watch.seen_within(mid, max(3.0 / hz, 1.0) + period)
+            ]
             if missing and (self._requested_s is None or any(m in ESSENTIAL_STREAMS for m, _ in missing)):
                 self._request(missing)
             elif self._requested_s is None:
@@ -103,22 +111,26 @@ class Streams:
         slow = []
         for msg_id, hz in self.wanted():
             arrivals = self._arrivals.setdefault(msg_id, deque())
-            window = max(cfg.rate_window_s, 10.0 / hz)     # >= 10 expected arrivals: counting is not noise
+            window = max(cfg.rate_window_s, 10.0 / hz)  # >= 10 expected arrivals: counting is not noise
             while arrivals and now_s - arrivals[0] > window:
                 arrivals.popleft()
             asked = self._rate_asked_s.get(msg_id)
             if asked is None or not arrivals:
-                continue                 # never asked yet (the request is on its way) / missing: not a rate issue
-            if len(arrivals) + 1 >= cfg.rate_floor * hz * window * (1.0 - loss):   # +1: window-edge quantization
+                continue  # never asked yet (the request is on its way) / missing: not a rate issue
+            if len(arrivals) + 1 >= cfg.rate_floor * hz * window * (1.0 - loss):  # +1: window-edge quantization
                 self._rate_backoff_s.pop(msg_id, None)
                 continue
             wait = self._rate_backoff_s.get(msg_id, window)
-            if now_s - asked >= max(wait, window):   # judged on a whole window since our last request
+            if now_s - asked >= max(wait, window):  # judged on a whole window since our last request
                 slow.append((msg_id, hz, len(arrivals) / window))
                 self._rate_backoff_s[msg_id] = min(2.0 * wait, cfg.rate_backoff_max_s)
         for msg_id, hz, got in slow:
-            log.warning("%s arrives at %.1f Hz, asked for %.0f Hz (another GCS?): asking again",
-                        mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else msg_id, got, hz)
+            log.warning(
+                "%s arrives at %.1f Hz, asked for %.0f Hz (another GCS?): asking again",
+                mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else msg_id,
+                got,
+                hz,
+            )
             self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
             self._rate_asked_s[msg_id] = now_s
             self.rate_rerequests += 1
@@ -127,13 +139,18 @@ class Streams:
         w = self._watch
         if w.autopilot == Autopilot.ARDUPILOT:
             # legacy groups first (ArduCopter streams nothing but HEARTBEAT until asked), then per-message rates
-            groups = [(mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, self.config.status_hz),
-                      (mavlink.MAV_DATA_STREAM_POSITION, self.config.telemetry_hz),
-                      (mavlink.MAV_DATA_STREAM_EXTRA1, self.config.telemetry_hz),
-                      (mavlink.MAV_DATA_STREAM_EXTRA3, self.config.status_hz)]
+            groups = [
+                (mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, self.config.status_hz),
+                (mavlink.MAV_DATA_STREAM_POSITION, self.config.telemetry_hz),
+                (mavlink.MAV_DATA_STREAM_EXTRA1, self.config.telemetry_hz),
+                (mavlink.MAV_DATA_STREAM_EXTRA3, self.config.status_hz),
+            ]
             for stream_id, hz in groups:
-                self.link.send(self.link.mav.request_data_stream_encode(
-                    w.target_system, w.target_component, stream_id, max(1, int(round(hz))), 1))
+                self.link.send(
+                    self.link.mav.request_data_stream_encode(
+                        w.target_system, w.target_component, stream_id, max(1, round(hz)), 1
+                    )
+                )
         asked_s = now()
         for msg_id, hz in streams:
             self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)

@@ -9,6 +9,7 @@ NED); dropping samples older than the newest (readers never see time go backward
 heartbeat waiters; building the state (positions in the flight frame, link age and loss as of now).
 Must not: send anything, block, or read any clock but the loop's.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -17,10 +18,10 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from gcs.link import codec
-from gcs.link.codec import Autopilot
 from gcs.core.topic import Topic
 from gcs.core.types import Vec3, VehicleState
+from gcs.link import codec
+from gcs.link.codec import Autopilot
 from gcs.vehicle.events import EventKind, SessionEvent, announce
 from gcs.vehicle.frames import FlightFrame
 from gcs.vehicle.streams import Streams
@@ -28,7 +29,7 @@ from gcs.vehicle.watch import LinkWatch
 
 log = logging.getLogger(__name__)
 
-REBOOT_BACKSTEP_MS = 5000      # time_boot_ms stepping back further than this means the autopilot restarted
+REBOOT_BACKSTEP_MS = 5000  # time_boot_ms stepping back further than this means the autopilot restarted
 
 Handler = Callable[[Any, float], None]
 
@@ -36,8 +37,14 @@ Handler = Callable[[Any, float], None]
 class Telemetry:
     """What the vehicle reported, newest first. `handlers` maps message types to their decoders."""
 
-    def __init__(self, watch: LinkWatch, frame: FlightFrame, streams: Streams, states: Topic[VehicleState],
-                 events: Topic[SessionEvent]) -> None:
+    def __init__(
+        self,
+        watch: LinkWatch,
+        frame: FlightFrame,
+        streams: Streams,
+        states: Topic[VehicleState],
+        events: Topic[SessionEvent],
+    ) -> None:
         self._watch = watch
         self._frame = frame
         self._streams = streams
@@ -56,17 +63,23 @@ class Telemetry:
         self.sensors_health = 0
         self.estimator_flags: int | None = None
         self.home_local_ned_m: Vec3 | None = None
-        self.position_fresh = asyncio.Event()   # set on every new LOCAL_POSITION_NED; readers clear it
+        self.position_fresh = asyncio.Event()  # set on every new LOCAL_POSITION_NED; readers clear it
         self.reboots = 0
-        self.stale_samples = 0                  # older than the newest (reordered/duplicated): dropped
+        self.stale_samples = 0  # older than the newest (reordered/duplicated): dropped
         self._fields: dict[str, Any] = {}
-        self._last_boot_ms: dict[int, int] = {}           # msg id -> newest time_boot_ms accepted
+        self._last_boot_ms: dict[int, int] = {}  # msg id -> newest time_boot_ms accepted
         self._heartbeat_waiters: list[asyncio.Future] = []
         self.handlers: dict[str, Handler] = {
-            "HEARTBEAT": self._on_heartbeat, "LOCAL_POSITION_NED": self._on_local_position_ned,
-            "ATTITUDE": self._on_attitude, "SYS_STATUS": self._on_sys_status, "GPS_RAW_INT": self._on_gps_raw_int,
-            "HOME_POSITION": self._on_home_position, "EXTENDED_SYS_STATE": self._on_extended_sys_state,
-            "EKF_STATUS_REPORT": self._on_estimator_flags, "ESTIMATOR_STATUS": self._on_estimator_flags}
+            "HEARTBEAT": self._on_heartbeat,
+            "LOCAL_POSITION_NED": self._on_local_position_ned,
+            "ATTITUDE": self._on_attitude,
+            "SYS_STATUS": self._on_sys_status,
+            "GPS_RAW_INT": self._on_gps_raw_int,
+            "HOME_POSITION": self._on_home_position,
+            "EXTENDED_SYS_STATE": self._on_extended_sys_state,
+            "EKF_STATUS_REPORT": self._on_estimator_flags,
+            "ESTIMATOR_STATUS": self._on_estimator_flags,
+        }
 
     # ---- state ------------------------------------------------------------------------------------------------
     @property
@@ -87,15 +100,26 @@ class Telemetry:
         last_rx = self._watch.last_rx_s
         age = now_s - last_rx if last_rx is not None else math.inf
         return VehicleState(
-            t_s=f.get("t_s", now_s), time_boot_ms=f.get("time_boot_ms", 0),
+            t_s=f.get("t_s", now_s),
+            time_boot_ms=f.get("time_boot_ms", 0),
             pos_ned_m=self._frame.to_flight_frame(f.get("pos_ned_m", (0.0, 0.0, 0.0))),
             vel_ned_m_s=f.get("vel_ned_m_s", (0.0, 0.0, 0.0)),
-            roll_rad=f.get("roll_rad", 0.0), pitch_rad=f.get("pitch_rad", 0.0), yaw_rad=f.get("yaw_rad", 0.0),
-            yaw_rate_rad_s=f.get("yaw_rate_rad_s", 0.0), armed=self.armed, mode=self.mode,
-            custom_mode=self.custom_mode, landed_state=f.get("landed_state", 0),
-            battery_v=f.get("battery_v", math.nan), battery_pct=f.get("battery_pct", math.nan),
-            gps_fix=f.get("gps_fix", 0), satellites=f.get("satellites", 0),
-            home_lat_lon_alt=f.get("home_lat_lon_alt"), link_age_s=age, link_loss=self._watch.loss())
+            roll_rad=f.get("roll_rad", 0.0),
+            pitch_rad=f.get("pitch_rad", 0.0),
+            yaw_rad=f.get("yaw_rad", 0.0),
+            yaw_rate_rad_s=f.get("yaw_rate_rad_s", 0.0),
+            armed=self.armed,
+            mode=self.mode,
+            custom_mode=self.custom_mode,
+            landed_state=f.get("landed_state", 0),
+            battery_v=f.get("battery_v", math.nan),
+            battery_pct=f.get("battery_pct", math.nan),
+            gps_fix=f.get("gps_fix", 0),
+            satellites=f.get("satellites", 0),
+            home_lat_lon_alt=f.get("home_lat_lon_alt"),
+            link_age_s=age,
+            link_loss=self._watch.loss(),
+        )
 
     def publish(self, now_s: float) -> None:
         self._states.publish(self.state_at(now_s))
@@ -150,8 +174,9 @@ class Telemetry:
         """The autopilot restarted: what we knew about it (state, estimator, home, our stream requests) is gone.
         The flight-frame origin stays (it is the Flight's to move)."""
         self.reboots += 1
-        log.warning("vehicle rebooted (time_boot_ms %d -> %d): state cleared, telemetry and home re-requested",
-                    last_ms, t_ms)
+        log.warning(
+            "vehicle rebooted (time_boot_ms %d -> %d): state cleared, telemetry and home re-requested", last_ms, t_ms
+        )
         self._fields.clear()
         self._last_boot_ms.clear()
         self.estimator_flags = None
@@ -159,15 +184,24 @@ class Telemetry:
         self.sensors_present = self.sensors_health = 0
         self._watch.forget_telemetry()
         self._streams.forget()
-        announce(self._events, EventKind.REBOOTED, f"vehicle rebooted (time_boot_ms {last_ms} -> {t_ms})",
-                 last_ms=last_ms, t_ms=t_ms)
+        announce(
+            self._events,
+            EventKind.REBOOTED,
+            f"vehicle rebooted (time_boot_ms {last_ms} -> {t_ms})",
+            last_ms=last_ms,
+            t_ms=t_ms,
+        )
         self._watch.wake()
 
     def _on_local_position_ned(self, msg: Any, now_s: float) -> None:
         if not self._fresh_sample(msg, now_s):
             return
-        self._fields.update(t_s=now_s, time_boot_ms=msg.time_boot_ms, pos_ned_m=(msg.x, msg.y, msg.z),
-                            vel_ned_m_s=(msg.vx, msg.vy, msg.vz))
+        self._fields.update(
+            t_s=now_s,
+            time_boot_ms=msg.time_boot_ms,
+            pos_ned_m=(msg.x, msg.y, msg.z),
+            vel_ned_m_s=(msg.vx, msg.vy, msg.vz),
+        )
         self.position_fresh.set()
         self.publish(now_s)
 

@@ -7,6 +7,7 @@ other components sharing its sysid (counted, their STATUSTEXT logged), when each
 announced) and waking the session's task when the watch or the vehicle's state calls for it.
 Must not: decode telemetry, send anything, block, or read any clock but the loop's.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -17,18 +18,24 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core.clock import now
+from gcs.core.topic import Topic
 from gcs.link import codec
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
-from gcs.core.topic import Topic
 from gcs.vehicle.config import SessionConfig
 from gcs.vehicle.events import EventKind, SessionEvent, announce
 
 log = logging.getLogger(__name__)
 
-CHECK_PERIOD_S = 0.25          # the session's task looks at the link at least this often
-_NOT_A_VEHICLE = (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB,
-                  mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_ODID, mavlink.MAV_TYPE_CAMERA)
+CHECK_PERIOD_S = 0.25  # the session's task looks at the link at least this often
+_NOT_A_VEHICLE = (
+    mavlink.MAV_TYPE_GCS,
+    mavlink.MAV_TYPE_GIMBAL,
+    mavlink.MAV_TYPE_ADSB,
+    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink.MAV_TYPE_ODID,
+    mavlink.MAV_TYPE_CAMERA,
+)
 
 
 class LinkWatch:
@@ -43,15 +50,18 @@ class LinkWatch:
         self.target_component = 0
         self.vehicle_type = 0
         self.last_rx_s: float | None = None
-        self.link_ok = False                 # heard from the vehicle within link_timeout_s
+        self.link_ok = False  # heard from the vehicle within link_timeout_s
         self.link_losses = 0
-        self.other_component_msgs = 0        # from the vehicle's sysid but not its autopilot: ignored
-        self._seen: dict[int, float] = {}    # msg id -> session time last received
+        self.other_component_msgs = 0  # from the vehicle's sysid but not its autopilot: ignored
+        self._seen: dict[int, float] = {}  # msg id -> session time last received
         self._wake = asyncio.Event()
 
     def _is_vehicle_heartbeat(self, msg: Any) -> bool:
-        return (msg.get_srcComponent() == self.config.target_component
-                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_A_VEHICLE)
+        return (
+            msg.get_srcComponent() == self.config.target_component
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and msg.type not in _NOT_A_VEHICLE
+        )
 
     def accept(self, msg: Any) -> bool:
         """True for a message from the vehicle. The first vehicle HEARTBEAT picks it (announced)."""
@@ -67,7 +77,7 @@ class LinkWatch:
             return False
         if msg.get_srcComponent() != self.target_component:
             self.other_component_msgs += 1
-            if mtype == "STATUSTEXT":            # e.g. a Remote ID module's complaint: worth a log line, no more
+            if mtype == "STATUSTEXT":  # e.g. a Remote ID module's complaint: worth a log line, no more
                 log.info("vehicle component %d: %s", msg.get_srcComponent(), codec.statustext_text(msg))
             return False
         return True
@@ -106,8 +116,9 @@ class LinkWatch:
 
     def check_silence(self, now_s: float) -> bool:
         """True when the link has just been lost: `link_timeout_s` without a message (announced)."""
-        if not (self.link_ok and self.last_rx_s is not None
-                and now_s - self.last_rx_s >= self.config.link_timeout_s - 1e-6):
+        if not (
+            self.link_ok and self.last_rx_s is not None and now_s - self.last_rx_s >= self.config.link_timeout_s - 1e-6
+        ):
             return False
         self.link_ok = False
         self.link_losses += 1

@@ -1,4 +1,5 @@
 """The flight tests' loop-blocking check itself: it must catch a sleeping or CPU-bound callback on both clocks."""
+
 from __future__ import annotations
 
 import asyncio
@@ -13,8 +14,9 @@ from tests.support.harness import run_debug
 def _blocks_with_sleep():  # type: ignore[no-untyped-def]
     async def main() -> None:
         await asyncio.sleep(0.01)
-        time.sleep(0.08)                      # a blocking call inside a task step
+        time.sleep(0.08)  # a blocking call inside a task step
         await asyncio.sleep(0.01)
+
     return main
 
 
@@ -22,8 +24,9 @@ def _burns_cpu():  # type: ignore[no-untyped-def]
     async def main() -> None:
         await asyncio.sleep(0.01)
         end = time.thread_time() + 0.08
-        while time.thread_time() < end:       # a CPU-bound tick
+        while time.thread_time() < end:  # a CPU-bound tick
             pass
+
     return main
 
 
@@ -40,4 +43,5 @@ def test_short_callbacks_pass(speedup):  # type: ignore[no-untyped-def]
         for _ in range(20):
             await asyncio.sleep(0.01)
         return 7
+
     assert run_debug(main, speedup=speedup) == 7

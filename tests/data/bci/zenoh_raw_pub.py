@@ -3,6 +3,7 @@
 usage: zenoh_raw_pub.py ENDPOINT KEYEXPR HEX [HEX...]
 Waits (max 10 s) for a subscriber, sends each payload 50 ms apart, lingers 0.5 s, exits.
 """
+
 import sys
 import time
 

@@ -1,4 +1,5 @@
 """gcs.core.angles: the one angle/attitude module every package uses."""
+
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
 """The session clocks (scaled, virtual) and the Topic fan-out."""
+
 import asyncio
 import time
 
@@ -15,7 +16,7 @@ def test_virtual_time_runs_a_minute_of_timers_instantly():
         ticks = []
 
         async def ticker(period):
-            for _ in range(int(round(60 / period))):
+            for _ in range(round(60 / period)):
                 await asyncio.sleep(period)
                 ticks.append(period)
 
@@ -28,7 +29,7 @@ def test_virtual_time_runs_a_minute_of_timers_instantly():
     elapsed, n = clock.run(main(), float("inf"))
     assert elapsed == pytest.approx(60.0, abs=1e-6)
     assert n == 15000 + 1200
-    assert time.perf_counter() - wall < 20.0   # generous: the point is that it does not take 60 s
+    assert time.perf_counter() - wall < 20.0  # generous: the point is that it does not take 60 s
 
 
 def test_scaled_loop_scales_sleep_and_clock():
@@ -59,7 +60,7 @@ def test_scaled_loop_timers_never_fire_early_and_io_still_wakes_it(speedup):
         loop = asyncio.get_running_loop()
         early = []
         for i in range(40):
-            wait = 0.0005 + 0.0073 * (i % 5)            # below and above epoll's 2 ms threshold
+            wait = 0.0005 + 0.0073 * (i % 5)  # below and above epoll's 2 ms threshold
             due = loop.time() + wait
             await asyncio.sleep(wait)
             early.append(due - loop.time())
@@ -68,7 +69,7 @@ def test_scaled_loop_timers_never_fire_early_and_io_still_wakes_it(speedup):
             rx.setblocking(False)
             got = asyncio.Event()
             loop.add_reader(rx.fileno(), lambda: (rx.recv(16), got.set()))
-            threading.Timer(0.05, tx.send, args=(b"x",)).start()   # a peer writes 50 ms (wall) from now
+            threading.Timer(0.05, tx.send, args=(b"x",)).start()  # a peer writes 50 ms (wall) from now
             w0 = time.monotonic()
             await asyncio.wait_for(got.wait(), timeout=30.0 * speedup)
             woke_after_wall = time.monotonic() - w0
@@ -79,8 +80,8 @@ def test_scaled_loop_timers_never_fire_early_and_io_still_wakes_it(speedup):
         return max(early), woke_after_wall
 
     worst_early_s, woke_after_wall = clock.run(main(), speedup)
-    assert worst_early_s <= 1e-9                        # never before its time
-    assert woke_after_wall < 5.0                        # woken by the datagram, not by the 30 s timeout
+    assert worst_early_s <= 1e-9  # never before its time
+    assert woke_after_wall < 5.0  # woken by the datagram, not by the 30 s timeout
 
 
 def test_scaled_loop_rejects_bad_speedup():
@@ -107,5 +108,5 @@ async def test_topic_fans_out_and_drops_oldest_for_slow_readers():
         await asyncio.sleep(0.2)
         topic.close()
     assert fast == list(range(10))
-    assert slow[0] == 0 and slow[-1] == 9 and len(slow) < 10   # the slow reader skipped values
+    assert slow[0] == 0 and slow[-1] == 9 and len(slow) < 10  # the slow reader skipped values
     assert topic.latest() == 9 and topic.dropped > 0

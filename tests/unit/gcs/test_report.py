@@ -1,4 +1,5 @@
 """Experiment reports: grouping, mean ± sd, and the files written."""
+
 import csv
 import json
 import math
@@ -7,17 +8,32 @@ from gcs.app.report import format_table, group_rows, write_reports
 
 
 def _run(control, acc, rms, trial, completed=True):
-    return {"control": control, "accuracy": acc, "trial": trial, "completed": completed,
-            "rms_cross_track_m": rms, "max_cross_track_m": 2 * rms, "rms_altitude_error_m": 0.1,
-            "lap_time_s": 240.0, "bci_authority_fraction": 0.5, "switches_per_min": 3.0,
-            "itr_bits_per_min": None if acc is None else 83.9,
-            "path_ned_m": [(0, 0, -5), (1, 0, -5)], "cross_track_series": [(0.0, 0.1), (1.0, 0.2)],
-            "reference_ned_m": [(0, 0, -5), (2, 0, -5)]}
+    return {
+        "control": control,
+        "accuracy": acc,
+        "trial": trial,
+        "completed": completed,
+        "rms_cross_track_m": rms,
+        "max_cross_track_m": 2 * rms,
+        "rms_altitude_error_m": 0.1,
+        "lap_time_s": 240.0,
+        "bci_authority_fraction": 0.5,
+        "switches_per_min": 3.0,
+        "itr_bits_per_min": None if acc is None else 83.9,
+        "path_ned_m": [(0, 0, -5), (1, 0, -5)],
+        "cross_track_series": [(0.0, 0.1), (1.0, 0.2)],
+        "reference_ned_m": [(0, 0, -5), (2, 0, -5)],
+    }
 
 
 def test_groups_by_mode_and_accuracy_with_mean_and_sd(tmp_path):
-    runs = [_run("shared", 0.8, 0.4, 0), _run("shared", 0.8, 0.6, 1), _run("auto", None, 0.03, 0),
-            _run("brain", 0.8, 1.0, 0, completed=False), _run("brain", 0.6, 2.0, 0)]
+    runs = [
+        _run("shared", 0.8, 0.4, 0),
+        _run("shared", 0.8, 0.6, 1),
+        _run("auto", None, 0.03, 0),
+        _run("brain", 0.8, 1.0, 0, completed=False),
+        _run("brain", 0.6, 2.0, 0),
+    ]
     rows = group_rows(runs)
     keyed = {(r["control"], None if math.isnan(r["accuracy"]) else r["accuracy"]): r for r in rows}
     assert keyed[("shared", 0.8)]["n"] == 2
@@ -31,7 +47,7 @@ def test_groups_by_mode_and_accuracy_with_mean_and_sd(tmp_path):
 
     write_reports(runs, tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert len(summary) == 5 and "path_ned_m" not in summary[0]        # series stay out of the summary
+    assert len(summary) == 5 and "path_ned_m" not in summary[0]  # series stay out of the summary
     with (tmp_path / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == len(rows)
     assert (tmp_path / "paths_top.png").stat().st_size > 1000

@@ -1,4 +1,5 @@
 """gcs.vehicle.frames: the flight frame's origin and the conversions both ways."""
+
 from __future__ import annotations
 
 import math

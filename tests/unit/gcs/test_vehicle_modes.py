@@ -1,4 +1,5 @@
 """gcs.vehicle.modes: mode roles as a StrEnum, and the mode each autopilot uses for one."""
+
 from __future__ import annotations
 
 import pytest
@@ -9,7 +10,12 @@ from gcs.vehicle.modes import ModeRole, mode_for
 
 def test_roles_name_each_autopilots_mode_and_plain_strings_still_work():
     assert [mode_for(Autopilot.PX4, r) for r in ModeRole] == [
-        "OFFBOARD", "AUTO.LOITER", "AUTO.LAND", "AUTO.RTL", "AUTO.TAKEOFF"]
+        "OFFBOARD",
+        "AUTO.LOITER",
+        "AUTO.LAND",
+        "AUTO.RTL",
+        "AUTO.TAKEOFF",
+    ]
     assert [mode_for(Autopilot.ARDUPILOT, r) for r in ModeRole] == ["GUIDED", "LOITER", "LAND", "RTL", "GUIDED"]
     assert mode_for(Autopilot.ARDUPILOT, "land") == mode_for(Autopilot.ARDUPILOT, ModeRole.LAND) == "LAND"
     assert ModeRole.OFFBOARD == "offboard" and f"{ModeRole.RTL}" == "rtl"

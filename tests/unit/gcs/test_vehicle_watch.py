@@ -1,4 +1,5 @@
 """gcs.vehicle.watch: which component is the vehicle, and the link-loss watch, fed frames directly (virtual time)."""
+
 from __future__ import annotations
 
 import asyncio
@@ -6,13 +7,13 @@ import asyncio
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core import clock
+from gcs.core.loopback import loopback_pair
+from gcs.core.topic import Topic
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
-from gcs.core.topic import Topic
 from gcs.vehicle.config import SessionConfig
 from gcs.vehicle.events import EventKind, SessionEvent
 from gcs.vehicle.watch import LinkWatch
-from gcs.core.loopback import loopback_pair
 
 HB, LPN = mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -39,6 +40,7 @@ def _run(scenario):
         async def collect():
             async for ev in events.subscribe(maxsize=32):
                 got.append(ev)
+
         task = asyncio.create_task(collect())
         await asyncio.sleep(0)
         gcs_end, _ = loopback_pair()
@@ -47,6 +49,7 @@ def _run(scenario):
         finally:
             await asyncio.sleep(0)
             task.cancel()
+
     return clock.run(main(), speedup=float("inf"))
 
 
@@ -57,14 +60,18 @@ def test_the_first_autopilot_heartbeat_of_component_1_picks_the_vehicle():
         before = (w.accept(ours), w.accept(remote_id), w.target_system)
         picked = w.accept(_frame(1, 1, _heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)))
         later = _frame(2, 1, _heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))
-        after = (w.accept(remote_id), w.accept(_frame(1, 236, _position())), w.accept(later),
-                 w.accept(_frame(1, 1, _position())))
+        after = (
+            w.accept(remote_id),
+            w.accept(_frame(1, 236, _position())),
+            w.accept(later),
+            w.accept(_frame(1, 1, _position())),
+        )
         return before, picked, after, (w.target_system, w.target_component, w.autopilot, w.vehicle_type), w
 
     (before, picked, after, identity, w), events = _run(scenario)
     assert before == (False, False, 0)
     assert picked and identity == (1, 1, Autopilot.PX4, mavlink.MAV_TYPE_QUADROTOR)
-    assert after == (False, False, False, True)              # other components and systems are not the vehicle
+    assert after == (False, False, False, True)  # other components and systems are not the vehicle
     assert w.other_component_msgs == 2
     assert [(e.kind, e.text) for e in events] == [(EventKind.AUTOPILOT, "px4")]
 
@@ -73,11 +80,11 @@ def test_silence_for_the_timeout_is_a_loss_and_the_next_message_regains_the_link
     async def scenario(w: LinkWatch):
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        first = w.heard(HB, t0)                              # first contact is not a regain
+        first = w.heard(HB, t0)  # first contact is not a regain
         w.heard(LPN, t0)
         early = w.check_silence(t0 + 1.4)
         lost = w.check_silence(t0 + 1.5)
-        again = w.check_silence(t0 + 3.0)                    # reported once
+        again = w.check_silence(t0 + 3.0)  # reported once
         ok_while_lost = w.link_ok
         await asyncio.sleep(0.5)
         seen = (w.seen_within(LPN, 0.6), w.seen_within(LPN, 0.4))
