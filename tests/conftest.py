@@ -1,11 +1,44 @@
-"""Shared fixtures. Tests talk only to loopback, on free ports, and end every process they start."""
+"""Shared fixtures. Tests talk only to loopback, on free ports, and end every process they start.
+
+Fixtures
+- `udp_port`, `tcp_port`: a free 127.0.0.1 port (tests.support.ports.free_port).
+- `autopilot`: "px4" then "ardupilot" — a test that takes it runs once on each mock personality
+  (`test_x[px4]`, `test_x[ardupilot]`). An explicit `@pytest.mark.parametrize("autopilot", [...])` overrides it.
+- `processes`: a `tests.support.procs.Processes`; every process started through it (`.popen(args, ...)`,
+  `.sim(*sim_args)` for a started `SimProcess`, `.adopt(proc)`) is terminated, killed if need be, and reaped
+  at teardown. For a `with` block: `tests.support.procs.spawned(args, ...)`.
+
+In-process mock flights are context managers rather than fixtures (they run inside the test's event loop,
+usually a virtual-time one): `tests.support.mock.mock_link`, `session_on_mock`, `session_on`; a plain
+MAVLink client for the mock is `tests.support.peer.GcsPeer`. See tests/support/__init__.py.
+
+Markers
+- `@pytest.mark.slow`: long closed-loop flights.
+- `@pytest.mark.needs("lsl" | "zenoh" | "rerun" | "matplotlib" | "rich" | "mavsdk" | "skfuzzy", ...)`: skipped
+  only when that optional dependency is not installed, the reason naming its pip extra
+  (tests/support/extras.py). Use it instead of a module-level `pytest.importorskip`.
+"""
 from __future__ import annotations
 
 import socket
+from collections.abc import Iterator
 
 import pytest
 
+from tests.support import AUTOPILOTS
+from tests.support.extras import missing
 from tests.support.ports import free_port
+from tests.support.procs import Processes
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        names = tuple(name for mark in item.iter_markers("needs") for name in mark.args)
+        if not names:
+            continue
+        reason = missing(names)
+        if reason is not None:
+            item.add_marker(pytest.mark.skip(reason=reason))
 
 
 @pytest.fixture
@@ -16,3 +49,18 @@ def udp_port() -> int:
 @pytest.fixture
 def tcp_port() -> int:
     return free_port(socket.SOCK_STREAM)
+
+
+@pytest.fixture(params=AUTOPILOTS)
+def autopilot(request: pytest.FixtureRequest) -> str:
+    """The mock personality, "px4" or "ardupilot": the test runs on both."""
+    return request.param
+
+
+@pytest.fixture
+def processes() -> Iterator[Processes]:
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.close()
