@@ -22,13 +22,16 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import pytest
 
 from tests.support import AUTOPILOTS
 from tests.support.extras import missing
 from tests.support.ports import free_port
-from tests.support.procs import Processes
+
+if TYPE_CHECKING:
+    from tests.support.procs import Processes
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -59,6 +62,9 @@ def autopilot(request: pytest.FixtureRequest) -> str:
 
 @pytest.fixture
 def processes() -> Iterator[Processes]:
+    # imported here: collecting the tests must not need sitl_mock
+    from tests.support.procs import Processes
+
     procs = Processes()
     try:
         yield procs

@@ -1,6 +1,6 @@
 """The mock autopilot's MAVLink face, in-process: VirtualTimeLoop + loopback, so long flights take < 1 s wall.
 
-`GcsPeer` is a tiny independent MAVLink client (pymavlink codec only) used by the mock's tests.
+The client is `tests.support.peer.GcsPeer`, a tiny independent MAVLink client (pymavlink codec only).
 """
 from __future__ import annotations
 
@@ -14,109 +14,24 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core.clock import run
-from gcs.core.loopback import LoopbackEnd, loopback_pair
+from gcs.core.errors import UserError
 from sitl_mock.runner import MockVehicle
+from sitl_mock.transports import parse_url
+from tests.support.mock import mock_link
+from tests.support.peer import (
+    POS_ONLY,
+    PX4_LOITER,
+    PX4_OFFBOARD,
+    VEL_ONLY,
+    GcsPeer,
+    arm,
+    local_pos,
+    wait_armable,
+)
+from tests.support.ports import free_port
 
 M = mavlink
 VIRTUAL = float("inf")
-PX4_OFFBOARD = 6 << 16
-PX4_LOITER = (4 << 16) | (3 << 24)
-VEL_ONLY = 0b110111000111          # 3527: velocity only (pos, acc, yaw, yaw rate ignored)
-POS_ONLY = 0b110111111000          # 3576
-
-
-class GcsPeer:
-    """A MAVLink client on any byte pipe: records every message with its loop time, awaits messages."""
-
-    def __init__(self, send_bytes, sysid: int = 245, compid: int = 190) -> None:
-        self.mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.parser = M.MAVLink(None)
-        self.parser.robust_parsing = True
-        self._send_bytes = send_bytes
-        self.log: list[tuple[float, object]] = []
-        self.latest: dict[str, object] = {}
-        self._waiters: list[tuple[object, asyncio.Future]] = []
-        self._hb_task: asyncio.Task | None = None
-
-    @classmethod
-    def on_loopback(cls, end: LoopbackEnd, **kw) -> "GcsPeer":
-        peer = cls(end.send, **kw)
-        end.set_receiver(peer.feed)
-        return peer
-
-    def feed(self, data: bytes) -> None:
-        t = asyncio.get_running_loop().time()
-        for msg in self.parser.parse_buffer(data) or []:
-            if msg.get_type() == "BAD_DATA":
-                continue
-            self.log.append((t, msg))
-            self.latest[msg.get_type()] = msg
-            for pred, fut in list(self._waiters):
-                if not fut.done() and pred(msg):
-                    fut.set_result(msg)
-
-    def send(self, msg) -> None:
-        self._send_bytes(msg.pack(self.mav))
-
-    async def wait(self, mtype: str, pred=None, timeout: float = 5.0):
-        fut = asyncio.get_running_loop().create_future()
-        entry = (lambda m: m.get_type() == mtype and (pred is None or pred(m)), fut)
-        self._waiters.append(entry)
-        try:
-            return await asyncio.wait_for(fut, timeout)
-        finally:
-            self._waiters.remove(entry)
-
-    async def command(self, cmd: int, *params: float, timeout: float = 1.0, target=(1, 1)):
-        p = list(params) + [0.0] * (7 - len(params))
-        waiter = asyncio.ensure_future(self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout))
-        await asyncio.sleep(0)
-        self.send(M.MAVLink_command_long_message(target[0], target[1], cmd, 0, *p))
-        return await waiter
-
-    def start_heartbeat(self) -> None:
-        async def beat():
-            while True:
-                self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
-                await asyncio.sleep(1.0)
-        self._hb_task = asyncio.ensure_future(beat())
-
-    def stop(self) -> None:
-        if self._hb_task is not None:
-            self._hb_task.cancel()
-
-    def count(self, mtype: str, t0: float = -math.inf, t1: float = math.inf) -> int:
-        return sum(1 for t, m in self.log if m.get_type() == mtype and t0 <= t < t1)
-
-    def types(self, t0: float = -math.inf) -> set[str]:
-        return {m.get_type() for t, m in self.log if t >= t0}
-
-    def sptln(self, type_mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), yaw=0.0, frame=1,
-              target=(1, 1)) -> None:
-        self.send(M.MAVLink_set_position_target_local_ned_message(
-            0, target[0], target[1], frame, type_mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0))
-
-
-async def wait_armable(peer: GcsPeer, timeout: float = 60.0) -> None:
-    """Until SYS_STATUS says the pre-arm checks pass (what MAVSDK's is_armable reads)."""
-    await peer.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK,
-                    timeout)
-
-
-async def arm(peer: GcsPeer, timeout: float = 60.0) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    while True:
-        ack = await peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        if ack.result == M.MAV_RESULT_ACCEPTED:
-            return
-        assert loop.time() < end, f"arming refused until timeout: {ack}"
-        await asyncio.sleep(0.5)
-
-
-def local_pos(peer: GcsPeer):
-    m = peer.latest["LOCAL_POSITION_NED"]
-    return m.x, m.y, m.z
 
 
 # ---------------------------------------------------------------------------------------------------- flights
@@ -124,10 +39,9 @@ def test_px4_60s_flight_lockstep_takeoff_offboard_land():
     """Takeoff, 40 s of offboard velocity/position, land: on virtual time, finishing in a few s of wall time."""
 
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         loop = asyncio.get_running_loop()
-        async with MockVehicle("px4", [b], seed=1) as vehicle:
+        async with mock_link("px4", seed=1) as (gcs_end, vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             peer.start_heartbeat()
             t_start = loop.time()
             await wait_armable(peer)
@@ -187,10 +101,9 @@ def test_px4_60s_flight_lockstep_takeoff_offboard_land():
 
 def test_telemetry_rate_follows_set_message_interval():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         loop = asyncio.get_running_loop()
-        async with MockVehicle("px4", [b]):
+        async with mock_link("px4") as (gcs_end, _vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             peer.start_heartbeat()
             await asyncio.sleep(1.0)
             ack = await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100_000)
@@ -221,10 +134,9 @@ def test_telemetry_rate_follows_set_message_interval():
 
 def test_ardupilot_sends_only_heartbeat_until_asked_then_streams_groups():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a, sysid=255, compid=190)
         loop = asyncio.get_running_loop()
-        async with MockVehicle("ardupilot", [b]):
+        async with mock_link("ardupilot") as (gcs_end, _vehicle):
+            peer = GcsPeer.on_loopback(gcs_end, sysid=255, compid=190)
             peer.start_heartbeat()
             await asyncio.sleep(5.0)
             quiet = peer.types()
@@ -255,9 +167,8 @@ def test_ardupilot_sends_only_heartbeat_until_asked_then_streams_groups():
 
 def test_timesync_answered_with_our_clock_and_mirrored_ts1():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
-        async with MockVehicle("px4", [b]):
+        async with mock_link("px4") as (gcs_end, _vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             await asyncio.sleep(2.5)
             replies = []
             for ts1 in (123456789, 987654321012):
@@ -281,12 +192,10 @@ def _decode_px4_int(value: float) -> int:
     return struct.unpack("<i", struct.pack("<f", value))[0]
 
 
-@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
-def test_param_list_complete_stable_read_and_set(personality):
+def test_param_list_complete_stable_read_and_set(autopilot):
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
-        async with MockVehicle(personality, [b]) as vehicle:
+        async with mock_link(autopilot) as (gcs_end, vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             table = vehicle.params
             downloads = []
             for _ in range(2):
@@ -305,12 +214,12 @@ def test_param_list_complete_stable_read_and_set(personality):
             await asyncio.sleep(0)
             peer.send(M.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
             by_name = await w
-            # set an integer and a float parameter with the personality's encoding
+            # set an integer and a float parameter with the autopilot's encoding
             int_name = next(n for n in table.names() if table.type_of(n) != M.MAV_PARAM_TYPE_REAL32
                             and table.spec(n).max - table.spec(n).min >= 2)
             spec = table.spec(int_name)
             new_int = spec.min + 1 if table.get(int_name) != spec.min + 1 else spec.min
-            wire = (struct.unpack("<f", struct.pack("<i", int(new_int)))[0] if personality == "px4"
+            wire = (struct.unpack("<f", struct.pack("<i", int(new_int)))[0] if autopilot == "px4"
                     else float(new_int))
             w = asyncio.ensure_future(peer.wait("PARAM_VALUE", lambda m: m.param_id == int_name, 1))
             await asyncio.sleep(0)
@@ -332,7 +241,7 @@ def test_param_list_complete_stable_read_and_set(personality):
     assert by_index.param_id == table.name_at(3)
     assert by_name.param_index == 5
     assert stored == new_int
-    if personality == "px4":
+    if autopilot == "px4":
         assert set_reply.param_type == M.MAV_PARAM_TYPE_INT32
         assert _decode_px4_int(set_reply.param_value) == new_int
         assert {m.param_type for m in downloads[0]} <= {M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_REAL32}
@@ -342,9 +251,8 @@ def test_param_list_complete_stable_read_and_set(personality):
 
 def test_missions_empty_and_clear_all_acked():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
-        async with MockVehicle("ardupilot", [b]):
+        async with mock_link("ardupilot") as (gcs_end, _vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             counts = []
             for mt in (0, 1, 2):
                 w = asyncio.ensure_future(peer.wait("MISSION_COUNT", lambda m, mt=mt: m.mission_type == mt, 1))
@@ -363,14 +271,12 @@ def test_missions_empty_and_clear_all_acked():
     assert ack.type == M.MAV_MISSION_ACCEPTED
 
 
-@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
-def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(personality):
+def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(autopilot):
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         loop = asyncio.get_running_loop()
         out = {}
-        async with MockVehicle(personality, [b]):
+        async with mock_link(autopilot) as (gcs_end, _vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             await asyncio.sleep(1.0)
             t0 = loop.time()
             out["unknown"] = await peer.command(31337, 1, 2, 3)
@@ -395,7 +301,7 @@ def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(personalit
             with pytest.raises(asyncio.TimeoutError):
                 await peer.command(M.MAV_CMD_REQUEST_MESSAGE, 148, target=(42, 1), timeout=0.5)
             # SET_MODE message
-            custom = 4 if personality == "ardupilot" else PX4_LOITER
+            custom = 4 if autopilot == "ardupilot" else PX4_LOITER
             w = asyncio.ensure_future(peer.wait("COMMAND_ACK", lambda m: m.command in (11, 176), 1))
             await asyncio.sleep(0)
             peer.send(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom))
@@ -409,7 +315,7 @@ def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(personalit
     assert [d.result for d in out["dup"]] == [M.MAV_RESULT_ACCEPTED] * 2
     assert out["n_version"] == 3
     v = out["version"]
-    if personality == "px4":
+    if autopilot == "px4":
         assert v.capabilities == 58607
     else:
         assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -419,17 +325,16 @@ def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(personalit
     assert out["caps"].result == M.MAV_RESULT_ACCEPTED
     assert out["home_req"].result == out["get_home"].result == M.MAV_RESULT_ACCEPTED
     assert out["home"] is not None and out["home"].latitude != 0
-    assert out["set_mode"].command == (11 if personality == "ardupilot" else 176)
+    assert out["set_mode"].command == (11 if autopilot == "ardupilot" else 176)
     assert out["set_mode"].result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED,
                                       M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED)
 
 
 def test_link_outage_silences_both_directions_then_recovers():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         loop = asyncio.get_running_loop()
-        async with MockVehicle("px4", [b]) as vehicle:
+        async with mock_link("px4") as (gcs_end, vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             await asyncio.sleep(1.0)
             vehicle.outage(3.0)
             t0 = loop.time()
@@ -447,12 +352,11 @@ def test_link_outage_silences_both_directions_then_recovers():
     assert ack.result == M.MAV_RESULT_UNSUPPORTED
 
 
-def test_loss_and_latency_are_applied():
+def test_link_loss_and_latency_drop_and_delay_both_directions():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         loop = asyncio.get_running_loop()
-        async with MockVehicle("px4", [b], loss=0.3, latency_s=0.2, seed=3):
+        async with mock_link("px4", seed=3, loss=0.3, latency_s=0.2) as (gcs_end, _vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             await asyncio.sleep(20.0)
             n = peer.count("ATTITUDE")
             acks, lat = 0, []
@@ -472,11 +376,10 @@ def test_loss_and_latency_are_applied():
     assert all(0.39 < x < 0.45 for x in lat)           # 0.2 s each way
 
 
-def test_wind_and_motor_failure_from_test_api():
+def test_position_held_against_wind_and_a_failed_motor_brings_it_down():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
-        async with MockVehicle("px4", [b], wind=(4.0, 0.0, 0.0), gust=0.5) as vehicle:
+        async with mock_link("px4", wind=(4.0, 0.0, 0.0), gust=0.5) as (gcs_end, vehicle):
+            peer = GcsPeer.on_loopback(gcs_end)
             peer.start_heartbeat()
             await wait_armable(peer)
             await arm(peer)
@@ -509,9 +412,8 @@ async def _udp_client(port: int):
     return transport, q
 
 
-def test_udpout_udpin_tcpin_serial_transports():
+def test_udpout_udpin_tcpin_and_serial_each_carry_heartbeats_and_command_acks():
     """Each transport kind carries a heartbeat out and a command + ack round trip, over real sockets and a pty."""
-    from tests.support.ports import free_port
 
     async def scenario():
         results = {}
@@ -588,16 +490,12 @@ def test_udpout_udpin_tcpin_serial_transports():
 
 
 def test_transport_url_errors_name_the_problem():
-    from gcs.core.errors import UserError
-    from sitl_mock.transports import parse_url
-
     for bad in ("udpout:127.0.0.1", "tcpin:127.0.0.1:http", "udpin:nohost:14550", "tcp:127.0.0.1:5760",
                 "/dev/ttyUSB0,12345", "bogus"):
         with pytest.raises(UserError, match="--mavlink"):
             parse_url(bad)
     assert str(parse_url("udp:127.0.0.1:14550")) == "udpin:127.0.0.1:14550"
     assert parse_url("/dev/ttyS0,57600").baud == 57600
-
 
 
 def test_px4_on_serial_is_silent_until_it_hears_a_heartbeat():
@@ -628,9 +526,8 @@ def test_px4_on_serial_is_silent_until_it_hears_a_heartbeat():
 
 def test_ardupilot_announces_a_moved_home():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a, sysid=255)
-        async with MockVehicle("ardupilot", [b], boot_to_armable_s=1.0) as vehicle:
+        async with mock_link("ardupilot", boot_to_armable_s=1.0) as (gcs_end, vehicle):
+            peer = GcsPeer.on_loopback(gcs_end, sysid=255)
             await asyncio.sleep(3.0)
             quiet = peer.count("HOME_POSITION")
             lat, lon, alt = vehicle.home

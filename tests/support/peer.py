@@ -44,7 +44,7 @@ class GcsPeer:
         self._hb_task: asyncio.Task | None = None
 
     @classmethod
-    def on_loopback(cls, end: LoopbackEnd, **kw) -> "GcsPeer":  # type: ignore[no-untyped-def]
+    def on_loopback(cls, end: LoopbackEnd, **kw) -> GcsPeer:  # type: ignore[no-untyped-def]
         """A peer sending on `end` and receiving everything `end` receives."""
         peer = cls(end.send, **kw)
         end.set_receiver(peer.feed)

@@ -9,25 +9,33 @@ def test_x(processes):                    # the fixture (tests/conftest.py): end
     proc = processes.popen([...], stdout=PIPE)
     sim = processes.sim("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}")   # a started SimProcess
 ```
-`sitl_mock.runner.SimProcess` is itself a context manager that ends its process; `processes.sim(...)` is for
-when a `with` block does not fit (a process started half-way through a test, or several at once).
+Use `tests.support.procs.SimProcess` (a drop-in for `sitl_mock.runner.SimProcess` that also closes the
+process's stdout pipe, which the original leaves to the garbage collector: a ResourceWarning, so an error,
+in whichever test happens to collect it). It is a context manager that ends its process; `processes.sim(...)`
+is for when a `with` block does not fit (a process started half-way through a test, or several at once).
 """
 from __future__ import annotations
 
 import subprocess
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from typing import Any
+
+from sitl_mock import runner
 
 TERM_TIMEOUT_S = 5.0
 
 
-def end(proc: subprocess.Popen, timeout_s: float = TERM_TIMEOUT_S) -> int | None:
-    """End `proc` if it still runs (SIGTERM, then SIGKILL after `timeout_s`), reap it, close its pipes;
-    returns its exit code. Safe to call more than once."""
+def end(proc: subprocess.Popen, timeout_s: float = TERM_TIMEOUT_S, kill: bool = False) -> int | None:
+    """End `proc` if it still runs (SIGTERM, then SIGKILL after `timeout_s`; `kill=True`: SIGKILL at once,
+    a process that dies without a word), reap it, close its pipes; returns its exit code. Safe to call more
+    than once."""
     try:
         if proc.poll() is None:
-            proc.terminate()
+            if kill:
+                proc.kill()
+            else:
+                proc.terminate()
             try:
                 proc.wait(timeout_s)
             except subprocess.TimeoutExpired:
@@ -64,42 +72,36 @@ def spawned(args: Sequence[str], **popen_kwargs: Any) -> Iterator[subprocess.Pop
         end(proc)
 
 
+class SimProcess(runner.SimProcess):
+    """`sitl_mock.runner.SimProcess` (`python -m sitl_mock ARGS`, ended on leaving the `with` block) that also
+    closes the child's stdout pipe once its reader thread is done."""
+
+    def terminate(self, timeout_s: float = 5.0) -> int | None:
+        code = super().terminate(timeout_s)
+        stdout = self.proc.stdout if self.proc is not None else None
+        if stdout is not None and (self._reader is None or not self._reader.is_alive()):
+            stdout.close()
+        return code
+
+
 class Processes:
-    """Every process started through it is ended at `close()` (the `processes` fixture's teardown)."""
+    """Every process started through it is ended at `close()` (the `processes` fixture's teardown), the last
+    started first; one failing to end does not keep the others running."""
 
     def __init__(self) -> None:
-        self._popens: list[subprocess.Popen] = []
-        self._sims: list[Any] = []
+        self._stack = ExitStack()
 
     def popen(self, args: Sequence[str], **popen_kwargs: Any) -> subprocess.Popen:
         return self.adopt(subprocess.Popen(list(args), **popen_kwargs))
 
     def adopt(self, proc: subprocess.Popen) -> subprocess.Popen:
         """Take a process started elsewhere into care."""
-        self._popens.append(proc)
+        self._stack.callback(end, proc)
         return proc
 
-    def sim(self, *args: str, **kwargs: Any):  # type: ignore[no-untyped-def]
+    def sim(self, *args: str, **kwargs: Any) -> SimProcess:
         """A started `SimProcess(*args, **kwargs)` (waits for its startup line)."""
-        from sitl_mock.runner import SimProcess
-
-        sim = SimProcess(*args, **kwargs).__enter__()
-        self._sims.append(sim)
-        return sim
+        return self._stack.enter_context(SimProcess(*args, **kwargs))
 
     def close(self) -> None:
-        errors: list[BaseException] = []
-        for sim in reversed(self._sims):
-            try:
-                sim.terminate()
-            except Exception as exc:     # keep ending the others
-                errors.append(exc)
-        for proc in reversed(self._popens):
-            try:
-                end(proc)
-            except Exception as exc:
-                errors.append(exc)
-        self._sims.clear()
-        self._popens.clear()
-        if errors:
-            raise errors[0]
+        self._stack.close()
