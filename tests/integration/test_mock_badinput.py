@@ -12,9 +12,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20 import development as devdialect
 
 from gcs.core.clock import run
-from gcs.core.loopback import loopback_pair
-from sitl_mock.runner import MockVehicle
-from tests.integration.test_mock_mavlink import GcsPeer, VEL_ONLY, arm, wait_armable
+from tests.support.mock import mock_link
+from tests.support.peer import VEL_ONLY, GcsPeer, arm, wait_armable
 
 M = mavlink
 VIRTUAL = float("inf")
@@ -35,13 +34,11 @@ async def _still_alive(peer: GcsPeer) -> None:
     await peer.wait("HEARTBEAT", timeout=1.5)
 
 
-@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
-def test_garbage_bytes_truncated_and_corrupted_frames(personality):
+def test_garbage_truncated_and_corrupted_frames_are_dropped_and_counted(autopilot):
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         rng = np.random.default_rng(7)
-        async with MockVehicle(personality, [b]) as vehicle:
+        async with mock_link(autopilot) as (a, vehicle):
+            peer = GcsPeer.on_loopback(a)
             await asyncio.sleep(0.5)
             good = peer.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
             frame = good.pack(peer.mav)
@@ -79,10 +76,9 @@ def test_garbage_bytes_truncated_and_corrupted_frames(personality):
 
 def test_unknown_and_irrelevant_messages_are_ignored():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         dev = devdialect.MAVLink(None, srcSystem=245, srcComponent=190)
-        async with MockVehicle("px4", [b]):
+        async with mock_link("px4") as (a, _vehicle):
+            peer = GcsPeer.on_loopback(a)
             await asyncio.sleep(0.5)
             # a message our dialect does not know (development-only AVAILABLE_MODES)
             unknown = devdialect.MAVLink_available_modes_message(3, 1, 2, 65536, 0, b"WEIRD")
@@ -104,9 +100,8 @@ def test_nan_and_huge_setpoints_and_wrong_targets_are_refused_in_flight():
     """In offboard flight: NaN / 1e9 setpoints and foreign targets do not move the vehicle or crash anything."""
 
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
-        async with MockVehicle("px4", [b], seed=2) as vehicle:
+        async with mock_link("px4", seed=2) as (a, _vehicle):
+            peer = GcsPeer.on_loopback(a)
             peer.start_heartbeat()
             await wait_armable(peer)
             await arm(peer)
@@ -146,12 +141,11 @@ def test_nan_and_huge_setpoints_and_wrong_targets_are_refused_in_flight():
     assert any("SET_POSITION_TARGET" in t and "invalid" in t for t in texts), texts
 
 
-def test_nan_and_out_of_range_command_params():
+def test_nan_and_out_of_range_command_params_are_refused_and_never_arm():
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
         results = {}
-        async with MockVehicle("ardupilot", [b]):
+        async with mock_link("ardupilot") as (a, _vehicle):
+            peer = GcsPeer.on_loopback(a)
             await asyncio.sleep(0.5)
             results["interval_nan"] = await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, math.nan, math.nan)
             results["interval_unknown"] = await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 60000, 1e5)
@@ -181,9 +175,8 @@ def test_nan_and_out_of_range_command_params():
 @given(chunks=st.lists(st.binary(min_size=0, max_size=300), min_size=1, max_size=20))
 def test_property_random_chunks_never_break_the_endpoint(chunks):
     async def scenario():
-        a, b = loopback_pair()
-        peer = GcsPeer.on_loopback(a)
-        async with MockVehicle("px4", [b]):
+        async with mock_link("px4") as (a, _vehicle):
+            peer = GcsPeer.on_loopback(a)
             for c in chunks:
                 a.send(c)
             await asyncio.sleep(0.05)

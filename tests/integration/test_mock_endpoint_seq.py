@@ -6,8 +6,7 @@ import asyncio
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core.clock import run
-from gcs.core.loopback import loopback_pair
-from sitl_mock.runner import MockVehicle
+from tests.support.mock import mock_link
 
 VIRTUAL = float("inf")
 
@@ -17,7 +16,6 @@ def _frames(personality: str, seconds: float) -> list:
     frames: list = []
 
     async def scenario():
-        a, b = loopback_pair()
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
 
@@ -26,9 +24,9 @@ def _frames(personality: str, seconds: float) -> list:
                 if m.get_type() != "BAD_DATA":
                     frames.append(m)
 
-        a.set_receiver(feed)
         gcs = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
-        async with MockVehicle(personality, [b], seed=2):
+        async with mock_link(personality, seed=2) as (a, _vehicle):
+            a.set_receiver(feed)
             for _ in range(int(seconds)):
                 a.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                                                          0, 0, 4, 3).pack(gcs))
@@ -38,10 +36,9 @@ def _frames(personality: str, seconds: float) -> list:
     return frames
 
 
-def test_consecutive_frames_have_increasing_sequence_numbers():
-    for personality in ("px4", "ardupilot"):
-        frames = _frames(personality, 4.0)
-        assert len(frames) > 300 if personality == "px4" else len(frames) >= 3, (personality, len(frames))
-        seqs = [m.get_seq() for m in frames]
-        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), (personality, seqs[:20])
-        assert len(set(seqs)) == min(256, len(seqs))             # not all 0: wraps through every value
+def test_consecutive_frames_have_increasing_sequence_numbers(autopilot):
+    frames = _frames(autopilot, 4.0)
+    assert len(frames) > 300 if autopilot == "px4" else len(frames) >= 3, (autopilot, len(frames))
+    seqs = [m.get_seq() for m in frames]
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), (autopilot, seqs[:20])
+    assert len(set(seqs)) == min(256, len(seqs))             # not all 0: wraps through every value

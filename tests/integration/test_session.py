@@ -8,14 +8,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core import clock
-from gcs.link import codec
-from gcs.link.mavlink_link import MavlinkLink
-from gcs.flight.safety import SafetyConfig, SafetyEnvelope
-from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig, VehicleSession
-from gcs.flight.streamer import SetpointStreamer
 from gcs.core.types import Setpoint
-from gcs.core.loopback import loopback_pair
-from tests.support.fakes import FakeVehicle
+from gcs.flight.safety import SafetyConfig, SafetyEnvelope
+from gcs.flight.streamer import SetpointStreamer
+from gcs.link import codec
+from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig
+from tests.support.fakes import fake_link
+from tests.support.mock import session_on
 
 PX4, APM = mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -24,20 +23,10 @@ ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 def run_virtual(scenario, autopilot=PX4, stream=True, config=None):
     """Run `scenario(session, vehicle)` with link/session/vehicle tasks around it, on virtual time."""
     async def main():
-        gcs_end, veh_end = loopback_pair()
-        link = MavlinkLink(gcs_end)
-        vehicle = FakeVehicle(veh_end, autopilot=autopilot, stream_without_request=stream)
-        session = VehicleSession(link, config)
-        await link.open()
-        tasks = [asyncio.create_task(c) for c in (link.run(), session.run(), vehicle.run())]
-        try:
-            await session.wait_heartbeat(5.0)
-            return await scenario(session, vehicle)
-        finally:
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            link.close()
+        async with fake_link(autopilot=autopilot, stream_without_request=stream) as (gcs_end, vehicle), \
+                session_on(gcs_end, config) as rig:
+            await rig.session.wait_heartbeat(5.0)
+            return await scenario(rig.session, vehicle)
     return clock.run(main(), speedup=float("inf"))
 
 
@@ -235,7 +224,7 @@ def test_wait_ready_names_what_is_missing():
     assert "pre-arm checks failing" in text and "EKF not using GPS" in text
 
 
-def test_streamer_rate_yaw_and_stale_hold():
+def test_streamer_sends_at_its_rate_with_yaw_and_holds_where_the_producer_went_stale():
     async def scenario(s, v):
         loop = asyncio.get_running_loop()
         streamer = SetpointStreamer(s, SafetyEnvelope(SafetyConfig()), rate_hz=20.0, stale_s=0.5)

@@ -9,12 +9,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core import clock
-from gcs.link.codec import Autopilot
-from gcs.link.mavlink_link import MavlinkLink
-from gcs.vehicle.session import CommandError, SessionConfig, VehicleSession
+from gcs.core.loopback import LoopbackEnd
 from gcs.flight.streamer import DOWNLINK_GRACE_S, SetpointStreamer
-from gcs.core.loopback import LoopbackEnd, loopback_pair
-from sitl_mock.runner import MockVehicle
+from gcs.link.codec import Autopilot
+from gcs.vehicle.session import CommandError, SessionConfig
+from tests.support.mock import session_on_mock
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -32,49 +31,24 @@ def peer(end: LoopbackEnd, sysid: int, compid: int) -> mavlink.MAVLink:
     return mavlink.MAVLink(_Sink(end), srcSystem=sysid, srcComponent=compid)
 
 
-async def _session(gcs_end: LoopbackEnd, config: SessionConfig | None = None):
-    link = MavlinkLink(gcs_end)
-    session = VehicleSession(link, config)
-    await link.open()
-    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
-    return link, session, tasks
-
-
-async def _stop(link, session, tasks) -> None:
-    for t in tasks:
-        t.cancel()
-    await asyncio.gather(*tasks, return_exceptions=True)
-    session.close()
-    link.close()
-
-
-def _events(session: VehicleSession, out: list) -> asyncio.Task:
-    async def watch():
-        async for ev in session.events.subscribe(maxsize=64):
-            out.append((ev.kind, ev.t_s, ev.text))
-    return asyncio.create_task(watch())
-
-
 # ---- 1: lock onto the autopilot component -----------------------------------------------------------------------
 def test_remote_id_component_neither_chosen_as_vehicle_nor_keeps_the_link_alive():
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        odid = peer(vehicle_end, 1, 236)      # an ArduRemoteID module: same sysid, beats as ArduPilot
+        async with session_on_mock("px4", seed=1, boot_to_armable_s=0.2, start_mock=False) as rig:
+            session = rig.session
+            odid = peer(rig.vehicle_end, 1, 236)      # an ArduRemoteID module: same sysid, beats as ArduPilot
 
-        async def beacon():
-            while True:
-                odid.send(odid.heartbeat_encode(mavlink.MAV_TYPE_ODID, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
-                                                mavlink.MAV_STATE_ACTIVE))
-                odid.send(odid.statustext_encode(mavlink.MAV_SEVERITY_INFO, b"RemoteID: ok"))
-                await asyncio.sleep(0.2)
+            async def beacon():
+                while True:
+                    odid.send(odid.heartbeat_encode(mavlink.MAV_TYPE_ODID, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                    0, 0, mavlink.MAV_STATE_ACTIVE))
+                    odid.send(odid.statustext_encode(mavlink.MAV_SEVERITY_INFO, b"RemoteID: ok"))
+                    await asyncio.sleep(0.2)
 
-        link, session, tasks = await _session(gcs_end)
-        tasks.append(asyncio.create_task(beacon()))
-        events: list = []
-        tasks.append(_events(session, events))
-        await asyncio.sleep(0.5)               # the module beats first (it boots faster than the autopilot)
-        try:
-            async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.2) as vehicle:
+            rig.spawn(beacon())
+            events = rig.events()
+            await asyncio.sleep(0.5)               # the module beats first (it boots faster than the autopilot)
+            async with rig.mock() as vehicle:
                 await session.wait_heartbeat(5.0)
                 picked = (session.target_system, session.target_component, session.autopilot)
                 await asyncio.sleep(2.0)
@@ -84,8 +58,6 @@ def test_remote_id_component_neither_chosen_as_vehicle_nor_keeps_the_link_alive(
                 await asyncio.sleep(2.0)
                 lost = [t for k, t, _ in events if k == "link_lost"]
                 return picked, lost, t_out, session.link_ok, getattr(session, "other_component_msgs", 0), session.mode
-        finally:
-            await _stop(link, session, tasks)
 
     picked, lost, t_out, link_ok, others, mode = clock.run(main(), float("inf"))
     assert picked == (1, 1, Autopilot.PX4)
@@ -96,25 +68,22 @@ def test_remote_id_component_neither_chosen_as_vehicle_nor_keeps_the_link_alive(
 
 def test_command_ack_from_another_component_does_not_answer_our_command():
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        gimbal = peer(vehicle_end, 1, 154)
-        link, session, tasks = await _session(gcs_end, SessionConfig(ack_timeout_s=0.3, retries=0))
-        try:
-            async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.2):
-                await session.wait_heartbeat(5.0)
-                await asyncio.sleep(1.0)
-                # the autopilot never hears the command (uplink dropped), but a gimbal ACKs that command id
-                original = link.transport.send
-                link.transport.send = lambda data: None
-                loop = asyncio.get_running_loop()
-                loop.call_later(0.05, lambda: gimbal.send(gimbal.command_ack_encode(
-                    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, link.sysid, link.compid)))
-                with pytest.raises(CommandError) as exc:
-                    await session.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3, what="set mode")
-                link.transport.send = original
-                return exc.value.result
-        finally:
-            await _stop(link, session, tasks)
+        async with session_on_mock("px4", seed=1, boot_to_armable_s=0.2,
+                                   config=SessionConfig(ack_timeout_s=0.3, retries=0)) as rig:
+            link, session = rig.link, rig.session
+            gimbal = peer(rig.vehicle_end, 1, 154)
+            await session.wait_heartbeat(5.0)
+            await asyncio.sleep(1.0)
+            # the autopilot never hears the command (uplink dropped), but a gimbal ACKs that command id
+            original = link.transport.send
+            link.transport.send = lambda data: None
+            loop = asyncio.get_running_loop()
+            loop.call_later(0.05, lambda: gimbal.send(gimbal.command_ack_encode(
+                mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, link.sysid, link.compid)))
+            with pytest.raises(CommandError) as exc:
+                await session.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3, what="set mode")
+            link.transport.send = original
+            return exc.value.result
 
     assert clock.run(main(), float("inf")) is None      # no ACK from the autopilot: not the gimbal's ACCEPTED
 
@@ -122,30 +91,26 @@ def test_command_ack_from_another_component_does_not_answer_our_command():
 # ---- 2: stream rates lowered by another GCS are restored ----------------------------------------------------------
 def _rate_after_other_gcs(personality: str, lower) -> tuple[float, float, float, int]:  # type: ignore[no-untyped-def]
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        mavproxy = peer(gcs_end, 255, 190)     # a second GCS on the same vehicle link
-        link, session, tasks = await _session(gcs_end)
-        arrivals: list[float] = []
-        loop = asyncio.get_running_loop()
-        link.add_handler(lambda m: arrivals.append(loop.time()) if m.get_msgId() == LPN else None)
+        async with session_on_mock(personality, seed=2, boot_to_armable_s=0.2) as rig:
+            link, session = rig.link, rig.session
+            mavproxy = peer(rig.gcs_end, 255, 190)     # a second GCS on the same vehicle link
+            arrivals: list[float] = []
+            loop = asyncio.get_running_loop()
+            link.add_handler(lambda m: arrivals.append(loop.time()) if m.get_msgId() == LPN else None)
 
-        def rate(t0: float, t1: float) -> float:
-            return sum(t0 <= t < t1 for t in arrivals) / (t1 - t0)
-        try:
-            async with MockVehicle(personality, [vehicle_end], seed=2, boot_to_armable_s=0.2):
-                await session.wait_heartbeat(5.0)
-                await asyncio.sleep(5.0)
-                t = loop.time()
-                before = rate(t - 2.0, t)
-                lower(mavproxy)
-                await asyncio.sleep(0.5)
-                lowered = rate(t + 0.1, t + 0.5)
-                await asyncio.sleep(3.5)                # restored "within a few seconds" ...
-                await asyncio.sleep(2.0)
-                t2 = loop.time()
-                return before, lowered, rate(t2 - 2.0, t2), getattr(session, "rate_rerequests", 1)
-        finally:
-            await _stop(link, session, tasks)
+            def rate(t0: float, t1: float) -> float:
+                return sum(t0 <= t < t1 for t in arrivals) / (t1 - t0)
+            await session.wait_heartbeat(5.0)
+            await asyncio.sleep(5.0)
+            t = loop.time()
+            before = rate(t - 2.0, t)
+            lower(mavproxy)
+            await asyncio.sleep(0.5)
+            lowered = rate(t + 0.1, t + 0.5)
+            await asyncio.sleep(3.5)                # restored "within a few seconds" ...
+            await asyncio.sleep(2.0)
+            t2 = loop.time()
+            return before, lowered, rate(t2 - 2.0, t2), getattr(session, "rate_rerequests", 1)
     return clock.run(main(), float("inf"))
 
 
@@ -171,15 +136,13 @@ def test_px4_rate_lowered_by_another_gcs_set_message_interval_is_restored():
 # ---- 3: reboot (time_boot_ms backwards) and reordered samples ------------------------------------------------------
 def test_reboot_clears_vehicle_state_rerequests_streams_and_is_announced():
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        link, session, tasks = await _session(gcs_end)
-        events: list = []
-        tasks.append(_events(session, events))
-        loop = asyncio.get_running_loop()
-        quats: list[float] = []
-        link.add_handler(lambda m: quats.append(loop.time()) if m.get_type() == "ATTITUDE_QUATERNION" else None)
-        try:
-            async with MockVehicle("px4", [vehicle_end], seed=3, boot_to_armable_s=0.2):
+        async with session_on_mock("px4", seed=3, boot_to_armable_s=0.2, start_mock=False) as rig:
+            link, session = rig.link, rig.session
+            events = rig.events()
+            loop = asyncio.get_running_loop()
+            quats: list[float] = []
+            link.add_handler(lambda m: quats.append(loop.time()) if m.get_type() == "ATTITUDE_QUATERNION" else None)
+            async with rig.mock():
                 await session.wait_heartbeat(5.0)
                 await session.wait_ready(20.0)
                 await asyncio.sleep(6.0)                     # > 5 s of vehicle time since boot
@@ -194,7 +157,7 @@ def test_reboot_clears_vehicle_state_rerequests_streams_and_is_announced():
                     snap.append((session.state.home_lat_lon_alt, session.readiness.problems(loop.time()),
                                  session.state.time_boot_ms))
             link.add_handler(on_reboot)
-            async with MockVehicle("px4", [vehicle_end], seed=4, boot_to_armable_s=0.2):
+            async with rig.mock(seed=4):
                 t_reboot = loop.time()
                 await session.wait_until(lambda: bool(snap), 2.0)
                 right_after = snap[0] if snap else (session.state.home_lat_lon_alt, [], session.state.time_boot_ms)
@@ -204,8 +167,6 @@ def test_reboot_clears_vehicle_state_rerequests_streams_and_is_announced():
                 await session.wait_ready(10.0)
                 return (events, t_reboot, right_after, quats_late, home_again, origin, session.origin_ned_m,
                         session.link_losses)
-        finally:
-            await _stop(link, session, tasks)
 
     events, t_reboot, right_after, quats_late, home_again, origin, origin_after, losses = \
         clock.run(main(), float("inf"))
@@ -220,17 +181,16 @@ def test_reboot_clears_vehicle_state_rerequests_streams_and_is_announced():
 
 def test_reordered_or_duplicated_samples_never_move_time_backwards():
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        twin = peer(vehicle_end, 1, 1)      # the same autopilot heard again via a slower redundant link
-        link, session, tasks = await _session(gcs_end)
-        boot_ms: list[int] = []
+        async with session_on_mock("px4", seed=5, boot_to_armable_s=0.2, start_mock=False) as rig:
+            session = rig.session
+            twin = peer(rig.vehicle_end, 1, 1)      # the same autopilot heard again via a slower redundant link
+            boot_ms: list[int] = []
 
-        async def watch():
-            async for st in session.states.subscribe(maxsize=1000):
-                boot_ms.append(st.time_boot_ms)
-        tasks.append(asyncio.create_task(watch()))
-        try:
-            async with MockVehicle("px4", [vehicle_end], seed=5, boot_to_armable_s=0.2):
+            async def watch():
+                async for st in session.states.subscribe(maxsize=1000):
+                    boot_ms.append(st.time_boot_ms)
+            rig.spawn(watch())
+            async with rig.mock():
                 await session.wait_heartbeat(5.0)
                 await asyncio.sleep(2.0)
                 for k in range(10):
@@ -242,8 +202,6 @@ def test_reordered_or_duplicated_samples_never_move_time_backwards():
                     assert session.local_position_ned_m()[0] != 99.0 and session.state.roll_rad != 3.0
                 await asyncio.sleep(0.5)
                 return boot_ms, getattr(session, "reboots", 0), getattr(session, "stale_samples", 0)
-        finally:
-            await _stop(link, session, tasks)
 
     boot_ms, reboots, stale = clock.run(main(), float("inf"))
     assert len(boot_ms) > 40 and all(b >= a for a, b in zip(boot_ms, boot_ms[1:]))
@@ -252,24 +210,20 @@ def test_reordered_or_duplicated_samples_never_move_time_backwards():
 
 def test_wait_ready_needs_a_recent_ekf_status_report():
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        link, session, tasks = await _session(gcs_end)
-        try:
-            async with MockVehicle("ardupilot", [vehicle_end], seed=6, boot_to_armable_s=0.2):
-                await session.wait_heartbeat(5.0)
-                await session.wait_ready(30.0)
-                # from now on EKF_STATUS_REPORT never reaches the session (everything else does)
-                link.remove_handler(session._on_message)
-                link.add_handler(lambda m: None if m.get_type() == "EKF_STATUS_REPORT" else session._on_message(m))
-                await asyncio.sleep(2.0)
-                fresh = session.readiness.problems(asyncio.get_running_loop().time())
-                await asyncio.sleep(2.0)
-                stale = session.readiness.problems(asyncio.get_running_loop().time())
-                with pytest.raises(Exception, match="EKF_STATUS_REPORT stale"):
-                    await session.wait_ready(2.0)
-                return fresh, stale, session.estimator_flags
-        finally:
-            await _stop(link, session, tasks)
+        async with session_on_mock("ardupilot", seed=6, boot_to_armable_s=0.2) as rig:
+            link, session = rig.link, rig.session
+            await session.wait_heartbeat(5.0)
+            await session.wait_ready(30.0)
+            # from now on EKF_STATUS_REPORT never reaches the session (everything else does)
+            link.remove_handler(session._on_message)
+            link.add_handler(lambda m: None if m.get_type() == "EKF_STATUS_REPORT" else session._on_message(m))
+            await asyncio.sleep(2.0)
+            fresh = session.readiness.problems(asyncio.get_running_loop().time())
+            await asyncio.sleep(2.0)
+            stale = session.readiness.problems(asyncio.get_running_loop().time())
+            with pytest.raises(Exception, match="EKF_STATUS_REPORT stale"):
+                await session.wait_ready(2.0)
+            return fresh, stale, session.estimator_flags
 
     fresh, stale, flags = clock.run(main(), float("inf"))
     assert fresh == [] and flags is not None and stale == ["EKF_STATUS_REPORT stale"]
@@ -279,15 +233,13 @@ def test_wait_ready_needs_a_recent_ekf_status_report():
 def _downlink_hiccup(grace_s: float, quiet_s: float):  # type: ignore[no-untyped-def]
 
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        link, session, tasks = await _session(gcs_end)
-        events: list = []
-        tasks.append(_events(session, events))
-        loop = asyncio.get_running_loop()
-        streamer = SetpointStreamer(session, downlink_grace_s=grace_s)
-        tasks.append(asyncio.create_task(streamer.run()))
-        try:
-            async with MockVehicle("px4", [vehicle_end], seed=7, boot_to_armable_s=0.2) as vehicle:
+        async with session_on_mock("px4", seed=7, boot_to_armable_s=0.2, start_mock=False) as rig:
+            session = rig.session
+            events = rig.events()
+            loop = asyncio.get_running_loop()
+            streamer = SetpointStreamer(session, downlink_grace_s=grace_s)
+            rig.spawn(streamer.run())
+            async with rig.mock() as vehicle:
                 await session.wait_heartbeat(5.0)
                 await session.wait_ready(30.0)
                 await session.arm()
@@ -296,19 +248,17 @@ def _downlink_hiccup(grace_s: float, quiet_s: float):  # type: ignore[no-untyped
                 await asyncio.sleep(2.0)
                 assert vehicle.autopilot.mode_name == "OFFBOARD"
                 t_quiet = loop.time()
-                vehicle_end.blocked = True             # downlink only: the vehicle still hears us
+                rig.vehicle_end.blocked = True             # downlink only: the vehicle still hears us
                 modes = []
                 sent = []
                 for _ in range(int(quiet_s / 0.25)):
                     await asyncio.sleep(0.25)
                     modes.append(vehicle.autopilot.mode_name)
                     sent.append((loop.time() - t_quiet, streamer.setpoints_sent))
-                vehicle_end.blocked = False
+                rig.vehicle_end.blocked = False
                 await asyncio.sleep(1.0)
                 lost = [t - t_quiet for k, t, _ in events if k == "link_lost"]
                 return modes, lost, sent, session.mode, -session.state.pos_ned_m[2]
-        finally:
-            await _stop(link, session, tasks)
     return clock.run(main(), float("inf"))
 
 

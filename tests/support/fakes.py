@@ -1,14 +1,18 @@
 """A scripted MAVLink autopilot for gcs unit tests: the test decides every answer (no physics).
 
 Speaks through a `gcs.core.loopback.LoopbackEnd` with pymavlink's codec; `on_command(msg) -> MAV_RESULT | None`
-scripts the COMMAND_ACK (None: no ACK). Everything it received is kept in `received`.
+scripts the COMMAND_ACK (None: no ACK). Everything it received is kept in `received`. `fake_link()` sets one
+up on a loopback pair.
 """
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.core.loopback import LoopbackEnd, loopback_pair
 
 
 class _Sink:
@@ -94,3 +98,18 @@ class FakeVehicle:
                     self.mav.send(self.mav.attitude_encode(self.boot_ms, 0, 0, 0.5, 0, 0, 0))
             n += 1
             await asyncio.sleep(1.0 / rate_hz)
+
+
+@asynccontextmanager
+async def fake_link(**fake_kwargs) -> AsyncIterator[tuple[LoopbackEnd, FakeVehicle]]:  # type: ignore[no-untyped-def]
+    """A `FakeVehicle(vehicle_end, **fake_kwargs)` running (`run()` as a task) on one end of a fresh loopback
+    pair; yields `(gcs_end, fake)`; the task is cancelled on exit. With our session:
+    `async with fake_link() as (gcs_end, fake), session_on(gcs_end) as rig:` (tests.support.mock)."""
+    gcs_end, vehicle_end = loopback_pair()
+    fake = FakeVehicle(vehicle_end, **fake_kwargs)
+    task = asyncio.create_task(fake.run())
+    try:
+        yield gcs_end, fake
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
