@@ -15,6 +15,7 @@ from bci_adapters.sim_operator import OperatorConfig, SimOperator
 from controllers.shared import ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import BciCommand
+from sitl_mock import sim as sim_mod
 
 
 class PointMassVehicle:
@@ -151,13 +152,13 @@ def test_shared_gives_the_brain_real_authority_without_chattering(results):
         assert r["switches"] <= r["duration_s"] / 2.0         # at most one switch per 2 s on average
 
 
-def test_output_speed_is_within_limits(results):
+def test_output_horizontal_speed_never_exceeds_max_speed_xy(results):
     for rs in results.values():
         for r in rs:
             assert r["max_speed_out"] <= ControlConfig().max_speed_xy_m_s + 1e-9
 
 
-def test_wind_and_gusts_still_complete():
+def test_auto_shared_and_blend_complete_within_1_5_m_in_wind_and_gusts():
     for mode in ("auto", "shared", "blend"):
         r = fly(mode, wind=(0.0, 3.0, 0.0), gust=1.0, seed=3)
         assert r["completed"], r
@@ -168,7 +169,6 @@ def test_wind_and_gusts_still_complete():
 
 def fly_mock(mode: str, seed: int = 0, wind=(0.0, 0.0, 0.0), gust: float = 0.0, hz: int = 25) -> dict:
     """A short runway (60 m straights, 25 m arcs) on `sitl_mock.sim.Simulator`, vel+acc targets at `hz`."""
-    sim_mod = pytest.importorskip("sitl_mock.sim")
     nan = float("nan")
     sim = sim_mod.Simulator(seed=seed)
     sim.motors_armed = True

@@ -10,7 +10,11 @@ import pytest
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.core import clock
+from gcs.link.mavlink_link import MavlinkLink, SenderStats
 from gcs.link.transport import SerialTransport, make_transport
+from tests.support.mock import mock_link, session_on
+from tests.support.ports import free_port
 
 
 def _pty() -> tuple[int, str]:
@@ -125,49 +129,38 @@ class _UdpSink:
 
 
 async def test_udpin_second_sender_does_not_steal_the_uplink():
-    from gcs.link.mavlink_link import MavlinkLink
-    from gcs.vehicle.session import VehicleSession
-    from tests.support.ports import free_port
-
     port = free_port()
-    link = MavlinkLink(f"udpin:127.0.0.1:{port}", heartbeat_period_s=0.1)
-    session = VehicleSession(link)
-    await link.open()
     loop = asyncio.get_running_loop()
-    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
     peers = []
     try:
-        for _ in range(2):
-            tr, proto = await loop.create_datagram_endpoint(_Peer, local_addr=("127.0.0.1", 0))
-            peers.append((tr, proto))
-        (vtr, vehicle), (itr, intruder) = peers
-        vmav = mavlink.MAVLink(_UdpSink(vtr, ("127.0.0.1", port)), srcSystem=1, srcComponent=1)
-        imav = mavlink.MAVLink(_UdpSink(itr, ("127.0.0.1", port)), srcSystem=255, srcComponent=190)
+        async with session_on(f"udpin:127.0.0.1:{port}", heartbeat_period_s=0.1) as rig:
+            link, session = rig.link, rig.session
+            for _ in range(2):
+                tr, proto = await loop.create_datagram_endpoint(_Peer, local_addr=("127.0.0.1", 0))
+                peers.append((tr, proto))
+            (vtr, vehicle), (itr, intruder) = peers
+            vmav = mavlink.MAVLink(_UdpSink(vtr, ("127.0.0.1", port)), srcSystem=1, srcComponent=1)
+            imav = mavlink.MAVLink(_UdpSink(itr, ("127.0.0.1", port)), srcSystem=255, srcComponent=190)
 
-        async def beat(mav, hb, period_s):  # type: ignore[no-untyped-def]
-            while True:
-                mav.send(hb)
-                await asyncio.sleep(period_s)
-        tasks.append(asyncio.create_task(beat(vmav, vmav.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY), 0.2)))
-        await session.wait_heartbeat(2.0)
-        # a second GCS (QGC/MAVProxy) starts sending to the same port, more often than the vehicle
-        tasks.append(asyncio.create_task(beat(imav, imav.heartbeat_encode(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE), 0.05)))
-        await asyncio.sleep(0.3)
-        n_vehicle = len(vehicle.msgs)
-        await asyncio.sleep(1.0)
-        got_vehicle = len(vehicle.msgs) - n_vehicle
-        got_intruder = len(intruder.msgs)
-        stats = link.senders.get((255, 190))
-        return_value = (got_vehicle, got_intruder, stats.received if stats else 0,
-                        getattr(link.transport, "other_peer_datagrams", 0))
+            async def beat(mav, hb, period_s):  # type: ignore[no-untyped-def]
+                while True:
+                    mav.send(hb)
+                    await asyncio.sleep(period_s)
+            rig.spawn(beat(vmav, vmav.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY), 0.2))
+            await session.wait_heartbeat(2.0)
+            # a second GCS (QGC/MAVProxy) starts sending to the same port, more often than the vehicle
+            rig.spawn(beat(imav, imav.heartbeat_encode(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE), 0.05))
+            await asyncio.sleep(0.3)
+            n_vehicle = len(vehicle.msgs)
+            await asyncio.sleep(1.0)
+            got_vehicle = len(vehicle.msgs) - n_vehicle
+            got_intruder = len(intruder.msgs)
+            stats = link.senders.get((255, 190))
+            return_value = (got_vehicle, got_intruder, stats.received if stats else 0,
+                            getattr(link.transport, "other_peer_datagrams", 0))
     finally:
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        session.close()
-        link.close()
         for tr, _ in peers:
             tr.close()
     got_vehicle, got_intruder, intruder_parsed, other = return_value
@@ -183,7 +176,6 @@ def _feed(stats, frames):  # type: ignore[no-untyped-def]
 
 
 def test_a_3_s_outage_at_100_hz_counts_about_300_lost_frames():
-    from gcs.link.mavlink_link import SenderStats
     s = SenderStats()
     frames = [(n, n * 0.01) for n in range(1000)]                     # 10 s at 100 Hz ...
     frames = [f for f in frames if not 400 <= f[0] < 700]             # ... with 3 s (300 frames) lost
@@ -194,7 +186,6 @@ def test_a_3_s_outage_at_100_hz_counts_about_300_lost_frames():
 
 
 def test_exactly_256_frames_lost_is_not_zero_loss():
-    from gcs.link.mavlink_link import SenderStats
     s = SenderStats()
     frames = [(n, n * 0.01) for n in range(600) if not 200 <= n < 456]   # 2.56 s, seq gap 0 mod 256
     _feed(s, frames)
@@ -202,7 +193,6 @@ def test_exactly_256_frames_lost_is_not_zero_loss():
 
 
 def test_duplicates_are_counted_apart_and_a_restart_is_followed():
-    from gcs.link.mavlink_link import SenderStats
     s = SenderStats()
     t = 0.0
     for n in range(50):
@@ -220,18 +210,12 @@ def test_duplicates_are_counted_apart_and_a_restart_is_followed():
 
 
 def test_link_loss_of_the_mock_through_a_3_s_outage():
-    from gcs.core import clock
-    from gcs.link.mavlink_link import MavlinkLink
-    from gcs.core.loopback import loopback_pair
-    from sitl_mock.runner import MockVehicle
-
     async def main():
-        gcs_end, vehicle_end = loopback_pair()
-        link = MavlinkLink(gcs_end)
-        await link.open()
-        task = asyncio.create_task(link.run())
-        try:
-            async with MockVehicle("px4", [vehicle_end], seed=8, boot_to_armable_s=0.2) as vehicle:
+        async with mock_link("px4", seed=8, boot_to_armable_s=0.2) as (gcs_end, vehicle):
+            link = MavlinkLink(gcs_end)
+            await link.open()
+            task = asyncio.create_task(link.run())
+            try:
                 await asyncio.sleep(5.0)
                 sent0 = vehicle.endpoint.links[0].mav.total_packets_sent
                 rx0 = link.senders[(1, 1)].received
@@ -240,9 +224,9 @@ def test_link_loss_of_the_mock_through_a_3_s_outage():
                 sent = vehicle.endpoint.links[0].mav.total_packets_sent - sent0
                 rx = link.senders[(1, 1)].received - rx0
                 return sent, rx, link.senders[(1, 1)]
-        finally:
-            task.cancel()
-            link.close()
+            finally:
+                task.cancel()
+                link.close()
 
     sent, rx, stats = clock.run(main(), float("inf"))
     true_lost = sent - rx

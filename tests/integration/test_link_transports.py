@@ -16,9 +16,8 @@ from gcs.core import clock
 from gcs.core.errors import UserError
 from gcs.link.mavlink_link import MavlinkLink, SenderStats
 from gcs.link.transport import Endpoint, SerialTransport, TcpTransport, UdpTransport, make_transport, parse_url
-from gcs.core.loopback import loopback_pair
+from tests.support.fakes import fake_link
 from tests.support.ports import free_port
-from tests.support.fakes import FakeVehicle
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -138,7 +137,7 @@ def test_serial_open_failure_is_a_user_error():
         asyncio.run(main())
 
 
-def test_sequence_loss_estimate():
+def test_sequence_gaps_count_as_lost_across_the_wrap_and_a_late_frame_does_not():
     s = SenderStats()
     for seq in [250, 251, 252, 255, 0, 1, 5]:      # lost 253, 254, 2, 3, 4 (wrap included)
         s.update(seq)
@@ -148,21 +147,19 @@ def test_sequence_loss_estimate():
     assert s.lost == 5
 
 
-def test_heartbeat_ids_and_loss_over_loopback_and_tlog(tmp_path):
+def test_heartbeat_carries_our_ids_loss_is_estimated_and_the_tlog_has_both_directions(tmp_path):
     tlog = tmp_path / "flight.tlog"
 
     async def main():
-        gcs_end, veh_end = loopback_pair()
-        veh_end.loss = 0.25                       # vehicle -> GCS direction
-        link = MavlinkLink(gcs_end, sysid=200, compid=191, tlog=tlog)
-        vehicle = FakeVehicle(veh_end)
-        await link.open()
-        tasks = [asyncio.create_task(link.run()), asyncio.create_task(vehicle.run())]
-        await asyncio.sleep(30.0)
-        for t in tasks:
-            t.cancel()
-        link.close()
-        return link, vehicle
+        async with fake_link() as (gcs_end, vehicle):
+            gcs_end.peer.loss = 0.25                  # vehicle -> GCS direction
+            link = MavlinkLink(gcs_end, sysid=200, compid=191, tlog=tlog)
+            await link.open()
+            task = asyncio.create_task(link.run())
+            await asyncio.sleep(30.0)
+            task.cancel()
+            link.close()
+            return link, vehicle
 
     link, vehicle = clock.run(main(), speedup=float("inf"))
     hbs = vehicle.of_type("HEARTBEAT")
@@ -191,17 +188,15 @@ def test_tlog_opens_with_mavlogdump(tmp_path):
     tlog = tmp_path / "t.tlog"
 
     async def main():
-        gcs_end, veh_end = loopback_pair()
-        link = MavlinkLink(gcs_end, tlog=tlog)
-        vehicle = FakeVehicle(veh_end)
-        await link.open()
-        tasks = [asyncio.create_task(link.run()), asyncio.create_task(vehicle.run())]
-        await asyncio.sleep(3.0)
-        # flushed within a second, before close
-        assert tlog.stat().st_size > 0
-        for t in tasks:
-            t.cancel()
-        link.close()
+        async with fake_link() as (gcs_end, _vehicle):
+            link = MavlinkLink(gcs_end, tlog=tlog)
+            await link.open()
+            task = asyncio.create_task(link.run())
+            await asyncio.sleep(3.0)
+            # flushed within a second, before close
+            assert tlog.stat().st_size > 0
+            task.cancel()
+            link.close()
 
     clock.run(main(), speedup=float("inf"))
     out = subprocess.run([str(VENV_BIN / "mavlogdump.py"), "--types", "HEARTBEAT", str(tlog)], capture_output=True,
