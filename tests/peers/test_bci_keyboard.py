@@ -154,7 +154,7 @@ def test_split_keys_keeps_incomplete_tail():
 
 @pytest.mark.parametrize("spec, msg", [("keyboard:noisy=2", "noisy"), ("keyboard:tty=/nonexistent/tty", "tty"),
                                        ("keyboard:speed=3", "speed")])
-def test_bad_specs(spec, msg):
+def test_bad_keyboard_specs_are_user_errors_naming_the_option(spec, msg):
     with pytest.raises(UserError, match=msg):
         open_adapter(spec)
 

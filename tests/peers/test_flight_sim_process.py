@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 
 from gcs.flight.flight import Flight, FlightConfig
-from sitl_mock.runner import SimProcess
-from tests.support.ports import free_port
 from tests.support.harness import run_debug
+from tests.support.ports import free_port
+from tests.support.procs import SimProcess, spawned
 
 SPEEDUP = 10.0
 VENV_BIN = Path(sys.executable).parent
@@ -97,7 +97,7 @@ def test_commands_survive_30_percent_packet_loss(autopilot):
     # tests/integration/test_flight_loss_retries.py shows the retries deterministically on virtual time)
 
 
-def test_fly_command_exit_codes_and_summary(tmp_path):
+def test_fly_command_writes_the_summary_and_exits_0_1_or_2(tmp_path):
     port = free_port()
     summary = tmp_path / "summary.json"
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)):
@@ -128,18 +128,13 @@ def test_fly_command_exit_codes_and_summary(tmp_path):
 def test_sigint_lands_before_exit():
     port = free_port()
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)) as sim:
-        fly = subprocess.Popen([str(VENV_BIN / "brainpilot"), "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                                "--track", "line", "--speed", "3", "--speedup", str(SPEEDUP)],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
+        with spawned([str(VENV_BIN / "brainpilot"), "fly", "--connect", f"udpin:127.0.0.1:{port}",
+                      "--track", "line", "--speed", "3", "--speedup", str(SPEEDUP)],
+                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as fly:
             assert sim.wait_for_line(r"-> OFFBOARD", 30.0), sim.output()[-2000:]
             assert fly.poll() is None
             fly.send_signal(signal.SIGINT)
             _, err = fly.communicate(timeout=30)
-        finally:
-            if fly.poll() is None:
-                fly.kill()
-                fly.wait(5)
         disarmed = sim.wait_for_line(r"disarmed", 5.0)
         log = sim.output()
     assert fly.returncode == 1

@@ -9,10 +9,10 @@ import asyncio
 
 import pytest
 
-from sitl_mock.runner import SimProcess
 from tests.support.ports import free_port
+from tests.support.procs import SimProcess
 
-mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
+pytestmark = pytest.mark.needs("mavsdk")
 
 SPEEDUP = 3.0
 

@@ -13,7 +13,7 @@ import time
 
 from pymavlink import mavutil
 
-from sitl_mock.runner import SimProcess
+from tests.support.procs import SimProcess
 
 SPEEDUP = 4.0
 M = mavutil.mavlink
@@ -131,7 +131,7 @@ def test_mavutil_script_flies_ardupilot_guided_over_tcp():
     assert "arm" in output.lower()
 
 
-def test_sim_command_exit_codes_and_sigterm():
+def test_sim_bad_flags_exit_2_naming_the_flag_and_sigterm_exits_0():
     """Bad flags: one line naming the flag, exit 2. SIGTERM: exit 0."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     for flags, name in ((["--speedup", "0"], "--speedup"), (["--wind", "1,2"], "--wind"),
