@@ -39,7 +39,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         names = tuple(name for mark in item.iter_markers("needs") for name in mark.args)
         if not names:
             continue
-        reason = missing(names)
+        try:
+            reason = missing(names)
+        except ValueError as exc:
+            raise pytest.UsageError(f"{item.nodeid}: {exc}") from None
         if reason is not None:
             item.add_marker(pytest.mark.skip(reason=reason))
 

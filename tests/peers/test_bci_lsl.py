@@ -10,29 +10,34 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("pylsl")
+from bci_adapters.hygiene import CommandFilter, CommandLog
+from bci_adapters.lsl import LslAdapter
+from bci_adapters.registry import open_adapter
+from gcs.core.errors import FlightError, UserError
+from gcs.core.types import Intent
+from tests.support.procs import end
 
-from bci_adapters.hygiene import CommandFilter, CommandLog  # noqa: E402
-from bci_adapters.lsl import LslAdapter  # noqa: E402
-from bci_adapters.registry import open_adapter  # noqa: E402
-from gcs.core.errors import FlightError, UserError  # noqa: E402
-from gcs.core.types import Intent  # noqa: E402
+pytestmark = pytest.mark.needs("lsl")
 
 OUTLET = Path(__file__).resolve().parents[1] / "data" / "bci" / "lsl_outlet.py"
 
 
 async def start_outlet(kind: str, name: str, source_id: str, labels: str, period: float = 0.05) -> subprocess.Popen:
+    """An outlet process that has said "ready" (stop it with `stop`; ended here if it never does)."""
     proc = subprocess.Popen([sys.executable, str(OUTLET), kind, name, source_id, labels, str(period)],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 10)
-    assert line.strip() == "ready"
+    try:
+        line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 10)
+        assert line.strip() == "ready"
+    except BaseException:
+        stop(proc)
+        raise
     return proc
 
 
 def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait(timeout=5)
+    """The outlet vanishes at once (SIGKILL: the stream is lost, not closed), reaped, its pipe closed."""
+    end(proc, kill=True)
 
 
 def unique() -> tuple[str, str]:
@@ -177,12 +182,12 @@ async def test_no_stream_fails_within_timeout():
     ("lsl:name=x,colour=red", "colour"),
     ("lsl:name=it's", "name"),
 ])
-def test_bad_specs_rejected(spec, field):
+def test_bad_lsl_specs_are_user_errors_naming_the_field(spec, field):
     with pytest.raises(UserError, match=field):
         open_adapter(spec)
 
 
-def test_adapter_class_is_registered():
+def test_lsl_spec_opens_an_lsl_adapter():
     assert isinstance(open_adapter("lsl:name=x"), LslAdapter)
 
 

@@ -11,14 +11,15 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("zenoh")
+from bci_adapters.registry import open_adapter
+from bci_adapters.replay import load
+from bci_adapters.zenoh_adapter import ZenohAdapter, decode_payload, encode
+from gcs.core.errors import UserError
+from gcs.core.types import Intent
+from tests.support.ports import free_port
+from tests.support.procs import finish, spawned
 
-from bci_adapters.registry import open_adapter  # noqa: E402
-from bci_adapters.replay import load  # noqa: E402
-from bci_adapters.zenoh_adapter import ZenohAdapter, decode_payload, encode  # noqa: E402
-from gcs.core.errors import UserError  # noqa: E402
-from gcs.core.types import Intent  # noqa: E402
-from tests.support.ports import free_port  # noqa: E402
+pytestmark = pytest.mark.needs("zenoh")
 
 ROOT = Path(__file__).resolve().parents[2]
 RAW_PUB = ROOT / "tests" / "data" / "bci" / "zenoh_raw_pub.py"
@@ -27,16 +28,6 @@ DEMO = ROOT / "docs" / "examples" / "replay_demo.jsonl"
 
 def key() -> str:
     return f"brainpilot/test/{uuid.uuid4().hex[:10]}/bci"
-
-
-def finish(proc: subprocess.Popen, timeout: float = 20) -> tuple[str, str]:
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
-    return out, err
 
 
 async def collect(adapter, n, timeout=15.0):
@@ -54,15 +45,13 @@ async def test_bci_publish_cli_from_replay_reaches_adapter():
     port, k = free_port(socket.SOCK_STREAM), key()
     endpoint = f"tcp/127.0.0.1:{port}"
     expected = [e.intent for e in load(DEMO).entries]
-    proc = subprocess.Popen([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint,
-                             "--from-replay", str(DEMO), "--speed", "20", "--wait", "15"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    try:
+    with spawned([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint,
+                  "--from-replay", str(DEMO), "--speed", "20", "--wait", "15"],
+                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
             cmds = await collect(zen, len(expected))
             loop = asyncio.get_running_loop()
             now = loop.time()
-    finally:
         out, err = finish(proc)
     assert proc.returncode == 0, err
     assert f"sent {len(expected)} command(s)" in err
@@ -86,16 +75,14 @@ async def test_malformed_payloads_dropped_and_counted():
         json.dumps({"label": "right", "probabilities": {"right": 0.9, "left": 0.5}}).encode(),
         encode("forward", 0.9, {"forward": 0.9, "hover": 0.1}),
     ]
-    proc = subprocess.Popen([sys.executable, str(RAW_PUB), endpoint, k, *[p.hex() for p in payloads]],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    try:
+    with spawned([sys.executable, str(RAW_PUB), endpoint, k, *[p.hex() for p in payloads]],
+                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
         async with ZenohAdapter(k, connect=(endpoint,)) as zen:
             cmds = await collect(zen, 2)
             for _ in range(20):                       # the bad ones arrived in between; let counters settle
                 if zen.received >= len(payloads):
                     break
                 await asyncio.sleep(0.05)
-    finally:
         out, err = finish(proc)
     assert out.strip() == "matched", err
     assert [(c.intent, c.confidence) for c in cmds] == [(Intent.LEFT, 0.8), (Intent.FORWARD, 0.9)]
@@ -104,19 +91,16 @@ async def test_malformed_payloads_dropped_and_counted():
     assert zen.log.count("dropped", "malformed") == 6 and zen.log.count("dropped", "unknown_label") == 1
 
 
-async def test_bci_publish_stdin_lines():
+async def test_bci_publish_sends_stdin_lines_and_skips_bad_ones():
     port, k = free_port(socket.SOCK_STREAM), key()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint, "--wait", "15"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    try:
+    with spawned([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint, "--wait", "15"],
+                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
             lines = ("hover 0.75\n# a comment\njump 0.5\nleft\n"
                      '{"label": "up", "confidence": 0.6, "probabilities": {"up": 0.6, "down": 0.4}}\n')
-            out, err = await asyncio.to_thread(proc.communicate, lines, 30)
+            out, err = await asyncio.to_thread(finish, proc, 30, lines)
             cmds = await collect(zen, 3)
-    finally:
-        finish(proc)
     assert proc.returncode == 0, err
     assert "stdin:3: skipped" in err and "sent 3 command(s)" in err
     assert [(c.intent, c.confidence) for c in cmds] == [(Intent.HOVER, 0.75), (Intent.LEFT, 1.0), (Intent.UP, 0.6)]
@@ -144,7 +128,7 @@ def test_bci_publish_bad_input_exits_2(argv, msg):
     ("zenoh:k,connect=tcp/127.0.0.1:99999", "PROTO/HOST:PORT"),
     ("zenoh:k,mode=client", "mode"),
 ])
-def test_bad_specs(spec, msg):
+def test_bad_zenoh_specs_are_user_errors_naming_the_field(spec, msg):
     with pytest.raises(UserError, match=msg):
         open_adapter(spec)
 

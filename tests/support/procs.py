@@ -58,8 +58,7 @@ def finish(proc: subprocess.Popen, timeout: float = 20.0, input: Any = None) -> 
         return proc.communicate(input, timeout=timeout)
     finally:
         if proc.poll() is None:
-            proc.kill()
-            proc.wait(TERM_TIMEOUT_S)
+            end(proc, kill=True)
 
 
 @contextmanager
