@@ -101,7 +101,7 @@ async def test_tcp_client_reconnects_after_the_server_restarts():
         await server.wait_closed()
 
 
-async def test_serial_transport_over_a_pty_pair():
+async def test_serial_transport_carries_bytes_both_ways_over_a_pty():
     master, slave = os.openpty()
     os.set_blocking(master, False)
     name = os.ttyname(slave)

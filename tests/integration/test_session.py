@@ -224,7 +224,7 @@ def test_wait_ready_names_what_is_missing():
     assert "pre-arm checks failing" in text and "EKF not using GPS" in text
 
 
-def test_streamer_sends_at_its_rate_with_yaw_and_holds_where_the_producer_went_stale():
+def test_streamer_rate_yaw_and_stale_hold():
     async def scenario(s, v):
         loop = asyncio.get_running_loop()
         streamer = SetpointStreamer(s, SafetyEnvelope(SafetyConfig()), rate_hz=20.0, stale_s=0.5)

@@ -133,7 +133,7 @@ def test_bad_zenoh_specs_are_user_errors_naming_the_field(spec, msg):
         open_adapter(spec)
 
 
-def test_spec_defaults_and_context_endpoint():
+def test_zenoh_spec_connects_to_the_local_router_or_the_context_endpoint_by_default():
     from bci_adapters.base import AdapterContext
 
     assert open_adapter("zenoh:brainpilot/bci").connect == ("tcp/127.0.0.1:7447",)

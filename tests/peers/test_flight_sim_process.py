@@ -45,7 +45,7 @@ def _mavlogdump_sources(tlog: Path) -> dict[int, set[str]]:
 
 
 @pytest.mark.slow
-def test_px4_runway_lap_over_udp(tmp_path):
+def test_px4_runway_lap_over_udp_stays_on_track_lands_and_tlogs_both_sides(tmp_path):
     port = free_port()
     tlog = tmp_path / "px4.tlog"
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP),
@@ -65,7 +65,7 @@ def test_px4_runway_lap_over_udp(tmp_path):
 
 
 @pytest.mark.slow
-def test_ardupilot_runway_lap_over_tcp(tmp_path):
+def test_ardupilot_runway_lap_over_tcp_stays_on_track_and_lands(tmp_path):
     port = free_port(socket.SOCK_STREAM)
     with SimProcess("--autopilot", "ardupilot", "--mavlink", f"tcpin:127.0.0.1:{port}", "--speedup",
                     str(SPEEDUP), "--seed", "1") as sim:
