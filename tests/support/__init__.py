@@ -1,5 +1,17 @@
 """Test support: helpers shared by the test tiers (never a test module importing another test module).
 
+Replacing a hand-built setup:
+- `a, b = loopback_pair()` + `async with MockVehicle(ap, [b], seed=s, **kw) as v:`
+  -> `async with mock_link(ap, s, **kw) as (a, v):`
+- `MavlinkLink(end)` + `VehicleSession(link, cfg)` + open, tasks, cancel, close
+  -> `async with session_on(end, cfg) as rig:`
+- both of those on one loopback pair -> `async with session_on_mock(ap, s, config=cfg, **kw) as rig:`
+- `@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])` -> a test argument named `autopilot`
+- module-level `pytest.importorskip("pylsl")` -> `pytestmark = pytest.mark.needs("lsl")`
+- `proc = subprocess.Popen(...)` + try/finally kill -> `with spawned([...], ...) as proc:`
+- `from sitl_mock.runner import SimProcess` -> `from tests.support.procs import SimProcess`
+
+Modules:
 - `mock`: the in-process mock flight as async context managers, on any loop (use a virtual-time one):
   - `mock_link(autopilot="px4", seed=0, **mock_kwargs)` -> `(gcs_end, vehicle)`: a running
     `sitl_mock.runner.MockVehicle` on one end of a `gcs.core.loopback.loopback_pair()`; the vehicle's end is
@@ -13,9 +25,12 @@
     `.events()` (a list collecting `(kind, t_s, text)`), `.mock(**overrides)` (another mock on the same link).
 - `peer`: `GcsPeer` (an independent pymavlink client for the mock), `wait_armable`, `arm`, `local_pos`,
   `VEL_ONLY`, `POS_ONLY`, `PX4_OFFBOARD`, `PX4_LOITER`.
-- `fakes`: `FakeVehicle`, a scripted autopilot (the test decides every answer).
-- `procs`: `spawned(args, **popen_kwargs)` (a `with` block that ends and reaps the process), `end(proc)`,
-  `finish(proc, timeout)`, `Processes` (behind the `processes` fixture).
+- `fakes`: `FakeVehicle`, a scripted autopilot (the test decides every answer); `fake_link(**fake_kwargs)` ->
+  `(gcs_end, fake)`, one running on a loopback pair (`async with fake_link() as (end, fake), session_on(end)`).
+- `procs`: `SimProcess` (drop-in for `sitl_mock.runner.SimProcess` that also closes the child's stdout pipe:
+  import it from here), `spawned(args, **popen_kwargs)` (a `with` block that ends and reaps the process),
+  `end(proc, kill=False)`, `finish(proc, timeout, input)` (communicate; killed if it overruns),
+  `Processes` (behind the `processes` fixture).
 - `extras`: the optional dependencies behind `@pytest.mark.needs(...)`.
 - `harness`: `run_debug(coro_fn, speedup)` (asyncio debug mode, fails on held loops and asyncio warnings).
 - `ports`: `free_port(kind)`.

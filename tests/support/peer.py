@@ -74,7 +74,8 @@ class GcsPeer:
         finally:
             self._waiters.remove(entry)
 
-    async def command(self, cmd: int, *params: float, timeout: float = 1.0, target=(1, 1)):  # type: ignore[no-untyped-def]
+    async def command(self, cmd: int, *params: float, timeout: float = 1.0,  # type: ignore[no-untyped-def]
+                      target=(1, 1)):
         """COMMAND_LONG `cmd` (params padded to 7); its COMMAND_ACK, or TimeoutError."""
         p = list(params) + [0.0] * (7 - len(params))
         waiter = asyncio.ensure_future(self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout))
@@ -101,8 +102,8 @@ class GcsPeer:
     def types(self, t0: float = -math.inf) -> set[str]:
         return {m.get_type() for t, m in self.log if t >= t0}
 
-    def sptln(self, type_mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), yaw=0.0, frame=1,  # type: ignore[no-untyped-def]
-              target=(1, 1)) -> None:
+    def sptln(self, type_mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0),  # type: ignore[no-untyped-def]
+              yaw=0.0, frame=1, target=(1, 1)) -> None:
         """One SET_POSITION_TARGET_LOCAL_NED."""
         self.send(M.MAVLink_set_position_target_local_ned_message(
             0, target[0], target[1], frame, type_mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0))
