@@ -9,8 +9,9 @@ Fixtures
   at teardown. For a `with` block: `tests.support.procs.spawned(args, ...)`.
 
 In-process mock flights are context managers rather than fixtures (they run inside the test's event loop,
-usually a virtual-time one): `tests.support.mock.mock_link`, `session_on_mock`, `session_on`; a plain
-MAVLink client for the mock is `tests.support.peer.GcsPeer`. See tests/support/__init__.py.
+usually a virtual-time one): `tests.support.mock.mock_link`, `session_on_mock`, `session_on`, and
+`tests.support.fakes.fake_link` for the scripted FakeVehicle; a plain MAVLink client for the mock is
+`tests.support.peer.GcsPeer`. See tests/support/__init__.py.
 
 Markers
 - `@pytest.mark.slow`: long closed-loop flights.
