@@ -332,4 +332,6 @@ class SimProcess:
                 p.wait(timeout_s)
         if self._reader is not None:
             self._reader.join(timeout_s)
+        if p.stdout is not None and (self._reader is None or not self._reader.is_alive()):
+            p.stdout.close()              # the pipe is ours: an unclosed one is a ResourceWarning at GC
         return p.returncode

@@ -68,6 +68,9 @@ class Subscriber:
             rc = self.proc.wait(5)
         for t in self._threads:
             t.join(5)
+        for pipe in (self.proc.stdout, self.proc.stderr):
+            if pipe is not None:
+                pipe.close()
         while not self.err.empty():
             self.err_lines.append(self.err.get_nowait())
         return rc

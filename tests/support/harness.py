@@ -11,7 +11,6 @@ descheduled by the OS — involuntary switches, little CPU — is the shared mac
 from __future__ import annotations
 
 import asyncio
-from asyncio import base_events
 import gc
 import logging
 import math
@@ -19,6 +18,7 @@ import re
 import resource
 import time
 import warnings
+from asyncio import base_events
 
 from gcs.core import clock
 
@@ -44,7 +44,7 @@ class _CallbackTimer:
         self.preempted = 0
         self._orig = asyncio.events.Handle._run
 
-    def __enter__(self) -> "_CallbackTimer":
+    def __enter__(self) -> _CallbackTimer:
         orig, timer = self._orig, self
 
         def _run(handle):  # type: ignore[no-untyped-def]

@@ -9,9 +9,8 @@ def test_x(processes):                    # the fixture (tests/conftest.py): end
     proc = processes.popen([...], stdout=PIPE)
     sim = processes.sim("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}")   # a started SimProcess
 ```
-Use `tests.support.procs.SimProcess` (a drop-in for `sitl_mock.runner.SimProcess` that also closes the
-process's stdout pipe, which the original leaves to the garbage collector: a ResourceWarning, so an error,
-in whichever test happens to collect it). It is a context manager that ends its process; `processes.sim(...)`
+`SimProcess` (`sitl_mock.runner.SimProcess`) is a context manager that ends its process and closes its pipe
+(an unclosed pipe is a ResourceWarning, so an error, in whichever test the collector runs); `processes.sim(...)`
 is for when a `with` block does not fit (a process started half-way through a test, or several at once).
 """
 from __future__ import annotations
@@ -71,16 +70,7 @@ def spawned(args: Sequence[str], **popen_kwargs: Any) -> Iterator[subprocess.Pop
         end(proc)
 
 
-class SimProcess(runner.SimProcess):
-    """`sitl_mock.runner.SimProcess` (`python -m sitl_mock ARGS`, ended on leaving the `with` block) that also
-    closes the child's stdout pipe once its reader thread is done."""
-
-    def terminate(self, timeout_s: float = 5.0) -> int | None:
-        code = super().terminate(timeout_s)
-        stdout = self.proc.stdout if self.proc is not None else None
-        if stdout is not None and (self._reader is None or not self._reader.is_alive()):
-            stdout.close()
-        return code
+SimProcess = runner.SimProcess       # `python -m sitl_mock ARGS`, ended (and its pipe closed) on leaving `with`
 
 
 class Processes:
