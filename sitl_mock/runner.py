@@ -1,6 +1,6 @@
 """Runs one mock vehicle on the event loop: physics + autopilot + MAVLink endpoint, paced by the loop clock.
 
-Owns: composing `Simulator`, `ParamTable`, `Autopilot` and `MavlinkEndpoint` on a set of transports, the
+Owns: composing `Simulator`, `ParamTable`, `MockAutopilot` and `MavlinkEndpoint` on a set of transports, the
 pacing loop (real time, `ScaledTimeLoop` speedup, or `VirtualTimeLoop` lock-step), fault injection handles
 (`set_link_outage`, `outage`, `fail_motor`, `set_wind`) and `SimProcess`, a helper that runs
 `python -m sitl_mock` as a subprocess and always ends it. Must not: implement physics, mode logic or the
@@ -31,7 +31,7 @@ from collections.abc import Callable, Iterable, Sequence
 import numpy as np
 
 from gcs.clock import speedup_of
-from sitl_mock.autopilot import Autopilot
+from sitl_mock.autopilot import MockAutopilot
 from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
 from sitl_mock.loopback import LoopbackEnd
 from sitl_mock.params import ParamTable
@@ -111,13 +111,13 @@ class MockVehicle:
             self.sim.set_wind(self.wind, self.gust)
         self.params = ParamTable(self.personality)
         kwargs = {}
-        sig = inspect.signature(Autopilot)
+        sig = inspect.signature(MockAutopilot)
         if self.boot_to_armable_s is not None:
             for name in ("boot_to_armable_s", "boot_s"):
                 if name in sig.parameters:
                     kwargs[name] = self.boot_to_armable_s
                     break
-        self.autopilot = Autopilot(self.personality, self.sim, self.params, self.home, **kwargs)
+        self.autopilot = MockAutopilot(self.personality, self.sim, self.params, self.home, **kwargs)
         self.endpoint = MavlinkEndpoint(self.personality, self.sim, self.autopilot, self.params,
                                         uid=self.seed + 0x5EED, local_offset_ned_m=self.local_offset_ned_m)
         link_rng = np.random.default_rng(link_seed)

@@ -1,4 +1,4 @@
-"""The mock autopilot's flight logic, driven purely: `Autopilot` + `Simulator` in a for-loop with a fixed dt.
+"""The mock autopilot's flight logic, driven purely: `MockAutopilot` + `Simulator` in a for-loop with a fixed dt.
 
 Each test states the real PX4 / ArduCopter behaviour it reproduces (mavlink-notes §1-4 and its "Observed on
 real SITLs" table). No event loop, no sockets, no wall clock.
@@ -10,7 +10,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from sitl_mock.autopilot import Autopilot, px4_custom_mode
+from sitl_mock.autopilot import MockAutopilot, px4_custom_mode
 from sitl_mock.params import ParamTable, Personality
 from sitl_mock.sim import Simulator
 
@@ -31,7 +31,7 @@ class Flight:
         self.params = ParamTable(personality)
         for k, v in params.items():
             self.params.set(k, v)
-        self.ap = Autopilot(personality, self.sim, self.params, boot_s=boot_s)
+        self.ap = MockAutopilot(personality, self.sim, self.params, boot_s=boot_s)
         self.texts: list[tuple[int, str]] = []
         self.events: list[str] = []
         self.hooks: list = []

@@ -1,0 +1,40 @@
+"""The mock's flight logic: modes, arming, failsafes, setpoint handling — a PX4 or ArduCopter personality.
+
+Owns what a real autopilot decides (which mode, armed or not, which setpoint the position controller flies,
+what the HEARTBEAT/SYS_STATUS/EXTENDED_SYS_STATE fields say, which STATUSTEXTs go out), and nothing else:
+no sockets, no asyncio, no clock reads. Every input carries `now_s`, the vehicle clock (= `sim.t_s`); the
+runner calls `tick(now_s)` before each physics step (the mode logic itself runs at `LOGIC_HZ`). Physics and
+the control cascade are `sitl_mock.sim.Simulator`'s; MAVLink encoding is `sitl_mock.endpoint`'s.
+Must not: share code with `gcs.link` (the ground station is tested against it).
+
+Modules: `core` (`MockAutopilot`, the mode machine both personalities share), `personality` (the
+`FirmwarePersonality` strategy interface), `personality_px4` / `personality_ardupilot` (the two
+strategies: every difference between the firmwares), `failsafes`, `commands` (COMMAND_LONG/INT),
+`navigation` (takeoff / hold / go-to / land / RTL legs), `battery`, `geodesy`, `shared` (MAVLink values).
+
+Behaviour follows the real firmware (PX4 commander/navigator/mavlink_receiver, ArduCopter mode_*.cpp,
+events.cpp, GCS_Mavlink.cpp) and what real SITLs were observed to do (the project's MAVLink notes §1-4).
+Deliberate simplifications, each also noted where it is coded:
+- No RC: PX4 POSCTL behaves as Position mode with centred sticks (= hold); manual PX4 modes (MANUAL,
+  ALTCTL, STABILIZED, ACRO) are refused like a PX4 without manual control input. PX4's offboard-loss action
+  "Position"/"Altitude"/"Stabilized" (COM_OBL_RC_ACT 0-2) needs RC, so it goes to `px4_no_rc_fallback`
+  (Hold by default). As in PX4's Failsafe::checkModeFallback every offboard-loss fallback is immediate and
+  ends (back to OFFBOARD) as soon as setpoints arrive again. ArduCopter STABILIZE/ALT_HOLD in the air hold
+  altitude and let the vehicle drift (pilot sticks centred).
+- One flat ground at the local origin's altitude; terrain frames are treated as relative-to-home.
+- Missions are not flown (no AUTO.MISSION / AUTO): those requests are refused as with an empty mission.
+- Identical repeated STATUSTEXTs are sent at most once per second (the real ones would flood the link).
+- Home is known from boot (the real ones set it when the estimator converges); both move it to the vehicle's
+  position at arming.
+- A retransmitted NAV_TAKEOFF (same parameters within 1 s) while that takeoff runs gets the same ACK
+  (ArduCopter itself would answer FAILED, as it is no longer landed).
+"""
+from sitl_mock.autopilot.battery import Battery
+from sitl_mock.autopilot.core import MockAutopilot
+from sitl_mock.autopilot.personality_ardupilot import AP_MODES, ArduMode
+from sitl_mock.autopilot.personality_px4 import PX4_MODES, Px4Mode, px4_custom_mode
+from sitl_mock.autopilot.shared import Heartbeat, PositionTargetEcho
+from sitl_mock.params import ParamTable, Personality
+
+__all__ = ["Personality", "ParamTable", "MockAutopilot", "Heartbeat", "Battery", "PositionTargetEcho",
+           "PX4_MODES", "AP_MODES", "Px4Mode", "ArduMode", "px4_custom_mode"]
