@@ -9,8 +9,10 @@ Must not: share code with `gcs.link` (the ground station is tested against it).
 
 Modules: `core` (`MockAutopilot`, the mode machine both personalities share), `personality` (the
 `FirmwarePersonality` strategy interface), `personality_px4` / `personality_ardupilot` (the two
-strategies: every difference between the firmwares), `failsafes`, `commands` (COMMAND_LONG/INT),
-`navigation` (takeoff / hold / go-to / land / RTL legs), `battery`, `geodesy`, `shared` (MAVLink values).
+strategies: every difference between the firmwares) with their mode tables (`px4_modes`,
+`ardupilot_modes`) and setpoint handling (`px4_offboard`, `ardupilot_guided`), `failsafes`, `commands`
+(COMMAND_LONG/INT), `navigation` (takeoff / hold / go-to / land / RTL legs), `battery`, `geodesy`, `shared`
+(MAVLink values and records).
 
 Behaviour follows the real firmware (PX4 commander/navigator/mavlink_receiver, ArduCopter mode_*.cpp,
 events.cpp, GCS_Mavlink.cpp) and what real SITLs were observed to do (the project's MAVLink notes §1-4).
@@ -29,10 +31,10 @@ Deliberate simplifications, each also noted where it is coded:
 - A retransmitted NAV_TAKEOFF (same parameters within 1 s) while that takeoff runs gets the same ACK
   (ArduCopter itself would answer FAILED, as it is no longer landed).
 """
+from sitl_mock.autopilot.ardupilot_modes import AP_MODES, ArduMode
 from sitl_mock.autopilot.battery import Battery
 from sitl_mock.autopilot.core import MockAutopilot
-from sitl_mock.autopilot.personality_ardupilot import AP_MODES, ArduMode
-from sitl_mock.autopilot.personality_px4 import PX4_MODES, Px4Mode, px4_custom_mode
+from sitl_mock.autopilot.px4_modes import PX4_MODES, Px4Mode, px4_custom_mode
 from sitl_mock.autopilot.shared import Heartbeat, PositionTargetEcho
 from sitl_mock.params import ParamTable, Personality
 

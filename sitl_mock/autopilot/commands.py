@@ -13,13 +13,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.personality import CommandHandler
-from sitl_mock.autopilot.shared import (
-    ACCEPTED,
-    DENIED,
-    FORCE_ARM_MAGIC,
-    UNSUPPORTED,
-    fin,
-)
+from sitl_mock.autopilot.shared import ACCEPTED, DENIED, FORCE_ARM_MAGIC, UNSUPPORTED, fin
 
 if TYPE_CHECKING:
     from sitl_mock.autopilot.core import MockAutopilot

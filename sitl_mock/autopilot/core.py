@@ -27,28 +27,9 @@ from sitl_mock.autopilot.navigation import Navigator
 from sitl_mock.autopilot.personality import FirmwarePersonality, PersonalityOptions
 from sitl_mock.autopilot.personality_ardupilot import ArduCopterPersonality
 from sitl_mock.autopilot.personality_px4 import Px4Personality
-from sitl_mock.autopilot.shared import (
-    ACCEPTED,
-    AX,
-    AY,
-    AZ,
-    LOGIC_HZ,
-    POS_IGNORE,
-    SEV_CRITICAL,
-    SEV_INFO,
-    VX,
-    VY,
-    VZ,
-    YAW,
-    YAW_RATE,
-    Heartbeat,
-    PositionTargetEcho,
-    X,
-    Y,
-    Z,
-    fin,
-    nan3,
-)
+from sitl_mock.autopilot.shared import (ACCEPTED, ALWAYS_HEALTHY, AX, AY, AZ, ESTIMATOR_ALL_OK, ESTIMATOR_INIT,
+                                        LOGIC_HZ, POS_IGNORE, SENSORS_PRESENT, SEV_CRITICAL, SEV_INFO, VX, VY, VZ, YAW,
+                                        YAW_RATE, Heartbeat, PositionTargetEcho, X, Y, Z, fin, nan3)
 from sitl_mock.control import Target
 from sitl_mock.params import ParamTable, Personality
 
@@ -57,24 +38,6 @@ STATUSTEXT_REPEAT_S = 1.0
 _PERSONALITIES: dict[Personality, type[FirmwarePersonality]] = {
     Personality.PX4: Px4Personality, Personality.ARDUPILOT: ArduCopterPersonality}
 
-# ------------------------------------------------------------------------------------- SYS_STATUS bits
-SENSORS_PRESENT = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                   | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                   | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                   | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                   | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS
-                   | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
-_ALWAYS_HEALTHY = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                   | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                   | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                   | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                   | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-ESTIMATOR_ALL_OK = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
-                    | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
-                    | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)
-ESTIMATOR_INIT = M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS | M.ESTIMATOR_CONST_POS_MODE
 _GLOBAL_RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                            M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT}
 
@@ -212,7 +175,7 @@ class MockAutopilot:
     def sensors_health(self, now_s: float | None = None) -> int:
         """SYS_STATUS onboard_control_sensors_health (GPS/AHRS once the estimate is valid, PREARM once armable)."""
         now = self._now if now_s is None else now_s
-        h = _ALWAYS_HEALTHY
+        h = ALWAYS_HEALTHY
         if self.estimate_valid(now):
             h |= M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS
         if self.firmware.battery_level() < 2:

@@ -222,7 +222,9 @@ class Navigator:
         hn, he, hd = self.ap.home_local
         phase = r.phase
         if phase == RtlPhase.DONE:
-            return None if self.ap.landed else Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]
+            if self.ap.landed:
+                return None
+            return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]
         if phase in (RtlPhase.CLIMB, RtlPhase.RETURN, RtlPhase.DESCEND):
             leg = r.leg
             assert leg is not None

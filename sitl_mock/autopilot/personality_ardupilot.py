@@ -1,102 +1,32 @@
 """The mock's ArduCopter personality: mode_*.cpp, events.cpp and GCS_Mavlink.cpp rules as the mode machine asks.
 
-Owns: ArduCopter's flight-mode numbers, the HEARTBEAT flags and boot status, the INITIAL_MODE reset after
-init, arming/disarming rules and STATUSTEXTs, do_user_takeoff, GUIDED targets (sub-modes, GUID_TIMEOUT,
-auto-yaw, CONDITION_YAW), the failsafes (FS_GCS_ENABLE with SYSID_MYGCS, FENCE_*, BATT_FS_LOW_ACT),
-DISARM_DELAY, and the WPNAV_* / LAND_* / RTL_* parameters that shape the flight. Must not: touch the shared
-flow (mode changes go through `ap.request_mode` / `ap.set_mode_now`, failsafes through `ap.failsafes`)
-or talk MAVLink.
+Owns: the HEARTBEAT flags and boot status, the INITIAL_MODE reset after init, mode-change and arming /
+disarming rules and their STATUSTEXTs, do_user_takeoff, the GUIDED mode (through `ArduGuided`), the
+failsafes' actions (FS_GCS_ENABLE with SYSID_MYGCS, FENCE_*, BATT_FS_LOW_ACT), DISARM_DELAY, and the
+WPNAV_* / LAND_* / RTL_* parameters that shape the flight. Must not: touch the shared flow (mode changes go
+through `ap.request_mode` / `ap.set_mode_now`, failsafes through `ap.failsafes`) or talk MAVLink.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import replace
-from enum import StrEnum
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from sitl_mock.autopilot.navigation import RtlPhase, RtlProfile, stopping_point
-from sitl_mock.autopilot.personality import (
-    CommandHandler,
-    FirmwarePersonality,
-    PersonalityOptions,
-)
-from sitl_mock.autopilot.shared import (
-    ACC_IGNORE,
-    ACCEPTED,
-    DENIED,
-    FAILED,
-    FORCE,
-    NAN,
-    POS_IGNORE,
-    SEV_CRITICAL,
-    SEV_WARNING,
-    UNSUPPORTED,
-    VEL_IGNORE,
-    YAW,
-    YAW_RATE,
-    ExternalSetpoint,
-    FailsafeReason,
-    Heartbeat,
-    SetpointKind,
-    fin,
-    nan3,
-)
-from sitl_mock.control import Limits, Target, wrap_pi
+from sitl_mock.autopilot.ardupilot_guided import ArduGuided
+from sitl_mock.autopilot.ardupilot_modes import (AP_MODES, ARMABLE, BY_NUMBER, FLOWN, GUIDED_FLAG_MODES,
+                                                 REQUIRES_POSITION, USER_TAKEOFF, ArduMode)
+from sitl_mock.autopilot.navigation import RtlPhase, RtlProfile
+from sitl_mock.autopilot.personality import CommandHandler, FirmwarePersonality, PersonalityOptions
+from sitl_mock.autopilot.shared import (ACCEPTED, DENIED, FAILED, NAN, SEV_CRITICAL, SEV_WARNING, UNSUPPORTED,
+                                        FailsafeReason, Heartbeat, fin, nan3)
+from sitl_mock.control import Limits, Target
 from sitl_mock.params import Personality
 
-
-class ArduMode(StrEnum):
-    STABILIZE = "STABILIZE"
-    ACRO = "ACRO"
-    ALT_HOLD = "ALT_HOLD"
-    AUTO = "AUTO"
-    GUIDED = "GUIDED"
-    LOITER = "LOITER"
-    RTL = "RTL"
-    CIRCLE = "CIRCLE"
-    LAND = "LAND"
-    DRIFT = "DRIFT"
-    SPORT = "SPORT"
-    FLIP = "FLIP"
-    AUTOTUNE = "AUTOTUNE"
-    POSHOLD = "POSHOLD"
-    BRAKE = "BRAKE"
-    THROW = "THROW"
-    AVOID_ADSB = "AVOID_ADSB"
-    GUIDED_NOGPS = "GUIDED_NOGPS"
-    SMART_RTL = "SMART_RTL"
-    FLOWHOLD = "FLOWHOLD"
-    FOLLOW = "FOLLOW"
-    ZIGZAG = "ZIGZAG"
-    SYSTEMID = "SYSTEMID"
-    AUTOROTATE = "AUTOROTATE"
-    AUTO_RTL = "AUTO_RTL"
-    TURTLE = "TURTLE"
-
-
 _A = ArduMode
-
-AP_MODES: dict[str, int] = {
-    _A.STABILIZE: 0, _A.ACRO: 1, _A.ALT_HOLD: 2, _A.AUTO: 3, _A.GUIDED: 4, _A.LOITER: 5, _A.RTL: 6,
-    _A.CIRCLE: 7, _A.LAND: 9, _A.DRIFT: 11, _A.SPORT: 13, _A.FLIP: 14, _A.AUTOTUNE: 15, _A.POSHOLD: 16,
-    _A.BRAKE: 17, _A.THROW: 18, _A.AVOID_ADSB: 19, _A.GUIDED_NOGPS: 20, _A.SMART_RTL: 21, _A.FLOWHOLD: 22,
-    _A.FOLLOW: 23, _A.ZIGZAG: 24, _A.SYSTEMID: 25, _A.AUTOROTATE: 26, _A.AUTO_RTL: 27, _A.TURTLE: 28,
-}
-_BY_NUMBER = {v: k for k, v in AP_MODES.items()}
-_FLOWN = {_A.STABILIZE, _A.ALT_HOLD, _A.GUIDED, _A.LOITER, _A.RTL, _A.LAND, _A.POSHOLD, _A.BRAKE}
-_GUIDED_FLAG_MODES = {_A.AUTO, _A.AUTO_RTL, _A.RTL, _A.LOITER, _A.AVOID_ADSB, _A.FOLLOW, _A.GUIDED, _A.CIRCLE,
-                      _A.POSHOLD, _A.BRAKE, _A.SMART_RTL}
-_REQUIRES_POSITION = {_A.AUTO, _A.GUIDED, _A.LOITER, _A.RTL, _A.CIRCLE, _A.POSHOLD, _A.BRAKE, _A.SMART_RTL,
-                      _A.FOLLOW, _A.ZIGZAG, _A.AUTO_RTL, _A.AVOID_ADSB}
-_ARMABLE = {_A.STABILIZE, _A.ACRO, _A.ALT_HOLD, _A.GUIDED, _A.LOITER, _A.POSHOLD, _A.SPORT, _A.DRIFT,
-            _A.FLOWHOLD, _A.THROW, _A.ZIGZAG}
-_USER_TAKEOFF = {_A.GUIDED, _A.LOITER, _A.POSHOLD}   # modes whose do_user_takeoff accepts a GCS takeoff
 _AMSL_FRAMES = {M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL}
 _REL_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT}
-_LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
-                 M.MAV_FRAME_BODY_OFFSET_NED)
 _BATTERY_CELLS = 4
 _BATTERY_R_CELL_OHM = 0.005
 _TAKEOFF_RAMP_S = 1.0
@@ -125,7 +55,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         self.mode_reset_s = options.ap_mode_reset_s
         self.init_done = False
         self.mode_set_during_init = False
-        self.setpoint: ExternalSetpoint | None = None     # the GUIDED target
+        self.guided = ArduGuided(ap)
         self.takeoff_started = False                      # land_complete cleared by a takeoff
 
     def _p(self, name: str) -> float:
@@ -139,7 +69,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         ap = self.ap
         base = (M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
                 | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        if ap.mode in _GUIDED_FLAG_MODES:
+        if ap.mode in GUIDED_FLAG_MODES:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if ap.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -156,7 +86,7 @@ class ArduCopterPersonality(FirmwarePersonality):
     def set_mode(self, base_mode: int, custom_mode: int, now_s: float) -> int:
         if not base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return UNSUPPORTED
-        mode = _BY_NUMBER.get(custom_mode)
+        mode = BY_NUMBER.get(custom_mode)
         if mode is None:
             return FAILED
         return self.ap.request_mode(mode, now_s, "command")
@@ -165,11 +95,11 @@ class ArduCopterPersonality(FirmwarePersonality):
         return int(p2) if fin(p2) else -1
 
     def mode_refusal(self, mode: str, now_s: float) -> str | None:
-        if mode not in _FLOWN:
+        if mode not in FLOWN:
             if mode == _A.AUTO:
                 return "Mode change to AUTO failed: no mission"
             return f"Mode change to {mode} failed: not supported by the mock"
-        if self.init_done and mode in _REQUIRES_POSITION and not self.ap.estimate_valid(now_s):
+        if self.init_done and mode in REQUIRES_POSITION and not self.ap.estimate_valid(now_s):
             return f"Mode change to {mode} failed: requires position"
         return None
 
@@ -187,7 +117,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         elif mode == _A.RTL:
             self.ap.nav.start_rtl(st)
         elif mode == _A.GUIDED:
-            self.setpoint = None
+            self.guided.setpoint = None
 
     def update_init(self, now_s: float) -> None:
         """A mode set during the first part of the init is overwritten by INITIAL_MODE when it ends (real quirk)."""
@@ -196,21 +126,20 @@ class ArduCopterPersonality(FirmwarePersonality):
         ap = self.ap
         if ap.uptime_s(now_s) >= self.mode_reset_s:
             self.init_done = True
-            initial = _BY_NUMBER.get(int(self._p("INITIAL_MODE")), _A.STABILIZE)
+            initial = BY_NUMBER.get(int(self._p("INITIAL_MODE")), _A.STABILIZE)
             if self.mode_set_during_init and ap.mode != initial and not ap.armed:
                 ap.set_mode_now(initial, now_s, "init finished (INITIAL_MODE)")
 
     def target(self, now_s: float, dt: float, st) -> Target | None:
         ap, nav = self.ap, self.ap.nav
         mode = ap.mode
-        if nav.takeoff is not None and (mode in _USER_TAKEOFF or mode == _A.ALT_HOLD):
+        if nav.takeoff is not None and (mode in USER_TAKEOFF or mode == _A.ALT_HOLD):
             tgt = nav.takeoff_target(now_s, dt, st)
             if nav.takeoff_done(st):
                 to = nav.takeoff
                 nav.takeoff = None
                 nav.hold_at(to)
-                self.setpoint = ExternalSetpoint(SetpointKind.POS, nav.hold_pos, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                                 to.yaw, NAN, now_s)
+                self.guided.hold(nav.hold_pos, to.yaw, now_s)  # type: ignore[arg-type]
                 ap.event("takeoff complete")
             return tgt
         if mode == _A.LAND:
@@ -225,49 +154,8 @@ class ArduCopterPersonality(FirmwarePersonality):
             # Sticks centred: level (no horizontal acceleration), hold the climb rate at zero.
             return Target(nan3(), (NAN, NAN, 0.0), (0.0, 0.0, NAN), NAN, NAN)
         if mode == _A.GUIDED:
-            return self._guided_target(now_s, st, dt)
+            return self.guided.target(now_s, st, dt)
         return nav.hold_target(dt)
-
-    def _guided_target(self, now_s: float, st, dt: float) -> Target | None:
-        sp = self.setpoint
-        if sp is None:
-            return self.ap.nav.hold_target(dt)
-        timeout = self._p("GUID_TIMEOUT")
-        kind = sp.kind
-        expired = now_s - sp.t > timeout
-        if kind in (SetpointKind.VEL, SetpointKind.ACC) and expired:
-            # GUID_TIMEOUT: velocity/acceleration targets expire -> stop and hold the stopping point.
-            self.setpoint = ExternalSetpoint(SetpointKind.POS, stopping_point(st, self.auto_accel_xy()),
-                                             (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), NAN, NAN, now_s, expired=True)
-            self.ap.event(f"GUIDED {kind} target expired after {timeout:.1f} s: stopping")
-            sp = self.setpoint
-            kind = SetpointKind.POS
-        yaw_rate = sp.yaw_rate if not expired else NAN
-        yaw = sp.yaw
-        if kind == SetpointKind.POS:
-            pos, vel, acc = sp.pos, nan3(), nan3()
-            assert pos is not None
-            if math.isnan(yaw) and math.isnan(yaw_rate):
-                d = math.hypot(pos[0] - st.pos_ned_m[0], pos[1] - st.pos_ned_m[1])
-                if d > 2.0 and not sp.expired:
-                    yaw = math.atan2(pos[1] - st.pos_ned_m[1], pos[0] - st.pos_ned_m[0])  # auto-yaw: face target
-                    sp.auto_yaw = yaw
-                else:
-                    yaw = sp.auto_yaw
-        elif kind == SetpointKind.POSVEL:
-            pos = sp.pos
-            vel = sp.vel if not expired else (0.0, 0.0, 0.0)
-            acc = sp.acc if not expired else nan3()
-        elif kind == SetpointKind.VEL:
-            pos, vel, acc = nan3(), sp.vel, sp.acc
-        else:
-            pos, vel, acc = nan3(), nan3(), sp.acc
-        if kind in (SetpointKind.VEL, SetpointKind.POSVEL) and math.isnan(yaw) and math.isnan(yaw_rate) \
-                and not expired:
-            v = sp.vel
-            if math.hypot(v[0], v[1]) > 0.5:
-                yaw = math.atan2(v[1], v[0])   # ArduCopter auto-yaw faces the direction of travel
-        return Target(tuple(pos), tuple(vel), tuple(acc), yaw, yaw_rate)  # type: ignore[arg-type]
 
     # ----------------------------------------------------------------------------------- parameters
     def limits(self, lim: Limits) -> Limits:
@@ -322,7 +210,7 @@ class ArduCopterPersonality(FirmwarePersonality):
             return "PreArm: GCS failsafe on"
         if ap.in_failsafe:
             return "Arm: failsafe active"
-        if ap.mode not in _ARMABLE:
+        if ap.mode not in ARMABLE:
             return "Arm: Mode not armable"
         if self.battery_level() >= 2:
             return "PreArm: Battery 1 below critical voltage"
@@ -429,69 +317,7 @@ class ArduCopterPersonality(FirmwarePersonality):
     # ----------------------------------------------------------------------------------- setpoints
     def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float,
                        now_s: float) -> bool:
-        ap = self.ap
-        if ap.mode != _A.GUIDED:
-            return False                           # ArduCopter ignores targets outside GUIDED
-        if frame not in _LOCAL_FRAMES:
-            self._guided_stop(now_s)
-            return False
-        pos_ignore = (mask & POS_IGNORE) == POS_IGNORE
-        vel_ignore = (mask & VEL_IGNORE) == VEL_IGNORE
-        acc_ignore = (mask & ACC_IGNORE) == ACC_IGNORE
-        if mask & FORCE and not acc_ignore:
-            self._guided_stop(now_s)
-            return False
-        used = ([] if pos_ignore else list(pos)) + ([] if vel_ignore else list(vel)) + \
-            ([] if acc_ignore else list(acc))
-        if any(not fin(float(v)) for v in used):
-            self._guided_stop(now_s)               # non-finite input: stop (hold position)
-            return False
-        st = ap.state()
-        body = frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
-        cy, sy = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
-
-        def rot(x: float, y: float) -> tuple[float, float]:
-            return (cy * x - sy * y, sy * x + cy * y) if body else (x, y)
-
-        p = v = a = None
-        if not pos_ignore:
-            px, py = rot(float(pos[0]), float(pos[1]))
-            p = (px, py, float(pos[2]))
-            if frame != M.MAV_FRAME_LOCAL_NED:
-                p = (p[0] + st.pos_ned_m[0], p[1] + st.pos_ned_m[1], p[2] + st.pos_ned_m[2])
-        if not vel_ignore:
-            vx, vy = rot(float(vel[0]), float(vel[1]))
-            v = (vx, vy, float(vel[2]))
-        if not acc_ignore:
-            ax, ay = rot(float(acc[0]), float(acc[1]))
-            a = (ax, ay, float(acc[2]))
-        yaw_v = NAN if (mask & YAW or not fin(float(yaw))) else float(yaw)
-        if body and fin(yaw_v):
-            yaw_v = wrap_pi(st.yaw_rad + yaw_v)
-        yaw_rate_v = NAN if (mask & YAW_RATE or not fin(float(yaw_rate))) else float(yaw_rate)
-        if p is not None and v is not None:
-            kind = SetpointKind.POSVEL
-        elif p is None and v is not None:
-            kind = SetpointKind.VEL
-        elif p is None and v is None and a is not None:
-            kind = SetpointKind.ACC
-        elif p is not None and v is None and a is None:
-            kind = SetpointKind.POS
-        else:
-            self._guided_stop(now_s)
-            return False
-        self.setpoint = ExternalSetpoint(kind, p, v or (0.0, 0.0, 0.0), a or (0.0, 0.0, 0.0), yaw_v, yaw_rate_v,
-                                         now_s)
-        if ap.nav.takeoff is not None:
-            ap.nav.takeoff = None                  # a new GUIDED target replaces the takeoff (submode change)
-            ap.event("GUIDED target received during takeoff: takeoff abandoned")
-        return True
-
-    def _guided_stop(self, now_s: float) -> None:
-        """`mode_guided.init(true)`: stop at the stopping point and hold."""
-        st = self.ap.state()
-        self.setpoint = ExternalSetpoint(SetpointKind.POS, stopping_point(st, self.auto_accel_xy()),
-                                         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), NAN, NAN, now_s)
+        return self.guided.accept(mask, frame, pos, vel, acc, yaw, yaw_rate, now_s)
 
     def accepts_global_frame(self, frame: int) -> bool:
         return frame in _AMSL_FRAMES or frame in _REL_FRAMES
@@ -503,7 +329,7 @@ class ArduCopterPersonality(FirmwarePersonality):
     def command_handlers(self) -> dict[int, CommandHandler]:
         return {M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff, M.MAV_CMD_NAV_LAND: self._cmd_land,
                 M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return, M.MAV_CMD_MISSION_START: self._cmd_mission_start,
-                M.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable, M.MAV_CMD_CONDITION_YAW: self._cmd_condition_yaw}
+                M.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable, M.MAV_CMD_CONDITION_YAW: self.guided.condition_yaw}
 
     def _cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         """Mode::do_user_takeoff: armed, landed, a mode with user takeoff, target above us."""
@@ -515,7 +341,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         if not ap.armed:
             return FAILED
         must_navigate = not (fin(flags) and flags != 0)   # p3: horizontal navigation by pilot acceptable
-        if ap.mode not in _USER_TAKEOFF and not (ap.mode == _A.ALT_HOLD and not must_navigate):
+        if ap.mode not in USER_TAKEOFF and not (ap.mode == _A.ALT_HOLD and not must_navigate):
             return FAILED
         if not ap.landed:
             return FAILED
@@ -542,20 +368,6 @@ class ArduCopterPersonality(FirmwarePersonality):
             return ACCEPTED
         return DENIED
 
-    def _cmd_condition_yaw(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
-        angle_deg, _rate_deg_s, direction, relative = p[:4]
-        ap = self.ap
-        if not fin(angle_deg) or ap.mode != _A.GUIDED:
-            return FAILED
-        st = ap.state()
-        yaw = math.radians(angle_deg)
-        if fin(relative) and relative > 0:
-            yaw = st.yaw_rad + (yaw if not (fin(direction) and direction < 0) else -yaw)
-        ap.nav.hold_yaw = wrap_pi(yaw)
-        if self.setpoint is not None:
-            self.setpoint.yaw = ap.nav.hold_yaw
-        return ACCEPTED
-
     def reposition(self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float,
                    st, now_s: float) -> int:
         ap = self.ap
@@ -565,6 +377,5 @@ class ArduCopterPersonality(FirmwarePersonality):
             r = ap.request_mode(_A.GUIDED, now_s, "DO_REPOSITION")
             if r != ACCEPTED:
                 return r
-        self.setpoint = ExternalSetpoint(SetpointKind.POS, goal, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                         math.radians(yaw_deg) if fin(yaw_deg) else NAN, NAN, now_s)
+        self.guided.hold(goal, math.radians(yaw_deg) if fin(yaw_deg) else NAN, now_s)
         return ACCEPTED

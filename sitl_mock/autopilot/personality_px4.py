@@ -1,111 +1,30 @@
 """The mock's PX4 personality: commander, navigator and mavlink_receiver rules as the mode machine asks them.
 
-Owns: PX4's mode names and their packed custom_mode, the HEARTBEAT flags, arming/disarming rules and
-STATUSTEXTs, the failsafe framework's actions (COM_OBL_RC_ACT, NAV_DLL_ACT, GF_ACTION, COM_LOW_BAT_ACT,
-COM_FAIL_ACT_T deferral, the nav state a failsafe forces, UserModeIntention after disarm), offboard
-setpoints and their liftoff handling, NAV_TAKEOFF / LAND / RTL / DO_REPOSITION, and the MPC_* / RTL_* /
-BAT_* parameters that shape the flight. Must not: touch the shared flow (mode changes go through
+Owns: the HEARTBEAT flags, SET_MODE decoding, mode-change and arming/disarming rules and their
+STATUSTEXTs, the failsafe framework's actions (NAV_DLL_ACT, GF_ACTION, COM_LOW_BAT_ACT, COM_FAIL_ACT_T
+deferral, the nav state a failsafe forces, UserModeIntention after disarm), offboard control (through
+`Px4Offboard`), NAV_TAKEOFF / LAND / RTL / DO_REPOSITION, and the MPC_* / RTL_* / BAT_* parameters that
+shape the flight. Must not: touch the shared flow (mode changes go through
 `ap.request_mode` / `ap.set_mode_now`, failsafes through `ap.failsafes`) or talk MAVLink.
 """
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, replace
-from enum import StrEnum
+from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.navigation import RtlProfile
-from sitl_mock.autopilot.personality import (
-    CommandHandler,
-    FirmwarePersonality,
-    PersonalityOptions,
-)
-from sitl_mock.autopilot.shared import (
-    ACCEPTED,
-    AX,
-    AY,
-    AZ,
-    DENIED,
-    FORCE,
-    NAN,
-    SEV_CRITICAL,
-    SEV_INFO,
-    SEV_WARNING,
-    TEMPORARILY_REJECTED,
-    VX,
-    VY,
-    VZ,
-    YAW,
-    YAW_RATE,
-    ExternalSetpoint,
-    FailsafeReason,
-    Heartbeat,
-    SetpointKind,
-    X,
-    Y,
-    Z,
-    fin,
-    nan3,
-)
+from sitl_mock.autopilot.personality import CommandHandler, FirmwarePersonality, PersonalityOptions
+from sitl_mock.autopilot.px4_modes import (BY_PAIR, FLOWN, HUMAN, MANUAL_MODES, NEED_POSITION,
+                                           NOT_KEPT_AFTER_DISARM, PX4_MODES, Px4Mode, px4_custom_mode)
+from sitl_mock.autopilot.px4_offboard import Px4Offboard
+from sitl_mock.autopilot.shared import (ACCEPTED, DENIED, NAN, SEV_CRITICAL, SEV_INFO, SEV_WARNING,
+                                        TEMPORARILY_REJECTED, FailsafeReason, Heartbeat, fin, nan3)
 from sitl_mock.control import Limits, Target
 from sitl_mock.params import Personality
 
-
-class Px4Mode(StrEnum):
-    MANUAL = "MANUAL"
-    ALTCTL = "ALTCTL"
-    POSCTL = "POSCTL"
-    AUTO_READY = "AUTO.READY"
-    AUTO_TAKEOFF = "AUTO.TAKEOFF"
-    AUTO_LOITER = "AUTO.LOITER"
-    AUTO_MISSION = "AUTO.MISSION"
-    AUTO_RTL = "AUTO.RTL"
-    AUTO_LAND = "AUTO.LAND"
-    AUTO_FOLLOW_TARGET = "AUTO.FOLLOW_TARGET"
-    AUTO_PRECLAND = "AUTO.PRECLAND"
-    ACRO = "ACRO"
-    OFFBOARD = "OFFBOARD"
-    STABILIZED = "STABILIZED"
-
-
 _P = Px4Mode
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's packed custom_mode: main mode in byte 2, sub mode in byte 3."""
-    return (int(main) & 0xFF) << 16 | (int(sub) & 0xFF) << 24
-
-
-PX4_MODES: dict[str, tuple[int, int]] = {
-    _P.MANUAL: (1, 0), _P.ALTCTL: (2, 0), _P.POSCTL: (3, 0), _P.AUTO_READY: (4, 1), _P.AUTO_TAKEOFF: (4, 2),
-    _P.AUTO_LOITER: (4, 3), _P.AUTO_MISSION: (4, 4), _P.AUTO_RTL: (4, 5), _P.AUTO_LAND: (4, 6),
-    _P.AUTO_FOLLOW_TARGET: (4, 8), _P.AUTO_PRECLAND: (4, 9), _P.ACRO: (5, 0), _P.OFFBOARD: (6, 0),
-    _P.STABILIZED: (7, 0),
-}
-_BY_PAIR = {v: k for k, v in PX4_MODES.items()}
-_HUMAN = {_P.MANUAL: "Manual", _P.ALTCTL: "Altitude", _P.POSCTL: "Position", _P.AUTO_READY: "Auto",
-          _P.AUTO_TAKEOFF: "Takeoff", _P.AUTO_LOITER: "Hold", _P.AUTO_MISSION: "Mission",
-          _P.AUTO_RTL: "Return", _P.AUTO_LAND: "Land", _P.AUTO_FOLLOW_TARGET: "Follow Target",
-          _P.AUTO_PRECLAND: "Precision Land", _P.ACRO: "Acro", _P.OFFBOARD: "Offboard",
-          _P.STABILIZED: "Stabilized"}
-_MANUAL_MODES = {_P.MANUAL, _P.ALTCTL, _P.STABILIZED, _P.ACRO}
-_FLOWN = {_P.POSCTL, _P.OFFBOARD, _P.AUTO_TAKEOFF, _P.AUTO_LOITER, _P.AUTO_LAND, _P.AUTO_RTL}
-_NEED_POSITION = (_P.AUTO_RTL, _P.AUTO_LOITER, _P.AUTO_TAKEOFF, _P.AUTO_LAND, _P.POSCTL)
-# After a disarm PX4 returns to the last mode the user chose that is not one of these (UserModeIntention).
-_NOT_KEPT_AFTER_DISARM = {_P.AUTO_TAKEOFF, _P.AUTO_LAND, _P.AUTO_RTL, _P.AUTO_PRECLAND}
-_GLOBAL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                            M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
-
-
-@dataclass(frozen=True, slots=True)
-class _Liftoff:
-    """PX4 TakeoffHandling in OFFBOARD: the climb from the ground, before horizontal setpoints are tracked."""
-
-    xy: tuple[float, float]
-    t0: float
-    yaw: float
 
 
 class Px4Personality(FirmwarePersonality):
@@ -130,15 +49,10 @@ class Px4Personality(FirmwarePersonality):
 
     def __init__(self, ap, options: PersonalityOptions) -> None:
         super().__init__(ap, options)
-        self.offboard_min_stream_s = options.offboard_min_stream_s
-        self.no_rc_fallback = Px4Mode(options.px4_no_rc_fallback)
+        self.offboard = Px4Offboard(ap, options.offboard_min_stream_s, Px4Mode(options.px4_no_rc_fallback))
         self.mode_after_disarm: Px4Mode = self.boot_mode   # UserModeIntention after disarm
         self.fs_mode: Px4Mode | None = None                 # nav state forced by a failsafe
         self.fs_pending: tuple[Px4Mode, float] | None = None   # (action mode, at_s) after COM_FAIL_ACT_T
-        self.setpoint: ExternalSetpoint | None = None       # last accepted offboard setpoint
-        self.sp_first_s = -math.inf                         # start of the current continuous setpoint stream
-        self.sp_last_s = -math.inf                          # proof of life
-        self.liftoff: _Liftoff | None = None
         self.pending_takeoff: tuple[float, float] | None = None   # (z goal, yaw) of an accepted NAV_TAKEOFF
 
     def _p(self, name: str) -> float:
@@ -183,7 +97,7 @@ class Px4Personality(FirmwarePersonality):
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
         if main == 4 and sub == 0:
             sub = 4                             # AUTO without sub mode = Mission
-        mode = _BY_PAIR.get((main, sub))
+        mode = BY_PAIR.get((main, sub))
         if mode is None:
             if main == 4:
                 ap.text(SEV_CRITICAL, "Unsupported auto mode")
@@ -197,20 +111,20 @@ class Px4Personality(FirmwarePersonality):
         return px4_custom_mode(main, sub)
 
     def mode_refusal(self, mode: str, now_s: float) -> str | None:
-        if mode in _MANUAL_MODES:
+        if mode in MANUAL_MODES:
             return "No manual control input"
         if mode == _P.AUTO_MISSION:
             return "No valid mission available"
-        if mode not in _FLOWN:
-            return f"{_HUMAN.get(mode, mode)} mode is not supported by this vehicle"
-        if mode == _P.OFFBOARD and not self.offboard_signal(now_s, for_switch=True):
+        if mode not in FLOWN:
+            return f"{HUMAN.get(mode, mode)} mode is not supported by this vehicle"
+        if mode == _P.OFFBOARD and not self.offboard.signal(now_s, for_switch=True):
             return "No offboard signal"
-        if mode in _NEED_POSITION and not self.ap.estimate_valid(now_s):
+        if mode in NEED_POSITION and not self.ap.estimate_valid(now_s):
             return "No valid position estimate"
         return None
 
     def refuse_mode(self, mode: str, refusal: str) -> int:
-        self.ap.text(SEV_CRITICAL, f"Switching to {_HUMAN.get(mode, mode)} is currently not possible")
+        self.ap.text(SEV_CRITICAL, f"Switching to {HUMAN.get(mode, mode)} is currently not possible")
         self.ap.text(SEV_CRITICAL, refusal)
         return TEMPORARILY_REJECTED
 
@@ -222,7 +136,7 @@ class Px4Personality(FirmwarePersonality):
             self.ap.failsafes.clear(f"mode change to {mode}")   # PX4: failsafes clear on a mode change
 
     def on_user_mode(self, mode: str) -> None:
-        if mode not in _NOT_KEPT_AFTER_DISARM:
+        if mode not in NOT_KEPT_AFTER_DISARM:
             self.mode_after_disarm = mode  # type: ignore[assignment]
         self.fs_mode = None
 
@@ -241,7 +155,7 @@ class Px4Personality(FirmwarePersonality):
         elif mode == _P.AUTO_RTL:
             nav.start_rtl(st)
         elif mode == _P.OFFBOARD:
-            self.liftoff = None
+            self.offboard.liftoff = None
 
     def target(self, now_s: float, dt: float, st) -> Target | None:
         ap, nav = self.ap, self.ap.nav
@@ -263,35 +177,8 @@ class Px4Personality(FirmwarePersonality):
         if mode == _P.AUTO_RTL:
             return nav.rtl_target(now_s, dt, st)
         if mode == _P.OFFBOARD:
-            return self._offboard_target(now_s, st, dt)
+            return self.offboard.target(now_s, st, dt)
         return nav.hold_target(dt)
-
-    def _offboard_target(self, now_s: float, st, dt: float) -> Target | None:
-        sp = self.setpoint
-        if sp is None:
-            return self.ap.nav.hold_target(dt)
-        pos, vel, acc = sp.pos, sp.vel, sp.acc
-        assert pos is not None
-        if self.ap.landed and self.liftoff is None:
-            # PX4 TakeoffHandling: on the ground the vehicle waits at idle for a climb demand.
-            want = (not math.isnan(pos[2]) and pos[2] < st.pos_ned_m[2] - 0.2) or \
-                   (not math.isnan(vel[2]) and vel[2] < -0.3) or (not math.isnan(acc[2]) and acc[2] < -1.0)
-            if not want:
-                return None
-            self.liftoff = _Liftoff(tuple(st.pos_ned_m[:2]), now_s, st.yaw_rad)  # type: ignore[arg-type]
-        lo = self.liftoff
-        if lo is not None:
-            # Horizontal setpoints are not tracked until the takeoff climb has ended (observed on PX4 SITL).
-            ramp_t = self._p("MPC_TKO_RAMP_T")
-            if not math.isnan(pos[2]):
-                climb_done = abs(st.pos_ned_m[2] - pos[2]) < self._p("NAV_MC_ALT_RAD")
-            else:
-                climb_done = now_s - lo.t0 >= ramp_t
-            if climb_done or now_s - lo.t0 > 30.0:
-                self.liftoff = None
-            else:
-                return Target((lo.xy[0], lo.xy[1], pos[2]), (NAN, NAN, vel[2]), (NAN, NAN, acc[2]), lo.yaw, NAN)
-        return Target(pos, vel, acc, sp.yaw, sp.yaw_rate)
 
     # ----------------------------------------------------------------------------------- parameters
     def limits(self, lim: Limits) -> Limits:
@@ -344,7 +231,7 @@ class Px4Personality(FirmwarePersonality):
             return "Arming denied: heading estimate not stable"
         if ap.in_failsafe:
             return "Arming denied: failsafe active"
-        if ap.mode == _P.OFFBOARD and not self.offboard_signal(now_s):
+        if ap.mode == _P.OFFBOARD and not self.offboard.signal(now_s):
             return "Arming denied: no offboard signal"
         if int(self._p("NAV_DLL_ACT")) != 0 and ap.failsafes.gcs_connection_lost(now_s):
             return "Arming denied: no connection to the ground control station"
@@ -360,7 +247,7 @@ class Px4Personality(FirmwarePersonality):
         return f"Disarmed by {reason}"
 
     def after_disarm(self, now_s: float) -> None:
-        self.liftoff = None
+        self.offboard.liftoff = None
         self.fs_pending = None
         self.fs_mode = None
         back = self.mode_after_disarm
@@ -385,7 +272,7 @@ class Px4Personality(FirmwarePersonality):
         if deferrable and mode != _P.AUTO_LOITER and delay > 0 and not self.ap.landed:
             self.fs_pending = (mode, now_s + delay)  # type: ignore[assignment]
             self._fly_failsafe_mode(_P.AUTO_LOITER, now_s)
-            self.ap.text(SEV_CRITICAL, f"Failsafe activated: {_HUMAN[mode]} in {delay:.0f} seconds")
+            self.ap.text(SEV_CRITICAL, f"Failsafe activated: {HUMAN[mode]} in {delay:.0f} seconds")
         else:
             self._fly_failsafe_mode(mode, now_s)  # type: ignore[arg-type]
 
@@ -405,32 +292,8 @@ class Px4Personality(FirmwarePersonality):
             self.fs_pending = None
             self._fly_failsafe_mode(mode, now_s)
 
-    def offboard_signal(self, now_s: float, for_switch: bool = False) -> bool:
-        fresh = now_s - self.sp_last_s <= self._p("COM_OF_LOSS_T") and self.setpoint is not None
-        if not for_switch:
-            return fresh
-        return fresh and (now_s - self.sp_first_s >= self.offboard_min_stream_s)
-
     def check_setpoint_loss(self, now_s: float) -> None:
-        ap, fs = self.ap, self.ap.failsafes
-        signal = self.offboard_signal(now_s)
-        if fs.reason == FailsafeReason.OFFBOARD and fs.clears_on_signal and signal:
-            ap.text(SEV_INFO, "Offboard signal regained")
-            fs.clear("setpoints back")
-            ap.set_mode_now(ap.user_mode, now_s, "offboard signal regained")
-            return
-        if ap.user_mode != _P.OFFBOARD or fs.reason is not None or signal:
-            return
-        act = int(self._p("COM_OBL_RC_ACT"))
-        # Failsafe::checkModeFallback: immediate (cannot be deferred) and cleared as soon as the signal is
-        # back. Position/Altitude/Stabilized (0-2) need RC, which the mock has not: `no_rc_fallback`.
-        fallback = self.no_rc_fallback
-        mode = {0: fallback, 1: fallback, 2: fallback, 3: _P.AUTO_RTL, 4: _P.AUTO_LAND, 5: _P.AUTO_LOITER}.get(act)
-        human = {6: "Termination", 7: "Disarm"}.get(act) or _HUMAN[mode or _P.AUTO_LOITER]
-        ap.text(SEV_CRITICAL, f"Offboard lost, switching to {human}")
-        ap.text(SEV_CRITICAL, "Failsafe activated: no offboard signal")
-        fs.enter(FailsafeReason.OFFBOARD, mode, now_s, clears_on_signal=act not in (6, 7),
-                 terminate=act == 6, disarm=act == 7)
+        self.offboard.check_loss(now_s)
 
     def gcs_timeout_s(self) -> float:
         return self._p("COM_DL_LOSS_T")
@@ -499,48 +362,13 @@ class Px4Personality(FirmwarePersonality):
     # ----------------------------------------------------------------------------------- setpoints
     def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float,
                        now_s: float) -> bool:
-        ap = self.ap
-        if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
-            ap.text(SEV_CRITICAL, f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported")
-            return False
-        if mask & FORCE:
-            ap.text(SEV_CRITICAL, "SET_POSITION_TARGET_LOCAL_NED force setpoint not supported")
-            return False
-        bits = ((X, Y, Z), (VX, VY, VZ), (AX, AY, AZ))
-        vals = [[NAN if mask & b else float(v) for v, b in zip(vec, bs)] for vec, bs in zip((pos, vel, acc), bits)]
-        yaw_v = NAN if mask & YAW else float(yaw)
-        yaw_rate_v = NAN if mask & YAW_RATE else float(yaw_rate)
-        if any(v in (math.inf, -math.inf) for vec in vals for v in vec) or yaw_v in (math.inf, -math.inf) \
-                or yaw_rate_v in (math.inf, -math.inf):
-            return self.invalid_setpoint("SET_POSITION_TARGET_LOCAL_NED")
-        p, v, a = vals
-        if frame == M.MAV_FRAME_BODY_NED:
-            st = ap.state()
-            p = [NAN, NAN, NAN]                    # PX4 discards positions in BODY_NED
-            cy, sy = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
-            if not (math.isnan(v[0]) and math.isnan(v[1])):
-                vx, vy = (0.0 if math.isnan(v[0]) else v[0]), (0.0 if math.isnan(v[1]) else v[1])
-                v = [cy * vx - sy * vy, sy * vx + cy * vy, v[2]]
-            if not all(math.isnan(x) for x in a):
-                a = list(_rotate_body_to_ned(st.quat_wxyz, [0.0 if math.isnan(x) else x for x in a]))
-        if all(math.isnan(x) for x in p + v + a):
-            return self.invalid_setpoint("SET_POSITION_TARGET_LOCAL_NED")
-        if now_s - self.sp_last_s > self._p("COM_OF_LOSS_T"):
-            self.sp_first_s = now_s
-        self.sp_last_s = now_s
-        self.setpoint = ExternalSetpoint(SetpointKind.PX4, tuple(p), tuple(v), tuple(a), yaw_v,  # type: ignore[arg-type]
-                                         yaw_rate_v, now_s)
-        return True
+        return self.offboard.accept(mask, frame, pos, vel, acc, yaw, yaw_rate, now_s)
 
     def accepts_global_frame(self, frame: int) -> bool:
-        if frame in _GLOBAL_FRAMES:
-            return True
-        self.ap.text(SEV_CRITICAL, f"SET_POSITION_TARGET_GLOBAL_INT invalid coordinate frame {frame}")
-        return False
+        return self.offboard.accepts_global_frame(frame)
 
     def invalid_setpoint(self, what: str) -> bool:
-        self.ap.text(SEV_CRITICAL, f"{what} invalid")
-        return False
+        return self.offboard.invalid(what)
 
     # ------------------------------------------------------------------------------------ commands
     def command_handlers(self) -> dict[int, CommandHandler]:
@@ -609,17 +437,3 @@ class Px4Personality(FirmwarePersonality):
                           self._p("MPC_ACC_HOR"))
         return ACCEPTED
 
-
-def _rotate_body_to_ned(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
-    w, x, y, z = q
-    vx, vy, vz = v
-    r00 = 1 - 2 * (y * y + z * z)
-    r01 = 2 * (x * y - w * z)
-    r02 = 2 * (x * z + w * y)
-    r10 = 2 * (x * y + w * z)
-    r11 = 1 - 2 * (x * x + z * z)
-    r12 = 2 * (y * z - w * x)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    return (r00 * vx + r01 * vy + r02 * vz, r10 * vx + r11 * vy + r12 * vz, r20 * vx + r21 * vy + r22 * vz)

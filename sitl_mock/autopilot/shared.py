@@ -1,8 +1,9 @@
 """Values every part of the mock's mode logic shares.
 
-Owns: the MAV_RESULT / MAV_SEVERITY shortcuts, the type_mask bits, the logic rate, the value types the
-autopilot reports (`Heartbeat`, `PositionTargetEcho`) and records (`ExternalSetpoint`), and the enums for
-setpoint kinds and failsafe causes. Must not: hold per-vehicle state or import the other autopilot modules.
+Owns: the MAV_RESULT / MAV_SEVERITY shortcuts, the type_mask bits, the SYS_STATUS sensor and estimator
+flag sets, the logic rate, the value types the autopilot reports (`Heartbeat`, `PositionTargetEcho`) and
+records (`ExternalSetpoint`), and the enums for setpoint kinds and failsafe causes. Must not: hold
+per-vehicle state or import the other autopilot modules.
 """
 from __future__ import annotations
 
@@ -32,6 +33,26 @@ FORCE_ARM_MAGIC = 21196
 X, Y, Z, VX, VY, VZ, AX, AY, AZ = 1, 2, 4, 8, 16, 32, 64, 128, 256
 FORCE, YAW, YAW_RATE = 512, 1024, 2048
 POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 7, 56, 448
+
+# ------------------------------------------------------------------------------------- SYS_STATUS bits
+SENSORS_PRESENT = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+                   | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS
+                   | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
+ALWAYS_HEALTHY = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                  | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                  | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                  | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+                  | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                  | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+ESTIMATOR_ALL_OK = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
+                    | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
+                    | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)
+ESTIMATOR_INIT = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS
+                  | M.ESTIMATOR_CONST_POS_MODE)
 
 
 class Heartbeat(NamedTuple):
