@@ -30,7 +30,6 @@ class Leg:
         self.speed_m_s = max(0.05, float(speed_m_s))
         self.acc_m_s2 = max(0.1, float(acc_m_s2))
         self.v = max(0.0, float(v0_m_s))
-        self.dir = (0.0, 0.0, 0.0)
 
     def remaining_m(self) -> float:
         return math.dist(self.ref, self.goal)
@@ -46,7 +45,6 @@ class Leg:
             self.v = 0.0
             return (tuple(self.goal), (0.0, 0.0, 0.0))  # type: ignore[return-value]
         u = (d[0] / dist, d[1] / dist, d[2] / dist)
-        self.dir = u
         self.v = min(self.speed_m_s, self.v + self.acc_m_s2 * dt_s, math.sqrt(2.0 * self.acc_m_s2 * dist))
         step = min(dist, self.v * dt_s)
         self.ref = [r + ui * step for r, ui in zip(self.ref, u)]
@@ -65,7 +63,6 @@ class Takeoff:
     vz: float
     speed: float
     climbing: bool
-    t0: float
 
 
 class RtlPhase(StrEnum):
@@ -94,7 +91,6 @@ class ReturnHome:
     ret_z: float = NAN
     final_z: float = NAN
     loiter_s: float = 0.0
-    up: float = 0.0
     dn: float = 0.0
     leg: Leg | None = None
     yaw: float = NAN
@@ -139,10 +135,10 @@ class Navigator:
     def start_land(self) -> None:
         self.land_xy = self.hold_pos[:2]  # type: ignore[index]
 
-    def start_takeoff(self, z_goal: float, yaw: float, now_s: float, st, speed: float) -> None:
+    def start_takeoff(self, z_goal: float, yaw: float, st, speed: float) -> None:
         n, e, d = st.pos_ned_m
         self.takeoff = Takeoff(xy=(n, e), z_goal=z_goal, yaw=yaw if fin(yaw) else st.yaw_rad, z_ref=d, vz=0.0,
-                               speed=speed, climbing=self.ap.armed, t0=now_s)
+                               speed=speed, climbing=self.ap.armed)
 
     def start_goto(self, goal, speed_xy: float, yaw: float, st, acc_m_s2: float) -> None:
         self.goto = Leg(st.pos_ned_m, goal, speed_xy, acc_m_s2, v0_m_s=math.hypot(*st.vel_ned_m_s[:2]))
@@ -161,7 +157,7 @@ class Navigator:
             return
         ret_alt = prof.return_alt_m
         self.rtl = ReturnHome(RtlPhase.CLIMB, ret_z=hd - ret_alt, final_z=hd - prof.final_alt_m,
-                              loiter_s=prof.loiter_s, up=prof.up_m_s, dn=prof.down_m_s,
+                              loiter_s=prof.loiter_s, dn=prof.down_m_s,
                               leg=Leg(st.pos_ned_m, (n, e, hd - ret_alt), prof.up_m_s, 1.5,
                                       v0_m_s=max(0.0, -st.vel_ned_m_s[2])),
                               yaw=st.yaw_rad, t=0.0)
@@ -178,13 +174,12 @@ class Navigator:
             return None                            # sticks centred / hold on the ground: stay at idle
         return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]
 
-    def takeoff_target(self, now_s: float, dt: float, st) -> Target:
+    def takeoff_target(self, dt: float, st) -> Target:
         to = self.takeoff
         assert to is not None
         if not to.climbing:
             to.climbing = True
             to.z_ref = st.pos_ned_m[2]
-            to.t0 = now_s
         ramp_t = self.ap.firmware.takeoff_ramp_s()
         speed = to.speed
         acc = speed / ramp_t if ramp_t > 0 else 100.0

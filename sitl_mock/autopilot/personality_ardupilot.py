@@ -134,7 +134,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         ap, nav = self.ap, self.ap.nav
         mode = ap.mode
         if nav.takeoff is not None and (mode in USER_TAKEOFF or mode == _A.ALT_HOLD):
-            tgt = nav.takeoff_target(now_s, dt, st)
+            tgt = nav.takeoff_target(dt, st)
             if nav.takeoff_done(st):
                 to = nav.takeoff
                 nav.takeoff = None
@@ -348,7 +348,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         z_goal = ap.home_local[2] - alt
         if z_goal >= st.pos_ned_m[2]:
             return FAILED                         # "can't takeoff downwards"
-        ap.nav.start_takeoff(z_goal, NAN, now_s, st, speed=self._p("WPNAV_SPEED_UP") / 100.0)
+        ap.nav.start_takeoff(z_goal, NAN, st, speed=self._p("WPNAV_SPEED_UP") / 100.0)
         self.takeoff_started = True
         return ACCEPTED
 

@@ -149,7 +149,7 @@ class Px4Personality(FirmwarePersonality):
             default = (self.ap.home_local[2] - self._p("MIS_TAKEOFF_ALT"), NAN)
             z_goal, yaw = self.pending_takeoff or default
             self.pending_takeoff = None
-            nav.start_takeoff(z_goal, yaw, now_s, st, speed=self._p("MPC_TKO_SPEED"))
+            nav.start_takeoff(z_goal, yaw, st, speed=self._p("MPC_TKO_SPEED"))
         elif mode == _P.AUTO_LAND:
             nav.start_land()
         elif mode == _P.AUTO_RTL:
@@ -161,7 +161,7 @@ class Px4Personality(FirmwarePersonality):
         ap, nav = self.ap, self.ap.nav
         mode = ap.mode
         if mode == _P.AUTO_TAKEOFF and nav.takeoff is not None:
-            tgt = nav.takeoff_target(now_s, dt, st)
+            tgt = nav.takeoff_target(dt, st)
             if nav.takeoff_done(st):
                 to = nav.takeoff
                 nav.takeoff = None
