@@ -27,7 +27,7 @@ class Commands:
 
     def __init__(self, ap: MockAutopilot) -> None:
         self.ap = ap
-        self._last: tuple[tuple, float, int] | None = None
+        self._last: tuple[tuple, float, int | None] | None = None
         self._handlers: dict[int, CommandHandler] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
             M.MAV_CMD_DO_SET_MODE: self._do_set_mode,

@@ -173,7 +173,8 @@ class FirmwarePersonality(ABC):
     def failsafe_action(self, mode: str, now_s: float, deferrable: bool) -> None:
         """Fly a failsafe's `mode`."""
 
-    def on_failsafe_cleared(self) -> None: ...
+    def on_failsafe_cleared(self) -> None:
+        """The active failsafe ended (its own follow-up state can go)."""
 
     def check_setpoint_loss(self, now_s: float) -> None:
         """The offboard-signal failsafe, if the firmware has one."""

@@ -40,11 +40,12 @@ PX4_MODES: dict[str, tuple[int, int]] = {
     _P.STABILIZED: (7, 0),
 }
 BY_PAIR = {v: k for k, v in PX4_MODES.items()}
-HUMAN = {_P.MANUAL: "Manual", _P.ALTCTL: "Altitude", _P.POSCTL: "Position", _P.AUTO_READY: "Auto",
-         _P.AUTO_TAKEOFF: "Takeoff", _P.AUTO_LOITER: "Hold", _P.AUTO_MISSION: "Mission",
-         _P.AUTO_RTL: "Return", _P.AUTO_LAND: "Land", _P.AUTO_FOLLOW_TARGET: "Follow Target",
-         _P.AUTO_PRECLAND: "Precision Land", _P.ACRO: "Acro", _P.OFFBOARD: "Offboard",
-         _P.STABILIZED: "Stabilized"}
+HUMAN: dict[str, str] = {
+    _P.MANUAL: "Manual", _P.ALTCTL: "Altitude", _P.POSCTL: "Position", _P.AUTO_READY: "Auto",
+    _P.AUTO_TAKEOFF: "Takeoff", _P.AUTO_LOITER: "Hold", _P.AUTO_MISSION: "Mission", _P.AUTO_RTL: "Return",
+    _P.AUTO_LAND: "Land", _P.AUTO_FOLLOW_TARGET: "Follow Target", _P.AUTO_PRECLAND: "Precision Land",
+    _P.ACRO: "Acro", _P.OFFBOARD: "Offboard", _P.STABILIZED: "Stabilized",
+}
 MANUAL_MODES = {_P.MANUAL, _P.ALTCTL, _P.STABILIZED, _P.ACRO}
 FLOWN = {_P.POSCTL, _P.OFFBOARD, _P.AUTO_TAKEOFF, _P.AUTO_LOITER, _P.AUTO_LAND, _P.AUTO_RTL}
 NEED_POSITION = (_P.AUTO_RTL, _P.AUTO_LOITER, _P.AUTO_TAKEOFF, _P.AUTO_LAND, _P.POSCTL)
