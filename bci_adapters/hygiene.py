@@ -22,6 +22,7 @@ from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from gcs.core.topic import Topic
 from gcs.core.types import DEFAULT_VOCABULARY, BciCommand, Intent
 
 from . import labels
@@ -52,12 +53,14 @@ class CommandLog:
     """Bounded log of hygiene events plus unbounded counters `(action, reason) -> n`.
 
     One instance can be shared by an adapter (for samples it cannot even turn into commands) and the
-    `CommandFilter`; pass it to adapters as `AdapterContext.extra["command_log"]`.
+    `CommandFilter`; pass it to adapters as `AdapterContext.extra["command_log"]`. With `topic`, every entry
+    is also published there as it is recorded (the flight's observers read it).
     """
 
-    def __init__(self, maxlen: int = 10_000) -> None:
+    def __init__(self, maxlen: int = 10_000, topic: Topic[LogEntry] | None = None) -> None:
         self.entries: deque[LogEntry] = deque(maxlen=maxlen)
         self.counts: Counter[tuple[str, str]] = Counter()
+        self.topic = topic
 
     def record(self, t_s: float, action: str, reason: str, *, source: str = "", label: str = "",
                intent: Intent | str | None = None, confidence: float = float("nan"), detail: str = "") -> None:
@@ -65,6 +68,8 @@ class CommandLog:
                          intent.value if isinstance(intent, Intent) else (intent or ""), confidence, detail)
         self.entries.append(entry)
         self.counts[(action, reason)] += 1
+        if self.topic is not None:
+            self.topic.publish(entry)
         level = logging.DEBUG if action in (RECEIVED, ACCEPTED) else logging.INFO
         log.log(level, "bci %s %s: %s %s %s", action, reason, source, label or entry.intent, detail)
 

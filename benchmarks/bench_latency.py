@@ -8,12 +8,13 @@ brain mode up/down set the commanded vertical velocity to -/+0.5 m/s at once, so
 `vz` has the new sign is the one reflecting the command. A relay process between GCS and mock timestamps
 every SET_POSITION_TARGET_LOCAL_NED on arrival (monotonic clock, shared by all processes) and forwards it to
 the mock. Latency = arrival - push. In each flight the GCS cycles 3 s blocks of
-- `immediate`: the shipped path (`SharedControl.on_command` recomputes and calls `SetpointStreamer.send_now()`,
-  which sends at once unless immediate sends already used their 25 % share of the rate in the last second);
-- `next_tick`: the plain fixed-rate alternative (`send_now` hidden: the command waits for the next stream tick),
+- `immediate`: the shipped path (the BCI pump's `SharedControl.push` accepts the command and wakes the control
+  task, which recomputes and calls `SetpointStreamer.send_now()`, which sends at once unless immediate sends
+  already used their 25 % share of the rate in the last second);
+- `next_tick`: the plain fixed-rate alternative (`send_now` disabled: the command waits for the next stream tick),
 so they are compared side by side on the same flight. Cases: 20 and 50 Hz, Rerun recording off and on
-(`gcs.sinks.rerun_sink.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `on_command` (LSL transport and the
-adapter thread's hand-over to the loop) and `on_command` -> arrival (the GCS + socket).
+(`gcs.sinks.rerun.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `SharedControl.push` (LSL
+transport and the adapter thread's hand-over to the loop) and `push` -> arrival (the GCS + socket).
 """
 from __future__ import annotations
 

@@ -4,7 +4,8 @@ Owns the processes a measured flight needs and always ends them: the mock (`SimP
 relay between mock and GCS that timestamps every SET_POSITION_TARGET_LOCAL_NED on arrival (the "mock side"
 of a latency measurement), an optional pylsl outlet pushing up/down markers with their push times, an optional
 CPU burner, and the GCS child (`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.flight.Flight`
-on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real time) and prints one `RESULT {json}` line.
+(built by `gcs.flight.build.build_flight`) on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real
+time) and prints one `RESULT {json}` line.
 
 Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine). These
 are measurement probes, not control logic: the GCS itself still reads only its loop clock.
@@ -204,6 +205,7 @@ def gcs_main(spec: dict) -> None:
     import resource
 
     from gcs.core import clock
+    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
     from gcs.flight.flight import Flight, FlightConfig
 
     measure_s = float(spec.get("measure_s", 20.0))
@@ -225,21 +227,16 @@ def gcs_main(spec: dict) -> None:
             import dataclasses
 
             config = dataclasses.replace(config, session=dataclasses.replace(config.session, unused_streams=()))
-        law, extra = None, []
+        control_spec, bci, extra = None, None, []
         if control != "autopilot":
-            from bci_adapters import registry
-            from controllers.trajectory import make_track
-            from gcs.flight.flight import pipeline
-
-            track = make_track(config.track, altitude_m=config.altitude_m)
-            law = pipeline.SharedControl(control, track=track)
+            control_spec = SharedControlSpec(control)
             if spec.get("bci"):
-                ctx, holder = pipeline.adapter_context(track, config.speed_m_s, config.altitude_m, law.filter.log)
-                adapter = registry.open_adapter(spec["bci"], ctx)
-                extra.append(pipeline.bci_task(adapter, law))
+                from bci_adapters import registry
+
+                bci = BciSpec(adapter=lambda context: registry.open_adapter(spec["bci"], context))
         sink = None
         if rerun_path:
-            from gcs.sinks import rerun_sink as viz
+            from gcs.sinks import rerun as viz
 
             sink = viz.RerunSink(f"save={rerun_path}")
             extra.append(viz.flight_task(sink))
@@ -248,11 +245,13 @@ def gcs_main(spec: dict) -> None:
                        "up_types": {}, "down_types": {}}
         flight: Flight | None = None
 
-        async def measure(fl: Flight) -> None:
+        async def measure(feed) -> None:  # type: ignore[no-untyped-def]
+            fl = flight
+            assert fl is not None
             while fl.phase != "track" or fl.control_task is None:
                 await asyncio.sleep(0.05)
             await asyncio.sleep(warmup_s)
-            ticks0 = getattr(fl.law, "ticks", None)
+            steps0 = fl.control.steps
             n_steps0 = len(probe["step_cpu"])
             up0, down0 = probe["up_bytes"], probe["down_bytes"]
             probe["up_types"].clear()
@@ -270,7 +269,7 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        fl.streamer.send_now = None          # SharedControl.on_command then only submits
+                        fl.streamer.send_now = lambda: False    # a woken control step then only submits
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -298,17 +297,13 @@ def gcs_main(spec: dict) -> None:
                        immediate_sends=fl.streamer.immediate_sends - imm0,
                        rate_hz=fl.streamer.rate_hz, requested_rate_hz=fl.streamer.requested_rate_hz,
                        control_steps=len(probe["step_cpu"]) - n_steps0,
-                       law_ticks=(fl.law.ticks - ticks0) if ticks0 is not None else None,
+                       law_ticks=fl.control.steps - steps0,
                        up_bytes=probe["up_bytes"] - up0, down_bytes=probe["down_bytes"] - down0,
                        up_types=dict(probe["up_types"]), down_types=dict(probe["down_types"]))
-            fl.request_abort("benchmark window over")
+            fl.abort.request("benchmark window over")
 
         measure.__name__ = "measure"
-        flight = Flight(config, control_law=law, extra_tasks=[*extra, measure])
-        if law is not None:
-            law.fence_margin = flight.envelope.fence_margin_m
-            if spec.get("bci"):
-                holder["flight"] = flight
+        flight = build_flight(config, control_spec, bci=bci, tasks=[*extra, measure])
 
         # ---- probes (wrappers around the GCS's own calls; counted only inside the window) ----
         link = flight.link
@@ -351,7 +346,8 @@ def gcs_main(spec: dict) -> None:
 
             link._on_outgoing = on_outgoing_typed
             link.add_handler(typed)
-        step0 = flight.law.step
+        controller = flight.control.controller
+        step0 = controller.step
 
         def step(*a, **kw):  # type: ignore[no-untyped-def]
             c = time.thread_time()
@@ -360,15 +356,15 @@ def gcs_main(spec: dict) -> None:
                 probe["step_cpu"].append(time.thread_time() - c)
             return r
 
-        flight.law.step = step
-        if law is not None:
-            on_cmd0 = law.on_command
+        controller.step = step
+        if control_spec is not None:
+            push0 = controller.push
 
-            def on_command(cmd, now_s):  # type: ignore[no-untyped-def]
+            def push(cmd, now_s):  # type: ignore[no-untyped-def]
                 probe["commands"].append((time.monotonic(), cmd.intent.value))
-                return on_cmd0(cmd, now_s)
+                return push0(cmd, now_s)
 
-            law.on_command = on_command
+            controller.push = push
         try:
             result = await flight.run()
         finally:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gcs.core.types import Authority, Vec3
+from gcs.core.types import Authority, AuthorityHolder, Vec3
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +107,7 @@ class SwitchingConfig:
 
 @dataclass(frozen=True, slots=True)
 class ArbiterState:
-    holder: str = "assistant"            # "brain" | "assistant"
+    holder: AuthorityHolder = AuthorityHolder.ASSISTANT   # BRAIN | ASSISTANT (BLEND for the blend arbiter)
     since_switch_s: float = 0.0          # time since the last switch (the start counts as one)
     t_s: float = 0.0                     # arbiter's elapsed time
     switches: int = 0
@@ -130,25 +130,25 @@ class SwitchingArbiter:
         score, worst, comp = score_status(status, cfg.score)
         problem = stream_problem(status, cfg.score)
         holder, reason = state.holder, ""
-        if state.holder == "brain":
+        if state.holder == AuthorityHolder.BRAIN:
             if problem:
-                holder, reason = "assistant", problem
+                holder, reason = AuthorityHolder.ASSISTANT, problem
             elif score >= cfg.hard_threshold:
-                holder, reason = "assistant", f"{worst} {score:.2f} >= hard threshold"
+                holder, reason = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= hard threshold"
             elif score >= cfg.threshold and since >= cfg.brain_dwell_s:
-                holder, reason = "assistant", f"{worst} {score:.2f} >= threshold"
+                holder, reason = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= threshold"
             else:
                 reason = "brain holds"
         else:
             if problem:
                 reason = problem
             elif score <= cfg.release and since >= cfg.assistant_dwell_s:
-                holder, reason = "brain", f"score {score:.2f} <= release"
+                holder, reason = AuthorityHolder.BRAIN, f"score {score:.2f} <= release"
             else:
                 reason = "assistant holds"
         switched = holder != state.holder
         new = ArbiterState(holder, 0.0 if switched else since, t, state.switches + int(switched),
-                           1.0 if holder == "brain" else 0.0)
+                           1.0 if holder == AuthorityHolder.BRAIN else 0.0)
         auth = Authority(t, new.alpha, holder, score, reason,
                          {"switched": switched, "components": comp, "switches": new.switches})
         return new, auth
@@ -172,7 +172,7 @@ class BlendArbiter:
         self.config = config
 
     def initial_state(self) -> ArbiterState:
-        return ArbiterState(holder="blend")
+        return ArbiterState(holder=AuthorityHolder.BLEND)
 
     def step(self, state: ArbiterState, status: FlightStatus, dt_s: float) -> tuple[ArbiterState, Authority]:
         cfg = self.config
@@ -192,10 +192,10 @@ class BlendArbiter:
         target = min(max(target, 0.0), 1.0)
         alpha = target if target <= state.alpha else min(target, state.alpha + cfg.rise_per_s * dt_s)
         alpha = min(max(alpha, 0.0), 1.0)
-        majority = "brain" if alpha >= 0.5 else "assistant"
+        majority = AuthorityHolder.BRAIN if alpha >= 0.5 else AuthorityHolder.ASSISTANT
         # a blend never switches: authority moves continuously (switches stays 0)
-        new = ArbiterState("blend", state.since_switch_s + dt_s, t, state.switches, alpha)
-        auth = Authority(t, alpha, "blend", score, reason,
+        new = ArbiterState(AuthorityHolder.BLEND, state.since_switch_s + dt_s, t, state.switches, alpha)
+        auth = Authority(t, alpha, AuthorityHolder.BLEND, score, reason,
                          {"switched": False, "components": comp, "majority": majority, "switches": new.switches})
         return new, auth
 

@@ -24,9 +24,9 @@ from controllers.fuzzy_pid import (FixedPositionController, FuzzyPositionControl
                                    PositionControllerState, VelocityCommand, limit_velocity)
 from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
 from controllers.trajectory import Reference
-from gcs.core.types import Authority, BciCommand, Vec3
+from gcs.core.types import Authority, AuthorityHolder, BciCommand, ControlMode, Vec3
 
-MODES = ("brain", "auto", "shared", "blend", "autopilot", "fixed")
+MODES = tuple(ControlMode)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,22 +77,22 @@ def _wrap(a: float) -> float:
 class ControlLaw:
     """One object per flight; `step` is pure (state in, state out)."""
 
-    def __init__(self, mode: str, config: ControlConfig = ControlConfig(), track: Any = None) -> None:
+    def __init__(self, mode: ControlMode | str, config: ControlConfig = ControlConfig(), track: Any = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown control mode {mode!r} (known: {', '.join(MODES)})")
-        self.mode = mode
+        self.mode = ControlMode(mode)
         self.config = config
         self.track = track
-        cls = FixedPositionController if mode == "fixed" else FuzzyPositionController
+        cls = FixedPositionController if self.mode is ControlMode.FIXED else FuzzyPositionController
         self.assistant = cls(config.position)
         self.pilot = BrainPilot(config.intents)
         self.switching = SwitchingArbiter(config.switching)
         self.blending = BlendArbiter(config.blending)
 
     def initial_state(self, yaw_rad: float = 0.0) -> ControlLawState:
-        arb = self.blending.initial_state() if self.mode == "blend" else self.switching.initial_state()
-        if self.mode == "brain":
-            arb = replace(arb, holder="brain", alpha=1.0)
+        arb = self.blending.initial_state() if self.mode is ControlMode.BLEND else self.switching.initial_state()
+        if self.mode is ControlMode.BRAIN:
+            arb = replace(arb, holder=AuthorityHolder.BRAIN, alpha=1.0)
         return ControlLawState(assistant=self.assistant.initial_state(),
                                brain=self.pilot.initial_state(heading_rad=yaw_rad), arbiter=arb)
 
@@ -137,22 +137,22 @@ class ControlLaw:
             state = replace(state, bci_confidence=float(bci.confidence))
         diag: dict[str, Any] = {"mode": mode}
 
-        if mode == "autopilot":
-            auth = Authority(t, 0.0, "assistant", 0.0, "autopilot position loop")
+        if mode is ControlMode.AUTOPILOT:
+            auth = Authority(t, 0.0, AuthorityHolder.ASSISTANT, 0.0, "autopilot position loop")
             vel = limit_velocity(ref.vel_ned_m_s, cfg.max_speed_xy_m_s, cfg.max_speed_z_m_s)
             new = replace(state, t_s=t, applied_vel_ned_m_s=vel)
             return new, ControlOutput(ref.pos_ned_m, vel, None, ref.yaw_rad, None, auth, diag)
 
-        if mode in ("auto", "fixed"):
+        if mode in (ControlMode.AUTO, ControlMode.FIXED):
             a_state, cmd, a_diag = self.assistant.step(state.assistant, ref, pos_ned_m, vel_ned_m_s, dt_s)
-            diag["assistant"] = a_diag
-            auth = Authority(t, 0.0, "assistant", 0.0, f"{self.assistant.name} PID")
+            diag[AuthorityHolder.ASSISTANT] = a_diag
+            auth = Authority(t, 0.0, AuthorityHolder.ASSISTANT, 0.0, f"{self.assistant.name} PID")
             return self._out(replace(state, t_s=t, assistant=a_state), cmd, auth, diag)
 
-        if mode == "brain":
+        if mode is ControlMode.BRAIN:
             b_state, cmd, b_diag = self.pilot.step(state.brain, bci, dt_s)
             diag["brain"] = b_diag
-            auth = Authority(t, 1.0, "brain", 0.0, "brain only")
+            auth = Authority(t, 1.0, AuthorityHolder.BRAIN, 0.0, "brain only")
             return self._out(replace(state, t_s=t, brain=b_state), cmd, auth, diag)
 
         status, s_m = self.status(state, ref, pos_ned_m, vel_ned_m_s, fence_margin_m)
@@ -163,10 +163,10 @@ class ControlLaw:
         heading = _heading_of(vel_ned_m_s, yaw_rad)
         speed = math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
 
-        if mode == "shared":
+        if mode is ControlMode.SHARED:
             arb, auth = self.switching.step(state.arbiter, status, dt_s)
             a_state, b_state = state.assistant, state.brain
-            if arb.holder == "assistant":
+            if arb.holder == AuthorityHolder.ASSISTANT:
                 if auth.extra.get("switched"):
                     a_state = self.assistant.reseed(a_state, state.applied_vel_ned_m_s, ref, pos_ned_m, vel_ned_m_s)
                 # keep the pilot's heading on the vehicle's, so handing back is bumpless
@@ -175,7 +175,7 @@ class ControlLaw:
                 b_state = self.pilot.reseed(b_state, heading, speed)
             b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
             a_state, a_cmd, a_diag = self.assistant.step(a_state, ref, pos_ned_m, vel_ned_m_s, dt_s)
-            cmd = b_cmd if arb.holder == "brain" else a_cmd
+            cmd = b_cmd if arb.holder == AuthorityHolder.BRAIN else a_cmd
             diag.update(brain=b_diag, assistant=a_diag)
             new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
             return self._out(new, cmd, auth, diag)

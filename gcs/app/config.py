@@ -433,7 +433,7 @@ def _cross_check(cls: type, v: Mapping[str, Any], section: str, where: _Where) -
     elif cls is BciSection and v["spec"] is not None:
         _check_bci_spec(v["spec"], section, where)
     elif cls is RerunSection:
-        from gcs.sinks.rerun_sink import parse_rerun_mode   # light: gcs.sinks.rerun_sink imports rerun only inside its worker
+        from gcs.sinks.rerun.mode import parse_rerun_mode   # light: gcs.sinks.rerun imports rerun only inside its worker
 
         try:
             parse_rerun_mode(v["mode"], flag="mode")
@@ -590,7 +590,7 @@ def command_filter_kwargs(config: Config) -> dict[str, Any]:
 
 
 def rerun_kwargs(config: Config) -> dict[str, Any]:
-    """Keyword arguments for `gcs.sinks.rerun_sink.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
+    """Keyword arguments for `gcs.sinks.rerun.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
     r = config.rerun
     return {"mode": r.mode, "state_hz": r.state_hz, "setpoint_hz": r.setpoint_hz, "control_hz": r.control_hz,
             "authority_hz": r.control_hz, "path_hz": r.path_hz}

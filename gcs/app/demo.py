@@ -33,7 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gcs.core import clock
-    from gcs.sinks import rerun_sink as viz
+    from gcs.sinks import rerun as viz
     from gcs.app.experiment import RunSpec, fly_one, run_matrix
     from gcs.app.report import format_table, group_rows, write_reports
 

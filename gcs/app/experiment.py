@@ -42,17 +42,17 @@ class RunSpec:
     period_s: float = 1.0
     latency_s: float = 0.3
     track: str = "runway"
-    rerun: Any = None               # a RerunSink mode (str or gcs.sinks.rerun_sink.RerunMode) for this run, None = off
+    rerun: Any = None               # a RerunSink mode (str or gcs.sinks.rerun.RerunMode) for this run, None = off
     tlog: str | None = None
     keep_series: bool = True
     extra: dict = field(default_factory=dict)
 
 
 class _Progress:
-    """Follows the vehicle along the track: unwrapped progress, path and cross-track series (decimated)."""
+    """Follows the vehicle along the track (the flight's `FlightFeed`): unwrapped progress, path and
+    cross-track series (decimated)."""
 
-    def __init__(self, track: Any, period_s: float = 0.5) -> None:
-        self.track = track
+    def __init__(self, period_s: float = 0.5) -> None:
         self.period_s = period_s
         self.s_m: float | None = None
         self.max_s_m = 0.0
@@ -65,17 +65,21 @@ class _Progress:
     def finished(self) -> bool:
         return self.max_s_m >= self.goal_m
 
-    async def run(self, flight: Any) -> None:
+    async def run(self, feed: Any) -> None:
+        from gcs.flight.topics import FlightPhase
+
         loop = asyncio.get_running_loop()
+        track = feed.info.track
+        self.goal_m = COMPLETION_FRACTION * feed.info.laps * track.length_m
         t0: float | None = None
         while True:
             await asyncio.sleep(self.period_s)
-            if flight.phase != "track":
+            if feed.phase.latest() is not FlightPhase.TRACK:
                 continue
-            st = flight.session.state
+            st = feed.vehicle.latest()
             now = loop.time()
             t0 = now if t0 is None else t0
-            pr = self.track.project(st.pos_ned_m, hint_s_m=self.s_m if self.s_m is not None else 0.0)
+            pr = track.project(st.pos_ned_m, hint_s_m=self.s_m if self.s_m is not None else 0.0)
             if self.s_m is None or abs(pr.s_m - self.s_m) < 50.0:    # ignore a jump to the other straight
                 self.s_m = pr.s_m
                 self.max_s_m = max(self.max_s_m, pr.s_m)
@@ -88,56 +92,46 @@ class _Progress:
 
 async def fly_one(spec: RunSpec) -> dict[str, Any]:
     """One flight on the in-process mock; returns the run record (summary fields + experiment fields)."""
-    from bci_adapters.hygiene import CommandFilter, CommandLog
     from bci_adapters.sim import SimOperatorAdapter
     from bci_adapters.sim_operator import OperatorConfig
     from controllers.shared import ControlConfig
-    from controllers.trajectory import make_track
-    from gcs.flight.flight import Flight, FlightConfig
-    from gcs.flight.pipeline import SharedControl, adapter_context, bci_task
-    from gcs.flight.safety import SafetyConfig
     from gcs.core.loopback import loopback_pair
+    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
+    from gcs.flight.flight import FlightConfig
+    from gcs.flight.safety import SafetyConfig
     from sitl_mock.runner import MockVehicle
 
     gcs_end, vehicle_end = loopback_pair()
-    track = make_track(spec.track, altitude_m=spec.altitude_m)
     safety = SafetyConfig()
-    control_cfg = ControlConfig(fence_radius_m=safety.fence_radius_m)
-    command_log = CommandLog()
-    law = SharedControl(spec.control, control_cfg, track, CommandFilter(log=command_log))
-    extra_tasks = []
-    adapter = None
-    holder: dict = {}
+    control = SharedControlSpec(spec.control, ControlConfig(fence_radius_m=safety.fence_radius_m))
+    bci = None
     if spec.control in BCI_CONTROLS:
-        ctx, holder = adapter_context(track, spec.speed_m_s, spec.altitude_m, command_log)
-        adapter = SimOperatorAdapter(OperatorConfig(accuracy=spec.accuracy, period_s=spec.period_s,
-                                                    latency_s=spec.latency_s, seed=spec.seed * 7919 + 17), ctx)
-        extra_tasks.append(bci_task(adapter, law))
-    progress = _Progress(track)
-    extra_tasks.append(_named(progress.run, "progress"))
-    sink = None
-    if spec.rerun:
-        from gcs.sinks import rerun_sink as viz
-
-        sink = viz.RerunSink(spec.rerun)
-        extra_tasks.append(viz.flight_task(sink))
+        operator = OperatorConfig(accuracy=spec.accuracy, period_s=spec.period_s, latency_s=spec.latency_s,
+                                  seed=spec.seed * 7919 + 17)
+        bci = BciSpec(adapter=lambda context: SimOperatorAdapter(operator, context))
     config = FlightConfig(connect=gcs_end, track=spec.track, altitude_m=spec.altitude_m, speed_m_s=spec.speed_m_s,
                           laps=spec.laps, control=spec.control, safety=safety, tlog=spec.tlog,
                           heartbeat_timeout_s=10.0, ready_timeout_s=60.0)
+    progress = _Progress()
+    tasks = [_named(progress.run, "progress")]
+    sink = None
+    if spec.rerun:
+        from gcs.sinks import rerun as viz
+
+        sink = viz.RerunSink(spec.rerun)
+        tasks.append(viz.flight_task(sink))
     async with MockVehicle(spec.autopilot, [vehicle_end], seed=spec.seed, wind=spec.wind_ned_m_s,
                            gust=spec.gust_m_s, boot_to_armable_s=0.5):
-        flight = Flight(config, control_law=law, extra_tasks=extra_tasks)
-        progress.goal_m = COMPLETION_FRACTION * spec.laps * track.length_m
-        flight.end_condition = progress.finished
-        law.fence_margin = flight.envelope.fence_margin_m
-        holder["flight"] = flight
+        flight = build_flight(config, control, bci=bci, tasks=tasks, end_condition=progress.finished)
         try:
             result = await flight.run()
         finally:
             if sink is not None:
                 sink.close()
+    adapter = flight.bci.adapter if flight.bci is not None else None
+    track = flight.feed.info.track
     rec = result.summary()
-    rec.update(law.summary_fields())
+    rec.update(flight.control.controller.summary_fields())
     total = spec.laps * track.length_m
     lap_ok = progress.max_s_m >= COMPLETION_FRACTION * total and progress.max_abs_xt_m <= CORRIDOR_M
     rec["flight_completed"] = rec["completed"]
@@ -164,8 +158,8 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
 
 
 def _named(fn, name):  # type: ignore[no-untyped-def]
-    async def task(flight: Any) -> None:
-        await fn(flight)
+    async def task(feed: Any) -> None:
+        await fn(feed)
     task.__name__ = name
     return task
 

@@ -1,13 +1,13 @@
 """`brainpilot fly`: one flight against any MAVLink autopilot (PX4 or ArduPilot, real, SITL or the mock).
 
-Owns: the command's flags (CONTRACTS.md "brainpilot fly") and the composition root of a flight: the
-effective configuration (`--config FILE`, flags override the file), validating everything before anything
-connects (one line, exit 2 — including the `--bci` spec and a replay file, through
-`bci_adapters.registry.open_adapter`), then wiring the control law (`gcs.flight.pipeline.SharedControl` for
-auto/brain/shared/blend, the autopilot baseline otherwise), the BCI pump (with the `--record` tap), the live
-terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun_sink`), the optional zenoh telemetry bridge
-(`gcs.sinks.zenoh_bridge`, when installed), logging (`gcs.app.logsetup`), and running `gcs.flight.flight.Flight` on a loop
-scaled by `--speedup`; finally the one-line outcome and `--summary-json`.
+Owns: the command's flags (CONTRACTS.md "brainpilot fly"): the effective configuration (`--config FILE`, flags
+override the file), validating everything before anything connects (one line, exit 2 — including the `--bci`
+spec and a replay file, through `bci_adapters.registry.validate_spec`), then handing the flight to the
+composition root `gcs.flight.build.build_flight`: shared control for auto/brain/shared/blend (the autopilot
+baseline otherwise), the BCI source (with the `--record` tap, read from the track phase on), and the observers:
+the live terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun`), the optional zenoh telemetry
+bridge (`gcs.sinks.zenoh`, when installed); logging (`gcs.app.logsetup`); running the flight on a loop scaled
+by `--speedup`; finally the one-line outcome and `--summary-json`.
 
 `prepare(args)` does all validation and returns a `Prepared`; `fly_prepared(prep, connect=...)` is the
 coroutine (tests run it in-process against a loopback mock). Must not: contain flight or control logic.
@@ -20,15 +20,17 @@ import logging
 import math
 import sys
 import tomllib
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from gcs.core.errors import UserError
+from gcs.core.types import ControlMode
 
 TRACKS = ("runway", "hover", "line", "square")
-CONTROLS = ("autopilot", "auto", "brain", "shared", "blend")
-BCI_CONTROLS = ("brain", "shared", "blend")
+CONTROLS = (ControlMode.AUTOPILOT, ControlMode.AUTO, ControlMode.BRAIN, ControlMode.SHARED, ControlMode.BLEND)
+BCI_CONTROLS = (ControlMode.BRAIN, ControlMode.SHARED, ControlMode.BLEND)
 MAX_ALTITUDE_M = 120.0
 FLY_DEFAULT_LOG_LEVEL = "warning"     # the live status shows the rest; -v adds info, -vv debug
 
@@ -115,14 +117,13 @@ class Prepared:
     flight_config: Any                            # gcs.flight.flight.FlightConfig
     control: str
     track: Any
-    law: Any = None                               # SharedControl, or None for the autopilot baseline
-    adapter: Any = None                           # unopened BCI adapter
-    holder: dict = field(default_factory=dict)    # adapter_context's flight holder
+    shared_control: Any = None                    # gcs.flight.build.SharedControlSpec; None: the autopilot baseline
+    bci_spec: str | None = None                   # the validated --bci spec (brain, shared, blend)
     record: str | None = None
     rerun_mode: str = "off"
     zenoh_endpoint: str | None = None
     zenoh_vehicle: str = "vehicle1"
-    zenoh_task: Any = None                        # gcs.sinks.zenoh_bridge.flight_task(...), validated
+    zenoh_task: Any = None                        # gcs.sinks.zenoh.flight_task(...), validated
     speedup: float = 1.0
     summary_json: str | None = None
     log_level: str = FLY_DEFAULT_LOG_LEVEL
@@ -236,50 +237,42 @@ def prepare(args: argparse.Namespace) -> Prepared:
                     summary_json=cfg.flight.summary_json,
                     log_level=_explicit_log_level(getattr(args, "config", None)) or FLY_DEFAULT_LOG_LEVEL,
                     log_file=cfg.logging.file)
-    if control != "autopilot":
-        from bci_adapters.hygiene import CommandFilter, CommandLog
-        from gcs.flight.pipeline import SharedControl, adapter_context
+    if control != ControlMode.AUTOPILOT:
+        from gcs.flight.build import SharedControlSpec
 
-        command_log = CommandLog()
-        prep.law = SharedControl(control, cfg.control, track,
-                                 CommandFilter(log=command_log, **command_filter_kwargs(cfg)))
+        prep.shared_control = SharedControlSpec(control, cfg.control, command_filter_kwargs(cfg))
         if control in BCI_CONTROLS:
-            from bci_adapters.registry import open_adapter
+            from bci_adapters.base import AdapterContext
+            from bci_adapters.registry import validate_spec
 
-            ctx, prep.holder = adapter_context(track, cfg.track.speed_m_s, cfg.track.altitude_m, command_log,
-                                               zenoh_endpoint=cfg.zenoh.endpoint)
-            prep.adapter = open_adapter(spec, ctx)   # validates the spec (and loads a replay file) now
+            # the spec (and a replay file) is checked now; the flight builds the adapter on its own context
+            validate_spec(spec, AdapterContext(track=track, cruise_speed_m_s=cfg.track.speed_m_s,
+                                               altitude_m=cfg.track.altitude_m,
+                                               extra={"zenoh_endpoint": cfg.zenoh.endpoint} if cfg.zenoh.endpoint
+                                               else {}))
+            prep.bci_spec = spec
     elif spec:
         log.info("--bci %s ignored: --control %s reads no BCI commands", spec, control)
     if prep.zenoh_endpoint:
         try:
-            from gcs.sinks import zenoh_bridge as bridge_zenoh
+            from gcs.sinks import zenoh as bridge_zenoh
         except ImportError:
-            raise UserError(f"--zenoh {prep.zenoh_endpoint}: the zenoh telemetry bridge (gcs.sinks.zenoh_bridge) "
+            raise UserError(f"--zenoh {prep.zenoh_endpoint}: the zenoh telemetry bridge (gcs.sinks.zenoh) "
                             "is not available in this installation") from None
         # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
         prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
     return prep
 
 
-def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
-    """The flight's extra tasks for `prep`: BCI pump (+ --record), status, Rerun, zenoh bridge."""
+def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
+    """The flight's observer tasks for `prep`: status, Rerun, zenoh bridge."""
     tasks: list = []
-    if prep.adapter is not None:
-        from gcs.flight.pipeline import bci_task
-
-        recorder = None
-        if prep.record:
-            from bci_adapters.replay import ReplayWriter
-
-            recorder = ReplayWriter(prep.record)
-        tasks.append(bci_task(prep.adapter, prep.law, recorder, start_phase="track", entered=True))
     if view is not None:
         from gcs.sinks import status
 
         tasks.append(status.flight_task(view))
     if sink is not None:
-        from gcs.sinks import rerun_sink as viz
+        from gcs.sinks import rerun as viz
 
         tasks.append(viz.flight_task(sink))
     if prep.zenoh_task is not None:
@@ -288,36 +281,46 @@ def flight_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
 
 
 async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
-                       handle_signals: bool = False) -> Any:
-    """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd).
-    Returns `(FlightResult, summary dict)`."""
+                       tasks: Sequence[Any] = (), handle_signals: bool = False) -> Any:
+    """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd),
+    `tasks` are more observers of the flight's `FlightFeed`. Returns `(FlightResult, summary dict)`."""
     import contextlib
     import dataclasses
 
     from gcs.core.errors import FlightError
-    from gcs.flight.flight import Flight
+    from gcs.flight.build import BciSpec, build_flight
+    from gcs.flight.topics import FlightPhase
 
     config = prep.flight_config if connect is None else dataclasses.replace(prep.flight_config, connect=connect)
-    flight = Flight(config, control_law=prep.law, extra_tasks=flight_tasks(prep, view, sink))
-    if prep.law is not None:
-        prep.law.fence_margin = flight.envelope.fence_margin_m
-    prep.holder["flight"] = flight
-    uninstall = flight.install_signal_handlers() if handle_signals else (lambda: None)
+    bci = None
+    if prep.bci_spec is not None:
+        from bci_adapters.registry import open_adapter
+
+        recorder = None
+        if prep.record:
+            from bci_adapters.replay import ReplayWriter
+
+            recorder = ReplayWriter(prep.record)
+        spec = prep.bci_spec
+        bci = BciSpec(adapter=lambda context: open_adapter(spec, context), recorder=recorder,
+                      start_phase=FlightPhase.TRACK, entered=True, zenoh_endpoint=prep.zenoh_endpoint)
+    flight = build_flight(config, prep.shared_control, bci=bci, tasks=[*observer_tasks(prep, view, sink), *tasks])
+    uninstall = flight.abort.install_signal_handlers() if handle_signals else (lambda: None)
     try:
         async with contextlib.AsyncExitStack() as stack:
-            if prep.adapter is not None:
+            if flight.bci is not None:
                 # the BCI source first (an LSL resolve, a terminal, a zenoh session): a source that is
                 # not there ends the command before the vehicle link opens, let alone arms
                 try:
-                    await stack.enter_async_context(prep.adapter)
+                    await stack.enter_async_context(flight.bci.adapter)
                 except UserError as exc:
-                    raise FlightError(f"BCI source {getattr(prep.adapter, 'name', '?')}: {exc}") from None
+                    raise FlightError(f"BCI source {flight.bci.source}: {exc}") from None
             result = await flight.run()
     finally:
         uninstall()
     summary = result.summary()
-    if prep.law is not None:
-        summary.update(prep.law.summary_fields())
+    if prep.shared_control is not None:
+        summary.update(flight.control.controller.summary_fields())
         result.bci_commands_received = summary["bci_commands_received"]
         result.bci_authority_fraction = summary["bci_authority_fraction"]
         result.switches = summary["switches"]
@@ -352,7 +355,7 @@ def run(args: argparse.Namespace) -> int:
                   log_file=prep.log_file)
     sink = None
     if prep.rerun_mode and prep.rerun_mode != "off":
-        from gcs.sinks import rerun_sink as viz
+        from gcs.sinks import rerun as viz
         from gcs.app.config import rerun_kwargs
 
         sink = viz.RerunSink(**rerun_kwargs(prep.config))

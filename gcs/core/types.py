@@ -25,6 +25,26 @@ class Intent(str, enum.Enum):
     LAND = "land"
 
 
+class ControlMode(enum.StrEnum):
+    """Who computes the setpoints (`controllers.shared.ControlLaw`): the autopilot's own position loop fed
+    the reference, the fuzzy-PID assistant, fixed-gain PID, the brain alone, switching or blending the two."""
+
+    BRAIN = "brain"
+    AUTO = "auto"
+    SHARED = "shared"
+    BLEND = "blend"
+    AUTOPILOT = "autopilot"
+    FIXED = "fixed"
+
+
+class AuthorityHolder(enum.StrEnum):
+    """Who commands the vehicle: the brain pilot, the assistant, or a blend of both."""
+
+    BRAIN = "brain"
+    ASSISTANT = "assistant"
+    BLEND = "blend"
+
+
 DEFAULT_VOCABULARY: tuple[Intent, ...] = (
     Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.UP, Intent.DOWN, Intent.HOVER,
 )
@@ -73,7 +93,7 @@ class Authority:
 
     t_s: float
     alpha: float
-    holder: str                     # "brain" | "assistant" | "blend"
+    holder: AuthorityHolder
     score: float = 0.0              # arbiter's flight-status score
     reason: str = ""
     extra: dict = field(default_factory=dict)

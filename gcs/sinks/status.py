@@ -8,8 +8,9 @@ from a small daemon thread. Either way `update(**fields)` only stores values und
 loop never formats, never writes to the terminal and never waits for it.
 
 The screen is paced on the wall clock (`clock`, default `time.monotonic`): it paces a person's eyes, not
-the vehicle; nothing here feeds control. Must not: import flight code, read vehicle state by itself, or
-raise into the caller (a broken terminal must not take a flight down).
+the vehicle; nothing here feeds control. `flight_task` reads a flight's topics (`gcs.flight.topics`).
+Must not: import flight code beyond its topics, read vehicle state by itself, or raise into the caller (a
+broken terminal must not take a flight down).
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ except ImportError:  # pragma: no cover - exercised only without the extra
     TaskID = int  # type: ignore[misc]
 
 from gcs.core.types import Authority, BciCommand, VehicleState
+from gcs.flight.topics import FlightFeed
 
 log = logging.getLogger(__name__)
 
@@ -349,40 +351,36 @@ class StatusView:
 
 
 def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-untyped-def]
-    """An extra long-lived task for `gcs.flight.flight.Flight(..., extra_tasks=[flight_task(view)])`.
+    """An observer task for `gcs.flight.build.build_flight(..., tasks=[flight_task(view)])`.
 
-    Every `period_s` of loop time it copies into the view: the vehicle state, the flight phase, laps,
-    session time, cross-track error (against `flight.last_reference`), geofence margin
-    (`flight.envelope.fence_margin_m`) and, from `gcs.sinks.rerun_sink.law_snapshot(flight.law)`, the authority and the
-    last BCI command. Only reads; `update` is a dict update under a lock.
+    Every `period_s` of loop time it copies into the view the newest values of the flight's topics: the vehicle
+    state and its geofence margin, the phase, the lap (of laps), session time, the tracking error (the
+    summary's: horizontal distance on the hover track), and from the newest control step the authority and
+    the operator's current BCI command. Only reads; `update` is a dict update under a lock.
     """
     import asyncio
 
-    from gcs.sinks.rerun_sink import law_snapshot     # light: gcs.sinks.rerun_sink imports rerun only in its worker thread
-
-    async def status(flight: Any) -> None:
+    async def status(feed: FlightFeed) -> None:
         loop = asyncio.get_running_loop()
-        laps = getattr(flight.config, "laps", None)
+        info = feed.info
         while True:
             try:
-                now = loop.time()
-                state = flight.session.state
-                view.update_state(state)
-                fields: dict[str, Any] = {"t_s": now, "phase": getattr(flight, "phase", None), "laps": laps,
-                                          "lap": getattr(flight.result, "laps", None),
-                                          "fence_margin_m": flight.envelope.fence_margin_m(state.pos_ned_m)}
-                ref = getattr(flight, "last_reference", None)
-                if ref is not None:
-                    proj = flight.track.project(state.pos_ned_m, hint_s_m=ref.s_m)
-                    fields["cross_track_m"] = proj.cross_track_m
-                    fields["altitude_error_m"] = proj.altitude_error_m
+                fields: dict[str, Any] = {"t_s": loop.time(), "phase": feed.phase.latest(), "laps": info.laps,
+                                          "lap": 0}
+                state = feed.vehicle.latest()
+                if state is not None:
+                    view.update_state(state)
+                    fields["fence_margin_m"] = info.fence_margin_m(state.pos_ned_m)
+                err = feed.tracking.latest()
+                if err is not None:
+                    fields.update(lap=err.lap, cross_track_m=err.cross_track_m, altitude_error_m=err.altitude_error_m)
                 view.update(**fields)
-                diag = law_snapshot(flight.law, now)
-                if isinstance(diag.get("authority"), Authority):
-                    view.update_authority(diag["authority"])
-                if isinstance(diag.get("bci"), BciCommand):
-                    view.update_bci(diag["bci"])
-            except Exception:  # noqa: BLE001 - the screen never takes a flight down
+                step = feed.control.latest()
+                if step is not None and step.authority is not None:
+                    view.update_authority(step.authority)
+                if step is not None and step.bci is not None:
+                    view.update_bci(step.bci)
+            except Exception:  # noqa: BLE001 - the screen never takes a flight down (counted in view.errors)
                 view._note_error("flight_task")
             await asyncio.sleep(period_s)
 

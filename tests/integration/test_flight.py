@@ -9,12 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.flight.flight import Flight, FlightConfig
+from gcs.flight.build import build_flight
+from gcs.flight.flight import FlightConfig
 from gcs.link.mavlink_link import MavlinkLink
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
 from gcs.vehicle.session import CommandError, VehicleSession
 from gcs.flight.streamer import SetpointStreamer
 from gcs.core.types import Setpoint, VehicleState
+from gcs.flight.topics import ControlStep
 from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 from tests.support.harness import run_debug
@@ -34,20 +36,20 @@ def fly_with(autopilot: str, config_kw: dict, during=None):  # type: ignore[no-u
     async def main():
         a, b = loopback_pair()
         async with MockVehicle(autopilot, [b], seed=1) as vehicle:
-            extra = []
+            tasks = []
             if during is not None:
-                async def task(flight):
+                async def task(feed):
                     await during(flight, vehicle)
                     await asyncio.Event().wait()        # long-lived until the flight cancels it
-                extra.append(task)
-            flight = Flight(FlightConfig(connect=a, **config_kw), extra_tasks=extra)
+                tasks.append(task)
+            flight = build_flight(FlightConfig(connect=a, **config_kw), tasks=tasks)
             result = await flight.run()
             return result, flight, vehicle
     return run_debug(main)
 
 
 async def _wait_track(flight, t_s: float) -> None:  # type: ignore[no-untyped-def]
-    while not (flight.phase == "track" and flight.result.duration_s >= t_s):
+    while not (flight.phase == "track" and flight.metrics.duration_s >= t_s):
         await asyncio.sleep(0.05)
 
 
@@ -105,7 +107,7 @@ def test_outage_mid_flight_abort_policy_lands_with_a_clear_message():
 def test_abort_request_lands_before_exit():
     async def during(flight, vehicle):
         await _wait_track(flight, 5.0)
-        flight.request_abort("interrupted by SIGINT")
+        flight.abort.request("interrupted by SIGINT")
 
     result, flight, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0), during)
     assert not result.completed and "SIGINT" in result.exit_reason
@@ -115,7 +117,7 @@ def test_abort_request_lands_before_exit():
 def test_abort_request_with_hold_action_holds():
     async def during(flight, vehicle):
         await _wait_track(flight, 5.0)
-        flight.request_abort("interrupted by SIGTERM")
+        flight.abort.request("interrupted by SIGTERM")
 
     result, flight, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0, signal_action="hold"), during)
     assert not result.completed and "holding" in result.exit_reason
@@ -267,7 +269,7 @@ def test_flight_ends_with_the_autopilots_arming_refusal():
         a, b = loopback_pair()
         async with MockVehicle("px4", [b], seed=6) as vehicle:
             vehicle.params.set("BAT1_CAPACITY", 0.2)          # a 0.2 mAh battery: critical within seconds
-            flight = Flight(FlightConfig(connect=a, track="hover", duration_s=5.0, arm_retry_s=5.0))
+            flight = build_flight(FlightConfig(connect=a, track="hover", duration_s=5.0, arm_retry_s=5.0))
             result = await flight.run()
             return result, vehicle.autopilot.armed
 
@@ -281,7 +283,7 @@ def test_abort_during_takeoff_is_not_a_completed_flight():
         while flight.phase != "takeoff":
             await asyncio.sleep(0.05)
         await asyncio.sleep(1.0)
-        flight.request_abort("interrupted by SIGINT")
+        flight.abort.request("interrupted by SIGINT")
 
     result, flight, vehicle = fly_with("ardupilot", dict(track="hover", duration_s=30.0), during)
     assert not result.completed and "SIGINT" in result.exit_reason
@@ -290,7 +292,7 @@ def test_abort_during_takeoff_is_not_a_completed_flight():
 
 
 class _Scripted:
-    """A custom control law: the reference position shifted 2 m east, with diagnostics."""
+    """A custom controller: the reference position shifted 2 m east."""
 
     name = "scripted"
 
@@ -306,33 +308,38 @@ class _Scripted:
         self.steps += 1
         self.dts.append(dt_s)
         n, e, d = ref.pos_ned_m
-        return Setpoint(t_s=t_s, pos_ned_m=(n, e + 2.0, d), vel_ned_m_s=ref.vel_ned_m_s, yaw_rad=ref.yaw_rad)
-
-    def diagnostics(self) -> dict:
-        return {"steps": self.steps}
+        return ControlStep(t_s, Setpoint(t_s=t_s, pos_ned_m=(n, e + 2.0, d), vel_ned_m_s=ref.vel_ned_m_s,
+                                         yaw_rad=ref.yaw_rad))
 
 
-def test_custom_control_law_and_sink_task_plug_in():
+def test_custom_controller_and_observer_task_plug_in():
     law = _Scripted()
-    seen: dict = {"diag": 0, "refs": 0}
+    seen: dict = {"steps": 0, "refs": 0, "tracking": []}
 
-    async def sink(flight):                      # an extra long-lived task, like a Rerun or zenoh sink
+    async def observer(feed):                    # an observer task, like a Rerun or zenoh sink
         async def count(topic, key):
-            async for _ in topic.subscribe(maxsize=4):
-                seen[key] += 1
-        await asyncio.gather(count(flight.diagnostics, "diag"), count(flight.references, "refs"))
+            async for value in topic.subscribe(maxsize=4):
+                if key == "tracking":
+                    seen[key].append(value)
+                else:
+                    seen[key] += 1
+        await asyncio.gather(count(feed.control, "steps"), count(feed.reference, "refs"),
+                             count(feed.tracking, "tracking"))
 
     async def main():
         a, b = loopback_pair()
         async with MockVehicle("px4", [b], seed=7) as vehicle:
-            flight = Flight(FlightConfig(connect=a, track="line", speed_m_s=5.0, control="scripted"),
-                            control_law=law, extra_tasks=[sink])
+            flight = build_flight(FlightConfig(connect=a, track="line", speed_m_s=5.0, control="scripted"),
+                                  law, tasks=[observer])
             result = await flight.run()
             return result, vehicle
 
     result, vehicle = run_debug(main)
     assert result.completed and result.control == "scripted"
-    assert law.resets == 1 and law.steps > 200 and seen["diag"] > 100 and seen["refs"] > 100
+    assert law.resets == 1 and law.steps > 200 and seen["steps"] > 100 and seen["refs"] > 100
     # dt comes from vehicle timestamps (LOCAL_POSITION_NED requested at 20 Hz)
     assert sorted(law.dts)[len(law.dts) // 2] == pytest.approx(0.05, abs=0.011)
     assert result.rms_cross_track_m == pytest.approx(2.0, abs=0.3)   # flew the shifted line, and we measured it
+    # the observers saw the summary's own tracking error: 2 m right of the line
+    mid = [e.cross_track_m for e in seen["tracking"][len(seen["tracking"]) // 4:-len(seen["tracking"]) // 4]]
+    assert mid and all(abs(x - 2.0) < 0.5 for x in mid)

@@ -6,7 +6,8 @@ import asyncio
 
 import pytest
 
-from gcs.flight.flight import Flight, FlightConfig
+from gcs.flight.build import build_flight
+from gcs.flight.flight import FlightConfig
 from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 from tests.support.harness import run_debug
@@ -21,8 +22,8 @@ def _fly(sysid: int | None):  # type: ignore[no-untyped-def]
             vehicle.params.set("FS_GCS_ENABLE", 1)          # RTL when the ground station goes quiet
             vehicle.params.set("SYSID_MYGCS", 251)
 
-            async def during(flight):  # noqa: ANN001
-                while not (flight.phase == "track" and flight.result.duration_s >= 5.0):
+            async def during(feed):  # noqa: ANN001
+                while not (flight.phase == "track" and flight.metrics.duration_s >= 5.0):
                     await asyncio.sleep(0.05)
                 obs["sysid"] = flight.link.sysid
                 vehicle.outage(8.0)                          # both directions silent for 8 s
@@ -31,8 +32,8 @@ def _fly(sysid: int | None):  # type: ignore[no-untyped-def]
                 await asyncio.Event().wait()
 
             kw = {} if sysid is None else {"sysid": sysid}
-            flight = Flight(FlightConfig(connect=a, track="line", speed_m_s=3.0, link_policy="abort", **kw),
-                            extra_tasks=[during])
+            flight = build_flight(FlightConfig(connect=a, track="line", speed_m_s=3.0, link_policy="abort", **kw),
+                                  tasks=[during])
             result = await flight.run()
             return result
     result = run_debug(main)

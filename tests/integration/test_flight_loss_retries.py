@@ -3,7 +3,8 @@ in-process mock and the GCS on virtual time, seeded loss)."""
 import pytest
 
 from gcs.core import clock
-from gcs.flight.flight import Flight, FlightConfig
+from gcs.flight.build import build_flight
+from gcs.flight.flight import FlightConfig
 from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 
@@ -11,7 +12,7 @@ from sitl_mock.runner import MockVehicle
 async def _fly(autopilot: str, seed: int):
     gcs_end, vehicle_end = loopback_pair()
     async with MockVehicle(autopilot, [vehicle_end], seed=seed, loss=0.3, boot_to_armable_s=0.5) as vehicle:
-        flight = Flight(FlightConfig(connect=gcs_end, track="hover", duration_s=5.0, heartbeat_timeout_s=10.0))
+        flight = build_flight(FlightConfig(connect=gcs_end, track="hover", duration_s=5.0, heartbeat_timeout_s=10.0))
         result = await flight.run()
         return result, vehicle.autopilot.armed
 

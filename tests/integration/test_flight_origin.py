@@ -13,9 +13,8 @@ import math
 
 import pytest
 
-from controllers.trajectory import make_track
-from gcs.flight.flight import Flight, FlightConfig
-from gcs.flight.pipeline import SharedControl
+from gcs.flight.build import SharedControlSpec, build_flight
+from gcs.flight.flight import FlightConfig
 from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 from tests.support.harness import run_debug
@@ -28,17 +27,14 @@ def _fly(autopilot: str, control: str):  # type: ignore[no-untyped-def]
         a, b = loopback_pair()
         truth: list[tuple[float, float, float]] = []
         async with MockVehicle(autopilot, [b], seed=3, local_offset_ned_m=OFFSET) as vehicle:
-            async def sample(flight):  # noqa: ANN001 - the sim's ground truth, every 0.2 s of the track
+            async def sample(feed):  # noqa: ANN001 - the sim's ground truth, every 0.2 s of the track
                 while True:
-                    if flight.phase == "track":
+                    if feed.phase.latest() == "track":
                         truth.append(tuple(vehicle.sim.state().pos_ned_m))
                     await asyncio.sleep(0.2)
             cfg = FlightConfig(connect=a, track="line", altitude_m=5.0, speed_m_s=4.0, control=control,
                                track_dims={"length_m": 60.0})
-            law = None
-            if control != "autopilot":
-                law = SharedControl(control, track=make_track("line", altitude_m=5.0, length_m=60.0))
-            flight = Flight(cfg, law, extra_tasks=[sample])
+            flight = build_flight(cfg, None if control == "autopilot" else SharedControlSpec(control), tasks=[sample])
             result = await flight.run()
             return result, flight, truth
     return run_debug(main)
@@ -75,8 +71,8 @@ def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
         first = MockVehicle("px4", [b], seed=1)
         await first.start()
 
-        async def reboot(flight):  # noqa: ANN001
-            while not (flight.phase == "track" and flight.result.duration_s >= 6.0):
+        async def reboot(feed):  # noqa: ANN001
+            while not (flight.phase == "track" and flight.metrics.duration_s >= 6.0):
                 await asyncio.sleep(0.05)
             await first.stop()
             second = MockVehicle("px4", [b], seed=2, boot_to_armable_s=0.2)
@@ -85,7 +81,7 @@ def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
             await asyncio.Event().wait()
 
         try:
-            flight = Flight(FlightConfig(connect=a, track="line", speed_m_s=3.0), extra_tasks=[reboot])
+            flight = build_flight(FlightConfig(connect=a, track="line", speed_m_s=3.0), tasks=[reboot])
             return await flight.run(), flight
         finally:
             for v in (first, *holder):

@@ -1,4 +1,5 @@
-"""The Rerun and status tasks riding along a real `gcs.flight.flight.Flight` against the in-process mock (virtual time)."""
+"""The Rerun and status observers riding along a real flight (`gcs.flight.build.build_flight`) against the
+in-process mock (virtual time)."""
 from __future__ import annotations
 
 import asyncio
@@ -12,9 +13,10 @@ from gcs.core import clock
 
 from gcs.sinks import status
 
-from gcs.sinks import rerun_sink as viz
+from gcs.sinks import rerun as viz
+from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
+from gcs.flight.flight import FlightConfig
 
-flight_mod = pytest.importorskip("gcs.flight.flight")
 runner = pytest.importorskip("sitl_mock.runner")
 rerun_chunk = pytest.importorskip("rerun.chunk")
 from gcs.core.loopback import loopback_pair  # noqa: E402
@@ -27,11 +29,11 @@ def test_flight_with_rerun_and_status_tasks(tmp_path):
                              plain_period_s=3600)
 
     async def main():
-        config = flight_mod.FlightConfig(connect=a, track="line", track_dims={"length_m": 30.0}, altitude_m=5.0,
-                                         speed_m_s=3.0, heartbeat_timeout_s=10, ready_timeout_s=60)
+        config = FlightConfig(connect=a, track="line", track_dims={"length_m": 30.0}, altitude_m=5.0,
+                              speed_m_s=3.0, heartbeat_timeout_s=10, ready_timeout_s=60)
         with viz.RerunSink(f"save={path}") as sink:
             async with runner.MockVehicle("px4", [b], seed=0):
-                flight = flight_mod.Flight(config, extra_tasks=[viz.flight_task(sink), status.flight_task(view)])
+                flight = build_flight(config, tasks=[viz.flight_task(sink), status.flight_task(view)])
                 result = await flight.run()
         return result, sink
 
@@ -57,22 +59,16 @@ def test_flight_with_rerun_and_status_tasks(tmp_path):
 
 
 def test_shared_control_flight_shows_authority_and_bci(tmp_path):
-    pipeline = pytest.importorskip("gcs.flight.pipeline")
     registry = pytest.importorskip("bci_adapters.registry")
-    from controllers.trajectory import make_track
 
     path = tmp_path / "shared.rrd"
     a, b = loopback_pair()
     view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250),
                              plain_period_s=3600)
     dims = {"length_m": 60.0}
-    track = make_track("line", altitude_m=5.0, **dims)
-    law = pipeline.SharedControl("shared", track=track)
-    ctx, holder = pipeline.adapter_context(track, 3.0, 5.0, law.filter.log)
-    adapter = registry.open_adapter("sim:accuracy=0.8,period=1.0,latency=0.3,seed=0", ctx)
     seen_brain = []
 
-    async def watch(flight):        # what an operator would read off the panel during the flight
+    async def watch(feed):          # what an operator would read off the panel during the flight
         while True:
             await asyncio.sleep(0.5)
             line = view.line()
@@ -80,18 +76,17 @@ def test_shared_control_flight_shows_authority_and_bci(tmp_path):
                 seen_brain.append(line)
 
     async def main():
-        config = flight_mod.FlightConfig(connect=a, track="line", track_dims=dims, altitude_m=5.0, speed_m_s=3.0,
-                                         control="shared", heartbeat_timeout_s=10, ready_timeout_s=60)
+        config = FlightConfig(connect=a, track="line", track_dims=dims, altitude_m=5.0, speed_m_s=3.0,
+                              control="shared", heartbeat_timeout_s=10, ready_timeout_s=60)
+        bci = BciSpec(adapter=lambda ctx: registry.open_adapter("sim:accuracy=0.8,period=1.0,latency=0.3,seed=0", ctx))
         with viz.RerunSink(f"save={path}") as sink:
             async with runner.MockVehicle("px4", [b], seed=0):
-                flight = flight_mod.Flight(config, control_law=law, extra_tasks=[
-                    pipeline.bci_task(adapter, law), viz.flight_task(sink), status.flight_task(view), watch])
-                holder["flight"] = flight
-                law.fence_margin = flight.envelope.fence_margin_m
+                flight = build_flight(config, SharedControlSpec("shared"), bci=bci,
+                                      tasks=[viz.flight_task(sink), status.flight_task(view), watch])
                 result = await flight.run()
-        return result, sink
+        return result, sink, flight.control.controller
 
-    result, sink = clock.run(main(), speedup=float("inf"))
+    result, sink, law = clock.run(main(), speedup=float("inf"))
     assert result.completed, result.exit_reason
     assert sink.errors == {}
     rows = {}

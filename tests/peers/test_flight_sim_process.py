@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from gcs.flight.flight import Flight, FlightConfig
+from gcs.flight.build import build_flight
+from gcs.flight.flight import FlightConfig
 from sitl_mock.runner import SimProcess
 from tests.support.ports import free_port
 from tests.support.harness import run_debug
@@ -27,7 +28,7 @@ VENV_BIN = Path(sys.executable).parent
 
 def _fly(url: str, **kw):  # type: ignore[no-untyped-def]
     async def main():
-        flight = Flight(FlightConfig(connect=url, heartbeat_timeout_s=60.0, **kw))
+        flight = build_flight(FlightConfig(connect=url, heartbeat_timeout_s=60.0, **kw))
         return await flight.run()
     return run_debug(main, speedup=SPEEDUP)
 

@@ -1,4 +1,4 @@
-"""`gcs.sinks.zenoh_bridge`: a flight on the in-process mock streams telemetry to a subscriber in another process."""
+"""`gcs.sinks.zenoh`: a flight on the in-process mock streams telemetry to a subscriber in another process."""
 from __future__ import annotations
 
 import json
@@ -15,7 +15,7 @@ import pytest
 
 pytest.importorskip("zenoh")
 
-from gcs.sinks import zenoh_bridge as bz  # noqa: E402
+from gcs.sinks import zenoh as bz  # noqa: E402
 from gcs.core import clock  # noqa: E402
 from gcs.core.errors import UserError  # noqa: E402
 from gcs.core.types import Intent, VehicleState  # noqa: E402
@@ -26,10 +26,10 @@ pytestmark = pytest.mark.timeout(90)
 
 
 class Subscriber:
-    """`python -m gcs.sinks.zenoh_bridge ...` in its own process; its output lines are collected by threads."""
+    """`python -m gcs.sinks.zenoh ...` in its own process; its output lines are collected by threads."""
 
     def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "gcs.sinks.zenoh_bridge", *args], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, "-m", "gcs.sinks.zenoh", *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.out: list[str] = []
         self.err: queue.Queue[str] = queue.Queue()
@@ -94,42 +94,31 @@ def _assert_increasing_seq(msgs: list[dict]) -> None:
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), seqs
 
 
-async def _fly(control: str, extra_task, length_m: float = 30.0):  # type: ignore[no-untyped-def]
+async def _fly(control: str, observer, length_m: float = 30.0):  # type: ignore[no-untyped-def]
     """One flight on the in-process mock (the `gcs.app.experiment.fly_one` pattern) with the bridge task."""
-    from bci_adapters.hygiene import CommandFilter, CommandLog
     from bci_adapters.sim import SimOperatorAdapter
     from bci_adapters.sim_operator import OperatorConfig
     from controllers.shared import ControlConfig
-    from controllers.trajectory import make_track
-    from gcs.flight.flight import Flight, FlightConfig
-    from gcs.flight.pipeline import SharedControl, adapter_context, bci_task
-    from gcs.flight.safety import SafetyConfig
     from gcs.core.loopback import loopback_pair
+    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
+    from gcs.flight.flight import FlightConfig
+    from gcs.flight.safety import SafetyConfig
     from sitl_mock.runner import MockVehicle
 
     gcs_end, vehicle_end = loopback_pair()
     dims = {"length_m": length_m}
-    track = make_track("line", altitude_m=5.0, **dims)
     safety = SafetyConfig()
-    extra = [extra_task]
-    law = None
-    holder: dict = {}
+    control_spec = bci = None
     if control != "autopilot":
-        command_log = CommandLog()
-        law = SharedControl(control, ControlConfig(fence_radius_m=safety.fence_radius_m), track,
-                            CommandFilter(log=command_log))
-        ctx, holder = adapter_context(track, 3.0, 5.0, command_log)
-        adapter = SimOperatorAdapter(OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3), ctx)
-        extra.append(bci_task(adapter, law))
+        control_spec = SharedControlSpec(control, ControlConfig(fence_radius_m=safety.fence_radius_m))
+        operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
+        bci = BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx))
     config = FlightConfig(connect=gcs_end, track="line", track_dims=dims, altitude_m=5.0, speed_m_s=3.0,
                           control=control, safety=safety, heartbeat_timeout_s=10.0, ready_timeout_s=60.0)
     async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.5):
-        flight = Flight(config, control_law=law, extra_tasks=extra)
-        if law is not None:
-            law.fence_margin = flight.envelope.fence_margin_m
-        holder["flight"] = flight
+        flight = build_flight(config, control_spec, bci=bci, tasks=[observer])
         result = await flight.run()
-    return result, law
+    return result, flight.control.controller if control_spec is not None else None
 
 
 def test_shared_flight_streams_every_key_to_a_subscriber_process():
@@ -256,24 +245,26 @@ def test_rate_limits_and_authority_changes_on_virtual_time():
 
     from gcs.core.topic import Topic
     from gcs.core.types import Authority, Setpoint
+    from gcs.flight.topics import FlightFeed, FlightInfo, FlightPhase
 
     bridge = RecordingBridge()
-    flight = SimpleNamespace(session=SimpleNamespace(states=Topic(), events=Topic()),
-                             streamer=SimpleNamespace(sent=Topic()), phase="track",
-                             law=SimpleNamespace(name="shared", authority=Topic()), track=SimpleNamespace(name="line"))
+    info = FlightInfo("shared", SimpleNamespace(name="line"), 1, None, lambda pos: 0.0)  # type: ignore[arg-type]
+    feed = FlightFeed(info, vehicle=Topic(), events=Topic(), phase=Topic(), reference=Topic(), tracking=Topic(),
+                      control=Topic(), authority=Topic(), setpoint=Topic(), bci=Topic())
+    feed.phase.publish(FlightPhase.TRACK)
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
-        task = asyncio.create_task(bz.bridge_task(bridge)(flight))
+        task = asyncio.create_task(bz.bridge_task(bridge)(feed))
         for k in range(500):                               # 10 s at 50 Hz
             now = loop.time()
-            flight.session.states.publish(VehicleState(t_s=now, pos_ned_m=(0.0, 0.0, -k / 100)))
-            flight.streamer.sent.publish(Setpoint(t_s=now, vel_ned_m_s=(1.0, 0.0, 0.0)))
+            feed.vehicle.publish(VehicleState(t_s=now, pos_ned_m=(0.0, 0.0, -k / 100)))
+            feed.setpoint.publish(Setpoint(t_s=now, vel_ned_m_s=(1.0, 0.0, 0.0)))
             if k % 5 < 3:                                  # authority at 30 Hz
                 holder = "brain" if 150 <= k < 300 else "assistant"
-                flight.law.authority.publish(Authority(now, 1.0 if holder == "brain" else 0.0, holder))
+                feed.authority.publish(Authority(now, 1.0 if holder == "brain" else 0.0, holder))
             if k == 250:
-                flight.phase = "landing"
+                feed.phase.publish(FlightPhase.LANDING)
             await asyncio.sleep(0.02)
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):

@@ -256,7 +256,7 @@ def test_control_section_is_the_controllers_config():
 
 
 def test_rerun_kwargs_build_a_sink():
-    from gcs.sinks import rerun_sink as viz
+    from gcs.sinks import rerun as viz
 
     cfg = config.loads_config('[rerun]\nmode = "off"\nstate_hz = 10.0\n')
     sink = viz.RerunSink(**config.rerun_kwargs(cfg))

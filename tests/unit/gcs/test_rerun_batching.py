@@ -1,4 +1,4 @@
-"""gcs.sinks.rerun_sink batching: rows collected by the worker and sent with send_columns lose nothing, keep both timelines
+"""gcs.sinks.rerun batching: rows collected by the worker and sent with send_columns lose nothing, keep both timelines
 and their values, and the worker is woken only on close or at the queue's high-water mark."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from gcs.sinks import rerun_sink as viz
+from gcs.sinks import rerun as viz
 from gcs.core.types import BciCommand, Intent, Setpoint, VehicleState
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
@@ -145,7 +145,7 @@ def test_a_bad_row_costs_only_itself(tmp_path, caplog):
     import logging
 
     path = tmp_path / "bad_row.rrd"
-    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun_sink"):
+    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"):
         with viz.RerunSink(f"save={path}") as sink:
             for i in range(10):
                 sink._emit(0.1 * i, "/plots/test/series", "scalar", float(i))

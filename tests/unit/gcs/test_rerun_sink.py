@@ -1,4 +1,4 @@
-"""gcs.sinks.rerun_sink: a synthetic flight saved to .rrd and read back with rerun's own reader; the shipped blueprint."""
+"""gcs.sinks.rerun: a synthetic flight saved to .rrd and read back with rerun's own reader; the shipped blueprint."""
 from __future__ import annotations
 
 import asyncio
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.sinks import rerun_sink as viz
+from gcs.sinks import rerun as viz
 from gcs.core.errors import UserError
 from gcs.flight.safety import SafetyConfig
 from gcs.core.topic import Topic
@@ -151,7 +151,7 @@ def test_demo_mode_spawns_only_with_a_display():
 
 def test_errors_inside_the_sink_are_caught_and_logged_once(tmp_path, caplog):
     path = tmp_path / "bad.rrd"
-    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun_sink"):
+    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"):
         with viz.RerunSink(f"save={path}") as sink:
             for i in range(5):   # gains without kp/ki/kd: a caller bug, must not raise
                 assert sink.log_control(i * 1.0, gains={"north": "nonsense"}) is None
@@ -164,7 +164,7 @@ def test_errors_inside_the_sink_are_caught_and_logged_once(tmp_path, caplog):
 
 _UNREACHABLE_SCRIPT = r"""
 import json, socket, sys, time
-from gcs.sinks import rerun_sink as viz
+from gcs.sinks import rerun as viz
 from gcs.core.types import VehicleState
 with socket.socket() as s:
     s.bind(("127.0.0.1", 0))
@@ -247,7 +247,7 @@ def test_geofence_strips_and_quaternion():
 
 def test_shipped_blueprint_loads():
     path = viz.BLUEPRINT_PATH
-    assert path.exists(), "regenerate with: python -m gcs.sinks.rerun_sink"
+    assert path.exists(), "regenerate with: python -m gcs.sinks.rerun"
     reader = rerun_chunk.RrdReader(path)
     blueprints = reader.blueprints()
     assert len(blueprints) == 1 and blueprints[0].application_id == viz.APPLICATION_ID
@@ -270,61 +270,56 @@ def test_save_blueprint_round_trip(tmp_path):
     assert reader.recordings() == []
 
 
-def fake_flight(duration_s: float = 4.0):
-    """The attributes of gcs.flight.flight.Flight that flight_task reads, driven by a synthetic publisher."""
-    from types import SimpleNamespace
+def fake_feed(duration_s: float = 4.0):
+    """A flight's `FlightFeed`, driven by a synthetic publisher: 50 Hz states, setpoints, tracking errors and
+    control steps; the authority switches from brain to assistant half way."""
+    from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, PidGains, TrackingError
+    from gcs.flight.safety import SafetyEnvelope
+    from gcs.vehicle.session import SessionEvent
 
     trajectory = pytest.importorskip("controllers.trajectory")
     track = trajectory.make_track("line", altitude_m=5.0, length_m=40.0)
     ref_gen = trajectory.ReferenceGenerator(track, speed_m_s=3.0)
-
-    class Law:
-        name = "fuzzy"
-        authority = Authority(t_s=1000.0, alpha=1.0, holder="brain")   # controllers stamp their own clock
-
-        def diagnostics(self):
-            return {"kp": (1.1, 1.2, 1.3), "ki": (0.1, 0.1, 0.1), "kd": (0.2, 0.2, 0.2),
-                    "authority": self.authority}
-
-    session = SimpleNamespace(states=Topic("state"), events=Topic("events"), state=VehicleState(t_s=0.0))
-    flight = SimpleNamespace(track=track, config=SimpleNamespace(safety=SafetyConfig(), laps=1), law=Law(),
-                             session=session, streamer=SimpleNamespace(sent=Topic("sent")), last_reference=None,
-                             envelope=__import__("gcs.flight.safety", fromlist=["SafetyEnvelope"]).SafetyEnvelope(),
-                             phase="track", result=SimpleNamespace(laps=0))
+    feed = FlightFeed(FlightInfo("fuzzy", track, 1, SafetyConfig(), SafetyEnvelope().fence_margin_m),
+                      vehicle=Topic("state"), events=Topic("events"), phase=Topic("phase"), reference=Topic("ref"),
+                      tracking=Topic("tracking"), control=Topic("control"), authority=Topic("authority"),
+                      setpoint=Topic("sent"), bci=Topic("bci"))
+    gains = PidGains(kp=(1.1, 1.2, 1.3), ki=(0.1, 0.1, 0.1), kd=(0.2, 0.2, 0.2))
 
     async def drive():
-        from gcs.vehicle.session import SessionEvent
-
         loop = asyncio.get_running_loop()
         t0 = loop.time()
+        feed.phase.publish(FlightPhase.TRACK)
         await asyncio.sleep(0.01)
-        session.events.publish(SessionEvent(t_s=loop.time(), kind="mode", text="OFFBOARD"))
+        feed.events.publish(SessionEvent(t_s=loop.time(), kind="mode", text="OFFBOARD"))
         while loop.time() - t0 < duration_s:
             t = loop.time()
             ref = ref_gen.at(t - t0)
-            flight.last_reference = ref
             pos = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 0.5, ref.pos_ned_m[2])   # 0.5 m right of the line
-            st = VehicleState(t_s=t, time_boot_ms=int((t - t0) * 1000) + 1, pos_ned_m=pos,
-                              vel_ned_m_s=ref.vel_ned_m_s, armed=True, mode="OFFBOARD")
-            session.state = st
-            session.states.publish(st)
-            flight.streamer.sent.publish(Setpoint(t_s=t, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s))
-            if t - t0 > duration_s / 2:
-                flight.law.authority = Authority(t_s=1000.0 + t, alpha=0.0, holder="assistant", reason="off track")
+            feed.vehicle.publish(VehicleState(t_s=t, time_boot_ms=int((t - t0) * 1000) + 1, pos_ned_m=pos,
+                                              vel_ned_m_s=ref.vel_ned_m_s, armed=True, mode="OFFBOARD"))
+            sp = Setpoint(t_s=t, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s)
+            feed.setpoint.publish(sp)
+            feed.tracking.publish(TrackingError(t, t - t0, 0, ref.s_m, 0.5, 0.0, 0.0))
+            holder = "brain" if t - t0 <= duration_s / 2 else "assistant"
+            auth = Authority(t_s=t, alpha=1.0 if holder == "brain" else 0.0, holder=holder, reason="synthetic")
+            feed.control.publish(ControlStep(t, sp, auth, gains))
+            feed.authority.publish(auth)
             await asyncio.sleep(0.02)
 
-    return flight, drive
+    return feed, drive
 
 
-def test_flight_task_logs_a_flight(tmp_path):
+def test_flight_task_logs_a_flight_from_its_topics(tmp_path):
     from gcs.core import clock
 
     path = tmp_path / "flight_task.rrd"
-    flight, drive = fake_flight()
+    feed, drive = fake_feed()
 
     async def main():
         with viz.RerunSink(f"save={path}") as sink:
-            task = asyncio.create_task(viz.flight_task(sink)(flight))
+            task = asyncio.create_task(viz.flight_task(sink)(feed))
+            await asyncio.sleep(0)
             await drive()
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -341,15 +336,27 @@ def test_flight_task_logs_a_flight(tmp_path):
     assert rows["/events/authority"] == 2                        # brain, then the switch to assistant
     switch_times = [t.total_seconds() for c in chunks["/events/authority"]
                     for t in c.to_record_batch().column(viz.SESSION_TIMELINE).to_pylist()]
-    assert all(0.0 < t < 4.1 for t in switch_times), switch_times    # on the flight's clock, not the law's
+    assert all(0.0 < t < 4.1 for t in switch_times), switch_times
     assert 70 <= rows["/plots/gains/kp"] <= 82
     kp = [v for c in chunks["/plots/gains/kp"] if not c.is_static
           for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
-    assert kp[-1] == [1.1, 1.2, 1.3]                             # north, east, down from diagnostics()
-    # cross-track error of the vehicle flown 0.5 m right of the line
+    assert kp[-1] == [1.1, 1.2, 1.3]                             # north, east, down
     values = [v for c in chunks["/plots/tracking/cross_track_m"] if not c.is_static
               for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
     assert values and all(abs(v[0] - 0.5) < 1e-6 for v in values)
+    assert 70 <= rows["/plots/velocity/north/controller"] <= 82
+
+
+def test_a_record_the_sink_cannot_read_is_an_error_not_an_empty_plot(tmp_path):
+    """Typed records: a field the sink does not find is counted in `errors` (and fails the tests that assert
+    `sink.errors == {}`), never an empty series."""
+    from types import SimpleNamespace
+
+    path = tmp_path / "bad_record.rrd"
+    with viz.RerunSink(f"save={path}") as sink:
+        sink.log_tracking(SimpleNamespace(t_s=1.0, cross_track=0.3, altitude_error_m=0.1))   # misnamed field
+        sink.log_step(SimpleNamespace(t_s=1.0, gains=None, setpoint=None))
+    assert sink.errors["log_tracking"] == 1 and sink.errors["log_step"] == 1
 
 
 def test_spawn_without_a_display_still_saves(tmp_path, monkeypatch, caplog):
@@ -359,7 +366,7 @@ def test_spawn_without_a_display_still_saves(tmp_path, monkeypatch, caplog):
     if viz.display_available():
         pytest.skip("this platform always has a display")
     path = tmp_path / "headless.rrd"
-    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun_sink"):
+    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"):
         with viz.RerunSink(f"spawn+save={path}") as sink:
             for i in range(10):
                 sink.log_state(VehicleState(t_s=i * 0.1, pos_ned_m=(float(i), 0.0, -5.0)))
@@ -367,42 +374,3 @@ def test_spawn_without_a_display_still_saves(tmp_path, monkeypatch, caplog):
     assert any("no display" in r.getMessage() for r in caplog.records)
     rows, _ = read_rrd(path)
     assert rows["/world/vehicle"] == 10
-
-
-def test_law_snapshot_reads_a_real_control_output():
-    shared = pytest.importorskip("controllers.shared")
-    trajectory = pytest.importorskip("controllers.trajectory")
-    track = trajectory.make_track("runway", altitude_m=5.0)
-    law = shared.ControlLaw("shared", shared.ControlConfig(), track)
-    ref = trajectory.ReferenceGenerator(track, speed_m_s=3.0).at(10.0)
-    cmd = BciCommand(t_s=9.9, intent=Intent.FORWARD, confidence=0.9, source="sim")
-    state, out = law.step(law.initial_state(), ref, (ref.pos_ned_m[0], 2.0, -5.0), ref.vel_ned_m_s, 0.0, cmd, 0.05)
-
-    class Wrapped:                      # how a Flight-side adapter can expose the newest output
-        last_output = out
-        last_bci = cmd
-
-    snap = viz.law_snapshot(Wrapped())
-    assert set(snap["gains"]) == {"north", "east", "down"}
-    assert all(len(g) == 3 and min(g) >= 0 for g in snap["gains"].values())
-    assert snap["authority"] is out.authority and snap["authority"].holder in ("brain", "assistant")
-    assert snap["vel_cmd_ned_m_s"] == out.vel_ned_m_s
-    assert snap["bci"] is cmd
-    assert viz.law_snapshot(object()) == {}
-    assert viz.law_snapshot(type("Broken", (), {"diagnostics": lambda self: 1 / 0})()) == {}
-
-
-def test_law_snapshot_of_the_pipeline_shared_control():
-    pipeline = pytest.importorskip("gcs.flight.pipeline")
-    trajectory = pytest.importorskip("controllers.trajectory")
-    track = trajectory.make_track("runway", altitude_m=5.0)
-    law = pipeline.SharedControl("shared", track=track)
-    ref = trajectory.ReferenceGenerator(track, speed_m_s=3.0).at(10.0)
-    law.on_command(BciCommand(t_s=9.9, intent=Intent.LEFT, confidence=0.9, source="sim"), 9.9)
-    law.step(10.0, 0.05, VehicleState(t_s=10.0, pos_ned_m=(ref.pos_ned_m[0], 1.0, -5.0),
-                                      vel_ned_m_s=ref.vel_ned_m_s), ref)
-    snap = viz.law_snapshot(law, now_s=10.0)
-    assert set(snap["gains"]) == {"north", "east", "down"}
-    assert snap["authority"].holder in ("brain", "assistant")
-    assert snap["bci"].intent is Intent.LEFT
-    assert len(snap["vel_cmd_ned_m_s"]) == 3

@@ -225,36 +225,41 @@ def test_bad_log_file_is_a_user_error(tmp_path, clean_root):
         logsetup.setup_logging(parse(["--log-file", str(blocker / "x.log")]))
 
 
-def test_flight_task_fills_the_panel():
+def test_flight_task_fills_the_panel_from_the_flight_topics():
     import asyncio
-    from types import SimpleNamespace
 
     from gcs.core import clock
+    from gcs.core.topic import Topic
+    from gcs.core.types import Setpoint
     from gcs.flight.safety import SafetyConfig, SafetyEnvelope
+    from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, TrackingError
     from gcs.sinks.status import flight_task
 
     trajectory = pytest.importorskip("controllers.trajectory")
-    track = trajectory.make_track("line", altitude_m=5.0, length_m=40.0)
-    ref = trajectory.ReferenceGenerator(track, speed_m_s=3.0).at(5.0)
-    pos = (ref.pos_ned_m[0], ref.pos_ned_m[1] - 0.75, -5.5)       # 0.75 m left, 0.5 m high
+    track = trajectory.make_track("hover", altitude_m=5.0)
+    pos = (0.6, -0.8, -5.5)                                       # 1 m from the hover point, 0.5 m high
     cmd = BciCommand(t_s=0.5, intent=Intent.FORWARD, confidence=0.66, source="sim")
-    law = SimpleNamespace(diagnostics=lambda: {"authority": Authority(t_s=1.0, alpha=0.0, holder="assistant"),
-                                               "bci": cmd})
-    flight = SimpleNamespace(
-        session=SimpleNamespace(state=flying_state(pos_ned_m=pos)), phase="track", last_reference=ref,
-        config=SimpleNamespace(laps=3), result=SimpleNamespace(laps=1), track=track, law=law,
-        envelope=SafetyEnvelope(SafetyConfig(fence="cylinder", fence_radius_m=100.0)))
+    envelope = SafetyEnvelope(SafetyConfig(fence="cylinder", fence_radius_m=100.0))
+    feed = FlightFeed(FlightInfo("shared", track, 3, envelope.config, envelope.fence_margin_m),
+                      vehicle=Topic(), events=Topic(), phase=Topic(), reference=Topic(), tracking=Topic(),
+                      control=Topic(), authority=Topic(), setpoint=Topic(), bci=Topic())
+    feed.vehicle.publish(flying_state(pos_ned_m=pos))
+    feed.phase.publish(FlightPhase.TRACK)
+    # the flight computes the tracking error once: on the hover track, the horizontal distance
+    feed.tracking.publish(TrackingError(1.0, 1.0, 1, 0.0, 1.0, 0.0, 0.5))
+    feed.control.publish(ControlStep(1.0, Setpoint(t_s=1.0), Authority(t_s=1.0, alpha=0.0, holder="assistant"),
+                                     bci=cmd))
     view = StatusView(console=Console(file=io.StringIO(), force_terminal=False), plain_period_s=60)
 
     async def main():
-        task = asyncio.create_task(flight_task(view, period_s=0.25)(flight))
+        task = asyncio.create_task(flight_task(view, period_s=0.25)(feed))
         await asyncio.sleep(1.0)
         task.cancel()
 
     clock.run(main(), speedup=float("inf"))
     line = view.line()
     for needle in ("phase track", "lap 1/3", "authority assistant α=0.00", "bci forward (0.66)",
-                   "cross-track -0.75 m", "alt error 0.50 m", "mode OFFBOARD"):
+                   "cross-track 1.00 m", "alt error 0.50 m", "mode OFFBOARD"):
         assert needle in line, (needle, line)
     margin = 100.0 - math.hypot(pos[0], pos[1])
     assert f"fence margin {margin:.1f} m" in line

@@ -1,0 +1,200 @@
+"""gcs.flight.control.ControlTask: the one task that steps the controller.
+
+A BCI command only wakes it (`wake()`); the wake-up step reuses the last sample and reference, integrates the
+loop time since the previous step and goes out at once; the next regular step integrates only what is left
+of its vehicle dt (floored at MIN_DT_S), so the time integrated equals the time elapsed.
+"""
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import pytest
+
+from controllers.trajectory import ReferenceGenerator, make_track
+from gcs.core import clock
+from gcs.core.topic import Topic
+from gcs.core.types import BciCommand, ControlMode, Intent, Setpoint, VehicleState
+from gcs.flight.control import MIN_DT_S, ControlTask
+from gcs.flight.metrics import TrackingMetrics
+from gcs.flight.pipeline import SharedControl
+from gcs.flight.safety import SafetyConfig, SafetyEnvelope
+from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo
+
+
+class _Session:
+    """What the control task reads of a `VehicleSession`: the newest state and the fresh-sample event."""
+
+    def __init__(self) -> None:
+        self.state = VehicleState(t_s=0.0, pos_ned_m=(0.0, 0.0, -5.0))
+        self.link_ok = True
+        self.position_fresh = asyncio.Event()
+
+    def sample(self, time_boot_ms: int) -> None:
+        self.state = VehicleState(t_s=asyncio.get_running_loop().time(), time_boot_ms=time_boot_ms,
+                                  pos_ned_m=(0.0, 0.0, -5.0))
+        self.position_fresh.set()
+
+
+class _Streamer:
+    def __init__(self) -> None:
+        self.submitted: list[Setpoint] = []
+        self.sent_now: list[float] = []
+
+    def submit(self, sp: Setpoint) -> None:
+        self.submitted.append(sp)
+
+    def send_now(self) -> bool:
+        self.sent_now.append(asyncio.get_running_loop().time())
+        return True
+
+
+class _Recording:
+    """A controller that records who stepped it, when, and with which dt."""
+
+    name = "recording"
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, float, float]] = []     # (task name, t_s, dt_s)
+
+    def step(self, t_s: float, dt_s: float, state: VehicleState, ref) -> ControlStep:  # type: ignore[no-untyped-def]
+        self.calls.append((asyncio.current_task().get_name(), t_s, dt_s))
+        return ControlStep(t_s, Setpoint(t_s=t_s, vel_ned_m_s=(1.0, 0.0, 0.0)))
+
+    def reset(self, state: VehicleState) -> None:
+        pass
+
+
+def _feed(track) -> FlightFeed:  # type: ignore[no-untyped-def]
+    env = SafetyEnvelope()
+    return FlightFeed(FlightInfo("test", track, 1, SafetyConfig(), env.fence_margin_m), Topic(), Topic(), Topic(),
+                      Topic(), Topic(), Topic(), Topic(), Topic(), Topic())
+
+
+def _task(controller) -> tuple[ControlTask, _Session, _Streamer, FlightFeed]:  # type: ignore[no-untyped-def]
+    track = make_track("line", altitude_m=5.0)
+    session, streamer, feed = _Session(), _Streamer(), _feed(track)
+    task = ControlTask(controller, session, streamer, ReferenceGenerator(track, speed_m_s=3.0), SafetyEnvelope(),
+                       feed, TrackingMetrics())
+    return task, session, streamer, feed
+
+
+def test_a_wake_steps_at_once_from_the_control_task_and_time_adds_up():
+    law = _Recording()
+    control, session, streamer, feed = _task(law)
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        run = asyncio.create_task(control.run(), name="control")
+        await asyncio.sleep(0.01)
+        session.sample(1000)                       # first sample: dt 0
+        await asyncio.sleep(0.05)
+        session.sample(1050)                       # 50 ms later on the vehicle clock
+        await asyncio.sleep(0.03)
+        t_wake = loop.time()
+        control.wake()                             # a BCI command, 30 ms after the last step
+        await asyncio.sleep(0.02)
+        session.sample(1100)                       # only 20 ms of this sample's 50 are new
+        await asyncio.sleep(0.05)
+        session.sample(1150)
+        await asyncio.sleep(0.01)
+        control.stop()
+        run.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await run
+        assert streamer.sent_now == [t_wake]       # the wake-up step left at once, at the command's time
+
+    clock.run(main(), float("inf"))
+    assert {name for name, _, _ in law.calls} == {"control"}     # stepped by the control task only
+    assert [dt for _, _, dt in law.calls] == pytest.approx([0.0, 0.05, 0.03, 0.02, 0.05])
+    assert control.steps == 5 and control.wake_steps == 1
+    assert len(streamer.submitted) == 5
+    assert feed.tracking.published == 4 and feed.control.published == 5     # wake-ups are not samples
+
+
+def test_wake_ups_before_a_sample_and_the_floor():
+    law = _Recording()
+    control, session, streamer, _ = _task(law)
+
+    async def main() -> None:
+        run = asyncio.create_task(control.run(), name="control")
+        control.wake()                             # before any step: nothing to step from
+        await asyncio.sleep(0.01)
+        assert law.calls == []
+        session.sample(1000)
+        await asyncio.sleep(0.02)
+        control.wake()
+        await asyncio.sleep(0.02)
+        control.wake()
+        await asyncio.sleep(0.0095)
+        control.wake()                             # 9.5 ms: together 49.5 of the next sample's 50 ms
+        await asyncio.sleep(0.0005)
+        session.sample(1050)
+        await asyncio.sleep(0.01)
+        control.stop()
+        run.cancel()
+
+    clock.run(main(), float("inf"))
+    assert [dt for _, _, dt in law.calls] == pytest.approx([0.0, 0.02, 0.02, 0.0095, MIN_DT_S])
+
+
+def test_shared_control_push_says_when_a_command_changes_the_setpoint():
+    track = make_track("line", altitude_m=5.0)
+    ref = ReferenceGenerator(track, speed_m_s=3.0).at(0.0)
+    state = VehicleState(t_s=10.0, pos_ned_m=(0.0, 0.0, -5.0))
+
+    def cmd(t: float, intent: Intent) -> BciCommand:
+        return BciCommand(t_s=t, intent=intent, confidence=0.9, source="test", label=intent.value)
+
+    shared = SharedControl(ControlMode.SHARED, track=track)
+    assert shared.push(cmd(10.0, Intent.FORWARD), 10.0) is True         # a new intent
+    assert shared.push(cmd(10.5, Intent.FORWARD), 10.5) is False        # a repeat only refreshes it
+    assert shared.push(cmd(10.6, Intent.LEFT), 10.6) is True
+    brain = SharedControl(ControlMode.BRAIN, track=track)
+    assert brain.push(cmd(10.0, Intent.UP), 10.0) and brain.push(cmd(10.5, Intent.UP), 10.5)   # every decision
+    auto = SharedControl(ControlMode.AUTO, track=track)
+    assert auto.push(cmd(10.0, Intent.UP), 10.0) is False              # the assistant ignores the operator
+    assert auto.filter.log.count("accepted") == 1                       # ... but the command is counted
+    step = shared.step(10.7, 0.05, state, ref)
+    assert step.bci is not None and step.bci.intent is Intent.LEFT
+    assert step.authority is not None and step.authority.t_s == 10.7    # on the session clock, not the law's
+    assert step.gains is not None and len(step.gains.kp) == 3
+    assert shared.ticks == 1
+
+
+def test_the_bci_pump_never_steps_the_law():
+    """A shared-control flight on the mock: every controller step runs in the control task."""
+    from bci_adapters.sim import SimOperatorAdapter
+    from bci_adapters.sim_operator import OperatorConfig
+    from gcs.core.loopback import loopback_pair
+    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
+    from gcs.flight.flight import FlightConfig
+    from sitl_mock.runner import MockVehicle
+
+    stepped_by: set[str] = set()
+    lock = threading.Lock()
+
+    async def main():  # type: ignore[no-untyped-def]
+        a, b = loopback_pair()
+        config = FlightConfig(connect=a, track="line", track_dims={"length_m": 40.0}, speed_m_s=3.0,
+                              control="shared", heartbeat_timeout_s=10.0, ready_timeout_s=60.0)
+        operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
+        async with MockVehicle("px4", [b], seed=1, boot_to_armable_s=0.5):
+            flight = build_flight(config, SharedControlSpec(ControlMode.SHARED),
+                                  bci=BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx)))
+            controller = flight.control.controller
+            step0 = controller.step
+
+            def step(*args):  # type: ignore[no-untyped-def]
+                with lock:
+                    stepped_by.add(asyncio.current_task().get_name())
+                return step0(*args)
+
+            controller.step = step
+            return await flight.run(), flight
+
+    result, flight = clock.run(main(), float("inf"))
+    assert result.completed, result.exit_reason
+    assert stepped_by == {"control"}
+    assert flight.control.wake_steps >= 1 and flight.streamer.immediate_sends >= 1
+    assert flight.control.controller.ticks == flight.control.steps == result.samples + flight.control.wake_steps
