@@ -9,8 +9,9 @@ the live terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun`
 bridge (`gcs.sinks.zenoh`, when installed); logging (`gcs.app.logsetup`); running the flight on a loop scaled
 by `--speedup`; finally the one-line outcome and `--summary-json`.
 
-`prepare(args)` does all validation and returns a `Prepared`; `fly_prepared(prep, connect=...)` is the
-coroutine (tests run it in-process against a loopback mock). Must not: contain flight or control logic.
+`prepare(args)` does all validation and returns a `Prepared`; `build_prepared(prep, connect=...)` builds the
+flight and `fly_prepared(prep, flight)` is the coroutine (tests run both in-process against a loopback mock).
+Must not: contain flight or control logic.
 """
 from __future__ import annotations
 
@@ -280,14 +281,12 @@ def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
     return tasks
 
 
-async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
-                       tasks: Sequence[Any] = (), handle_signals: bool = False) -> Any:
-    """Run the prepared flight (on the running loop); `connect` overrides the link (e.g. a LoopbackEnd),
-    `tasks` are more observers of the flight's `FlightFeed`. Returns `(FlightResult, summary dict)`."""
-    import contextlib
+def build_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
+                   tasks: Sequence[Any] = ()) -> Any:
+    """The prepared flight, built by `gcs.flight.build.build_flight` (nothing opened yet). `connect` overrides
+    the link (e.g. a LoopbackEnd); `tasks` are more observers of the flight's `FlightFeed`."""
     import dataclasses
 
-    from gcs.core.errors import FlightError
     from gcs.flight.build import BciSpec, build_flight
     from gcs.flight.topics import FlightPhase
 
@@ -304,7 +303,16 @@ async def fly_prepared(prep: Prepared, *, connect: Any = None, view: Any = None,
         spec = prep.bci_spec
         bci = BciSpec(adapter=lambda context: open_adapter(spec, context), recorder=recorder,
                       start_phase=FlightPhase.TRACK, entered=True, zenoh_endpoint=prep.zenoh_endpoint)
-    flight = build_flight(config, prep.shared_control, bci=bci, tasks=[*observer_tasks(prep, view, sink), *tasks])
+    return build_flight(config, prep.shared_control, bci=bci, tasks=[*observer_tasks(prep, view, sink), *tasks])
+
+
+async def fly_prepared(prep: Prepared, flight: Any, *, handle_signals: bool = False) -> Any:
+    """Fly `flight` (from `build_prepared`) on the running loop: the BCI source is opened first. Returns
+    `(FlightResult, summary dict)`."""
+    import contextlib
+
+    from gcs.core.errors import FlightError
+
     uninstall = flight.abort.install_signal_handlers() if handle_signals else (lambda: None)
     try:
         async with contextlib.AsyncExitStack() as stack:
@@ -362,8 +370,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         if view is not None:
             view.start()
-        result, summary = clock.run(fly_prepared(prep, view=view, sink=sink, handle_signals=True),
-                                    speedup=prep.speedup)
+        async def main() -> Any:
+            return await fly_prepared(prep, build_prepared(prep, view=view, sink=sink), handle_signals=True)
+
+        result, summary = clock.run(main(), speedup=prep.speedup)
     finally:
         if view is not None:
             view.stop()

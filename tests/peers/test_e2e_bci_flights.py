@@ -1,4 +1,4 @@
-"""End-to-end BCI flights through `brainpilot fly`'s composition root (`gcs.app.fly.prepare` + `fly_prepared`).
+"""End-to-end BCI flights through `brainpilot fly`'s path (`gcs.app.fly.prepare`, `build_prepared`, `fly_prepared`).
 
 The flags are parsed by the real `brainpilot` parser and validated by `gcs.app.fly.prepare`; the flight runs
 in-process against the bundled mock (`sitl_mock.runner.MockVehicle`) joined by an in-memory MAVLink pipe on
@@ -27,7 +27,7 @@ import pytest
 from bci_adapters.replay import CSV_HEADER
 from gcs.core import clock
 from gcs.app.cli import build_parser
-from gcs.app.fly import fly_prepared, prepare
+from gcs.app.fly import build_prepared, fly_prepared, prepare
 from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 from tests.support.ports import free_port
@@ -55,6 +55,11 @@ class Run:
     samples: list[Sample] = field(default_factory=list)
     setpoints: list = field(default_factory=list)
     prep: Any = None
+    flight: Any = None
+
+    @property
+    def law(self) -> Any:
+        return self.flight.control.controller
 
     def track_samples(self) -> list[Sample]:
         return [s for s in self.samples if s.phase == "track"]
@@ -67,37 +72,35 @@ def fly_args(*argv: str):  # type: ignore[no-untyped-def]
     return build_parser().parse_args(["fly", "--connect", "udpin:127.0.0.1:1", *argv])
 
 
-def run_flight(argv: list[str], speedup: float, on_sample: Callable[[Sample, Any], None] | None = None,
+def run_flight(argv: list[str], speedup: float, on_sample: Callable[[Sample], None] | None = None,
                seed: int = 0) -> Run:
-    """Validate `argv` like `brainpilot fly`, then fly the mock in-process; sample the vehicle every 0.1 s."""
+    """Validate `argv` like `brainpilot fly`, then fly the mock in-process; sample the flight's topics every
+    0.1 s (an observer task of the flight)."""
     prep = prepare(fly_args(*argv))
     run = Run(None, {}, prep=prep)
 
-    async def probe() -> None:
+    async def probe(feed) -> None:  # type: ignore[no-untyped-def]
         loop = asyncio.get_running_loop()
-        while prep.holder.get("flight") is None:
-            await asyncio.sleep(0.05)
-        flight = prep.holder["flight"]
-        law = prep.law
 
         async def setpoints() -> None:
-            async for sp in flight.streamer.sent.subscribe(maxsize=100000):
+            async for sp in feed.setpoint.subscribe(maxsize=100000):
                 run.setpoints.append(sp)
 
         sp_task = asyncio.create_task(setpoints())
         try:
             while True:
                 now = loop.time()
-                st = flight.session.state
-                out = law.output if law is not None else None
-                cur = law.filter.current(now) if law is not None else None
-                s = Sample(now, flight.phase, tuple(st.pos_ned_m), st.yaw_rad,
-                           out.authority.holder if out is not None else None,
-                           out.authority.alpha if out is not None else None,
-                           cur.intent.value if cur is not None else None)
-                run.samples.append(s)
-                if on_sample is not None:
-                    on_sample(s, flight)
+                st = feed.vehicle.latest()
+                step = feed.control.latest()
+                auth = step.authority if step is not None else None
+                cur = step.bci if step is not None else None    # the filter's current command at that step
+                if st is not None:
+                    s = Sample(now, str(feed.phase.latest()), tuple(st.pos_ned_m), st.yaw_rad,
+                               auth.holder if auth is not None else None, auth.alpha if auth is not None else None,
+                               cur.intent.value if cur is not None else None)
+                    run.samples.append(s)
+                    if on_sample is not None:
+                        on_sample(s)
                 await asyncio.sleep(0.1)
         finally:
             sp_task.cancel()
@@ -105,13 +108,9 @@ def run_flight(argv: list[str], speedup: float, on_sample: Callable[[Sample, Any
     async def main():  # type: ignore[no-untyped-def]
         gcs_end, vehicle_end = loopback_pair()
         async with MockVehicle("px4", [vehicle_end], seed=seed, boot_to_armable_s=0.5):
-            task = asyncio.create_task(probe())
-            try:
-                return await fly_prepared(prep, connect=gcs_end)
-            finally:
-                task.cancel()
+            run.flight = build_prepared(prep, connect=gcs_end, tasks=[probe])
+            return await fly_prepared(prep, run.flight)
 
-    prep.holder["flight"] = None            # set by fly_prepared once the Flight exists
     run.result, run.summary = clock.run(main(), speedup=speedup)
     return run
 
@@ -214,7 +213,7 @@ def _setpoint_key(sp: Any) -> tuple:
 
 def _command_log(run: Run) -> list[tuple]:
     return [(round(e.t_s, 9), e.action, e.reason, e.label, round(float(e.confidence or 0.0), 12))
-            for e in run.prep.law.filter.log.entries]
+            for e in run.law.filter.log.entries]
 
 
 def test_record_then_replay_reproduces_the_setpoint_sequence(tmp_path):
@@ -336,7 +335,7 @@ def test_brain_flight_from_a_pylsl_outlet_in_another_process(kind):
     try:
         run = run_flight(["--control", "brain", "--bci", f"lsl:name={name},source_id={sid},timeout=10",
                           "--track", "hover", "--duration", "20", "--speedup", str(LIVE_SPEEDUP)], LIVE_SPEEDUP,
-                         on_sample=lambda s, flight: outlet.go() if s.phase == "track" else None)
+                         on_sample=lambda s: outlet.go() if s.phase == "track" else None)
     finally:
         outlet.stop()
     wall = time.perf_counter() - wall
@@ -359,7 +358,7 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     def restart() -> None:
         outlets.append(Outlet("markers", name, sid, [("forward", 600.0)], speedup, wait=False))
 
-    def on_sample(s: Sample, flight: Any) -> None:
+    def on_sample(s: Sample) -> None:
         if s.phase != "track":
             return
         events.setdefault("track", s.t_s)
@@ -393,7 +392,7 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     arbiter_stale = run.prep.config.control.switching.score.stale_s
     stale = next(s for s in after_kill if s.bci is None)
     handed = next(s for s in after_kill if s.holder == "assistant")
-    last_cmd = max(e.t_s for e in run.prep.law.filter.log.entries
+    last_cmd = max(e.t_s for e in run.law.filter.log.entries
                    if e.action == "accepted" and e.t_s <= stale.t_s)
     assert last_cmd <= killed + 0.5                      # nothing new arrived once the outlet was gone
     assert stale.t_s - last_cmd <= max_age + 0.3, (stale.t_s - last_cmd)
@@ -407,7 +406,7 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     assert back is not None, "brain input never came back"
     brain_again = next((s for s in run.samples if s.t_s > back.t_s and s.holder == "brain"), None)
     assert brain_again is not None
-    assert run.prep.adapter.losses >= 1 and run.prep.adapter.connections >= 2
+    assert run.flight.bci.adapter.losses >= 1 and run.flight.bci.adapter.connections >= 2
     assert "lsl stream lost" in log_text
     print(f"lsl kill/restart: stale {stale.t_s - last_cmd:.2f} s after the last command (max age {max_age:g} s), "
           f"assistant {handed.t_s - last_cmd:.2f} s after it (arbiter stale age {arbiter_stale:g} s), "
@@ -463,7 +462,7 @@ def test_shared_flight_from_the_keyboard_through_a_pty_and_q_lands():
     feeder = Feeder(lambda key: os.write(master, key.encode()), [("w", 10.0)], speedup)
     marks: dict[str, float] = {}
 
-    def on_sample(s: Sample, flight: Any) -> None:
+    def on_sample(s: Sample) -> None:
         if s.phase != "track":
             return
         feeder.go()
@@ -492,7 +491,7 @@ def test_shared_flight_from_the_keyboard_through_a_pty_and_q_lands():
     assert quiet and all(s.holder == "assistant" for s in quiet)
     assert 16.0 <= r.duration_s <= 17.5, (r.duration_s, marks)       # q typed 16 s into the track
     assert run.samples[-1].phase in ("landing", "landed")
-    assert run.prep.law.filter.log.count("accepted", "land") == 1
+    assert run.law.filter.log.count("accepted", "land") == 1
     print(f"keyboard shared: brain held {brain:.0%} while 'w' was pressed, assistant after; 'q' at "
           f"{r.duration_s:.1f} s on the track -> {r.exit_reason}; wall {wall:.1f} s")
 
@@ -527,7 +526,7 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
         run = run_flight(["--control", "brain", "--bci", f"zenoh:{key},connect={endpoint}", "--track", "hover",
                           "--duration", "20", "--speedup", str(speedup), "--zenoh", tele,
                           "--config", str(_vehicle_config(tmp_path, "e2e"))], speedup,
-                         on_sample=lambda s, flight: feeder.go() if s.phase == "track" else None)
+                         on_sample=lambda s: feeder.go() if s.phase == "track" else None)
     finally:
         feeder.stop()
         viewer.terminate()
@@ -579,7 +578,7 @@ def test_a_single_decoder_land_is_not_enough_two_within_two_seconds_land(tmp_pat
     once = write_replay(tmp_path / "once.csv", sorted(fwd + [(4.25, "land", 0.95)]))
     run = run_flight(["--control", "shared", "--bci", f"replay:{once}", "--duration", "12"], VIRTUAL)
     assert run.result.completed, run.result.exit_reason
-    log = run.prep.law.filter.log
+    log = run.law.filter.log
     assert log.count("gated", "land") == 1 and log.count("accepted", "land") == 0
     twice = write_replay(tmp_path / "twice.csv", sorted(fwd + [(4.25, "land", 0.95), (5.25, "land", 0.95)]))
     run = run_flight(["--control", "shared", "--bci", f"replay:{twice}", "--duration", "12"], VIRTUAL)

@@ -138,11 +138,12 @@ def test_config_file_sets_values_and_flags_override_it(tmp_path):
     fc = prep.flight_config
     assert (fc.connect, fc.track, fc.speed_m_s, fc.altitude_m, fc.stream_hz) == \
         ("udpin:127.0.0.1:14999", "line", 4.0, 7.0, 25.0)
-    assert prep.control == "shared" and prep.adapter is not None and prep.law.filter.max_age_s == 0.8
+    assert prep.control == "shared" and prep.bci_spec == "sim:accuracy=0.8,period=1.0,latency=0.3,seed=2"
+    assert prep.shared_control.command_filter["max_age_s"] == 0.8
     prep = prepare(parse("--speed", "5", "--track", "square", "--control", "auto", "--connect", "tcp:127.0.0.1:5760"))
     fc = prep.flight_config
     assert (fc.connect, fc.track, fc.speed_m_s, fc.altitude_m) == ("tcp:127.0.0.1:5760", "square", 5.0, 7.0)
-    assert prep.control == "auto" and prep.adapter is None          # auto ignores the file's BCI source
+    assert prep.control == "auto" and prep.bci_spec is None         # auto ignores the file's BCI source
     bad = tmp_path / "bad.toml"
     bad.write_text('[track]\nspeed_m_s = "fast"\n')
     with pytest.raises(UserError, match=r"bad.toml: \[track\] speed_m_s"):

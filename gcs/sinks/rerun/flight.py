@@ -1,17 +1,21 @@
 """The Rerun sink riding along a flight: what each topic of the `FlightFeed` becomes in the recording.
 
 Owns: `flight_task(sink)`, an observer task for `gcs.flight.build.build_flight(..., tasks=[...])`. It logs the
-track and the geofence once, then follows the feed: `vehicle` (pose, path, measured velocity), `setpoint`
-(what left, after safety), `tracking` (cross-track and altitude error), `control` (gains, controller
-velocity), `authority` (α, holder, score; switches as events), `bci` (every hygiene-log entry), and
-`events` and `phase` as text. Must not: hold the flight, or raise into it (the sink counts its errors).
+track and the geofence once, then follows `vehicle` (pose, path, measured velocity), `setpoint` (what left,
+after safety), `authority` (α, holder, score; every switch as an event) and `events` (text) as they are
+published; every 1/`sink.control_hz` s of loop time it logs the newest `tracking` error, `control` step (gains,
+controller velocity) and `phase` change, and every 0.1 s the `bci` hygiene-log entries published since (all of
+them; what is left is logged when the flight ends). Must not: hold the flight, or raise into it (the sink
+counts its errors).
 """
 from __future__ import annotations
 
 import asyncio
 
-from gcs.flight.topics import FlightFeed, FlightPhase
-from gcs.sinks.rerun.sink import RerunSink
+from gcs.flight.topics import FlightFeed
+from gcs.sinks.rerun.sink import BCI_LOG_QUEUE, RerunSink
+
+BCI_LOG_PERIOD_S = 0.1
 
 
 def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-untyped-def]
@@ -31,13 +35,37 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
                 sink.log_event(ev.t_s, f"{ev.kind}: {ev.text}",
                                "WARN" if ev.kind in ("link_lost", "statustext") else "INFO")
 
-        def phase(p: FlightPhase) -> None:
-            sink.log_event(loop.time(), f"phase: {p}")
+        async def newest() -> None:
+            period = 1.0 / sink.control_hz if sink.control_hz > 0 else 0.05
+            phase = err = step = None
+            while True:
+                await asyncio.sleep(period)
+                if feed.phase.latest() != phase:
+                    phase = feed.phase.latest()
+                    sink.log_event(loop.time(), f"phase: {phase}")
+                if feed.tracking.latest() is not err:
+                    err = feed.tracking.latest()
+                    sink.log_tracking(err)
+                if feed.control.latest() is not step:
+                    step = feed.control.latest()
+                    sink.log_step(step)
+
+        async def bci_log() -> None:
+            sub = feed.bci.subscribe(maxsize=BCI_LOG_QUEUE)
+            try:
+                while True:
+                    await asyncio.sleep(BCI_LOG_PERIOD_S)
+                    for entry in sub.drain():
+                        sink.log_bci_hygiene(entry)
+            finally:
+                for entry in sub.drain():
+                    sink.log_bci_hygiene(entry)
+                sub.close()
 
         async with asyncio.TaskGroup() as tg:
-            tg.create_task(sink.follow(state=feed.vehicle, setpoint=feed.setpoint, authority=feed.authority,
-                                       tracking=feed.tracking, control=feed.control, bci_log=feed.bci))
+            tg.create_task(sink.follow(state=feed.vehicle, setpoint=feed.setpoint, authority=feed.authority))
             tg.create_task(events())
-            tg.create_task(feed.phase.subscribe(maxsize=16, replay_latest=True).forward(phase))
+            tg.create_task(newest())
+            tg.create_task(bci_log())
 
     return rerun_sink

@@ -33,7 +33,7 @@ from gcs.sinks.rerun.worker import RecordingWriter
 
 log = logging.getLogger(__name__)
 
-BCI_LOG_QUEUE = 4096      # hygiene-log entries a slow follower may have pending (every one is logged)
+BCI_LOG_QUEUE = 4096      # hygiene-log entries that may wait for the flight task (every one is logged)
 
 class RateLimiter:
     """Per-key rate limit on the caller's timestamps (session seconds), averaging exactly `hz`.
@@ -405,21 +405,17 @@ class RerunSink:
 
     async def follow(self, *, state: Topic[VehicleState] | None = None, setpoint: Topic[Setpoint] | None = None,
                      authority: Topic[Authority] | None = None, bci: Topic[BciCommand] | None = None,
-                     tracking: Topic[TrackingError] | None = None, control: Topic[ControlStep] | None = None,
-                     bci_log: Topic[Any] | None = None, maxsize: int = 4) -> None:
-        """Log what these topics publish until they close (a TaskGroup task). `bci_log` carries
-        `bci_adapters.hygiene.LogEntry`s, every one of which is logged (a deep queue, drained at the end).
+                     maxsize: int = 4) -> None:
+        """Log what these topics publish until they close (a TaskGroup task).
 
         Topics drop the oldest value for a slow reader, so this task can never stall a publisher.
         """
-        pairs = [(state, self.log_state, maxsize), (setpoint, self.log_setpoint, maxsize),
-                 (authority, self.log_authority, maxsize), (bci, self.log_bci, maxsize),
-                 (tracking, self.log_tracking, maxsize), (control, self.log_step, maxsize),
-                 (bci_log, self.log_bci_hygiene, BCI_LOG_QUEUE)]
+        pairs = [(state, self.log_state), (setpoint, self.log_setpoint),
+                 (authority, self.log_authority), (bci, self.log_bci)]
         async with asyncio.TaskGroup() as tg:
-            for topic, fn, size in pairs:
+            for topic, fn in pairs:
                 if topic is not None:
-                    tg.create_task(topic.subscribe(maxsize=size).forward(fn))
+                    tg.create_task(topic.subscribe(maxsize=maxsize).forward(fn))
 
     # ------------------------------------------------------------------ lifecycle
     def close(self, timeout_s: float = 10.0) -> None:
