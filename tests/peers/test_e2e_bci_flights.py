@@ -516,7 +516,7 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
 
     # and --zenoh: the flight's telemetry goes out to a viewer process listening on another port
     tele = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"
-    viewer = subprocess.Popen([sys.executable, "-m", "gcs.sinks.zenoh_bridge", "--listen", tele, "--vehicle", "e2e"],
+    viewer = subprocess.Popen([sys.executable, "-m", "gcs.sinks.zenoh", "--listen", tele, "--vehicle", "e2e"],
                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     speedup = LIVE_SPEEDUP
     feeder = Feeder(send, [("forward", 8.0), ("right", 8.0)], speedup)
