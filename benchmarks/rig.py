@@ -217,7 +217,6 @@ def gcs_main(spec: dict) -> None:
     out: dict = {"spec": spec}
 
     async def main() -> None:
-        loop = asyncio.get_running_loop()
         config = FlightConfig(connect=f"udpin:127.0.0.1:{spec['gcs_port']}", track=spec.get("track", "runway"),
                               altitude_m=float(spec.get("altitude_m", 3.0)), duration_s=measure_s + warmup_s + 30.0,
                               control=control, stream_hz=float(spec.get("rate_hz", 20.0)),

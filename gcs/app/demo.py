@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from gcs.core import clock
     from gcs.sinks import rerun as viz
     from gcs.app.experiment import RunSpec, fly_one, run_matrix
-    from gcs.app.report import format_table, group_rows, write_reports
+    from gcs.app.report import format_table, write_reports
 
     if not 0.0 < args.accuracy <= 1.0:
         raise UserError(f"--accuracy: must be in (0, 1], got {args.accuracy:g}")

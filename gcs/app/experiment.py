@@ -50,7 +50,12 @@ class RunSpec:
 
 class _Progress:
     """Follows the vehicle along the track (the flight's `FlightFeed`): unwrapped progress, path and
-    cross-track series (decimated)."""
+    cross-track series (decimated).
+
+    It projects the vehicle with its own previous progress as the hint, not the reference's: a vehicle that
+    lags the reference by more than the track's search window (the brain-only runs near the end of the lap)
+    would otherwise be measured against the wrong stretch. That is why its series is not the flight's
+    `TrackingError` (projected near the reference, as the summary's RMS figures always were)."""
 
     def __init__(self, period_s: float = 0.5) -> None:
         self.period_s = period_s
@@ -281,7 +286,7 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.app.report import format_table, group_rows, write_reports
+    from gcs.app.report import format_table, write_reports
     from gcs.sinks.status import StatusView
 
     _check(args)
