@@ -8,7 +8,7 @@ vehicle down (or holds) whatever ended the flight. Policies during the track liv
 `gcs.flight.supervision`, the control task in `gcs.flight.control`, metrics and the summary in
 `gcs.flight.metrics`; `gcs.flight.build.build_flight` constructs all of it. All timers are loop-clock timers,
 so `gcs.core.clock.ScaledTimeLoop(N)` runs the whole flight N times faster.
-Must not: construct its parts, encode MAVLink (`gcs.link`), clamp setpoints (`gcs.flight.safety`), or block.
+Must not: build the parts it is given, encode MAVLink (`gcs.link`), clamp setpoints (`gcs.flight.safety`), or block.
 """
 from __future__ import annotations
 

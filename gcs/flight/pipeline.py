@@ -191,7 +191,8 @@ class BciPump:
             seen[:] = [t for t in seen if now - t <= LAND_CONFIRM_S] + [now]
             if len(seen) < LAND_CONFIRMATIONS:
                 flog.record(now, "gated", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
-                            confidence=cmd.confidence, detail=f"{len(seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s")
+                            confidence=cmd.confidence,
+                            detail=f"{len(seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s")
                 log.info("BCI land decision %d/%d from %s: waiting for confirmation", len(seen),
                          LAND_CONFIRMATIONS, cmd.source or "bci")
                 return
