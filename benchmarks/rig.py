@@ -4,7 +4,8 @@ Owns the processes a measured flight needs and always ends them: the mock (`SimP
 relay between mock and GCS that timestamps every SET_POSITION_TARGET_LOCAL_NED on arrival (the "mock side"
 of a latency measurement), an optional pylsl outlet pushing up/down markers with their push times, an optional
 CPU burner, and the GCS child (`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.flight.Flight`
-on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real time) and prints one `RESULT {json}` line.
+(built by `gcs.flight.build.build_flight`) on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real
+time) and prints one `RESULT {json}` line.
 
 Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine). These
 are measurement probes, not control logic: the GCS itself still reads only its loop clock.
@@ -236,6 +237,7 @@ def gcs_main(spec: dict) -> None:
     import resource
 
     from gcs.core import clock
+    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
     from gcs.flight.flight import Flight, FlightConfig
 
     measure_s = float(spec.get("measure_s", 20.0))
@@ -247,37 +249,25 @@ def gcs_main(spec: dict) -> None:
     out: dict = {"spec": spec}
 
     async def main() -> None:
-        config = FlightConfig(
-            connect=f"udpin:127.0.0.1:{spec['gcs_port']}",
-            track=spec.get("track", "runway"),
-            altitude_m=float(spec.get("altitude_m", 3.0)),
-            duration_s=measure_s + warmup_s + 30.0,
-            control=control,
-            stream_hz=float(spec.get("rate_hz", 20.0)),
-            budget_bytes_s=spec.get("budget_bytes_s"),
-            signal_action="hold",
-            heartbeat_timeout_s=15.0,
-            ready_timeout_s=30.0,
-        )
-        if spec.get("keep_vehicle_streams"):  # leave the vehicle's default telemetry untrimmed
+        config = FlightConfig(connect=f"udpin:127.0.0.1:{spec['gcs_port']}", track=spec.get("track", "runway"),
+                              altitude_m=float(spec.get("altitude_m", 3.0)), duration_s=measure_s + warmup_s + 30.0,
+                              control=control, stream_hz=float(spec.get("rate_hz", 20.0)),
+                              budget_bytes_s=spec.get("budget_bytes_s"), signal_action="hold",
+                              heartbeat_timeout_s=15.0, ready_timeout_s=30.0)
+        if spec.get("keep_vehicle_streams"):          # leave the vehicle's default telemetry untrimmed
             import dataclasses
 
             config = dataclasses.replace(config, session=dataclasses.replace(config.session, unused_streams=()))
-        law, extra = None, []
+        control_spec, bci, extra = None, None, []
         if control != "autopilot":
-            from bci_adapters import registry
-            from controllers.trajectory import make_track
-            from gcs.flight import pipeline
-
-            track = make_track(config.track, altitude_m=config.altitude_m)
-            law = pipeline.SharedControl(control, track=track)
+            control_spec = SharedControlSpec(control)
             if spec.get("bci"):
-                ctx, holder = pipeline.adapter_context(track, config.speed_m_s, config.altitude_m, law.filter.log)
-                adapter = registry.open_adapter(spec["bci"], ctx)
-                extra.append(pipeline.bci_task(adapter, law))
+                from bci_adapters import registry
+
+                bci = BciSpec(adapter=lambda context: registry.open_adapter(spec["bci"], context))
         sink = None
         if rerun_path:
-            from gcs.sinks import rerun_sink as viz
+            from gcs.sinks import rerun as viz
 
             sink = viz.RerunSink(f"save={rerun_path}")
             extra.append(viz.flight_task(sink))
@@ -294,11 +284,13 @@ def gcs_main(spec: dict) -> None:
         }
         flight: Flight | None = None
 
-        async def measure(fl: Flight) -> None:
+        async def measure(feed) -> None:  # type: ignore[no-untyped-def]
+            fl = flight
+            assert fl is not None
             while fl.phase != "track" or fl.control_task is None:
                 await asyncio.sleep(0.05)
             await asyncio.sleep(warmup_s)
-            ticks0 = getattr(fl.law, "ticks", None)
+            steps0 = fl.control.steps
             n_steps0 = len(probe["step_cpu"])
             up0, down0 = probe["up_bytes"], probe["down_bytes"]
             probe["up_types"].clear()
@@ -316,8 +308,7 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        # SharedControl.on_command then only submits
-                        fl.streamer.send_now = None  # type: ignore[method-assign,assignment]  # hides the method
+                        fl.streamer.send_now = lambda: False    # a woken control step then only submits
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -340,30 +331,18 @@ def gcs_main(spec: dict) -> None:
                 await asyncio.sleep(measure_s)
             w1, c1 = time.monotonic(), time.process_time()
             probe["measuring"] = False
-            out.update(
-                window_wall_s=w1 - w0,
-                window_cpu_s=c1 - c0,
-                window_t0=w0,
-                window_t1=w1,
-                setpoints_sent=fl.streamer.setpoints_sent - sent0,
-                immediate_sends=fl.streamer.immediate_sends - imm0,
-                rate_hz=fl.streamer.rate_hz,
-                requested_rate_hz=fl.streamer.requested_rate_hz,
-                control_steps=len(probe["step_cpu"]) - n_steps0,
-                law_ticks=(getattr(fl.law, "ticks", 0) - ticks0) if ticks0 is not None else None,
-                up_bytes=probe["up_bytes"] - up0,
-                down_bytes=probe["down_bytes"] - down0,
-                up_types=dict(probe["up_types"]),
-                down_types=dict(probe["down_types"]),
-            )
-            fl.request_abort("benchmark window over")
+            out.update(window_wall_s=w1 - w0, window_cpu_s=c1 - c0, window_t0=w0, window_t1=w1,
+                       setpoints_sent=fl.streamer.setpoints_sent - sent0,
+                       immediate_sends=fl.streamer.immediate_sends - imm0,
+                       rate_hz=fl.streamer.rate_hz, requested_rate_hz=fl.streamer.requested_rate_hz,
+                       control_steps=len(probe["step_cpu"]) - n_steps0,
+                       law_ticks=fl.control.steps - steps0,
+                       up_bytes=probe["up_bytes"] - up0, down_bytes=probe["down_bytes"] - down0,
+                       up_types=dict(probe["up_types"]), down_types=dict(probe["down_types"]))
+            fl.abort.request("benchmark window over")
 
         measure.__name__ = "measure"
-        flight = Flight(config, control_law=law, extra_tasks=[*extra, measure])
-        if law is not None:
-            law.fence_margin = flight.envelope.fence_margin_m
-            if spec.get("bci"):
-                holder["flight"] = flight
+        flight = build_flight(config, control_spec, bci=bci, tasks=[*extra, measure])
 
         # ---- probes (wrappers around the GCS's own calls; counted only inside the window) ----
         link = flight.link
@@ -407,7 +386,8 @@ def gcs_main(spec: dict) -> None:
 
             link._on_outgoing = on_outgoing_typed  # type: ignore[method-assign]  # a probe, as above
             link.add_handler(typed)
-        step0 = flight.law.step
+        controller = flight.control.controller
+        step0 = controller.step
 
         def step(*a: Any, **kw: Any) -> Any:
             c = time.thread_time()
@@ -416,15 +396,15 @@ def gcs_main(spec: dict) -> None:
                 probe["step_cpu"].append(time.thread_time() - c)
             return r
 
-        flight.law.step = step  # type: ignore[method-assign]  # a probe around the law's own step
-        if law is not None:
-            on_cmd0 = law.on_command
+        controller.step = step
+        if control_spec is not None:
+            push0 = controller.push
 
-            def on_command(cmd: Any, now_s: float) -> Any:
+            def push(cmd, now_s):  # type: ignore[no-untyped-def]
                 probe["commands"].append((time.monotonic(), cmd.intent.value))
-                return on_cmd0(cmd, now_s)
+                return push0(cmd, now_s)
 
-            law.on_command = on_command  # type: ignore[method-assign]  # a probe around the law's own on_command
+            controller.push = push
         try:
             result = await flight.run()
         finally:

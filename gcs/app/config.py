@@ -201,7 +201,7 @@ def command_filter_kwargs(config: Config) -> dict[str, Any]:
 
 
 def rerun_kwargs(config: Config) -> dict[str, Any]:
-    """Keyword arguments for `gcs.sinks.rerun_sink.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
+    """Keyword arguments for `gcs.sinks.rerun.RerunSink` from `[rerun]` (`RerunSink(**rerun_kwargs(cfg))`)."""
     r = config.rerun
     return {
         "mode": r.mode,

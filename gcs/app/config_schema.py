@@ -26,7 +26,8 @@ from controllers.arbiter import BlendConfig, SwitchingConfig
 from controllers.shared import ControlConfig
 from controllers.trajectory import TRACK_NAMES
 from gcs.core.errors import UserError
-from gcs.flight.flight import LINK_POLICIES, SIGNAL_ACTIONS, FlightConfig
+from gcs.flight.flight import FlightConfig
+from gcs.flight.supervision import LinkPolicy, SignalAction
 from gcs.flight.safety import SafetyConfig
 from gcs.flight.streamer import MIN_RATE_HZ
 from gcs.vehicle.session import SessionConfig
@@ -61,9 +62,7 @@ def _sub(cls: type, doc: str) -> Any:
 
 
 def _check_rerun_mode(value: str) -> str | None:
-    from gcs.sinks.rerun_sink import (
-        parse_rerun_mode,  # light: gcs.sinks.rerun_sink imports rerun only inside its worker
-    )
+    from gcs.sinks.rerun.mode import parse_rerun_mode  # pure: no rerun import
 
     try:
         parse_rerun_mode(value, flag="mode")
@@ -136,9 +135,12 @@ class FlightSection:
         example=120.0,
     )
     speedup: float = _f(1.0, "run every GCS timer this many times faster (--speedup; match the simulator)", gt=0)
-    link_policy: str = _f(default_of(_FC, "link_policy"), "after a link loss: resume | abort", choices=LINK_POLICIES)
+    link_policy: str = _f(
+        str(default_of(_FC, "link_policy")), "after a link loss: resume | abort", choices=tuple(map(str, LinkPolicy))
+    )
     on_signal: str = _f(
-        default_of(_FC, "signal_action"), "what Ctrl-C / SIGTERM does before exit: land | hold", choices=SIGNAL_ACTIONS
+        str(default_of(_FC, "signal_action")), "what Ctrl-C / SIGTERM does before exit: land | hold",
+        choices=tuple(map(str, SignalAction)),
     )
     ready_timeout_s: float = _f(
         default_of(_FC, "ready_timeout_s"),

@@ -290,7 +290,7 @@ def test_control_section_is_the_controllers_config():
 
 
 def test_rerun_kwargs_build_a_sink():
-    from gcs.sinks import rerun_sink as viz
+    from gcs.sinks import rerun as viz
 
     cfg = config.loads_config('[rerun]\nmode = "off"\nstate_hz = 10.0\n')
     sink = viz.RerunSink(**config.rerun_kwargs(cfg))
@@ -356,9 +356,10 @@ def test_set_safety_fence_radius_reaches_the_arbiter(tmp_path, capsys):
     )
     prep = fly.prepare(args)
     assert "fence_radius_m" not in config.to_dict(prep.config)["control"]  # one fence
-    flight = fly.build_flight(prep, connect=loopback_pair()[0])
-    prep.law.step(1.0, 0.05, VehicleState(t_s=1.0, pos_ned_m=(45.0, 0.0, -5.0)), flight.reference.at(0.0))
-    assert prep.law.output.diagnostics["status"].fence_margin_m == pytest.approx(5.0)
+    flight = fly.build_prepared(prep, connect=loopback_pair()[0])
+    law = flight.control.controller
+    law.step(1.0, 0.05, VehicleState(t_s=1.0, pos_ned_m=(45.0, 0.0, -5.0)), flight.control.reference.at(0.0))
+    assert law.output.diagnostics["status"].fence_margin_m == pytest.approx(5.0)
     code, _, err = run_cli(["config", "show", "--set", "control.fence_radius_m=50"], capsys)
     assert code == 2 and "set [safety] fence_radius_m" in err and len(err.strip().splitlines()) == 1
 
