@@ -1,154 +1,37 @@
-"""Byte transports for MAVLink on asyncio: UDP in/out, TCP client, serial (incl. pty), in-process loopback.
+"""Byte transports for MAVLink on asyncio: UDP in/out, TCP client, in-process loopback, and `make_transport`.
 
-Owns: parsing connection URLs (pymavlink style `udpin:H:P`, `udpout:H:P`, `tcp:H:P`, `DEVICE,BAUD`; MAVSDK style
-`udpin://H:P`, `udpout://H:P`, `tcp://H:P`, `tcpout://H:P`, `serial://DEV:BAUD`) and moving datagrams/bytes.
-Every transport has `await open()`, a non-blocking `send(data)`, `set_receiver(cb)` (called on the loop with raw
-bytes) and `close()`. Must not: parse MAVLink, block the loop, or read a clock.
+Owns: `make_transport` (a connection URL, an `Endpoint` or a loopback end → the transport for it; URLs are parsed
+by `gcs.link.urls`, serial devices and ptys are `gcs.link.serial_transport`), UDP (udpin peer pinning, udpout),
+the reconnecting TCP client and the loopback adapter, each implementing `gcs.link.transport_base.Transport`.
+Must not: parse MAVLink, block the loop, or read a clock.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import errno
 import logging
-import os
-import re
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 from gcs.core.errors import UserError
+from gcs.link.serial_transport import SerialTransport
+from gcs.link.transport_base import Transport, TransportBase
+from gcs.link.urls import Endpoint, parse_url
 
 if TYPE_CHECKING:
     from gcs.core.loopback import LoopbackEnd
 
+__all__ = [
+    "Endpoint",
+    "LoopbackTransport",
+    "SerialTransport",
+    "TcpTransport",
+    "Transport",
+    "UdpTransport",
+    "make_transport",
+    "parse_url",
+]
+
 log = logging.getLogger(__name__)
-
-Receiver = Callable[[bytes], None]
-
-_BAUDS = (
-    1200,
-    2400,
-    4800,
-    9600,
-    19200,
-    38400,
-    57600,
-    115200,
-    230400,
-    460800,
-    500000,
-    921600,
-    1000000,
-    1500000,
-    2000000,
-    3000000,
-)
-
-
-class Transport(Protocol):
-    """What the MAVLink codec needs from a link."""
-
-    description: str
-    bytes_sent: int
-    bytes_received: int
-
-    async def open(self) -> None: ...
-    def send(self, data: bytes) -> None: ...
-    def set_receiver(self, callback: Receiver | None) -> None: ...
-    def close(self) -> None: ...
-    @property
-    def connected(self) -> bool: ...
-
-
-@dataclass(frozen=True, slots=True)
-class Endpoint:
-    """A parsed connection URL: kind is udpin | udpout | tcp | tcpin | serial."""
-
-    kind: str
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
-
-
-def parse_url(url: str) -> Endpoint:
-    """Parse a connection URL (both styles); raises UserError naming the problem."""
-    text = url.strip()
-    if not text:
-        raise UserError("--connect: empty connection URL")
-    m = re.fullmatch(r"(udpin|udpout|udp|tcp|tcpout|tcpin|serial)://(.*)", text)
-    if m:
-        scheme, rest = m.groups()
-        if scheme == "serial":
-            dev, sep, baud = rest.rpartition(":")
-            if not sep:
-                dev, baud = rest, "57600"
-            return Endpoint("serial", device=dev, baud=_baud(baud, url))
-        kind = {"udp": "udpin", "tcpout": "tcp"}.get(scheme, scheme)
-        host, port = _host_port(rest, url, default_host="0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
-        return Endpoint(kind, host=host, port=port)
-    m = re.fullmatch(r"(udpin|udpout|udp|tcp|tcpin):(.*)", text)
-    if m:
-        scheme, rest = m.groups()
-        kind = {"udp": "udpin"}.get(scheme, scheme)
-        host, port = _host_port(rest, url, default_host="0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
-        return Endpoint(kind, host=host, port=port)
-    if "," in text:
-        dev, _, baud = text.rpartition(",")
-        return Endpoint("serial", device=dev, baud=_baud(baud, url))
-    if text.startswith("/dev/") or text.upper().startswith("COM"):
-        return Endpoint("serial", device=text, baud=57600)
-    raise UserError(
-        f"--connect {url!r}: unknown connection URL (expected udpin:H:P, udpout:H:P, tcp:H:P, "
-        f"DEVICE,BAUD, udpin://H:P, tcp://H:P or serial://DEV:BAUD)"
-    )
-
-
-def _host_port(rest: str, url: str, default_host: str) -> tuple[str, int]:
-    host, sep, port = rest.rpartition(":")
-    if not sep:
-        raise UserError(f"--connect {url!r}: missing :PORT")
-    try:
-        p = int(port)
-    except ValueError:
-        raise UserError(f"--connect {url!r}: port {port!r} is not a number") from None
-    if not 0 < p < 65536:
-        raise UserError(f"--connect {url!r}: port {p} out of range 1..65535")
-    return host or default_host, p
-
-
-def _baud(text: str, url: str) -> int:
-    try:
-        baud = int(text)
-    except ValueError:
-        raise UserError(f"--connect {url!r}: baud rate {text!r} is not a number") from None
-    if baud not in _BAUDS:
-        raise UserError(f"--connect {url!r}: unsupported baud rate {baud}")
-    return baud
-
-
-class _Base:
-    description = ""
-
-    def __init__(self) -> None:
-        self._receiver: Receiver | None = None
-        self.bytes_sent = 0
-        self.bytes_received = 0
-
-    def set_receiver(self, callback: Receiver | None) -> None:
-        self._receiver = callback
-
-    def _deliver(self, data: bytes) -> None:
-        self.bytes_received += len(data)
-        if self._receiver is not None:
-            self._receiver(data)
 
 
 class _Datagram(asyncio.DatagramProtocol):
@@ -163,7 +46,7 @@ class _Datagram(asyncio.DatagramProtocol):
         log.debug("udp error: %s", exc)
 
 
-class UdpTransport(_Base):
+class UdpTransport(TransportBase):
     """`udpin` binds and answers whoever sent last until told which peer is the vehicle; `udpout` sends to a
     fixed address from an ephemeral port.
 
@@ -254,7 +137,7 @@ class _Stream(asyncio.Protocol):
         self.owner._on_lost()
 
 
-class TcpTransport(_Base):
+class TcpTransport(TransportBase):
     """TCP client that keeps reconnecting (ArduPilot SITL's tcp:5760 accepts one client at a time)."""
 
     def __init__(self, endpoint: Endpoint, retry_s: float = 0.5) -> None:
@@ -314,167 +197,7 @@ class TcpTransport(_Base):
             self._task.cancel()
 
 
-_HANGUP_ERRNOS = (errno.EIO, errno.ENXIO, errno.ENODEV, errno.EBADF)
-
-
-class SerialTransport(_Base):
-    """A serial device or pty opened non-blocking and driven by `loop.add_reader` (no threads).
-
-    A hang-up (USB autopilot rebooted or unplugged, pty whose other side closed: reads return b'' or fail
-    with EIO/ENXIO/ENODEV) closes the device and reopens it every `retry_s` until it is back, as TcpTransport
-    reconnects; `connected` is False meanwhile. Only the first open failing is a UserError.
-    """
-
-    def __init__(self, endpoint: Endpoint, retry_s: float = 0.5) -> None:
-        super().__init__()
-        self.endpoint = endpoint
-        self.description = str(endpoint)
-        self.retry_s = retry_s
-        self._fd: int | None = None
-        self._out = bytearray()
-        self._writing = False
-        self._closed = False
-        self._reopen_task: asyncio.Task[None] | None = None
-        self.hangups = 0
-        self.reopens = 0
-
-    def _open_fd(self) -> int:
-        import termios
-
-        fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        try:
-            attrs = termios.tcgetattr(fd)
-            attrs[0] = 0  # iflag: raw
-            attrs[1] = 0  # oflag
-            attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
-            attrs[3] = 0  # lflag: no echo, non-canonical
-            speed = getattr(termios, f"B{self.endpoint.baud}", termios.B57600)
-            attrs[4] = attrs[5] = speed
-            attrs[6][termios.VMIN] = 0
-            attrs[6][termios.VTIME] = 0
-            termios.tcsetattr(fd, termios.TCSANOW, attrs)
-        except termios.error:
-            pass  # not a tty (e.g. a FIFO in tests): raw bytes still flow
-        return fd
-
-    async def open(self) -> None:
-        try:
-            fd = self._open_fd()
-        except OSError as exc:
-            raise UserError(
-                f"--connect {self.description}: cannot open {self.endpoint.device}: {exc.strerror}"
-            ) from None
-        self._attach(fd)
-
-    def _attach(self, fd: int) -> None:
-        self._fd = fd
-        asyncio.get_running_loop().add_reader(fd, self._on_readable)
-
-    @property
-    def connected(self) -> bool:
-        return self._fd is not None
-
-    def _on_readable(self) -> None:
-        if self._fd is None:
-            return
-        try:
-            data = os.read(self._fd, 4096)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:
-            if exc.errno in _HANGUP_ERRNOS:
-                self._hangup(exc.strerror or str(exc))
-                return
-            raise
-        if not data:  # readable but nothing to read: end of file, the device is gone
-            self._hangup("end of file")
-            return
-        self._deliver(data)
-
-    def _hangup(self, why: str) -> None:
-        """Close the dead device (a reader on it would spin the loop) and keep reopening it."""
-        self.hangups += 1
-        log.warning("serial %s hung up (%s); reopening every %g s", self.description, why, self.retry_s)
-        self._detach()
-        self._out.clear()
-        if not self._closed and (self._reopen_task is None or self._reopen_task.done()):
-            self._reopen_task = asyncio.get_running_loop().create_task(
-                self._reopen(), name=f"serial reopen {self.description}"
-            )
-
-    async def _reopen(self) -> None:
-        while not self._closed and self._fd is None:
-            await asyncio.sleep(self.retry_s)
-            if self._closed:
-                return
-            try:
-                fd = self._open_fd()
-            except OSError as exc:
-                log.debug("serial reopen %s: %s", self.description, exc.strerror or exc)
-                continue
-            except Exception:  # never let the reopen loop die silently (it is not in a TaskGroup)
-                log.exception("serial %s: unexpected error on reopen", self.description)
-                continue
-            self.reopens += 1
-            log.info("serial %s reopened", self.description)
-            self._attach(fd)
-
-    def send(self, data: bytes) -> None:
-        if self._fd is None:
-            return
-        self.bytes_sent += len(data)
-        if len(self._out) > 64 * 1024:
-            return
-        self._out += data
-        self._flush()
-
-    def _flush(self) -> None:
-        if self._fd is None:
-            return
-        while self._out:
-            try:
-                n = os.write(self._fd, self._out)
-            except BlockingIOError:
-                n = 0
-            except OSError as exc:
-                if exc.errno in _HANGUP_ERRNOS:
-                    self._hangup(exc.strerror or str(exc))
-                    return
-                log.warning("serial write %s: %s", self.description, exc)
-                self._out.clear()
-                n = 0
-            if n == 0:
-                break
-            del self._out[:n]
-        loop = asyncio.get_running_loop()
-        if self._out and not self._writing:
-            loop.add_writer(self._fd, self._flush)
-            self._writing = True
-        elif not self._out and self._writing:
-            loop.remove_writer(self._fd)
-            self._writing = False
-
-    def _detach(self) -> None:
-        if self._fd is None:
-            return
-        fd, self._fd = self._fd, None
-        with contextlib.suppress(Exception):
-            loop = asyncio.get_running_loop()
-            loop.remove_reader(fd)
-            if self._writing:
-                loop.remove_writer(fd)
-        self._writing = False
-        with contextlib.suppress(OSError):
-            os.close(fd)
-
-    def close(self) -> None:
-        self._closed = True
-        if self._reopen_task is not None:
-            self._reopen_task.cancel()
-        self._detach()
-
-
-class LoopbackTransport(_Base):
+class LoopbackTransport(TransportBase):
     """Adapts a `gcs.core.loopback.LoopbackEnd` (in-process flights, any loop incl. virtual time)."""
 
     def __init__(self, end: LoopbackEnd) -> None:
