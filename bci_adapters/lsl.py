@@ -199,7 +199,7 @@ class SampleDecoder:
             raise ValueError(f"expected a label, got {text!r}")
         text = text.strip()
         if text.startswith("{"):
-            from .replay import RecordError, parse_record
+            from .replay_format import RecordError, parse_record
 
             try:
                 obj = json.loads(text)

@@ -5,7 +5,7 @@ Spec: `zenoh:KEYEXPR[,connect=ENDPOINT][,listen=ENDPOINT]` (several endpoints jo
 through the explicit endpoints (default `connect=tcp/127.0.0.1:7447`, or `--zenoh ENDPOINT` passed in as
 `AdapterContext.extra["zenoh_endpoint"]`).
 
-Payload: one UTF-8 JSON object per sample, the replay record schema (see `bci_adapters.replay`):
+Payload: one UTF-8 JSON object per sample, the replay record schema (see `bci_adapters.replay_format`):
 `{"label": "left", "confidence": 0.8, "probabilities": {...}, "t_s": <publisher clock, s>, "source": "...",
 "version": 1}`; only `label` is required (confidence defaults to 1). The command's `t_s` is the arrival time
 on the session clock; the publisher's `t_s` is kept as `raw_timestamp` (the two clocks are unrelated).
@@ -86,7 +86,7 @@ def make_config(connect: Iterable[str] = (), listen: Iterable[str] = ()) -> Any:
 
 def decode_payload(data: bytes) -> dict[str, Any]:
     """Bytes → a validated record dict; ValueError(field, message) style RecordError on bad input."""
-    from .replay import RecordError, parse_record
+    from .replay_format import RecordError, parse_record
 
     try:
         obj = json.loads(data.decode("utf-8"))
@@ -210,7 +210,7 @@ class ZenohAdapter:
             pass
 
     def _on_payload(self, data: bytes) -> None:
-        from .replay import RecordError
+        from .replay_format import RecordError
 
         assert self._loop is not None and self._queue is not None
         now = self._loop.time()
@@ -258,7 +258,7 @@ def encode(
     source: str | None = None,
 ) -> bytes:
     """Validate and serialise one command in the payload schema (RecordError on bad input)."""
-    from .replay import parse_record
+    from .replay_format import parse_record
 
     rec: dict[str, Any] = {"label": label, "confidence": confidence, "t_s": 0.0 if t_s is None else t_s}
     if probabilities:
@@ -407,7 +407,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _stdin_commands(stream: Any) -> Iterable[dict[str, Any]]:
-    from .replay import RecordError
+    from .replay_format import RecordError
 
     for lineno, line in enumerate(stream, 1):
         line = line.strip()
@@ -432,7 +432,7 @@ def _stdin_commands(stream: Any) -> Iterable[dict[str, Any]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .replay import RecordError, load
+    from .replay_format import RecordError, load
 
     try:
         check_keyexpr(args.keyexpr)
