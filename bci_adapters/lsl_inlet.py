@@ -1,0 +1,240 @@
+"""The pylsl edge of `bci_adapters.lsl`: liblsl's configuration and the body of the adapter's inlet thread.
+
+Owns: keeping liblsl's INFO lines off stderr (`quiet_liblsl`, `user_lsl_config`) and `InletReader`, the only
+code that calls blocking pylsl functions: it resolves the stream (always with a timeout, so it never blocks
+forever), refuses to pick one of several different matching outlets, opens the inlet, reads the stream's
+description into a `SampleDecoder`, refreshes the time correction, pulls samples with short timeouts, notices
+silence and loss, and hands everything to the event loop through `loop.call_soon_threadsafe`.
+Must not: decode or judge samples, touch the adapter's queue or `CommandLog`, or read the loop's clock (the
+adapter's handlers, on the loop, do all of that).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import tempfile
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from gcs.core.types import Intent
+
+from .lsl_decode import SampleDecoder
+
+RESOLVE_CHUNK_S = 0.3  # one resolve round (minimum=0: liblsl waits it out; minimum=1 overstays)
+PULL_TIMEOUT_S = 0.1
+CORRECTION_REFRESH_S = 5.0
+
+
+# liblsl logs to stderr (loguru) at INFO unless configured otherwise, so its first use in a process prints
+# "... api_config.cpp:126   INFO| Loaded default config". That line appears only when liblsl finds no
+# configuration and runs on its defaults; we then hand it those same defaults with the log level lowered to
+# loguru's WARNING (-1): liblsl's warnings and errors (a socket it cannot open, a broken transmission) still
+# show, its INFO lines do not. A configuration of the user's (LSLAPICFG, or lsl_api.cfg in the working
+# directory, ~/lsl_api/ or /etc/lsl_api/: liblsl's search order) is left alone, its log level included;
+# `[log] level = 0` there brings the INFO lines back.
+LIBLSL_QUIET_CONFIG = "[log]\nlevel = -1\n"
+LIBLSL_CONFIG_FILES = ("lsl_api.cfg", "~/lsl_api/lsl_api.cfg", "/etc/lsl_api/lsl_api.cfg")
+_liblsl_quieted = False
+
+
+def user_lsl_config() -> str | None:
+    """The LSL configuration of the user's that liblsl would read in this process (None: liblsl's defaults)."""
+    env = os.environ.get("LSLAPICFG")
+    if env:
+        return env
+    for name in LIBLSL_CONFIG_FILES:
+        path = os.path.expanduser(name)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def quiet_liblsl() -> None:
+    """Keep liblsl's INFO lines off stderr (see LIBLSL_QUIET_CONFIG); call before this process first uses LSL.
+
+    Once per process; a no-op where the user has an LSL configuration or liblsl has already read its own.
+    Raises ImportError without pylsl.
+    """
+    global _liblsl_quieted
+    import pylsl
+
+    if _liblsl_quieted:
+        return
+    _liblsl_quieted = True
+    if user_lsl_config() is not None:
+        return
+    set_config_content = getattr(pylsl, "set_config_content", None)  # pylsl >= 1.18.2 on liblsl >= 1.17.6
+    if set_config_content is not None:
+        try:
+            set_config_content(LIBLSL_QUIET_CONFIG)
+            return
+        except RuntimeError:  # pylsl on an older liblsl (PYLSL_LIB): fall through
+            pass
+    # Older pylsl or liblsl: LSLAPICFG, which liblsl reads once, when it loads its configuration. Set it only
+    # while protocol_version() makes liblsl do that, so no child process inherits it.
+    with tempfile.NamedTemporaryFile("w", prefix="brainpilot-liblsl-", suffix=".cfg", delete=False) as f:
+        f.write(LIBLSL_QUIET_CONFIG)
+    os.environ["LSLAPICFG"] = f.name
+    try:
+        pylsl.protocol_version()
+    finally:
+        del os.environ["LSLAPICFG"]
+        os.unlink(f.name)
+
+
+class InletReader:
+    """The body of the adapter's thread: `run` resolves, opens and reads the stream until `stop` is set.
+
+    Everything it sees is posted to the loop, to the handlers it was built with: `on_event(kind, detail)`
+    (error, silent, resumed), `on_connected(decoder, desc)`, `on_lost(detail)` and `on_sample(sample, stamp,
+    correction)`; it returns early once the loop is closed. The stream first opened (source_id, host) is
+    remembered for the reader's life, across reconnects and runs.
+    """
+
+    def __init__(
+        self,
+        *,
+        on_event: Callable[[str, str], None],
+        on_connected: Callable[[SampleDecoder, str], None],
+        on_lost: Callable[[str], None],
+        on_sample: Callable[[list[Any], float, float], None],
+    ) -> None:
+        self._on_event = on_event
+        self._on_connected = on_connected
+        self._on_lost = on_lost
+        self._on_sample = on_sample
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._pinned: tuple[str, str] | None = None  # (source_id, host) of the stream first opened
+        self._ambiguous_reported: tuple | None = None
+
+    def _post(self, fn: Any, *args: Any) -> bool:
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return False
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # loop closed meanwhile
+            return False
+        return True
+
+    def run(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        stop: threading.Event,
+        pred: str,
+        *,
+        classes: tuple[str, ...] | None,
+        code_map: dict[int, Intent] | None,
+        silence_s: float,
+    ) -> None:
+        """Read the stream matching the LSL predicate `pred` until `stop` is set or `loop` is closed."""
+        import pylsl
+        from pylsl.util import LostError
+
+        self._loop = loop
+        while not stop.is_set():
+            try:
+                infos = pylsl.resolve_bypred(pred, 0, RESOLVE_CHUNK_S)
+            except Exception as exc:  # noqa: BLE001 - report, back off, retry
+                self._post(self._on_event, "error", f"resolve failed: {exc}")
+                stop.wait(RESOLVE_CHUNK_S)
+                continue
+            if not infos:
+                continue
+            infos = self._choose(infos, pred)
+            if not infos:
+                stop.wait(RESOLVE_CHUNK_S)
+                continue
+            inlet = None
+            try:
+                inlet = pylsl.StreamInlet(infos[0], max_buflen=30, recover=False)
+                info = inlet.info(timeout=2.0)
+                if self._pinned is None:
+                    self._pinned = (info.source_id(), info.hostname())
+                channel_labels = []
+                ch = info.desc().child("channels").child("channel")
+                while not ch.empty():
+                    channel_labels.append(ch.child_value("label"))
+                    ch = ch.next_sibling()
+                decoder = SampleDecoder(
+                    info.channel_format(),
+                    info.channel_count(),
+                    channel_labels,
+                    classes,
+                    code_map,
+                    nominal_srate=info.nominal_srate(),
+                )
+                correction = inlet.time_correction(timeout=2.0)
+                corrected_at = pylsl.local_clock()
+                desc = (
+                    f"name={info.name()!r} type={info.type()!r} source_id={info.source_id()!r} "
+                    f"channels={info.channel_count()} kind={decoder.kind} classes={list(decoder.classes)} "
+                    f"time_correction={correction:+.6f} s"
+                )
+                if decoder.problem:
+                    desc += f" PROBLEM: {decoder.problem}"
+                self._post(self._on_connected, decoder, desc)
+                last_sample = pylsl.local_clock()
+                silent = False
+                while not stop.is_set():
+                    sample, stamp = inlet.pull_sample(timeout=PULL_TIMEOUT_S)
+                    now = pylsl.local_clock()
+                    if sample is None:
+                        if not silent and now - last_sample > silence_s:
+                            silent = True
+                            self._post(self._on_event, "silent", f"no sample for {silence_s:g} s")
+                        continue
+                    if silent:
+                        silent = False
+                        self._post(self._on_event, "resumed", "samples again")
+                    last_sample = now
+                    if now - corrected_at > CORRECTION_REFRESH_S:
+                        try:
+                            correction = inlet.time_correction(timeout=0.5)
+                        except Exception:  # noqa: BLE001 - keep the last correction
+                            pass
+                        corrected_at = now
+                    if not self._post(self._on_sample, list(sample), float(stamp), float(correction)):
+                        return
+            except LostError:
+                self._post(self._on_lost, "inlet lost (outlet gone)")
+            except Exception as exc:  # noqa: BLE001 - any pylsl failure = stream loss
+                self._post(self._on_lost, f"{type(exc).__name__}: {exc}")
+                stop.wait(RESOLVE_CHUNK_S)
+            finally:
+                if inlet is not None:
+                    try:
+                        inlet.close_stream()
+                    except Exception:  # noqa: BLE001
+                        pass
+                    del inlet
+
+    def _choose(self, infos: list[Any], pred: str) -> list[Any]:
+        """The one stream to open, or [] (reported once) when several different outlets match: OpenViBE's
+        Acquisition Server and its LSL Export box are both `openvibeMarkers` by default, and following the
+        experiment's cue stimulations instead of the classifier must never happen silently. A stream seen
+        before (same source_id and host) wins over newcomers."""
+        ident = {(i.source_id(), i.hostname(), i.uid()): i for i in infos}
+        if len(ident) == 1:
+            self._ambiguous_reported = None
+            return [infos[0]]
+        if self._pinned is not None:
+            same = [i for (sid, host, _), i in ident.items() if (sid, host) == self._pinned and sid]
+            if len(same) == 1:
+                return same
+        key = tuple(sorted(ident))
+        if key != self._ambiguous_reported:
+            self._ambiguous_reported = key
+            listed = "; ".join(
+                f"name={i.name()!r} type={i.type()!r} source_id={i.source_id()!r} host={i.hostname()!r}"
+                for i in ident.values()
+            )
+            self._post(
+                self._on_event,
+                "error",
+                f"{len(ident)} LSL streams match {pred}: {listed}; "
+                f"give source_id= or a unique stream name (not connecting)",
+            )
+        return []
