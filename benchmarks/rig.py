@@ -249,12 +249,19 @@ def gcs_main(spec: dict) -> None:
     out: dict = {"spec": spec}
 
     async def main() -> None:
-        config = FlightConfig(connect=f"udpin:127.0.0.1:{spec['gcs_port']}", track=spec.get("track", "runway"),
-                              altitude_m=float(spec.get("altitude_m", 3.0)), duration_s=measure_s + warmup_s + 30.0,
-                              control=control, stream_hz=float(spec.get("rate_hz", 20.0)),
-                              budget_bytes_s=spec.get("budget_bytes_s"), signal_action="hold",
-                              heartbeat_timeout_s=15.0, ready_timeout_s=30.0)
-        if spec.get("keep_vehicle_streams"):          # leave the vehicle's default telemetry untrimmed
+        config = FlightConfig(
+            connect=f"udpin:127.0.0.1:{spec['gcs_port']}",
+            track=spec.get("track", "runway"),
+            altitude_m=float(spec.get("altitude_m", 3.0)),
+            duration_s=measure_s + warmup_s + 30.0,
+            control=control,
+            stream_hz=float(spec.get("rate_hz", 20.0)),
+            budget_bytes_s=spec.get("budget_bytes_s"),
+            signal_action="hold",
+            heartbeat_timeout_s=15.0,
+            ready_timeout_s=30.0,
+        )
+        if spec.get("keep_vehicle_streams"):  # leave the vehicle's default telemetry untrimmed
             import dataclasses
 
             config = dataclasses.replace(config, session=dataclasses.replace(config.session, unused_streams=()))
@@ -308,7 +315,7 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        fl.streamer.send_now = lambda: False    # a woken control step then only submits
+                        fl.streamer.send_now = lambda: False  # a woken control step then only submits
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -331,14 +338,22 @@ def gcs_main(spec: dict) -> None:
                 await asyncio.sleep(measure_s)
             w1, c1 = time.monotonic(), time.process_time()
             probe["measuring"] = False
-            out.update(window_wall_s=w1 - w0, window_cpu_s=c1 - c0, window_t0=w0, window_t1=w1,
-                       setpoints_sent=fl.streamer.setpoints_sent - sent0,
-                       immediate_sends=fl.streamer.immediate_sends - imm0,
-                       rate_hz=fl.streamer.rate_hz, requested_rate_hz=fl.streamer.requested_rate_hz,
-                       control_steps=len(probe["step_cpu"]) - n_steps0,
-                       law_ticks=fl.control.steps - steps0,
-                       up_bytes=probe["up_bytes"] - up0, down_bytes=probe["down_bytes"] - down0,
-                       up_types=dict(probe["up_types"]), down_types=dict(probe["down_types"]))
+            out.update(
+                window_wall_s=w1 - w0,
+                window_cpu_s=c1 - c0,
+                window_t0=w0,
+                window_t1=w1,
+                setpoints_sent=fl.streamer.setpoints_sent - sent0,
+                immediate_sends=fl.streamer.immediate_sends - imm0,
+                rate_hz=fl.streamer.rate_hz,
+                requested_rate_hz=fl.streamer.requested_rate_hz,
+                control_steps=len(probe["step_cpu"]) - n_steps0,
+                law_ticks=fl.control.steps - steps0,
+                up_bytes=probe["up_bytes"] - up0,
+                down_bytes=probe["down_bytes"] - down0,
+                up_types=dict(probe["up_types"]),
+                down_types=dict(probe["down_types"]),
+            )
             fl.abort.request("benchmark window over")
 
         measure.__name__ = "measure"

@@ -110,9 +110,9 @@ class SwitchingConfig:
 
 @dataclass(frozen=True, slots=True)
 class ArbiterState:
-    holder: AuthorityHolder = AuthorityHolder.ASSISTANT   # BRAIN | ASSISTANT (BLEND for the blend arbiter)
-    since_switch_s: float = 0.0          # time since the last switch (the start counts as one)
-    t_s: float = 0.0                     # arbiter's elapsed time
+    holder: AuthorityHolder = AuthorityHolder.ASSISTANT  # BRAIN | ASSISTANT (BLEND for the blend arbiter)
+    since_switch_s: float = 0.0  # time since the last switch (the start counts as one)
+    t_s: float = 0.0  # arbiter's elapsed time
     switches: int = 0
     alpha: float = 0.0  # blend only
 
@@ -150,10 +150,16 @@ class SwitchingArbiter:
             else:
                 reason = "assistant holds"
         switched = holder != state.holder
-        new = ArbiterState(holder, 0.0 if switched else since, t, state.switches + int(switched),
-                           1.0 if holder == AuthorityHolder.BRAIN else 0.0)
-        auth = Authority(t, new.alpha, holder, score, reason,
-                         {"switched": switched, "components": comp, "switches": new.switches})
+        new = ArbiterState(
+            holder,
+            0.0 if switched else since,
+            t,
+            state.switches + int(switched),
+            1.0 if holder == AuthorityHolder.BRAIN else 0.0,
+        )
+        auth = Authority(
+            t, new.alpha, holder, score, reason, {"switched": switched, "components": comp, "switches": new.switches}
+        )
         return new, auth
 
 
@@ -199,8 +205,14 @@ class BlendArbiter:
         majority = AuthorityHolder.BRAIN if alpha >= 0.5 else AuthorityHolder.ASSISTANT
         # a blend never switches: authority moves continuously (switches stays 0)
         new = ArbiterState(AuthorityHolder.BLEND, state.since_switch_s + dt_s, t, state.switches, alpha)
-        auth = Authority(t, alpha, AuthorityHolder.BLEND, score, reason,
-                         {"switched": False, "components": comp, "majority": majority, "switches": new.switches})
+        auth = Authority(
+            t,
+            alpha,
+            AuthorityHolder.BLEND,
+            score,
+            reason,
+            {"switched": False, "components": comp, "majority": majority, "switches": new.switches},
+        )
         return new, auth
 
 

@@ -108,8 +108,9 @@ class ControlLaw:
         arb = self.blending.initial_state() if self.mode is ControlMode.BLEND else self.switching.initial_state()
         if self.mode is ControlMode.BRAIN:
             arb = replace(arb, holder=AuthorityHolder.BRAIN, alpha=1.0)
-        return ControlLawState(assistant=self.assistant.initial_state(),
-                               brain=self.pilot.initial_state(heading_rad=yaw_rad), arbiter=arb)
+        return ControlLawState(
+            assistant=self.assistant.initial_state(), brain=self.pilot.initial_state(heading_rad=yaw_rad), arbiter=arb
+        )
 
     def status(
         self, state: ControlLawState, ref: Reference, pos: Vec3, vel: Vec3, fence_margin_m: float | None

@@ -1,4 +1,5 @@
 """`python -m sitl_mock` = `brainpilot sim` (see sitl_mock.cli)."""
+
 import sys
 
 from sitl_mock.cli import main

@@ -4,6 +4,7 @@ Owns: the command's flags, their validation (one line naming the flag, exit 2), 
 endpoints, and one log line per mode change, arming and failsafe. Must not: contain vehicle logic (runner,
 endpoint, autopilot do).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,37 +37,78 @@ def _number(flag: str, value: float, lo: float, hi: float, lo_open: bool = False
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
-                        help="personality: PX4 (heartbeat autopilot 12, streams at once on UDP) or ArduPilot "
-                             "(autopilot 3, sends only HEARTBEAT until streams are requested); default px4")
-    parser.add_argument("--mavlink", action="append", metavar="URL", default=None,
-                        help="endpoint, repeatable, replaces the defaults: udpout:HOST:PORT (send first), "
-                             "udpin:HOST:PORT (bind, answer the last sender), tcpin:HOST:PORT (server; port 0 "
-                             "picks one, printed at startup), DEVICE,BAUD (serial/pty). Defaults: px4 -> "
-                             "udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550; ardupilot -> tcpin:127.0.0.1:5760")
-    parser.add_argument("--speedup", type=float, default=1.0, metavar="N",
-                        help="run simulated time N times faster than wall time (default 1); a GCS should use "
-                             "the same speedup")
-    parser.add_argument("--home", metavar="LAT,LON,ALT", default=None,
-                        help="home position, degrees and metres AMSL (default: the real SITL's home, "
-                             "Zurich for px4, CMAC for ardupilot)")
-    parser.add_argument("--wind", metavar="N,E,D", default="0,0,0",
-                        help="steady wind, air velocity NED in m/s (default 0,0,0)")
-    parser.add_argument("--gust", type=float, default=0.0, metavar="M_S",
-                        help="gust strength, RMS m/s per horizontal axis (default 0)")
-    parser.add_argument("--loss", type=float, default=0.0, metavar="P",
-                        help="drop probability per packet, each direction, every endpoint (default 0)")
-    parser.add_argument("--latency", type=float, default=0.0, metavar="S",
-                        help="one-way delay in simulated seconds, each direction (default 0)")
-    parser.add_argument("--seed", type=int, default=0, metavar="N",
-                        help="random seed for sensor noise, gusts and link loss (default 0)")
-    parser.add_argument("--local-offset", metavar="N,E,D", default="0,0,0", dest="local_offset",
-                        help="where the vehicle sits in its own local frame (LOCAL_POSITION_NED) on the ground, "
-                             "m: as when it was carried after its EKF origin was set, or the baro drifted "
-                             "(default 0,0,0)")
-    parser.add_argument("--boot-time", type=float, default=None, metavar="S", dest="boot_time",
-                        help="simulated seconds from boot until the vehicle is armable (default: the "
-                             "autopilot personality's own figure)")
+    parser.add_argument(
+        "--autopilot",
+        choices=("px4", "ardupilot"),
+        default="px4",
+        help="personality: PX4 (heartbeat autopilot 12, streams at once on UDP) or ArduPilot "
+        "(autopilot 3, sends only HEARTBEAT until streams are requested); default px4",
+    )
+    parser.add_argument(
+        "--mavlink",
+        action="append",
+        metavar="URL",
+        default=None,
+        help="endpoint, repeatable, replaces the defaults: udpout:HOST:PORT (send first), "
+        "udpin:HOST:PORT (bind, answer the last sender), tcpin:HOST:PORT (server; port 0 "
+        "picks one, printed at startup), DEVICE,BAUD (serial/pty). Defaults: px4 -> "
+        "udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550; ardupilot -> tcpin:127.0.0.1:5760",
+    )
+    parser.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="N",
+        help="run simulated time N times faster than wall time (default 1); a GCS should use the same speedup",
+    )
+    parser.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT",
+        default=None,
+        help="home position, degrees and metres AMSL (default: the real SITL's home, "
+        "Zurich for px4, CMAC for ardupilot)",
+    )
+    parser.add_argument(
+        "--wind", metavar="N,E,D", default="0,0,0", help="steady wind, air velocity NED in m/s (default 0,0,0)"
+    )
+    parser.add_argument(
+        "--gust", type=float, default=0.0, metavar="M_S", help="gust strength, RMS m/s per horizontal axis (default 0)"
+    )
+    parser.add_argument(
+        "--loss",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="drop probability per packet, each direction, every endpoint (default 0)",
+    )
+    parser.add_argument(
+        "--latency",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="one-way delay in simulated seconds, each direction (default 0)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, metavar="N", help="random seed for sensor noise, gusts and link loss (default 0)"
+    )
+    parser.add_argument(
+        "--local-offset",
+        metavar="N,E,D",
+        default="0,0,0",
+        dest="local_offset",
+        help="where the vehicle sits in its own local frame (LOCAL_POSITION_NED) on the ground, "
+        "m: as when it was carried after its EKF origin was set, or the baro drifted "
+        "(default 0,0,0)",
+    )
+    parser.add_argument(
+        "--boot-time",
+        type=float,
+        default=None,
+        metavar="S",
+        dest="boot_time",
+        help="simulated seconds from boot until the vehicle is armable (default: the "
+        "autopilot personality's own figure)",
+    )
 
 
 def _validate(args: argparse.Namespace) -> dict:
@@ -95,8 +137,16 @@ def _validate(args: argparse.Namespace) -> dict:
     urls = args.mavlink
     for url in urls or ():
         parse_url(url)
-    return dict(speedup=speedup, home=home, wind=wind, gust=gust, loss=loss, latency=latency, urls=urls,
-                local_offset=local_offset)
+    return dict(
+        speedup=speedup,
+        home=home,
+        wind=wind,
+        gust=gust,
+        loss=loss,
+        latency=latency,
+        urls=urls,
+        local_offset=local_offset,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -128,21 +178,32 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
     def on_event(t_s: float, text: str) -> None:
         _say(f"sitl_mock [{t_s:9.2f} s] {text}")
 
-    vehicle = MockVehicle(args.autopilot, opts["urls"], home=opts["home"], seed=args.seed, wind=opts["wind"],
-                          gust=opts["gust"], loss=opts["loss"], latency_s=opts["latency"],
-                          boot_to_armable_s=args.boot_time, on_event=on_event,
-                          local_offset_ned_m=opts["local_offset"])
+    vehicle = MockVehicle(
+        args.autopilot,
+        opts["urls"],
+        home=opts["home"],
+        seed=args.seed,
+        wind=opts["wind"],
+        gust=opts["gust"],
+        loss=opts["loss"],
+        latency_s=opts["latency"],
+        boot_to_armable_s=args.boot_time,
+        on_event=on_event,
+        local_offset_ned_m=opts["local_offset"],
+    )
     await vehicle.start()
     try:
         lat, lon, alt = vehicle.home
-        _say(f"sitl_mock: {args.autopilot} vehicle up (sysid 1, home {lat:.6f},{lon:.6f},{alt:.1f}, "
-             f"speedup {opts['speedup']:g}x, seed {args.seed}); MAVLink on {' '.join(vehicle.endpoints())}")
+        _say(
+            f"sitl_mock: {args.autopilot} vehicle up (sysid 1, home {lat:.6f},{lon:.6f},{alt:.1f}, "
+            f"speedup {opts['speedup']:g}x, seed {args.seed}); MAVLink on {' '.join(vehicle.endpoints())}"
+        )
         waiter = asyncio.ensure_future(stop.wait())
         runner = asyncio.ensure_future(vehicle.wait())
         done, _ = await asyncio.wait({waiter, runner}, return_when=asyncio.FIRST_COMPLETED)
         waiter.cancel()
         if runner in done:
-            runner.result()                      # surfaces a crash of the vehicle task
+            runner.result()  # surfaces a crash of the vehicle task
         else:
             runner.cancel()
     finally:
@@ -152,8 +213,9 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl_mock", description="the bundled mock autopilot "
-                                     "(same as `brainpilot sim`)")
+    parser = argparse.ArgumentParser(
+        prog="python -m sitl_mock", description="the bundled mock autopilot (same as `brainpilot sim`)"
+    )
     configure(parser)
     args = parser.parse_args(argv)
     try:

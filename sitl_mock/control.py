@@ -21,6 +21,7 @@ is velocity-controlled; NaN position and velocity means acceleration-controlled 
 hover thrust on z). Yaw: a set yaw is tracked the shortest way (yaw rate as feed-forward); yaw rate alone is
 integrated into the yaw setpoint; neither holds the current heading.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,8 @@ from dataclasses import dataclass
 from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams
 
 NAN = float("nan")
-GROUND_TARGET_M = 0.05          # a position target less than this above the ground (z = 0) is a touchdown
-TOUCHDOWN_SINK_M_S = 0.3        # minimum sink rate towards such a target
+GROUND_TARGET_M = 0.05  # a position target less than this above the ground (z = 0) is a touchdown
+TOUCHDOWN_SINK_M_S = 0.3  # minimum sink rate towards such a target
 _TILT_CAP_RAD = math.radians(89.0)
 
 
@@ -38,38 +39,38 @@ _TILT_CAP_RAD = math.radians(89.0)
 class Limits:
     """Flight envelope (PX4 parameter in brackets). Use `dataclasses.replace` for changed copies."""
 
-    max_vel_xy_m_s: float = 12.0                 # MPC_XY_VEL_MAX
-    max_vel_up_m_s: float = 3.0                  # MPC_Z_VEL_MAX_UP
-    max_vel_down_m_s: float = 1.5                # MPC_Z_VEL_MAX_DN
-    max_tilt_rad: float = math.radians(35.0)     # MPC_TILTMAX_AIR
-    max_acc_xy_m_s2: float = 5.0                 # MPC_ACC_HOR_MAX: clamp on the velocity loop's output
+    max_vel_xy_m_s: float = 12.0  # MPC_XY_VEL_MAX
+    max_vel_up_m_s: float = 3.0  # MPC_Z_VEL_MAX_UP
+    max_vel_down_m_s: float = 1.5  # MPC_Z_VEL_MAX_DN
+    max_tilt_rad: float = math.radians(35.0)  # MPC_TILTMAX_AIR
+    max_acc_xy_m_s2: float = 5.0  # MPC_ACC_HOR_MAX: clamp on the velocity loop's output
     max_yaw_rate_rad_s: float = math.radians(200.0)  # MC_YAWRATE_MAX
-    max_acc_up_m_s2: float = 4.0                 # MPC_ACC_UP_MAX
-    max_acc_down_m_s2: float = 3.0               # MPC_ACC_DOWN_MAX
+    max_acc_up_m_s2: float = 4.0  # MPC_ACC_UP_MAX
+    max_acc_down_m_s2: float = 3.0  # MPC_ACC_DOWN_MAX
     max_rollpitch_rate_rad_s: float = math.radians(220.0)  # MC_ROLLRATE_MAX / MC_PITCHRATE_MAX
-    min_thrust_fraction: float = 0.08            # MPC_THR_MIN (of maximum collective thrust)
-    max_thrust_fraction: float = 0.95            # MPC_THR_MAX
-    max_acc_hor_m_s2: float = 3.0                # MPC_ACC_HOR: slew limit of the commanded velocity
+    min_thrust_fraction: float = 0.08  # MPC_THR_MIN (of maximum collective thrust)
+    max_thrust_fraction: float = 0.95  # MPC_THR_MAX
+    max_acc_hor_m_s2: float = 3.0  # MPC_ACC_HOR: slew limit of the commanded velocity
 
 
 @dataclass(frozen=True, slots=True)
 class Gains:
     """Cascade gains. Velocity gains act in m/s^2 per m/s; rate gains in rad/s^2 per rad/s (times inertia)."""
 
-    pos_p_xy: float = 0.95         # 1/s (MPC_XY_P)
-    pos_p_z: float = 1.0           # 1/s (MPC_Z_P)
-    vel_p_xy: float = 1.8          # 1/s (MPC_XY_VEL_P_ACC)
-    vel_i_xy: float = 0.4          # 1/s^2 (MPC_XY_VEL_I_ACC)
-    vel_d_xy: float = 0.2          # 1 (MPC_XY_VEL_D_ACC)
-    vel_p_z: float = 4.0           # 1/s (MPC_Z_VEL_P_ACC)
-    vel_i_z: float = 2.0           # 1/s^2 (MPC_Z_VEL_I_ACC)
-    vel_d_z: float = 0.0           # 1 (MPC_Z_VEL_D_ACC)
-    vel_i_max_m_s2: float = GRAVITY_M_S2   # integrator clamp (PX4 clamps the vertical one at g)
-    vel_i_band_m_s: float = math.inf       # the integrator sees the velocity error clipped to +-this (PX4: none)
-    vel_d_lp_hz: float = 5.0       # MPC_VELD_LP: low-pass on the velocity derivative used by the D term
-    att_p_rp: float = 6.5          # 1/s (MC_ROLL_P / MC_PITCH_P)
-    att_p_yaw: float = 2.8         # 1/s (MC_YAW_P)
-    yaw_weight: float = 0.4        # MC_YAW_WEIGHT: yaw's share of a combined attitude error (tilt first)
+    pos_p_xy: float = 0.95  # 1/s (MPC_XY_P)
+    pos_p_z: float = 1.0  # 1/s (MPC_Z_P)
+    vel_p_xy: float = 1.8  # 1/s (MPC_XY_VEL_P_ACC)
+    vel_i_xy: float = 0.4  # 1/s^2 (MPC_XY_VEL_I_ACC)
+    vel_d_xy: float = 0.2  # 1 (MPC_XY_VEL_D_ACC)
+    vel_p_z: float = 4.0  # 1/s (MPC_Z_VEL_P_ACC)
+    vel_i_z: float = 2.0  # 1/s^2 (MPC_Z_VEL_I_ACC)
+    vel_d_z: float = 0.0  # 1 (MPC_Z_VEL_D_ACC)
+    vel_i_max_m_s2: float = GRAVITY_M_S2  # integrator clamp (PX4 clamps the vertical one at g)
+    vel_i_band_m_s: float = math.inf  # the integrator sees the velocity error clipped to +-this (PX4: none)
+    vel_d_lp_hz: float = 5.0  # MPC_VELD_LP: low-pass on the velocity derivative used by the D term
+    att_p_rp: float = 6.5  # 1/s (MC_ROLL_P / MC_PITCH_P)
+    att_p_yaw: float = 2.8  # 1/s (MC_YAW_P)
+    yaw_weight: float = 0.4  # MC_YAW_WEIGHT: yaw's share of a combined attitude error (tilt first)
     rate_p_rp: float = 20.0
     rate_i_rp: float = 8.0
     rate_d_rp: float = 0.3
@@ -77,7 +78,7 @@ class Gains:
     rate_i_yaw: float = 2.0
     rate_d_yaw: float = 0.0
     rate_i_max_rad_s2: float = 10.0
-    rate_i_band_rad_s: float = 0.2     # the rate integrators see the rate error clipped to +-this
+    rate_i_band_rad_s: float = 0.2  # the rate integrators see the rate error clipped to +-this
     idle_motor_speed: float = 0.1  # normalised rotor speed while armed with nothing to do
 
 
@@ -110,8 +111,14 @@ _CAP = 1e6
 
 def _clean3(v) -> tuple[float, float, float]:
     a, b, c = v
-    if (type(a) is float and type(b) is float and type(c) is float
-            and (a != a or -_CAP <= a <= _CAP) and (b != b or -_CAP <= b <= _CAP) and (c != c or -_CAP <= c <= _CAP)):
+    if (
+        type(a) is float
+        and type(b) is float
+        and type(c) is float
+        and (a != a or -_CAP <= a <= _CAP)
+        and (b != b or -_CAP <= b <= _CAP)
+        and (c != c or -_CAP <= c <= _CAP)
+    ):
         return v if type(v) is tuple else (a, b, c)
     return (_finite_or_nan(a), _finite_or_nan(b), _finite_or_nan(c))
 
@@ -120,8 +127,15 @@ def sanitize(target: Target) -> Target:
     """Target whose fields are all floats, infinities treated as unset, magnitudes capped at 1e6 (may be `target`)."""
     p, v, a = _clean3(target.pos_ned_m), _clean3(target.vel_ned_m_s), _clean3(target.acc_ned_m_s2)
     y, yr = target.yaw_rad, target.yaw_rate_rad_s
-    if (p is target.pos_ned_m and v is target.vel_ned_m_s and a is target.acc_ned_m_s2 and type(y) is float
-            and type(yr) is float and (y != y or -_CAP <= y <= _CAP) and (yr != yr or -_CAP <= yr <= _CAP)):
+    if (
+        p is target.pos_ned_m
+        and v is target.vel_ned_m_s
+        and a is target.acc_ned_m_s2
+        and type(y) is float
+        and type(yr) is float
+        and (y != y or -_CAP <= y <= _CAP)
+        and (yr != yr or -_CAP <= yr <= _CAP)
+    ):
         return target
     return Target(p, v, a, _finite_or_nan(y), _finite_or_nan(yr))
 
@@ -148,7 +162,7 @@ class Controller:
         self.vel_int = [0.0, 0.0, 0.0]
         self.prev_vel: tuple[float, float, float] | None = None
         self.vel_dot = [0.0, 0.0, 0.0]
-        self.vel_cmd = [NAN, NAN, NAN]           # slew-limited commanded velocity (NaN: axis not velocity-fed)
+        self.vel_cmd = [NAN, NAN, NAN]  # slew-limited commanded velocity (NaN: axis not velocity-fed)
         self.q_sp = (math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad))
         self._zd = (0.0, 0.0, 1.0)
         self.thrust_sp_n = 0.0
@@ -174,11 +188,26 @@ class Controller:
         self._veld_alpha = 1.0 if not fc > 0.0 else min(1.0, dt_o / (dt_o + 1.0 / (2.0 * math.pi * fc)))
         p = self.params
         ixx, iyy, izz = p.inertia_kg_m2
-        self._c = (g.att_p_rp, g.att_p_yaw, g.rate_p_rp, g.rate_i_rp * self.dt_s, g.rate_d_rp / self.dt_s,
-                   g.rate_p_yaw, g.rate_i_yaw * self.dt_s, g.rate_d_yaw / self.dt_s, g.rate_i_max_rad_s2,
-                   ixx, iyy, izz, 4.0 * p.arm_length_m / math.sqrt(2.0), 4.0 * p.k_drag_torque,
-                   p.max_thrust_per_motor_n, 1.0 / p.max_thrust_per_motor_n, g.idle_motor_speed,
-                   g.rate_i_band_rad_s)
+        self._c = (
+            g.att_p_rp,
+            g.att_p_yaw,
+            g.rate_p_rp,
+            g.rate_i_rp * self.dt_s,
+            g.rate_d_rp / self.dt_s,
+            g.rate_p_yaw,
+            g.rate_i_yaw * self.dt_s,
+            g.rate_d_yaw / self.dt_s,
+            g.rate_i_max_rad_s2,
+            ixx,
+            iyy,
+            izz,
+            4.0 * p.arm_length_m / math.sqrt(2.0),
+            4.0 * p.k_drag_torque,
+            p.max_thrust_per_motor_n,
+            1.0 / p.max_thrust_per_motor_n,
+            g.idle_motor_speed,
+            g.rate_i_band_rad_s,
+        )
 
     # ------------------------------------------------------------------------------------------ outer loop
     def outer(self, x, target: Target, limits: Limits, on_ground: bool) -> None:
@@ -383,7 +412,7 @@ class Controller:
             ahead = lim_a if ahead > lim_a else (-lim_a if ahead < -lim_a else ahead)
             self.yaw_sp_rad = wrap_pi(cur_yaw + ahead)
         if on_ground and fz > -prm.weight_n:
-            self.yaw_sp_rad = cur_yaw                    # nothing to yaw against while sitting on the ground
+            self.yaw_sp_rad = cur_yaw  # nothing to yaw against while sitting on the ground
         ysp = self.yaw_sp_rad
 
         # Attitude setpoint: body z along -F, heading ysp.
@@ -408,8 +437,7 @@ class Controller:
     # ------------------------------------------------------------------------------------------ inner loop
     def inner(self, x) -> tuple[float, float, float, float]:
         """Attitude -> rates -> torques -> mixer. Returns normalised motor speed commands 0..1."""
-        (kap, kay, krp, kri, krd, kyp, kyi, kyd, rimax, ixx, iyy, izz, d4, k4, tmax, inv_tmax,
-         idle, band) = self._c
+        (kap, kay, krp, kri, krd, kyp, kyi, kyd, rimax, ixx, iyy, izz, d4, k4, tmax, inv_tmax, idle, band) = self._c
         qw, qx, qy, qz, p, q, r = x[6:13]
         sw, sx, sy, sz = self.q_sp
         # PX4's AttitudeControl: tilt first, yaw weighted. qr = the setpoint reached from q by the shortest
@@ -417,10 +445,10 @@ class Controller:
         # gain on yaw is divided by yaw_w so small yaw errors still see att_p_yaw. A large yaw step therefore
         # cannot tilt the vehicle beyond what the tilt setpoint asks.
         yaw_w = self._yaw_w
-        cx_ = 2.0 * (qx * qz + qw * qy)                  # current body z in world
+        cx_ = 2.0 * (qx * qz + qw * qy)  # current body z in world
         cy_ = 2.0 * (qy * qz - qw * qx)
         cz_ = 1.0 - 2.0 * (qx * qx + qy * qy)
-        dx_, dy_, dz_ = self._zd                          # desired body z in world
+        dx_, dy_, dz_ = self._zd  # desired body z in world
         dw = 1.0 + cx_ * dx_ + cy_ * dy_ + cz_ * dz_
         if dw > 1e-6 and yaw_w < 1.0:
             # world-frame shortest rotation c -> d: (1 + c.d, c x d), normalised; then qr = that (x) q
@@ -482,8 +510,9 @@ class Controller:
         return mix(self.thrust_sp_n, tl, tm, tn, d4, k4, tmax, inv_tmax, idle)
 
 
-def mix(f: float, tl: float, tm: float, tn: float, d4: float, k4: float, tmax: float, inv_tmax: float,
-        idle: float) -> tuple[float, float, float, float]:
+def mix(
+    f: float, tl: float, tm: float, tn: float, d4: float, k4: float, tmax: float, inv_tmax: float, idle: float
+) -> tuple[float, float, float, float]:
     """Quad-X mixer with PX4-like priorities: roll/pitch first, then collective (shifted, airmode-style), yaw last.
 
     `d4` = 4 * arm / sqrt(2), `k4` = 4 * torque/thrust ratio. Returns normalised rotor speeds sqrt(T / Tmax).
@@ -515,8 +544,12 @@ def mix(f: float, tl: float, tm: float, tn: float, d4: float, k4: float, tmax: f
     t3 = f - t - c
     lo = idle * idle * tmax
     sqrt = math.sqrt
-    return (sqrt((t0 if t0 > lo else lo) * inv_tmax), sqrt((t1 if t1 > lo else lo) * inv_tmax),
-            sqrt((t2 if t2 > lo else lo) * inv_tmax), sqrt((t3 if t3 > lo else lo) * inv_tmax))
+    return (
+        sqrt((t0 if t0 > lo else lo) * inv_tmax),
+        sqrt((t1 if t1 > lo else lo) * inv_tmax),
+        sqrt((t2 if t2 > lo else lo) * inv_tmax),
+        sqrt((t3 if t3 > lo else lo) * inv_tmax),
+    )
 
 
 def _rot_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22) -> tuple[float, float, float, float]:

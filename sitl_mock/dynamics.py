@@ -14,6 +14,7 @@ semi-implicit Euler (motors exactly discretised first-order lags, then rates, at
 trapezoidal, then velocity),
 stable and accurate enough at >= 250 Hz; the quaternion is renormalised every step.
 """
+
 from __future__ import annotations
 
 import math
@@ -25,12 +26,12 @@ import numpy as np
 GRAVITY_M_S2 = 9.80665
 
 # State tuple layout (17 floats + 3 for the last acceleration, reported as the accelerometer-like truth).
-I_PX, I_PY, I_PZ = 0, 1, 2            # position NED, m
-I_VX, I_VY, I_VZ = 3, 4, 5            # velocity NED, m/s
-I_QW, I_QX, I_QY, I_QZ = 6, 7, 8, 9   # attitude quaternion body->NED
-I_P, I_Q, I_R = 10, 11, 12            # body rates FRD, rad/s
+I_PX, I_PY, I_PZ = 0, 1, 2  # position NED, m
+I_VX, I_VY, I_VZ = 3, 4, 5  # velocity NED, m/s
+I_QW, I_QX, I_QY, I_QZ = 6, 7, 8, 9  # attitude quaternion body->NED
+I_P, I_Q, I_R = 10, 11, 12  # body rates FRD, rad/s
 I_W0, I_W1, I_W2, I_W3 = 13, 14, 15, 16  # motor speeds, normalised 0..1 (omega / omega_max)
-I_AX, I_AY, I_AZ = 17, 18, 19         # acceleration NED of the last step, m/s^2 (coordinate accel, incl. contact)
+I_AX, I_AY, I_AZ = 17, 18, 19  # acceleration NED of the last step, m/s^2 (coordinate accel, incl. contact)
 STATE_LEN = 20
 
 State = tuple  # tuple[float, ...] of STATE_LEN floats
@@ -41,16 +42,16 @@ class QuadParams:
     """Physical constants of a ~1.3 kg quad-X (F450-class, 10" props). Units in the names."""
 
     mass_kg: float = 1.3
-    arm_length_m: float = 0.225                              # centre to motor axis
-    inertia_kg_m2: tuple[float, float, float] = (0.014, 0.014, 0.026)   # Ixx, Iyy, Izz (FRD)
-    motor_tau_s: float = 0.03                                # first-order lag of rotor speed
-    max_thrust_per_motor_n: float = 7.0                      # at omega_max (thrust-to-weight ~2.2)
-    k_drag_torque: float = 0.016                             # rotor reaction torque / thrust, N m per N
-    drag_linear: tuple[float, float, float] = (0.25, 0.25, 0.10)   # body-frame linear (rotor) drag, N per m/s
-    drag_quadratic: float = 0.03                             # isotropic quadratic drag, N per (m/s)^2
-    ground_friction_tau_s: float = 0.08                      # horizontal sliding decays with this time const.
-    current_k_a: float = 0.53                                # motor current = k * thrust^1.5, A per N^1.5
-    current_idle_a: float = 0.5                              # avionics draw, A
+    arm_length_m: float = 0.225  # centre to motor axis
+    inertia_kg_m2: tuple[float, float, float] = (0.014, 0.014, 0.026)  # Ixx, Iyy, Izz (FRD)
+    motor_tau_s: float = 0.03  # first-order lag of rotor speed
+    max_thrust_per_motor_n: float = 7.0  # at omega_max (thrust-to-weight ~2.2)
+    k_drag_torque: float = 0.016  # rotor reaction torque / thrust, N m per N
+    drag_linear: tuple[float, float, float] = (0.25, 0.25, 0.10)  # body-frame linear (rotor) drag, N per m/s
+    drag_quadratic: float = 0.03  # isotropic quadratic drag, N per (m/s)^2
+    ground_friction_tau_s: float = 0.08  # horizontal sliding decays with this time const.
+    current_k_a: float = 0.53  # motor current = k * thrust^1.5, A per N^1.5
+    current_idle_a: float = 0.5  # avionics draw, A
 
     @property
     def inertia(self) -> tuple[float, float, float]:
@@ -78,8 +79,28 @@ def initial_state(pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> State:
     """Level, at rest, motors stopped. A position below ground (z > 0) is lifted to z = 0."""
     x, y, z = (float(v) for v in pos_ned_m)
     h = 0.5 * float(yaw_rad)
-    return (x, y, min(z, 0.0), 0.0, 0.0, 0.0, math.cos(h), 0.0, 0.0, math.sin(h),
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return (
+        x,
+        y,
+        min(z, 0.0),
+        0.0,
+        0.0,
+        0.0,
+        math.cos(h),
+        0.0,
+        0.0,
+        math.sin(h),
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )
 
 
 def make_step(params: QuadParams, dt_s: float) -> Callable[[State, tuple, tuple, tuple], State]:
@@ -133,9 +154,15 @@ def make_step(params: QuadParams, dt_s: float) -> Callable[[State, tuple, tuple,
         xx, yy, zz = qx * qx, qy * qy, qz * qz
         xy, xz, yz = qx * qy, qx * qz, qy * qz
         wx, wy, wz = qw * qx, qw * qy, qw * qz
-        r00 = 1.0 - 2.0 * (yy + zz); r01 = 2.0 * (xy - wz); r02 = 2.0 * (xz + wy)
-        r10 = 2.0 * (xy + wz); r11 = 1.0 - 2.0 * (xx + zz); r12 = 2.0 * (yz - wx)
-        r20 = 2.0 * (xz - wy); r21 = 2.0 * (yz + wx); r22 = 1.0 - 2.0 * (xx + yy)
+        r00 = 1.0 - 2.0 * (yy + zz)
+        r01 = 2.0 * (xy - wz)
+        r02 = 2.0 * (xz + wy)
+        r10 = 2.0 * (xy + wz)
+        r11 = 1.0 - 2.0 * (xx + zz)
+        r12 = 2.0 * (yz - wx)
+        r20 = 2.0 * (xz - wy)
+        r21 = 2.0 * (yz + wx)
+        r22 = 1.0 - 2.0 * (xx + yy)
 
         # Aerodynamic drag on the air-relative velocity: linear in body axes (rotor drag), quadratic in world.
         an = vx - wind[0]
@@ -215,8 +242,12 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, 
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 class NormalBatch:
@@ -251,8 +282,9 @@ class WindModel:
 
     __slots__ = ("steady_ned_m_s", "gust_m_s", "tau_s", "_noise", "_g")
 
-    def __init__(self, rng: np.random.Generator, steady_ned_m_s=(0.0, 0.0, 0.0), gust_m_s: float = 0.0,
-                 tau_s: float = 2.0) -> None:
+    def __init__(
+        self, rng: np.random.Generator, steady_ned_m_s=(0.0, 0.0, 0.0), gust_m_s: float = 0.0, tau_s: float = 2.0
+    ) -> None:
         self._noise = NormalBatch(rng)
         self.steady_ned_m_s = (0.0, 0.0, 0.0)
         self.gust_m_s = 0.0

@@ -13,6 +13,7 @@ attitude loop flies on truth). Must not read a clock or the global RNG: all rand
 injected `np.random.Generator` (its own stream, drawn only at `update`, so telemetry sampling cannot change the
 flight). `scale = 0` and `delay_s = 0` make it exact (estimate = truth), for noiseless tests.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,13 +30,41 @@ class Estimator:
     Horizontal and vertical sizes differ (vertical: barometer-like, larger and slower).
     """
 
-    __slots__ = ("dt_s", "delay_steps", "scale", "_rng", "_buf", "_i", "_hist", "_pb", "_vb", "_ap", "_bp", "_av",
-                 "_bv", "_wp", "_wv", "pos_ned_m", "vel_ned_m_s", "exact")
+    __slots__ = (
+        "dt_s",
+        "delay_steps",
+        "scale",
+        "_rng",
+        "_buf",
+        "_i",
+        "_hist",
+        "_pb",
+        "_vb",
+        "_ap",
+        "_bp",
+        "_av",
+        "_bv",
+        "_wp",
+        "_wv",
+        "pos_ned_m",
+        "vel_ned_m_s",
+        "exact",
+    )
 
-    def __init__(self, rng: np.random.Generator, dt_s: float, *, scale: float = 1.0, delay_s: float = 0.06,
-                 pos_bias_m: tuple[float, float] = (0.06, 0.10), pos_bias_tau_s: tuple[float, float] = (20.0, 30.0),
-                 vel_bias_m_s: tuple[float, float] = (0.03, 0.03), vel_bias_tau_s: float = 2.0,
-                 pos_white_m: tuple[float, float] = (0.01, 0.015), vel_white_m_s: float = 0.01) -> None:
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        dt_s: float,
+        *,
+        scale: float = 1.0,
+        delay_s: float = 0.06,
+        pos_bias_m: tuple[float, float] = (0.06, 0.10),
+        pos_bias_tau_s: tuple[float, float] = (20.0, 30.0),
+        vel_bias_m_s: tuple[float, float] = (0.03, 0.03),
+        vel_bias_tau_s: float = 2.0,
+        pos_white_m: tuple[float, float] = (0.01, 0.015),
+        vel_white_m_s: float = 0.01,
+    ) -> None:
         scale = float(scale)
         if not (math.isfinite(scale) and scale >= 0.0):
             raise ValueError(f"sensor noise scale must be a finite number >= 0, got {scale!r}")
@@ -52,12 +81,14 @@ class Estimator:
         # Gauss-Markov x' = a x + b w with stationary RMS sigma: a = exp(-dt/tau), b = sigma sqrt(1 - a^2).
         ah, av_ = math.exp(-dt / pos_bias_tau_s[0]), math.exp(-dt / pos_bias_tau_s[1])
         self._ap = (ah, ah, av_)
-        self._bp = tuple(scale * s * math.sqrt(1.0 - a * a)
-                         for s, a in zip((pos_bias_m[0], pos_bias_m[0], pos_bias_m[1]), self._ap))
+        self._bp = tuple(
+            scale * s * math.sqrt(1.0 - a * a) for s, a in zip((pos_bias_m[0], pos_bias_m[0], pos_bias_m[1]), self._ap)
+        )
         a = math.exp(-dt / vel_bias_tau_s)
         self._av = a
-        self._bv = tuple(scale * s * math.sqrt(1.0 - a * a)
-                         for s in (vel_bias_m_s[0], vel_bias_m_s[0], vel_bias_m_s[1]))
+        self._bv = tuple(
+            scale * s * math.sqrt(1.0 - a * a) for s in (vel_bias_m_s[0], vel_bias_m_s[0], vel_bias_m_s[1])
+        )
         self._wp = (scale * pos_white_m[0], scale * pos_white_m[0], scale * pos_white_m[1])
         self._wv = scale * vel_white_m_s
         self.reset(None)
@@ -95,7 +126,7 @@ class Estimator:
             if i + 12 > len(buf):
                 buf = self._buf = self._rng.standard_normal(1200).tolist()
                 i = 0
-            n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = buf[i:i + 12]
+            n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = buf[i : i + 12]
             self._i = i + 12
             (a0, a1, a2), (b0, b1, b2), (w0, w1, w2) = self._ap, self._bp, self._wp
             av, (c0, c1, c2), wv = self._av, self._bv, self._wv

@@ -14,6 +14,7 @@ value is returned unchanged, as ArduPilot does for NaN); integer parameters are 
 to the documented range (a simplification: PX4 and ArduPilot store out-of-range values and only clamp at
 use — clamping here keeps the simulation inside its envelope).
 """
+
 from __future__ import annotations
 
 import enum
@@ -23,12 +24,18 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-INT8 = mavlink.MAV_PARAM_TYPE_INT8      # 2
-INT16 = mavlink.MAV_PARAM_TYPE_INT16    # 4
-INT32 = mavlink.MAV_PARAM_TYPE_INT32    # 6
+INT8 = mavlink.MAV_PARAM_TYPE_INT8  # 2
+INT16 = mavlink.MAV_PARAM_TYPE_INT16  # 4
+INT32 = mavlink.MAV_PARAM_TYPE_INT32  # 6
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32  # 9
-_INT_TYPES = (mavlink.MAV_PARAM_TYPE_UINT8, INT8, mavlink.MAV_PARAM_TYPE_UINT16, INT16,
-              mavlink.MAV_PARAM_TYPE_UINT32, INT32)
+_INT_TYPES = (
+    mavlink.MAV_PARAM_TYPE_UINT8,
+    INT8,
+    mavlink.MAV_PARAM_TYPE_UINT16,
+    INT16,
+    mavlink.MAV_PARAM_TYPE_UINT32,
+    INT32,
+)
 
 
 class Personality(enum.Enum):
@@ -116,11 +123,25 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _p("RTL_LAND_DELAY", 0.0, REAL32, -1.0, 300.0, "s", "hover time at RTL_DESCEND_ALT (-1: stay)"),
     # commander: arming, failsafes
     _p("COM_OF_LOSS_T", 1.0, REAL32, 0.0, 60.0, "s", "offboard signal lost after this time"),
-    _p("COM_OBL_RC_ACT", 0, INT32, 0, 7, "", "offboard loss action: 0 Position, 1 Altitude, 2 Manual, "
-       "3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
+    _p(
+        "COM_OBL_RC_ACT",
+        0,
+        INT32,
+        0,
+        7,
+        "",
+        "offboard loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm",
+    ),
     _p("COM_DL_LOSS_T", 10, INT32, 5, 300, "s", "data link lost after this time without GCS heartbeat"),
-    _p("NAV_DLL_ACT", 0, INT32, 0, 6, "", "data link loss action: 0 Disabled, 1 Hold, 2 Return, 3 Land, "
-       "5 Terminate, 6 Disarm"),
+    _p(
+        "NAV_DLL_ACT",
+        0,
+        INT32,
+        0,
+        6,
+        "",
+        "data link loss action: 0 Disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm",
+    ),
     _p("COM_DISARM_LAND", 2.0, REAL32, -1.0, 20.0, "s", "auto-disarm after landing (<0 off)"),
     _p("COM_DISARM_PRFLT", 10.0, REAL32, -1.0, 20.0, "s", "auto-disarm without takeoff (<0 off)"),
     _p("COM_TAKEOFF_ACT", 0, INT32, 0, 1, "", "after takeoff: 0 Hold, 1 Mission"),
@@ -170,8 +191,15 @@ ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
     _p("GUID_TIMEOUT", 3.0, REAL32, 0.1, 5.0, "s", "velocity/acceleration targets expire"),
     _p("GUID_OPTIONS", 0, INT32, 0, 255),
     # failsafes
-    _p("FS_GCS_ENABLE", 0, INT8, 0, 7, "", "0 off, 1 RTL, 3 SmartRTL->RTL, 4 SmartRTL->Land, 5 Land, "
-       "6 DO_LAND_START/RTL, 7 Brake->Land"),
+    _p(
+        "FS_GCS_ENABLE",
+        0,
+        INT8,
+        0,
+        7,
+        "",
+        "0 off, 1 RTL, 3 SmartRTL->RTL, 4 SmartRTL->Land, 5 Land, 6 DO_LAND_START/RTL, 7 Brake->Land",
+    ),
     _p("FS_GCS_TIMEOUT", 5.0, REAL32, 2.0, 120.0, "s"),
     _p("FS_OPTIONS", 0, INT32, 0, 0xFFFF),
     _p("FS_THR_ENABLE", 1, INT8, 0, 7),

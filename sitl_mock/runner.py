@@ -13,6 +13,7 @@ sample times even when a hundred steps run per wake. One asyncio sleep per physi
 speedup at ~40x on a small machine. If the machine cannot keep up, the vehicle clock slips (the achieved
 speedup is lower than requested) rather than the loop starving its sockets.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -31,9 +32,9 @@ from collections.abc import Callable, Iterable, Sequence
 import numpy as np
 
 from gcs.core.clock import speedup_of
+from gcs.core.loopback import LoopbackEnd
 from sitl_mock.autopilot import MockAutopilot
 from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
-from gcs.core.loopback import LoopbackEnd
 from sitl_mock.params import ParamTable
 from sitl_mock.sim import Simulator
 from sitl_mock.transports import LinkFaults, Transport, open_transport
@@ -44,7 +45,7 @@ log = logging.getLogger(__name__)
 DEFAULT_HOMES = {PX4: (47.397742, 8.545594, 488.0), ARDUPILOT: (-35.363261, 149.165230, 584.0)}
 DEFAULT_URLS = {PX4: ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"), ARDUPILOT: ("tcpin:127.0.0.1:5760",)}
 
-MAX_LAG_S = 0.5            # vehicle seconds the sim may fall behind the loop clock before it slips
+MAX_LAG_S = 0.5  # vehicle seconds the sim may fall behind the loop clock before it slips
 MAX_STEPS_PER_WAKE = 2500  # then yield to the loop so sockets are served
 
 
@@ -61,12 +62,23 @@ class MockVehicle:
     None means the personality's SITL defaults. Loss/latency apply to every transport, both directions.
     """
 
-    def __init__(self, autopilot: str = PX4, transports: Iterable[str | LoopbackEnd | Transport] | None = None,
-                 *, home: tuple[float, float, float] | None = None, seed: int = 0,
-                 wind: Sequence[float] = (0.0, 0.0, 0.0), gust: float = 0.0, loss: float = 0.0,
-                 latency_s: float = 0.0, boot_to_armable_s: float | None = None, physics_hz: int = 250,
-                 wake_wall_s: float = 0.004, on_event: Callable[[float, str], None] | None = None,
-                 local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        autopilot: str = PX4,
+        transports: Iterable[str | LoopbackEnd | Transport] | None = None,
+        *,
+        home: tuple[float, float, float] | None = None,
+        seed: int = 0,
+        wind: Sequence[float] = (0.0, 0.0, 0.0),
+        gust: float = 0.0,
+        loss: float = 0.0,
+        latency_s: float = 0.0,
+        boot_to_armable_s: float | None = None,
+        physics_hz: int = 250,
+        wake_wall_s: float = 0.004,
+        on_event: Callable[[float, str], None] | None = None,
+        local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {autopilot!r}")
@@ -96,7 +108,7 @@ class MockVehicle:
         self.slipped_s = 0.0
 
     # ------------------------------------------------------------------ lifecycle
-    async def __aenter__(self) -> "MockVehicle":
+    async def __aenter__(self) -> MockVehicle:
         await self.start()
         return self
 
@@ -118,8 +130,14 @@ class MockVehicle:
                     kwargs[name] = self.boot_to_armable_s
                     break
         self.autopilot = MockAutopilot(self.personality, self.sim, self.params, self.home, **kwargs)
-        self.endpoint = MavlinkEndpoint(self.personality, self.sim, self.autopilot, self.params,
-                                        uid=self.seed + 0x5EED, local_offset_ned_m=self.local_offset_ned_m)
+        self.endpoint = MavlinkEndpoint(
+            self.personality,
+            self.sim,
+            self.autopilot,
+            self.params,
+            uid=self.seed + 0x5EED,
+            local_offset_ned_m=self.local_offset_ned_m,
+        )
         link_rng = np.random.default_rng(link_seed)
         try:
             for target in self.targets:
@@ -200,7 +218,7 @@ class MockVehicle:
     def _wake_s(self, loop) -> float:
         dt = self.sim.dt_s
         speedup = speedup_of(loop)
-        if math.isinf(speedup):                   # virtual time: lock-step, a couple of physics steps per wake
+        if math.isinf(speedup):  # virtual time: lock-step, a couple of physics steps per wake
             return dt * max(1, round(0.008 / dt))
         return max(dt, self.wake_wall_s * speedup)
 
@@ -215,7 +233,7 @@ class MockVehicle:
             woke = loop.time()
             target = woke - self.t0_loop_s
             lag = target - sim.t_s
-            if lag > MAX_LAG_S:                   # can't keep up: slip the vehicle clock, stay responsive
+            if lag > MAX_LAG_S:  # can't keep up: slip the vehicle clock, stay responsive
                 self.t0_loop_s += lag - MAX_LAG_S
                 self.slipped_s += lag - MAX_LAG_S
                 target = loop.time() - self.t0_loop_s
@@ -262,11 +280,16 @@ class SimProcess:
         self._cond = threading.Condition()
         self._reader: threading.Thread | None = None
 
-    def __enter__(self) -> "SimProcess":
+    def __enter__(self) -> SimProcess:
         env = dict(os.environ if self.env is None else self.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        self.proc = subprocess.Popen([sys.executable, "-m", "sitl_mock", *self.args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env=env)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl_mock", *self.args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         try:
@@ -333,5 +356,5 @@ class SimProcess:
         if self._reader is not None:
             self._reader.join(timeout_s)
         if p.stdout is not None and (self._reader is None or not self._reader.is_alive()):
-            p.stdout.close()              # the pipe is ours: an unclosed one is a ResourceWarning at GC
+            p.stdout.close()  # the pipe is ours: an unclosed one is a ResourceWarning at GC
         return p.returncode

@@ -15,6 +15,7 @@ Rates: physics and the attitude/rate loops run at `physics_hz` (250 default, 500
 position/velocity loop and the wind/gust update run at `outer_hz` (50 default, like PX4's mc_pos_control),
 i.e. every `physics_hz // outer_hz` steps. The land detector also runs at `outer_hz`.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,12 +28,12 @@ from sitl_mock.control import Controller, Gains, Limits, Target, sanitize, wrap_
 from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams, WindModel
 from sitl_mock.estimator import Estimator
 
-__all__ = ["QuadParams", "Limits", "Gains", "Target", "TrueState", "Simulator", "GRAVITY_M_S2", "wrap_pi"]
+__all__ = ["GRAVITY_M_S2", "Gains", "Limits", "QuadParams", "Simulator", "Target", "TrueState", "wrap_pi"]
 
 _MOTORS_OFF = (0.0, 0.0, 0.0, 0.0)
-LAND_DETECT_S = 0.5             # conditions must hold this long (PX4 land detector ~0.3-1 s per stage)
-LAND_MAX_ALT_M = 0.05           # "on/near ground": height above ground
-LAND_MAX_VZ_M_S = 0.3           # vertical speed
+LAND_DETECT_S = 0.5  # conditions must hold this long (PX4 land detector ~0.3-1 s per stage)
+LAND_MAX_ALT_M = 0.05  # "on/near ground": height above ground
+LAND_MAX_VZ_M_S = 0.3  # vertical speed
 LAND_MAX_THRUST_OF_WEIGHT = 0.9  # total thrust below this fraction of the weight
 
 
@@ -66,10 +67,21 @@ class Simulator:
     latency (default 60 ms); `pos_noise_m` / `vel_noise_m_s` its white-noise part (horizontal; vertical 1.5x).
     """
 
-    def __init__(self, params: QuadParams = QuadParams(), limits: Limits = Limits(), gains: Gains = Gains(),
-                 physics_hz: int = 250, rng: np.random.Generator | None = None, seed: int = 0,
-                 pos_noise_m: float = 0.01, vel_noise_m_s: float = 0.01, att_noise_rad: float = 0.002,
-                 outer_hz: int = 50, sensor_noise: float = 1.0, estimator_delay_s: float = 0.06) -> None:
+    def __init__(
+        self,
+        params: QuadParams = QuadParams(),
+        limits: Limits = Limits(),
+        gains: Gains = Gains(),
+        physics_hz: int = 250,
+        rng: np.random.Generator | None = None,
+        seed: int = 0,
+        pos_noise_m: float = 0.01,
+        vel_noise_m_s: float = 0.01,
+        att_noise_rad: float = 0.002,
+        outer_hz: int = 50,
+        sensor_noise: float = 1.0,
+        estimator_delay_s: float = 0.06,
+    ) -> None:
         physics_hz = int(physics_hz)
         if physics_hz < 100:
             raise ValueError(f"physics_hz must be >= 100, got {physics_hz}")
@@ -90,10 +102,14 @@ class Simulator:
         self.pos_noise_m = float(pos_noise_m)
         self.vel_noise_m_s = float(vel_noise_m_s)
         self.att_noise_rad = float(att_noise_rad)
-        self._est = Estimator(np.random.default_rng(est_seed), self.outer_every / physics_hz,
-                              scale=self.sensor_noise, delay_s=float(estimator_delay_s),
-                              pos_white_m=(self.pos_noise_m, 1.5 * self.pos_noise_m),
-                              vel_white_m_s=self.vel_noise_m_s)
+        self._est = Estimator(
+            np.random.default_rng(est_seed),
+            self.outer_every / physics_hz,
+            scale=self.sensor_noise,
+            delay_s=float(estimator_delay_s),
+            pos_white_m=(self.pos_noise_m, 1.5 * self.pos_noise_m),
+            vel_white_m_s=self.vel_noise_m_s,
+        )
         self._since_tick = 0
         self._dyn = dyn.make_step(params, self.dt_s)
         self._ctrl = Controller(params, gains, self.dt_s, self.outer_every)
@@ -130,7 +146,7 @@ class Simulator:
             self._target = None
             return
         if self._target is None:
-            self._outer_due = True      # from idle: run the outer loop at the very next step
+            self._outer_due = True  # from idle: run the outer loop at the very next step
         self._target = sanitize(target)  # otherwise picked up at the next outer tick (<= 1/outer_hz later)
 
     def set_wind(self, steady_ned_m_s=(0.0, 0.0, 0.0), gust_m_s: float = 0.0) -> None:
@@ -229,10 +245,14 @@ class Simulator:
             ctrl.reset(self._yaw(x))
         # Land detector.
         e0, e1, e2, e3 = self._eff
-        thrust = self.params.max_thrust_per_motor_n * (x[13] * x[13] * e0 + x[14] * x[14] * e1
-                                                        + x[15] * x[15] * e2 + x[16] * x[16] * e3)
-        low = (x[dyn.I_PZ] > -LAND_MAX_ALT_M and abs(x[dyn.I_VZ]) < LAND_MAX_VZ_M_S
-               and thrust < LAND_MAX_THRUST_OF_WEIGHT * self.params.weight_n)
+        thrust = self.params.max_thrust_per_motor_n * (
+            x[13] * x[13] * e0 + x[14] * x[14] * e1 + x[15] * x[15] * e2 + x[16] * x[16] * e3
+        )
+        low = (
+            x[dyn.I_PZ] > -LAND_MAX_ALT_M
+            and abs(x[dyn.I_VZ]) < LAND_MAX_VZ_M_S
+            and thrust < LAND_MAX_THRUST_OF_WEIGHT * self.params.weight_n
+        )
         if low:
             self._land_timer_s += self.outer_dt_s
         else:
@@ -259,8 +279,19 @@ class Simulator:
         """Ground truth."""
         x = self._x
         roll, pitch, yaw = dyn.quat_to_euler(*x[6:10])
-        return TrueState(self.t_s, tuple(x[0:3]), tuple(x[3:6]), tuple(x[17:20]), tuple(x[6:10]),
-                         roll, pitch, yaw, tuple(x[10:13]), tuple(x[13:17]), x[dyn.I_PZ] >= 0.0)
+        return TrueState(
+            self.t_s,
+            tuple(x[0:3]),
+            tuple(x[3:6]),
+            tuple(x[17:20]),
+            tuple(x[6:10]),
+            roll,
+            pitch,
+            yaw,
+            tuple(x[10:13]),
+            tuple(x[13:17]),
+            x[dyn.I_PZ] >= 0.0,
+        )
 
     @property
     def estimator(self) -> Estimator:
@@ -289,9 +320,19 @@ class Simulator:
         pitch = s.pitch_rad + sa * nx()
         yaw = wrap_pi(s.yaw_rad + sa * nx())
         rates = tuple(v + 5.0 * sa * nx() for v in s.rates_frd_rad_s)
-        return TrueState(s.t_s, pos, vel, acc,  # type: ignore[arg-type]
-                         dyn.euler_to_quat(roll, pitch, yaw), roll, pitch, yaw, rates,  # type: ignore[arg-type]
-                         s.motor_speeds, s.on_ground)
+        return TrueState(
+            s.t_s,
+            pos,
+            vel,
+            acc,  # type: ignore[arg-type]
+            dyn.euler_to_quat(roll, pitch, yaw),
+            roll,
+            pitch,
+            yaw,
+            rates,  # type: ignore[arg-type]
+            s.motor_speeds,
+            s.on_ground,
+        )
 
     @property
     def motor_thrusts_n(self) -> tuple[float, float, float, float]:

@@ -9,6 +9,7 @@ Every transport delivers `(data, source)` to one receiver callback. `source` ide
 belongs to (a TCP client, a UDP peer) so the endpoint can keep one MAVLink parser per stream. `send(data)` goes
 to every connected peer (the last UDP sender, every TCP client).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -42,7 +43,7 @@ class LinkFaults:
 class TransportSpec:
     """A parsed `--mavlink` URL."""
 
-    kind: str            # "udpout" | "udpin" | "tcpin" | "serial"
+    kind: str  # "udpout" | "udpin" | "tcpin" | "serial"
     host: str = ""
     port: int = 0
     device: str = ""
@@ -59,9 +60,9 @@ def parse_url(url: str) -> TransportSpec:
     text = url.strip()
     for kind in ("udpout", "udpin", "tcpin", "udp", "tcp"):
         if text.startswith(kind + ":"):
-            rest = text[len(kind) + 1:]
+            rest = text[len(kind) + 1 :]
             if kind == "udp":
-                kind = "udpin"          # pymavlink: udp: == udpin:
+                kind = "udpin"  # pymavlink: udp: == udpin:
             if kind == "tcp":
                 raise UserError(f"--mavlink {url!r}: the mock is a server, use tcpin:HOST:PORT")
             host, sep, port_s = rest.rpartition(":")
@@ -190,7 +191,7 @@ class LoopbackTransport(Transport):
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: "_UdpTransport") -> None:
+    def __init__(self, owner: _UdpTransport) -> None:
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
@@ -241,7 +242,8 @@ class UdpOutTransport(_UdpTransport):
         bind_host = "127.0.0.1" if ipaddress.ip_address(self.spec.host).is_loopback else "0.0.0.0"
         try:
             self._udp, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=(bind_host, 0), family=socket.AF_INET)
+                lambda: _UdpProtocol(self), local_addr=(bind_host, 0), family=socket.AF_INET
+            )
         except OSError as exc:
             raise UserError(f"--mavlink {self.spec}: cannot open a UDP socket: {exc.strerror}") from None
         self.local = self._udp.get_extra_info("sockname")[:2]
@@ -260,7 +262,8 @@ class UdpInTransport(_UdpTransport):
         loop = asyncio.get_running_loop()
         try:
             self._udp, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=(self.spec.host, self.spec.port), family=socket.AF_INET)
+                lambda: _UdpProtocol(self), local_addr=(self.spec.host, self.spec.port), family=socket.AF_INET
+            )
         except OSError as exc:
             raise UserError(f"--mavlink {self.spec}: cannot bind: {exc.strerror}") from None
         self.local = self._udp.get_extra_info("sockname")[:2]
@@ -271,7 +274,7 @@ class UdpInTransport(_UdpTransport):
 
 
 class _TcpClient(asyncio.Protocol):
-    def __init__(self, owner: "TcpInTransport") -> None:
+    def __init__(self, owner: TcpInTransport) -> None:
         self.owner = owner
         self.transport: asyncio.Transport | None = None
 
@@ -310,8 +313,8 @@ class TcpInTransport(Transport):
         loop = asyncio.get_running_loop()
         try:
             self._server = await loop.create_server(
-                lambda: _TcpClient(self), self.spec.host, self.spec.port, family=socket.AF_INET,
-                reuse_address=True)
+                lambda: _TcpClient(self), self.spec.host, self.spec.port, family=socket.AF_INET, reuse_address=True
+            )
         except OSError as exc:
             raise UserError(f"--mavlink {self.spec}: cannot listen: {exc.strerror}") from None
         self.local = self._server.sockets[0].getsockname()[:2]
@@ -376,7 +379,7 @@ class SerialTransport(Transport):
             attrs[2] |= termios.CLOCAL | termios.CREAD
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
         except termios.error:
-            pass                         # not every device (e.g. some pty masters) takes every setting
+            pass  # not every device (e.g. some pty masters) takes every setting
         self.fd = fd
         asyncio.get_running_loop().add_reader(fd, self._on_readable)
 
@@ -393,7 +396,7 @@ class SerialTransport(Transport):
     def _send_now(self, data: bytes) -> None:
         if self.fd is None:
             return
-        if len(self._out) > 1 << 16:     # the other side is not reading: drop, like a full UART buffer
+        if len(self._out) > 1 << 16:  # the other side is not reading: drop, like a full UART buffer
             return
         self._out += data
         self._flush()
@@ -430,14 +433,16 @@ class SerialTransport(Transport):
         return f"{self.spec.device},{self.spec.baud}"
 
 
-def open_transport(target: str | LoopbackEnd | Transport, faults: LinkFaults = LinkFaults(),
-                   rng: np.random.Generator | None = None) -> Transport:
+def open_transport(
+    target: str | LoopbackEnd | Transport, faults: LinkFaults = LinkFaults(), rng: np.random.Generator | None = None
+) -> Transport:
     """A transport (not yet started) for a URL, a loopback end or an existing Transport."""
     if isinstance(target, Transport):
         return target
     if isinstance(target, LoopbackEnd):
         return LoopbackTransport(target, faults=faults, rng=rng)
     spec = parse_url(target)
-    cls = {"udpout": UdpOutTransport, "udpin": UdpInTransport, "tcpin": TcpInTransport,
-           "serial": SerialTransport}[spec.kind]
+    cls = {"udpout": UdpOutTransport, "udpin": UdpInTransport, "tcpin": TcpInTransport, "serial": SerialTransport}[
+        spec.kind
+    ]
     return cls(spec, faults=faults, rng=rng)

@@ -19,6 +19,7 @@ Markers
   only when that optional dependency is not installed, the reason naming its pip extra
   (tests/support/extras.py). Use it instead of a module-level `pytest.importorskip`.
 """
+
 from __future__ import annotations
 
 import socket

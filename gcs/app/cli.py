@@ -3,6 +3,7 @@
 Each subcommand module provides `configure(parser)` (adds its flags) and `run(args) -> int`. User mistakes
 (`gcs.core.errors.UserError`, argparse errors) exit 2 with one line; flight failures exit non-zero with one line.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -27,9 +27,9 @@ from controllers.shared import ControlConfig
 from controllers.trajectory import TRACK_NAMES
 from gcs.core.errors import UserError
 from gcs.flight.flight import FlightConfig
-from gcs.flight.supervision import LinkPolicy, SignalAction
 from gcs.flight.safety import SafetyConfig
 from gcs.flight.streamer import MIN_RATE_HZ
+from gcs.flight.supervision import LinkPolicy, SignalAction
 from gcs.vehicle.session import SessionConfig
 
 TRACKS = TRACK_NAMES
@@ -139,7 +139,8 @@ class FlightSection:
         str(default_of(_FC, "link_policy")), "after a link loss: resume | abort", choices=tuple(map(str, LinkPolicy))
     )
     on_signal: str = _f(
-        str(default_of(_FC, "signal_action")), "what Ctrl-C / SIGTERM does before exit: land | hold",
+        str(default_of(_FC, "signal_action")),
+        "what Ctrl-C / SIGTERM does before exit: land | hold",
         choices=tuple(map(str, SignalAction)),
     )
     ready_timeout_s: float = _f(

@@ -5,6 +5,7 @@ in-memory MAVLink pipe, so a 4-minute lap takes seconds and is deterministic for
 completion tracking (a lap counts only when the *vehicle* has flown all of it), and the reports
 (`gcs.app.report`). Runs are spread over worker processes (`--jobs`). Must not: contain control or protocol code.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,14 +24,14 @@ from gcs.core.errors import UserError
 ALL_CONTROLS = ("brain", "shared", "blend", "auto", "fixed", "autopilot")
 DEFAULT_CONTROLS = "brain,shared,blend,auto,fixed,autopilot"
 BCI_CONTROLS = ("brain", "shared", "blend")
-COMPLETION_FRACTION = 0.98          # of laps × track length, flown by the vehicle itself
-CORRIDOR_M = 15.0                   # a lap flown further than this off the track does not count
+COMPLETION_FRACTION = 0.98  # of laps × track length, flown by the vehicle itself
+CORRIDOR_M = 15.0  # a lap flown further than this off the track does not count
 
 
 @dataclass(frozen=True)
 class RunSpec:
     control: str
-    accuracy: float                 # nan for modes without a BCI
+    accuracy: float  # nan for modes without a BCI
     trial: int
     seed: int
     autopilot: str = "px4"
@@ -42,7 +43,7 @@ class RunSpec:
     period_s: float = 1.0
     latency_s: float = 0.3
     track: str = "runway"
-    rerun: Any = None               # a RerunSink mode (str or gcs.sinks.rerun.RerunMode) for this run, None = off
+    rerun: Any = None  # a RerunSink mode (str or gcs.sinks.rerun.RerunMode) for this run, None = off
     tlog: str | None = None
     keep_series: bool = True
     extra: dict = field(default_factory=dict)
@@ -65,7 +66,7 @@ class _Progress:
         self.path: list[tuple[float, float, float]] = []
         self.xt: list[tuple[float, float]] = []
         self.goal_m = math.inf
-        self.done_t_s: float | None = None      # track time when the vehicle finished the last lap
+        self.done_t_s: float | None = None  # track time when the vehicle finished the last lap
 
     def finished(self) -> bool:
         return self.max_s_m >= self.goal_m
@@ -85,7 +86,7 @@ class _Progress:
             now = loop.time()
             t0 = now if t0 is None else t0
             pr = track.project(st.pos_ned_m, hint_s_m=self.s_m if self.s_m is not None else 0.0)
-            if self.s_m is None or abs(pr.s_m - self.s_m) < 50.0:    # ignore a jump to the other straight
+            if self.s_m is None or abs(pr.s_m - self.s_m) < 50.0:  # ignore a jump to the other straight
                 self.s_m = pr.s_m
                 self.max_s_m = max(self.max_s_m, pr.s_m)
             self.max_abs_xt_m = max(self.max_abs_xt_m, abs(pr.cross_track_m))
@@ -111,12 +112,22 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     control = SharedControlSpec(spec.control, ControlConfig())
     bci = None
     if spec.control in BCI_CONTROLS:
-        operator = OperatorConfig(accuracy=spec.accuracy, period_s=spec.period_s, latency_s=spec.latency_s,
-                                  seed=spec.seed * 7919 + 17)
+        operator = OperatorConfig(
+            accuracy=spec.accuracy, period_s=spec.period_s, latency_s=spec.latency_s, seed=spec.seed * 7919 + 17
+        )
         bci = BciSpec(adapter=lambda context: SimOperatorAdapter(operator, context))
-    config = FlightConfig(connect=gcs_end, track=spec.track, altitude_m=spec.altitude_m, speed_m_s=spec.speed_m_s,
-                          laps=spec.laps, control=spec.control, safety=safety, tlog=spec.tlog,
-                          heartbeat_timeout_s=10.0, ready_timeout_s=60.0)
+    config = FlightConfig(
+        connect=gcs_end,
+        track=spec.track,
+        altitude_m=spec.altitude_m,
+        speed_m_s=spec.speed_m_s,
+        laps=spec.laps,
+        control=spec.control,
+        safety=safety,
+        tlog=spec.tlog,
+        heartbeat_timeout_s=10.0,
+        ready_timeout_s=60.0,
+    )
     progress = _Progress()
     tasks = [_named(progress.run, "progress")]
     sink = None
@@ -125,8 +136,9 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
 
         sink = viz.RerunSink(spec.rerun)
         tasks.append(viz.flight_task(sink))
-    async with MockVehicle(spec.autopilot, [vehicle_end], seed=spec.seed, wind=spec.wind_ned_m_s,
-                           gust=spec.gust_m_s, boot_to_armable_s=0.5):
+    async with MockVehicle(
+        spec.autopilot, [vehicle_end], seed=spec.seed, wind=spec.wind_ned_m_s, gust=spec.gust_m_s, boot_to_armable_s=0.5
+    ):
         flight = build_flight(config, control, bci=bci, tasks=tasks, end_condition=progress.finished)
         try:
             result = await flight.run()
@@ -165,6 +177,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
 def _named(fn, name):  # type: ignore[no-untyped-def]
     async def task(feed: Any) -> None:
         await fn(feed)
+
     task.__name__ = name
     return task
 
@@ -211,6 +224,7 @@ def run_matrix(specs: list[RunSpec], jobs: int, on_done=None) -> list[dict[str, 
 
 # ---- command line ---------------------------------------------------------------------------------------------
 
+
 def _floats(flag: str, n: int | None = None):  # type: ignore[no-untyped-def]
     def parse(text: str) -> list[float]:
         try:
@@ -222,6 +236,7 @@ def _floats(flag: str, n: int | None = None):  # type: ignore[no-untyped-def]
         if not all(math.isfinite(v) for v in vals):
             raise argparse.ArgumentTypeError(f"{flag}: numbers must be finite, got {text!r}")
         return vals
+
     return parse
 
 
@@ -229,8 +244,9 @@ def _controls(text: str) -> list[str]:
     names = [c.strip() for c in text.split(",") if c.strip()]
     bad = [c for c in names if c not in ALL_CONTROLS]
     if bad or not names:
-        raise argparse.ArgumentTypeError(f"--controls: unknown mode(s) {', '.join(bad) or text!r} "
-                                         f"(known: {', '.join(ALL_CONTROLS)})")
+        raise argparse.ArgumentTypeError(
+            f"--controls: unknown mode(s) {', '.join(bad) or text!r} (known: {', '.join(ALL_CONTROLS)})"
+        )
     return names
 
 
@@ -243,33 +259,57 @@ def _positive_int(flag: str):  # type: ignore[no-untyped-def]
         if v < 1:
             raise argparse.ArgumentTypeError(f"{flag}: must be >= 1, got {v}")
         return v
+
     return parse
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT")
     sub.required = True
-    p = sub.add_parser("runway", help="the paper's runway track (200 m straights, 157 m arcs, 5 m altitude)",
-                       description="Fly the paper's runway on the bundled mock for every control mode, BCI accuracy "
-                                   "and trial (in-process, virtual time), then write summary.json, results.md/.csv "
-                                   "and plots to --out and print the table.")
-    p.add_argument("--controls", type=_controls, default=_controls(DEFAULT_CONTROLS),
-                   help=f"comma-separated control modes (default {DEFAULT_CONTROLS}; 'fixed' = fixed-gain PID)")
-    p.add_argument("--trials", type=_positive_int("--trials"), default=3, help="trials per mode and accuracy (default 3)")
+    p = sub.add_parser(
+        "runway",
+        help="the paper's runway track (200 m straights, 157 m arcs, 5 m altitude)",
+        description="Fly the paper's runway on the bundled mock for every control mode, BCI accuracy "
+        "and trial (in-process, virtual time), then write summary.json, results.md/.csv "
+        "and plots to --out and print the table.",
+    )
+    p.add_argument(
+        "--controls",
+        type=_controls,
+        default=_controls(DEFAULT_CONTROLS),
+        help=f"comma-separated control modes (default {DEFAULT_CONTROLS}; 'fixed' = fixed-gain PID)",
+    )
+    p.add_argument(
+        "--trials", type=_positive_int("--trials"), default=3, help="trials per mode and accuracy (default 3)"
+    )
     p.add_argument("--seed", type=int, default=0, help="base seed; trial k uses seed+k (default 0)")
-    p.add_argument("--accuracy", type=_floats("--accuracy"), default=[0.8],
-                   help="BCI decoder accuracy, comma-separated for a sweep, e.g. 0.6,0.7,0.8,0.9,1.0 (default 0.8)")
-    p.add_argument("--wind", type=_floats("--wind", 3), default=[0.0, 0.0, 0.0], metavar="N,E,D",
-                   help="steady wind, m/s NED (default 0,0,0)")
-    p.add_argument("--gust", type=float, default=None, metavar="M_S",
-                   help="gust intensity m/s (default: 1/3 of the wind speed)")
+    p.add_argument(
+        "--accuracy",
+        type=_floats("--accuracy"),
+        default=[0.8],
+        help="BCI decoder accuracy, comma-separated for a sweep, e.g. 0.6,0.7,0.8,0.9,1.0 (default 0.8)",
+    )
+    p.add_argument(
+        "--wind",
+        type=_floats("--wind", 3),
+        default=[0.0, 0.0, 0.0],
+        metavar="N,E,D",
+        help="steady wind, m/s NED (default 0,0,0)",
+    )
+    p.add_argument(
+        "--gust", type=float, default=None, metavar="M_S", help="gust intensity m/s (default: 1/3 of the wind speed)"
+    )
     p.add_argument("--speed", type=float, default=3.0, help="cruise speed m/s (default 3)")
     p.add_argument("--laps", type=_positive_int("--laps"), default=1, help="laps per run (default 1)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4", help="mock personality (default px4)")
     p.add_argument("--period", type=float, default=1.0, help="BCI decision period s (default 1.0)")
     p.add_argument("--latency", type=float, default=0.3, help="BCI decoder latency s (default 0.3)")
-    p.add_argument("--jobs", type=_positive_int("--jobs"), default=min(2, os.cpu_count() or 1),
-                   help="worker processes (default: up to 2)")
+    p.add_argument(
+        "--jobs",
+        type=_positive_int("--jobs"),
+        default=min(2, os.cpu_count() or 1),
+        help="worker processes (default: up to 2)",
+    )
     p.add_argument("--out", type=Path, default=Path("experiment_out"), help="output directory (default experiment_out)")
 
 
@@ -292,17 +332,29 @@ def run(args: argparse.Namespace) -> int:
     _check(args)
     wind = tuple(args.wind)
     gust = args.gust if args.gust is not None else math.sqrt(sum(w * w for w in wind)) / 3.0
-    specs = build_matrix(args.controls, args.accuracy, args.trials, args.seed, autopilot=args.autopilot,
-                         speed_m_s=args.speed, laps=args.laps, wind_ned_m_s=wind, gust_m_s=gust,
-                         period_s=args.period, latency_s=args.latency)
+    specs = build_matrix(
+        args.controls,
+        args.accuracy,
+        args.trials,
+        args.seed,
+        autopilot=args.autopilot,
+        speed_m_s=args.speed,
+        laps=args.laps,
+        wind_ned_m_s=wind,
+        gust_m_s=gust,
+        period_s=args.period,
+        latency_s=args.latency,
+    )
     wall = time.perf_counter()
     with StatusView(title="brainpilot experiment", show_panel=False) as view:
         bar = view.progress(len(specs), f"runway: {len(specs)} flights")
         runs = run_matrix(specs, args.jobs, on_done=lambda rec: bar.advance())
-    notes = (f"{len(runs)} flights on the bundled mock ({args.autopilot} personality), {args.laps} lap(s) at "
-             f"{args.speed:g} m/s, wind {wind} m/s, gusts {gust:.2f} m/s, BCI period {args.period:g} s, latency "
-             f"{args.latency:g} s, seeds {args.seed}..{args.seed + args.trials - 1}. 'completed' = the vehicle flew "
-             f">= {COMPLETION_FRACTION:.0%} of every lap within {CORRIDOR_M:g} m of the track and landed.")
+    notes = (
+        f"{len(runs)} flights on the bundled mock ({args.autopilot} personality), {args.laps} lap(s) at "
+        f"{args.speed:g} m/s, wind {wind} m/s, gusts {gust:.2f} m/s, BCI period {args.period:g} s, latency "
+        f"{args.latency:g} s, seeds {args.seed}..{args.seed + args.trials - 1}. 'completed' = the vehicle flew "
+        f">= {COMPLETION_FRACTION:.0%} of every lap within {CORRIDOR_M:g} m of the track and landed."
+    )
     rows = write_reports(runs, args.out, notes=notes)
     print(format_table(rows))
     print(f"\n{len(runs)} flights in {time.perf_counter() - wall:.1f} s wall; results in {args.out}/")

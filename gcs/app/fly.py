@@ -13,6 +13,7 @@ by `--speedup`; finally the one-line outcome and `--summary-json`.
 flight and `fly_prepared(prep, flight)` is the coroutine (tests run both in-process against a loopback mock).
 Must not: contain flight or control logic.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,67 +39,130 @@ log = logging.getLogger(__name__)
 def configure(parser: argparse.ArgumentParser) -> None:
     """The flags. Every flag that the config file can also set defaults to None: the file (or the config's
     own default, shown in brackets) fills in what the command line leaves out."""
-    d = Config()                    # the defaults in [brackets] are the config's
-    parser.epilog = ("Defaults in [brackets] come from the configuration (see `brainpilot config show`); "
-                     "a flag overrides --config FILE, which overrides the defaults.")
-    parser.add_argument("--connect", metavar="URL", default=None,
-                        help="vehicle link: udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, or MAVSDK style "
-                             "udpin://H:P, udpout://H:P, tcp://H:P, tcpout://H:P, serial://DEV:BAUD "
-                             f"[{d.connection.url}]")
-    parser.add_argument("--track", metavar="NAME", default=None,
-                        help=f"track to fly: {' | '.join(TRACKS)} [{d.track.name}]")
-    parser.add_argument("--altitude", type=float, default=None, metavar="M",
-                        help=f"track altitude above home [{d.track.altitude_m:g}]")
-    parser.add_argument("--speed", type=float, default=None, metavar="M_S",
-                        help=f"reference speed [{d.track.speed_m_s:g} m/s]")
+    d = Config()  # the defaults in [brackets] are the config's
+    parser.epilog = (
+        "Defaults in [brackets] come from the configuration (see `brainpilot config show`); "
+        "a flag overrides --config FILE, which overrides the defaults."
+    )
+    parser.add_argument(
+        "--connect",
+        metavar="URL",
+        default=None,
+        help="vehicle link: udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, or MAVSDK style "
+        "udpin://H:P, udpout://H:P, tcp://H:P, tcpout://H:P, serial://DEV:BAUD "
+        f"[{d.connection.url}]",
+    )
+    parser.add_argument(
+        "--track", metavar="NAME", default=None, help=f"track to fly: {' | '.join(TRACKS)} [{d.track.name}]"
+    )
+    parser.add_argument(
+        "--altitude", type=float, default=None, metavar="M", help=f"track altitude above home [{d.track.altitude_m:g}]"
+    )
+    parser.add_argument(
+        "--speed", type=float, default=None, metavar="M_S", help=f"reference speed [{d.track.speed_m_s:g} m/s]"
+    )
     parser.add_argument("--laps", type=int, default=None, metavar="N", help=f"laps of a closed track [{d.track.laps}]")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="end the flight after S seconds on the track (required for hover)")
-    parser.add_argument("--control", default=None, metavar="MODE",
-                        help="autopilot (reference pos+vel to the autopilot's own controller) | auto (fuzzy-PID "
-                             "assistant alone) | brain (BCI commands alone) | shared (switching between brain "
-                             "and assistant) | blend (weighted mix); brain/shared/blend need --bci "
-                             f"[{d.flight.control}]")
-    parser.add_argument("--bci", metavar="SPEC", default=None,
-                        help="BCI source for brain/shared/blend: lsl:name=NAME[,type=T][,source_id=ID]"
-                             "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
-                             "sim:accuracy=P,period=S,latency=S,seed=N | zenoh:KEYEXPR[,connect=ENDPOINT]; "
-                             "commands are read from the start of the track phase (a replay's t=0); "
-                             "a 'land' command (keyboard q) ends the flight with a landing; "
-                             "ignored by autopilot/auto")
-    parser.add_argument("--record", metavar="FILE", default=None,
-                        help="record the BCI commands received to FILE (.csv or .jsonl replay format; "
-                             "play it back with --bci replay:FILE)")
-    parser.add_argument("--speedup", type=float, default=None, metavar="N",
-                        help="run every GCS timer N times faster (use the simulator's speedup) "
-                             f"[{d.flight.speedup:g}]")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="end the flight after S seconds on the track (required for hover)",
+    )
+    parser.add_argument(
+        "--control",
+        default=None,
+        metavar="MODE",
+        help="autopilot (reference pos+vel to the autopilot's own controller) | auto (fuzzy-PID "
+        "assistant alone) | brain (BCI commands alone) | shared (switching between brain "
+        "and assistant) | blend (weighted mix); brain/shared/blend need --bci "
+        f"[{d.flight.control}]",
+    )
+    parser.add_argument(
+        "--bci",
+        metavar="SPEC",
+        default=None,
+        help="BCI source for brain/shared/blend: lsl:name=NAME[,type=T][,source_id=ID]"
+        "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
+        "sim:accuracy=P,period=S,latency=S,seed=N | zenoh:KEYEXPR[,connect=ENDPOINT]; "
+        "commands are read from the start of the track phase (a replay's t=0); "
+        "a 'land' command (keyboard q) ends the flight with a landing; "
+        "ignored by autopilot/auto",
+    )
+    parser.add_argument(
+        "--record",
+        metavar="FILE",
+        default=None,
+        help="record the BCI commands received to FILE (.csv or .jsonl replay format; "
+        "play it back with --bci replay:FILE)",
+    )
+    parser.add_argument(
+        "--speedup",
+        type=float,
+        default=None,
+        metavar="N",
+        help=f"run every GCS timer N times faster (use the simulator's speedup) [{d.flight.speedup:g}]",
+    )
     parser.add_argument("--tlog", metavar="FILE", default=None, help="write a .tlog of both directions")
     parser.add_argument("--summary-json", metavar="FILE", default=None, help="write the flight summary as JSON")
-    parser.add_argument("--rerun", metavar="MODE", default=None,
-                        help="Rerun view/recording: spawn | connect[=URL] | save=FILE | off, or '+'-joined "
-                             f"(e.g. spawn+save=f.rrd) [{d.rerun.mode}]")
+    parser.add_argument(
+        "--rerun",
+        metavar="MODE",
+        default=None,
+        help="Rerun view/recording: spawn | connect[=URL] | save=FILE | off, or '+'-joined "
+        f"(e.g. spawn+save=f.rrd) [{d.rerun.mode}]",
+    )
     parser.add_argument("--config", metavar="FILE", default=None, help="configuration file (TOML)")
-    parser.add_argument("--zenoh", metavar="ENDPOINT", default=None,
-                        help="publish telemetry (state, setpoints, authority, BCI events) over zenoh to "
-                             "ENDPOINT, e.g. tcp/127.0.0.1:7447")
-    parser.add_argument("--link-policy", metavar="POLICY", default=None,
-                        help="after a link loss: resume (the track once the link is back) | abort (and land) "
-                             f"[{d.flight.link_policy}]")
-    parser.add_argument("--on-signal", metavar="ACTION", default=None,
-                        help=f"what Ctrl-C / SIGTERM does before exit: land | hold [{d.flight.on_signal}]")
-    parser.add_argument("--sysid", type=int, default=None, metavar="ID",
-                        help=f"our MAVLink system id [{d.connection.sysid}] (ArduPilot's GCS failsafe listens to "
-                             "SYSID_MYGCS=255)")
-    parser.add_argument("--stream-rate", type=float, default=None, metavar="HZ",
-                        help=f"setpoint rate [{d.streamer.rate_hz:g} Hz]")
-    parser.add_argument("--link-budget", type=float, default=None, metavar="B_S",
-                        help="uplink budget in bytes/s; bounds the setpoint rate (65 B per setpoint)")
-    parser.add_argument("--heartbeat-timeout", type=float, default=None, metavar="S",
-                        help="give up when no vehicle heartbeat arrives in S seconds "
-                             f"[{d.connection.heartbeat_timeout_s:g}]")
-    parser.add_argument("--status", metavar="WHEN", default="auto", choices=("auto", "panel", "lines", "off"),
-                        help="live status: auto (a panel on a terminal, plain lines when piped) | panel | "
-                             "lines | off (default auto)")
+    parser.add_argument(
+        "--zenoh",
+        metavar="ENDPOINT",
+        default=None,
+        help="publish telemetry (state, setpoints, authority, BCI events) over zenoh to "
+        "ENDPOINT, e.g. tcp/127.0.0.1:7447",
+    )
+    parser.add_argument(
+        "--link-policy",
+        metavar="POLICY",
+        default=None,
+        help=f"after a link loss: resume (the track once the link is back) | abort (and land) [{d.flight.link_policy}]",
+    )
+    parser.add_argument(
+        "--on-signal",
+        metavar="ACTION",
+        default=None,
+        help=f"what Ctrl-C / SIGTERM does before exit: land | hold [{d.flight.on_signal}]",
+    )
+    parser.add_argument(
+        "--sysid",
+        type=int,
+        default=None,
+        metavar="ID",
+        help=f"our MAVLink system id [{d.connection.sysid}] (ArduPilot's GCS failsafe listens to SYSID_MYGCS=255)",
+    )
+    parser.add_argument(
+        "--stream-rate", type=float, default=None, metavar="HZ", help=f"setpoint rate [{d.streamer.rate_hz:g} Hz]"
+    )
+    parser.add_argument(
+        "--link-budget",
+        type=float,
+        default=None,
+        metavar="B_S",
+        help="uplink budget in bytes/s; bounds the setpoint rate (65 B per setpoint)",
+    )
+    parser.add_argument(
+        "--heartbeat-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"give up when no vehicle heartbeat arrives in S seconds [{d.connection.heartbeat_timeout_s:g}]",
+    )
+    parser.add_argument(
+        "--status",
+        metavar="WHEN",
+        default="auto",
+        choices=("auto", "panel", "lines", "off"),
+        help="live status: auto (a panel on a terminal, plain lines when piped) | panel | lines | off (default auto)",
+    )
     from gcs.app.logsetup import add_logging_flags
 
     add_logging_flags(parser)
@@ -120,8 +184,8 @@ def _flag_keys() -> dict[str, str]:
 class Prepared:
     """Everything a flight needs, validated; nothing opened or connected yet."""
 
-    config: Any                                   # gcs.app.config.Config (effective)
-    flight_config: Any                            # gcs.flight.flight.FlightConfig
+    config: Any  # gcs.app.config.Config (effective)
+    flight_config: Any  # gcs.flight.flight.FlightConfig
     control: str
     track: Any
     # from the effective config (no defaults of their own: those are the config's)
@@ -131,11 +195,11 @@ class Prepared:
     zenoh_vehicle: str
     speedup: float
     summary_json: str | None
-    log_level: str                                # [logging] level
+    log_level: str  # [logging] level
     log_file: str | None
-    shared_control: Any = None                    # gcs.flight.build.SharedControlSpec; None: the autopilot baseline
-    bci_spec: str | None = None                   # the validated --bci spec (brain, shared, blend)
-    zenoh_task: Any = None                        # gcs.sinks.zenoh.flight_task(...), validated
+    shared_control: Any = None  # gcs.flight.build.SharedControlSpec; None: the autopilot baseline
+    bci_spec: str | None = None  # the validated --bci spec (brain, shared, blend)
+    zenoh_task: Any = None  # gcs.sinks.zenoh.flight_task(...), validated
 
 
 def _check_positive(flag: str, value: Any) -> None:
@@ -152,13 +216,20 @@ def prepare(args: argparse.Namespace) -> Prepared:
         raise UserError(f"--control {args.control!r}: unknown control mode (known: {', '.join(CONTROLS)})")
     if args.track is not None and args.track not in TRACKS:
         raise UserError(f"--track {args.track!r}: unknown track (known: {', '.join(TRACKS)})")
-    for flag, value, choices in (("--link-policy", args.link_policy, ("resume", "abort")),
-                                 ("--on-signal", args.on_signal, ("land", "hold"))):
+    for flag, value, choices in (
+        ("--link-policy", args.link_policy, ("resume", "abort")),
+        ("--on-signal", args.on_signal, ("land", "hold")),
+    ):
         if value is not None and value not in choices:
             raise UserError(f"{flag} {value!r}: expected {' or '.join(choices)}")
-    for flag, value in (("--altitude", args.altitude), ("--speed", args.speed), ("--speedup", args.speedup),
-                        ("--stream-rate", args.stream_rate), ("--heartbeat-timeout", args.heartbeat_timeout),
-                        ("--duration", args.duration)):
+    for flag, value in (
+        ("--altitude", args.altitude),
+        ("--speed", args.speed),
+        ("--speedup", args.speedup),
+        ("--stream-rate", args.stream_rate),
+        ("--heartbeat-timeout", args.heartbeat_timeout),
+        ("--duration", args.duration),
+    ):
         _check_positive(flag, value)
     if args.link_budget is not None and not (math.isfinite(args.link_budget) and args.link_budget > 0):
         raise UserError(f"--link-budget {args.link_budget!r}: must be a positive number of bytes/s")
@@ -190,34 +261,44 @@ def prepare(args: argparse.Namespace) -> Prepared:
         keys["fly_ceiling"] = "safety.max_alt_m"
     cfg = config_from_args(args, keys)
 
-    from gcs.link.transport import parse_url
     from gcs.flight.streamer import MIN_RATE_HZ, SPTLN_FRAME_BYTES
+    from gcs.link.transport import parse_url
 
     if args.connect is None and parse_url(cfg.connection.url).kind == "tcpin":
         raise UserError(f"[connection] url = {cfg.connection.url}: the GCS connects to the vehicle; use tcp:")
     budget = cfg.streamer.link_budget_b_s
     if budget is not None and budget / SPTLN_FRAME_BYTES < MIN_RATE_HZ:
-        raise UserError(f"--link-budget {budget:g}: allows under {MIN_RATE_HZ:g} setpoints/s "
-                        f"({SPTLN_FRAME_BYTES} B each); PX4 leaves offboard below that")
+        raise UserError(
+            f"--link-budget {budget:g}: allows under {MIN_RATE_HZ:g} setpoints/s "
+            f"({SPTLN_FRAME_BYTES} B each); PX4 leaves offboard below that"
+        )
     if cfg.track.name == "hover" and cfg.flight.duration_s is None:
         raise UserError("--track hover needs --duration S (a hover has no end of its own)")
-    for flag, path in (("--tlog", cfg.flight.tlog), ("--summary-json", cfg.flight.summary_json),
-                       ("--record", cfg.flight.record), ("--log-file", cfg.logging.file)):
+    for flag, path in (
+        ("--tlog", cfg.flight.tlog),
+        ("--summary-json", cfg.flight.summary_json),
+        ("--record", cfg.flight.record),
+        ("--log-file", cfg.logging.file),
+    ):
         if path and not Path(path).expanduser().resolve().parent.is_dir():
             raise UserError(f"{flag} {path}: directory does not exist")
 
     control = cfg.flight.control
     spec = cfg.bci.spec
     if control in BCI_CONTROLS and not spec:
-        raise UserError(f"--control {control} needs a BCI source: --bci SPEC (e.g. --bci keyboard, "
-                        "--bci lsl:name=NAME, --bci replay:FILE)")
+        raise UserError(
+            f"--control {control} needs a BCI source: --bci SPEC (e.g. --bci keyboard, "
+            "--bci lsl:name=NAME, --bci replay:FILE)"
+        )
     if cfg.flight.record and control not in BCI_CONTROLS:
-        raise UserError(f"--record {cfg.flight.record}: nothing to record with --control {control} "
-                        "(BCI commands are only read in brain, shared and blend)")
+        raise UserError(
+            f"--record {cfg.flight.record}: nothing to record with --control {control} "
+            "(BCI commands are only read in brain, shared and blend)"
+        )
     if cfg.flight.record:
         from bci_adapters.replay import kind_for
 
-        kind_for(cfg.flight.record)          # .csv or .jsonl, else one line naming --record
+        kind_for(cfg.flight.record)  # .csv or .jsonl, else one line naming --record
 
     from controllers.trajectory import make_track
 
@@ -227,10 +308,20 @@ def prepare(args: argparse.Namespace) -> Prepared:
         raise UserError(f"[track] {cfg.track.name}: {exc}") from None
     flight_config = to_flight_config(cfg)
 
-    prep = Prepared(config=cfg, flight_config=flight_config, control=control, track=track,
-                    record=cfg.flight.record, rerun_mode=cfg.rerun.mode, zenoh_endpoint=cfg.zenoh.endpoint,
-                    zenoh_vehicle=cfg.zenoh.vehicle, speedup=cfg.flight.speedup,
-                    summary_json=cfg.flight.summary_json, log_level=cfg.logging.level, log_file=cfg.logging.file)
+    prep = Prepared(
+        config=cfg,
+        flight_config=flight_config,
+        control=control,
+        track=track,
+        record=cfg.flight.record,
+        rerun_mode=cfg.rerun.mode,
+        zenoh_endpoint=cfg.zenoh.endpoint,
+        zenoh_vehicle=cfg.zenoh.vehicle,
+        speedup=cfg.flight.speedup,
+        summary_json=cfg.flight.summary_json,
+        log_level=cfg.logging.level,
+        log_file=cfg.logging.file,
+    )
     if control != ControlMode.AUTOPILOT:
         from gcs.flight.build import SharedControlSpec
 
@@ -240,10 +331,15 @@ def prepare(args: argparse.Namespace) -> Prepared:
             from bci_adapters.registry import validate_spec
 
             # the spec (and a replay file) is checked now; the flight builds the adapter on its own context
-            validate_spec(spec, AdapterContext(track=track, cruise_speed_m_s=cfg.track.speed_m_s,
-                                               altitude_m=cfg.track.altitude_m,
-                                               extra={"zenoh_endpoint": cfg.zenoh.endpoint} if cfg.zenoh.endpoint
-                                               else {}))
+            validate_spec(
+                spec,
+                AdapterContext(
+                    track=track,
+                    cruise_speed_m_s=cfg.track.speed_m_s,
+                    altitude_m=cfg.track.altitude_m,
+                    extra={"zenoh_endpoint": cfg.zenoh.endpoint} if cfg.zenoh.endpoint else {},
+                ),
+            )
             prep.bci_spec = spec
     elif spec:
         log.info("--bci %s ignored: --control %s reads no BCI commands", spec, control)
@@ -251,8 +347,10 @@ def prepare(args: argparse.Namespace) -> Prepared:
         try:
             from gcs.sinks import zenoh as bridge_zenoh
         except ImportError:
-            raise UserError(f"--zenoh {prep.zenoh_endpoint}: the zenoh telemetry bridge (gcs.sinks.zenoh) "
-                            "is not available in this installation") from None
+            raise UserError(
+                f"--zenoh {prep.zenoh_endpoint}: the zenoh telemetry bridge (gcs.sinks.zenoh) "
+                "is not available in this installation"
+            ) from None
         # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
         prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
     return prep
@@ -274,8 +372,9 @@ def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
     return tasks
 
 
-def build_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None,
-                   tasks: Sequence[Any] = ()) -> Any:
+def build_prepared(
+    prep: Prepared, *, connect: Any = None, view: Any = None, sink: Any = None, tasks: Sequence[Any] = ()
+) -> Any:
     """The prepared flight, built by `gcs.flight.build.build_flight` (nothing opened yet). `connect` overrides
     the link (e.g. a LoopbackEnd); `tasks` are more observers of the flight's `FlightFeed`."""
     import dataclasses
@@ -294,8 +393,13 @@ def build_prepared(prep: Prepared, *, connect: Any = None, view: Any = None, sin
 
             recorder = ReplayWriter(prep.record)
         spec = prep.bci_spec
-        bci = BciSpec(adapter=lambda context: open_adapter(spec, context), recorder=recorder,
-                      start_phase=FlightPhase.TRACK, entered=True, zenoh_endpoint=prep.zenoh_endpoint)
+        bci = BciSpec(
+            adapter=lambda context: open_adapter(spec, context),
+            recorder=recorder,
+            start_phase=FlightPhase.TRACK,
+            entered=True,
+            zenoh_endpoint=prep.zenoh_endpoint,
+        )
     return build_flight(config, prep.shared_control, bci=bci, tasks=[*observer_tasks(prep, view, sink), *tasks])
 
 
@@ -335,13 +439,17 @@ def _status_view(args: argparse.Namespace, prep: Prepared, console: Any) -> Any:
     if mode == "off":
         return None
     is_tty = {"panel": True, "lines": False}.get(mode)
-    return StatusView(console=console, is_tty=is_tty, title=f"brainpilot fly · {prep.control}",
-                      link_timeout_s=prep.config.connection.link_timeout_s)
+    return StatusView(
+        console=console,
+        is_tty=is_tty,
+        title=f"brainpilot fly · {prep.control}",
+        link_timeout_s=prep.config.connection.link_timeout_s,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.core import clock
     from gcs.app.logsetup import setup_logging
+    from gcs.core import clock
 
     prep = prepare(args)
     console = None
@@ -352,17 +460,22 @@ def run(args: argparse.Namespace) -> int:
     except ImportError:  # pragma: no cover - rich is a dependency
         pass
     view = _status_view(args, prep, console)
-    setup_logging(args, console if view is not None and view.is_tty else None, default_level=prep.log_level,
-                  log_file=prep.log_file)
+    setup_logging(
+        args,
+        console if view is not None and view.is_tty else None,
+        default_level=prep.log_level,
+        log_file=prep.log_file,
+    )
     sink = None
     if prep.rerun_mode and prep.rerun_mode != "off":
-        from gcs.sinks import rerun as viz
         from gcs.app.config import rerun_kwargs
+        from gcs.sinks import rerun as viz
 
         sink = viz.RerunSink(**rerun_kwargs(prep.config))
     try:
         if view is not None:
             view.start()
+
         async def main() -> Any:
             return await fly_prepared(prep, build_prepared(prep, view=view, sink=sink), handle_signals=True)
 
@@ -378,10 +491,16 @@ def run(args: argparse.Namespace) -> int:
         ct = summary["rms_cross_track_m"]
         extra = ""
         if prep.control in BCI_CONTROLS:
-            extra = (f", {summary['bci_commands_received']} BCI commands, brain authority "
-                     f"{summary['bci_authority_fraction']:.0%}, {summary['switches']} switches")
-        print(f"brainpilot fly: completed {prep.config.track.name} ({result.laps} lap(s), {result.duration_s:.1f} s, "
-              f"RMS cross-track {ct:.2f} m{extra})" if ct is not None else "brainpilot fly: completed")
+            extra = (
+                f", {summary['bci_commands_received']} BCI commands, brain authority "
+                f"{summary['bci_authority_fraction']:.0%}, {summary['switches']} switches"
+            )
+        print(
+            f"brainpilot fly: completed {prep.config.track.name} ({result.laps} lap(s), {result.duration_s:.1f} s, "
+            f"RMS cross-track {ct:.2f} m{extra})"
+            if ct is not None
+            else "brainpilot fly: completed"
+        )
         return 0
     print(f"brainpilot fly: {result.exit_reason}", file=sys.stderr)
     return 1

@@ -24,9 +24,9 @@ class Subscription(Generic[T]):
 
     def __init__(self, topic: Topic[T], maxsize: int) -> None:
         self._topic = topic
-        self._queue: asyncio.Queue = asyncio.Queue()   # bounded by `offer`: `limit` values, plus the close marker
+        self._queue: asyncio.Queue = asyncio.Queue()  # bounded by `offer`: `limit` values, plus the close marker
         self.limit = max(1, maxsize)
-        self.dropped = 0          # values dropped from this subscription before they were read
+        self.dropped = 0  # values dropped from this subscription before they were read
 
     def offer(self, value: T) -> bool:
         """Queue `value`; False when the oldest value had to be dropped for it."""

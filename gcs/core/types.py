@@ -100,7 +100,7 @@ class Authority:
     t_s: float
     alpha: float
     holder: AuthorityHolder
-    score: float = 0.0              # arbiter's flight-status score
+    score: float = 0.0  # arbiter's flight-status score
     reason: str = ""
     extra: dict = field(default_factory=dict)
 

@@ -9,6 +9,7 @@ hygiene filter → controller (fencing from the envelope) → `FlightFeed` → c
 follows the session) → BCI pump → `Flight`. Nothing is patched after construction.
 Must not: open anything, connect, or start tasks (`Flight.run` does).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
@@ -56,9 +57,14 @@ class BciSpec:
     zenoh_endpoint: str | None = None
 
 
-def build_flight(config: FlightConfig, control: SharedControlSpec | FlightController | None = None, *,
-                 bci: BciSpec | None = None, tasks: Sequence[FeedTask] = (),
-                 end_condition: Callable[[], bool] | None = None) -> Flight:
+def build_flight(
+    config: FlightConfig,
+    control: SharedControlSpec | FlightController | None = None,
+    *,
+    bci: BciSpec | None = None,
+    tasks: Sequence[FeedTask] = (),
+    end_condition: Callable[[], bool] | None = None,
+) -> Flight:
     """A ready-to-run `Flight`. `control`: a shared-control spec, any `FlightController`, or None for the
     autopilot baseline (`config.control` "autopilot"). `tasks` observe the flight's `FlightFeed` (sinks,
     progress) and run in its TaskGroup. `end_condition`: the track counts as finished only when it says so."""
@@ -72,34 +78,80 @@ def build_flight(config: FlightConfig, control: SharedControlSpec | FlightContro
     link = MavlinkLink(config.connect, sysid=config.sysid, compid=config.compid, tlog=config.tlog)
     session = VehicleSession(link, config.session)
     # downlink grace: a 1.5-2.8 s telemetry hiccup (radio stream slowdown) must not end PX4's OFFBOARD
-    streamer = SetpointStreamer(session, envelope, config.stream_hz, config.stale_s, config.budget_bytes_s,
-                                downlink_grace_s=DOWNLINK_GRACE_S)
+    streamer = SetpointStreamer(
+        session, envelope, config.stream_hz, config.stale_s, config.budget_bytes_s, downlink_grace_s=DOWNLINK_GRACE_S
+    )
     bci_log = Topic("bci_log")
     command_log = CommandLog(topic=bci_log)
     controller: FlightController
     if isinstance(control, SharedControlSpec):
-        controller = SharedControl(control.mode, control.config, track,
-                                   CommandFilter(log=command_log, **control.command_filter),
-                                   fence_margin=envelope.fence_margin_m)
+        controller = SharedControl(
+            control.mode,
+            control.config,
+            track,
+            CommandFilter(log=command_log, **control.command_filter),
+            fence_margin=envelope.fence_margin_m,
+        )
     else:
         controller = control if control is not None else AutopilotBaseline()
-    feed = FlightFeed(info=FlightInfo(controller.name, track, config.laps, config.safety, envelope.fence_margin_m),
-                      vehicle=session.states, events=session.events, phase=Topic("phase"),
-                      reference=Topic("reference"), tracking=Topic("tracking"), control=Topic("control"),
-                      authority=Topic("authority"), setpoint=streamer.sent, bci=bci_log)
+    feed = FlightFeed(
+        info=FlightInfo(controller.name, track, config.laps, config.safety, envelope.fence_margin_m),
+        vehicle=session.states,
+        events=session.events,
+        phase=Topic("phase"),
+        reference=Topic("reference"),
+        tracking=Topic("tracking"),
+        control=Topic("control"),
+        authority=Topic("authority"),
+        setpoint=streamer.sent,
+        bci=bci_log,
+    )
     metrics = TrackingMetrics()
     abort = Abort()
-    control_task = ControlTask(controller, session, streamer, reference, envelope, feed, metrics,
-                               duration_s=config.duration_s, end_condition=end_condition)
+    control_task = ControlTask(
+        controller,
+        session,
+        streamer,
+        reference,
+        envelope,
+        feed,
+        metrics,
+        duration_s=config.duration_s,
+        end_condition=end_condition,
+    )
     pump = None
     if bci is not None:
         assert isinstance(controller, SharedControl)
         extra: dict[str, Any] = {"command_log": command_log}
         if bci.zenoh_endpoint:
             extra["zenoh_endpoint"] = bci.zenoh_endpoint
-        context = AdapterContext(state=lambda: session.state, track=track, cruise_speed_m_s=config.speed_m_s,
-                                 altitude_m=config.altitude_m, extra=extra)
-        pump = BciPump(bci.adapter(context), controller, control_task.wake, feed.phase, abort.request,
-                       recorder=bci.recorder, start_phase=bci.start_phase, entered=bci.entered)
-    return Flight(config, link=link, session=session, envelope=envelope, streamer=streamer, control=control_task,
-                  feed=feed, abort=abort, metrics=metrics, bci=pump, tasks=tasks)
+        context = AdapterContext(
+            state=lambda: session.state,
+            track=track,
+            cruise_speed_m_s=config.speed_m_s,
+            altitude_m=config.altitude_m,
+            extra=extra,
+        )
+        pump = BciPump(
+            bci.adapter(context),
+            controller,
+            control_task.wake,
+            feed.phase,
+            abort.request,
+            recorder=bci.recorder,
+            start_phase=bci.start_phase,
+            entered=bci.entered,
+        )
+    return Flight(
+        config,
+        link=link,
+        session=session,
+        envelope=envelope,
+        streamer=streamer,
+        control=control_task,
+        feed=feed,
+        abort=abort,
+        metrics=metrics,
+        bci=pump,
+        tasks=tasks,
+    )

@@ -11,6 +11,7 @@ summary, the sinks and the experiment share; every step publishes a `ControlStep
 The task ends when the track is done (or `duration_s` is reached) and holds the vehicle where it is.
 Must not: read clocks other than the loop's, encode MAVLink, clamp setpoints, or be stepped from elsewhere.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -27,9 +28,9 @@ from gcs.flight.topics import ControlStep, FlightFeed
 
 log = logging.getLogger(__name__)
 
-MIN_DT_S = 1e-3          # floor of a step's dt (a wake-up step right before a regular one)
-SAMPLE_WAIT_S = 0.2      # step anyway after this long without a sample (the first step; a stopped stream)
-OVERTIME_S = 120.0       # with an end condition: how long the flight goes on after the reference has ended
+MIN_DT_S = 1e-3  # floor of a step's dt (a wake-up step right before a regular one)
+SAMPLE_WAIT_S = 0.2  # step anyway after this long without a sample (the first step; a stopped stream)
+OVERTIME_S = 120.0  # with an end condition: how long the flight goes on after the reference has ended
 
 
 class FlightController(Protocol):
@@ -49,8 +50,9 @@ class AutopilotBaseline:
     name = "autopilot"
 
     def step(self, t_s: float, dt_s: float, state: VehicleState, ref: Reference) -> ControlStep:
-        return ControlStep(t_s, Setpoint(t_s=t_s, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s,
-                                         yaw_rad=ref.yaw_rad))
+        return ControlStep(
+            t_s, Setpoint(t_s=t_s, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s, yaw_rad=ref.yaw_rad)
+        )
 
     def reset(self, state: VehicleState) -> None:
         pass
@@ -59,10 +61,18 @@ class AutopilotBaseline:
 class ControlTask:
     """Run `run()` once offboard/GUIDED is engaged; `wake()` from the BCI pump; `stop()` before cancelling."""
 
-    def __init__(self, controller: FlightController, session, streamer: SetpointStreamer,  # type: ignore[no-untyped-def]
-                 reference: ReferenceGenerator, envelope: SafetyEnvelope, feed: FlightFeed,
-                 metrics: TrackingMetrics, duration_s: float | None = None,
-                 end_condition: Callable[[], bool] | None = None) -> None:
+    def __init__(
+        self,
+        controller: FlightController,
+        session,
+        streamer: SetpointStreamer,  # type: ignore[no-untyped-def]
+        reference: ReferenceGenerator,
+        envelope: SafetyEnvelope,
+        feed: FlightFeed,
+        metrics: TrackingMetrics,
+        duration_s: float | None = None,
+        end_condition: Callable[[], bool] | None = None,
+    ) -> None:
         self.controller = controller
         self.session = session
         self.streamer = streamer
@@ -78,8 +88,8 @@ class ControlTask:
         self.wake_steps = 0
         self._wake = asyncio.Event()
         self._stopped = False
-        self._last: tuple[float, VehicleState, Reference] | None = None   # (t_s, sample, reference) of the last step
-        self._woken_dt_s = 0.0       # time integrated by wake-up steps since the last regular step
+        self._last: tuple[float, VehicleState, Reference] | None = None  # (t_s, sample, reference) of the last step
+        self._woken_dt_s = 0.0  # time integrated by wake-up steps since the last regular step
         self._ref_done_t: float | None = None
 
     def wake(self) -> None:
@@ -114,7 +124,7 @@ class ControlTask:
             deadline = loop.time() + SAMPLE_WAIT_S
             state = s.state
             if not s.link_ok or (last_boot_ms is not None and state.time_boot_ms <= last_boot_ms):
-                continue                                # nothing new (or a reboot: the supervisor ends the flight)
+                continue  # nothing new (or a reboot: the supervisor ends the flight)
             if t0_boot_ms is None:
                 t0_boot_ms = last_boot_ms = state.time_boot_ms
                 self.controller.reset(state)
@@ -163,7 +173,7 @@ class ControlTask:
         """The immediate step for an operator command: the last sample and reference, dt = time since the
         last step; it leaves at once."""
         if self._last is None:
-            return                                      # nothing to step from yet: the first sample will
+            return  # nothing to step from yet: the first sample will
         t_last, state, ref = self._last
         dt_s = max(MIN_DT_S, now - t_last)
         self._woken_dt_s += dt_s

@@ -10,6 +10,7 @@ vehicle down (or holds) whatever ended the flight. Policies during the track liv
 so `gcs.core.clock.ScaledTimeLoop(N)` runs the whole flight N times faster.
 Must not: build the parts it is given, encode MAVLink (`gcs.link`), clamp setpoints (`gcs.flight.safety`), or block.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -35,25 +36,25 @@ from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig, Vehi
 
 log = logging.getLogger(__name__)
 
-FeedTask = Callable[[FlightFeed], Awaitable[None]]      # a long-lived observer task of one flight
+FeedTask = Callable[[FlightFeed], Awaitable[None]]  # a long-lived observer task of one flight
 
 
 @dataclass(frozen=True, slots=True)
 class FlightConfig:
-    connect: Any                             # URL, LoopbackEnd or transport
+    connect: Any  # URL, LoopbackEnd or transport
     track: str = "runway"
     altitude_m: float = 5.0
     speed_m_s: float = 3.0
     laps: int = 1
-    duration_s: float | None = None          # end after this long on the track (hover: required)
-    control: str = "autopilot"               # a ControlMode, or a custom controller's name
+    duration_s: float | None = None  # end after this long on the track (hover: required)
+    control: str = "autopilot"  # a ControlMode, or a custom controller's name
     tlog: str | Path | None = None
     link_policy: LinkPolicy = LinkPolicy.RESUME
-    signal_action: SignalAction = SignalAction.LAND     # what SIGINT/SIGTERM does
+    signal_action: SignalAction = SignalAction.LAND  # what SIGINT/SIGTERM does
     heartbeat_timeout_s: float = 30.0
     ready_timeout_s: float = 120.0
-    arm_retry_s: float = 30.0                # keep retrying boot-time arming refusals this long
-    link_wait_s: float = 30.0                # after a loss: how long to wait for the link to come back
+    arm_retry_s: float = 30.0  # keep retrying boot-time arming refusals this long
+    link_wait_s: float = 30.0  # after a loss: how long to wait for the link to come back
     land_timeout_s: float = 90.0
     stream_hz: float = 20.0
     stale_s: float = 0.5
@@ -82,10 +83,21 @@ class FlightConfig:
 class Flight:
     """One flight, its parts built and wired by `gcs.flight.build.build_flight`; `await run()` flies it."""
 
-    def __init__(self, config: FlightConfig, *, link: MavlinkLink, session: VehicleSession,
-                 envelope: SafetyEnvelope, streamer: SetpointStreamer, control: ControlTask, feed: FlightFeed,
-                 abort: Abort, metrics: TrackingMetrics, bci: BciPump | None = None,
-                 tasks: Sequence[FeedTask] = ()) -> None:
+    def __init__(
+        self,
+        config: FlightConfig,
+        *,
+        link: MavlinkLink,
+        session: VehicleSession,
+        envelope: SafetyEnvelope,
+        streamer: SetpointStreamer,
+        control: ControlTask,
+        feed: FlightFeed,
+        abort: Abort,
+        metrics: TrackingMetrics,
+        bci: BciPump | None = None,
+        tasks: Sequence[FeedTask] = (),
+    ) -> None:
         self.config = config
         self.link = link
         self.session = session
@@ -98,8 +110,9 @@ class Flight:
         self.bci = bci
         self.tasks = list(tasks)
         self.result = FlightResult(control=control.controller.name, track=config.track)
-        self.supervisor = TrackSupervisor(session, streamer, control, abort, self.result, self._set_phase,
-                                          config.link_policy, config.link_wait_s)
+        self.supervisor = TrackSupervisor(
+            session, streamer, control, abort, self.result, self._set_phase, config.link_policy, config.link_wait_s
+        )
         self.airborne = False
         self.control_task: asyncio.Task | None = None
         self._set_phase(FlightPhase.INIT)
@@ -114,13 +127,16 @@ class Flight:
         await self.link.open()
         try:
             async with asyncio.TaskGroup() as tg:
-                helpers = [tg.create_task(self.link.run(), name="link"),
-                           tg.create_task(self.session.run(), name="session"),
-                           tg.create_task(self.streamer.run(), name="streamer")]
+                helpers = [
+                    tg.create_task(self.link.run(), name="link"),
+                    tg.create_task(self.session.run(), name="session"),
+                    tg.create_task(self.streamer.run(), name="streamer"),
+                ]
                 if self.bci is not None:
                     helpers.append(tg.create_task(self.bci.run(), name="bci"))
-                helpers += [tg.create_task(task(self.feed), name=getattr(task, "__name__", "task"))
-                            for task in self.tasks]
+                helpers += [
+                    tg.create_task(task(self.feed), name=getattr(task, "__name__", "task")) for task in self.tasks
+                ]
                 try:
                     await self._mission(tg)
                 finally:
@@ -156,7 +172,7 @@ class Flight:
             self._set_phase(FlightPhase.ARM)
             self._set_origin()
             if ap == Autopilot.ARDUPILOT:
-                await s.set_mode("GUIDED")        # only once the EKF uses GPS: wait_ready checked that
+                await s.set_mode("GUIDED")  # only once the EKF uses GPS: wait_ready checked that
             await abort.until(s.arm(retry_for_s=cfg.arm_retry_s))
             self._set_phase(FlightPhase.TAKEOFF)
             self.airborne = True
@@ -171,15 +187,15 @@ class Flight:
             await self.supervisor.run(self.control_task)
         except FlightError as exc:
             self.result.exit_reason = self.result.exit_reason or str(exc)
-            log.info("flight ends: %s", exc)          # the caller reports exit_reason once
+            log.info("flight ends: %s", exc)  # the caller reports exit_reason once
         finally:
-            self.control.stop()                      # the control loop never submits again, even if a
-            if self.control_task is not None:        # cancellation were lost on its way in
+            self.control.stop()  # the control loop never submits again, even if a
+            if self.control_task is not None:  # cancellation were lost on its way in
                 self.control_task.cancel()
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     async with asyncio.timeout(1.0):
                         await self.control_task
-            self.streamer.hold_position()          # expected end of the producer: hold, quietly
+            self.streamer.hold_position()  # expected end of the producer: hold, quietly
             if self.airborne or s.armed:
                 await self._end_safely()
         if not self.result.exit_reason:
@@ -206,20 +222,28 @@ class Flight:
         if mygcs == link.sysid:
             return
         if self.config.sysid == DEFAULT_SYSID:
-            log.info("ArduPilot listens for its ground station on sysid %d (SYSID_MYGCS): using it instead of %d",
-                     mygcs, link.sysid)
+            log.info(
+                "ArduPilot listens for its ground station on sysid %d (SYSID_MYGCS): using it instead of %d",
+                mygcs,
+                link.sysid,
+            )
             link.set_sysid(mygcs)
         elif fs != 0:
-            log.warning("ArduPilot's GCS failsafe (FS_GCS_ENABLE=%s) counts only sysid %d; with --sysid %d a lost "
-                        "link will never trigger it", "?" if fs is None else f"{fs:g}", mygcs, link.sysid)
+            log.warning(
+                "ArduPilot's GCS failsafe (FS_GCS_ENABLE=%s) counts only sysid %d; with --sysid %d a lost "
+                "link will never trigger it",
+                "?" if fs is None else f"{fs:g}",
+                mygcs,
+                link.sysid,
+            )
 
     def _set_origin(self) -> None:
         """Anchor the flight frame (track, fence, altitudes) at the take-off point, not at the autopilot's local
         origin (its EKF origin: fixed at the first GPS fix on ArduPilot, drifting with the baro on PX4)."""
         s = self.session
-        if not s.armed and s.state.landed_state in (0, 1):     # disarmed on the ground: where home will be
+        if not s.armed and s.state.landed_state in (0, 1):  # disarmed on the ground: where home will be
             origin, where = s.local_position_ned_m(), "take-off point"
-        elif s.home_local_ned_m is not None:                   # already armed: the autopilot's home
+        elif s.home_local_ned_m is not None:  # already armed: the autopilot's home
             origin, where = s.home_local_ned_m, "home"
         else:
             return

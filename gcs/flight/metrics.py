@@ -6,6 +6,7 @@ which sums it up (RMS and max cross-track, RMS altitude error, laps, time on the
 and its `summary()` dict (CONTRACTS.md lists the fields).
 Must not: do I/O, read a clock, or publish (the control task publishes what `tracking_error` returns).
 """
+
 from __future__ import annotations
 
 import math
@@ -16,13 +17,25 @@ from gcs.core.types import VehicleState
 from gcs.flight.topics import TrackingError
 
 
-def tracking_error(track, state: VehicleState, ref: Reference, t_s: float, track_time_s: float  # type: ignore[no-untyped-def]
-                   ) -> TrackingError:
+def tracking_error(
+    track,
+    state: VehicleState,
+    ref: Reference,
+    t_s: float,
+    track_time_s: float,  # type: ignore[no-untyped-def]
+) -> TrackingError:
     """The vehicle against `track` at reference `ref` (the projection is searched near the reference)."""
     proj = track.project(state.pos_ned_m, hint_s_m=ref.s_m)
     cross = proj.horizontal_error_m if track.name == "hover" else proj.cross_track_m
-    return TrackingError(t_s=t_s, track_time_s=track_time_s, lap=ref.lap, s_m=proj.s_m, cross_track_m=cross,
-                         along_track_m=proj.s_m - ref.s_m, altitude_error_m=proj.altitude_error_m)
+    return TrackingError(
+        t_s=t_s,
+        track_time_s=track_time_s,
+        lap=ref.lap,
+        s_m=proj.s_m,
+        cross_track_m=cross,
+        along_track_m=proj.s_m - ref.s_m,
+        altitude_error_m=proj.altitude_error_m,
+    )
 
 
 class TrackingMetrics:
@@ -34,7 +47,7 @@ class TrackingMetrics:
         self.max_ct = 0.0
         self.sum_alt2 = 0.0
         self.laps = 0
-        self.duration_s = 0.0          # vehicle seconds on the track so far
+        self.duration_s = 0.0  # vehicle seconds on the track so far
 
     def add(self, err: TrackingError) -> None:
         self.samples += 1
@@ -73,7 +86,7 @@ class FlightResult:
     bci_authority_fraction: float = 0.0
     switches: int = 0
     autopilot: str = ""
-    gcs_failsafe: str = ""               # ArduPilot: FS_GCS_ENABLE as read at connect ("off", "unknown", ...)
+    gcs_failsafe: str = ""  # ArduPilot: FS_GCS_ENABLE as read at connect ("off", "unknown", ...)
     clamps: dict = field(default_factory=dict)
     stale_holds: int = 0
     link_loss_fraction: float = 0.0

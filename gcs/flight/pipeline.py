@@ -11,6 +11,7 @@ never waits for the next sample or stream tick — but only the control task ste
 Must not: encode MAVLink, clamp (gcs.flight.safety does), step the law outside the control task, read
 clocks other than the loop's.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -29,9 +30,9 @@ from gcs.flight.topics import ControlStep, FlightPhase, PidGains
 
 log = logging.getLogger(__name__)
 
-NOMINAL_DT_S = 1.0 / 30.0      # used for the very first step, before two vehicle stamps exist
-LAND_CONFIRMATIONS = 2          # a decoder (not the keyboard) must say LAND this many times ...
-LAND_CONFIRM_S = 2.0            # ... within this many seconds before the flight lands
+NOMINAL_DT_S = 1.0 / 30.0  # used for the very first step, before two vehicle stamps exist
+LAND_CONFIRMATIONS = 2  # a decoder (not the keyboard) must say LAND this many times ...
+LAND_CONFIRM_S = 2.0  # ... within this many seconds before the flight lands
 _NO_BCI_MODES = (ControlMode.AUTO, ControlMode.FIXED, ControlMode.AUTOPILOT)
 
 
@@ -40,8 +41,11 @@ def _gains(diagnostics: Mapping[str, Any]) -> PidGains | None:
     assistant = diagnostics.get("assistant")
     if not isinstance(assistant, Mapping):
         return None
-    return PidGains(kp=tuple(map(float, assistant["kp"])), ki=tuple(map(float, assistant["ki"])),  # type: ignore[arg-type]
-                    kd=tuple(map(float, assistant["kd"])))
+    return PidGains(
+        kp=tuple(map(float, assistant["kp"])),
+        ki=tuple(map(float, assistant["ki"])),  # type: ignore[arg-type]
+        kd=tuple(map(float, assistant["kd"])),
+    )
 
 
 class SharedControl:
@@ -51,9 +55,14 @@ class SharedControl:
     arbiters' fence score; None = the law's own `fence_radius_m` cylinder.
     """
 
-    def __init__(self, mode: ControlMode | str, config: ControlConfig | None = None, track: Any = None,
-                 command_filter: CommandFilter | None = None,
-                 fence_margin: Callable[[Vec3], float] | None = None) -> None:
+    def __init__(
+        self,
+        mode: ControlMode | str,
+        config: ControlConfig | None = None,
+        track: Any = None,
+        command_filter: CommandFilter | None = None,
+        fence_margin: Callable[[Vec3], float] | None = None,
+    ) -> None:
         self.law = ControlLaw(mode, config or ControlConfig(), track)
         self.mode = self.law.mode
         self.name = str(self.mode)
@@ -72,18 +81,30 @@ class SharedControl:
             self.state = self.law.initial_state(state.yaw_rad)
         bci = self.filter.current(t_s)
         margin = self.fence_margin(state.pos_ned_m) if self.fence_margin is not None else None
-        self.state, out = self.law.step(self.state, ref, state.pos_ned_m, state.vel_ned_m_s, state.yaw_rad,
-                                        bci, dt_s, fence_margin_m=margin)
+        self.state, out = self.law.step(
+            self.state, ref, state.pos_ned_m, state.vel_ned_m_s, state.yaw_rad, bci, dt_s, fence_margin_m=margin
+        )
         auth = out.authority
         self.ticks += 1
         self.brain_alpha_sum += float(auth.alpha)
         if auth.extra.get("switched"):
             self.switches += 1
             log.info("authority -> %s (score %.2f: %s)", auth.holder, auth.score, auth.reason)
-        sp = Setpoint(t_s=t_s, pos_ned_m=out.pos_ned_m, vel_ned_m_s=out.vel_ned_m_s,
-                      acc_ned_m_s2=out.acc_ned_m_s2, yaw_rad=out.yaw_rad, yaw_rate_rad_s=out.yaw_rate_rad_s)
-        return ControlStep(t_s, sp, Authority(t_s, auth.alpha, auth.holder, auth.score, auth.reason, auth.extra),
-                           _gains(out.diagnostics), bci)
+        sp = Setpoint(
+            t_s=t_s,
+            pos_ned_m=out.pos_ned_m,
+            vel_ned_m_s=out.vel_ned_m_s,
+            acc_ned_m_s2=out.acc_ned_m_s2,
+            yaw_rad=out.yaw_rad,
+            yaw_rate_rad_s=out.yaw_rate_rad_s,
+        )
+        return ControlStep(
+            t_s,
+            sp,
+            Authority(t_s, auth.alpha, auth.holder, auth.score, auth.reason, auth.extra),
+            _gains(out.diagnostics),
+            bci,
+        )
 
     def reset(self, state: VehicleState) -> None:
         """Re-engagement after a link loss: the law goes on from its own state (its arbiter and integrators
@@ -109,10 +130,12 @@ class SharedControl:
         return self.filter.log.count("received")
 
     def summary_fields(self) -> dict[str, Any]:
-        return {"bci_commands_received": self.bci_commands_received,
-                "bci_authority_fraction": self.bci_authority_fraction,
-                "switches": self.switches,
-                "bci_hygiene": self.filter.log.summary()}
+        return {
+            "bci_commands_received": self.bci_commands_received,
+            "bci_authority_fraction": self.bci_authority_fraction,
+            "switches": self.switches,
+            "bci_hygiene": self.filter.log.summary(),
+        }
 
 
 class BciPump:
@@ -127,9 +150,17 @@ class BciPump:
     `wake` (the control task steps at once). `land` requests `abort` (confirmed first when from a decoder).
     """
 
-    def __init__(self, adapter: Any, control: SharedControl, wake: Callable[[], None], phase: Topic[FlightPhase],
-                 request_abort: Callable[[str], None], recorder: Any = None,
-                 start_phase: FlightPhase | None = None, entered: bool = False) -> None:
+    def __init__(
+        self,
+        adapter: Any,
+        control: SharedControl,
+        wake: Callable[[], None],
+        phase: Topic[FlightPhase],
+        request_abort: Callable[[str], None],
+        recorder: Any = None,
+        start_phase: FlightPhase | None = None,
+        entered: bool = False,
+    ) -> None:
         self.adapter = adapter
         self.control = control
         self.wake = wake
@@ -148,7 +179,7 @@ class BciPump:
         loop = asyncio.get_running_loop()
         adapter, control = self.adapter, self.control
         try:
-            async with (contextlib.nullcontext(adapter) if self.entered else adapter):
+            async with contextlib.nullcontext(adapter) if self.entered else adapter:
                 if self.start_phase is not None:
                     while self.phase.latest() != self.start_phase:
                         await asyncio.sleep(0.05)
@@ -161,13 +192,12 @@ class BciPump:
                     if cmd.intent is Intent.LAND:
                         self._on_land(cmd, now)
                     elif self.phase.latest() is not FlightPhase.TRACK:
-                        control.filter.push(cmd, now)     # counted and logged, but the track is over: no setpoint
+                        control.filter.push(cmd, now)  # counted and logged, but the track is over: no setpoint
                     elif control.push(cmd, now):
                         self.wake()
-            log.info("BCI source %s ended; the assistant/hold takes over when the last command goes stale",
-                     self.source)
-            await asyncio.Event().wait()      # the flight, not the source, decides when we stop
-        except UserError as exc:              # e.g. keyboard: input is not a terminal (found only on open)
+            log.info("BCI source %s ended; the assistant/hold takes over when the last command goes stale", self.source)
+            await asyncio.Event().wait()  # the flight, not the source, decides when we stop
+        except UserError as exc:  # e.g. keyboard: input is not a terminal (found only on open)
             raise FlightError(f"BCI source {self.source}: {exc}") from None
         finally:
             if self.recorder is not None:
@@ -177,11 +207,20 @@ class BciPump:
         """'land' is a GCS action, not a setpoint (keyboard q, a decoder's land class): end the flight."""
         flt = self.control.filter
         flog = flt.log
-        flog.record(now, "received", "sample", source=cmd.source, label=cmd.label, intent=cmd.intent,
-                    confidence=cmd.confidence)
+        flog.record(
+            now, "received", "sample", source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence
+        )
         if not (cmd.confidence >= flt.min_confidence and now - cmd.t_s <= flt.max_age_s):
-            flog.record(now, "gated", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
-                        confidence=cmd.confidence, detail="stale or below min_confidence")
+            flog.record(
+                now,
+                "gated",
+                "land",
+                source=cmd.source,
+                label=cmd.label,
+                intent=cmd.intent,
+                confidence=cmd.confidence,
+                detail="stale or below min_confidence",
+            )
             return
         # A key press is deliberate; a decoder's single LAND decision may be one stray trigger or class
         # index (integer codes carry confidence 1.0): those must be confirmed by a second one within
@@ -190,13 +229,25 @@ class BciPump:
             seen = self._land_seen
             seen[:] = [t for t in seen if now - t <= LAND_CONFIRM_S] + [now]
             if len(seen) < LAND_CONFIRMATIONS:
-                flog.record(now, "gated", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
-                            confidence=cmd.confidence,
-                            detail=f"{len(seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s")
-                log.info("BCI land decision %d/%d from %s: waiting for confirmation", len(seen),
-                         LAND_CONFIRMATIONS, cmd.source or "bci")
+                flog.record(
+                    now,
+                    "gated",
+                    "land",
+                    source=cmd.source,
+                    label=cmd.label,
+                    intent=cmd.intent,
+                    confidence=cmd.confidence,
+                    detail=f"{len(seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s",
+                )
+                log.info(
+                    "BCI land decision %d/%d from %s: waiting for confirmation",
+                    len(seen),
+                    LAND_CONFIRMATIONS,
+                    cmd.source or "bci",
+                )
                 return
-        flog.record(now, "accepted", "land", source=cmd.source, label=cmd.label, intent=cmd.intent,
-                    confidence=cmd.confidence)
+        flog.record(
+            now, "accepted", "land", source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence
+        )
         log.warning("BCI operator asked to land (%s)", cmd.source or "bci")
         self.request_abort(f"land requested by the BCI operator ({cmd.source or 'bci'})")

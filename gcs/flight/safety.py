@@ -7,6 +7,7 @@ Whatever the BCI or a controller asks, the output obeys these limits; each clamp
 Frames: the flight frame (local NED, metres, origin = the take-off point, i.e. home; `VehicleSession.origin_ned_m`
 maps it to the autopilot's local frame). Altitudes are metres above home (alt = -down).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -22,18 +23,18 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
-    fence: str = "cylinder"                 # "cylinder" | "box" | "none"
-    fence_radius_m: float = 300.0           # cylinder radius around home
-    fence_north_m: tuple[float, float] = (-100.0, 300.0)   # box extent around home
+    fence: str = "cylinder"  # "cylinder" | "box" | "none"
+    fence_radius_m: float = 300.0  # cylinder radius around home
+    fence_north_m: tuple[float, float] = (-100.0, 300.0)  # box extent around home
     fence_east_m: tuple[float, float] = (-100.0, 200.0)
-    fence_margin_m: float = 5.0             # braking starts this far inside the fence
-    brake_decel_m_s2: float = 2.0           # deceleration assumed when braking before the fence
-    max_alt_m: float = 30.0                 # ceiling above home
-    min_alt_m: float = 1.0                  # floor above home while airborne (landing is a mode, not a setpoint)
+    fence_margin_m: float = 5.0  # braking starts this far inside the fence
+    brake_decel_m_s2: float = 2.0  # deceleration assumed when braking before the fence
+    max_alt_m: float = 30.0  # ceiling above home
+    min_alt_m: float = 1.0  # floor above home while airborne (landing is a mode, not a setpoint)
     max_speed_xy_m_s: float = 8.0
     max_speed_up_m_s: float = 2.5
     max_speed_down_m_s: float = 1.5
-    return_gain_1_s: float = 0.5            # inward speed per metre beyond the braking line
+    return_gain_1_s: float = 0.5  # inward speed per metre beyond the braking line
     # A position setpoint is flown by the autopilot's own position loop (P about 1 /s on PX4 and ArduPilot) at
     # up to its cruise speed (PX4 MPC_XY_VEL_MAX 12 m/s, ArduCopter WPNAV_SPEED 10 m/s), whatever our speed
     # limits say: so a position may lead the vehicle by at most the speed limit times this many seconds.
@@ -42,8 +43,16 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         if self.fence not in ("cylinder", "box", "none"):
             raise ValueError(f"fence must be cylinder, box or none, got {self.fence!r}")
-        for name in ("fence_radius_m", "fence_margin_m", "brake_decel_m_s2", "max_speed_xy_m_s",
-                     "max_speed_up_m_s", "max_speed_down_m_s", "return_gain_1_s", "max_lead_s"):
+        for name in (
+            "fence_radius_m",
+            "fence_margin_m",
+            "brake_decel_m_s2",
+            "max_speed_xy_m_s",
+            "max_speed_up_m_s",
+            "max_speed_down_m_s",
+            "return_gain_1_s",
+            "max_lead_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -72,7 +81,7 @@ class SafetyEnvelope:
     def __init__(self, config: SafetyConfig | None = None) -> None:
         self.config = config or SafetyConfig()
         self.clamps: Counter[str] = Counter()
-        self.estop: str | None = None       # None | "hold" | "land"
+        self.estop: str | None = None  # None | "hold" | "land"
 
     @property
     def total_clamps(self) -> int:
@@ -105,8 +114,11 @@ class SafetyEnvelope:
 
     def hold_setpoint(self, t_s: float, state: VehicleState) -> Setpoint:
         """Hold at the current position (clamped inside the envelope), heading kept."""
-        return self.apply(Setpoint(t_s=t_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0),
-                                   yaw_rad=state.yaw_rad), state, count=False)
+        return self.apply(
+            Setpoint(t_s=t_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=state.yaw_rad),
+            state,
+            count=False,
+        )
 
     def apply(self, sp: Setpoint, state: VehicleState, count: bool = True) -> Setpoint:
         """The setpoint the envelope allows, given where the vehicle is now."""
@@ -114,8 +126,7 @@ class SafetyEnvelope:
         note = self._count if count else (lambda kind: None)
         if self.estop is not None:
             note("estop")
-            sp = Setpoint(t_s=sp.t_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0),
-                          yaw_rad=state.yaw_rad)
+            sp = Setpoint(t_s=sp.t_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=state.yaw_rad)
         pos = sp.pos_ned_m
         vel = sp.vel_ned_m_s
         acc = sp.acc_ned_m_s2
@@ -128,7 +139,7 @@ class SafetyEnvelope:
         if vel is not None:
             vel, braked = self._clamp_velocity(vel, state.pos_ned_m, note)
             if braked and acc is not None:
-                acc = None       # feed-forward acceleration would fight the brake
+                acc = None  # feed-forward acceleration would fight the brake
         if acc is not None and not all(math.isfinite(a) for a in acc):
             acc = None
         yaw = sp.yaw_rad
@@ -140,9 +151,16 @@ class SafetyEnvelope:
             note("yaw_rate_nonfinite")
             rate = 0.0
         if yaw is None and rate is None:
-            yaw = state.yaw_rad      # always an explicit yaw: never leave the autopilot to auto-yaw
-        return dataclasses.replace(sp, pos_ned_m=pos, vel_ned_m_s=vel, acc_ned_m_s2=acc, yaw_rad=yaw,
-                                   yaw_rate_rad_s=rate, frame=SetpointFrame.LOCAL_NED)
+            yaw = state.yaw_rad  # always an explicit yaw: never leave the autopilot to auto-yaw
+        return dataclasses.replace(
+            sp,
+            pos_ned_m=pos,
+            vel_ned_m_s=vel,
+            acc_ned_m_s2=acc,
+            yaw_rad=yaw,
+            yaw_rate_rad_s=rate,
+            frame=SetpointFrame.LOCAL_NED,
+        )
 
     def _clamp_position(self, pos, note):
         c = self.config

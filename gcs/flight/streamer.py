@@ -11,6 +11,7 @@ hold at the last known position for that much longer (QGC declares loss after 3.
 goes silent. Over a real two-way outage the holds are simply lost.
 Must not: change modes, decide policy, or send while the link is lost beyond the grace.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -19,36 +20,42 @@ import logging
 import math
 from collections import deque
 
-from gcs.link import codec
-from gcs.link.codec import Autopilot
-from gcs.flight.safety import SafetyEnvelope
 from gcs.core.topic import Topic
 from gcs.core.types import Setpoint, VehicleState
+from gcs.flight.safety import SafetyEnvelope
+from gcs.link import codec
+from gcs.link.codec import Autopilot
 
 log = logging.getLogger(__name__)
 
-SPTLN_FRAME_BYTES = 65          # SET_POSITION_TARGET_LOCAL_NED, MAVLink 2 unsigned (78 signed)
+SPTLN_FRAME_BYTES = 65  # SET_POSITION_TARGET_LOCAL_NED, MAVLink 2 unsigned (78 signed)
 DEFAULT_RATE_HZ = 20.0
 DEFAULT_STALE_S = 0.5
-MIN_RATE_HZ = 2.0               # PX4 leaves offboard below ~2 Hz
+MIN_RATE_HZ = 2.0  # PX4 leaves offboard below ~2 Hz
 OTHER_UPLINK_B_S = 21.0 + 15.0  # GCS heartbeat (21 B at 1 Hz) + an allowance for commands and requests
-IMMEDIATE_SHARE = 0.25          # immediate sends may exceed the periodic rate by this share over any 1 s
-DOWNLINK_GRACE_S = 1.3          # suggested grace: with the session's 1.5 s link timeout, holds for 2.8 s of silence
+IMMEDIATE_SHARE = 0.25  # immediate sends may exceed the periodic rate by this share over any 1 s
+DOWNLINK_GRACE_S = 1.3  # suggested grace: with the session's 1.5 s link timeout, holds for 2.8 s of silence
 
 
 class SetpointStreamer:
     """Streams the newest setpoint to `session`'s vehicle. Run `run()` as a long-lived task."""
 
-    def __init__(self, session, envelope: SafetyEnvelope | None = None, rate_hz: float = DEFAULT_RATE_HZ,  # type: ignore[no-untyped-def]
-                 stale_s: float = DEFAULT_STALE_S, budget_bytes_s: float | None = None,
-                 downlink_grace_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        session,
+        envelope: SafetyEnvelope | None = None,
+        rate_hz: float = DEFAULT_RATE_HZ,  # type: ignore[no-untyped-def]
+        stale_s: float = DEFAULT_STALE_S,
+        budget_bytes_s: float | None = None,
+        downlink_grace_s: float = 0.0,
+    ) -> None:
         if not rate_hz > 0 or not stale_s > 0:
             raise ValueError(f"rate_hz and stale_s must be > 0, got {rate_hz!r}, {stale_s!r}")
         if not 0.0 <= downlink_grace_s <= 5.0:
             raise ValueError(f"downlink_grace_s must be in 0..5 s, got {downlink_grace_s!r}")
         self.downlink_grace_s = float(downlink_grace_s)
         self._blind_hold: Setpoint | None = None
-        self.blind_holds_sent = 0          # holds sent while the downlink was quiet (within the grace)
+        self.blind_holds_sent = 0  # holds sent while the downlink was quiet (within the grace)
         self.session = session
         self.envelope = envelope or SafetyEnvelope()
         self.requested_rate_hz = float(rate_hz)
@@ -62,14 +69,17 @@ class SetpointStreamer:
             spare = budget_bytes_s - OTHER_UPLINK_B_S
             self.rate_hz = min(self.rate_hz, spare / (SPTLN_FRAME_BYTES * (1.0 + IMMEDIATE_SHARE)))
             if self.rate_hz < rate_hz:
-                log.warning("setpoint rate limited to %.1f Hz by the link budget of %.0f B/s", self.rate_hz,
-                            budget_bytes_s)
+                log.warning(
+                    "setpoint rate limited to %.1f Hz by the link budget of %.0f B/s", self.rate_hz, budget_bytes_s
+                )
             if self.rate_hz < MIN_RATE_HZ:
-                raise ValueError(f"link budget {budget_bytes_s:g} B/s allows only {max(self.rate_hz, 0.0):.1f} Hz "
-                                 f"of setpoints; PX4 needs >= {MIN_RATE_HZ:g} Hz")
+                raise ValueError(
+                    f"link budget {budget_bytes_s:g} B/s allows only {max(self.rate_hz, 0.0):.1f} Hz "
+                    f"of setpoints; PX4 needs >= {MIN_RATE_HZ:g} Hz"
+                )
         self.stale_s = float(stale_s)
-        self.source: Topic[Setpoint] | None = None     # optional: read the newest value from a topic
-        self.sent: Topic[Setpoint] = Topic("setpoint_sent")   # what actually left (after safety)
+        self.source: Topic[Setpoint] | None = None  # optional: read the newest value from a topic
+        self.sent: Topic[Setpoint] = Topic("setpoint_sent")  # what actually left (after safety)
         self._latest: Setpoint | None = None
         self._enabled = False
         self._streaming_since: float | None = None
@@ -82,7 +92,7 @@ class SetpointStreamer:
         self._next_t = 0.0
         self._last_send_t: float | None = None
         self.immediate_sends = 0
-        self._immediate_times: deque[float] = deque()   # immediate sends within the last second
+        self._immediate_times: deque[float] = deque()  # immediate sends within the last second
         self._last_chosen: Setpoint | None = None
 
     # ---- producer side ------------------------------------------------------------------------------------------
@@ -139,8 +149,9 @@ class SetpointStreamer:
             self.stale_events += 1
             if sp is not None:
                 log.warning("newest setpoint is %.2f s old: holding position", now_s - sp.t_s)
-            self._hold = Setpoint(t_s=now_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0),
-                                  yaw_rad=state.yaw_rad)
+            self._hold = Setpoint(
+                t_s=now_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=state.yaw_rad
+            )
         return self._hold, True
 
     async def run(self) -> None:
@@ -152,7 +163,7 @@ class SetpointStreamer:
             if now >= self._next_t - 1e-9:
                 self._tick(now)
                 self._next_t += period
-                if self._next_t < now - period:   # we were starved (debugger, overload): don't burst to catch up
+                if self._next_t < now - period:  # we were starved (debugger, overload): don't burst to catch up
                     self._next_t = now + period
             await asyncio.sleep(max(0.0, self._next_t - loop.time()))
 
@@ -166,12 +177,12 @@ class SetpointStreamer:
         loop = asyncio.get_running_loop()
         now = loop.time()
         if not self.session.link_ok:
-            return False        # blind holds (downlink grace) go out at the periodic rate only
+            return False  # blind holds (downlink grace) go out at the periodic rate only
         window = self._immediate_times
         while window and now - window[0] >= 1.0:
             window.popleft()
         if len(window) + 1 > max(1.0, self.rate_hz * IMMEDIATE_SHARE) or self.newest() is self._last_chosen:
-            return False        # over the share of immediate sends, or nothing new to send
+            return False  # over the share of immediate sends, or nothing new to send
         if not self._tick(now):
             return False
         window.append(now)
@@ -183,8 +194,12 @@ class SetpointStreamer:
         """The link counts as lost, but we were streaming and the downlink has been quiet for less than the
         session's link timeout + downlink_grace_s."""
         s = self.session
-        return (self.downlink_grace_s > 0 and self._streaming_since is not None and s.last_rx_s is not None
-                and now - s.last_rx_s < s.config.link_timeout_s + self.downlink_grace_s)
+        return (
+            self.downlink_grace_s > 0
+            and self._streaming_since is not None
+            and s.last_rx_s is not None
+            and now - s.last_rx_s < s.config.link_timeout_s + self.downlink_grace_s
+        )
 
     def _tick(self, now: float) -> bool:
         s = self.session
@@ -192,16 +207,19 @@ class SetpointStreamer:
             self._streaming_since = None
             self._blind_hold = None
             return False
-        blind = not s.link_ok               # within the downlink grace: hold at the last known position
+        blind = not s.link_ok  # within the downlink grace: hold at the last known position
         if not blind:
             self._blind_hold = None
         state = s.state
         if blind:
             if self._blind_hold is None:
-                log.warning("no data from the vehicle: streaming a hold at the last known position for up to %.1f s",
-                            s.config.link_timeout_s + self.downlink_grace_s - (now - s.last_rx_s))
-                self._blind_hold = Setpoint(t_s=now, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0),
-                                            yaw_rad=state.yaw_rad)
+                log.warning(
+                    "no data from the vehicle: streaming a hold at the last known position for up to %.1f s",
+                    s.config.link_timeout_s + self.downlink_grace_s - (now - s.last_rx_s),
+                )
+                self._blind_hold = Setpoint(
+                    t_s=now, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=state.yaw_rad
+                )
             sp, is_hold = self._blind_hold, True
             self.blind_holds_sent += 1
         else:
@@ -213,15 +231,21 @@ class SetpointStreamer:
             self._t0 = now
         boot_ms = int((now - self._t0) * 1000)
         autopilot = s.autopilot or Autopilot.PX4
-        try:       # positions leave in the autopilot's local frame (the session's origin added back)
-            fields = codec.setpoint_fields(s.to_vehicle_frame(safe), autopilot, boot_ms, s.target_system,
-                                           s.target_component)
+        try:  # positions leave in the autopilot's local frame (the session's origin added back)
+            fields = codec.setpoint_fields(
+                s.to_vehicle_frame(safe), autopilot, boot_ms, s.target_system, s.target_component
+            )
         except codec.SetpointError as exc:
             self.rejected += 1
             if self.rejected == 1:
                 log.error("setpoint not sendable (%s): holding instead", exc)
-            fields = codec.setpoint_fields(s.to_vehicle_frame(self.envelope.hold_setpoint(now, state)), autopilot,
-                                           boot_ms, s.target_system, s.target_component)
+            fields = codec.setpoint_fields(
+                s.to_vehicle_frame(self.envelope.hold_setpoint(now, state)),
+                autopilot,
+                boot_ms,
+                s.target_system,
+                s.target_component,
+            )
         s.link.send(s.link.mav.set_position_target_local_ned_encode(**fields))
         self.setpoints_sent += 1
         self.holds_sent += is_hold
@@ -234,8 +258,12 @@ class SetpointStreamer:
 
 def _is_hold(sp: Setpoint) -> bool:
     """A position hold (no motion asked): replaying it is what staleness would do anyway."""
-    return (sp.pos_ned_m is not None and sp.acc_ned_m_s2 is None and sp.yaw_rate_rad_s is None
-            and (sp.vel_ned_m_s is None or sp.vel_ned_m_s == (0.0, 0.0, 0.0)))
+    return (
+        sp.pos_ned_m is not None
+        and sp.acc_ned_m_s2 is None
+        and sp.yaw_rate_rad_s is None
+        and (sp.vel_ned_m_s is None or sp.vel_ned_m_s == (0.0, 0.0, 0.0))
+    )
 
 
 def _replace_yaw(sp: Setpoint, yaw: float) -> Setpoint:

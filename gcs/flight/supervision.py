@@ -7,6 +7,7 @@ or the vehicle leaving offboard/GUIDED (the pilot or a failsafe took over: never
 link policy (`resume`: re-engage once the link is back; `abort`: land).
 Must not: step the controller, encode MAVLink or clamp setpoints.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -94,15 +95,24 @@ class Abort:
             for sig in installed:
                 with contextlib.suppress(Exception):
                     loop.remove_signal_handler(sig)
+
         return uninstall
 
 
 class TrackSupervisor:
     """Watches the tracking phase (`run` returns when the track is done; raises FlightError to end early)."""
 
-    def __init__(self, session, streamer: SetpointStreamer, control: ControlTask, abort: Abort,  # type: ignore[no-untyped-def]
-                 result: FlightResult, set_phase: Callable[[FlightPhase], None], link_policy: LinkPolicy,
-                 link_wait_s: float) -> None:
+    def __init__(
+        self,
+        session,
+        streamer: SetpointStreamer,
+        control: ControlTask,
+        abort: Abort,  # type: ignore[no-untyped-def]
+        result: FlightResult,
+        set_phase: Callable[[FlightPhase], None],
+        link_policy: LinkPolicy,
+        link_wait_s: float,
+    ) -> None:
         self.session = session
         self.streamer = streamer
         self.control = control
@@ -128,7 +138,7 @@ class TrackSupervisor:
                 exc = control_task.exception()
                 if exc is not None:
                     raise FlightError(f"control loop failed: {exc!r}")
-                return                                      # track done / duration reached
+                return  # track done / duration reached
             if not s.link_ok:
                 await self._on_link_loss()
                 continue
@@ -154,7 +164,7 @@ class TrackSupervisor:
         if not s.link_ok:
             raise FlightError(self.abort.reason or "link lost")
         log.warning("link back after %.1f s", loop.time() - t_lost)
-        await s.next_heartbeat(3.0)                 # re-sync mode and arming from a fresh HEARTBEAT
+        await s.next_heartbeat(3.0)  # re-sync mode and arming from a fresh HEARTBEAT
         if self.link_policy is LinkPolicy.ABORT:
             raise FlightError("link lost")
         if not s.armed:
@@ -164,5 +174,5 @@ class TrackSupervisor:
         if s.mode != s.mode_name("offboard"):
             log.warning("re-engaging %s (was %s) per link policy 'resume'", s.mode_name("offboard"), s.mode)
             await s.start_offboard(self.streamer)
-            self.control.reset(s.state)             # bumpless re-engagement
+            self.control.reset(s.state)  # bumpless re-engagement
         self.set_phase(FlightPhase.TRACK)

@@ -7,6 +7,7 @@ frozen set of topics the composition root (`gcs.flight.build`) wires and hands t
 the oldest values, never delays a publisher.
 Must not: compute anything, hold the `Flight`, or import sinks.
 """
+
 from __future__ import annotations
 
 import enum
@@ -46,10 +47,10 @@ class TrackingError:
     vehicle's arc length minus the reference's (+ = ahead). `altitude_error_m`: + = too high.
     """
 
-    t_s: float                  # session clock of the step
-    track_time_s: float         # vehicle seconds since tracking started (the reference's time)
-    lap: int                    # laps the reference has completed
-    s_m: float                  # the vehicle's arc length along the track (unwrapped to the reference's lap)
+    t_s: float  # session clock of the step
+    track_time_s: float  # vehicle seconds since tracking started (the reference's time)
+    lap: int  # laps the reference has completed
+    s_m: float  # the vehicle's arc length along the track (unwrapped to the reference's lap)
     cross_track_m: float
     along_track_m: float
     altitude_error_m: float
@@ -68,11 +69,11 @@ class PidGains:
 class ControlStep:
     """One step of the flight's controller: what it asked for (before the safety envelope) and why."""
 
-    t_s: float                               # session clock
-    setpoint: Setpoint                       # the controller's output (its velocity is the controller velocity)
-    authority: Authority | None = None       # who commanded (alpha 1 = brain), on the session clock
-    gains: PidGains | None = None            # the assistant's gains, when it ran
-    bci: BciCommand | None = None            # the operator's current, hygiene-filtered command
+    t_s: float  # session clock
+    setpoint: Setpoint  # the controller's output (its velocity is the controller velocity)
+    authority: Authority | None = None  # who commanded (alpha 1 = brain), on the session clock
+    gains: PidGains | None = None  # the assistant's gains, when it ran
+    bci: BciCommand | None = None  # the operator's current, hygiene-filtered command
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,7 +81,7 @@ class FlightInfo:
     """What observers need once: the flight's controller name, track geometry, laps and geofence."""
 
     control: str
-    track: Any                               # controllers.trajectory track (project, sample, name)
+    track: Any  # controllers.trajectory track (project, sample, name)
     laps: int
     safety: SafetyConfig
     fence_margin_m: Callable[[Vec3], float]  # metres inside the geofence at a flight-frame position

@@ -12,6 +12,7 @@ the vehicle; nothing here feeds control. `flight_task` reads a flight's topics (
 Must not: import flight code beyond its topics, read vehicle state by itself, or raise into the caller (a
 broken terminal must not take a flight down).
 """
+
 from __future__ import annotations
 
 import logging
@@ -29,6 +30,7 @@ try:  # rich is the `tui` extra: without it the view prints plain lines
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
     from rich.table import Table
     from rich.text import Text
+
     HAVE_RICH = True
 except ImportError:  # pragma: no cover - exercised only without the extra
     HAVE_RICH = False
@@ -42,12 +44,33 @@ from gcs.flight.topics import FlightFeed
 log = logging.getLogger(__name__)
 
 DASH = "—"
-LINK_STALE_S = 1.5            # link age shown as LOST beyond this (matches the session's default link timeout)
+LINK_STALE_S = 1.5  # link age shown as LOST beyond this (matches the session's default link timeout)
 
 # fields the panel shows (others passed to update() are kept and shown in the plain line's tail as k=v)
-FIELDS = ("t_s", "link_age_s", "link_loss", "mode", "armed", "battery_v", "battery_pct", "pos_ned_m",
-          "vel_ned_m_s", "holder", "alpha", "bci_intent", "bci_confidence", "bci_age_s", "bci_t_s", "cross_track_m",
-          "altitude_error_m", "fence_margin_m", "lap", "laps", "phase", "message")
+FIELDS = (
+    "t_s",
+    "link_age_s",
+    "link_loss",
+    "mode",
+    "armed",
+    "battery_v",
+    "battery_pct",
+    "pos_ned_m",
+    "vel_ned_m_s",
+    "holder",
+    "alpha",
+    "bci_intent",
+    "bci_confidence",
+    "bci_age_s",
+    "bci_t_s",
+    "cross_track_m",
+    "altitude_error_m",
+    "fence_margin_m",
+    "lap",
+    "laps",
+    "phase",
+    "message",
+)
 
 
 def _num(value: Any, fmt: str) -> str:
@@ -116,9 +139,18 @@ class StatusView:
     LOST once its age exceeds `link_timeout_s` (use the session's `[connection] link_timeout_s`).
     """
 
-    def __init__(self, console: Console | None = None, is_tty: bool | None = None, *, title: str = "brainpilot",
-                 refresh_hz: float = 4.0, plain_period_s: float = 2.0, show_panel: bool = True,
-                 link_timeout_s: float = LINK_STALE_S, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        console: Console | None = None,
+        is_tty: bool | None = None,
+        *,
+        title: str = "brainpilot",
+        refresh_hz: float = 4.0,
+        plain_period_s: float = 2.0,
+        show_panel: bool = True,
+        link_timeout_s: float = LINK_STALE_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.console = console or (Console() if HAVE_RICH else _PlainConsole())
         self.is_tty = (self.console.is_terminal and not self.console.is_dumb_terminal) if is_tty is None else is_tty
         self.is_tty = bool(self.is_tty and HAVE_RICH)
@@ -132,9 +164,18 @@ class StatusView:
         self.lines_printed = 0
         self.errors = 0
         self._lock = threading.Lock()
-        self._progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                  TimeElapsedColumn(), console=self.console, auto_refresh=False) \
-            if HAVE_RICH else None
+        self._progress = (
+            Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=self.console,
+                auto_refresh=False,
+            )
+            if HAVE_RICH
+            else None
+        )
         self._tasks: list[ProgressTask] = []
         self._progress_reported: dict[TaskID, float] = {}
         self._live: Live | None = None
@@ -157,9 +198,15 @@ class StatusView:
         self._stop.clear()
         try:
             if self.is_tty:
-                self._live = Live(console=self.console, get_renderable=self.render, auto_refresh=True,
-                                  refresh_per_second=self.refresh_hz, transient=False,
-                                  redirect_stdout=True, redirect_stderr=True)
+                self._live = Live(
+                    console=self.console,
+                    get_renderable=self.render,
+                    auto_refresh=True,
+                    refresh_per_second=self.refresh_hz,
+                    transient=False,
+                    redirect_stdout=True,
+                    redirect_stderr=True,
+                )
                 self._live.start()
             else:
                 self._thread = threading.Thread(target=self._plain_loop, name="status-lines", daemon=True)
@@ -198,9 +245,16 @@ class StatusView:
 
     def update_state(self, state: VehicleState) -> None:
         """Link, mode, armed, battery, position and velocity from a `VehicleState`."""
-        self.update(link_age_s=state.link_age_s, link_loss=state.link_loss, mode=state.mode, armed=state.armed,
-                    battery_v=state.battery_v, battery_pct=state.battery_pct, pos_ned_m=state.pos_ned_m,
-                    vel_ned_m_s=state.vel_ned_m_s)
+        self.update(
+            link_age_s=state.link_age_s,
+            link_loss=state.link_loss,
+            mode=state.mode,
+            armed=state.armed,
+            battery_v=state.battery_v,
+            battery_pct=state.battery_pct,
+            pos_ned_m=state.pos_ned_m,
+            vel_ned_m_s=state.vel_ned_m_s,
+        )
 
     def update_authority(self, authority: Authority) -> None:
         self.update(holder=authority.holder, alpha=authority.alpha)
@@ -208,15 +262,22 @@ class StatusView:
     def update_bci(self, cmd: BciCommand, now_s: float | None = None) -> None:
         """The last BCI command. Its age is shown against the `t_s` field (session clock) as that advances;
         `now_s` sets it right away."""
-        self.update(bci_intent=cmd.intent.value, bci_confidence=cmd.confidence, bci_t_s=cmd.t_s,
-                    bci_age_s=None if now_s is None else max(0.0, now_s - cmd.t_s))
+        self.update(
+            bci_intent=cmd.intent.value,
+            bci_confidence=cmd.confidence,
+            bci_t_s=cmd.t_s,
+            bci_age_s=None if now_s is None else max(0.0, now_s - cmd.t_s),
+        )
 
     def progress(self, total: float, description: str) -> ProgressTask:
         """A new progress bar (drawn under the panel on a tty; as plain lines otherwise)."""
         with self._lock:
             fallback_id = len(self._tasks)
-        task_id = self._progress.add_task(description, total=float(total)) if self._progress is not None \
+        task_id = (
+            self._progress.add_task(description, total=float(total))
+            if self._progress is not None
             else TaskID(fallback_id)
+        )
         task = ProgressTask(self, task_id, total, description)
         with self._lock:
             self._tasks.append(task)
@@ -237,22 +298,32 @@ class StatusView:
             state = "LOST" if not (isinstance(age, (int, float)) and age <= self.link_timeout_s) else "ok"
             link = f"{state} {_num(age, '.1f')} s, loss {_num(None if loss is None else 100 * loss, '.0f')}%"
         pos = f.get("pos_ned_m")
-        position = DASH if pos is None else f"N {_num(pos[0], '.1f')} E {_num(pos[1], '.1f')} " \
-                                            f"alt {_num(-pos[2] if pos[2] is not None else None, '.1f')} m"
+        position = (
+            DASH
+            if pos is None
+            else f"N {_num(pos[0], '.1f')} E {_num(pos[1], '.1f')} "
+            f"alt {_num(-pos[2] if pos[2] is not None else None, '.1f')} m"
+        )
         vel = f.get("vel_ned_m_s")
         speed = DASH if vel is None else f"{_num(math.hypot(vel[0], vel[1]), '.1f')} m/s"
         armed = f.get("armed")
         holder = f.get("holder")
-        authority = DASH if holder is None else f"{holder}" + (
-            f" α={_num(f.get('alpha'), '.2f')}" if f.get("alpha") is not None else "")
+        authority = (
+            DASH
+            if holder is None
+            else f"{holder}" + (f" α={_num(f.get('alpha'), '.2f')}" if f.get("alpha") is not None else "")
+        )
         intent = f.get("bci_intent")
         if f.get("bci_t_s") is not None and isinstance(f.get("t_s"), (int, float)):
             f["bci_age_s"] = max(0.0, f["t_s"] - f["bci_t_s"])
-        bci = DASH if intent is None else f"{intent} ({_num(f.get('bci_confidence'), '.2f')})" + (
-            f" {_num(f.get('bci_age_s'), '.1f')} s ago" if f.get("bci_age_s") is not None else "")
+        bci = (
+            DASH
+            if intent is None
+            else f"{intent} ({_num(f.get('bci_confidence'), '.2f')})"
+            + (f" {_num(f.get('bci_age_s'), '.1f')} s ago" if f.get("bci_age_s") is not None else "")
+        )
         bat_v, bat_pct = f.get("battery_v"), f.get("battery_pct")
-        battery = DASH if bat_v is None and bat_pct is None else \
-            f"{_num(bat_v, '.1f')} V {_num(bat_pct, '.0f')}%"
+        battery = DASH if bat_v is None and bat_pct is None else f"{_num(bat_v, '.1f')} V {_num(bat_pct, '.0f')}%"
         lap = DASH if f.get("lap") is None else f"{f['lap']}" + (f"/{f['laps']}" if f.get("laps") else "")
         return {
             "time": DASH if f.get("t_s") is None else f"{_num(f['t_s'], '.1f')} s",
@@ -282,12 +353,14 @@ class StatusView:
                 for _ in range(4):
                     grid.add_column()
                 pairs = list(cells.items())
-                styles = {"link": "red" if cells["link"].startswith("LOST") else "green",
-                          "armed": "bold red" if cells["armed"] == "ARMED" else "",
-                          "authority": "bold magenta" if str(f.get("holder")) == "brain" else "bold cyan"}
+                styles = {
+                    "link": "red" if cells["link"].startswith("LOST") else "green",
+                    "armed": "bold red" if cells["armed"] == "ARMED" else "",
+                    "authority": "bold magenta" if str(f.get("holder")) == "brain" else "bold cyan",
+                }
                 for i in range(0, len(pairs), 2):
                     row: list[Any] = []
-                    for key, value in pairs[i:i + 2]:
+                    for key, value in pairs[i : i + 2]:
                         row += [Text(key, style="dim"), Text(value, style=styles.get(key, ""))]
                     grid.add_row(*row)
                 body: list[RenderableType] = [grid]
@@ -346,7 +419,7 @@ class StatusView:
             self.emit_line()
             next_t += self.plain_period_s
             now = self.clock()
-            if next_t < now:          # fell behind (suspended terminal, slow pipe): skip, don't burst
+            if next_t < now:  # fell behind (suspended terminal, slow pipe): skip, don't burst
                 next_t = now + self.plain_period_s
 
 
@@ -365,8 +438,7 @@ def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-un
         info = feed.info
         while True:
             try:
-                fields: dict[str, Any] = {"t_s": loop.time(), "phase": feed.phase.latest(), "laps": info.laps,
-                                          "lap": 0}
+                fields: dict[str, Any] = {"t_s": loop.time(), "phase": feed.phase.latest(), "laps": info.laps, "lap": 0}
                 state = feed.vehicle.latest()
                 if state is not None:
                     view.update_state(state)

@@ -31,6 +31,7 @@ Deliberate simplifications, each also noted where it is coded:
 - A retransmitted NAV_TAKEOFF (same parameters within 1 s) while that takeoff runs gets the same ACK
   (ArduCopter itself would answer FAILED, as it is no longer landed).
 """
+
 from sitl_mock.autopilot.ardupilot_modes import AP_MODES, ArduMode
 from sitl_mock.autopilot.battery import Battery
 from sitl_mock.autopilot.core import MockAutopilot
@@ -38,5 +39,16 @@ from sitl_mock.autopilot.px4_modes import PX4_MODES, Px4Mode, px4_custom_mode
 from sitl_mock.autopilot.shared import Heartbeat, PositionTargetEcho
 from sitl_mock.params import ParamTable, Personality
 
-__all__ = ["Personality", "ParamTable", "MockAutopilot", "Heartbeat", "Battery", "PositionTargetEcho",
-           "PX4_MODES", "AP_MODES", "Px4Mode", "ArduMode", "px4_custom_mode"]
+__all__ = [
+    "AP_MODES",
+    "PX4_MODES",
+    "ArduMode",
+    "Battery",
+    "Heartbeat",
+    "MockAutopilot",
+    "ParamTable",
+    "Personality",
+    "PositionTargetEcho",
+    "Px4Mode",
+    "px4_custom_mode",
+]

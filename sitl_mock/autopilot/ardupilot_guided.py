@@ -4,6 +4,7 @@ Owns: the GUIDED target, ModeGuided's sub-modes (pos, posvel, vel, acc) and what
 selects, the stop on a bad target, GUID_TIMEOUT's stop for velocity / acceleration targets, auto-yaw
 (face the target or the direction of travel), and CONDITION_YAW. Must not: change modes or talk MAVLink.
 """
+
 from __future__ import annotations
 
 import math
@@ -13,15 +14,27 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.ardupilot_modes import ArduMode
 from sitl_mock.autopilot.navigation import stopping_point
-from sitl_mock.autopilot.shared import (ACC_IGNORE, ACCEPTED, FAILED, FORCE, NAN, POS_IGNORE, VEL_IGNORE, YAW,
-                                        YAW_RATE, ExternalSetpoint, SetpointKind, fin, nan3)
+from sitl_mock.autopilot.shared import (
+    ACC_IGNORE,
+    ACCEPTED,
+    FAILED,
+    FORCE,
+    NAN,
+    POS_IGNORE,
+    VEL_IGNORE,
+    YAW,
+    YAW_RATE,
+    ExternalSetpoint,
+    SetpointKind,
+    fin,
+    nan3,
+)
 from sitl_mock.control import Target, wrap_pi
 
 if TYPE_CHECKING:
     from sitl_mock.autopilot.core import MockAutopilot
 
-_LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
-                 M.MAV_FRAME_BODY_OFFSET_NED)
+_LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
 
 
 class ArduGuided:
@@ -39,7 +52,7 @@ class ArduGuided:
         """SET_POSITION_TARGET_LOCAL_NED (or a converted GLOBAL_INT one); False = rejected/ignored."""
         ap = self.ap
         if ap.mode != ArduMode.GUIDED:
-            return False                           # ArduCopter ignores targets outside GUIDED
+            return False  # ArduCopter ignores targets outside GUIDED
         if frame not in _LOCAL_FRAMES:
             self._stop(now_s)
             return False
@@ -49,10 +62,9 @@ class ArduGuided:
         if mask & FORCE and not acc_ignore:
             self._stop(now_s)
             return False
-        used = ([] if pos_ignore else list(pos)) + ([] if vel_ignore else list(vel)) + \
-            ([] if acc_ignore else list(acc))
+        used = ([] if pos_ignore else list(pos)) + ([] if vel_ignore else list(vel)) + ([] if acc_ignore else list(acc))
         if any(not fin(float(v)) for v in used):
-            self._stop(now_s)               # non-finite input: stop (hold position)
+            self._stop(now_s)  # non-finite input: stop (hold position)
             return False
         st = ap.state()
         body = frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
@@ -88,10 +100,9 @@ class ArduGuided:
         else:
             self._stop(now_s)
             return False
-        self.setpoint = ExternalSetpoint(kind, p, v or (0.0, 0.0, 0.0), a or (0.0, 0.0, 0.0), yaw_v, yaw_rate_v,
-                                         now_s)
+        self.setpoint = ExternalSetpoint(kind, p, v or (0.0, 0.0, 0.0), a or (0.0, 0.0, 0.0), yaw_v, yaw_rate_v, now_s)
         if ap.nav.takeoff is not None:
-            ap.nav.takeoff = None                  # a new GUIDED target replaces the takeoff (submode change)
+            ap.nav.takeoff = None  # a new GUIDED target replaces the takeoff (submode change)
             ap.event("GUIDED target received during takeoff: takeoff abandoned")
         return True
 
@@ -109,8 +120,16 @@ class ArduGuided:
         expired = now_s - sp.t > timeout
         if kind in (SetpointKind.VEL, SetpointKind.ACC) and expired:
             # GUID_TIMEOUT: velocity/acceleration targets expire -> stop and hold the stopping point.
-            self.setpoint = ExternalSetpoint(SetpointKind.POS, stopping_point(st, self.ap.firmware.auto_accel_xy()),
-                                             (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), NAN, NAN, now_s, expired=True)
+            self.setpoint = ExternalSetpoint(
+                SetpointKind.POS,
+                stopping_point(st, self.ap.firmware.auto_accel_xy()),
+                (0.0, 0.0, 0.0),
+                (0.0, 0.0, 0.0),
+                NAN,
+                NAN,
+                now_s,
+                expired=True,
+            )
             self.ap.event(f"GUIDED {kind} target expired after {timeout:.1f} s: stopping")
             sp = self.setpoint
             kind = SetpointKind.POS
@@ -134,11 +153,10 @@ class ArduGuided:
             pos, vel, acc = nan3(), sp.vel, sp.acc
         else:
             pos, vel, acc = nan3(), nan3(), sp.acc
-        if kind in (SetpointKind.VEL, SetpointKind.POSVEL) and math.isnan(yaw) and math.isnan(yaw_rate) \
-                and not expired:
+        if kind in (SetpointKind.VEL, SetpointKind.POSVEL) and math.isnan(yaw) and math.isnan(yaw_rate) and not expired:
             v = sp.vel
             if math.hypot(v[0], v[1]) > 0.5:
-                yaw = math.atan2(v[1], v[0])   # ArduCopter auto-yaw faces the direction of travel
+                yaw = math.atan2(v[1], v[0])  # ArduCopter auto-yaw faces the direction of travel
         return Target(tuple(pos), tuple(vel), tuple(acc), yaw, yaw_rate)  # type: ignore[arg-type]
 
     def condition_yaw(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:

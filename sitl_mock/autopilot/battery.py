@@ -4,6 +4,7 @@ Owns: the open-circuit voltage curve, the always-on electronics draw, the consum
 `Battery` values. Must not: decide what a low battery means (thresholds and failsafe actions are each
 personality's) or read parameters (the pack's cells, capacity and resistance are passed in).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -12,10 +13,23 @@ from typing import NamedTuple
 from sitl_mock.autopilot.shared import NAN
 
 # LiPo open-circuit voltage per cell against state of charge (typical curve).
-LIPO_OCV = ((0.0, 3.27), (0.05, 3.61), (0.10, 3.69), (0.15, 3.71), (0.20, 3.73), (0.30, 3.77), (0.40, 3.79),
-            (0.50, 3.82), (0.60, 3.87), (0.70, 3.92), (0.80, 3.97), (0.90, 4.07), (1.00, 4.20))
-ELECTRONICS_A = 0.4                 # flight controller + receiver + GPS draw, always on
-DEFAULT_CAPACITY_MAH = 5000.0       # used when the capacity parameter is 0 (unset)
+LIPO_OCV = (
+    (0.0, 3.27),
+    (0.05, 3.61),
+    (0.10, 3.69),
+    (0.15, 3.71),
+    (0.20, 3.73),
+    (0.30, 3.77),
+    (0.40, 3.79),
+    (0.50, 3.82),
+    (0.60, 3.87),
+    (0.70, 3.92),
+    (0.80, 3.97),
+    (0.90, 4.07),
+    (1.00, 4.20),
+)
+ELECTRONICS_A = 0.4  # flight controller + receiver + GPS draw, always on
+DEFAULT_CAPACITY_MAH = 5000.0  # used when the capacity parameter is 0 (unset)
 
 
 class Battery(NamedTuple):

@@ -6,6 +6,7 @@ mock does not fly — merged with `FirmwarePersonality.command_handlers`) and th
 retransmitted NAV_TAKEOFF. Must not: encode the COMMAND_ACK (the endpoint does) or decide personality
 rules itself.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -18,7 +19,7 @@ from sitl_mock.autopilot.shared import ACCEPTED, DENIED, FORCE_ARM_MAGIC, UNSUPP
 if TYPE_CHECKING:
     from sitl_mock.autopilot.core import MockAutopilot
 
-DUPLICATE_WINDOW_S = 1.0            # identical command within this after an ACCEPTED one: re-ack, no re-run
+DUPLICATE_WINDOW_S = 1.0  # identical command within this after an ACCEPTED one: re-ack, no re-run
 _NOT_FLOWN = (M.MAV_CMD_DO_ORBIT, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_DO_SET_ROI_LOCATION, M.MAV_CMD_NAV_FOLLOW)
 
 
@@ -46,8 +47,13 @@ class Commands:
         # commands are idempotent by nature (arm when armed, the mode we are in, LAND while landing: ACCEPTED).
         key = (command, frame, tuple(repr(float(v)) for v in p))
         last = self._last
-        if (command == M.MAV_CMD_NAV_TAKEOFF and last is not None and last[0] == key
-                and now_s - last[1] <= DUPLICATE_WINDOW_S and self.ap.nav.takeoff is not None):
+        if (
+            command == M.MAV_CMD_NAV_TAKEOFF
+            and last is not None
+            and last[0] == key
+            and now_s - last[1] <= DUPLICATE_WINDOW_S
+            and self.ap.nav.takeoff is not None
+        ):
             return last[2]
         params = tuple(float(v) for v in p)
         handler = self._handlers.get(command)
@@ -80,7 +86,7 @@ class Commands:
         ap = self.ap
         speed, flags, _, yaw_deg, lat, lon, alt = p
         change_mode = bool(fin(flags) and (int(flags) & 1))
-        if frame is None:                         # COMMAND_LONG: degrees as floats
+        if frame is None:  # COMMAND_LONG: degrees as floats
             lat_int, lon_int = lat * 1e7, lon * 1e7
             frame = M.MAV_FRAME_GLOBAL
         else:
@@ -128,4 +134,4 @@ class Commands:
         return ACCEPTED
 
     def _not_flown(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
-        return UNSUPPORTED                    # real flight commands this mock does not fly
+        return UNSUPPORTED  # real flight commands this mock does not fly

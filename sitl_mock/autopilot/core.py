@@ -11,6 +11,7 @@ use asyncio or read a clock.
 Attributes without an underscore are shared with the package's other modules; code outside the package uses
 the documented read-outs and inputs.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,19 +28,48 @@ from sitl_mock.autopilot.navigation import Navigator
 from sitl_mock.autopilot.personality import FirmwarePersonality, PersonalityOptions
 from sitl_mock.autopilot.personality_ardupilot import ArduCopterPersonality
 from sitl_mock.autopilot.personality_px4 import Px4Personality
-from sitl_mock.autopilot.shared import (ACCEPTED, ALWAYS_HEALTHY, AX, AY, AZ, ESTIMATOR_ALL_OK, ESTIMATOR_INIT,
-                                        LOGIC_HZ, POS_IGNORE, SENSORS_PRESENT, SEV_CRITICAL, SEV_INFO, VX, VY, VZ, YAW,
-                                        YAW_RATE, Heartbeat, PositionTargetEcho, X, Y, Z, fin, nan3)
+from sitl_mock.autopilot.shared import (
+    ACCEPTED,
+    ALWAYS_HEALTHY,
+    AX,
+    AY,
+    AZ,
+    ESTIMATOR_ALL_OK,
+    ESTIMATOR_INIT,
+    LOGIC_HZ,
+    POS_IGNORE,
+    SENSORS_PRESENT,
+    SEV_CRITICAL,
+    SEV_INFO,
+    VX,
+    VY,
+    VZ,
+    YAW,
+    YAW_RATE,
+    Heartbeat,
+    PositionTargetEcho,
+    X,
+    Y,
+    Z,
+    fin,
+    nan3,
+)
 from sitl_mock.control import Target
 from sitl_mock.params import ParamTable, Personality
 
 STATUSTEXT_REPEAT_S = 1.0
 
 _PERSONALITIES: dict[Personality, type[FirmwarePersonality]] = {
-    Personality.PX4: Px4Personality, Personality.ARDUPILOT: ArduCopterPersonality}
+    Personality.PX4: Px4Personality,
+    Personality.ARDUPILOT: ArduCopterPersonality,
+}
 
-_GLOBAL_RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                           M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT}
+_GLOBAL_RELATIVE_FRAMES = {
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
 
 
 class MockAutopilot:
@@ -56,17 +86,26 @@ class MockAutopilot:
     cannot run (no manual control), so "AUTO.RTL" is the stricter imitation.
     """
 
-    def __init__(self, personality: Personality | str, sim, params: ParamTable | None = None,
-                 home_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
-                 boot_s: float | None = None, *, ap_mode_reset_s: float | None = None,
-                 offboard_min_stream_s: float = 0.0, px4_no_rc_fallback: str = "AUTO.LOITER",
-                 sysid: int = 1) -> None:
+    def __init__(
+        self,
+        personality: Personality | str,
+        sim,
+        params: ParamTable | None = None,
+        home_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
+        boot_s: float | None = None,
+        *,
+        ap_mode_reset_s: float | None = None,
+        offboard_min_stream_s: float = 0.0,
+        px4_no_rc_fallback: str = "AUTO.LOITER",
+        sysid: int = 1,
+    ) -> None:
         self.personality = Personality.parse(personality)
         self.sim = sim
         self.params = params if params is not None else ParamTable(self.personality)
         if self.params.personality is not self.personality:
-            raise ValueError(f"parameter table is {self.params.personality.value}, autopilot is "
-                             f"{self.personality.value}")
+            raise ValueError(
+                f"parameter table is {self.params.personality.value}, autopilot is {self.personality.value}"
+            )
         lat, lon, alt = (float(v) for v in home_lat_lon_alt)
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
             raise ValueError(f"home must be lat,lon,alt with |lat|<=90, |lon|<=180, got {home_lat_lon_alt!r}")
@@ -78,10 +117,12 @@ class MockAutopilot:
             raise ValueError(f"boot_s must be >= 0, got {boot_s!r}")
         options = PersonalityOptions(
             ap_mode_reset_s=0.25 * self.boot_s if ap_mode_reset_s is None else float(ap_mode_reset_s),
-            offboard_min_stream_s=float(offboard_min_stream_s), px4_no_rc_fallback=px4_no_rc_fallback)
+            offboard_min_stream_s=float(offboard_min_stream_s),
+            px4_no_rc_fallback=px4_no_rc_fallback,
+        )
         self.sysid = int(sysid)
 
-        self._t0: float | None = None           # first now_s seen = boot
+        self._t0: float | None = None  # first now_s seen = boot
         self._now = 0.0
         self._next_logic_s = -math.inf
         self._last_logic_s: float | None = None
@@ -94,7 +135,7 @@ class MockAutopilot:
         self.took_off = False
         self.landed = True
         self.landed_since_s = 0.0
-        self.cruise_override_m_s: float | None = None   # DO_CHANGE_SPEED
+        self.cruise_override_m_s: float | None = None  # DO_CHANGE_SPEED
         # Home is known from boot (the boot position; the real ones set it when the estimator converges, a
         # few seconds later) and is moved to the vehicle's position at every arming, as both real ones do.
         self.home_local: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -107,7 +148,7 @@ class MockAutopilot:
         self.firmware = firmware_cls(self, options)
         self.commands = Commands(self)
         self.mode: str = self.firmware.boot_mode
-        self.user_mode: str = self.mode          # the user's intention (a PX4 failsafe may fly another mode)
+        self.user_mode: str = self.mode  # the user's intention (a PX4 failsafe may fly another mode)
 
         self.params.subscribe(self._on_param)
         self._apply_limits()
@@ -222,8 +263,9 @@ class MockAutopilot:
         out, self._events = self._events, []
         return out
 
-    def local_to_global(self, n: float | Sequence[float], e: float | None = None,
-                        d: float | None = None) -> tuple[float, float, float]:
+    def local_to_global(
+        self, n: float | Sequence[float], e: float | None = None, d: float | None = None
+    ) -> tuple[float, float, float]:
         """Local NED (m, origin = the boot position) -> (lat deg, lon deg, alt m AMSL); PX4's azimuthal
         equidistant projection. Accepts `(n, e, d)` or one 3-sequence."""
         return self.frame.to_global(n, e, d)
@@ -238,14 +280,35 @@ class MockAutopilot:
         self._see(now_s)
         self.failsafes.gcs_heard(sysid, now_s)
 
-    def command_long(self, command: int, p1: float = 0.0, p2: float = 0.0, p3: float = 0.0, p4: float = 0.0,
-                     p5: float = 0.0, p6: float = 0.0, p7: float = 0.0, now_s: float = 0.0) -> int | None:
+    def command_long(
+        self,
+        command: int,
+        p1: float = 0.0,
+        p2: float = 0.0,
+        p3: float = 0.0,
+        p4: float = 0.0,
+        p5: float = 0.0,
+        p6: float = 0.0,
+        p7: float = 0.0,
+        now_s: float = 0.0,
+    ) -> int | None:
         """A COMMAND_LONG; returns the MAV_RESULT or None if it is not a flight command."""
         self._see(now_s)
         return self.commands.handle(int(command), None, (p1, p2, p3, p4, p5, p6, p7), now_s)
 
-    def command_int(self, command: int, frame: int, p1: float = 0.0, p2: float = 0.0, p3: float = 0.0,
-                    p4: float = 0.0, x: int = 0, y: int = 0, z: float = 0.0, now_s: float = 0.0) -> int | None:
+    def command_int(
+        self,
+        command: int,
+        frame: int,
+        p1: float = 0.0,
+        p2: float = 0.0,
+        p3: float = 0.0,
+        p4: float = 0.0,
+        x: int = 0,
+        y: int = 0,
+        z: float = 0.0,
+        now_s: float = 0.0,
+    ) -> int | None:
         """A COMMAND_INT (x/y = lat/lon deg*1e7 in global frames); MAV_RESULT or None if not a flight command."""
         self._see(now_s)
         return self.commands.handle(int(command), int(frame), (p1, p2, p3, p4, x, y, z), now_s)
@@ -255,17 +318,46 @@ class MockAutopilot:
         self._see(now_s)
         return self.firmware.set_mode(int(base_mode), int(custom_mode) & 0xFFFFFFFF, now_s)
 
-    def position_target_local_ned(self, type_mask: int, frame: int, x: float, y: float, z: float, vx: float,
-                                  vy: float, vz: float, afx: float, afy: float, afz: float, yaw: float,
-                                  yaw_rate: float, now_s: float) -> bool:
+    def position_target_local_ned(
+        self,
+        type_mask: int,
+        frame: int,
+        x: float,
+        y: float,
+        z: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        afx: float,
+        afy: float,
+        afz: float,
+        yaw: float,
+        yaw_rate: float,
+        now_s: float,
+    ) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED (target ids already checked); False = rejected/ignored."""
         self._see(now_s)
-        return self.firmware.local_setpoint(int(type_mask), int(frame), (x, y, z), (vx, vy, vz), (afx, afy, afz),
-                                            yaw, yaw_rate, now_s)
+        return self.firmware.local_setpoint(
+            int(type_mask), int(frame), (x, y, z), (vx, vy, vz), (afx, afy, afz), yaw, yaw_rate, now_s
+        )
 
-    def position_target_global_int(self, type_mask: int, frame: int, lat_int: int, lon_int: int, alt: float,
-                                   vx: float, vy: float, vz: float, afx: float, afy: float, afz: float,
-                                   yaw: float, yaw_rate: float, now_s: float) -> bool:
+    def position_target_global_int(
+        self,
+        type_mask: int,
+        frame: int,
+        lat_int: int,
+        lon_int: int,
+        alt: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        afx: float,
+        afy: float,
+        afz: float,
+        yaw: float,
+        yaw_rate: float,
+        now_s: float,
+    ) -> bool:
         """SET_POSITION_TARGET_GLOBAL_INT: converted to local NED, then handled like frame LOCAL_NED."""
         self._see(now_s)
         type_mask, frame = int(type_mask), int(frame)
@@ -279,8 +371,9 @@ class MockAutopilot:
             if frame in _GLOBAL_RELATIVE_FRAMES:
                 d = self.home_local[2] - float(alt)
             pos = (n, e, d)
-        return self.position_target_local_ned(type_mask, M.MAV_FRAME_LOCAL_NED, *pos, vx, vy, vz, afx, afy, afz,
-                                              yaw, yaw_rate, now_s)
+        return self.position_target_local_ned(
+            type_mask, M.MAV_FRAME_LOCAL_NED, *pos, vx, vy, vz, afx, afy, afz, yaw, yaw_rate, now_s
+        )
 
     # ============================================================================================ tick
     def tick(self, now_s: float) -> None:
@@ -294,7 +387,7 @@ class MockAutopilot:
         self._last_logic_s = now_s
         st = self.sim.state()
         self._battery_dt += dt
-        if self._battery_dt >= 0.1:                  # battery model at 10 Hz
+        if self._battery_dt >= 0.1:  # battery model at 10 Hz
             self._update_battery(self._battery_dt)
             self._battery_dt = 0.0
         self.firmware.update_init(now_s)
@@ -488,8 +581,11 @@ class MockAutopilot:
             self._echo = None
             return
         mask = 0
-        for vec, bs in ((target.pos_ned_m, (X, Y, Z)), (target.vel_ned_m_s, (VX, VY, VZ)),
-                        (target.acc_ned_m_s2, (AX, AY, AZ))):
+        for vec, bs in (
+            (target.pos_ned_m, (X, Y, Z)),
+            (target.vel_ned_m_s, (VX, VY, VZ)),
+            (target.acc_ned_m_s2, (AX, AY, AZ)),
+        ):
             for v, b in zip(vec, bs):
                 if math.isnan(v):
                     mask |= b
@@ -497,5 +593,13 @@ class MockAutopilot:
             mask |= YAW
         if math.isnan(target.yaw_rate_rad_s):
             mask |= YAW_RATE
-        self._echo = PositionTargetEcho(now_s, mask, M.MAV_FRAME_LOCAL_NED, target.pos_ned_m, target.vel_ned_m_s,
-                                        target.acc_ned_m_s2, target.yaw_rad, target.yaw_rate_rad_s)
+        self._echo = PositionTargetEcho(
+            now_s,
+            mask,
+            M.MAV_FRAME_LOCAL_NED,
+            target.pos_ned_m,
+            target.vel_ned_m_s,
+            target.acc_ned_m_s2,
+            target.yaw_rad,
+            target.yaw_rate_rad_s,
+        )

@@ -7,6 +7,7 @@ action). What each cause does — thresholds, STATUSTEXTs, the mode it flies —
 (`FirmwarePersonality.on_gcs_lost`, `fence_breach`, `on_battery_level`, `failsafe_action`, ...).
 Must not: read a clock or talk MAVLink.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,7 +24,7 @@ class Failsafes:
 
     def __init__(self, ap: MockAutopilot) -> None:
         self.ap = ap
-        self.reason: FailsafeReason | None = None      # while a failsafe is active
+        self.reason: FailsafeReason | None = None  # while a failsafe is active
         self.clears_on_signal = False
         self.gcs_last_s: float | None = None
         self.gcs_lost = False
@@ -31,8 +32,16 @@ class Failsafes:
         self._fence_reported = False
         self.battery_warned = 0
 
-    def enter(self, reason: FailsafeReason, mode: str | None, now_s: float, clears_on_signal: bool = False,
-              disarm: bool = False, terminate: bool = False, deferrable: bool = False) -> None:
+    def enter(
+        self,
+        reason: FailsafeReason,
+        mode: str | None,
+        now_s: float,
+        clears_on_signal: bool = False,
+        disarm: bool = False,
+        terminate: bool = False,
+        deferrable: bool = False,
+    ) -> None:
         """Start a failsafe: `mode` is the action (a mode name of this personality) or None (warning only).
 
         PX4 (failsafe framework): `clears_on_signal` = ClearCondition::WhenConditionClears (back to the user's
@@ -88,7 +97,7 @@ class Failsafes:
         if not lost or self.gcs_lost:
             return
         if self.gcs_last_s is None:
-            return                      # PX4: never connected -> arming check, not an in-flight failsafe
+            return  # PX4: never connected -> arming check, not an in-flight failsafe
         self.gcs_lost = True
         self.ap.firmware.on_gcs_lost(now_s)
 

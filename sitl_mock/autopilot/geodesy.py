@@ -3,12 +3,13 @@
 Owns: PX4's azimuthal equidistant map projection (lib/geo) about a fixed origin, both ways. Must not: know
 about home, modes or MAVLink frames (callers pick relative or AMSL altitudes).
 """
+
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
 
-EARTH_RADIUS_M = 6371000.0          # PX4's CONSTANTS_RADIUS_OF_EARTH (map projection)
+EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH (map projection)
 
 
 class LocalFrame:
@@ -21,8 +22,9 @@ class LocalFrame:
         self._ref_sin_lat = math.sin(self._ref_lat)
         self._ref_cos_lat = math.cos(self._ref_lat)
 
-    def to_global(self, n: float | Sequence[float], e: float | None = None,
-                  d: float | None = None) -> tuple[float, float, float]:
+    def to_global(
+        self, n: float | Sequence[float], e: float | None = None, d: float | None = None
+    ) -> tuple[float, float, float]:
         """Local NED -> (lat deg, lon deg, alt m AMSL). Accepts `(n, e, d)` or one 3-sequence."""
         if e is None:
             n, e, d = n  # type: ignore[misc]
@@ -32,12 +34,12 @@ class LocalFrame:
         if c > 1e-15:
             sin_c, cos_c = math.sin(c), math.cos(c)
             lat = math.asin(max(-1.0, min(1.0, cos_c * self._ref_sin_lat + x_rad * sin_c * self._ref_cos_lat / c)))
-            lon = self._ref_lon + math.atan2(y_rad * sin_c,
-                                             c * self._ref_cos_lat * cos_c - x_rad * self._ref_sin_lat * sin_c)
+            lon = self._ref_lon + math.atan2(
+                y_rad * sin_c, c * self._ref_cos_lat * cos_c - x_rad * self._ref_sin_lat * sin_c
+            )
         else:
             lat, lon = self._ref_lat, self._ref_lon
-        return (math.degrees(lat), (math.degrees(lon) + 180.0) % 360.0 - 180.0,
-                self.origin[2] - float(d))  # type: ignore[arg-type]
+        return (math.degrees(lat), (math.degrees(lon) + 180.0) % 360.0 - 180.0, self.origin[2] - float(d))  # type: ignore[arg-type]
 
     def to_local(self, lat_int: float, lon_int: float, alt_m: float) -> tuple[float, float, float]:
         """(lat deg*1e7, lon deg*1e7, alt m AMSL) -> local NED m."""

@@ -5,6 +5,7 @@ go-to legs) and the position-controller `Target` each of them flies now, stepped
 numbers that differ between PX4 and ArduCopter (climb ramp, acceptance radius, descent speeds, the RTL
 altitudes) come from the personality. Must not: pick modes, arm, or talk MAVLink; it changes no mode itself.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,8 +24,9 @@ if TYPE_CHECKING:
 class Leg:
     """A reference point moving at constant speed (with accel/decel ramps) towards a goal: smooth auto legs."""
 
-    def __init__(self, start: Sequence[float], goal: Sequence[float], speed_m_s: float, acc_m_s2: float,
-                 v0_m_s: float = 0.0) -> None:
+    def __init__(
+        self, start: Sequence[float], goal: Sequence[float], speed_m_s: float, acc_m_s2: float, v0_m_s: float = 0.0
+    ) -> None:
         self.ref = [float(v) for v in start]
         self.goal = [float(v) for v in goal]
         self.speed_m_s = max(0.05, float(speed_m_s))
@@ -71,7 +73,7 @@ class RtlPhase(StrEnum):
     DESCEND = "descend"
     LOITER = "loiter"
     LAND = "land"
-    DONE = "done"               # started on the ground: nothing to do
+    DONE = "done"  # started on the ground: nothing to do
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,8 +129,9 @@ class Navigator:
             self.takeoff = None
         self.land_xy = None
         self.rtl = None
-        self.hold_pos = (stopping_point(st, self.ap.firmware.auto_accel_xy()) if not self.ap.landed
-                         else tuple(st.pos_ned_m))  # type: ignore[assignment]
+        self.hold_pos = (
+            stopping_point(st, self.ap.firmware.auto_accel_xy()) if not self.ap.landed else tuple(st.pos_ned_m)
+        )  # type: ignore[assignment]
         self.hold_yaw = st.yaw_rad
 
     # ------------------------------------------------------------------------------------------ starting
@@ -137,8 +140,15 @@ class Navigator:
 
     def start_takeoff(self, z_goal: float, yaw: float, st, speed: float) -> None:
         n, e, d = st.pos_ned_m
-        self.takeoff = Takeoff(xy=(n, e), z_goal=z_goal, yaw=yaw if fin(yaw) else st.yaw_rad, z_ref=d, vz=0.0,
-                               speed=speed, climbing=self.ap.armed)
+        self.takeoff = Takeoff(
+            xy=(n, e),
+            z_goal=z_goal,
+            yaw=yaw if fin(yaw) else st.yaw_rad,
+            z_ref=d,
+            vz=0.0,
+            speed=speed,
+            climbing=self.ap.armed,
+        )
 
     def start_goto(self, goal, speed_xy: float, yaw: float, st, acc_m_s2: float) -> None:
         self.goto = Leg(st.pos_ned_m, goal, speed_xy, acc_m_s2, v0_m_s=math.hypot(*st.vel_ned_m_s[:2]))
@@ -156,11 +166,16 @@ class Navigator:
             self.rtl = ReturnHome(RtlPhase.DONE)
             return
         ret_alt = prof.return_alt_m
-        self.rtl = ReturnHome(RtlPhase.CLIMB, ret_z=hd - ret_alt, final_z=hd - prof.final_alt_m,
-                              loiter_s=prof.loiter_s, dn=prof.down_m_s,
-                              leg=Leg(st.pos_ned_m, (n, e, hd - ret_alt), prof.up_m_s, 1.5,
-                                      v0_m_s=max(0.0, -st.vel_ned_m_s[2])),
-                              yaw=st.yaw_rad, t=0.0)
+        self.rtl = ReturnHome(
+            RtlPhase.CLIMB,
+            ret_z=hd - ret_alt,
+            final_z=hd - prof.final_alt_m,
+            loiter_s=prof.loiter_s,
+            dn=prof.down_m_s,
+            leg=Leg(st.pos_ned_m, (n, e, hd - ret_alt), prof.up_m_s, 1.5, v0_m_s=max(0.0, -st.vel_ned_m_s[2])),
+            yaw=st.yaw_rad,
+            t=0.0,
+        )
         self.ap.event(f"RTL: return altitude {ret_alt:.1f} m, {dist:.1f} m from home")
 
     # ------------------------------------------------------------------------------------------- targets
@@ -171,7 +186,7 @@ class Navigator:
                 self.goto = None
             return Target(pos, vel, nan3(), self.hold_yaw, NAN)
         if self.ap.landed:
-            return None                            # sticks centred / hold on the ground: stay at idle
+            return None  # sticks centred / hold on the ground: stay at idle
         return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]
 
     def takeoff_target(self, dt: float, st) -> Target:
@@ -183,7 +198,7 @@ class Navigator:
         ramp_t = self.ap.firmware.takeoff_ramp_s()
         speed = to.speed
         acc = speed / ramp_t if ramp_t > 0 else 100.0
-        err = to.z_goal - to.z_ref                       # negative = climb
+        err = to.z_goal - to.z_ref  # negative = climb
         direction = -1.0 if err < 0 else 1.0
         v = min(speed, abs(to.vz) + acc * dt, math.sqrt(2.0 * 1.0 * abs(err)))
         step = min(abs(err), v * dt)
@@ -206,7 +221,7 @@ class Navigator:
         ap = self.ap
         xy = self.land_xy if self.land_xy is not None else ap.home_local[:2]
         if ap.landed and ap.took_off:
-            return None                            # touched down: idle until the auto-disarm
+            return None  # touched down: idle until the auto-disarm
         h = ap.home_local[2] - st.pos_ned_m[2]
         vz = ap.firmware.land_descent_speed(h)
         return Target((xy[0], xy[1], NAN), (NAN, NAN, vz), nan3(), self.hold_yaw, NAN)
@@ -228,7 +243,7 @@ class Navigator:
             if phase == RtlPhase.RETURN:
                 dn_, de_ = hn - st.pos_ned_m[0], he - st.pos_ned_m[1]
                 if math.hypot(dn_, de_) > 2.0:
-                    yaw = r.yaw = math.atan2(de_, dn_)   # both autopilots face the way home by default
+                    yaw = r.yaw = math.atan2(de_, dn_)  # both autopilots face the way home by default
             tgt = Target(pos, vel, nan3(), yaw, NAN)
             if leg.done and math.dist(st.pos_ned_m, leg.goal) < 1.0:
                 if phase == RtlPhase.CLIMB:

@@ -9,6 +9,7 @@ question or performs one personality-specific action.
 
 Hooks with a default here are ones only one personality needs; the default is what the other one does.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -40,26 +41,27 @@ class PersonalityOptions:
 
     def __post_init__(self) -> None:
         if self.px4_no_rc_fallback not in PX4_NO_RC_FALLBACKS:
-            raise ValueError(f"px4_no_rc_fallback must be AUTO.LOITER, AUTO.RTL or AUTO.LAND, got "
-                             f"{self.px4_no_rc_fallback!r}")
+            raise ValueError(
+                f"px4_no_rc_fallback must be AUTO.LOITER, AUTO.RTL or AUTO.LAND, got {self.px4_no_rc_fallback!r}"
+            )
 
 
 class FirmwarePersonality(ABC):
     """One autopilot's rules, bound to the `MockAutopilot` it decides for (it reads and drives `ap`)."""
 
     kind: ClassVar[Personality]
-    default_boot_s: ClassVar[float]          # boot until the estimate is valid (arming possible)
-    boot_mode: ClassVar[str]                 # the mode at boot
+    default_boot_s: ClassVar[float]  # boot until the estimate is valid (arming possible)
+    boot_mode: ClassVar[str]  # the mode at boot
     land_mode: ClassVar[str]
-    loiter_mode: ClassVar[str]               # what NAV_LOITER_UNLIM asks for
-    ekf_uninitialised_flags: ClassVar[int]   # ESTIMATOR_STATUS / EKF_STATUS_REPORT flags right after boot
-    gcs_lost_until_heard: ClassVar[bool]     # a GCS never heard counts as lost (an arming check)
+    loiter_mode: ClassVar[str]  # what NAV_LOITER_UNLIM asks for
+    ekf_uninitialised_flags: ClassVar[int]  # ESTIMATOR_STATUS / EKF_STATUS_REPORT flags right after boot
+    gcs_lost_until_heard: ClassVar[bool]  # a GCS never heard counts as lost (an arming check)
     arm_refused_result: ClassVar[int]
     armed_text: ClassVar[str]
     landing_detected_text: ClassVar[str | None] = None
     takeoff_detected_text: ClassVar[str | None] = None
-    gain_map: ClassVar[Mapping[str, str]]    # gain parameter -> `Gains` field
-    pitch_gain_param: ClassVar[str]          # pitch shares roll's gain in the cascade
+    gain_map: ClassVar[Mapping[str, str]]  # gain parameter -> `Gains` field
+    pitch_gain_param: ClassVar[str]  # pitch shares roll's gain in the cascade
 
     def __init__(self, ap: MockAutopilot, options: PersonalityOptions) -> None:
         self.ap = ap
@@ -216,8 +218,7 @@ class FirmwarePersonality(ABC):
 
     # ----------------------------------------------------------------------------------- setpoints
     @abstractmethod
-    def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float,
-                       now_s: float) -> bool:
+    def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float, now_s: float) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED (or a converted GLOBAL_INT one); False = rejected/ignored."""
 
     @abstractmethod
@@ -236,6 +237,7 @@ class FirmwarePersonality(ABC):
         """ARM_DISARM with a param1 other than 0 / 1 (answered UNSUPPORTED)."""
 
     @abstractmethod
-    def reposition(self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float,
-                   st, now_s: float) -> int:
+    def reposition(
+        self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float, st, now_s: float
+    ) -> int:
         """DO_REPOSITION to local `goal`; the MAV_RESULT."""

@@ -6,6 +6,7 @@ failsafes' actions (FS_GCS_ENABLE with SYSID_MYGCS, FENCE_*, BATT_FS_LOW_ACT), D
 WPNAV_* / LAND_* / RTL_* parameters that shape the flight. Must not: touch the shared flow (mode changes go
 through `ap.request_mode` / `ap.set_mode_now`, failsafes through `ap.failsafes`) or talk MAVLink.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,19 +15,42 @@ from dataclasses import replace
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.ardupilot_guided import ArduGuided
-from sitl_mock.autopilot.ardupilot_modes import (AP_MODES, ARMABLE, BY_NUMBER, FLOWN, GUIDED_FLAG_MODES,
-                                                 REQUIRES_POSITION, USER_TAKEOFF, ArduMode)
+from sitl_mock.autopilot.ardupilot_modes import (
+    AP_MODES,
+    ARMABLE,
+    BY_NUMBER,
+    FLOWN,
+    GUIDED_FLAG_MODES,
+    REQUIRES_POSITION,
+    USER_TAKEOFF,
+    ArduMode,
+)
 from sitl_mock.autopilot.navigation import RtlPhase, RtlProfile
 from sitl_mock.autopilot.personality import CommandHandler, FirmwarePersonality, PersonalityOptions
-from sitl_mock.autopilot.shared import (ACCEPTED, DENIED, FAILED, NAN, SEV_CRITICAL, SEV_WARNING, UNSUPPORTED,
-                                        FailsafeReason, Heartbeat, fin, nan3)
+from sitl_mock.autopilot.shared import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    NAN,
+    SEV_CRITICAL,
+    SEV_WARNING,
+    UNSUPPORTED,
+    FailsafeReason,
+    Heartbeat,
+    fin,
+    nan3,
+)
 from sitl_mock.control import Limits, Target
 from sitl_mock.params import Personality
 
 _A = ArduMode
 _AMSL_FRAMES = {M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL}
-_REL_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-               M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT}
+_REL_FRAMES = {
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
 _BATTERY_CELLS = 4
 _BATTERY_R_CELL_OHM = 0.005
 _TAKEOFF_RAMP_S = 1.0
@@ -45,9 +69,17 @@ class ArduCopterPersonality(FirmwarePersonality):
     gcs_lost_until_heard = False
     arm_refused_result = FAILED
     armed_text = "Arming motors"
-    gain_map = {"PSC_POSXY_P": "pos_p_xy", "PSC_POSZ_P": "pos_p_z", "PSC_VELXY_P": "vel_p_xy",
-                "PSC_VELXY_I": "vel_i_xy", "PSC_VELXY_D": "vel_d_xy", "PSC_VELZ_P": "vel_p_z",
-                "PSC_VELZ_I": "vel_i_z", "ATC_ANG_RLL_P": "att_p_rp", "ATC_ANG_YAW_P": "att_p_yaw"}
+    gain_map = {
+        "PSC_POSXY_P": "pos_p_xy",
+        "PSC_POSZ_P": "pos_p_z",
+        "PSC_VELXY_P": "vel_p_xy",
+        "PSC_VELXY_I": "vel_i_xy",
+        "PSC_VELXY_D": "vel_d_xy",
+        "PSC_VELZ_P": "vel_p_z",
+        "PSC_VELZ_I": "vel_i_z",
+        "ATC_ANG_RLL_P": "att_p_rp",
+        "ATC_ANG_YAW_P": "att_p_yaw",
+    }
     pitch_gain_param = "ATC_ANG_PIT_P"
 
     def __init__(self, ap, options: PersonalityOptions) -> None:
@@ -56,7 +88,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         self.init_done = False
         self.mode_set_during_init = False
         self.guided = ArduGuided(ap)
-        self.takeoff_started = False                      # land_complete cleared by a takeoff
+        self.takeoff_started = False  # land_complete cleared by a takeoff
 
     def _p(self, name: str) -> float:
         return self.ap.params.get(name)
@@ -67,8 +99,11 @@ class ArduCopterPersonality(FirmwarePersonality):
 
     def heartbeat(self) -> Heartbeat:
         ap = self.ap
-        base = (M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-                | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        base = (
+            M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        )
         if ap.mode in GUIDED_FLAG_MODES:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if ap.armed:
@@ -147,7 +182,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         if mode == _A.RTL:
             return nav.rtl_target(now_s, dt, st)
         if ap.landed and not self.takeoff_started:
-            return None                            # GUIDED/LOITER/STABILIZE on the ground: idle until takeoff
+            return None  # GUIDED/LOITER/STABILIZE on the ground: idle until takeoff
         if mode in (_A.LOITER, _A.POSHOLD, _A.BRAKE):
             return nav.hold_target(dt)
         if mode in (_A.STABILIZE, _A.ALT_HOLD):
@@ -161,11 +196,15 @@ class ArduCopterPersonality(FirmwarePersonality):
     def limits(self, lim: Limits) -> Limits:
         p = self._p
         speed = p("LOIT_SPEED") if self.ap.mode == _A.LOITER else p("WPNAV_SPEED")
-        return replace(lim, max_vel_xy_m_s=speed / 100.0, max_vel_up_m_s=p("WPNAV_SPEED_UP") / 100.0,
-                       max_vel_down_m_s=p("WPNAV_SPEED_DN") / 100.0,
-                       max_tilt_rad=math.radians(p("ANGLE_MAX") / 100.0),
-                       max_acc_xy_m_s2=p("WPNAV_ACCEL") / 100.0,
-                       max_yaw_rate_rad_s=math.radians(p("ATC_SLEW_YAW") / 100.0))
+        return replace(
+            lim,
+            max_vel_xy_m_s=speed / 100.0,
+            max_vel_up_m_s=p("WPNAV_SPEED_UP") / 100.0,
+            max_vel_down_m_s=p("WPNAV_SPEED_DN") / 100.0,
+            max_tilt_rad=math.radians(p("ANGLE_MAX") / 100.0),
+            max_acc_xy_m_s2=p("WPNAV_ACCEL") / 100.0,
+            max_yaw_rate_rad_s=math.radians(p("ATC_SLEW_YAW") / 100.0),
+        )
 
     def cruise_xy(self) -> float:
         rtl = self._p("RTL_SPEED")
@@ -194,18 +233,26 @@ class ArduCopterPersonality(FirmwarePersonality):
             ret_alt = max(alt_now_m, min(ret_alt, max(dist_m * slope, alt_now_m + 2.5)))
         ret_alt = max(ret_alt, alt_now_m + p("RTL_CLIMB_MIN") / 100.0)
         final = p("RTL_ALT_FINAL") / 100.0
-        return RtlProfile(ret_alt, final if final > 0 else ret_alt, p("RTL_LOIT_TIME") / 1000.0,
-                          p("WPNAV_SPEED_UP") / 100.0, p("WPNAV_SPEED_DN") / 100.0)
+        return RtlProfile(
+            ret_alt,
+            final if final > 0 else ret_alt,
+            p("RTL_LOIT_TIME") / 1000.0,
+            p("WPNAV_SPEED_UP") / 100.0,
+            p("WPNAV_SPEED_DN") / 100.0,
+        )
 
     def rtl_lands_after_loiter(self) -> bool:
-        return not self._p("RTL_ALT_FINAL") > 0          # ArduCopter: hover at RTL_ALT_FINAL
+        return not self._p("RTL_ALT_FINAL") > 0  # ArduCopter: hover at RTL_ALT_FINAL
 
     # -------------------------------------------------------------------------------------- arming
     def arm_denial(self, now_s: float) -> str | None:
         ap = self.ap
         if not ap.estimate_valid(now_s):
-            return "PreArm: AHRS: waiting for home" if ap.uptime_s(now_s) > 0.5 * ap.boot_s else \
-                "PreArm: EKF3 waiting for GPS config data"
+            return (
+                "PreArm: AHRS: waiting for home"
+                if ap.uptime_s(now_s) > 0.5 * ap.boot_s
+                else "PreArm: EKF3 waiting for GPS config data"
+            )
         if ap.failsafes.reason == FailsafeReason.GCS:
             return "PreArm: GCS failsafe on"
         if ap.in_failsafe:
@@ -223,7 +270,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         return "Disarming motors"
 
     def failsafe_outlives_disarm(self, reason: FailsafeReason) -> bool:
-        return reason == FailsafeReason.GCS          # failsafe.gcs stays until the GCS is heard
+        return reason == FailsafeReason.GCS  # failsafe.gcs stays until the GCS is heard
 
     def after_disarm(self, now_s: float) -> None:
         self.takeoff_started = False
@@ -232,8 +279,7 @@ class ArduCopterPersonality(FirmwarePersonality):
         # LAND (and RTL's final descent) disarm as soon as the land detector fires; otherwise DISARM_DELAY
         # seconds landed (Copter::auto_disarm_check).
         ap, nav = self.ap, self.ap.nav
-        landing = ap.mode == _A.LAND or (ap.mode == _A.RTL and nav.rtl is not None
-                                          and nav.rtl.phase == RtlPhase.LAND)
+        landing = ap.mode == _A.LAND or (ap.mode == _A.RTL and nav.rtl is not None and nav.rtl.phase == RtlPhase.LAND)
         if landing and ap.took_off:
             ap.disarm(now_s, "landed")
             return
@@ -244,14 +290,14 @@ class ArduCopterPersonality(FirmwarePersonality):
             ap.disarm(now_s, "auto disarm")
 
     def on_touchdown(self) -> None:
-        self.takeoff_started = False                  # land_complete again
+        self.takeoff_started = False  # land_complete again
 
     # ----------------------------------------------------------------------------------- failsafes
     def failsafe_action(self, mode: str, now_s: float, deferrable: bool) -> None:
         self.ap.set_mode_now(mode, now_s, f"failsafe {self.ap.failsafes.reason}", user=True)
 
     def counts_gcs(self, sysid: int) -> bool:
-        return int(sysid) == int(self._p("SYSID_MYGCS"))   # only SYSID_MYGCS, also for other GCS traffic
+        return int(sysid) == int(self._p("SYSID_MYGCS"))  # only SYSID_MYGCS, also for other GCS traffic
 
     def gcs_timeout_s(self) -> float:
         return self._p("FS_GCS_TIMEOUT")
@@ -308,15 +354,16 @@ class ArduCopterPersonality(FirmwarePersonality):
 
     def on_battery_level(self, level: int, now_s: float) -> None:
         v = self.ap.battery.voltage_v
-        self.ap.text(SEV_CRITICAL, f"Battery 1 is {'low' if level == 1 else 'critical'} {v:.2f}V used "
-                                   f"{self.ap.battery.consumed_mah:.0f} mAh")
+        self.ap.text(
+            SEV_CRITICAL,
+            f"Battery 1 is {'low' if level == 1 else 'critical'} {v:.2f}V used {self.ap.battery.consumed_mah:.0f} mAh",
+        )
         act = int(self._p("BATT_FS_LOW_ACT"))
         if act in (1, 2, 3, 4):
             self.ap.failsafes.enter(FailsafeReason.BATTERY, _A.LAND if act == 1 else _A.RTL, now_s)
 
     # ----------------------------------------------------------------------------------- setpoints
-    def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float,
-                       now_s: float) -> bool:
+    def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float, now_s: float) -> bool:
         return self.guided.accept(mask, frame, pos, vel, acc, yaw, yaw_rate, now_s)
 
     def accepts_global_frame(self, frame: int) -> bool:
@@ -327,9 +374,14 @@ class ArduCopterPersonality(FirmwarePersonality):
 
     # ------------------------------------------------------------------------------------ commands
     def command_handlers(self) -> dict[int, CommandHandler]:
-        return {M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff, M.MAV_CMD_NAV_LAND: self._cmd_land,
-                M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return, M.MAV_CMD_MISSION_START: self._cmd_mission_start,
-                M.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable, M.MAV_CMD_CONDITION_YAW: self.guided.condition_yaw}
+        return {
+            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            M.MAV_CMD_NAV_LAND: self._cmd_land,
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return,
+            M.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            M.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable,
+            M.MAV_CMD_CONDITION_YAW: self.guided.condition_yaw,
+        }
 
     def _cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         """Mode::do_user_takeoff: armed, landed, a mode with user takeoff, target above us."""
@@ -340,14 +392,14 @@ class ArduCopterPersonality(FirmwarePersonality):
             return FAILED
         if not ap.armed:
             return FAILED
-        must_navigate = not (fin(flags) and flags != 0)   # p3: horizontal navigation by pilot acceptable
+        must_navigate = not (fin(flags) and flags != 0)  # p3: horizontal navigation by pilot acceptable
         if ap.mode not in USER_TAKEOFF and not (ap.mode == _A.ALT_HOLD and not must_navigate):
             return FAILED
         if not ap.landed:
             return FAILED
         z_goal = ap.home_local[2] - alt
         if z_goal >= st.pos_ned_m[2]:
-            return FAILED                         # "can't takeoff downwards"
+            return FAILED  # "can't takeoff downwards"
         ap.nav.start_takeoff(z_goal, NAN, st, speed=self._p("WPNAV_SPEED_UP") / 100.0)
         self.takeoff_started = True
         return ACCEPTED
@@ -368,8 +420,9 @@ class ArduCopterPersonality(FirmwarePersonality):
             return ACCEPTED
         return DENIED
 
-    def reposition(self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float,
-                   st, now_s: float) -> int:
+    def reposition(
+        self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float, st, now_s: float
+    ) -> int:
         ap = self.ap
         if ap.mode != _A.GUIDED:
             if not change_mode:

@@ -7,6 +7,7 @@ deferral, the nav state a failsafe forces, UserModeIntention after disarm), offb
 shape the flight. Must not: touch the shared flow (mode changes go through
 `ap.request_mode` / `ap.set_mode_now`, failsafes through `ap.failsafes`) or talk MAVLink.
 """
+
 from __future__ import annotations
 
 import math
@@ -16,11 +17,31 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.navigation import RtlProfile
 from sitl_mock.autopilot.personality import CommandHandler, FirmwarePersonality, PersonalityOptions
-from sitl_mock.autopilot.px4_modes import (BY_PAIR, FLOWN, HUMAN, MANUAL_MODES, NEED_POSITION,
-                                           NOT_KEPT_AFTER_DISARM, PX4_MODES, Px4Mode, px4_custom_mode)
+from sitl_mock.autopilot.px4_modes import (
+    BY_PAIR,
+    FLOWN,
+    HUMAN,
+    MANUAL_MODES,
+    NEED_POSITION,
+    NOT_KEPT_AFTER_DISARM,
+    PX4_MODES,
+    Px4Mode,
+    px4_custom_mode,
+)
 from sitl_mock.autopilot.px4_offboard import Px4Offboard
-from sitl_mock.autopilot.shared import (ACCEPTED, DENIED, NAN, SEV_CRITICAL, SEV_INFO, SEV_WARNING,
-                                        TEMPORARILY_REJECTED, FailsafeReason, Heartbeat, fin, nan3)
+from sitl_mock.autopilot.shared import (
+    ACCEPTED,
+    DENIED,
+    NAN,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_WARNING,
+    TEMPORARILY_REJECTED,
+    FailsafeReason,
+    Heartbeat,
+    fin,
+    nan3,
+)
 from sitl_mock.control import Limits, Target
 from sitl_mock.params import Personality
 
@@ -36,24 +57,32 @@ class Px4Personality(FirmwarePersonality):
     land_mode = _P.AUTO_LAND
     loiter_mode = _P.AUTO_LOITER
     ekf_uninitialised_flags = 0
-    gcs_lost_until_heard = True            # PX4 starts "lost"; ArduPilot never fires for an unseen GCS
+    gcs_lost_until_heard = True  # PX4 starts "lost"; ArduPilot never fires for an unseen GCS
     arm_refused_result = TEMPORARILY_REJECTED
     armed_text = "Armed by external command"
     landing_detected_text = "Landing detected"
     takeoff_detected_text = "Takeoff detected"
-    gain_map = {"MPC_XY_P": "pos_p_xy", "MPC_Z_P": "pos_p_z", "MPC_XY_VEL_P_ACC": "vel_p_xy",
-                "MPC_XY_VEL_I_ACC": "vel_i_xy", "MPC_XY_VEL_D_ACC": "vel_d_xy", "MPC_Z_VEL_P_ACC": "vel_p_z",
-                "MPC_Z_VEL_I_ACC": "vel_i_z", "MPC_Z_VEL_D_ACC": "vel_d_z", "MC_ROLL_P": "att_p_rp",
-                "MC_YAW_P": "att_p_yaw"}
+    gain_map = {
+        "MPC_XY_P": "pos_p_xy",
+        "MPC_Z_P": "pos_p_z",
+        "MPC_XY_VEL_P_ACC": "vel_p_xy",
+        "MPC_XY_VEL_I_ACC": "vel_i_xy",
+        "MPC_XY_VEL_D_ACC": "vel_d_xy",
+        "MPC_Z_VEL_P_ACC": "vel_p_z",
+        "MPC_Z_VEL_I_ACC": "vel_i_z",
+        "MPC_Z_VEL_D_ACC": "vel_d_z",
+        "MC_ROLL_P": "att_p_rp",
+        "MC_YAW_P": "att_p_yaw",
+    }
     pitch_gain_param = "MC_PITCH_P"
 
     def __init__(self, ap, options: PersonalityOptions) -> None:
         super().__init__(ap, options)
         self.offboard = Px4Offboard(ap, options.offboard_min_stream_s, Px4Mode(options.px4_no_rc_fallback))
-        self.mode_after_disarm: Px4Mode = self.boot_mode   # UserModeIntention after disarm
-        self.fs_mode: Px4Mode | None = None                 # nav state forced by a failsafe
-        self.fs_pending: tuple[Px4Mode, float] | None = None   # (action mode, at_s) after COM_FAIL_ACT_T
-        self.pending_takeoff: tuple[float, float] | None = None   # (z goal, yaw) of an accepted NAV_TAKEOFF
+        self.mode_after_disarm: Px4Mode = self.boot_mode  # UserModeIntention after disarm
+        self.fs_mode: Px4Mode | None = None  # nav state forced by a failsafe
+        self.fs_pending: tuple[Px4Mode, float] | None = None  # (action mode, at_s) after COM_FAIL_ACT_T
+        self.pending_takeoff: tuple[float, float] | None = None  # (z goal, yaw) of an accepted NAV_TAKEOFF
 
     def _p(self, name: str) -> float:
         return self.ap.params.get(name)
@@ -71,8 +100,11 @@ class Px4Personality(FirmwarePersonality):
         elif m in (_P.STABILIZED, _P.ALTCTL):
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
         elif m == _P.POSCTL:
-            base |= (M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                     | M.MAV_MODE_FLAG_GUIDED_ENABLED)
+            base |= (
+                M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | M.MAV_MODE_FLAG_GUIDED_ENABLED
+            )
         else:
             base |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
         if ap.armed:
@@ -89,20 +121,25 @@ class Px4Personality(FirmwarePersonality):
             if base_mode & M.MAV_MODE_FLAG_AUTO_ENABLED:
                 name = _P.AUTO_MISSION
             elif base_mode & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
-                name = (_P.POSCTL if base_mode & M.MAV_MODE_FLAG_GUIDED_ENABLED else
-                        _P.STABILIZED if base_mode & M.MAV_MODE_FLAG_STABILIZE_ENABLED else _P.MANUAL)
+                name = (
+                    _P.POSCTL
+                    if base_mode & M.MAV_MODE_FLAG_GUIDED_ENABLED
+                    else _P.STABILIZED
+                    if base_mode & M.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    else _P.MANUAL
+                )
             else:
-                return ACCEPTED                 # nothing requested (PX4 acks a no-op)
+                return ACCEPTED  # nothing requested (PX4 acks a no-op)
             return ap.request_mode(name, now_s, "command")
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
         if main == 4 and sub == 0:
-            sub = 4                             # AUTO without sub mode = Mission
+            sub = 4  # AUTO without sub mode = Mission
         mode = BY_PAIR.get((main, sub))
         if mode is None:
             if main == 4:
                 ap.text(SEV_CRITICAL, "Unsupported auto mode")
                 return TEMPORARILY_REJECTED
-            return ACCEPTED                     # Commander: unknown main mode = no transition, ACCEPTED
+            return ACCEPTED  # Commander: unknown main mode = no transition, ACCEPTED
         return ap.request_mode(mode, now_s, "command")
 
     def custom_mode_of_command(self, p2: float, p3: float) -> int:
@@ -133,7 +170,7 @@ class Px4Personality(FirmwarePersonality):
 
     def on_mode_accepted(self, mode: str) -> None:
         if self.ap.failsafes.reason is not None:
-            self.ap.failsafes.clear(f"mode change to {mode}")   # PX4: failsafes clear on a mode change
+            self.ap.failsafes.clear(f"mode change to {mode}")  # PX4: failsafes clear on a mode change
 
     def on_user_mode(self, mode: str) -> None:
         if mode not in NOT_KEPT_AFTER_DISARM:
@@ -184,10 +221,17 @@ class Px4Personality(FirmwarePersonality):
     def limits(self, lim: Limits) -> Limits:
         p = self._p
         yaw_rate = p("MC_YAWRATE_MAX") if self.ap.mode == _P.OFFBOARD else p("MPC_YAWRAUTO_MAX")
-        return replace(lim, max_vel_xy_m_s=p("MPC_XY_VEL_MAX"), max_vel_up_m_s=p("MPC_Z_VEL_MAX_UP"),
-                       max_vel_down_m_s=p("MPC_Z_VEL_MAX_DN"), max_tilt_rad=math.radians(p("MPC_TILTMAX_AIR")),
-                       max_acc_xy_m_s2=p("MPC_ACC_HOR_MAX"), max_yaw_rate_rad_s=math.radians(yaw_rate),
-                       max_acc_up_m_s2=p("MPC_ACC_UP_MAX"), max_acc_down_m_s2=p("MPC_ACC_DOWN_MAX"))
+        return replace(
+            lim,
+            max_vel_xy_m_s=p("MPC_XY_VEL_MAX"),
+            max_vel_up_m_s=p("MPC_Z_VEL_MAX_UP"),
+            max_vel_down_m_s=p("MPC_Z_VEL_MAX_DN"),
+            max_tilt_rad=math.radians(p("MPC_TILTMAX_AIR")),
+            max_acc_xy_m_s2=p("MPC_ACC_HOR_MAX"),
+            max_yaw_rate_rad_s=math.radians(yaw_rate),
+            max_acc_up_m_s2=p("MPC_ACC_UP_MAX"),
+            max_acc_down_m_s2=p("MPC_ACC_DOWN_MAX"),
+        )
 
     def cruise_xy(self) -> float:
         return min(self._p("MPC_XY_CRUISE"), self._p("MPC_XY_VEL_MAX"))
@@ -218,8 +262,13 @@ class Px4Personality(FirmwarePersonality):
         if 0 < cone < 90:
             ret_alt = max(p("RTL_DESCEND_ALT"), min(ret_alt, dist_m / math.tan(math.radians(cone))))
         ret_alt = max(ret_alt, alt_now_m)
-        return RtlProfile(ret_alt, min(p("RTL_DESCEND_ALT"), ret_alt), max(0.0, p("RTL_LAND_DELAY")),
-                          p("MPC_Z_V_AUTO_UP"), p("MPC_Z_V_AUTO_DN"))
+        return RtlProfile(
+            ret_alt,
+            min(p("RTL_DESCEND_ALT"), ret_alt),
+            max(0.0, p("RTL_LAND_DELAY")),
+            p("MPC_Z_V_AUTO_UP"),
+            p("MPC_Z_V_AUTO_DN"),
+        )
 
     def rtl_lands_after_loiter(self) -> bool:
         return not self._p("RTL_LAND_DELAY") < 0
@@ -307,8 +356,15 @@ class Px4Personality(FirmwarePersonality):
             return
         mode = {1: _P.AUTO_LOITER, 2: _P.AUTO_RTL, 3: _P.AUTO_LAND}.get(act)
         ap.text(SEV_CRITICAL, "Failsafe activated: no connection to the ground control station")
-        fs.enter(FailsafeReason.GCS, mode, now_s, clears_on_signal=act == 1, terminate=act == 5,
-                 disarm=act == 6, deferrable=True)
+        fs.enter(
+            FailsafeReason.GCS,
+            mode,
+            now_s,
+            clears_on_signal=act == 1,
+            terminate=act == 5,
+            disarm=act == 6,
+            deferrable=True,
+        )
 
     def on_gcs_regained(self, now_s: float) -> None:
         ap, fs = self.ap, self.ap.failsafes
@@ -351,8 +407,11 @@ class Px4Personality(FirmwarePersonality):
         return 0
 
     def on_battery_level(self, level: int, now_s: float) -> None:
-        texts = {1: "Low battery level! Return advised", 2: "Critical battery level!",
-                 3: "Emergency battery level! Landing"}
+        texts = {
+            1: "Low battery level! Return advised",
+            2: "Critical battery level!",
+            3: "Emergency battery level! Landing",
+        }
         self.ap.text(SEV_CRITICAL if level > 1 else SEV_WARNING, texts[level])
         act = int(self._p("COM_LOW_BAT_ACT"))
         if level >= 2 and act in (2, 3):
@@ -360,8 +419,7 @@ class Px4Personality(FirmwarePersonality):
             self.ap.failsafes.enter(FailsafeReason.BATTERY, mode, now_s, deferrable=True)
 
     # ----------------------------------------------------------------------------------- setpoints
-    def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float,
-                       now_s: float) -> bool:
+    def local_setpoint(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float, now_s: float) -> bool:
         return self.offboard.accept(mask, frame, pos, vel, acc, yaw, yaw_rate, now_s)
 
     def accepts_global_frame(self, frame: int) -> bool:
@@ -372,8 +430,12 @@ class Px4Personality(FirmwarePersonality):
 
     # ------------------------------------------------------------------------------------ commands
     def command_handlers(self) -> dict[int, CommandHandler]:
-        return {M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff, M.MAV_CMD_NAV_LAND: self._cmd_land,
-                M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return, M.MAV_CMD_MISSION_START: self._cmd_mission_start}
+        return {
+            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            M.MAV_CMD_NAV_LAND: self._cmd_land,
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return,
+            M.MAV_CMD_MISSION_START: self._cmd_mission_start,
+        }
 
     def on_bad_arm_param(self, p1: float) -> None:
         self.ap.text(SEV_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
@@ -385,7 +447,7 @@ class Px4Personality(FirmwarePersonality):
         if alt == alt and not fin(alt):
             return DENIED
         if ap.mode == _P.AUTO_TAKEOFF and ap.nav.takeoff is not None:
-            return ACCEPTED                   # already taking off (PX4 re-accepts)
+            return ACCEPTED  # already taking off (PX4 re-accepts)
         if self.mode_refusal(_P.AUTO_TAKEOFF, now_s):
             ap.text(SEV_CRITICAL, "Takeoff denied! Please disarm and retry")
             return TEMPORARILY_REJECTED
@@ -414,16 +476,19 @@ class Px4Personality(FirmwarePersonality):
 
     def _cmd_return(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         r = self.ap.request_mode(_P.AUTO_RTL, now_s, "NAV_RETURN_TO_LAUNCH")
-        self.ap.text(SEV_INFO if r == ACCEPTED else SEV_CRITICAL,
-                     "Returning to launch" if r == ACCEPTED else "Return to launch denied")
+        self.ap.text(
+            SEV_INFO if r == ACCEPTED else SEV_CRITICAL,
+            "Returning to launch" if r == ACCEPTED else "Return to launch denied",
+        )
         return r
 
     def _cmd_mission_start(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         self.ap.text(SEV_CRITICAL, "Mission start denied! No valid mission")
         return DENIED
 
-    def reposition(self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float,
-                   st, now_s: float) -> int:
+    def reposition(
+        self, change_mode: bool, goal: tuple[float, float, float], speed: float, yaw_deg: float, st, now_s: float
+    ) -> int:
         ap = self.ap
         if change_mode and ap.mode != _P.AUTO_LOITER:
             r = ap.request_mode(_P.AUTO_LOITER, now_s, "DO_REPOSITION")
@@ -431,9 +496,7 @@ class Px4Personality(FirmwarePersonality):
                 ap.text(SEV_CRITICAL, "Reposition command rejected")
                 return r
         elif ap.mode != _P.AUTO_LOITER:
-            return ACCEPTED                   # PX4 acks, navigator ignores outside Hold
+            return ACCEPTED  # PX4 acks, navigator ignores outside Hold
         speed_xy = speed if (fin(speed) and speed > 0) else ap.cruise_xy()
-        ap.nav.start_goto(goal, speed_xy, math.radians(yaw_deg) if fin(yaw_deg) else NAN, st,
-                          self._p("MPC_ACC_HOR"))
+        ap.nav.start_goto(goal, speed_xy, math.radians(yaw_deg) if fin(yaw_deg) else NAN, st, self._p("MPC_ACC_HOR"))
         return ACCEPTED
-

@@ -6,6 +6,7 @@ arming and mode switching use, the offboard-loss failsafe (COM_OBL_RC_ACT, the n
 TakeoffHandling (the climb from the ground before horizontal setpoints are tracked). Must not: change modes
 other than through `ap.set_mode_now` / `ap.failsafes`, or talk MAVLink.
 """
+
 from __future__ import annotations
 
 import math
@@ -16,16 +17,35 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.px4_modes import HUMAN, Px4Mode
-from sitl_mock.autopilot.shared import (AX, AY, AZ, FORCE, NAN, SEV_CRITICAL, SEV_INFO, VX, VY, VZ, X, Y, YAW,
-                                        YAW_RATE, Z, ExternalSetpoint, FailsafeReason, SetpointKind)
+from sitl_mock.autopilot.shared import (
+    AX,
+    AY,
+    AZ,
+    FORCE,
+    NAN,
+    SEV_CRITICAL,
+    SEV_INFO,
+    VX,
+    VY,
+    VZ,
+    YAW,
+    YAW_RATE,
+    ExternalSetpoint,
+    FailsafeReason,
+    SetpointKind,
+    X,
+    Y,
+    Z,
+)
 from sitl_mock.control import Target
 
 if TYPE_CHECKING:
     from sitl_mock.autopilot.core import MockAutopilot
 
 _P = Px4Mode
-GLOBAL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                           M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
+GLOBAL_FRAMES = frozenset(
+    {M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+)
 LIFTOFF_TIMEOUT_S = 30.0
 
 
@@ -45,9 +65,9 @@ class Px4Offboard:
         self.ap = ap
         self.min_stream_s = min_stream_s
         self.no_rc_fallback = no_rc_fallback
-        self.setpoint: ExternalSetpoint | None = None   # last accepted offboard setpoint
-        self.first_s = -math.inf                        # start of the current continuous setpoint stream
-        self.last_s = -math.inf                         # proof of life
+        self.setpoint: ExternalSetpoint | None = None  # last accepted offboard setpoint
+        self.first_s = -math.inf  # start of the current continuous setpoint stream
+        self.last_s = -math.inf  # proof of life
         self.liftoff: _Liftoff | None = None
 
     def _p(self, name: str) -> float:
@@ -78,8 +98,14 @@ class Px4Offboard:
         human = {6: "Termination", 7: "Disarm"}.get(act) or HUMAN[mode or _P.AUTO_LOITER]
         ap.text(SEV_CRITICAL, f"Offboard lost, switching to {human}")
         ap.text(SEV_CRITICAL, "Failsafe activated: no offboard signal")
-        fs.enter(FailsafeReason.OFFBOARD, mode, now_s, clears_on_signal=act not in (6, 7),
-                 terminate=act == 6, disarm=act == 7)
+        fs.enter(
+            FailsafeReason.OFFBOARD,
+            mode,
+            now_s,
+            clears_on_signal=act not in (6, 7),
+            terminate=act == 6,
+            disarm=act == 7,
+        )
 
     # ----------------------------------------------------------------------------------- setpoints in
     def accept(self, mask: int, frame: int, pos, vel, acc, yaw: float, yaw_rate: float, now_s: float) -> bool:
@@ -95,13 +121,16 @@ class Px4Offboard:
         vals = [[NAN if mask & b else float(v) for v, b in zip(vec, bs)] for vec, bs in zip((pos, vel, acc), bits)]
         yaw_v = NAN if mask & YAW else float(yaw)
         yaw_rate_v = NAN if mask & YAW_RATE else float(yaw_rate)
-        if any(v in (math.inf, -math.inf) for vec in vals for v in vec) or yaw_v in (math.inf, -math.inf) \
-                or yaw_rate_v in (math.inf, -math.inf):
+        if (
+            any(v in (math.inf, -math.inf) for vec in vals for v in vec)
+            or yaw_v in (math.inf, -math.inf)
+            or yaw_rate_v in (math.inf, -math.inf)
+        ):
             return self.invalid("SET_POSITION_TARGET_LOCAL_NED")
         p, v, a = vals
         if frame == M.MAV_FRAME_BODY_NED:
             st = ap.state()
-            p = [NAN, NAN, NAN]                    # PX4 discards positions in BODY_NED
+            p = [NAN, NAN, NAN]  # PX4 discards positions in BODY_NED
             cy, sy = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
             if not (math.isnan(v[0]) and math.isnan(v[1])):
                 vx, vy = (0.0 if math.isnan(v[0]) else v[0]), (0.0 if math.isnan(v[1]) else v[1])
@@ -113,8 +142,15 @@ class Px4Offboard:
         if now_s - self.last_s > self._p("COM_OF_LOSS_T"):
             self.first_s = now_s
         self.last_s = now_s
-        self.setpoint = ExternalSetpoint(SetpointKind.PX4, tuple(p), tuple(v), tuple(a),  # type: ignore[arg-type]
-                                         yaw_v, yaw_rate_v, now_s)
+        self.setpoint = ExternalSetpoint(
+            SetpointKind.PX4,
+            tuple(p),
+            tuple(v),
+            tuple(a),  # type: ignore[arg-type]
+            yaw_v,
+            yaw_rate_v,
+            now_s,
+        )
         return True
 
     def accepts_global_frame(self, frame: int) -> bool:
@@ -136,8 +172,11 @@ class Px4Offboard:
         assert pos is not None
         if self.ap.landed and self.liftoff is None:
             # PX4 TakeoffHandling: on the ground the vehicle waits at idle for a climb demand.
-            want = (not math.isnan(pos[2]) and pos[2] < st.pos_ned_m[2] - 0.2) or \
-                   (not math.isnan(vel[2]) and vel[2] < -0.3) or (not math.isnan(acc[2]) and acc[2] < -1.0)
+            want = (
+                (not math.isnan(pos[2]) and pos[2] < st.pos_ned_m[2] - 0.2)
+                or (not math.isnan(vel[2]) and vel[2] < -0.3)
+                or (not math.isnan(acc[2]) and acc[2] < -1.0)
+            )
             if not want:
                 return None
             self.liftoff = _Liftoff(tuple(st.pos_ned_m[:2]), now_s, st.yaw_rad)  # type: ignore[arg-type]

@@ -5,6 +5,7 @@ flag sets, the logic rate, the value types the autopilot reports (`Heartbeat`, `
 records (`ExternalSetpoint`), and the enums for setpoint kinds and failsafe causes. Must not: hold
 per-vehicle state or import the other autopilot modules.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,17 +16,17 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 NAN = float("nan")
-LOGIC_HZ = 50.0                     # mode logic / setpoint generation rate (PX4 navigator + mc_pos_control)
+LOGIC_HZ = 50.0  # mode logic / setpoint generation rate (PX4 navigator + mc_pos_control)
 
-ACCEPTED = M.MAV_RESULT_ACCEPTED                    # 0
+ACCEPTED = M.MAV_RESULT_ACCEPTED  # 0
 TEMPORARILY_REJECTED = M.MAV_RESULT_TEMPORARILY_REJECTED  # 1
-DENIED = M.MAV_RESULT_DENIED                        # 2
-UNSUPPORTED = M.MAV_RESULT_UNSUPPORTED              # 3
-FAILED = M.MAV_RESULT_FAILED                        # 4
+DENIED = M.MAV_RESULT_DENIED  # 2
+UNSUPPORTED = M.MAV_RESULT_UNSUPPORTED  # 3
+FAILED = M.MAV_RESULT_FAILED  # 4
 
-SEV_CRITICAL = M.MAV_SEVERITY_CRITICAL   # 2 (PX4 mavlink_log_critical)
-SEV_WARNING = M.MAV_SEVERITY_WARNING     # 4
-SEV_INFO = M.MAV_SEVERITY_INFO           # 6
+SEV_CRITICAL = M.MAV_SEVERITY_CRITICAL  # 2 (PX4 mavlink_log_critical)
+SEV_WARNING = M.MAV_SEVERITY_WARNING  # 4
+SEV_INFO = M.MAV_SEVERITY_INFO  # 6
 
 FORCE_ARM_MAGIC = 21196
 
@@ -35,24 +36,47 @@ FORCE, YAW, YAW_RATE = 512, 1024, 2048
 POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 7, 56, 448
 
 # ------------------------------------------------------------------------------------- SYS_STATUS bits
-SENSORS_PRESENT = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                   | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                   | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                   | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                   | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS
-                   | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
-ALWAYS_HEALTHY = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                  | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                  | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                  | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                  | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                  | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-ESTIMATOR_ALL_OK = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
-                    | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
-                    | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)
-ESTIMATOR_INIT = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS
-                  | M.ESTIMATOR_CONST_POS_MODE)
+SENSORS_PRESENT = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_AHRS
+    | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
+)
+ALWAYS_HEALTHY = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)
+ESTIMATOR_ALL_OK = (
+    M.ESTIMATOR_ATTITUDE
+    | M.ESTIMATOR_VELOCITY_HORIZ
+    | M.ESTIMATOR_VELOCITY_VERT
+    | M.ESTIMATOR_POS_HORIZ_REL
+    | M.ESTIMATOR_POS_HORIZ_ABS
+    | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_PRED_POS_HORIZ_REL
+    | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+ESTIMATOR_INIT = (
+    M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS | M.ESTIMATOR_CONST_POS_MODE
+)
 
 
 class Heartbeat(NamedTuple):
@@ -67,7 +91,7 @@ class Heartbeat(NamedTuple):
 class PositionTargetEcho:
     """The setpoint the position controller flies, as POSITION_TARGET_LOCAL_NED reports it (frame 1, NED)."""
 
-    t_s: float                      # vehicle time this target was last changed
+    t_s: float  # vehicle time this target was last changed
     type_mask: int
     frame: int
     pos_ned_m: tuple[float, float, float]
@@ -80,8 +104,8 @@ class PositionTargetEcho:
 class SetpointKind(StrEnum):
     """What an external (offboard / guided) setpoint sets."""
 
-    PX4 = "px4"             # PX4 offboard: any combination of axes, NaN = not set
-    POS = "pos"             # ArduCopter GUIDED sub-modes ...
+    PX4 = "px4"  # PX4 offboard: any combination of axes, NaN = not set
+    POS = "pos"  # ArduCopter GUIDED sub-modes ...
     POSVEL = "posvel"
     VEL = "vel"
     ACC = "acc"
@@ -97,17 +121,17 @@ class ExternalSetpoint:
     acc: tuple[float, float, float]
     yaw: float
     yaw_rate: float
-    t: float                        # vehicle time it arrived
-    expired: bool = False           # ArduCopter: a GUID_TIMEOUT stop, not a target from the GCS
-    auto_yaw: float = NAN           # ArduCopter: the heading auto-yaw chose for a position target
+    t: float  # vehicle time it arrived
+    expired: bool = False  # ArduCopter: a GUID_TIMEOUT stop, not a target from the GCS
+    auto_yaw: float = NAN  # ArduCopter: the heading auto-yaw chose for a position target
 
 
 class FailsafeReason(StrEnum):
     OFFBOARD = "offboard"
     GCS = "gcs"
     BATTERY = "battery"
-    GEOFENCE = "geofence"           # PX4's name
-    FENCE = "fence"                 # ArduCopter's name
+    GEOFENCE = "geofence"  # PX4's name
+    FENCE = "fence"  # ArduCopter's name
 
 
 def fin(v: float) -> bool:

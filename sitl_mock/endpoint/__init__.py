@@ -12,8 +12,9 @@ builders), `commands` (commands, SET_MODE, setpoints, stream requests), `service
 
 Facts follow /work/shared/research/mavlink-notes.md §1-10; section numbers are cited where a choice is made.
 """
+
 from sitl_mock.endpoint.core import MavlinkEndpoint
 from sitl_mock.endpoint.link import COMPID, SYSID, Link
 from sitl_mock.endpoint.profiles import ARDUPILOT, PX4, WireProfile
 
-__all__ = ["MavlinkEndpoint", "Link", "WireProfile", "PX4", "ARDUPILOT", "SYSID", "COMPID"]
+__all__ = ["ARDUPILOT", "COMPID", "PX4", "SYSID", "Link", "MavlinkEndpoint", "WireProfile"]

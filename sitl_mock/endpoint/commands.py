@@ -6,6 +6,7 @@ SET_POSITION_TARGET_* into the autopilot, their COMMAND_ACKs, the sanity check o
 local-frame offset on LOCAL_NED positions), and REQUEST_DATA_STREAM. Must not: decide flight behaviour (the
 autopilot does) or read a clock (`ep.now_s` is the vehicle time).
 """
+
 from __future__ import annotations
 
 import logging
@@ -118,9 +119,9 @@ class InboundCommands:
         elif msg_id in link.intervals_s:
             us = int(link.intervals_s[msg_id] * 1e6)
         elif msg_id in self.ep.telemetry.builders:
-            us = -1                                   # available but not streaming
+            us = -1  # available but not streaming
         else:
-            us = 0                                    # not available
+            us = 0  # not available
         return _ACCEPTED, lambda: self.ep.send(link, M.MAVLink_message_interval_message(msg_id, us))
 
     def _request_message(self, link: Link, msg, p):
@@ -128,15 +129,15 @@ class InboundCommands:
             return _DENIED, None
         build = self.ep.telemetry.builders.get(int(p[0]))
         if build is None:
-            return _UNSUPPORTED, None                 # e.g. PROTOCOL_VERSION 300: answer at once [notes §6]
+            return _UNSUPPORTED, None  # e.g. PROTOCOL_VERSION 300: answer at once [notes §6]
         m = build(self.ep.now_s)
         if m is None:
-            return _FAILED, None                      # e.g. POSITION_TARGET_* while nothing is flown
+            return _FAILED, None  # e.g. POSITION_TARGET_* while nothing is flown
         return _ACCEPTED, lambda: self.ep.send(link, m)
 
     def _request_capabilities(self, link: Link, msg, p):
         if not (p[0] == 1 or not math.isfinite(p[0])):
-            return _ACCEPTED, None                    # p1 = 0: "don't send"
+            return _ACCEPTED, None  # p1 = 0: "don't send"
         m = self.ep.telemetry.autopilot_version(self.ep.now_s)
         return _ACCEPTED, lambda: self.ep.send(link, m)
 
@@ -181,7 +182,7 @@ class InboundCommands:
         if not for_us(m.target_system, m.target_component):
             return
         x, y, z = m.x, m.y, m.z
-        if m.coordinate_frame == M.MAV_FRAME_LOCAL_NED:       # absolute local position: into the sim's frame
+        if m.coordinate_frame == M.MAV_FRAME_LOCAL_NED:  # absolute local position: into the sim's frame
             ox, oy, oz = ep.local_offset_ned_m
             x, y, z = x - ox, y - oy, z - oz
         vals = (x, y, z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw, m.yaw_rate)
@@ -201,7 +202,7 @@ class InboundCommands:
         bad_latlon = not m.type_mask & 3 and (abs(m.lat_int) > 900_000_000 or abs(m.lon_int) > 1_800_000_000)
         floats = self._used(m.type_mask, vals[2:], _POS_BITS[2:])
         if bad_latlon:
-            floats = floats + (math.nan,)             # reported as invalid like a NaN
+            floats = floats + (math.nan,)  # reported as invalid like a NaN
         if self._setpoint_invalid("SET_POSITION_TARGET_GLOBAL_INT", floats):
             return
         try:
@@ -216,7 +217,7 @@ class InboundCommands:
         if not for_us(msg.target_system, msg.target_component):
             return
         if not ep.wire.legacy_stream_requests:
-            return                                # PX4 ignores the legacy request
+            return  # PX4 ignores the legacy request
         stream = msg.req_stream_id
         groups = list(AP_STREAM_GROUPS) if stream == M.MAV_DATA_STREAM_ALL else [stream]
         rate = msg.req_message_rate

@@ -8,6 +8,7 @@ the per-physics-step schedule of heartbeats, streams, paced parameter lists and 
 Must not: model physics or mode logic (sim/autopilot do), read a clock (every entry point takes `now_s`, the
 vehicle's seconds since boot), or block.
 """
+
 from __future__ import annotations
 
 import logging
@@ -25,7 +26,7 @@ from sitl_mock.transports import Transport
 
 log = logging.getLogger(__name__)
 
-PARAM_LIST_RATE_HZ = 1000.0         # PARAM_VALUE pacing for PARAM_REQUEST_LIST, vehicle seconds
+PARAM_LIST_RATE_HZ = 1000.0  # PARAM_VALUE pacing for PARAM_REQUEST_LIST, vehicle seconds
 STATUSTEXT_LEN = 50
 
 
@@ -37,8 +38,17 @@ class MavlinkEndpoint:
     clock (seconds since boot, = `sim.t_s`); `time_boot_ms` is derived from it.
     """
 
-    def __init__(self, personality: str, sim, autopilot, params, *, unix_epoch_s: float = 1.7e9,
-                 uid: int = 1, local_offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        personality: str,
+        sim,
+        autopilot,
+        params,
+        *,
+        unix_epoch_s: float = 1.7e9,
+        uid: int = 1,
+        local_offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"personality must be px4 or ardupilot, got {personality!r}")
         off = tuple(float(v) for v in local_offset_ned_m)
@@ -56,14 +66,20 @@ class MavlinkEndpoint:
         self.params = params
         self.links: list[Link] = []
         self.now_s = 0.0
-        self._next_any_s = 0.0                   # earliest due time over all links (fast path in service)
+        self._next_any_s = 0.0  # earliest due time over all links (fast path in service)
         self.statustexts_sent: list[tuple[int, str]] = []
         self._statustext_id = 0
         self._warned: dict[str, float] = {}
-        self.telemetry = Telemetry(self.wire, sim, autopilot, unix_epoch_s=unix_epoch_s,
-                                   uid=uid & 0xFFFFFFFFFFFFFFFF, local_offset_ned_m=off,  # type: ignore[arg-type]
-                                   warn=self.warn_once)
-        self._last_home: tuple = ()               # () = not looked at yet
+        self.telemetry = Telemetry(
+            self.wire,
+            sim,
+            autopilot,
+            unix_epoch_s=unix_epoch_s,
+            uid=uid & 0xFFFFFFFFFFFFFFFF,
+            local_offset_ned_m=off,  # type: ignore[arg-type]
+            warn=self.warn_once,
+        )
+        self._last_home: tuple = ()  # () = not looked at yet
         self.commands = InboundCommands(self)
         self.param_service = ParamService(self)
         missions = MissionService(self)
@@ -123,7 +139,7 @@ class MavlinkEndpoint:
             return
         try:
             data = msg.pack(link.mav)
-        except Exception as exc:                 # a value out of range for its field must not kill the link
+        except Exception as exc:  # a value out of range for its field must not kill the link
             self.warn_once(f"pack:{msg.get_type()}", f"cannot pack {msg.get_type()}: {exc}")
             return
         # Advance the per-link sequence number as pymavlink's `MAVLink.send` does (pack() alone does not), so
@@ -146,10 +162,10 @@ class MavlinkEndpoint:
             self.broadcast(M.MAVLink_statustext_message(severity, raw, 0, 0))
             return
         self._statustext_id = self._statustext_id % 65535 + 1
-        chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+        chunks = [raw[i : i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
         for seq, chunk in enumerate(chunks):
             self.broadcast(M.MAVLink_statustext_message(severity, chunk, self._statustext_id, seq))
-        if len(chunks[-1]) == STATUSTEXT_LEN:   # a full last chunk needs an empty terminator
+        if len(chunks[-1]) == STATUSTEXT_LEN:  # a full last chunk needs an empty terminator
             self.broadcast(M.MAVLink_statustext_message(severity, b"", self._statustext_id, len(chunks)))
 
     def warn_once(self, key: str, text: str, every_s: float = 5.0) -> None:
@@ -177,7 +193,7 @@ class MavlinkEndpoint:
         parser = link.parser(source)
         try:
             msgs = parser.parse_buffer(data) or []
-        except Exception:                         # pymavlink raises on some malformed input despite robust mode
+        except Exception:  # pymavlink raises on some malformed input despite robust mode
             link.bad_frames += 1
             parser.buf = bytearray()
             parser.buf_index = 0
@@ -191,14 +207,14 @@ class MavlinkEndpoint:
             link.bad_frames += 1
             return
         if msg.get_srcSystem() == SYSID and msg.get_srcComponent() == COMPID:
-            return                                # our own echo (e.g. a GCS forwarding everything)
+            return  # our own echo (e.g. a GCS forwarding everything)
         link.frames_in += 1
         handler = self._handlers.get(mtype)
         if handler is None:
-            return                                # unknown/unused messages are ignored, as autopilots do
+            return  # unknown/unused messages are ignored, as autopilots do
         try:
             handler(link, msg)
-        except Exception as exc:                  # bad input must never crash or stall the endpoint
+        except Exception as exc:  # bad input must never crash or stall the endpoint
             log.warning("error handling %s: %r", mtype, exc)
             self.warn_once(f"handler:{mtype}", f"{mtype}: {exc!r}")
 
@@ -210,12 +226,11 @@ class MavlinkEndpoint:
             self.autopilot.gcs_heartbeat(msg.get_srcSystem(), self.now_s)
 
     def _on_ping(self, link: Link, msg) -> None:
-        if msg.target_system == 0 and msg.target_component == 0:   # a request (not a reply to someone)
-            self.send(link, M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                   msg.get_srcComponent()))
+        if msg.target_system == 0 and msg.target_component == 0:  # a request (not a reply to someone)
+            self.send(link, M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_timesync(self, link: Link, msg) -> None:
-        if msg.tc1 == 0:                          # a request: tc1 = our ns clock, ts1 mirrored [notes §6]
+        if msg.tc1 == 0:  # a request: tc1 = our ns clock, ts1 mirrored [notes §6]
             self.send(link, M.MAVLink_timesync_message(int(self.now_s * 1e9) + 1, msg.ts1))
 
     # ------------------------------------------------------------------ schedule
@@ -244,7 +259,7 @@ class MavlinkEndpoint:
                         self.send(link, m)
                     interval = link.intervals_s[msg_id]
                     due += interval
-                    if due <= now_s:               # fell behind (coarse steps): don't burst, re-phase
+                    if due <= now_s:  # fell behind (coarse steps): don't burst, re-phase
                         due = now_s + interval
                     link.next_due_s[msg_id] = due
                 next_any = min(next_any, link.next_due_s[msg_id])
@@ -264,5 +279,5 @@ class MavlinkEndpoint:
         if home != self._last_home:
             first = self._last_home == ()
             self._last_home = home
-            if not first:                          # home at boot is only sent on request
+            if not first:  # home at boot is only sent on request
                 self.broadcast(self.telemetry.home_position(now_s))

@@ -4,6 +4,7 @@ Owns: `Link` (per-link sequence numbers, a robust parser per byte-stream source,
 due times, the paced parameter-list queue, counters), the vehicle's MAVLink ids, and the target-id test.
 Must not: decide what is sent when (`MavlinkEndpoint.service` does) or build messages.
 """
+
 from __future__ import annotations
 
 from collections import deque
@@ -30,13 +31,13 @@ class Link:
 
     transport: Transport
     mav: mavlink.MAVLink
-    profile: dict[int, float]                    # default rates, Hz (empty for ArduPilot)
+    profile: dict[int, float]  # default rates, Hz (empty for ArduPilot)
     intervals_s: dict[int, float] = field(default_factory=dict)
     next_due_s: dict[int, float] = field(default_factory=dict)
     parsers: dict[object, mavlink.MAVLink] = field(default_factory=dict)
     heard_peer: bool = False
-    streaming: bool = False                      # PX4: started (on heartbeat, or at once on UDP)
-    silent_until_heartbeat: bool = False         # PX4 on serial stays quiet until it hears one [notes §10]
+    streaming: bool = False  # PX4: started (on heartbeat, or at once on UDP)
+    silent_until_heartbeat: bool = False  # PX4 on serial stays quiet until it hears one [notes §10]
     param_queue: deque = field(default_factory=deque)
     param_next_s: float = 0.0
     next_heartbeat_s: float = 0.0

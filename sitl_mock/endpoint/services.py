@@ -5,6 +5,7 @@ write, and the resulting value broadcast even if it failed [notes §7]), PARAM_V
 personality, and an always-empty mission store (MISSION_REQUEST_LIST / CLEAR_ALL / COUNT). Must not: validate
 parameter values (`ParamTable` does) or fly missions.
 """
+
 from __future__ import annotations
 
 import math
@@ -83,7 +84,7 @@ class ParamService:
                 self.params.set(name, value)
             except (ValueError, TypeError) as exc:
                 ep.warn_once("param_set", f"PARAM_SET {name}: {exc}")
-        ep.broadcast(self.message(idx))            # the resulting value, even if the write failed [notes §7]
+        ep.broadcast(self.message(idx))  # the resulting value, even if the write failed [notes §7]
 
 
 class MissionService:
@@ -95,18 +96,24 @@ class MissionService:
     def on_request_list(self, link: Link, msg) -> None:
         if not for_us(msg.target_system, msg.target_component):
             return
-        self.ep.send(link, M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                           msg.mission_type))
+        self.ep.send(
+            link, M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type)
+        )
 
     def on_clear_all(self, link: Link, msg) -> None:
         if not for_us(msg.target_system, msg.target_component):
             return
-        self.ep.send(link, M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                         M.MAV_MISSION_ACCEPTED, msg.mission_type))
+        self.ep.send(
+            link,
+            M.MAVLink_mission_ack_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), M.MAV_MISSION_ACCEPTED, msg.mission_type
+            ),
+        )
 
     def on_count(self, link: Link, msg) -> None:
         if not for_us(msg.target_system, msg.target_component):
             return
         result = M.MAV_MISSION_ACCEPTED if msg.count == 0 else M.MAV_MISSION_UNSUPPORTED
-        self.ep.send(link, M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result,
-                                                         msg.mission_type))
+        self.ep.send(
+            link, M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type)
+        )

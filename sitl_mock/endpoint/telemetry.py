@@ -6,6 +6,7 @@ MISSION_CURRENT), the once-per-physics-step sample of `sim.measured()`, the per-
 local-frame offset on outgoing positions, and the field clamping MAVLink's integer types need. Must not:
 schedule or send (the endpoint does), or change the autopilot.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,11 +15,26 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from sitl_mock.endpoint.profiles import (ATTITUDE, ATTITUDE_QUATERNION, AUTOPILOT_VERSION, BATTERY_STATUS,
-                                         EKF_STATUS_REPORT, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, GPS_RAW_INT,
-                                         HEARTBEAT, HOME_POSITION, LOCAL_POSITION_NED, MISSION_CURRENT,
-                                         POSITION_TARGET_GLOBAL_INT, POSITION_TARGET_LOCAL_NED, SYS_STATUS,
-                                         SYSTEM_TIME, VFR_HUD, WireProfile)
+from sitl_mock.endpoint.profiles import (
+    ATTITUDE,
+    ATTITUDE_QUATERNION,
+    AUTOPILOT_VERSION,
+    BATTERY_STATUS,
+    EKF_STATUS_REPORT,
+    EXTENDED_SYS_STATE,
+    GLOBAL_POSITION_INT,
+    GPS_RAW_INT,
+    HEARTBEAT,
+    HOME_POSITION,
+    LOCAL_POSITION_NED,
+    MISSION_CURRENT,
+    POSITION_TARGET_GLOBAL_INT,
+    POSITION_TARGET_LOCAL_NED,
+    SYS_STATUS,
+    SYSTEM_TIME,
+    VFR_HUD,
+    WireProfile,
+)
 
 BATTERY_CELLS = 4
 
@@ -38,12 +54,21 @@ class _Kinematics:
 class Telemetry:
     """Message builders for one vehicle; `build(msg_id, now_s)` -> message, or None when there is none."""
 
-    def __init__(self, wire: WireProfile, sim, autopilot, *, unix_epoch_s: float, uid: int,
-                 local_offset_ned_m: tuple[float, float, float], warn: Callable[[str, str], None]) -> None:
+    def __init__(
+        self,
+        wire: WireProfile,
+        sim,
+        autopilot,
+        *,
+        unix_epoch_s: float,
+        uid: int,
+        local_offset_ned_m: tuple[float, float, float],
+        warn: Callable[[str, str], None],
+    ) -> None:
         self.wire = wire
         self.sim = sim
         self.autopilot = autopilot
-        self.unix_epoch_s = unix_epoch_s          # SYSTEM_TIME's unix time at boot (fixed: deterministic)
+        self.unix_epoch_s = unix_epoch_s  # SYSTEM_TIME's unix time at boot (fixed: deterministic)
         self.uid = uid
         self.local_offset_ned_m = local_offset_ned_m
         self._warn = warn
@@ -64,8 +89,9 @@ class Telemetry:
             EXTENDED_SYS_STATE: self._extended_sys_state,
             AUTOPILOT_VERSION: self.autopilot_version,
             MISSION_CURRENT: self._mission_current,
-            wire.estimator_msg_id: (self._ekf_status_report if wire.estimator_msg_id == EKF_STATUS_REPORT
-                                    else self._estimator_status),
+            wire.estimator_msg_id: (
+                self._ekf_status_report if wire.estimator_msg_id == EKF_STATUS_REPORT else self._estimator_status
+            ),
         }
         self._cache: dict[int, tuple[float, object | None]] = {}
         self._kin_cache: tuple[float, _Kinematics] | None = None
@@ -99,25 +125,42 @@ class Telemetry:
         if self._kin_cache is not None and self._kin_cache[0] == t:
             return self._kin_cache[1]
         m = self.sim.measured()
-        k = _Kinematics(tuple(map(float, m.pos_ned_m)), tuple(map(float, m.vel_ned_m_s)),
-                        tuple(map(float, m.quat_wxyz)), float(m.roll_rad), float(m.pitch_rad), float(m.yaw_rad),
-                        tuple(map(float, m.rates_frd_rad_s)), float(self.sim.thrust_fraction))
+        k = _Kinematics(
+            tuple(map(float, m.pos_ned_m)),
+            tuple(map(float, m.vel_ned_m_s)),
+            tuple(map(float, m.quat_wxyz)),
+            float(m.roll_rad),
+            float(m.pitch_rad),
+            float(m.yaw_rad),
+            tuple(map(float, m.rates_frd_rad_s)),
+            float(self.sim.thrust_fraction),
+        )
         self._kin_cache = (t, k)
         return k
 
     # ------------------------------------------------------------------------------------ builders
     def heartbeat(self, now_s: float):
         hb = self.autopilot.heartbeat
-        return M.MAVLink_heartbeat_message(hb.type, hb.autopilot, hb.base_mode, hb.custom_mode,
-                                           hb.system_status, 3)
+        return M.MAVLink_heartbeat_message(hb.type, hb.autopilot, hb.base_mode, hb.custom_mode, hb.system_status, 3)
 
     def _sys_status(self, now_s: float):
         ap = self.autopilot
         v, a, pct, _mah = _battery(ap)
         return M.MAVLink_sys_status_message(
-            _u32(ap.sensors_present), _u32(ap.sensors_enabled), _u32(ap.sensors_health(now_s)), 250,
-            _clamp_int(v * 1000.0, 0, 65535), _clamp_int(a * 100.0, -1, 32767), _clamp_int(pct, -1, 100),
-            0, 0, 0, 0, 0, 0)
+            _u32(ap.sensors_present),
+            _u32(ap.sensors_enabled),
+            _u32(ap.sensors_health(now_s)),
+            250,
+            _clamp_int(v * 1000.0, 0, 65535),
+            _clamp_int(a * 100.0, -1, 32767),
+            _clamp_int(pct, -1, 100),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _system_time(self, now_s: float):
         return M.MAVLink_system_time_message(int((self.unix_epoch_s + now_s) * 1e6), _boot_ms(now_s))
@@ -130,8 +173,17 @@ class Telemetry:
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) if gs > 0.2 else 0.0
         fix = 3 if self.autopilot.estimate_valid(now_s) else 0
         return M.MAVLink_gps_raw_int_message(
-            int(now_s * 1e6), fix, _deg7(lat), _deg7(lon), _clamp_int(alt * 1000.0, -2**31, 2**31 - 1),
-            80, 120, _clamp_int(gs * 100.0, 0, 65534), _clamp_int(cog * 100.0, 0, 35999), 14)
+            int(now_s * 1e6),
+            fix,
+            _deg7(lat),
+            _deg7(lon),
+            _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+            80,
+            120,
+            _clamp_int(gs * 100.0, 0, 65534),
+            _clamp_int(cog * 100.0, 0, 35999),
+            14,
+        )
 
     def _attitude(self, now_s: float):
         k = self._kin()
@@ -139,8 +191,9 @@ class Telemetry:
 
     def _attitude_quaternion(self, now_s: float):
         k = self._kin()
-        return M.MAVLink_attitude_quaternion_message(_boot_ms(now_s), *k.quat_wxyz, *k.rates_frd_rad_s,
-                                                     [0.0, 0.0, 0.0, 0.0])
+        return M.MAVLink_attitude_quaternion_message(
+            _boot_ms(now_s), *k.quat_wxyz, *k.rates_frd_rad_s, [0.0, 0.0, 0.0, 0.0]
+        )
 
     def _local_position_ned(self, now_s: float):
         k = self._kin()
@@ -154,9 +207,16 @@ class Telemetry:
         vn, ve, vd = k.vel_ned_m_s
         hdg = int(round(math.degrees(k.yaw_rad) % 360.0 * 100.0)) % 36000
         return M.MAVLink_global_position_int_message(
-            _boot_ms(now_s), _deg7(lat), _deg7(lon), _clamp_int(alt * 1000.0, -2**31, 2**31 - 1),
-            _clamp_int(rel * 1000.0, -2**31, 2**31 - 1), _clamp_int(vn * 100, -32768, 32767),
-            _clamp_int(ve * 100, -32768, 32767), _clamp_int(vd * 100, -32768, 32767), hdg)
+            _boot_ms(now_s),
+            _deg7(lat),
+            _deg7(lon),
+            _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+            _clamp_int(rel * 1000.0, -(2**31), 2**31 - 1),
+            _clamp_int(vn * 100, -32768, 32767),
+            _clamp_int(ve * 100, -32768, 32767),
+            _clamp_int(vd * 100, -32768, 32767),
+            hdg,
+        )
 
     def _vfr_hud(self, now_s: float):
         k = self._kin()
@@ -172,8 +232,15 @@ class Telemetry:
         if t is None:
             return None
         return M.MAVLink_position_target_local_ned_message(
-            _boot_ms(now_s), int(t.frame), int(t.type_mask), *self.local(_nz(t.pos_ned_m)), *_nz(t.vel_ned_m_s),
-            *_nz(t.acc_ned_m_s2), _nz1(t.yaw_rad), _nz1(t.yaw_rate_rad_s))
+            _boot_ms(now_s),
+            int(t.frame),
+            int(t.type_mask),
+            *self.local(_nz(t.pos_ned_m)),
+            *_nz(t.vel_ned_m_s),
+            *_nz(t.acc_ned_m_s2),
+            _nz1(t.yaw_rad),
+            _nz1(t.yaw_rate_rad_s),
+        )
 
     def _position_target_global_int(self, now_s: float):
         t = self.autopilot.position_target
@@ -181,39 +248,78 @@ class Telemetry:
             return None
         lat, lon, alt = self.autopilot.local_to_global(_nz(t.pos_ned_m))
         return M.MAVLink_position_target_global_int_message(
-            _boot_ms(now_s), M.MAV_FRAME_GLOBAL_INT, int(t.type_mask), _deg7(lat), _deg7(lon), alt,
-            *_nz(t.vel_ned_m_s), *_nz(t.acc_ned_m_s2), _nz1(t.yaw_rad), _nz1(t.yaw_rate_rad_s))
+            _boot_ms(now_s),
+            M.MAV_FRAME_GLOBAL_INT,
+            int(t.type_mask),
+            _deg7(lat),
+            _deg7(lon),
+            alt,
+            *_nz(t.vel_ned_m_s),
+            *_nz(t.acc_ned_m_s2),
+            _nz1(t.yaw_rad),
+            _nz1(t.yaw_rate_rad_s),
+        )
 
     def _battery_status(self, now_s: float):
         v, a, pct, mah = _battery(self.autopilot)
         cell_mv = _clamp_int(v * 1000.0 / BATTERY_CELLS, 0, 65534)
         voltages = [cell_mv] * BATTERY_CELLS + [65535] * 6
         return M.MAVLink_battery_status_message(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, voltages,
-            _clamp_int(a * 100.0, -1, 32767), _clamp_int(mah, -1, 2**31 - 1), -1, _clamp_int(pct, -1, 100),
-            0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
+            0,
+            M.MAV_BATTERY_FUNCTION_ALL,
+            M.MAV_BATTERY_TYPE_LIPO,
+            2500,
+            voltages,
+            _clamp_int(a * 100.0, -1, 32767),
+            _clamp_int(mah, -1, 2**31 - 1),
+            -1,
+            _clamp_int(pct, -1, 100),
+            0,
+            M.MAV_BATTERY_CHARGE_STATE_OK,
+            [0, 0, 0, 0],
+            0,
+            0,
+        )
 
     def home_position(self, now_s: float):
         lat, lon, alt = self.autopilot.home
-        hx, hy, hz = self.local(self.autopilot.home_local_ned_m)     # home in the local frame (PX4, AP >= 4.3)
-        return M.MAVLink_home_position_message(_deg7(lat), _deg7(lon), _clamp_int(alt * 1000.0, -2**31, 2**31 - 1),
-                                               hx, hy, hz, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-                                               int(now_s * 1e6))
+        hx, hy, hz = self.local(self.autopilot.home_local_ned_m)  # home in the local frame (PX4, AP >= 4.3)
+        return M.MAVLink_home_position_message(
+            _deg7(lat),
+            _deg7(lon),
+            _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+            hx,
+            hy,
+            hz,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(now_s * 1e6),
+        )
 
     def _extended_sys_state(self, now_s: float):
         return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(self.autopilot.landed_state))
 
     def _estimator_status(self, now_s: float):
         ok = self.autopilot.estimate_valid(now_s)
-        return M.MAVLink_estimator_status_message(int(now_s * 1e6), int(self.autopilot.estimator_flags(now_s)),
-                                                  0.1, 0.1 if ok else 1.0, 0.1 if ok else 1.0, 0.05, 0.0, 0.0,
-                                                  0.5 if ok else 99.0, 0.8 if ok else 99.0)
+        return M.MAVLink_estimator_status_message(
+            int(now_s * 1e6),
+            int(self.autopilot.estimator_flags(now_s)),
+            0.1,
+            0.1 if ok else 1.0,
+            0.1 if ok else 1.0,
+            0.05,
+            0.0,
+            0.0,
+            0.5 if ok else 99.0,
+            0.8 if ok else 99.0,
+        )
 
     def _ekf_status_report(self, now_s: float):
         ok = self.autopilot.estimate_valid(now_s)
         v = 0.05 if ok else 1.0
-        return M.MAVLink_ekf_status_report_message(int(self.autopilot.estimator_flags(now_s)), v, v, v, 0.02, 0.0,
-                                                   0.0)
+        return M.MAVLink_ekf_status_report_message(int(self.autopilot.estimator_flags(now_s)), v, v, v, 0.02, 0.0, 0.0)
 
     def _mission_current(self, now_s: float):
         return M.MAVLink_mission_current_message(0, 0, 0, 0)
@@ -221,8 +327,19 @@ class Telemetry:
     def autopilot_version(self, now_s: float):
         w = self.wire
         return M.MAVLink_autopilot_version_message(
-            w.capabilities, w.sw_version, 0, w.os_sw_version, 0, list(w.custom_version), [0] * 8, [0] * 8, 0x26AC,
-            0x0011, self.uid, [0] * 18)
+            w.capabilities,
+            w.sw_version,
+            0,
+            w.os_sw_version,
+            0,
+            list(w.custom_version),
+            [0] * 8,
+            [0] * 8,
+            0x26AC,
+            0x0011,
+            self.uid,
+            [0] * 18,
+        )
 
 
 # ------------------------------------------------------------------------------------ field encoding
@@ -240,7 +357,7 @@ def _u32(v) -> int:
 
 
 def _deg7(deg: float) -> int:
-    return _clamp_int(deg * 1e7, -2**31, 2**31 - 1)
+    return _clamp_int(deg * 1e7, -(2**31), 2**31 - 1)
 
 
 def _clamp_int(v: float, lo: int, hi: int) -> int:

@@ -1,4 +1,5 @@
 """Cheap checks of the benchmark harness (the benchmarks themselves run under `make bench`, not here)."""
+
 from __future__ import annotations
 
 import importlib
@@ -15,8 +16,16 @@ BENCH_DIR = Path(benchmarks.__file__).parent
 
 def test_every_bench_module_imports_and_exposes_main():
     names = sorted(m.name for m in pkgutil.iter_modules([str(BENCH_DIR)]) if m.name.startswith("bench_"))
-    for expected in ("bench_fuzzy", "bench_gcs_cost", "bench_latency", "bench_link_budget", "bench_mock_link",
-                     "bench_mock_speed", "bench_stream_timing", "bench_tracking"):
+    for expected in (
+        "bench_fuzzy",
+        "bench_gcs_cost",
+        "bench_latency",
+        "bench_link_budget",
+        "bench_mock_link",
+        "bench_mock_speed",
+        "bench_stream_timing",
+        "bench_tracking",
+    ):
         assert expected in names
     for name in names:
         mod = importlib.import_module(f"benchmarks.{name}")
@@ -39,8 +48,7 @@ def test_latency_matching_takes_the_first_setpoint_with_the_new_sign():
     # down at 10.200 s: first descending setpoint at 10.250 (waited for a tick)
     res = {
         "outlet": {"pushes": [(10.000, "up"), (10.200, "down"), (20.0, "up")]},
-        "relay": {"arrivals": [(10.001, 0, 0, 0.5), (10.003, 0, 0, -0.5), (10.050, 0, 0, -0.5),
-                               (10.250, 0, 0, 0.5)]},
+        "relay": {"arrivals": [(10.001, 0, 0, 0.5), (10.003, 0, 0, -0.5), (10.050, 0, 0, -0.5), (10.250, 0, 0, 0.5)]},
         "commands": [(10.0015, "up"), (10.2012, "down")],
         "phases": [(9.9, 10.15, "immediate"), (10.15, 12.0, "next_tick")],
     }
@@ -49,18 +57,21 @@ def test_latency_matching_takes_the_first_setpoint_with_the_new_sign():
     assert imm["total_ms"]["n"] == 1 and imm["total_ms"]["median"] == pytest.approx(3.0)
     assert imm["lsl_ms"]["median"] == pytest.approx(1.5) and imm["gcs_ms"]["median"] == pytest.approx(1.5)
     assert nxt["total_ms"]["median"] == pytest.approx(50.0)
-    assert a["unmatched"] == 0        # the push at 20 s lies outside every phase: not counted
+    assert a["unmatched"] == 0  # the push at 20 s lies outside every phase: not counted
 
 
 def test_radio_fit_matches_the_notes_arithmetic():
     from benchmarks.bench_link_budget import _radio_fit
 
-    d = {"uplink_b_s": 1321.0, "downlink_b_s": 7278.0,
-         "uplink_by_type": {"SET_POSITION_TARGET_LOCAL_NED": {"frame_b": 65.0, "b_s": 1300.0}}}
+    d = {
+        "uplink_b_s": 1321.0,
+        "downlink_b_s": 7278.0,
+        "uplink_by_type": {"SET_POSITION_TARGET_LOCAL_NED": {"frame_b": 65.0, "b_s": 1300.0}},
+    }
     fit = _radio_fit(d, 7278.0)
     rows = fit["scenarios"]
     # mavlink-notes §9: PX4 telemetry with ECC off leaves ~4300 B/s -> ~66 Hz; no downlink: UART-bound 88 Hz
     assert rows["px4_serial_cap_2880"]["max_setpoint_hz"] == pytest.approx((7200 - 2880 - 21) / 65)
     assert round(rows["no_downlink"]["max_setpoint_hz"]) == 88
-    assert rows["measured_downlink_untrimmed"]["max_setpoint_hz"] == 0.0     # 7278 B/s leaves no air time
+    assert rows["measured_downlink_untrimmed"]["max_setpoint_hz"] == 0.0  # 7278 B/s leaves no air time
     assert rows["measured_downlink"]["max_setpoint_hz"] == 0.0

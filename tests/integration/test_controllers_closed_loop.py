@@ -5,9 +5,11 @@ feed-forward added, attitude lag 0.12 s, 5 m/s^2 tilt limit, linear drag 0.15 /s
 autopilot's own position loop (P 0.95, velocity feed-forward) for the `autopilot` baseline. Not the real
 figures (those come from the bundled mock in the experiment); these guard the controllers' behaviour.
 """
+
 from __future__ import annotations
 
 import math
+
 import numpy as np
 import pytest
 
@@ -21,10 +23,26 @@ from sitl_mock import sim as sim_mod
 class PointMassVehicle:
     """Pure-Python floats (this runs ~10^5 times per flight)."""
 
-    def __init__(self, wind=(0.0, 0.0, 0.0), gust_m_s: float = 0.0, rng: np.random.Generator | None = None,
-                 vel_p: float = 1.8, vel_i: float = 0.4, pos_p: float = 0.95, tau_acc_s: float = 0.12,
-                 a_max: float = 5.0, drag: float = 0.15) -> None:
-        self.vel_p, self.vel_i, self.pos_p, self.tau, self.a_max, self.drag = vel_p, vel_i, pos_p, tau_acc_s, a_max, drag
+    def __init__(
+        self,
+        wind=(0.0, 0.0, 0.0),
+        gust_m_s: float = 0.0,
+        rng: np.random.Generator | None = None,
+        vel_p: float = 1.8,
+        vel_i: float = 0.4,
+        pos_p: float = 0.95,
+        tau_acc_s: float = 0.12,
+        a_max: float = 5.0,
+        drag: float = 0.15,
+    ) -> None:
+        self.vel_p, self.vel_i, self.pos_p, self.tau, self.a_max, self.drag = (
+            vel_p,
+            vel_i,
+            pos_p,
+            tau_acc_s,
+            a_max,
+            drag,
+        )
         self.wind = list(wind)
         self.gust_m_s = gust_m_s
         self.rng = rng or np.random.default_rng(0)
@@ -57,9 +75,22 @@ class PointMassVehicle:
             self.pos[k] += self.vel[k] * dt
 
 
-def fly(mode: str, accuracy: float = 0.8, seed: int = 0, speed: float = 3.0, laps: int = 1, dt: float = 0.05,
-        substeps: int = 2, wind=(0.0, 0.0, 0.0), gust: float = 0.0, period: float = 1.0, latency: float = 0.3,
-        fresh_s: float = 1.0, config: ControlConfig = ControlConfig(), track_name: str = "runway") -> dict:
+def fly(
+    mode: str,
+    accuracy: float = 0.8,
+    seed: int = 0,
+    speed: float = 3.0,
+    laps: int = 1,
+    dt: float = 0.05,
+    substeps: int = 2,
+    wind=(0.0, 0.0, 0.0),
+    gust: float = 0.0,
+    period: float = 1.0,
+    latency: float = 0.3,
+    fresh_s: float = 1.0,
+    config: ControlConfig = ControlConfig(),
+    track_name: str = "runway",
+) -> dict:
     track = make_track(track_name)
     gen = ReferenceGenerator(track, speed_m_s=speed, laps=laps)
     law = ControlLaw(mode, config, track)
@@ -82,8 +113,9 @@ def fly(mode: str, accuracy: float = 0.8, seed: int = 0, speed: float = 3.0, lap
         while t >= next_decision - 1e-9:
             d = op.decide(k, tuple(veh.pos), tuple(veh.vel), 0.0, track, hint_s_m=hint)
             hint = d.s_m
-            pending.append((next_decision + latency, BciCommand(next_decision + latency, d.decoded, d.confidence,
-                                                                "sim")))
+            pending.append(
+                (next_decision + latency, BciCommand(next_decision + latency, d.decoded, d.confidence, "sim"))
+            )
             k += 1
             next_decision += period
         while pending and pending[0][0] <= t + 1e-9:
@@ -107,10 +139,16 @@ def fly(mode: str, accuracy: float = 0.8, seed: int = 0, speed: float = 3.0, lap
             break
     xt_a = np.array(xt)
     return {
-        "mode": mode, "completed": completed, "rms_cross_track_m": float(np.sqrt(np.mean(xt_a ** 2))),
-        "max_cross_track_m": float(np.abs(xt_a).max()), "rms_altitude_error_m": float(np.sqrt(np.mean(np.square(alt)))),
-        "switches": int(st.arbiter.switches), "duration_s": t, "bci_authority_fraction": float(np.mean(holders)),
-        "commands": k, "max_speed_out": float(np.max(np.linalg.norm(np.array(vel_out)[:, :2], axis=1))),
+        "mode": mode,
+        "completed": completed,
+        "rms_cross_track_m": float(np.sqrt(np.mean(xt_a**2))),
+        "max_cross_track_m": float(np.abs(xt_a).max()),
+        "rms_altitude_error_m": float(np.sqrt(np.mean(np.square(alt)))),
+        "switches": int(st.arbiter.switches),
+        "duration_s": t,
+        "bci_authority_fraction": float(np.mean(holders)),
+        "commands": k,
+        "max_speed_out": float(np.max(np.linalg.norm(np.array(vel_out)[:, :2], axis=1))),
     }
 
 
@@ -149,7 +187,7 @@ def test_shared_gives_the_brain_real_authority_without_chattering(results):
     for r in results["shared"]:
         assert 0.2 < r["bci_authority_fraction"] < 1.0
         assert r["switches"] >= 2
-        assert r["switches"] <= r["duration_s"] / 2.0         # at most one switch per 2 s on average
+        assert r["switches"] <= r["duration_s"] / 2.0  # at most one switch per 2 s on average
 
 
 def test_output_horizontal_speed_never_exceeds_max_speed_xy(results):
@@ -167,6 +205,7 @@ def test_auto_shared_and_blend_complete_within_1_5_m_in_wind_and_gusts():
 
 # --- on the bundled mock's dynamics (sitl_mock.sim: rigid body + PX4-like cascade) ------------------------
 
+
 def fly_mock(mode: str, seed: int = 0, wind=(0.0, 0.0, 0.0), gust: float = 0.0, hz: int = 25) -> dict:
     """A short runway (60 m straights, 25 m arcs) on `sitl_mock.sim.Simulator`, vel+acc targets at `hz`."""
     nan = float("nan")
@@ -174,30 +213,36 @@ def fly_mock(mode: str, seed: int = 0, wind=(0.0, 0.0, 0.0), gust: float = 0.0, 
     sim.motors_armed = True
     sim.set_wind(wind, gust)
     sim.set_target(sim_mod.Target(pos_ned_m=(0.0, 0.0, -5.0), yaw_rad=0.0))
-    sim.step(int(6.0 / sim.dt_s))                                # take off and settle
+    sim.step(int(6.0 / sim.dt_s))  # take off and settle
     track = make_track("runway", straight_m=60.0, radius_m=25.0)
     gen = ReferenceGenerator(track, speed_m_s=3.0)
     law = ControlLaw(mode, ControlConfig(), track)
     st = law.initial_state()
     dt = 1.0 / hz
     n = round(dt / sim.dt_s)
-    assert abs(n * sim.dt_s - dt) < 1e-9                         # control period a whole number of physics steps
+    assert abs(n * sim.dt_s - dt) < 1e-9  # control period a whole number of physics steps
     xt, hint, t = [], 0.0, 0.0
     while t < gen.duration_s:
         m = sim.measured()
         st, out = law.step(st, gen.at(t), m.pos_ned_m, m.vel_ned_m_s, m.yaw_rad, None, dt)
+
         def f(v):
             return v if v is not None else (nan, nan, nan)
-        sim.set_target(sim_mod.Target(pos_ned_m=f(out.pos_ned_m), vel_ned_m_s=f(out.vel_ned_m_s),
-                                      acc_ned_m_s2=f(out.acc_ned_m_s2),
-                                      yaw_rad=nan if out.yaw_rad is None else out.yaw_rad))
+
+        sim.set_target(
+            sim_mod.Target(
+                pos_ned_m=f(out.pos_ned_m),
+                vel_ned_m_s=f(out.vel_ned_m_s),
+                acc_ned_m_s2=f(out.acc_ned_m_s2),
+                yaw_rad=nan if out.yaw_rad is None else out.yaw_rad,
+            )
+        )
         sim.step(n)
         t += dt
         pr = track.project(sim.state().pos_ned_m, hint_s_m=hint)
         hint = pr.s_m
         xt.append(pr.cross_track_m)
-    return {"rms_cross_track_m": float(np.sqrt(np.mean(np.square(xt)))), "progress_m": hint,
-            "length_m": track.length_m}
+    return {"rms_cross_track_m": float(np.sqrt(np.mean(np.square(xt)))), "progress_m": hint, "length_m": track.length_m}
 
 
 def test_on_the_mock_auto_beats_the_autopilot_baseline_and_fuzzy_beats_fixed_in_wind():

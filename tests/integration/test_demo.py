@@ -1,4 +1,5 @@
 """`brainpilot demo` flies the shared-control lap, prints the metrics table and saves a Rerun recording."""
+
 import json
 
 from gcs.app.cli import main

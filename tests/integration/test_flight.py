@@ -1,5 +1,6 @@
 """Whole flights against the in-process mock (sitl_mock.runner.MockVehicle) on virtual time, in asyncio debug
 mode: link outage per policy, producer death -> hold, geofence, denials, abort."""
+
 from __future__ import annotations
 
 import asyncio
@@ -9,15 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs.core.loopback import loopback_pair
+from gcs.core.types import Setpoint, VehicleState
 from gcs.flight.build import build_flight
 from gcs.flight.flight import FlightConfig
-from gcs.link.mavlink_link import MavlinkLink
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
-from gcs.vehicle.session import CommandError, VehicleSession
 from gcs.flight.streamer import SetpointStreamer
-from gcs.core.types import Setpoint, VehicleState
 from gcs.flight.topics import ControlStep
-from gcs.core.loopback import loopback_pair
+from gcs.link.mavlink_link import MavlinkLink
+from gcs.vehicle.session import CommandError, VehicleSession
 from sitl_mock.runner import MockVehicle
 from tests.support.harness import run_debug
 
@@ -33,18 +34,22 @@ def _pos(vehicle):  # type: ignore[no-untyped-def]
 
 def fly_with(autopilot: str, config_kw: dict, during=None):  # type: ignore[no-untyped-def]
     """Fly a Flight against an in-process mock; `during(flight, vehicle)` runs as an extra flight task."""
+
     async def main():
         a, b = loopback_pair()
         async with MockVehicle(autopilot, [b], seed=1) as vehicle:
             tasks = []
             if during is not None:
+
                 async def task(feed):
                     await during(flight, vehicle)
-                    await asyncio.Event().wait()        # long-lived until the flight cancels it
+                    await asyncio.Event().wait()  # long-lived until the flight cancels it
+
                 tasks.append(task)
             flight = build_flight(FlightConfig(connect=a, **config_kw), tasks=tasks)
             result = await flight.run()
             return result, flight, vehicle
+
     return run_debug(main)
 
 
@@ -65,6 +70,7 @@ def test_outage_mid_flight_resume_policy(autopilot):
         async def watch():
             async for ev in flight.session.events.subscribe(maxsize=64):
                 events.append((ev.kind, ev.t_s))
+
         w = asyncio.create_task(watch())
         obs["speed_before"] = _speed(vehicle)
         t0 = loop.time()
@@ -83,13 +89,13 @@ def test_outage_mid_flight_resume_policy(autopilot):
     lost = [t for k, t in obs["events"] if k == "link_lost"]
     assert lost and lost[0] <= 1.5, obs["events"]
     assert [k for k, _ in obs["events"] if k.startswith("link_")][:2] == ["link_lost", "link_regained"]
-    assert obs["speed_before"] > 2.0 and obs["speed_end_of_outage"] < 0.5, obs   # the mock's failsafe holds
+    assert obs["speed_before"] > 2.0 and obs["speed_end_of_outage"] < 0.5, obs  # the mock's failsafe holds
     assert obs["streamed_while_lost"] == 0
     assert result.completed, result.exit_reason
     assert result.link_losses == 1 and result.laps == 1
     assert not vehicle.autopilot.armed
     end = _pos(vehicle)
-    assert abs(end[0] - 100.0) < 2.0 and abs(end[1]) < 2.0        # the line was finished after the outage
+    assert abs(end[0] - 100.0) < 2.0 and abs(end[1]) < 2.0  # the line was finished after the outage
 
 
 def test_outage_mid_flight_abort_policy_lands_with_a_clear_message():
@@ -101,7 +107,7 @@ def test_outage_mid_flight_abort_policy_lands_with_a_clear_message():
     assert not result.completed and result.exit_reason == "link lost"
     assert result.link_losses == 1
     assert not vehicle.autopilot.armed and -_pos(vehicle)[2] < 0.3
-    assert _pos(vehicle)[0] < 80.0                                # it did not finish the line
+    assert _pos(vehicle)[0] < 80.0  # it did not finish the line
 
 
 def test_abort_request_lands_before_exit():
@@ -111,7 +117,7 @@ def test_abort_request_lands_before_exit():
 
     result, flight, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0), during)
     assert not result.completed and "SIGINT" in result.exit_reason
-    assert not vehicle.autopilot.armed and vehicle.autopilot.mode_name == "AUTO.LOITER"   # hold after landing
+    assert not vehicle.autopilot.armed and vehicle.autopilot.mode_name == "AUTO.LOITER"  # hold after landing
 
 
 def test_abort_request_with_hold_action_holds():
@@ -148,15 +154,22 @@ def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
             loop = asyncio.get_running_loop()
             session, streamer, tasks = await _airborne_offboard(autopilot, a)
 
-            async def producer():          # flies north at 5 m/s, forever
+            async def producer():  # flies north at 5 m/s, forever
                 t0 = loop.time()
                 start = session.state.pos_ned_m
                 while True:
                     t = loop.time() - t0
                     v = min(5.0, t)
-                    streamer.submit(Setpoint(t_s=loop.time(), pos_ned_m=(start[0] + 5.0 * max(0.0, t - 2.5), 0.0, -5.0),
-                                             vel_ned_m_s=(v, 0.0, 0.0), yaw_rad=0.0))
+                    streamer.submit(
+                        Setpoint(
+                            t_s=loop.time(),
+                            pos_ned_m=(start[0] + 5.0 * max(0.0, t - 2.5), 0.0, -5.0),
+                            vel_ned_m_s=(v, 0.0, 0.0),
+                            yaw_rad=0.0,
+                        )
+                    )
                     await asyncio.sleep(0.05)
+
             p = asyncio.create_task(producer())
             await asyncio.sleep(10.0)
             speed_before = _speed(vehicle)
@@ -167,6 +180,7 @@ def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
             async def watch():
                 async for sp in streamer.sent.subscribe(maxsize=64):
                     sent.append((loop.time() - t_kill, sp))
+
             w = asyncio.create_task(watch())
             await asyncio.sleep(0.5 + 0.06)
             pos_at_hold = _pos(vehicle)
@@ -182,11 +196,11 @@ def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
     speed_before, sent, pos_at_hold, end, speed_end = run_debug(main)
     assert speed_before > 4.0
     holds = [(t, sp) for t, sp in sent if sp.vel_ned_m_s == (0.0, 0.0, 0.0)]
-    assert holds and holds[0][0] <= 0.5 + 0.051                  # hold commanded within 0.5 s (+ one period)
-    assert all(sp.vel_ned_m_s == (0.0, 0.0, 0.0) for t, sp in sent if t > 0.56)   # never flies on
+    assert holds and holds[0][0] <= 0.5 + 0.051  # hold commanded within 0.5 s (+ one period)
+    assert all(sp.vel_ned_m_s == (0.0, 0.0, 0.0) for t, sp in sent if t > 0.56)  # never flies on
     hold_n = holds[0][1].pos_ned_m[0]
-    assert abs(end[0] - hold_n) < 1.0 and speed_end < 0.3         # it stopped where the hold was commanded
-    assert end[0] - pos_at_hold[0] < 4.0                          # braking distance, not flying on at 5 m/s
+    assert abs(end[0] - hold_n) < 1.0 and speed_end < 0.3  # it stopped where the hold was commanded
+    assert end[0] - pos_at_hold[0] < 4.0  # braking distance, not flying on at 5 m/s
 
 
 def test_geofence_closed_loop_never_lets_the_vehicle_past_it():
@@ -203,8 +217,14 @@ def test_geofence_closed_loop_never_lets_the_vehicle_past_it():
                 t_end = loop.time() + 15.0
                 while loop.time() < t_end:
                     c, s = math.cos(heading), math.sin(heading)
-                    streamer.submit(Setpoint(t_s=loop.time(), pos_ned_m=(200 * c, 200 * s, -5.0),
-                                             vel_ned_m_s=(6 * c, 6 * s, 0.0), yaw_rad=heading))
+                    streamer.submit(
+                        Setpoint(
+                            t_s=loop.time(),
+                            pos_ned_m=(200 * c, 200 * s, -5.0),
+                            vel_ned_m_s=(6 * c, 6 * s, 0.0),
+                            yaw_rad=heading,
+                        )
+                    )
                     n, e, _ = _pos(vehicle)
                     max_r = max(max_r, math.hypot(n, e))
                     await asyncio.sleep(0.05)
@@ -216,13 +236,19 @@ def test_geofence_closed_loop_never_lets_the_vehicle_past_it():
             return max_r, clamps
 
     max_r, clamps = run_debug(main)
-    assert 25.0 < max_r <= 40.0, max_r          # it went out to the fence, never past it
+    assert 25.0 < max_r <= 40.0, max_r  # it went out to the fence, never past it
     assert clamps > 100
 
 
 @settings(max_examples=200, deadline=None)
-@given(n=st.floats(-80, 80), e=st.floats(-80, 80), sn=st.floats(-1e4, 1e4), se=st.floats(-1e4, 1e4),
-       vn=st.floats(-50, 50), ve=st.floats(-50, 50))
+@given(
+    n=st.floats(-80, 80),
+    e=st.floats(-80, 80),
+    sn=st.floats(-1e4, 1e4),
+    se=st.floats(-1e4, 1e4),
+    vn=st.floats(-50, 50),
+    ve=st.floats(-50, 50),
+)
 def test_streamer_output_positions_stay_inside_the_fence(n, e, sn, se, vn, ve):
     env = SafetyEnvelope(SafetyConfig(fence="cylinder", fence_radius_m=50.0, fence_margin_m=5.0))
     streamer = SetpointStreamer(object(), env)
@@ -232,13 +258,12 @@ def test_streamer_output_positions_stay_inside_the_fence(n, e, sn, se, vn, ve):
     out = env.apply(sp, state)
     assert math.hypot(out.pos_ned_m[0], out.pos_ned_m[1]) <= 50.0 + 1e-6
     r = math.hypot(n, e)
-    if r > 45.0:                                  # past the braking line: never an outward velocity
+    if r > 45.0:  # past the braking line: never an outward velocity
         v_out = (out.vel_ned_m_s[0] * n + out.vel_ned_m_s[1] * e) / r
         assert v_out <= 1e-6
 
 
-@pytest.mark.parametrize("autopilot,reason", [("px4", "heading estimate not stable"),
-                                              ("ardupilot", "PreArm")])
+@pytest.mark.parametrize("autopilot,reason", [("px4", "heading estimate not stable"), ("ardupilot", "PreArm")])
 def test_arming_denial_reaches_the_user_with_the_autopilots_reason(autopilot, reason):
     async def main():
         a, b = loopback_pair()
@@ -251,7 +276,7 @@ def test_arming_denial_reaches_the_user_with_the_autopilots_reason(autopilot, re
                 await session.wait_heartbeat(10)
                 await asyncio.sleep(0.5)
                 with pytest.raises(CommandError) as info:
-                    await session.arm(retry_for_s=0.0)      # too early after boot: refused
+                    await session.arm(retry_for_s=0.0)  # too early after boot: refused
                 return info.value, vehicle.autopilot.armed
             finally:
                 for t in tasks:
@@ -268,7 +293,7 @@ def test_flight_ends_with_the_autopilots_arming_refusal():
     async def main():
         a, b = loopback_pair()
         async with MockVehicle("px4", [b], seed=6) as vehicle:
-            vehicle.params.set("BAT1_CAPACITY", 0.2)          # a 0.2 mAh battery: critical within seconds
+            vehicle.params.set("BAT1_CAPACITY", 0.2)  # a 0.2 mAh battery: critical within seconds
             flight = build_flight(FlightConfig(connect=a, track="hover", duration_s=5.0, arm_retry_s=5.0))
             result = await flight.run()
             return result, vehicle.autopilot.armed
@@ -287,7 +312,7 @@ def test_abort_during_takeoff_is_not_a_completed_flight():
 
     result, flight, vehicle = fly_with("ardupilot", dict(track="hover", duration_s=30.0), during)
     assert not result.completed and "SIGINT" in result.exit_reason
-    assert result.samples == 0                                    # never started the track
+    assert result.samples == 0  # never started the track
     assert not vehicle.autopilot.armed and -_pos(vehicle)[2] < 0.3
 
 
@@ -308,29 +333,33 @@ class _Scripted:
         self.steps += 1
         self.dts.append(dt_s)
         n, e, d = ref.pos_ned_m
-        return ControlStep(t_s, Setpoint(t_s=t_s, pos_ned_m=(n, e + 2.0, d), vel_ned_m_s=ref.vel_ned_m_s,
-                                         yaw_rad=ref.yaw_rad))
+        return ControlStep(
+            t_s, Setpoint(t_s=t_s, pos_ned_m=(n, e + 2.0, d), vel_ned_m_s=ref.vel_ned_m_s, yaw_rad=ref.yaw_rad)
+        )
 
 
 def test_custom_controller_and_observer_task_plug_in():
     law = _Scripted()
     seen: dict = {"steps": 0, "refs": 0, "tracking": []}
 
-    async def observer(feed):                    # an observer task, like a Rerun or zenoh sink
+    async def observer(feed):  # an observer task, like a Rerun or zenoh sink
         async def count(topic, key):
             async for value in topic.subscribe(maxsize=4):
                 if key == "tracking":
                     seen[key].append(value)
                 else:
                     seen[key] += 1
-        await asyncio.gather(count(feed.control, "steps"), count(feed.reference, "refs"),
-                             count(feed.tracking, "tracking"))
+
+        await asyncio.gather(
+            count(feed.control, "steps"), count(feed.reference, "refs"), count(feed.tracking, "tracking")
+        )
 
     async def main():
         a, b = loopback_pair()
         async with MockVehicle("px4", [b], seed=7) as vehicle:
-            flight = build_flight(FlightConfig(connect=a, track="line", speed_m_s=5.0, control="scripted"),
-                                  law, tasks=[observer])
+            flight = build_flight(
+                FlightConfig(connect=a, track="line", speed_m_s=5.0, control="scripted"), law, tasks=[observer]
+            )
             result = await flight.run()
             return result, vehicle
 
@@ -339,7 +368,7 @@ def test_custom_controller_and_observer_task_plug_in():
     assert law.resets == 1 and law.steps > 200 and seen["steps"] > 100 and seen["refs"] > 100
     # dt comes from vehicle timestamps (LOCAL_POSITION_NED requested at 20 Hz)
     assert sorted(law.dts)[len(law.dts) // 2] == pytest.approx(0.05, abs=0.011)
-    assert result.rms_cross_track_m == pytest.approx(2.0, abs=0.3)   # flew the shifted line, and we measured it
+    assert result.rms_cross_track_m == pytest.approx(2.0, abs=0.3)  # flew the shifted line, and we measured it
     # the observers saw the summary's own tracking error: 2 m right of the line
-    mid = [e.cross_track_m for e in seen["tracking"][len(seen["tracking"]) // 4:-len(seen["tracking"]) // 4]]
+    mid = [e.cross_track_m for e in seen["tracking"][len(seen["tracking"]) // 4 : -len(seen["tracking"]) // 4]]
     assert mid and all(abs(x - 2.0) < 0.5 for x in mid)

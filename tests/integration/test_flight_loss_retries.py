@@ -1,11 +1,12 @@
 """With 30 % packet loss each way, every command of a flight gets through by retrying (deterministic: the
 in-process mock and the GCS on virtual time, seeded loss)."""
+
 import pytest
 
 from gcs.core import clock
+from gcs.core.loopback import loopback_pair
 from gcs.flight.build import build_flight
 from gcs.flight.flight import FlightConfig
-from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 
 
@@ -21,7 +22,7 @@ async def _fly(autopilot: str, seed: int):
 def test_every_command_survives_30_percent_loss_through_retries(autopilot):
     results = [clock.run(_fly(autopilot, seed), float("inf")) for seed in (1, 2)]
     for result, still_armed in results:
-        assert result.completed, result.exit_reason      # mode, arm, takeoff, land all acknowledged
+        assert result.completed, result.exit_reason  # mode, arm, takeoff, land all acknowledged
         assert not still_armed
         assert 0.15 < result.link_loss_fraction < 0.45
-    assert sum(r.commands_retried for r, _ in results) > 0   # ... and it took retries to get there
+    assert sum(r.commands_retried for r, _ in results) > 0  # ... and it took retries to get there

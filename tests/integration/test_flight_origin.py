@@ -6,6 +6,7 @@ mock's `local_offset_ned_m` reproduces that at its MAVLink boundary; the flight 
 stands, fly the track from there at the asked height, keep the fence around that point and never command a
 jump back to the local origin.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -13,13 +14,13 @@ import math
 
 import pytest
 
+from gcs.core.loopback import loopback_pair
 from gcs.flight.build import SharedControlSpec, build_flight
 from gcs.flight.flight import FlightConfig
-from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 from tests.support.harness import run_debug
 
-OFFSET = (40.0, -25.0, 0.8)        # 40 m north, 25 m west of the EKF origin, ground 0.8 m below it
+OFFSET = (40.0, -25.0, 0.8)  # 40 m north, 25 m west of the EKF origin, ground 0.8 m below it
 
 
 def _fly(autopilot: str, control: str):  # type: ignore[no-untyped-def]
@@ -27,16 +28,20 @@ def _fly(autopilot: str, control: str):  # type: ignore[no-untyped-def]
         a, b = loopback_pair()
         truth: list[tuple[float, float, float]] = []
         async with MockVehicle(autopilot, [b], seed=3, local_offset_ned_m=OFFSET) as vehicle:
-            async def sample(feed):  # noqa: ANN001 - the sim's ground truth, every 0.2 s of the track
+
+            async def sample(feed):
                 while True:
                     if feed.phase.latest() == "track":
                         truth.append(tuple(vehicle.sim.state().pos_ned_m))
                     await asyncio.sleep(0.2)
-            cfg = FlightConfig(connect=a, track="line", altitude_m=5.0, speed_m_s=4.0, control=control,
-                               track_dims={"length_m": 60.0})
+
+            cfg = FlightConfig(
+                connect=a, track="line", altitude_m=5.0, speed_m_s=4.0, control=control, track_dims={"length_m": 60.0}
+            )
             flight = build_flight(cfg, None if control == "autopilot" else SharedControlSpec(control), tasks=[sample])
             result = await flight.run()
             return result, flight, truth
+
     return run_debug(main)
 
 
@@ -45,20 +50,20 @@ def test_track_fence_and_altitude_are_relative_to_the_take_off_point(autopilot, 
     result, flight, truth = _fly(autopilot, control)
     assert result.completed, result.exit_reason
     origin = flight.session.origin_ned_m
-    assert origin == pytest.approx(OFFSET, abs=0.3)             # where the vehicle stood, in its local frame
+    assert origin == pytest.approx(OFFSET, abs=0.3)  # where the vehicle stood, in its local frame
     assert len(truth) > 50
     # ground truth (sim frame, take-off point at 0,0): the 60 m line north at 5 m, never towards the EKF origin
     assert max(abs(e) for _, e, _ in truth) < 1.5
     assert min(n for n, _, _ in truth) > -1.5
     assert max(n for n, _, _ in truth) > 55.0
-    alts = [-d for _, _, d in truth[len(truth) // 4:]]
+    alts = [-d for _, _, d in truth[len(truth) // 4 :]]
     assert sum(alts) / len(alts) == pytest.approx(5.0, abs=0.5)
     assert result.rms_cross_track_m < 1.0
     # the envelope saw a vehicle inside its fence and never a far position to pull in
     assert flight.envelope.fence_clamps == 0
     assert flight.envelope.clamps["position_lead"] == 0
     assert math.isfinite(result.rms_altitude_error_m) and result.rms_altitude_error_m < 0.5
-    assert flight.session.rate_rerequests == 0                  # every stream at its rate: no false alarms
+    assert flight.session.rate_rerequests == 0  # every stream at its rate: no false alarms
 
 
 def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
@@ -71,7 +76,7 @@ def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
         first = MockVehicle("px4", [b], seed=1)
         await first.start()
 
-        async def reboot(feed):  # noqa: ANN001
+        async def reboot(feed):
             while not (flight.phase == "track" and flight.metrics.duration_s >= 6.0):
                 await asyncio.sleep(0.05)
             await first.stop()

@@ -1,5 +1,6 @@
 """Protocol-review fixes in gcs.link: a serial device that hangs up, udpin with a second sender, loss estimates
 across long gaps."""
+
 from __future__ import annotations
 
 import asyncio
@@ -7,7 +8,6 @@ import os
 import resource
 
 import pytest
-
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core import clock
@@ -21,7 +21,7 @@ def _pty() -> tuple[int, str]:
     master, slave = os.openpty()
     os.set_blocking(master, False)
     name = os.ttyname(slave)
-    os.close(slave)          # only the transport holds the device side
+    os.close(slave)  # only the transport holds the device side
     return master, name
 
 
@@ -40,7 +40,7 @@ async def _read_all(fd: int, want: int, timeout_s: float = 2.0) -> bytes:
 # ---- 4: serial hang-up ---------------------------------------------------------------------------------------------
 async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(tmp_path):
     master, name = _pty()
-    dev = tmp_path / "ttyAutopilot"          # a stable name (like /dev/serial/by-id/...) we can repoint
+    dev = tmp_path / "ttyAutopilot"  # a stable name (like /dev/serial/by-id/...) we can repoint
     dev.symlink_to(name)
     tr = make_transport(f"{dev},115200")
     assert isinstance(tr, SerialTransport)
@@ -52,7 +52,8 @@ async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(t
     def counting() -> None:
         wakeups[0] += 1
         on_readable()
-    tr._on_readable = counting               # what the transport registers with loop.add_reader
+
+    tr._on_readable = counting  # what the transport registers with loop.add_reader
     await tr.open()
     master2 = None
     try:
@@ -60,22 +61,22 @@ async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(t
         assert await asyncio.wait_for(got.get(), 2) == b"\xfdbefore"
         assert tr.connected
 
-        os.close(master)                     # the autopilot rebooted / the USB cable was pulled
+        os.close(master)  # the autopilot rebooted / the USB cable was pulled
         master = None
         cpu0 = resource.getrusage(resource.RUSAGE_SELF).ru_utime
         w0 = wakeups[0]
         await asyncio.sleep(0.4)
         n = wakeups[0] - w0
         cpu = resource.getrusage(resource.RUSAGE_SELF).ru_utime - cpu0
-        assert n <= 3, n                      # the reviewer measured ~150k callbacks in 0.5 s before the fix
+        assert n <= 3, n  # the reviewer measured ~150k callbacks in 0.5 s before the fix
         assert cpu < 0.2, cpu
         assert not tr.connected and getattr(tr, "hangups", 0) == 1
-        tr.send(b"dropped while disconnected")   # must not raise
+        tr.send(b"dropped while disconnected")  # must not raise
 
-        await asyncio.sleep(0.6)              # reopen attempts on a path that is gone fail quietly
+        await asyncio.sleep(0.6)  # reopen attempts on a path that is gone fail quietly
         assert not tr.connected
 
-        master2, name2 = _pty()               # the device is back (under a new pty name)
+        master2, name2 = _pty()  # the device is back (under a new pty name)
         dev.unlink()
         dev.symlink_to(name2)
         loop = asyncio.get_running_loop()
@@ -146,27 +147,46 @@ async def test_udpin_second_sender_does_not_steal_the_uplink():
                 while True:
                     mav.send(hb)
                     await asyncio.sleep(period_s)
-            rig.spawn(beat(vmav, vmav.heartbeat_encode(
-                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY), 0.2))
+
+            rig.spawn(
+                beat(
+                    vmav,
+                    vmav.heartbeat_encode(
+                        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY
+                    ),
+                    0.2,
+                )
+            )
             await session.wait_heartbeat(2.0)
             # a second GCS (QGC/MAVProxy) starts sending to the same port, more often than the vehicle
-            rig.spawn(beat(imav, imav.heartbeat_encode(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE), 0.05))
+            rig.spawn(
+                beat(
+                    imav,
+                    imav.heartbeat_encode(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+                    ),
+                    0.05,
+                )
+            )
             await asyncio.sleep(0.3)
             n_vehicle = len(vehicle.msgs)
             await asyncio.sleep(1.0)
             got_vehicle = len(vehicle.msgs) - n_vehicle
             got_intruder = len(intruder.msgs)
             stats = link.senders.get((255, 190))
-            return_value = (got_vehicle, got_intruder, stats.received if stats else 0,
-                            getattr(link.transport, "other_peer_datagrams", 0))
+            return_value = (
+                got_vehicle,
+                got_intruder,
+                stats.received if stats else 0,
+                getattr(link.transport, "other_peer_datagrams", 0),
+            )
     finally:
         for tr, _ in peers:
             tr.close()
     got_vehicle, got_intruder, intruder_parsed, other = return_value
-    assert got_vehicle >= 8            # our 10 Hz heartbeat (and requests) keep reaching the vehicle
-    assert got_intruder == 0           # nothing of ours went to the second sender
-    assert intruder_parsed >= 15 and other >= 15     # its traffic is still parsed, and counted
+    assert got_vehicle >= 8  # our 10 Hz heartbeat (and requests) keep reaching the vehicle
+    assert got_intruder == 0  # nothing of ours went to the second sender
+    assert intruder_parsed >= 15 and other >= 15  # its traffic is still parsed, and counted
 
 
 # ---- 7: loss estimates across long gaps, duplicates apart -----------------------------------------------------------
@@ -177,17 +197,17 @@ def _feed(stats, frames):  # type: ignore[no-untyped-def]
 
 def test_a_3_s_outage_at_100_hz_counts_about_300_lost_frames():
     s = SenderStats()
-    frames = [(n, n * 0.01) for n in range(1000)]                     # 10 s at 100 Hz ...
-    frames = [f for f in frames if not 400 <= f[0] < 700]             # ... with 3 s (300 frames) lost
+    frames = [(n, n * 0.01) for n in range(1000)]  # 10 s at 100 Hz ...
+    frames = [f for f in frames if not 400 <= f[0] < 700]  # ... with 3 s (300 frames) lost
     _feed(s, frames)
     assert s.received == 700
-    assert 280 <= s.lost <= 320, s.lost                               # seq alone says 44 (300 mod 256)
+    assert 280 <= s.lost <= 320, s.lost  # seq alone says 44 (300 mod 256)
     assert s.loss == pytest.approx(0.3, abs=0.02)
 
 
 def test_exactly_256_frames_lost_is_not_zero_loss():
     s = SenderStats()
-    frames = [(n, n * 0.01) for n in range(600) if not 200 <= n < 456]   # 2.56 s, seq gap 0 mod 256
+    frames = [(n, n * 0.01) for n in range(600) if not 200 <= n < 456]  # 2.56 s, seq gap 0 mod 256
     _feed(s, frames)
     assert 240 <= s.lost <= 272, s.lost
 
@@ -198,12 +218,12 @@ def test_duplicates_are_counted_apart_and_a_restart_is_followed():
     for n in range(50):
         s.update(n, t)
         if n % 5 == 0:
-            s.update(n, t + 0.001)                    # the same frame again via a second radio
+            s.update(n, t + 0.001)  # the same frame again via a second radio
         if n % 7 == 0 and n:
-            s.update(n - 1, t + 0.002)                # a late copy of the one before
+            s.update(n - 1, t + 0.002)  # a late copy of the one before
         t += 0.02
     assert s.lost == 0 and s.received == 50 and s.duplicates == 10 + 7
-    for n in range(20):                               # the sender rebooted: seq restarts at 0
+    for n in range(20):  # the sender rebooted: seq restarts at 0
         s.update(n, t)
         t += 0.02
     assert s.lost == 0 and s.received == 70 and s.duplicates == 17
@@ -230,5 +250,5 @@ def test_link_loss_of_the_mock_through_a_3_s_outage():
 
     sent, rx, stats = clock.run(main(), float("inf"))
     true_lost = sent - rx
-    assert true_lost > 256                                   # a gap that seq numbers alone cannot measure
+    assert true_lost > 256  # a gap that seq numbers alone cannot measure
     assert stats.lost == pytest.approx(true_lost, rel=0.1), (stats.lost, true_lost)

@@ -1,4 +1,5 @@
 """gcs.link.transport + gcs.link.mavlink_link: URL parsing, UDP/TCP/pty transports, heartbeat, loss, tlog."""
+
 from __future__ import annotations
 
 import asyncio
@@ -22,29 +23,40 @@ from tests.support.ports import free_port
 VENV_BIN = Path(sys.executable).parent
 
 
-@pytest.mark.parametrize("url,expected", [
-    ("udpin:0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
-    ("udpin::14540", Endpoint("udpin", "0.0.0.0", 14540)),
-    ("udp:127.0.0.1:14550", Endpoint("udpin", "127.0.0.1", 14550)),
-    ("udpout:127.0.0.1:14580", Endpoint("udpout", "127.0.0.1", 14580)),
-    ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
-    ("udpin://0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
-    ("udpin://:14540", Endpoint("udpin", "0.0.0.0", 14540)),
-    ("udpout://10.0.0.2:14550", Endpoint("udpout", "10.0.0.2", 14550)),
-    ("tcp://127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
-    ("tcpout://127.0.0.1:5762", Endpoint("tcp", "127.0.0.1", 5762)),
-    ("serial:///dev/ttyUSB0:57600", Endpoint("serial", device="/dev/ttyUSB0", baud=57600)),
-    ("/dev/ttyACM0,115200", Endpoint("serial", device="/dev/ttyACM0", baud=115200)),
-    ("/dev/ttyUSB1", Endpoint("serial", device="/dev/ttyUSB1", baud=57600)),
-])
+@pytest.mark.parametrize(
+    "url,expected",
+    [
+        ("udpin:0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
+        ("udpin::14540", Endpoint("udpin", "0.0.0.0", 14540)),
+        ("udp:127.0.0.1:14550", Endpoint("udpin", "127.0.0.1", 14550)),
+        ("udpout:127.0.0.1:14580", Endpoint("udpout", "127.0.0.1", 14580)),
+        ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
+        ("udpin://0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
+        ("udpin://:14540", Endpoint("udpin", "0.0.0.0", 14540)),
+        ("udpout://10.0.0.2:14550", Endpoint("udpout", "10.0.0.2", 14550)),
+        ("tcp://127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
+        ("tcpout://127.0.0.1:5762", Endpoint("tcp", "127.0.0.1", 5762)),
+        ("serial:///dev/ttyUSB0:57600", Endpoint("serial", device="/dev/ttyUSB0", baud=57600)),
+        ("/dev/ttyACM0,115200", Endpoint("serial", device="/dev/ttyACM0", baud=115200)),
+        ("/dev/ttyUSB1", Endpoint("serial", device="/dev/ttyUSB1", baud=57600)),
+    ],
+)
 def test_parse_url_accepts_both_styles(url, expected):
     assert parse_url(url) == expected
 
 
-@pytest.mark.parametrize("url,fragment", [
-    ("", "empty"), ("udpin:0.0.0.0", "PORT"), ("tcp:host:notaport", "not a number"), ("udpout:h:70000", "range"),
-    ("/dev/ttyUSB0,12345", "baud"), ("http://x:1", "unknown"), ("foo", "unknown"),
-])
+@pytest.mark.parametrize(
+    "url,fragment",
+    [
+        ("", "empty"),
+        ("udpin:0.0.0.0", "PORT"),
+        ("tcp:host:notaport", "not a number"),
+        ("udpout:h:70000", "range"),
+        ("/dev/ttyUSB0,12345", "baud"),
+        ("http://x:1", "unknown"),
+        ("foo", "unknown"),
+    ],
+)
 def test_parse_url_rejects_with_one_line(url, fragment):
     with pytest.raises(UserError, match=fragment) as info:
         parse_url(url)
@@ -64,7 +76,7 @@ async def test_udp_out_to_in_both_ways():
         server.send(b"dropped: udpin cannot talk first")
         client.send(b"hello")
         assert await asyncio.wait_for(got_s.get(), 2) == b"hello"
-        server.send(b"back")                       # answers the last sender
+        server.send(b"back")  # answers the last sender
         assert await asyncio.wait_for(got_c.get(), 2) == b"back"
         assert server.bytes_sent == 4 and client.bytes_received == 4
     finally:
@@ -133,17 +145,18 @@ async def test_serial_transport_carries_bytes_both_ways_over_a_pty():
 def test_serial_open_failure_is_a_user_error():
     async def main():
         await make_transport("/dev/does-not-exist-xyz,57600").open()
+
     with pytest.raises(UserError, match="cannot open"):
         asyncio.run(main())
 
 
 def test_sequence_gaps_count_as_lost_across_the_wrap_and_a_late_frame_does_not():
     s = SenderStats()
-    for seq in [250, 251, 252, 255, 0, 1, 5]:      # lost 253, 254, 2, 3, 4 (wrap included)
+    for seq in [250, 251, 252, 255, 0, 1, 5]:  # lost 253, 254, 2, 3, 4 (wrap included)
         s.update(seq)
     assert (s.received, s.lost) == (7, 5)
     assert s.loss == pytest.approx(5 / 12)
-    s.update(4)                                    # a duplicate/reordered frame is not counted as 255 lost
+    s.update(4)  # a duplicate/reordered frame is not counted as 255 lost
     assert s.lost == 5
 
 
@@ -152,7 +165,7 @@ def test_heartbeat_carries_our_ids_loss_is_estimated_and_the_tlog_has_both_direc
 
     async def main():
         async with fake_link() as (gcs_end, vehicle):
-            gcs_end.peer.loss = 0.25                  # vehicle -> GCS direction
+            gcs_end.peer.loss = 0.25  # vehicle -> GCS direction
             link = MavlinkLink(gcs_end, sysid=200, compid=191, tlog=tlog)
             await link.open()
             task = asyncio.create_task(link.run())
@@ -163,7 +176,7 @@ def test_heartbeat_carries_our_ids_loss_is_estimated_and_the_tlog_has_both_direc
 
     link, vehicle = clock.run(main(), speedup=float("inf"))
     hbs = vehicle.of_type("HEARTBEAT")
-    assert 29 <= len(hbs) <= 32                    # 1 Hz over 30 s of virtual time
+    assert 29 <= len(hbs) <= 32  # 1 Hz over 30 s of virtual time
     hb = hbs[0]
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID)
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (200, 191)
@@ -173,9 +186,9 @@ def test_heartbeat_carries_our_ids_loss_is_estimated_and_the_tlog_has_both_direc
     stamps, sources, i = [], set(), 0
     parser = mavlink.MAVLink(None)
     while i < len(data):
-        (stamp,) = struct.unpack(">Q", data[i:i + 8])
+        (stamp,) = struct.unpack(">Q", data[i : i + 8])
         length = data[i + 9]
-        frame = data[i + 8:i + 8 + 12 + length + (13 if data[i + 10] & 1 else 0)]
+        frame = data[i + 8 : i + 8 + 12 + length + (13 if data[i + 10] & 1 else 0)]
         (msg,) = parser.parse_buffer(frame)
         stamps.append(stamp)
         sources.add(msg.get_srcSystem())
@@ -199,8 +212,9 @@ def test_tlog_opens_with_mavlogdump(tmp_path):
             link.close()
 
     clock.run(main(), speedup=float("inf"))
-    out = subprocess.run([str(VENV_BIN / "mavlogdump.py"), "--types", "HEARTBEAT", str(tlog)], capture_output=True,
-                         text=True, timeout=60)
+    out = subprocess.run(
+        [str(VENV_BIN / "mavlogdump.py"), "--types", "HEARTBEAT", str(tlog)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if "HEARTBEAT" in ln]
     assert any("MAV_TYPE_GCS" in ln or "type : 6" in ln for ln in lines)

@@ -1,11 +1,11 @@
 """Bad input never crashes or stalls the mock's endpoint: it ignores or denies, and still answers afterwards."""
+
 from __future__ import annotations
 
 import asyncio
 import math
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -26,7 +26,7 @@ async def _still_alive(peer: GcsPeer) -> None:
         try:
             ack = await peer.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout=0.5)
             break
-        except asyncio.TimeoutError:
+        except TimeoutError:
             continue
     else:
         raise AssertionError("no COMMAND_ACK after 8 tries")
@@ -44,23 +44,23 @@ def test_garbage_truncated_and_corrupted_frames_are_dropped_and_counted(autopilo
             frame = good.pack(peer.mav)
             for i in range(300):
                 kind = i % 5
-                if kind == 0:      # random noise, with magic bytes sprinkled in
+                if kind == 0:  # random noise, with magic bytes sprinkled in
                     junk = bytearray(rng.integers(0, 256, size=int(rng.integers(1, 400)), dtype=np.uint8))
                     for j in rng.integers(0, len(junk), size=3):
                         junk[j] = 0xFD if rng.random() < 0.5 else 0xFE
                     a.send(bytes(junk))
-                elif kind == 1:    # truncated frame
+                elif kind == 1:  # truncated frame
                     a.send(frame[: int(rng.integers(1, len(frame)))])
-                elif kind == 2:    # one corrupted byte (bad CRC or bad header)
+                elif kind == 2:  # one corrupted byte (bad CRC or bad header)
                     f = bytearray(frame)
                     f[int(rng.integers(0, len(f)))] ^= int(rng.integers(1, 256))
                     a.send(bytes(f))
-                elif kind == 3:    # a frame claiming a huge length / unknown incompat flags
+                elif kind == 3:  # a frame claiming a huge length / unknown incompat flags
                     f = bytearray(frame)
                     f[1] = 255
                     f[2] = 0x80
                     a.send(bytes(f))
-                else:              # a frame split over two writes (stream transports do this)
+                else:  # a frame split over two writes (stream transports do this)
                     cut = int(rng.integers(1, len(frame)))
                     a.send(frame[:cut])
                     a.send(frame[cut:])
@@ -109,8 +109,13 @@ def test_nan_and_huge_setpoints_and_wrong_targets_are_refused_in_flight():
             await peer.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 2300, timeout=15)
             await asyncio.sleep(2.0)
             hold = peer.latest["LOCAL_POSITION_NED"]
-            bad = [dict(vel=(math.nan, 0.0, 0.0)), dict(vel=(1e9, 0.0, 0.0)), dict(vel=(math.inf, 0, 0)),
-                   dict(vel=(5.0, 0.0, 0.0), target=(42, 1)), dict(vel=(5.0, 0.0, 0.0), target=(1, 99))]
+            bad = [
+                dict(vel=(math.nan, 0.0, 0.0)),
+                dict(vel=(1e9, 0.0, 0.0)),
+                dict(vel=(math.inf, 0, 0)),
+                dict(vel=(5.0, 0.0, 0.0), target=(42, 1)),
+                dict(vel=(5.0, 0.0, 0.0), target=(1, 99)),
+            ]
 
             async def stream(kw, seconds):
                 for _ in range(int(seconds / 0.05)):
@@ -124,9 +129,26 @@ def test_nan_and_huge_setpoints_and_wrong_targets_are_refused_in_flight():
             refused = ack.result
             # also NaN/huge in a global setpoint and a global setpoint for somebody else
             for lat in (2**31 - 1, -(2**31)):
-                peer.send(M.MAVLink_set_position_target_global_int_message(
-                    0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000, lat, lat, math.nan,
-                    0, 0, 0, 0, 0, 0, 0, 0))
+                peer.send(
+                    M.MAVLink_set_position_target_global_int_message(
+                        0,
+                        1,
+                        1,
+                        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                        0b110111111000,
+                        lat,
+                        lat,
+                        math.nan,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
+                )
             await asyncio.sleep(1.0)
             now = peer.latest["LOCAL_POSITION_NED"]
             texts = [m.text for _t, m in peer.log if m.get_type() == "STATUSTEXT"]

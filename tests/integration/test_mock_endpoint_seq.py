@@ -1,4 +1,5 @@
 """The mock's MAVLink frames carry a per-link sequence number that advances by one per frame (mod 256)."""
+
 from __future__ import annotations
 
 import asyncio
@@ -28,8 +29,11 @@ def _frames(personality: str, seconds: float) -> list:
         async with mock_link(personality, seed=2) as (a, _vehicle):
             a.set_receiver(feed)
             for _ in range(int(seconds)):
-                a.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                                         0, 0, 4, 3).pack(gcs))
+                a.send(
+                    mavlink.MAVLink_heartbeat_message(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
+                    ).pack(gcs)
+                )
                 await asyncio.sleep(1.0)
 
     run(scenario(), speedup=VIRTUAL)
@@ -41,4 +45,4 @@ def test_consecutive_frames_have_increasing_sequence_numbers(autopilot):
     assert len(frames) > 300 if autopilot == "px4" else len(frames) >= 3, (autopilot, len(frames))
     seqs = [m.get_seq() for m in frames]
     assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), (autopilot, seqs[:20])
-    assert len(set(seqs)) == min(256, len(seqs))             # not all 0: wraps through every value
+    assert len(set(seqs)) == min(256, len(seqs))  # not all 0: wraps through every value

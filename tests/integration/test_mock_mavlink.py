@@ -2,6 +2,7 @@
 
 The client is `tests.support.peer.GcsPeer`, a tiny independent MAVLink client (pymavlink codec only).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -59,6 +60,7 @@ def test_px4_60s_flight_lockstep_takeoff_offboard_land():
                 while True:
                     peer.sptln(setpoint["mask"], pos=setpoint["pos"], vel=setpoint["vel"])
                     await asyncio.sleep(0.05)
+
             streamer = asyncio.ensure_future(stream())
             await asyncio.sleep(1.2)
             ack = await peer.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
@@ -67,7 +69,7 @@ def test_px4_60s_flight_lockstep_takeoff_offboard_land():
             x0 = local_pos(peer)[0]
             await asyncio.sleep(10.0)
             x1, y1, z1 = local_pos(peer)
-            assert x1 - x0 > 15.0, (x0, x1)          # 2 m/s for 10 s, minus the acceleration phase
+            assert x1 - x0 > 15.0, (x0, x1)  # 2 m/s for 10 s, minus the acceleration phase
             assert abs(y1) < 1.5 and -4.0 < z1 < -1.0
             # fly back to a position and hold there
             setpoint.update(mask=POS_ONLY, pos=(5.0, -5.0, -4.0))
@@ -126,7 +128,7 @@ def test_telemetry_rate_follows_set_message_interval():
 
     n_att, n_lpn, n_hb, n_off, dts = run(scenario(), speedup=VIRTUAL)
     assert 99 <= n_att <= 101
-    assert 290 <= n_lpn <= 310                    # PX4 ONBOARD default 30 Hz
+    assert 290 <= n_lpn <= 310  # PX4 ONBOARD default 30 Hz
     assert 9 <= n_hb <= 11
     assert n_off == 0
     assert all(96 <= d <= 104 for d in dts), dts
@@ -145,8 +147,10 @@ def test_ardupilot_sends_only_heartbeat_until_asked_then_streams_groups():
             peer.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA1, 10, 1))
             t0 = loop.time()
             await asyncio.sleep(5.0)
-            counts = {k: peer.count(k, t0, t0 + 5.0) for k in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
-                                                               "ATTITUDE", "VFR_HUD", "SYS_STATUS")}
+            counts = {
+                k: peer.count(k, t0, t0 + 5.0)
+                for k in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "SYS_STATUS")
+            }
             peer.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_ALL, 2, 1))
             t1 = loop.time()
             await asyncio.sleep(3.0)
@@ -161,8 +165,7 @@ def test_ardupilot_sends_only_heartbeat_until_asked_then_streams_groups():
     assert 19 <= counts["GLOBAL_POSITION_INT"] <= 21 and 19 <= counts["LOCAL_POSITION_NED"] <= 21
     assert 49 <= counts["ATTITUDE"] <= 51
     assert counts["VFR_HUD"] == 0 and counts["SYS_STATUS"] == 0
-    assert {"SYS_STATUS", "GPS_RAW_INT", "VFR_HUD", "SYSTEM_TIME", "BATTERY_STATUS",
-            "EKF_STATUS_REPORT"} <= all_types
+    assert {"SYS_STATUS", "GPS_RAW_INT", "VFR_HUD", "SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT"} <= all_types
 
 
 def test_timesync_answered_with_our_clock_and_mirrored_ts1():
@@ -184,7 +187,7 @@ def test_timesync_answered_with_our_clock_and_mirrored_ts1():
 
     replies, n = run(scenario(), speedup=VIRTUAL)
     assert n == 2
-    assert 2.4e9 < replies[0].tc1 < 2.6e9         # our ns clock (time since boot)
+    assert 2.4e9 < replies[0].tc1 < 2.6e9  # our ns clock (time since boot)
     assert 0.9e9 < replies[1].tc1 - replies[0].tc1 < 1.1e9
 
 
@@ -215,12 +218,14 @@ def test_param_list_complete_stable_read_and_set(autopilot):
             peer.send(M.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
             by_name = await w
             # set an integer and a float parameter with the autopilot's encoding
-            int_name = next(n for n in table.names() if table.type_of(n) != M.MAV_PARAM_TYPE_REAL32
-                            and table.spec(n).max - table.spec(n).min >= 2)
+            int_name = next(
+                n
+                for n in table.names()
+                if table.type_of(n) != M.MAV_PARAM_TYPE_REAL32 and table.spec(n).max - table.spec(n).min >= 2
+            )
             spec = table.spec(int_name)
             new_int = spec.min + 1 if table.get(int_name) != spec.min + 1 else spec.min
-            wire = (struct.unpack("<f", struct.pack("<i", int(new_int)))[0] if autopilot == "px4"
-                    else float(new_int))
+            wire = struct.unpack("<f", struct.pack("<i", int(new_int)))[0] if autopilot == "px4" else float(new_int)
             w = asyncio.ensure_future(peer.wait("PARAM_VALUE", lambda m: m.param_id == int_name, 1))
             await asyncio.sleep(0)
             peer.send(M.MAVLink_param_set_message(1, 1, int_name.encode(), wire, table.type_of(int_name)))
@@ -281,8 +286,7 @@ def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(autopilot)
             t0 = loop.time()
             out["unknown"] = await peer.command(31337, 1, 2, 3)
             out["latency"] = loop.time() - t0
-            dup = [await peer.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-                   for _ in range(2)]
+            dup = [await peer.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) for _ in range(2)]
             out["dup"] = dup
             out["version"] = peer.latest["AUTOPILOT_VERSION"]
             out["protocol_version"] = await peer.command(M.MAV_CMD_REQUEST_MESSAGE, 300)
@@ -326,8 +330,12 @@ def test_commands_acked_fast_unknown_unsupported_duplicates_tolerated(autopilot)
     assert out["home_req"].result == out["get_home"].result == M.MAV_RESULT_ACCEPTED
     assert out["home"] is not None and out["home"].latitude != 0
     assert out["set_mode"].command == (11 if autopilot == "ardupilot" else 176)
-    assert out["set_mode"].result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED,
-                                      M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED)
+    assert out["set_mode"].result in (
+        M.MAV_RESULT_ACCEPTED,
+        M.MAV_RESULT_TEMPORARILY_REJECTED,
+        M.MAV_RESULT_DENIED,
+        M.MAV_RESULT_FAILED,
+    )
 
 
 def test_link_outage_silences_both_directions_then_recovers():
@@ -366,14 +374,14 @@ def test_link_loss_and_latency_drop_and_delay_both_directions():
                     await peer.command(31337, timeout=1.0)
                     acks += 1
                     lat.append(loop.time() - t0)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     pass
             return n, acks, lat
 
     n, acks, lat = run(scenario(), speedup=VIRTUAL)
-    assert 0.6 * 50 * 20 < n < 0.8 * 50 * 20          # 30 % lost of ~1000 (the first 0.2 s are in flight)
-    assert 5 <= acks <= 17                             # each way 30 % → ~49 % round trips arrive
-    assert all(0.39 < x < 0.45 for x in lat)           # 0.2 s each way
+    assert 0.6 * 50 * 20 < n < 0.8 * 50 * 20  # 30 % lost of ~1000 (the first 0.2 s are in flight)
+    assert 5 <= acks <= 17  # each way 30 % → ~49 % round trips arrive
+    assert all(0.39 < x < 0.45 for x in lat)  # 0.2 s each way
 
 
 def test_position_held_against_wind_and_a_failed_motor_brings_it_down():
@@ -395,9 +403,9 @@ def test_position_held_against_wind_and_a_failed_motor_brings_it_down():
             return hold, tilt, crashed
 
     hold, tilt, crashed = run(scenario(), speedup=VIRTUAL)
-    assert math.hypot(hold[0], hold[1]) < 1.5          # position hold against 4 m/s wind
-    assert tilt > 0.02                                 # nose down... pitched into the wind from the north
-    assert crashed[2] > hold[2] + 1.0                  # a dead motor: it comes down
+    assert math.hypot(hold[0], hold[1]) < 1.5  # position hold against 4 m/s wind
+    assert tilt > 0.02  # nose down... pitched into the wind from the north
+    assert crashed[2] > hold[2] + 1.0  # a dead motor: it comes down
 
 
 # ---------------------------------------------------------------------------------------------------- transports
@@ -408,6 +416,7 @@ async def _udp_client(port: int):
     class P(asyncio.DatagramProtocol):
         def datagram_received(self, data, addr):
             q.put_nowait((data, addr))
+
     transport, _ = await loop.create_datagram_endpoint(P, local_addr=("127.0.0.1", port))
     return transport, q
 
@@ -424,8 +433,12 @@ def test_udpout_udpin_tcpin_and_serial_each_carry_heartbeats_and_command_acks():
         pty_master, pty_slave = os.openpty()
         tcp_port = free_port(1)
         udpin_port = free_port()
-        urls = [f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{udpin_port}", f"tcpin:127.0.0.1:{tcp_port}",
-                f"{os.ttyname(pty_slave)},57600"]
+        urls = [
+            f"udpout:127.0.0.1:{port}",
+            f"udpin:127.0.0.1:{udpin_port}",
+            f"tcpin:127.0.0.1:{tcp_port}",
+            f"{os.ttyname(pty_slave)},57600",
+        ]
         async with MockVehicle("ardupilot", urls, wake_wall_s=0.01) as vehicle:
             assert vehicle.endpoints()[2] == f"tcpin:127.0.0.1:{tcp_port}"
             # udpout
@@ -439,7 +452,7 @@ def test_udpout_udpin_tcpin_and_serial_each_carry_heartbeats_and_command_acks():
             while not w.done():
                 try:
                     d, _ = await asyncio.wait_for(q.get(), 2.0)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     break
                 peer.feed(d)
             results["udpout"] = (await w).result
@@ -463,7 +476,7 @@ def test_udpout_udpin_tcpin_and_serial_each_carry_heartbeats_and_command_acks():
                 while not fut.done():
                     try:
                         chunk = await asyncio.wait_for(r.read(4096), 3.0)
-                    except asyncio.TimeoutError:
+                    except TimeoutError:
                         break
                     p.feed(chunk)
                 results.setdefault("tcpin", []).append((await fut).autopilot)
@@ -482,7 +495,7 @@ def test_udpout_udpin_tcpin_and_serial_each_carry_heartbeats_and_command_acks():
         os.close(pty_slave)
         return results
 
-    results = run(scenario(), speedup=5.0)            # real sockets, scaled clock: heartbeats come 5x faster
+    results = run(scenario(), speedup=5.0)  # real sockets, scaled clock: heartbeats come 5x faster
     assert results["udpout"] == M.MAV_RESULT_UNSUPPORTED
     assert results["udpin"] == "HEARTBEAT"
     assert results["tcpin"] == [M.MAV_AUTOPILOT_ARDUPILOTMEGA] * 2
@@ -490,8 +503,14 @@ def test_udpout_udpin_tcpin_and_serial_each_carry_heartbeats_and_command_acks():
 
 
 def test_transport_url_errors_name_the_problem():
-    for bad in ("udpout:127.0.0.1", "tcpin:127.0.0.1:http", "udpin:nohost:14550", "tcp:127.0.0.1:5760",
-                "/dev/ttyUSB0,12345", "bogus"):
+    for bad in (
+        "udpout:127.0.0.1",
+        "tcpin:127.0.0.1:http",
+        "udpin:nohost:14550",
+        "tcp:127.0.0.1:5760",
+        "/dev/ttyUSB0,12345",
+        "bogus",
+    ):
         with pytest.raises(UserError, match="--mavlink"):
             parse_url(bad)
     assert str(parse_url("udp:127.0.0.1:14550")) == "udpin:127.0.0.1:14550"
@@ -539,4 +558,4 @@ def test_ardupilot_announces_a_moved_home():
     quiet, ack, homes, lat = run(scenario(), speedup=VIRTUAL)
     assert quiet == 0
     assert ack.result == M.MAV_RESULT_ACCEPTED
-    assert len(homes) == 1 and abs(homes[0].latitude * 1e-7 - (lat + 0.001)) < 1e-5   # float32 param
+    assert len(homes) == 1 and abs(homes[0].latitude * 1e-7 - (lat + 0.001)) < 1e-5  # float32 param

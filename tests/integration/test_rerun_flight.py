@@ -1,5 +1,6 @@
 """The Rerun and status observers riding along a real flight (`gcs.flight.build.build_flight`) against the
 in-process mock (virtual time)."""
+
 from __future__ import annotations
 
 import asyncio
@@ -10,12 +11,10 @@ import pytest
 from rich.console import Console
 
 from gcs.core import clock
-
-from gcs.sinks import status
-
-from gcs.sinks import rerun as viz
 from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
 from gcs.flight.flight import FlightConfig
+from gcs.sinks import rerun as viz
+from gcs.sinks import status
 
 runner = pytest.importorskip("sitl_mock.runner")
 rerun_chunk = pytest.importorskip("rerun.chunk")
@@ -25,12 +24,18 @@ from gcs.core.loopback import loopback_pair  # noqa: E402
 def test_flight_with_rerun_and_status_tasks(tmp_path):
     path = tmp_path / "mock_flight.rrd"
     a, b = loopback_pair()
-    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250),
-                             plain_period_s=3600)
+    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250), plain_period_s=3600)
 
     async def main():
-        config = FlightConfig(connect=a, track="line", track_dims={"length_m": 30.0}, altitude_m=5.0,
-                              speed_m_s=3.0, heartbeat_timeout_s=10, ready_timeout_s=60)
+        config = FlightConfig(
+            connect=a,
+            track="line",
+            track_dims={"length_m": 30.0},
+            altitude_m=5.0,
+            speed_m_s=3.0,
+            heartbeat_timeout_s=10,
+            ready_timeout_s=60,
+        )
         with viz.RerunSink(f"save={path}") as sink:
             async with runner.MockVehicle("px4", [b], seed=0):
                 flight = build_flight(config, tasks=[viz.flight_task(sink), status.flight_task(view)])
@@ -55,7 +60,7 @@ def test_flight_with_rerun_and_status_tasks(tmp_path):
     for needle in ("lap 1/1", "armed disarmed", "link ok"):
         assert needle in line, (needle, line)
     margin = float(re.search(r"fence margin ([\d.]+) m", line).group(1))
-    assert abs(margin - (300.0 - 30.0)) < 1.0              # 30 m north of home, 300 m cylinder
+    assert abs(margin - (300.0 - 30.0)) < 1.0  # 30 m north of home, 300 m cylinder
 
 
 def test_shared_control_flight_shows_authority_and_bci(tmp_path):
@@ -63,12 +68,11 @@ def test_shared_control_flight_shows_authority_and_bci(tmp_path):
 
     path = tmp_path / "shared.rrd"
     a, b = loopback_pair()
-    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250),
-                             plain_period_s=3600)
+    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250), plain_period_s=3600)
     dims = {"length_m": 60.0}
     seen_brain = []
 
-    async def watch(feed):          # what an operator would read off the panel during the flight
+    async def watch(feed):  # what an operator would read off the panel during the flight
         while True:
             await asyncio.sleep(0.5)
             line = view.line()
@@ -76,13 +80,25 @@ def test_shared_control_flight_shows_authority_and_bci(tmp_path):
                 seen_brain.append(line)
 
     async def main():
-        config = FlightConfig(connect=a, track="line", track_dims=dims, altitude_m=5.0, speed_m_s=3.0,
-                              control="shared", heartbeat_timeout_s=10, ready_timeout_s=60)
+        config = FlightConfig(
+            connect=a,
+            track="line",
+            track_dims=dims,
+            altitude_m=5.0,
+            speed_m_s=3.0,
+            control="shared",
+            heartbeat_timeout_s=10,
+            ready_timeout_s=60,
+        )
         bci = BciSpec(adapter=lambda ctx: registry.open_adapter("sim:accuracy=0.8,period=1.0,latency=0.3,seed=0", ctx))
         with viz.RerunSink(f"save={path}") as sink:
             async with runner.MockVehicle("px4", [b], seed=0):
-                flight = build_flight(config, SharedControlSpec("shared"), bci=bci,
-                                      tasks=[viz.flight_task(sink), status.flight_task(view), watch])
+                flight = build_flight(
+                    config,
+                    SharedControlSpec("shared"),
+                    bci=bci,
+                    tasks=[viz.flight_task(sink), status.flight_task(view), watch],
+                )
                 result = await flight.run()
         return result, sink, flight.control.controller
 
@@ -93,8 +109,8 @@ def test_shared_control_flight_shows_authority_and_bci(tmp_path):
     for chunk in rerun_chunk.RrdReader(path).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     received = law.filter.log.count("received")
-    assert received >= 10                                          # ~1 decision per second for ~20 s
-    assert rows["/plots/bci/confidence"] == received + 1           # every command (+ the series style row)
+    assert received >= 10  # ~1 decision per second for ~20 s
+    assert rows["/plots/bci/confidence"] == received + 1  # every command (+ the series style row)
     assert rows["/events/bci"] >= received
     assert rows["/events/authority"] >= 1
     assert rows["/plots/authority/alpha"] > 100

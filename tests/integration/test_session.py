@@ -1,8 +1,8 @@
 """gcs.vehicle.session + gcs.flight.streamer against a scripted autopilot on a loopback pair, in virtual time."""
+
 from __future__ import annotations
 
 import asyncio
-import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -22,11 +22,15 @@ ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
 def run_virtual(scenario, autopilot=PX4, stream=True, config=None):
     """Run `scenario(session, vehicle)` with link/session/vehicle tasks around it, on virtual time."""
+
     async def main():
-        async with fake_link(autopilot=autopilot, stream_without_request=stream) as (gcs_end, vehicle), \
-                session_on(gcs_end, config) as rig:
+        async with (
+            fake_link(autopilot=autopilot, stream_without_request=stream) as (gcs_end, vehicle),
+            session_on(gcs_end, config) as rig,
+        ):
             await rig.session.wait_heartbeat(5.0)
             return await scenario(rig.session, vehicle)
+
     return clock.run(main(), speedup=float("inf"))
 
 
@@ -57,9 +61,10 @@ def test_lost_acks_are_retried_with_confirmation_counter():
                 return mavlink.MAV_RESULT_ACCEPTED
             copies.append(msg.confirmation)
             if len(copies) < 3:
-                return None                     # "lost"
+                return None  # "lost"
             v.armed = True
             return mavlink.MAV_RESULT_ACCEPTED
+
         v.on_command = on_command
         await s.arm()
         return copies, s.commands_retried, s.armed
@@ -78,6 +83,7 @@ def test_in_progress_waits_for_the_final_ack_without_resending():
                 loop.call_later(2.5, v.ack, msg.command, mavlink.MAV_RESULT_ACCEPTED)
                 return None
             return mavlink.MAV_RESULT_ACCEPTED
+
         v.on_command = on_command
         t0 = loop.time()
         ack = await s.command(mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 0, 0, what="calibrate")
@@ -94,6 +100,7 @@ def test_denial_carries_mav_result_and_statustext_reason():
                 v.statustext("PreArm: Battery below minimum arming voltage", mavlink.MAV_SEVERITY_CRITICAL)
                 return mavlink.MAV_RESULT_FAILED
             return mavlink.MAV_RESULT_ACCEPTED
+
         v.on_command = on_command
         with pytest.raises(CommandError) as info:
             await s.arm(retry_for_s=0.0)
@@ -118,6 +125,7 @@ def test_boot_time_arming_refusals_are_retried():
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             v.armed = True
             return mavlink.MAV_RESULT_ACCEPTED
+
         v.on_command = on_command
         await s.arm(retry_for_s=10.0)
         return len(refusals), s.armed
@@ -134,9 +142,10 @@ def test_mode_change_must_show_in_heartbeat():
         def on_command(msg):
             if msg.command == mavlink.MAV_CMD_DO_SET_MODE:
                 sets.append((msg.param1, msg.param2))
-                if len(sets) >= 2:              # the first change is "overwritten at end of boot"
+                if len(sets) >= 2:  # the first change is "overwritten at end of boot"
                     v.custom_mode = int(msg.param2)
             return mavlink.MAV_RESULT_ACCEPTED
+
         v.on_command = on_command
         await s.set_mode("GUIDED")
         return sets, s.mode, s.custom_mode
@@ -163,6 +172,7 @@ def test_link_loss_reported_within_timeout_commanding_stops_and_resyncs():
         async def watch():
             async for ev in s.events.subscribe(maxsize=16):
                 events.append((ev.kind, ev.t_s))
+
         w = asyncio.create_task(watch())
         await asyncio.sleep(3.0)
         requests_before = len(v.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL))
@@ -172,7 +182,7 @@ def test_link_loss_reported_within_timeout_commanding_stops_and_resyncs():
         assert not s.link_ok
         with pytest.raises(LinkLostError):
             await s.arm()
-        await asyncio.sleep(1.4)                # a 3 s outage
+        await asyncio.sleep(1.4)  # a 3 s outage
         v.silent = False
         v.custom_mode = codec.encode_mode(codec.Autopilot.PX4, "AUTO.LOITER")
         assert await s.next_heartbeat(2.0)
@@ -197,6 +207,7 @@ def test_slow_reader_never_stalls_the_link_or_fast_readers():
                 out.append(st)
                 if delay:
                     await asyncio.sleep(delay)
+
         tasks = [asyncio.create_task(reader(fast, 0)), asyncio.create_task(reader(slow, 1.0))]
         await asyncio.sleep(5.0)
         for t in tasks:
@@ -204,7 +215,7 @@ def test_slow_reader_never_stalls_the_link_or_fast_readers():
         return len(fast), len(slow), s.state.link_age_s
 
     n_fast, n_slow, age = run_virtual(scenario)
-    assert n_fast >= 95                        # ~20 Hz position + 1 Hz heartbeat for 5 s
+    assert n_fast >= 95  # ~20 Hz position + 1 Hz heartbeat for 5 s
     assert n_slow <= 8 and age < 0.2
 
 
@@ -212,7 +223,7 @@ def test_wait_ready_names_what_is_missing():
     async def scenario(s, v):
         v.prearm_ok = False
         v.ekf_flags = mavlink.EKF_CONST_POS_MODE
-        await asyncio.sleep(1.5)                # the next SYS_STATUS / EKF_STATUS_REPORT say so
+        await asyncio.sleep(1.5)  # the next SYS_STATUS / EKF_STATUS_REPORT say so
         with pytest.raises(Exception) as info:
             await s.wait_ready(3.0)
         v.prearm_ok = True
@@ -233,20 +244,21 @@ def test_streamer_rate_yaw_and_stale_hold():
         v.pos = (0.0, 0.0, -5.0)
         streamer.enable()
         t_start = loop.time()
-        for _ in range(40):                     # a producer at 20 Hz for 2 s, moving north at 2 m/s
+        for _ in range(40):  # a producer at 20 Hz for 2 s, moving north at 2 m/s
             now = loop.time()
-            streamer.submit(Setpoint(t_s=now, pos_ned_m=(2.0 * (now - t_start), 0.0, -5.0),
-                                     vel_ned_m_s=(2.0, 0.0, 0.0)))
+            streamer.submit(
+                Setpoint(t_s=now, pos_ned_m=(2.0 * (now - t_start), 0.0, -5.0), vel_ned_m_s=(2.0, 0.0, 0.0))
+            )
             await asyncio.sleep(0.05)
         t_dead = loop.time()
         v.pos = (4.0, 0.0, -5.0)
-        await asyncio.sleep(1.5)                # the producer died
+        await asyncio.sleep(1.5)  # the producer died
         task.cancel()
         sent = [m for m in v.of_type("SET_POSITION_TARGET_LOCAL_NED")]
         return sent, t_start, t_dead, streamer
 
     sent, t_start, t_dead, streamer = run_virtual(scenario)
-    assert 68 <= len(sent) <= 72                 # 20 Hz for 3.5 s
+    assert 68 <= len(sent) <= 72  # 20 Hz for 3.5 s
     for m in sent:
         assert not m.type_mask & codec.IGNORE_YAW or not m.type_mask & codec.IGNORE_YAW_RATE
         assert m.coordinate_frame == 1
@@ -267,6 +279,7 @@ def test_streamer_budget_bounds_the_rate():
         SetpointStreamer(s, rate_hz=20.0, budget_bytes_s=100.0)
     # the whole uplink fits: setpoints (+ the share of immediate sends) after the heartbeat and commands
     from gcs.flight.streamer import IMMEDIATE_SHARE, OTHER_UPLINK_B_S, SPTLN_FRAME_BYTES
+
     rate = SetpointStreamer(s, rate_hz=50.0, budget_bytes_s=1300.0).rate_hz
     assert rate == pytest.approx((1300.0 - OTHER_UPLINK_B_S) / (SPTLN_FRAME_BYTES * (1 + IMMEDIATE_SHARE)))
     assert rate * SPTLN_FRAME_BYTES * (1 + IMMEDIATE_SHARE) + OTHER_UPLINK_B_S <= 1300.0 + 1e-9
@@ -280,7 +293,7 @@ def test_streamer_is_silent_while_the_link_is_lost():
         await asyncio.sleep(1.0)
         n0 = streamer.setpoints_sent
         v.silent = True
-        await asyncio.sleep(2.0)                    # 1.5 s to detect, then nothing
+        await asyncio.sleep(2.0)  # 1.5 s to detect, then nothing
         n1 = streamer.setpoints_sent
         await asyncio.sleep(1.0)
         n2 = streamer.setpoints_sent

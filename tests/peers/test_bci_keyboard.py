@@ -1,4 +1,5 @@
 """Keyboard surrogate through a pty: keys → intents, terminal restored, noisy mode seeded."""
+
 from __future__ import annotations
 
 import asyncio
@@ -29,11 +30,13 @@ def pty():
 
 async def collect(adapter, n, timeout=3.0):
     out = []
+
     async def go():
         async for cmd in adapter.commands():
             out.append(cmd)
             if len(out) >= n:
                 return
+
     await asyncio.wait_for(go(), timeout)
     return out
 
@@ -45,15 +48,27 @@ async def test_keys_map_to_intents_and_terminal_is_restored(pty):
     async with KeyboardAdapter(fd=slave) as kb:
         during = termios.tcgetattr(slave)
         assert not during[3] & termios.ICANON and not during[3] & termios.ECHO
-        assert during[3] & termios.ISIG                   # Ctrl-C still interrupts
-        os.write(master, b"\x1b[A\x1b[D\x1b[C\x1b[B")       # arrows
-        os.write(master, b"WaSd ?q")                        # WASD (any case), space, an unmapped key, q
-        os.write(master, b"\x1b[5~\x1b[6~zx")              # PgUp/PgDn, yaw
+        assert during[3] & termios.ISIG  # Ctrl-C still interrupts
+        os.write(master, b"\x1b[A\x1b[D\x1b[C\x1b[B")  # arrows
+        os.write(master, b"WaSd ?q")  # WASD (any case), space, an unmapped key, q
+        os.write(master, b"\x1b[5~\x1b[6~zx")  # PgUp/PgDn, yaw
         cmds = await collect(kb, 14)
     assert [c.intent for c in cmds] == [
-        Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.HOVER,
-        Intent.FORWARD, Intent.LEFT, Intent.HOVER, Intent.RIGHT, Intent.HOVER, Intent.LAND,
-        Intent.UP, Intent.DOWN, Intent.YAW_LEFT, Intent.YAW_RIGHT]
+        Intent.FORWARD,
+        Intent.LEFT,
+        Intent.RIGHT,
+        Intent.HOVER,
+        Intent.FORWARD,
+        Intent.LEFT,
+        Intent.HOVER,
+        Intent.RIGHT,
+        Intent.HOVER,
+        Intent.LAND,
+        Intent.UP,
+        Intent.DOWN,
+        Intent.YAW_LEFT,
+        Intent.YAW_RIGHT,
+    ]
     assert all(c.confidence == 1.0 and c.source == "keyboard" for c in cmds)
     assert kb.keys_ignored == 1
     assert termios.tcgetattr(slave) == before
@@ -88,7 +103,7 @@ async def test_stream_ends_when_tty_closes(pty):
         it = kb.commands()
         first = await asyncio.wait_for(anext(it), 3)
         os.close(master)
-        rest = await asyncio.wait_for(_drain(it), 3)        # ends (EOF/EIO) instead of hanging
+        rest = await asyncio.wait_for(_drain(it), 3)  # ends (EOF/EIO) instead of hanging
     assert first.intent is Intent.FORWARD and rest == []
 
 
@@ -115,11 +130,14 @@ def test_noisy_corrupts_like_a_decoder_and_is_seeded():
     assert [(x.intent, x.confidence) for x in a] == [(x.intent, x.confidence) for x in b]
     assert [x.intent for x in a] != [x.intent for x in c]
     moves = [x for k, x in enumerate(a) if k % 4 != 3]
-    wrong = sum(1 for k, x in enumerate(a) if k % 4 != 3 and x.intent != [Intent.FORWARD, Intent.LEFT, Intent.RIGHT][k % 4])
+    wrong = sum(
+        1 for k, x in enumerate(a) if k % 4 != 3 and x.intent != [Intent.FORWARD, Intent.LEFT, Intent.RIGHT][k % 4]
+    )
     assert 0.22 < wrong / len(moves) < 0.38
     assert all(x.intent is Intent.LAND and x.confidence == 1.0 for k, x in enumerate(a) if k % 4 == 3)
-    assert all(x.intent in (Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.UP, Intent.DOWN, Intent.HOVER)
-               for x in moves)
+    assert all(
+        x.intent in (Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.UP, Intent.DOWN, Intent.HOVER) for x in moves
+    )
     assert all(0.0 < x.confidence < 1.0 for x in moves)
     # the simulated operator's decoder model: class probabilities over the default vocabulary, argmax = decoded
     for x in moves:
@@ -152,8 +170,10 @@ def test_split_keys_keeps_incomplete_tail():
     assert split_keys(b"\x1bx") == ([b"x"], b"")
 
 
-@pytest.mark.parametrize("spec, msg", [("keyboard:noisy=2", "noisy"), ("keyboard:tty=/nonexistent/tty", "tty"),
-                                       ("keyboard:speed=3", "speed")])
+@pytest.mark.parametrize(
+    "spec, msg",
+    [("keyboard:noisy=2", "noisy"), ("keyboard:tty=/nonexistent/tty", "tty"), ("keyboard:speed=3", "speed")],
+)
 def test_bad_keyboard_specs_are_user_errors_naming_the_option(spec, msg):
     with pytest.raises(UserError, match=msg):
         open_adapter(spec)

@@ -1,4 +1,5 @@
 """LSL adapter against real pylsl outlets in other processes: markers, probabilities, codes, loss, recovery."""
+
 from __future__ import annotations
 
 import asyncio
@@ -24,8 +25,12 @@ OUTLET = Path(__file__).resolve().parents[1] / "data" / "bci" / "lsl_outlet.py"
 
 async def start_outlet(kind: str, name: str, source_id: str, labels: str, period: float = 0.05) -> subprocess.Popen:
     """An outlet process that has said "ready" (stop it with `stop`; ended here if it never does)."""
-    proc = subprocess.Popen([sys.executable, str(OUTLET), kind, name, source_id, labels, str(period)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, str(OUTLET), kind, name, source_id, labels, str(period)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     try:
         line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 10)
         assert line.strip() == "ready"
@@ -47,11 +52,13 @@ def unique() -> tuple[str, str]:
 
 async def take(adapter, n: int, timeout: float = 5.0):
     out = []
+
     async def run():
         async for cmd in adapter.commands():
             out.append(cmd)
             if len(out) >= n:
                 return
+
     await asyncio.wait_for(run(), timeout)
     return out
 
@@ -73,7 +80,7 @@ async def test_string_markers_yield_intents_on_session_clock():
         assert all(c.confidence == 1.0 for c in cmds if c.intent is not Intent.RIGHT)
         for c in cmds:
             assert c.source == "lsl" and c.raw_timestamp is not None and math.isfinite(c.clock_offset_s)
-            assert abs(c.clock_offset_s) < 0.1           # same machine: tiny correction
+            assert abs(c.clock_offset_s) < 0.1  # same machine: tiny correction
             assert now - 2.0 < c.t_s <= now
         assert all(b.t_s >= a.t_s - 0.01 for a, b in zip(cmds, cmds[1:]))
         assert adapter.unknown >= 1 and shared.count("dropped", "unknown_label") == adapter.unknown
@@ -116,13 +123,15 @@ async def test_integer_codes_mapped_by_table():
     proc = await start_outlet("codes", name, sid, "769,770,99,1")
     try:
         # two inlets on one outlet: the default table, and a replacement table from the spec
-        async with open_adapter(f"lsl:name={name},timeout=5") as default, \
-                open_adapter(f"lsl:name={name},map=99:up+1:down,timeout=5") as custom:
+        async with (
+            open_adapter(f"lsl:name={name},timeout=5") as default,
+            open_adapter(f"lsl:name={name},map=99:up+1:down,timeout=5") as custom,
+        ):
             cmds, mapped = await asyncio.gather(take(default, 6), take(custom, 4))
         assert {c.intent for c in cmds} == {Intent.LEFT, Intent.RIGHT, Intent.FORWARD}
-        assert default.unknown >= 1                       # 99 is not in the default table
+        assert default.unknown >= 1  # 99 is not in the default table
         assert {c.intent for c in mapped} == {Intent.UP, Intent.DOWN}
-        assert custom.unknown >= 2                        # 769/770 are not in the replacement table
+        assert custom.unknown >= 2  # 769/770 are not in the replacement table
     finally:
         stop(proc)
 
@@ -134,9 +143,11 @@ async def test_stream_loss_detected_and_recovered():
     filt = CommandFilter(max_age_s=0.5)
     try:
         async with open_adapter(f"lsl:name={name},source_id={sid},timeout=5") as adapter:
+
             async def pump():
                 async for cmd in adapter.commands():
                     filt.push(cmd, loop.time())
+
             task = asyncio.create_task(pump())
             try:
                 await asyncio.sleep(0.5)
@@ -150,7 +161,7 @@ async def test_stream_loss_detected_and_recovered():
                 assert any(e.kind == "lost" for e in adapter.events)
                 assert adapter.log.count("stream", "lost") == 1
                 await asyncio.sleep(0.6)
-                assert filt.current(loop.time()) is None      # stale: no command
+                assert filt.current(loop.time()) is None  # stale: no command
                 proc = await start_outlet("markers", name, sid, "left")
                 for _ in range(100):
                     cur = filt.current(loop.time())
@@ -174,14 +185,17 @@ async def test_no_stream_fails_within_timeout():
     assert adapter._thread is None
 
 
-@pytest.mark.parametrize("spec, field", [
-    ("lsl:", "at least one of"),
-    ("lsl:name=x,timeout=-1", "timeout"),
-    ("lsl:name=x,classes=left+jump", "classes"),
-    ("lsl:name=x,map=abc:left", "map"),
-    ("lsl:name=x,colour=red", "colour"),
-    ("lsl:name=it's", "name"),
-])
+@pytest.mark.parametrize(
+    "spec, field",
+    [
+        ("lsl:", "at least one of"),
+        ("lsl:name=x,timeout=-1", "timeout"),
+        ("lsl:name=x,classes=left+jump", "classes"),
+        ("lsl:name=x,map=abc:left", "map"),
+        ("lsl:name=x,colour=red", "colour"),
+        ("lsl:name=it's", "name"),
+    ],
+)
 def test_bad_lsl_specs_are_user_errors_naming_the_field(spec, field):
     with pytest.raises(UserError, match=field):
         open_adapter(spec)
@@ -235,7 +249,7 @@ async def test_stamps_off_lsls_clock_are_timed_by_arrival_and_reported():
         async with adapter:
             cmds = await take(adapter, 4)
             now = asyncio.get_running_loop().time()
-        assert all(now - 1.0 < c.t_s <= now for c in cmds)          # arrival time, not 1.7e18 s of "age"
+        assert all(now - 1.0 < c.t_s <= now for c in cmds)  # arrival time, not 1.7e18 s of "age"
         assert [e.kind for e in adapter.events].count("clock") == 1
         assert "off LSL's clock" in next(e.detail for e in adapter.events if e.kind == "clock")
     finally:

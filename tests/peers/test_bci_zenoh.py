@@ -1,4 +1,5 @@
 """Zenoh adapter against publishers in other processes over a loopback tcp endpoint (no multicast)."""
+
 from __future__ import annotations
 
 import asyncio
@@ -32,11 +33,13 @@ def key() -> str:
 
 async def collect(adapter, n, timeout=15.0):
     out = []
+
     async def go():
         async for cmd in adapter.commands():
             out.append(cmd)
             if len(out) >= n:
                 return
+
     await asyncio.wait_for(go(), timeout)
     return out
 
@@ -45,9 +48,27 @@ async def test_bci_publish_cli_from_replay_reaches_adapter():
     port, k = free_port(socket.SOCK_STREAM), key()
     endpoint = f"tcp/127.0.0.1:{port}"
     expected = [e.intent for e in load(DEMO).entries]
-    with spawned([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint,
-                  "--from-replay", str(DEMO), "--speed", "20", "--wait", "15"],
-                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
+    with spawned(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "bci-publish",
+            k,
+            "--listen",
+            endpoint,
+            "--from-replay",
+            str(DEMO),
+            "--speed",
+            "20",
+            "--wait",
+            "15",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    ) as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
             cmds = await collect(zen, len(expected))
             loop = asyncio.get_running_loop()
@@ -68,18 +89,23 @@ async def test_malformed_payloads_dropped_and_counted():
         json.dumps({"label": "left", "confidence": 0.8}).encode(),
         b"\xff\xfe\x00junk",
         b"{not json",
-        json.dumps({"label": "jump", "confidence": 0.5}).encode(),        # unknown label
-        json.dumps({"label": "left", "confidence": 1.7}).encode(),        # out of range
+        json.dumps({"label": "jump", "confidence": 0.5}).encode(),  # unknown label
+        json.dumps({"label": "left", "confidence": 1.7}).encode(),  # out of range
         json.dumps([1, 2, 3]).encode(),
         json.dumps({"label": "up", "confidence": 0.9, "version": 2}).encode(),
         json.dumps({"label": "right", "probabilities": {"right": 0.9, "left": 0.5}}).encode(),
         encode("forward", 0.9, {"forward": 0.9, "hover": 0.1}),
     ]
-    with spawned([sys.executable, str(RAW_PUB), endpoint, k, *[p.hex() for p in payloads]],
-                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
+    with spawned(
+        [sys.executable, str(RAW_PUB), endpoint, k, *[p.hex() for p in payloads]],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    ) as proc:
         async with ZenohAdapter(k, connect=(endpoint,)) as zen:
             cmds = await collect(zen, 2)
-            for _ in range(20):                       # the bad ones arrived in between; let counters settle
+            for _ in range(20):  # the bad ones arrived in between; let counters settle
                 if zen.received >= len(payloads):
                     break
                 await asyncio.sleep(0.05)
@@ -94,11 +120,19 @@ async def test_malformed_payloads_dropped_and_counted():
 async def test_bci_publish_sends_stdin_lines_and_skips_bad_ones():
     port, k = free_port(socket.SOCK_STREAM), key()
     endpoint = f"tcp/127.0.0.1:{port}"
-    with spawned([sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint, "--wait", "15"],
-                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
+    with spawned(
+        [sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint, "--wait", "15"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    ) as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
-            lines = ("hover 0.75\n# a comment\njump 0.5\nleft\n"
-                     '{"label": "up", "confidence": 0.6, "probabilities": {"up": 0.6, "down": 0.4}}\n')
+            lines = (
+                "hover 0.75\n# a comment\njump 0.5\nleft\n"
+                '{"label": "up", "confidence": 0.6, "probabilities": {"up": 0.6, "down": 0.4}}\n'
+            )
             out, err = await asyncio.to_thread(finish, proc, 30, lines)
             cmds = await collect(zen, 3)
     assert proc.returncode == 0, err
@@ -107,13 +141,16 @@ async def test_bci_publish_sends_stdin_lines_and_skips_bad_ones():
     assert cmds[2].probabilities == (("up", 0.6), ("down", 0.4))
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["bci-publish", "a//b", "--label", "left"], "key expression"),
-    (["bci-publish", "k", "--connect", "127.0.0.1:7447", "--label", "left"], "--connect"),
-    (["bci-publish", "k", "--label", "jump"], "--label"),
-    (["bci-publish", "k", "--label", "left", "--confidence", "3"], "--confidence"),
-    (["bci-publish", "k", "--from-replay", "tests/data/replay_bad/nan_confidence.csv"], "nan_confidence.csv:3"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["bci-publish", "a//b", "--label", "left"], "key expression"),
+        (["bci-publish", "k", "--connect", "127.0.0.1:7447", "--label", "left"], "--connect"),
+        (["bci-publish", "k", "--label", "jump"], "--label"),
+        (["bci-publish", "k", "--label", "left", "--confidence", "3"], "--confidence"),
+        (["bci-publish", "k", "--from-replay", "tests/data/replay_bad/nan_confidence.csv"], "nan_confidence.csv:3"),
+    ],
+)
 def test_bci_publish_bad_input_exits_2(argv, msg):
     proc = subprocess.run([sys.executable, "-m", "gcs", *argv], capture_output=True, text=True, cwd=ROOT, timeout=30)
     assert proc.returncode == 2
@@ -121,13 +158,16 @@ def test_bci_publish_bad_input_exits_2(argv, msg):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("spec, msg", [
-    ("zenoh:", "KEYEXPR"),
-    ("zenoh:a//b", "key expression"),
-    ("zenoh:k,connect=localhost", "PROTO/HOST:PORT"),
-    ("zenoh:k,connect=tcp/127.0.0.1:99999", "PROTO/HOST:PORT"),
-    ("zenoh:k,mode=client", "mode"),
-])
+@pytest.mark.parametrize(
+    "spec, msg",
+    [
+        ("zenoh:", "KEYEXPR"),
+        ("zenoh:a//b", "key expression"),
+        ("zenoh:k,connect=localhost", "PROTO/HOST:PORT"),
+        ("zenoh:k,connect=tcp/127.0.0.1:99999", "PROTO/HOST:PORT"),
+        ("zenoh:k,mode=client", "mode"),
+    ],
+)
 def test_bad_zenoh_specs_are_user_errors_naming_the_field(spec, msg):
     with pytest.raises(UserError, match=msg):
         open_adapter(spec)
@@ -146,4 +186,9 @@ def test_zenoh_spec_connects_to_the_local_router_or_the_context_endpoint_by_defa
 def test_payload_schema_round_trip():
     d = decode_payload(encode("left", 0.6, {"left": 0.6, "right": 0.4}, t_s=12.5))
     e = d["entry"]
-    assert (e.intent, e.confidence, e.probabilities, d["raw_t"]) == (Intent.LEFT, 0.6, (("left", 0.6), ("right", 0.4)), 12.5)
+    assert (e.intent, e.confidence, e.probabilities, d["raw_t"]) == (
+        Intent.LEFT,
+        0.6,
+        (("left", 0.6), ("right", 0.4)),
+        12.5,
+    )

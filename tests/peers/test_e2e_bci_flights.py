@@ -7,6 +7,7 @@ live sources that run in other processes or threads (pylsl outlets, a zenoh publ
 Each test asserts that the vehicle did what the commands asked (moved along / turned the right way, or the
 arbiter gave the brain authority while its commands were fresh).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -18,23 +19,24 @@ import sys
 import textwrap
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 
 from bci_adapters.replay import CSV_HEADER
-from gcs.core import clock
 from gcs.app.cli import build_parser
 from gcs.app.fly import build_prepared, fly_prepared, prepare
+from gcs.core import clock
 from gcs.core.loopback import loopback_pair
 from sitl_mock.runner import MockVehicle
 from tests.support.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 VIRTUAL = float("inf")
-LIVE_SPEEDUP = 5.0            # live sources: session time runs 5x wall time (a 40 s flight in ~8 s wall)
+LIVE_SPEEDUP = 5.0  # live sources: session time runs 5x wall time (a 40 s flight in ~8 s wall)
 
 
 @dataclass
@@ -45,7 +47,7 @@ class Sample:
     yaw_rad: float
     holder: str | None
     alpha: float | None
-    bci: str | None          # the hygiene filter's current (fresh) command intent, None if stale/none
+    bci: str | None  # the hygiene filter's current (fresh) command intent, None if stale/none
 
 
 @dataclass
@@ -72,8 +74,9 @@ def fly_args(*argv: str):  # type: ignore[no-untyped-def]
     return build_parser().parse_args(["fly", "--connect", "udpin:127.0.0.1:1", *argv])
 
 
-def run_flight(argv: list[str], speedup: float, on_sample: Callable[[Sample], None] | None = None,
-               seed: int = 0) -> Run:
+def run_flight(
+    argv: list[str], speedup: float, on_sample: Callable[[Sample], None] | None = None, seed: int = 0
+) -> Run:
     """Validate `argv` like `brainpilot fly`, then fly the mock in-process; sample the flight's topics every
     0.1 s (an observer task of the flight)."""
     prep = prepare(fly_args(*argv))
@@ -93,11 +96,17 @@ def run_flight(argv: list[str], speedup: float, on_sample: Callable[[Sample], No
                 st = feed.vehicle.latest()
                 step = feed.control.latest()
                 auth = step.authority if step is not None else None
-                cur = step.bci if step is not None else None    # the filter's current command at that step
+                cur = step.bci if step is not None else None  # the filter's current command at that step
                 if st is not None:
-                    s = Sample(now, str(feed.phase.latest()), tuple(st.pos_ned_m), st.yaw_rad,
-                               auth.holder if auth is not None else None, auth.alpha if auth is not None else None,
-                               cur.intent.value if cur is not None else None)
+                    s = Sample(
+                        now,
+                        str(feed.phase.latest()),
+                        tuple(st.pos_ned_m),
+                        st.yaw_rad,
+                        auth.holder if auth is not None else None,
+                        auth.alpha if auth is not None else None,
+                        cur.intent.value if cur is not None else None,
+                    )
                     run.samples.append(s)
                     if on_sample is not None:
                         on_sample(s)
@@ -129,8 +138,9 @@ def write_replay(path: Path, rows: list[tuple[float, str, float]]) -> Path:
     return path
 
 
-def forward_then_right(t_forward: tuple[float, float], t_right: tuple[float, float], period: float = 0.5
-                       ) -> list[tuple[float, str, float]]:
+def forward_then_right(
+    t_forward: tuple[float, float], t_right: tuple[float, float], period: float = 0.5
+) -> list[tuple[float, str, float]]:
     rows = []
     t = t_forward[0]
     while t < t_forward[1]:
@@ -152,34 +162,38 @@ def assert_forward_then_right(run: Run, t_fwd_end: float, t_right_end: float) ->
     dn1, de1 = displacement(start, mid)
     dn2, de2 = displacement(mid, end)
     turn_deg = math.degrees(math.atan2(math.sin(end.yaw_rad - mid.yaw_rad), math.cos(end.yaw_rad - mid.yaw_rad)))
-    figures = {"forward_leg_m": (round(dn1, 1), round(de1, 1)), "right_leg_m": (round(dn2, 1), round(de2, 1)),
-               "yaw_turn_deg": round(turn_deg, 1), "yaw0_deg": round(math.degrees(start.yaw_rad), 1)}
-    assert abs(start.yaw_rad) < math.radians(15), figures          # the mock takes off facing north
-    assert dn1 > 8.0 and abs(de1) < 0.35 * dn1, figures              # 'forward': north
-    assert 30.0 < turn_deg < 135.0, figures                           # 'right': clockwise
-    assert de2 > 4.0, figures                                         # ... and it moved east
+    figures = {
+        "forward_leg_m": (round(dn1, 1), round(de1, 1)),
+        "right_leg_m": (round(dn2, 1), round(de2, 1)),
+        "yaw_turn_deg": round(turn_deg, 1),
+        "yaw0_deg": round(math.degrees(start.yaw_rad), 1),
+    }
+    assert abs(start.yaw_rad) < math.radians(15), figures  # the mock takes off facing north
+    assert dn1 > 8.0 and abs(de1) < 0.35 * dn1, figures  # 'forward': north
+    assert 30.0 < turn_deg < 135.0, figures  # 'right': clockwise
+    assert de2 > 4.0, figures  # ... and it moved east
     return figures
 
 
 # ------------------------------------------------------------------------------------------ (b) replay
 
+
 def test_brain_replay_forward_then_right_moves_north_then_turns_east(tmp_path):
     path = write_replay(tmp_path / "fr.csv", forward_then_right((0.0, 8.0), (8.0, 16.0)))
     wall = time.perf_counter()
-    run = run_flight(["--control", "brain", "--bci", f"replay:{path}", "--track", "hover", "--duration", "20"],
-                     VIRTUAL)
+    run = run_flight(["--control", "brain", "--bci", f"replay:{path}", "--track", "hover", "--duration", "20"], VIRTUAL)
     wall = time.perf_counter() - wall
     assert run.result.completed, run.result.exit_reason
     figures = assert_forward_then_right(run, 9.0, 20.0)
     assert run.summary["bci_commands_received"] == 32
-    assert run.summary["bci_authority_fraction"] > 0.9           # brain mode: the brain has it all
+    assert run.summary["bci_authority_fraction"] > 0.9  # brain mode: the brain has it all
     print(f"replay brain: {figures} wall {wall:.1f} s")
 
 
 def test_shared_replay_gives_the_brain_authority_while_commands_are_fresh(tmp_path):
     # 'forward' agrees with the runway's first straight (north): the arbiter may hand over to the brain;
     # once the commands stop they go stale (1 s) and the assistant takes over again
-    rows = [(round(0.5 * i, 3), "forward", 0.9) for i in range(2, 30)]          # t = 1.0 .. 14.5 s
+    rows = [(round(0.5 * i, 3), "forward", 0.9) for i in range(2, 30)]  # t = 1.0 .. 14.5 s
     path = write_replay(tmp_path / "fwd.csv", rows)
     run = run_flight(["--control", "shared", "--bci", f"replay:{path}", "--duration", "25"], VIRTUAL)
     assert run.result.completed, run.result.exit_reason
@@ -189,16 +203,18 @@ def test_shared_replay_gives_the_brain_authority_while_commands_are_fresh(tmp_pa
     after = [s for s in track if s.t_s - t0 >= 17.0]
     brain_fresh = sum(s.holder == "brain" for s in fresh) / len(fresh)
     brain_after = sum(s.holder == "brain" for s in after) / len(after)
-    assert all(s.bci == "forward" for s in fresh[5:])                 # the commands were current
+    assert all(s.bci == "forward" for s in fresh[5:])  # the commands were current
     assert brain_fresh > 0.5, brain_fresh
     assert brain_after == 0.0 and all(s.bci is None for s in after)
-    assert run.summary["switches"] >= 2                               # to the brain and back
+    assert run.summary["switches"] >= 2  # to the brain and back
     assert 0.1 < run.summary["bci_authority_fraction"] < 0.9
     # the brain's 'forward' flew north along the straight: progress, not a drift off the track
     dn, de = displacement(fresh[0], fresh[-1])
     assert dn > 25.0 and abs(de) < 5.0, (dn, de)
-    print(f"shared replay: brain held {brain_fresh:.0%} while fresh, 0% after; {run.summary['switches']} "
-          f"switches; moved {dn:.1f} m N, {de:.1f} m E while fresh")
+    print(
+        f"shared replay: brain held {brain_fresh:.0%} while fresh, 0% after; {run.summary['switches']} "
+        f"switches; moved {dn:.1f} m N, {de:.1f} m E while fresh"
+    )
 
 
 def _setpoint_key(sp: Any) -> tuple:
@@ -208,19 +224,34 @@ def _setpoint_key(sp: Any) -> tuple:
         if isinstance(v, (tuple, list)):
             return tuple(r(x) for x in v)
         return round(float(v), 9)
+
     return (r(sp.t_s), r(sp.pos_ned_m), r(sp.vel_ned_m_s), r(sp.acc_ned_m_s2), r(sp.yaw_rad), r(sp.yaw_rate_rad_s))
 
 
 def _command_log(run: Run) -> list[tuple]:
-    return [(round(e.t_s, 9), e.action, e.reason, e.label, round(float(e.confidence or 0.0), 12))
-            for e in run.law.filter.log.entries]
+    return [
+        (round(e.t_s, 9), e.action, e.reason, e.label, round(float(e.confidence or 0.0), 12))
+        for e in run.law.filter.log.entries
+    ]
 
 
 def test_record_then_replay_reproduces_the_setpoint_sequence(tmp_path):
     """--record a live source, then fly the recording: the same commands at the same times, the same setpoints."""
     rec = tmp_path / "session.jsonl"
-    live = run_flight(["--control", "shared", "--bci", "sim:accuracy=0.7,period=1.0,latency=0.3,seed=3",
-                       "--record", str(rec), "--duration", "20"], VIRTUAL, seed=1)
+    live = run_flight(
+        [
+            "--control",
+            "shared",
+            "--bci",
+            "sim:accuracy=0.7,period=1.0,latency=0.3,seed=3",
+            "--record",
+            str(rec),
+            "--duration",
+            "20",
+        ],
+        VIRTUAL,
+        seed=1,
+    )
     assert live.result.completed, live.result.exit_reason
     assert live.summary["bci_commands_received"] >= 15
     lines = rec.read_text().splitlines()
@@ -245,21 +276,24 @@ def test_record_then_replay_reproduces_the_setpoint_sequence(tmp_path):
     assert end_gap < 0.1, end_gap
     # a recording of a recording is bit-identical: same source kind, same ordering
     rec2 = tmp_path / "again.csv"
-    third = run_flight(["--control", "shared", "--bci", f"replay:{rec}", "--record", str(rec2), "--duration", "20"],
-                       VIRTUAL, seed=1)
+    third = run_flight(
+        ["--control", "shared", "--bci", f"replay:{rec}", "--record", str(rec2), "--duration", "20"], VIRTUAL, seed=1
+    )
     fourth = run_flight(["--control", "shared", "--bci", f"replay:{rec2}", "--duration", "20"], VIRTUAL, seed=1)
     keys3 = [_setpoint_key(sp) for sp in third.setpoints]
     keys4 = [_setpoint_key(sp) for sp in fourth.setpoints]
     assert keys3 == keys4 and len(keys3) > 300
-    print(f"record/replay: {len(common)}/{len(a)} setpoints at the same stamps, |dv| median {median:.1g} "
-          f"p95 {p95:.2g} max {worst:.2g} m/s, "
-          f"end gap {end_gap:.3f} m; csv re-record: {len(keys3)} identical setpoints; "
-          f"{live.summary['bci_commands_received']} commands, {live.summary['switches']} switches")
+    print(
+        f"record/replay: {len(common)}/{len(a)} setpoints at the same stamps, |dv| median {median:.1g} "
+        f"p95 {p95:.2g} max {worst:.2g} m/s, "
+        f"end gap {end_gap:.3f} m; csv re-record: {len(keys3)} identical setpoints; "
+        f"{live.summary['bci_commands_received']} commands, {live.summary['switches']} switches"
+    )
 
 
 # ------------------------------------------------------------------------------ (a) pylsl outlets
 
-OUTLET_SCRIPT = textwrap.dedent('''
+OUTLET_SCRIPT = textwrap.dedent("""
     import sys, time
     import pylsl
     kind, name, sid, schedule, period, start = sys.argv[1:7]
@@ -288,19 +322,40 @@ OUTLET_SCRIPT = textwrap.dedent('''
     print("done", flush=True)
     while True:
         time.sleep(1.0)
-''')
+""")
 
 
 class Outlet:
     """A pylsl outlet in its own process playing `schedule` [(label, session seconds)] once told "go"."""
 
-    def __init__(self, kind: str, name: str, sid: str, schedule: list[tuple[str, float]], speedup: float,
-                 period_s: float = 0.5, wait: bool = True) -> None:
+    def __init__(
+        self,
+        kind: str,
+        name: str,
+        sid: str,
+        schedule: list[tuple[str, float]],
+        speedup: float,
+        period_s: float = 0.5,
+        wait: bool = True,
+    ) -> None:
         sched = ",".join(f"{lab}:{dur / speedup:.3f}" for lab, dur in schedule)
-        self.proc = subprocess.Popen([sys.executable, "-c", OUTLET_SCRIPT, kind, name, sid, sched,
-                                      f"{period_s / speedup:.4f}", "wait" if wait else "now"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                     text=True)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                OUTLET_SCRIPT,
+                kind,
+                name,
+                sid,
+                sched,
+                f"{period_s / speedup:.4f}",
+                "wait" if wait else "now",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
         line = self.proc.stdout.readline()
         if line.strip() != "ready":
             self.stop()
@@ -333,16 +388,29 @@ def test_brain_flight_from_a_pylsl_outlet_in_another_process(kind):
     outlet = Outlet(kind, name, sid, [("forward", 8.0), ("right", 8.0)], LIVE_SPEEDUP)
     wall = time.perf_counter()
     try:
-        run = run_flight(["--control", "brain", "--bci", f"lsl:name={name},source_id={sid},timeout=10",
-                          "--track", "hover", "--duration", "20", "--speedup", str(LIVE_SPEEDUP)], LIVE_SPEEDUP,
-                         on_sample=lambda s: outlet.go() if s.phase == "track" else None)
+        run = run_flight(
+            [
+                "--control",
+                "brain",
+                "--bci",
+                f"lsl:name={name},source_id={sid},timeout=10",
+                "--track",
+                "hover",
+                "--duration",
+                "20",
+                "--speedup",
+                str(LIVE_SPEEDUP),
+            ],
+            LIVE_SPEEDUP,
+            on_sample=lambda s: outlet.go() if s.phase == "track" else None,
+        )
     finally:
         outlet.stop()
     wall = time.perf_counter() - wall
     assert run.result.completed, run.result.exit_reason
     figures = assert_forward_then_right(run, 9.0, 20.0)
     received = run.summary["bci_commands_received"]
-    assert received >= 20, received                       # ~32 sent at 2 Hz session time
+    assert received >= 20, received  # ~32 sent at 2 Hz session time
     assert run.summary["bci_hygiene"].get("dropped", 0) <= 3, run.summary["bci_hygiene"]
     print(f"lsl {kind} brain: {figures}, {received} commands, wall {wall:.1f} s")
 
@@ -365,19 +433,32 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
         outlet.go()
         t = s.t_s - events["track"]
         if "killed" not in events and t >= 8.0:
-            assert s.holder == "brain" and s.bci == "forward", s      # brain in control before the kill
+            assert s.holder == "brain" and s.bci == "forward", s  # brain in control before the kill
             outlet.stop()
             events["killed"] = s.t_s
         if "killed" in events and "restart_requested" not in events and t >= 14.0:
             events["restart_requested"] = s.t_s
             import threading
+
             threading.Thread(target=restart, daemon=True).start()  # don't stall the loop on process start
 
     caplog.set_level(logging.INFO)
     wall = time.perf_counter()
     try:
-        run = run_flight(["--control", "shared", "--bci", f"lsl:name={name},source_id={sid},timeout=10",
-                          "--duration", "40", "--speedup", str(speedup)], speedup, on_sample=on_sample)
+        run = run_flight(
+            [
+                "--control",
+                "shared",
+                "--bci",
+                f"lsl:name={name},source_id={sid},timeout=10",
+                "--duration",
+                "40",
+                "--speedup",
+                str(speedup),
+            ],
+            speedup,
+            on_sample=on_sample,
+        )
     finally:
         for o in outlets:
             o.stop()
@@ -392,11 +473,10 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     arbiter_stale = run.prep.config.control.switching.score.stale_s
     stale = next(s for s in after_kill if s.bci is None)
     handed = next(s for s in after_kill if s.holder == "assistant")
-    last_cmd = max(e.t_s for e in run.law.filter.log.entries
-                   if e.action == "accepted" and e.t_s <= stale.t_s)
-    assert last_cmd <= killed + 0.5                      # nothing new arrived once the outlet was gone
-    assert stale.t_s - last_cmd <= max_age + 0.3, (stale.t_s - last_cmd)
-    assert arbiter_stale - 0.2 <= handed.t_s - last_cmd <= arbiter_stale + 0.3, (handed.t_s - last_cmd)
+    last_cmd = max(e.t_s for e in run.law.filter.log.entries if e.action == "accepted" and e.t_s <= stale.t_s)
+    assert last_cmd <= killed + 0.5  # nothing new arrived once the outlet was gone
+    assert stale.t_s - last_cmd <= max_age + 0.3, stale.t_s - last_cmd
+    assert arbiter_stale - 0.2 <= handed.t_s - last_cmd <= arbiter_stale + 0.3, handed.t_s - last_cmd
     assert handed.bci is None
     log_text = caplog.text
     assert "authority -> assistant" in log_text
@@ -408,19 +488,28 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
     assert brain_again is not None
     assert run.flight.bci.adapter.losses >= 1 and run.flight.bci.adapter.connections >= 2
     assert "lsl stream lost" in log_text
-    print(f"lsl kill/restart: stale {stale.t_s - last_cmd:.2f} s after the last command (max age {max_age:g} s), "
-          f"assistant {handed.t_s - last_cmd:.2f} s after it (arbiter stale age {arbiter_stale:g} s), "
-          f"brain input back {back.t_s - restarted:.1f} s after the restart, brain authority again at "
-          f"+{brain_again.t_s - restarted:.1f} s; wall {wall:.1f} s")
+    print(
+        f"lsl kill/restart: stale {stale.t_s - last_cmd:.2f} s after the last command (max age {max_age:g} s), "
+        f"assistant {handed.t_s - last_cmd:.2f} s after it (arbiter stale age {arbiter_stale:g} s), "
+        f"brain input back {back.t_s - restarted:.1f} s after the restart, brain authority again at "
+        f"+{brain_again.t_s - restarted:.1f} s; wall {wall:.1f} s"
+    )
 
 
 # ------------------------------------------------------------------ (c) keyboard on a pty, (d) zenoh
 
+
 class Feeder:
     """Once `go()` is called, a thread calls `send(item)` every `period_s` (session time) per schedule."""
 
-    def __init__(self, send: Callable[[str], None], schedule: list[tuple[str, float]], speedup: float,
-                 period_s: float = 0.5, then: list[str] = ()) -> None:
+    def __init__(
+        self,
+        send: Callable[[str], None],
+        schedule: list[tuple[str, float]],
+        speedup: float,
+        period_s: float = 0.5,
+        then: list[str] = (),
+    ) -> None:
         import threading
 
         self.send, self.schedule, self.speedup, self.period_s, self.then = send, schedule, speedup, period_s, then
@@ -473,8 +562,11 @@ def test_shared_flight_from_the_keyboard_through_a_pty_and_q_lands():
 
     wall = time.perf_counter()
     try:
-        run = run_flight(["--control", "shared", "--bci", f"keyboard:tty={path}", "--duration", "60",
-                          "--speedup", str(speedup)], speedup, on_sample=on_sample)
+        run = run_flight(
+            ["--control", "shared", "--bci", f"keyboard:tty={path}", "--duration", "60", "--speedup", str(speedup)],
+            speedup,
+            on_sample=on_sample,
+        )
     finally:
         feeder.stop()
         os.close(master)
@@ -489,11 +581,13 @@ def test_shared_flight_from_the_keyboard_through_a_pty_and_q_lands():
     assert brain > 0.4 and all(s.bci == "forward" for s in pressing[3:]), brain
     quiet = [s for s in track if s.t_s - t0 >= 13.5]
     assert quiet and all(s.holder == "assistant" for s in quiet)
-    assert 16.0 <= r.duration_s <= 17.5, (r.duration_s, marks)       # q typed 16 s into the track
+    assert 16.0 <= r.duration_s <= 17.5, (r.duration_s, marks)  # q typed 16 s into the track
     assert run.samples[-1].phase in ("landing", "landed")
     assert run.law.filter.log.count("accepted", "land") == 1
-    print(f"keyboard shared: brain held {brain:.0%} while 'w' was pressed, assistant after; 'q' at "
-          f"{r.duration_s:.1f} s on the track -> {r.exit_reason}; wall {wall:.1f} s")
+    print(
+        f"keyboard shared: brain held {brain:.0%} while 'w' was pressed, assistant after; 'q' at "
+        f"{r.duration_s:.1f} s on the track -> {r.exit_reason}; wall {wall:.1f} s"
+    )
 
 
 def _vehicle_config(tmp_path: Path, name: str) -> Path:
@@ -506,9 +600,13 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
     port = free_port(__import__("socket").SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{port}"
     key = f"brainpilot/e2e/{uuid.uuid4().hex[:8]}"
-    pub = subprocess.Popen([str(Path(sys.executable).parent / "brainpilot"), "bci-publish", key, "--listen",
-                            endpoint, "--wait", "30"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, text=True)
+    pub = subprocess.Popen(
+        [str(Path(sys.executable).parent / "brainpilot"), "bci-publish", key, "--listen", endpoint, "--wait", "30"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
     def send(label: str) -> None:
         pub.stdin.write(f"{label} 0.9\n")
@@ -516,17 +614,37 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
 
     # and --zenoh: the flight's telemetry goes out to a viewer process listening on another port
     tele = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"
-    viewer = subprocess.Popen([sys.executable, "-m", "gcs.sinks.zenoh", "--listen", tele, "--vehicle", "e2e"],
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    viewer = subprocess.Popen(
+        [sys.executable, "-m", "gcs.sinks.zenoh", "--listen", tele, "--vehicle", "e2e"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     speedup = LIVE_SPEEDUP
     feeder = Feeder(send, [("forward", 8.0), ("right", 8.0)], speedup)
     wall = time.perf_counter()
     try:
-        time.sleep(0.5)                                   # let the viewer bind its port
-        run = run_flight(["--control", "brain", "--bci", f"zenoh:{key},connect={endpoint}", "--track", "hover",
-                          "--duration", "20", "--speedup", str(speedup), "--zenoh", tele,
-                          "--config", str(_vehicle_config(tmp_path, "e2e"))], speedup,
-                         on_sample=lambda s: feeder.go() if s.phase == "track" else None)
+        time.sleep(0.5)  # let the viewer bind its port
+        run = run_flight(
+            [
+                "--control",
+                "brain",
+                "--bci",
+                f"zenoh:{key},connect={endpoint}",
+                "--track",
+                "hover",
+                "--duration",
+                "20",
+                "--speedup",
+                str(speedup),
+                "--zenoh",
+                tele,
+                "--config",
+                str(_vehicle_config(tmp_path, "e2e")),
+            ],
+            speedup,
+            on_sample=lambda s: feeder.go() if s.phase == "track" else None,
+        )
     finally:
         feeder.stop()
         viewer.terminate()
@@ -548,10 +666,14 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
     figures = assert_forward_then_right(run, 9.0, 20.0)
     received = run.summary["bci_commands_received"]
     assert received >= 20, (received, err)
-    kinds = {line.split(" ", 1)[0].rsplit("/", 1)[-1] for line in seen.splitlines() if line.startswith("brainpilot/e2e/")}
+    kinds = {
+        line.split(" ", 1)[0].rsplit("/", 1)[-1] for line in seen.splitlines() if line.startswith("brainpilot/e2e/")
+    }
     assert {"state", "setpoint", "bci"} <= kinds, (kinds, seen[-500:])
-    print(f"zenoh brain: {figures}, {received} of {feeder.sent} commands; --zenoh viewer got "
-          f"{len(seen.splitlines())} samples of {sorted(kinds)}; wall {wall:.1f} s")
+    print(
+        f"zenoh brain: {figures}, {received} of {feeder.sent} commands; --zenoh viewer got "
+        f"{len(seen.splitlines())} samples of {sorted(kinds)}; wall {wall:.1f} s"
+    )
 
 
 @pytest.mark.parametrize("control,bci", [("auto", None), ("blend", "sim:accuracy=0.8,period=1.0,latency=0.3,seed=1")])
@@ -561,10 +683,10 @@ def test_auto_and_blend_fly_through_the_fly_wiring(control, bci):
     s = run.summary
     assert s["completed"], s["exit_reason"]
     assert s["control"] == control and s["rms_cross_track_m"] < 1.0
-    if control == "auto":                       # the assistant alone; a --bci would be ignored
+    if control == "auto":  # the assistant alone; a --bci would be ignored
         assert s["bci_commands_received"] == 0 and s["bci_authority_fraction"] == 0.0
         assert all(x.holder == "assistant" for x in run.track_samples() if x.holder)
-    else:                                       # the blend shares authority: 0 < alpha < alpha_max
+    else:  # the blend shares authority: 0 < alpha < alpha_max
         assert s["bci_commands_received"] >= 10
         alpha_max = run.prep.config.control.blending.alpha_max
         assert 0.05 < s["bci_authority_fraction"] < alpha_max

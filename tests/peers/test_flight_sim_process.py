@@ -3,6 +3,7 @@ the GCS on a ScaledTimeLoop of the same speedup, in asyncio debug mode (50 ms wa
 
 The GCS here is the one `brainpilot fly` runs; nothing in it knows about the mock.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,14 +31,24 @@ def _fly(url: str, **kw):  # type: ignore[no-untyped-def]
     async def main():
         flight = build_flight(FlightConfig(connect=url, heartbeat_timeout_s=60.0, **kw))
         return await flight.run()
+
     return run_debug(main, speedup=SPEEDUP)
 
 
 def _mavlogdump_sources(tlog: Path) -> dict[int, set[str]]:
     """Message types per source system, as pymavlink's mavlogdump.py reads the tlog."""
-    out = subprocess.run([str(VENV_BIN / "mavlogdump.py"), "--show-source", "--types",
-                          "HEARTBEAT,SET_POSITION_TARGET_LOCAL_NED,LOCAL_POSITION_NED", str(tlog)],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [
+            str(VENV_BIN / "mavlogdump.py"),
+            "--show-source",
+            "--types",
+            "HEARTBEAT,SET_POSITION_TARGET_LOCAL_NED,LOCAL_POSITION_NED",
+            str(tlog),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     types_by_src: dict[int, set[str]] = {}
     for m in re.finditer(r"^\S+ \S+: (\w+) \{.*\} srcSystem=(\d+)", out.stdout, re.M):
@@ -49,8 +60,9 @@ def _mavlogdump_sources(tlog: Path) -> dict[int, set[str]]:
 def test_px4_runway_lap_over_udp_stays_on_track_lands_and_tlogs_both_sides(tmp_path):
     port = free_port()
     tlog = tmp_path / "px4.tlog"
-    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP),
-                    "--seed", "1") as sim:
+    with SimProcess(
+        "--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP), "--seed", "1"
+    ) as sim:
         result = _fly(f"udpin:127.0.0.1:{port}", track="runway", speed_m_s=5.0, tlog=tlog)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert result.completed, result.exit_reason
@@ -60,16 +72,17 @@ def test_px4_runway_lap_over_udp_stays_on_track_lands_and_tlogs_both_sides(tmp_p
     assert disarmed is not None, sim.output()[-2000:]
     assert "AUTO.LOITER" in sim.output().splitlines()[-3] or "AUTO.LOITER" in sim.output()  # hold after landing
     by_src = _mavlogdump_sources(tlog)
-    assert {"HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED"} <= by_src[245]       # what we sent
-    assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= by_src[1]                    # what the vehicle sent
+    assert {"HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED"} <= by_src[245]  # what we sent
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= by_src[1]  # what the vehicle sent
     print(f"px4 runway: {json.dumps(result.summary())}")
 
 
 @pytest.mark.slow
 def test_ardupilot_runway_lap_over_tcp_stays_on_track_and_lands(tmp_path):
     port = free_port(socket.SOCK_STREAM)
-    with SimProcess("--autopilot", "ardupilot", "--mavlink", f"tcpin:127.0.0.1:{port}", "--speedup",
-                    str(SPEEDUP), "--seed", "1") as sim:
+    with SimProcess(
+        "--autopilot", "ardupilot", "--mavlink", f"tcpin:127.0.0.1:{port}", "--speedup", str(SPEEDUP), "--seed", "1"
+    ) as sim:
         result = _fly(f"tcp:127.0.0.1:{port}", track="runway", speed_m_s=5.0)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert result.completed, result.exit_reason
@@ -87,12 +100,13 @@ def test_commands_survive_30_percent_packet_loss(autopilot):
     else:
         port = free_port(socket.SOCK_STREAM)
         sim_url, gcs_url = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
-    with SimProcess("--autopilot", autopilot, "--mavlink", sim_url, "--speedup", str(SPEEDUP), "--loss", "0.3",
-                    "--seed", "5") as sim:
+    with SimProcess(
+        "--autopilot", autopilot, "--mavlink", sim_url, "--speedup", str(SPEEDUP), "--loss", "0.3", "--seed", "5"
+    ) as sim:
         result = _fly(gcs_url, track="hover", duration_s=5.0)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
-    assert result.completed, result.exit_reason                  # arm, takeoff, mode changes, land all made it
-    assert 0.15 < result.link_loss_fraction < 0.45                # the loss was real (sequence numbers)
+    assert result.completed, result.exit_reason  # arm, takeoff, mode changes, land all made it
+    assert 0.15 < result.link_loss_fraction < 0.45  # the loss was real (sequence numbers)
     assert disarmed is not None
     # (whether a retry was needed here depends on which packets the wall-clock timing exposed to the loss;
     # tests/integration/test_flight_loss_retries.py shows the retries deterministically on virtual time)
@@ -102,36 +116,97 @@ def test_fly_command_writes_the_summary_and_exits_0_1_or_2(tmp_path):
     port = free_port()
     summary = tmp_path / "summary.json"
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)):
-        done = subprocess.run([str(VENV_BIN / "brainpilot"), "fly", "--connect", f"udpin://127.0.0.1:{port}",
-                               "--track", "hover", "--duration", "3", "--speedup", str(SPEEDUP),
-                               "--summary-json", str(summary)], capture_output=True, text=True, timeout=60)
+        done = subprocess.run(
+            [
+                str(VENV_BIN / "brainpilot"),
+                "fly",
+                "--connect",
+                f"udpin://127.0.0.1:{port}",
+                "--track",
+                "hover",
+                "--duration",
+                "3",
+                "--speedup",
+                str(SPEEDUP),
+                "--summary-json",
+                str(summary),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert done.returncode == 0, done.stderr
     data = json.loads(summary.read_text())
-    for key in ("completed", "exit_reason", "control", "track", "laps", "duration_s", "rms_cross_track_m",
-                "max_cross_track_m", "rms_altitude_error_m", "setpoints_sent", "commands_retried", "fence_clamps",
-                "link_losses", "bci_commands_received", "bci_authority_fraction", "switches"):
+    for key in (
+        "completed",
+        "exit_reason",
+        "control",
+        "track",
+        "laps",
+        "duration_s",
+        "rms_cross_track_m",
+        "max_cross_track_m",
+        "rms_altitude_error_m",
+        "setpoints_sent",
+        "commands_retried",
+        "fence_clamps",
+        "link_losses",
+        "bci_commands_received",
+        "bci_authority_fraction",
+        "switches",
+    ):
         assert key in data
     assert data["completed"] is True and data["track"] == "hover" and data["duration_s"] >= 3.0
     assert math.isfinite(data["rms_cross_track_m"])
     # nobody there: one line naming the link, non-zero exit
     silent = free_port()
-    done = subprocess.run([str(VENV_BIN / "brainpilot"), "fly", "--connect", f"udpin:127.0.0.1:{silent}",
-                           "--heartbeat-timeout", "2", "--speedup", "4"], capture_output=True, text=True,
-                          timeout=30)
+    done = subprocess.run(
+        [
+            str(VENV_BIN / "brainpilot"),
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{silent}",
+            "--heartbeat-timeout",
+            "2",
+            "--speedup",
+            "4",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert done.returncode == 1
     assert done.stderr.strip().count("\n") == 0 and "no heartbeat" in done.stderr
     # bad input: exit 2 before connecting
-    done = subprocess.run([str(VENV_BIN / "brainpilot"), "fly", "--connect", "udpin:127.0.0.1:1", "--control",
-                           "shared"], capture_output=True, text=True, timeout=30)
+    done = subprocess.run(
+        [str(VENV_BIN / "brainpilot"), "fly", "--connect", "udpin:127.0.0.1:1", "--control", "shared"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert done.returncode == 2 and "--control" in done.stderr and "Traceback" not in done.stderr
 
 
 def test_sigint_lands_before_exit():
     port = free_port()
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)) as sim:
-        with spawned([str(VENV_BIN / "brainpilot"), "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                      "--track", "line", "--speed", "3", "--speedup", str(SPEEDUP)],
-                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as fly:
+        with spawned(
+            [
+                str(VENV_BIN / "brainpilot"),
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--track",
+                "line",
+                "--speed",
+                "3",
+                "--speedup",
+                str(SPEEDUP),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        ) as fly:
             assert sim.wait_for_line(r"-> OFFBOARD", 30.0), sim.output()[-2000:]
             assert fly.poll() is None
             fly.send_signal(signal.SIGINT)
@@ -149,6 +224,7 @@ class _PtyCable:
     def __init__(self) -> None:
         import os
         import threading
+
         self._os = os
         self.m1, self.s1 = os.openpty()
         self.m2, self.s2 = os.openpty()
@@ -156,6 +232,7 @@ class _PtyCable:
         for fd in (self.s1, self.s2):
             import termios
             import tty
+
             tty.setraw(fd, termios.TCSANOW)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._relay, daemon=True)
@@ -163,6 +240,7 @@ class _PtyCable:
 
     def _relay(self) -> None:
         import select
+
         os = self._os
         peer = {self.m1: self.m2, self.m2: self.m1}
         while not self._stop.is_set():
@@ -189,8 +267,9 @@ def test_hover_over_a_serial_pty_link():
     cable = _PtyCable()
     try:
         vehicle_port, gcs_port = cable.paths
-        with SimProcess("--autopilot", "ardupilot", "--mavlink", f"{vehicle_port},57600", "--speedup",
-                        str(SPEEDUP)) as sim:
+        with SimProcess(
+            "--autopilot", "ardupilot", "--mavlink", f"{vehicle_port},57600", "--speedup", str(SPEEDUP)
+        ) as sim:
             result = _fly(f"serial://{gcs_port}:57600", track="hover", duration_s=3.0)
             disarmed = sim.wait_for_line(r"disarmed", 10.0)
     finally:

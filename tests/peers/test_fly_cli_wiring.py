@@ -1,6 +1,7 @@
 """`brainpilot fly` as a user meets it: --help of every subcommand, bad flag values, --config with flag
 overrides, and the live status — a rich panel in a terminal (fly run in a pty against `brainpilot sim`),
 plain lines when piped."""
+
 from __future__ import annotations
 
 import argparse
@@ -16,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from gcs.app.cli import build_parser, main
-from gcs.core.errors import UserError
 from gcs.app.fly import prepare
+from gcs.core.errors import UserError
 from sitl_mock.runner import SimProcess
 from tests.support.ports import free_port
 
@@ -28,6 +29,7 @@ SPEEDUP = 5.0
 
 
 # ------------------------------------------------------------------------------------------------ --help
+
 
 def _subparsers(parser: argparse.ArgumentParser, prefix: str = "brainpilot"):  # type: ignore[no-untyped-def]
     yield prefix, parser
@@ -56,9 +58,27 @@ def test_fly_help_lists_every_contract_flag():
     out = subprocess.run([BRAINPILOT, "fly", "--help"], capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     text = out.stdout
-    for flag in ("--connect", "--track", "--altitude", "--speed", "--laps", "--duration", "--control", "--bci",
-                 "--speedup", "--tlog", "--record", "--summary-json", "--rerun", "--config", "--zenoh",
-                 "-v", "-q", "--log-file", "--status"):
+    for flag in (
+        "--connect",
+        "--track",
+        "--altitude",
+        "--speed",
+        "--laps",
+        "--duration",
+        "--control",
+        "--bci",
+        "--speedup",
+        "--tlog",
+        "--record",
+        "--summary-json",
+        "--rerun",
+        "--config",
+        "--zenoh",
+        "-v",
+        "-q",
+        "--log-file",
+        "--status",
+    ):
         assert re.search(rf"(^|\s|,){re.escape(flag)}\b", text), flag
     for word in ("autopilot", "shared", "blend", "lsl:name=NAME", "replay:PATH", "save=FILE"):
         assert word in text, word
@@ -116,7 +136,7 @@ def test_bad_flag_values_exit_2_naming_the_flag(argv, flag, capsys, tmp_path, mo
         argv = [*argv, "--connect", "udpin:127.0.0.1:1"]
     try:
         code = main(argv)
-    except SystemExit as exc:            # argparse's own errors (type/choices)
+    except SystemExit as exc:  # argparse's own errors (type/choices)
         code = exc.code
     err = capsys.readouterr().err.strip()
     assert code == 2, err
@@ -127,23 +147,31 @@ def test_bad_flag_values_exit_2_naming_the_flag(argv, flag, capsys, tmp_path, mo
 
 # ----------------------------------------------------------------------------------- --config + flags
 
+
 def test_config_file_sets_values_and_flags_override_it(tmp_path):
     cfg = tmp_path / "fly.toml"
-    cfg.write_text('[connection]\nurl = "udpin:127.0.0.1:14999"\n[track]\nname = "line"\nspeed_m_s = 4.0\n'
-                   'altitude_m = 7.0\n[flight]\ncontrol = "shared"\n[bci]\n'
-                   'spec = "sim:accuracy=0.8,period=1.0,latency=0.3,seed=2"\nmax_age_s = 0.8\n'
-                   '[streamer]\nrate_hz = 25.0\n')
+    cfg.write_text(
+        '[connection]\nurl = "udpin:127.0.0.1:14999"\n[track]\nname = "line"\nspeed_m_s = 4.0\n'
+        'altitude_m = 7.0\n[flight]\ncontrol = "shared"\n[bci]\n'
+        'spec = "sim:accuracy=0.8,period=1.0,latency=0.3,seed=2"\nmax_age_s = 0.8\n'
+        "[streamer]\nrate_hz = 25.0\n"
+    )
     parse = lambda *a: build_parser().parse_args(["fly", "--config", str(cfg), *a])  # noqa: E731
     prep = prepare(parse())
     fc = prep.flight_config
-    assert (fc.connect, fc.track, fc.speed_m_s, fc.altitude_m, fc.stream_hz) == \
-        ("udpin:127.0.0.1:14999", "line", 4.0, 7.0, 25.0)
+    assert (fc.connect, fc.track, fc.speed_m_s, fc.altitude_m, fc.stream_hz) == (
+        "udpin:127.0.0.1:14999",
+        "line",
+        4.0,
+        7.0,
+        25.0,
+    )
     assert prep.control == "shared" and prep.bci_spec == "sim:accuracy=0.8,period=1.0,latency=0.3,seed=2"
     assert prep.shared_control.command_filter["max_age_s"] == 0.8
     prep = prepare(parse("--speed", "5", "--track", "square", "--control", "auto", "--connect", "tcp:127.0.0.1:5760"))
     fc = prep.flight_config
     assert (fc.connect, fc.track, fc.speed_m_s, fc.altitude_m) == ("tcp:127.0.0.1:5760", "square", 5.0, 7.0)
-    assert prep.control == "auto" and prep.bci_spec is None         # auto ignores the file's BCI source
+    assert prep.control == "auto" and prep.bci_spec is None  # auto ignores the file's BCI source
     bad = tmp_path / "bad.toml"
     bad.write_text('[track]\nspeed_m_s = "fast"\n')
     with pytest.raises(UserError, match=r"bad.toml: \[track\] speed_m_s"):
@@ -152,8 +180,18 @@ def test_config_file_sets_values_and_flags_override_it(tmp_path):
 
 # ------------------------------------------------------------------------------------------ live status
 
-FLY_ARGS = ["--track", "runway", "--duration", "25", "--control", "shared",
-            "--bci", "sim:accuracy=0.9,period=1.0,latency=0.3,seed=1", "--speedup", str(SPEEDUP)]
+FLY_ARGS = [
+    "--track",
+    "runway",
+    "--duration",
+    "25",
+    "--control",
+    "shared",
+    "--bci",
+    "sim:accuracy=0.9,period=1.0,latency=0.3,seed=1",
+    "--speedup",
+    str(SPEEDUP),
+]
 
 
 def _read_all(fd: int, proc: subprocess.Popen, timeout_s: float) -> bytes:
@@ -181,13 +219,19 @@ def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
     import fcntl
     import struct
     import termios
+
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
     env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
     env.pop("NO_COLOR", None)
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)):
-        proc = subprocess.Popen([BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *FLY_ARGS,
-                                 "--summary-json", str(summary)],
-                                stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True)
+        proc = subprocess.Popen(
+            [BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *FLY_ARGS, "--summary-json", str(summary)],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            env=env,
+            close_fds=True,
+        )
         os.close(slave)
         try:
             raw = _read_all(master, proc, 60.0)
@@ -199,10 +243,20 @@ def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
             os.close(master)
     screen = ANSI.sub("", raw.decode("utf-8", "replace"))
     assert proc.returncode == 0, screen[-3000:]
-    assert "\x1b[" in raw.decode("utf-8", "replace")                   # drawn with terminal control codes
-    assert "brainpilot fly · shared" in screen                          # the panel's title
-    for label in ("link", "mode", "armed", "battery", "position", "authority", "bci", "cross-track",
-                  "fence margin", "phase"):
+    assert "\x1b[" in raw.decode("utf-8", "replace")  # drawn with terminal control codes
+    assert "brainpilot fly · shared" in screen  # the panel's title
+    for label in (
+        "link",
+        "mode",
+        "armed",
+        "battery",
+        "position",
+        "authority",
+        "bci",
+        "cross-track",
+        "fence margin",
+        "phase",
+    ):
         assert re.search(rf"\b{label}\b", screen), label
     assert re.search(r"mode\s+OFFBOARD", screen), screen[-3000:]
     assert re.search(r"armed\s+ARMED", screen)
@@ -219,15 +273,20 @@ def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
 def test_fly_piped_prints_plain_status_lines(tmp_path):
     port = free_port()
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)):
-        done = subprocess.run([BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *FLY_ARGS],
-                              capture_output=True, text=True, timeout=90)
+        done = subprocess.run(
+            [BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *FLY_ARGS],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
     assert done.returncode == 0, done.stderr[-2000:]
     lines = [ln for ln in done.stdout.splitlines() if ln.strip()]
     status = [ln for ln in lines if " | mode " in ln]
-    assert len(status) >= 2, done.stdout                               # one line every 2 s wall
-    assert "\x1b[" not in done.stdout                                  # no terminal codes when piped
-    assert any("mode OFFBOARD" in ln and "armed ARMED" in ln and re.search(r"authority (brain|assistant)", ln)
-               for ln in status), status
+    assert len(status) >= 2, done.stdout  # one line every 2 s wall
+    assert "\x1b[" not in done.stdout  # no terminal codes when piped
+    assert any(
+        "mode OFFBOARD" in ln and "armed ARMED" in ln and re.search(r"authority (brain|assistant)", ln) for ln in status
+    ), status
     assert lines[-1].startswith("brainpilot fly: completed runway"), lines[-3:]
     assert "BCI commands" in lines[-1]
     # the console shows warnings and up by default (the status lines carry the rest)
@@ -242,35 +301,73 @@ def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
     port = free_port()
     rrd, rec, logf, summary = (tmp_path / n for n in ("f.rrd", "rec.csv", "fly.log", "s.json"))
     with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "10"):
-        done = subprocess.run([BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--track", "line",
-                               "--duration", "12", "--control", "brain", "--bci",
-                               "sim:accuracy=1.0,period=0.5,latency=0.2,seed=4", "--speedup", "10",
-                               "--rerun", f"save={rrd}", "--record", str(rec), "--log-file", str(logf),
-                               "--summary-json", str(summary), "-q"],
-                              capture_output=True, text=True, timeout=90)
+        done = subprocess.run(
+            [
+                BRAINPILOT,
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--track",
+                "line",
+                "--duration",
+                "12",
+                "--control",
+                "brain",
+                "--bci",
+                "sim:accuracy=1.0,period=0.5,latency=0.2,seed=4",
+                "--speedup",
+                "10",
+                "--rerun",
+                f"save={rrd}",
+                "--record",
+                str(rec),
+                "--log-file",
+                str(logf),
+                "--summary-json",
+                str(summary),
+                "-q",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
     assert done.returncode == 0, done.stderr[-2000:]
     data = json.loads(summary.read_text())
     n = data["bci_commands_received"]
     assert n >= 15 and data["bci_authority_fraction"] > 0.9 and data["control"] == "brain"
-    replay = load(rec)                                     # the recording is a valid replay file ...
-    assert len(replay.entries) == n                        # ... with every command received
+    replay = load(rec)  # the recording is a valid replay file ...
+    assert len(replay.entries) == n  # ... with every command received
     rows: dict[str, int] = {}
     for chunk in rerun_chunk.RrdReader(rrd).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows.get("/world/track") == 1 and rows.get("/world/vehicle", 0) > 100
     assert rows.get("/plots/authority/alpha", 0) > 50
     text = logf.read_text()
-    assert " DEBUG " in text and " INFO " in text and "bci accepted" in text   # the file logs everything
-    assert done.stderr.strip() == ""                                         # -q: errors only
+    assert " DEBUG " in text and " INFO " in text and "bci accepted" in text  # the file logs everything
+    assert done.stderr.strip() == ""  # -q: errors only
 
 
 def test_missing_lsl_stream_ends_fly_before_the_vehicle_link_opens():
     # the heartbeat timeout is shorter than the LSL resolve timeout: had the link opened first, the error
     # would be "no heartbeat"
     port = free_port()
-    done = subprocess.run([BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--control", "shared",
-                           "--bci", "lsl:name=bp-nobody-here,timeout=0.5", "--heartbeat-timeout", "0.2"],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [
+            BRAINPILOT,
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--control",
+            "shared",
+            "--bci",
+            "lsl:name=bp-nobody-here,timeout=0.5",
+            "--heartbeat-timeout",
+            "0.2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 1, done.stderr
     err = done.stderr.strip()
     assert "no LSL stream" in err and "heartbeat" not in err and "Traceback" not in err, err

@@ -3,6 +3,7 @@
 The mock is a subprocess sending to MAVSDK's `udpin://` port like PX4 SITL sends to 14540. MAVSDK's own
 timeouts are wall-clock, so the sim runs at a modest speedup; simulated durations are divided by SPEEDUP.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -26,6 +27,7 @@ async def _first(agen, pred, sim_timeout_s: float):
         async for item in agen:
             if pred(item):
                 return item
+
     try:
         return await asyncio.wait_for(scan(), _wall(sim_timeout_s))
     finally:
@@ -47,9 +49,11 @@ async def _fly(port: int) -> dict:
         out["autopilot"] = await system.autopilot_type()
         telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         try:
-            health = await _first(telemetry.subscribe_health(),
-                                  lambda h: h.is_global_position_ok and h.is_home_position_ok
-                                  and h.is_armable, 40)
+            health = await _first(
+                telemetry.subscribe_health(),
+                lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+                40,
+            )
             out["health"] = health
             await action.arm()
             await _first(telemetry.subscribe_armed(), bool, 3)
@@ -76,8 +80,9 @@ async def _fly(port: int) -> dict:
             await action.land()
             await _first(telemetry.subscribe_armed(), lambda armed: not armed, 40)
             out["disarmed"] = True
-            out["final_down_m"] = (await _first(telemetry.subscribe_position_velocity_ned(),
-                                                lambda p: True, 2)).position.down_m
+            out["final_down_m"] = (
+                await _first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 2)
+            ).position.down_m
         finally:
             for plugin in (offboard, action, telemetry):
                 destroy = getattr(plugin, "destroy", None)
@@ -88,15 +93,26 @@ async def _fly(port: int) -> dict:
 
 def test_mavsdk_arms_takes_off_offboard_north_lands_and_disarms():
     port = free_port()
-    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP),
-                    "--boot-time", "2", "--seed", "5") as sim:
+    with SimProcess(
+        "--autopilot",
+        "px4",
+        "--mavlink",
+        f"udpout:127.0.0.1:{port}",
+        "--speedup",
+        str(SPEEDUP),
+        "--boot-time",
+        "2",
+        "--seed",
+        "5",
+    ) as sim:
         out = asyncio.run(asyncio.wait_for(_fly(port), 60))
         log = sim.output()
     from mavsdk.asyncio import Autopilot
+
     assert out["autopilot"] == Autopilot.PX4
     assert out["health"].is_global_position_ok and out["health"].is_home_position_ok
-    assert -3.0 < out["takeoff_down_m"] < -2.0           # MIS_TAKEOFF_ALT 2.5 m
+    assert -3.0 < out["takeoff_down_m"] < -2.0  # MIS_TAKEOFF_ALT 2.5 m
     assert out["north_m"] >= 5.0, out
     assert out["disarmed"]
     assert abs(out["final_down_m"]) < 0.3
-    assert "OFFBOARD" in log                               # the mock logged the mode change
+    assert "OFFBOARD" in log  # the mock logged the mode change

@@ -3,6 +3,7 @@
 The mock runs as a subprocess (`python -m sitl_mock`, sped up); mavutil is blocking, so it runs in this test's
 own thread with no event loop. Timeouts are wall seconds = simulated seconds / SPEEDUP.
 """
+
 from __future__ import annotations
 
 import math
@@ -70,25 +71,38 @@ def _armed(hb) -> bool:
 
 
 def test_mavutil_script_flies_ardupilot_guided_over_tcp():
-    with SimProcess("--autopilot", "ardupilot", "--mavlink", "tcpin:127.0.0.1:0", "--speedup", str(SPEEDUP),
-                    "--boot-time", "3", "--seed", "4") as sim:
+    with SimProcess(
+        "--autopilot",
+        "ardupilot",
+        "--mavlink",
+        "tcpin:127.0.0.1:0",
+        "--speedup",
+        str(SPEEDUP),
+        "--boot-time",
+        "3",
+        "--seed",
+        "4",
+    ) as sim:
         host, port = sim.endpoints[0].split(":")[1:]
-        conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=255, source_component=190,
-                                          autoreconnect=False)
+        conn = mavutil.mavlink_connection(
+            f"tcp:{host}:{port}", source_system=255, source_component=190, autoreconnect=False
+        )
         try:
             hb = conn.wait_heartbeat(timeout=_wall(5))
             assert hb is not None and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
             assert conn.mode_mapping()["GUIDED"] == 4
             # ArduPilot sends nothing but HEARTBEAT until asked
-            quiet = conn.recv_match(type=["GLOBAL_POSITION_INT", "ATTITUDE", "SYS_STATUS"], blocking=True,
-                                    timeout=_wall(2.5))
+            quiet = conn.recv_match(
+                type=["GLOBAL_POSITION_INT", "ATTITUDE", "SYS_STATUS"], blocking=True, timeout=_wall(2.5)
+            )
             assert quiet is None, quiet
             conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
             _recv_until(conn, "GLOBAL_POSITION_INT", lambda m: True, 2)
 
             # pre-arm: SYS_STATUS health bit (as MAVSDK/QGC read it) and a valid EKF
-            _recv_until(conn, "SYS_STATUS",
-                        lambda m: m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 60)
+            _recv_until(
+                conn, "SYS_STATUS", lambda m: m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 60
+            )
             ekf = _recv_until(conn, "EKF_STATUS_REPORT", lambda m: True, 3)
             assert ekf.flags & M.EKF_POS_HORIZ_ABS
 
@@ -105,10 +119,10 @@ def test_mavutil_script_flies_ardupilot_guided_over_tcp():
             # re-sent every second, as the ArduPilot wiki advises for GUIDED scripts
             for _ in range(30):
                 conn.mav.set_position_target_local_ned_send(
-                    0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, *target, 0, 0, 0, 0, 0, 0, 0, 0)
+                    0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, *target, 0, 0, 0, 0, 0, 0, 0, 0
+                )
                 try:
-                    _recv_until(conn, "LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), target) < 1.0,
-                                1.0)
+                    _recv_until(conn, "LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), target) < 1.0, 1.0)
                     break
                 except AssertionError:
                     continue
@@ -127,29 +141,48 @@ def test_mavutil_script_flies_ardupilot_guided_over_tcp():
         finally:
             conn.close()
         output = sim.output()
-    assert "GUIDED" in output and "LAND" in output            # one line per mode change
+    assert "GUIDED" in output and "LAND" in output  # one line per mode change
     assert "arm" in output.lower()
 
 
 def test_sim_bad_flags_exit_2_naming_the_flag_and_sigterm_exits_0():
     """Bad flags: one line naming the flag, exit 2. SIGTERM: exit 0."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    for flags, name in ((["--speedup", "0"], "--speedup"), (["--wind", "1,2"], "--wind"),
-                        (["--loss", "1.5"], "--loss"), (["--mavlink", "udpout:127.0.0.1"], "--mavlink"),
-                        (["--home", "91,0,0"], "--home"), (["--autopilot", "inav"], "--autopilot"),
-                        (["--local-offset", "1,2"], "--local-offset"), (["--local-offset", "1,x,0"], "--local-offset")):
-        p = subprocess.run([sys.executable, "-m", "sitl_mock", *flags], capture_output=True, text=True,
-                           timeout=30, env=env)
+    for flags, name in (
+        (["--speedup", "0"], "--speedup"),
+        (["--wind", "1,2"], "--wind"),
+        (["--loss", "1.5"], "--loss"),
+        (["--mavlink", "udpout:127.0.0.1"], "--mavlink"),
+        (["--home", "91,0,0"], "--home"),
+        (["--autopilot", "inav"], "--autopilot"),
+        (["--local-offset", "1,2"], "--local-offset"),
+        (["--local-offset", "1,x,0"], "--local-offset"),
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "sitl_mock", *flags], capture_output=True, text=True, timeout=30, env=env
+        )
         assert p.returncode == 2, (flags, p.stderr)
         lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
         assert name in lines[-1] and "Traceback" not in p.stderr, p.stderr
     p = subprocess.run([sys.executable, "-m", "sitl_mock", "--help"], capture_output=True, text=True, timeout=30)
-    for flag in ("--autopilot", "--mavlink", "--speedup", "--home", "--wind", "--gust", "--loss", "--latency",
-                 "--seed", "--local-offset", "--boot-time"):
+    for flag in (
+        "--autopilot",
+        "--mavlink",
+        "--speedup",
+        "--home",
+        "--wind",
+        "--gust",
+        "--loss",
+        "--latency",
+        "--seed",
+        "--local-offset",
+        "--boot-time",
+    ):
         assert flag in p.stdout
     # `brainpilot sim` is the same command
-    p = subprocess.run([sys.executable, "-m", "gcs", "sim", "--latency", "-1"], capture_output=True, text=True,
-                       timeout=30, env=env)
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs", "sim", "--latency", "-1"], capture_output=True, text=True, timeout=30, env=env
+    )
     assert p.returncode == 2 and "--latency" in p.stderr and "Traceback" not in p.stderr
     with SimProcess("--mavlink", "udpin:127.0.0.1:0", "--speedup", "2") as sim:
         assert sim.endpoints[0].startswith("udpin:127.0.0.1:")

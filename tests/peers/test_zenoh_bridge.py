@@ -1,4 +1,5 @@
 """`gcs.sinks.zenoh`: a flight on the in-process mock streams telemetry to a subscriber in another process."""
+
 from __future__ import annotations
 
 import json
@@ -15,11 +16,11 @@ import pytest
 
 pytest.importorskip("zenoh")
 
-from gcs.sinks import zenoh as bz  # noqa: E402
-from gcs.core import clock  # noqa: E402
-from gcs.core.errors import UserError  # noqa: E402
-from gcs.core.types import Intent, VehicleState  # noqa: E402
-from tests.support.ports import free_port  # noqa: E402
+from gcs.core import clock
+from gcs.core.errors import UserError
+from gcs.core.types import Intent, VehicleState
+from gcs.sinks import zenoh as bz
+from tests.support.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(90)
@@ -29,13 +30,20 @@ class Subscriber:
     """`python -m gcs.sinks.zenoh ...` in its own process; its output lines are collected by threads."""
 
     def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "gcs.sinks.zenoh", *args], cwd=ROOT,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs.sinks.zenoh", *args],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.out: list[str] = []
         self.err: queue.Queue[str] = queue.Queue()
         self.err_lines: list[str] = []
-        self._threads = [threading.Thread(target=self._pump, args=(self.proc.stdout, self.out.append), daemon=True),
-                         threading.Thread(target=self._pump, args=(self.proc.stderr, self.err.put), daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._pump, args=(self.proc.stdout, self.out.append), daemon=True),
+            threading.Thread(target=self._pump, args=(self.proc.stderr, self.err.put), daemon=True),
+        ]
         for t in self._threads:
             t.start()
 
@@ -116,8 +124,17 @@ async def _fly(control: str, observer, length_m: float = 30.0):  # type: ignore[
         control_spec = SharedControlSpec(control, ControlConfig())
         operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
         bci = BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx))
-    config = FlightConfig(connect=gcs_end, track="line", track_dims=dims, altitude_m=5.0, speed_m_s=3.0,
-                          control=control, safety=safety, heartbeat_timeout_s=10.0, ready_timeout_s=60.0)
+    config = FlightConfig(
+        connect=gcs_end,
+        track="line",
+        track_dims=dims,
+        altitude_m=5.0,
+        speed_m_s=3.0,
+        control=control,
+        safety=safety,
+        heartbeat_timeout_s=10.0,
+        ready_timeout_s=60.0,
+    )
     async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.5):
         flight = build_flight(config, control_spec, bci=bci, tasks=[observer])
         result = await flight.run()
@@ -135,9 +152,9 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
         assert bridge.wait_subscriber(15), "the subscriber process never matched"
         for kind in ("authority", "bci", "event"):
             assert bridge.wait_subscriber(5, kind)
-        result, law = clock.run(_fly("shared", bz.bridge_task(bridge)), speedup=10)   # ScaledTimeLoop(10)
+        result, law = clock.run(_fly("shared", bz.bridge_task(bridge)), speedup=10)  # ScaledTimeLoop(10)
         assert result.completed, result.exit_reason
-        time.sleep(0.5)                                    # let the last samples arrive
+        time.sleep(0.5)  # let the last samples arrive
     finally:
         bridge.close()
         rc = sub.finish() if sub is not None else None
@@ -145,17 +162,17 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
     assert bridge.errors == {}
     msgs = sub.messages()
     assert set(msgs) == set(bz.KINDS), sorted(msgs)
-    assert bridge.sent == sum(len(v) for v in msgs.values())    # nothing lost on the way
+    assert bridge.sent == sum(len(v) for v in msgs.values())  # nothing lost on the way
     for kind_msgs in msgs.values():
         _assert_increasing_seq(kind_msgs)
 
     states = msgs["state"]
     alts = [s["altitude_m"] for s in states]
-    assert alts[0] < 1.0 and max(alts) > 4.0, alts          # on the ground, then up near the 5 m track
+    assert alts[0] < 1.0 and max(alts) > 4.0, alts  # on the ground, then up near the 5 m track
     top = alts.index(max(alts))
-    assert all(b >= a - 0.5 for a, b in zip(alts[:top], alts[1:top + 1]))   # rising through the climb
+    assert all(b >= a - 0.5 for a, b in zip(alts[:top], alts[1 : top + 1]))  # rising through the climb
     assert "OFFBOARD" in {s["mode"] for s in states} and any(s["armed"] for s in states)
-    assert max(s["pos_ned_m"][0] for s in states) > 15.0     # flew north along the 30 m line
+    assert max(s["pos_ned_m"][0] for s in states) > 15.0  # flew north along the 30 m line
     # <= 10 Hz per wall second: on the 10x loop at least 1 s of session time between two samples
     for kind in ("state", "setpoint"):
         gaps = [b["bridge_t_s"] - a["bridge_t_s"] for a, b in zip(msgs[kind], msgs[kind][1:])]
@@ -173,7 +190,7 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
     bridge_events = [e["text"] for e in events if e["kind"] == "bridge"]
     assert bridge_events[0] == "online" and bridge_events[-1] == "offline"
     assert events[0]["data"]["control"] == "shared"
-    assert {"armed", "mode"} <= {e["kind"] for e in events}     # session events pass through
+    assert {"armed", "mode"} <= {e["kind"] for e in events}  # session events pass through
 
     auth = msgs["authority"]
     assert len(auth) >= 3
@@ -186,10 +203,10 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
 
     bci = msgs["bci"]
     received = [b for b in bci if b["action"] == "received"]
-    assert len(received) == law.bci_commands_received > 0           # every command, none lost
+    assert len(received) == law.bci_commands_received > 0  # every command, none lost
     assert all(b["source"] == "sim" for b in received)
     assert {b["intent"] for b in received} <= {i.value for i in Intent}
-    assert len(bci) == sum(law.filter.log.counts.values())         # and every hygiene decision
+    assert len(bci) == sum(law.filter.log.counts.values())  # and every hygiene decision
 
 
 def test_flight_task_connects_to_a_listening_viewer():
@@ -198,7 +215,7 @@ def test_flight_task_connects_to_a_listening_viewer():
     sub = Subscriber("--listen", endpoint, "--vehicle", "vehicle1", "--kind", "state")
     try:
         assert sub.wait_stderr("# subscribed", 15), sub.err_lines
-        task = bz.flight_task(endpoint)                     # vehicle1, connect mode
+        task = bz.flight_task(endpoint)  # vehicle1, connect mode
         assert task.bridge.mode == "connect"
         result, _ = clock.run(_fly("autopilot", task, length_m=15.0), speedup=10)
         assert result.completed, result.exit_reason
@@ -207,14 +224,14 @@ def test_flight_task_connects_to_a_listening_viewer():
         rc = sub.finish()
     assert rc == 0, sub.err_lines
     msgs = sub.messages()
-    assert set(msgs) == {"state"}                           # --kind state filters
+    assert set(msgs) == {"state"}  # --kind state filters
     alts = [s["altitude_m"] for s in msgs["state"]]
     assert max(alts) > 4.0, alts
-    assert task.bridge.errors == {} and task.bridge.sent > len(alts)   # the other keys went out unseen
+    assert task.bridge.errors == {} and task.bridge.sent > len(alts)  # the other keys went out unseen
 
 
 def test_a_bridge_that_cannot_open_does_not_take_the_flight_down(caplog):
-    with socket.socket() as busy:                           # zenoh cannot listen on a port someone holds
+    with socket.socket() as busy:  # zenoh cannot listen on a port someone holds
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
@@ -252,18 +269,28 @@ def test_rate_limits_and_authority_changes_on_virtual_time():
 
     bridge = RecordingBridge()
     info = FlightInfo("shared", SimpleNamespace(name="line"), 1, None, lambda pos: 0.0)  # type: ignore[arg-type]
-    feed = FlightFeed(info, vehicle=Topic(), events=Topic(), phase=Topic(), reference=Topic(), tracking=Topic(),
-                      control=Topic(), authority=Topic(), setpoint=Topic(), bci=Topic())
+    feed = FlightFeed(
+        info,
+        vehicle=Topic(),
+        events=Topic(),
+        phase=Topic(),
+        reference=Topic(),
+        tracking=Topic(),
+        control=Topic(),
+        authority=Topic(),
+        setpoint=Topic(),
+        bci=Topic(),
+    )
     feed.phase.publish(FlightPhase.TRACK)
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         task = asyncio.create_task(bz.bridge_task(bridge)(feed))
-        for k in range(500):                               # 10 s at 50 Hz
+        for k in range(500):  # 10 s at 50 Hz
             now = loop.time()
             feed.vehicle.publish(VehicleState(t_s=now, pos_ned_m=(0.0, 0.0, -k / 100)))
             feed.setpoint.publish(Setpoint(t_s=now, vel_ned_m_s=(1.0, 0.0, 0.0)))
-            if k % 5 < 3:                                  # authority at 30 Hz
+            if k % 5 < 3:  # authority at 30 Hz
                 holder = "brain" if 150 <= k < 300 else "assistant"
                 feed.authority.publish(Authority(now, 1.0 if holder == "brain" else 0.0, holder))
             if k == 250:
@@ -279,20 +306,20 @@ def test_rate_limits_and_authority_changes_on_virtual_time():
         by.setdefault(kind, []).append(payload)
     for kind in ("state", "setpoint"):
         stamps = [p["bridge_t_s"] for p in by[kind]]
-        assert 95 <= len(stamps) <= 101, len(stamps)         # 10 Hz over 10 s
+        assert 95 <= len(stamps) <= 101, len(stamps)  # 10 Hz over 10 s
         assert min(b - a for a, b in zip(stamps, stamps[1:])) >= 0.1 - 1e-6
     auth = [(p["holder"], p["bridge_t_s"]) for p in by["authority"]]
     assert [h for h, _ in auth if h == "brain"] and auth[0][0] == "assistant"
-    change_at = {h: t for h, t in reversed(auth)}              # first message of each holder
-    assert abs(change_at["brain"] - 3.0) < 0.03                # published at once, not at the next 2 Hz tick
-    assert 18 <= len(auth) <= 23, auth                         # 2 Hz over 10 s, plus two changes
+    change_at = {h: t for h, t in reversed(auth)}  # first message of each holder
+    assert abs(change_at["brain"] - 3.0) < 0.03  # published at once, not at the next 2 Hz tick
+    assert 18 <= len(auth) <= 23, auth  # 2 Hz over 10 s, plus two changes
     phases = [p["text"] for p in by["event"] if p["kind"] == "phase"]
     assert phases == ["track", "landing"]
     assert [p["text"] for p in by["event"] if p["kind"] == "bridge"] == ["online", "offline"]
 
 
 def test_queue_is_bounded_and_drops_the_oldest():
-    bridge = bz.ZenohBridge("tcp/127.0.0.1:7447", queue_max=10)       # never started: nothing drains
+    bridge = bz.ZenohBridge("tcp/127.0.0.1:7447", queue_max=10)  # never started: nothing drains
     for k in range(300):
         bridge.publish("state", bz.state_payload("vehicle1", VehicleState(t_s=float(k))))
     assert bridge.queued == 10 and bridge.dropped == 290
@@ -306,15 +333,15 @@ def test_user_errors_are_one_line(monkeypatch):
         bz.flight_task("localhost:7447")
     with pytest.raises(UserError, match="vehicle name"):
         bz.flight_task("tcp/127.0.0.1:7447", "a/b")
-    assert bz.main([]) == 2                                 # the subscriber needs an endpoint
-    monkeypatch.setitem(sys.modules, "zenoh", None)         # as if the `bus` extra were not installed
+    assert bz.main([]) == 2  # the subscriber needs an endpoint
+    monkeypatch.setitem(sys.modules, "zenoh", None)  # as if the `bus` extra were not installed
     with pytest.raises(UserError) as info:
         bz.flight_task("tcp/127.0.0.1:7447")
     assert "\n" not in str(info.value) and "brainpilot[bus]" in str(info.value) and "--zenoh" in str(info.value)
 
 
 def test_payloads_are_strict_json():
-    st = VehicleState(t_s=1.5, pos_ned_m=(1.0, 2.0, -3.0))      # battery NaN, link_age inf
+    st = VehicleState(t_s=1.5, pos_ned_m=(1.0, 2.0, -3.0))  # battery NaN, link_age inf
     data = json.loads(bz.encode(bz.state_payload("v", st)))
     assert data["altitude_m"] == 3.0 and data["battery_v"] is None and data["link_age_s"] is None
     assert bz.jsonable({"a": (1, math.nan), "b": Intent.LEFT}) == {"a": [1, None], "b": "left"}

@@ -6,6 +6,7 @@ install fails it. Import the optional package inside the test (or a fixture), no
 module still collects without it. Never use this (or `pytest.importorskip`) for brainpilot's own modules: a
 missing module of ours is a bug to see, not a test to skip.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -14,8 +15,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Optional:
-    module: str       # the top-level module a test imports
-    extra: str        # the pip extra of brainpilot that installs it
+    module: str  # the top-level module a test imports
+    extra: str  # the pip extra of brainpilot that installs it
 
     @property
     def install(self) -> str:
@@ -40,8 +41,9 @@ def missing(names: tuple[str, ...]) -> str | None:
         try:
             dep = OPTIONAL[name]
         except KeyError:
-            raise ValueError(f"@pytest.mark.needs({name!r}): unknown; one of {', '.join(OPTIONAL)} "
-                             "(tests/support/extras.py)") from None
+            raise ValueError(
+                f"@pytest.mark.needs({name!r}): unknown; one of {', '.join(OPTIONAL)} (tests/support/extras.py)"
+            ) from None
         if importlib.util.find_spec(dep.module) is None:
             return f"needs {dep.module} (not installed): {dep.install}"
     return None

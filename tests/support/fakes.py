@@ -4,6 +4,7 @@ Speaks through a `gcs.core.loopback.LoopbackEnd` with pymavlink's codec; `on_com
 scripts the COMMAND_ACK (None: no ACK). Everything it received is kept in `received`. `fake_link()` sets one
 up on a loopback pair.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -24,8 +25,13 @@ class _Sink:
 
 
 class FakeVehicle:
-    def __init__(self, end, autopilot: int = mavlink.MAV_AUTOPILOT_PX4, sysid: int = 1,  # type: ignore[no-untyped-def]
-                 stream_without_request: bool = True) -> None:
+    def __init__(
+        self,
+        end,
+        autopilot: int = mavlink.MAV_AUTOPILOT_PX4,
+        sysid: int = 1,  # type: ignore[no-untyped-def]
+        stream_without_request: bool = True,
+    ) -> None:
         self.end = end
         self.autopilot = autopilot
         self.mav = mavlink.MAVLink(_Sink(end), srcSystem=sysid, srcComponent=1)
@@ -84,13 +90,24 @@ class FakeVehicle:
             if not self.silent:
                 if n % int(rate_hz) == 0:
                     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-                        mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                    self.mav.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, self.autopilot, base,
-                                                            self.custom_mode, mavlink.MAV_STATE_STANDBY))
+                        mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+                    )
+                    self.mav.send(
+                        self.mav.heartbeat_encode(
+                            mavlink.MAV_TYPE_QUADROTOR,
+                            self.autopilot,
+                            base,
+                            self.custom_mode,
+                            mavlink.MAV_STATE_STANDBY,
+                        )
+                    )
                     if self.streaming:
                         prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-                        self.mav.send(self.mav.sys_status_encode(prearm, prearm, prearm if self.prearm_ok else 0,
-                                                                 100, 12600, 100, 80, 0, 0, 0, 0, 0, 0))
+                        self.mav.send(
+                            self.mav.sys_status_encode(
+                                prearm, prearm, prearm if self.prearm_ok else 0, 100, 12600, 100, 80, 0, 0, 0, 0, 0, 0
+                            )
+                        )
                         self.mav.send(self.mav.ekf_status_report_encode(self.ekf_flags, 0, 0, 0, 0, 0))
                 if self.streaming:
                     x, y, z = self.pos

@@ -8,6 +8,7 @@ over 50 ms wall counts as holding the loop when it either used 50 ms of CPU or m
 descheduled by the OS — involuntary switches, little CPU — is the shared machine, not our code; one such
 75 ms preemption failed a CI run. Those are counted, and asyncio's matching warnings set aside.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -58,8 +59,10 @@ class _CallbackTimer:
                     cpu = time.thread_time() - c0
                     vol = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw - v0
                     if cpu >= timer.limit_s or vol > 0:
-                        timer.held.append(f"{base_events._format_handle(handle)} held the loop {wall * 1e3:.0f} ms wall "
-                                          f"({cpu * 1e3:.0f} ms CPU, {vol} voluntary context switches)")
+                        timer.held.append(
+                            f"{base_events._format_handle(handle)} held the loop {wall * 1e3:.0f} ms wall "
+                            f"({cpu * 1e3:.0f} ms CPU, {vol} voluntary context switches)"
+                        )
                     else:
                         timer.preempted += 1
 

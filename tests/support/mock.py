@@ -20,6 +20,7 @@ float("inf"))` (or `tests.support.harness.run_debug`) so simulated seconds cost 
 
 `seed` defaults to 0, `MockVehicle`'s own default; the other keywords go to `MockVehicle` unchanged.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -36,8 +37,9 @@ from tests.support import AUTOPILOTS  # noqa: F401  (re-exported)
 
 
 @asynccontextmanager
-async def mock_link(autopilot: str = "px4", seed: int = 0,
-                    **mock_kwargs: Any) -> AsyncIterator[tuple[LoopbackEnd, MockVehicle]]:
+async def mock_link(
+    autopilot: str = "px4", seed: int = 0, **mock_kwargs: Any
+) -> AsyncIterator[tuple[LoopbackEnd, MockVehicle]]:
     """A running `MockVehicle(autopilot, seed=seed, **mock_kwargs)` on one end of a fresh loopback pair;
     yields `(gcs_end, vehicle)`. Talk MAVLink on `gcs_end`; the vehicle's own end is `gcs_end.peer`."""
     gcs_end, vehicle_end = loopback_pair()
@@ -71,6 +73,7 @@ class SessionRig:
         async def watch() -> None:
             async for ev in self.session.events.subscribe(maxsize=maxsize):
                 out.append((ev.kind, ev.t_s, ev.text))
+
         self.spawn(watch())
         return out
 
@@ -85,8 +88,9 @@ class SessionRig:
 
 
 @asynccontextmanager
-async def session_on(transport: Any, config: SessionConfig | None = None,
-                     **link_kwargs: Any) -> AsyncIterator[SessionRig]:
+async def session_on(
+    transport: Any, config: SessionConfig | None = None, **link_kwargs: Any
+) -> AsyncIterator[SessionRig]:
     """`MavlinkLink(transport, **link_kwargs)` opened, a `VehicleSession(link, config)` on it, both run as tasks;
     yields a `SessionRig`. `transport` is anything `MavlinkLink` takes: a URL, a `LoopbackEnd`, a Transport."""
     link = MavlinkLink(transport, **link_kwargs)
@@ -106,9 +110,15 @@ async def session_on(transport: Any, config: SessionConfig | None = None,
 
 
 @asynccontextmanager
-async def session_on_mock(autopilot: str = "px4", seed: int = 0, *, config: SessionConfig | None = None,
-                          start_mock: bool = True, link_kwargs: dict[str, Any] | None = None,
-                          **mock_kwargs: Any) -> AsyncIterator[SessionRig]:
+async def session_on_mock(
+    autopilot: str = "px4",
+    seed: int = 0,
+    *,
+    config: SessionConfig | None = None,
+    start_mock: bool = True,
+    link_kwargs: dict[str, Any] | None = None,
+    **mock_kwargs: Any,
+) -> AsyncIterator[SessionRig]:
     """A loopback pair; our session on the GCS end (`session_on`), then a running `MockVehicle(autopilot,
     seed=seed, **mock_kwargs)` on the other: `rig.vehicle`. With `start_mock=False` no mock runs yet (start
     one with `async with rig.mock() as vehicle:`), for tests that put something on the link before the

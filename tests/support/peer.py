@@ -13,6 +13,7 @@ async with mock_link("px4") as (gcs_end, vehicle):
 ```
 Also the PX4 `custom_mode` values and SET_POSITION_TARGET type masks those tests use.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -24,10 +25,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.core.loopback import LoopbackEnd
 
 M = mavlink
-PX4_OFFBOARD = 6 << 16                 # PX4 custom_mode: main mode OFFBOARD
-PX4_LOITER = (4 << 16) | (3 << 24)     # PX4 custom_mode: AUTO.LOITER
-VEL_ONLY = 0b110111000111              # 3527: SET_POSITION_TARGET_* velocity only (pos, acc, yaw, yaw rate ignored)
-POS_ONLY = 0b110111111000              # 3576: position only
+PX4_OFFBOARD = 6 << 16  # PX4 custom_mode: main mode OFFBOARD
+PX4_LOITER = (4 << 16) | (3 << 24)  # PX4 custom_mode: AUTO.LOITER
+VEL_ONLY = 0b110111000111  # 3527: SET_POSITION_TARGET_* velocity only (pos, acc, yaw, yaw rate ignored)
+POS_ONLY = 0b110111111000  # 3576: position only
 
 
 class GcsPeer:
@@ -74,8 +75,13 @@ class GcsPeer:
         finally:
             self._waiters.remove(entry)
 
-    async def command(self, cmd: int, *params: float, timeout: float = 1.0,  # type: ignore[no-untyped-def]
-                      target=(1, 1)):
+    async def command(
+        self,
+        cmd: int,
+        *params: float,
+        timeout: float = 1.0,  # type: ignore[no-untyped-def]
+        target=(1, 1),
+    ):
         """COMMAND_LONG `cmd` (params padded to 7); its COMMAND_ACK, or TimeoutError."""
         p = list(params) + [0.0] * (7 - len(params))
         waiter = asyncio.ensure_future(self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout))
@@ -85,10 +91,12 @@ class GcsPeer:
 
     def start_heartbeat(self) -> None:
         """A 1 Hz GCS heartbeat until `stop()`."""
+
         async def beat():  # type: ignore[no-untyped-def]
             while True:
                 self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
                 await asyncio.sleep(1.0)
+
         self._hb_task = asyncio.ensure_future(beat())
 
     def stop(self) -> None:
@@ -102,17 +110,26 @@ class GcsPeer:
     def types(self, t0: float = -math.inf) -> set[str]:
         return {m.get_type() for t, m in self.log if t >= t0}
 
-    def sptln(self, type_mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0),  # type: ignore[no-untyped-def]
-              yaw=0.0, frame=1, target=(1, 1)) -> None:
+    def sptln(
+        self,
+        type_mask: int,
+        pos=(0.0, 0.0, 0.0),
+        vel=(0.0, 0.0, 0.0),  # type: ignore[no-untyped-def]
+        yaw=0.0,
+        frame=1,
+        target=(1, 1),
+    ) -> None:
         """One SET_POSITION_TARGET_LOCAL_NED."""
-        self.send(M.MAVLink_set_position_target_local_ned_message(
-            0, target[0], target[1], frame, type_mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0))
+        self.send(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, target[0], target[1], frame, type_mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0
+            )
+        )
 
 
 async def wait_armable(peer: GcsPeer, timeout: float = 60.0) -> None:
     """Until SYS_STATUS says the pre-arm checks pass (what MAVSDK's is_armable reads)."""
-    await peer.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK,
-                    timeout)
+    await peer.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, timeout)
 
 
 async def arm(peer: GcsPeer, timeout: float = 60.0) -> None:

@@ -1,4 +1,5 @@
 """Free loopback ports for tests (bound to 0, then released)."""
+
 from __future__ import annotations
 
 import socket

@@ -13,6 +13,7 @@ def test_x(processes):                    # the fixture (tests/conftest.py): end
 (an unclosed pipe is a ResourceWarning, so an error, in whichever test the collector runs); `processes.sim(...)`
 is for when a `with` block does not fit (a process started half-way through a test, or several at once).
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -70,7 +71,7 @@ def spawned(args: Sequence[str], **popen_kwargs: Any) -> Iterator[subprocess.Pop
         end(proc)
 
 
-SimProcess = runner.SimProcess       # `python -m sitl_mock ARGS`, ended (and its pipe closed) on leaving `with`
+SimProcess = runner.SimProcess  # `python -m sitl_mock ARGS`, ended (and its pipe closed) on leaving `with`
 
 
 class Processes:

@@ -1,4 +1,5 @@
 """`python -m gcs.sinks.rerun [PATH]`: regenerate the shipped blueprint (default docs/brainpilot.rbl)."""
+
 import sys
 
 from gcs.sinks.rerun.layout import BLUEPRINT_PATH, save_blueprint

@@ -8,6 +8,7 @@ controller velocity) and `phase` change, and every 0.1 s the `bci` hygiene-log e
 them; what is left is logged when the flight ends). Must not: hold the flight, or raise into it (the sink
 counts its errors).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -32,8 +33,9 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-
 
         async def events() -> None:
             async for ev in feed.events.subscribe(maxsize=16):
-                sink.log_event(ev.t_s, f"{ev.kind}: {ev.text}",
-                               "WARN" if ev.kind in ("link_lost", "statustext") else "INFO")
+                sink.log_event(
+                    ev.t_s, f"{ev.kind}: {ev.text}", "WARN" if ev.kind in ("link_lost", "statustext") else "INFO"
+                )
 
         async def newest() -> None:
             period = 1.0 / sink.control_hz if sink.control_hz > 0 else 0.05

@@ -5,6 +5,7 @@ carries `ViewCoordinates.FRD`: x north/forward, y east/right, z down, so "up" lo
 geofence outlines, and the blueprint saved as `docs/brainpilot.rbl` (`python -m gcs.sinks.rerun` rewrites it).
 Must not: log anything (the sink does) or import rerun at module level.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,11 +41,17 @@ ENTITIES = {
 }
 
 COLORS = {
-    "track": (120, 120, 120), "path": (30, 144, 255), "setpoint": (255, 165, 0), "fence": (220, 50, 50),
-    "arms": (40, 40, 40), "rotors": (90, 90, 220), "heading": (230, 30, 30),
-    "measured": (30, 144, 255), "setpoint_series": (255, 165, 0), "controller": (60, 179, 113),
+    "track": (120, 120, 120),
+    "path": (30, 144, 255),
+    "setpoint": (255, 165, 0),
+    "fence": (220, 50, 50),
+    "arms": (40, 40, 40),
+    "rotors": (90, 90, 220),
+    "heading": (230, 30, 30),
+    "measured": (30, 144, 255),
+    "setpoint_series": (255, 165, 0),
+    "controller": (60, 179, 113),
 }
-
 
 
 def quaternion_xyzw(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
@@ -63,13 +70,22 @@ def quad_glyph(arm_m: float = 0.5, rotor_radius_m: float = 0.2, segments: int = 
     """Line strips (body FRD frame) of an X quadrotor: two arms, four rotor circles, a heading arrow."""
     d = arm_m / math.sqrt(2.0)
     motors = [(d, d), (-d, -d), (d, -d), (-d, d)]
-    arms = [[(motors[0][0], motors[0][1], 0.0), (motors[1][0], motors[1][1], 0.0)],
-            [(motors[2][0], motors[2][1], 0.0), (motors[3][0], motors[3][1], 0.0)]]
+    arms = [
+        [(motors[0][0], motors[0][1], 0.0), (motors[1][0], motors[1][1], 0.0)],
+        [(motors[2][0], motors[2][1], 0.0), (motors[3][0], motors[3][1], 0.0)],
+    ]
     rotors = []
     for mx, my in motors:
-        rotors.append([(mx + rotor_radius_m * math.cos(2 * math.pi * k / segments),
-                        my + rotor_radius_m * math.sin(2 * math.pi * k / segments), 0.0)
-                       for k in range(segments + 1)])
+        rotors.append(
+            [
+                (
+                    mx + rotor_radius_m * math.cos(2 * math.pi * k / segments),
+                    my + rotor_radius_m * math.sin(2 * math.pi * k / segments),
+                    0.0,
+                )
+                for k in range(segments + 1)
+            ]
+        )
     return {"arms": arms, "rotors": rotors, "heading": [(0.0, 0.0, 0.0), (1.6 * arm_m, 0.0, 0.0)]}
 
 
@@ -79,9 +95,11 @@ def geofence_strips(cfg: Any, segments: int = 72) -> list[list[tuple[float, floa
     strips: list[list[tuple[float, float, float]]] = []
     if cfg.fence == "cylinder":
         r = float(cfg.fence_radius_m)
-        ring = [(r * math.cos(2 * math.pi * k / segments), r * math.sin(2 * math.pi * k / segments))
-                for k in range(segments + 1)]
-        corners = ring[:-1:segments // 4]
+        ring = [
+            (r * math.cos(2 * math.pi * k / segments), r * math.sin(2 * math.pi * k / segments))
+            for k in range(segments + 1)
+        ]
+        corners = ring[: -1 : segments // 4]
     elif cfg.fence == "box":
         (n0, n1), (e0, e1) = cfg.fence_north_m, cfg.fence_east_m
         ring = [(n0, e0), (n1, e0), (n1, e1), (n0, e1), (n0, e0)]
@@ -111,10 +129,14 @@ def build_blueprint() -> Any:
             ),
             rrb.Vertical(
                 series("Tracking error (m)", "/plots/tracking"),
-                rrb.Tabs(*(series(f"Velocity {a} (m/s)", f"/plots/velocity/{a}") for a in AXES),
-                         name="Velocity: setpoint / controller / measured"),
-                rrb.Tabs(*(series(f"{g.capitalize()}", f"/plots/gains/{g}") for g in ("kp", "ki", "kd")),
-                         name="Fuzzy-PID gains"),
+                rrb.Tabs(
+                    *(series(f"Velocity {a} (m/s)", f"/plots/velocity/{a}") for a in AXES),
+                    name="Velocity: setpoint / controller / measured",
+                ),
+                rrb.Tabs(
+                    *(series(f"{g.capitalize()}", f"/plots/gains/{g}") for g in ("kp", "ki", "kd")),
+                    name="Fuzzy-PID gains",
+                ),
                 series("Authority (α, brain, score)", "/plots/authority"),
                 series("BCI confidence", "/plots/bci"),
             ),

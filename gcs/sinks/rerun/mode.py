@@ -3,6 +3,7 @@
 Owns: the `--rerun` syntax, the demo's default (always save; spawn a viewer when a display exists) and how long
 the writer batches rows for each kind of destination. Must not: import rerun.
 """
+
 from __future__ import annotations
 
 import re
@@ -14,8 +15,8 @@ from gcs.core.errors import UserError
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 # temporal rows are batched and sent with `send_columns` every flush period (each send costs ~0.3-0.5 ms of
 # CPU whatever its row count, so fewer, longer batches are cheaper)
-LIVE_FLUSH_PERIOD_S = 0.5         # a viewer is attached (spawn/connect): it lags by up to this
-FILE_FLUSH_PERIOD_S = 2.0         # save=FILE only: nobody watches live
+LIVE_FLUSH_PERIOD_S = 0.5  # a viewer is attached (spawn/connect): it lags by up to this
+FILE_FLUSH_PERIOD_S = 2.0  # save=FILE only: nobody watches live
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,8 +32,11 @@ class RerunMode:
         return self.spawn or self.connect_url is not None or self.save_path is not None
 
     def __str__(self) -> str:
-        parts = (["spawn"] if self.spawn else []) + ([f"connect={self.connect_url}"] if self.connect_url else []) \
+        parts = (
+            (["spawn"] if self.spawn else [])
+            + ([f"connect={self.connect_url}"] if self.connect_url else [])
             + ([f"save={self.save_path}"] if self.save_path else [])
+        )
         return "+".join(parts) or "off"
 
 

@@ -12,6 +12,7 @@ Time: every row is stamped on two timelines: `vehicle_time` (seconds on the vehi
 newest state samples) and `session_time` (the session clock `t_s` itself, also used before the first
 state sample). Must not: read a clock, await anything in a `log_*` method, or raise into the caller.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -33,7 +34,8 @@ from gcs.sinks.rerun.worker import RecordingWriter
 
 log = logging.getLogger(__name__)
 
-BCI_LOG_QUEUE = 4096      # hygiene-log entries that may wait for the flight task (every one is logged)
+BCI_LOG_QUEUE = 4096  # hygiene-log entries that may wait for the flight task (every one is logged)
+
 
 class RateLimiter:
     """Per-key rate limit on the caller's timestamps (session seconds), averaging exactly `hz`.
@@ -106,12 +108,25 @@ class RerunSink:
     on `close()`. Use as a context manager or call `close()`.
     """
 
-    def __init__(self, mode: RerunMode | str = "off", application_id: str = APPLICATION_ID, *,
-                 recording_id: str | None = None, state_hz: float = 20.0, setpoint_hz: float = 20.0,
-                 control_hz: float = 20.0, authority_hz: float = 20.0, path_hz: float = 5.0,
-                 path_spacing_m: float = 0.25, path_segment_points: int = 256, queue_max: int = 20000,
-                 send_blueprint: bool = True, spawn_port: int = 9876, glyph_arm_m: float = 0.5,
-                 flush_period_s: float | None = None) -> None:
+    def __init__(
+        self,
+        mode: RerunMode | str = "off",
+        application_id: str = APPLICATION_ID,
+        *,
+        recording_id: str | None = None,
+        state_hz: float = 20.0,
+        setpoint_hz: float = 20.0,
+        control_hz: float = 20.0,
+        authority_hz: float = 20.0,
+        path_hz: float = 5.0,
+        path_spacing_m: float = 0.25,
+        path_segment_points: int = 256,
+        queue_max: int = 20000,
+        send_blueprint: bool = True,
+        spawn_port: int = 9876,
+        glyph_arm_m: float = 0.5,
+        flush_period_s: float | None = None,
+    ) -> None:
         self.mode = parse_rerun_mode(mode) if isinstance(mode, str) else mode
         self.application_id = application_id
         self.recording_id = recording_id
@@ -123,17 +138,18 @@ class RerunSink:
         self.spawn_port = spawn_port
         self.glyph_arm_m = glyph_arm_m
         self._enabled = self.mode.enabled
-        self.logged = 0            # items handed to the worker
-        self.dropped = 0           # items the bounded queue discarded (viewer/worker too slow)
-        self.rate_limited = 0      # calls skipped by the rate limits
+        self.logged = 0  # items handed to the worker
+        self.dropped = 0  # items the bounded queue discarded (viewer/worker too slow)
+        self.rate_limited = 0  # calls skipped by the rate limits
         self.errors: collections.Counter[str] = collections.Counter()
         self._queue: collections.deque = collections.deque(maxlen=max(16, int(queue_max)))
-        self.flush_period_s = max(0.01, float(default_flush_period_s(self.mode) if flush_period_s is None
-                                              else flush_period_s))
-        self._high_water = self._queue.maxlen // 2     # wake the worker early only past this many rows
+        self.flush_period_s = max(
+            0.01, float(default_flush_period_s(self.mode) if flush_period_s is None else flush_period_s)
+        )
+        self._high_water = self._queue.maxlen // 2  # wake the worker early only past this many rows
         self._wake = threading.Event()
         self._limiter = RateLimiter()
-        self._offset_s: float | None = None        # vehicle_time - session_time
+        self._offset_s: float | None = None  # vehicle_time - session_time
         self._path: list[tuple[float, float, float]] = []
         self._path_segment = 0
         self._last_path_point: tuple[float, float, float] | None = None
@@ -143,8 +159,17 @@ class RerunSink:
         self._series_styled: set[str] = set()
         self._glyph_sent = False
         self._last_state_t: float | None = None
-        self._writer = RecordingWriter(self.mode, application_id, recording_id, send_blueprint, spawn_port,
-                                       self._queue, self._wake, self.flush_period_s, self._note_error)
+        self._writer = RecordingWriter(
+            self.mode,
+            application_id,
+            recording_id,
+            send_blueprint,
+            spawn_port,
+            self._queue,
+            self._wake,
+            self.flush_period_s,
+            self._note_error,
+        )
         self._thread: threading.Thread | None = None
         if self._enabled:
             self._thread = threading.Thread(target=self._writer.run, name="rerun-sink", daemon=True)
@@ -169,8 +194,13 @@ class RerunSink:
 
     @property
     def stats(self) -> dict[str, Any]:
-        return {"mode": str(self.mode), "logged": self.logged, "dropped": self.dropped,
-                "rate_limited": self.rate_limited, "errors": dict(self.errors)}
+        return {
+            "mode": str(self.mode),
+            "logged": self.logged,
+            "dropped": self.dropped,
+            "rate_limited": self.rate_limited,
+            "errors": dict(self.errors),
+        }
 
     # ------------------------------------------------------------------ time mapping
     def _vehicle_time(self, t_s: float) -> float:
@@ -193,7 +223,7 @@ class RerunSink:
         queue.append(item)
         self.logged += 1
         if n >= self._high_water and not self._wake.is_set():
-            self._wake.set()        # no wake per row: the worker polls every flush_period_s
+            self._wake.set()  # no wake per row: the worker polls every flush_period_s
 
     def _emit(self, t_s: float | None, entity: str, kind: str, *payload: Any) -> None:
         """Queue one row; t_s None = static."""
@@ -202,8 +232,9 @@ class RerunSink:
         else:
             self._push((self._vehicle_time(t_s), t_s, entity, kind, payload))
 
-    def _scalar(self, t_s: float, entity: str, value: float, name: str | None = None,
-                color: tuple[int, int, int] | None = None) -> None:
+    def _scalar(
+        self, t_s: float, entity: str, value: float, name: str | None = None, color: tuple[int, int, int] | None = None
+    ) -> None:
         if not _finite(value):
             return
         if entity not in self._series_styled:
@@ -235,8 +266,13 @@ class RerunSink:
         mode_key = (state.mode, state.armed)
         if mode_key != self._last_mode:
             self._last_mode = mode_key
-            self._emit(t, ENTITIES["vehicle_events"], "text",
-                       f"mode {state.mode}, {'armed' if state.armed else 'disarmed'}", "INFO")
+            self._emit(
+                t,
+                ENTITIES["vehicle_events"],
+                "text",
+                f"mode {state.mode}, {'armed' if state.armed else 'disarmed'}",
+                "INFO",
+            )
         pos = state.pos_ned_m
         if all(_finite(x) for x in pos):
             last = self._last_path_point
@@ -245,12 +281,19 @@ class RerunSink:
                 self._path.append(self._last_path_point)  # type: ignore[arg-type]
                 self._path_dirty = True
             if self._path_dirty and self._limiter.allow("path", t, self.path_hz):
-                self._emit(t, f"{ENTITIES['flown_path']}/{self._path_segment:04d}", "strips",
-                           [list(self._path)], COLORS["path"], 0.06, None)
+                self._emit(
+                    t,
+                    f"{ENTITIES['flown_path']}/{self._path_segment:04d}",
+                    "strips",
+                    [list(self._path)],
+                    COLORS["path"],
+                    0.06,
+                    None,
+                )
                 self._path_dirty = False
                 if len(self._path) >= self.path_segment_points:
                     self._path_segment += 1
-                    self._path = [self._path[-1]]     # the next segment starts where this one ended
+                    self._path = [self._path[-1]]  # the next segment starts where this one ended
         if not self._limiter.allow("state", t, self.state_hz):
             self.rate_limited += 1
             return
@@ -258,8 +301,13 @@ class RerunSink:
             self._glyph_sent = True
             self._emit(None, ENTITIES["glyph"], "glyph", quad_glyph(self.glyph_arm_m))
         if all(_finite(x) for x in pos):
-            self._emit(t, ENTITIES["vehicle"], "pose", tuple(pos),
-                       quaternion_xyzw(state.roll_rad, state.pitch_rad, state.yaw_rad))
+            self._emit(
+                t,
+                ENTITIES["vehicle"],
+                "pose",
+                tuple(pos),
+                quaternion_xyzw(state.roll_rad, state.pitch_rad, state.yaw_rad),
+            )
         for axis, v in zip(AXES, state.vel_ned_m_s):
             self._scalar(t, f"{ENTITIES['velocity']}/{axis}/measured", v, "measured", COLORS["measured"])
 
@@ -282,13 +330,18 @@ class RerunSink:
                 if origin is not None:
                     self._emit(t, ENTITIES["setpoint_velocity"], "arrow", tuple(origin), tuple(vel))
                 for axis, v in zip(AXES, vel):
-                    self._scalar(t, f"{ENTITIES['velocity']}/{axis}/setpoint", v, "setpoint",
-                                 COLORS["setpoint_series"])
+                    self._scalar(t, f"{ENTITIES['velocity']}/{axis}/setpoint", v, "setpoint", COLORS["setpoint_series"])
 
     @_guarded
-    def log_control(self, t_s: float, *, gains: Mapping[str, Any] | None = None,
-                    cross_track_m: float | None = None, altitude_error_m: float | None = None,
-                    vel_cmd_ned_m_s: Sequence[float] | None = None) -> None:
+    def log_control(
+        self,
+        t_s: float,
+        *,
+        gains: Mapping[str, Any] | None = None,
+        cross_track_m: float | None = None,
+        altitude_error_m: float | None = None,
+        vel_cmd_ned_m_s: Sequence[float] | None = None,
+    ) -> None:
         """Controller diagnostics at `t_s` (session clock).
 
         `gains`: axis name → (kp, ki, kd) as a mapping with those keys, an object with those attributes or a
@@ -304,8 +357,7 @@ class RerunSink:
             self._scalar(t_s, ENTITIES["altitude_error"], altitude_error_m, "altitude error (m)")
         if vel_cmd_ned_m_s is not None:
             for axis, v in zip(AXES, vel_cmd_ned_m_s):
-                self._scalar(t_s, f"{ENTITIES['velocity']}/{axis}/controller", v, "controller",
-                             COLORS["controller"])
+                self._scalar(t_s, f"{ENTITIES['velocity']}/{axis}/controller", v, "controller", COLORS["controller"])
         if gains:
             axes = list(gains)
             triplets = [_gain_triplet(gains[a]) for a in axes]
@@ -313,15 +365,23 @@ class RerunSink:
                 values = [t[k] if t is not None else math.nan for t in triplets]
                 entity = f"{ENTITIES['gains']}/{gname}"
                 key = (entity, tuple(axes))
-                if key not in self._series_styled:      # one series per axis, named once
+                if key not in self._series_styled:  # one series per axis, named once
                     self._series_styled.add(key)  # type: ignore[arg-type]
                     self._emit(None, entity, "series_style", [f"{gname} {a}" for a in axes], None)
                 self._emit(t_s, entity, "scalar", [float(v) for v in values])
 
     @_guarded
-    def log_authority(self, authority: Authority | None = None, *, t_s: float | None = None,
-                      alpha: float | None = None, holder: str | None = None, switched: bool | None = None,
-                      reason: str = "", score: float | None = None) -> None:
+    def log_authority(
+        self,
+        authority: Authority | None = None,
+        *,
+        t_s: float | None = None,
+        alpha: float | None = None,
+        holder: str | None = None,
+        switched: bool | None = None,
+        reason: str = "",
+        score: float | None = None,
+    ) -> None:
         """Who commands: α (1 brain, 0 assistant), holder, score; a switch (holder change) is an event.
 
         Pass an `Authority`, or the fields; explicit fields win (e.g. `t_s` when the Authority carries another
@@ -351,8 +411,13 @@ class RerunSink:
         if alpha is not None:
             self._scalar(t_s, ENTITIES["alpha"], alpha, "α (1 = brain)")
         if holder is not None:
-            brain = 1.0 if holder == "brain" else 0.0 if holder == "assistant" else \
-                (float(alpha) if alpha is not None else 0.5)
+            brain = (
+                1.0
+                if holder == "brain"
+                else 0.0
+                if holder == "assistant"
+                else (float(alpha) if alpha is not None else 0.5)
+            )
             self._scalar(t_s, ENTITIES["brain"], brain, "brain holds")
         if score is not None:
             self._scalar(t_s, ENTITIES["score"], score, "arbiter score")
@@ -360,9 +425,14 @@ class RerunSink:
     @_guarded
     def log_bci(self, cmd: BciCommand) -> None:
         """A decoded BCI command: a text event and the confidence series."""
-        self._emit(cmd.t_s, ENTITIES["bci_events"], "text",
-                   f"{cmd.intent.value} ({cmd.confidence:.2f}) from {cmd.source}"
-                   + (f" [{cmd.label}]" if cmd.label and cmd.label != cmd.intent.value else ""), "INFO")
+        self._emit(
+            cmd.t_s,
+            ENTITIES["bci_events"],
+            "text",
+            f"{cmd.intent.value} ({cmd.confidence:.2f}) from {cmd.source}"
+            + (f" [{cmd.label}]" if cmd.label and cmd.label != cmd.intent.value else ""),
+            "INFO",
+        )
         self._scalar(cmd.t_s, ENTITIES["confidence"], cmd.confidence, "confidence")
 
     @_guarded
@@ -378,9 +448,13 @@ class RerunSink:
             self._emit(entry.t_s, ENTITIES["bci_events"], "text", f"{what}{conf_text} from {entry.source}", "INFO")
             self._scalar(entry.t_s, ENTITIES["confidence"], conf, "confidence")
         elif action in ("dropped", "gated", "stale"):
-            self._emit(entry.t_s, ENTITIES["bci_events"], "text",
-                       f"{action} ({entry.reason}): {what}{conf_text}" + (f" {entry.detail}" if entry.detail else ""),
-                       "WARN")
+            self._emit(
+                entry.t_s,
+                ENTITIES["bci_events"],
+                "text",
+                f"{action} ({entry.reason}): {what}{conf_text}" + (f" {entry.detail}" if entry.detail else ""),
+                "WARN",
+            )
 
     @_guarded
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
@@ -403,15 +477,25 @@ class RerunSink:
         gains = None if g is None else {axis: (g.kp[k], g.ki[k], g.kd[k]) for k, axis in enumerate(AXES)}
         self.log_control(step.t_s, gains=gains, vel_cmd_ned_m_s=step.setpoint.vel_ned_m_s)
 
-    async def follow(self, *, state: Topic[VehicleState] | None = None, setpoint: Topic[Setpoint] | None = None,
-                     authority: Topic[Authority] | None = None, bci: Topic[BciCommand] | None = None,
-                     maxsize: int = 4) -> None:
+    async def follow(
+        self,
+        *,
+        state: Topic[VehicleState] | None = None,
+        setpoint: Topic[Setpoint] | None = None,
+        authority: Topic[Authority] | None = None,
+        bci: Topic[BciCommand] | None = None,
+        maxsize: int = 4,
+    ) -> None:
         """Log what these topics publish until they close (a TaskGroup task).
 
         Topics drop the oldest value for a slow reader, so this task can never stall a publisher.
         """
-        pairs = [(state, self.log_state), (setpoint, self.log_setpoint),
-                 (authority, self.log_authority), (bci, self.log_bci)]
+        pairs = [
+            (state, self.log_state),
+            (setpoint, self.log_setpoint),
+            (authority, self.log_authority),
+            (bci, self.log_bci),
+        ]
         async with asyncio.TaskGroup() as tg:
             for topic, fn in pairs:
                 if topic is not None:
@@ -423,9 +507,16 @@ class RerunSink:
         if self._thread is None:
             return
         if self._path_dirty and self._path and self._last_state_t is not None:
-            with contextlib.suppress(Exception):     # the newest stretch of path since the last re-log
-                self._emit(self._last_state_t, f"{ENTITIES['flown_path']}/{self._path_segment:04d}", "strips",
-                           [list(self._path)], COLORS["path"], 0.06, None)
+            with contextlib.suppress(Exception):  # the newest stretch of path since the last re-log
+                self._emit(
+                    self._last_state_t,
+                    f"{ENTITIES['flown_path']}/{self._path_segment:04d}",
+                    "strips",
+                    [list(self._path)],
+                    COLORS["path"],
+                    0.06,
+                    None,
+                )
             self._path_dirty = False
         self._writer.closing = True
         self._wake.set()

@@ -8,6 +8,7 @@ both timelines; static items and line strips are logged one by one, and a batch 
 back to row by row. Every error is handed to `note_error` (logged once per kind, counted).
 Must not: be called from the event loop, or raise out of the thread.
 """
+
 from __future__ import annotations
 
 import collections
@@ -48,9 +49,18 @@ class RecordingWriter:
     one recording. Run `run()` as a thread; set `closing` and `wake` to finish (it drains first). `failed`:
     the recording could not be opened (the sink then stops queueing)."""
 
-    def __init__(self, mode: RerunMode, application_id: str, recording_id: str | None, send_blueprint: bool,
-                 spawn_port: int, queue: collections.deque, wake: threading.Event, flush_period_s: float,
-                 note_error: Callable[[str], None]) -> None:
+    def __init__(
+        self,
+        mode: RerunMode,
+        application_id: str,
+        recording_id: str | None,
+        send_blueprint: bool,
+        spawn_port: int,
+        queue: collections.deque,
+        wake: threading.Event,
+        flush_period_s: float,
+        note_error: Callable[[str], None],
+    ) -> None:
         self.mode = mode
         self.application_id = application_id
         self.recording_id = recording_id
@@ -68,19 +78,26 @@ class RecordingWriter:
         import rerun as rr
 
         rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
-        rec.set_log_time_enabled(False)        # vehicle_time/session_time are our timelines, not wall time
+        rec.set_log_time_enabled(False)  # vehicle_time/session_time are our timelines, not wall time
         blueprint = build_blueprint() if self.send_blueprint else None
         sinks: list[Any] = []
         if self.mode.spawn and not display_available():
             # the viewer would exit at once ("neither WAYLAND_DISPLAY nor DISPLAY is set") after rerun waited
             # seconds for it, and the gRPC sink would then retry an absent viewer: don't try
-            log.warning("rerun: no display, so no viewer is spawned%s",
-                        f"; the recording goes to {self.mode.save_path}" if self.mode.save_path else "")
+            log.warning(
+                "rerun: no display, so no viewer is spawned%s",
+                f"; the recording goes to {self.mode.save_path}" if self.mode.save_path else "",
+            )
         elif self.mode.spawn:
             try:
                 # `recording=rec`: spawn() is a no-op for a disabled *global* recording, which we never use
-                rr.spawn(port=self.spawn_port, connect=False, hide_welcome_screen=True,
-                         executable_path=viewer_executable(), recording=rec)
+                rr.spawn(
+                    port=self.spawn_port,
+                    connect=False,
+                    hide_welcome_screen=True,
+                    executable_path=viewer_executable(),
+                    recording=rec,
+                )
                 sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"))
             except Exception as exc:  # noqa: BLE001 - no viewer is not a flight failure
                 log.warning("rerun: could not spawn a viewer (%s); continuing without it", exc)
@@ -92,7 +109,7 @@ class RecordingWriter:
         if not sinks:
             raise RuntimeError("no rerun sink could be opened")
         rec.set_sinks(*sinks, default_blueprint=blueprint)
-        rec.log("world", rr.ViewCoordinates.FRD, static=True)   # NED: x north, y east, z down
+        rec.log("world", rr.ViewCoordinates.FRD, static=True)  # NED: x north, y east, z down
         return rec
 
     def run(self) -> None:
@@ -138,7 +155,7 @@ class RecordingWriter:
         if t_vehicle is not None and kind in COLUMNAR_KINDS:
             batch = batches.get(entity)
             if batch is None or batch.kind != kind:
-                if batch is not None:       # an entity that changed kind: keep its rows, in order
+                if batch is not None:  # an entity that changed kind: keep its rows, in order
                     self._flush_entity(rr, rec, entity, batches.pop(entity), None)
                 batch = batches[entity] = Batch(kind)
             batch.t_vehicle.append(t_vehicle)
@@ -155,8 +172,9 @@ class RecordingWriter:
             del batches[entity]
             self._flush_entity(rr, rec, entity, batch, time_columns)
 
-    def _flush_entity(self, rr: Any, rec: Any, entity: str, batch: Batch,
-                      time_columns: dict[tuple, list] | None) -> None:
+    def _flush_entity(
+        self, rr: Any, rec: Any, entity: str, batch: Batch, time_columns: dict[tuple, list] | None
+    ) -> None:
         try:
             self._flush_one(rr, rec, entity, batch, time_columns)
         except Exception:  # noqa: BLE001 - one bad row must not cost the batch: fall back to row by row
@@ -168,8 +186,7 @@ class RecordingWriter:
                     self.note_error(f"write {batch.kind}")
 
     @staticmethod
-    def _flush_one(rr: Any, rec: Any, entity: str, batch: Batch,
-                   time_columns: dict[tuple, list] | None = None) -> None:
+    def _flush_one(rr: Any, rec: Any, entity: str, batch: Batch, time_columns: dict[tuple, list] | None = None) -> None:
         """One `send_columns` call for all rows of one entity, stamped on both timelines."""
         n = len(batch.payloads)
         if n == 0:
@@ -177,9 +194,13 @@ class RecordingWriter:
         key = (tuple(batch.t_vehicle), tuple(batch.t_session))
         indexes = time_columns.get(key) if time_columns is not None else None
         if indexes is None:
-            indexes = [rr.TimeColumn(name, duration=np.rint(np.asarray(ts, dtype=np.float64) * 1e9)
-                                     .astype(np.int64).astype("timedelta64[ns]"))
-                       for name, ts in ((VEHICLE_TIMELINE, key[0]), (SESSION_TIMELINE, key[1]))]
+            indexes = [
+                rr.TimeColumn(
+                    name,
+                    duration=np.rint(np.asarray(ts, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]"),
+                )
+                for name, ts in ((VEHICLE_TIMELINE, key[0]), (SESSION_TIMELINE, key[1]))
+            ]
             if time_columns is not None:
                 time_columns[key] = indexes
         kind, payloads = batch.kind, batch.payloads
@@ -187,14 +208,15 @@ class RecordingWriter:
             values = [p[0] for p in payloads]
             if all(isinstance(v, float) for v in values):
                 columns = rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64))
-            else:                       # rows of several series (gains: one per axis)
+            else:  # rows of several series (gains: one per axis)
                 rows = [list(v) if isinstance(v, (list, tuple)) else [float(v)] for v in values]
                 flat = np.asarray([x for row in rows for x in row], dtype=np.float64)
                 columns = rr.Scalars.columns(scalars=flat).partition([len(row) for row in rows])
         elif kind == "pose":
             columns = rr.Transform3D.columns(
                 translation=np.asarray([p[0] for p in payloads], dtype=np.float32),
-                quaternion=np.asarray([p[1] for p in payloads], dtype=np.float32))
+                quaternion=np.asarray([p[1] for p in payloads], dtype=np.float32),
+            )
         elif kind == "points":
             # each row holds one or more points; colour and radius repeat per point
             counts = [len(p[0]) for p in payloads]
@@ -207,7 +229,8 @@ class RecordingWriter:
                 origins=np.asarray([p[0] for p in payloads], dtype=np.float32),
                 vectors=np.asarray([p[1] for p in payloads], dtype=np.float32),
                 colors=np.tile(np.asarray(COLORS["setpoint"], dtype=np.uint8), (n, 1)),
-                radii=np.full(n, 0.05, dtype=np.float32))
+                radii=np.full(n, 0.05, dtype=np.float32),
+            )
         elif kind == "text":
             columns = rr.TextLog.columns(text=[p[0] for p in payloads], level=[p[1] for p in payloads])
         else:
@@ -227,8 +250,11 @@ class RecordingWriter:
             rec.log(entity, rr.Scalars(payload[0]))
         elif kind == "series_style":
             name, color = payload
-            rec.log(entity, rr.SeriesLines(names=name, colors=color) if color is not None
-                    else rr.SeriesLines(names=name), static=True)
+            rec.log(
+                entity,
+                rr.SeriesLines(names=name, colors=color) if color is not None else rr.SeriesLines(names=name),
+                static=True,
+            )
         elif kind == "pose":
             pos, quat = payload
             rec.log(entity, rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=quat)), static=static)
@@ -240,19 +266,25 @@ class RecordingWriter:
             rec.log(entity, rr.Points3D(pts, colors=color, radii=radius), static=static)
         elif kind == "arrow":
             origin, vec = payload
-            rec.log(entity, rr.Arrows3D(origins=[origin], vectors=[vec], colors=COLORS["setpoint"], radii=0.05),
-                    static=static)
+            rec.log(
+                entity,
+                rr.Arrows3D(origins=[origin], vectors=[vec], colors=COLORS["setpoint"], radii=0.05),
+                static=static,
+            )
         elif kind == "text":
             text, level = payload
             rec.log(entity, rr.TextLog(text, level=level), static=static)
         elif kind == "glyph":
             glyph = payload[0]
-            rec.log(f"{entity}/arms", rr.LineStrips3D(glyph["arms"], colors=COLORS["arms"], radii=0.03),
-                    static=True)
-            rec.log(f"{entity}/rotors", rr.LineStrips3D(glyph["rotors"], colors=COLORS["rotors"], radii=0.015),
-                    static=True)
-            rec.log(f"{entity}/heading", rr.LineStrips3D([glyph["heading"]], colors=COLORS["heading"],
-                                                         radii=0.03), static=True)
+            rec.log(f"{entity}/arms", rr.LineStrips3D(glyph["arms"], colors=COLORS["arms"], radii=0.03), static=True)
+            rec.log(
+                f"{entity}/rotors", rr.LineStrips3D(glyph["rotors"], colors=COLORS["rotors"], radii=0.015), static=True
+            )
+            rec.log(
+                f"{entity}/heading",
+                rr.LineStrips3D([glyph["heading"]], colors=COLORS["heading"], radii=0.03),
+                static=True,
+            )
         else:
             raise ValueError(f"unknown item kind {kind!r}")
 

@@ -4,13 +4,45 @@ Modules: `payloads` (keys, JSON schemas, rates; pure), `bridge` (`ZenohBridge`: 
 thread), `flight` (`flight_task` / `bridge_task`: the bridge following a flight's `FlightFeed`) and `viewer`
 (`python -m gcs.sinks.zenoh --connect ENDPOINT [--vehicle NAME] [--kind KIND]` prints `KEY JSON` lines).
 """
+
 from gcs.sinks.zenoh.bridge import ZenohBridge, require_zenoh
 from gcs.sinks.zenoh.flight import bridge_task, flight_task
-from gcs.sinks.zenoh.payloads import (KEY_PREFIX, KINDS, SCHEMA_VERSION, RateLimiter, Rates, authority_payload,
-                                      bci_payload, check_vehicle, encode, event_payload, jsonable, key_for,
-                                      setpoint_payload, state_payload)
+from gcs.sinks.zenoh.payloads import (
+    KEY_PREFIX,
+    KINDS,
+    SCHEMA_VERSION,
+    RateLimiter,
+    Rates,
+    authority_payload,
+    bci_payload,
+    check_vehicle,
+    encode,
+    event_payload,
+    jsonable,
+    key_for,
+    setpoint_payload,
+    state_payload,
+)
 from gcs.sinks.zenoh.viewer import main
 
-__all__ = ["KEY_PREFIX", "KINDS", "SCHEMA_VERSION", "RateLimiter", "Rates", "ZenohBridge", "authority_payload",
-           "bci_payload", "bridge_task", "check_vehicle", "encode", "event_payload", "flight_task", "jsonable",
-           "key_for", "main", "require_zenoh", "setpoint_payload", "state_payload"]
+__all__ = [
+    "KEY_PREFIX",
+    "KINDS",
+    "SCHEMA_VERSION",
+    "RateLimiter",
+    "Rates",
+    "ZenohBridge",
+    "authority_payload",
+    "bci_payload",
+    "bridge_task",
+    "check_vehicle",
+    "encode",
+    "event_payload",
+    "flight_task",
+    "jsonable",
+    "key_for",
+    "main",
+    "require_zenoh",
+    "setpoint_payload",
+    "state_payload",
+]

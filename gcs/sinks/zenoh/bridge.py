@@ -8,6 +8,7 @@ never raised. This and `gcs.sinks.zenoh.viewer` are the only gcs modules that im
 (the `bus` extra).
 Must not: block the caller of `publish`, or stall or fail the flight.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -24,8 +25,8 @@ from gcs.sinks.zenoh.payloads import KINDS, Rates, check_vehicle, encode, key_fo
 log = logging.getLogger(__name__)
 
 QUEUE_MAX = 256
-LINGER_S = 0.2                  # after the last put, before closing the session (let samples leave)
-DRAIN_S = 2.0                   # at close: at most this long (wall) to send what is still queued
+LINGER_S = 0.2  # after the last put, before closing the session (let samples leave)
+DRAIN_S = 2.0  # at close: at most this long (wall) to send what is still queued
 
 
 def require_zenoh(flag: str = "--zenoh") -> None:
@@ -54,8 +55,14 @@ class ZenohBridge:
     Counters: `sent`, `dropped` (queue overflow), `errors` (by kind of failure).
     """
 
-    def __init__(self, endpoint: str, vehicle: str = "vehicle1", mode: str = "connect",
-                 rates: Rates | None = None, queue_max: int = QUEUE_MAX) -> None:
+    def __init__(
+        self,
+        endpoint: str,
+        vehicle: str = "vehicle1",
+        mode: str = "connect",
+        rates: Rates | None = None,
+        queue_max: int = QUEUE_MAX,
+    ) -> None:
         if mode not in ("connect", "listen"):
             raise ValueError(f"mode must be 'connect' or 'listen', got {mode!r}")
         self.endpoint = checked_endpoint(endpoint, "--zenoh")
@@ -68,7 +75,7 @@ class ZenohBridge:
         self.sent = 0
         self.dropped = 0
         self.errors: collections.Counter[str] = collections.Counter()
-        self.opened = threading.Event()       # set once the session is open (or failed: see `failed`)
+        self.opened = threading.Event()  # set once the session is open (or failed: see `failed`)
         self.failed: str | None = None
         self._queue: collections.deque[tuple[str, dict]] = collections.deque()
         self._queue_max = max(1, int(queue_max))
@@ -145,23 +152,26 @@ class ZenohBridge:
         from bci_adapters.zenoh_adapter import make_config
 
         eps = (self.endpoint,)
-        config = make_config(connect=eps if self.mode == "connect" else (),
-                             listen=eps if self.mode == "listen" else ())
+        config = make_config(connect=eps if self.mode == "connect" else (), listen=eps if self.mode == "listen" else ())
         self._session = zenoh.open(config)
         drop, block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
         for kind in KINDS:
             cc = drop if kind in ("state", "setpoint") else block
-            self._publishers[kind] = self._session.declare_publisher(key_for(self.vehicle, kind),
-                                                                     congestion_control=cc)
+            self._publishers[kind] = self._session.declare_publisher(key_for(self.vehicle, kind), congestion_control=cc)
         log.info("zenoh bridge: publishing %s/** (%s %s)", key_for(self.vehicle, "")[:-1], self.mode, self.endpoint)
 
     def _run(self) -> None:
         try:
             self._open()
-        except Exception as exc:                            # zenoh.ZError: port in use, bad endpoint, ...
+        except Exception as exc:  # zenoh.ZError: port in use, bad endpoint, ...
             self.failed = str(exc).split(" at /")[0]
-            self._error_once("open", "zenoh bridge disabled: cannot open a session (%s %s): %s",
-                             self.mode, self.endpoint, self.failed)
+            self._error_once(
+                "open",
+                "zenoh bridge disabled: cannot open a session (%s %s): %s",
+                self.mode,
+                self.endpoint,
+                self.failed,
+            )
             with self._cond:
                 self._queue.clear()
             self.opened.set()
@@ -196,7 +206,7 @@ class ZenohBridge:
         try:
             self._publishers[kind].put(data)
             self.sent += 1
-        except Exception as exc:                            # zenoh.ZError
+        except Exception as exc:  # zenoh.ZError
             self._error_once(f"put.{kind}", "zenoh bridge: put on %s failed: %s", key_for(self.vehicle, kind), exc)
 
     def _shutdown(self) -> None:
@@ -208,6 +218,5 @@ class ZenohBridge:
         if session is not None:
             try:
                 session.close()
-            except Exception as exc:                        # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001
                 self._error_once("close", "zenoh bridge: closing the session failed: %s", exc)
-

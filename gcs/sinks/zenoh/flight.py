@@ -8,6 +8,7 @@ same bandwidth), `authority` → `authority` (at once on a change of holder, at 
 online/offline events. What is still queued when the flight ends is sent before `offline`.
 Must not: stall or fail the flight: a feed that errs is logged once and stops, the others go on.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -20,12 +21,19 @@ from typing import Any
 from gcs.core.clock import speedup_of
 from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.sinks.zenoh.bridge import ZenohBridge, require_zenoh
-from gcs.sinks.zenoh.payloads import (RateLimiter, Rates, authority_payload, bci_payload, event_payload,
-                                      setpoint_payload, state_payload)
+from gcs.sinks.zenoh.payloads import (
+    RateLimiter,
+    Rates,
+    authority_payload,
+    bci_payload,
+    event_payload,
+    setpoint_payload,
+    state_payload,
+)
 
 log = logging.getLogger(__name__)
 
-BCI_QUEUE = 4096                # hygiene-log entries a slow feed may have pending (every one is sent)
+BCI_QUEUE = 4096  # hygiene-log entries a slow feed may have pending (every one is sent)
 
 
 def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
@@ -35,16 +43,20 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
     async def zenoh_bridge(feed: FlightFeed) -> None:
         loop = asyncio.get_running_loop()
         speedup = speedup_of(loop)
-        scale = speedup if math.isfinite(speedup) else 1.0      # wall Hz → loop-time periods
+        scale = speedup if math.isfinite(speedup) else 1.0  # wall Hz → loop-time periods
         rates = bridge.rates
 
         def pub(kind: str, payload: dict) -> None:
-            payload["bridge_t_s"] = loop.time()       # when it left the flight (session clock); t_s: the data's
+            payload["bridge_t_s"] = loop.time()  # when it left the flight (session clock); t_s: the data's
             bridge.publish(kind, payload)
 
         bridge.start()
-        pub("event", event_payload(vehicle, loop.time(), "bridge", "online",
-                                   {"control": feed.info.control, "track": feed.info.track.name}))
+        pub(
+            "event",
+            event_payload(
+                vehicle, loop.time(), "bridge", "online", {"control": feed.info.control, "track": feed.info.track.name}
+            ),
+        )
 
         def guarded(name: str, coro_fn: Callable[[], Any]) -> Callable[[], Any]:
             async def run() -> None:
@@ -52,8 +64,9 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
                     await coro_fn()
                 except asyncio.CancelledError:
                     raise
-                except Exception as exc:                    # noqa: BLE001 - a sink never takes the flight down
+                except Exception as exc:  # noqa: BLE001 - a sink never takes the flight down
                     bridge._error_once(f"feed.{name}", "zenoh bridge: %s feed stopped: %r", name, exc)
+
             return run
 
         async def states() -> None:
@@ -80,13 +93,13 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
 
         async def authority() -> None:
             periodic = RateLimiter(scale / rates.authority_hz)
-            burst = RateLimiter(scale / 20.0)             # holder flapping: at most 20 changes per wall second
+            burst = RateLimiter(scale / 20.0)  # holder flapping: at most 20 changes per wall second
             holder = None
             async for auth in feed.authority.subscribe(maxsize=1):
                 now = loop.time()
                 if auth.holder != holder:
                     if not burst.ready(now):
-                        continue                          # a later sample retries
+                        continue  # a later sample retries
                     periodic.reset(now)
                 elif not periodic.ready(now):
                     continue
@@ -100,28 +113,40 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
 
         try:
             async with asyncio.TaskGroup() as tg:
-                for name, fn in (("state", states), ("setpoint", setpoints), ("event", events),
-                                 ("phase", phases), ("authority", authority), ("bci", bci)):
+                for name, fn in (
+                    ("state", states),
+                    ("setpoint", setpoints),
+                    ("event", events),
+                    ("phase", phases),
+                    ("authority", authority),
+                    ("bci", bci),
+                ):
                     tg.create_task(guarded(name, fn)(), name=f"zenoh-{name}")
         finally:
             with contextlib.suppress(Exception):
                 if bci_sub.dropped:
                     bridge._error_once("bci.lost", "zenoh bridge: %d BCI log entries dropped unsent", bci_sub.dropped)
-                pub("event", event_payload(vehicle, loop.time(), "bridge", "offline",
-                                           {"sent": bridge.sent, "dropped": bridge.dropped}))
+                pub(
+                    "event",
+                    event_payload(
+                        vehicle, loop.time(), "bridge", "offline", {"sent": bridge.sent, "dropped": bridge.dropped}
+                    ),
+                )
             bridge.request_close()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await bridge.aclose()
             if bridge.errors:
-                log.info("zenoh bridge: sent %d, dropped %d, errors %s", bridge.sent, bridge.dropped,
-                         dict(bridge.errors))
+                log.info(
+                    "zenoh bridge: sent %d, dropped %d, errors %s", bridge.sent, bridge.dropped, dict(bridge.errors)
+                )
 
     zenoh_bridge.__name__ = "zenoh_bridge"
     return zenoh_bridge
 
 
-def flight_task(endpoint: str, vehicle_name: str = "vehicle1", listen: bool = False,
-                rates: Rates | None = None) -> Callable[[FlightFeed], Awaitable[None]]:
+def flight_task(
+    endpoint: str, vehicle_name: str = "vehicle1", listen: bool = False, rates: Rates | None = None
+) -> Callable[[FlightFeed], Awaitable[None]]:
     """The `brainpilot fly --zenoh ENDPOINT` sink: `build_flight(..., tasks=[flight_task(endpoint)])`.
 
     Checks now (UserError, before anything connects) that zenoh is installed and that ENDPOINT

@@ -8,6 +8,7 @@ Every payload is one UTF-8 JSON object with `schema` ("brainpilot.state", ...), 
 bridge took it, same clock; a held setpoint keeps its `t_s`); NaN/inf become null. Rates are per wall second.
 Must not: do I/O or import zenoh.
 """
+
 from __future__ import annotations
 
 import collections
@@ -24,7 +25,6 @@ KINDS = ("state", "setpoint", "authority", "bci", "event")
 _BAD_CHUNK = set("/*$?#@ \t\r\n")
 
 
-
 @dataclass(frozen=True, slots=True)
 class Rates:
     """Upper bounds per wall second (authority also goes out at once when its holder changes)."""
@@ -32,7 +32,7 @@ class Rates:
     state_hz: float = 10.0
     setpoint_hz: float = 10.0
     authority_hz: float = 2.0
-    poll_hz: float = 10.0        # how often phase and the BCI hygiene log are looked at
+    poll_hz: float = 10.0  # how often phase and the BCI hygiene log are looked at
 
     def __post_init__(self) -> None:
         for name in ("state_hz", "setpoint_hz", "authority_hz", "poll_hz"):
@@ -66,7 +66,7 @@ def jsonable(value: Any) -> Any:
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple, set, frozenset, collections.deque)):
         return [jsonable(v) for v in value]
-    try:                                                # numpy scalars and arrays
+    try:  # numpy scalars and arrays
         import numpy as np
 
         if isinstance(value, np.generic):
@@ -85,20 +85,41 @@ def _head(kind: str, vehicle: str, t_s: float) -> dict[str, Any]:
 def state_payload(vehicle: str, st: Any) -> dict[str, Any]:
     """A `gcs.core.types.VehicleState` (plus `altitude_m` = −down, metres above the local origin)."""
     out = _head("state", vehicle, st.t_s)
-    out.update(time_boot_ms=st.time_boot_ms, pos_ned_m=st.pos_ned_m, vel_ned_m_s=st.vel_ned_m_s,
-               altitude_m=-st.pos_ned_m[2], roll_rad=st.roll_rad, pitch_rad=st.pitch_rad, yaw_rad=st.yaw_rad,
-               yaw_rate_rad_s=st.yaw_rate_rad_s, armed=st.armed, mode=st.mode, custom_mode=st.custom_mode,
-               landed_state=st.landed_state, battery_v=st.battery_v, battery_pct=st.battery_pct,
-               gps_fix=st.gps_fix, satellites=st.satellites, home_lat_lon_alt=st.home_lat_lon_alt,
-               link_age_s=st.link_age_s, link_loss=st.link_loss)
+    out.update(
+        time_boot_ms=st.time_boot_ms,
+        pos_ned_m=st.pos_ned_m,
+        vel_ned_m_s=st.vel_ned_m_s,
+        altitude_m=-st.pos_ned_m[2],
+        roll_rad=st.roll_rad,
+        pitch_rad=st.pitch_rad,
+        yaw_rad=st.yaw_rad,
+        yaw_rate_rad_s=st.yaw_rate_rad_s,
+        armed=st.armed,
+        mode=st.mode,
+        custom_mode=st.custom_mode,
+        landed_state=st.landed_state,
+        battery_v=st.battery_v,
+        battery_pct=st.battery_pct,
+        gps_fix=st.gps_fix,
+        satellites=st.satellites,
+        home_lat_lon_alt=st.home_lat_lon_alt,
+        link_age_s=st.link_age_s,
+        link_loss=st.link_loss,
+    )
     return out
 
 
 def setpoint_payload(vehicle: str, sp: Any) -> dict[str, Any]:
     """A `gcs.core.types.Setpoint` as sent (None = that field not controlled); `frame` by name."""
     out = _head("setpoint", vehicle, sp.t_s)
-    out.update(pos_ned_m=sp.pos_ned_m, vel_ned_m_s=sp.vel_ned_m_s, acc_ned_m_s2=sp.acc_ned_m_s2,
-               yaw_rad=sp.yaw_rad, yaw_rate_rad_s=sp.yaw_rate_rad_s, frame=getattr(sp.frame, "name", sp.frame))
+    out.update(
+        pos_ned_m=sp.pos_ned_m,
+        vel_ned_m_s=sp.vel_ned_m_s,
+        acc_ned_m_s2=sp.acc_ned_m_s2,
+        yaw_rad=sp.yaw_rad,
+        yaw_rate_rad_s=sp.yaw_rate_rad_s,
+        frame=getattr(sp.frame, "name", sp.frame),
+    )
     return out
 
 
@@ -112,8 +133,15 @@ def authority_payload(vehicle: str, auth: Any) -> dict[str, Any]:
 def bci_payload(vehicle: str, entry: Any) -> dict[str, Any]:
     """A `bci_adapters.hygiene.LogEntry`: action received|accepted|dropped|gated|stale, with its reason."""
     out = _head("bci", vehicle, entry.t_s)
-    out.update(action=entry.action, reason=entry.reason, source=entry.source, label=entry.label,
-               intent=entry.intent, confidence=entry.confidence, detail=entry.detail)
+    out.update(
+        action=entry.action,
+        reason=entry.reason,
+        source=entry.source,
+        label=entry.label,
+        intent=entry.intent,
+        confidence=entry.confidence,
+        detail=entry.detail,
+    )
     return out
 
 
@@ -136,7 +164,7 @@ class RateLimiter:
         self._last = -math.inf
 
     def ready(self, now_s: float) -> bool:
-        if now_s - self._last >= self.period_s * (1.0 - 1e-6):   # float sums of ticks fall just short
+        if now_s - self._last >= self.period_s * (1.0 - 1e-6):  # float sums of ticks fall just short
             self._last = now_s
             return True
         return False
@@ -144,4 +172,3 @@ class RateLimiter:
     def reset(self, now_s: float) -> None:
         """Count `now_s` as a send (the next `ready` is one period later)."""
         self._last = now_s
-

@@ -4,6 +4,7 @@ Owns the operator's subscriber on another machine: `--connect ENDPOINT` (or `--l
 connects to the viewer), `--vehicle NAME`, `--kind KIND`, `--count N`. It may block and sleep (it is not on
 a flight's loop). Must not: publish.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,12 +19,24 @@ from gcs.sinks.zenoh.payloads import KEY_PREFIX, KINDS, check_vehicle
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gcs.sinks.zenoh",
-                                     description="Print brainpilot telemetry published by `brainpilot fly --zenoh`.")
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help="endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable)")
-    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                        help="endpoint to listen on (when the flight connects to us)")
+    parser = argparse.ArgumentParser(
+        prog="python -m gcs.sinks.zenoh",
+        description="Print brainpilot telemetry published by `brainpilot fly --zenoh`.",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on (when the flight connects to us)",
+    )
     parser.add_argument("--vehicle", default="*", help="vehicle name (default: every vehicle)")
     parser.add_argument("--kind", default="**", help="state|setpoint|authority|bci|event (default all)")
     parser.add_argument("--count", type=int, default=0, help="exit after N samples (0 = run until Ctrl-C)")
@@ -72,7 +85,7 @@ def _subscribe(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         session = zenoh.open(make_config(connect, listen))
-    except Exception as exc:                                # zenoh.ZError
+    except Exception as exc:  # zenoh.ZError
         raise UserError(f"cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
     try:
         sub = session.declare_subscriber(keyexpr, on_sample)
@@ -88,4 +101,3 @@ def _subscribe(args: argparse.Namespace) -> int:
         session.close()
     print(f"# received {got[0]} sample(s)", file=sys.stderr, flush=True)
     return 0
-

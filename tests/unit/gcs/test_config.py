@@ -360,7 +360,7 @@ def test_set_safety_fence_radius_reaches_the_arbiter(tmp_path, capsys):
     law = flight.control.controller
     assert law.fence_margin((45.0, 0.0, -5.0)) == pytest.approx(5.0)  # the envelope's 50 m fence, not 300 m
     step = law.step(1.0, 0.05, VehicleState(t_s=1.0, pos_ned_m=(45.0, 0.0, -5.0)), flight.control.reference.at(0.0))
-    assert step.authority.extra["components"]["fence"] > 0        # 5 m from the fence scores; 255 m would not
+    assert step.authority.extra["components"]["fence"] > 0  # 5 m from the fence scores; 255 m would not
     code, _, err = run_cli(["config", "show", "--set", "control.fence_radius_m=50"], capsys)
     assert code == 2 and "set [safety] fence_radius_m" in err and len(err.strip().splitlines()) == 1
 

@@ -4,6 +4,7 @@ A BCI command only wakes it (`wake()`); the wake-up step reuses the last sample 
 loop time since the previous step and goes out at once; the next regular step integrates only what is left
 of its vehicle dt (floored at MIN_DT_S), so the time integrated equals the time elapsed.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -31,8 +32,9 @@ class _Session:
         self.position_fresh = asyncio.Event()
 
     def sample(self, time_boot_ms: int) -> None:
-        self.state = VehicleState(t_s=asyncio.get_running_loop().time(), time_boot_ms=time_boot_ms,
-                                  pos_ned_m=(0.0, 0.0, -5.0))
+        self.state = VehicleState(
+            t_s=asyncio.get_running_loop().time(), time_boot_ms=time_boot_ms, pos_ned_m=(0.0, 0.0, -5.0)
+        )
         self.position_fresh.set()
 
 
@@ -55,7 +57,7 @@ class _Recording:
     name = "recording"
 
     def __init__(self) -> None:
-        self.calls: list[tuple[str, float, float]] = []     # (task name, t_s, dt_s)
+        self.calls: list[tuple[str, float, float]] = []  # (task name, t_s, dt_s)
 
     def step(self, t_s: float, dt_s: float, state: VehicleState, ref) -> ControlStep:  # type: ignore[no-untyped-def]
         self.calls.append((asyncio.current_task().get_name(), t_s, dt_s))
@@ -67,15 +69,32 @@ class _Recording:
 
 def _feed(track) -> FlightFeed:  # type: ignore[no-untyped-def]
     env = SafetyEnvelope()
-    return FlightFeed(FlightInfo("test", track, 1, SafetyConfig(), env.fence_margin_m), Topic(), Topic(), Topic(),
-                      Topic(), Topic(), Topic(), Topic(), Topic(), Topic())
+    return FlightFeed(
+        FlightInfo("test", track, 1, SafetyConfig(), env.fence_margin_m),
+        Topic(),
+        Topic(),
+        Topic(),
+        Topic(),
+        Topic(),
+        Topic(),
+        Topic(),
+        Topic(),
+        Topic(),
+    )
 
 
 def _task(controller) -> tuple[ControlTask, _Session, _Streamer, FlightFeed]:  # type: ignore[no-untyped-def]
     track = make_track("line", altitude_m=5.0)
     session, streamer, feed = _Session(), _Streamer(), _feed(track)
-    task = ControlTask(controller, session, streamer, ReferenceGenerator(track, speed_m_s=3.0), SafetyEnvelope(),
-                       feed, TrackingMetrics())
+    task = ControlTask(
+        controller,
+        session,
+        streamer,
+        ReferenceGenerator(track, speed_m_s=3.0),
+        SafetyEnvelope(),
+        feed,
+        TrackingMetrics(),
+    )
     return task, session, streamer, feed
 
 
@@ -87,14 +106,14 @@ def test_a_wake_steps_at_once_from_the_control_task_and_time_adds_up():
         loop = asyncio.get_running_loop()
         run = asyncio.create_task(control.run(), name="control")
         await asyncio.sleep(0.01)
-        session.sample(1000)                       # first sample: dt 0
+        session.sample(1000)  # first sample: dt 0
         await asyncio.sleep(0.05)
-        session.sample(1050)                       # 50 ms later on the vehicle clock
+        session.sample(1050)  # 50 ms later on the vehicle clock
         await asyncio.sleep(0.03)
         t_wake = loop.time()
-        control.wake()                             # a BCI command, 30 ms after the last step
+        control.wake()  # a BCI command, 30 ms after the last step
         await asyncio.sleep(0.02)
-        session.sample(1100)                       # only 20 ms of this sample's 50 are new
+        session.sample(1100)  # only 20 ms of this sample's 50 are new
         await asyncio.sleep(0.05)
         session.sample(1150)
         await asyncio.sleep(0.01)
@@ -102,14 +121,14 @@ def test_a_wake_steps_at_once_from_the_control_task_and_time_adds_up():
         run.cancel()
         with pytest.raises(asyncio.CancelledError):
             await run
-        assert streamer.sent_now == [t_wake]       # the wake-up step left at once, at the command's time
+        assert streamer.sent_now == [t_wake]  # the wake-up step left at once, at the command's time
 
     clock.run(main(), float("inf"))
-    assert {name for name, _, _ in law.calls} == {"control"}     # stepped by the control task only
+    assert {name for name, _, _ in law.calls} == {"control"}  # stepped by the control task only
     assert [dt for _, _, dt in law.calls] == pytest.approx([0.0, 0.05, 0.03, 0.02, 0.05])
     assert control.steps == 5 and control.wake_steps == 1
     assert len(streamer.submitted) == 5
-    assert feed.tracking.published == 4 and feed.control.published == 5     # wake-ups are not samples
+    assert feed.tracking.published == 4 and feed.control.published == 5  # wake-ups are not samples
 
 
 def test_wake_ups_before_a_sample_and_the_floor():
@@ -118,7 +137,7 @@ def test_wake_ups_before_a_sample_and_the_floor():
 
     async def main() -> None:
         run = asyncio.create_task(control.run(), name="control")
-        control.wake()                             # before any step: nothing to step from
+        control.wake()  # before any step: nothing to step from
         await asyncio.sleep(0.01)
         assert law.calls == []
         session.sample(1000)
@@ -127,7 +146,7 @@ def test_wake_ups_before_a_sample_and_the_floor():
         await asyncio.sleep(0.02)
         control.wake()
         await asyncio.sleep(0.0095)
-        control.wake()                             # 9.5 ms: together 49.5 of the next sample's 50 ms
+        control.wake()  # 9.5 ms: together 49.5 of the next sample's 50 ms
         await asyncio.sleep(0.0005)
         session.sample(1050)
         await asyncio.sleep(0.01)
@@ -147,17 +166,17 @@ def test_shared_control_push_says_when_a_command_changes_the_setpoint():
         return BciCommand(t_s=t, intent=intent, confidence=0.9, source="test", label=intent.value)
 
     shared = SharedControl(ControlMode.SHARED, track=track)
-    assert shared.push(cmd(10.0, Intent.FORWARD), 10.0) is True         # a new intent
-    assert shared.push(cmd(10.5, Intent.FORWARD), 10.5) is False        # a repeat only refreshes it
+    assert shared.push(cmd(10.0, Intent.FORWARD), 10.0) is True  # a new intent
+    assert shared.push(cmd(10.5, Intent.FORWARD), 10.5) is False  # a repeat only refreshes it
     assert shared.push(cmd(10.6, Intent.LEFT), 10.6) is True
     brain = SharedControl(ControlMode.BRAIN, track=track)
-    assert brain.push(cmd(10.0, Intent.UP), 10.0) and brain.push(cmd(10.5, Intent.UP), 10.5)   # every decision
+    assert brain.push(cmd(10.0, Intent.UP), 10.0) and brain.push(cmd(10.5, Intent.UP), 10.5)  # every decision
     auto = SharedControl(ControlMode.AUTO, track=track)
-    assert auto.push(cmd(10.0, Intent.UP), 10.0) is False              # the assistant ignores the operator
-    assert auto.filter.log.count("accepted") == 1                       # ... but the command is counted
+    assert auto.push(cmd(10.0, Intent.UP), 10.0) is False  # the assistant ignores the operator
+    assert auto.filter.log.count("accepted") == 1  # ... but the command is counted
     step = shared.step(10.7, 0.05, state, ref)
     assert step.bci is not None and step.bci.intent is Intent.LEFT
-    assert step.authority is not None and step.authority.t_s == 10.7    # on the session clock, not the law's
+    assert step.authority is not None and step.authority.t_s == 10.7  # on the session clock, not the law's
     assert step.gains is not None and len(step.gains.kp) == 3
     assert shared.ticks == 1
 
@@ -176,12 +195,22 @@ def test_the_bci_pump_never_steps_the_law():
 
     async def main():  # type: ignore[no-untyped-def]
         a, b = loopback_pair()
-        config = FlightConfig(connect=a, track="line", track_dims={"length_m": 40.0}, speed_m_s=3.0,
-                              control="shared", heartbeat_timeout_s=10.0, ready_timeout_s=60.0)
+        config = FlightConfig(
+            connect=a,
+            track="line",
+            track_dims={"length_m": 40.0},
+            speed_m_s=3.0,
+            control="shared",
+            heartbeat_timeout_s=10.0,
+            ready_timeout_s=60.0,
+        )
         operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
         async with MockVehicle("px4", [b], seed=1, boot_to_armable_s=0.5):
-            flight = build_flight(config, SharedControlSpec(ControlMode.SHARED),
-                                  bci=BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx)))
+            flight = build_flight(
+                config,
+                SharedControlSpec(ControlMode.SHARED),
+                bci=BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx)),
+            )
             controller = flight.control.controller
             step0 = controller.step
 

@@ -1,4 +1,5 @@
 """`brainpilot fly` flag validation: bad input is one line, exit 2, before anything connects."""
+
 from __future__ import annotations
 
 import pytest
@@ -6,18 +7,21 @@ import pytest
 from gcs.app.cli import main
 
 
-@pytest.mark.parametrize("argv,fragment", [
-    (["--connect", "bogus"], "--connect"),
-    (["--connect", "udpin:0.0.0.0:14540", "--control", "brain"], "--control brain"),
-    (["--connect", "udpin:0.0.0.0:14540", "--control", "telepathy"], "unknown control mode"),
-    (["--connect", "udpin:0.0.0.0:14540", "--altitude", "-3"], "--altitude"),
-    (["--connect", "udpin:0.0.0.0:14540", "--speed", "nan"], "--speed"),
-    (["--connect", "udpin:0.0.0.0:14540", "--laps", "0"], "--laps"),
-    (["--connect", "udpin:0.0.0.0:14540", "--track", "hover"], "--duration"),
-    (["--connect", "udpin:0.0.0.0:14540", "--link-budget", "50"], "--link-budget"),
-    (["--connect", "udpin:0.0.0.0:14540", "--tlog", "/nonexistent-dir/x.tlog"], "--tlog"),
-    (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
-])
+@pytest.mark.parametrize(
+    "argv,fragment",
+    [
+        (["--connect", "bogus"], "--connect"),
+        (["--connect", "udpin:0.0.0.0:14540", "--control", "brain"], "--control brain"),
+        (["--connect", "udpin:0.0.0.0:14540", "--control", "telepathy"], "unknown control mode"),
+        (["--connect", "udpin:0.0.0.0:14540", "--altitude", "-3"], "--altitude"),
+        (["--connect", "udpin:0.0.0.0:14540", "--speed", "nan"], "--speed"),
+        (["--connect", "udpin:0.0.0.0:14540", "--laps", "0"], "--laps"),
+        (["--connect", "udpin:0.0.0.0:14540", "--track", "hover"], "--duration"),
+        (["--connect", "udpin:0.0.0.0:14540", "--link-budget", "50"], "--link-budget"),
+        (["--connect", "udpin:0.0.0.0:14540", "--tlog", "/nonexistent-dir/x.tlog"], "--tlog"),
+        (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
+    ],
+)
 def test_bad_flags_exit_2_with_one_line(argv, fragment, capsys):
     code = main(["fly", *argv])
     err = capsys.readouterr().err.strip()

@@ -1,4 +1,5 @@
 """gcs.sinks.rerun: a synthetic flight saved to .rrd and read back with rerun's own reader; the shipped blueprint."""
+
 from __future__ import annotations
 
 import asyncio
@@ -14,15 +15,15 @@ from pathlib import Path
 
 import pytest
 
-from gcs.sinks import rerun as viz
 from gcs.core.errors import UserError
-from gcs.flight.safety import SafetyConfig
 from gcs.core.topic import Topic
 from gcs.core.types import Authority, BciCommand, Intent, Setpoint, VehicleState
+from gcs.flight.safety import SafetyConfig
+from gcs.sinks import rerun as viz
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
-BOOT_OFFSET_S = 100.0          # vehicle clock = session clock + 100 s in the synthetic flight
+BOOT_OFFSET_S = 100.0  # vehicle clock = session clock + 100 s in the synthetic flight
 
 
 def read_rrd(path: Path) -> tuple[Counter, dict[str, list]]:
@@ -38,8 +39,10 @@ def read_rrd(path: Path) -> tuple[Counter, dict[str, list]]:
 
 
 def circle(radius_m: float = 20.0, n: int = 200, alt_m: float = 5.0) -> list[tuple[float, float, float]]:
-    return [(radius_m * math.cos(2 * math.pi * k / n), radius_m * math.sin(2 * math.pi * k / n), -alt_m)
-            for k in range(n + 1)]
+    return [
+        (radius_m * math.cos(2 * math.pi * k / n), radius_m * math.sin(2 * math.pi * k / n), -alt_m)
+        for k in range(n + 1)
+    ]
 
 
 def fly_synthetic(sink: viz.RerunSink, duration_s: float = 20.0) -> dict[str, int]:
@@ -54,21 +57,34 @@ def fly_synthetic(sink: viz.RerunSink, duration_s: float = 20.0) -> dict[str, in
         ang = 2 * math.pi * t / duration_s
         pos = (20 * math.cos(ang), 20 * math.sin(ang), -5.0)
         vel = (-20 * math.sin(ang) * 2 * math.pi / duration_s, 20 * math.cos(ang) * 2 * math.pi / duration_s, 0.0)
-        sink.log_state(VehicleState(t_s=t, time_boot_ms=int(round((t + BOOT_OFFSET_S) * 1000)), pos_ned_m=pos,
-                                    vel_ned_m_s=vel, yaw_rad=ang + math.pi / 2, roll_rad=0.1, armed=True,
-                                    mode="OFFBOARD" if t > 1 else "AUTO.TAKEOFF"))
+        sink.log_state(
+            VehicleState(
+                t_s=t,
+                time_boot_ms=int(round((t + BOOT_OFFSET_S) * 1000)),
+                pos_ned_m=pos,
+                vel_ned_m_s=vel,
+                yaw_rad=ang + math.pi / 2,
+                roll_rad=0.1,
+                armed=True,
+                mode="OFFBOARD" if t > 1 else "AUTO.TAKEOFF",
+            )
+        )
         if i % 2 == 0:
             sink.log_setpoint(Setpoint(t_s=t, pos_ned_m=pos, vel_ned_m_s=vel, yaw_rad=ang))
-            sink.log_control(t, gains={"north": (1.0 + 0.1 * math.sin(t), 0.1, 0.3),
-                                       "east": {"kp": 1.0, "ki": 0.1, "kd": 0.3}},
-                             cross_track_m=0.2 * math.sin(t), altitude_error_m=0.05,
-                             vel_cmd_ned_m_s=vel)
+            sink.log_control(
+                t,
+                gains={"north": (1.0 + 0.1 * math.sin(t), 0.1, 0.3), "east": {"kp": 1.0, "ki": 0.1, "kd": 0.3}},
+                cross_track_m=0.2 * math.sin(t),
+                altitude_error_m=0.05,
+                vel_cmd_ned_m_s=vel,
+            )
             new_holder = "brain" if int(t // 4) % 2 == 0 else "assistant"
             if new_holder != holder:
                 switches += 1
                 holder = new_holder
-            sink.log_authority(Authority(t_s=t, alpha=1.0 if holder == "brain" else 0.0, holder=holder,
-                                         score=0.5, reason="synthetic"))
+            sink.log_authority(
+                Authority(t_s=t, alpha=1.0 if holder == "brain" else 0.0, holder=holder, score=0.5, reason="synthetic")
+            )
         if i % 100 == 50:
             bci += 1
             sink.log_bci(BciCommand(t_s=t, intent=Intent.FORWARD, confidence=0.8, source="sim"))
@@ -85,16 +101,30 @@ def test_synthetic_flight_saved_and_read_back(tmp_path):
     rows, chunks = read_rrd(path)
 
     # the static scene
-    for entity in ("/world", "/world/track", "/world/geofence", "/world/vehicle/glyph/arms",
-                   "/world/vehicle/glyph/rotors", "/world/vehicle/glyph/heading"):
+    for entity in (
+        "/world",
+        "/world/track",
+        "/world/geofence",
+        "/world/vehicle/glyph/arms",
+        "/world/vehicle/glyph/rotors",
+        "/world/vehicle/glyph/heading",
+    ):
         assert rows[entity] == 1, entity
     # pose at <= 20 Hz from 100 Hz states over 20 s
     assert 395 <= rows["/world/vehicle"] <= 401
     # setpoints, control and measured velocity series, each limited to 20 Hz
-    for entity in ("/world/setpoint/position", "/world/setpoint/velocity", "/plots/tracking/cross_track_m",
-                   "/plots/tracking/altitude_error_m", "/plots/velocity/north/measured",
-                   "/plots/velocity/east/setpoint", "/plots/velocity/down/controller",
-                   "/plots/gains/kp", "/plots/gains/ki", "/plots/gains/kd"):
+    for entity in (
+        "/world/setpoint/position",
+        "/world/setpoint/velocity",
+        "/plots/tracking/cross_track_m",
+        "/plots/tracking/altitude_error_m",
+        "/plots/velocity/north/measured",
+        "/plots/velocity/east/setpoint",
+        "/plots/velocity/down/controller",
+        "/plots/gains/kp",
+        "/plots/gains/ki",
+        "/plots/gains/kd",
+    ):
         # + 1 static SeriesLines row for the series entities
         assert 395 <= rows[entity] <= 402, (entity, rows[entity])
     # authority: 20 Hz plus an extra row at each switch; every switch is one event
@@ -151,11 +181,10 @@ def test_demo_mode_spawns_only_with_a_display():
 
 def test_errors_inside_the_sink_are_caught_and_logged_once(tmp_path, caplog):
     path = tmp_path / "bad.rrd"
-    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"):
-        with viz.RerunSink(f"save={path}") as sink:
-            for i in range(5):   # gains without kp/ki/kd: a caller bug, must not raise
-                assert sink.log_control(i * 1.0, gains={"north": "nonsense"}) is None
-            sink.log_authority()          # neither an Authority nor t_s
+    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"), viz.RerunSink(f"save={path}") as sink:
+        for i in range(5):  # gains without kp/ki/kd: a caller bug, must not raise
+            assert sink.log_control(i * 1.0, gains={"north": "nonsense"}) is None
+        sink.log_authority()  # neither an Authority nor t_s
     assert sink.errors["log_control"] == 5
     assert sink.errors["log_authority"] == 1
     warnings = [r for r in caplog.records if "log_control failed" in r.getMessage()]
@@ -186,8 +215,9 @@ def test_unreachable_viewer_never_blocks_the_caller():
 
     Runs in a child process because rerun's own exit handler waits for the unreachable viewer.
     """
-    proc = subprocess.Popen([sys.executable, "-c", _UNREACHABLE_SCRIPT], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _UNREACHABLE_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
     try:
         line = proc.stdout.readline()
     finally:
@@ -220,7 +250,7 @@ async def test_follow_topics(tmp_path):
     sink = viz.RerunSink(f"save={path}")
     try:
         task = asyncio.create_task(sink.follow(state=state, bci=bci))
-        for _ in range(5):          # let the follow task subscribe before anything is published
+        for _ in range(5):  # let the follow task subscribe before anything is published
             await asyncio.sleep(0)
         for i in range(10):
             state.publish(VehicleState(t_s=i * 0.1, pos_ned_m=(float(i), 0.0, -5.0)))
@@ -260,7 +290,8 @@ def test_shipped_blueprint_loads():
     assert views["World (NED)"] == "/world"
     assert views["Tracking error (m)"] == "/plots/tracking"
     assert {"/plots/velocity/north", "/plots/gains/kp", "/plots/authority", "/plots/bci", "/events"} <= set(
-        views.values())
+        views.values()
+    )
 
 
 def test_save_blueprint_round_trip(tmp_path):
@@ -273,17 +304,25 @@ def test_save_blueprint_round_trip(tmp_path):
 def fake_feed(duration_s: float = 4.0):
     """A flight's `FlightFeed`, driven by a synthetic publisher: 50 Hz states, setpoints, tracking errors and
     control steps; the authority switches from brain to assistant half way."""
-    from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, PidGains, TrackingError
     from gcs.flight.safety import SafetyEnvelope
+    from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, PidGains, TrackingError
     from gcs.vehicle.session import SessionEvent
 
     trajectory = pytest.importorskip("controllers.trajectory")
     track = trajectory.make_track("line", altitude_m=5.0, length_m=40.0)
     ref_gen = trajectory.ReferenceGenerator(track, speed_m_s=3.0)
-    feed = FlightFeed(FlightInfo("fuzzy", track, 1, SafetyConfig(), SafetyEnvelope().fence_margin_m),
-                      vehicle=Topic("state"), events=Topic("events"), phase=Topic("phase"), reference=Topic("ref"),
-                      tracking=Topic("tracking"), control=Topic("control"), authority=Topic("authority"),
-                      setpoint=Topic("sent"), bci=Topic("bci"))
+    feed = FlightFeed(
+        FlightInfo("fuzzy", track, 1, SafetyConfig(), SafetyEnvelope().fence_margin_m),
+        vehicle=Topic("state"),
+        events=Topic("events"),
+        phase=Topic("phase"),
+        reference=Topic("ref"),
+        tracking=Topic("tracking"),
+        control=Topic("control"),
+        authority=Topic("authority"),
+        setpoint=Topic("sent"),
+        bci=Topic("bci"),
+    )
     gains = PidGains(kp=(1.1, 1.2, 1.3), ki=(0.1, 0.1, 0.1), kd=(0.2, 0.2, 0.2))
 
     async def drive():
@@ -295,9 +334,17 @@ def fake_feed(duration_s: float = 4.0):
         while loop.time() - t0 < duration_s:
             t = loop.time()
             ref = ref_gen.at(t - t0)
-            pos = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 0.5, ref.pos_ned_m[2])   # 0.5 m right of the line
-            feed.vehicle.publish(VehicleState(t_s=t, time_boot_ms=int((t - t0) * 1000) + 1, pos_ned_m=pos,
-                                              vel_ned_m_s=ref.vel_ned_m_s, armed=True, mode="OFFBOARD"))
+            pos = (ref.pos_ned_m[0], ref.pos_ned_m[1] + 0.5, ref.pos_ned_m[2])  # 0.5 m right of the line
+            feed.vehicle.publish(
+                VehicleState(
+                    t_s=t,
+                    time_boot_ms=int((t - t0) * 1000) + 1,
+                    pos_ned_m=pos,
+                    vel_ned_m_s=ref.vel_ned_m_s,
+                    armed=True,
+                    mode="OFFBOARD",
+                )
+            )
             sp = Setpoint(t_s=t, pos_ned_m=ref.pos_ned_m, vel_ned_m_s=ref.vel_ned_m_s)
             feed.setpoint.publish(sp)
             feed.tracking.publish(TrackingError(t, t - t0, 0, ref.s_m, 0.5, 0.0, 0.0))
@@ -326,23 +373,34 @@ def test_flight_task_logs_a_flight_from_its_topics(tmp_path):
                 await task
         return sink
 
-    sink = clock.run(main(), speedup=float("inf"))      # virtual time: 4 s of flight, instantly
+    sink = clock.run(main(), speedup=float("inf"))  # virtual time: 4 s of flight, instantly
     assert sink.errors == {}
     rows, chunks = read_rrd(path)
     assert rows["/world/track"] == 1 and rows["/world/geofence"] == 1
-    assert 75 <= rows["/world/vehicle"] <= 81                    # 50 Hz states → 20 Hz over 4 s
+    assert 75 <= rows["/world/vehicle"] <= 81  # 50 Hz states → 20 Hz over 4 s
     assert 75 <= rows["/world/setpoint/position"] <= 81
-    assert rows["/events/log"] == 2                              # the session event and phase "track"
-    assert rows["/events/authority"] == 2                        # brain, then the switch to assistant
-    switch_times = [t.total_seconds() for c in chunks["/events/authority"]
-                    for t in c.to_record_batch().column(viz.SESSION_TIMELINE).to_pylist()]
+    assert rows["/events/log"] == 2  # the session event and phase "track"
+    assert rows["/events/authority"] == 2  # brain, then the switch to assistant
+    switch_times = [
+        t.total_seconds()
+        for c in chunks["/events/authority"]
+        for t in c.to_record_batch().column(viz.SESSION_TIMELINE).to_pylist()
+    ]
     assert all(0.0 < t < 4.1 for t in switch_times), switch_times
     assert 70 <= rows["/plots/gains/kp"] <= 82
-    kp = [v for c in chunks["/plots/gains/kp"] if not c.is_static
-          for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
-    assert kp[-1] == [1.1, 1.2, 1.3]                             # north, east, down
-    values = [v for c in chunks["/plots/tracking/cross_track_m"] if not c.is_static
-              for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
+    kp = [
+        v
+        for c in chunks["/plots/gains/kp"]
+        if not c.is_static
+        for v in c.to_record_batch().column("Scalars:scalars").to_pylist()
+    ]
+    assert kp[-1] == [1.1, 1.2, 1.3]  # north, east, down
+    values = [
+        v
+        for c in chunks["/plots/tracking/cross_track_m"]
+        if not c.is_static
+        for v in c.to_record_batch().column("Scalars:scalars").to_pylist()
+    ]
     assert values and all(abs(v[0] - 0.5) < 1e-6 for v in values)
     assert 70 <= rows["/plots/velocity/north/controller"] <= 82
 
@@ -354,7 +412,7 @@ def test_a_record_the_sink_cannot_read_is_an_error_not_an_empty_plot(tmp_path):
 
     path = tmp_path / "bad_record.rrd"
     with viz.RerunSink(f"save={path}") as sink:
-        sink.log_tracking(SimpleNamespace(t_s=1.0, cross_track=0.3, altitude_error_m=0.1))   # misnamed field
+        sink.log_tracking(SimpleNamespace(t_s=1.0, cross_track=0.3, altitude_error_m=0.1))  # misnamed field
         sink.log_step(SimpleNamespace(t_s=1.0, gains=None, setpoint=None))
     assert sink.errors["log_tracking"] == 1 and sink.errors["log_step"] == 1
 
@@ -366,10 +424,9 @@ def test_spawn_without_a_display_still_saves(tmp_path, monkeypatch, caplog):
     if viz.display_available():
         pytest.skip("this platform always has a display")
     path = tmp_path / "headless.rrd"
-    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"):
-        with viz.RerunSink(f"spawn+save={path}") as sink:
-            for i in range(10):
-                sink.log_state(VehicleState(t_s=i * 0.1, pos_ned_m=(float(i), 0.0, -5.0)))
+    with caplog.at_level(logging.WARNING, logger="gcs.sinks.rerun"), viz.RerunSink(f"spawn+save={path}") as sink:
+        for i in range(10):
+            sink.log_state(VehicleState(t_s=i * 0.1, pos_ned_m=(float(i), 0.0, -5.0)))
     assert sink.errors == {}
     assert any("no display" in r.getMessage() for r in caplog.records)
     rows, _ = read_rrd(path)

@@ -1,12 +1,13 @@
 """Safety envelope: whatever the setpoint, the output obeys the fence, altitude and speed limits."""
+
 import math
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.flight.safety import SafetyConfig, SafetyEnvelope
 from gcs.core.types import Setpoint, SetpointFrame, VehicleState
+from gcs.flight.safety import SafetyConfig, SafetyEnvelope
 
 wild = st.floats(allow_nan=True, allow_infinity=True, width=64)
 coord = st.floats(-400, 400)
@@ -19,13 +20,25 @@ def _state(n, e, alt, yaw=0.0):
 
 @pytest.mark.parametrize("fence", ["cylinder", "box"])
 @settings(max_examples=300, deadline=None)
-@given(pos=st.one_of(st.none(), vec), vel=st.one_of(st.none(), vec), yaw=st.one_of(st.none(), wild),
-       n=coord, e=coord, alt=st.floats(-5, 60), body=st.booleans())
+@given(
+    pos=st.one_of(st.none(), vec),
+    vel=st.one_of(st.none(), vec),
+    yaw=st.one_of(st.none(), wild),
+    n=coord,
+    e=coord,
+    alt=st.floats(-5, 60),
+    body=st.booleans(),
+)
 def test_output_always_within_limits(fence, pos, vel, yaw, n, e, alt, body):
     cfg = SafetyConfig(fence=fence)
     env = SafetyEnvelope(cfg)
-    sp = Setpoint(t_s=0.0, pos_ned_m=pos, vel_ned_m_s=vel, yaw_rad=yaw,
-                  frame=SetpointFrame.BODY_NED if body else SetpointFrame.LOCAL_NED)
+    sp = Setpoint(
+        t_s=0.0,
+        pos_ned_m=pos,
+        vel_ned_m_s=vel,
+        yaw_rad=yaw,
+        frame=SetpointFrame.BODY_NED if body else SetpointFrame.LOCAL_NED,
+    )
     out = env.apply(sp, _state(n, e, alt))
     assert out.frame == SetpointFrame.LOCAL_NED
     assert out.yaw_rad is not None or out.yaw_rate_rad_s is not None
@@ -47,8 +60,9 @@ def test_outward_speed_allows_stopping_before_fence(r, theta, speed):
     cfg = SafetyConfig()
     env = SafetyEnvelope(cfg)
     n, e = r * math.cos(theta), r * math.sin(theta)
-    out = env.apply(Setpoint(t_s=0, vel_ned_m_s=(speed * math.cos(theta), speed * math.sin(theta), 0.0)),
-                    _state(n, e, 5.0))
+    out = env.apply(
+        Setpoint(t_s=0, vel_ned_m_s=(speed * math.cos(theta), speed * math.sin(theta), 0.0)), _state(n, e, 5.0)
+    )
     v_out = out.vel_ned_m_s[0] * math.cos(theta) + out.vel_ned_m_s[1] * math.sin(theta)
     stop_dist = max(v_out, 0.0) ** 2 / (2 * cfg.brake_decel_m_s2)
     assert r + stop_dist <= cfg.fence_radius_m - cfg.fence_margin_m + 1e-6
@@ -72,13 +86,16 @@ def test_estop_hold_replaces_any_command_with_hold_here():
 
 def test_body_velocity_is_rotated_to_ned_before_limits():
     env = SafetyEnvelope()
-    out = env.apply(Setpoint(t_s=0, vel_ned_m_s=(2.0, 0.0, 0.0), yaw_rad=math.pi / 2, frame=SetpointFrame.BODY_NED),
-                    _state(0.0, 0.0, 5.0, yaw=math.pi / 2))
+    out = env.apply(
+        Setpoint(t_s=0, vel_ned_m_s=(2.0, 0.0, 0.0), yaw_rad=math.pi / 2, frame=SetpointFrame.BODY_NED),
+        _state(0.0, 0.0, 5.0, yaw=math.pi / 2),
+    )
     assert out.vel_ned_m_s[0] == pytest.approx(0.0, abs=1e-9) and out.vel_ned_m_s[1] == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize("kwargs", [dict(fence="sphere"), dict(max_speed_xy_m_s=0), dict(min_alt_m=40),
-                                    dict(fence_margin_m=float("nan"))])
+@pytest.mark.parametrize(
+    "kwargs", [dict(fence="sphere"), dict(max_speed_xy_m_s=0), dict(min_alt_m=40), dict(fence_margin_m=float("nan"))]
+)
 def test_bad_config_rejected(kwargs):
     with pytest.raises(ValueError):
         SafetyConfig(**kwargs)
@@ -92,12 +109,12 @@ def test_a_far_position_setpoint_is_pulled_to_within_one_second_of_flight():
     out = env.apply(Setpoint(t_s=0.0, pos_ned_m=(-150.0, 20.0, -5.0), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
     n, e, d = out.pos_ned_m
     assert math.hypot(n, e) == pytest.approx(5.0)
-    assert math.atan2(e, n) == pytest.approx(math.atan2(20.0, -150.0))      # same direction, shorter
+    assert math.atan2(e, n) == pytest.approx(math.atan2(20.0, -150.0))  # same direction, shorter
     assert env.clamps["position_lead"] == 1
     climb = env.apply(Setpoint(t_s=0.0, pos_ned_m=(0.0, 0.0, -25.0), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
-    assert -climb.pos_ned_m[2] == pytest.approx(7.0)                          # 5 m + 2 m/s x 1 s
+    assert -climb.pos_ned_m[2] == pytest.approx(7.0)  # 5 m + 2 m/s x 1 s
     sink = env.apply(Setpoint(t_s=0.0, pos_ned_m=(0.0, 0.0, -1.5), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
-    assert -sink.pos_ned_m[2] == pytest.approx(4.0)                           # 5 m - 1 m/s x 1 s
+    assert -sink.pos_ned_m[2] == pytest.approx(4.0)  # 5 m - 1 m/s x 1 s
     near = env.apply(Setpoint(t_s=0.0, pos_ned_m=(3.0, -2.0, -5.5), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
-    assert near.pos_ned_m == pytest.approx((3.0, -2.0, -5.5))                # normal tracking: untouched
+    assert near.pos_ned_m == pytest.approx((3.0, -2.0, -5.5))  # normal tracking: untouched
     assert env.clamps["position_lead"] == 3

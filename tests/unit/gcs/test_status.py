@@ -1,4 +1,5 @@
 """gcs.sinks.status (live panel / plain lines) and gcs.app.logsetup (-v/-q, --log-file)."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,15 +15,24 @@ from rich.console import Console
 
 from gcs.app import logsetup
 from gcs.core.errors import UserError
-from gcs.sinks.status import StatusView
 from gcs.core.types import Authority, BciCommand, Intent, VehicleState
+from gcs.sinks.status import StatusView
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
 
 def flying_state(**kw) -> VehicleState:
-    base = dict(t_s=12.0, pos_ned_m=(12.34, -4.5, -5.0), vel_ned_m_s=(3.0, 0.0, 0.0), armed=True,
-                mode="OFFBOARD", battery_v=12.4, battery_pct=87.0, link_age_s=0.12, link_loss=0.03)
+    base = dict(
+        t_s=12.0,
+        pos_ned_m=(12.34, -4.5, -5.0),
+        vel_ned_m_s=(3.0, 0.0, 0.0),
+        armed=True,
+        mode="OFFBOARD",
+        battery_v=12.4,
+        battery_pct=87.0,
+        link_age_s=0.12,
+        link_loss=0.03,
+    )
     base.update(kw)
     return VehicleState(**base)
 
@@ -46,9 +56,20 @@ def test_panel_on_a_terminal_shows_every_field():
         feed(view)
         view.refresh()
     screen = ANSI.sub("", buf.getvalue())
-    for needle in ("brainpilot fly", "ok 0.1 s, loss 3%", "OFFBOARD", "ARMED", "12.4 V 87%",
-                   "N 12.3 E -4.5 alt 5.0 m", "brain α=0.25", "left (0.82) 0.5 s ago", "0.31 m",
-                   "287.7 m", "1/2", "3.0 m/s"):
+    for needle in (
+        "brainpilot fly",
+        "ok 0.1 s, loss 3%",
+        "OFFBOARD",
+        "ARMED",
+        "12.4 V 87%",
+        "N 12.3 E -4.5 alt 5.0 m",
+        "brain α=0.25",
+        "left (0.82) 0.5 s ago",
+        "0.31 m",
+        "287.7 m",
+        "1/2",
+        "3.0 m/s",
+    ):
         assert needle in screen, needle
     assert view.errors == 0
 
@@ -91,12 +112,19 @@ def test_plain_lines_when_not_a_terminal():
         while view.lines_printed < 2 and time.monotonic() < deadline:
             time.sleep(0.01)
     text = buf.getvalue()
-    assert "\x1b[" not in text                          # no escape codes in a pipe
+    assert "\x1b[" not in text  # no escape codes in a pipe
     lines = [ln for ln in text.splitlines() if ln]
-    assert len(lines) >= 3                               # >= 2 periodic lines + the final one at stop
+    assert len(lines) >= 3  # >= 2 periodic lines + the final one at stop
     last = lines[-1]
-    for needle in ("link ok 0.1 s, loss 3%", "mode OFFBOARD", "armed ARMED", "authority brain α=0.25",
-                   "bci left (0.82)", "cross-track 0.31 m", "fence margin 287.7 m"):
+    for needle in (
+        "link ok 0.1 s, loss 3%",
+        "mode OFFBOARD",
+        "armed ARMED",
+        "authority brain α=0.25",
+        "bci left (0.82)",
+        "cross-track 0.31 m",
+        "fence margin 287.7 m",
+    ):
         assert needle in last, (needle, last)
 
 
@@ -104,7 +132,7 @@ def test_plain_lines_are_periodic_not_per_update():
     buf = io.StringIO()
     view = StatusView(console=Console(file=buf, force_terminal=False, width=200), plain_period_s=60.0)
     with view:
-        for i in range(1000):                            # a 50 Hz control loop's worth of updates
+        for i in range(1000):  # a 50 Hz control loop's worth of updates
             view.update(t_s=i * 0.02, cross_track_m=0.1)
     # only the final line at stop: updates never print
     assert view.lines_printed == 1
@@ -119,7 +147,7 @@ def test_update_is_cheap_and_thread_safe():
         try:
             for i in range(2000):
                 view.update(t_s=float(i), cross_track_m=i * 0.001)
-        except BaseException as exc:   # pragma: no cover - would fail the assert below
+        except BaseException as exc:  # pragma: no cover - would fail the assert below
             errors.append(exc)
 
     with view:
@@ -146,8 +174,7 @@ def test_progress_bars_tty_and_plain():
     assert not task.finished
 
     pbuf = io.StringIO()
-    with StatusView(console=Console(file=pbuf, force_terminal=False), show_panel=False,
-                    plain_period_s=60.0) as view:
+    with StatusView(console=Console(file=pbuf, force_terminal=False), show_panel=False, plain_period_s=60.0) as view:
         task = view.progress(3, "demo")
         task.advance(3)
     assert "demo: 3/3 (100%)" in pbuf.getvalue() and task.finished
@@ -159,6 +186,7 @@ def test_refresh_rate_is_capped_at_4_hz():
 
 
 # ------------------------------------------------------------------------------------ logsetup
+
 
 def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
@@ -178,9 +206,17 @@ def clean_root():
     root.setLevel(saved[1])
 
 
-@pytest.mark.parametrize("argv,level", [([], logging.INFO), (["-v"], logging.DEBUG), (["-vv"], logging.DEBUG),
-                                        (["-q"], logging.WARNING), (["-qq"], logging.ERROR),
-                                        (["-q", "-v"], logging.INFO)])
+@pytest.mark.parametrize(
+    "argv,level",
+    [
+        ([], logging.INFO),
+        (["-v"], logging.DEBUG),
+        (["-vv"], logging.DEBUG),
+        (["-q"], logging.WARNING),
+        (["-qq"], logging.ERROR),
+        (["-q", "-v"], logging.INFO),
+    ],
+)
 def test_levels_from_flags(argv, level):
     assert logsetup.level_from_args(parse(argv)) == level
 
@@ -200,7 +236,7 @@ def test_setup_logging_console_and_file(tmp_path, clean_root, capsys):
     err = capsys.readouterr().err
     assert "WARNING gcs.test: fence clamp" in err and "quiet on the console" not in err
     text = log_path.read_text()
-    assert "quiet on the console" in text and "fence clamp" in text     # the file keeps DEBUG/INFO
+    assert "quiet on the console" in text and "fence clamp" in text  # the file keeps DEBUG/INFO
     # a second call replaces, not duplicates, our handlers
     logsetup.setup_logging(parse([]))
     logging.getLogger("gcs.test").warning("once")
@@ -237,18 +273,28 @@ def test_flight_task_fills_the_panel_from_the_flight_topics():
 
     trajectory = pytest.importorskip("controllers.trajectory")
     track = trajectory.make_track("hover", altitude_m=5.0)
-    pos = (0.6, -0.8, -5.5)                                       # 1 m from the hover point, 0.5 m high
+    pos = (0.6, -0.8, -5.5)  # 1 m from the hover point, 0.5 m high
     cmd = BciCommand(t_s=0.5, intent=Intent.FORWARD, confidence=0.66, source="sim")
     envelope = SafetyEnvelope(SafetyConfig(fence="cylinder", fence_radius_m=100.0))
-    feed = FlightFeed(FlightInfo("shared", track, 3, envelope.config, envelope.fence_margin_m),
-                      vehicle=Topic(), events=Topic(), phase=Topic(), reference=Topic(), tracking=Topic(),
-                      control=Topic(), authority=Topic(), setpoint=Topic(), bci=Topic())
+    feed = FlightFeed(
+        FlightInfo("shared", track, 3, envelope.config, envelope.fence_margin_m),
+        vehicle=Topic(),
+        events=Topic(),
+        phase=Topic(),
+        reference=Topic(),
+        tracking=Topic(),
+        control=Topic(),
+        authority=Topic(),
+        setpoint=Topic(),
+        bci=Topic(),
+    )
     feed.vehicle.publish(flying_state(pos_ned_m=pos))
     feed.phase.publish(FlightPhase.TRACK)
     # the flight computes the tracking error once: on the hover track, the horizontal distance
     feed.tracking.publish(TrackingError(1.0, 1.0, 1, 0.0, 1.0, 0.0, 0.5))
-    feed.control.publish(ControlStep(1.0, Setpoint(t_s=1.0), Authority(t_s=1.0, alpha=0.0, holder="assistant"),
-                                     bci=cmd))
+    feed.control.publish(
+        ControlStep(1.0, Setpoint(t_s=1.0), Authority(t_s=1.0, alpha=0.0, holder="assistant"), bci=cmd)
+    )
     view = StatusView(console=Console(file=io.StringIO(), force_terminal=False), plain_period_s=60)
 
     async def main():
@@ -258,8 +304,15 @@ def test_flight_task_fills_the_panel_from_the_flight_topics():
 
     clock.run(main(), speedup=float("inf"))
     line = view.line()
-    for needle in ("phase track", "lap 1/3", "authority assistant α=0.00", "bci forward (0.66)",
-                   "cross-track 1.00 m", "alt error 0.50 m", "mode OFFBOARD"):
+    for needle in (
+        "phase track",
+        "lap 1/3",
+        "authority assistant α=0.00",
+        "bci forward (0.66)",
+        "cross-track 1.00 m",
+        "alt error 0.50 m",
+        "mode OFFBOARD",
+    ):
         assert needle in line, (needle, line)
     margin = 100.0 - math.hypot(pos[0], pos[1])
     assert f"fence margin {margin:.1f} m" in line
@@ -281,6 +334,7 @@ with StatusView(title="pty test", plain_period_s=0.2) as view:
 
 def _child_env():
     import os
+
     env = dict(os.environ, TERM="xterm-256color", COLUMNS="120", LINES="30")
     env.pop("NO_COLOR", None)
     return env
@@ -298,8 +352,9 @@ def test_real_pty_gets_the_live_panel():
 
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 120, 0, 0))
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD], stdin=slave, stdout=slave, stderr=slave,
-                            env=_child_env(), close_fds=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CHILD], stdin=slave, stdout=slave, stderr=slave, env=_child_env(), close_fds=True
+    )
     os.close(slave)
     out = b""
     try:
@@ -309,7 +364,7 @@ def test_real_pty_gets_the_live_panel():
             if ready:
                 try:
                     chunk = os.read(master, 65536)
-                except OSError:          # EIO: the child closed the pty
+                except OSError:  # EIO: the child closed the pty
                     break
                 if not chunk:
                     break
@@ -326,7 +381,7 @@ def test_real_pty_gets_the_live_panel():
         os.close(master)
     text = out.decode("utf-8", "replace")
     assert proc.returncode == 0, text
-    assert "\x1b[" in text                            # a live, styled panel
+    assert "\x1b[" in text  # a live, styled panel
     screen = ANSI.sub("", text)
     for needle in ("pty test", "OFFBOARD", "ARMED", "0.42 m", "N 1.0 E 2.0 alt 5.0 m", "ok 0.1 s"):
         assert needle in screen, (needle, screen)
@@ -337,10 +392,11 @@ def test_piped_stdout_gets_plain_lines(flag):
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-c", _CHILD, flag], capture_output=True, text=True, timeout=60,
-                          env=_child_env())
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, flag], capture_output=True, text=True, timeout=60, env=_child_env()
+    )
     assert proc.returncode == 0, proc.stderr
     assert "\x1b[" not in proc.stdout
     lines = [ln for ln in proc.stdout.splitlines() if ln]
-    assert len(lines) >= 2                            # periodic lines plus the final one
+    assert len(lines) >= 2  # periodic lines plus the final one
     assert all("mode OFFBOARD" in ln and "armed ARMED" in ln and "cross-track 0.42 m" in ln for ln in lines)

@@ -3,6 +3,7 @@
 Each test states the real PX4 / ArduCopter behaviour it reproduces (mavlink-notes §1-4 and its "Observed on
 real SITLs" table). No event loop, no sockets, no wall clock.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,7 +19,7 @@ NAN = float("nan")
 OFFBOARD = px4_custom_mode(6)
 HOLD = px4_custom_mode(4, 3)
 POSCTL = px4_custom_mode(3)
-VEL_ONLY = 0xDC7          # velocity, yaw and yaw rate ignored
+VEL_ONLY = 0xDC7  # velocity, yaw and yaw rate ignored
 POS_ONLY = 0xDF8
 GUIDED, LOITER, RTL, LAND, STABILIZE = 4, 5, 6, 9, 0
 
@@ -95,6 +96,7 @@ class Flight:
 
         def stop() -> None:
             state["on"] = False
+
         stop.state = state  # type: ignore[attr-defined]
         return stop
 
@@ -124,14 +126,14 @@ def test_param_table_is_ordered_typed_and_validated(personality):
     name = "MPC_XY_VEL_MAX" if personality == "px4" else "WPNAV_SPEED"
     assert a.type_of(name) == M.MAV_PARAM_TYPE_REAL32
     lo, hi = a.spec(name).min, a.spec(name).max
-    assert a.set(name, hi * 10) == hi and a.get(name) == hi      # clamped to the range
-    assert a.set(name, NAN) == hi                                  # non-finite refused: unchanged
+    assert a.set(name, hi * 10) == hi and a.get(name) == hi  # clamped to the range
+    assert a.set(name, NAN) == hi  # non-finite refused: unchanged
     assert a.set(name, lo) == lo
     with pytest.raises(KeyError):
         a.set("NO_SUCH_PARAM", 1.0)
     int_name = "COM_OBL_RC_ACT" if personality == "px4" else "FS_GCS_ENABLE"
     assert a.type_of(int_name) in (M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_INT8)
-    assert a.set(int_name, 2.6) == 3.0                             # integers are rounded
+    assert a.set(int_name, 2.6) == 3.0  # integers are rounded
     if personality == "px4":
         assert {b.type_of(n) for n in b.names()} <= {M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_REAL32}
         assert b.get("MIS_TAKEOFF_ALT") == 2.5 and b.get("COM_OF_LOSS_T") == 1.0 and b.get("NAV_DLL_ACT") == 0
@@ -169,25 +171,28 @@ def test_px4_xy_vel_max_limits_offboard_speed():
 def test_heartbeat_encodings_match_the_real_firmware():
     f = Flight("px4")
     hb = f.ap.heartbeat
-    assert (hb.type, hb.autopilot, hb.custom_mode) == (2, 12, 196608)          # POSCTL at boot
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (2, 12, 196608)  # POSCTL at boot
     assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & 128
     assert hb.system_status == M.MAV_STATE_STANDBY
     g = Flight("ardupilot")
     g.run(0.5)
     hb = g.ap.heartbeat
-    assert (hb.autopilot, hb.custom_mode, hb.base_mode) == (3, 0, 81)          # STABILIZE, 64|16|1
+    assert (hb.autopilot, hb.custom_mode, hb.base_mode) == (3, 0, 81)  # STABILIZE, 64|16|1
     assert g.ap.set_mode(1, LAND, g.t) == M.MAV_RESULT_ACCEPTED
-    assert (g.ap.heartbeat.base_mode, g.ap.heartbeat.custom_mode) == (81, 9)   # as in pymavlink issue #372
+    assert (g.ap.heartbeat.base_mode, g.ap.heartbeat.custom_mode) == (81, 9)  # as in pymavlink issue #372
     assert g.ap.set_mode(1, GUIDED, g.t) == M.MAV_RESULT_ACCEPTED
     assert g.ap.heartbeat.base_mode == 81 | M.MAV_MODE_FLAG_GUIDED_ENABLED
-    assert g.ap.set_mode(0, GUIDED, g.t) == M.MAV_RESULT_UNSUPPORTED            # no CUSTOM_MODE_ENABLED
+    assert g.ap.set_mode(0, GUIDED, g.t) == M.MAV_RESULT_UNSUPPORTED  # no CUSTOM_MODE_ENABLED
 
 
 # --------------------------------------------------------------------------------------------- arming
-@pytest.mark.parametrize("personality,result,fragment", [
-    ("px4", M.MAV_RESULT_TEMPORARILY_REJECTED, "heading estimate not stable"),
-    ("ardupilot", M.MAV_RESULT_FAILED, "PreArm"),
-])
+@pytest.mark.parametrize(
+    "personality,result,fragment",
+    [
+        ("px4", M.MAV_RESULT_TEMPORARILY_REJECTED, "heading estimate not stable"),
+        ("ardupilot", M.MAV_RESULT_FAILED, "PreArm"),
+    ],
+)
 def test_arm_refused_before_estimate_valid_with_reason(personality, result, fragment):
     f = Flight(personality, boot_s=2.0)
     f.run(0.5)
@@ -215,8 +220,9 @@ def test_force_arm_skips_checks_and_force_disarm_works_in_air():
     assert not g.ap.armed and not g.sim.motors_armed
 
 
-@pytest.mark.parametrize("personality,param,delay", [("px4", "COM_DISARM_PRFLT", 10.0),
-                                                      ("ardupilot", "DISARM_DELAY", 10.0)])
+@pytest.mark.parametrize(
+    "personality,param,delay", [("px4", "COM_DISARM_PRFLT", 10.0), ("ardupilot", "DISARM_DELAY", 10.0)]
+)
 def test_auto_disarm_when_no_takeoff_follows_arming(personality, param, delay):
     f = Flight(personality)
     f.run(0.5)
@@ -242,7 +248,7 @@ def test_px4_nan_takeoff_climbs_to_mis_takeoff_alt_then_holds():
     assert f.run(10.0, until=lambda: f.ap.mode_name == "AUTO.LOITER")
     f.run(4.0)
     assert -f.pos[2] == pytest.approx(2.5, abs=0.1)
-    assert max_vz[0] == pytest.approx(1.5, abs=0.25)                   # MPC_TKO_SPEED
+    assert max_vz[0] == pytest.approx(1.5, abs=0.25)  # MPC_TKO_SPEED
     assert math.hypot(*f.pos[:2]) < 0.3 and math.hypot(*f.vel) < 0.1
     assert f.ap.landed_state == M.MAV_LANDED_STATE_IN_AIR
     assert f.texts_with("Takeoff detected")
@@ -276,9 +282,9 @@ def test_px4_land_disarms_and_returns_to_the_mode_before_land():
     landed_at = f.t
     assert f.ap.armed
     assert f.run(5.0, until=lambda: not f.ap.armed)
-    assert f.t - landed_at == pytest.approx(2.0, abs=0.2)              # COM_DISARM_LAND
+    assert f.t - landed_at == pytest.approx(2.0, abs=0.2)  # COM_DISARM_LAND
     assert f.texts_with("Landing detected") and f.texts_with("Disarmed by landing")
-    assert f.ap.mode_name == "AUTO.LOITER"                              # the mode before LAND
+    assert f.ap.mode_name == "AUTO.LOITER"  # the mode before LAND
 
 
 def test_px4_after_offboard_landing_next_arm_is_denied():
@@ -333,12 +339,12 @@ def test_px4_offboard_loss_failsafe_within_com_of_loss_t():
     stop()
     assert f.run(3.0, until=lambda: f.ap.mode_name != "OFFBOARD")
     lost_after = f.t - last_sp
-    assert 1.0 <= lost_after <= 1.0 + 0.05                               # COM_OF_LOSS_T + one logic tick
+    assert 1.0 <= lost_after <= 1.0 + 0.05  # COM_OF_LOSS_T + one logic tick
     assert f.ap.mode_name == "AUTO.LOITER" and f.ap.in_failsafe
     assert f.texts_with("Offboard lost, switching to Hold")
     assert f.ap.heartbeat.system_status == M.MAV_STATE_CRITICAL
     f.run(4.0)
-    assert math.hypot(*f.vel) < 0.2                                     # holding
+    assert math.hypot(*f.vel) < 0.2  # holding
     # PX4's no-RC fallback clears when the setpoints come back: offboard resumes
     f.stream_velocity((0.0, 0.0, 0.0))
     assert f.run(0.5, until=lambda: f.ap.mode_name == "OFFBOARD")
@@ -353,11 +359,11 @@ def test_px4_offboard_loss_action_land_from_com_obl_rc_act():
     f.ap.set_mode(1, OFFBOARD, f.t)
     f.run(0.5)
     stop()
-    assert f.run(1.2, until=lambda: f.ap.mode_name == "AUTO.LAND")   # a mode fallback: not deferred
+    assert f.run(1.2, until=lambda: f.ap.mode_name == "AUTO.LAND")  # a mode fallback: not deferred
     assert f.texts_with("Offboard lost, switching to Land")
     f.run(1.0)
     assert f.ap.landed_state == M.MAV_LANDED_STATE_LANDING
-    f.stream_velocity((0.0, 0.0, 0.0))                                 # setpoints back: offboard resumes
+    f.stream_velocity((0.0, 0.0, 0.0))  # setpoints back: offboard resumes
     assert f.run(0.5, until=lambda: f.ap.mode_name == "OFFBOARD")
 
 
@@ -369,13 +375,13 @@ def test_px4_gcs_loss_rtl_is_deferred_by_com_fail_act_t_and_kept_after_link_rega
     hb["on"] = False
     assert f.run(7.0, until=lambda: f.ap.in_failsafe)
     t_fs = f.t
-    assert f.ap.mode_name == "AUTO.LOITER"                           # Hold first ...
+    assert f.ap.mode_name == "AUTO.LOITER"  # Hold first ...
     assert f.run(6.0, until=lambda: f.ap.mode_name == "AUTO.RTL")
-    assert f.t - t_fs == pytest.approx(5.0, abs=0.1)                  # ... for COM_FAIL_ACT_T
+    assert f.t - t_fs == pytest.approx(5.0, abs=0.1)  # ... for COM_FAIL_ACT_T
     hb["on"] = True
     f.run(2.0)
     assert f.texts_with("Data link regained")
-    assert f.ap.mode_name == "AUTO.RTL" and f.ap.in_failsafe          # RTL clears on a mode change only
+    assert f.ap.mode_name == "AUTO.RTL" and f.ap.in_failsafe  # RTL clears on a mode change only
     assert f.ap.set_mode(1, HOLD, f.t) == M.MAV_RESULT_ACCEPTED and not f.ap.in_failsafe
 
 
@@ -384,14 +390,16 @@ def test_px4_frame_9_rejected_with_statustext_and_frame_8_rotated_by_heading():
     f.px4_takeoff()
     ok = f.ap.position_target_local_ned(VEL_ONLY, 9, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, f.t)
     assert ok is False and f.texts_with("coordinate frame 9 unsupported")
-    assert f.ap.set_mode(1, OFFBOARD, f.t) == M.MAV_RESULT_TEMPORARILY_REJECTED   # no proof of life
+    assert f.ap.set_mode(1, OFFBOARD, f.t) == M.MAV_RESULT_TEMPORARILY_REJECTED  # no proof of life
     assert not f.ap.position_target_local_ned(VEL_ONLY | 512, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, f.t)
     # frame 8 positions are discarded: a position-only body setpoint is invalid
     assert not f.ap.position_target_local_ned(POS_ONLY, 8, 5, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, f.t)
     assert f.texts_with("SET_POSITION_TARGET_LOCAL_NED invalid")
+
     # turn to face east, then fly "forward" in BODY_NED: the vehicle goes east
     def face_east(t):
         f.ap.position_target_local_ned(0x9F8, 1, 0, 0, -2.5, 0, 0, 0, 0, 0, 0, math.pi / 2, 0, t)
+
     f.hooks.append(face_east)
     f.run(0.2)
     assert f.ap.set_mode(1, OFFBOARD, f.t) == M.MAV_RESULT_ACCEPTED
@@ -407,14 +415,16 @@ def test_px4_frame_9_rejected_with_statustext_and_frame_8_rotated_by_heading():
 def test_px4_horizontal_offboard_setpoints_wait_for_the_takeoff_climb():
     f = Flight("px4")
     f.run(0.5)
+
     def climb_and_go(t):
         f.ap.position_target_local_ned(0xDF8, 1, 10.0, 0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0, t)
+
     f.hooks.append(climb_and_go)
     f.run(0.3)
     assert f.ap.set_mode(1, OFFBOARD, f.t) == M.MAV_RESULT_ACCEPTED
     assert f.arm() == M.MAV_RESULT_ACCEPTED
     f.run(2.0)
-    assert -f.pos[2] > 1.0 and abs(f.pos[0]) < 0.3                     # climbing straight up first
+    assert -f.pos[2] > 1.0 and abs(f.pos[0]) < 0.3  # climbing straight up first
     f.run(10.0)
     assert f.pos[0] == pytest.approx(10.0, abs=0.3) and -f.pos[2] == pytest.approx(5.0, abs=0.2)
 
@@ -438,10 +448,10 @@ def test_ardupilot_takeoff_failed_unless_armed_landed_and_guided():
     f = Flight("ardupilot")
     f.run(0.5)
     assert f.ap.set_mode(1, GUIDED, f.t) == M.MAV_RESULT_ACCEPTED
-    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED   # disarmed
+    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED  # disarmed
     assert f.ap.set_mode(1, STABILIZE, f.t) == M.MAV_RESULT_ACCEPTED
     assert f.arm() == M.MAV_RESULT_ACCEPTED
-    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED   # STABILIZE
+    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED  # STABILIZE
     assert f.ap.set_mode(1, GUIDED, f.t) == M.MAV_RESULT_ACCEPTED
     assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, -1) == M.MAV_RESULT_FAILED  # not upwards
     assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_ACCEPTED
@@ -452,7 +462,7 @@ def test_ardupilot_takeoff_failed_unless_armed_landed_and_guided():
     f.run(3.0)
     assert -f.pos[2] == pytest.approx(5.0, abs=0.2)
     f.run(1.0)
-    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 8) == M.MAV_RESULT_FAILED   # already flying
+    assert f.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 8) == M.MAV_RESULT_FAILED  # already flying
 
 
 def test_ardupilot_guided_velocity_expires_after_guid_timeout():
@@ -464,13 +474,13 @@ def test_ardupilot_guided_velocity_expires_after_guid_timeout():
     last = stop.state["next"] - 0.2
     stop()
     f.run(2.5)
-    assert f.vel[0] > 1.5                                               # still flying the old target
+    assert f.vel[0] > 1.5  # still flying the old target
     assert f.run(2.0, until=lambda: f.event_seen("expired"))
-    assert f.t - last == pytest.approx(3.0, abs=0.05)                  # GUID_TIMEOUT
+    assert f.t - last == pytest.approx(3.0, abs=0.05)  # GUID_TIMEOUT
     f.run(4.0)
     x_stop = f.pos[0]
     f.run(3.0)
-    assert math.hypot(*f.vel) < 0.15 and abs(f.pos[0] - x_stop) < 0.3   # stopped and holding
+    assert math.hypot(*f.vel) < 0.15 and abs(f.pos[0] - x_stop) < 0.3  # stopped and holding
 
 
 def test_ardupilot_position_target_is_held_and_frames_7_8_9_are_offsets():
@@ -478,7 +488,7 @@ def test_ardupilot_position_target_is_held_and_frames_7_8_9_are_offsets():
     f.ap_takeoff()
     assert f.ap.position_target_local_ned(POS_ONLY, 1, 8.0, 0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0, f.t)
     f.run(12.0)
-    assert f.pos[0] == pytest.approx(8.0, abs=0.3)                      # held without refreshing
+    assert f.pos[0] == pytest.approx(8.0, abs=0.3)  # held without refreshing
     start, yaw = f.pos, f.sim.state().yaw_rad
     assert f.ap.position_target_local_ned(POS_ONLY, 9, 0, 4.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, f.t)  # 4 m right
     f.run(8.0)
@@ -497,7 +507,7 @@ def test_ardupilot_mode_change_early_in_init_is_overwritten_by_stabilize():
     assert f.ap.mode_name == "GUIDED"
     f.run(1.5)
     assert f.ap.mode_name == "STABILIZE"
-    assert f.ap.set_mode(1, GUIDED, f.t) == M.MAV_RESULT_FAILED      # requires position until EKF ready
+    assert f.ap.set_mode(1, GUIDED, f.t) == M.MAV_RESULT_FAILED  # requires position until EKF ready
     assert f.texts_with("requires position")
     f.run(3.0)
     assert f.ap.set_mode(1, GUIDED, f.t) == M.MAV_RESULT_ACCEPTED
@@ -536,7 +546,7 @@ def test_rtl_returns_home_and_lands(personality):
     f.hooks.append(lambda t: max_alt.__setitem__(0, max(max_alt[0], -f.pos[2])))
     assert f.run(60.0, until=lambda: not f.ap.armed)
     assert math.hypot(*f.pos[:2]) < 0.5 and -f.pos[2] < 0.05
-    assert max_alt[0] > 7.0                                              # climbed to the return altitude
+    assert max_alt[0] > 7.0  # climbed to the return altitude
     # PX4 returns to the mode the user chose before RTL (UserModeIntention); ArduCopter stays in RTL
     assert f.ap.mode_name == ("OFFBOARD" if personality == "px4" else "RTL")
 
@@ -544,14 +554,13 @@ def test_rtl_returns_home_and_lands(personality):
 # --------------------------------------------------------------------------------------------- GCS link
 def test_px4_gcs_loss_failsafe_when_enabled_and_off_by_default():
     for act, expect in ((0, None), (2, "AUTO.RTL")):
-        f = Flight("px4", NAV_DLL_ACT=act, COM_DL_LOSS_T=5, COM_FAIL_ACT_T=0, RTL_RETURN_ALT=5,
-                   RTL_DESCEND_ALT=3)
+        f = Flight("px4", NAV_DLL_ACT=act, COM_DL_LOSS_T=5, COM_FAIL_ACT_T=0, RTL_RETURN_ALT=5, RTL_DESCEND_ALT=3)
         hb = {"on": True}
         f.hooks.append(lambda t: f.ap.gcs_heartbeat(255, t) if hb["on"] and abs(t % 1.0) < 1e-6 else None)
         f.px4_takeoff()
         hb["on"] = False
         f.run(4.5)
-        assert not f.texts_with("Connection to ground station lost")     # COM_DL_LOSS_T = 5 s
+        assert not f.texts_with("Connection to ground station lost")  # COM_DL_LOSS_T = 5 s
         f.run(2.5)
         assert f.texts_with("Connection to ground station lost")
         if expect is None:
@@ -575,13 +584,13 @@ def test_ardupilot_gcs_failsafe_counts_only_sysid_mygcs():
     beat = {"sysid": 255}
     f.hooks.append(lambda t: f.ap.gcs_heartbeat(beat["sysid"], t) if abs(t % 1.0) < 1e-6 else None)
     f.ap_takeoff()
-    beat["sysid"] = 245                                # another GCS: does not refresh SYSID_MYGCS's timer
+    beat["sysid"] = 245  # another GCS: does not refresh SYSID_MYGCS's timer
     assert f.run(5.0, until=lambda: f.ap.mode_name == "RTL")
     assert f.ap.in_failsafe and f.texts_with("GCS Failsafe")
     beat["sysid"] = 255
     assert f.run(2.0, until=lambda: not f.ap.in_failsafe)
     assert f.texts_with("GCS Failsafe Cleared")
-    g = Flight("ardupilot")                            # FS_GCS_ENABLE 0 by default
+    g = Flight("ardupilot")  # FS_GCS_ENABLE 0 by default
     g.ap.gcs_heartbeat(255, 0.0)
     g.ap_takeoff()
     g.run(8.0)
@@ -617,7 +626,7 @@ def test_battery_drains_and_sags_under_load():
     assert 16.0 < v_idle <= 16.8 and pct0 == pytest.approx(100.0, abs=0.1)
     f.px4_takeoff()
     v_hover, a_hover, pct1, mah1 = f.ap.battery
-    assert a_hover > 5.0 and v_hover < v_idle - 0.05                   # sag under hover current
+    assert a_hover > 5.0 and v_hover < v_idle - 0.05  # sag under hover current
     f.run(60.0)
     v2, _a2, pct2, mah2 = f.ap.battery
     assert mah2 > mah1 + 60.0 and pct2 < pct1 and v2 < v_hover
@@ -638,12 +647,14 @@ def test_px4_global_int_setpoint_frames():
     f = Flight("px4")
     f.px4_takeoff()
     lat, lon, _alt = f.ap.local_to_global(6.0, 0.0, 0.0)
-    assert not f.ap.position_target_global_int(0xDF8, 3, int(lat * 1e7), int(lon * 1e7), 4.0, 0, 0, 0, 0, 0, 0,
-                                               0, 0, f.t)
+    assert not f.ap.position_target_global_int(
+        0xDF8, 3, int(lat * 1e7), int(lon * 1e7), 4.0, 0, 0, 0, 0, 0, 0, 0, 0, f.t
+    )
     assert f.texts_with("coordinate frame 3")
 
     def hook(t):
         f.ap.position_target_global_int(0xDF8, 6, int(lat * 1e7), int(lon * 1e7), 4.0, 0, 0, 0, 0, 0, 0, 0, 0, t)
+
     f.hooks.append(hook)
     f.run(0.2)
     assert f.ap.set_mode(1, OFFBOARD, f.t) == M.MAV_RESULT_ACCEPTED
@@ -657,8 +668,9 @@ def test_px4_reposition_flies_to_the_point_in_hold():
     f = Flight("px4")
     f.px4_takeoff()
     lat, lon, alt = f.ap.local_to_global(-8.0, 6.0, -4.0)
-    r = f.ap.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1, 1, 0, NAN, int(lat * 1e7),
-                         int(lon * 1e7), alt, now_s=f.t)
+    r = f.ap.command_int(
+        M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1, 1, 0, NAN, int(lat * 1e7), int(lon * 1e7), alt, now_s=f.t
+    )
     assert r == M.MAV_RESULT_ACCEPTED and f.ap.mode_name == "AUTO.LOITER"
     f.run(12.0)
     assert f.pos == pytest.approx((-8.0, 6.0, -4.0), abs=0.3)
@@ -673,7 +685,7 @@ def test_ardupilot_guided_target_during_takeoff_replaces_the_climb():
     f.run(1.0)
     assert f.ap.position_target_local_ned(POS_ONLY, 1, 3.0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0, f.t)
     f.run(8.0)
-    assert f.pos == pytest.approx((3.0, 0.0, -2.0), abs=0.3)          # never climbed to 10 m
+    assert f.pos == pytest.approx((3.0, 0.0, -2.0), abs=0.3)  # never climbed to 10 m
     assert f.event_seen("takeoff abandoned")
 
 
@@ -684,25 +696,46 @@ def test_ardupilot_arming_refused_in_modes_that_cannot_arm():
     assert f.arm() == M.MAV_RESULT_FAILED and f.texts_with("Mode not armable")
     assert f.ap.set_mode(1, LOITER, f.t) == M.MAV_RESULT_ACCEPTED
     assert f.arm() == M.MAV_RESULT_ACCEPTED
-    assert f.ap.set_mode(1, 3, f.t) == M.MAV_RESULT_FAILED             # AUTO without a mission
+    assert f.ap.set_mode(1, 3, f.t) == M.MAV_RESULT_FAILED  # AUTO without a mission
 
 
 # --------------------------------------------------------------------------------------------- robustness
-from hypothesis import given, settings, HealthCheck, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 _weird = st.sampled_from([0.0, 1.0, -1.0, 2.5, 21196.0, 1e9, -1e9, NAN, math.inf, -math.inf, 3.4e38, 6.0, 4.0])
 _floats = st.one_of(_weird, st.floats(-1e4, 1e4, allow_nan=False))
 _commands = st.sampled_from([400, 22, 21, 20, 17, 176, 178, 179, 185, 192, 300, 34, 115, 31337])
 _action = st.one_of(
     st.tuples(st.just("cmd"), _commands, st.lists(_floats, min_size=7, max_size=7)),
-    st.tuples(st.just("int"), _commands, st.integers(0, 21), st.lists(_floats, min_size=4, max_size=4),
-              st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1), _floats),
-    st.tuples(st.just("mode"), st.integers(0, 255), st.one_of(st.integers(0, 2**32 - 1),
-                                                                st.sampled_from([OFFBOARD, HOLD, POSCTL, 4, 5, 6, 9]))),
-    st.tuples(st.just("sp"), st.integers(0, 4095), st.sampled_from([0, 1, 7, 8, 9, 12, 21]),
-              st.lists(_floats, min_size=11, max_size=11)),
-    st.tuples(st.just("gsp"), st.integers(0, 4095), st.sampled_from([0, 3, 5, 6, 10, 11, 1]),
-              st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1), st.lists(_floats, min_size=9, max_size=9)),
+    st.tuples(
+        st.just("int"),
+        _commands,
+        st.integers(0, 21),
+        st.lists(_floats, min_size=4, max_size=4),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(-(2**31), 2**31 - 1),
+        _floats,
+    ),
+    st.tuples(
+        st.just("mode"),
+        st.integers(0, 255),
+        st.one_of(st.integers(0, 2**32 - 1), st.sampled_from([OFFBOARD, HOLD, POSCTL, 4, 5, 6, 9])),
+    ),
+    st.tuples(
+        st.just("sp"),
+        st.integers(0, 4095),
+        st.sampled_from([0, 1, 7, 8, 9, 12, 21]),
+        st.lists(_floats, min_size=11, max_size=11),
+    ),
+    st.tuples(
+        st.just("gsp"),
+        st.integers(0, 4095),
+        st.sampled_from([0, 3, 5, 6, 10, 11, 1]),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(-(2**31), 2**31 - 1),
+        st.lists(_floats, min_size=9, max_size=9),
+    ),
     st.tuples(st.just("hb"), st.sampled_from([255, 245, 1])),
     st.tuples(st.just("wait"), st.floats(0.0, 3.0)),
 )

@@ -4,6 +4,7 @@ Realism bands (what real SITLs measured for this project, /work/shared/research/
 real SITLs"): a 2 m/s velocity step travels 5.5-8.5 m in 5 s; the runway lap with pos + vel feed-forward at
 3 m/s gives ~0.1-0.5 m RMS cross-track, outward on the arcs, less with acceleration feed-forward.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,12 +16,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from controllers.trajectory import ReferenceGenerator, make_track
 from sitl_mock import dynamics as dyn
 from sitl_mock.control import Gains, Limits, Target, mix, wrap_pi
-from controllers.trajectory import ReferenceGenerator, make_track
 from sitl_mock.sim import GRAVITY_M_S2, QuadParams, Simulator
 
-NOISELESS = {"sensor_noise": 0.0, "estimator_delay_s": 0.0}    # the controller flies on the truth
+NOISELESS = {"sensor_noise": 0.0, "estimator_delay_s": 0.0}  # the controller flies on the truth
 
 NAN = math.nan
 
@@ -53,8 +54,8 @@ def test_hover_thrust_equals_weight_within_2_percent():
     assert abs(sim.thrust_fraction - sim.params.hover_thrust_fraction) < 0.01
     assert 10.0 <= sim.current_a <= 15.0
     m, s = sim.measured(), sim.state()
-    assert abs(m.pos_ned_m[2] + 10.0) < 0.1 and max(abs(v) for v in m.vel_ned_m_s) < 0.1    # on its estimate
-    assert abs(s.pos_ned_m[2] + 10.0) < 0.3 and max(abs(v) for v in s.vel_ned_m_s) < 0.1    # truth: + its error
+    assert abs(m.pos_ned_m[2] + 10.0) < 0.1 and max(abs(v) for v in m.vel_ned_m_s) < 0.1  # on its estimate
+    assert abs(s.pos_ned_m[2] + 10.0) < 0.3 and max(abs(v) for v in s.vel_ned_m_s) < 0.1  # truth: + its error
 
 
 @pytest.mark.parametrize("physics_hz", [250, 500])
@@ -63,7 +64,7 @@ def test_free_fall_matches_gravity(physics_hz):
     sim.reset((0.0, 0.0, -100.0))
     sim.step(1)
     assert sim.state().acc_ned_m_s2[2] == pytest.approx(GRAVITY_M_S2, rel=0.02)
-    sim.step(round(0.25 / sim.dt_s) - 1)            # before drag matters (v ~ 2.5 m/s)
+    sim.step(round(0.25 / sim.dt_s) - 1)  # before drag matters (v ~ 2.5 m/s)
     t = sim.t_s
     fallen = sim.state().pos_ned_m[2] + 100.0
     assert 2.0 * fallen / t**2 == pytest.approx(GRAVITY_M_S2, rel=0.02)
@@ -99,20 +100,20 @@ def test_motor_lag_first_order():
     x = dyn.initial_state((0.0, 0.0, -50.0))
     for _ in range(round(p.motor_tau_s / dt)):
         x = step(x, (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0), (1.0,) * 4)
-    assert x[dyn.I_W0] == pytest.approx(1.0 - math.exp(-1.0), abs=1e-6)   # 63 % after one time constant
+    assert x[dyn.I_W0] == pytest.approx(1.0 - math.exp(-1.0), abs=1e-6)  # 63 % after one time constant
     for _ in range(500):
-        x = step(x, (5.0, 5.0, 5.0, 5.0), (0.0, 0.0, 0.0), (1.0,) * 4)     # saturates at 1
+        x = step(x, (5.0, 5.0, 5.0, 5.0), (0.0, 0.0, 0.0), (1.0,) * 4)  # saturates at 1
     assert x[dyn.I_W0] == pytest.approx(1.0)
 
 
 def test_mixer_saturation_keeps_roll_pitch_and_bounds():
     p = QuadParams()
     d4, k4, tmax = 4 * p.arm_length_m / math.sqrt(2), 4 * p.k_drag_torque, p.max_thrust_per_motor_n
-    u = mix(4 * tmax, 0.5, 0.0, 0.3, d4, k4, tmax, 1 / tmax, 0.1)     # full collective + roll + yaw
+    u = mix(4 * tmax, 0.5, 0.0, 0.3, d4, k4, tmax, 1 / tmax, 0.1)  # full collective + roll + yaw
     assert all(0.0 <= v <= 1.0 + 1e-12 for v in u)
     t = [tmax * v * v for v in u]
     roll = p.arm_length_m / math.sqrt(2) * (-t[0] + t[1] + t[2] - t[3])
-    assert roll == pytest.approx(0.5, rel=1e-6)                        # roll torque delivered exactly
+    assert roll == pytest.approx(0.5, rel=1e-6)  # roll torque delivered exactly
 
 
 # ------------------------------------------------------------------------------------------- ground
@@ -130,7 +131,7 @@ def test_drop_onto_ground_does_not_sink_or_bounce():
     sim.reset((0.0, 0.0, -3.0))
     zs = [x[dyn.I_PZ] for x in fly(sim, 3.0)]
     touch = next(i for i, z in enumerate(zs) if z >= 0.0)
-    assert all(z == 0.0 for z in zs[touch:])                          # no sinking, no rebound
+    assert all(z == 0.0 for z in zs[touch:])  # no sinking, no rebound
     assert sim.state().vel_ned_m_s[2] == 0.0 and sim.on_ground
 
 
@@ -140,10 +141,10 @@ def test_landing_from_1m_ends_on_ground_without_bounce():
     sim.set_target(Target(pos_ned_m=(0.0, 0.0, NAN), vel_ned_m_s=(NAN, NAN, 0.7)))
     zs = [x[dyn.I_PZ] for x in fly(sim, 4.0)]
     touch = next(i for i, z in enumerate(zs) if z >= 0.0)
-    assert min(zs[touch:]) > -0.05                                    # never back above 5 cm
+    assert min(zs[touch:]) > -0.05  # never back above 5 cm
     assert zs[-1] == pytest.approx(0.0, abs=1e-9)
     assert sim.landed and sim.on_ground
-    assert sim.thrust_fraction < 0.5 * sim.params.hover_thrust_fraction   # spooled down once on the ground
+    assert sim.thrust_fraction < 0.5 * sim.params.hover_thrust_fraction  # spooled down once on the ground
 
 
 def test_ground_friction_stops_sliding():
@@ -168,7 +169,7 @@ def test_position_target_on_the_ground_touches_down():
 def test_ground_friction_and_takeoff():
     sim = Simulator()
     sim.motors_armed = True
-    sim.set_target(Target(pos_ned_m=(0.0, 0.0, 0.0), yaw_rad=0.0))    # "hold here" on the ground
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, 0.0), yaw_rad=0.0))  # "hold here" on the ground
     fly(sim, 2.0)
     assert sim.on_ground and sim.landed
     sim.set_target(Target(pos_ned_m=(0.0, 0.0, -5.0), yaw_rad=0.0))
@@ -196,7 +197,7 @@ def _step_response(axis: int, dist: float, physics_hz: int = 250, seconds: float
         est.append(sim.measured().pos_ned_m[axis])
     rise_s = next(i for i, f in enumerate(frac) if f >= 0.9) * sim.dt_s
     overshoot = max(frac) - 1.0
-    window = est[-round(2.0 / sim.dt_s):]
+    window = est[-round(2.0 / sim.dt_s) :]
     return rise_s, overshoot, abs(sum(window) / len(window) - tgt[axis]), sim
 
 
@@ -231,7 +232,7 @@ def test_yaw_takes_the_short_way_across_pi():
     fly(sim, 1.0)
     sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rad=math.radians(-170.0)))
     rates = [x[dyn.I_R] for x in fly(sim, 2.0)]
-    assert min(rates) > -0.05                                         # turned right (through 180), not left
+    assert min(rates) > -0.05  # turned right (through 180), not left
     assert abs(math.degrees(wrap_pi(sim.state().yaw_rad - math.radians(-170.0)))) < 2.0
 
 
@@ -242,7 +243,7 @@ def test_yaw_rate_setpoint():
     y0 = sim.state().yaw_rad
     fly(sim, 2.0)
     assert wrap_pi(sim.state().yaw_rad - y0) == pytest.approx(1.0, abs=0.05)
-    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rate_rad_s=100.0))   # clamped by the limit
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -10.0), yaw_rate_rad_s=100.0))  # clamped by the limit
     fly(sim, 1.0)
     assert abs(sim.state().rates_frd_rad_s[2]) <= sim.limits.max_yaw_rate_rad_s * 1.05
 
@@ -256,8 +257,8 @@ def test_velocity_step_2m_s_north(seed):
     vs = [x[dyn.I_VX] for x in fly(sim, 5.0)]
     s = sim.state()
     assert 5.5 <= s.pos_ned_m[0] - x0 <= 8.5
-    assert vs[round(0.5 / sim.dt_s)] < 1.5                            # setpoint slewed at MPC_ACC_HOR, loop lag
-    assert 1.6 <= s.vel_ned_m_s[0] <= 2.1                              # drag taken up by the integrator only
+    assert vs[round(0.5 / sim.dt_s)] < 1.5  # setpoint slewed at MPC_ACC_HOR, loop lag
+    assert 1.6 <= s.vel_ned_m_s[0] <= 2.1  # drag taken up by the integrator only
     assert abs(s.pos_ned_m[2] + 10.0) < 0.3
 
 
@@ -265,8 +266,8 @@ def test_acceleration_only_axis_respects_velocity_limit():
     sim = hovering(limits=dataclasses.replace(Limits(), max_vel_xy_m_s=4.0))
     sim.set_target(Target(pos_ned_m=(NAN, NAN, -10.0), acc_ned_m_s2=(2.0, 0.0, NAN)))
     vs = [x[dyn.I_VX] for x in fly(sim, 6.0)]
-    assert vs[round(1.0 / sim.dt_s)] > 1.0                           # it accelerates...
-    assert max(vs) < 4.0 * 1.1                                        # ...but not past the limit
+    assert vs[round(1.0 / sim.dt_s)] > 1.0  # it accelerates...
+    assert max(vs) < 4.0 * 1.1  # ...but not past the limit
 
 
 def _runway_lap(speed_m_s: float, acc_ff: bool, **kw) -> tuple[float, float]:
@@ -284,14 +285,20 @@ def _runway_lap(speed_m_s: float, acc_ff: bool, **kw) -> tuple[float, float]:
     t, hint, errs, outward = 0.0, 0.0, [], []
     while True:
         r = ref.at(t)
-        sim.set_target(Target(pos_ned_m=r.pos_ned_m, vel_ned_m_s=r.vel_ned_m_s,
-                              acc_ned_m_s2=r.acc_ned_m_s2 if acc_ff else (NAN, NAN, NAN), yaw_rad=r.yaw_rad))
+        sim.set_target(
+            Target(
+                pos_ned_m=r.pos_ned_m,
+                vel_ned_m_s=r.vel_ned_m_s,
+                acc_ned_m_s2=r.acc_ned_m_s2 if acc_ff else (NAN, NAN, NAN),
+                yaw_rad=r.yaw_rad,
+            )
+        )
         sim.step(per)
         t += per * sim.dt_s
         pr = track.project(sim.state().pos_ned_m, hint)
         hint = pr.s_m
         errs.append(pr.cross_track_m)
-        if r.curvature_1_m != 0.0:       # + curvature = turning right; outward = left = - cross-track
+        if r.curvature_1_m != 0.0:  # + curvature = turning right; outward = left = - cross-track
             outward.append(-pr.cross_track_m if r.curvature_1_m > 0 else pr.cross_track_m)
         if r.done:
             break
@@ -305,9 +312,9 @@ def test_runway_lap_tracking_lags_outward_and_acc_feed_forward_helps(speed_m_s, 
     rms, outward = _runway_lap(speed_m_s, acc_ff=False)
     rms_ff, outward_ff = _runway_lap(speed_m_s, acc_ff=True)
     assert lo <= rms <= hi
-    assert outward > 0.05                                             # lags to the outside of the arcs
-    assert rms_ff < 0.97 * rms and outward_ff < outward - 0.01          # the acceleration feed-forward helps
-    assert outward_ff > 0.0      # the integrator still lags the drag vector turning with the path (as PX4's)
+    assert outward > 0.05  # lags to the outside of the arcs
+    assert rms_ff < 0.97 * rms and outward_ff < outward - 0.01  # the acceleration feed-forward helps
+    assert outward_ff > 0.0  # the integrator still lags the drag vector turning with the path (as PX4's)
 
 
 def test_runway_lap_noiseless_is_deterministic_and_lags_outward():
@@ -321,10 +328,10 @@ def test_wind_pushes_and_position_hold_rejects_it():
     sim = hovering()
     sim.set_wind((5.0, 0.0, 0.0), 0.0)
     xs = [x[dyn.I_PX] for x in fly(sim, 20.0)]
-    assert max(xs) > 0.2                                              # blown downwind
+    assert max(xs) > 0.2  # blown downwind
     assert max(xs) < 1.5
-    assert abs(xs[-1]) < 0.05                                         # integrators took the drag up
-    assert sim.state().pitch_rad > math.radians(4.0)                  # nose up: thrust tilted into the wind
+    assert abs(xs[-1]) < 0.05  # integrators took the drag up
+    assert sim.state().pitch_rad > math.radians(4.0)  # nose up: thrust tilted into the wind
 
 
 def test_gusts_move_the_vehicle_but_hold_stays_close():
@@ -343,8 +350,8 @@ def test_motor_failure_changes_behaviour():
     fly(healthy, 5.0)
     fly(weak, 5.0)
     hs, ws = healthy.state(), weak.state()
-    assert ws.motor_speeds[0] > hs.motor_speeds[0] + 0.05             # the controller drives the weak motor harder
-    assert math.dist(ws.pos_ned_m, (0.0, 0.0, -30.0)) < 1.0          # and still holds position
+    assert ws.motor_speeds[0] > hs.motor_speeds[0] + 0.05  # the controller drives the weak motor harder
+    assert math.dist(ws.pos_ned_m, (0.0, 0.0, -30.0)) < 1.0  # and still holds position
     dead = hovering(alt_m=30.0)
     dead.fail_motor(0, 0.0)
     fly(dead, 3.0)
@@ -364,7 +371,7 @@ def test_controller_flies_on_an_estimate_that_lags_and_wanders():
         m, s = sim.measured(), sim.state()
         errs.append([a - b for a, b in zip(m.pos_ned_m, s.pos_ned_m)])
     e = np.array(errs)
-    assert 0.01 < e[:, :2].std() < 0.2                                # GPS-like: centimetres to a decimetre
+    assert 0.01 < e[:, :2].std() < 0.2  # GPS-like: centimetres to a decimetre
     assert 0.01 < e[:, 2].std() < 0.3
     # slowly wandering, not white: neighbouring samples (20 ms apart) are strongly correlated
     assert np.corrcoef(e[:-1, 0], e[1:, 0])[0, 1] > 0.8
@@ -373,7 +380,7 @@ def test_controller_flies_on_an_estimate_that_lags_and_wanders():
     for _ in range(round(3.0 / sim.outer_dt_s)):
         sim.step(sim.outer_every)
         lagged.append(sim.state().pos_ned_m[0] - sim.measured().pos_ned_m[0] + sim.estimator.pos_err_ned_m[0])
-    assert 0.05 < np.mean(lagged[-50:]) < 0.3                         # ~60 ms x 2 m/s behind
+    assert 0.05 < np.mean(lagged[-50:]) < 0.3  # ~60 ms x 2 m/s behind
 
 
 def test_measured_attitude_noise_and_reading_does_not_disturb():
@@ -382,8 +389,8 @@ def test_measured_attitude_noise_and_reading_does_not_disturb():
     samples = [sim.measured() for _ in range(2000)]
     yaw_err = np.array([wrap_pi(s.yaw_rad - truth.yaw_rad) for s in samples])
     assert yaw_err.std() == pytest.approx(0.01, rel=0.1)
-    assert len({s.pos_ned_m for s in samples}) == 1                   # the estimate changes only when it updates
-    assert sim.state() == truth                                       # reading does not disturb the flight
+    assert len({s.pos_ned_m for s in samples}) == 1  # the estimate changes only when it updates
+    assert sim.state() == truth  # reading does not disturb the flight
 
 
 def test_noiseless_option_flies_and_reports_the_truth():
@@ -433,16 +440,22 @@ _vec = st.tuples(_num, _num, _num)
 _target = st.builds(Target, _vec, _vec, _vec, _num, _num)
 
 
-@settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '40')), deadline=None,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(targets=st.lists(st.tuples(st.one_of(st.none(), _target), st.integers(1, 1500)), min_size=1, max_size=6),
-       physics_hz=st.sampled_from([250, 500, 1000]), start_alt=st.sampled_from([0.0, 5.0, 40.0]))
+@settings(
+    max_examples=int(os.environ.get("MOCK_PHYSICS_EXAMPLES", "40")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    targets=st.lists(st.tuples(st.one_of(st.none(), _target), st.integers(1, 1500)), min_size=1, max_size=6),
+    physics_hz=st.sampled_from([250, 500, 1000]),
+    start_alt=st.sampled_from([0.0, 5.0, 40.0]),
+)
 def test_random_setpoints_stay_finite_and_within_limits(targets, physics_hz, start_alt):
     lim = Limits()
     sim = Simulator(physics_hz=physics_hz, limits=lim)
     sim.reset((0.0, 0.0, -start_alt))
     sim.motors_armed = True
-    controlled = True                                                 # no None target so far (None = idle: tumbles)
+    controlled = True  # no None target so far (None = idle: tumbles)
     for target, n in targets:
         controlled = controlled and target is not None
         sim.set_target(target)
@@ -463,19 +476,37 @@ def test_random_setpoints_stay_finite_and_within_limits(targets, physics_hz, sta
         assert math.isfinite(sim.current_a) and 0.0 <= sim.thrust_fraction <= 1.0
 
 
-@settings(max_examples=int(os.environ.get('MOCK_PHYSICS_EXAMPLES', '25')), deadline=None,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(target=_target,
-       vel_xy=st.floats(0.0, 20.0), vel_up=st.floats(0.0, 6.0), vel_dn=st.floats(0.0, 4.0),
-       tilt_deg=st.floats(0.0, 60.0), acc_xy=st.floats(0.0, 10.0), yaw_rate=st.floats(0.0, 10.0),
-       wind=st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(-1, 1)), gust=st.floats(0.0, 3.0),
-       failed=st.one_of(st.none(), st.tuples(st.integers(0, 3), st.floats(0.0, 1.0))),
-       physics_hz=st.sampled_from([100, 250, 333, 500, 1000]), seed=st.integers(0, 2**32))
-def test_any_limits_wind_and_failure_stay_finite(target, vel_xy, vel_up, vel_dn, tilt_deg, acc_xy, yaw_rate, wind,
-                                                 gust, failed, physics_hz, seed):
+@settings(
+    max_examples=int(os.environ.get("MOCK_PHYSICS_EXAMPLES", "25")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    target=_target,
+    vel_xy=st.floats(0.0, 20.0),
+    vel_up=st.floats(0.0, 6.0),
+    vel_dn=st.floats(0.0, 4.0),
+    tilt_deg=st.floats(0.0, 60.0),
+    acc_xy=st.floats(0.0, 10.0),
+    yaw_rate=st.floats(0.0, 10.0),
+    wind=st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(-1, 1)),
+    gust=st.floats(0.0, 3.0),
+    failed=st.one_of(st.none(), st.tuples(st.integers(0, 3), st.floats(0.0, 1.0))),
+    physics_hz=st.sampled_from([100, 250, 333, 500, 1000]),
+    seed=st.integers(0, 2**32),
+)
+def test_any_limits_wind_and_failure_stay_finite(
+    target, vel_xy, vel_up, vel_dn, tilt_deg, acc_xy, yaw_rate, wind, gust, failed, physics_hz, seed
+):
     """Whatever the autopilot's parameters set the limits to (zeros included), nothing becomes NaN."""
-    lim = Limits(max_vel_xy_m_s=vel_xy, max_vel_up_m_s=vel_up, max_vel_down_m_s=vel_dn,
-                 max_tilt_rad=math.radians(tilt_deg), max_acc_xy_m_s2=acc_xy, max_yaw_rate_rad_s=yaw_rate)
+    lim = Limits(
+        max_vel_xy_m_s=vel_xy,
+        max_vel_up_m_s=vel_up,
+        max_vel_down_m_s=vel_dn,
+        max_tilt_rad=math.radians(tilt_deg),
+        max_acc_xy_m_s2=acc_xy,
+        max_yaw_rate_rad_s=yaw_rate,
+    )
     sim = Simulator(physics_hz=physics_hz, seed=seed)
     sim.reset((0.0, 0.0, -20.0))
     sim.motors_armed = True
@@ -513,7 +544,7 @@ def test_setting_the_target_every_step_is_the_same_as_once():
     a, b = hovering(), hovering()
     a.set_target(Target(pos_ned_m=(3.0, -2.0, -11.0), yaw_rad=0.5))
     for _ in range(1000):
-        b.set_target(Target(pos_ned_m=(3.0, -2.0, -11.0), yaw_rad=0.5))   # a new object each physics step
+        b.set_target(Target(pos_ned_m=(3.0, -2.0, -11.0), yaw_rad=0.5))  # a new object each physics step
         b.step(1)
     a.step(1000)
     assert a.state_tuple == b.state_tuple
