@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.core.angles import wrap_pi
 from gcs.core.types import DEFAULT_VOCABULARY, Intent
 
 Vec3 = tuple[float, float, float]
@@ -94,10 +95,6 @@ class Decision:
     s_m: float | None = None  # where the pilot saw the vehicle on the track (a hint for the next)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _has(vocab: Sequence[Intent], intent: Intent) -> bool:
     return intent in vocab
 
@@ -126,7 +123,7 @@ class SimOperator:
         if track.length_m > 0:
             target, _, _ = track.point(pr.s_m + cfg.lookahead_m)
             bearing = math.atan2(target[1] - pos_ned_m[1], target[0] - pos_ned_m[0])
-            herr = _wrap(bearing - heading)  # + = target is to the right
+            herr = wrap_pi(bearing - heading)  # + = target is to the right
         else:
             herr = 0.0
         if abs(alt_err) > cfg.alt_tol_m and _has(vocab, Intent.UP) and _has(vocab, Intent.DOWN):

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass, replace
 
 from controllers.fuzzy_pid import VelocityCommand
+from gcs.core.angles import wrap_pi
 from gcs.core.types import BciCommand, Intent
 
 TURNS = {Intent.LEFT: -1.0, Intent.RIGHT: 1.0, Intent.YAW_LEFT: -1.0, Intent.YAW_RIGHT: 1.0}
@@ -51,10 +52,6 @@ class BrainPilotState:
     commands: int = 0  # distinct commands received
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class BrainPilot:
     """`step(state, bci, dt_s) -> (state, VelocityCommand, diagnostics)`: brain control without an assistant."""
 
@@ -62,12 +59,14 @@ class BrainPilot:
         self.config = config
 
     def initial_state(self, heading_rad: float = 0.0, speed_m_s: float = 0.0) -> BrainPilotState:
-        return BrainPilotState(heading_rad=_wrap(heading_rad), speed_m_s=max(0.0, speed_m_s))
+        return BrainPilotState(heading_rad=wrap_pi(heading_rad), speed_m_s=max(0.0, speed_m_s))
 
     def reseed(self, state: BrainPilotState, heading_rad: float, speed_m_s: float) -> BrainPilotState:
         """Bumpless hand-over to the brain: continue from the vehicle's current heading and speed."""
         return replace(
-            state, heading_rad=_wrap(heading_rad), speed_m_s=max(0.0, min(speed_m_s, 2 * self.config.cruise_speed_m_s))
+            state,
+            heading_rad=wrap_pi(heading_rad),
+            speed_m_s=max(0.0, min(speed_m_s, 2 * self.config.cruise_speed_m_s)),
         )
 
     def acting_intent(self, state: BrainPilotState) -> Intent:
@@ -97,7 +96,7 @@ class BrainPilot:
         dv = target_speed - state.speed_m_s
         step_v = cfg.accel_m_s2 * dt_s
         speed = state.speed_m_s + max(-step_v, min(step_v, dv))
-        heading = _wrap(state.heading_rad + turn * dt_s)
+        heading = wrap_pi(state.heading_rad + turn * dt_s)
         climb = {Intent.UP: -cfg.climb_rate_m_s, Intent.DOWN: cfg.climb_rate_m_s}.get(intent, 0.0)
         new = replace(state, heading_rad=heading, speed_m_s=speed, command_age_s=state.command_age_s + dt_s)
         c, s = math.cos(heading), math.sin(heading)

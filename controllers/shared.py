@@ -40,6 +40,7 @@ from controllers.fuzzy_pid import (
 )
 from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
 from controllers.trajectory import Reference
+from gcs.core.angles import wrap_pi
 from gcs.core.types import Authority, AuthorityHolder, BciCommand, ControlMode, Vec3
 
 MODES = tuple(ControlMode)
@@ -85,10 +86,6 @@ def _heading_of(vel: Vec3, yaw_rad: float) -> float:
     return math.atan2(vel[1], vel[0]) if math.hypot(vel[0], vel[1]) > 0.5 else yaw_rad
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class ControlLaw:
     """One object per flight; `step` is pure (state in, state out)."""
 
@@ -131,7 +128,7 @@ class ControlLaw:
             fence_margin_m = math.inf
         speed = math.hypot(vel[0], vel[1])
         path_heading = self.track.heading_at(s_m) if s_m is not None else ref.yaw_rad
-        herr = _wrap(math.atan2(vel[1], vel[0]) - path_heading) if speed > 0.5 else 0.0
+        herr = wrap_pi(math.atan2(vel[1], vel[0]) - path_heading) if speed > 0.5 else 0.0
         age = state.brain.command_age_s
         return FlightStatus(xt, alt, along, speed, herr, fence_margin_m, state.bci_confidence, age), s_m
 
@@ -212,7 +209,7 @@ class ControlLaw:
         b_state = state.brain
         follow = min(1.0, (1.0 - alpha) * dt_s / max(cfg.blend_heading_follow_s, 1e-9))
         b_state = replace(
-            b_state, heading_rad=_wrap(b_state.heading_rad + follow * _wrap(heading - b_state.heading_rad))
+            b_state, heading_rad=wrap_pi(b_state.heading_rad + follow * wrap_pi(heading - b_state.heading_rad))
         )
         b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
         a_state, a_cmd, a_diag = self.assistant.step(state.assistant, ref, pos_ned_m, vel_ned_m_s, dt_s)

@@ -20,14 +20,8 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from gcs.core.angles import TWO_PI
 from gcs.core.types import Vec3
-
-TWO_PI = 2.0 * math.pi
-
-
-def _wrap_pi(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % TWO_PI - math.pi
 
 
 @dataclass(frozen=True, slots=True)

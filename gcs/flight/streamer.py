@@ -20,6 +20,7 @@ import logging
 import math
 from collections import deque
 
+from gcs.core.angles import wrap_pi
 from gcs.core.topic import Topic
 from gcs.core.types import Setpoint, VehicleState
 from gcs.flight.safety import SafetyEnvelope
@@ -226,7 +227,7 @@ class SetpointStreamer:
             sp, is_hold = self.choose(now, state)
         safe = self.envelope.apply(sp, state, count=not is_hold)
         if safe.yaw_rad is not None:
-            safe = _replace_yaw(safe, codec.wrap_pi(safe.yaw_rad))
+            safe = _replace_yaw(safe, wrap_pi(safe.yaw_rad))
         if self._t0 is None:
             self._t0 = now
         boot_ms = int((now - self._t0) * 1000)

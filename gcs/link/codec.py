@@ -231,11 +231,6 @@ def is_armed(base_mode: int) -> bool:
     return bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-def wrap_pi(angle_rad: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def statustext_text(msg: Any) -> str:
     """STATUSTEXT.text as str (pymavlink gives str or bytes depending on version), NULs stripped."""
     text = msg.text

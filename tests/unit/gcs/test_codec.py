@@ -153,10 +153,3 @@ def test_unknown_modes_and_autopilots():
     assert Autopilot.from_heartbeat(mavlink.MAV_AUTOPILOT_PX4) == Autopilot.PX4
     assert Autopilot.from_heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) == Autopilot.ARDUPILOT
     assert Autopilot.from_heartbeat(mavlink.MAV_AUTOPILOT_GENERIC) == Autopilot.GENERIC
-
-
-def test_wrap_pi():
-    for a in (-10.0, -math.pi, 0.0, 3.0, 7.0, 100.0):
-        w = codec.wrap_pi(a)
-        assert -math.pi <= w < math.pi
-        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
