@@ -112,7 +112,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _validate(args: argparse.Namespace) -> dict:
-    from sitl_mock.transports import parse_url
+    from sitl_mock.transports import parse_vehicle_url
 
     speedup = _number("--speedup", args.speedup, 0.0, 1000.0, lo_open=True)
     home = None
@@ -136,7 +136,7 @@ def _validate(args: argparse.Namespace) -> dict:
         raise UserError(f"--seed {args.seed}: must be >= 0")
     urls = args.mavlink
     for url in urls or ():
-        parse_url(url)
+        parse_vehicle_url(url)
     return dict(
         speedup=speedup,
         home=home,

@@ -37,7 +37,7 @@ from sitl_mock.autopilot import MockAutopilot
 from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
 from sitl_mock.params import ParamTable
 from sitl_mock.sim import Simulator
-from sitl_mock.transports import LinkFaults, Transport, open_transport
+from sitl_mock.transports import LinkFaults, VehicleTransport, open_transport
 
 log = logging.getLogger(__name__)
 
@@ -58,14 +58,14 @@ class MockVehicle:
         ...                                                   # talk MAVLink on `a`
         vehicle.set_link_outage(True); vehicle.fail_motor(0); vehicle.set_wind((3, 0, 0), gust_m_s=1)
     ```
-    `transports` are URLs (`udpout:…`, `udpin:…`, `tcpin:…`, `DEVICE,BAUD`), `LoopbackEnd`s or `Transport`s;
+    `transports` are URLs (`udpout:…`, `udpin:…`, `tcpin:…`, `DEVICE,BAUD`), `LoopbackEnd`s or `VehicleTransport`s;
     None means the personality's SITL defaults. Loss/latency apply to every transport, both directions.
     """
 
     def __init__(
         self,
         autopilot: str = PX4,
-        transports: Iterable[str | LoopbackEnd | Transport] | None = None,
+        transports: Iterable[str | LoopbackEnd | VehicleTransport] | None = None,
         *,
         home: tuple[float, float, float] | None = None,
         seed: int = 0,
@@ -95,7 +95,7 @@ class MockVehicle:
         self.on_event = on_event
         self.local_offset_ned_m = tuple(float(v) for v in local_offset_ned_m)
         self.events: list[tuple[float, str]] = []
-        self.transports: list[Transport] = []
+        self.transports: list[VehicleTransport] = []
         self.sim = None
         self.params = None
         self.autopilot = None

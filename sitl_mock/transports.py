@@ -8,6 +8,10 @@ than the running loop's.
 Every transport delivers `(data, source)` to one receiver callback. `source` identifies the byte stream the data
 belongs to (a TCP client, a UDP peer) so the endpoint can keep one MAVLink parser per stream. `send(data)` goes
 to every connected peer (the last UDP sender, every TCP client).
+
+Names: this is the vehicle (server) side and shares no code with `gcs.link`, so its names say so —
+`VehicleTransport` and its `Vehicle*Transport` subclasses, `parse_vehicle_url` — and never read as the ground
+station's `gcs.link.transport_base.Transport`, `gcs.link.urls.parse_url` or `gcs.link`'s Loopback/Serial transports.
 """
 
 from __future__ import annotations
@@ -55,7 +59,7 @@ class TransportSpec:
         return f"{self.kind}:{self.host}:{self.port}"
 
 
-def parse_url(url: str) -> TransportSpec:
+def parse_vehicle_url(url: str) -> TransportSpec:
     """Parse a pymavlink-style connection string; raises UserError naming the bad part."""
     text = url.strip()
     for kind in ("udpout", "udpin", "tcpin", "udp", "tcp"):
@@ -96,7 +100,7 @@ def parse_url(url: str) -> TransportSpec:
     raise UserError(f"--mavlink {url!r}: expected udpout:H:P, udpin:H:P, tcpin:H:P or DEVICE,BAUD")
 
 
-class Transport:
+class VehicleTransport:
     """Base: fault injection and receiver plumbing; subclasses implement `_send_now` and `start`/`close`."""
 
     kind = "base"
@@ -168,7 +172,7 @@ class Transport:
         self._receiver(data, source)
 
 
-class LoopbackTransport(Transport):
+class VehicleLoopbackTransport(VehicleTransport):
     """The vehicle side of a `gcs.core.loopback` pair (the GCS holds the other end)."""
 
     kind = "loopback"
@@ -191,7 +195,7 @@ class LoopbackTransport(Transport):
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: _UdpTransport) -> None:
+    def __init__(self, owner: _VehicleUdpTransport) -> None:
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
@@ -201,7 +205,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         pass
 
 
-class _UdpTransport(Transport):
+class _VehicleUdpTransport(VehicleTransport):
     datagram = True
 
     def __init__(self, spec: TransportSpec, **kw) -> None:
@@ -232,7 +236,7 @@ class _UdpTransport(Transport):
         return self.peer is not None
 
 
-class UdpOutTransport(_UdpTransport):
+class VehicleUdpOutTransport(_VehicleUdpTransport):
     """`udpout:H:P`: bind an ephemeral port, send to H:P first, then reply to whoever answers."""
 
     kind = "udpout"
@@ -253,7 +257,7 @@ class UdpOutTransport(_UdpTransport):
         return f"udpout:{self.spec.host}:{self.spec.port}"
 
 
-class UdpInTransport(_UdpTransport):
+class VehicleUdpInTransport(_VehicleUdpTransport):
     """`udpin:H:P`: bind H:P and talk to the last sender (silent until someone sends)."""
 
     kind = "udpin"
@@ -274,7 +278,7 @@ class UdpInTransport(_UdpTransport):
 
 
 class _TcpClient(asyncio.Protocol):
-    def __init__(self, owner: TcpInTransport) -> None:
+    def __init__(self, owner: VehicleTcpInTransport) -> None:
         self.owner = owner
         self.transport: asyncio.Transport | None = None
 
@@ -296,7 +300,7 @@ class _TcpClient(asyncio.Protocol):
         self.owner._client_gone(self)
 
 
-class TcpInTransport(Transport):
+class VehicleTcpInTransport(VehicleTransport):
     """`tcpin:H:P`: a TCP server; every connected client gets every frame (ArduPilot SITL's SERIAL0)."""
 
     kind = "tcpin"
@@ -350,7 +354,7 @@ class TcpInTransport(Transport):
         return f"tcpin:{host}:{port}"
 
 
-class SerialTransport(Transport):
+class VehicleSerialTransport(VehicleTransport):
     """`DEVICE,BAUD`: a tty opened raw and non-blocking, read via `loop.add_reader` (works on a pty)."""
 
     kind = "serial"
@@ -434,15 +438,20 @@ class SerialTransport(Transport):
 
 
 def open_transport(
-    target: str | LoopbackEnd | Transport, faults: LinkFaults = LinkFaults(), rng: np.random.Generator | None = None
-) -> Transport:
-    """A transport (not yet started) for a URL, a loopback end or an existing Transport."""
-    if isinstance(target, Transport):
+    target: str | LoopbackEnd | VehicleTransport,
+    faults: LinkFaults = LinkFaults(),
+    rng: np.random.Generator | None = None,
+) -> VehicleTransport:
+    """A transport (not yet started) for a URL, a loopback end or an existing VehicleTransport."""
+    if isinstance(target, VehicleTransport):
         return target
     if isinstance(target, LoopbackEnd):
-        return LoopbackTransport(target, faults=faults, rng=rng)
-    spec = parse_url(target)
-    cls = {"udpout": UdpOutTransport, "udpin": UdpInTransport, "tcpin": TcpInTransport, "serial": SerialTransport}[
-        spec.kind
-    ]
+        return VehicleLoopbackTransport(target, faults=faults, rng=rng)
+    spec = parse_vehicle_url(target)
+    cls = {
+        "udpout": VehicleUdpOutTransport,
+        "udpin": VehicleUdpInTransport,
+        "tcpin": VehicleTcpInTransport,
+        "serial": VehicleSerialTransport,
+    }[spec.kind]
     return cls(spec, faults=faults, rng=rng)

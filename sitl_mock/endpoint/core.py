@@ -22,7 +22,7 @@ from sitl_mock.endpoint.link import COMPID, SYSID, Link
 from sitl_mock.endpoint.profiles import ARDUPILOT, PX4, WIRE_PROFILES
 from sitl_mock.endpoint.services import MissionService, ParamService
 from sitl_mock.endpoint.telemetry import Telemetry
-from sitl_mock.transports import Transport
+from sitl_mock.transports import VehicleTransport
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ class MavlinkEndpoint:
         }
 
     # ------------------------------------------------------------------ links
-    def attach(self, transport: Transport) -> Link:
+    def attach(self, transport: VehicleTransport) -> Link:
         """Add a transport; PX4 profile chosen per link (NORMAL+SITL on port 14550, ONBOARD otherwise)."""
         mav = M.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
         port = getattr(getattr(transport, "spec", None), "port", 0)

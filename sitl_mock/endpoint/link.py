@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl_mock.transports import Transport
+from sitl_mock.transports import VehicleTransport
 
 SYSID = 1
 COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -29,7 +29,7 @@ def for_us(target_system: int, target_component: int | None = None) -> bool:
 class Link:
     """One transport and its MAVLink state: encoder (own seq), a parser per byte stream, stream schedule."""
 
-    transport: Transport
+    transport: VehicleTransport
     mav: mavlink.MAVLink
     profile: dict[int, float]  # default rates, Hz (empty for ArduPilot)
     intervals_s: dict[int, float] = field(default_factory=dict)

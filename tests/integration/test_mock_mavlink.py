@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.core.clock import run
 from gcs.core.errors import UserError
 from sitl_mock.runner import MockVehicle
-from sitl_mock.transports import parse_url
+from sitl_mock.transports import parse_vehicle_url
 from tests.support.mock import mock_link
 from tests.support.peer import (
     POS_ONLY,
@@ -512,9 +512,9 @@ def test_transport_url_errors_name_the_problem():
         "bogus",
     ):
         with pytest.raises(UserError, match="--mavlink"):
-            parse_url(bad)
-    assert str(parse_url("udp:127.0.0.1:14550")) == "udpin:127.0.0.1:14550"
-    assert parse_url("/dev/ttyS0,57600").baud == 57600
+            parse_vehicle_url(bad)
+    assert str(parse_vehicle_url("udp:127.0.0.1:14550")) == "udpin:127.0.0.1:14550"
+    assert parse_vehicle_url("/dev/ttyS0,57600").baud == 57600
 
 
 def test_px4_on_serial_is_silent_until_it_hears_a_heartbeat():
