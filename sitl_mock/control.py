@@ -256,14 +256,8 @@ class Controller:
         self.vel_cmd = [cx_, cy_, cz_]
 
         # Position -> velocity setpoint (NaN where the axis is acceleration-controlled).
-        if tpx == tpx:
-            sx = g.pos_p_xy * (tpx - px) + (0.0 if tvx != tvx else tvx)
-        else:
-            sx = cx_
-        if tpy == tpy:
-            sy = g.pos_p_xy * (tpy - py) + (0.0 if tvy != tvy else tvy)
-        else:
-            sy = cy_
+        sx = (g.pos_p_xy * (tpx - px) + (0.0 if tvx != tvx else tvx)) if tpx == tpx else cx_
+        sy = (g.pos_p_xy * (tpy - py) + (0.0 if tvy != tvy else tvy)) if tpy == tpy else cy_
         if tpz == tpz:
             sz = g.pos_p_z * (tpz - pz) + (0.0 if tvz != tvz else tvz)
             # A height target at (or below) the ground means "land": keep a minimum sink rate so the approach

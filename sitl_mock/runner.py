@@ -252,7 +252,7 @@ class MockVehicle:
     def _log_events(self) -> None:
         try:
             events = self.autopilot.pop_events()
-        except Exception:
+        except Exception:  # noqa: BLE001 - event logging never stops the vehicle
             return
         for e in events:
             self.events.append((self.sim.t_s, e))

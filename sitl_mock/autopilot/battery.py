@@ -8,6 +8,7 @@ personality's) or read parameters (the pack's cells, capacity and resistance are
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import NamedTuple
 
 from sitl_mock.autopilot.shared import NAN
@@ -42,7 +43,7 @@ class Battery(NamedTuple):
 def _interp(table: Sequence[tuple[float, float]], x: float) -> float:
     if x <= table[0][0]:
         return table[0][1]
-    for (x0, y0), (x1, y1) in zip(table, table[1:]):
+    for (x0, y0), (x1, y1) in pairwise(table):
         if x <= x1:
             return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
     return table[-1][1]

@@ -229,7 +229,7 @@ class Navigator:
     def rtl_target(self, now_s: float, dt: float, st) -> Target | None:
         r = self.rtl
         assert r is not None
-        hn, he, hd = self.ap.home_local
+        hn, he, _hd = self.ap.home_local
         phase = r.phase
         if phase == RtlPhase.DONE:
             if self.ap.landed:

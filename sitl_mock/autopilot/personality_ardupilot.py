@@ -10,7 +10,9 @@ through `ap.request_mode` / `ap.set_mode_now`, failsafes through `ap.failsafes`)
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -69,7 +71,7 @@ class ArduCopterPersonality(FirmwarePersonality):
     gcs_lost_until_heard = False
     arm_refused_result = FAILED
     armed_text = "Arming motors"
-    gain_map = {
+    gain_map: ClassVar[Mapping[str, str]] = {
         "PSC_POSXY_P": "pos_p_xy",
         "PSC_POSZ_P": "pos_p_z",
         "PSC_VELXY_P": "vel_p_xy",

@@ -11,7 +11,9 @@ shape the flight. Must not: touch the shared flow (mode changes go through
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -62,7 +64,7 @@ class Px4Personality(FirmwarePersonality):
     armed_text = "Armed by external command"
     landing_detected_text = "Landing detected"
     takeoff_detected_text = "Takeoff detected"
-    gain_map = {
+    gain_map: ClassVar[Mapping[str, str]] = {
         "MPC_XY_P": "pos_p_xy",
         "MPC_Z_P": "pos_p_z",
         "MPC_XY_VEL_P_ACC": "vel_p_xy",

@@ -77,7 +77,7 @@ class InboundCommands:
                     result = ep.autopilot.command_long(command, *p, now)
                 else:
                     result = ep.autopilot.command_int(command, frame, *p, now)
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - an autopilot bug answers FAILED, never kills the link
                 log.warning("autopilot failed on command %s: %r", command, exc)
                 result = _FAILED
             if result is None:
@@ -152,7 +152,7 @@ class InboundCommands:
             return
         try:
             result = ep.autopilot.set_mode(msg.base_mode, msg.custom_mode, ep.now_s)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - an autopilot bug answers FAILED, never kills the link
             log.warning("autopilot failed on SET_MODE: %r", exc)
             result = _FAILED
         if result is None:
@@ -190,7 +190,7 @@ class InboundCommands:
             return
         try:
             ep.autopilot.position_target_local_ned(m.type_mask, m.coordinate_frame, *vals, ep.now_s)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - an autopilot bug drops the setpoint, never kills the link
             log.warning("autopilot failed on SET_POSITION_TARGET_LOCAL_NED: %r", exc)
         ep.drain_statustexts()
 
@@ -202,12 +202,12 @@ class InboundCommands:
         bad_latlon = not m.type_mask & 3 and (abs(m.lat_int) > 900_000_000 or abs(m.lon_int) > 1_800_000_000)
         floats = self._used(m.type_mask, vals[2:], _POS_BITS[2:])
         if bad_latlon:
-            floats = floats + (math.nan,)  # reported as invalid like a NaN
+            floats = (*floats, math.nan)  # reported as invalid like a NaN
         if self._setpoint_invalid("SET_POSITION_TARGET_GLOBAL_INT", floats):
             return
         try:
             ep.autopilot.position_target_global_int(m.type_mask, m.coordinate_frame, *vals, ep.now_s)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - an autopilot bug drops the setpoint, never kills the link
             log.warning("autopilot failed on SET_POSITION_TARGET_GLOBAL_INT: %r", exc)
         ep.drain_statustexts()
 

@@ -139,7 +139,7 @@ class MavlinkEndpoint:
             return
         try:
             data = msg.pack(link.mav)
-        except Exception as exc:  # a value out of range for its field must not kill the link
+        except Exception as exc:  # noqa: BLE001 - a value out of range for its field must not kill the link
             self.warn_once(f"pack:{msg.get_type()}", f"cannot pack {msg.get_type()}: {exc}")
             return
         # Advance the per-link sequence number as pymavlink's `MAVLink.send` does (pack() alone does not), so
@@ -182,7 +182,7 @@ class MavlinkEndpoint:
         """Send the STATUSTEXTs the autopilot has queued."""
         try:
             texts = self.autopilot.pop_statustexts()
-        except Exception:
+        except Exception:  # noqa: BLE001 - no texts this round rather than a dead endpoint
             return
         for severity, text in texts:
             self.statustext(int(severity), str(text))
@@ -193,7 +193,7 @@ class MavlinkEndpoint:
         parser = link.parser(source)
         try:
             msgs = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input despite robust mode
+        except Exception:  # noqa: BLE001 - pymavlink raises on some malformed input despite robust mode
             link.bad_frames += 1
             parser.buf = bytearray()
             parser.buf_index = 0
@@ -214,7 +214,7 @@ class MavlinkEndpoint:
             return  # unknown/unused messages are ignored, as autopilots do
         try:
             handler(link, msg)
-        except Exception as exc:  # bad input must never crash or stall the endpoint
+        except Exception as exc:  # noqa: BLE001 - bad input must never crash or stall the endpoint
             log.warning("error handling %s: %r", mtype, exc)
             self.warn_once(f"handler:{mtype}", f"{mtype}: {exc!r}")
 

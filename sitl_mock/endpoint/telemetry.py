@@ -108,7 +108,7 @@ class Telemetry:
         build = self.builders.get(msg_id)
         try:
             m = build(now_s) if build is not None else None
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a message that cannot be built is skipped, warned once
             self._warn(f"build:{msg_id}", f"building message {msg_id}: {exc!r}")
             m = None
         self._cache[msg_id] = (now_s, m)
@@ -205,7 +205,7 @@ class Telemetry:
         lat, lon, alt = ap.local_to_global(k.pos_ned_m)
         rel = alt - ap.home[2]
         vn, ve, vd = k.vel_ned_m_s
-        hdg = int(round(math.degrees(k.yaw_rad) % 360.0 * 100.0)) % 36000
+        hdg = round(math.degrees(k.yaw_rad) % 360.0 * 100.0) % 36000
         return M.MAVLink_global_position_int_message(
             _boot_ms(now_s),
             _deg7(lat),
@@ -363,7 +363,7 @@ def _deg7(deg: float) -> int:
 def _clamp_int(v: float, lo: int, hi: int) -> int:
     if not math.isfinite(v):
         return lo if v < 0 else hi
-    return max(lo, min(hi, int(round(v))))
+    return max(lo, min(hi, int(round(v))))  # noqa: RUF046 - v may be a numpy scalar: round() of one is a float on numpy 1.x
 
 
 def _nz(v) -> tuple[float, float, float]:
