@@ -220,7 +220,7 @@ def make_step(params: QuadParams, dt_s: float) -> Callable[[State, tuple, tuple,
 def motor_thrusts_n(x: State, params: QuadParams, eff=(1.0, 1.0, 1.0, 1.0)) -> tuple[float, float, float, float]:
     """Thrust of each motor for state `x`, N."""
     tmax = params.max_thrust_per_motor_n
-    return tuple(tmax * x[I_W0 + i] ** 2 * eff[i] for i in range(4))  # type: ignore[return-value]
+    return tuple(tmax * x[I_W0 + i] ** 2 * eff[i] for i in range(4))
 
 
 def motor_current_a(thrusts_n, params: QuadParams) -> float:

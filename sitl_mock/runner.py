@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
+from typing import Any, cast
 
 import numpy as np
 
@@ -84,7 +85,7 @@ class MockVehicle:
             raise ValueError(f"autopilot must be px4 or ardupilot, got {autopilot!r}")
         self.personality = personality
         self.targets = list(transports) if transports is not None else list(DEFAULT_URLS[personality])
-        self.home = tuple(home) if home is not None else DEFAULT_HOMES[personality]
+        self.home = cast(tuple[float, float, float], tuple(home) if home is not None else DEFAULT_HOMES[personality])
         self.seed = int(seed)
         self.wind = tuple(float(v) for v in wind)
         self.gust = float(gust)
@@ -93,12 +94,13 @@ class MockVehicle:
         self.physics_hz = physics_hz
         self.wake_wall_s = float(wake_wall_s)
         self.on_event = on_event
-        self.local_offset_ned_m = tuple(float(v) for v in local_offset_ned_m)
+        # a 3-vector by contract; MavlinkEndpoint checks it
+        self.local_offset_ned_m = cast(tuple[float, float, float], tuple(float(v) for v in local_offset_ned_m))
         self.events: list[tuple[float, str]] = []
         self.transports: list[VehicleTransport] = []
-        self.sim = None
-        self.params = None
-        self.autopilot = None
+        self.sim: Simulator | None = None
+        self.params: ParamTable | None = None
+        self.autopilot: MockAutopilot | None = None
         self.endpoint: MavlinkEndpoint | None = None
         self._task: asyncio.Task | None = None
         self._stopping = False
@@ -122,7 +124,7 @@ class MockVehicle:
         if any(self.wind) or self.gust:
             self.sim.set_wind(self.wind, self.gust)
         self.params = ParamTable(self.personality)
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         sig = inspect.signature(MockAutopilot)
         if self.boot_to_armable_s is not None:
             for name in ("boot_to_armable_s", "boot_s"):
@@ -186,9 +188,11 @@ class MockVehicle:
         self._outage_handle = asyncio.get_running_loop().call_later(duration_s, self.set_link_outage, False)
 
     def fail_motor(self, index: int, efficiency: float = 0.0) -> None:
+        assert self.sim is not None, "start() first"
         self.sim.fail_motor(index, efficiency)
 
     def set_wind(self, steady_ned_m_s: Sequence[float] = (0.0, 0.0, 0.0), gust_m_s: float = 0.0) -> None:
+        assert self.sim is not None, "start() first"
         self.sim.set_wind(tuple(float(v) for v in steady_ned_m_s), float(gust_m_s))
 
     def endpoints(self) -> list[str]:
@@ -197,6 +201,7 @@ class MockVehicle:
     @property
     def t_s(self) -> float:
         """Vehicle time since boot (simulated seconds)."""
+        assert self.sim is not None, "start() first"
         return self.sim.t_s
 
     async def run_for(self, duration_s: float) -> None:
@@ -215,7 +220,8 @@ class MockVehicle:
             await asyncio.sleep(poll_s)
 
     # ------------------------------------------------------------------ pacing
-    def _wake_s(self, loop) -> float:
+    def _wake_s(self, loop: asyncio.AbstractEventLoop) -> float:
+        assert self.sim is not None
         dt = self.sim.dt_s
         speedup = speedup_of(loop)
         if math.isinf(speedup):  # virtual time: lock-step, a couple of physics steps per wake
@@ -225,6 +231,7 @@ class MockVehicle:
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         sim, ap, ep = self.sim, self.autopilot, self.endpoint
+        assert sim is not None and ap is not None and ep is not None  # start() made them
         dt = sim.dt_s
         wake = self._wake_s(loop)
         eps = dt * 1e-6
@@ -250,6 +257,7 @@ class MockVehicle:
             await asyncio.sleep(max(0.0, wake - (loop.time() - woke)))
 
     def _log_events(self) -> None:
+        assert self.sim is not None and self.autopilot is not None  # called from _run only
         try:
             events = self.autopilot.pop_events()
         except Exception:  # noqa: BLE001 - event logging never stops the vehicle

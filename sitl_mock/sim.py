@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -66,6 +67,10 @@ class Simulator:
     `sensor_noise` scales the estimator's errors (1 = realistic default, 0 = none); `estimator_delay_s` is its
     latency (default 60 ms); `pos_noise_m` / `vel_noise_m_s` its white-noise part (horizontal; vertical 1.5x).
     """
+
+    # set by reset(), read before it in this file's order
+    _target: Target | None
+    _eff: tuple[float, float, float, float]
 
     def __init__(
         self,
@@ -167,7 +172,7 @@ class Simulator:
             raise ValueError(f"motor efficiency must be a finite number in 0..1, got {efficiency!r}")
         e = list(self._eff)
         e[int(index)] = max(0.0, min(1.0, float(efficiency)))
-        self._eff = tuple(e)
+        self._eff = cast(tuple[float, float, float, float], tuple(e))
 
     def reset(self, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> None:
         """Vehicle at rest, level, motors stopped, at `pos_ned_m` (z > 0 is lifted to the ground); time 0.
@@ -181,7 +186,7 @@ class Simulator:
         self.t_s = 0.0
         self._steps = 0
         self._k = 0
-        self._target: Target | None = None
+        self._target = None
         self._outer_due = True
         self._eff = (1.0, 1.0, 1.0, 1.0)
         self._wind_now = self._wind.steady_ned_m_s
@@ -221,7 +226,7 @@ class Simulator:
             k += 1
             if k == every:
                 k = 0
-            x = dstep(x, fixed if inner is None else inner(x), wind, eff)
+            x = dstep(x, fixed if inner is None else inner(x), wind, eff)  # type: ignore[arg-type]  # fixed when inner is None
         self._x = x
         self._k = k
         if n > 0:
@@ -324,12 +329,12 @@ class Simulator:
             s.t_s,
             pos,
             vel,
-            acc,  # type: ignore[arg-type]
+            acc,  # type: ignore[arg-type]  # tuple() of a 3-vector's generator: a 3-tuple
             dyn.euler_to_quat(roll, pitch, yaw),
             roll,
             pitch,
             yaw,
-            rates,  # type: ignore[arg-type]
+            rates,  # type: ignore[arg-type]  # tuple() of a 3-vector's generator: a 3-tuple
             s.motor_speeds,
             s.on_ground,
         )

@@ -22,6 +22,7 @@ import os
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
@@ -198,7 +199,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: _VehicleUdpTransport) -> None:
         self.owner = owner
 
-    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
+    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self.owner._on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:  # ICMP port unreachable etc.: keep going
@@ -215,7 +216,7 @@ class _VehicleUdpTransport(VehicleTransport):
         self.peer: tuple[str, int] | None = None
         self.local: tuple[str, int] | None = None
 
-    def _on_datagram(self, data: bytes, addr) -> None:
+    def _on_datagram(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self.peer = (addr[0], addr[1])
         self._received(data, ("udp", self.peer))
 
@@ -282,8 +283,8 @@ class _TcpClient(asyncio.Protocol):
         self.owner = owner
         self.transport: asyncio.Transport | None = None
 
-    def connection_made(self, transport) -> None:  # type: ignore[override]
-        self.transport = transport
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.Transport, transport)  # a stream protocol's transport is a Transport
         sock = transport.get_extra_info("socket")
         if sock is not None:
             try:
@@ -295,7 +296,7 @@ class _TcpClient(asyncio.Protocol):
     def data_received(self, data: bytes) -> None:
         self.owner._received(data, self)
 
-    def connection_lost(self, exc) -> None:  # type: ignore[override]
+    def connection_lost(self, exc: Exception | None) -> None:
         self.owner.clients.discard(self)
         self.owner._client_gone(self)
 

@@ -27,8 +27,8 @@ class LocalFrame:
     ) -> tuple[float, float, float]:
         """Local NED -> (lat deg, lon deg, alt m AMSL). Accepts `(n, e, d)` or one 3-sequence."""
         if e is None:
-            n, e, d = n  # type: ignore[misc]
-        x_rad = float(n) / EARTH_RADIUS_M
+            n, e, d = n  # type: ignore[misc]  # the one-3-sequence form
+        x_rad = float(n) / EARTH_RADIUS_M  # type: ignore[arg-type]  # a float now: unpacked above if it was not
         y_rad = float(e) / EARTH_RADIUS_M
         c = math.hypot(x_rad, y_rad)
         if c > 1e-15:
@@ -39,7 +39,7 @@ class LocalFrame:
             )
         else:
             lat, lon = self._ref_lat, self._ref_lon
-        return (math.degrees(lat), (math.degrees(lon) + 180.0) % 360.0 - 180.0, self.origin[2] - float(d))  # type: ignore[arg-type]
+        return (math.degrees(lat), (math.degrees(lon) + 180.0) % 360.0 - 180.0, self.origin[2] - float(d))  # type: ignore[arg-type]  # given with e, or unpacked
 
     def to_local(self, lat_int: float, lon_int: float, alt_m: float) -> tuple[float, float, float]:
         """(lat deg*1e7, lon deg*1e7, alt m AMSL) -> local NED m."""

@@ -131,7 +131,7 @@ class Navigator:
         self.rtl = None
         self.hold_pos = (
             stopping_point(st, self.ap.firmware.auto_accel_xy()) if not self.ap.landed else tuple(st.pos_ned_m)
-        )  # type: ignore[assignment]
+        )
         self.hold_yaw = st.yaw_rad
 
     # ------------------------------------------------------------------------------------------ starting
@@ -152,7 +152,7 @@ class Navigator:
 
     def start_goto(self, goal, speed_xy: float, yaw: float, st, acc_m_s2: float) -> None:
         self.goto = Leg(st.pos_ned_m, goal, speed_xy, acc_m_s2, v0_m_s=math.hypot(*st.vel_ned_m_s[:2]))
-        self.hold_pos = tuple(goal)  # type: ignore[assignment]
+        self.hold_pos = tuple(goal)
         if fin(yaw):
             self.hold_yaw = yaw
 

@@ -98,7 +98,7 @@ class FirmwarePersonality(ABC):
     def on_mode_accepted(self, mode: str) -> None:
         """A requested mode is about to be entered."""
 
-    def on_user_mode(self, mode: str) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def on_user_mode(self, mode: str) -> None:  # noqa: B027 - optional hook, no-op by default
         """The user's mode intention changed to `mode`."""
 
     def keeps_takeoff(self, mode: str) -> bool:
@@ -113,7 +113,7 @@ class FirmwarePersonality(ABC):
     def target(self, now_s: float, dt: float, st) -> Target | None:
         """What the position controller flies now in the current mode (armed)."""
 
-    def update_init(self, now_s: float) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def update_init(self, now_s: float) -> None:  # noqa: B027 - optional hook, no-op by default
         """Every logic step: the firmware's own initialisation after boot."""
 
     # ----------------------------------------------------------------------------------- parameters
@@ -167,7 +167,7 @@ class FirmwarePersonality(ABC):
     def auto_disarm(self, now_s: float, landed_for_s: float) -> None:
         """Disarm if the vehicle has been landed long enough (armed, landed)."""
 
-    def on_touchdown(self) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def on_touchdown(self) -> None:  # noqa: B027 - optional hook, no-op by default
         """The land detector fired after a flight."""
 
     # ----------------------------------------------------------------------------------- failsafes
@@ -175,13 +175,13 @@ class FirmwarePersonality(ABC):
     def failsafe_action(self, mode: str, now_s: float, deferrable: bool) -> None:
         """Fly a failsafe's `mode`."""
 
-    def on_failsafe_cleared(self) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def on_failsafe_cleared(self) -> None:  # noqa: B027 - optional hook, no-op by default
         """The active failsafe ended (its own follow-up state can go)."""
 
-    def check_setpoint_loss(self, now_s: float) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def check_setpoint_loss(self, now_s: float) -> None:  # noqa: B027 - optional hook, no-op by default
         """The offboard-signal failsafe, if the firmware has one."""
 
-    def run_deferred_failsafe(self, now_s: float) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def run_deferred_failsafe(self, now_s: float) -> None:  # noqa: B027 - optional hook, no-op by default
         """A delayed failsafe action, if one is due."""
 
     def counts_gcs(self, sysid: int) -> bool:
@@ -233,7 +233,7 @@ class FirmwarePersonality(ABC):
     def command_handlers(self) -> dict[int, CommandHandler]:
         """The commands handled differently (or only) by this firmware."""
 
-    def on_bad_arm_param(self, p1: float) -> None:  # noqa: B027 - an optional hook: a no-op unless a firmware overrides it
+    def on_bad_arm_param(self, p1: float) -> None:  # noqa: B027 - optional hook, no-op by default
         """ARM_DISARM with a param1 other than 0 / 1 (answered UNSUPPORTED)."""
 
     @abstractmethod

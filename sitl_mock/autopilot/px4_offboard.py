@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -33,6 +33,7 @@ from sitl_mock.autopilot.shared import (
     ExternalSetpoint,
     FailsafeReason,
     SetpointKind,
+    Vec3,
     X,
     Y,
     Z,
@@ -144,9 +145,9 @@ class Px4Offboard:
         self.last_s = now_s
         self.setpoint = ExternalSetpoint(
             SetpointKind.PX4,
-            tuple(p),
-            tuple(v),
-            tuple(a),  # type: ignore[arg-type]
+            cast(Vec3, tuple(p)),  # p, v and a are 3-vectors (unpacked from vals, or built above)
+            cast(Vec3, tuple(v)),
+            cast(Vec3, tuple(a)),
             yaw_v,
             yaw_rate_v,
             now_s,
@@ -179,7 +180,7 @@ class Px4Offboard:
             )
             if not want:
                 return None
-            self.liftoff = _Liftoff(tuple(st.pos_ned_m[:2]), now_s, st.yaw_rad)  # type: ignore[arg-type]
+            self.liftoff = _Liftoff(tuple(st.pos_ned_m[:2]), now_s, st.yaw_rad)
         lo = self.liftoff
         if lo is not None:
             # Horizontal setpoints are not tracked until the takeoff climb has ended (observed on PX4 SITL).

@@ -16,6 +16,7 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 NAN = float("nan")
+Vec3 = tuple[float, float, float]
 LOGIC_HZ = 50.0  # mode logic / setpoint generation rate (PX4 navigator + mc_pos_control)
 
 ACCEPTED = M.MAV_RESULT_ACCEPTED  # 0

@@ -58,7 +58,7 @@ class MavlinkEndpoint:
         # frame is the EKF origin (ArduPilot: first GPS fix, never moved; PX4: baro-drifting z), so a vehicle
         # carried after power-on reports LOCAL_POSITION_NED metres from 0 on the ground. Applied here, at the
         # MAVLink boundary only: local positions out (+offset), LOCAL_NED position targets in (-offset).
-        self.local_offset_ned_m: tuple[float, float, float] = off  # type: ignore[assignment]
+        self.local_offset_ned_m: tuple[float, float, float] = off  # narrowed to 3 by the len() check above
         self.personality = personality
         self.wire = WIRE_PROFILES[personality]
         self.sim = sim
@@ -76,7 +76,7 @@ class MavlinkEndpoint:
             autopilot,
             unix_epoch_s=unix_epoch_s,
             uid=uid & 0xFFFFFFFFFFFFFFFF,
-            local_offset_ned_m=off,  # type: ignore[arg-type]
+            local_offset_ned_m=off,
             warn=self.warn_once,
         )
         self._last_home: tuple = ()  # () = not looked at yet
@@ -113,9 +113,9 @@ class MavlinkEndpoint:
             if transport.datagram:
                 self._start_default_streams(link, self.now_s)
         link.next_heartbeat_s = self.now_s
-        transport.set_receiver(lambda data, source, _l=link: self.receive(_l, data, source))
+        transport.set_receiver(lambda data, source: self.receive(link, data, source))
         if hasattr(transport, "on_client_gone"):
-            transport.on_client_gone = lambda source, _l=link: _l.parsers.pop(source, None)
+            transport.on_client_gone = lambda source: link.parsers.pop(source, None)
         self.links.append(link)
         self._next_any_s = self.now_s
         return link

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -35,6 +36,9 @@ from sitl_mock.endpoint.profiles import (
     VFR_HUD,
     WireProfile,
 )
+
+_Vec3 = tuple[float, float, float]
+_Vec4 = tuple[float, float, float, float]
 
 BATTERY_CELLS = 4
 
@@ -125,14 +129,15 @@ class Telemetry:
         if self._kin_cache is not None and self._kin_cache[0] == t:
             return self._kin_cache[1]
         m = self.sim.measured()
+        # tuple(map(...)) keeps each vector's length; the casts only say so
         k = _Kinematics(
-            tuple(map(float, m.pos_ned_m)),
-            tuple(map(float, m.vel_ned_m_s)),
-            tuple(map(float, m.quat_wxyz)),
+            cast(_Vec3, tuple(map(float, m.pos_ned_m))),
+            cast(_Vec3, tuple(map(float, m.vel_ned_m_s))),
+            cast(_Vec4, tuple(map(float, m.quat_wxyz))),
             float(m.roll_rad),
             float(m.pitch_rad),
             float(m.yaw_rad),
-            tuple(map(float, m.rates_frd_rad_s)),
+            cast(_Vec3, tuple(map(float, m.rates_frd_rad_s))),
             float(self.sim.thrust_fraction),
         )
         self._kin_cache = (t, k)
@@ -363,7 +368,7 @@ def _deg7(deg: float) -> int:
 def _clamp_int(v: float, lo: int, hi: int) -> int:
     if not math.isfinite(v):
         return lo if v < 0 else hi
-    return max(lo, min(hi, int(round(v))))  # noqa: RUF046 - v may be a numpy scalar: round() of one is a float on numpy 1.x
+    return max(lo, min(hi, int(round(v))))  # noqa: RUF046 - numpy 1.x round() gives a float
 
 
 def _nz(v) -> tuple[float, float, float]:
