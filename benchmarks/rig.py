@@ -25,7 +25,7 @@ import tempfile
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 PY = sys.executable
 ROOT = Path(__file__).resolve().parent.parent
@@ -237,8 +237,12 @@ def gcs_main(spec: dict) -> None:
     import resource
 
     from gcs.core import clock
+    from gcs.core.types import BciCommand
     from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
     from gcs.flight.flight import Flight, FlightConfig
+    from gcs.flight.pipeline import SharedControl
+    from gcs.flight.supervision import SignalAction
+    from gcs.flight.topics import FlightFeed
 
     measure_s = float(spec.get("measure_s", 20.0))
     warmup_s = float(spec.get("warmup_s", 1.0))
@@ -257,7 +261,7 @@ def gcs_main(spec: dict) -> None:
             control=control,
             stream_hz=float(spec.get("rate_hz", 20.0)),
             budget_bytes_s=spec.get("budget_bytes_s"),
-            signal_action="hold",
+            signal_action=SignalAction.HOLD,
             heartbeat_timeout_s=15.0,
             ready_timeout_s=30.0,
         )
@@ -291,7 +295,7 @@ def gcs_main(spec: dict) -> None:
         }
         flight: Flight | None = None
 
-        async def measure(feed) -> None:  # type: ignore[no-untyped-def]
+        async def measure(feed: FlightFeed) -> None:
             fl = flight
             assert fl is not None
             while fl.phase != "track" or fl.control_task is None:
@@ -315,7 +319,8 @@ def gcs_main(spec: dict) -> None:
                     mode = modes[k % len(modes)]
                     fl.streamer.__dict__.pop("send_now", None)
                     if mode == "next_tick":
-                        fl.streamer.send_now = lambda: False  # a woken control step then only submits
+                        # a woken control step then only submits (the instance's probe, popped again below)
+                        fl.streamer.send_now = lambda: False  # type: ignore[method-assign]  # shadows the method
                     t_a = time.monotonic()
                     await asyncio.sleep(min(toggle_s, end - t_a))
                     probe["phases"].append((t_a, time.monotonic(), mode))
@@ -411,15 +416,16 @@ def gcs_main(spec: dict) -> None:
                 probe["step_cpu"].append(time.thread_time() - c)
             return r
 
-        controller.step = step
+        controller.step = step  # type: ignore[method-assign]  # a probe on this instance, like the link's
         if control_spec is not None:
-            push0 = controller.push
+            shared = cast(SharedControl, controller)  # what build_flight makes for a control spec
+            push0 = shared.push
 
-            def push(cmd, now_s):  # type: ignore[no-untyped-def]
+            def push(cmd: BciCommand, now_s: float) -> bool:
                 probe["commands"].append((time.monotonic(), cmd.intent.value))
                 return push0(cmd, now_s)
 
-            controller.push = push
+            shared.push = push  # type: ignore[method-assign]  # a probe, as above
         try:
             result = await flight.run()
         finally:

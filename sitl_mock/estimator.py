@@ -110,7 +110,7 @@ class Estimator:
     @property
     def pos_err_ned_m(self) -> tuple[float, float, float]:
         """Current position bias (without latency and white noise), m."""
-        return tuple(self._pb)  # type: ignore[return-value]
+        return tuple(self._pb)  # type: ignore[return-value]  # _pb is a 3-tuple; tuple() keeps it
 
     def update(self, x) -> tuple[float, float, float, float, float, float]:
         """Advance one `dt_s` with the true state tuple `x`; return the estimate (pos NED m, vel NED m/s)."""

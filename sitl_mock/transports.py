@@ -390,7 +390,7 @@ class VehicleSerialTransport(VehicleTransport):
 
     def _on_readable(self) -> None:
         try:
-            data = os.read(self.fd, 4096)  # type: ignore[arg-type]
+            data = os.read(self.fd, 4096)  # type: ignore[arg-type]  # read only while registered: fd is open
         except BlockingIOError:
             return
         except OSError:

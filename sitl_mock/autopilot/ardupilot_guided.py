@@ -157,7 +157,7 @@ class ArduGuided:
             v = sp.vel
             if math.hypot(v[0], v[1]) > 0.5:
                 yaw = math.atan2(v[1], v[0])  # ArduCopter auto-yaw faces the direction of travel
-        return Target(tuple(pos), tuple(vel), tuple(acc), yaw, yaw_rate)  # type: ignore[arg-type]
+        return Target(tuple(pos), tuple(vel), tuple(acc), yaw, yaw_rate)  # type: ignore[arg-type]  # 3-tuples (a POS setpoint has a pos)
 
     def condition_yaw(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         """MAV_CMD_CONDITION_YAW: GUIDED only (the heading is held and the target's yaw replaced)."""

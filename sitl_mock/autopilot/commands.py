@@ -115,7 +115,7 @@ class Commands:
         use_current, lat, lon, alt = p[0], p[4], p[5], p[6]
         ap = self.ap
         if fin(use_current) and use_current > 0.5:
-            ap.home_local = tuple(float(v) for v in ap.state().pos_ned_m)  # type: ignore[assignment]
+            ap.home_local = tuple(float(v) for v in ap.state().pos_ned_m)  # type: ignore[assignment]  # pos_ned_m is a 3-vector
             return ACCEPTED
         if not (fin(lat) and fin(lon) and fin(alt)):
             return DENIED

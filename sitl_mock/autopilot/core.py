@@ -195,7 +195,7 @@ class MockAutopilot:
 
     def uptime_s(self, now_s: float) -> float:
         """Vehicle seconds since boot (the first input seen)."""
-        return now_s - self._t0  # type: ignore[operator]
+        return now_s - self._t0  # type: ignore[operator]  # _see() set _t0 at the first input
 
     def estimate_valid(self, now_s: float) -> bool:
         """Estimator has converged (position, velocity, heading): GPS fix, home, arming possible."""
@@ -469,7 +469,7 @@ class MockAutopilot:
         self.landed_since_s = now_s
         # PX4 and ArduPilot set home at arming (current position, on the ground).
         if self.sim.landed:
-            self.home_local = tuple(float(v) for v in st.pos_ned_m)  # type: ignore[assignment]
+            self.home_local = tuple(float(v) for v in st.pos_ned_m)  # type: ignore[assignment]  # pos_ned_m is a 3-vector
         self.text(SEV_INFO, self.firmware.armed_text)
         self.event(f"armed in {self.mode}{' (forced)' if force else ''}")
         self._enter_behaviour(self.mode, now_s, st)

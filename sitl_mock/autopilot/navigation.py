@@ -45,13 +45,13 @@ class Leg:
         dist = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         if dist < 1e-6:
             self.v = 0.0
-            return (tuple(self.goal), (0.0, 0.0, 0.0))  # type: ignore[return-value]
+            return (tuple(self.goal), (0.0, 0.0, 0.0))  # type: ignore[return-value]  # goal is a 3-list
         u = (d[0] / dist, d[1] / dist, d[2] / dist)
         self.v = min(self.speed_m_s, self.v + self.acc_m_s2 * dt_s, math.sqrt(2.0 * self.acc_m_s2 * dist))
         step = min(dist, self.v * dt_s)
         self.ref = [r + ui * step for r, ui in zip(self.ref, u)]
         vel = (u[0] * self.v, u[1] * self.v, u[2] * self.v)
-        return (tuple(self.ref), vel)  # type: ignore[return-value]
+        return (tuple(self.ref), vel)  # type: ignore[return-value]  # ref is a 3-list
 
 
 @dataclass(slots=True)
@@ -136,7 +136,7 @@ class Navigator:
 
     # ------------------------------------------------------------------------------------------ starting
     def start_land(self) -> None:
-        self.land_xy = self.hold_pos[:2]  # type: ignore[index]
+        self.land_xy = self.hold_pos[:2]  # type: ignore[index]  # reset() set hold_pos when the mode began
 
     def start_takeoff(self, z_goal: float, yaw: float, st, speed: float) -> None:
         n, e, d = st.pos_ned_m
@@ -187,7 +187,7 @@ class Navigator:
             return Target(pos, vel, nan3(), self.hold_yaw, NAN)
         if self.ap.landed:
             return None  # sticks centred / hold on the ground: stay at idle
-        return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]
+        return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]  # reset() set hold_pos when the mode began
 
     def takeoff_target(self, dt: float, st) -> Target:
         to = self.takeoff
@@ -234,7 +234,7 @@ class Navigator:
         if phase == RtlPhase.DONE:
             if self.ap.landed:
                 return None
-            return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]
+            return Target(self.hold_pos, nan3(), nan3(), self.hold_yaw, NAN)  # type: ignore[arg-type]  # reset() set hold_pos when the mode began
         if phase in (RtlPhase.CLIMB, RtlPhase.RETURN, RtlPhase.DESCEND):
             leg = r.leg
             assert leg is not None

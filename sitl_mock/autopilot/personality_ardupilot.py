@@ -176,7 +176,7 @@ class ArduCopterPersonality(FirmwarePersonality):
                 to = nav.takeoff
                 nav.takeoff = None
                 nav.hold_at(to)
-                self.guided.hold(nav.hold_pos, to.yaw, now_s)  # type: ignore[arg-type]
+                self.guided.hold(nav.hold_pos, to.yaw, now_s)  # type: ignore[arg-type]  # hold_at() just set hold_pos
                 ap.event("takeoff complete")
             return tgt
         if mode == _A.LAND:

@@ -176,7 +176,7 @@ class Px4Personality(FirmwarePersonality):
 
     def on_user_mode(self, mode: str) -> None:
         if mode not in NOT_KEPT_AFTER_DISARM:
-            self.mode_after_disarm = mode  # type: ignore[assignment]
+            self.mode_after_disarm = mode  # type: ignore[assignment]  # a PX4 mode is a Px4Mode (str enum)
         self.fs_mode = None
 
     def keeps_takeoff(self, mode: str) -> bool:
@@ -207,7 +207,7 @@ class Px4Personality(FirmwarePersonality):
                 # COM_TAKEOFF_ACT 1 (Mission) needs a mission: without one PX4 holds, as with 0
                 ap.set_mode_now(_P.AUTO_LOITER, now_s, "takeoff complete", user=True)
                 nav.hold_at(to)
-                return Target(nav.hold_pos, nan3(), nan3(), nav.hold_yaw, NAN)  # type: ignore[arg-type]
+                return Target(nav.hold_pos, nan3(), nan3(), nav.hold_yaw, NAN)  # type: ignore[arg-type]  # hold_at() just set hold_pos
             return tgt
         if mode in (_P.POSCTL, _P.AUTO_LOITER, _P.AUTO_TAKEOFF):
             return nav.hold_target(dt)
@@ -321,11 +321,11 @@ class Px4Personality(FirmwarePersonality):
     def failsafe_action(self, mode: str, now_s: float, deferrable: bool) -> None:
         delay = self._p("COM_FAIL_ACT_T")
         if deferrable and mode != _P.AUTO_LOITER and delay > 0 and not self.ap.landed:
-            self.fs_pending = (mode, now_s + delay)  # type: ignore[assignment]
+            self.fs_pending = (mode, now_s + delay)  # type: ignore[assignment]  # a PX4 mode is a Px4Mode (str enum)
             self._fly_failsafe_mode(_P.AUTO_LOITER, now_s)
             self.ap.text(SEV_CRITICAL, f"Failsafe activated: {HUMAN[mode]} in {delay:.0f} seconds")
         else:
-            self._fly_failsafe_mode(mode, now_s)  # type: ignore[arg-type]
+            self._fly_failsafe_mode(mode, now_s)  # type: ignore[arg-type]  # a PX4 mode is a Px4Mode (str enum)
 
     def _fly_failsafe_mode(self, mode: Px4Mode, now_s: float) -> None:
         """The nav state a failsafe forces (the user's mode intention stays)."""

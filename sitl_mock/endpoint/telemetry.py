@@ -374,7 +374,7 @@ def _clamp_int(v: float, lo: int, hi: int) -> int:
 def _nz(v) -> tuple[float, float, float]:
     if v is None:
         return (0.0, 0.0, 0.0)
-    return tuple(0.0 if (x is None or not math.isfinite(x)) else float(x) for x in v)  # type: ignore[return-value]
+    return tuple(0.0 if (x is None or not math.isfinite(x)) else float(x) for x in v)  # type: ignore[return-value]  # v is a 3-vector
 
 
 def _nz1(v) -> float:
