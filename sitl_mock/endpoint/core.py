@@ -22,7 +22,7 @@ from sitl_mock.endpoint.link import COMPID, SYSID, Link
 from sitl_mock.endpoint.profiles import ARDUPILOT, PX4, WIRE_PROFILES
 from sitl_mock.endpoint.services import MissionService, ParamService
 from sitl_mock.endpoint.telemetry import Telemetry
-from sitl_mock.transports import Transport
+from sitl_mock.transports import VehicleTransport
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ class MavlinkEndpoint:
         # frame is the EKF origin (ArduPilot: first GPS fix, never moved; PX4: baro-drifting z), so a vehicle
         # carried after power-on reports LOCAL_POSITION_NED metres from 0 on the ground. Applied here, at the
         # MAVLink boundary only: local positions out (+offset), LOCAL_NED position targets in (-offset).
-        self.local_offset_ned_m: tuple[float, float, float] = off  # type: ignore[assignment]
+        self.local_offset_ned_m: tuple[float, float, float] = off  # narrowed to 3 by the len() check above
         self.personality = personality
         self.wire = WIRE_PROFILES[personality]
         self.sim = sim
@@ -76,7 +76,7 @@ class MavlinkEndpoint:
             autopilot,
             unix_epoch_s=unix_epoch_s,
             uid=uid & 0xFFFFFFFFFFFFFFFF,
-            local_offset_ned_m=off,  # type: ignore[arg-type]
+            local_offset_ned_m=off,
             warn=self.warn_once,
         )
         self._last_home: tuple = ()  # () = not looked at yet
@@ -102,7 +102,7 @@ class MavlinkEndpoint:
         }
 
     # ------------------------------------------------------------------ links
-    def attach(self, transport: Transport) -> Link:
+    def attach(self, transport: VehicleTransport) -> Link:
         """Add a transport; PX4 profile chosen per link (NORMAL+SITL on port 14550, ONBOARD otherwise)."""
         mav = M.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
         port = getattr(getattr(transport, "spec", None), "port", 0)
@@ -113,9 +113,9 @@ class MavlinkEndpoint:
             if transport.datagram:
                 self._start_default_streams(link, self.now_s)
         link.next_heartbeat_s = self.now_s
-        transport.set_receiver(lambda data, source, _l=link: self.receive(_l, data, source))
+        transport.set_receiver(lambda data, source: self.receive(link, data, source))
         if hasattr(transport, "on_client_gone"):
-            transport.on_client_gone = lambda source, _l=link: _l.parsers.pop(source, None)
+            transport.on_client_gone = lambda source: link.parsers.pop(source, None)
         self.links.append(link)
         self._next_any_s = self.now_s
         return link
@@ -139,7 +139,7 @@ class MavlinkEndpoint:
             return
         try:
             data = msg.pack(link.mav)
-        except Exception as exc:  # a value out of range for its field must not kill the link
+        except Exception as exc:  # noqa: BLE001 - a value out of range for its field must not kill the link
             self.warn_once(f"pack:{msg.get_type()}", f"cannot pack {msg.get_type()}: {exc}")
             return
         # Advance the per-link sequence number as pymavlink's `MAVLink.send` does (pack() alone does not), so
@@ -182,7 +182,7 @@ class MavlinkEndpoint:
         """Send the STATUSTEXTs the autopilot has queued."""
         try:
             texts = self.autopilot.pop_statustexts()
-        except Exception:
+        except Exception:  # noqa: BLE001 - no texts this round rather than a dead endpoint
             return
         for severity, text in texts:
             self.statustext(int(severity), str(text))
@@ -193,7 +193,7 @@ class MavlinkEndpoint:
         parser = link.parser(source)
         try:
             msgs = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input despite robust mode
+        except Exception:  # noqa: BLE001 - pymavlink raises on some malformed input despite robust mode
             link.bad_frames += 1
             parser.buf = bytearray()
             parser.buf_index = 0
@@ -214,7 +214,7 @@ class MavlinkEndpoint:
             return  # unknown/unused messages are ignored, as autopilots do
         try:
             handler(link, msg)
-        except Exception as exc:  # bad input must never crash or stall the endpoint
+        except Exception as exc:  # noqa: BLE001 - bad input must never crash or stall the endpoint
             log.warning("error handling %s: %r", mtype, exc)
             self.warn_once(f"handler:{mtype}", f"{mtype}: {exc!r}")
 

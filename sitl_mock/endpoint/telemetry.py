@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -35,6 +36,9 @@ from sitl_mock.endpoint.profiles import (
     VFR_HUD,
     WireProfile,
 )
+
+_Vec3 = tuple[float, float, float]
+_Vec4 = tuple[float, float, float, float]
 
 BATTERY_CELLS = 4
 
@@ -108,7 +112,7 @@ class Telemetry:
         build = self.builders.get(msg_id)
         try:
             m = build(now_s) if build is not None else None
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a message that cannot be built is skipped, warned once
             self._warn(f"build:{msg_id}", f"building message {msg_id}: {exc!r}")
             m = None
         self._cache[msg_id] = (now_s, m)
@@ -125,14 +129,15 @@ class Telemetry:
         if self._kin_cache is not None and self._kin_cache[0] == t:
             return self._kin_cache[1]
         m = self.sim.measured()
+        # tuple(map(...)) keeps each vector's length; the casts only say so
         k = _Kinematics(
-            tuple(map(float, m.pos_ned_m)),
-            tuple(map(float, m.vel_ned_m_s)),
-            tuple(map(float, m.quat_wxyz)),
+            cast(_Vec3, tuple(map(float, m.pos_ned_m))),
+            cast(_Vec3, tuple(map(float, m.vel_ned_m_s))),
+            cast(_Vec4, tuple(map(float, m.quat_wxyz))),
             float(m.roll_rad),
             float(m.pitch_rad),
             float(m.yaw_rad),
-            tuple(map(float, m.rates_frd_rad_s)),
+            cast(_Vec3, tuple(map(float, m.rates_frd_rad_s))),
             float(self.sim.thrust_fraction),
         )
         self._kin_cache = (t, k)
@@ -205,7 +210,7 @@ class Telemetry:
         lat, lon, alt = ap.local_to_global(k.pos_ned_m)
         rel = alt - ap.home[2]
         vn, ve, vd = k.vel_ned_m_s
-        hdg = int(round(math.degrees(k.yaw_rad) % 360.0 * 100.0)) % 36000
+        hdg = round(math.degrees(k.yaw_rad) % 360.0 * 100.0) % 36000
         return M.MAVLink_global_position_int_message(
             _boot_ms(now_s),
             _deg7(lat),
@@ -363,13 +368,13 @@ def _deg7(deg: float) -> int:
 def _clamp_int(v: float, lo: int, hi: int) -> int:
     if not math.isfinite(v):
         return lo if v < 0 else hi
-    return max(lo, min(hi, int(round(v))))
+    return max(lo, min(hi, int(round(v))))  # noqa: RUF046 - numpy 1.x round() gives a float
 
 
 def _nz(v) -> tuple[float, float, float]:
     if v is None:
         return (0.0, 0.0, 0.0)
-    return tuple(0.0 if (x is None or not math.isfinite(x)) else float(x) for x in v)  # type: ignore[return-value]
+    return tuple(0.0 if (x is None or not math.isfinite(x)) else float(x) for x in v)  # type: ignore[return-value]  # v is a 3-vector
 
 
 def _nz1(v) -> float:
