@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from gcs.core.angles import wrap_pi
 from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams
 
 NAN = float("nan")
@@ -91,11 +92,6 @@ class Target:
     acc_ned_m_s2: tuple[float, float, float] = (NAN, NAN, NAN)
     yaw_rad: float = NAN
     yaw_rate_rad_s: float = NAN
-
-
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _finite_or_nan(v: float, cap: float = 1e6) -> float:

@@ -228,28 +228,6 @@ def motor_current_a(thrusts_n, params: QuadParams) -> float:
     return params.current_idle_a + params.current_k_a * sum(max(t, 0.0) ** 1.5 for t in thrusts_n)
 
 
-def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) in rad, ZYX convention, yaw in (-pi, pi]."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    s = 2.0 * (qw * qy - qz * qx)
-    pitch = math.asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) to a unit quaternion (w, x, y, z)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
 class NormalBatch:
     """Standard-normal samples served one float at a time from batches drawn from an injected Generator.
 

@@ -24,12 +24,13 @@ from typing import cast
 
 import numpy as np
 
+from gcs.core.angles import euler_to_quat_wxyz, quat_wxyz_to_euler, wrap_pi
 from sitl_mock import dynamics as dyn
-from sitl_mock.control import Controller, Gains, Limits, Target, sanitize, wrap_pi
+from sitl_mock.control import Controller, Gains, Limits, Target, sanitize
 from sitl_mock.dynamics import GRAVITY_M_S2, QuadParams, WindModel
 from sitl_mock.estimator import Estimator
 
-__all__ = ["GRAVITY_M_S2", "Gains", "Limits", "QuadParams", "Simulator", "Target", "TrueState", "wrap_pi"]
+__all__ = ["GRAVITY_M_S2", "Gains", "Limits", "QuadParams", "Simulator", "Target", "TrueState"]
 
 _MOTORS_OFF = (0.0, 0.0, 0.0, 0.0)
 LAND_DETECT_S = 0.5  # conditions must hold this long (PX4 land detector ~0.3-1 s per stage)
@@ -283,7 +284,7 @@ class Simulator:
     def state(self) -> TrueState:
         """Ground truth."""
         x = self._x
-        roll, pitch, yaw = dyn.quat_to_euler(*x[6:10])
+        roll, pitch, yaw = quat_wxyz_to_euler(*x[6:10])
         return TrueState(
             self.t_s,
             tuple(x[0:3]),
@@ -330,7 +331,7 @@ class Simulator:
             pos,
             vel,
             acc,  # type: ignore[arg-type]  # tuple() of a 3-vector's generator: a 3-tuple
-            dyn.euler_to_quat(roll, pitch, yaw),
+            euler_to_quat_wxyz(roll, pitch, yaw),
             roll,
             pitch,
             yaw,

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from gcs.core.angles import wrap_pi
 from sitl_mock.autopilot.ardupilot_modes import ArduMode
 from sitl_mock.autopilot.navigation import stopping_point
 from sitl_mock.autopilot.shared import (
@@ -29,7 +30,7 @@ from sitl_mock.autopilot.shared import (
     fin,
     nan3,
 )
-from sitl_mock.control import Target, wrap_pi
+from sitl_mock.control import Target
 
 if TYPE_CHECKING:
     from sitl_mock.autopilot.core import MockAutopilot

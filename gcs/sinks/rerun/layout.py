@@ -12,6 +12,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from gcs.core.angles import euler_to_quat_wxyz
+
 APPLICATION_ID = "brainpilot"
 VEHICLE_TIMELINE = "vehicle_time"
 SESSION_TIMELINE = "session_time"
@@ -55,14 +57,8 @@ COLORS = {
 
 
 def quaternion_xyzw(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
-    """Body (FRD) → NED rotation for ZYX Euler angles, as (x, y, z, w)."""
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    w = cr * cp * cy + sr * sp * sy
-    x = sr * cp * cy - cr * sp * sy
-    y = cr * sp * cy + sr * cp * sy
-    z = cr * cp * sy - sr * sp * cy
+    """Body (FRD) → NED rotation for ZYX Euler angles, as Rerun's (x, y, z, w)."""
+    w, x, y, z = euler_to_quat_wxyz(roll_rad, pitch_rad, yaw_rad)
     return (x, y, z, w)
 
 

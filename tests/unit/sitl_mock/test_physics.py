@@ -17,8 +17,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controllers.trajectory import ReferenceGenerator, make_track
+from gcs.core.angles import wrap_pi
 from sitl_mock import dynamics as dyn
-from sitl_mock.control import Gains, Limits, Target, mix, wrap_pi
+from sitl_mock.control import Gains, Limits, Target, mix
 from sitl_mock.sim import GRAVITY_M_S2, QuadParams, Simulator
 
 NOISELESS = {"sensor_noise": 0.0, "estimator_delay_s": 0.0}  # the controller flies on the truth
