@@ -122,7 +122,6 @@ class SafetyEnvelope:
 
     def apply(self, sp: Setpoint, state: VehicleState, count: bool = True) -> Setpoint:
         """The setpoint the envelope allows, given where the vehicle is now."""
-        c = self.config
         note = self._count if count else (lambda kind: None)
         if self.estop is not None:
             note("estop")

@@ -163,7 +163,7 @@ class ZenohBridge:
     def _run(self) -> None:
         try:
             self._open()
-        except Exception as exc:  # zenoh.ZError: port in use, bad endpoint, ...
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError (port in use, bad endpoint): bridge off, flight on
             self.failed = str(exc).split(" at /")[0]
             self._error_once(
                 "open",
@@ -206,7 +206,7 @@ class ZenohBridge:
         try:
             self._publishers[kind].put(data)
             self.sent += 1
-        except Exception as exc:  # zenoh.ZError
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError: logged once per kind, the flight goes on
             self._error_once(f"put.{kind}", "zenoh bridge: put on %s failed: %s", key_for(self.vehicle, kind), exc)
 
     def _shutdown(self) -> None:

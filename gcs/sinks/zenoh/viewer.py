@@ -85,7 +85,7 @@ def _subscribe(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         session = zenoh.open(make_config(connect, listen))
-    except Exception as exc:  # zenoh.ZError
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError, reported as one UserError line
         raise UserError(f"cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
     try:
         sub = session.declare_subscriber(keyexpr, on_sample)
