@@ -24,7 +24,7 @@ import sys
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import tomlkit
 
@@ -149,6 +149,7 @@ def apply_overrides(
 def to_flight_config(config: Config, connect: Any = None) -> Any:
     """`gcs.flight.flight.FlightConfig` for this config (`connect` overrides `connection.url`, e.g. a LoopbackEnd)."""
     from gcs.flight.flight import FlightConfig
+    from gcs.flight.supervision import LinkPolicy, SignalAction
     from gcs.vehicle.session import SessionConfig
 
     c = config
@@ -169,8 +170,9 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
             duration_s=c.flight.duration_s,
             control=c.flight.control,
             tlog=c.flight.tlog,
-            link_policy=c.flight.link_policy,
-            signal_action=c.flight.on_signal,
+            # the texts as they are: FlightConfig turns them into its enums (and names a bad one)
+            link_policy=cast(LinkPolicy, c.flight.link_policy),
+            signal_action=cast(SignalAction, c.flight.on_signal),
             heartbeat_timeout_s=c.connection.heartbeat_timeout_s,
             ready_timeout_s=c.flight.ready_timeout_s,
             arm_retry_s=c.flight.arm_retry_s,

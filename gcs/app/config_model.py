@@ -91,7 +91,7 @@ def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
             meta.append(Field(pattern=r"\S"))
         t = Annotated[(hint, *meta)]
     elif typing.get_origin(hint) is tuple:  # a TOML array of fixed length
-        t = tuple[tuple(_leaf_type(a, {}) for a in typing.get_args(hint))]  # type: ignore[misc]
+        t = tuple[tuple(_leaf_type(a, {}) for a in typing.get_args(hint))]  # type: ignore[misc]  # a type built at runtime from the hint
     else:
         raise TypeError(f"unsupported config type {hint!r}")
     if "check" in rules:

@@ -14,10 +14,11 @@ import math
 import os
 import sys
 import time
+from collections.abc import Awaitable, Callable, Coroutine
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from gcs.core.errors import UserError
 
@@ -104,6 +105,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     from gcs.core.loopback import loopback_pair
     from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
     from gcs.flight.flight import FlightConfig
+    from gcs.flight.pipeline import SharedControl
     from gcs.flight.safety import SafetyConfig
     from sitl_mock.runner import MockVehicle
 
@@ -148,7 +150,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     adapter = flight.bci.adapter if flight.bci is not None else None
     track = flight.feed.info.track
     rec = result.summary()
-    rec.update(flight.control.controller.summary_fields())
+    rec.update(cast(SharedControl, flight.control.controller).summary_fields())  # built from a SharedControlSpec
     total = spec.laps * track.length_m
     lap_ok = progress.max_s_m >= COMPLETION_FRACTION * total and progress.max_abs_xt_m <= CORRIDOR_M
     rec["flight_completed"] = rec["completed"]
@@ -174,7 +176,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     return rec
 
 
-def _named(fn, name):  # type: ignore[no-untyped-def]
+def _named(fn: Callable[[Any], Awaitable[None]], name: str) -> Callable[[Any], Coroutine[Any, Any, None]]:
     async def task(feed: Any) -> None:
         await fn(feed)
 
@@ -202,7 +204,9 @@ def build_matrix(controls: list[str], accuracies: list[float], trials: int, seed
     return specs
 
 
-def run_matrix(specs: list[RunSpec], jobs: int, on_done=None) -> list[dict[str, Any]]:  # type: ignore[no-untyped-def]
+def run_matrix(
+    specs: list[RunSpec], jobs: int, on_done: Callable[[dict[str, Any]], object] | None = None
+) -> list[dict[str, Any]]:
     if jobs <= 1 or len(specs) == 1:
         out = []
         for s in specs:
@@ -218,14 +222,14 @@ def run_matrix(specs: list[RunSpec], jobs: int, on_done=None) -> list[dict[str, 
         for fut in as_completed(futures):
             results[futures[fut]] = fut.result()
             if on_done:
-                on_done(results[futures[fut]])
+                on_done(cast(dict[str, Any], results[futures[fut]]))  # the record just stored
     return [r for r in results if r is not None]
 
 
 # ---- command line ---------------------------------------------------------------------------------------------
 
 
-def _floats(flag: str, n: int | None = None):  # type: ignore[no-untyped-def]
+def _floats(flag: str, n: int | None = None) -> Callable[[str], list[float]]:
     def parse(text: str) -> list[float]:
         try:
             vals = [float(x) for x in text.split(",") if x.strip()]
@@ -250,7 +254,7 @@ def _controls(text: str) -> list[str]:
     return names
 
 
-def _positive_int(flag: str):  # type: ignore[no-untyped-def]
+def _positive_int(flag: str) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
             v = int(text)

@@ -331,6 +331,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
             from bci_adapters.registry import validate_spec
 
             # the spec (and a replay file) is checked now; the flight builds the adapter on its own context
+            assert spec is not None  # a BCI mode without --bci is a UserError above
             validate_spec(
                 spec,
                 AdapterContext(

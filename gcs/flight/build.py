@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bci_adapters.base import AdapterContext
-from bci_adapters.hygiene import CommandFilter, CommandLog
+from bci_adapters.hygiene import CommandFilter, CommandLog, LogEntry
 from controllers.shared import ControlConfig
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.topic import Topic
@@ -39,7 +39,7 @@ class SharedControlSpec:
     """`gcs.flight.pipeline.SharedControl` for one control mode; `command_filter`: CommandFilter keyword
     arguments (max_age_s, min_confidence, dwell, refractory_s)."""
 
-    mode: ControlMode
+    mode: ControlMode | str  # SharedControl takes a mode's text too
     config: ControlConfig = ControlConfig()
     command_filter: Mapping[str, Any] = field(default_factory=dict)
 
@@ -81,7 +81,7 @@ def build_flight(
     streamer = SetpointStreamer(
         session, envelope, config.stream_hz, config.stale_s, config.budget_bytes_s, downlink_grace_s=DOWNLINK_GRACE_S
     )
-    bci_log = Topic("bci_log")
+    bci_log: Topic[LogEntry] = Topic("bci_log")
     command_log = CommandLog(topic=bci_log)
     controller: FlightController
     if isinstance(control, SharedControlSpec):

@@ -65,7 +65,7 @@ class ControlTask:
         self,
         controller: FlightController,
         session,
-        streamer: SetpointStreamer,  # type: ignore[no-untyped-def]
+        streamer: SetpointStreamer,
         reference: ReferenceGenerator,
         envelope: SafetyEnvelope,
         feed: FlightFeed,

@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,7 +36,7 @@ from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig, Vehi
 
 log = logging.getLogger(__name__)
 
-FeedTask = Callable[[FlightFeed], Awaitable[None]]  # a long-lived observer task of one flight
+FeedTask = Callable[[FlightFeed], Coroutine[Any, Any, None]]  # a long-lived observer task of one flight (async def)
 
 
 @dataclass(frozen=True, slots=True)

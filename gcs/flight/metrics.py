@@ -22,7 +22,7 @@ def tracking_error(
     state: VehicleState,
     ref: Reference,
     t_s: float,
-    track_time_s: float,  # type: ignore[no-untyped-def]
+    track_time_s: float,
 ) -> TrackingError:
     """The vehicle against `track` at reference `ref` (the projection is searched near the reference)."""
     proj = track.project(state.pos_ned_m, hint_s_m=ref.s_m)
@@ -93,7 +93,7 @@ class FlightResult:
     samples: int = 0
 
     def summary(self) -> dict:
-        out = {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
+        out = {k: getattr(self, k) for k in self.__slots__}
         for k, v in out.items():
             if isinstance(v, float) and not math.isfinite(v):
                 out[k] = None

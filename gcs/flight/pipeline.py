@@ -18,10 +18,10 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 from bci_adapters.hygiene import CommandFilter
-from controllers.shared import ControlConfig, ControlLaw
+from controllers.shared import ControlConfig, ControlLaw, ControlLawState
 from controllers.trajectory import Reference
 from gcs.core.errors import FlightError, UserError
 from gcs.core.topic import Topic
@@ -41,10 +41,11 @@ def _gains(diagnostics: Mapping[str, Any]) -> PidGains | None:
     assistant = diagnostics.get("assistant")
     if not isinstance(assistant, Mapping):
         return None
+    # the assistant reports one gain per NED axis: three floats each
     return PidGains(
-        kp=tuple(map(float, assistant["kp"])),
-        ki=tuple(map(float, assistant["ki"])),  # type: ignore[arg-type]
-        kd=tuple(map(float, assistant["kd"])),
+        kp=cast(Vec3, tuple(map(float, assistant["kp"]))),
+        ki=cast(Vec3, tuple(map(float, assistant["ki"]))),
+        kd=cast(Vec3, tuple(map(float, assistant["kd"]))),
     )
 
 
@@ -68,7 +69,7 @@ class SharedControl:
         self.name = str(self.mode)
         self.filter = command_filter or CommandFilter()
         self.fence_margin = fence_margin
-        self.state = None
+        self.state: ControlLawState | None = None
         self.ticks = 0
         self.brain_alpha_sum = 0.0
         self.switches = 0

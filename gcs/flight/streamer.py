@@ -44,7 +44,7 @@ class SetpointStreamer:
         self,
         session,
         envelope: SafetyEnvelope | None = None,
-        rate_hz: float = DEFAULT_RATE_HZ,  # type: ignore[no-untyped-def]
+        rate_hz: float = DEFAULT_RATE_HZ,
         stale_s: float = DEFAULT_STALE_S,
         budget_bytes_s: float | None = None,
         downlink_grace_s: float = 0.0,

@@ -107,7 +107,7 @@ class TrackSupervisor:
         session,
         streamer: SetpointStreamer,
         control: ControlTask,
-        abort: Abort,  # type: ignore[no-untyped-def]
+        abort: Abort,
         result: FlightResult,
         set_phase: Callable[[FlightPhase], None],
         link_policy: LinkPolicy,

@@ -20,8 +20,8 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Coroutine
+from typing import Any, cast
 
 try:  # rich is the `tui` extra: without it the view prints plain lines
     from rich.console import Console, Group, RenderableType
@@ -34,9 +34,10 @@ try:  # rich is the `tui` extra: without it the view prints plain lines
     HAVE_RICH = True
 except ImportError:  # pragma: no cover - exercised only without the extra
     HAVE_RICH = False
-    Console = Live = Progress = None  # type: ignore[assignment,misc]
-    RenderableType = Any  # type: ignore[misc]
-    TaskID = int  # type: ignore[misc]
+    # stand-ins for rich's names; mypy checks against rich (installed in dev), so these rebind its classes
+    Console = Live = Progress = None  # type: ignore[assignment,misc]  # never constructed without rich (HAVE_RICH)
+    RenderableType = Any  # type: ignore[misc]  # rich's alias, rebound to Any
+    TaskID = int  # type: ignore[assignment,misc]  # rich's NewType over int, rebound to int
 
 from gcs.core.types import Authority, BciCommand, VehicleState
 from gcs.flight.topics import FlightFeed
@@ -151,7 +152,8 @@ class StatusView:
         link_timeout_s: float = LINK_STALE_S,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.console = console or (Console() if HAVE_RICH else _PlainConsole())
+        # _PlainConsole stands in for rich's Console: it has the part of it this view uses
+        self.console = console or (Console() if HAVE_RICH else cast(Console, _PlainConsole()))
         self.is_tty = (self.console.is_terminal and not self.console.is_dumb_terminal) if is_tty is None else is_tty
         self.is_tty = bool(self.is_tty and HAVE_RICH)
         self.title = title
@@ -369,7 +371,7 @@ class StatusView:
                 parts.append(Panel(Group(*body), title=self.title, expand=False))
             with self._lock:
                 has_tasks = bool(self._tasks)
-            if has_tasks:
+            if has_tasks and self._progress is not None:  # not None with rich, which rendering needs anyway
                 parts.append(self._progress.get_renderable())
             return Group(*parts)
         except Exception:  # noqa: BLE001
@@ -423,7 +425,7 @@ class StatusView:
                 next_t = now + self.plain_period_s
 
 
-def flight_task(view: StatusView, period_s: float = 0.25):  # type: ignore[no-untyped-def]
+def flight_task(view: StatusView, period_s: float = 0.25) -> Callable[[FlightFeed], Coroutine[Any, Any, None]]:
     """An observer task for `gcs.flight.build.build_flight(..., tasks=[flight_task(view)])`.
 
     Every `period_s` of loop time it copies into the view the newest values of the flight's topics: the vehicle

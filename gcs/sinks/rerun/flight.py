@@ -12,6 +12,8 @@ counts its errors).
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable, Coroutine
+from typing import Any
 
 from gcs.flight.topics import FlightFeed
 from gcs.sinks.rerun.sink import BCI_LOG_QUEUE, RerunSink
@@ -19,7 +21,7 @@ from gcs.sinks.rerun.sink import BCI_LOG_QUEUE, RerunSink
 BCI_LOG_PERIOD_S = 0.1
 
 
-def flight_task(sink: RerunSink, track_step_m: float = 1.0):  # type: ignore[no-untyped-def]
+def flight_task(sink: RerunSink, track_step_m: float = 1.0) -> Callable[[FlightFeed], Coroutine[Any, Any, None]]:
     """An observer task feeding `sink` from a flight's topics; it only reads, and is cancelled with the flight."""
 
     async def rerun_sink(feed: FlightFeed) -> None:

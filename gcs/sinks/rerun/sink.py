@@ -23,10 +23,10 @@ import logging
 import math
 import threading
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 from gcs.core.topic import Topic
-from gcs.core.types import Authority, BciCommand, Setpoint, SetpointFrame, VehicleState
+from gcs.core.types import Authority, BciCommand, Setpoint, SetpointFrame, Vec3, VehicleState
 from gcs.flight.topics import ControlStep, TrackingError
 from gcs.sinks.rerun.layout import APPLICATION_ID, AXES, COLORS, ENTITIES, geofence_strips, quad_glyph, quaternion_xyzw
 from gcs.sinks.rerun.mode import RerunMode, default_flush_period_s, parse_rerun_mode
@@ -54,17 +54,18 @@ class RateLimiter:
         nxt = self._next.get(key)
         if nxt is not None and t_s < nxt - 1e-3 * period and t_s >= nxt - 2 * period:
             return False
-        restart = nxt is None or t_s - nxt >= period or t_s < nxt - 2 * period
-        self._next[key] = (t_s if restart else nxt) + period
+        if nxt is None or t_s - nxt >= period or t_s < nxt - 2 * period:
+            nxt = t_s  # restart the schedule
+        self._next[key] = nxt + period
         return True
 
 
-def _guarded(method):  # type: ignore[no-untyped-def]
+def _guarded(method):
     """Catch everything a sink method raises: logged once per method, counted, never re-raised."""
     name = method.__name__
 
     @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+    def wrapper(self, *args, **kwargs):
         if not self.enabled:
             return None
         try:
@@ -142,11 +143,12 @@ class RerunSink:
         self.dropped = 0  # items the bounded queue discarded (viewer/worker too slow)
         self.rate_limited = 0  # calls skipped by the rate limits
         self.errors: collections.Counter[str] = collections.Counter()
-        self._queue: collections.deque = collections.deque(maxlen=max(16, int(queue_max)))
+        maxlen = max(16, int(queue_max))
+        self._queue: collections.deque = collections.deque(maxlen=maxlen)
         self.flush_period_s = max(
             0.01, float(default_flush_period_s(self.mode) if flush_period_s is None else flush_period_s)
         )
-        self._high_water = self._queue.maxlen // 2  # wake the worker early only past this many rows
+        self._high_water = maxlen // 2  # wake the worker early only past this many rows
         self._wake = threading.Event()
         self._limiter = RateLimiter()
         self._offset_s: float | None = None  # vehicle_time - session_time
@@ -156,7 +158,7 @@ class RerunSink:
         self._path_dirty = False
         self._last_holder: str | None = None
         self._last_mode: tuple[str, bool] | None = None
-        self._series_styled: set[str] = set()
+        self._series_styled: set[str | tuple[str, tuple[str, ...]]] = set()  # entities, (gain entity, axes)
         self._glyph_sent = False
         self._last_state_t: float | None = None
         self._writer = RecordingWriter(
@@ -277,8 +279,8 @@ class RerunSink:
         if all(_finite(x) for x in pos):
             last = self._last_path_point
             if last is None or math.dist(last, pos) >= self.path_spacing_m:
-                self._last_path_point = tuple(float(x) for x in pos)  # type: ignore[assignment]
-                self._path.append(self._last_path_point)  # type: ignore[arg-type]
+                self._last_path_point = cast(Vec3, tuple(float(x) for x in pos))  # pos is a Vec3
+                self._path.append(self._last_path_point)
                 self._path_dirty = True
             if self._path_dirty and self._limiter.allow("path", t, self.path_hz):
                 self._emit(
@@ -322,10 +324,10 @@ class RerunSink:
         if sp.pos_ned_m is not None and all(_finite(x) for x in sp.pos_ned_m):
             self._emit(t, ENTITIES["setpoint_position"], "points", [tuple(sp.pos_ned_m)], COLORS["setpoint"], 0.25)
         if sp.vel_ned_m_s is not None and all(_finite(x) for x in sp.vel_ned_m_s):
-            vel = sp.vel_ned_m_s
+            vel: Vec3 | None = sp.vel_ned_m_s
             if sp.frame == SetpointFrame.BODY_NED:
                 # body velocity is rotated by heading only; without a yaw we cannot place it, so skip the arrow
-                vel = None  # type: ignore[assignment]
+                vel = None
             if vel is not None:
                 if origin is not None:
                     self._emit(t, ENTITIES["setpoint_velocity"], "arrow", tuple(origin), tuple(vel))
@@ -366,7 +368,7 @@ class RerunSink:
                 entity = f"{ENTITIES['gains']}/{gname}"
                 key = (entity, tuple(axes))
                 if key not in self._series_styled:  # one series per axis, named once
-                    self._series_styled.add(key)  # type: ignore[arg-type]
+                    self._series_styled.add(key)
                     self._emit(None, entity, "series_style", [f"{gname} {a}" for a in axes], None)
                 self._emit(t_s, entity, "scalar", [float(v) for v in values])
 

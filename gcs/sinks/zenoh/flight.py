@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 from gcs.core.clock import speedup_of
@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 BCI_QUEUE = 4096  # hygiene-log entries a slow feed may have pending (every one is sent)
 
 
-def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
+def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Coroutine[Any, Any, None]]:
     """An observer task that feeds `bridge` from a flight's topics and closes it at the end."""
     vehicle = bridge.vehicle
 
@@ -146,7 +146,7 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Awaitable[None]]:
 
 def flight_task(
     endpoint: str, vehicle_name: str = "vehicle1", listen: bool = False, rates: Rates | None = None
-) -> Callable[[FlightFeed], Awaitable[None]]:
+) -> Callable[[FlightFeed], Coroutine[Any, Any, None]]:
     """The `brainpilot fly --zenoh ENDPOINT` sink: `build_flight(..., tasks=[flight_task(endpoint)])`.
 
     Checks now (UserError, before anything connects) that zenoh is installed and that ENDPOINT
@@ -156,5 +156,5 @@ def flight_task(
     require_zenoh()
     bridge = ZenohBridge(endpoint, vehicle_name, "listen" if listen else "connect", rates)
     task = bridge_task(bridge)
-    task.bridge = bridge  # type: ignore[attr-defined]
+    task.bridge = bridge  # type: ignore[attr-defined]  # a function takes attributes; Callable does not say so
     return task
