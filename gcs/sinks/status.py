@@ -213,7 +213,7 @@ class StatusView:
             else:
                 self._thread = threading.Thread(target=self._plain_loop, name="status-lines", daemon=True)
                 self._thread.start()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - the screen never takes a flight down (counted in errors)
             self._note_error("start")
 
     def stop(self) -> None:
@@ -231,7 +231,7 @@ class StatusView:
                 self._thread.join(2.0)
                 self._thread = None
                 self.emit_line()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - the screen never takes a flight down (counted in errors)
             self._note_error("stop")
 
     def _note_error(self, where: str) -> None:
@@ -374,7 +374,7 @@ class StatusView:
             if has_tasks and self._progress is not None:  # not None with rich, which rendering needs anyway
                 parts.append(self._progress.get_renderable())
             return Group(*parts)
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - the screen never takes a flight down (counted in errors)
             self._note_error("render")
             return Text("status unavailable")
 
@@ -405,7 +405,7 @@ class StatusView:
             if text:
                 self.console.print(text, markup=False, highlight=False, soft_wrap=True)
                 self.lines_printed += 1
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - the screen never takes a flight down (counted in errors)
             self._note_error("print")
 
     def refresh(self) -> None:

@@ -116,7 +116,7 @@ class RecordingWriter:
         """The thread: open the recording, then every flush period take what was queued and send it."""
         try:
             rec = self._open()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - no viewer/file: the sink is off, the flight goes on (counted)
             self.note_error("open")
             self.failed = True
             return
@@ -134,7 +134,7 @@ class RecordingWriter:
                     item = queue.popleft()
                     try:
                         self._take(rr, rec, item, batches)
-                    except Exception:  # noqa: BLE001
+                    except Exception:  # noqa: BLE001 - one bad row is counted, the rest are sent
                         self.note_error(f"write {item[3]}")
                 self._flush_batches(rr, rec, batches)
                 if closing and not queue:
@@ -182,7 +182,7 @@ class RecordingWriter:
             for t_vehicle, t_session, payload in zip(batch.t_vehicle, batch.t_session, batch.payloads):
                 try:
                     self._write(rr, rec, (t_vehicle, t_session, entity, batch.kind, payload))
-                except Exception:  # noqa: BLE001
+                except Exception:  # noqa: BLE001 - one bad row is counted, the rest are sent
                     self.note_error(f"write {batch.kind}")
 
     @staticmethod

@@ -218,5 +218,5 @@ class ZenohBridge:
         if session is not None:
             try:
                 session.close()
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001 - zenoh.ZError on the way out: logged, nothing to undo
                 self._error_once("close", "zenoh bridge: closing the session failed: %s", exc)

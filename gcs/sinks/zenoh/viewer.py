@@ -73,7 +73,7 @@ def _subscribe(args: argparse.Namespace) -> int:
     def on_sample(sample: Any) -> None:
         try:
             text = sample.payload.to_bytes().decode("utf-8", "replace")
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - a sample without a readable payload is skipped
             return
         with lock:
             got[0] += 1
