@@ -5,6 +5,9 @@ Modules: `mode` (`--rerun` destinations), `layout` (entities, colours, blueprint
 `flight` (`flight_task`, the sink following a flight's `FlightFeed`). `python -m gcs.sinks.rerun [PATH]`
 regenerates the shipped blueprint `docs/brainpilot.rbl`.
 
+Owns: the Rerun recording and live view of a flight. Must not: delay a setpoint (rows are queued from the loop
+and sent by the worker thread), import rerun outside `worker`/`layout`'s functions, or read the `Flight`.
+
 Entities (see `layout.ENTITIES`): `world/track`, `world/geofence`, `world/flown_path/<k>` (decimated path in
 segments of <= `path_segment_points` points), `world/vehicle` (pose) with the static quadrotor glyph
 `world/vehicle/glyph`, `world/setpoint/{position,velocity}`; `plots/tracking/{cross_track_m,altitude_error_m}`,

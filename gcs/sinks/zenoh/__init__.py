@@ -3,6 +3,9 @@
 Modules: `payloads` (keys, JSON schemas, rates; pure), `bridge` (`ZenohBridge`: the session and its worker
 thread), `flight` (`flight_task` / `bridge_task`: the bridge following a flight's `FlightFeed`) and `viewer`
 (`python -m gcs.sinks.zenoh --connect ENDPOINT [--vehicle NAME] [--kind KIND]` prints `KEY JSON` lines).
+
+Owns: publishing the flight's feed over zenoh. Must not: stall or end the flight (a bounded drop-oldest queue
+and one worker thread), accept commands, or read the `Flight`.
 """
 
 from gcs.sinks.zenoh.bridge import ZenohBridge, require_zenoh
