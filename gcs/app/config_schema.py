@@ -30,6 +30,7 @@ from gcs.flight.flight import FlightConfig
 from gcs.flight.safety import SafetyConfig
 from gcs.flight.streamer import MIN_RATE_HZ
 from gcs.flight.supervision import LinkPolicy, SignalAction
+from gcs.sinks.zenoh.payloads import DEFAULT_VEHICLE
 from gcs.vehicle.session import SessionConfig
 
 TRACKS = TRACK_NAMES
@@ -252,7 +253,7 @@ class RerunSection:
 @dataclass(frozen=True, slots=True)
 class ZenohSection:
     endpoint: str | None = _f(None, "--zenoh: publish telemetry to this endpoint", example="tcp/127.0.0.1:7447")
-    vehicle: str = _f("vehicle1", "key prefix: brainpilot/<vehicle>/...", nonempty=True)
+    vehicle: str = _f(DEFAULT_VEHICLE, "key prefix: brainpilot/<vehicle>/...", nonempty=True)
 
 
 @dataclass(frozen=True, slots=True)

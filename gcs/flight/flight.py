@@ -26,7 +26,7 @@ from gcs.flight.control import ControlTask
 from gcs.flight.metrics import FlightResult, TrackingMetrics
 from gcs.flight.pipeline import BciPump
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
-from gcs.flight.streamer import SetpointStreamer
+from gcs.flight.streamer import DEFAULT_RATE_HZ, SetpointStreamer
 from gcs.flight.supervision import Abort, LinkPolicy, SignalAction, TrackSupervisor
 from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.link.codec import Autopilot
@@ -56,7 +56,7 @@ class FlightConfig:
     arm_retry_s: float = 30.0  # keep retrying boot-time arming refusals this long
     link_wait_s: float = 30.0  # after a loss: how long to wait for the link to come back
     land_timeout_s: float = 90.0
-    stream_hz: float = 20.0
+    stream_hz: float = DEFAULT_RATE_HZ
     stale_s: float = 0.5
     budget_bytes_s: float | None = None
     sysid: int = DEFAULT_SYSID

@@ -20,7 +20,7 @@ import time
 from typing import Any
 
 from gcs.core.errors import UserError
-from gcs.sinks.zenoh.payloads import KINDS, Rates, check_vehicle, encode, key_for
+from gcs.sinks.zenoh.payloads import DEFAULT_VEHICLE, KINDS, Rates, check_vehicle, encode, key_for
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ class ZenohBridge:
     def __init__(
         self,
         endpoint: str,
-        vehicle: str = "vehicle1",
+        vehicle: str = DEFAULT_VEHICLE,
         mode: str = "connect",
         rates: Rates | None = None,
         queue_max: int = QUEUE_MAX,

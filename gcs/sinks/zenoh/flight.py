@@ -22,6 +22,7 @@ from gcs.core.clock import speedup_of
 from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.sinks.zenoh.bridge import ZenohBridge, require_zenoh
 from gcs.sinks.zenoh.payloads import (
+    DEFAULT_VEHICLE,
     RateLimiter,
     Rates,
     authority_payload,
@@ -145,7 +146,7 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Coroutine[Any, An
 
 
 def flight_task(
-    endpoint: str, vehicle_name: str = "vehicle1", listen: bool = False, rates: Rates | None = None
+    endpoint: str, vehicle_name: str = DEFAULT_VEHICLE, listen: bool = False, rates: Rates | None = None
 ) -> Callable[[FlightFeed], Coroutine[Any, Any, None]]:
     """The `brainpilot fly --zenoh ENDPOINT` sink: `build_flight(..., tasks=[flight_task(endpoint)])`.
 

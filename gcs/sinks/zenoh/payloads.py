@@ -21,6 +21,7 @@ from typing import Any
 
 SCHEMA_VERSION = 1
 KEY_PREFIX = "brainpilot"
+DEFAULT_VEHICLE = "vehicle1"  # brainpilot/<vehicle>/...
 KINDS = ("state", "setpoint", "authority", "bci", "event")
 _BAD_CHUNK = set("/*$?#@ \t\r\n")
 
