@@ -10,55 +10,34 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.core.loopback import loopback_pair
 from gcs.core.types import Setpoint, VehicleState
-from gcs.flight.build import build_flight
-from gcs.flight.flight import FlightConfig
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
 from gcs.flight.streamer import SetpointStreamer
 from gcs.flight.topics import ControlStep
-from gcs.link.mavlink_link import MavlinkLink
-from gcs.vehicle.session import CommandError, VehicleSession
-from sitl_mock.runner import MockVehicle
+from gcs.vehicle.session import CommandError
 from tests.support.harness import run_debug
+from tests.support.mock import SessionRig, fly_on_mock, session_on_mock
 
 
-def _speed(vehicle) -> float:  # type: ignore[no-untyped-def]
+def _speed(vehicle) -> float:
     v = vehicle.sim.state().vel_ned_m_s
     return math.hypot(v[0], v[1])
 
 
-def _pos(vehicle):  # type: ignore[no-untyped-def]
+def _pos(vehicle):
     return vehicle.sim.state().pos_ned_m
 
 
-def fly_with(autopilot: str, config_kw: dict, during=None):  # type: ignore[no-untyped-def]
-    """Fly a Flight against an in-process mock; `during(flight, vehicle)` runs as an extra flight task."""
-
-    async def main():
-        a, b = loopback_pair()
-        async with MockVehicle(autopilot, [b], seed=1) as vehicle:
-            tasks = []
-            if during is not None:
-
-                async def task(feed):
-                    await during(flight, vehicle)
-                    await asyncio.Event().wait()  # long-lived until the flight cancels it
-
-                tasks.append(task)
-            flight = build_flight(FlightConfig(connect=a, **config_kw), tasks=tasks)
-            result = await flight.run()
-            return result, flight, vehicle
-
-    return run_debug(main)
+def fly_with(autopilot: str, config_kw: dict, during=None):
+    """Fly a Flight against an in-process mock (seed 1); `during(flight, vehicle)` runs as an extra flight task."""
+    return run_debug(lambda: fly_on_mock(config_kw, autopilot, seed=1, during=during))
 
 
-async def _wait_track(flight, t_s: float) -> None:  # type: ignore[no-untyped-def]
+async def _wait_track(flight, t_s: float) -> None:
     while not (flight.phase == "track" and flight.metrics.duration_s >= t_s):
         await asyncio.sleep(0.05)
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_outage_mid_flight_resume_policy(autopilot):
     obs: dict = {}
 
@@ -85,7 +64,7 @@ def test_outage_mid_flight_resume_policy(autopilot):
         obs["events"] = [(k, t - t0) for k, t in events]
         w.cancel()
 
-    result, flight, vehicle = fly_with(autopilot, dict(track="line", speed_m_s=4.0, link_policy="resume"), during)
+    result, _, vehicle = fly_with(autopilot, dict(track="line", speed_m_s=4.0, link_policy="resume"), during)
     lost = [t for k, t in obs["events"] if k == "link_lost"]
     assert lost and lost[0] <= 1.5, obs["events"]
     assert [k for k, _ in obs["events"] if k.startswith("link_")][:2] == ["link_lost", "link_regained"]
@@ -103,7 +82,7 @@ def test_outage_mid_flight_abort_policy_lands_with_a_clear_message():
         await _wait_track(flight, 8.0)
         vehicle.outage(3.0)
 
-    result, flight, vehicle = fly_with("ardupilot", dict(track="line", speed_m_s=4.0, link_policy="abort"), during)
+    result, _, vehicle = fly_with("ardupilot", dict(track="line", speed_m_s=4.0, link_policy="abort"), during)
     assert not result.completed and result.exit_reason == "link lost"
     assert result.link_losses == 1
     assert not vehicle.autopilot.armed and -_pos(vehicle)[2] < 0.3
@@ -115,7 +94,7 @@ def test_abort_request_lands_before_exit():
         await _wait_track(flight, 5.0)
         flight.abort.request("interrupted by SIGINT")
 
-    result, flight, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0), during)
+    result, _, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0), during)
     assert not result.completed and "SIGINT" in result.exit_reason
     assert not vehicle.autopilot.armed and vehicle.autopilot.mode_name == "AUTO.LOITER"  # hold after landing
 
@@ -125,34 +104,32 @@ def test_abort_request_with_hold_action_holds():
         await _wait_track(flight, 5.0)
         flight.abort.request("interrupted by SIGTERM")
 
-    result, flight, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0, signal_action="hold"), during)
+    result, _, vehicle = fly_with("px4", dict(track="line", speed_m_s=4.0, signal_action="hold"), during)
     assert not result.completed and "holding" in result.exit_reason
     assert vehicle.autopilot.armed and vehicle.autopilot.mode_name == "AUTO.LOITER"
 
 
-async def _airborne_offboard(autopilot: str, vehicle_end, safety: SafetyConfig | None = None):  # type: ignore[no-untyped-def]
-    link = MavlinkLink(vehicle_end)
-    session = VehicleSession(link)
+async def _airborne_offboard(rig: SessionRig, safety: SafetyConfig | None = None) -> SetpointStreamer:
+    """A setpoint streamer on the rig's session (a rig task), the vehicle armed, 5 m up and taking setpoints."""
+    session = rig.session
     streamer = SetpointStreamer(session, SafetyEnvelope(safety or SafetyConfig()))
-    await link.open()
-    tasks = [asyncio.create_task(c) for c in (link.run(), session.run(), streamer.run())]
+    rig.spawn(streamer.run())
     await session.wait_heartbeat(10)
     await session.wait_ready(120)
-    if autopilot == "ardupilot":
+    if rig.autopilot == "ardupilot":
         await session.set_mode("GUIDED")
     await session.arm(retry_for_s=30)
     await session.takeoff(5.0)
     await session.start_offboard(streamer)
-    return session, streamer, tasks
+    return streamer
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
     async def main():
-        a, b = loopback_pair()
-        async with MockVehicle(autopilot, [b], seed=2) as vehicle:
+        async with session_on_mock(autopilot, seed=2) as rig:
+            vehicle, session = rig.vehicle, rig.session
             loop = asyncio.get_running_loop()
-            session, streamer, tasks = await _airborne_offboard(autopilot, a)
+            streamer = await _airborne_offboard(rig)
 
             async def producer():  # flies north at 5 m/s, forever
                 t0 = loop.time()
@@ -170,7 +147,7 @@ def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
                     )
                     await asyncio.sleep(0.05)
 
-            p = asyncio.create_task(producer())
+            p = rig.spawn(producer())
             await asyncio.sleep(10.0)
             speed_before = _speed(vehicle)
             t_kill = loop.time()
@@ -181,16 +158,12 @@ def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
                 async for sp in streamer.sent.subscribe(maxsize=64):
                     sent.append((loop.time() - t_kill, sp))
 
-            w = asyncio.create_task(watch())
+            w = rig.spawn(watch())
             await asyncio.sleep(0.5 + 0.06)
             pos_at_hold = _pos(vehicle)
             await asyncio.sleep(6.0)
             end, speed_end = _pos(vehicle), _speed(vehicle)
             w.cancel()
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            session.link.close()
             return speed_before, sent, pos_at_hold, end, speed_end
 
     speed_before, sent, pos_at_hold, end, speed_end = run_debug(main)
@@ -207,10 +180,10 @@ def test_geofence_closed_loop_never_lets_the_vehicle_past_it():
     fence = SafetyConfig(fence="cylinder", fence_radius_m=40.0, fence_margin_m=8.0, max_speed_xy_m_s=6.0)
 
     async def main():
-        a, b = loopback_pair()
-        async with MockVehicle("px4", [b], seed=3) as vehicle:
+        async with session_on_mock("px4", seed=3) as rig:
+            vehicle = rig.vehicle
             loop = asyncio.get_running_loop()
-            session, streamer, tasks = await _airborne_offboard("px4", a, fence)
+            streamer = await _airborne_offboard(rig, fence)
             max_r = 0.0
             # push outward in several directions: position far outside + outward velocity
             for heading in (0.0, 2.0, 4.0):
@@ -228,12 +201,7 @@ def test_geofence_closed_loop_never_lets_the_vehicle_past_it():
                     n, e, _ = _pos(vehicle)
                     max_r = max(max_r, math.hypot(n, e))
                     await asyncio.sleep(0.05)
-            clamps = streamer.envelope.fence_clamps
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            session.link.close()
-            return max_r, clamps
+            return max_r, streamer.envelope.fence_clamps
 
     max_r, clamps = run_debug(main)
     assert 25.0 < max_r <= 40.0, max_r  # it went out to the fence, never past it
@@ -254,7 +222,7 @@ def test_streamer_output_positions_stay_inside_the_fence(n, e, sn, se, vn, ve):
     streamer = SetpointStreamer(object(), env)
     state = VehicleState(t_s=0.0, pos_ned_m=(n, e, -5.0))
     streamer.submit(Setpoint(t_s=0.0, pos_ned_m=(sn, se, -5.0), vel_ned_m_s=(vn, ve, 0.0), yaw_rad=0.0))
-    sp, is_hold = streamer.choose(0.1, state)
+    sp, _ = streamer.choose(0.1, state)
     out = env.apply(sp, state)
     assert math.hypot(out.pos_ned_m[0], out.pos_ned_m[1]) <= 50.0 + 1e-6
     r = math.hypot(n, e)
@@ -266,23 +234,12 @@ def test_streamer_output_positions_stay_inside_the_fence(n, e, sn, se, vn, ve):
 @pytest.mark.parametrize("autopilot,reason", [("px4", "heading estimate not stable"), ("ardupilot", "PreArm")])
 def test_arming_denial_reaches_the_user_with_the_autopilots_reason(autopilot, reason):
     async def main():
-        a, b = loopback_pair()
-        async with MockVehicle(autopilot, [b], seed=4) as vehicle:
-            link = MavlinkLink(a)
-            session = VehicleSession(link)
-            await link.open()
-            tasks = [asyncio.create_task(c) for c in (link.run(), session.run())]
-            try:
-                await session.wait_heartbeat(10)
-                await asyncio.sleep(0.5)
-                with pytest.raises(CommandError) as info:
-                    await session.arm(retry_for_s=0.0)  # too early after boot: refused
-                return info.value, vehicle.autopilot.armed
-            finally:
-                for t in tasks:
-                    t.cancel()
-                await asyncio.gather(*tasks, return_exceptions=True)
-                link.close()
+        async with session_on_mock(autopilot, seed=4) as rig:
+            await rig.session.wait_heartbeat(10)
+            await asyncio.sleep(0.5)
+            with pytest.raises(CommandError) as info:
+                await rig.session.arm(retry_for_s=0.0)  # too early after boot: refused
+            return info.value, rig.vehicle.autopilot.armed
 
     err, armed = run_debug(main)
     assert not armed
@@ -291,12 +248,13 @@ def test_arming_denial_reaches_the_user_with_the_autopilots_reason(autopilot, re
 
 def test_flight_ends_with_the_autopilots_arming_refusal():
     async def main():
-        a, b = loopback_pair()
-        async with MockVehicle("px4", [b], seed=6) as vehicle:
-            vehicle.params.set("BAT1_CAPACITY", 0.2)  # a 0.2 mAh battery: critical within seconds
-            flight = build_flight(FlightConfig(connect=a, track="hover", duration_s=5.0, arm_retry_s=5.0))
-            result = await flight.run()
-            return result, vehicle.autopilot.armed
+        result, _, vehicle = await fly_on_mock(
+            dict(track="hover", duration_s=5.0, arm_retry_s=5.0),
+            "px4",
+            seed=6,
+            params={"BAT1_CAPACITY": 0.2},  # a 0.2 mAh battery: critical within seconds
+        )
+        return result, vehicle.autopilot.armed
 
     result, armed = run_debug(main)
     assert not result.completed and not armed
@@ -310,7 +268,7 @@ def test_abort_during_takeoff_is_not_a_completed_flight():
         await asyncio.sleep(1.0)
         flight.abort.request("interrupted by SIGINT")
 
-    result, flight, vehicle = fly_with("ardupilot", dict(track="hover", duration_s=30.0), during)
+    result, _, vehicle = fly_with("ardupilot", dict(track="hover", duration_s=30.0), during)
     assert not result.completed and "SIGINT" in result.exit_reason
     assert result.samples == 0  # never started the track
     assert not vehicle.autopilot.armed and -_pos(vehicle)[2] < 0.3
@@ -326,10 +284,10 @@ class _Scripted:
         self.steps = 0
         self.dts: list[float] = []
 
-    def reset(self, state) -> None:  # type: ignore[no-untyped-def]
+    def reset(self, state) -> None:
         self.resets += 1
 
-    def step(self, t_s, dt_s, state, ref):  # type: ignore[no-untyped-def]
+    def step(self, t_s, dt_s, state, ref):
         self.steps += 1
         self.dts.append(dt_s)
         n, e, d = ref.pos_ned_m
@@ -354,16 +312,11 @@ def test_custom_controller_and_observer_task_plug_in():
             count(feed.control, "steps"), count(feed.reference, "refs"), count(feed.tracking, "tracking")
         )
 
-    async def main():
-        a, b = loopback_pair()
-        async with MockVehicle("px4", [b], seed=7) as vehicle:
-            flight = build_flight(
-                FlightConfig(connect=a, track="line", speed_m_s=5.0, control="scripted"), law, tasks=[observer]
-            )
-            result = await flight.run()
-            return result, vehicle
-
-    result, vehicle = run_debug(main)
+    result, _, _ = run_debug(
+        lambda: fly_on_mock(
+            dict(track="line", speed_m_s=5.0, control="scripted"), "px4", seed=7, control=law, tasks=[observer]
+        )
+    )
     assert result.completed and result.control == "scripted"
     assert law.resets == 1 and law.steps > 200 and seen["steps"] > 100 and seen["refs"] > 100
     # dt comes from vehicle timestamps (LOCAL_POSITION_NED requested at 20 Hz)

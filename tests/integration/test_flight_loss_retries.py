@@ -1,24 +1,22 @@
 """With 30 % packet loss each way, every command of a flight gets through by retrying (deterministic: the
 in-process mock and the GCS on virtual time, seeded loss)."""
 
-import pytest
-
 from gcs.core import clock
-from gcs.core.loopback import loopback_pair
-from gcs.flight.build import build_flight
-from gcs.flight.flight import FlightConfig
-from sitl_mock.runner import MockVehicle
+from gcs.flight.metrics import FlightResult
+from tests.support.mock import fly_on_mock
 
 
-async def _fly(autopilot: str, seed: int):
-    gcs_end, vehicle_end = loopback_pair()
-    async with MockVehicle(autopilot, [vehicle_end], seed=seed, loss=0.3, boot_to_armable_s=0.5) as vehicle:
-        flight = build_flight(FlightConfig(connect=gcs_end, track="hover", duration_s=5.0, heartbeat_timeout_s=10.0))
-        result = await flight.run()
-        return result, vehicle.autopilot.armed
+async def _fly(autopilot: str, seed: int) -> tuple[FlightResult, bool]:
+    result, _, vehicle = await fly_on_mock(
+        dict(track="hover", duration_s=5.0, heartbeat_timeout_s=10.0),
+        autopilot,
+        seed,
+        loss=0.3,
+        boot_to_armable_s=0.5,
+    )
+    return result, vehicle.autopilot.armed
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_every_command_survives_30_percent_loss_through_retries(autopilot):
     results = [clock.run(_fly(autopilot, seed), float("inf")) for seed in (1, 2)]
     for result, still_armed in results:

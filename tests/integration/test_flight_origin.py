@@ -14,35 +14,35 @@ import math
 
 import pytest
 
-from gcs.core.loopback import loopback_pair
 from gcs.flight.build import SharedControlSpec, build_flight
-from gcs.flight.flight import FlightConfig
-from sitl_mock.runner import MockVehicle
+from gcs.flight.flight import Flight, FlightConfig
+from gcs.flight.metrics import FlightResult
 from tests.support.harness import run_debug
+from tests.support.mock import fly_on_mock, mock_link
 
 OFFSET = (40.0, -25.0, 0.8)  # 40 m north, 25 m west of the EKF origin, ground 0.8 m below it
 
 
-def _fly(autopilot: str, control: str):  # type: ignore[no-untyped-def]
-    async def main():
-        a, b = loopback_pair()
-        truth: list[tuple[float, float, float]] = []
-        async with MockVehicle(autopilot, [b], seed=3, local_offset_ned_m=OFFSET) as vehicle:
+def _fly(autopilot: str, control: str) -> tuple[FlightResult, Flight, list[tuple[float, float, float]]]:
+    truth: list[tuple[float, float, float]] = []
 
-            async def sample(feed):
-                while True:
-                    if feed.phase.latest() == "track":
-                        truth.append(tuple(vehicle.sim.state().pos_ned_m))
-                    await asyncio.sleep(0.2)
+    async def sample(flight, vehicle):
+        while True:
+            if flight.feed.phase.latest() == "track":
+                truth.append(tuple(vehicle.sim.state().pos_ned_m))
+            await asyncio.sleep(0.2)
 
-            cfg = FlightConfig(
-                connect=a, track="line", altitude_m=5.0, speed_m_s=4.0, control=control, track_dims={"length_m": 60.0}
-            )
-            flight = build_flight(cfg, None if control == "autopilot" else SharedControlSpec(control), tasks=[sample])
-            result = await flight.run()
-            return result, flight, truth
-
-    return run_debug(main)
+    result, flight, _ = run_debug(
+        lambda: fly_on_mock(
+            dict(track="line", altitude_m=5.0, speed_m_s=4.0, control=control, track_dims={"length_m": 60.0}),
+            autopilot,
+            seed=3,
+            control=None if control == "autopilot" else SharedControlSpec(control),
+            during=sample,
+            local_offset_ned_m=OFFSET,
+        )
+    )
+    return result, flight, truth
 
 
 @pytest.mark.parametrize("autopilot,control", [("px4", "autopilot"), ("ardupilot", "auto")])
@@ -69,28 +69,20 @@ def test_track_fence_and_altitude_are_relative_to_the_take_off_point(autopilot, 
 def test_an_autopilot_reboot_mid_flight_ends_the_flight_with_a_clear_reason():
     """time_boot_ms stepping back means the autopilot restarted (in the air: it lost its state and its
     setpoints): the flight must end, saying so, not keep streaming a track into a fresh autopilot."""
-    holder: list = []
 
     async def main():
-        a, b = loopback_pair()
-        first = MockVehicle("px4", [b], seed=1)
-        await first.start()
+        async with mock_link("px4", seed=1) as (gcs_end, first):
 
-        async def reboot(feed):
-            while not (flight.phase == "track" and flight.metrics.duration_s >= 6.0):
-                await asyncio.sleep(0.05)
-            await first.stop()
-            second = MockVehicle("px4", [b], seed=2, boot_to_armable_s=0.2)
-            await second.start()
-            holder.append(second)
-            await asyncio.Event().wait()
+            async def reboot(feed):
+                while not (flight.phase == "track" and flight.metrics.duration_s >= 6.0):
+                    await asyncio.sleep(0.05)
+                await first.stop()
+                # the same autopilot, booted again, on the same link: stopped when the flight ends its tasks
+                async with mock_link("px4", seed=2, vehicle_end=gcs_end.peer, boot_to_armable_s=0.2):
+                    await asyncio.Event().wait()
 
-        try:
-            flight = build_flight(FlightConfig(connect=a, track="line", speed_m_s=3.0), tasks=[reboot])
+            flight = build_flight(FlightConfig(connect=gcs_end, track="line", speed_m_s=3.0), tasks=[reboot])
             return await flight.run(), flight
-        finally:
-            for v in (first, *holder):
-                await v.stop()
 
     result, flight = run_debug(main)
     assert not result.completed

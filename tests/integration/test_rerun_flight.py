@@ -8,46 +8,57 @@ import io
 import re
 
 import pytest
-from rich.console import Console
 
+from bci_adapters import registry
 from gcs.core import clock
-from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
-from gcs.flight.flight import FlightConfig
+from gcs.flight.build import BciSpec, SharedControlSpec
 from gcs.sinks import rerun as viz
 from gcs.sinks import status
+from tests.support.mock import fly_on_mock
 
-runner = pytest.importorskip("sitl_mock.runner")
-rerun_chunk = pytest.importorskip("rerun.chunk")
-from gcs.core.loopback import loopback_pair  # noqa: E402
+pytestmark = pytest.mark.needs("rerun", "rich")
+
+
+def _view() -> status.StatusView:
+    """The status panel, drawn into a string: what an operator would read."""
+    from rich.console import Console
+
+    return status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250), plain_period_s=3600)
+
+
+def _rows(path) -> dict[str, int]:
+    """Rows per entity path in a saved recording."""
+    from rerun import chunk as rerun_chunk
+
+    rows: dict[str, int] = {}
+    for chunk in rerun_chunk.RrdReader(path).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows
 
 
 def test_flight_with_rerun_and_status_tasks(tmp_path):
     path = tmp_path / "mock_flight.rrd"
-    a, b = loopback_pair()
-    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250), plain_period_s=3600)
+    view = _view()
+    config = dict(
+        track="line",
+        track_dims={"length_m": 30.0},
+        altitude_m=5.0,
+        speed_m_s=3.0,
+        heartbeat_timeout_s=10,
+        ready_timeout_s=60,
+    )
 
     async def main():
-        config = FlightConfig(
-            connect=a,
-            track="line",
-            track_dims={"length_m": 30.0},
-            altitude_m=5.0,
-            speed_m_s=3.0,
-            heartbeat_timeout_s=10,
-            ready_timeout_s=60,
-        )
         with viz.RerunSink(f"save={path}") as sink:
-            async with runner.MockVehicle("px4", [b], seed=0):
-                flight = build_flight(config, tasks=[viz.flight_task(sink), status.flight_task(view)])
-                result = await flight.run()
+            result, _, _ = await fly_on_mock(
+                config, "px4", seed=0, tasks=[viz.flight_task(sink), status.flight_task(view)]
+            )
         return result, sink
 
     result, sink = clock.run(main(), speedup=float("inf"))
     assert result.completed, result.exit_reason
     assert sink.errors == {}
-    rows = {}
-    for chunk in rerun_chunk.RrdReader(path).stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    rows = _rows(path)
     assert rows["/world/track"] == 1 and rows["/world/geofence"] == 1
     # at least the tracking phase's poses (≈ 10 s at 20 Hz), setpoints and tracking errors
     assert rows["/world/vehicle"] > 200
@@ -64,11 +75,8 @@ def test_flight_with_rerun_and_status_tasks(tmp_path):
 
 
 def test_shared_control_flight_shows_authority_and_bci(tmp_path):
-    registry = pytest.importorskip("bci_adapters.registry")
-
     path = tmp_path / "shared.rrd"
-    a, b = loopback_pair()
-    view = status.StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=250), plain_period_s=3600)
+    view = _view()
     dims = {"length_m": 60.0}
     seen_brain = []
 
@@ -79,35 +87,33 @@ def test_shared_control_flight_shows_authority_and_bci(tmp_path):
             if "authority" in line and "bci" in line:
                 seen_brain.append(line)
 
+    config = dict(
+        track="line",
+        track_dims=dims,
+        altitude_m=5.0,
+        speed_m_s=3.0,
+        control="shared",
+        heartbeat_timeout_s=10,
+        ready_timeout_s=60,
+    )
+    bci = BciSpec(adapter=lambda ctx: registry.open_adapter("sim:accuracy=0.8,period=1.0,latency=0.3,seed=0", ctx))
+
     async def main():
-        config = FlightConfig(
-            connect=a,
-            track="line",
-            track_dims=dims,
-            altitude_m=5.0,
-            speed_m_s=3.0,
-            control="shared",
-            heartbeat_timeout_s=10,
-            ready_timeout_s=60,
-        )
-        bci = BciSpec(adapter=lambda ctx: registry.open_adapter("sim:accuracy=0.8,period=1.0,latency=0.3,seed=0", ctx))
         with viz.RerunSink(f"save={path}") as sink:
-            async with runner.MockVehicle("px4", [b], seed=0):
-                flight = build_flight(
-                    config,
-                    SharedControlSpec("shared"),
-                    bci=bci,
-                    tasks=[viz.flight_task(sink), status.flight_task(view), watch],
-                )
-                result = await flight.run()
+            result, flight, _ = await fly_on_mock(
+                config,
+                "px4",
+                seed=0,
+                control=SharedControlSpec("shared"),
+                bci=bci,
+                tasks=[viz.flight_task(sink), status.flight_task(view), watch],
+            )
         return result, sink, flight.control.controller
 
     result, sink, law = clock.run(main(), speedup=float("inf"))
     assert result.completed, result.exit_reason
     assert sink.errors == {}
-    rows = {}
-    for chunk in rerun_chunk.RrdReader(path).stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    rows = _rows(path)
     received = law.filter.log.count("received")
     assert received >= 10  # ~1 decision per second for ~20 s
     assert rows["/plots/bci/confidence"] == received + 1  # every command (+ the series style row)

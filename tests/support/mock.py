@@ -13,6 +13,8 @@ async with session_on_mock("px4", seed=7, boot_to_armable_s=0.2) as rig:  # the 
 
 async with session_on(fake_end) as rig:                                  # our session on any transport
     ...
+
+result, flight, vehicle = await fly_on_mock(dict(track="line", speed_m_s=4.0), "ardupilot", seed=1)  # a flight
 ```
 Everything is stopped in reverse order on exit, also when the test fails: the mock first, then every task the
 rig started (`rig.spawn(coro)`), then the session and the link. Run these on `gcs.core.clock.run(...,
@@ -24,12 +26,16 @@ float("inf"))` (or `tests.support.harness.run_debug`) so simulated seconds cost 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator, Coroutine
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine, Mapping, Sequence
 from contextlib import AsyncExitStack, asynccontextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 from gcs.core.loopback import LoopbackEnd, loopback_pair
+from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
+from gcs.flight.control import FlightController
+from gcs.flight.flight import FeedTask, Flight, FlightConfig
+from gcs.flight.metrics import FlightResult
 from gcs.link.mavlink_link import MavlinkLink
 from gcs.vehicle.session import SessionConfig, VehicleSession
 from sitl_mock.runner import MockVehicle
@@ -38,13 +44,56 @@ from tests.support import AUTOPILOTS  # noqa: F401  (re-exported)
 
 @asynccontextmanager
 async def mock_link(
-    autopilot: str = "px4", seed: int = 0, **mock_kwargs: Any
+    autopilot: str = "px4", seed: int = 0, *, vehicle_end: LoopbackEnd | None = None, **mock_kwargs: Any
 ) -> AsyncIterator[tuple[LoopbackEnd, MockVehicle]]:
     """A running `MockVehicle(autopilot, seed=seed, **mock_kwargs)` on one end of a fresh loopback pair;
-    yields `(gcs_end, vehicle)`. Talk MAVLink on `gcs_end`; the vehicle's own end is `gcs_end.peer`."""
-    gcs_end, vehicle_end = loopback_pair()
+    yields `(gcs_end, vehicle)`. Talk MAVLink on `gcs_end`; the vehicle's own end is `gcs_end.peer`.
+    `vehicle_end`: run it on that end of an existing pair instead (`gcs_end.peer` of an earlier `mock_link`:
+    the autopilot after a reboot, once the first one has stopped); `gcs_end` is then `vehicle_end.peer`."""
+    if vehicle_end is None:
+        gcs_end, vehicle_end = loopback_pair()
+    elif vehicle_end.peer is None:
+        raise ValueError("vehicle_end must be one end of a loopback pair")
+    else:
+        gcs_end = vehicle_end.peer
     async with MockVehicle(autopilot, [vehicle_end], seed=seed, **mock_kwargs) as vehicle:
         yield gcs_end, vehicle
+
+
+async def fly_on_mock(
+    config_kwargs: Mapping[str, Any] | None = None,
+    autopilot: str = "px4",
+    seed: int = 0,
+    *,
+    control: SharedControlSpec | FlightController | None = None,
+    bci: BciSpec | None = None,
+    tasks: Sequence[FeedTask] = (),
+    during: Callable[[Flight, MockVehicle], Awaitable[None]] | None = None,
+    params: Mapping[str, float] | None = None,
+    **mock_kwargs: Any,
+) -> tuple[FlightResult, Flight, MockVehicle]:
+    """One whole flight against the mock: `build_flight(FlightConfig(connect=gcs_end, **config_kwargs),
+    control, bci=bci, tasks=tasks)` run to its end on `mock_link(autopilot, seed, **mock_kwargs)`; returns
+    `(result, flight, vehicle)` (the mock stopped by then, its state as the flight left it).
+
+    `params`: set on the mock (`vehicle.params.set`) before the flight is built. `during(flight, vehicle)`: one
+    more flight task after `tasks`, for a test that acts on the flight or the vehicle while it flies; once it
+    returns, its task waits until the flight cancels its tasks at the end."""
+    async with mock_link(autopilot, seed, **mock_kwargs) as (gcs_end, vehicle):
+        for name, value in (params or {}).items():
+            vehicle.params.set(name, value)
+        flight_tasks = list(tasks)
+        if during is not None:
+            act = during
+
+            async def during_task(feed: Any) -> None:
+                await act(flight, vehicle)
+                await asyncio.Event().wait()  # until the flight cancels its tasks
+
+            flight_tasks.append(during_task)
+        config = FlightConfig(connect=gcs_end, **dict(config_kwargs or {}))
+        flight = build_flight(config, control, bci=bci, tasks=flight_tasks)
+        return await flight.run(), flight, vehicle
 
 
 @dataclass
