@@ -10,16 +10,19 @@ arbiter gave the brain authority while its commands were fresh).
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import logging
 import math
 import os
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,9 +33,10 @@ from bci_adapters.replay import CSV_HEADER
 from gcs.app.cli import build_parser
 from gcs.app.fly import build_prepared, fly_prepared, prepare
 from gcs.core import clock
-from gcs.core.loopback import loopback_pair
-from sitl_mock.runner import MockVehicle
+from gcs.flight.topics import FlightFeed
+from tests.support.mock import mock_link
 from tests.support.ports import free_port
+from tests.support.procs import end, finish
 
 ROOT = Path(__file__).resolve().parents[2]
 VIRTUAL = float("inf")
@@ -70,7 +74,7 @@ class Run:
         return min(self.samples, key=lambda s: abs(s.t_s - t_s))
 
 
-def fly_args(*argv: str):  # type: ignore[no-untyped-def]
+def fly_args(*argv: str) -> argparse.Namespace:
     return build_parser().parse_args(["fly", "--connect", "udpin:127.0.0.1:1", *argv])
 
 
@@ -82,7 +86,7 @@ def run_flight(
     prep = prepare(fly_args(*argv))
     run = Run(None, {}, prep=prep)
 
-    async def probe(feed) -> None:  # type: ignore[no-untyped-def]
+    async def probe(feed: FlightFeed) -> None:
         loop = asyncio.get_running_loop()
 
         async def setpoints() -> None:
@@ -114,9 +118,8 @@ def run_flight(
         finally:
             sp_task.cancel()
 
-    async def main():  # type: ignore[no-untyped-def]
-        gcs_end, vehicle_end = loopback_pair()
-        async with MockVehicle("px4", [vehicle_end], seed=seed, boot_to_armable_s=0.5):
+    async def main() -> tuple[Any, dict]:
+        async with mock_link("px4", seed, boot_to_armable_s=0.5) as (gcs_end, _):
             run.flight = build_prepared(prep, connect=gcs_end, tasks=[probe])
             return await fly_prepared(prep, run.flight)
 
@@ -133,7 +136,7 @@ def displacement(a: Sample, b: Sample) -> tuple[float, float]:
 
 
 def write_replay(path: Path, rows: list[tuple[float, str, float]]) -> Path:
-    lines = [CSV_HEADER, "t_s,label,confidence"] + [f"{t:g},{lab},{c:g}" for t, lab, c in rows]
+    lines = [CSV_HEADER, "t_s,label,confidence", *(f"{t:g},{lab},{c:g}" for t, lab, c in rows)]
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -326,7 +329,8 @@ OUTLET_SCRIPT = textwrap.dedent("""
 
 
 class Outlet:
-    """A pylsl outlet in its own process playing `schedule` [(label, session seconds)] once told "go"."""
+    """A pylsl outlet in its own process playing `schedule` [(label, session seconds)] once told "go".
+    `stop()` kills it (the stream vanishes, it is not closed), reaps it and closes its pipes."""
 
     def __init__(
         self,
@@ -356,7 +360,11 @@ class Outlet:
             stderr=subprocess.DEVNULL,
             text=True,
         )
-        line = self.proc.stdout.readline()
+        try:
+            line = self.proc.stdout.readline()
+        except BaseException:
+            self.stop()
+            raise
         if line.strip() != "ready":
             self.stop()
             raise RuntimeError(f"outlet did not start: {line!r}")
@@ -369,12 +377,7 @@ class Outlet:
             self.proc.stdin.flush()
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(timeout=5)
-        for f in (self.proc.stdin, self.proc.stdout):
-            if f is not None:
-                f.close()
+        end(self.proc, kill=True)
 
 
 def lsl_names() -> tuple[str, str]:
@@ -438,8 +441,6 @@ def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_re
             events["killed"] = s.t_s
         if "killed" in events and "restart_requested" not in events and t >= 14.0:
             events["restart_requested"] = s.t_s
-            import threading
-
             threading.Thread(target=restart, daemon=True).start()  # don't stall the loop on process start
 
     caplog.set_level(logging.INFO)
@@ -508,10 +509,8 @@ class Feeder:
         schedule: list[tuple[str, float]],
         speedup: float,
         period_s: float = 0.5,
-        then: list[str] = (),
+        then: Sequence[str] = (),
     ) -> None:
-        import threading
-
         self.send, self.schedule, self.speedup, self.period_s, self.then = send, schedule, speedup, period_s, then
         self.sent = 0
         self._go = threading.Event()
@@ -596,11 +595,10 @@ def _vehicle_config(tmp_path: Path, name: str) -> Path:
     return path
 
 
-def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
-    port = free_port(__import__("socket").SOCK_STREAM)
-    endpoint = f"tcp/127.0.0.1:{port}"
+def test_brain_flight_from_zenoh_published_by_another_process(tmp_path, processes, tcp_port):
+    endpoint = f"tcp/127.0.0.1:{tcp_port}"
     key = f"brainpilot/e2e/{uuid.uuid4().hex[:8]}"
-    pub = subprocess.Popen(
+    pub = processes.popen(
         [str(Path(sys.executable).parent / "brainpilot"), "bci-publish", key, "--listen", endpoint, "--wait", "30"],
         stdin=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
@@ -613,8 +611,8 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
         pub.stdin.flush()
 
     # and --zenoh: the flight's telemetry goes out to a viewer process listening on another port
-    tele = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"
-    viewer = subprocess.Popen(
+    tele = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    viewer = processes.popen(
         [sys.executable, "-m", "gcs.sinks.zenoh", "--listen", tele, "--vehicle", "e2e"],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
@@ -648,19 +646,8 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
     finally:
         feeder.stop()
         viewer.terminate()
-        try:
-            seen, _ = viewer.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            seen, _ = viewer.communicate(timeout=5)
-        try:
-            pub.stdin.close()
-            pub.wait(10)
-        except subprocess.TimeoutExpired:
-            pub.kill()
-            pub.wait(5)
-        err = pub.stderr.read()
-        pub.stderr.close()
+        seen, _ = finish(viewer, timeout=10)  # what the viewer printed, to its end
+        _, err = finish(pub, timeout=10)  # its stdin closed: the publisher ends
     wall = time.perf_counter() - wall
     assert run.result.completed, run.result.exit_reason
     figures = assert_forward_then_right(run, 9.0, 20.0)
@@ -678,7 +665,7 @@ def test_brain_flight_from_zenoh_published_by_another_process(tmp_path):
 
 @pytest.mark.parametrize("control,bci", [("auto", None), ("blend", "sim:accuracy=0.8,period=1.0,latency=0.3,seed=1")])
 def test_auto_and_blend_fly_through_the_fly_wiring(control, bci):
-    argv = ["--control", control, "--track", "line", "--speed", "4"] + (["--bci", bci] if bci else [])
+    argv = ["--control", control, "--track", "line", "--speed", "4", *(["--bci", bci] if bci else [])]
     run = run_flight(argv, VIRTUAL)
     s = run.summary
     assert s["completed"], s["exit_reason"]
@@ -697,12 +684,12 @@ def test_a_single_decoder_land_is_not_enough_two_within_two_seconds_land(tmp_pat
     """A decoder's LAND may be one stray trigger (integer codes carry confidence 1.0): it must be confirmed
     by a second LAND within 2 s; the keyboard's 'q' (a deliberate key) lands at once (test above)."""
     fwd = [(round(0.5 * i, 3), "forward", 0.9) for i in range(2, 20)]
-    once = write_replay(tmp_path / "once.csv", sorted(fwd + [(4.25, "land", 0.95)]))
+    once = write_replay(tmp_path / "once.csv", sorted([*fwd, (4.25, "land", 0.95)]))
     run = run_flight(["--control", "shared", "--bci", f"replay:{once}", "--duration", "12"], VIRTUAL)
     assert run.result.completed, run.result.exit_reason
     log = run.law.filter.log
     assert log.count("gated", "land") == 1 and log.count("accepted", "land") == 0
-    twice = write_replay(tmp_path / "twice.csv", sorted(fwd + [(4.25, "land", 0.95), (5.25, "land", 0.95)]))
+    twice = write_replay(tmp_path / "twice.csv", sorted([*fwd, (4.25, "land", 0.95), (5.25, "land", 0.95)]))
     run = run_flight(["--control", "shared", "--bci", f"replay:{twice}", "--duration", "12"], VIRTUAL)
     assert not run.result.completed and "land requested by the BCI operator" in run.result.exit_reason
     assert 5.0 <= run.result.duration_s <= 6.5

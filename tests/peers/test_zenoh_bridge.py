@@ -10,27 +10,35 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
+from itertools import pairwise
 from pathlib import Path
+from typing import IO
 
 import pytest
-
-pytest.importorskip("zenoh")
 
 from gcs.core import clock
 from gcs.core.errors import UserError
 from gcs.core.types import Intent, VehicleState
+from gcs.flight.build import BciSpec, SharedControlSpec
+from gcs.flight.flight import FeedTask
+from gcs.flight.metrics import FlightResult
+from gcs.flight.safety import SafetyConfig
 from gcs.sinks import zenoh as bz
+from tests.support.mock import fly_on_mock
 from tests.support.ports import free_port
+from tests.support.procs import Processes, end
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.needs("zenoh"), pytest.mark.timeout(90)]
 
 
 class Subscriber:
-    """`python -m gcs.sinks.zenoh ...` in its own process; its output lines are collected by threads."""
+    """`python -m gcs.sinks.zenoh ...` in its own process (ended at the latest by the `processes` fixture); its
+    output lines are collected by threads."""
 
-    def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(
+    def __init__(self, processes: Processes, *args: str) -> None:
+        self.proc = processes.popen(
             [sys.executable, "-m", "gcs.sinks.zenoh", *args],
             cwd=ROOT,
             stdout=subprocess.PIPE,
@@ -48,7 +56,7 @@ class Subscriber:
             t.start()
 
     @staticmethod
-    def _pump(stream, sink) -> None:  # type: ignore[no-untyped-def]
+    def _pump(stream: IO[str], sink: Callable[[str], None]) -> None:
         for line in stream:
             sink(line.rstrip("\n"))
 
@@ -67,18 +75,17 @@ class Subscriber:
         return False
 
     def finish(self, timeout_s: float = 10.0) -> int:
+        """Terminate it (killed after `timeout_s`), read its output to the end, reap it, close its pipes."""
         if self.proc.poll() is None:
             self.proc.terminate()
         try:
-            rc = self.proc.wait(timeout_s)
+            self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            rc = self.proc.wait(5)
+            self.proc.wait(5)
         for t in self._threads:
             t.join(5)
-        for pipe in (self.proc.stdout, self.proc.stderr):
-            if pipe is not None:
-                pipe.close()
+        rc = end(self.proc)  # reaped already: closes the pipes the readers have drained
         while not self.err.empty():
             self.err_lines.append(self.err.get_nowait())
         return rc
@@ -105,50 +112,42 @@ def _assert_increasing_seq(msgs: list[dict]) -> None:
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), seqs
 
 
-async def _fly(control: str, observer, length_m: float = 30.0):  # type: ignore[no-untyped-def]
-    """One flight on the in-process mock (the `gcs.app.experiment.fly_one` pattern) with the bridge task."""
+async def _fly(control: str, observer: FeedTask, length_m: float = 30.0) -> tuple[FlightResult, object]:
+    """One flight on the in-process mock (the `gcs.app.experiment.fly_one` pattern) with the bridge task;
+    returns the result and the shared-control law (None for the autopilot baseline)."""
     from bci_adapters.sim import SimOperatorAdapter
     from bci_adapters.sim_operator import OperatorConfig
     from controllers.shared import ControlConfig
-    from gcs.core.loopback import loopback_pair
-    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
-    from gcs.flight.flight import FlightConfig
-    from gcs.flight.safety import SafetyConfig
-    from sitl_mock.runner import MockVehicle
 
-    gcs_end, vehicle_end = loopback_pair()
-    dims = {"length_m": length_m}
-    safety = SafetyConfig()
     control_spec = bci = None
     if control != "autopilot":
         control_spec = SharedControlSpec(control, ControlConfig())
         operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
         bci = BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx))
-    config = FlightConfig(
-        connect=gcs_end,
+    config = dict(
         track="line",
-        track_dims=dims,
+        track_dims={"length_m": length_m},
         altitude_m=5.0,
         speed_m_s=3.0,
         control=control,
-        safety=safety,
+        safety=SafetyConfig(),
         heartbeat_timeout_s=10.0,
         ready_timeout_s=60.0,
     )
-    async with MockVehicle("px4", [vehicle_end], seed=1, boot_to_armable_s=0.5):
-        flight = build_flight(config, control_spec, bci=bci, tasks=[observer])
-        result = await flight.run()
+    result, flight, _ = await fly_on_mock(
+        config, "px4", seed=1, control=control_spec, bci=bci, tasks=[observer], boot_to_armable_s=0.5
+    )
     return result, flight.control.controller if control_spec is not None else None
 
 
-def test_shared_flight_streams_every_key_to_a_subscriber_process():
+def test_shared_flight_streams_every_key_to_a_subscriber_process(processes):
     endpoint = _endpoint()
     bridge = bz.ZenohBridge(endpoint, vehicle="uav7", mode="listen")
     bridge.start()
     sub = None
     try:
         assert bridge.opened.wait(10) and bridge.failed is None, bridge.failed
-        sub = Subscriber("--connect", endpoint, "--vehicle", "uav7")
+        sub = Subscriber(processes, "--connect", endpoint, "--vehicle", "uav7")
         assert bridge.wait_subscriber(15), "the subscriber process never matched"
         for kind in ("authority", "bci", "event"):
             assert bridge.wait_subscriber(5, kind)
@@ -170,12 +169,12 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
     alts = [s["altitude_m"] for s in states]
     assert alts[0] < 1.0 and max(alts) > 4.0, alts  # on the ground, then up near the 5 m track
     top = alts.index(max(alts))
-    assert all(b >= a - 0.5 for a, b in zip(alts[:top], alts[1 : top + 1]))  # rising through the climb
+    assert all(b >= a - 0.5 for a, b in pairwise(alts[: top + 1]))  # rising through the climb
     assert "OFFBOARD" in {s["mode"] for s in states} and any(s["armed"] for s in states)
     assert max(s["pos_ned_m"][0] for s in states) > 15.0  # flew north along the 30 m line
     # <= 10 Hz per wall second: on the 10x loop at least 1 s of session time between two samples
     for kind in ("state", "setpoint"):
-        gaps = [b["bridge_t_s"] - a["bridge_t_s"] for a, b in zip(msgs[kind], msgs[kind][1:])]
+        gaps = [b["bridge_t_s"] - a["bridge_t_s"] for a, b in pairwise(msgs[kind])]
         assert min(gaps) >= 0.99, (kind, min(gaps))
 
     setpoints = msgs["setpoint"]
@@ -196,9 +195,9 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
     assert len(auth) >= 3
     assert all(0.0 <= a["alpha"] <= 1.0 and a["holder"] in ("brain", "assistant", "blend") for a in auth)
     holders = [a["holder"] for a in auth]
-    assert sum(1 for a, b in zip(holders, holders[1:]) if a != b) <= law.switches
+    assert sum(1 for a, b in pairwise(holders) if a != b) <= law.switches
     # without a change of holder <= 2 Hz, changes <= 20 Hz (per wall second; session time on the 10x loop)
-    for a, b in zip(auth, auth[1:]):
+    for a, b in pairwise(auth):
         assert b["bridge_t_s"] - a["bridge_t_s"] >= (4.95 if a["holder"] == b["holder"] else 0.495), auth
 
     bci = msgs["bci"]
@@ -209,10 +208,10 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process():
     assert len(bci) == sum(law.filter.log.counts.values())  # and every hygiene decision
 
 
-def test_flight_task_connects_to_a_listening_viewer():
+def test_flight_task_connects_to_a_listening_viewer(processes):
     """`flight_task` as `brainpilot fly --zenoh` uses it: the bridge connects, the viewer listens."""
     endpoint = _endpoint()
-    sub = Subscriber("--listen", endpoint, "--vehicle", "vehicle1", "--kind", "state")
+    sub = Subscriber(processes, "--listen", endpoint, "--vehicle", "vehicle1", "--kind", "state")
     try:
         assert sub.wait_stderr("# subscribed", 15), sub.err_lines
         task = bz.flight_task(endpoint)  # vehicle1, connect mode
@@ -268,7 +267,7 @@ def test_rate_limits_and_authority_changes_on_virtual_time():
     from gcs.flight.topics import FlightFeed, FlightInfo, FlightPhase
 
     bridge = RecordingBridge()
-    info = FlightInfo("shared", SimpleNamespace(name="line"), 1, None, lambda pos: 0.0)  # type: ignore[arg-type]
+    info = FlightInfo("shared", SimpleNamespace(name="line"), 1, None, lambda pos: 0.0)
     feed = FlightFeed(
         info,
         vehicle=Topic(),
@@ -307,7 +306,7 @@ def test_rate_limits_and_authority_changes_on_virtual_time():
     for kind in ("state", "setpoint"):
         stamps = [p["bridge_t_s"] for p in by[kind]]
         assert 95 <= len(stamps) <= 101, len(stamps)  # 10 Hz over 10 s
-        assert min(b - a for a, b in zip(stamps, stamps[1:])) >= 0.1 - 1e-6
+        assert min(b - a for a, b in pairwise(stamps)) >= 0.1 - 1e-6
     auth = [(p["holder"], p["bridge_t_s"]) for p in by["authority"]]
     assert [h for h, _ in auth if h == "brain"] and auth[0][0] == "assistant"
     change_at = {h: t for h, t in reversed(auth)}  # first message of each holder

@@ -2,7 +2,7 @@
 
 Speaks through a `gcs.core.loopback.LoopbackEnd` with pymavlink's codec; `on_command(msg) -> MAV_RESULT | None`
 scripts the COMMAND_ACK (None: no ACK). Everything it received is kept in `received`. `fake_link()` sets one
-up on a loopback pair.
+up on a loopback pair. `idle_link()` is our link with nobody on the other end, for units fed frames directly.
 """
 
 from __future__ import annotations
@@ -10,14 +10,16 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core.loopback import LoopbackEnd, loopback_pair
+from gcs.link.mavlink_link import MavlinkLink
 
 
 class _Sink:
-    def __init__(self, end) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, end: LoopbackEnd) -> None:
         self.end = end
 
     def write(self, buf: bytes) -> None:
@@ -27,9 +29,9 @@ class _Sink:
 class FakeVehicle:
     def __init__(
         self,
-        end,
+        end: LoopbackEnd,
         autopilot: int = mavlink.MAV_AUTOPILOT_PX4,
-        sysid: int = 1,  # type: ignore[no-untyped-def]
+        sysid: int = 1,
         stream_without_request: bool = True,
     ) -> None:
         self.end = end
@@ -118,7 +120,7 @@ class FakeVehicle:
 
 
 @asynccontextmanager
-async def fake_link(**fake_kwargs) -> AsyncIterator[tuple[LoopbackEnd, FakeVehicle]]:  # type: ignore[no-untyped-def]
+async def fake_link(**fake_kwargs: Any) -> AsyncIterator[tuple[LoopbackEnd, FakeVehicle]]:
     """A `FakeVehicle(vehicle_end, **fake_kwargs)` running (`run()` as a task) on one end of a fresh loopback
     pair; yields `(gcs_end, fake)`; the task is cancelled on exit. With our session:
     `async with fake_link() as (gcs_end, fake), session_on(gcs_end) as rig:` (tests.support.mock)."""
@@ -130,3 +132,10 @@ async def fake_link(**fake_kwargs) -> AsyncIterator[tuple[LoopbackEnd, FakeVehic
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
+
+
+def idle_link(**link_kwargs: Any) -> MavlinkLink:
+    """`MavlinkLink(gcs_end, **link_kwargs)` on one end of a fresh loopback pair with nobody on the other, never
+    opened: the link a unit needs to hang on when the test feeds it frames directly (`gcs.vehicle.watch`)."""
+    gcs_end, _ = loopback_pair()
+    return MavlinkLink(gcs_end, **link_kwargs)

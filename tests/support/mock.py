@@ -1,5 +1,5 @@
 """The in-process mock flight, set up and torn down in one line: a loopback pair, a `MockVehicle` on one end,
-and (optionally) our `MavlinkLink` + `VehicleSession` with their tasks on the other.
+and (optionally) our `MavlinkLink` + `VehicleSession` with their tasks, or a whole flight, on the other.
 
 ```python
 async with mock_link("ardupilot", seed=2) as (gcs_end, vehicle):       # the mock alone

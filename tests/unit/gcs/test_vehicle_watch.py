@@ -7,13 +7,12 @@ import asyncio
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core import clock
-from gcs.core.loopback import loopback_pair
 from gcs.core.topic import Topic
 from gcs.link.codec import Autopilot
-from gcs.link.mavlink_link import MavlinkLink
 from gcs.vehicle.config import SessionConfig
 from gcs.vehicle.events import EventKind, SessionEvent
 from gcs.vehicle.watch import LinkWatch
+from tests.support.fakes import idle_link
 
 HB, LPN = mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -43,9 +42,8 @@ def _run(scenario):
 
         task = asyncio.create_task(collect())
         await asyncio.sleep(0)
-        gcs_end, _ = loopback_pair()
         try:
-            return await scenario(LinkWatch(MavlinkLink(gcs_end), SessionConfig(), events)), got
+            return await scenario(LinkWatch(idle_link(), SessionConfig(), events)), got
         finally:
             await asyncio.sleep(0)
             task.cancel()
