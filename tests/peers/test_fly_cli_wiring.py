@@ -12,6 +12,7 @@ import select
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,8 +20,8 @@ import pytest
 from gcs.app.cli import build_parser, main
 from gcs.app.fly import prepare
 from gcs.core.errors import UserError
-from sitl_mock.runner import SimProcess
 from tests.support.ports import free_port
+from tests.support.procs import SimProcess, spawned
 
 ROOT = Path(__file__).resolve().parents[2]
 BRAINPILOT = str(Path(sys.executable).parent / "brainpilot")
@@ -31,7 +32,9 @@ SPEEDUP = 5.0
 # ------------------------------------------------------------------------------------------------ --help
 
 
-def _subparsers(parser: argparse.ArgumentParser, prefix: str = "brainpilot"):  # type: ignore[no-untyped-def]
+def _subparsers(
+    parser: argparse.ArgumentParser, prefix: str = "brainpilot"
+) -> Iterator[tuple[str, argparse.ArgumentParser]]:
     yield prefix, parser
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
@@ -223,23 +226,22 @@ def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
     env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
     env.pop("NO_COLOR", None)
-    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)):
-        proc = subprocess.Popen(
+    with (
+        SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)),
+        spawned(
             [BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *FLY_ARGS, "--summary-json", str(summary)],
             stdin=slave,
             stdout=slave,
             stderr=slave,
             env=env,
             close_fds=True,
-        )
+        ) as proc,
+    ):
         os.close(slave)
         try:
             raw = _read_all(master, proc, 60.0)
             proc.wait(30)
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(5)
             os.close(master)
     screen = ANSI.sub("", raw.decode("utf-8", "replace"))
     assert proc.returncode == 0, screen[-3000:]
@@ -293,9 +295,11 @@ def test_fly_piped_prints_plain_status_lines(tmp_path):
     assert all(ln.startswith("WARNING ") for ln in done.stderr.splitlines() if ln.strip()), done.stderr
 
 
+@pytest.mark.needs("rerun")
 def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
     """The outputs `brainpilot fly` wires: --rerun save=, --record, --log-file, --summary-json, -q."""
-    rerun_chunk = pytest.importorskip("rerun.chunk")
+    from rerun import chunk as rerun_chunk
+
     from bci_adapters.replay import load
 
     port = free_port()

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("pylsl")
-
 from bci_adapters import lsl
+
+pytestmark = pytest.mark.needs("lsl")
 
 ROOT = Path(__file__).resolve().parents[3]
 NOISE = "Loaded default config"

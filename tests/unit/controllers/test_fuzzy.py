@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 from pathlib import Path
 
@@ -11,8 +12,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers.fuzzy import KD_RULES, KI_RULES, KP_RULES, LABELS, GainTuner, memberships
-
-fuzz = pytest.importorskip("skfuzzy")  # test-only dependency (pyproject [test] extra)
 
 TABLES_MD = Path(__file__).resolve().parents[2] / "data" / "paper_fuzzy_tables.md"
 STEP = 0.002  # fine enough: the sampled engine is within ~1e-5 of the exact centroid
@@ -58,18 +57,26 @@ def test_memberships_form_a_partition_of_unity():
 
 
 # --- reference Mamdani engine built from scikit-fuzzy ----------------------------------------------------
+# scikit-fuzzy is a test-only dependency (pyproject [test] extra): imported by the tests marked needs("skfuzzy")
 
 
-def _mf(label: str) -> np.ndarray:
-    c = LABELS.index(label) - 3
-    return fuzz.trimf(U, [max(c - 1, -3), c, min(c + 1, 3)])
+@functools.cache
+def membership_functions() -> dict[str, np.ndarray]:
+    """The seven triangular sets on U, built with skfuzzy.trimf."""
+    import skfuzzy as fuzz
 
+    def mf(label: str) -> np.ndarray:
+        c = LABELS.index(label) - 3
+        return fuzz.trimf(U, [max(c - 1, -3), c, min(c + 1, 3)])
 
-MF = {label: _mf(label) for label in LABELS}
+    return {label: mf(label) for label in LABELS}
 
 
 def skfuzzy_reference(e: np.ndarray, ec: np.ndarray) -> np.ndarray:
     """(3, n): min AND, min implication, max aggregation, centroid, on a 0.001 universe (skfuzzy primitives)."""
+    import skfuzzy as fuzz
+
+    MF = membership_functions()
     e = np.clip(np.ravel(e), -3, 3)
     ec = np.clip(np.ravel(ec), -3, 3)
     mu_e = {lab: fuzz.interp_membership(U, MF[lab], e) for lab in LABELS}
@@ -101,6 +108,7 @@ def centroid_rows(mfx: np.ndarray) -> np.ndarray:
 def skfuzzy_control_system():
     from skfuzzy import control as ctrl
 
+    MF = membership_functions()
     e = ctrl.Antecedent(U, "e")
     ec = ctrl.Antecedent(U, "ec")
     outs = [ctrl.Consequent(U, name, defuzzify_method="centroid") for name in ("dkp", "dki", "dkd")]
@@ -115,6 +123,7 @@ def skfuzzy_control_system():
     return ctrl.ControlSystemSimulation(ctrl.ControlSystem(rules))
 
 
+@pytest.mark.needs("skfuzzy")
 def test_exact_against_scikit_fuzzy_over_the_whole_square():
     # 41 x 41 grid covering [-3.5, 3.5]^2: the edges, the peaks, cell interiors and clipped outside inputs
     pts = np.linspace(-3.5, 3.5, 41)
@@ -131,6 +140,7 @@ def test_exact_against_scikit_fuzzy_over_the_whole_square():
     assert np.abs(np.array(tuner.infer(x, y)) - skfuzzy_reference(x, y)).max() < 1e-3
 
 
+@pytest.mark.needs("skfuzzy")
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # inside skfuzzy.control with numpy 2
 def test_reference_engine_matches_the_scikit_fuzzy_control_api():
     sim = skfuzzy_control_system()

@@ -231,7 +231,8 @@ def test_overrides_recheck_cross_field_rules():
 
 
 def test_track_dims_feed_make_track(tmp_path):
-    trajectory = pytest.importorskip("controllers.trajectory")
+    from controllers import trajectory
+
     cfg = config.loads_config('[track]\nname = "square"\n[track.square]\nside_m = 20.0\ncorner_radius_m = 2.0\n')
     track = trajectory.make_track(cfg.track.name, cfg.track.altitude_m, **cfg.track.dims())
     assert track.name == "square"
@@ -250,14 +251,15 @@ def test_safety_section_is_the_safety_config():
 
 
 def test_adapters_to_the_consumers_configs():
-    flight = pytest.importorskip("gcs.flight.flight")
+    from gcs.flight.flight import FlightConfig
+
     cfg = config.loads_config(
         '[track]\nname = "line"\nlaps = 1\n[track.line]\nlength_m = 40.0\n'
         "[streamer]\nrate_hz = 10.0\nlink_budget_b_s = 1500.0\n"
         '[connection]\nurl = "tcp:127.0.0.1:5760"\nretries = 3\n'
     )
     fc = config.to_flight_config(cfg)
-    assert isinstance(fc, flight.FlightConfig)
+    assert isinstance(fc, FlightConfig)
     assert (fc.connect, fc.track, fc.stream_hz, fc.budget_bytes_s) == ("tcp:127.0.0.1:5760", "line", 10.0, 1500.0)
     assert fc.session.retries == 3 and fc.track_dims["length_m"] == 40.0 and fc.safety == cfg.safety
     assert config.command_filter_kwargs(cfg) == {

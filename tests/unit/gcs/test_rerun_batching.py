@@ -11,13 +11,15 @@ import pytest
 from gcs.core.types import BciCommand, Intent, Setpoint, VehicleState
 from gcs.sinks import rerun as viz
 
-rerun_chunk = pytest.importorskip("rerun.chunk")
+pytestmark = pytest.mark.needs("rerun")  # the sink writes with rerun; the tests read back with rerun.chunk
 
 OFFSET_S = 50.0
 
 
 def temporal_rows(path, entity: str) -> list[dict]:
     """Every non-static row of `entity` as a dict of column → value, sorted by session time."""
+    from rerun import chunk as rerun_chunk
+
     reader = rerun_chunk.RrdReader(path)
     rows: list[dict] = []
     for chunk in reader.stream():

@@ -20,14 +20,17 @@ from gcs.core.topic import Topic
 from gcs.core.types import Authority, BciCommand, Intent, Setpoint, VehicleState
 from gcs.flight.safety import SafetyConfig
 from gcs.sinks import rerun as viz
+from tests.support.procs import spawned
 
-rerun_chunk = pytest.importorskip("rerun.chunk")
+pytestmark = pytest.mark.needs("rerun")  # the sink writes with rerun; the tests read back with rerun.chunk
 
 BOOT_OFFSET_S = 100.0  # vehicle clock = session clock + 100 s in the synthetic flight
 
 
 def read_rrd(path: Path) -> tuple[Counter, dict[str, list]]:
     """Rows per entity path and the chunks per entity, via rerun.chunk.RrdReader."""
+    from rerun import chunk as rerun_chunk
+
     reader = rerun_chunk.RrdReader(path)
     assert len(reader.recordings()) == 1
     rows: Counter = Counter()
@@ -215,19 +218,10 @@ def test_unreachable_viewer_never_blocks_the_caller():
 
     Runs in a child process because rerun's own exit handler waits for the unreachable viewer.
     """
-    proc = subprocess.Popen(
+    with spawned(
         [sys.executable, "-c", _UNREACHABLE_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
-    )
-    try:
+    ) as proc:
         line = proc.stdout.readline()
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        proc.stdout.close()
     result = json.loads(line)
     # the worker is still stuck connecting, so the bounded queue dropped the oldest items …
     assert result["dropped"] > 0
@@ -278,6 +272,8 @@ def test_geofence_strips_and_quaternion():
 def test_shipped_blueprint_loads():
     path = viz.BLUEPRINT_PATH
     assert path.exists(), "regenerate with: python -m gcs.sinks.rerun"
+    from rerun import chunk as rerun_chunk
+
     reader = rerun_chunk.RrdReader(path)
     blueprints = reader.blueprints()
     assert len(blueprints) == 1 and blueprints[0].application_id == viz.APPLICATION_ID
@@ -296,6 +292,8 @@ def test_shipped_blueprint_loads():
 
 def test_save_blueprint_round_trip(tmp_path):
     path = viz.save_blueprint(tmp_path / "bp.rbl")
+    from rerun import chunk as rerun_chunk
+
     reader = rerun_chunk.RrdReader(path)
     assert [b.application_id for b in reader.blueprints()] == [viz.APPLICATION_ID]
     assert reader.recordings() == []
@@ -304,11 +302,11 @@ def test_save_blueprint_round_trip(tmp_path):
 def fake_feed(duration_s: float = 4.0):
     """A flight's `FlightFeed`, driven by a synthetic publisher: 50 Hz states, setpoints, tracking errors and
     control steps; the authority switches from brain to assistant half way."""
+    from controllers import trajectory
     from gcs.flight.safety import SafetyEnvelope
     from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, PidGains, TrackingError
     from gcs.vehicle.session import SessionEvent
 
-    trajectory = pytest.importorskip("controllers.trajectory")
     track = trajectory.make_track("line", altitude_m=5.0, length_m=40.0)
     ref_gen = trajectory.ReferenceGenerator(track, speed_m_s=3.0)
     feed = FlightFeed(

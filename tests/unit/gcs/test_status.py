@@ -264,6 +264,7 @@ def test_bad_log_file_is_a_user_error(tmp_path, clean_root):
 def test_flight_task_fills_the_panel_from_the_flight_topics():
     import asyncio
 
+    from controllers import trajectory
     from gcs.core import clock
     from gcs.core.topic import Topic
     from gcs.core.types import Setpoint
@@ -271,7 +272,6 @@ def test_flight_task_fills_the_panel_from_the_flight_topics():
     from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, TrackingError
     from gcs.sinks.status import flight_task
 
-    trajectory = pytest.importorskip("controllers.trajectory")
     track = trajectory.make_track("hover", altitude_m=5.0)
     pos = (0.6, -0.8, -5.5)  # 1 m from the hover point, 0.5 m high
     cmd = BciCommand(t_s=0.5, intent=Intent.FORWARD, confidence=0.66, source="sim")
@@ -346,38 +346,33 @@ def test_real_pty_gets_the_live_panel():
     import pty
     import select
     import struct
-    import subprocess
     import sys
     import termios
 
+    from tests.support.procs import spawned
+
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 120, 0, 0))
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _CHILD], stdin=slave, stdout=slave, stderr=slave, env=_child_env(), close_fds=True
-    )
-    os.close(slave)
     out = b""
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            ready, _, _ = select.select([master], [], [], 0.5)
-            if ready:
-                try:
-                    chunk = os.read(master, 65536)
-                except OSError:  # EIO: the child closed the pty
+        with spawned(  # terminated (if it still runs) and reaped on leaving the block
+            [sys.executable, "-c", _CHILD], stdin=slave, stdout=slave, stderr=slave, env=_child_env(), close_fds=True
+        ) as proc:
+            os.close(slave)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                ready, _, _ = select.select([master], [], [], 0.5)
+                if ready:
+                    try:
+                        chunk = os.read(master, 65536)
+                    except OSError:  # EIO: the child closed the pty
+                        break
+                    if not chunk:
+                        break
+                    out += chunk
+                elif proc.poll() is not None:
                     break
-                if not chunk:
-                    break
-                out += chunk
-            elif proc.poll() is not None:
-                break
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
         os.close(master)
     text = out.decode("utf-8", "replace")
     assert proc.returncode == 0, text
