@@ -117,7 +117,7 @@ class _Peer(asyncio.DatagramProtocol):
         self.rx.robust_parsing = True
         self.msgs: list = []
 
-    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[no-untyped-def]
+    def datagram_received(self, data: bytes, addr) -> None:
         self.msgs.extend(m for m in (self.rx.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
 
 
@@ -143,7 +143,7 @@ async def test_udpin_second_sender_does_not_steal_the_uplink():
             vmav = mavlink.MAVLink(_UdpSink(vtr, ("127.0.0.1", port)), srcSystem=1, srcComponent=1)
             imav = mavlink.MAVLink(_UdpSink(itr, ("127.0.0.1", port)), srcSystem=255, srcComponent=190)
 
-            async def beat(mav, hb, period_s):  # type: ignore[no-untyped-def]
+            async def beat(mav, hb, period_s):
                 while True:
                     mav.send(hb)
                     await asyncio.sleep(period_s)
@@ -190,7 +190,7 @@ async def test_udpin_second_sender_does_not_steal_the_uplink():
 
 
 # ---- 7: loss estimates across long gaps, duplicates apart -----------------------------------------------------------
-def _feed(stats, frames):  # type: ignore[no-untyped-def]
+def _feed(stats, frames):
     for seq, t in frames:
         stats.update(seq % 256, t)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -44,5 +45,5 @@ def test_consecutive_frames_have_increasing_sequence_numbers(autopilot):
     frames = _frames(autopilot, 4.0)
     assert len(frames) > 300 if autopilot == "px4" else len(frames) >= 3, (autopilot, len(frames))
     seqs = [m.get_seq() for m in frames]
-    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), (autopilot, seqs[:20])
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs)), (autopilot, seqs[:20])
     assert len(set(seqs)) == min(256, len(seqs))  # not all 0: wraps through every value

@@ -236,7 +236,7 @@ def test_param_list_complete_stable_read_and_set(autopilot):
             await asyncio.sleep(0.2)
             return table, downloads, by_index, by_name, int_name, new_int, set_reply, stored
 
-    table, downloads, by_index, by_name, int_name, new_int, set_reply, stored = run(scenario(), speedup=VIRTUAL)
+    table, downloads, by_index, by_name, _int_name, new_int, set_reply, stored = run(scenario(), speedup=VIRTUAL)
     n = table.count
     for d in downloads:
         assert sorted(m.param_index for m in d) == list(range(n))

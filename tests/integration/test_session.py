@@ -257,7 +257,7 @@ def test_streamer_rate_yaw_and_stale_hold():
         sent = [m for m in v.of_type("SET_POSITION_TARGET_LOCAL_NED")]
         return sent, t_start, t_dead, streamer
 
-    sent, t_start, t_dead, streamer = run_virtual(scenario)
+    sent, _t_start, _t_dead, streamer = run_virtual(scenario)
     assert 68 <= len(sent) <= 72  # 20 Hz for 3.5 s
     for m in sent:
         assert not m.type_mask & codec.IGNORE_YAW or not m.type_mask & codec.IGNORE_YAW_RATE

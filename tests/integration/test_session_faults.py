@@ -5,6 +5,7 @@ system, a second GCS, a rebooting autopilot."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -100,7 +101,7 @@ def test_command_ack_from_another_component_does_not_answer_our_command():
 
 
 # ---- 2: stream rates lowered by another GCS are restored ----------------------------------------------------------
-def _rate_after_other_gcs(personality: str, lower) -> tuple[float, float, float, int]:  # type: ignore[no-untyped-def]
+def _rate_after_other_gcs(personality: str, lower) -> tuple[float, float, float, int]:
     async def main():
         async with session_on_mock(personality, seed=2, boot_to_armable_s=0.2) as rig:
             link, session = rig.link, rig.session
@@ -224,7 +225,7 @@ def test_reordered_or_duplicated_samples_never_move_time_backwards():
             async with rig.mock():
                 await session.wait_heartbeat(5.0)
                 await asyncio.sleep(2.0)
-                for k in range(10):
+                for _ in range(10):
                     newest = session.state.time_boot_ms
                     twin.send(twin.local_position_ned_encode(newest - 300, 99.0, 99.0, -99.0, 0, 0, 0))
                     twin.send(twin.local_position_ned_encode(newest, 99.0, 99.0, -99.0, 0, 0, 0))
@@ -235,7 +236,7 @@ def test_reordered_or_duplicated_samples_never_move_time_backwards():
                 return boot_ms, getattr(session, "reboots", 0), getattr(session, "stale_samples", 0)
 
     boot_ms, reboots, stale = clock.run(main(), float("inf"))
-    assert len(boot_ms) > 40 and all(b >= a for a, b in zip(boot_ms, boot_ms[1:]))
+    assert len(boot_ms) > 40 and all(b >= a for a, b in itertools.pairwise(boot_ms))
     assert reboots == 0 and stale >= 20
 
 
@@ -261,7 +262,7 @@ def test_wait_ready_needs_a_recent_ekf_status_report():
 
 
 # ---- 5: a downlink hiccup must not end OFFBOARD --------------------------------------------------------------------
-def _downlink_hiccup(grace_s: float, quiet_s: float):  # type: ignore[no-untyped-def]
+def _downlink_hiccup(grace_s: float, quiet_s: float):
 
     async def main():
         async with session_on_mock("px4", seed=7, boot_to_armable_s=0.2, start_mock=False) as rig:
@@ -295,7 +296,7 @@ def _downlink_hiccup(grace_s: float, quiet_s: float):  # type: ignore[no-untyped
 
 
 def test_downlink_hiccup_keeps_offboard_with_grace():
-    modes, lost, sent, mode_after, alt = _downlink_hiccup(grace_s=DOWNLINK_GRACE_S, quiet_s=2.5)
+    modes, lost, _sent, mode_after, alt = _downlink_hiccup(grace_s=DOWNLINK_GRACE_S, quiet_s=2.5)
     assert len(lost) == 1 and lost[0] <= 1.5  # still reported within 1.5 s
     assert set(modes) == {"OFFBOARD"} and mode_after == "OFFBOARD"
     assert abs(alt - 5.0) < 1.0

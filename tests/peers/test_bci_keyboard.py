@@ -87,7 +87,7 @@ async def test_escape_sequence_split_across_reads(pty):
 
 
 async def test_terminal_restored_after_exception(pty):
-    master, slave = pty
+    _master, slave = pty
     before = termios.tcgetattr(slave)
     with pytest.raises(RuntimeError, match="boom"):
         async with KeyboardAdapter(fd=slave):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import subprocess
 import sys
@@ -82,7 +83,7 @@ async def test_string_markers_yield_intents_on_session_clock():
             assert c.source == "lsl" and c.raw_timestamp is not None and math.isfinite(c.clock_offset_s)
             assert abs(c.clock_offset_s) < 0.1  # same machine: tiny correction
             assert now - 2.0 < c.t_s <= now
-        assert all(b.t_s >= a.t_s - 0.01 for a, b in zip(cmds, cmds[1:]))
+        assert all(b.t_s >= a.t_s - 0.01 for a, b in itertools.pairwise(cmds))
         assert adapter.unknown >= 1 and shared.count("dropped", "unknown_label") == adapter.unknown
         assert adapter.connections == 1 and "kind=strings" in adapter.events[0].detail
     finally:

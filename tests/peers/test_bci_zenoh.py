@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import socket
 import subprocess
@@ -73,12 +74,12 @@ async def test_bci_publish_cli_from_replay_reaches_adapter():
             cmds = await collect(zen, len(expected))
             loop = asyncio.get_running_loop()
             now = loop.time()
-        out, err = finish(proc)
+        _out, err = finish(proc)
     assert proc.returncode == 0, err
     assert f"sent {len(expected)} command(s)" in err
     assert [c.intent for c in cmds] == expected
     assert all(c.source == "zenoh" and c.probabilities and now - 15 < c.t_s <= now for c in cmds)
-    assert all(b.raw_timestamp >= a.raw_timestamp for a, b in zip(cmds, cmds[1:]))
+    assert all(b.raw_timestamp >= a.raw_timestamp for a, b in itertools.pairwise(cmds))
     assert zen.malformed == 0
 
 
@@ -133,7 +134,7 @@ async def test_bci_publish_sends_stdin_lines_and_skips_bad_ones():
                 "hover 0.75\n# a comment\njump 0.5\nleft\n"
                 '{"label": "up", "confidence": 0.6, "probabilities": {"up": 0.6, "down": 0.4}}\n'
             )
-            out, err = await asyncio.to_thread(finish, proc, 30, lines)
+            _out, err = await asyncio.to_thread(finish, proc, 30, lines)
             cmds = await collect(zen, 3)
     assert proc.returncode == 0, err
     assert "stdin:3: skipped" in err and "sent 3 command(s)" in err

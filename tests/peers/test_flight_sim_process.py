@@ -27,7 +27,7 @@ SPEEDUP = 10.0
 VENV_BIN = Path(sys.executable).parent
 
 
-def _fly(url: str, **kw):  # type: ignore[no-untyped-def]
+def _fly(url: str, **kw):
     async def main():
         flight = build_flight(FlightConfig(connect=url, heartbeat_timeout_s=60.0, **kw))
         return await flight.run()

@@ -48,7 +48,7 @@ class _CallbackTimer:
     def __enter__(self) -> _CallbackTimer:
         orig, timer = self._orig, self
 
-        def _run(handle):  # type: ignore[no-untyped-def]
+        def _run(handle):
             w0, c0 = time.perf_counter(), time.thread_time()
             v0 = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw
             try:
@@ -66,14 +66,14 @@ class _CallbackTimer:
                     else:
                         timer.preempted += 1
 
-        asyncio.events.Handle._run = _run  # type: ignore[method-assign]
+        asyncio.events.Handle._run = _run  # type: ignore[method-assign]  # timing every callback: patched on purpose
         return self
 
     def __exit__(self, *exc: object) -> None:
-        asyncio.events.Handle._run = self._orig  # type: ignore[method-assign]
+        asyncio.events.Handle._run = self._orig  # type: ignore[method-assign]  # restored on exit
 
 
-def run_debug(coro_fn, speedup: float = math.inf):  # type: ignore[no-untyped-def]
+def run_debug(coro_fn, speedup: float = math.inf):
     """`coro_fn()` on `clock.make_loop(speedup)` with debug on and slow_callback_duration = 50 ms of wall time
     (in loop seconds that is 0.05 x speedup on a scaled loop). Asserts that asyncio warned about nothing and
     that no callback held the loop (see the module docstring for how OS preemption is told apart)."""

@@ -45,7 +45,7 @@ class GcsPeer:
         self._hb_task: asyncio.Task | None = None
 
     @classmethod
-    def on_loopback(cls, end: LoopbackEnd, **kw) -> GcsPeer:  # type: ignore[no-untyped-def]
+    def on_loopback(cls, end: LoopbackEnd, **kw) -> GcsPeer:
         """A peer sending on `end` and receiving everything `end` receives."""
         peer = cls(end.send, **kw)
         end.set_receiver(peer.feed)
@@ -62,10 +62,10 @@ class GcsPeer:
                 if not fut.done() and pred(msg):
                     fut.set_result(msg)
 
-    def send(self, msg) -> None:  # type: ignore[no-untyped-def]
+    def send(self, msg) -> None:
         self._send_bytes(msg.pack(self.mav))
 
-    async def wait(self, mtype: str, pred=None, timeout: float = 5.0):  # type: ignore[no-untyped-def]
+    async def wait(self, mtype: str, pred=None, timeout: float = 5.0):
         """The next `mtype` message (satisfying `pred`) within `timeout` loop seconds."""
         fut = asyncio.get_running_loop().create_future()
         entry = (lambda m: m.get_type() == mtype and (pred is None or pred(m)), fut)
@@ -79,7 +79,7 @@ class GcsPeer:
         self,
         cmd: int,
         *params: float,
-        timeout: float = 1.0,  # type: ignore[no-untyped-def]
+        timeout: float = 1.0,
         target=(1, 1),
     ):
         """COMMAND_LONG `cmd` (params padded to 7); its COMMAND_ACK, or TimeoutError."""
@@ -92,7 +92,7 @@ class GcsPeer:
     def start_heartbeat(self) -> None:
         """A 1 Hz GCS heartbeat until `stop()`."""
 
-        async def beat():  # type: ignore[no-untyped-def]
+        async def beat():
             while True:
                 self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
                 await asyncio.sleep(1.0)
@@ -114,7 +114,7 @@ class GcsPeer:
         self,
         type_mask: int,
         pos=(0.0, 0.0, 0.0),
-        vel=(0.0, 0.0, 0.0),  # type: ignore[no-untyped-def]
+        vel=(0.0, 0.0, 0.0),
         yaw=0.0,
         frame=1,
         target=(1, 1),

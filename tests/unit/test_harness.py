@@ -11,7 +11,7 @@ import pytest
 from tests.support.harness import run_debug
 
 
-def _blocks_with_sleep():  # type: ignore[no-untyped-def]
+def _blocks_with_sleep():
     async def main() -> None:
         await asyncio.sleep(0.01)
         time.sleep(0.08)  # a blocking call inside a task step
@@ -20,7 +20,7 @@ def _blocks_with_sleep():  # type: ignore[no-untyped-def]
     return main
 
 
-def _burns_cpu():  # type: ignore[no-untyped-def]
+def _burns_cpu():
     async def main() -> None:
         await asyncio.sleep(0.01)
         end = time.thread_time() + 0.08
@@ -32,13 +32,13 @@ def _burns_cpu():  # type: ignore[no-untyped-def]
 
 @pytest.mark.parametrize("speedup", [math.inf, 1.0, 10.0])
 @pytest.mark.parametrize("make", [_blocks_with_sleep, _burns_cpu])
-def test_a_callback_holding_the_loop_fails_the_run(make, speedup):  # type: ignore[no-untyped-def]
+def test_a_callback_holding_the_loop_fails_the_run(make, speedup):
     with pytest.raises(AssertionError, match="held the loop"):
         run_debug(make(), speedup=speedup)
 
 
 @pytest.mark.parametrize("speedup", [math.inf, 10.0])
-def test_short_callbacks_pass(speedup):  # type: ignore[no-untyped-def]
+def test_short_callbacks_pass(speedup):
     async def main() -> int:
         for _ in range(20):
             await asyncio.sleep(0.01)

@@ -59,7 +59,7 @@ class _Recording:
     def __init__(self) -> None:
         self.calls: list[tuple[str, float, float]] = []  # (task name, t_s, dt_s)
 
-    def step(self, t_s: float, dt_s: float, state: VehicleState, ref) -> ControlStep:  # type: ignore[no-untyped-def]
+    def step(self, t_s: float, dt_s: float, state: VehicleState, ref) -> ControlStep:
         self.calls.append((asyncio.current_task().get_name(), t_s, dt_s))
         return ControlStep(t_s, Setpoint(t_s=t_s, vel_ned_m_s=(1.0, 0.0, 0.0)))
 
@@ -67,7 +67,7 @@ class _Recording:
         pass
 
 
-def _feed(track) -> FlightFeed:  # type: ignore[no-untyped-def]
+def _feed(track) -> FlightFeed:
     env = SafetyEnvelope()
     return FlightFeed(
         FlightInfo("test", track, 1, SafetyConfig(), env.fence_margin_m),
@@ -83,7 +83,7 @@ def _feed(track) -> FlightFeed:  # type: ignore[no-untyped-def]
     )
 
 
-def _task(controller) -> tuple[ControlTask, _Session, _Streamer, FlightFeed]:  # type: ignore[no-untyped-def]
+def _task(controller) -> tuple[ControlTask, _Session, _Streamer, FlightFeed]:
     track = make_track("line", altitude_m=5.0)
     session, streamer, feed = _Session(), _Streamer(), _feed(track)
     task = ControlTask(
@@ -133,7 +133,7 @@ def test_a_wake_steps_at_once_from_the_control_task_and_time_adds_up():
 
 def test_wake_ups_before_a_sample_and_the_floor():
     law = _Recording()
-    control, session, streamer, _ = _task(law)
+    control, session, _streamer, _ = _task(law)
 
     async def main() -> None:
         run = asyncio.create_task(control.run(), name="control")
@@ -193,7 +193,7 @@ def test_the_bci_pump_never_steps_the_law():
     stepped_by: set[str] = set()
     lock = threading.Lock()
 
-    async def main():  # type: ignore[no-untyped-def]
+    async def main():
         a, b = loopback_pair()
         config = FlightConfig(
             connect=a,
@@ -214,7 +214,7 @@ def test_the_bci_pump_never_steps_the_law():
             controller = flight.control.controller
             step0 = controller.step
 
-            def step(*args):  # type: ignore[no-untyped-def]
+            def step(*args):
                 with lock:
                     stepped_by.add(asyncio.current_task().get_name())
                 return step0(*args)

@@ -63,7 +63,7 @@ def fly_synthetic(sink: viz.RerunSink, duration_s: float = 20.0) -> dict[str, in
         sink.log_state(
             VehicleState(
                 t_s=t,
-                time_boot_ms=int(round((t + BOOT_OFFSET_S) * 1000)),
+                time_boot_ms=round((t + BOOT_OFFSET_S) * 1000),
                 pos_ned_m=pos,
                 vel_ned_m_s=vel,
                 yaw_rad=ang + math.pi / 2,
@@ -101,7 +101,7 @@ def test_synthetic_flight_saved_and_read_back(tmp_path):
         counts = fly_synthetic(sink)
     assert sink.errors == {}
     assert sink.dropped == 0
-    rows, chunks = read_rrd(path)
+    rows, _chunks = read_rrd(path)
 
     # the static scene
     for entity in (

@@ -107,7 +107,7 @@ def test_a_far_position_setpoint_is_pulled_to_within_one_second_of_flight():
     cfg = SafetyConfig(max_speed_xy_m_s=5.0, max_speed_up_m_s=2.0, max_speed_down_m_s=1.0, max_lead_s=1.0)
     env = SafetyEnvelope(cfg)
     out = env.apply(Setpoint(t_s=0.0, pos_ned_m=(-150.0, 20.0, -5.0), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
-    n, e, d = out.pos_ned_m
+    n, e, _d = out.pos_ned_m
     assert math.hypot(n, e) == pytest.approx(5.0)
     assert math.atan2(e, n) == pytest.approx(math.atan2(20.0, -150.0))  # same direction, shorter
     assert env.clamps["position_lead"] == 1

@@ -147,7 +147,7 @@ def test_update_is_cheap_and_thread_safe():
         try:
             for i in range(2000):
                 view.update(t_s=float(i), cross_track_m=i * 0.001)
-        except BaseException as exc:  # pragma: no cover - would fail the assert below
+        except BaseException as exc:  # noqa: BLE001 - any error in a writer fails the assert below  # pragma: no cover
             errors.append(exc)
 
     with view:

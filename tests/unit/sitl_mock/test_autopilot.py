@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot import MockAutopilot, px4_custom_mode
@@ -51,7 +53,7 @@ class Flight:
 
     def run(self, secs: float, until=None) -> bool:
         """Fly `secs` seconds (or until `until()` is true: returns whether it became true)."""
-        for _ in range(int(round(secs / self.sim.dt_s))):
+        for _ in range(round(secs / self.sim.dt_s)):
             for h in self.hooks:
                 h(self.sim.t_s)
             self.ap.tick(self.sim.t_s)
@@ -97,7 +99,7 @@ class Flight:
         def stop() -> None:
             state["on"] = False
 
-        stop.state = state  # type: ignore[attr-defined]
+        stop.state = state  # type: ignore[attr-defined]  # a function attribute: the tests read the hook's schedule
         return stop
 
     def px4_takeoff(self) -> None:
@@ -556,7 +558,7 @@ def test_px4_gcs_loss_failsafe_when_enabled_and_off_by_default():
     for act, expect in ((0, None), (2, "AUTO.RTL")):
         f = Flight("px4", NAV_DLL_ACT=act, COM_DL_LOSS_T=5, COM_FAIL_ACT_T=0, RTL_RETURN_ALT=5, RTL_DESCEND_ALT=3)
         hb = {"on": True}
-        f.hooks.append(lambda t: f.ap.gcs_heartbeat(255, t) if hb["on"] and abs(t % 1.0) < 1e-6 else None)
+        f.hooks.append(lambda t, f=f, hb=hb: f.ap.gcs_heartbeat(255, t) if hb["on"] and abs(t % 1.0) < 1e-6 else None)
         f.px4_takeoff()
         hb["on"] = False
         f.run(4.5)
@@ -700,9 +702,6 @@ def test_ardupilot_arming_refused_in_modes_that_cannot_arm():
 
 
 # --------------------------------------------------------------------------------------------- robustness
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st
-
 _weird = st.sampled_from([0.0, 1.0, -1.0, 2.5, 21196.0, 1e9, -1e9, NAN, math.inf, -math.inf, 3.4e38, 6.0, 4.0])
 _floats = st.one_of(_weird, st.floats(-1e4, 1e4, allow_nan=False))
 _commands = st.sampled_from([400, 22, 21, 20, 17, 176, 178, 179, 185, 192, 300, 34, 115, 31337])

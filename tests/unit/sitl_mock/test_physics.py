@@ -537,7 +537,7 @@ def test_bad_inputs_rejected():
     with pytest.raises(ValueError):
         sim.set_wind((0.0, 0.0, 0.0), -1.0)
     with pytest.raises(TypeError):
-        sim.set_target((1.0, 2.0, 3.0))  # type: ignore[arg-type]
+        sim.set_target((1.0, 2.0, 3.0))  # type: ignore[arg-type]  # a tuple, not a Target: the point of the test
 
 
 def test_setting_the_target_every_step_is_the_same_as_once():
