@@ -36,7 +36,7 @@ from gcs.core import clock
 from gcs.flight.topics import FlightFeed
 from tests.support.mock import mock_link
 from tests.support.ports import free_port
-from tests.support.procs import end, finish
+from tests.support.procs import Processes, end, finish
 
 ROOT = Path(__file__).resolve().parents[2]
 VIRTUAL = float("inf")
@@ -330,10 +330,12 @@ OUTLET_SCRIPT = textwrap.dedent("""
 
 class Outlet:
     """A pylsl outlet in its own process playing `schedule` [(label, session seconds)] once told "go".
-    `stop()` kills it (the stream vanishes, it is not closed), reaps it and closes its pipes."""
+    `stop()` kills it (the stream vanishes, it is not closed), reaps it and closes its pipes; `processes` (the
+    fixture) ends it at the latest at teardown, also one a thread started late."""
 
     def __init__(
         self,
+        processes: Processes,
         kind: str,
         name: str,
         sid: str,
@@ -343,7 +345,7 @@ class Outlet:
         wait: bool = True,
     ) -> None:
         sched = ",".join(f"{lab}:{dur / speedup:.3f}" for lab, dur in schedule)
-        self.proc = subprocess.Popen(
+        self.proc = processes.popen(
             [
                 sys.executable,
                 "-c",
@@ -385,10 +387,11 @@ def lsl_names() -> tuple[str, str]:
     return f"bp-e2e-{tag}", f"bp-e2e-sid-{tag}"
 
 
+@pytest.mark.needs("lsl")
 @pytest.mark.parametrize("kind", ["markers", "probs"])
-def test_brain_flight_from_a_pylsl_outlet_in_another_process(kind):
+def test_brain_flight_from_a_pylsl_outlet_in_another_process(kind, processes):
     name, sid = lsl_names()
-    outlet = Outlet(kind, name, sid, [("forward", 8.0), ("right", 8.0)], LIVE_SPEEDUP)
+    outlet = Outlet(processes, kind, name, sid, [("forward", 8.0), ("right", 8.0)], LIVE_SPEEDUP)
     wall = time.perf_counter()
     try:
         run = run_flight(
@@ -418,16 +421,17 @@ def test_brain_flight_from_a_pylsl_outlet_in_another_process(kind):
     print(f"lsl {kind} brain: {figures}, {received} commands, wall {wall:.1f} s")
 
 
-def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_restores_it(caplog):
+@pytest.mark.needs("lsl")
+def test_killing_the_lsl_outlet_hands_control_to_the_assistant_and_restarting_restores_it(caplog, processes):
     """Shared control on the runway from a marker outlet sending 'forward' (along the first straight)."""
     name, sid = lsl_names()
     speedup = LIVE_SPEEDUP
-    outlet = Outlet("markers", name, sid, [("forward", 600.0)], speedup)
+    outlet = Outlet(processes, "markers", name, sid, [("forward", 600.0)], speedup)
     events: dict[str, float] = {}
     outlets = [outlet]
 
     def restart() -> None:
-        outlets.append(Outlet("markers", name, sid, [("forward", 600.0)], speedup, wait=False))
+        outlets.append(Outlet(processes, "markers", name, sid, [("forward", 600.0)], speedup, wait=False))
 
     def on_sample(s: Sample) -> None:
         if s.phase != "track":
@@ -595,6 +599,7 @@ def _vehicle_config(tmp_path: Path, name: str) -> Path:
     return path
 
 
+@pytest.mark.needs("zenoh")
 def test_brain_flight_from_zenoh_published_by_another_process(tmp_path, processes, tcp_port):
     endpoint = f"tcp/127.0.0.1:{tcp_port}"
     key = f"brainpilot/e2e/{uuid.uuid4().hex[:8]}"
