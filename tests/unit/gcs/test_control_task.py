@@ -185,44 +185,44 @@ def test_the_bci_pump_never_steps_the_law():
     """A shared-control flight on the mock: every controller step runs in the control task."""
     from bci_adapters.sim import SimOperatorAdapter
     from bci_adapters.sim_operator import OperatorConfig
-    from gcs.core.loopback import loopback_pair
-    from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
-    from gcs.flight.flight import FlightConfig
-    from sitl_mock.runner import MockVehicle
+    from gcs.flight.build import BciSpec, SharedControlSpec
+    from tests.support.mock import fly_on_mock
 
     stepped_by: set[str] = set()
     lock = threading.Lock()
+    operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
+    config = {
+        "track": "line",
+        "track_dims": {"length_m": 40.0},
+        "speed_m_s": 3.0,
+        "control": "shared",
+        "heartbeat_timeout_s": 10.0,
+        "ready_timeout_s": 60.0,
+    }
 
-    async def main():
-        a, b = loopback_pair()
-        config = FlightConfig(
-            connect=a,
-            track="line",
-            track_dims={"length_m": 40.0},
-            speed_m_s=3.0,
-            control="shared",
-            heartbeat_timeout_s=10.0,
-            ready_timeout_s=60.0,
-        )
-        operator = OperatorConfig(accuracy=0.9, period_s=0.5, latency_s=0.2, seed=3)
-        async with MockVehicle("px4", [b], seed=1, boot_to_armable_s=0.5):
-            flight = build_flight(
-                config,
-                SharedControlSpec(ControlMode.SHARED),
-                bci=BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx)),
-            )
-            controller = flight.control.controller
-            step0 = controller.step
+    async def count_steppers(flight, vehicle):  # runs before the track phase creates the control task
+        controller = flight.control.controller
+        step0 = controller.step
 
-            def step(*args):
-                with lock:
-                    stepped_by.add(asyncio.current_task().get_name())
-                return step0(*args)
+        def step(*args):
+            with lock:
+                stepped_by.add(asyncio.current_task().get_name())
+            return step0(*args)
 
-            controller.step = step
-            return await flight.run(), flight
+        controller.step = step
 
-    result, flight = clock.run(main(), float("inf"))
+    result, flight, _ = clock.run(
+        fly_on_mock(
+            config,
+            "px4",
+            1,
+            control=SharedControlSpec(ControlMode.SHARED),
+            bci=BciSpec(adapter=lambda ctx: SimOperatorAdapter(operator, ctx)),
+            during=count_steppers,
+            boot_to_armable_s=0.5,
+        ),
+        float("inf"),
+    )
     assert result.completed, result.exit_reason
     assert stepped_by == {"control"}
     assert flight.control.wake_steps >= 1 and flight.streamer.immediate_sends >= 1

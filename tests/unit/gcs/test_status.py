@@ -9,14 +9,21 @@ import math
 import re
 import threading
 import time
+from typing import Any
 
 import pytest
-from rich.console import Console
 
 from gcs.app import logsetup
 from gcs.core.errors import UserError
 from gcs.core.types import Authority, BciCommand, Intent, VehicleState
 from gcs.sinks.status import StatusView
+
+
+def Console(**kwargs: Any) -> Any:
+    from rich.console import Console as RichConsole
+
+    return RichConsole(**kwargs)
+
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
@@ -44,11 +51,12 @@ def feed(view: StatusView) -> None:
     view.update(t_s=12.0, cross_track_m=0.314, fence_margin_m=287.7, lap=1, laps=2, phase="track")
 
 
-def terminal(width: int = 120) -> tuple[Console, io.StringIO]:
+def terminal(width: int = 120) -> tuple[Any, io.StringIO]:
     buf = io.StringIO()
     return Console(file=buf, force_terminal=True, width=width, color_system="standard"), buf
 
 
+@pytest.mark.needs("rich")
 def test_panel_on_a_terminal_shows_every_field():
     console, buf = terminal()
     with StatusView(console=console, title="brainpilot fly") as view:
@@ -74,6 +82,7 @@ def test_panel_on_a_terminal_shows_every_field():
     assert view.errors == 0
 
 
+@pytest.mark.needs("rich")
 def test_link_loss_is_flagged():
     console, buf = terminal()
     with StatusView(console=console) as view:
@@ -82,6 +91,7 @@ def test_link_loss_is_flagged():
     assert "LOST 4.2 s" in ANSI.sub("", buf.getvalue())
 
 
+@pytest.mark.needs("rich")
 def test_missing_fields_show_dashes_not_errors():
     console, buf = terminal()
     with StatusView(console=console) as view:
@@ -94,6 +104,7 @@ def test_missing_fields_show_dashes_not_errors():
     assert view.errors == 0
 
 
+@pytest.mark.needs("rich")
 def test_bci_age_follows_the_session_clock():
     view = StatusView(console=terminal()[0])
     view.update_bci(BciCommand(t_s=10.0, intent=Intent.UP, confidence=0.9, source="sim"))
@@ -101,6 +112,7 @@ def test_bci_age_follows_the_session_clock():
     assert "up (0.90) 3.5 s ago" in view.line()
 
 
+@pytest.mark.needs("rich")
 def test_plain_lines_when_not_a_terminal():
     buf = io.StringIO()
     console = Console(file=buf, force_terminal=False, width=200)
@@ -128,6 +140,7 @@ def test_plain_lines_when_not_a_terminal():
         assert needle in last, (needle, last)
 
 
+@pytest.mark.needs("rich")
 def test_plain_lines_are_periodic_not_per_update():
     buf = io.StringIO()
     view = StatusView(console=Console(file=buf, force_terminal=False, width=200), plain_period_s=60.0)
@@ -138,6 +151,7 @@ def test_plain_lines_are_periodic_not_per_update():
     assert view.lines_printed == 1
 
 
+@pytest.mark.needs("rich")
 def test_update_is_cheap_and_thread_safe():
     console, _ = terminal()
     view = StatusView(console=console, refresh_hz=4)
@@ -162,6 +176,7 @@ def test_update_is_cheap_and_thread_safe():
     assert view.snapshot()["t_s"] == 1999.0
 
 
+@pytest.mark.needs("rich")
 def test_progress_bars_tty_and_plain():
     console, buf = terminal()
     with StatusView(console=console, show_panel=False) as view:
@@ -180,6 +195,7 @@ def test_progress_bars_tty_and_plain():
     assert "demo: 3/3 (100%)" in pbuf.getvalue() and task.finished
 
 
+@pytest.mark.needs("rich")
 def test_refresh_rate_is_capped_at_4_hz():
     view = StatusView(console=terminal()[0], refresh_hz=50)
     assert view.refresh_hz == 4.0
@@ -243,6 +259,7 @@ def test_setup_logging_console_and_file(tmp_path, clean_root, capsys):
     assert capsys.readouterr().err.count("once") == 1
 
 
+@pytest.mark.needs("rich")
 def test_setup_logging_through_a_live_console(clean_root):
     console, buf = terminal()
     logsetup.setup_logging(parse([]), console=console)
@@ -261,6 +278,7 @@ def test_bad_log_file_is_a_user_error(tmp_path, clean_root):
         logsetup.setup_logging(parse(["--log-file", str(blocker / "x.log")]))
 
 
+@pytest.mark.needs("rich")
 def test_flight_task_fills_the_panel_from_the_flight_topics():
     import asyncio
 
