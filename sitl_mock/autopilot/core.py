@@ -31,9 +31,7 @@ from sitl_mock.autopilot.personality_px4 import Px4Personality
 from sitl_mock.autopilot.shared import (
     ACCEPTED,
     ALWAYS_HEALTHY,
-    AX,
-    AY,
-    AZ,
+    AXIS_BITS,
     ESTIMATOR_ALL_OK,
     ESTIMATOR_INIT,
     LOGIC_HZ,
@@ -41,16 +39,10 @@ from sitl_mock.autopilot.shared import (
     SENSORS_PRESENT,
     SEV_CRITICAL,
     SEV_INFO,
-    VX,
-    VY,
-    VZ,
     YAW,
     YAW_RATE,
     Heartbeat,
     PositionTargetEcho,
-    X,
-    Y,
-    Z,
     fin,
     nan3,
 )
@@ -581,11 +573,7 @@ class MockAutopilot:
             self._echo = None
             return
         mask = 0
-        for vec, bs in (
-            (target.pos_ned_m, (X, Y, Z)),
-            (target.vel_ned_m_s, (VX, VY, VZ)),
-            (target.acc_ned_m_s2, (AX, AY, AZ)),
-        ):
+        for vec, bs in zip((target.pos_ned_m, target.vel_ned_m_s, target.acc_ned_m_s2), AXIS_BITS):
             for v, b in zip(vec, bs):
                 if math.isnan(v):
                     mask |= b

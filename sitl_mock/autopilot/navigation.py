@@ -212,6 +212,13 @@ class Navigator:
         acc_rad = self.ap.firmware.takeoff_acceptance_m()
         return abs(to.z_ref - to.z_goal) < 1e-3 and abs(st.pos_ned_m[2] - to.z_goal) < acc_rad
 
+    def finish_takeoff(self, st) -> Takeoff | None:
+        """End the running takeoff if it is done and return it (the personality then holds at its goal), else None."""
+        if not self.takeoff_done(st):
+            return None
+        to, self.takeoff = self.takeoff, None
+        return to
+
     def hold_at(self, to: Takeoff) -> None:
         """Hold at a finished takeoff's goal, facing its heading."""
         self.hold_pos = (to.xy[0], to.xy[1], to.z_goal)

@@ -17,6 +17,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
+from pymavlink.dialects.v20 import ardupilotmega as M
+
 from sitl_mock.autopilot.navigation import RtlProfile
 from sitl_mock.autopilot.shared import FailsafeReason, Heartbeat
 from sitl_mock.control import Limits, Target
@@ -65,6 +67,10 @@ class FirmwarePersonality(ABC):
 
     def __init__(self, ap: MockAutopilot, options: PersonalityOptions) -> None:
         self.ap = ap
+
+    def _p(self, name: str) -> float:
+        """The parameter `name`'s value now."""
+        return self.ap.params.get(name)
 
     # ---------------------------------------------------------------------------------------- modes
     @abstractmethod
@@ -229,9 +235,35 @@ class FirmwarePersonality(ABC):
         """Report a setpoint with invalid values; False."""
 
     # ------------------------------------------------------------------------------------ commands
-    @abstractmethod
     def command_handlers(self) -> dict[int, CommandHandler]:
-        """The commands handled differently (or only) by this firmware."""
+        """The commands handled differently (or only) by this firmware: the four each answers its own way,
+        then `extra_command_handlers`."""
+        return {
+            M.MAV_CMD_NAV_TAKEOFF: self.cmd_takeoff,
+            M.MAV_CMD_NAV_LAND: self.cmd_land,
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self.cmd_return,
+            M.MAV_CMD_MISSION_START: self.cmd_mission_start,
+            **self.extra_command_handlers(),
+        }
+
+    def extra_command_handlers(self) -> dict[int, CommandHandler]:
+        """The commands only this firmware knows."""
+        return {}
+
+    @abstractmethod
+    def cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+        """NAV_TAKEOFF (param4 yaw deg, param7 altitude m AMSL)."""
+
+    @abstractmethod
+    def cmd_land(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int: ...
+
+    @abstractmethod
+    def cmd_return(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+        """NAV_RETURN_TO_LAUNCH."""
+
+    @abstractmethod
+    def cmd_mission_start(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+        """MISSION_START (the mock flies no missions)."""
 
     def on_bad_arm_param(self, p1: float) -> None:  # noqa: B027 - optional hook, no-op by default
         """ARM_DISARM with a param1 other than 0 / 1 (answered UNSUPPORTED)."""

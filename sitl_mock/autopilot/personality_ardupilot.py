@@ -92,9 +92,6 @@ class ArduCopterPersonality(FirmwarePersonality):
         self.guided = ArduGuided(ap)
         self.takeoff_started = False  # land_complete cleared by a takeoff
 
-    def _p(self, name: str) -> float:
-        return self.ap.params.get(name)
-
     # ---------------------------------------------------------------------------------------- modes
     def custom_mode(self, mode: str) -> int:
         return AP_MODES[mode]
@@ -172,9 +169,8 @@ class ArduCopterPersonality(FirmwarePersonality):
         mode = ap.mode
         if nav.takeoff is not None and (mode in USER_TAKEOFF or mode == _A.ALT_HOLD):
             tgt = nav.takeoff_target(dt, st)
-            if nav.takeoff_done(st):
-                to = nav.takeoff
-                nav.takeoff = None
+            to = nav.finish_takeoff(st)
+            if to is not None:
                 nav.hold_at(to)
                 self.guided.hold(nav.hold_pos, to.yaw, now_s)  # type: ignore[arg-type]  # hold_at() just set hold_pos
                 ap.event("takeoff complete")
@@ -375,17 +371,13 @@ class ArduCopterPersonality(FirmwarePersonality):
         return False
 
     # ------------------------------------------------------------------------------------ commands
-    def command_handlers(self) -> dict[int, CommandHandler]:
+    def extra_command_handlers(self) -> dict[int, CommandHandler]:
         return {
-            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            M.MAV_CMD_NAV_LAND: self._cmd_land,
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return,
-            M.MAV_CMD_MISSION_START: self._cmd_mission_start,
             M.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable,
             M.MAV_CMD_CONDITION_YAW: self.guided.condition_yaw,
         }
 
-    def _cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         """Mode::do_user_takeoff: armed, landed, a mode with user takeoff, target above us."""
         ap = self.ap
         flags, alt = p[2], p[6]
@@ -406,13 +398,13 @@ class ArduCopterPersonality(FirmwarePersonality):
         self.takeoff_started = True
         return ACCEPTED
 
-    def _cmd_land(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_land(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         return self.ap.request_mode(_A.LAND, now_s, "NAV_LAND")
 
-    def _cmd_return(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_return(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         return self.ap.request_mode(_A.RTL, now_s, "NAV_RETURN_TO_LAUNCH")
 
-    def _cmd_mission_start(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_mission_start(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         return FAILED
 
     def _cmd_fence_enable(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:

@@ -18,7 +18,7 @@ from typing import ClassVar
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.navigation import RtlProfile
-from sitl_mock.autopilot.personality import CommandHandler, FirmwarePersonality, PersonalityOptions
+from sitl_mock.autopilot.personality import FirmwarePersonality, PersonalityOptions
 from sitl_mock.autopilot.px4_modes import (
     BY_PAIR,
     FLOWN,
@@ -85,9 +85,6 @@ class Px4Personality(FirmwarePersonality):
         self.fs_mode: Px4Mode | None = None  # nav state forced by a failsafe
         self.fs_pending: tuple[Px4Mode, float] | None = None  # (action mode, at_s) after COM_FAIL_ACT_T
         self.pending_takeoff: tuple[float, float] | None = None  # (z goal, yaw) of an accepted NAV_TAKEOFF
-
-    def _p(self, name: str) -> float:
-        return self.ap.params.get(name)
 
     # ---------------------------------------------------------------------------------------- modes
     def custom_mode(self, mode: str) -> int:
@@ -201,9 +198,8 @@ class Px4Personality(FirmwarePersonality):
         mode = ap.mode
         if mode == _P.AUTO_TAKEOFF and nav.takeoff is not None:
             tgt = nav.takeoff_target(dt, st)
-            if nav.takeoff_done(st):
-                to = nav.takeoff
-                nav.takeoff = None
+            to = nav.finish_takeoff(st)
+            if to is not None:
                 # COM_TAKEOFF_ACT 1 (Mission) needs a mission: without one PX4 holds, as with 0
                 ap.set_mode_now(_P.AUTO_LOITER, now_s, "takeoff complete", user=True)
                 nav.hold_at(to)
@@ -431,18 +427,10 @@ class Px4Personality(FirmwarePersonality):
         return self.offboard.invalid(what)
 
     # ------------------------------------------------------------------------------------ commands
-    def command_handlers(self) -> dict[int, CommandHandler]:
-        return {
-            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            M.MAV_CMD_NAV_LAND: self._cmd_land,
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return,
-            M.MAV_CMD_MISSION_START: self._cmd_mission_start,
-        }
-
     def on_bad_arm_param(self, p1: float) -> None:
         self.ap.text(SEV_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
 
-    def _cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_takeoff(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         ap = self.ap
         yaw_deg, alt = p[3], p[6]
         st = ap.state()
@@ -468,7 +456,7 @@ class Px4Personality(FirmwarePersonality):
             ap.failsafes.clear("takeoff")
         return ACCEPTED
 
-    def _cmd_land(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_land(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         r = self.ap.request_mode(_P.AUTO_LAND, now_s, "NAV_LAND")
         if r == ACCEPTED:
             self.ap.text(SEV_INFO, "Landing at current position")
@@ -476,7 +464,7 @@ class Px4Personality(FirmwarePersonality):
             self.ap.text(SEV_CRITICAL, "Landing denied! Please land manually")
         return r
 
-    def _cmd_return(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_return(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         r = self.ap.request_mode(_P.AUTO_RTL, now_s, "NAV_RETURN_TO_LAUNCH")
         self.ap.text(
             SEV_INFO if r == ACCEPTED else SEV_CRITICAL,
@@ -484,7 +472,7 @@ class Px4Personality(FirmwarePersonality):
         )
         return r
 
-    def _cmd_mission_start(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
+    def cmd_mission_start(self, frame: int | None, p: tuple[float, ...], now_s: float) -> int:
         self.ap.text(SEV_CRITICAL, "Mission start denied! No valid mission")
         return DENIED
 

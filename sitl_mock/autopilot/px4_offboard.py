@@ -18,25 +18,17 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.autopilot.px4_modes import HUMAN, Px4Mode
 from sitl_mock.autopilot.shared import (
-    AX,
-    AY,
-    AZ,
+    AXIS_BITS,
     FORCE,
     NAN,
     SEV_CRITICAL,
     SEV_INFO,
-    VX,
-    VY,
-    VZ,
     YAW,
     YAW_RATE,
     ExternalSetpoint,
     FailsafeReason,
     SetpointKind,
     Vec3,
-    X,
-    Y,
-    Z,
 )
 from sitl_mock.control import Target
 
@@ -118,8 +110,7 @@ class Px4Offboard:
         if mask & FORCE:
             ap.text(SEV_CRITICAL, "SET_POSITION_TARGET_LOCAL_NED force setpoint not supported")
             return False
-        bits = ((X, Y, Z), (VX, VY, VZ), (AX, AY, AZ))
-        vals = [[NAN if mask & b else float(v) for v, b in zip(vec, bs)] for vec, bs in zip((pos, vel, acc), bits)]
+        vals = [[NAN if mask & b else float(v) for v, b in zip(vec, bs)] for vec, bs in zip((pos, vel, acc), AXIS_BITS)]
         yaw_v = NAN if mask & YAW else float(yaw)
         yaw_rate_v = NAN if mask & YAW_RATE else float(yaw_rate)
         if (
