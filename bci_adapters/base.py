@@ -25,6 +25,8 @@ from typing import Any, Protocol, Self
 
 from gcs.core.types import BciCommand, VehicleState
 
+from .hygiene import DROPPED, CommandLog
+
 
 @dataclass
 class AdapterContext:
@@ -57,6 +59,19 @@ async def drain(queue: asyncio.Queue[BciCommand | None]) -> AsyncIterator[BciCom
         if cmd is None:
             return
         yield cmd
+
+
+def put_dropping_oldest(
+    queue: asyncio.Queue[BciCommand | None], cmd: BciCommand, log: CommandLog, now_s: float
+) -> bool:
+    """Put `cmd` on a thread-edge adapter's bounded `queue`; when it is full, drop the oldest first and `log` it
+    (dropped, queue_overflow, with `cmd`'s source and label). True if one was dropped."""
+    full = queue.full()
+    if full:
+        queue.get_nowait()
+        log.record(now_s, DROPPED, "queue_overflow", source=cmd.source, label=cmd.label)
+    queue.put_nowait(cmd)
+    return full
 
 
 def parse_kv(

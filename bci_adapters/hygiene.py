@@ -93,6 +93,26 @@ class CommandLog:
         level = logging.DEBUG if action in (RECEIVED, ACCEPTED) else logging.INFO
         log.log(level, "bci %s %s: %s %s %s", action, reason, source, label or entry.intent, detail)
 
+    def record_command(self, t_s: float, action: str, reason: str, cmd: BciCommand, detail: str = "") -> None:
+        """`record` an event about `cmd`, with its source, label, intent and confidence."""
+        self.record(
+            t_s,
+            action,
+            reason,
+            source=cmd.source,
+            label=cmd.label,
+            intent=cmd.intent,
+            confidence=cmd.confidence,
+            detail=detail,
+        )
+
+    def drop_sample(
+        self, t_s: float, reason: str, *, source: str, label: str, confidence: float = float("nan"), detail: str = ""
+    ) -> None:
+        """A sample that never became a `BciCommand`: `record` it received, then dropped for `reason`."""
+        self.record(t_s, RECEIVED, "sample", source=source, label=label)
+        self.record(t_s, DROPPED, reason, source=source, label=label, confidence=confidence, detail=detail)
+
     def count(self, action: str, reason: str | None = None) -> int:
         if reason is None:
             return sum(n for (a, _), n in self.counts.items() if a == action)
@@ -144,52 +164,51 @@ class CommandFilter:
     def push(self, cmd: BciCommand, now_s: float | None = None) -> bool:
         """Offer one command (arrived at `now_s`, default `cmd.t_s`). True if it is now the current one."""
         now = cmd.t_s if now_s is None else now_s
-        rec = self.log.record
-        kw: dict[str, Any] = dict(source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence)
-        rec(now, RECEIVED, "sample", **kw)
+        rec = self.log.record_command
+        rec(now, RECEIVED, "sample", cmd)
         if not (
             math.isfinite(cmd.t_s)
             and isinstance(cmd.confidence, (int, float))
             and math.isfinite(cmd.confidence)
             and 0.0 <= cmd.confidence <= 1.0
         ):
-            rec(now, DROPPED, "malformed", detail=f"t_s={cmd.t_s!r} confidence={cmd.confidence!r}", **kw)
+            rec(now, DROPPED, "malformed", cmd, f"t_s={cmd.t_s!r} confidence={cmd.confidence!r}")
             return False
         if not isinstance(cmd.intent, Intent) or (self.vocabulary is not None and cmd.intent not in self.vocabulary):
-            rec(now, DROPPED, "unknown_label", detail="intent not in vocabulary", **kw)
+            rec(now, DROPPED, "unknown_label", cmd, "intent not in vocabulary")
             return False
         age = now - cmd.t_s
         if age > self.max_age_s:
-            rec(now, DROPPED, "stale_on_arrival", detail=f"age {age:.3f} s > {self.max_age_s} s", **kw)
+            rec(now, DROPPED, "stale_on_arrival", cmd, f"age {age:.3f} s > {self.max_age_s} s")
             return False
         if age < -FUTURE_TOLERANCE_S:
-            rec(now, DROPPED, "future_timestamp", detail=f"{-age:.3f} s ahead", **kw)
+            rec(now, DROPPED, "future_timestamp", cmd, f"{-age:.3f} s ahead")
             return False
         if cmd.confidence < self.min_confidence:
-            rec(now, GATED, "low_confidence", detail=f"{cmd.confidence:.3f} < {self.min_confidence}", **kw)
+            rec(now, GATED, "low_confidence", cmd, f"{cmd.confidence:.3f} < {self.min_confidence}")
             self._reset_streak()
             return False
         current = self._current
         if current is not None and cmd.intent == current.intent and self._is_fresh(current, now):
             self._current = cmd  # a repeat refreshes the current command
             self._candidate, self._streak = cmd.intent, self.dwell
-            rec(now, ACCEPTED, "repeat", **kw)
+            rec(now, ACCEPTED, "repeat", cmd)
             return True
         if cmd.intent == self._candidate:
             self._streak += 1
         else:
             self._candidate, self._streak = cmd.intent, 1
         if self._streak < self.dwell:
-            rec(now, GATED, "dwell", detail=f"{self._streak}/{self.dwell}", **kw)
+            rec(now, GATED, "dwell", cmd, f"{self._streak}/{self.dwell}")
             return False
         since = now - self._last_change_s
         if current is not None and self._is_fresh(current, now) and since < self.refractory_s:
-            rec(now, GATED, "refractory", detail=f"{since:.3f} s < {self.refractory_s} s", **kw)
+            rec(now, GATED, "refractory", cmd, f"{since:.3f} s < {self.refractory_s} s")
             return False
         self._current = cmd
         self._last_change_s = now
         self._was_fresh = True
-        rec(now, ACCEPTED, "new_intent", **kw)
+        rec(now, ACCEPTED, "new_intent", cmd)
         return True
 
     def push_label(
@@ -206,8 +225,7 @@ class CommandFilter:
 
     def reject_label(self, now_s: float, label: str, source: str, detail: str = "") -> None:
         """Count a label that maps to no intent (adapters call this through their shared `CommandLog`)."""
-        self.log.record(now_s, RECEIVED, "sample", source=source, label=label)
-        self.log.record(now_s, DROPPED, "unknown_label", source=source, label=label, detail=detail)
+        self.log.drop_sample(now_s, "unknown_label", source=source, label=label, detail=detail)
 
     # -- output ----------------------------------------------------------------------------------
     def current(self, now_s: float) -> BciCommand | None:
@@ -219,16 +237,7 @@ class CommandFilter:
             return cmd
         if self._was_fresh:  # log the transition to stale once
             self._was_fresh = False
-            self.log.record(
-                now_s,
-                STALE,
-                "max_age",
-                source=cmd.source,
-                label=cmd.label,
-                intent=cmd.intent,
-                confidence=cmd.confidence,
-                detail=f"age {now_s - cmd.t_s:.3f} s > {self.max_age_s} s",
-            )
+            self.log.record_command(now_s, STALE, "max_age", cmd, f"age {now_s - cmd.t_s:.3f} s > {self.max_age_s} s")
             self._reset_streak()
         return None
 

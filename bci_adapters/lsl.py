@@ -44,8 +44,8 @@ from gcs.core.errors import FlightError, UserError
 from gcs.core.types import BciCommand, Intent
 
 from . import labels
-from .base import AdapterContext, drain, parse_kv
-from .hygiene import DROPPED, RECEIVED, CommandLog
+from .base import AdapterContext, drain, parse_kv, put_dropping_oldest
+from .hygiene import CommandLog
 from .lsl_decode import PROB_SUM_TOLERANCE, SampleDecoder
 from .lsl_inlet import (
     CORRECTION_REFRESH_S,
@@ -299,14 +299,12 @@ class LslAdapter:
             label, confidence, probs = decoder(sample)
         except (ValueError, TypeError) as exc:
             self.malformed += 1
-            self.log.record(now, RECEIVED, "sample", source=self.name, label=str(sample)[:40])
-            self.log.record(now, DROPPED, "malformed", source=self.name, label=str(sample)[:40], detail=str(exc))
+            self.log.drop_sample(now, "malformed", source=self.name, label=str(sample)[:40], detail=str(exc))
             return
         intent = labels.map_label(label)
         if intent is None:
             self.unknown += 1
-            self.log.record(now, RECEIVED, "sample", source=self.name, label=label)
-            self.log.record(now, DROPPED, "unknown_label", source=self.name, label=label, confidence=confidence)
+            self.log.drop_sample(now, "unknown_label", source=self.name, label=label, confidence=confidence)
             return
         cmd = BciCommand(
             t_s=t_s,
@@ -318,8 +316,5 @@ class LslAdapter:
             raw_timestamp=stamp,
             clock_offset_s=correction,
         )
-        if self._queue.full():
+        if put_dropping_oldest(self._queue, cmd, self.log, now):
             self.overflow += 1
-            self._queue.get_nowait()
-            self.log.record(now, DROPPED, "queue_overflow", source=self.name, label=label)
-        self._queue.put_nowait(cmd)

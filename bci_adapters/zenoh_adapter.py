@@ -29,8 +29,8 @@ from typing import Any, Self
 from gcs.core.errors import UserError
 from gcs.core.types import BciCommand
 
-from .base import AdapterContext, drain, parse_kv
-from .hygiene import DROPPED, RECEIVED, CommandLog
+from .base import AdapterContext, drain, parse_kv, put_dropping_oldest
+from .hygiene import CommandLog
 
 log = logging.getLogger(__name__)
 
@@ -224,8 +224,7 @@ class ZenohAdapter:
                 self.unknown += 1
             else:
                 self.malformed += 1
-            self.log.record(now, RECEIVED, "sample", source=self.name, label=shown)
-            self.log.record(now, DROPPED, reason, source=self.name, label=shown, detail=f"{exc.field}: {exc}")
+            self.log.drop_sample(now, reason, source=self.name, label=shown, detail=f"{exc.field}: {exc}")
             return
         e = decoded["entry"]
         cmd = BciCommand(
@@ -237,11 +236,8 @@ class ZenohAdapter:
             probabilities=e.probabilities,
             raw_timestamp=decoded["raw_t"],
         )
-        if self._queue.full():
+        if put_dropping_oldest(self._queue, cmd, self.log, now):
             self.overflow += 1
-            self._queue.get_nowait()
-            self.log.record(now, DROPPED, "queue_overflow", source=self.name, label=e.label)
-        self._queue.put_nowait(cmd)
 
     async def commands(self) -> AsyncIterator[BciCommand]:
         assert self._queue is not None, "use 'async with adapter' first"

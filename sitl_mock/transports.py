@@ -26,6 +26,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from gcs.core.endpoint import Endpoint
 from gcs.core.errors import UserError
 from gcs.core.loopback import LoopbackEnd
 
@@ -44,20 +45,10 @@ class LinkFaults:
     latency_rx_s: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class TransportSpec:
-    """A parsed `--mavlink` URL."""
+class TransportSpec(Endpoint):
+    """A parsed `--mavlink` URL: kind is udpout | udpin | tcpin | serial (the vehicle's side)."""
 
-    kind: str  # "udpout" | "udpin" | "tcpin" | "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
+    __slots__ = ()
 
 
 def parse_vehicle_url(url: str) -> TransportSpec:

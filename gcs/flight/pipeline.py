@@ -20,7 +20,7 @@ import logging
 from collections.abc import Callable, Mapping
 from typing import Any, cast
 
-from bci_adapters.hygiene import CommandFilter
+from bci_adapters.hygiene import ACCEPTED, GATED, RECEIVED, CommandFilter
 from controllers.shared import ControlConfig, ControlLaw, ControlLawState
 from controllers.trajectory import Reference
 from gcs.core.errors import FlightError, UserError
@@ -208,20 +208,9 @@ class BciPump:
         """'land' is a GCS action, not a setpoint (keyboard q, a decoder's land class): end the flight."""
         flt = self.control.filter
         flog = flt.log
-        flog.record(
-            now, "received", "sample", source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence
-        )
+        flog.record_command(now, RECEIVED, "sample", cmd)
         if not (cmd.confidence >= flt.min_confidence and now - cmd.t_s <= flt.max_age_s):
-            flog.record(
-                now,
-                "gated",
-                "land",
-                source=cmd.source,
-                label=cmd.label,
-                intent=cmd.intent,
-                confidence=cmd.confidence,
-                detail="stale or below min_confidence",
-            )
+            flog.record_command(now, GATED, "land", cmd, "stale or below min_confidence")
             return
         # A key press is deliberate; a decoder's single LAND decision may be one stray trigger or class
         # index (integer codes carry confidence 1.0): those must be confirmed by a second one within
@@ -230,15 +219,8 @@ class BciPump:
             seen = self._land_seen
             seen[:] = [t for t in seen if now - t <= LAND_CONFIRM_S] + [now]
             if len(seen) < LAND_CONFIRMATIONS:
-                flog.record(
-                    now,
-                    "gated",
-                    "land",
-                    source=cmd.source,
-                    label=cmd.label,
-                    intent=cmd.intent,
-                    confidence=cmd.confidence,
-                    detail=f"{len(seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s",
+                flog.record_command(
+                    now, GATED, "land", cmd, f"{len(seen)}/{LAND_CONFIRMATIONS} within {LAND_CONFIRM_S:g} s"
                 )
                 log.info(
                     "BCI land decision %d/%d from %s: waiting for confirmation",
@@ -247,8 +229,6 @@ class BciPump:
                     cmd.source or "bci",
                 )
                 return
-        flog.record(
-            now, "accepted", "land", source=cmd.source, label=cmd.label, intent=cmd.intent, confidence=cmd.confidence
-        )
+        flog.record_command(now, ACCEPTED, "land", cmd)
         log.warning("BCI operator asked to land (%s)", cmd.source or "bci")
         self.request_abort(f"land requested by the BCI operator ({cmd.source or 'bci'})")

@@ -1,17 +1,20 @@
 """Connection URLs → `Endpoint`: what the GCS connects to, before any socket or device is opened.
 
 Owns: parsing both URL styles (pymavlink `udpin:H:P`, `udpout:H:P`, `tcp:H:P`, `DEVICE,BAUD`; MAVSDK `udpin://H:P`,
-`udpout://H:P`, `tcp://H:P`, `tcpout://H:P`, `serial://DEV:BAUD`), their defaults (host, 57600 baud) and the
-supported baud rates, with one-line `UserError`s naming `--connect` and the problem.
+`udpout://H:P`, `tcp://H:P`, `tcpout://H:P`, `serial://DEV:BAUD`) into a `gcs.core.endpoint.Endpoint`, their
+defaults (host, 57600 baud) and the supported baud rates, with one-line `UserError`s naming `--connect` and the
+problem.
 Must not: open sockets or devices (`gcs.link.transport` does), or do any other I/O.
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 
+from gcs.core.endpoint import Endpoint
 from gcs.core.errors import UserError
+
+__all__ = ["Endpoint", "parse_url"]
 
 _BAUDS = (
     1200,
@@ -31,22 +34,6 @@ _BAUDS = (
     2000000,
     3000000,
 )
-
-
-@dataclass(frozen=True, slots=True)
-class Endpoint:
-    """A parsed connection URL: kind is udpin | udpout | tcp | tcpin | serial."""
-
-    kind: str
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
 
 
 def parse_url(url: str) -> Endpoint:

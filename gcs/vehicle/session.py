@@ -66,6 +66,8 @@ class VehicleSession:
         self.watch = LinkWatch(link, self.config, self.events)
         self.texts = StatusTexts(self.events)
         self.commands = Commands(link, self.config, self.watch, self.texts)
+        #: send COMMAND_LONG and wait for its ACK: `gcs.vehicle.commands.Commands.command`
+        self.command = self.commands.command
         self.streams = Streams(link, self.config, self.watch, self.commands)
         self.telemetry = Telemetry(self.watch, self.frame, self.streams, self.states, self.events)
         self.readiness = Readiness(self.config, self.watch, self.telemetry, self.texts)
@@ -242,19 +244,6 @@ class VehicleSession:
             await self.watch.wait_next_check(now_s)
 
     # ---- commands and waits ---------------------------------------------------------------------------------
-    async def command(
-        self,
-        command: int,
-        *params: float | None,
-        what: str = "",
-        done: Callable[[], bool] | None = None,
-        retries: int | None = None,
-        timeout_s: float | None = None,
-    ) -> Any:
-        """Send COMMAND_LONG and wait for its ACK; returns the ACK (or None when `done()` confirmed it).
-        See `gcs.vehicle.commands.Commands.command`."""
-        return await self.commands.command(command, *params, what=what, done=done, retries=retries, timeout_s=timeout_s)
-
     async def wait_heartbeat(self, timeout_s: float) -> Autopilot:
         """Wait for the first vehicle HEARTBEAT; FlightError naming the link if none arrives."""
         try:

@@ -234,6 +234,18 @@ class RerunSink:
         else:
             self._push((self._vehicle_time(t_s), t_s, entity, kind, payload))
 
+    def _emit_path(self, t_s: float) -> None:
+        """Queue the current segment of the flown path (re-logged whole as it grows)."""
+        self._emit(
+            t_s,
+            f"{ENTITIES['flown_path']}/{self._path_segment:04d}",
+            "strips",
+            [list(self._path)],
+            COLORS["path"],
+            0.06,
+            None,
+        )
+
     def _scalar(
         self, t_s: float, entity: str, value: float, name: str | None = None, color: tuple[int, int, int] | None = None
     ) -> None:
@@ -283,15 +295,7 @@ class RerunSink:
                 self._path.append(self._last_path_point)
                 self._path_dirty = True
             if self._path_dirty and self._limiter.allow("path", t, self.path_hz):
-                self._emit(
-                    t,
-                    f"{ENTITIES['flown_path']}/{self._path_segment:04d}",
-                    "strips",
-                    [list(self._path)],
-                    COLORS["path"],
-                    0.06,
-                    None,
-                )
+                self._emit_path(t)
                 self._path_dirty = False
                 if len(self._path) >= self.path_segment_points:
                     self._path_segment += 1
@@ -510,15 +514,7 @@ class RerunSink:
             return
         if self._path_dirty and self._path and self._last_state_t is not None:
             with contextlib.suppress(Exception):  # the newest stretch of path since the last re-log
-                self._emit(
-                    self._last_state_t,
-                    f"{ENTITIES['flown_path']}/{self._path_segment:04d}",
-                    "strips",
-                    [list(self._path)],
-                    COLORS["path"],
-                    0.06,
-                    None,
-                )
+                self._emit_path(self._last_state_t)
             self._path_dirty = False
         self._writer.closing = True
         self._wake.set()
