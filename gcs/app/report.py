@@ -111,52 +111,38 @@ def plot_runs(runs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
         return written
     controls = sorted({r["control"] for r in with_paths})
     colours = dict(zip(controls, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+
+    def lines_by_control(ax, lines, lw: float) -> None:
+        """One line per run in its control's colour; each control labelled once (for the legend)."""
+        seen = set()
+        for c, xs, ys in lines:
+            ax.plot(xs, ys, color=colours[c], lw=lw, alpha=0.7, label=None if c in seen else c)
+            seen.add(c)
+
+    def save(fig, name: str) -> None:
+        path = out_dir / name
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        written.append(path)
+
     fig, ax = plt.subplots(figsize=(7, 8))
     ref = next((r["reference_ned_m"] for r in with_paths if r.get("reference_ned_m")), None)
     if ref:
         ax.plot([p[1] for p in ref], [p[0] for p in ref], "k--", lw=1, label="reference")
-    seen = set()
-    for r in with_paths:
-        c = r["control"]
-        ax.plot(
-            [p[1] for p in r["path_ned_m"]],
-            [p[0] for p in r["path_ned_m"]],
-            color=colours[c],
-            lw=0.8,
-            alpha=0.7,
-            label=None if c in seen else c,
-        )
-        seen.add(c)
+    paths = ((r["control"], [p[1] for p in r["path_ned_m"]], [p[0] for p in r["path_ned_m"]]) for r in with_paths)
+    lines_by_control(ax, paths, lw=0.8)
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
     ax.set_aspect("equal")
     ax.legend(loc="best")
     ax.set_title("Flown paths (top view)")
-    p = out_dir / "paths_top.png"
-    fig.savefig(p, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    written.append(p)
+    save(fig, "paths_top.png")
     fig, ax = plt.subplots(figsize=(9, 4))
-    seen = set()
-    for r in with_paths:
-        series = r.get("cross_track_series") or []
-        if series:
-            c = r["control"]
-            ax.plot(
-                [s[0] for s in series],
-                [s[1] for s in series],
-                color=colours[c],
-                lw=0.7,
-                alpha=0.7,
-                label=None if c in seen else c,
-            )
-            seen.add(c)
+    series = ((r["control"], r.get("cross_track_series") or []) for r in with_paths)
+    lines_by_control(ax, ((c, [s[0] for s in ss], [s[1] for s in ss]) for c, ss in series if ss), lw=0.7)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cross-track error [m]")
     ax.legend(loc="best")
     ax.grid(alpha=0.3)
-    p = out_dir / "cross_track.png"
-    fig.savefig(p, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    written.append(p)
+    save(fig, "cross_track.png")
     return written

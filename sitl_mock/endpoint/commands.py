@@ -173,6 +173,17 @@ class InboundCommands:
                 self.ep.statustext(M.MAV_SEVERITY_WARNING, f"{name} invalid")
         return bad
 
+    def _fly_setpoint(self, name: str, checked: tuple[float, ...], fly: Callable[..., object], *args: object) -> None:
+        """Refuse `name` if a `checked` value is invalid, else give the autopilot's `fly` the `args` and the time;
+        then send the STATUSTEXTs it queued."""
+        if self._setpoint_invalid(name, checked):
+            return
+        try:
+            fly(*args, self.ep.now_s)
+        except Exception as exc:  # noqa: BLE001 - an autopilot bug drops the setpoint, never kills the link
+            log.warning("autopilot failed on %s: %r", name, exc)
+        self.ep.drain_statustexts()
+
     @staticmethod
     def _used(mask: int, values: tuple[float, ...], bits: tuple[int, ...]) -> tuple[float, ...]:
         return tuple(v for v, b in zip(values, bits) if not mask & b)
@@ -186,13 +197,9 @@ class InboundCommands:
             ox, oy, oz = ep.local_offset_ned_m
             x, y, z = x - ox, y - oy, z - oz
         vals = (x, y, z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw, m.yaw_rate)
-        if self._setpoint_invalid("SET_POSITION_TARGET_LOCAL_NED", self._used(m.type_mask, vals, _POS_BITS)):
-            return
-        try:
-            ep.autopilot.position_target_local_ned(m.type_mask, m.coordinate_frame, *vals, ep.now_s)
-        except Exception as exc:  # noqa: BLE001 - an autopilot bug drops the setpoint, never kills the link
-            log.warning("autopilot failed on SET_POSITION_TARGET_LOCAL_NED: %r", exc)
-        ep.drain_statustexts()
+        used = self._used(m.type_mask, vals, _POS_BITS)
+        fly = ep.autopilot.position_target_local_ned
+        self._fly_setpoint("SET_POSITION_TARGET_LOCAL_NED", used, fly, m.type_mask, m.coordinate_frame, *vals)
 
     def on_position_target_global_int(self, link: Link, m) -> None:
         ep = self.ep
@@ -203,13 +210,8 @@ class InboundCommands:
         floats = self._used(m.type_mask, vals[2:], _POS_BITS[2:])
         if bad_latlon:
             floats = (*floats, math.nan)  # reported as invalid like a NaN
-        if self._setpoint_invalid("SET_POSITION_TARGET_GLOBAL_INT", floats):
-            return
-        try:
-            ep.autopilot.position_target_global_int(m.type_mask, m.coordinate_frame, *vals, ep.now_s)
-        except Exception as exc:  # noqa: BLE001 - an autopilot bug drops the setpoint, never kills the link
-            log.warning("autopilot failed on SET_POSITION_TARGET_GLOBAL_INT: %r", exc)
-        ep.drain_statustexts()
+        fly = ep.autopilot.position_target_global_int
+        self._fly_setpoint("SET_POSITION_TARGET_GLOBAL_INT", floats, fly, m.type_mask, m.coordinate_frame, *vals)
 
     # ------------------------------------------------------------------------------ legacy streams
     def on_request_data_stream(self, link: Link, msg) -> None:
