@@ -7,6 +7,7 @@ import math
 import pytest
 
 from gcs.app.cli import main
+from tests.support.contract import EXPERIMENT_FIELDS
 
 
 @pytest.fixture(scope="module")
@@ -22,27 +23,7 @@ def test_writes_every_report(calm):
     assert set(runs) == {"brain", "shared", "blend", "auto", "fixed", "autopilot"}
     for name in ("results.md", "results.csv", "paths_top.png", "cross_track.png"):
         assert (out / name).stat().st_size > 100
-    fields = (
-        "completed",
-        "exit_reason",
-        "control",
-        "track",
-        "laps",
-        "duration_s",
-        "rms_cross_track_m",
-        "max_cross_track_m",
-        "rms_altitude_error_m",
-        "setpoints_sent",
-        "commands_retried",
-        "fence_clamps",
-        "link_losses",
-        "bci_commands_received",
-        "bci_authority_fraction",
-        "switches",
-        "accuracy",
-        "trial",
-        "itr_bits_per_min",
-    )
+    fields = EXPERIMENT_FIELDS
     for rec in runs.values():
         assert all(f in rec for f in fields), set(fields) - set(rec)
 

@@ -13,6 +13,7 @@ from bci_adapters.registry import open_adapter
 from gcs.core.clock import run
 from gcs.core.errors import UserError
 from gcs.core.types import Intent
+from tests.support.io import collect
 
 
 @pytest.fixture
@@ -28,19 +29,6 @@ def pty():
                 pass
 
 
-async def collect(adapter, n, timeout=3.0):
-    out = []
-
-    async def go():
-        async for cmd in adapter.commands():
-            out.append(cmd)
-            if len(out) >= n:
-                return
-
-    await asyncio.wait_for(go(), timeout)
-    return out
-
-
 async def test_keys_map_to_intents_and_terminal_is_restored(pty):
     master, slave = pty
     before = termios.tcgetattr(slave)
@@ -52,7 +40,7 @@ async def test_keys_map_to_intents_and_terminal_is_restored(pty):
         os.write(master, b"\x1b[A\x1b[D\x1b[C\x1b[B")  # arrows
         os.write(master, b"WaSd ?q")  # WASD (any case), space, an unmapped key, q
         os.write(master, b"\x1b[5~\x1b[6~zx")  # PgUp/PgDn, yaw
-        cmds = await collect(kb, 14)
+        cmds = await collect(kb, 14, 3.0)
     assert [c.intent for c in cmds] == [
         Intent.FORWARD,
         Intent.LEFT,
@@ -82,7 +70,7 @@ async def test_escape_sequence_split_across_reads(pty):
         os.write(master, b"[")
         await asyncio.sleep(0.05)
         os.write(master, b"Cw")
-        cmds = await collect(kb, 2)
+        cmds = await collect(kb, 2, 3.0)
     assert [c.intent for c in cmds] == [Intent.RIGHT, Intent.FORWARD]
 
 
@@ -116,7 +104,7 @@ async def test_latch_repeats_last_key(pty):
     loop = asyncio.get_running_loop()
     async with KeyboardAdapter(fd=slave, latch=True, repeat_s=0.05) as kb:
         os.write(master, b"a")
-        cmds = await collect(kb, 5)
+        cmds = await collect(kb, 5, 3.0)
     assert all(c.intent is Intent.LEFT for c in cmds)
     assert cmds[-1].t_s - cmds[0].t_s >= 0.15 and cmds[-1].t_s <= loop.time()
 

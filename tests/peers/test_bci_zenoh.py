@@ -18,6 +18,7 @@ from bci_adapters.replay import load
 from bci_adapters.zenoh_adapter import ZenohAdapter, decode_payload, encode
 from gcs.core.errors import UserError
 from gcs.core.types import Intent
+from tests.support.io import collect
 from tests.support.ports import free_port
 from tests.support.procs import finish, spawned
 
@@ -30,19 +31,6 @@ DEMO = ROOT / "docs" / "examples" / "replay_demo.jsonl"
 
 def key() -> str:
     return f"brainpilot/test/{uuid.uuid4().hex[:10]}/bci"
-
-
-async def collect(adapter, n, timeout=15.0):
-    out = []
-
-    async def go():
-        async for cmd in adapter.commands():
-            out.append(cmd)
-            if len(out) >= n:
-                return
-
-    await asyncio.wait_for(go(), timeout)
-    return out
 
 
 async def test_bci_publish_cli_from_replay_reaches_adapter():
@@ -71,7 +59,7 @@ async def test_bci_publish_cli_from_replay_reaches_adapter():
         cwd=ROOT,
     ) as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
-            cmds = await collect(zen, len(expected))
+            cmds = await collect(zen, len(expected), 15.0)
             loop = asyncio.get_running_loop()
             now = loop.time()
         _out, err = finish(proc)
@@ -105,7 +93,7 @@ async def test_malformed_payloads_dropped_and_counted():
         cwd=ROOT,
     ) as proc:
         async with ZenohAdapter(k, connect=(endpoint,)) as zen:
-            cmds = await collect(zen, 2)
+            cmds = await collect(zen, 2, 15.0)
             for _ in range(20):  # the bad ones arrived in between; let counters settle
                 if zen.received >= len(payloads):
                     break
@@ -135,7 +123,7 @@ async def test_bci_publish_sends_stdin_lines_and_skips_bad_ones():
                 '{"label": "up", "confidence": 0.6, "probabilities": {"up": 0.6, "down": 0.4}}\n'
             )
             _out, err = await asyncio.to_thread(finish, proc, 30, lines)
-            cmds = await collect(zen, 3)
+            cmds = await collect(zen, 3, 15.0)
     assert proc.returncode == 0, err
     assert "stdin:3: skipped" in err and "sent 3 command(s)" in err
     assert [(c.intent, c.confidence) for c in cmds] == [(Intent.HOVER, 0.75), (Intent.LEFT, 1.0), (Intent.UP, 0.6)]

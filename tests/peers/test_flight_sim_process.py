@@ -19,6 +19,7 @@ import pytest
 
 from gcs.flight.build import build_flight
 from gcs.flight.flight import FlightConfig
+from tests.support.contract import SUMMARY_FIELDS
 from tests.support.harness import run_debug
 from tests.support.ports import free_port
 from tests.support.procs import SimProcess, spawned
@@ -137,24 +138,7 @@ def test_fly_command_writes_the_summary_and_exits_0_1_or_2(tmp_path):
         )
     assert done.returncode == 0, done.stderr
     data = json.loads(summary.read_text())
-    for key in (
-        "completed",
-        "exit_reason",
-        "control",
-        "track",
-        "laps",
-        "duration_s",
-        "rms_cross_track_m",
-        "max_cross_track_m",
-        "rms_altitude_error_m",
-        "setpoints_sent",
-        "commands_retried",
-        "fence_clamps",
-        "link_losses",
-        "bci_commands_received",
-        "bci_authority_fraction",
-        "switches",
-    ):
+    for key in SUMMARY_FIELDS:
         assert key in data
     assert data["completed"] is True and data["track"] == "hover" and data["duration_s"] >= 3.0
     assert math.isfinite(data["rms_cross_track_m"])

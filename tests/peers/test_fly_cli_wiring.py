@@ -8,10 +8,8 @@ import argparse
 import json
 import os
 import re
-import select
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,6 +18,7 @@ import pytest
 from gcs.app.cli import build_parser, main
 from gcs.app.fly import prepare
 from gcs.core.errors import UserError
+from tests.support.io import read_pty
 from tests.support.ports import free_port
 from tests.support.procs import SimProcess, spawned
 
@@ -197,24 +196,6 @@ FLY_ARGS = [
 ]
 
 
-def _read_all(fd: int, proc: subprocess.Popen, timeout_s: float) -> bytes:
-    out = bytearray()
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        r, _, _ = select.select([fd], [], [], 0.1)
-        if r:
-            try:
-                chunk = os.read(fd, 65536)
-            except OSError:
-                break
-            if not chunk:
-                break
-            out += chunk
-        elif proc.poll() is not None:
-            break
-    return bytes(out)
-
-
 def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
     port = free_port()
     summary = tmp_path / "summary.json"
@@ -239,7 +220,7 @@ def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
     ):
         os.close(slave)
         try:
-            raw = _read_all(master, proc, 60.0)
+            raw = read_pty(master, proc, 60.0)
             proc.wait(30)
         finally:
             os.close(master)

@@ -262,24 +262,13 @@ def test_rate_limits_and_authority_changes_on_virtual_time():
     import contextlib
     from types import SimpleNamespace
 
-    from gcs.core.topic import Topic
     from gcs.core.types import Authority, Setpoint
-    from gcs.flight.topics import FlightFeed, FlightInfo, FlightPhase
+    from gcs.flight.topics import FlightInfo, FlightPhase
+    from tests.support.mock import bare_feed
 
     bridge = RecordingBridge()
     info = FlightInfo("shared", SimpleNamespace(name="line"), 1, None, lambda pos: 0.0)
-    feed = FlightFeed(
-        info,
-        vehicle=Topic(),
-        events=Topic(),
-        phase=Topic(),
-        reference=Topic(),
-        tracking=Topic(),
-        control=Topic(),
-        authority=Topic(),
-        setpoint=Topic(),
-        bci=Topic(),
-    )
+    feed = bare_feed(info)
     feed.phase.publish(FlightPhase.TRACK)
 
     async def main() -> None:

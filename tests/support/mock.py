@@ -181,3 +181,13 @@ async def session_on_mock(
         if start_mock:
             rig.vehicle = await stack.enter_async_context(rig.mock())
         yield rig
+
+
+def bare_feed(info: Any) -> Any:
+    """A `FlightFeed` with fresh topics and no flight behind it: a test publishes on it as a flight would, and
+    a sink under test reads it."""
+    from gcs.core.topic import Topic
+    from gcs.flight.topics import FlightFeed
+
+    names = ("vehicle", "events", "phase", "reference", "tracking", "control", "authority", "setpoint", "bci")
+    return FlightFeed(info, **{name: Topic(name) for name in names})

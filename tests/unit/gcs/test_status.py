@@ -284,28 +284,17 @@ def test_flight_task_fills_the_panel_from_the_flight_topics():
 
     from controllers import trajectory
     from gcs.core import clock
-    from gcs.core.topic import Topic
     from gcs.core.types import Setpoint
     from gcs.flight.safety import SafetyConfig, SafetyEnvelope
-    from gcs.flight.topics import ControlStep, FlightFeed, FlightInfo, FlightPhase, TrackingError
+    from gcs.flight.topics import ControlStep, FlightInfo, FlightPhase, TrackingError
     from gcs.sinks.status import flight_task
+    from tests.support.mock import bare_feed
 
     track = trajectory.make_track("hover", altitude_m=5.0)
     pos = (0.6, -0.8, -5.5)  # 1 m from the hover point, 0.5 m high
     cmd = BciCommand(t_s=0.5, intent=Intent.FORWARD, confidence=0.66, source="sim")
     envelope = SafetyEnvelope(SafetyConfig(fence="cylinder", fence_radius_m=100.0))
-    feed = FlightFeed(
-        FlightInfo("shared", track, 3, envelope.config, envelope.fence_margin_m),
-        vehicle=Topic(),
-        events=Topic(),
-        phase=Topic(),
-        reference=Topic(),
-        tracking=Topic(),
-        control=Topic(),
-        authority=Topic(),
-        setpoint=Topic(),
-        bci=Topic(),
-    )
+    feed = bare_feed(FlightInfo("shared", track, 3, envelope.config, envelope.fence_margin_m))
     feed.vehicle.publish(flying_state(pos_ned_m=pos))
     feed.phase.publish(FlightPhase.TRACK)
     # the flight computes the tracking error once: on the hover track, the horizontal distance
@@ -362,11 +351,11 @@ def test_real_pty_gets_the_live_panel():
     import fcntl
     import os
     import pty
-    import select
     import struct
     import sys
     import termios
 
+    from tests.support.io import read_pty
     from tests.support.procs import spawned
 
     master, slave = pty.openpty()
@@ -377,19 +366,7 @@ def test_real_pty_gets_the_live_panel():
             [sys.executable, "-c", _CHILD], stdin=slave, stdout=slave, stderr=slave, env=_child_env(), close_fds=True
         ) as proc:
             os.close(slave)
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
-                ready, _, _ = select.select([master], [], [], 0.5)
-                if ready:
-                    try:
-                        chunk = os.read(master, 65536)
-                    except OSError:  # EIO: the child closed the pty
-                        break
-                    if not chunk:
-                        break
-                    out += chunk
-                elif proc.poll() is not None:
-                    break
+            out = read_pty(master, proc, 30.0)
     finally:
         os.close(master)
     text = out.decode("utf-8", "replace")
