@@ -33,31 +33,23 @@ def key() -> str:
     return f"brainpilot/test/{uuid.uuid4().hex[:10]}/bci"
 
 
-async def test_bci_publish_cli_from_replay_reaches_adapter():
-    port, k = free_port(socket.SOCK_STREAM), key()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    expected = [e.intent for e in load(DEMO).entries]
-    with spawned(
-        [
-            sys.executable,
-            "-m",
-            "gcs",
-            "bci-publish",
-            k,
-            "--listen",
-            endpoint,
-            "--from-replay",
-            str(DEMO),
-            "--speed",
-            "20",
-            "--wait",
-            "15",
-        ],
+def bci_publish(*args: str, **popen_kwargs):
+    """`brainpilot bci-publish ARGS` in a child process (ended on leaving the `with` block)."""
+    return spawned(
+        [sys.executable, "-m", "gcs", "bci-publish", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         cwd=ROOT,
-    ) as proc:
+        **popen_kwargs,
+    )
+
+
+async def test_bci_publish_cli_from_replay_reaches_adapter():
+    port, k = free_port(socket.SOCK_STREAM), key()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    expected = [e.intent for e in load(DEMO).entries]
+    with bci_publish(k, "--listen", endpoint, "--from-replay", str(DEMO), "--speed", "20", "--wait", "15") as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
             cmds = await collect(zen, len(expected), 15.0)
             loop = asyncio.get_running_loop()
@@ -109,14 +101,7 @@ async def test_malformed_payloads_dropped_and_counted():
 async def test_bci_publish_sends_stdin_lines_and_skips_bad_ones():
     port, k = free_port(socket.SOCK_STREAM), key()
     endpoint = f"tcp/127.0.0.1:{port}"
-    with spawned(
-        [sys.executable, "-m", "gcs", "bci-publish", k, "--listen", endpoint, "--wait", "15"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    ) as proc:
+    with bci_publish(k, "--listen", endpoint, "--wait", "15", stdin=subprocess.PIPE) as proc:
         async with open_adapter(f"zenoh:{k},connect={endpoint}") as zen:
             lines = (
                 "hover 0.75\n# a comment\njump 0.5\nleft\n"
