@@ -20,6 +20,10 @@ Per axis: a set position is tracked with the velocity (+ acceleration) as feed-f
 is velocity-controlled; NaN position and velocity means acceleration-controlled (0 if that is NaN too, i.e.
 hover thrust on z). Yaw: a set yaw is tracked the shortest way (yaw rate as feed-forward); yaw rate alone is
 integrated into the yaw setpoint; neither holds the current heading.
+
+Size (~560 lines, over the ~500 guideline): one cascade read top to bottom like PX4's mc_pos_control →
+mc_att_control → mc_rate_control, with the setpoint, limit and gain types it is defined by; splitting it
+would scatter one algorithm.
 """
 
 from __future__ import annotations

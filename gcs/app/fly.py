@@ -12,6 +12,9 @@ by `--speedup`; finally the one-line outcome and `--summary-json`.
 `prepare(args)` does all validation and returns a `Prepared`; `build_prepared(prep, connect=...)` builds the
 flight and `fly_prepared(prep, flight)` is the coroutine (tests run both in-process against a loopback mock).
 Must not: contain flight or control logic.
+
+Size (~510 lines, at the ~500 guideline): the command's flags with their help text and their one-line checks
+are most of it; the flight itself is `gcs.flight.build`.
 """
 
 from __future__ import annotations

@@ -10,6 +10,10 @@ use asyncio or read a clock.
 
 Attributes without an underscore are shared with the package's other modules; code outside the package uses
 the documented read-outs and inputs.
+
+Size (~590 lines, over the ~500 guideline): this is the autopilot's one face to the endpoint — every read-out
+the telemetry encodes and every input a MAVLink message delivers — plus the mode machine they share; what
+differs per firmware, the failsafes, command handling and navigation already live in sibling modules.
 """
 
 from __future__ import annotations

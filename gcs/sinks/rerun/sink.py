@@ -11,6 +11,9 @@ Time: every row is stamped on two timelines: `vehicle_time` (seconds on the vehi
 `VehicleState.time_boot_ms`; session timestamps `t_s` are mapped onto it with the offset learnt from the
 newest state samples) and `session_time` (the session clock `t_s` itself, also used before the first
 state sample). Must not: read a clock, await anything in a `log_*` method, or raise into the caller.
+
+Size (~530 lines, over the ~500 guideline): one `log_*` method per entity kind of the layout, each a few lines
+of conversion; the worker, the layout and the flight subscription are already their own modules.
 """
 
 from __future__ import annotations
