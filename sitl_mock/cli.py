@@ -109,6 +109,39 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="simulated seconds from boot until the vehicle is armable (default: the "
         "autopilot personality's own figure)",
     )
+    faults = parser.add_argument_group("command faults (repeatable; commands as MAV_CMD names or numbers)")
+    faults.add_argument(
+        "--drop-ack",
+        action="append",
+        default=[],
+        metavar="CMD",
+        dest="drop_ack",
+        help="execute CMD but never send its COMMAND_ACK (a lost downlink frame), e.g. NAV_LAND",
+    )
+    faults.add_argument(
+        "--ignore-command",
+        action="append",
+        default=[],
+        metavar="CMD",
+        dest="ignore_command",
+        help="neither execute nor acknowledge CMD (lost on the uplink every time)",
+    )
+    faults.add_argument(
+        "--refuse-mode",
+        action="append",
+        default=[],
+        metavar="MODE",
+        dest="refuse_mode",
+        help="refuse mode changes (DO_SET_MODE, SET_MODE) to MODE, e.g. AUTO.LAND or LAND",
+    )
+    faults.add_argument(
+        "--ignore-mode",
+        action="append",
+        default=[],
+        metavar="MODE",
+        dest="ignore_mode",
+        help="neither enter nor answer mode changes to MODE",
+    )
 
 
 def _validate(args: argparse.Namespace) -> dict:
@@ -137,6 +170,20 @@ def _validate(args: argparse.Namespace) -> dict:
     urls = args.mavlink
     for url in urls or ():
         parse_vehicle_url(url)
+    from sitl_mock.endpoint import CommandFaults, command_id
+
+    for flag, values in (("--drop-ack", args.drop_ack), ("--ignore-command", args.ignore_command)):
+        for v in values:
+            try:
+                command_id(v)
+            except ValueError as exc:
+                raise UserError(f"{flag} {v!r}: {exc}") from None
+    command_faults = CommandFaults(
+        drop_acks_for=set(args.drop_ack),
+        ignore_commands=set(args.ignore_command),
+        refuse_modes=set(args.refuse_mode),
+        ignore_modes=set(args.ignore_mode),
+    )
     return dict(
         speedup=speedup,
         home=home,
@@ -146,6 +193,7 @@ def _validate(args: argparse.Namespace) -> dict:
         latency=latency,
         urls=urls,
         local_offset=local_offset,
+        command_faults=command_faults,
     )
 
 
@@ -190,6 +238,7 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
         boot_to_armable_s=args.boot_time,
         on_event=on_event,
         local_offset_ned_m=opts["local_offset"],
+        command_faults=opts["command_faults"],
     )
     await vehicle.start()
     try:
@@ -198,6 +247,8 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
             f"sitl_mock: {args.autopilot} vehicle up (sysid 1, home {lat:.6f},{lon:.6f},{alt:.1f}, "
             f"speedup {opts['speedup']:g}x, seed {args.seed}); MAVLink on {' '.join(vehicle.endpoints())}"
         )
+        if opts["command_faults"]:
+            _say(f"sitl_mock: command faults {opts['command_faults']}")
         waiter = asyncio.ensure_future(stop.wait())
         runner = asyncio.ensure_future(vehicle.wait())
         done, _ = await asyncio.wait({waiter, runner}, return_when=asyncio.FIRST_COMPLETED)

@@ -2,7 +2,7 @@
 
 Owns: composing `Simulator`, `ParamTable`, `MockAutopilot` and `MavlinkEndpoint` on a set of transports, the
 pacing loop (real time, `ScaledTimeLoop` speedup, or `VirtualTimeLoop` lock-step), fault injection handles
-(`set_link_outage`, `outage`, `fail_motor`, `set_wind`) and `SimProcess`, a helper that runs
+(`set_link_outage`, `outage`, `fail_motor`, `set_wind`, `command_faults`) and `SimProcess`, a helper that runs
 `python -m sitl_mock` as a subprocess and always ends it. Must not: implement physics, mode logic or the
 MAVLink protocol itself, or read a clock other than the running loop's.
 
@@ -35,7 +35,7 @@ import numpy as np
 from gcs.core.clock import speedup_of
 from gcs.core.loopback import LoopbackEnd
 from sitl_mock.autopilot import MockAutopilot
-from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
+from sitl_mock.endpoint import ARDUPILOT, PX4, CommandFaults, MavlinkEndpoint
 from sitl_mock.params import ParamTable
 from sitl_mock.sim import Simulator
 from sitl_mock.transports import LinkFaults, VehicleTransport, open_transport
@@ -79,6 +79,7 @@ class MockVehicle:
         wake_wall_s: float = 0.004,
         on_event: Callable[[float, str], None] | None = None,
         local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
+        command_faults: CommandFaults | None = None,
     ) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
@@ -96,6 +97,8 @@ class MockVehicle:
         self.on_event = on_event
         # a 3-vector by contract; MavlinkEndpoint checks it
         self.local_offset_ned_m = cast(tuple[float, float, float], tuple(float(v) for v in local_offset_ned_m))
+        # lost ACKs, ignored commands, refused mode changes (sitl_mock.endpoint.faults); mutable while running
+        self.command_faults = command_faults if command_faults is not None else CommandFaults()
         self.events: list[tuple[float, str]] = []
         self.transports: list[VehicleTransport] = []
         self.sim: Simulator | None = None
@@ -139,6 +142,7 @@ class MockVehicle:
             self.params,
             uid=self.seed + 0x5EED,
             local_offset_ned_m=self.local_offset_ned_m,
+            command_faults=self.command_faults,
         )
         link_rng = np.random.default_rng(link_seed)
         try:

@@ -23,6 +23,7 @@ from typing import Any
 
 from gcs.core.errors import FlightError
 from gcs.flight.control import ControlTask
+from gcs.flight.landing import Lander, LandingConfig
 from gcs.flight.metrics import FlightResult, TrackingMetrics
 from gcs.flight.pipeline import BciPump
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
@@ -112,6 +113,12 @@ class Flight:
         self.result = FlightResult(control=control.controller.name, track=config.track)
         self.supervisor = TrackSupervisor(
             session, streamer, control, abort, self.result, self._set_phase, config.link_policy, config.link_wait_s
+        )
+        self.lander = Lander(
+            session,
+            streamer,
+            envelope,
+            LandingConfig(land_timeout_s=config.land_timeout_s, link_wait_s=config.link_wait_s),
         )
         self.airborne = False
         self.control_task: asyncio.Task | None = None
@@ -251,7 +258,8 @@ class Flight:
         log.info("flight frame origin = %s at local NED (%.2f, %.2f, %.2f) m", where, *origin)
 
     async def _end_safely(self) -> None:
-        """Land (or hold on a signal with signal_action=hold), wait for disarm; PX4: switch to hold after."""
+        """Land (or hold on a signal with signal_action=hold), wait for disarm; PX4: switch to hold after.
+        Landing is `gcs.flight.landing.Lander`'s fallback chain (LAND, the land mode, a GCS descent)."""
         cfg, s, abort = self.config, self.session, self.abort
         self._set_phase(FlightPhase.LANDING)
         try:
@@ -266,10 +274,10 @@ class Flight:
                 self.result.exit_reason = f"{abort.reason} (vehicle holding in {s.mode})"
                 return
             if s.armed:
-                await s.land()
-                self.streamer.disable()
-                if not await s.wait_landed_disarmed(cfg.land_timeout_s):
-                    self._note(f"vehicle still armed {cfg.land_timeout_s:g} s after LAND")
+                outcome = await self.lander.land()
+                self.result.landing = outcome.path.value
+                if not outcome.disarmed:
+                    self._note(outcome.note)
                     return
             self.streamer.disable()
             if s.autopilot == Autopilot.PX4:

@@ -91,6 +91,7 @@ class FlightResult:
     stale_holds: int = 0
     link_loss_fraction: float = 0.0
     samples: int = 0
+    landing: str = "none"  # what put the vehicle down: land_command | land_mode | gcs_descent | none
 
     def summary(self) -> dict:
         out = {k: getattr(self, k) for k in self.__slots__}

@@ -1,8 +1,8 @@
 """The safety envelope every setpoint passes through before it leaves the GCS (pure, no I/O).
 
 Owns: geofence (cylinder or box around home, with a braking margin that slows outward motion before the
-fence and pushes back inside it), altitude ceiling/floor, horizontal/vertical speed limits, how far a position
-setpoint may lead the vehicle, and the e-stop.
+fence and pushes back inside it), altitude ceiling/floor (the floor lifted while `landing`: the GCS descent),
+horizontal/vertical speed limits, how far a position setpoint may lead the vehicle, and the e-stop.
 Whatever the BCI or a controller asks, the output obeys these limits; each clamp is counted by kind.
 Frames: the flight frame (local NED, metres, origin = the take-off point, i.e. home; `VehicleSession.origin_ned_m`
 maps it to the autopilot's local frame). Altitudes are metres above home (alt = -down).
@@ -30,7 +30,7 @@ class SafetyConfig:
     fence_margin_m: float = 5.0  # braking starts this far inside the fence
     brake_decel_m_s2: float = 2.0  # deceleration assumed when braking before the fence
     max_alt_m: float = 30.0  # ceiling above home
-    min_alt_m: float = 1.0  # floor above home while airborne (landing is a mode, not a setpoint)
+    min_alt_m: float = 1.0  # floor above home while airborne (lifted only for the GCS descent: `landing`)
     max_speed_xy_m_s: float = 8.0
     max_speed_up_m_s: float = 2.5
     max_speed_down_m_s: float = 1.5
@@ -82,6 +82,9 @@ class SafetyEnvelope:
         self.config = config or SafetyConfig()
         self.clamps: Counter[str] = Counter()
         self.estop: str | None = None  # None | "hold" | "land"
+        # the GCS-controlled descent (gcs.flight.landing, when LAND and the land mode both failed): no altitude
+        # floor, so setpoints may take the vehicle to the ground; everything else still applies
+        self.landing = False
 
     @property
     def total_clamps(self) -> int:
@@ -184,7 +187,7 @@ class SafetyEnvelope:
         if alt > c.max_alt_m:
             note("max_altitude")
             alt = c.max_alt_m
-        elif alt < c.min_alt_m:
+        elif alt < c.min_alt_m and not self.landing:
             note("min_altitude")
             alt = c.min_alt_m
         return (n, e, -alt)
@@ -262,7 +265,7 @@ class SafetyEnvelope:
         alt = -d
         v_up = -vd
         up_max = _brake_limit(c.max_alt_m - alt, c)
-        down_max = _brake_limit(alt - c.min_alt_m, c)
+        down_max = math.inf if self.landing else _brake_limit(alt - c.min_alt_m, c)
         if v_up > up_max:
             note("ceiling_brake")
             braked = True

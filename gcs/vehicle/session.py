@@ -438,6 +438,46 @@ class VehicleSession:
         else:
             await self.set_mode(self.mode_name(ModeRole.LAND), force=True)
 
+    def in_mode(self, role: ModeRole | str) -> bool:
+        """HEARTBEAT says the vehicle is in this autopilot's mode for `role`."""
+        try:
+            return self.heartbeats > 0 and self.custom_mode == codec.encode_mode(
+                self.autopilot or Autopilot.PX4, self.mode_name(role)
+            )
+        except KeyError:
+            return False
+
+    async def land_command(self) -> None:
+        """MAV_CMD_NAV_LAND on either autopilot (PX4 enters AUTO.LAND, ArduCopter LAND), confirmed in HEARTBEAT
+        (the land mode, or disarmed); CommandError when refused, never acknowledged or not confirmed. No fallback
+        here: `gcs.flight.landing` owns the chain (this, then the land mode, then a descent by setpoints)."""
+
+        def landing() -> bool:
+            return self.in_mode(ModeRole.LAND) or not self.armed
+
+        await self.command(mavlink.MAV_CMD_NAV_LAND, *([None] * 7), what="land", done=landing)
+        if not await self.wait_until(landing, self.config.mode_confirm_s):
+            raise CommandError(
+                "land", mavlink.MAV_RESULT_ACCEPTED, detail=f"acknowledged but the vehicle stayed in {self.mode}"
+            )
+
+    async def set_mode_by_message(self, name: str) -> bool:
+        """Ask for mode `name` with the SET_MODE message (id 11) instead of DO_SET_MODE: another path through the
+        autopilot's receiver, for when commands go unanswered. No ACK is waited for (ArduPilot answers command 11,
+        PX4 DO_SET_MODE); re-sent every `ack_timeout_s`, `retries` + 1 times, until HEARTBEAT shows the mode.
+        True when it does."""
+        ap = self.autopilot or Autopilot.PX4
+        target = codec.encode_mode(ap, name)
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        for _ in range(self.config.retries + 1):
+            if self.custom_mode == target:
+                return True
+            self.commands.require_link(f"set mode {name}")
+            self.link.send(self.link.mav.set_mode_encode(self.target_system, base, target))
+            if await self.wait_until(lambda: self.custom_mode == target, self.config.ack_timeout_s):
+                return True
+        return self.custom_mode == target
+
     async def rtl(self) -> None:
         await self.set_mode(self.mode_name(ModeRole.RTL), force=True)
 

@@ -8,13 +8,25 @@ do), read a clock (every entry point takes `now_s`, the vehicle's seconds since 
 
 Modules: `core` (`MavlinkEndpoint`: links, dispatch, sending, the service schedule), `link` (`Link`),
 `profiles` (`WireProfile`: what differs between PX4 and ArduPilot on the wire), `telemetry` (message
-builders), `commands` (commands, SET_MODE, setpoints, stream requests), `services` (parameters, missions).
+builders), `commands` (commands, SET_MODE, setpoints, stream requests), `services` (parameters, missions),
+`faults` (`CommandFaults`: lost ACKs, ignored commands, refused mode changes).
 
 Facts follow /work/shared/research/mavlink-notes.md §1-10; section numbers are cited where a choice is made.
 """
 
 from sitl_mock.endpoint.core import MavlinkEndpoint
+from sitl_mock.endpoint.faults import CommandFaults, command_id
 from sitl_mock.endpoint.link import COMPID, SYSID, Link
 from sitl_mock.endpoint.profiles import ARDUPILOT, PX4, WireProfile
 
-__all__ = ["ARDUPILOT", "COMPID", "PX4", "SYSID", "Link", "MavlinkEndpoint", "WireProfile"]
+__all__ = [
+    "ARDUPILOT",
+    "COMPID",
+    "PX4",
+    "SYSID",
+    "CommandFaults",
+    "Link",
+    "MavlinkEndpoint",
+    "WireProfile",
+    "command_id",
+]

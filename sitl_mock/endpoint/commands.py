@@ -2,7 +2,8 @@
 
 Owns: the commands the endpoint answers itself (SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
 REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION), routing every other command, SET_MODE and
-SET_POSITION_TARGET_* into the autopilot, their COMMAND_ACKs, the sanity check on setpoint values (and the
+SET_POSITION_TARGET_* into the autopilot, their COMMAND_ACKs (and the `CommandFaults` applied on the way:
+ACKs dropped, commands ignored, mode changes refused or ignored), the sanity check on setpoint values (and the
 local-frame offset on LOCAL_NED positions), and REQUEST_DATA_STREAM. Must not: decide flight behaviour (the
 autopilot does) or read a clock (`ep.now_s` is the vehicle time).
 """
@@ -16,8 +17,9 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from sitl_mock.endpoint.faults import requested_mode
 from sitl_mock.endpoint.link import SYSID, Link, for_us
-from sitl_mock.endpoint.profiles import AP_STREAM_GROUPS, AUTOPILOT_VERSION, HEARTBEAT
+from sitl_mock.endpoint.profiles import AP_STREAM_GROUPS, AUTOPILOT_VERSION, HEARTBEAT, PX4
 
 if TYPE_CHECKING:
     from sitl_mock.endpoint.core import MavlinkEndpoint
@@ -67,9 +69,21 @@ class InboundCommands:
     def _command(self, link: Link, msg, command: int, p: tuple, frame: int | None) -> None:
         ep = self.ep
         now = ep.now_s
+        faults = ep.command_faults
+        if command in faults.ignore_commands:
+            faults.ignored += 1
+            return  # lost on the way in: neither executed nor acknowledged
         local = self._local.get(command)
         after: Callable[[], None] | None = None
-        if local is not None:
+        refused = None
+        if command == M.MAV_CMD_DO_SET_MODE and (faults.refuse_modes or faults.ignore_modes):
+            custom = ep.autopilot.firmware.custom_mode_of_command(p[1], p[2])
+            refused = self._mode_fault(requested_mode(ep.personality, int(custom) & 0xFFFFFFFF))
+            if refused == -1:
+                return
+        if refused is not None:
+            result = refused
+        elif local is not None:
             result, after = local(link, msg, p)
         else:
             try:
@@ -82,7 +96,10 @@ class InboundCommands:
                 result = _FAILED
             if result is None:
                 result = _UNSUPPORTED
-        ep.ack(link, command, int(result), msg)
+        if command in faults.drop_acks_for:
+            faults.dropped_acks += 1  # executed, but the ACK is lost
+        else:
+            ep.ack(link, command, int(result), msg)
         if after is not None:
             after()
         ep.drain_statustexts()
@@ -150,17 +167,45 @@ class InboundCommands:
         ep = self.ep
         if msg.target_system not in (0, SYSID):
             return
-        try:
-            result = ep.autopilot.set_mode(msg.base_mode, msg.custom_mode, ep.now_s)
-        except Exception as exc:  # noqa: BLE001 - an autopilot bug answers FAILED, never kills the link
-            log.warning("autopilot failed on SET_MODE: %r", exc)
-            result = _FAILED
-        if result is None:
-            result = _UNSUPPORTED
+        faults = ep.command_faults
+        refused = self._mode_fault(requested_mode(ep.personality, msg.custom_mode))
+        if refused == -1:
+            return
+        if refused is not None:
+            result = refused
+        else:
+            try:
+                result = ep.autopilot.set_mode(msg.base_mode, msg.custom_mode, ep.now_s)
+            except Exception as exc:  # noqa: BLE001 - an autopilot bug answers FAILED, never kills the link
+                log.warning("autopilot failed on SET_MODE: %r", exc)
+                result = _FAILED
+            if result is None:
+                result = _UNSUPPORTED
         # ArduPilot answers the SET_MODE message with COMMAND_ACK(command=11) [AP:gcs]; PX4 turns it into a
         # vehicle command and acks that as DO_SET_MODE.
-        ep.ack(link, ep.wire.set_mode_ack_command, int(result), msg)
+        if ep.wire.set_mode_ack_command in faults.drop_acks_for:
+            faults.dropped_acks += 1
+        else:
+            ep.ack(link, ep.wire.set_mode_ack_command, int(result), msg)
         ep.drain_statustexts()
+
+    def _mode_fault(self, mode: str | None) -> int | None:
+        """A mode fault for a change to `mode`: None (none), -1 (ignored: no answer), or the refusal's MAV_RESULT
+        (PX4 TEMPORARILY_REJECTED, ArduPilot FAILED, each with its STATUSTEXT)."""
+        faults = self.ep.command_faults
+        if mode is None:
+            return None
+        if mode.upper() in faults.ignore_modes:
+            faults.ignored += 1
+            return -1
+        if mode.upper() not in faults.refuse_modes:
+            return None
+        faults.refused += 1
+        if self.ep.personality == PX4:
+            self.ep.statustext(M.MAV_SEVERITY_CRITICAL, f"Switching to {mode} is currently not possible")
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        self.ep.statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {mode} failed")
+        return _FAILED
 
     # ------------------------------------------------------------------------------------ setpoints
     def _setpoint_invalid(self, name: str, values: tuple) -> bool:

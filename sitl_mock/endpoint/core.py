@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_mock.endpoint.commands import InboundCommands
+from sitl_mock.endpoint.faults import CommandFaults
 from sitl_mock.endpoint.link import COMPID, SYSID, Link
 from sitl_mock.endpoint.profiles import ARDUPILOT, PX4, WIRE_PROFILES
 from sitl_mock.endpoint.services import MissionService, ParamService
@@ -48,6 +49,7 @@ class MavlinkEndpoint:
         unix_epoch_s: float = 1.7e9,
         uid: int = 1,
         local_offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        command_faults: CommandFaults | None = None,
     ) -> None:
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"personality must be px4 or ardupilot, got {personality!r}")
@@ -60,6 +62,7 @@ class MavlinkEndpoint:
         # MAVLink boundary only: local positions out (+offset), LOCAL_NED position targets in (-offset).
         self.local_offset_ned_m: tuple[float, float, float] = off  # narrowed to 3 by the len() check above
         self.personality = personality
+        self.command_faults = command_faults if command_faults is not None else CommandFaults()
         self.wire = WIRE_PROFILES[personality]
         self.sim = sim
         self.autopilot = autopilot
