@@ -83,11 +83,33 @@ class Lander:
         self.streamer = streamer
         self.envelope = envelope
         self.config = config or LandingConfig()
+        self._asked = LandingPath.NONE  # the last step that asked the vehicle to land
 
     async def land(self) -> LandingOutcome:
-        """Put the armed vehicle down; the outcome names the path. LinkLostError if the link goes while a
-        command is under way (the caller says the vehicle's failsafe is in charge)."""
+        """Put the armed vehicle down; the outcome names the path. A link that drops while a command is under
+        way (a loaded machine, a radio fade) is waited for `link_wait_s`, then the chain starts again from
+        what the vehicle is doing; if it stays gone, the vehicle's failsafe is in charge."""
+        s, cfg = self.session, self.config
+        for _ in range(3):
+            try:
+                return await self._chain()
+            except LinkLostError as exc:
+                log.warning("landing: %s; waiting up to %g s for the link", exc, cfg.link_wait_s)
+                if not await s.wait_until(lambda: s.link_ok, cfg.link_wait_s):
+                    break
+                await s.next_heartbeat(3.0)
+                if not s.armed:
+                    return self._landed(self._asked)
+        self.streamer.disable()
+        return LandingOutcome(
+            LandingPath.NONE, False, f"link lost while landing; vehicle left to its failsafe in {s.mode}"
+        )
+
+    async def _chain(self) -> LandingOutcome:
         s = self.session
+        if s.in_mode(ModeRole.LAND):  # already landing (a restart after a link loss, the autopilot's failsafe)
+            return await self._wait_disarmed(self._asked)
+        self._asked = LandingPath.LAND_COMMAND
         land_mode = s.mode_name(ModeRole.LAND)
         try:
             await s.land_command()
@@ -97,6 +119,7 @@ class Lander:
             log.warning("landing: %s; falling back to a mode change to %s", exc, land_mode)
         if not s.armed:
             return self._landed(LandingPath.LAND_COMMAND)
+        self._asked = LandingPath.LAND_MODE
         if await self._land_mode(land_mode):
             log.info("landing: vehicle in %s by a mode change (LAND failed)", s.mode)
             return await self._wait_disarmed(LandingPath.LAND_MODE)
@@ -140,7 +163,7 @@ class Lander:
     async def _descend(self) -> LandingOutcome:
         s, cfg = self.session, self.config
         offboard = s.mode_name(ModeRole.OFFBOARD)
-        path = LandingPath.GCS_DESCENT
+        path = self._asked = LandingPath.GCS_DESCENT
         if not s.in_mode(ModeRole.OFFBOARD):
             self.streamer.disable()
             return LandingOutcome(
@@ -187,7 +210,7 @@ class Lander:
                     continue
                 if s.in_mode(ModeRole.LAND):  # a late land command or mode change took effect after all
                     log.info("landing: vehicle entered %s during the GCS descent", s.mode)
-                    return await self._wait_disarmed(path)
+                    return await self._wait_disarmed(LandingPath.LAND_MODE)
                 if not s.in_mode(ModeRole.OFFBOARD):
                     self.streamer.disable()
                     return LandingOutcome(

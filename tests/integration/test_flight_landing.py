@@ -122,3 +122,20 @@ def test_the_envelope_lifts_its_floor_only_while_landing():
 def test_command_ids_by_name_or_number():
     assert command_id("NAV_LAND") == command_id("mav_cmd_nav_land") == command_id("21") == 21
     assert CommandFaults(drop_acks_for={"NAV_LAND"}).drop_acks_for == {21}
+
+
+def test_a_link_outage_while_land_goes_unanswered_restarts_the_chain(autopilot):
+    async def during(flight, vehicle):
+        while flight.phase != "landing":
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)
+        vehicle.outage(3.0)  # the session calls the link lost after 1.5 s: LAND's retries stop
+
+    faults = CommandFaults(ignore_commands={M.MAV_CMD_NAV_LAND})
+    result, flight, vehicle = run_debug(
+        lambda: fly_on_mock(HOVER, autopilot, seed=3, during=during, command_faults=faults)
+    )
+    assert result.completed, result.exit_reason
+    assert flight.session.link_losses == 1
+    assert result.landing == "land_mode"
+    _on_ground_disarmed(vehicle)
