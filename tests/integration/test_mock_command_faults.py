@@ -4,9 +4,13 @@ personalities, on virtual time: an ACK lost after the command ran, a command ign
 
 from __future__ import annotations
 
+import argparse
+
 import pytest
 
 from gcs.core import clock
+from gcs.core.errors import UserError
+from sitl_mock import cli
 from sitl_mock.endpoint import CommandFaults
 from tests.support.mock import mock_link
 from tests.support.peer import PX4_LOITER, GcsPeer, M, wait_armable
@@ -75,3 +79,17 @@ def test_an_ignored_mode_is_not_answered(autopilot):
     ack, custom = _run(_hold_request(autopilot, faults, by_message=True))
     assert ack is None and faults.ignored == 1
     assert custom != custom_hold
+
+
+def test_brainpilot_sim_fault_flags():
+    parser = argparse.ArgumentParser()
+    cli.configure(parser)
+    args = parser.parse_args(
+        ["--drop-ack", "NAV_LAND", "--ignore-command", "176", "--refuse-mode", "auto.land", "--ignore-mode", "LAND"]
+    )
+    faults = cli._validate(args)["command_faults"]
+    assert faults.drop_acks_for == {M.MAV_CMD_NAV_LAND} and faults.ignore_commands == {M.MAV_CMD_DO_SET_MODE}
+    assert faults.refuse_modes == {"AUTO.LAND"} and faults.ignore_modes == {"LAND"}
+    assert not cli._validate(parser.parse_args([]))["command_faults"]
+    with pytest.raises(UserError, match="--drop-ack 'NAV_LANDING'"):
+        cli._validate(parser.parse_args(["--drop-ack", "NAV_LANDING"]))
