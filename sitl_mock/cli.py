@@ -109,6 +109,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="simulated seconds from boot until the vehicle is armable (default: the "
         "autopilot personality's own figure)",
     )
+    parser.add_argument(
+        "--rc-script",
+        metavar="T:ACTION,...",
+        default=None,
+        dest="rc_script",
+        help="the safety pilot's simulated RC transmitter, T in simulated seconds since boot: switch=N (mode "
+        "switch position 1-6: PX4 COM_FLTMODE1-6, mock defaults Position/Hold/Return/Land; ArduPilot "
+        "FLTMODE1-6, mock defaults LOITER/ALT_HOLD/POSHOLD/RTL/LAND/STABILIZE), mode=NAME (the position set to "
+        "that mode), sticks=R/P/T/Y (-1..1; PX4 takes over from OFFBOARD beyond COM_RC_STICK_OV when "
+        "COM_RC_OVERRIDE has bit 1), center. Example: 60:mode=POSCTL,65:sticks=0/0/-0.6/0. Once used, the "
+        "transmitter is on and RC_CHANNELS is sent",
+    )
 
 
 def _validate(args: argparse.Namespace) -> dict:
@@ -137,6 +149,14 @@ def _validate(args: argparse.Namespace) -> dict:
     urls = args.mavlink
     for url in urls or ():
         parse_vehicle_url(url)
+    rc_script = []
+    if args.rc_script:
+        from sitl_mock.autopilot.rc import parse_rc_script
+
+        try:
+            rc_script = parse_rc_script(args.rc_script)
+        except ValueError as exc:
+            raise UserError(f"--rc-script: {exc}") from None
     return dict(
         speedup=speedup,
         home=home,
@@ -146,6 +166,7 @@ def _validate(args: argparse.Namespace) -> dict:
         latency=latency,
         urls=urls,
         local_offset=local_offset,
+        rc_script=rc_script,
     )
 
 
@@ -190,6 +211,7 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
         boot_to_armable_s=args.boot_time,
         on_event=on_event,
         local_offset_ned_m=opts["local_offset"],
+        rc_script=opts["rc_script"],
     )
     await vehicle.start()
     try:

@@ -164,6 +164,16 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _p("BAT_LOW_THR", 0.15, REAL32, 0.12, 0.5),
     _p("BAT_CRIT_THR", 0.07, REAL32, 0.05, 0.25),
     _p("BAT_EMERGEN_THR", 0.05, REAL32, 0.03, 0.1),
+    # RC: the simulated transmitter (sitl_mock.autopilot.rc)
+    _p("RC_MAP_FLTMODE", 5, INT32, 0, 18, "", "mode switch channel (mock default; PX4 default 0 = none)"),
+    _p("COM_FLTMODE1", 2, INT32, -1, 13, "", "switch position 1: 2 Position (mock default; PX4 -1)"),
+    _p("COM_FLTMODE2", 4, INT32, -1, 13, "", "position 2: 4 Hold (mock default)"),
+    _p("COM_FLTMODE3", 5, INT32, -1, 13, "", "position 3: 5 Return (mock default)"),
+    _p("COM_FLTMODE4", 11, INT32, -1, 13, "", "position 4: 11 Land (mock default)"),
+    _p("COM_FLTMODE5", -1, INT32, -1, 13, "", "-1 unassigned, 0 Manual, 1 Altitude, 7 Offboard, ..."),
+    _p("COM_FLTMODE6", -1, INT32, -1, 13),
+    _p("COM_RC_OVERRIDE", 1, INT32, 0, 3, "", "sticks take over: bit0 in auto modes, bit1 in Offboard"),
+    _p("COM_RC_STICK_OV", 30.0, REAL32, 5.0, 80.0, "%", "stick deflection that takes over"),
 )
 
 ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
@@ -238,6 +248,14 @@ ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
     _p("BATT_CRT_VOLT", 0.0, REAL32, 0.0, 100.0, "V"),
     _p("BATT_FS_LOW_ACT", 0, INT8, 0, 5),
     _p("MOT_THST_HOVER", 0.35, REAL32, 0.125, 0.6875),
+    # RC: the simulated transmitter (sitl_mock.autopilot.rc); the mode slots are mock defaults (Copter: 0)
+    _p("FLTMODE_CH", 5, INT8, 0, 16, "", "mode switch channel"),
+    _p("FLTMODE1", 5, INT8, 0, 29, "", "switch position 1: LOITER"),
+    _p("FLTMODE2", 2, INT8, 0, 29, "", "position 2: ALT_HOLD"),
+    _p("FLTMODE3", 16, INT8, 0, 29, "", "position 3: POSHOLD"),
+    _p("FLTMODE4", 6, INT8, 0, 29, "", "position 4: RTL"),
+    _p("FLTMODE5", 9, INT8, 0, 29, "", "position 5: LAND"),
+    _p("FLTMODE6", 0, INT8, 0, 29, "", "position 6: STABILIZE"),
 )
 
 TABLES: dict[Personality, tuple[ParamSpec, ...]] = {

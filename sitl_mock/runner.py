@@ -2,9 +2,9 @@
 
 Owns: composing `Simulator`, `ParamTable`, `MockAutopilot` and `MavlinkEndpoint` on a set of transports, the
 pacing loop (real time, `ScaledTimeLoop` speedup, or `VirtualTimeLoop` lock-step), fault injection handles
-(`set_link_outage`, `outage`, `fail_motor`, `set_wind`) and `SimProcess`, a helper that runs
-`python -m sitl_mock` as a subprocess and always ends it. Must not: implement physics, mode logic or the
-MAVLink protocol itself, or read a clock other than the running loop's.
+(`set_link_outage`, `outage`, `fail_motor`, `set_wind`), the simulated RC transmitter (`rc`, `rc_script`) and
+`SimProcess`, a helper that runs `python -m sitl_mock` as a subprocess and always ends it. Must not: implement
+physics, mode logic or the MAVLink protocol itself, or read a clock other than the running loop's.
 
 Pacing: the runner wakes every `wake_wall_s` of WALL time (a few ms; in loop time that is
 `wake_wall_s * speedup`), then runs every physics step that is due (`while sim.t_s + dt <= loop_time`),
@@ -35,6 +35,7 @@ import numpy as np
 from gcs.core.clock import speedup_of
 from gcs.core.loopback import LoopbackEnd
 from sitl_mock.autopilot import MockAutopilot
+from sitl_mock.autopilot.rc import RcAction, RcTransmitter
 from sitl_mock.endpoint import ARDUPILOT, PX4, MavlinkEndpoint
 from sitl_mock.params import ParamTable
 from sitl_mock.sim import Simulator
@@ -58,6 +59,7 @@ class MockVehicle:
     async with MockVehicle("px4", [b], seed=0) as vehicle:   # on VirtualTimeLoop for lock-step tests
         ...                                                   # talk MAVLink on `a`
         vehicle.set_link_outage(True); vehicle.fail_motor(0); vehicle.set_wind((3, 0, 0), gust_m_s=1)
+        vehicle.rc.select_mode("POSCTL"); vehicle.rc.move_sticks(throttle=-0.5)  # the safety pilot
     ```
     `transports` are URLs (`udpout:…`, `udpin:…`, `tcpin:…`, `DEVICE,BAUD`), `LoopbackEnd`s or `VehicleTransport`s;
     None means the personality's SITL defaults. Loss/latency apply to every transport, both directions.
@@ -79,6 +81,7 @@ class MockVehicle:
         wake_wall_s: float = 0.004,
         on_event: Callable[[float, str], None] | None = None,
         local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
+        rc_script: Sequence[RcAction] = (),
     ) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
@@ -96,6 +99,7 @@ class MockVehicle:
         self.on_event = on_event
         # a 3-vector by contract; MavlinkEndpoint checks it
         self.local_offset_ned_m = cast(tuple[float, float, float], tuple(float(v) for v in local_offset_ned_m))
+        self.rc_script = list(rc_script)
         self.events: list[tuple[float, str]] = []
         self.transports: list[VehicleTransport] = []
         self.sim: Simulator | None = None
@@ -132,6 +136,7 @@ class MockVehicle:
                     kwargs[name] = self.boot_to_armable_s
                     break
         self.autopilot = MockAutopilot(self.personality, self.sim, self.params, self.home, **kwargs)
+        self.autopilot.rc.schedule(self.rc_script)
         self.endpoint = MavlinkEndpoint(
             self.personality,
             self.sim,
@@ -194,6 +199,13 @@ class MockVehicle:
     def set_wind(self, steady_ned_m_s: Sequence[float] = (0.0, 0.0, 0.0), gust_m_s: float = 0.0) -> None:
         assert self.sim is not None, "start() first"
         self.sim.set_wind(tuple(float(v) for v in steady_ned_m_s), float(gust_m_s))
+
+    @property
+    def rc(self) -> RcTransmitter:
+        """The safety pilot's simulated RC transmitter: `vehicle.rc.set_mode_switch(2)`, `.select_mode("POSCTL")`,
+        `.move_sticks(throttle=-0.5)`, `.center_sticks()` (see `sitl_mock.autopilot.rc`)."""
+        assert self.autopilot is not None, "start() first"
+        return self.autopilot.rc
 
     def endpoints(self) -> list[str]:
         return [t.describe() for t in self.transports]

@@ -7,7 +7,8 @@ composition root `gcs.flight.build.build_flight`: shared control for auto/brain/
 baseline otherwise), the BCI source (with the `--record` tap, read from the track phase on), and the observers:
 the live terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun`), the optional zenoh telemetry
 bridge (`gcs.sinks.zenoh`, when installed); logging (`gcs.app.logsetup`); running the flight on a loop scaled
-by `--speedup`; finally the one-line outcome and `--summary-json`.
+by `--speedup`; finally the one-line outcome, `--summary-json` and the exit code (0 completed, 1 failed, 2 usage error,
+3 the pilot took over: exit_reason starts "pilot took over").
 
 `prepare(args)` does all validation and returns a `Prepared`; `build_prepared(prep, connect=...)` builds the
 flight and `fly_prepared(prep, flight)` is the coroutine (tests run both in-process against a loopback mock).
@@ -32,6 +33,7 @@ from gcs.core.types import ControlMode
 
 BCI_CONTROLS = (ControlMode.BRAIN, ControlMode.SHARED, ControlMode.BLEND)
 MAX_ALTITUDE_M = 120.0
+EXIT_TAKEOVER = 3  # the pilot (or the vehicle's failsafe) took over; 0 completed, 1 other failures, 2 usage
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +44,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     d = Config()  # the defaults in [brackets] are the config's
     parser.epilog = (
         "Defaults in [brackets] come from the configuration (see `brainpilot config show`); "
-        "a flag overrides --config FILE, which overrides the defaults."
+        "a flag overrides --config FILE, which overrides the defaults. Exit codes: 0 completed, 1 failed, "
+        "2 usage error, 3 the pilot took over (the vehicle left OFFBOARD/GUIDED; nothing more was sent)."
     )
     parser.add_argument(
         "--connect",
@@ -504,4 +507,13 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     print(f"brainpilot fly: {result.exit_reason}", file=sys.stderr)
-    return 1
+    return exit_code(result)
+
+
+def exit_code(result: Any) -> int:
+    """`brainpilot fly`'s exit code for a flight's result: 0 completed, 3 the pilot took over, 1 otherwise."""
+    from gcs.flight.supervision import PILOT_TOOK_OVER
+
+    if result.completed:
+        return 0
+    return EXIT_TAKEOVER if result.exit_reason.startswith(PILOT_TOOK_OVER) else 1

@@ -253,6 +253,9 @@ class Flight:
     async def _end_safely(self) -> None:
         """Land (or hold on a signal with signal_action=hold), wait for disarm; PX4: switch to hold after."""
         cfg, s, abort = self.config, self.session, self.abort
+        if self.supervisor.takeover is not None:  # the pilot always wins: no land, mode or disarm command
+            await self.supervisor.stand_by()
+            return
         self._set_phase(FlightPhase.LANDING)
         try:
             if not s.link_ok:

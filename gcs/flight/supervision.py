@@ -3,8 +3,13 @@
 Owns: `Abort` (one reason, first one wins: SIGINT/SIGTERM, the UI, the BCI operator's land; awaiting a step
 `until` an abort), the signal handlers (a second signal cancels hard), and `TrackSupervisor`, which watches
 the tracking phase: it ends the flight on an abort, an autopilot reboot, the control task ending or failing,
-or the vehicle leaving offboard/GUIDED (the pilot or a failsafe took over: never fight it), and applies the
-link policy (`resume`: re-engage once the link is back; `abort`: land).
+or a takeover, and applies the link policy (`resume`: re-engage once the link is back; `abort`: land).
+A takeover (`Takeover`) is the vehicle leaving the mode brainpilot put it in (OFFBOARD / GUIDED) for a reason
+brainpilot did not ask for: the safety pilot's RC mode switch or sticks, another ground station, the
+autopilot's own failsafe (also one that chose LAND/RTL or disarmed while the link was down). It is seen on
+the HEARTBEAT itself (a link handler, not a poll): the setpoint stream stops on that message, and from then
+on the flight sends no setpoint, mode, land, arm or disarm command — `stand_by` only watches until the
+vehicle disarms or the operator quits. The summary's exit_reason starts with `PILOT_TOOK_OVER`.
 Must not: step the controller, encode MAVLink or clamp setpoints.
 """
 
@@ -14,8 +19,10 @@ import asyncio
 import contextlib
 import enum
 import logging
+import math
 import signal
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from typing import Any
 
 from gcs.core.errors import FlightError
@@ -25,6 +32,29 @@ from gcs.flight.streamer import SetpointStreamer
 from gcs.flight.topics import FlightPhase
 
 log = logging.getLogger(__name__)
+
+PILOT_TOOK_OVER = "pilot took over"  # how a takeover's exit_reason starts (`brainpilot fly` exits 3)
+_MODE_COMMANDS = (176, 11)  # MAV_CMD_DO_SET_MODE, and ArduPilot's ACK of a SET_MODE message (its msg id)
+_OTHER_GCS_WINDOW_S = 2.0  # an ACK of a mode command to another sysid this recent names it
+REBOOT_GRACE_S = 0.5  # a disarmed vehicle in another mode: this long to see whether it rebooted
+
+
+@dataclass(frozen=True, slots=True)
+class Takeover:
+    """The vehicle left the mode brainpilot put it in, for a reason brainpilot did not ask for."""
+
+    t_s: float  # session clock, when the HEARTBEAT showing it arrived
+    left: str  # the mode brainpilot had put it in (OFFBOARD / GUIDED)
+    mode: str  # the mode it is in now (the pilot's, another GCS's or a failsafe's)
+    by: str  # who, as far as the link tells: the autopilot's STATUSTEXT, another GCS's sysid, or ''
+
+    def describe(self) -> str:
+        who = f" ({self.by})" if self.by else " (RC, another ground station or the autopilot's failsafe)"
+        return f"{PILOT_TOOK_OVER}: vehicle switched from {self.left} to {self.mode} at {self.t_s:.1f} s{who}"
+
+
+class PilotTakeover(FlightError):
+    """The flight ends because the pilot (or the vehicle's failsafe) took over; nothing more is commanded."""
 
 
 class LinkPolicy(enum.StrEnum):
@@ -121,17 +151,109 @@ class TrackSupervisor:
         self.set_phase = set_phase
         self.link_policy = link_policy
         self.link_wait_s = link_wait_s
+        self.takeover: Takeover | None = None
+        self._watching: str | None = None  # the mode brainpilot put the vehicle in, while it is watched
+        self._other_gcs: tuple[float, int] | None = None  # (t, sysid) of a mode command's ACK to another GCS
+        self._relinking = False  # the link was lost: judge the first HEARTBEAT after it comes back
+        self._disarmed_at: float | None = None  # a HEARTBEAT showed the vehicle disarmed in another mode
+
+    # ---- takeover -----------------------------------------------------------------------------------------
+    def _on_message(self, msg: Any) -> None:
+        """A link handler (after the session's, so the session's mode is this HEARTBEAT's)."""
+        s = self.session
+        mtype = msg.get_type()
+        if mtype == "COMMAND_ACK":
+            tgt = getattr(msg, "target_system", 0)
+            if msg.command in _MODE_COMMANDS and tgt not in (0, s.link.sysid):
+                self._other_gcs = (asyncio.get_running_loop().time(), int(tgt))
+            return
+        if self._watching is None or self.takeover is not None:
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (s.target_system, s.target_component):
+            return
+        if self._relinking:  # back after a loss: nothing is sent until a HEARTBEAT tells the mode
+            if mtype != "HEARTBEAT":
+                self.streamer.disable()
+                return
+            self._relinking = False
+            if not s.armed:
+                self.take_over(f"link lost; vehicle disarmed meanwhile (mode {s.mode})")
+            elif s.mode in (s.mode_name("land"), s.mode_name("rtl")):
+                self.take_over(f"link lost; the vehicle's failsafe switched to {s.mode}")
+            elif s.mode == self._watching:
+                self.streamer.enable()
+            else:
+                self.streamer.disable()  # the link policy decides: resume re-engages, abort lands
+        elif mtype == "HEARTBEAT" and s.mode != self._watching:
+            if s.armed:
+                self.take_over(f"vehicle left {self._watching}")
+            elif self._disarmed_at is None:  # a disarm or a reboot (its time_boot_ms may come next): the
+                self.streamer.disable()  # stream stops now; `_run` tells which within REBOOT_GRACE_S
+                self._disarmed_at = asyncio.get_running_loop().time()
+
+    def take_over(self, why: str) -> Takeover:
+        """Record a takeover and stop commanding at once (the stream first). Idempotent."""
+        if self.takeover is not None:
+            return self.takeover
+        s = self.session
+        self.streamer.disable()
+        self.control.stop()
+        now_s = asyncio.get_running_loop().time()
+        if self._other_gcs is not None and now_s - self._other_gcs[0] <= _OTHER_GCS_WINDOW_S:
+            by = f"a mode command from another ground station, sysid {self._other_gcs[1]}"
+        else:
+            by = s.reason_since(now_s - 3.0)
+        self.takeover = Takeover(now_s, self._watching or s.mode_name("offboard"), s.mode, by)
+        self.result.exit_reason = self.takeover.describe()
+        log.warning(
+            "%s: %s. brainpilot sends no more setpoints, mode, land, arm or disarm commands; link, telemetry "
+            "and logs stay up until the vehicle disarms or you quit (Ctrl-C)",
+            self.result.exit_reason,
+            why,
+        )
+        self.set_phase(FlightPhase.PILOT)
+        return self.takeover
+
+    def _watch(self, mode: str | None) -> None:
+        link = self.session.link
+        if mode is not None and self._watching is None:
+            link.add_handler(self._on_message)
+        elif mode is None and self._watching is not None:
+            link.remove_handler(self._on_message)
+        self._watching = mode
+
+    async def stand_by(self) -> None:
+        """After a takeover: command nothing; return once the vehicle is disarmed or the operator quits."""
+        s = self.session
+        self.streamer.disable()
+        await s.wait_until(lambda: not s.armed or self.abort.reason is not None, math.inf, poll_s=0.1)
+        if s.armed:
+            self.result.exit_reason += f"; operator quit ({self.abort.reason}) with the vehicle armed in {s.mode}"
+            log.warning("quitting with the vehicle armed in %s under the pilot: nothing was sent", s.mode)
+        else:
+            log.warning("vehicle disarmed in %s under the pilot", s.mode)
 
     async def run(self, control_task: asyncio.Task) -> None:
+        offboard = self.session.mode_name("offboard")
+        self._watch(offboard)
+        try:
+            await self._run(control_task, offboard)
+        finally:
+            self._watch(None)
+
+    async def _run(self, control_task: asyncio.Task, offboard: str) -> None:
         s = self.session
         loop = asyncio.get_running_loop()
-        offboard = s.mode_name("offboard")
         reboots = s.reboots
         while True:
+            if self.takeover is not None:
+                raise PilotTakeover(self.takeover.describe())
             if self.abort.reason is not None:
                 raise FlightError(self.abort.reason)
             if s.reboots != reboots:
                 raise FlightError("the autopilot rebooted during the flight (time_boot_ms went back)")
+            if self._disarmed_at is not None and loop.time() - self._disarmed_at >= REBOOT_GRACE_S:
+                raise PilotTakeover(self.take_over(f"vehicle disarmed in {s.mode}").describe())
             if control_task.done():
                 if control_task.cancelled():
                     raise FlightError("control loop stopped")
@@ -142,14 +264,12 @@ class TrackSupervisor:
             if not s.link_ok:
                 await self._on_link_loss()
                 continue
-            if s.mode != offboard:
-                # the pilot or a failsafe took over: never fight it
-                raise FlightError(f"vehicle left {offboard} (now {s.mode}){self._reason_suffix(loop.time() - 3)}")
+            if s.mode != offboard and self._disarmed_at is None:  # the handler saw it first: a backstop
+                if s.armed:
+                    raise PilotTakeover(self.take_over(f"vehicle left {offboard}").describe())
+                self.streamer.disable()
+                self._disarmed_at = loop.time()
             await asyncio.sleep(0.05)
-
-    def _reason_suffix(self, t0: float) -> str:
-        reason = self.session.reason_since(t0)
-        return f": {reason}" if reason else ""
 
     async def _on_link_loss(self) -> None:
         s = self.session
@@ -157,6 +277,7 @@ class TrackSupervisor:
         t_lost = loop.time()
         self.set_phase(FlightPhase.LINK_LOST)
         log.warning("link lost during the flight: setpoints stopped, the vehicle's failsafe is in charge")
+        self._relinking = True
         if self.link_policy is LinkPolicy.ABORT:
             self.result.exit_reason = "link lost"
         if not await s.wait_until(lambda: s.link_ok or self.abort.reason is not None, self.link_wait_s):
@@ -164,15 +285,18 @@ class TrackSupervisor:
         if not s.link_ok:
             raise FlightError(self.abort.reason or "link lost")
         log.warning("link back after %.1f s", loop.time() - t_lost)
-        await s.next_heartbeat(3.0)  # re-sync mode and arming from a fresh HEARTBEAT
+        await s.next_heartbeat(3.0)  # re-sync mode and arming from a fresh HEARTBEAT (judged by _on_message)
+        self._relinking = False
+        if self.takeover is not None:  # disarmed meanwhile, or the failsafe chose LAND/RTL: it stands
+            raise PilotTakeover(self.takeover.describe())
         if self.link_policy is LinkPolicy.ABORT:
             raise FlightError("link lost")
-        if not s.armed:
-            raise FlightError(f"link lost; vehicle disarmed meanwhile (mode {s.mode})")
-        if s.mode in (s.mode_name("land"), s.mode_name("rtl")):
-            raise FlightError(f"link lost; vehicle's failsafe switched to {s.mode}")
+        if not s.armed or s.mode in (s.mode_name("land"), s.mode_name("rtl")):  # backstop
+            raise PilotTakeover(self.take_over(f"link lost; vehicle in {s.mode}, armed={s.armed}").describe())
         if s.mode != s.mode_name("offboard"):
             log.warning("re-engaging %s (was %s) per link policy 'resume'", s.mode_name("offboard"), s.mode)
             await s.start_offboard(self.streamer)
             self.control.reset(s.state)  # bumpless re-engagement
+        else:
+            self.streamer.enable()
         self.set_phase(FlightPhase.TRACK)

@@ -34,6 +34,7 @@ class FlightPhase(enum.StrEnum):
     OFFBOARD = "offboard"
     TRACK = "track"
     LINK_LOST = "link_lost"
+    PILOT = "pilot"  # the pilot (or the vehicle's failsafe) took over: brainpilot commands nothing
     LANDING = "landing"
     LANDED = "landed"
 

@@ -10,19 +10,21 @@ Must not: share code with `gcs.link` (the ground station is tested against it).
 Modules: `core` (`MockAutopilot`, the mode machine both personalities share), `personality` (the
 `FirmwarePersonality` strategy interface), `personality_px4` / `personality_ardupilot` (the two
 strategies: every difference between the firmwares) with their mode tables (`px4_modes`,
-`ardupilot_modes`) and setpoint handling (`px4_offboard`, `ardupilot_guided`), `failsafes`, `commands`
+`ardupilot_modes`) and setpoint handling (`px4_offboard`, `ardupilot_guided`), `rc` (the simulated RC
+transmitter), `failsafes`, `commands`
 (COMMAND_LONG/INT), `navigation` (takeoff / hold / go-to / land / RTL legs), `battery`, `geodesy`, `shared`
 (MAVLink values and records).
 
 Behaviour follows the real firmware (PX4 commander/navigator/mavlink_receiver, ArduCopter mode_*.cpp,
 events.cpp, GCS_Mavlink.cpp) and what real SITLs were observed to do (the project's MAVLink notes §1-4).
 Deliberate simplifications, each also noted where it is coded:
-- No RC: PX4 POSCTL behaves as Position mode with centred sticks (= hold); manual PX4 modes (MANUAL,
-  ALTCTL, STABILIZED, ACRO) are refused like a PX4 without manual control input. PX4's offboard-loss action
-  "Position"/"Altitude"/"Stabilized" (COM_OBL_RC_ACT 0-2) needs RC, so it goes to `px4_no_rc_fallback`
-  (Hold by default). As in PX4's Failsafe::checkModeFallback every offboard-loss fallback is immediate and
-  ends (back to OFFBOARD) as soon as setpoints arrive again. ArduCopter STABILIZE/ALT_HOLD in the air hold
-  altitude and let the vehicle drift (pilot sticks centred).
+- RC only through the simulated transmitter (`rc`: mode switch, sticks, PX4 stick override; off by default,
+  and then the mock behaves as before): PX4 POSCTL behaves as Position mode with centred sticks (= hold);
+  manual PX4 modes (MANUAL, ALTCTL, STABILIZED, ACRO) are refused like a PX4 without manual control input.
+  PX4's offboard-loss action "Position"/"Altitude"/"Stabilized" (COM_OBL_RC_ACT 0-2) needs RC, so it goes to
+  `px4_no_rc_fallback` (Hold by default). As in PX4's Failsafe::checkModeFallback every offboard-loss fallback
+  is immediate and ends (back to OFFBOARD) as soon as setpoints arrive again. ArduCopter STABILIZE/ALT_HOLD in
+  the air hold altitude and let the vehicle drift (pilot sticks centred).
 - One flat ground at the local origin's altitude; terrain frames are treated as relative-to-home.
 - Missions are not flown (no AUTO.MISSION / AUTO): those requests are refused as with an empty mission.
 - Identical repeated STATUSTEXTs are sent at most once per second (the real ones would flood the link).

@@ -5,8 +5,8 @@ state, the current and the user's mode and how a mode request is judged and ente
 the land detector's consequences, the home position, the parameter -> `sim.limits` / `sim.gains` mapping,
 the setpoint the simulator flies (and its POSITION_TARGET echo), and the composition of its parts: a
 `FirmwarePersonality` (every PX4 / ArduCopter difference), `Failsafes`, `Navigator`, `Commands`,
-`BatteryModel` and `LocalFrame`. Must not: branch on the personality (ask `self.firmware`), open sockets,
-use asyncio or read a clock.
+`BatteryModel`, `LocalFrame` and the simulated RC transmitter (`RcTransmitter`, `rc`). Must not: branch
+on the personality (ask `self.firmware`), open sockets, use asyncio or read a clock.
 
 Attributes without an underscore are shared with the package's other modules; code outside the package uses
 the documented read-outs and inputs.
@@ -28,6 +28,7 @@ from sitl_mock.autopilot.navigation import Navigator
 from sitl_mock.autopilot.personality import FirmwarePersonality, PersonalityOptions
 from sitl_mock.autopilot.personality_ardupilot import ArduCopterPersonality
 from sitl_mock.autopilot.personality_px4 import Px4Personality
+from sitl_mock.autopilot.rc import RcTransmitter
 from sitl_mock.autopilot.shared import (
     ACCEPTED,
     ALWAYS_HEALTHY,
@@ -149,6 +150,7 @@ class MockAutopilot:
         self.commands = Commands(self)
         self.mode: str = self.firmware.boot_mode
         self.user_mode: str = self.mode  # the user's intention (a PX4 failsafe may fly another mode)
+        self.rc = RcTransmitter(self)  # the safety pilot's transmitter (off until used)
 
         self.params.subscribe(self._on_param)
         self._apply_limits()
@@ -395,6 +397,7 @@ class MockAutopilot:
         if self.armed:
             self.failsafes.check(now_s, st)
             self._auto_disarm(now_s)
+        self.rc.update(now_s, st)
         self._fly(now_s, dt, st)
 
     # ========================================================================== shared with the parts
@@ -570,7 +573,7 @@ class MockAutopilot:
             self._target = None
             self._echo = None
             return
-        self._set_target(self.firmware.target(now_s, dt, st), now_s)
+        self._set_target(self.rc.fly(self.firmware.target(now_s, dt, st), st), now_s)
 
     def _set_target(self, target: Target | None, now_s: float) -> None:
         if target == self._target and (target is not None or self.sim.target is None):

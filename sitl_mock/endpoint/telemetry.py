@@ -1,10 +1,10 @@
 """The mock's telemetry messages: what the estimator and the autopilot report, encoded as MAVLink 2 messages.
 
-Owns: one builder per message the mock can send (HEARTBEAT, SYS_STATUS, GPS, attitude, local/global
-position, VFR_HUD, position targets, battery, home, extended state, estimator status, AUTOPILOT_VERSION,
-MISSION_CURRENT), the once-per-physics-step sample of `sim.measured()`, the per-service-round cache, the
-local-frame offset on outgoing positions, and the field clamping MAVLink's integer types need. Must not:
-schedule or send (the endpoint does), or change the autopilot.
+Owns: one builder per message the mock can send (HEARTBEAT, SYS_STATUS, GPS, attitude, local/global position,
+VFR_HUD, position targets, battery, home, extended state, estimator status, AUTOPILOT_VERSION, MISSION_CURRENT,
+RC_CHANNELS while the simulated transmitter is on), the once-per-physics-step sample of `sim.measured()`, the
+per-service-round cache, the local-frame offset on outgoing positions, and the field clamping MAVLink's integer
+types need. Must not: schedule or send (the endpoint does), or change the autopilot.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from sitl_mock.endpoint.profiles import (
     MISSION_CURRENT,
     POSITION_TARGET_GLOBAL_INT,
     POSITION_TARGET_LOCAL_NED,
+    RC_CHANNELS,
     SYS_STATUS,
     SYSTEM_TIME,
     VFR_HUD,
@@ -93,6 +94,7 @@ class Telemetry:
             EXTENDED_SYS_STATE: self._extended_sys_state,
             AUTOPILOT_VERSION: self.autopilot_version,
             MISSION_CURRENT: self._mission_current,
+            RC_CHANNELS: self._rc_channels,
             wire.estimator_msg_id: (
                 self._ekf_status_report if wire.estimator_msg_id == EKF_STATUS_REPORT else self._estimator_status
             ),
@@ -325,6 +327,15 @@ class Telemetry:
         ok = self.autopilot.estimate_valid(now_s)
         v = 0.05 if ok else 1.0
         return M.MAVLink_ekf_status_report_message(int(self.autopilot.estimator_flags(now_s)), v, v, v, 0.02, 0.0, 0.0)
+
+    def _rc_channels(self, now_s: float):
+        rc = getattr(self.autopilot, "rc", None)
+        read = rc.channels() if rc is not None else None
+        if read is None:
+            return None  # no transmitter: nothing (the mock without one sends what it always sent)
+        pwm, rssi = read
+        raw = [int(v) for v in pwm[:18]] + [65535] * (18 - min(18, len(pwm)))
+        return M.MAVLink_rc_channels_message(_boot_ms(now_s), len(pwm), *raw, rssi)
 
     def _mission_current(self, now_s: float):
         return M.MAVLink_mission_current_message(0, 0, 0, 0)

@@ -27,3 +27,15 @@ def test_bad_flags_exit_2_with_one_line(argv, fragment, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2
     assert fragment in err and "\n" not in err and "Traceback" not in err
+
+
+def test_exit_codes_tell_a_takeover_from_a_failure():
+    from gcs.app.fly import EXIT_TAKEOVER, exit_code
+    from gcs.flight.metrics import FlightResult
+    from gcs.flight.supervision import Takeover
+
+    taken = Takeover(42.0, "OFFBOARD", "POSCTL", "").describe()
+    assert taken.startswith("pilot took over: vehicle switched from OFFBOARD to POSCTL at 42.0 s")
+    assert exit_code(FlightResult(completed=True, exit_reason="completed")) == 0
+    assert exit_code(FlightResult(exit_reason="link lost")) == 1
+    assert exit_code(FlightResult(exit_reason=taken)) == EXIT_TAKEOVER == 3
