@@ -176,12 +176,17 @@ class Flight:
             await abort.until(s.arm(retry_for_s=cfg.arm_retry_s))
             self._set_phase(FlightPhase.TAKEOFF)
             self.airborne = True
-            await s.takeoff(cfg.altitude_m)
+            # from the climb on, a mode brainpilot did not ask for is a takeover (PX4 holds after its climb)
+            climb = [s.mode_name("takeoff"), s.mode_name("offboard")]
+            self.supervisor.watch(*climb, *([s.mode_name("hold")] if ap == Autopilot.PX4 else []))
+            await s.takeoff(cfg.altitude_m)  # it only waits after its ACK: a takeover meanwhile is seen next
+            self.supervisor.raise_if_taken_over()
             if abort.reason is not None:
                 raise FlightError(abort.reason)
             self._set_phase(FlightPhase.OFFBOARD)
             self.streamer.enable()
-            await abort.until(s.start_offboard(self.streamer))
+            await abort.until(s.start_offboard(self.streamer))  # a takeover ends it too (Abort.wake)
+            self.supervisor.raise_if_taken_over()
             self._set_phase(FlightPhase.TRACK)
             self.control_task = tg.create_task(self.control.run(), name="control")
             await self.supervisor.run(self.control_task)
@@ -189,6 +194,7 @@ class Flight:
             self.result.exit_reason = self.result.exit_reason or str(exc)
             log.info("flight ends: %s", exc)  # the caller reports exit_reason once
         finally:
+            self.supervisor.watch()  # what brainpilot asks for from here on is its own, not a takeover
             self.control.stop()  # the control loop never submits again, even if a
             if self.control_task is not None:  # cancellation were lost on its way in
                 self.control_task.cancel()

@@ -4,12 +4,13 @@ Owns: `Abort` (one reason, first one wins: SIGINT/SIGTERM, the UI, the BCI opera
 `until` an abort), the signal handlers (a second signal cancels hard), and `TrackSupervisor`, which watches
 the tracking phase: it ends the flight on an abort, an autopilot reboot, the control task ending or failing,
 or a takeover, and applies the link policy (`resume`: re-engage once the link is back; `abort`: land).
-A takeover (`Takeover`) is the vehicle leaving the mode brainpilot put it in (OFFBOARD / GUIDED) for a reason
-brainpilot did not ask for: the safety pilot's RC mode switch or sticks, another ground station, the
-autopilot's own failsafe (also one that chose LAND/RTL or disarmed while the link was down). It is seen on
-the HEARTBEAT itself (a link handler, not a poll): the setpoint stream stops on that message, and from then
-on the flight sends no setpoint, mode, land, arm or disarm command — `stand_by` only watches until the
-vehicle disarms or the operator quits. The summary's exit_reason starts with `PILOT_TOOK_OVER`.
+A takeover (`Takeover`) is the vehicle leaving the modes brainpilot put it in (`watch`: the take-off climb's,
+then OFFBOARD / GUIDED) for a reason brainpilot did not ask for: the safety pilot's RC mode switch or sticks,
+another ground station, the autopilot's own failsafe (also one that chose LAND/RTL or disarmed while the link
+was down). It is seen on the HEARTBEAT itself (a link handler, not a poll): the setpoint stream stops on that
+message, and from then on the flight sends no setpoint, mode, land, arm or disarm command — `stand_by` only
+watches until the vehicle disarms or the operator quits. The summary's exit_reason starts with
+`PILOT_TOOK_OVER`.
 Must not: step the controller, encode MAVLink or clamp setpoints.
 """
 
@@ -85,6 +86,10 @@ class Abort:
             self.reason = reason
         self._event.set()
 
+    def wake(self) -> None:
+        """End the step awaited `until` now, without a reason (a takeover: the supervisor has said why)."""
+        self._event.set()
+
     async def until(self, aw: Awaitable[Any]) -> Any:
         """Await `aw`, or raise FlightError (with the reason) as soon as an abort is requested."""
         task = asyncio.ensure_future(aw)
@@ -152,7 +157,8 @@ class TrackSupervisor:
         self.link_policy = link_policy
         self.link_wait_s = link_wait_s
         self.takeover: Takeover | None = None
-        self._watching: str | None = None  # the mode brainpilot put the vehicle in, while it is watched
+        self._allowed: frozenset[str] = frozenset()  # the modes brainpilot put the vehicle in, while watched
+        self._watching: str | None = None  # the last of them the vehicle was seen in (None: not yet / no watch)
         self._other_gcs: tuple[float, int] | None = None  # (t, sysid) of a mode command's ACK to another GCS
         self._relinking = False  # the link was lost: judge the first HEARTBEAT after it comes back
         self._disarmed_at: float | None = None  # a HEARTBEAT showed the vehicle disarmed in another mode
@@ -167,7 +173,7 @@ class TrackSupervisor:
             if msg.command in _MODE_COMMANDS and tgt not in (0, s.link.sysid):
                 self._other_gcs = (asyncio.get_running_loop().time(), int(tgt))
             return
-        if self._watching is None or self.takeover is not None:
+        if not self._allowed or self.takeover is not None:
             return
         if (msg.get_srcSystem(), msg.get_srcComponent()) != (s.target_system, s.target_component):
             return
@@ -180,11 +186,13 @@ class TrackSupervisor:
                 self.take_over(f"link lost; vehicle disarmed meanwhile (mode {s.mode})")
             elif s.mode in (s.mode_name("land"), s.mode_name("rtl")):
                 self.take_over(f"link lost; the vehicle's failsafe switched to {s.mode}")
-            elif s.mode == self._watching:
+            elif s.mode in self._allowed:
                 self.streamer.enable()
             else:
                 self.streamer.disable()  # the link policy decides: resume re-engages, abort lands
-        elif mtype == "HEARTBEAT" and s.mode != self._watching:
+        elif mtype == "HEARTBEAT" and s.mode in self._allowed:
+            self._watching = s.mode
+        elif mtype == "HEARTBEAT" and self._watching is not None:  # it was in one of them, and left
             if s.armed:
                 self.take_over(f"vehicle left {self._watching}")
             elif self._disarmed_at is None:  # a disarm or a reboot (its time_boot_ms may come next): the
@@ -212,15 +220,25 @@ class TrackSupervisor:
             why,
         )
         self.set_phase(FlightPhase.PILOT)
+        self.abort.wake()  # a step awaited `until` an abort (takeoff, engaging offboard) ends now
         return self.takeover
 
-    def _watch(self, mode: str | None) -> None:
+    def watch(self, *modes: str) -> None:
+        """From now on the vehicle flies in `modes`, the ones brainpilot asks for (and the autopilot's own steps
+        between them, e.g. PX4's AUTO.TAKEOFF -> AUTO.LOITER): once it has been in one of them, a HEARTBEAT
+        with any other mode is a takeover. No modes: stop watching."""
         link = self.session.link
-        if mode is not None and self._watching is None:
+        if modes and not self._allowed:
             link.add_handler(self._on_message)
-        elif mode is None and self._watching is not None:
+        elif not modes and self._allowed:
             link.remove_handler(self._on_message)
-        self._watching = mode
+        self._allowed = frozenset(modes)
+        s = self.session
+        self._watching = s.mode if s.heartbeats and s.mode in self._allowed else None
+
+    def raise_if_taken_over(self) -> None:
+        if self.takeover is not None:
+            raise PilotTakeover(self.takeover.describe())
 
     async def stand_by(self) -> None:
         """After a takeover: command nothing; return once the vehicle is disarmed or the operator quits."""
@@ -235,11 +253,11 @@ class TrackSupervisor:
 
     async def run(self, control_task: asyncio.Task) -> None:
         offboard = self.session.mode_name("offboard")
-        self._watch(offboard)
+        self.watch(offboard)
         try:
             await self._run(control_task, offboard)
         finally:
-            self._watch(None)
+            self.watch()
 
     async def _run(self, control_task: asyncio.Task, offboard: str) -> None:
         s = self.session

@@ -217,3 +217,34 @@ def test_a_failsafe_land_during_a_link_loss_is_a_takeover(autopilot):
     assert result.exit_reason.startswith(PILOT_TOOK_OVER) and f"to {land}" in result.exit_reason, result.exit_reason
     assert rec.commanding_from(flight.link.sysid, obs["t_back"]) == []
     assert not vehicle.autopilot.armed
+
+
+def test_rc_mode_switch_during_the_take_off_climb_is_a_takeover(autopilot):
+    """Before OFFBOARD/GUIDED is engaged the watch is on too: no OFFBOARD request, no LAND after the pilot's switch."""
+    pilot = PILOT_MODE[autopilot]
+    obs: dict = {}
+
+    async def during(flight, vehicle):
+        rec = Recorder(vehicle)
+        obs["rec"] = rec
+        vehicle.rc.connect()
+        while not (flight.phase == "takeoff" and -vehicle.sim.state().pos_ned_m[2] > 2.0):
+            await asyncio.sleep(0.02)
+        obs["t_switch"] = vehicle.t_s
+        vehicle.rc.select_mode(pilot)
+        await asyncio.sleep(4.0)
+        obs["mode"] = vehicle.autopilot.mode
+        if autopilot == "px4":
+            vehicle.rc.move_sticks(throttle=-0.8)
+        else:
+            vehicle.rc.select_mode("LAND")
+
+    result, flight, vehicle = run_debug(
+        lambda: fly_on_mock(dict(track="hover", duration_s=60.0), autopilot, seed=1, during=during)
+    )
+    rec = obs["rec"]
+    t_hb = rec.first_heartbeat_in(pilot, obs["t_switch"])
+    assert result.exit_reason.startswith(PILOT_TOOK_OVER) and f"to {pilot}" in result.exit_reason, result.exit_reason
+    assert obs["mode"] == pilot
+    assert rec.commanding_from(flight.link.sysid, t_hb + TICK_S) == []
+    assert flight.metrics.samples == 0 and not vehicle.autopilot.armed  # never tracked; landed by the pilot
