@@ -97,3 +97,18 @@ def test_rc_channels_are_sent_once_the_transmitter_is_on(autopilot):
     assert before == 0  # a mock without a transmitter sends what it always sent
     assert msg.chancount == 8 and msg.chan5_raw == SWITCH_PWM[3 if autopilot == "px4" else 4]
     assert msg.chan3_raw == 1750 and msg.chan1_raw == 1500 and msg.chan9_raw == 65535
+
+
+def test_sim_rc_script_flag_is_parsed_and_validated():
+    import argparse
+
+    from gcs.core.errors import UserError
+    from sitl_mock import cli
+
+    parser = argparse.ArgumentParser()
+    cli.configure(parser)
+    opts = cli._validate(parser.parse_args(["--rc-script", "60:mode=POSCTL,65:sticks=0/0/-0.6/0"]))
+    assert opts["rc_script"] == [RcAction(60.0, "mode", "POSCTL"), RcAction(65.0, "sticks", (0.0, 0.0, -0.6, 0.0))]
+    assert cli._validate(parser.parse_args([]))["rc_script"] == []
+    with pytest.raises(UserError, match="--rc-script"):
+        cli._validate(parser.parse_args(["--rc-script", "60:switch=9"]))
