@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fly": ("gcs.app.fly", "fly one flight against any MAVLink autopilot"),
     "experiment": ("gcs.app.experiment", "run the paper's runway experiment on the bundled mock"),
     "demo": ("gcs.app.demo", "shared-control runway flight on the mock with a Rerun recording"),
+    "param": ("gcs.app.param", "list, get, set, save, load and diff autopilot parameters (.parm / .params)"),
     "config": ("gcs.app.config", "inspect the effective configuration"),
     "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),
 }

@@ -1,7 +1,9 @@
 """Reading autopilot parameters over MAVLink (PARAM_REQUEST_READ -> PARAM_VALUE), without blocking the loop.
 
-Owns only the request/answer exchange with retries. It does not cache a parameter table, write parameters or
-decide what a value means: callers (gcs.flight.flight) do that.
+Owns the request/answer exchanges with retries: read one (`read_param`, `read_one`), read the whole table
+(`read_all`: PARAM_REQUEST_LIST, missing indices re-requested by index), write with the PARAM_VALUE echo
+(`write_param`, the type kept), and the integer encodings (PX4 byte-wise, ArduPilot C-cast [notes §7]). It does
+not cache a table, read files or decide what a value means: callers (gcs.flight.flight, gcs.app.param) do that.
 """
 
 from __future__ import annotations
@@ -9,9 +11,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
-from gcs.link.mavlink_link import MavlinkLink
+from gcs.link.mavlink_link import MavlinkLink, mavlink
 
 log = logging.getLogger(__name__)
 
@@ -45,3 +50,234 @@ async def read_param(
         link.remove_handler(on_message)
         if not fut.done():
             fut.cancel()
+
+
+# -- the whole table, one parameter with its type, and writes ---------------------------------------------------
+
+INT_TYPES = frozenset(range(1, 9))  # MAV_PARAM_TYPE UINT8 .. INT64
+REAL32 = 9
+_STRUCT = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter as the vehicle reported it: `value` decoded, `ptype` the MAV_PARAM_TYPE it came with."""
+
+    name: str
+    value: float
+    ptype: int
+    index: int
+
+
+def decode_value(wire: float, ptype: int, bytewise: bool) -> float:
+    """PARAM_VALUE.param_value -> the value. `bytewise` (PX4): integer types carry their bits in the float;
+    otherwise (ArduPilot) the float is the C-cast value [notes §7]."""
+    if bytewise and ptype in _STRUCT:
+        raw = struct.pack("<f", wire)
+        fmt = _STRUCT[ptype]
+        return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+    return float(wire)
+
+
+def encode_value(value: float, ptype: int, bytewise: bool) -> float:
+    """The value -> PARAM_SET.param_value (inverse of `decode_value`)."""
+    if bytewise and ptype in _STRUCT:
+        fmt = _STRUCT[ptype]
+        raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
+        return float(struct.unpack("<f", raw)[0])
+    return float(value)
+
+
+def _name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def _param_of(msg: Any, bytewise: bool) -> Param:
+    return Param(
+        _name(msg.param_id), decode_value(msg.param_value, msg.param_type, bytewise), msg.param_type, msg.param_index
+    )
+
+
+Progress = Callable[[int, int], None]
+
+
+async def read_all(
+    link: MavlinkLink,
+    target_system: int,
+    target_component: int,
+    *,
+    bytewise: bool,
+    timeout_s: float = 1.0,
+    tries: int = 5,
+    batch: int = 32,
+    progress: Progress | None = None,
+) -> list[Param] | None:
+    """Every parameter, in index order, or None if the vehicle never answered the list request.
+
+    PARAM_REQUEST_LIST (re-sent up to `tries` times until a first PARAM_VALUE arrives), then, once the stream
+    has been quiet for `timeout_s`, the missing indices are re-requested by PARAM_REQUEST_READ with their
+    index, `batch` at a time; gives up (None) after `tries` quiet rounds that brought nothing new. PX4's
+    off-spec hash PARAM_VALUE (index beyond param_count) is ignored. `progress(received, count)` on every new
+    parameter."""
+    loop = asyncio.get_running_loop()
+    got: dict[int, Param] = {}
+    count: list[int] = []
+    changed = asyncio.Event()
+
+    def on_message(msg: Any) -> None:
+        if msg.get_type() != "PARAM_VALUE" or msg.get_srcSystem() != target_system:
+            return
+        if target_component and msg.get_srcComponent() != target_component:
+            return
+        n = int(msg.param_count)
+        if not count:
+            count.append(n)
+        idx = int(msg.param_index)
+        if not 0 <= idx < count[0] or idx in got:
+            return
+        got[idx] = _param_of(msg, bytewise)
+        changed.set()
+        if progress is not None:
+            progress(len(got), count[0])
+
+    async def quiet() -> None:
+        """Until nothing new arrived for `timeout_s`."""
+        while True:
+            changed.clear()
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await changed.wait()
+            except TimeoutError:
+                return
+
+    link.add_handler(on_message)
+    try:
+        for _ in range(max(1, tries)):
+            link.send(link.mav.param_request_list_encode(target_system, target_component))
+            await quiet()
+            if count:
+                break
+        if not count:
+            return None
+        fruitless = 0
+        while len(got) < count[0]:
+            before = len(got)
+            missing = [i for i in range(count[0]) if i not in got][:batch]
+            for idx in missing:
+                link.send(link.mav.param_request_read_encode(target_system, target_component, b"", idx))
+            started = loop.time()
+            await quiet()
+            log.debug("re-requested %d missing parameters in %.2f s", len(missing), loop.time() - started)
+            fruitless = 0 if len(got) > before else fruitless + 1
+            if fruitless >= max(1, tries):
+                return None
+        return [got[i] for i in range(count[0])]
+    finally:
+        link.remove_handler(on_message)
+
+
+async def read_one(
+    link: MavlinkLink,
+    target_system: int,
+    target_component: int,
+    name: str,
+    *,
+    bytewise: bool,
+    timeout_s: float = 1.0,
+    tries: int = 3,
+) -> Param | None:
+    """Parameter `name` with its type, or None when the vehicle stays silent (no answer, or no such name)."""
+    return await _exchange(
+        link,
+        target_system,
+        name,
+        lambda: link.mav.param_request_read_encode(target_system, target_component, name.encode("ascii"), -1),
+        bytewise=bytewise,
+        timeout_s=timeout_s,
+        tries=tries,
+    )
+
+
+async def write_param(
+    link: MavlinkLink,
+    target_system: int,
+    target_component: int,
+    name: str,
+    value: float,
+    ptype: int,
+    *,
+    bytewise: bool,
+    timeout_s: float = 1.0,
+    tries: int = 3,
+) -> Param | None:
+    """PARAM_SET `name` = `value` as MAV_PARAM_TYPE `ptype` (the type the vehicle reported: kept), re-sent until
+    the vehicle's PARAM_VALUE echo arrives; returns that echo (the value the vehicle now has, which is not
+    `value` when it refused or clamped the write), or None if no echo came in `tries` tries."""
+    wire = encode_value(value, ptype, bytewise)
+    return await _exchange(
+        link,
+        target_system,
+        name,
+        lambda: link.mav.param_set_encode(target_system, target_component, name.encode("ascii"), wire, ptype),
+        bytewise=bytewise,
+        timeout_s=timeout_s,
+        tries=tries,
+    )
+
+
+async def _exchange(
+    link: MavlinkLink,
+    target_system: int,
+    name: str,
+    request: Callable[[], Any],
+    *,
+    bytewise: bool,
+    timeout_s: float,
+    tries: int,
+) -> Param | None:
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future[Param] = loop.create_future()
+
+    def on_message(msg: Any) -> None:
+        if (
+            msg.get_type() == "PARAM_VALUE"
+            and msg.get_srcSystem() == target_system
+            and _name(msg.param_id) == name
+            and not fut.done()
+        ):
+            fut.set_result(_param_of(msg, bytewise))
+
+    link.add_handler(on_message)
+    try:
+        for _ in range(max(1, tries)):
+            link.send(request())
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(timeout_s):
+                    return await asyncio.shield(fut)
+        return None
+    finally:
+        link.remove_handler(on_message)
+        if not fut.done():
+            fut.cancel()
+
+
+async def wait_autopilot(link: MavlinkLink, timeout_s: float) -> tuple[int, int, bool] | None:
+    """(sysid, compid, is PX4) of the first autopilot HEARTBEAT (replies are pinned to its sender), or None
+    after `timeout_s`. PX4 encodes integer parameters byte-wise, ArduPilot C-casts [notes §7]."""
+    fut: asyncio.Future[tuple[int, int, bool]] = asyncio.get_running_loop().create_future()
+
+    def on_message(msg: Any) -> None:
+        if msg.get_type() == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and not fut.done():
+            link.pin_sender()
+            fut.set_result((msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot == mavlink.MAV_AUTOPILOT_PX4))
+
+    link.add_handler(on_message)
+    try:
+        async with asyncio.timeout(timeout_s):
+            return await fut
+    except TimeoutError:
+        return None
+    finally:
+        link.remove_handler(on_message)
