@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import contextlib
 import math
+import os
 import struct
 import sys
 from collections.abc import Sequence
@@ -74,7 +75,11 @@ def run(args: argparse.Namespace) -> int:
     from gcs.core import clock
 
     check(args)
-    return clock.run(run_async(args))
+    try:
+        return clock.run(run_async(args))
+    except BrokenPipeError:  # `brainpilot param list | head`: the reader is gone, nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def check(args: argparse.Namespace) -> None:

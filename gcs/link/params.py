@@ -12,7 +12,7 @@ import asyncio
 import contextlib
 import logging
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -142,9 +142,9 @@ async def read_all(
         if progress is not None:
             progress(len(got), count[0])
 
-    async def quiet() -> None:
-        """Until nothing new arrived for `timeout_s`."""
-        while True:
+    async def quiet(want: Collection[int] = ()) -> None:
+        """Until every parameter (or every index in `want`) arrived, or nothing new for `timeout_s`."""
+        while not (count and len(got) >= count[0]) and not (want and all(i in got for i in want)):
             changed.clear()
             try:
                 async with asyncio.timeout(timeout_s):
@@ -168,7 +168,7 @@ async def read_all(
             for idx in missing:
                 link.send(link.mav.param_request_read_encode(target_system, target_component, b"", idx))
             started = loop.time()
-            await quiet()
+            await quiet(missing)
             log.debug("re-requested %d missing parameters in %.2f s", len(missing), loop.time() - started)
             fruitless = 0 if len(got) > before else fruitless + 1
             if fruitless >= max(1, tries):
