@@ -199,3 +199,31 @@ def test_cli_against_sim_subprocess(tmp_path):
         done = subprocess.run([*cmd, "set", "NO_SUCH", "1"], capture_output=True, text=True, timeout=60)
         assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
         assert "unknown parameter" in done.stderr
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+@pytest.mark.parametrize("suffix", [".parm", ".params"])
+def test_load_restores_every_parameter_changed_on_the_vehicle_under_20_percent_loss(autopilot, suffix, tmp_path):
+    path = tmp_path / f"all{suffix}"
+
+    async def main():
+        async with mock_link(autopilot, seed=5, loss=0.2) as (gcs_end, vehicle):
+            original = _table(vehicle)
+            assert (await _cmd(gcs_end, "save", str(path)))[0] == 0
+            changed = 0
+            for name in vehicle.params.names():
+                if name in ("SYSID_THISMAV", "MAV_SYS_ID"):
+                    continue  # the vehicle's own id: it would answer from another sysid
+                spec = vehicle.params.spec(name)
+                target = spec.max if vehicle.params.get(name) != spec.max else spec.min
+                if vehicle.params.set(name, target) != original[name][0]:
+                    changed += 1
+            assert changed > len(original) / 2
+            code, out, err = await _cmd(gcs_end, "load", str(path))
+            assert code == 0 and f"{changed} changed" in err and out.count("\n") == changed, err
+            now = _table(vehicle)
+            assert {n: t for n, (_, t) in now.items()} == {n: t for n, (_, t) in original.items()}
+            differ = [n for n, (v, t) in original.items() if not param_cmd.same_value(now[n][0], v, t)]
+            assert differ == []
+
+    clock.run(main(), float("inf"))
