@@ -4,6 +4,9 @@ Spec: `keyboard[:noisy=P][,seed=N][,latch][,repeat=S][,tty=PATH]`.
 
 Keys (case-insensitive):  ↑ / w forward · ← / a left · → / d right · ↓ / s / space hover ·
 r / PgUp up · f / PgDn down · z / , yaw left · x / . yaw right · q land.
+Stop buttons (outside the key map, so no BCI key ever collides with them; they are not commands, they go to
+the flight's stop handler, the AdapterContext's `extra["stop_button"]`): e e-stop (brake to a hover, then
+land) · k twice within 1 s kill (force disarm: the vehicle falls). A single k only warns.
 
 Owns the terminal while open: cbreak mode (no echo, no line buffering, Ctrl-C still interrupts) on the
 tty, read without blocking through `loop.add_reader` (no thread), and the saved attributes restored on exit,
@@ -19,13 +22,14 @@ from __future__ import annotations
 
 import asyncio
 import atexit
+import logging
 import math
 import os
 import random
 import sys
 import termios
 import tty
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import TYPE_CHECKING, Literal, Self
 
 from gcs.core.errors import UserError
@@ -35,6 +39,8 @@ from .base import AdapterContext, parse_kv
 
 if TYPE_CHECKING:
     from .sim_operator import SimOperator
+
+log = logging.getLogger(__name__)
 
 KEYMAP: dict[bytes, Intent] = {
     b"\x1b[A": Intent.FORWARD,
@@ -61,6 +67,10 @@ KEYMAP: dict[bytes, Intent] = {
     b"q": Intent.LAND,
 }
 NEVER_CORRUPTED = frozenset({Intent.HOVER, Intent.LAND})
+ESTOP_KEY = b"e"  # e-stop: one press (brake to a hover, then land)
+KILL_KEY = b"k"  # kill: two presses within KILL_DOUBLE_PRESS_S
+KILL_DOUBLE_PRESS_S = 1.0
+STOP_KEYS = {ESTOP_KEY: "estop", KILL_KEY: "kill"}
 
 
 def split_keys(buf: bytes) -> tuple[list[bytes], bytes]:
@@ -103,8 +113,11 @@ class KeyboardAdapter:
         latch: bool = False,
         repeat_s: float = 0.25,
         tty_path: str | None = None,
+        stop_button: Callable[[str, str], None] | None = None,
     ) -> None:
         self._fd_arg = fd
+        self.stop_button = stop_button  # (button "estop" | "kill", source): the flight's `Abort.press`
+        self._kill_armed_at: float | None = None
         self.tty_path = tty_path
         self.noisy = float(noisy)
         self.seed = int(seed)
@@ -151,6 +164,7 @@ class KeyboardAdapter:
             latch=opts.get("latch", False),
             repeat_s=opts.get("repeat", 0.25),
             tty_path=path,
+            stop_button=context.extra.get("stop_button") if context is not None else None,
         )
 
     # -- terminal ----------------------------------------------------------------------------------
@@ -222,12 +236,26 @@ class KeyboardAdapter:
         keys, self._tail = split_keys(self._tail + data)
         now = self._loop.time()
         for key in keys:
+            if key in STOP_KEYS and self.stop_button is not None:
+                self._on_stop_key(key, now)
+                continue
             intent = KEYMAP.get(key)
             if intent is None:
                 self.keys_ignored += 1
                 continue
             self.keys_pressed += 1
             self._queue.put_nowait(self._decode(intent, now))
+
+    def _on_stop_key(self, key: bytes, now: float) -> None:
+        assert self.stop_button is not None
+        if key == ESTOP_KEY:
+            self.stop_button("estop", self.name)
+        elif self._kill_armed_at is not None and now - self._kill_armed_at <= KILL_DOUBLE_PRESS_S:
+            self._kill_armed_at = None
+            self.stop_button("kill", self.name)
+        else:
+            self._kill_armed_at = now
+            log.warning("kill: press K again within %g s to force-disarm (the vehicle falls)", KILL_DOUBLE_PRESS_S)
 
     def _decode(self, intent: Intent, now: float) -> BciCommand:
         """The command a key produces, passed through the decoder model when noisy."""

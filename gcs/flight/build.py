@@ -122,7 +122,7 @@ def build_flight(
     pump = None
     if bci is not None:
         assert isinstance(controller, SharedControl)
-        extra: dict[str, Any] = {"command_log": command_log}
+        extra: dict[str, Any] = {"command_log": command_log, "stop_button": abort.press}
         if bci.zenoh_endpoint:
             extra["zenoh_endpoint"] = bci.zenoh_endpoint
         context = AdapterContext(

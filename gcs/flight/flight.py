@@ -28,7 +28,7 @@ from gcs.flight.metrics import FlightResult, TrackingMetrics
 from gcs.flight.pipeline import BciPump
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
 from gcs.flight.streamer import DEFAULT_RATE_HZ, SetpointStreamer
-from gcs.flight.supervision import Abort, LinkPolicy, SignalAction, TrackSupervisor
+from gcs.flight.supervision import ESTOPPED, KILLED, Abort, LinkPolicy, SignalAction, StopButton, TrackSupervisor
 from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
@@ -122,6 +122,7 @@ class Flight:
         )
         self.airborne = False
         self.control_task: asyncio.Task | None = None
+        self._kill_task: asyncio.Task | None = None
         self._set_phase(FlightPhase.INIT)
 
     def _set_phase(self, phase: FlightPhase) -> None:
@@ -138,6 +139,7 @@ class Flight:
                     tg.create_task(self.link.run(), name="link"),
                     tg.create_task(self.session.run(), name="session"),
                     tg.create_task(self.streamer.run(), name="streamer"),
+                    tg.create_task(self._stop_buttons(), name="stop-buttons"),
                 ]
                 if self.bci is not None:
                     helpers.append(tg.create_task(self.bci.run(), name="bci"))
@@ -151,6 +153,9 @@ class Flight:
                         t.cancel()
                     if self.control_task is not None:
                         self.control_task.cancel()
+                    if self._kill_task is not None and not self._kill_task.done():
+                        with contextlib.suppress(asyncio.CancelledError, Exception):
+                            await self._kill_task
         except* FlightError as eg:
             self.result.exit_reason = self.result.exit_reason or str(eg.exceptions[0])
         except* Exception as eg:  # a crashed helper task: the vehicle was put down in _mission's finally
@@ -270,6 +275,9 @@ class Flight:
         if self.supervisor.takeover is not None:  # the pilot always wins: no land, mode or disarm command
             await self.supervisor.stand_by()
             return
+        if self._kill_task is not None:  # killed: the force disarm, nothing else (no land, no mode)
+            await asyncio.shield(self._kill_task)
+            return
         self._set_phase(FlightPhase.LANDING)
         try:
             if not s.link_ok:
@@ -277,7 +285,7 @@ class Flight:
                     self._note(f"link lost; vehicle left to its failsafe in {s.mode}")
                     return
                 await s.next_heartbeat(3.0)
-            if abort.reason is not None and cfg.signal_action is SignalAction.HOLD:
+            if abort.reason is not None and cfg.signal_action is SignalAction.HOLD and not self.result.estop:
                 await s.hold()
                 self.streamer.disable()
                 self.result.exit_reason = f"{abort.reason} (vehicle holding in {s.mode})"
@@ -297,6 +305,48 @@ class Flight:
             self._set_phase(FlightPhase.LANDED)
         except (CommandError, LinkLostError) as exc:
             self._note(f"landing: {exc}")
+
+    # ---- stop buttons -----------------------------------------------------------------------------------------
+    async def _stop_buttons(self) -> None:
+        """Act on the operator's stop buttons (`Abort.press`): an e-stop makes every outgoing setpoint a brake to
+        a hover (`SafetyEnvelope.engage_estop`) and ends the flight with the normal landing (`_end_safely`); a
+        kill stops the stream and force-disarms at once (COMPONENT_ARM_DISARM 0, 21196: the vehicle falls).
+        After a takeover neither sends anything: the pilot always wins."""
+        while True:
+            button, source = await self.abort.stops.get()
+            if self.supervisor.takeover is not None:
+                log.warning("%s from %s ignored: the pilot has the vehicle (nothing is sent)", button.value, source)
+                continue
+            if button is StopButton.KILL:
+                if self._kill_task is None:
+                    self._kill_task = asyncio.ensure_future(self._kill(source))
+                continue
+            if self.result.estop or self._kill_task is not None:
+                continue
+            self.result.estop = True
+            self.envelope.engage_estop("hold")
+            self.result.exit_reason = self.result.exit_reason or f"{ESTOPPED} ({source})"
+            log.warning("E-STOP (%s): braking to a hover, then landing", source)
+            self.abort.request(f"{ESTOPPED} ({source})")
+
+    async def _kill(self, source: str) -> None:
+        s = self.session
+        self.supervisor.watch()  # the disarm that follows is ours, not a takeover
+        self.streamer.disable()
+        self.control.stop()
+        self.result.killed = True
+        self.result.exit_reason = KILLED
+        log.critical("KILL (%s): force disarm now, the vehicle falls", source)
+        self.abort.request(KILLED)
+        try:
+            await s.disarm(force=True)
+        except FlightError as exc:  # CommandError, LinkLostError
+            log.error("kill: force disarm failed: %s", exc)
+            self.result.exit_reason = f"{KILLED}; force disarm failed: {exc}"
+            return
+        self.airborne = False
+        log.warning("kill: vehicle disarmed (forced) in %s", s.mode)
+        self._set_phase(FlightPhase.LANDED)
 
     def _note(self, reason: str) -> None:
         if not self.result.exit_reason:

@@ -92,6 +92,8 @@ class FlightResult:
     link_loss_fraction: float = 0.0
     samples: int = 0
     landing: str = "none"  # what put the vehicle down: land_command | land_mode | gcs_descent | none
+    estop: bool = False  # the operator's e-stop: braked to a hover, then landed
+    killed: bool = False  # the operator's kill: force disarmed in the air
 
     def summary(self) -> dict:
         out = {k: getattr(self, k) for k in self.__slots__}

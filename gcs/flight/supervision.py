@@ -34,6 +34,8 @@ from gcs.flight.topics import FlightPhase
 
 log = logging.getLogger(__name__)
 
+KILLED = "killed by the operator"  # exit_reason of a kill (force disarm)
+ESTOPPED = "e-stop by the operator"  # exit_reason of an e-stop (brake to a hover, then land)
 PILOT_TOOK_OVER = "pilot took over"  # how a takeover's exit_reason starts (`brainpilot fly` exits 3)
 _MODE_COMMANDS = (176, 11)  # MAV_CMD_DO_SET_MODE, and ArduPilot's ACK of a SET_MODE message (its msg id)
 _OTHER_GCS_WINDOW_S = 2.0  # an ACK of a mode command to another sysid this recent names it
@@ -72,12 +74,27 @@ class SignalAction(enum.StrEnum):
     HOLD = "hold"
 
 
+class StopButton(enum.StrEnum):
+    """The operator's stop buttons: e-stop (brake to a hover, then land) and kill (force disarm: it falls)."""
+
+    ESTOP = "estop"
+    KILL = "kill"
+
+
 class Abort:
     """An abort request shared by the flight and whoever may end it early."""
 
     def __init__(self) -> None:
         self.reason: str | None = None
         self._event = asyncio.Event()
+        self.stops: asyncio.Queue[tuple[StopButton, str]] = asyncio.Queue()  # the flight's stop task acts on them
+
+    def press(self, button: StopButton | str, source: str = "keyboard") -> None:
+        """A stop button pressed (the keyboard's e / K K): the flight acts on it at once (`Flight._stop_buttons`:
+        a kill force-disarms, an e-stop brakes and lands; both ignored after a takeover: the pilot wins)."""
+        button = StopButton(button)
+        log.warning("%s pressed (%s)", "KILL" if button is StopButton.KILL else "E-STOP", source)
+        self.stops.put_nowait((button, source))
 
     def request(self, reason: str) -> None:
         """End the flight early: the vehicle lands or holds per the signal action. The first reason wins."""

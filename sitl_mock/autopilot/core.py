@@ -478,7 +478,8 @@ class MockAutopilot:
         if not self.armed:
             return ACCEPTED
         fw = self.firmware
-        if not force and not (self.sim.landed or self.sim.on_ground):
+        in_air = not (self.sim.landed or self.sim.on_ground)
+        if not force and in_air:
             return fw.refuse_disarm()
         self.armed = False
         self.sim.motors_armed = False
@@ -489,7 +490,7 @@ class MockAutopilot:
         fs = self.failsafes
         fs.battery_warned = min(fs.battery_warned, fw.battery_level())
         self.text(SEV_INFO, fw.disarmed_text(reason))
-        self.event(f"disarmed ({reason}) in {self.mode}")
+        self.event(f"disarmed ({reason}{', forced in the air' if force and in_air else ''}) in {self.mode}")
         if fs.reason is not None and not fw.failsafe_outlives_disarm(fs.reason):
             fs.clear("disarmed")
         fw.after_disarm(now_s)
