@@ -92,7 +92,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "[,timeout=S] | keyboard[:noisy=P][,tty=PATH] | replay:PATH[,speed=X][,loop] | "
         "sim:accuracy=P,period=S,latency=S,seed=N | zenoh:KEYEXPR[,connect=ENDPOINT]; "
         "commands are read from the start of the track phase (a replay's t=0); "
-        "a 'land' command (keyboard q) ends the flight with a landing; "
+        "a 'land' command (keyboard q) ends the flight with a landing; keyboard e: e-stop, K K: kill; "
         "ignored by autopilot/auto",
     )
     parser.add_argument(
