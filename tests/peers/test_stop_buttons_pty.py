@@ -11,6 +11,8 @@ import pytest
 from gcs.flight.supervision import ESTOPPED, KILLED
 from tests.peers.test_e2e_bci_flights import LIVE_SPEEDUP, Sample, run_flight
 
+SPEEDUP = str(LIVE_SPEEDUP)
+
 
 @pytest.mark.parametrize("button", ["kill", "estop"])
 def test_stop_buttons_from_the_keyboard_through_a_pty(button):
@@ -31,7 +33,7 @@ def test_stop_buttons_from_the_keyboard_through_a_pty(button):
 
     try:
         run = run_flight(
-            ["--control", "shared", "--bci", f"keyboard:tty={path}", "--duration", "60", "--speedup", str(LIVE_SPEEDUP)],
+            ["--control", "shared", "--bci", f"keyboard:tty={path}", "--duration", "60", "--speedup", SPEEDUP],
             LIVE_SPEEDUP,
             on_sample=on_sample,
         )
