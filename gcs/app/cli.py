@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("gcs.app.demo", "shared-control runway flight on the mock with a Rerun recording"),
     "param": ("gcs.app.param", "list, get, set, save, load and diff autopilot parameters (.parm / .params)"),
     "config": ("gcs.app.config", "inspect the effective configuration"),
+    "kill": ("gcs.app.kill", "KILL: force-disarm the vehicle at once (it falls); asks first unless --yes"),
     "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),
 }
 
