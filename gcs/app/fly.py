@@ -244,16 +244,9 @@ def prepare(args: argparse.Namespace) -> Prepared:
     if args.sysid is not None and not 1 <= args.sysid <= 255:
         raise UserError(f"--sysid {args.sysid}: must be 1..255")
     if args.connect is not None:
-        from gcs.link.transport import parse_url
+        from gcs.link.urls import vehicle_url
 
-        try:
-            kind = parse_url(args.connect).kind
-        except UserError:
-            raise
-        except ValueError as exc:
-            raise UserError(f"--connect {args.connect}: {exc}") from None
-        if kind == "tcpin":
-            raise UserError(f"--connect {args.connect}: the GCS connects to the vehicle; use tcp:HOST:PORT")
+        vehicle_url(args.connect)
 
     keys = _flag_keys()
     if args.altitude is not None:

@@ -89,16 +89,9 @@ def check(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise UserError(f"--timeout {args.timeout!r}: must be a positive number of seconds")
     if args.connect is not None:
-        from gcs.link.transport import parse_url
+        from gcs.link.urls import vehicle_url
 
-        try:
-            kind = parse_url(args.connect).kind
-        except UserError:
-            raise
-        except ValueError as exc:
-            raise UserError(f"--connect {args.connect}: {exc}") from None
-        if kind == "tcpin":
-            raise UserError(f"--connect {args.connect}: the GCS connects to the vehicle; use tcp:HOST:PORT")
+        vehicle_url(args.connect)
     n = len(args.operands)
     wanted = {"list": n == 0, "get": n >= 1, "set": n == 2, "save": n == 1, "load": n == 1, "diff": n == 1}
     if not wanted[args.action]:

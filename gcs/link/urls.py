@@ -14,7 +14,7 @@ import re
 from gcs.core.endpoint import Endpoint
 from gcs.core.errors import UserError
 
-__all__ = ["Endpoint", "parse_url"]
+__all__ = ["Endpoint", "parse_url", "vehicle_url"]
 
 _BAUDS = (
     1200,
@@ -34,6 +34,20 @@ _BAUDS = (
     2000000,
     3000000,
 )
+
+
+def vehicle_url(url: str) -> Endpoint:
+    """`--connect URL` of a command that connects to a vehicle: parsed, and refused (UserError) when it would
+    listen for one (`tcpin`)."""
+    try:
+        endpoint = parse_url(url)
+    except UserError:
+        raise
+    except ValueError as exc:
+        raise UserError(f"--connect {url}: {exc}") from None
+    if endpoint.kind == "tcpin":
+        raise UserError(f"--connect {url}: the GCS connects to the vehicle; use tcp:HOST:PORT")
+    return endpoint
 
 
 def parse_url(url: str) -> Endpoint:
