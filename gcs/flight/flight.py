@@ -191,10 +191,9 @@ class Flight:
             # from the climb on, a mode brainpilot did not ask for is a takeover (PX4 holds after its climb)
             climb = [s.mode_name("takeoff"), s.mode_name("offboard")]
             self.supervisor.watch(*climb, *([s.mode_name("hold")] if ap == Autopilot.PX4 else []))
-            await s.takeoff(cfg.altitude_m)  # it only waits after its ACK: a takeover meanwhile is seen next
+            # a takeover, kill or abort during the climb ends the wait at once (Abort.wake / request)
+            await abort.until(s.takeoff(cfg.altitude_m))
             self.supervisor.raise_if_taken_over()
-            if abort.reason is not None:
-                raise FlightError(abort.reason)
             self._set_phase(FlightPhase.OFFBOARD)
             self.streamer.enable()
             await abort.until(s.start_offboard(self.streamer))  # a takeover ends it too (Abort.wake)

@@ -175,3 +175,46 @@ def test_stop_keys_through_a_pty_reach_the_stop_button_not_the_commands():
     got = asyncio.run(main())
     assert got == [Intent.FORWARD, Intent.LAND]
     assert pressed == [("kill", "keyboard"), ("estop", "keyboard")]
+
+
+def _press_during_climb(autopilot: str, button: str | None, **config):
+    """Press `button` (or request an abort, as Ctrl-C does) 2 m into the take-off climb to 10 m."""
+    obs: dict = {}
+
+    async def during(flight, vehicle):
+        obs["rec"] = Inbound(vehicle)
+        while not (flight.phase == "takeoff" and -vehicle.sim.state().pos_ned_m[2] > 2.0):
+            await asyncio.sleep(0.02)
+        obs["t"] = vehicle.t_s
+        if button is None:
+            flight.abort.request("interrupted by SIGINT")
+        else:
+            flight.abort.press(button, "test")
+        await asyncio.sleep(120.0)  # cancelled when the flight returns
+
+    cfg = dict(track="hover", duration_s=60.0, altitude_m=10.0, **config)
+    result, flight, vehicle = run_debug(lambda: fly_on_mock(cfg, autopilot, seed=1, during=during))
+    obs["t_end"] = vehicle.t_s  # the mock's clock when the flight returned
+    return result, flight, vehicle, obs
+
+
+def test_kill_during_the_take_off_climb_ends_the_climb_wait_at_once(autopilot):
+    """The climb's wait (up to 40 s for 10 m) is cut short: the flight is over as soon as the disarm is sent."""
+    result, flight, vehicle, obs = _press_during_climb(autopilot, "kill")
+    assert result.killed and result.exit_reason == KILLED
+    assert obs["t_end"] - obs["t"] < 2.0, obs
+    sent = obs["rec"].after(obs["t"])
+    assert [r for r in sent if r[2] == M.MAV_CMD_COMPONENT_ARM_DISARM and round(r[4]) == 21196]
+    assert not [r for r in sent if r[2] in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_NAV_TAKEOFF)]
+    assert not vehicle.autopilot.armed and flight.metrics.samples == 0
+
+
+def test_ctrl_c_during_the_take_off_climb_lands_without_finishing_the_climb(autopilot):
+    result, _flight, vehicle, obs = _press_during_climb(autopilot, None)
+    assert result.exit_reason.startswith("interrupted by SIGINT") and not result.completed
+    assert result.landing == "land_command"
+    assert not vehicle.autopilot.armed
+    assert vehicle.sim.state().pos_ned_m[2] > -0.5  # on the ground
+    # the LAND went out within a second of the interrupt: the climb to 10 m was not waited for
+    lands = [r for r in obs["rec"].after(obs["t"]) if r[2] == M.MAV_CMD_NAV_LAND]
+    assert lands and lands[0][0] - obs["t"] < 1.0, lands[:1]
