@@ -292,6 +292,10 @@ class Flight:
             if s.armed:
                 outcome = await self.lander.land()
                 self.result.landing = outcome.path.value
+                if outcome.left_for is not None:  # the pilot took over while landing: stand by, send nothing
+                    self.supervisor.take_over(outcome.note, left=outcome.left_from)
+                    await self.supervisor.stand_by()
+                    return
                 if not outcome.disarmed:
                     self._note(outcome.note)
                     return

@@ -12,7 +12,8 @@ Owns: `LandingConfig`, `LandingPath` (which step landed it: the summary's `landi
 The setpoint stream keeps flowing (a position hold) while steps 1 and 2 wait, so OFFBOARD/GUIDED holds; it
 stops only once the vehicle is in its land mode or disarmed. It never returns with the vehicle armed, airborne,
 in OFFBOARD/GUIDED and not streamed, unless the link is gone (the vehicle's failsafe is then in charge) or the
-vehicle left OFFBOARD/GUIDED for a mode brainpilot did not ask for (the pilot or a failsafe: never fought).
+vehicle left OFFBOARD/GUIDED or its land mode for a mode brainpilot did not ask for (the pilot or a failsafe:
+never fought; `LandingOutcome.left_for` names it).
 Must not: encode MAVLink (the session's verbs do), clamp setpoints itself (the streamer's envelope does), or
 decide whether to land at all (`gcs.flight.flight` does; signal_action=hold never gets here).
 """
@@ -67,6 +68,8 @@ class LandingOutcome:
     path: LandingPath
     disarmed: bool
     note: str = ""  # why it did not end disarmed (for the exit reason), '' when it did
+    left_for: str | None = None  # the vehicle left `left_from`, armed, for this mode: the pilot took over
+    left_from: str = ""  # the mode brainpilot had put it in (the land mode, or OFFBOARD/GUIDED for the descent)
 
 
 class Lander:
@@ -148,10 +151,18 @@ class Lander:
         """In the land mode: the autopilot flies the descent, nothing to stream; wait for the disarm."""
         s, cfg = self.session, self.config
         self.streamer.disable()
-        if not await s.wait_landed_disarmed(cfg.land_timeout_s):
+        land_mode = s.mode_name(ModeRole.LAND)
+        await s.wait_until(lambda: not s.armed or not s.in_mode(ModeRole.LAND), cfg.land_timeout_s)
+        if s.armed and not s.in_mode(ModeRole.LAND):  # brainpilot asked for nothing else: the pilot, never fought
             return LandingOutcome(
-                path, False, f"vehicle still armed {cfg.land_timeout_s:g} s after {s.mode_name('land')}"
+                LandingPath.NONE,
+                False,
+                f"vehicle left {land_mode} for {s.mode} while landing",
+                left_for=s.mode,
+                left_from=land_mode,
             )
+        if s.armed:
+            return LandingOutcome(path, False, f"vehicle still armed {cfg.land_timeout_s:g} s after {land_mode}")
         return self._landed(path)
 
     def _landed(self, path: LandingPath) -> LandingOutcome:
@@ -217,6 +228,8 @@ class Lander:
                         LandingPath.NONE,
                         False,
                         f"vehicle left {offboard} during the GCS descent (now {s.mode}): not fought",
+                        left_for=s.mode if s.armed else None,
+                        left_from=offboard,
                     )
                 if now - t0 > budget_s:
                     return await self._give_up(budget_s)

@@ -216,8 +216,9 @@ class TrackSupervisor:
                 self.streamer.disable()  # stream stops now; `_run` tells which within REBOOT_GRACE_S
                 self._disarmed_at = asyncio.get_running_loop().time()
 
-    def take_over(self, why: str) -> Takeover:
-        """Record a takeover and stop commanding at once (the stream first). Idempotent."""
+    def take_over(self, why: str, left: str | None = None) -> Takeover:
+        """Record a takeover and stop commanding at once (the stream first). Idempotent. `left`: the mode
+        brainpilot had put the vehicle in (default: the watched one, else OFFBOARD/GUIDED)."""
         if self.takeover is not None:
             return self.takeover
         s = self.session
@@ -228,7 +229,7 @@ class TrackSupervisor:
             by = f"a mode command from another ground station, sysid {self._other_gcs[1]}"
         else:
             by = s.reason_since(now_s - 3.0)
-        self.takeover = Takeover(now_s, self._watching or s.mode_name("offboard"), s.mode, by)
+        self.takeover = Takeover(now_s, left or self._watching or s.mode_name("offboard"), s.mode, by)
         self.result.exit_reason = self.takeover.describe()
         log.warning(
             "%s: %s. brainpilot sends no more setpoints, mode, land, arm or disarm commands; link, telemetry "

@@ -248,3 +248,41 @@ def test_rc_mode_switch_during_the_take_off_climb_is_a_takeover(autopilot):
     assert obs["mode"] == pilot
     assert rec.commanding_from(flight.link.sysid, t_hb + TICK_S) == []
     assert flight.metrics.samples == 0 and not vehicle.autopilot.armed  # never tracked; landed by the pilot
+
+
+def test_rc_mode_switch_during_brainpilots_own_landing_is_a_takeover(autopilot):
+    """The flight is over and brainpilot is landing (the land mode by its LAND): the pilot's switch out of it is
+    a takeover too. From the pilot's HEARTBEAT on nothing commanding is sent (PX4: no hold after the disarm)."""
+    pilot = PILOT_MODE[autopilot]
+    obs: dict = {}
+
+    async def during(flight, vehicle):
+        rec = Recorder(vehicle)
+        obs["rec"] = rec
+        vehicle.rc.connect()
+        land = vehicle.autopilot.firmware.land_mode
+        while not (flight.phase == "landing" and vehicle.autopilot.mode == land):
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(1.0)  # descending in the land mode
+        obs["t_switch"] = vehicle.t_s
+        vehicle.rc.select_mode(pilot)
+        await asyncio.sleep(4.0)
+        obs["mode"] = vehicle.autopilot.mode
+        obs["phase"] = flight.phase
+        if autopilot == "px4":
+            vehicle.rc.move_sticks(throttle=-0.8)  # the pilot flies it down
+        else:
+            vehicle.rc.select_mode("LAND")
+
+    result, flight, vehicle = run_debug(
+        lambda: fly_on_mock(dict(track="hover", duration_s=8.0), autopilot, seed=1, during=during)
+    )
+    rec = obs["rec"]
+    land = vehicle.autopilot.firmware.land_mode
+    t_hb = rec.first_heartbeat_in(pilot, obs["t_switch"])
+    assert result.exit_reason.startswith(PILOT_TOOK_OVER), result.exit_reason
+    assert f"from {land} to {pilot}" in result.exit_reason, result.exit_reason
+    assert obs["mode"] == pilot and obs["phase"] == "pilot"
+    assert result.landing == "none" and not result.completed
+    assert rec.commanding_from(flight.link.sysid, t_hb + TICK_S) == []
+    assert not vehicle.autopilot.armed  # landed by the pilot
