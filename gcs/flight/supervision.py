@@ -31,6 +31,7 @@ from gcs.flight.control import ControlTask
 from gcs.flight.metrics import FlightResult
 from gcs.flight.streamer import SetpointStreamer
 from gcs.flight.topics import FlightPhase
+from gcs.link.codec import Autopilot
 
 log = logging.getLogger(__name__)
 
@@ -205,8 +206,10 @@ class TrackSupervisor:
                 self.take_over(f"link lost; the vehicle's failsafe switched to {s.mode}")
             elif s.mode in self._allowed:
                 self.streamer.enable()
-            else:
+            elif self._resumable(s.mode):
                 self.streamer.disable()  # the link policy decides: resume re-engages, abort lands
+            else:  # a mode the pilot may have chosen meanwhile: never re-engaged automatically
+                self.take_over(f"link lost; vehicle in {s.mode} when it came back")
         elif mtype == "HEARTBEAT" and s.mode in self._allowed:
             self._watching = s.mode
         elif mtype == "HEARTBEAT" and self._watching is not None:  # it was in one of them, and left
@@ -307,6 +310,13 @@ class TrackSupervisor:
                 self._disarmed_at = loop.time()
             await asyncio.sleep(0.05)
 
+    def _resumable(self, mode: str) -> bool:
+        """After a link loss, the one mode besides OFFBOARD that 'resume' re-engages from: PX4's Hold, where its
+        offboard-loss failsafe puts a vehicle without RC (and leaves it for OFFBOARD again on setpoints). Any
+        other mode (Position, LOITER, a manual mode, RTL, LAND) may be the safety pilot's: a takeover."""
+        s = self.session
+        return s.autopilot == Autopilot.PX4 and mode == s.mode_name("hold")
+
     async def _on_link_loss(self) -> None:
         s = self.session
         loop = asyncio.get_running_loop()
@@ -327,7 +337,7 @@ class TrackSupervisor:
             raise PilotTakeover(self.takeover.describe())
         if self.link_policy is LinkPolicy.ABORT:
             raise FlightError("link lost")
-        if not s.armed or s.mode in (s.mode_name("land"), s.mode_name("rtl")):  # backstop
+        if not s.armed or not (s.mode == s.mode_name("offboard") or self._resumable(s.mode)):  # backstop
             raise PilotTakeover(self.take_over(f"link lost; vehicle in {s.mode}, armed={s.armed}").describe())
         if s.mode != s.mode_name("offboard"):
             log.warning("re-engaging %s (was %s) per link policy 'resume'", s.mode_name("offboard"), s.mode)

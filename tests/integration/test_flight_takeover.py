@@ -286,3 +286,30 @@ def test_rc_mode_switch_during_brainpilots_own_landing_is_a_takeover(autopilot):
     assert result.landing == "none" and not result.completed
     assert rec.commanding_from(flight.link.sysid, t_hb + TICK_S) == []
     assert not vehicle.autopilot.armed  # landed by the pilot
+
+
+def test_a_pilot_mode_chosen_during_a_link_loss_is_never_re_engaged(autopilot):
+    """`link_policy = resume` (the default) re-engages OFFBOARD/GUIDED only from where the autopilot's own
+    failsafe put the vehicle (PX4 Hold): a mode the safety pilot chose while the link was down is a takeover,
+    and no OFFBOARD/GUIDED request goes out when the link comes back."""
+    pilot = PILOT_MODE[autopilot]
+
+    async def act(flight, vehicle, rec, obs):
+        vehicle.outage(6.0)
+        await asyncio.sleep(2.0)
+        vehicle.rc.select_mode(pilot)  # the safety pilot takes it while the GCS cannot see
+        await asyncio.sleep(4.0)
+        obs["t_back"] = vehicle.t_s
+        await asyncio.sleep(5.0)
+        obs["mode"] = vehicle.autopilot.mode
+        if autopilot == "px4":
+            vehicle.rc.move_sticks(throttle=-0.8)
+        else:
+            vehicle.rc.select_mode("LAND")
+
+    result, flight, vehicle, obs = _fly(autopilot, act)
+    rec = obs["rec"]
+    assert result.exit_reason.startswith(PILOT_TOOK_OVER) and f"to {pilot}" in result.exit_reason, result.exit_reason
+    assert obs["mode"] == pilot
+    assert rec.commanding_from(flight.link.sysid, obs["t_back"]) == []
+    assert not vehicle.autopilot.armed
