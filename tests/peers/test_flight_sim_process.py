@@ -260,3 +260,53 @@ def test_hover_over_a_serial_pty_link():
         cable.close()
     assert result.completed, result.exit_reason
     assert result.autopilot == "ardupilot" and disarmed is not None
+
+
+@pytest.mark.parametrize("autopilot,pilot", [("px4", "POSCTL"), ("ardupilot", "LOITER")])
+def test_rc_switch_scripted_in_sim_ends_fly_with_exit_3_and_nothing_after(tmp_path, autopilot, pilot):
+    """End to end through two processes: `brainpilot sim --rc-script` flips the safety pilot's switch mid-track;
+    `brainpilot fly` stops commanding, waits for the pilot to land it, writes the summary and exits 3."""
+    port = free_port()
+    summary = tmp_path / "summary.json"
+    land = "0/0/-0.8/0" if autopilot == "px4" else None
+    script = f"40:mode={pilot}," + (f"46:sticks={land}" if land else "46:mode=LAND")
+    with SimProcess(
+        "--autopilot",
+        autopilot,
+        "--mavlink",
+        f"udpout:127.0.0.1:{port}",
+        "--speedup",
+        "5",
+        "--seed",
+        "1",
+        "--rc-script",
+        script,
+    ) as sim:
+        done = subprocess.run(
+            [
+                str(VENV_BIN / "brainpilot"),
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--track",
+                "hover",
+                "--duration",
+                "300",
+                "--speedup",
+                "5",
+                "--summary-json",
+                str(summary),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        log = sim.output()
+    assert done.returncode == 3, (done.returncode, done.stderr[-2000:])
+    assert "Traceback" not in done.stderr
+    data = json.loads(summary.read_text())
+    assert data["exit_reason"].startswith("pilot took over") and f"to {pilot}" in data["exit_reason"], data
+    assert data["completed"] is False and data["landing"] == "none"
+    after = log[log.index(f"-> {pilot}") :]
+    assert "disarmed" in after, log[-2000:]
+    assert "-> AUTO.LAND" not in after and "-> GUIDED" not in after and "-> OFFBOARD" not in after, after[-2000:]
