@@ -6,7 +6,9 @@ Keys (case-insensitive):  ↑ / w forward · ← / a left · → / d right · �
 r / PgUp up · f / PgDn down · z / , yaw left · x / . yaw right · q land.
 Stop buttons (outside the key map, so no BCI key ever collides with them; they are not commands, they go to
 the flight's stop handler, the AdapterContext's `extra["stop_button"]`): e e-stop (brake to a hover, then
-land) · k twice within 1 s kill (force disarm: the vehicle falls). A single k only warns.
+land) · k twice within 1 s kill (force disarm: the vehicle falls). A single k only warns. With `stop_only`
+the adapter reads only the stop keys and yields no command (the live status panel's stop buttons, when the
+BCI is not this keyboard).
 
 Owns the terminal while open: cbreak mode (no echo, no line buffering, Ctrl-C still interrupts) on the
 tty, read without blocking through `loop.add_reader` (no thread), and the saved attributes restored on exit,
@@ -114,9 +116,13 @@ class KeyboardAdapter:
         repeat_s: float = 0.25,
         tty_path: str | None = None,
         stop_button: Callable[[str, str], None] | None = None,
+        stop_only: bool = False,
+        source: str | None = None,
     ) -> None:
         self._fd_arg = fd
         self.stop_button = stop_button  # (button "estop" | "kill", source): the flight's `Abort.press`
+        self.stop_only = stop_only  # only the stop keys (the live status panel's): no commands at all
+        self.source = source or self.name  # who pressed, as the flight logs it
         self._kill_armed_at: float | None = None
         self.tty_path = tty_path
         self.noisy = float(noisy)
@@ -239,7 +245,7 @@ class KeyboardAdapter:
             if key in STOP_KEYS and self.stop_button is not None:
                 self._on_stop_key(key, now)
                 continue
-            intent = KEYMAP.get(key)
+            intent = None if self.stop_only else KEYMAP.get(key)
             if intent is None:
                 self.keys_ignored += 1
                 continue
@@ -249,10 +255,10 @@ class KeyboardAdapter:
     def _on_stop_key(self, key: bytes, now: float) -> None:
         assert self.stop_button is not None
         if key == ESTOP_KEY:
-            self.stop_button("estop", self.name)
+            self.stop_button("estop", self.source)
         elif self._kill_armed_at is not None and now - self._kill_armed_at <= KILL_DOUBLE_PRESS_S:
             self._kill_armed_at = None
-            self.stop_button("kill", self.name)
+            self.stop_button("kill", self.source)
         else:
             self._kill_armed_at = now
             log.warning("kill: press K again within %g s to force-disarm (the vehicle falls)", KILL_DOUBLE_PRESS_S)

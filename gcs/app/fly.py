@@ -403,9 +403,12 @@ def build_prepared(
     return build_flight(config, prep.shared_control, bci=bci, tasks=[*observer_tasks(prep, view, sink), *tasks])
 
 
-async def fly_prepared(prep: Prepared, flight: Any, *, handle_signals: bool = False) -> Any:
+async def fly_prepared(
+    prep: Prepared, flight: Any, *, handle_signals: bool = False, stop_keys_fd: int | None = None
+) -> Any:
     """Fly `flight` (from `build_prepared`) on the running loop: the BCI source is opened first. Returns
-    `(FlightResult, summary dict)`."""
+    `(FlightResult, summary dict)`. `stop_keys_fd`: a terminal whose e / K K are the stop buttons (the live
+    status panel's, when the BCI is not the keyboard on that terminal)."""
     import contextlib
 
     from gcs.core.errors import FlightError
@@ -413,6 +416,11 @@ async def fly_prepared(prep: Prepared, flight: Any, *, handle_signals: bool = Fa
     uninstall = flight.abort.install_signal_handlers() if handle_signals else (lambda: None)
     try:
         async with contextlib.AsyncExitStack() as stack:
+            if stop_keys_fd is not None:
+                from bci_adapters.keyboard import KeyboardAdapter
+
+                keys = KeyboardAdapter(stop_keys_fd, stop_only=True, stop_button=flight.abort.press, source="panel")
+                await stack.enter_async_context(keys)
             if flight.bci is not None:
                 # the BCI source first (an LSL resolve, a terminal, a zenoh session): a source that is
                 # not there ends the command before the vehicle link opens, let alone arms
@@ -430,6 +438,19 @@ async def fly_prepared(prep: Prepared, flight: Any, *, handle_signals: bool = Fa
         result.bci_authority_fraction = summary["bci_authority_fraction"]
         result.switches = summary["switches"]
     return result, summary
+
+
+def _panel_stop_keys_fd(prep: Prepared, view: Any) -> int | None:
+    """stdin, when the live panel is drawn on a terminal and no keyboard BCI reads stdin: its e / K K are then
+    the stop buttons (a keyboard BCI on stdin has them already)."""
+    if view is None or not view.is_tty or sys.stdin is None or not sys.stdin.isatty() or _keyboard_on_stdin(prep):
+        return None
+    return sys.stdin.fileno()
+
+
+def _keyboard_on_stdin(prep: Prepared) -> bool:
+    spec = prep.bci_spec or ""
+    return spec.split(":", 1)[0].strip() == "keyboard" and "tty=" not in spec
 
 
 def _status_view(args: argparse.Namespace, prep: Prepared, console: Any) -> Any:
@@ -476,8 +497,13 @@ def run(args: argparse.Namespace) -> int:
         if view is not None:
             view.start()
 
+        keys_fd = _panel_stop_keys_fd(prep, view)
+        if view is not None and view.is_tty and (keys_fd is not None or _keyboard_on_stdin(prep)):
+            view.title += " · e e-stop · K K kill"
+
         async def main() -> Any:
-            return await fly_prepared(prep, build_prepared(prep, view=view, sink=sink), handle_signals=True)
+            flight = build_prepared(prep, view=view, sink=sink)
+            return await fly_prepared(prep, flight, handle_signals=True, stop_keys_fd=keys_fd)
 
         result, summary = clock.run(main(), speedup=prep.speedup)
     finally:

@@ -356,3 +356,64 @@ def test_missing_lsl_stream_ends_fly_before_the_vehicle_link_opens():
     assert done.returncode == 1, done.stderr
     err = done.stderr.strip()
     assert "no LSL stream" in err and "heartbeat" not in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("keys,killed", [(b"K", False), (b"KK", True)])
+def test_the_live_panels_stop_keys_kill_with_a_double_k(tmp_path, keys, killed):
+    """With the panel on a terminal and a BCI that is not the keyboard, the terminal's e / K K are the stop
+    buttons: K K force-disarms (exit 1, `killed`), a single K only warns and the flight completes."""
+    import fcntl
+    import select
+    import struct
+    import termios
+    import time
+
+    port = free_port()
+    summary = tmp_path / "summary.json"
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
+    env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
+    args = [*FLY_ARGS[:2], "--duration", "12", *FLY_ARGS[4:], "--status", "panel", "--summary-json", str(summary)]
+    with (
+        SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)) as sim,
+        spawned(
+            [BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *args],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            env=env,
+            close_fds=True,
+        ) as proc,
+    ):
+        os.close(slave)
+        raw = bytearray()
+        sent = False
+        deadline = time.monotonic() + 90.0
+        try:
+            while time.monotonic() < deadline and proc.poll() is None:
+                if select.select([master], [], [], 0.1)[0]:
+                    try:
+                        raw += os.read(master, 65536)
+                    except OSError:
+                        break
+                if not sent and sim.wait_for_line(r"-> OFFBOARD", 0.0) is not None:
+                    time.sleep(2.0 / SPEEDUP)  # a little into the track
+                    os.write(master, keys)
+                    sent = True
+            raw += read_pty(master, proc, 30.0)
+            proc.wait(30)
+        finally:
+            os.close(master)
+        log = sim.output()
+    screen = ANSI.sub("", raw.decode("utf-8", "replace"))
+    assert sent, screen[-2000:]
+    assert "e e-stop" in screen and "K K kill" in screen  # the panel says which keys are live
+    data = json.loads(summary.read_text())
+    if killed:
+        assert proc.returncode == 1, screen[-3000:]
+        assert data["killed"] is True and data["exit_reason"] == "killed by the operator", data
+        assert "forced in the air" in log, log[-2000:]
+    else:
+        assert proc.returncode == 0, screen[-3000:]
+        assert data["killed"] is False and data["completed"] is True
+        assert "press K again" in screen
