@@ -11,8 +11,10 @@ Must not: read any clock but the running loop's, or parse the format itself.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
+import logging
 import math
 import sys
 from collections.abc import AsyncIterator
@@ -40,6 +42,8 @@ from .replay_format import (
     loads,
     parse_record,
 )
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "CSV_HEADER",
@@ -167,6 +171,7 @@ class ReplayWriter:
         self._has_extra = False
         self._last_t = 0.0
         self.written = 0
+        self.failed: str | None = None  # why the recording stopped (a full disk), None while it is written
 
     def open(self) -> Self:
         try:
@@ -189,14 +194,32 @@ class ReplayWriter:
 
     def close(self) -> None:
         if self._file is not None:
-            if self.kind == "csv" and self._classes is None:
-                self._file.write(",".join(REQUIRED_FIELDS) + "\n")  # keep an empty recording well-formed
-            self._file.close()
+            try:
+                if self.kind == "csv" and self._classes is None:
+                    self._file.write(",".join(REQUIRED_FIELDS) + "\n")  # keep an empty recording well-formed
+                self._file.close()
+            except OSError as exc:
+                log.warning("--record %s: close failed (%s)", self.path, exc.strerror or exc)
             self._file = None
 
     def write(self, cmd: BciCommand) -> None:
+        """One record, flushed at once (a killed process loses none that were written). A failed write (a full
+        disk) is one warning; the recording ends there, what is on disk stays readable, the flight goes on."""
+        if self.failed is not None:
+            return
         if self._file is None:
             self.open()
+        assert self._file is not None
+        try:
+            self._write(cmd)
+        except OSError as exc:
+            self.failed = exc.strerror or str(exc)
+            log.warning("--record %s: write failed (%s): the recording ends here", self.path, self.failed)
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
+
+    def _write(self, cmd: BciCommand) -> None:
         assert self._file is not None
         if self.t0_s is None:
             self.t0_s = cmd.t_s

@@ -497,6 +497,8 @@ def run(args: argparse.Namespace) -> int:
         if view is not None:
             view.start()
 
+        if prep.summary_json:  # what a killed flight leaves behind says where its partial files are
+            write_summary(prep.summary_json, partial_summary(prep))
         keys_fd = _panel_stop_keys_fd(prep, view)
         if view is not None and view.is_tty and (keys_fd is not None or _keyboard_on_stdin(prep)):
             view.title += " · e e-stop · K K kill"
@@ -512,7 +514,7 @@ def run(args: argparse.Namespace) -> int:
         if sink is not None:
             sink.close()
     if prep.summary_json:
-        Path(prep.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        write_summary(prep.summary_json, {**summary, "partial": False, "files": output_files(prep)})
     if result.completed:
         ct = summary["rms_cross_track_m"]
         extra = ""
@@ -530,6 +532,39 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"brainpilot fly: {result.exit_reason}", file=sys.stderr)
     return exit_code(result)
+
+
+def output_files(prep: Prepared) -> dict[str, str | None]:
+    """The files this flight writes as it goes (each flushed as it is written; see docs/reliability.md)."""
+    rerun = prep.rerun_mode or ""
+    saved = next((part[5:] for part in rerun.split("+") if part.startswith("save=")), None)
+    tlog = prep.flight_config.tlog
+    return {
+        "tlog": None if tlog is None else str(tlog),
+        "record": prep.record,
+        "log": prep.log_file,
+        "rerun": saved,
+    }
+
+
+def partial_summary(prep: Prepared) -> dict[str, Any]:
+    """The summary written before take-off and replaced by the real one at the end: if it is still there, the
+    process died mid-flight (SIGKILL, power) and `files` says where what was written until then is."""
+    from gcs.flight.metrics import FlightResult
+
+    data = FlightResult(control=prep.control, track=prep.config.track.name).summary()
+    data["exit_reason"] = "flight did not finish: brainpilot fly was killed or crashed; the files hold it up to then"
+    return {**data, "partial": True, "files": output_files(prep)}
+
+
+def write_summary(path: str | Path, data: dict[str, Any]) -> None:
+    """Atomically (a temporary file renamed over it): a reader never sees half a summary."""
+    import os
+
+    target = Path(path)
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, target)
 
 
 def exit_code(result: Any) -> int:

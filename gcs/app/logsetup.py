@@ -10,6 +10,7 @@ Must not: configure anything at import time.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 from pathlib import Path
@@ -66,6 +67,38 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
+class _FileHandler(logging.FileHandler):
+    """The `--log-file` handler: every record is flushed as it is written (a killed process loses none), and a
+    failed write (a full disk) is one warning on the console, after which file logging stops; the lines
+    already written stay readable and the flight goes on (logging's default would print a traceback per record)."""
+
+    failed: str | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.failed is None:
+            super().emit(record)
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        exc = sys.exc_info()[1]
+        if self.failed is not None or not isinstance(exc, OSError):
+            super().handleError(record)
+            return
+        self.failed = exc.strerror or str(exc)
+        print(
+            f"WARNING brainpilot: --log-file {self.baseFilename}: write failed ({self.failed}): file logging stops",
+            file=sys.stderr,
+        )
+        stream: Any = self.stream
+        self.stream = None
+        if stream is not None:
+            with contextlib.suppress(OSError):
+                stream.close()  # what is buffered cannot be written: drop it, keep what is on disk
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):  # a full disk: the last buffered lines are lost, nothing else
+            super().close()
+
+
 def setup_logging(
     args: argparse.Namespace,
     console: Any = None,
@@ -102,7 +135,7 @@ def setup_logging(
     if path:
         try:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            fh = logging.FileHandler(path, encoding="utf-8")
+            fh = _FileHandler(path, encoding="utf-8")
         except OSError as exc:
             raise UserError(f"--log-file {path}: cannot open ({exc.strerror})") from None
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))

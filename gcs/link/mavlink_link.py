@@ -130,6 +130,7 @@ class TlogWriter:
         self._epoch_us = int(time.time() * 1e6)
         self._t0: float | None = None
         self.frames = 0
+        self.failed: str | None = None  # why writing stopped (a full disk): one warning, the flight goes on
 
     def write(self, frame: bytes, now_s: float) -> None:
         if self._file.closed:
@@ -137,16 +138,33 @@ class TlogWriter:
         if self._t0 is None:
             self._t0 = now_s
         stamp = self._epoch_us + int((now_s - self._t0) * 1e6)
-        self._file.write(struct.pack(">Q", stamp) + frame)
+        try:
+            self._file.write(struct.pack(">Q", stamp) + frame)
+        except OSError as exc:
+            self._fail(exc)
+            return
         self.frames += 1
 
     def flush(self) -> None:
+        """Every TLOG_FLUSH_PERIOD_S of session time (the link's run task): a killed process loses at most that."""
         if not self._file.closed:
-            self._file.flush()
+            try:
+                self._file.flush()
+            except OSError as exc:
+                self._fail(exc)
 
     def close(self) -> None:
         if not self._file.closed:
-            self._file.flush()
+            with contextlib.suppress(OSError):
+                self._file.flush()
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed (ENOSPC, EIO): say so once and stop writing; what is on disk stays readable."""
+        self.failed = exc.strerror or str(exc)
+        log.warning("tlog %s: write failed (%s): the tlog ends here, the flight goes on", self.path, self.failed)
+        with contextlib.suppress(OSError):
             self._file.close()
 
 
