@@ -23,7 +23,10 @@ Timing: an LSL stamp is in the outlet's clock; `inlet.time_correction()` maps it
 clock; the sample's age there is mapped onto the session clock (`t_s = loop.time() - age * speedup`).
 The raw stamp and the correction are kept in `BciCommand.raw_timestamp` / `clock_offset_s`.
 Stream loss (inlet lost) is detected, logged and counted; the thread resolves again and input resumes when
-the outlet returns. Malformed samples and unknown labels are dropped and counted in the `CommandLog`.
+the outlet returns. The source first opened is pinned (its `source_id` and host): another outlet matching the
+spec later (a spoof, a second decoder) is never read, and is reported and counted (`refused_streams`, the
+"refused" stream event), also while the pinned one is gone — its samples are no commands, the assistant flies.
+Malformed samples and unknown labels are dropped and counted in the `CommandLog`.
 Use on a real-time (or scaled) loop: LSL's clock is wall time.
 
 liblsl's own log: see `lsl_inlet.quiet_liblsl` (its INFO lines are kept off stderr unless the user configures LSL).
@@ -133,6 +136,7 @@ class LslAdapter:
         self.connected = False
         self.connections = 0
         self.losses = 0
+        self.refused_streams = 0  # other outlets matching the spec after the pin: never read (lsl_inlet)
         self.malformed = 0
         self.unknown = 0
         self.overflow = 0
@@ -254,7 +258,10 @@ class LslAdapter:
         ev = StreamEvent(self._now(), kind, detail)
         self.events.append(ev)
         self.log.record(ev.t_s, STREAM, kind, source=self.name, detail=detail)
-        (log.warning if kind in ("lost", "silent", "error", "clock") else log.info)("lsl stream %s: %s", kind, detail)
+        if kind == "refused":
+            self.refused_streams += 1
+        warn = kind in ("lost", "silent", "error", "clock", "refused")
+        (log.warning if warn else log.info)("lsl stream %s: %s", kind, detail)
 
     def _on_connected(self, decoder: SampleDecoder, desc: str) -> None:
         self._decoder = decoder

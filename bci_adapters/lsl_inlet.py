@@ -25,6 +25,8 @@ from .lsl_decode import SampleDecoder
 RESOLVE_CHUNK_S = 0.3  # one resolve round (minimum=0: liblsl waits it out; minimum=1 overstays)
 PULL_TIMEOUT_S = 0.1
 CORRECTION_REFRESH_S = 5.0
+WATCH_PERIOD_S = 1.0  # while reading: look this often for other outlets matching the spec (non-blocking)
+WATCH_FORGET_S = 3.0
 
 
 # liblsl logs to stderr (loguru) at INFO unless configured otherwise, so its first use in a process prints
@@ -108,6 +110,7 @@ class InletReader:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pinned: tuple[str, str] | None = None  # (source_id, host) of the stream first opened
         self._ambiguous_reported: tuple | None = None
+        self._refused: set[tuple[str, str, str]] = set()  # other outlets matching after the pin, reported once
 
     def _post(self, fn: Any, *args: Any) -> bool:
         loop = self._loop
@@ -134,6 +137,7 @@ class InletReader:
         from pylsl.util import LostError
 
         self._loop = loop
+        watcher = None
         while not stop.is_set():
             try:
                 infos = pylsl.resolve_bypred(pred, 0, RESOLVE_CHUNK_S)
@@ -152,7 +156,7 @@ class InletReader:
                 inlet = pylsl.StreamInlet(infos[0], max_buflen=30, recover=False)
                 info = inlet.info(timeout=2.0)
                 if self._pinned is None:
-                    self._pinned = (info.source_id(), info.hostname())
+                    self._pinned = self._pin_of(info)
                 channel_labels = []
                 ch = info.desc().child("channels").child("channel")
                 while not ch.empty():
@@ -176,11 +180,16 @@ class InletReader:
                 if decoder.problem:
                     desc += f" PROBLEM: {decoder.problem}"
                 self._post(self._on_connected, decoder, desc)
-                last_sample = pylsl.local_clock()
+                last_sample = watched_at = pylsl.local_clock()
                 silent = False
+                if watcher is None:  # other outlets matching while we read: reported (`_choose`), never read
+                    watcher = pylsl.ContinuousResolver(pred=pred, forget_after=WATCH_FORGET_S)
                 while not stop.is_set():
                     sample, stamp = inlet.pull_sample(timeout=PULL_TIMEOUT_S)
                     now = pylsl.local_clock()
+                    if now - watched_at > WATCH_PERIOD_S:
+                        watched_at = now
+                        self._choose(watcher.results(), pred)  # non-blocking: what the resolver has seen
                     if sample is None:
                         if not silent and now - last_sample > silence_s:
                             silent = True
@@ -211,19 +220,40 @@ class InletReader:
                         pass
                     del inlet
 
+    @staticmethod
+    def _pin_of(info: Any) -> tuple[str, str]:
+        """What identifies the stream first opened: its source_id and host (an outlet restarted with the same
+        source_id is the same source); without a source_id only that very outlet (its uid) is."""
+        sid = info.source_id()
+        return (sid, info.hostname()) if sid else ("uid:" + info.uid(), info.hostname())
+
     def _choose(self, infos: list[Any], pred: str) -> list[Any]:
-        """The one stream to open, or [] (reported once) when several different outlets match: OpenViBE's
-        Acquisition Server and its LSL Export box are both `openvibeMarkers` by default, and following the
-        experiment's cue stimulations instead of the classifier must never happen silently. A stream seen
-        before (same source_id and host) wins over newcomers."""
+        """The one stream to open, or []. Before the first connection, several different matching outlets are
+        refused (reported once): OpenViBE's Acquisition Server and its LSL Export box are both
+        `openvibeMarkers` by default, and following the experiment's cue stimulations instead of the
+        classifier must never happen silently. After it, only the pinned source (`_pin_of`) is ever opened:
+        another outlet with the same name (a second decoder, a spoof, a restart without source_id) is refused
+        and reported once as a "refused" event, also while the pinned one is gone; its samples are never
+        read, so they are no commands (the assistant flies)."""
         ident = {(i.source_id(), i.hostname(), i.uid()): i for i in infos}
+        if self._pinned is not None:
+            same = [i for i in ident.values() if self._pin_of(i) == self._pinned]
+            for key, i in ident.items():
+                if self._pin_of(i) != self._pinned and key not in self._refused:
+                    self._refused.add(key)
+                    sid, host = self._pinned
+                    pinned = f"source_id={sid!r}" if not sid.startswith("uid:") else "an outlet without source_id"
+                    self._post(
+                        self._on_event,
+                        "refused",
+                        f"LSL stream name={i.name()!r} source_id={i.source_id()!r} host={i.hostname()!r} also "
+                        f"matches {pred} but is not the source pinned at start ({pinned}, host={host!r}): "
+                        "ignored, its samples are no commands",
+                    )
+            return same[:1]
         if len(ident) == 1:
             self._ambiguous_reported = None
             return [infos[0]]
-        if self._pinned is not None:
-            same = [i for (sid, host, _), i in ident.items() if (sid, host) == self._pinned and sid]
-            if len(same) == 1:
-                return same
         key = tuple(sorted(ident))
         if key != self._ambiguous_reported:
             self._ambiguous_reported = key

@@ -255,3 +255,58 @@ async def test_stamps_off_lsls_clock_are_timed_by_arrival_and_reported():
         assert "off LSL's clock" in next(e.detail for e in adapter.events if e.kind == "clock")
     finally:
         stop(proc)
+
+
+async def test_a_spoofed_outlet_with_the_same_name_mid_flight_is_refused_and_moves_nothing():
+    """The source opened first is pinned: a second outlet named alike, started while the first is read, is
+    reported and never read; when the first vanishes the newcomer is still not followed (no commands: the
+    assistant flies); the pinned source restarted (same source_id) is followed again."""
+    name, sid = unique()
+    real = await start_outlet("markers", name, sid, "left")
+    spoof = None
+    loop = asyncio.get_running_loop()
+    try:
+        async with open_adapter(f"lsl:name={name},timeout=5") as adapter:
+            got: list = []
+
+            async def pump():
+                async for cmd in adapter.commands():
+                    got.append((loop.time(), cmd.intent))
+
+            task = asyncio.create_task(pump())
+            try:
+                await asyncio.sleep(0.5)
+                assert got and {i for _, i in got} == {Intent.LEFT}
+                spoof = await start_outlet("markers", name, sid + "-spoof", "right")
+                for _ in range(60):  # reported while the real one is read
+                    if adapter.refused_streams:
+                        break
+                    await asyncio.sleep(0.1)
+                assert adapter.refused_streams == 1, adapter.events
+                refused = [e for e in adapter.events if e.kind == "refused"]
+                assert sid + "-spoof" in refused[0].detail and "no commands" in refused[0].detail
+                stop(real)
+                for _ in range(50):
+                    if adapter.losses:
+                        break
+                    await asyncio.sleep(0.1)
+                assert adapter.losses == 1
+                t_lost = loop.time()
+                await asyncio.sleep(2.5)  # the spoof alone: never followed
+                assert not [i for t, i in got if t > t_lost], got[-5:]
+                assert Intent.RIGHT not in {i for _, i in got}
+                assert adapter.connections == 1 and not adapter.connected
+                assert adapter.refused_streams == 1  # reported once, not every resolve round
+                real = await start_outlet("markers", name, sid, "forward")  # the pinned source is back
+                for _ in range(100):
+                    if got and got[-1][1] is Intent.FORWARD:
+                        break
+                    await asyncio.sleep(0.1)
+                assert got[-1][1] is Intent.FORWARD and adapter.connections == 2
+                assert Intent.RIGHT not in {i for _, i in got}
+            finally:
+                task.cancel()
+    finally:
+        stop(real)
+        if spoof is not None:
+            stop(spoof)
