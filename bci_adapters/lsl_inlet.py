@@ -238,9 +238,9 @@ class InletReader:
         ident = {(i.source_id(), i.hostname(), i.uid()): i for i in infos}
         if self._pinned is not None:
             same = [i for i in ident.values() if self._pin_of(i) == self._pinned]
-            for key, i in ident.items():
-                if self._pin_of(i) != self._pinned and key not in self._refused:
-                    self._refused.add(key)
+            for ident_key, i in ident.items():
+                if self._pin_of(i) != self._pinned and ident_key not in self._refused:
+                    self._refused.add(ident_key)
                     sid, host = self._pinned
                     pinned = f"source_id={sid!r}" if not sid.startswith("uid:") else "an outlet without source_id"
                     self._post(

@@ -1,6 +1,7 @@
 """Commands over eclipse-zenoh: a subscriber adapter and the `brainpilot bci-publish` publisher.
 
-Spec: `zenoh:KEYEXPR[,connect=ENDPOINT][,listen=ENDPOINT]` (several endpoints joined with '+'), e.g.
+Spec: `zenoh:KEYEXPR[,connect=ENDPOINT][,listen=ENDPOINT][,tls_ca=FILE[,tls_cert=FILE,tls_key=FILE]]` (several
+endpoints joined with '+'; `tls_*`: zenoh's own (mutual) TLS on `tls/` endpoints, see `ZenohTls`), e.g.
 `zenoh:brainpilot/bci,connect=tcp/192.168.1.20:7447`. Multicast scouting is always off: peers meet only
 through the explicit endpoints (default `connect=tcp/127.0.0.1:7447`, or `--zenoh ENDPOINT` passed in as
 `AdapterContext.extra["zenoh_endpoint"]`).
@@ -24,6 +25,8 @@ import re
 import sys
 import time
 from collections.abc import AsyncIterator, Iterable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Self
 
 from gcs.core.errors import UserError
@@ -67,13 +70,56 @@ def check_keyexpr(text: str) -> str:
     return text
 
 
-def make_config(connect: Iterable[str] = (), listen: Iterable[str] = ()) -> Any:
-    """A peer-mode zenoh Config with explicit endpoints and multicast scouting disabled."""
+@dataclass(frozen=True, slots=True)
+class ZenohTls:
+    """zenoh's own TLS for `tls/` endpoints (`transport/link/tls` in its config). `ca`: the certificate
+    authority both sides trust. With `cert` + `key` the session presents that certificate and, when it listens,
+    requires one from every peer (mutual TLS: `enable_mtls`): a publisher without a certificate signed by `ca`
+    is refused in the TLS handshake, so nothing it publishes ever arrives."""
+
+    ca: str
+    cert: str | None = None
+    key: str | None = None
+
+    @classmethod
+    def from_files(
+        cls, ca: str | None, cert: str | None, key: str | None, endpoints: Iterable[str], where: str
+    ) -> ZenohTls | None:
+        """Validated (files exist, cert and key together, tls/ endpoints only); None without any of them.
+        UserError naming `where`'s option otherwise."""
+        endpoints = tuple(endpoints)
+        plain = [e for e in endpoints if not e.startswith("tls/")]
+        if ca is None and cert is None and key is None:
+            tls = [e for e in endpoints if e.startswith("tls/")]
+            if tls:
+                raise UserError(f"{where}: {tls[0]} needs tls_ca=FILE (and tls_cert=, tls_key= for mutual TLS)")
+            return None
+        if ca is None:
+            raise UserError(f"{where}: tls_cert/tls_key need tls_ca=FILE (the CA that signed the peers' certificates)")
+        if (cert is None) != (key is None):
+            raise UserError(f"{where}: tls_cert= and tls_key= go together")
+        for name, path in (("tls_ca", ca), ("tls_cert", cert), ("tls_key", key)):
+            if path is not None and not Path(path).is_file():
+                raise UserError(f"{where}: {name}={path}: no such file")
+        if plain:
+            raise UserError(f"{where}: with TLS every endpoint must be tls/HOST:PORT, got {plain[0]}")
+        return cls(str(ca), None if cert is None else str(cert), None if key is None else str(key))
+
+
+def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), tls: ZenohTls | None = None) -> Any:
+    """A peer-mode zenoh Config with explicit endpoints and multicast scouting disabled (and `tls`)."""
     import zenoh
 
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
+    if tls is not None:
+        config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(tls.ca))
+        if tls.cert is not None and tls.key is not None:
+            for side in ("listen", "connect"):
+                config.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(tls.cert))
+                config.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(tls.key))
+            config.insert_json5("transport/link/tls/enable_mtls", "true")
     connect, listen = list(connect), list(listen)
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
@@ -117,10 +163,12 @@ class ZenohAdapter:
         connect: tuple[str, ...] = (),
         listen: tuple[str, ...] = (),
         log: CommandLog | None = None,
+        tls: ZenohTls | None = None,
     ) -> None:
         self.keyexpr = keyexpr
         self.connect = connect if (connect or listen) else (DEFAULT_ENDPOINT,)
         self.listen = listen
+        self.tls = tls
         self.log = log if log is not None else CommandLog()
         self.received = 0
         self.malformed = 0
@@ -137,7 +185,18 @@ class ZenohAdapter:
         parts = [p.strip() for p in args.split(",")] if args else []
         keyexpr = parts[0] if parts and "=" not in parts[0] else None
         rest = ",".join(parts[1:] if keyexpr is not None else parts)
-        opts = parse_kv(rest, "zenoh", {"connect": _endpoints, "listen": _endpoints, "key": str})
+        opts = parse_kv(
+            rest,
+            "zenoh",
+            {
+                "connect": _endpoints,
+                "listen": _endpoints,
+                "key": str,
+                "tls_ca": str,
+                "tls_cert": str,
+                "tls_key": str,
+            },
+        )
         keyexpr = opts.get("key", keyexpr)
         if not keyexpr:
             raise UserError("--bci zenoh: expected zenoh:KEYEXPR[,connect=ENDPOINT][,listen=ENDPOINT]")
@@ -158,14 +217,17 @@ class ZenohAdapter:
                 connect = _endpoints(str(context.extra["zenoh_endpoint"]))
             except ValueError as exc:
                 raise UserError(f"--zenoh: {exc}") from None
-        return cls(keyexpr, connect=connect, listen=listen, log=context.extra.get("command_log"))
+        tls = ZenohTls.from_files(
+            opts.get("tls_ca"), opts.get("tls_cert"), opts.get("tls_key"), (*connect, *listen), "--bci zenoh"
+        )
+        return cls(keyexpr, connect=connect, listen=listen, log=context.extra.get("command_log"), tls=tls)
 
     async def __aenter__(self) -> Self:
         import zenoh
 
         self._loop = asyncio.get_running_loop()
         self._queue = asyncio.Queue(maxsize=QUEUE_MAX)
-        config = make_config(self.connect, self.listen)
+        config = make_config(self.connect, self.listen, self.tls)
         try:
             self._session = await self._loop.run_in_executor(None, zenoh.open, config)
         except Exception as exc:  # noqa: BLE001 - zenoh.ZError: e.g. listen port in use
@@ -276,9 +338,16 @@ class CommandPublisher:
     """Publishes commands on KEYEXPR. `with CommandPublisher(key, listen=[...]) as pub: pub.publish("left", 0.8)`."""
 
     def __init__(
-        self, keyexpr: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (), source: str = "bci-publish"
+        self,
+        keyexpr: str,
+        *,
+        connect: Iterable[str] = (),
+        listen: Iterable[str] = (),
+        source: str = "bci-publish",
+        tls: ZenohTls | None = None,
     ) -> None:
         self.keyexpr = check_keyexpr(keyexpr)
+        self.tls = tls
         self.connect = tuple(check_endpoint(e) for e in connect)
         self.listen = tuple(check_endpoint(e) for e in listen)
         if not self.connect and not self.listen:
@@ -293,7 +362,7 @@ class CommandPublisher:
         import zenoh
 
         try:
-            self._session = zenoh.open(make_config(self.connect, self.listen))
+            self._session = zenoh.open(make_config(self.connect, self.listen, self.tls))
         except Exception as exc:  # noqa: BLE001 - zenoh.ZError
             raise UserError(f"bci-publish: cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
         self._publisher = self._session.declare_publisher(self.keyexpr)
@@ -342,13 +411,14 @@ def publish_commands(
     speed: float = 1.0,
     wait_s: float = 5.0,
     linger_s: float = 0.5,
+    tls: ZenohTls | None = None,
 ) -> int:
     """Publish commands (ReplayEntry, BciCommand or dicts with label/confidence/[probabilities]/[t_s]).
 
     With `pace`, items with `t_s` are sent at their recorded times / `speed` after the first subscriber
     matched (or `wait_s` passed). Returns how many were sent.
     """
-    with CommandPublisher(keyexpr, connect=connect, listen=listen) as pub:
+    with CommandPublisher(keyexpr, connect=connect, listen=listen, tls=tls) as pub:
         if wait_s > 0 and not pub.wait_for_subscriber(wait_s):
             log.warning("bci-publish: no subscriber on %s after %.1f s; publishing anyway", keyexpr, wait_s)
         start = time.monotonic()
@@ -386,6 +456,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
     )
+    parser.add_argument("--tls-ca", metavar="FILE", help="with tls/ endpoints: the CA certificate peers are signed by")
+    parser.add_argument("--tls-cert", metavar="FILE", help="this publisher's certificate (mutual TLS; with --tls-key)")
+    parser.add_argument("--tls-key", metavar="FILE", help="the private key of --tls-cert")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--label", help="publish this label (see --repeat/--period)")
     src.add_argument("--from-replay", metavar="FILE", help="publish a replay file, paced by its t_s")
@@ -440,6 +513,7 @@ def run(args: argparse.Namespace) -> int:
                 check_endpoint(value)
             except ValueError as exc:
                 raise UserError(f"{flag}: {exc}") from None
+    tls = ZenohTls.from_files(args.tls_ca, args.tls_cert, args.tls_key, (*args.connect, *args.listen), "bci-publish")
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise UserError(f"--speed: expected a number > 0, got {args.speed}")
     if args.repeat < 1 or not (math.isfinite(args.period) and args.period >= 0):
@@ -459,7 +533,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         items, pace = _stdin_commands(sys.stdin), False
     sent = publish_commands(
-        args.keyexpr, items, connect=args.connect, listen=args.listen, pace=pace, speed=args.speed, wait_s=args.wait
+        args.keyexpr,
+        items,
+        connect=args.connect,
+        listen=args.listen,
+        pace=pace,
+        speed=args.speed,
+        wait_s=args.wait,
+        tls=tls,
     )
     print(f"bci-publish: sent {sent} command(s) on {args.keyexpr}", file=sys.stderr)
     return 0
