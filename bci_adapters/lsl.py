@@ -57,6 +57,7 @@ from .lsl_inlet import (
     PULL_TIMEOUT_S,
     RESOLVE_CHUNK_S,
     InletReader,
+    list_streams,
     quiet_liblsl,
     user_lsl_config,
 )
@@ -223,14 +224,29 @@ class LslAdapter:
                 if ambiguous:
                     raise FlightError(f"lsl: {ambiguous[-1]}") from None
                 raise FlightError(
-                    f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s "
-                    f"(is the decoder's outlet running? across machines see KnownPeers in "
-                    f"docs/adapters.md)"
+                    f"lsl: no LSL stream matching {self.predicate()} within {self.timeout_s:g} s; "
+                    + await self._visible()
                 ) from None
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         await self._shutdown()
+
+    async def _visible(self) -> str:
+        """What LSL can see instead, with the spec that would pick each (for the "no stream matching" error)."""
+        assert self._loop is not None
+        try:
+            streams = await self._loop.run_in_executor(None, list_streams, 1.0)
+        except Exception as exc:  # noqa: BLE001 - the listing is a hint; the error stands without it
+            return f"could not list the visible streams ({exc})"
+        if not streams:
+            return (
+                "no LSL stream is visible at all (is the decoder's outlet running? across machines see "
+                "KnownPeers in docs/adapters.md)"
+            )
+        shown = "; ".join(f"{s.describe()} (--bci {s.spec()})" for s in streams[:8])
+        more = f"; and {len(streams) - 8} more (brainpilot lsl list)" if len(streams) > 8 else ""
+        return f"visible: {shown}{more}"
 
     async def _shutdown(self) -> None:
         self._stop.set()

@@ -16,6 +16,7 @@ import os
 import tempfile
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from gcs.core.types import Intent
@@ -84,6 +85,55 @@ def quiet_liblsl() -> None:
     finally:
         del os.environ["LSLAPICFG"]
         os.unlink(f.name)
+
+
+_FORMATS = {1: "float32", 2: "double64", 3: "string", 4: "int32", 5: "int16", 6: "int8", 7: "int64"}
+
+
+@dataclass(frozen=True, slots=True)
+class StreamSummary:
+    """One LSL stream visible on the network (what `brainpilot lsl list` prints)."""
+
+    name: str
+    type: str
+    source_id: str
+    hostname: str
+    channel_count: int
+    nominal_srate_hz: float  # 0: irregular (markers)
+    channel_format: str
+
+    def spec(self) -> str:
+        """The `--bci` spec that picks exactly this stream."""
+        out = f"lsl:name={self.name}"
+        return out + (f",source_id={self.source_id}" if self.source_id else "")
+
+    def describe(self) -> str:
+        return (
+            f"name={self.name!r} type={self.type!r} source_id={self.source_id!r} host={self.hostname!r} "
+            f"channels={self.channel_count} rate={self.nominal_srate_hz:g} format={self.channel_format}"
+        )
+
+
+def list_streams(wait_s: float = 1.0) -> list[StreamSummary]:
+    """Every LSL stream visible within `wait_s` (blocking: call it off the loop), sorted by name. Raises
+    ImportError without pylsl."""
+    import pylsl
+
+    quiet_liblsl()
+    infos = pylsl.resolve_streams(wait_time=wait_s)
+    seen = {}
+    for i in infos:
+        summary = StreamSummary(
+            i.name(),
+            i.type(),
+            i.source_id(),
+            i.hostname(),
+            i.channel_count(),
+            float(i.nominal_srate()),
+            _FORMATS.get(i.channel_format(), str(i.channel_format())),
+        )
+        seen[(i.uid(), summary)] = summary
+    return sorted(seen.values(), key=lambda s: (s.name, s.source_id, s.hostname))
 
 
 class InletReader:

@@ -310,3 +310,30 @@ async def test_a_spoofed_outlet_with_the_same_name_mid_flight_is_refused_and_mov
         stop(real)
         if spoof is not None:
             stop(spoof)
+
+
+async def test_lsl_list_shows_an_outlet_and_a_wrong_names_error_lists_it(capsys):
+    from gcs.app.cli import main
+
+    name, sid = unique()
+    proc = await start_outlet("markers", name, sid, "left")
+    try:
+        code = await asyncio.to_thread(main, ["lsl", "list", "--wait", "2"])
+        out = capsys.readouterr().out
+        assert code == 0
+        row = next(line for line in out.splitlines() if line.startswith(name))
+        assert sid in row and "string" in row and f"--bci lsl:name={name},source_id={sid}" in row, row
+        assert out.splitlines()[0].split()[:4] == ["NAME", "TYPE", "SOURCE_ID", "HOST"]
+        code = await asyncio.to_thread(main, ["lsl", "list", "--wait", "2", "--json"])
+        listed = {s["name"]: s for s in __import__("json").loads(capsys.readouterr().out)}
+        assert code == 0 and listed[name]["source_id"] == sid and listed[name]["channel_count"] == 1
+        assert listed[name]["spec"] == f"lsl:name={name},source_id={sid}"
+        # a wrong name: the error says what it can see and the spec that picks it
+        with pytest.raises(FlightError) as exc:
+            async with open_adapter(f"lsl:name={name}-typo,timeout=1"):
+                pass
+        msg = str(exc.value)
+        assert f"no LSL stream matching name='{name}-typo'" in msg and "visible:" in msg, msg
+        assert f"--bci lsl:name={name},source_id={sid}" in msg and "\n" not in msg, msg
+    finally:
+        stop(proc)
