@@ -20,6 +20,17 @@ from gcs.core.types import Intent
 from . import labels
 
 PROB_SUM_TOLERANCE = 0.05
+# LSL's channel formats (lsl_channel_format_t; pylsl.cf_*), also what XDF's StreamHeader names
+CF_FLOAT32, CF_DOUBLE64, CF_STRING, CF_INT32, CF_INT16, CF_INT8, CF_INT64 = 1, 2, 3, 4, 5, 6, 7
+CHANNEL_FORMATS = {
+    "float32": CF_FLOAT32,
+    "double64": CF_DOUBLE64,
+    "string": CF_STRING,
+    "int32": CF_INT32,
+    "int16": CF_INT16,
+    "int8": CF_INT8,
+    "int64": CF_INT64,
+}
 
 
 class SampleDecoder:
@@ -34,15 +45,13 @@ class SampleDecoder:
         code_map: dict[int, Intent] | None,
         nominal_srate: float = 0.0,
     ) -> None:
-        import pylsl
-
         self.code_map = code_map
         self.kind = "markers"
         self.classes: tuple[str, ...] = ()
         self.problem = ""
-        if channel_format == pylsl.cf_string:
+        if channel_format == CF_STRING:
             self.kind = "strings"
-        elif channel_format in (pylsl.cf_int8, pylsl.cf_int16, pylsl.cf_int32, pylsl.cf_int64):
+        elif channel_format in (CF_INT8, CF_INT16, CF_INT32, CF_INT64):
             self.kind = "codes"
         elif channel_count > 1 or classes:
             self.kind = "probabilities"

@@ -263,12 +263,43 @@ class ReplayWriter:
             yield cmd
 
 
+def convert(argv: list[str]) -> int:
+    """`python -m bci_adapters.replay convert FILE.xdf [--stream NAME] [--out FILE]`: one stream of an XDF
+    recording → our replay format (JSON Lines, or CSV by the suffix of --out; default FILE.jsonl)."""
+    import argparse
+
+    from .xdf import load_xdf
+
+    parser = argparse.ArgumentParser(prog="python -m bci_adapters.replay convert")
+    parser.add_argument("xdf", metavar="FILE.xdf")
+    parser.add_argument("--stream", metavar="NAME", help="the stream to convert (default: the only decoder stream)")
+    parser.add_argument("--out", metavar="FILE", help="where to write (.jsonl or .csv; default FILE.jsonl)")
+    args = parser.parse_args(argv)
+    out = args.out or str(Path(args.xdf).with_suffix(".jsonl"))
+    try:
+        rf = load_xdf(args.xdf, args.stream)
+        with ReplayWriter(out, t0_s=0.0) as writer:
+            for e in rf.entries:
+                writer.write(
+                    BciCommand(e.t_s, e.intent, e.confidence, "xdf", label=e.label, probabilities=e.probabilities)
+                )
+        load(out)  # what we wrote reads back under the replay format's own rules
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{out}: {len(rf.entries)} commands over {rf.entries[-1].t_s:g} s from {args.xdf}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """`python -m bci_adapters.replay FILE...`: validate replay files (exit 2 with one line on the first error)."""
+    """`python -m bci_adapters.replay FILE...`: validate replay files (exit 2 with one line on the first error);
+    `... convert FILE.xdf`: see `convert`."""
     argv = sys.argv[1:] if argv is None else argv
     if not argv:
-        print("usage: python -m bci_adapters.replay FILE...", file=sys.stderr)
+        print("usage: python -m bci_adapters.replay FILE... | convert FILE.xdf [--stream NAME] [--out FILE]")
         return 2
+    if argv[0] == "convert":
+        return convert(argv[1:])
     for path in argv:
         try:
             rf = load(path)

@@ -62,7 +62,7 @@ class ReplayEntry:
 @dataclass(frozen=True, slots=True)
 class ReplayFile:
     path: str
-    kind: str  # "csv" | "jsonl"
+    kind: str  # "csv" | "jsonl" | "xdf" (a stream of an XDF recording, bci_adapters.xdf)
     version: int
     entries: tuple[ReplayEntry, ...]
 

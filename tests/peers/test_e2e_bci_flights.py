@@ -699,3 +699,39 @@ def test_a_single_decoder_land_is_not_enough_two_within_two_seconds_land(tmp_pat
     assert not run.result.completed and "land requested by the BCI operator" in run.result.exit_reason
     assert 5.0 <= run.result.duration_s <= 6.5
     assert run.samples[-1].phase in ("landing", "landed")
+
+
+@pytest.mark.needs("xdf")
+def test_brain_flies_a_labrecorder_xdf_forward_then_right(tmp_path):
+    """`--bci xdf:FILE,stream=NAME`: the decoder's marker stream of a recording that also holds EEG, replayed
+    with its original timing: the same flight as the replay file of the same commands."""
+    from tests.support.xdf_writer import XdfStream, write_xdf
+
+    rows = forward_then_right((0.0, 8.0), (8.0, 16.0))
+    t0 = 1234.5  # the recording's LSL clock
+    marks = XdfStream("decoder", "Markers", "string", ["cmd"], source_id="dec", samples=[])
+    marks.samples = [(t0 + 0.5 + t, [f"{lab}:{c:g}"]) for t, lab, c in rows]
+    eeg = XdfStream("EEG", "EEG", "float32", ["C3", "C4"], nominal_srate=100.0, samples=[])
+    eeg.samples = [(t0 + i / 100, [0.0, 0.0]) for i in range(1700)]
+    path = write_xdf(tmp_path / "session.xdf", [eeg, marks])
+    run = run_flight(
+        ["--control", "brain", "--bci", f"xdf:{path},stream=decoder", "--track", "hover", "--duration", "20"],
+        VIRTUAL,
+    )
+    assert run.result.completed, run.result.exit_reason
+    assert_forward_then_right(run, 9.0, 20.0)
+    assert run.summary["bci_commands_received"] == len(rows) == 32
+    replayed = run_flight(
+        [
+            "--control",
+            "brain",
+            "--bci",
+            f"replay:{write_replay(tmp_path / 'same.csv', rows)}",
+            "--track",
+            "hover",
+            "--duration",
+            "20",
+        ],
+        VIRTUAL,
+    )
+    assert replayed.summary["rms_cross_track_m"] == pytest.approx(run.summary["rms_cross_track_m"], abs=1e-9)

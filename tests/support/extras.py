@@ -25,6 +25,7 @@ class Optional:
 
 OPTIONAL: dict[str, Optional] = {
     "lsl": Optional("pylsl", "lsl"),
+    "xdf": Optional("pyxdf", "xdf"),
     "zenoh": Optional("zenoh", "bus"),
     "rerun": Optional("rerun", "viz"),
     "matplotlib": Optional("matplotlib", "viz"),
