@@ -127,6 +127,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "ENDPOINT, e.g. tcp/127.0.0.1:7447",
     )
     parser.add_argument(
+        "--lsl-out",
+        metavar="NAME",
+        nargs="?",
+        const="brainpilot",
+        default=None,
+        help="publish the flight as two LSL outlets for LabRecorder: NAME-events (markers: phases, authority "
+        "hand-overs, BCI commands' fates, link and mode events) and NAME-state (position, velocity, reference, "
+        "errors, alpha, gains) [NAME: brainpilot]",
+    )
+    parser.add_argument(
         "--link-policy",
         metavar="POLICY",
         default=None,
@@ -206,6 +216,7 @@ class Prepared:
     shared_control: Any = None  # gcs.flight.build.SharedControlSpec; None: the autopilot baseline
     bci_spec: str | None = None  # the validated --bci spec (brain, shared, blend)
     zenoh_task: Any = None  # gcs.sinks.zenoh.flight_task(...), validated
+    lsl_task: Any = None  # gcs.sinks.lsl.flight_task(...) for --lsl-out, validated
 
 
 def _check_positive(flag: str, value: Any) -> None:
@@ -353,11 +364,17 @@ def prepare(args: argparse.Namespace) -> Prepared:
             ) from None
         # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
         prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
+    lsl_out = getattr(args, "lsl_out", None)
+    if lsl_out is not None:
+        from gcs.sinks import lsl as lsl_sink
+
+        # checks pylsl and the name now; the outlets open when the flight starts
+        prep.lsl_task = lsl_sink.flight_task(lsl_out, state_hz=cfg.connection.telemetry_hz)
     return prep
 
 
 def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
-    """The flight's observer tasks for `prep`: status, Rerun, zenoh bridge."""
+    """The flight's observer tasks for `prep`: status, Rerun, zenoh bridge, LSL outlets."""
     tasks: list = []
     if view is not None:
         from gcs.sinks import status
@@ -369,6 +386,8 @@ def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
         tasks.append(viz.flight_task(sink))
     if prep.zenoh_task is not None:
         tasks.append(prep.zenoh_task)
+    if prep.lsl_task is not None:
+        tasks.append(prep.lsl_task)
     return tasks
 
 
