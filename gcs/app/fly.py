@@ -127,6 +127,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "ENDPOINT, e.g. tcp/127.0.0.1:7447",
     )
     parser.add_argument(
+        "--report",
+        metavar="DIR",
+        default=None,
+        help="write this flight's figures (path by authority, errors, alpha and score, BCI raster), its series "
+        "and a markdown summary to DIR",
+    )
+    parser.add_argument(
         "--lsl-out",
         metavar="NAME",
         nargs="?",
@@ -217,6 +224,8 @@ class Prepared:
     bci_spec: str | None = None  # the validated --bci spec (brain, shared, blend)
     zenoh_task: Any = None  # gcs.sinks.zenoh.flight_task(...), validated
     lsl_task: Any = None  # gcs.sinks.lsl.flight_task(...) for --lsl-out, validated
+    report_dir: Path | None = None  # --report DIR (checked writable)
+    recorder: Any = None  # gcs.app.flight_report.FlightRecorder for --report
 
 
 def _check_positive(flag: str, value: Any) -> None:
@@ -364,6 +373,11 @@ def prepare(args: argparse.Namespace) -> Prepared:
             ) from None
         # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
         prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
+    if getattr(args, "report", None):
+        from gcs.app.flight_report import FlightRecorder, check_report_dir
+
+        prep.report_dir = check_report_dir(args.report)
+        prep.recorder = FlightRecorder()
     lsl_out = getattr(args, "lsl_out", None)
     if lsl_out is not None:
         from gcs.sinks import lsl as lsl_sink
@@ -388,6 +402,8 @@ def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:
         tasks.append(prep.zenoh_task)
     if prep.lsl_task is not None:
         tasks.append(prep.lsl_task)
+    if prep.recorder is not None:
+        tasks.append(prep.recorder.task())
     return tasks
 
 
@@ -534,6 +550,11 @@ def run(args: argparse.Namespace) -> int:
             sink.close()
     if prep.summary_json:
         write_summary(prep.summary_json, {**summary, "partial": False, "files": output_files(prep)})
+    if prep.report_dir is not None:
+        from gcs.app.flight_report import write_report
+
+        written = write_report(prep.recorder, summary, prep.report_dir, prep.bci_spec)
+        print(f"brainpilot fly: report in {prep.report_dir} ({len(written)} files)", file=sys.stderr)
     if result.completed:
         ct = summary["rms_cross_track_m"]
         extra = ""
