@@ -154,6 +154,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "COM_RC_OVERRIDE has bit 1), center. Example: 60:mode=POSCTL,65:sticks=0/0/-0.6/0. Once used, the "
         "transmitter is on and RC_CHANNELS is sent",
     )
+    parser.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        dest="signing_key",
+        help="the vehicle's stored MAVLink 2 signing key (64 hex digits, as brainpilot signing keygen writes): it "
+        "signs everything and rejects unsigned frames except on the first --mavlink link (its USB channel) "
+        "and, on PX4, as MAV_SIGN_CFG says",
+    )
 
 
 def _validate(args: argparse.Namespace) -> dict:
@@ -204,7 +213,16 @@ def _validate(args: argparse.Namespace) -> dict:
             rc_script = parse_rc_script(args.rc_script)
         except ValueError as exc:
             raise UserError(f"--rc-script: {exc}") from None
+    signing_key = None
+    if args.signing_key:
+        from sitl_mock.endpoint.signing import read_key_file
+
+        try:
+            signing_key = read_key_file(args.signing_key)
+        except ValueError as exc:
+            raise UserError(f"--signing-key {args.signing_key}: {exc}") from None
     return dict(
+        signing_key=signing_key,
         speedup=speedup,
         home=home,
         wind=wind,
@@ -261,6 +279,7 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
         local_offset_ned_m=opts["local_offset"],
         command_faults=opts["command_faults"],
         rc_script=opts["rc_script"],
+        signing_key=opts["signing_key"],
     )
     await vehicle.start()
     try:

@@ -173,6 +173,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _p("COM_FLTMODE5", -1, INT32, -1, 13, "", "-1 unassigned, 0 Manual, 1 Altitude, 7 Offboard, ..."),
     _p("COM_FLTMODE6", -1, INT32, -1, 13),
     _p("COM_RC_OVERRIDE", 1, INT32, 0, 3, "", "sticks take over: bit0 in auto modes, bit1 in Offboard"),
+    _p("MAV_SIGN_CFG", 0, INT32, 0, 2, "", "MAVLink signing: 0 optional, 1 required except USB, 2 always"),
     _p("COM_RC_STICK_OV", 30.0, REAL32, 5.0, 80.0, "%", "stick deflection that takes over"),
 )
 

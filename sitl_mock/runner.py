@@ -38,6 +38,7 @@ from gcs.core.loopback import LoopbackEnd
 from sitl_mock.autopilot import MockAutopilot
 from sitl_mock.autopilot.rc import RcAction, RcTransmitter
 from sitl_mock.endpoint import ARDUPILOT, PX4, CommandFaults, MavlinkEndpoint
+from sitl_mock.endpoint.signing import VehicleSigning
 from sitl_mock.params import ParamTable
 from sitl_mock.sim import Simulator
 from sitl_mock.transports import LinkFaults, VehicleTransport, open_transport
@@ -84,6 +85,8 @@ class MockVehicle:
         local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
         command_faults: CommandFaults | None = None,
         rc_script: Sequence[RcAction] = (),
+        signing_key: bytes | None = None,
+        secure_links: Iterable[int] = (0,),
     ) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
@@ -103,6 +106,9 @@ class MockVehicle:
         self.local_offset_ned_m = cast(tuple[float, float, float], tuple(float(v) for v in local_offset_ned_m))
         # lost ACKs, ignored commands, refused mode changes (sitl_mock.endpoint.faults); mutable while running
         self.command_faults = command_faults if command_faults is not None else CommandFaults()
+        # MAVLink 2 signing (sitl_mock.endpoint.signing): the stored key, and which links count as USB; kept
+        # across reboots like the real ones keep theirs
+        self.signing = VehicleSigning(personality, signing_key, frozenset(int(i) for i in secure_links))
         self.rc_script = list(rc_script)
         self.events: list[tuple[float, str]] = []
         self.transports: list[VehicleTransport] = []
@@ -149,6 +155,7 @@ class MockVehicle:
             uid=self.seed + 0x5EED,
             local_offset_ned_m=self.local_offset_ned_m,
             command_faults=self.command_faults,
+            signing=self.signing,
         )
         link_rng = np.random.default_rng(link_seed)
         try:

@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "param": ("gcs.app.param", "list, get, set, save, load and diff autopilot parameters (.parm / .params)"),
     "config": ("gcs.app.config", "inspect the effective configuration"),
     "kill": ("gcs.app.kill", "KILL: force-disarm the vehicle at once (it falls); asks first unless --yes"),
+    "signing": ("gcs.app.signing", "MAVLink 2 signing: keygen FILE, setup --connect URL --key FILE --secure-link"),
     "lsl": ("gcs.app.lsl", "list the LSL streams visible on the network (lsl list)"),
     "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),
 }

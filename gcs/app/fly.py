@@ -127,6 +127,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "ENDPOINT, e.g. tcp/127.0.0.1:7447",
     )
     parser.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="sign every MAVLink frame with this key (brainpilot signing keygen / setup) and check the vehicle's",
+    )
+    parser.add_argument(
+        "--signing-allow-unsigned",
+        action="store_true",
+        help="with --signing-key: accept unsigned or badly signed frames from the vehicle (counted in the summary)",
+    )
+    parser.add_argument(
         "--report",
         metavar="DIR",
         default=None,
@@ -373,6 +384,15 @@ def prepare(args: argparse.Namespace) -> Prepared:
             ) from None
         # checks zenoh, the endpoint and the vehicle name now; the session opens when the flight starts
         prep.zenoh_task = bridge_zenoh.flight_task(prep.zenoh_endpoint, prep.zenoh_vehicle)
+    if getattr(args, "signing_key", None):
+        import dataclasses
+
+        from gcs.link.signing import SigningConfig
+
+        signing = SigningConfig.from_file(args.signing_key, allow_unsigned=bool(args.signing_allow_unsigned))
+        prep.flight_config = dataclasses.replace(prep.flight_config, signing=signing)
+    elif getattr(args, "signing_allow_unsigned", False):
+        raise UserError("--signing-allow-unsigned needs --signing-key FILE")
     if getattr(args, "report", None):
         from gcs.app.flight_report import FlightRecorder, check_report_dir
 

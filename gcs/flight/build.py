@@ -75,7 +75,9 @@ def build_flight(
     track = make_track(config.track, altitude_m=config.altitude_m, **config.track_dims)
     reference = ReferenceGenerator(track, speed_m_s=config.speed_m_s, laps=config.laps)
     envelope = SafetyEnvelope(config.safety)
-    link = MavlinkLink(config.connect, sysid=config.sysid, compid=config.compid, tlog=config.tlog)
+    link = MavlinkLink(
+        config.connect, sysid=config.sysid, compid=config.compid, tlog=config.tlog, signing=config.signing
+    )
     session = VehicleSession(link, config.session)
     # downlink grace: a 1.5-2.8 s telemetry hiccup (radio stream slowdown) must not end PX4's OFFBOARD
     streamer = SetpointStreamer(

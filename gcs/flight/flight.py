@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
 from gcs.link.params import read_param
+from gcs.link.signing import SigningConfig
 from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig, VehicleSession
 
 log = logging.getLogger(__name__)
@@ -65,6 +67,7 @@ class FlightConfig:
     session: SessionConfig = field(default_factory=SessionConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     track_dims: dict = field(default_factory=dict)
+    signing: SigningConfig | None = None  # MAVLink 2 signing (gcs.link.signing): sign everything, check the vehicle
 
     def __post_init__(self) -> None:
         try:
@@ -371,5 +374,7 @@ class Flight:
         r.fence_clamps = self.envelope.fence_clamps
         r.clamps = dict(self.envelope.clamps)
         r.link_losses = self.session.link_losses
+        stats = self.link.signing_stats()
+        r.signing = None if stats is None else dataclasses.asdict(stats)
         s = self.session
         r.link_loss_fraction = s.link.loss_of(s.target_system, s.target_component) if s.target_system else 0.0

@@ -94,6 +94,7 @@ class FlightResult:
     landing: str = "none"  # what put the vehicle down: land_command | land_mode | gcs_descent | none
     estop: bool = False  # the operator's e-stop: braked to a hover, then landed
     killed: bool = False  # the operator's kill: force disarmed in the air
+    signing: dict | None = None  # MAVLink 2 signing on the link: frames signed, vehicle frames good/bad/rejected
 
     def summary(self) -> dict:
         out = {k: getattr(self, k) for k in self.__slots__}

@@ -24,6 +24,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link.signing import SigningConfig, SigningStats, TimestampStore, apply, now_timestamp, stats_of
 from gcs.link.transport import Transport, make_transport
 
 log = logging.getLogger(__name__)
@@ -188,6 +189,7 @@ class MavlinkLink:
         compid: int = DEFAULT_COMPID,
         tlog: str | Path | None = None,
         heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
+        signing: SigningConfig | None = None,
     ) -> None:
         if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
             raise ValueError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
@@ -198,6 +200,11 @@ class MavlinkLink:
         self.mav = mavlink.MAVLink(_Writer(self), srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.tlog = TlogWriter(tlog) if tlog else None
+        self.signing = signing
+        self._timestamps = None
+        if signing is not None:  # every frame signed from the first; the vehicle's checked (gcs.link.signing)
+            self._timestamps = TimestampStore.beside(signing.key_path) if signing.key_path else None
+            apply(self.mav, signing, self._timestamps.start() if self._timestamps else now_timestamp())
         self._handlers: list[Handler] = []
         self.senders: dict[tuple[int, int], SenderStats] = {}
         self.packets_received = 0
@@ -228,6 +235,8 @@ class MavlinkLink:
             if self.tlog is not None and now >= next_flush:
                 self.tlog.flush()
                 next_flush = now + TLOG_FLUSH_PERIOD_S
+            if self._timestamps is not None and now >= next_hb - self.heartbeat_period_s / 2:
+                self._timestamps.save(self.mav.signing.timestamp)  # about once a second: a crash loses nothing
             wake = min(next_hb, next_flush) if self.tlog is not None else next_hb
             await asyncio.sleep(max(0.0, wake - loop.time()))
 
@@ -235,6 +244,12 @@ class MavlinkLink:
         self.transport.close()
         if self.tlog is not None:
             self.tlog.close()
+        if self._timestamps is not None:
+            self._timestamps.save(self.mav.signing.timestamp)
+
+    def signing_stats(self) -> SigningStats | None:
+        """What signing did on this link (None without a key)."""
+        return None if self.signing is None else stats_of(self.mav, self.packets_sent)
 
     # -- receive ------------------------------------------------------------------------------------------------
     def add_handler(self, handler: Handler) -> None:

@@ -22,6 +22,7 @@ from sitl_mock.endpoint.faults import CommandFaults
 from sitl_mock.endpoint.link import COMPID, SYSID, Link
 from sitl_mock.endpoint.profiles import ARDUPILOT, PX4, WIRE_PROFILES
 from sitl_mock.endpoint.services import MissionService, ParamService
+from sitl_mock.endpoint.signing import VehicleSigning
 from sitl_mock.endpoint.telemetry import Telemetry
 from sitl_mock.transports import VehicleTransport
 
@@ -50,6 +51,7 @@ class MavlinkEndpoint:
         uid: int = 1,
         local_offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
         command_faults: CommandFaults | None = None,
+        signing: VehicleSigning | None = None,
     ) -> None:
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"personality must be px4 or ardupilot, got {personality!r}")
@@ -63,6 +65,7 @@ class MavlinkEndpoint:
         self.local_offset_ned_m: tuple[float, float, float] = off  # narrowed to 3 by the len() check above
         self.personality = personality
         self.command_faults = command_faults if command_faults is not None else CommandFaults()
+        self.signing = signing if signing is not None else VehicleSigning(personality)
         self.wire = WIRE_PROFILES[personality]
         self.sim = sim
         self.autopilot = autopilot
@@ -102,6 +105,7 @@ class MavlinkEndpoint:
             "MISSION_CLEAR_ALL": missions.on_clear_all,
             "MISSION_COUNT": missions.on_count,
             "PING": self._on_ping,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
 
     # ------------------------------------------------------------------ links
@@ -109,7 +113,9 @@ class MavlinkEndpoint:
         """Add a transport; PX4 profile chosen per link (NORMAL+SITL on port 14550, ONBOARD otherwise)."""
         mav = M.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
         port = getattr(getattr(transport, "spec", None), "port", 0)
-        link = Link(transport=transport, mav=mav, profile=self.wire.stream_rates(port))
+        link = Link(transport=transport, mav=mav, profile=self.wire.stream_rates(port), index=len(self.links))
+        self.signing.attach_encoder(mav)
+        link.on_new_parser = lambda parser, index: self.signing.attach_parser(parser, index, self.params)
         if self.wire.streams_by_default:
             link.silent_until_heartbeat = transport.kind == "serial"
             # PX4 SITL streams at once on UDP; on TCP/serial it starts when it hears a heartbeat.
@@ -203,6 +209,15 @@ class MavlinkEndpoint:
             msgs = []
         for msg in msgs:
             self.handle(link, msg)
+
+    def _on_setup_signing(self, link: Link, msg) -> None:
+        """SETUP_SIGNING addressed to us: store the key (all zeros: signing off). No ACK exists for it. It only
+        gets here if it passed the signing policy (a secure link, a valid signature, or no key required)."""
+        if msg.target_system not in (0, SYSID):
+            return
+        key = bytes(msg.secret_key)
+        self.signing.set_key(key, self.params, int(msg.initial_timestamp))
+        self.statustext(6, "Signing key set" if any(key) else "Signing disabled")
 
     def handle(self, link: Link, msg) -> None:
         mtype = msg.get_type()

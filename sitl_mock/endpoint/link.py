@@ -8,6 +8,7 @@ Must not: decide what is sent when (`MavlinkEndpoint.service` does) or build mes
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -43,12 +44,16 @@ class Link:
     next_heartbeat_s: float = 0.0
     frames_in: int = 0
     bad_frames: int = 0
+    index: int = 0  # the link's channel number (0: the secure one for signing, as USB on the real ones)
+    on_new_parser: Callable[[mavlink.MAVLink, int], None] | None = None  # signing arms each parser
 
     def parser(self, source: object) -> mavlink.MAVLink:
         p = self.parsers.get(source)
         if p is None:
             p = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
             p.robust_parsing = True
+            if self.on_new_parser is not None:
+                self.on_new_parser(p, self.index)
             self.parsers[source] = p
         return p
 
