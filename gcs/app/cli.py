@@ -19,6 +19,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("gcs.app.experiment", "run the paper's runway experiment on the bundled mock"),
     "demo": ("gcs.app.demo", "shared-control runway flight on the mock with a Rerun recording"),
     "param": ("gcs.app.param", "list, get, set, save, load and diff autopilot parameters (.parm / .params)"),
+    "preflight": (
+        "gcs.app.preflight",
+        "audit the vehicle for a BCI flight without arming: failsafes, fence, pre-arm, GPS, battery, RC, BCI",
+    ),
     "config": ("gcs.app.config", "inspect the effective configuration"),
     "kill": ("gcs.app.kill", "KILL: force-disarm the vehicle at once (it falls); asks first unless --yes"),
     "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),

@@ -150,6 +150,7 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
     """`gcs.flight.flight.FlightConfig` for this config (`connect` overrides `connection.url`, e.g. a LoopbackEnd)."""
     from gcs.flight.flight import FlightConfig
     from gcs.flight.supervision import LinkPolicy, SignalAction
+    from gcs.vehicle.preflight import PreflightMode
     from gcs.vehicle.session import SessionConfig
 
     c = config
@@ -186,6 +187,7 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
             session=session,
             safety=c.safety,
             track_dims=c.track.dims(),
+            preflight=cast(PreflightMode, c.flight.preflight),
         )
     except ValueError as exc:
         raise UserError(f"config: {exc}") from None
@@ -229,6 +231,7 @@ FLAG_KEYS: dict[str, str] = {
     "speedup": "flight.speedup",
     "link_policy": "flight.link_policy",
     "on_signal": "flight.on_signal",
+    "preflight": "flight.preflight",
     "tlog": "flight.tlog",
     "record": "flight.record",
     "summary_json": "flight.summary_json",

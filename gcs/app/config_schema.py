@@ -31,6 +31,7 @@ from gcs.flight.safety import SafetyConfig
 from gcs.flight.streamer import MIN_RATE_HZ
 from gcs.flight.supervision import LinkPolicy, SignalAction
 from gcs.sinks.zenoh.payloads import DEFAULT_VEHICLE
+from gcs.vehicle.preflight import PreflightMode
 from gcs.vehicle.session import SessionConfig
 
 TRACKS = TRACK_NAMES
@@ -150,6 +151,12 @@ class FlightSection:
         gt=0,
     )
     arm_retry_s: float = _f(default_of(_FC, "arm_retry_s"), "keep retrying boot-time arming refusals this long", ge=0)
+    preflight: str = _f(
+        str(PreflightMode.WARN),
+        "the preflight audit before arming (--preflight): warn (log what fails, fly) | require (refuse to arm "
+        "on any fail) | off; hard faults always refuse (`brainpilot preflight` shows the table)",
+        choices=tuple(map(str, PreflightMode)),
+    )
     link_wait_s: float = _f(
         default_of(_FC, "link_wait_s"), "after a link loss: how long to wait for the link to come back", gt=0
     )

@@ -139,6 +139,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help=f"what Ctrl-C / SIGTERM does before exit: land | hold [{d.flight.on_signal}]",
     )
     parser.add_argument(
+        "--preflight",
+        metavar="MODE",
+        default=None,
+        help="the preflight audit after connecting, before arming (the table of `brainpilot preflight`): warn "
+        "(log each failing check, fly) | require (refuse to arm on any failing check) | off; hard faults (no "
+        f"position estimate, no home, battery critical, pre-arm failing) always refuse [{d.flight.preflight}]",
+    )
+    parser.add_argument(
         "--sysid",
         type=int,
         default=None,
@@ -225,6 +233,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     for flag, value, choices in (
         ("--link-policy", args.link_policy, ("resume", "abort")),
         ("--on-signal", args.on_signal, ("land", "hold")),
+        ("--preflight", args.preflight, ("warn", "require", "off")),
     ):
         if value is not None and value not in choices:
             raise UserError(f"{flag} {value!r}: expected {' or '.join(choices)}")

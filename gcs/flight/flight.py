@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,15 +28,18 @@ from gcs.flight.landing import Lander, LandingConfig
 from gcs.flight.metrics import FlightResult, TrackingMetrics
 from gcs.flight.pipeline import BciPump
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
-from gcs.flight.streamer import DEFAULT_RATE_HZ, SetpointStreamer
+from gcs.flight.streamer import DEFAULT_RATE_HZ, SPTLN_FRAME_BYTES, SetpointStreamer
 from gcs.flight.supervision import ESTOPPED, KILLED, Abort, LinkPolicy, SignalAction, StopButton, TrackSupervisor
 from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
 from gcs.link.params import read_param
+from gcs.vehicle.preflight import PreflightMode, Targets
 from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig, VehicleSession
 
 log = logging.getLogger(__name__)
+
+PREFLIGHT_WAIT_S = 5.0  # the audit before arming waits this long at most for AUTOPILOT_VERSION & co.
 
 FeedTask = Callable[[FlightFeed], Coroutine[Any, Any, None]]  # a long-lived observer task of one flight (async def)
 
@@ -65,8 +69,15 @@ class FlightConfig:
     session: SessionConfig = field(default_factory=SessionConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     track_dims: dict = field(default_factory=dict)
+    # the preflight audit before arming (gcs.vehicle.preflight): off here (library, experiment, tests);
+    # `brainpilot fly` defaults to warn ([flight] preflight)
+    preflight: PreflightMode = PreflightMode.OFF
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "preflight", PreflightMode(self.preflight))
+        except ValueError:
+            raise ValueError(f"preflight must be one of {', '.join(PreflightMode)}, got {self.preflight!r}") from None
         try:
             object.__setattr__(self, "link_policy", LinkPolicy(self.link_policy))
         except ValueError:
@@ -79,6 +90,30 @@ class FlightConfig:
             raise ValueError(f"altitude must be > 0 m, got {self.altitude_m!r}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
+
+
+def preflight_targets(config: FlightConfig, sysid: int | None = None) -> Targets:
+    """What this flight needs of the vehicle, for the preflight audit: its fence's reach from home, ceiling,
+    setpoint rate (bounded by the link budget), stale limit and GCS sysid (`sysid`: the one the link uses now)."""
+    s = config.safety
+    extent: float | None
+    if s.fence == "cylinder":
+        extent = s.fence_radius_m
+    elif s.fence == "box":
+        extent = math.hypot(max(map(abs, s.fence_north_m)), max(map(abs, s.fence_east_m)))
+    else:
+        extent = None
+    rate = config.stream_hz
+    if config.budget_bytes_s is not None:
+        rate = min(rate, config.budget_bytes_s / SPTLN_FRAME_BYTES)
+    return Targets(
+        gcs_sysid=sysid if sysid is not None else config.sysid,
+        adopts_mygcs=config.sysid == DEFAULT_SYSID,
+        stream_hz=rate,
+        stale_s=config.stale_s,
+        fence_extent_m=extent,
+        max_alt_m=s.max_alt_m,
+    )
 
 
 class Flight:
@@ -181,6 +216,8 @@ class Flight:
                 await abort.until(self._match_ardupilot_gcs_sysid())
             self._set_phase(FlightPhase.READY)
             await abort.until(s.wait_ready(cfg.ready_timeout_s))
+            if cfg.preflight != PreflightMode.OFF:
+                await abort.until(self._preflight())
             self._set_phase(FlightPhase.ARM)
             self._set_origin()
             if ap == Autopilot.ARDUPILOT:
@@ -219,6 +256,26 @@ class Flight:
         if not self.result.exit_reason:
             self.result.completed = True
             self.result.exit_reason = "completed"
+
+    async def _preflight(self) -> None:
+        """The preflight audit, after readiness and before arming: `warn` logs each failing check and flies,
+        `require` refuses on any; a hard fault (the autopilot would refuse to arm) refuses in both."""
+        from gcs.vehicle import preflight
+        from gcs.vehicle.preflight_probe import gather
+
+        gathered = await gather(self.session, PREFLIGHT_WAIT_S)
+        checks = preflight.audit(gathered.values(), gathered.snapshot, preflight_targets(self.config, self.link.sysid))
+        failing = preflight.failed(checks)
+        self.result.preflight = f"{self.config.preflight}: {preflight.summary(checks)}"
+        for c in failing:
+            log.warning("preflight: FAIL %s = %s (recommended %s): %s", c.name, c.found, c.recommended, c.why)
+        hard = preflight.hard_faults(checks)
+        if hard:
+            raise FlightError(f"preflight: not arming: {preflight.one_line(hard)}")
+        if failing and self.config.preflight == PreflightMode.REQUIRE:
+            raise FlightError(f"preflight failed (require), not arming: {preflight.one_line(failing)}")
+        if failing:
+            log.warning("preflight: %d check(s) fail; flying anyway (--preflight warn)", len(failing))
 
     async def _match_ardupilot_gcs_sysid(self) -> None:
         """ArduCopter's GCS failsafe counts only heartbeats from sysid SYSID_MYGCS (MAV_GCS_SYSID from 4.6;

@@ -87,6 +87,7 @@ class FlightResult:
     switches: int = 0
     autopilot: str = ""
     gcs_failsafe: str = ""  # ArduPilot: FS_GCS_ENABLE as read at connect ("off", "unknown", ...)
+    preflight: str = ""  # the audit before arming, e.g. "warn: 14 pass, 1 warn, 3 fail" ("" when off)
     clamps: dict = field(default_factory=dict)
     stale_holds: int = 0
     link_loss_fraction: float = 0.0

@@ -335,7 +335,10 @@ def test_defaults_are_the_consumers_own():
     from gcs.link.mavlink_link import DEFAULT_SYSID
 
     fc = config.to_flight_config(config.Config())
-    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims)  # session, safety, ids, timeouts
+    # session, safety, ids, timeouts; the one deliberate difference: `brainpilot fly` audits before arming by
+    # default ([flight] preflight = "warn"), a library flight (experiment, tests) only when asked
+    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims, preflight="warn")
+    assert FlightConfig(connect=None).preflight == "off"
     assert fc.sysid == DEFAULT_SYSID
     defaults = CommandFilter()
     assert config.command_filter_kwargs(config.Config()) == {
