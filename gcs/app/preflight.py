@@ -163,7 +163,6 @@ async def run_async(
     out = out or sys.stdout
     err = err or sys.stderr
     cfg = prep.config
-    bci = await probe_bci(args.bci, _bci_context(cfg)) if args.bci else None
     target = connect if connect is not None else cfg.connection.url
     timeout_s = args.timeout if args.timeout is not None else cfg.connection.heartbeat_timeout_s
     from gcs.app.config import to_flight_config
@@ -178,6 +177,11 @@ async def run_async(
     tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
     try:
         await session.wait_heartbeat(timeout_s)
+        bci = None
+        if args.bci:  # after the heartbeat: an adapter that watches the vehicle (sim) sees it
+            context = _bci_context(cfg)
+            context.state = lambda: session.state
+            bci = await probe_bci(args.bci, context)
         return await _Audit(session, prep, args, bci, out, err, tty, ask).run()
     finally:
         for t in tasks:
