@@ -139,7 +139,7 @@ async def probe_bci(spec: str, context: Any, window_s: float = BCI_WINDOW_S) -> 
                 async with asyncio.timeout(window_s):
                     await listen()
             window = loop.time() - t0
-    except (UserError, OSError, RuntimeError) as exc:
+    except (UserError, FlightError, OSError, RuntimeError) as exc:  # not there, no terminal, no device
         return BciProbe(spec, error=str(exc) or type(exc).__name__)
     return BciProbe(spec, count, window, None if newest is None else now() - newest)
 
@@ -224,6 +224,8 @@ class _Audit:
             todo = preflight.fixes(checks)
             if not self.args.json:
                 self._table(checks)
+            if todo and self.session.armed:
+                raise FlightError(f"vehicle {self.session.target_system} is armed: --fix changes nothing in flight")
             if not todo:
                 print("preflight: nothing --fix can set", file=self.err)
             else:

@@ -5,6 +5,7 @@ audit passes; `fly --preflight require` refuses to arm (no arm command reaches t
 from __future__ import annotations
 
 import argparse
+import asyncio
 import io
 import json
 import logging
@@ -13,7 +14,7 @@ import pytest
 
 from gcs.app import cli, fly
 from gcs.app import preflight as preflight_cmd
-from gcs.core.errors import UserError
+from gcs.core.errors import FlightError, UserError
 from tests.support.harness import run_debug
 from tests.support.mock import mock_link
 
@@ -253,3 +254,18 @@ def test_fly_preflight_flag_is_checked_before_connecting():
     with pytest.raises(UserError) as info:
         fly.prepare(args)
     assert "--preflight 'maybe'" in str(info.value)
+
+
+def test_fix_refuses_on_an_armed_vehicle_and_changes_nothing():
+    async def main():
+        async with mock_link("px4", seed=8, boot_to_armable_s=0.2) as (gcs_end, vehicle):
+            loop = asyncio.get_running_loop()
+            await asyncio.sleep(1.0)
+            assert vehicle.autopilot.arm(loop.time(), force=False) == 0  # someone else armed it (ACCEPTED)
+            before = {n: vehicle.params.get(n) for n in vehicle.params.names()}
+            with pytest.raises(FlightError) as info:
+                await _preflight(gcs_end, "--fix", "--yes")
+            return info.value, before == {n: vehicle.params.get(n) for n in vehicle.params.names()}
+
+    exc, unchanged = run_debug(main)
+    assert "is armed: --fix changes nothing in flight" in str(exc) and unchanged
