@@ -1,6 +1,7 @@
 """One whole flight as one coroutine: connect, wait ready, arm, take off, offboard/GUIDED, track, land.
 
-Owns: `FlightConfig`, the flight sequence (`Flight._mission`: heartbeat → ready → (ArduPilot: GCS sysid,
+Owns: `FlightConfig`, the flight sequence (`Flight._mission`: heartbeat → ready → (ArduPilot: GCS sysid) →
+the preflight audit (`FlightConfig.preflight`: warn / require / off; `preflight_targets`) → (ArduPilot:
 GUIDED) → arm → takeoff → offboard → track → land or hold), the flight-frame origin, the `FlightPhase` it
 publishes, and supervising every long-lived task in one `asyncio.TaskGroup` (link, session, streamer, the BCI
 pump, the observer tasks, and the control task once offboard/GUIDED is engaged); its `finally` puts the
