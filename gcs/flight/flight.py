@@ -276,7 +276,7 @@ class Flight:
         if failing and self.config.preflight == PreflightMode.REQUIRE:
             raise FlightError(f"preflight failed (require), not arming: {preflight.one_line(failing)}")
         if failing:
-            log.warning("preflight: %d check(s) fail; flying anyway (--preflight warn)", len(failing))
+            log.info("preflight: %d check(s) fail; flying anyway (--preflight warn)", len(failing))
 
     async def _match_ardupilot_gcs_sysid(self) -> None:
         """ArduCopter's GCS failsafe counts only heartbeats from sysid SYSID_MYGCS (MAV_GCS_SYSID from 4.6;

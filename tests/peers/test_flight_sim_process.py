@@ -198,7 +198,11 @@ def test_sigint_lands_before_exit():
         disarmed = sim.wait_for_line(r"disarmed", 5.0)
         log = sim.output()
     assert fly.returncode == 1
-    assert err.strip() == "brainpilot fly: interrupted by SIGINT", err
+    *before, last = err.strip().splitlines()
+    assert last == "brainpilot fly: interrupted by SIGINT", err
+    # the only other lines: the preflight audit's (`--preflight warn`, the default) failing checks on the
+    # mock's PX4 defaults, one warning line each
+    assert before and all("preflight: FAIL" in line for line in before), err
     assert disarmed is not None and "AUTO.LAND" in log, log[-2000:]
 
 
