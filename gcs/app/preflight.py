@@ -24,6 +24,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import IO, Any
 
 from gcs.app.config import Config
@@ -51,7 +52,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--sysid", type=int, default=None, metavar="N", help=f"our MAVLink sysid [{d.connection.sysid}]"
     )
     parser.add_argument(
-        "--timeout", type=float, default=None, metavar="S", help="give up when no vehicle heartbeat arrives in S s"
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"give up when no vehicle heartbeat arrives in S s [{d.connection.heartbeat_timeout_s:g}]",
     )
     parser.add_argument(
         "--wait",
@@ -62,7 +67,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--bci", metavar="SPEC", default=None, help="also check this BCI source (as fly's --bci)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    parser.add_argument("--fix", action="store_true", help="set the recommended values of failing parameters")
+    parser.add_argument(
+        "--fix",
+        action="store_true",
+        help="set the recommended values of the failing (and warned) parameters, then audit again",
+    )
     parser.add_argument("--yes", action="store_true", help="with --fix: do not ask")
 
 
@@ -73,10 +82,12 @@ def run(args: argparse.Namespace) -> int:
     return clock.run(run_async(args, prep))
 
 
+@dataclass(frozen=True, slots=True)
 class _Prep:
-    def __init__(self, config: Any, targets: Any) -> None:
-        self.config = config
-        self.targets = targets
+    """The validated command: the effective config and what the flight it describes needs of the vehicle."""
+
+    config: Any  # gcs.app.config.Config
+    targets: Any  # gcs.vehicle.preflight.Targets
 
 
 def check(args: argparse.Namespace) -> _Prep:
