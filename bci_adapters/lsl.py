@@ -41,6 +41,7 @@ from typing import Any, Self
 
 from gcs.core.clock import speedup_of
 from gcs.core.errors import FlightError, UserError
+from gcs.core.extras import require
 from gcs.core.types import BciCommand, Intent
 
 from . import labels
@@ -168,10 +169,12 @@ class LslAdapter:
             },
             flags=frozenset({"nowait"}),
         )
+        require("pylsl", "--bci lsl")  # before anything imports pylsl (one line naming the `lsl` extra)
         try:
             quiet_liblsl()
-        except ImportError as exc:
-            raise UserError(f"--bci lsl: pylsl is not installed ({exc}); pip install 'brainpilot[lsl]'") from None
+        except (ImportError, RuntimeError) as exc:  # pylsl there, liblsl not: RuntimeError ("... not found")
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise UserError(f"--bci lsl: pylsl does not load ({first}); see docs/adapters.md (liblsl)") from None
         context = context or AdapterContext()
         return cls(
             stream_name=opts.get("name"),

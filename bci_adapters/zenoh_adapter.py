@@ -27,6 +27,7 @@ from collections.abc import AsyncIterator, Iterable
 from typing import Any, Self
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 from gcs.core.types import BciCommand
 
 from .base import AdapterContext, drain, parse_kv, put_dropping_oldest
@@ -141,12 +142,7 @@ class ZenohAdapter:
         keyexpr = opts.get("key", keyexpr)
         if not keyexpr:
             raise UserError("--bci zenoh: expected zenoh:KEYEXPR[,connect=ENDPOINT][,listen=ENDPOINT]")
-        try:
-            import zenoh  # noqa: F401
-        except ImportError as exc:
-            raise UserError(
-                f"--bci zenoh: eclipse-zenoh is not installed ({exc}); pip install 'brainpilot[bus]'"
-            ) from None
+        require("zenoh", "--bci zenoh")
         try:
             check_keyexpr(keyexpr)
         except ValueError as exc:
@@ -430,6 +426,7 @@ def _stdin_commands(stream: Any) -> Iterable[dict[str, Any]]:
 def run(args: argparse.Namespace) -> int:
     from .replay_format import RecordError, load
 
+    require("zenoh", "bci-publish")  # before anything imports zenoh
     try:
         check_keyexpr(args.keyexpr)
     except ValueError as exc:

@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -53,6 +54,11 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.accuracy <= 1.0:
         raise UserError(f"--accuracy: must be in (0, 1], got {args.accuracy:g}")
     mode = viz.demo_mode("demo.rrd") if args.rerun is None else viz.parse_rerun_mode(args.rerun)
+    # before the first flight: the recording and the plots need their packages (core dependencies; a broken
+    # install still gets one line naming what to install, never a traceback after three flights)
+    if mode.enabled:
+        require("rerun", f"brainpilot demo --rerun {mode}")
+    require("matplotlib", "brainpilot demo (the plots in --out)")
     shared = RunSpec(
         control="shared", accuracy=args.accuracy, trial=0, seed=args.seed, rerun=mode if mode.enabled else None
     )

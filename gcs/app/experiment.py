@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, cast
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 
 ALL_CONTROLS = ("brain", "shared", "blend", "auto", "fixed", "autopilot")
 DEFAULT_CONTROLS = "brain,shared,blend,auto,fixed,autopilot"
@@ -334,6 +335,7 @@ def run(args: argparse.Namespace) -> int:
     from gcs.sinks.status import StatusView
 
     _check(args)
+    require("matplotlib", "experiment (the plots in --out)")  # before the first run, not after the last
     wind = tuple(args.wind)
     gust = args.gust if args.gust is not None else math.sqrt(sum(w * w for w in wind)) / 3.0
     specs = build_matrix(

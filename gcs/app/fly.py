@@ -213,6 +213,19 @@ def _check_positive(flag: str, value: Any) -> None:
         raise UserError(f"{flag} {value!r}: must be a positive number")
 
 
+def _require_extras(cfg: Any, status: str) -> None:
+    """The optional packages the chosen features need, checked before anything connects (one line each,
+    naming the extra: gcs.core.extras). The BCI adapters check their own (`--bci lsl:…`, `--bci zenoh:…`)."""
+    from gcs.core.extras import require
+
+    if cfg.rerun.mode and cfg.rerun.mode != "off":
+        require("rerun", f"--rerun {cfg.rerun.mode}")
+    if cfg.zenoh.endpoint:
+        require("zenoh", f"--zenoh {cfg.zenoh.endpoint}")
+    if status == "panel":
+        require("rich", "--status panel")
+
+
 def prepare(args: argparse.Namespace) -> Prepared:
     """Validate flags + config (UserError, before anything connects) and build the unopened pieces."""
     from gcs.app.config import command_filter_kwargs, config_from_args, to_flight_config
@@ -259,6 +272,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
         args = argparse.Namespace(**vars(args), fly_ceiling=max(ceiling, args.altitude + 5.0))
         keys["fly_ceiling"] = "safety.max_alt_m"
     cfg = config_from_args(args, keys)
+    _require_extras(cfg, getattr(args, "status", "auto"))
 
     from gcs.flight.streamer import MIN_RATE_HZ, SPTLN_FRAME_BYTES
     from gcs.link.transport import parse_url

@@ -28,6 +28,7 @@ import threading
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, cast
 
+from gcs.core.extras import require
 from gcs.core.topic import Topic
 from gcs.core.types import Authority, BciCommand, Setpoint, SetpointFrame, Vec3, VehicleState
 from gcs.flight.topics import ControlStep, TrackingError
@@ -142,6 +143,9 @@ class RerunSink:
         self.spawn_port = spawn_port
         self.glyph_arm_m = glyph_arm_m
         self._enabled = self.mode.enabled
+        if self._enabled:
+            # one line naming the extra now, not a traceback from the writer thread once the flight flies
+            require("rerun", f"--rerun {self.mode}")
         self.logged = 0  # items handed to the worker
         self.dropped = 0  # items the bounded queue discarded (viewer/worker too slow)
         self.rate_limited = 0  # calls skipped by the rate limits

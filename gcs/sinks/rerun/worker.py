@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.core.extras import OPTIONAL
 from gcs.sinks.rerun.layout import COLORS, SESSION_TIMELINE, VEHICLE_TIMELINE, build_blueprint
 from gcs.sinks.rerun.mode import RerunMode, display_available
 
@@ -116,6 +117,10 @@ class RecordingWriter:
         """The thread: open the recording, then every flush period take what was queued and send it."""
         try:
             rec = self._open()
+        except ImportError as exc:  # rerun-sdk missing or broken (RerunSink checks first): one line, no traceback
+            log.warning("rerun sink: off, rerun does not import (%s); %s", exc, OPTIONAL["rerun"].install)
+            self.failed = True
+            return
         except Exception:  # noqa: BLE001 - no viewer/file: the sink is off, the flight goes on (counted)
             self.note_error("open")
             self.failed = True

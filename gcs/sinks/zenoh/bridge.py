@@ -20,6 +20,7 @@ import time
 from typing import Any
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 from gcs.sinks.zenoh.payloads import DEFAULT_VEHICLE, KINDS, Rates, check_vehicle, encode, key_for
 
 log = logging.getLogger(__name__)
@@ -30,11 +31,8 @@ DRAIN_S = 2.0  # at close: at most this long (wall) to send what is still queued
 
 
 def require_zenoh(flag: str = "--zenoh") -> None:
-    """UserError (one line) when eclipse-zenoh is not importable."""
-    try:
-        import zenoh  # noqa: F401
-    except ImportError as exc:
-        raise UserError(f"{flag}: eclipse-zenoh is not installed ({exc}); pip install 'brainpilot[bus]'") from None
+    """UserError (one line naming the `bus` extra) when eclipse-zenoh is not installed (gcs.core.extras)."""
+    require("zenoh", flag)
 
 
 def checked_endpoint(endpoint: str, flag: str) -> str:
