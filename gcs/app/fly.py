@@ -1,6 +1,6 @@
 """`brainpilot fly`: one flight against any MAVLink autopilot (PX4 or ArduPilot, real, SITL or the mock).
 
-Owns: the command's flags (CONTRACTS.md "brainpilot fly"): the effective configuration (`--config FILE`, flags
+Owns: the command's flags (README.md, docs/architecture.md): the effective configuration (`--config FILE`, flags
 override the file), validating everything before anything connects (one line, exit 2 — including the `--bci`
 spec and a replay file, through `bci_adapters.registry.validate_spec`), then handing the flight to the
 composition root `gcs.flight.build.build_flight`: shared control for auto/brain/shared/blend (the autopilot

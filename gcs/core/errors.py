@@ -1,4 +1,4 @@
-"""Errors that reach the user as one line and an exit code (see CONTRACTS.md: 2 = usage/input)."""
+"""Errors that reach the user as one line and an exit code (docs/architecture.md: 2 = usage/input)."""
 
 
 class UserError(Exception):

@@ -3,7 +3,7 @@
 Owns: `tracking_error(...)` — the one definition of cross-track / along-track / altitude error (hover: the
 horizontal distance to the point) that the summary, the sinks and the experiment all read; `TrackingMetrics`,
 which sums it up (RMS and max cross-track, RMS altitude error, laps, time on the track); `FlightResult`
-and its `summary()` dict (CONTRACTS.md lists the fields).
+and its `summary()` dict (docs/architecture.md, "The flight summary", lists the fields).
 Must not: do I/O, read a clock, or publish (the control task publishes what `tracking_error` returns).
 """
 

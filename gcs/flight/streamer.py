@@ -147,8 +147,8 @@ class SetpointStreamer:
             self._hold = None
             return sp, False
         if self._hold is None:
-            self.stale_events += 1
-            if sp is not None:
+            if sp is not None:  # a stale hold; none yet (before the first) or none on purpose is only a hold
+                self.stale_events += 1
                 log.warning("newest setpoint is %.2f s old: holding position", now_s - sp.t_s)
             self._hold = Setpoint(
                 t_s=now_s, pos_ned_m=state.pos_ned_m, vel_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=state.yaw_rad

@@ -35,6 +35,33 @@ ESSENTIAL_STREAMS = (
 )
 
 
+LOSS_NAMED = 0.02  # a measured frame loss from this fraction up is named in the rate watch's warning
+
+
+def rate_shortfall(count: int, hz: float, window_s: float, rate_floor: float, loss: float) -> bool:
+    """Whether `count` arrivals in `window_s` of a stream asked for at `hz` fall short of `rate_floor` of what a
+    link losing `loss` of the vehicle's frames delivers, beyond chance.
+
+    On a lossy link the count is binomial (n = hz x window_s, p = 1 - loss): a 2 Hz stream over 5 s at 20 %
+    loss brings 8 frames on average and 4 or fewer about one window in twenty, which is loss, not a lowered rate.
+    So the floor is `rate_floor` x n x p less two standard deviations (+1: window-edge quantization); without
+    loss it is `rate_floor` x n, as before. A rate lowered by another GCS (20 Hz -> 4 Hz) still falls far below.
+    """
+    p = min(1.0, max(0.0, 1.0 - loss))
+    n = hz * window_s
+    return count + 1 < rate_floor * n * p - 2.0 * (n * p * (1.0 - p)) ** 0.5
+
+
+def rate_message(name: str, got_hz: float, hz: float, loss: float) -> str:
+    """The rate watch's warning: names the measured loss when there is some (loss alone does not trip the watch,
+    see `rate_shortfall`, but it is what the user should look at first)."""
+    if loss >= LOSS_NAMED:
+        why = f"more than the link's {loss:.0%} frame loss explains: another GCS, or a link that cannot carry it?"
+    else:
+        why = "another GCS?"
+    return f"{name} arrives at {got_hz:.1f} Hz, asked for {hz:.0f} Hz ({why}): asking again"
+
+
 class Streams:
     """The telemetry the session asks `watch`'s vehicle for. `maintain` from the session's task, `arrived` on
     every message from the vehicle."""
@@ -117,7 +144,7 @@ class Streams:
             asked = self._rate_asked_s.get(msg_id)
             if asked is None or not arrivals:
                 continue  # never asked yet (the request is on its way) / missing: not a rate issue
-            if len(arrivals) + 1 >= cfg.rate_floor * hz * window * (1.0 - loss):  # +1: window-edge quantization
+            if not rate_shortfall(len(arrivals), hz, window, cfg.rate_floor, loss):
                 self._rate_backoff_s.pop(msg_id, None)
                 continue
             wait = self._rate_backoff_s.get(msg_id, window)
@@ -125,12 +152,8 @@ class Streams:
                 slow.append((msg_id, hz, len(arrivals) / window))
                 self._rate_backoff_s[msg_id] = min(2.0 * wait, cfg.rate_backoff_max_s)
         for msg_id, hz, got in slow:
-            log.warning(
-                "%s arrives at %.1f Hz, asked for %.0f Hz (another GCS?): asking again",
-                mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else msg_id,
-                got,
-                hz,
-            )
+            name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else str(msg_id)
+            log.warning("%s", rate_message(name, got, hz, loss))
             self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
             self._rate_asked_s[msg_id] = now_s
             self.rate_rerequests += 1

@@ -164,16 +164,26 @@ def test_killing_the_producer_makes_the_vehicle_hold(autopilot):
             await asyncio.sleep(6.0)
             end, speed_end = _pos(vehicle), _speed(vehicle)
             w.cancel()
-            return speed_before, sent, pos_at_hold, end, speed_end
+            return speed_before, sent, pos_at_hold, end, speed_end, streamer.stale_events
 
-    speed_before, sent, pos_at_hold, end, speed_end = run_debug(main)
+    speed_before, sent, pos_at_hold, end, speed_end, stale_holds = run_debug(main)
     assert speed_before > 4.0
+    assert stale_holds == 1  # one stale hold: the producer's last setpoint went stale once
     holds = [(t, sp) for t, sp in sent if sp.vel_ned_m_s == (0.0, 0.0, 0.0)]
     assert holds and holds[0][0] <= 0.5 + 0.051  # hold commanded within 0.5 s (+ one period)
     assert all(sp.vel_ned_m_s == (0.0, 0.0, 0.0) for t, sp in sent if t > 0.56)  # never flies on
     hold_n = holds[0][1].pos_ned_m[0]
     assert abs(end[0] - hold_n) < 1.0 and speed_end < 0.3  # it stopped where the hold was commanded
     assert end[0] - pos_at_hold[0] < 4.0  # braking distance, not flying on at 5 m/s
+
+
+def test_a_clean_flight_reports_no_stale_hold(autopilot):
+    """The holds before the first setpoint (the pre-offboard stream) and after the control task ends (landing)
+    are holds on purpose, not stale setpoints: a flight with no loss and no outage counts none."""
+    result, flight, _ = fly_with(autopilot, dict(track="line", speed_m_s=4.0))
+    assert result.completed, result.exit_reason
+    assert result.link_losses == 0 and result.stale_holds == 0
+    assert flight.streamer.holds_sent > 0  # it did stream holds, only none of them stale
 
 
 def test_geofence_closed_loop_never_lets_the_vehicle_past_it():
