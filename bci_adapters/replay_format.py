@@ -121,6 +121,11 @@ def _probabilities(pairs: list[tuple[str, Any]], field_of: Any) -> tuple[tuple[s
     for name, value in pairs:
         if not isinstance(name, str) or not name.strip():
             raise RecordError("probabilities", f"expected class names, got {_shown(name)}")
+        if labels.map_label(name) is None:  # the label's vocabulary (synonyms included), as for `label`
+            raise RecordError(
+                field_of(name),
+                f"expected a class among the known labels ({', '.join(labels.known_labels())}), got {_shown(name)}",
+            )
         out.append((name, _number(field_of(name), value, lo=0.0, hi=1.0, what="a number in [0, 1]")))
     if not out:
         raise RecordError("probabilities", "expected at least one class probability, got none")

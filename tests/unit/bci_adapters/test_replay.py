@@ -51,6 +51,8 @@ EXPECTED = {
     "probabilities_partial.csv": (3, "p_left"),
     "probabilities_sum.csv": (3, "probabilities"),
     "probabilities_sum.jsonl": (2, "probabilities"),
+    "probabilities_unknown_class.csv": (3, "p_jump"),
+    "probabilities_unknown_class.jsonl": (2, "probabilities.jump"),
     "random_bytes.jsonl": (1, "encoding"),
     "too_many_columns.csv": (3, "columns"),
     "truncated_line.csv": (4, "confidence"),
@@ -269,7 +271,8 @@ def test_round_trip_property(tmp_path_factory, cmds, suffix):
     tmp = tmp_path_factory.mktemp("rt")
     items = []
     for dt, intent, conf, with_probs in cmds:
-        probs = ((intent.value, conf), ("other", 1.0 - conf)) if with_probs and intent.value != "other" else None
+        # the second class: "rest" (a synonym of hover, never an Intent's own name): class names must be labels
+        probs = ((intent.value, conf), ("rest", 1.0 - conf)) if with_probs else None
         items.append((dt, intent.value, intent, conf, probs))
     if suffix == ".csv":  # CSV keeps the first command's probability columns
         first = items[0][4]
