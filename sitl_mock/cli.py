@@ -72,7 +72,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--wind", metavar="N,E,D", default="0,0,0", help="steady wind, air velocity NED in m/s (default 0,0,0)"
     )
     parser.add_argument(
-        "--gust", type=float, default=0.0, metavar="M_S", help="gust strength, RMS m/s per horizontal axis (default 0)"
+        "--gust",
+        type=float,
+        default=None,
+        metavar="M_S",
+        help="gust strength, RMS m/s per horizontal axis (default: 1/3 of the --wind speed, so 0 without wind)",
     )
     parser.add_argument(
         "--loss",
@@ -169,7 +173,12 @@ def _validate(args: argparse.Namespace) -> dict:
     wind = _floats("--wind", args.wind, 3)
     if max(abs(v) for v in wind) > 30:
         raise UserError(f"--wind {args.wind!r}: components must be within +-30 m/s")
-    gust = _number("--gust", args.gust, 0.0, 20.0)
+    if args.gust is None:
+        from sitl_mock.dynamics import default_gust_m_s
+
+        gust = default_gust_m_s(wind)  # the same rule as `brainpilot experiment runway --gust`
+    else:
+        gust = _number("--gust", args.gust, 0.0, 20.0)
     local_offset = _floats("--local-offset", args.local_offset, 3)
     if max(abs(v) for v in local_offset) > 10000:
         raise UserError(f"--local-offset {args.local_offset!r}: components must be within +-10000 m")

@@ -251,6 +251,12 @@ class NormalBatch:
         return self._buf[i]
 
 
+def default_gust_m_s(steady_ned_m_s) -> float:
+    """The one default gust strength of `brainpilot sim --gust` and `brainpilot experiment runway --gust`: a third
+    of the steady wind speed (so no gusts in calm air; the paper experiment's tables were made with it)."""
+    return math.sqrt(sum(w * w for w in steady_ned_m_s)) / 3.0
+
+
 class WindModel:
     """Steady wind plus gusts: per-axis first-order Gauss-Markov noise (Dryden-like low-pass turbulence).
 

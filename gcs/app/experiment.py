@@ -302,7 +302,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="steady wind, m/s NED (default 0,0,0)",
     )
     p.add_argument(
-        "--gust", type=float, default=None, metavar="M_S", help="gust intensity m/s (default: 1/3 of the wind speed)"
+        "--gust",
+        type=float,
+        default=None,
+        metavar="M_S",
+        help="gust strength, RMS m/s per horizontal axis (default: 1/3 of the --wind speed, so 0 without wind)",
     )
     p.add_argument("--speed", type=float, default=3.0, help="cruise speed m/s (default 3)")
     p.add_argument("--laps", type=_positive_int("--laps"), default=1, help="laps per run (default 1)")
@@ -337,7 +341,9 @@ def run(args: argparse.Namespace) -> int:
     _check(args)
     require("matplotlib", "experiment (the plots in --out)")  # before the first run, not after the last
     wind = tuple(args.wind)
-    gust = args.gust if args.gust is not None else math.sqrt(sum(w * w for w in wind)) / 3.0
+    from sitl_mock.dynamics import default_gust_m_s
+
+    gust = args.gust if args.gust is not None else default_gust_m_s(wind)  # the one rule, shared with `sim --gust`
     specs = build_matrix(
         args.controls,
         args.accuracy,

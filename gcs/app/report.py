@@ -23,7 +23,8 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("lap_time_s", "lap time [s]", "{:.1f}"),
     ("bci_authority_fraction", "brain authority", "{:.2f}"),
     ("switches_per_min", "switches/min", "{:.2f}"),
-    ("itr_bits_per_min", "ITR [bit/min]", "{:.1f}"),
+    # the decoder model's nominal Wolpaw ITR (accuracy, classes, decision period), not measured from the flight
+    ("itr_bits_per_min", "ITR (model) [bit/min]", "{:.1f}"),
 )
 SERIES_KEYS = ("path_ned_m", "cross_track_series", "reference_ned_m")
 CONTROL_ORDER = ("brain", "shared", "blend", "auto", "fixed", "autopilot")
@@ -62,7 +63,7 @@ def group_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown table, mean ± sd."""
+    """Markdown table, mean ± sd (the mean alone for n = 1: one run has no spread to show)."""
     head = ["control", "accuracy", "n"] + [title for _, title, _ in METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
@@ -71,7 +72,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             m, sd = row[key], row[key + "_sd"]
             if math.isnan(m):
                 cells.append("—")
-            elif key == "completed":
+            elif key == "completed" or row["n"] == 1:
                 cells.append(fmt.format(m))
             else:
                 cells.append(f"{fmt.format(m)} ± {fmt.format(sd)}")

@@ -44,6 +44,10 @@ def test_groups_by_mode_and_accuracy_with_mean_and_sd(tmp_path):
     assert [(r["control"], r["accuracy"]) for r in rows][:3] == [("brain", 0.6), ("brain", 0.8), ("shared", 0.8)]
     table = format_table(rows)
     assert "| shared | 0.80 | 2 | 100% | 0.500 ± 0.141" in table and "| auto | — | 1 |" in table
+    # one run has no spread: the mean alone, never "± 0.000"; the ITR column says it is the decoder model's
+    auto = next(line for line in table.splitlines() if line.startswith("| auto |"))
+    assert "±" not in auto and "| 0.030 |" in auto
+    assert "| ITR (model) [bit/min] |" in table.splitlines()[0]
 
     write_reports(runs, tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
