@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 
 from . import labels
 from .base import AdapterContext, parse_kv
@@ -86,10 +87,9 @@ def load_xdf(path: str | Path, stream: str | None = None) -> ReplayFile:
     with open(p, "rb") as f:
         if f.read(4) != b"XDF:":
             raise UserError(f"{p}: not an XDF file (it does not start with 'XDF:')")
-    try:
-        import pyxdf
-    except ImportError as exc:
-        raise UserError(f"--bci xdf: pyxdf is not installed ({exc}); pip install 'brainpilot[xdf]'") from None
+    require("pyxdf", "--bci xdf")
+    import pyxdf
+
     try:
         streams, _header = pyxdf.load_xdf(p, dejitter_timestamps=False, verbose=False)
     except Exception as exc:  # noqa: BLE001 - pyxdf raises anything on a damaged file: one line naming it

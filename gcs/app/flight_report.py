@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 
 
 @dataclass
@@ -91,10 +92,7 @@ def check_report_dir(path: str) -> Path:
         probe.unlink()
     except OSError as exc:
         raise UserError(f"--report {path}: cannot write there ({exc.strerror or exc})") from None
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError as exc:
-        raise UserError(f"--report: matplotlib is not installed ({exc}); pip install 'brainpilot[viz]'") from None
+    require("matplotlib", "--report")
     return p
 
 

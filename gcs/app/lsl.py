@@ -12,6 +12,7 @@ import math
 from dataclasses import asdict
 
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -25,12 +26,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.wait) and 0 < args.wait <= 60):
         raise UserError(f"--wait {args.wait!r}: expected seconds in (0, 60]")
-    try:
-        from bci_adapters.lsl_inlet import list_streams
+    require("pylsl", "brainpilot lsl list")
+    from bci_adapters.lsl_inlet import list_streams
 
-        streams = list_streams(args.wait)
-    except ImportError as exc:
-        raise UserError(f"lsl list: pylsl is not installed ({exc}); pip install 'brainpilot[lsl]'") from None
+    streams = list_streams(args.wait)
     if args.json:
         print(json.dumps([{**asdict(s), "spec": s.spec()} for s in streams], indent=2))
         return 0

@@ -31,6 +31,7 @@ from typing import Any
 
 from gcs.core.clock import speedup_of
 from gcs.core.errors import UserError
+from gcs.core.extras import require
 from gcs.flight.topics import FlightFeed, FlightPhase
 
 log = logging.getLogger(__name__)
@@ -67,10 +68,7 @@ STATE_CHANNELS: tuple[tuple[str, str, str], ...] = (
 
 
 def require_pylsl(flag: str = "--lsl-out") -> None:
-    try:
-        import pylsl  # noqa: F401
-    except ImportError as exc:
-        raise UserError(f"{flag}: pylsl is not installed ({exc}); pip install 'brainpilot[lsl]'") from None
+    require("pylsl", flag)
 
 
 def _outlets(name: str, state_hz: float) -> tuple[Any, Any]:
