@@ -32,6 +32,8 @@ OPTIONAL: dict[str, Optional] = {
     "rich": Optional("rich", "tui"),
     "mavsdk": Optional("mavsdk", "test"),
     "skfuzzy": Optional("skfuzzy", "test"),
+    "mne": Optional("mne", "examples"),
+    "sklearn": Optional("sklearn", "examples"),
 }
 
 
