@@ -120,13 +120,13 @@ def calibrate(seed: int, trials_per_class: int) -> tuple[np.ndarray, np.ndarray]
     return np.stack(epochs), order
 
 
-def make_decoder(seed: int):
+def make_decoder():
+    """CSP (6 log-variance components) + LDA: deterministic, so no seed."""
     import mne
     from mne.decoding import CSP
     from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
     from sklearn.pipeline import make_pipeline
 
-    del seed  # CSP and LDA are deterministic
     mne.set_log_level("WARNING")  # no per-fit rank/covariance report
     return make_pipeline(CSP(n_components=6, log=True, norm_trace=False), LinearDiscriminantAnalysis())
 
@@ -136,7 +136,7 @@ def cross_validate(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
     from sklearn.model_selection import StratifiedKFold, cross_val_score
 
     folds = StratifiedKFold(n_splits=CV_FOLDS, shuffle=True, random_state=seed)
-    return cross_val_score(make_decoder(seed), x, y, cv=folds, scoring="accuracy")
+    return cross_val_score(make_decoder(), x, y, cv=folds, scoring="accuracy")
 
 
 def wolpaw_bits(p: float, n: int) -> float:
@@ -176,11 +176,14 @@ class GcsEvents:
         if not streams:
             return
         inlet = pylsl.StreamInlet(streams[0], max_buflen=600, processing_flags=pylsl.proc_clocksync)
+        inlet.open_stream(timeout=10.0)  # subscribed now (an inlet connects lazily): nothing after this is missed
         self.found.set()
         try:
             idle_after_stop = 0
-            while idle_after_stop < 5:  # after fly exits: drain until nothing more arrives
-                samples, stamps = inlet.pull_chunk(timeout=0.2)
+            while idle_after_stop < 50:  # after fly exits: drain until nothing more arrives (1 s)
+                # a short wait: "end" is read and the inlet closed before fly exits and its outlet vanishes
+                # (liblsl would report that as a broken transmission)
+                samples, stamps = inlet.pull_chunk(timeout=0.02)
                 for (text,), stamp in zip(samples, stamps):
                     event = json.loads(text)
                     self.events.append((stamp, event))
@@ -240,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     # 1. calibration and the cross-validated accuracy
     x, y = calibrate(args.seed, args.trials)
     scores = cross_validate(x, y, args.seed)
-    decoder = make_decoder(args.seed).fit(x, y)
+    decoder = make_decoder().fit(x, y)
     chance = 1.0 / len(CLASSES)
     print(
         f"decoder: CSP(6) + LDA, {len(CLASSES)} classes, {len(y)} calibration epochs of {WINDOW_S:g} s; "
@@ -282,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
             connect = "tcp:127.0.0.1:" + sim.endpoints[0].rsplit(":", 1)[-1]  # the port it picked
         fly_cmd = [
             sys.executable, "-m", "gcs.app.cli", "fly", "--connect", connect,
-            "--control", "shared", "--bci", f"lsl:name={name},source_id={source_id},timeout=30",
+            "--control", "shared", "--bci", f"lsl:name={name},source_id={source_id},timeout=30,silence=30",
             "--track", "runway", "--duration", f"{args.duration:g}", "--speedup", f"{args.speedup:g}",
             "--summary-json", str(summary_path), "--lsl-out", gcs_name, "--status", "off",
         ]  # fmt: skip
@@ -296,7 +299,8 @@ def main(argv: list[str] | None = None) -> int:
             n_win = int(WINDOW_S * FS_HZ)
             buf = filt(eeg.chunk(plan[0], n_win))
             # decide only once brainpilot's event stream is read (it appears when the flight connects), so
-            # every command's fate is seen; fly has resolved our outlet (a stream with no samples yet) by then
+            # every command's fate is seen; fly has resolved our outlet (a stream with no samples yet) by then,
+            # and `silence=30` keeps it from reporting that quiet start
             deadline = time.monotonic() + 60.0
             while fly.poll() is None and not gcs.found.wait(0.05) and time.monotonic() < deadline:
                 pass

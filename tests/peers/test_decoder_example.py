@@ -82,11 +82,9 @@ def test_decoder_example_flies_from_its_cross_validated_decoder(tmp_path, proces
     ex = _example_module(monkeypatch)
     x, y = ex.calibrate(SEED, TRIALS)
     assert len(y) == 4 * TRIALS
-    scores = cross_val_score(
-        ex.make_decoder(SEED), x, y, cv=StratifiedKFold(n_splits=5, shuffle=True, random_state=SEED)
-    )
+    scores = cross_val_score(ex.make_decoder(), x, y, cv=StratifiedKFold(n_splits=5, shuffle=True, random_state=SEED))
     assert acc == pytest.approx(scores.mean(), abs=5e-4) and std == pytest.approx(scores.std(), abs=5e-4)
-    resubstitution = ex.make_decoder(SEED).fit(x, y).score(x, y)
+    resubstitution = ex.make_decoder().fit(x, y).score(x, y)
     assert resubstitution > acc + 0.01  # what a dishonest example would print
 
     # brainpilot accepted commands; each one seen on its event stream and traced to the decision it came from
