@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("gcs.app.experiment", "run the paper's runway experiment on the bundled mock"),
     "demo": ("gcs.app.demo", "shared-control runway flight on the mock with a Rerun recording"),
     "param": ("gcs.app.param", "list, get, set, save, load and diff autopilot parameters (.parm / .params)"),
+    "fence": ("gcs.app.fence", "upload, download and clear the autopilot's own geofence (mission protocol)"),
     "config": ("gcs.app.config", "inspect the effective configuration"),
     "kill": ("gcs.app.kill", "KILL: force-disarm the vehicle at once (it falls); asks first unless --yes"),
     "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),

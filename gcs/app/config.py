@@ -170,6 +170,7 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
             duration_s=c.flight.duration_s,
             control=c.flight.control,
             tlog=c.flight.tlog,
+            autopilot_fence=c.flight.autopilot_fence,
             # the texts as they are: FlightConfig turns them into its enums (and names a bad one)
             link_policy=cast(LinkPolicy, c.flight.link_policy),
             signal_action=cast(SignalAction, c.flight.on_signal),
@@ -229,6 +230,7 @@ FLAG_KEYS: dict[str, str] = {
     "speedup": "flight.speedup",
     "link_policy": "flight.link_policy",
     "on_signal": "flight.on_signal",
+    "autopilot_fence": "flight.autopilot_fence",
     "tlog": "flight.tlog",
     "record": "flight.record",
     "summary_json": "flight.summary_json",

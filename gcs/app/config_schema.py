@@ -136,6 +136,13 @@ class FlightSection:
         example=120.0,
     )
     speedup: float = _f(1.0, "run every GCS timer this many times faster (--speedup; match the simulator)", gt=0)
+    # on for `brainpilot fly` (a real vehicle wants its own fence too); FlightConfig's default is off, so
+    # flights built in code (the experiment, the demo, tests) leave the vehicle's fence alone unless asked
+    autopilot_fence: bool = _f(
+        True,
+        "before arming, upload [safety]'s fence enlarged by autopilot_fence_margin_m to the autopilot "
+        "(mission protocol), enable it, read it back and compare (--autopilot-fence on|off)",
+    )
     link_policy: str = _f(
         str(default_of(_FC, "link_policy")), "after a link loss: resume | abort", choices=tuple(map(str, LinkPolicy))
     )
@@ -304,6 +311,16 @@ _SAFETY_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "max_speed_down_m_s": ("descent rate limit", {"gt": 0}),
     "return_gain_1_s": ("inward speed per metre beyond the braking line", {"gt": 0}),
     "max_lead_s": ("a position setpoint leads the vehicle by at most the speed limit times this (s)", {"gt": 0}),
+    "autopilot_fence_margin_m": (
+        "the autopilot's own fence (uploaded before arming, [flight] autopilot_fence) is this fence and "
+        "max_alt_m enlarged by this margin",
+        {"gt": 0},
+    ),
+    "autopilot_fence_action": (
+        "what the autopilot does on a breach of its fence: warn | hold | rtl | land | terminate "
+        "(PX4 GF_ACTION; ArduPilot FENCE_ACTION, which has no terminate: hold is its brake)",
+        {"choices": ("warn", "hold", "rtl", "land", "terminate")},
+    ),
 }
 
 # [control] and below = controllers.shared.ControlConfig and the controllers' own config dataclasses, by field

@@ -133,6 +133,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help=f"after a link loss: resume (the track once the link is back) | abort (and land) [{d.flight.link_policy}]",
     )
     parser.add_argument(
+        "--autopilot-fence",
+        metavar="on|off",
+        default=None,
+        help="before arming, upload the safety fence (enlarged by [safety] autopilot_fence_margin_m) to the "
+        "autopilot, enable it and read it back [on]",
+    )
+    parser.add_argument(
         "--on-signal",
         metavar="ACTION",
         default=None,
@@ -225,9 +232,12 @@ def prepare(args: argparse.Namespace) -> Prepared:
     for flag, value, choices in (
         ("--link-policy", args.link_policy, ("resume", "abort")),
         ("--on-signal", args.on_signal, ("land", "hold")),
+        ("--autopilot-fence", args.autopilot_fence, ("on", "off")),
     ):
         if value is not None and value not in choices:
             raise UserError(f"{flag} {value!r}: expected {' or '.join(choices)}")
+    if isinstance(args.autopilot_fence, str):
+        args.autopilot_fence = args.autopilot_fence == "on"
     for flag, value in (
         ("--altitude", args.altitude),
         ("--speed", args.speed),

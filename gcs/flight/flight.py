@@ -1,10 +1,11 @@
 """One whole flight as one coroutine: connect, wait ready, arm, take off, offboard/GUIDED, track, land.
 
-Owns: `FlightConfig`, the flight sequence (`Flight._mission`: heartbeat → ready → (ArduPilot: GCS sysid,
-GUIDED) → arm → takeoff → offboard → track → land or hold), the flight-frame origin, the `FlightPhase` it
-publishes, and supervising every long-lived task in one `asyncio.TaskGroup` (link, session, streamer, the BCI
-pump, the observer tasks, and the control task once offboard/GUIDED is engaged); its `finally` puts the
-vehicle down (or holds) whatever ended the flight. Policies during the track live in
+Owns: `FlightConfig`, the flight sequence (`Flight._mission`: heartbeat → (ArduPilot: GCS sysid) → ready →
+(`autopilot_fence`: the autopilot's own fence) → (ArduPilot: GUIDED) → arm → takeoff → offboard → track →
+land or hold), the flight-frame origin, the `FlightPhase` it publishes, and supervising every long-lived
+task in one `asyncio.TaskGroup` (link, session, streamer, the BCI pump, the observer tasks, and the control
+task once offboard/GUIDED is engaged); its `finally` puts the vehicle down (or holds) whatever ended the
+flight. Policies during the track live in
 `gcs.flight.supervision`, the control task in `gcs.flight.control`, metrics and the summary in
 `gcs.flight.metrics`; `gcs.flight.build.build_flight` constructs all of it. All timers are loop-clock timers,
 so `gcs.core.clock.ScaledTimeLoop(N)` runs the whole flight N times faster.
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.core.errors import FlightError
+from gcs.flight.autopilot_fence import AutopilotFenceError, fence_for, install
 from gcs.flight.control import ControlTask
 from gcs.flight.landing import Lander, LandingConfig
 from gcs.flight.metrics import FlightResult, TrackingMetrics
@@ -65,6 +67,9 @@ class FlightConfig:
     session: SessionConfig = field(default_factory=SessionConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     track_dims: dict = field(default_factory=dict)
+    # upload the safety fence (enlarged by safety.autopilot_fence_margin_m) to the autopilot before arming,
+    # read it back and compare (gcs.flight.autopilot_fence); off here, on for `brainpilot fly`
+    autopilot_fence: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -183,6 +188,8 @@ class Flight:
             await abort.until(s.wait_ready(cfg.ready_timeout_s))
             self._set_phase(FlightPhase.ARM)
             self._set_origin()
+            if cfg.autopilot_fence:
+                await abort.until(self._install_autopilot_fence(ap))
             if ap == Autopilot.ARDUPILOT:
                 await s.set_mode("GUIDED")  # only once the EKF uses GPS: wait_ready checked that
             await abort.until(s.arm(retry_for_s=cfg.arm_retry_s))
@@ -267,6 +274,26 @@ class Flight:
             return
         s.set_origin(origin)
         log.info("flight frame origin = %s at local NED (%.2f, %.2f, %.2f) m", where, *origin)
+
+    async def _install_autopilot_fence(self, ap: Autopilot) -> None:
+        """The safety fence, enlarged by its margin, on the autopilot itself (around the take-off point) and read
+        back identical, or a FlightError: a vehicle whose own fence is not what we asked for is not armed."""
+        s = self.session
+        home, home_local = s.state.home_lat_lon_alt, s.home_local_ned_m
+        if home is None or home_local is None:
+            raise FlightError("not arming: autopilot fence: the vehicle reported no home position to draw it around")
+        o = s.origin_ned_m
+        fence = fence_for(self.config.safety, home[0], home[1], (o[0] - home_local[0], o[1] - home_local[1]))
+        if fence is None:
+            log.warning("[safety] fence = none: the autopilot's own fence is left as it is")
+            return
+        try:
+            await install(
+                self.link, s.target_system, s.target_component, ap, fence, self.config.safety.autopilot_fence_action
+            )
+        except AutopilotFenceError as exc:
+            raise FlightError(f"not arming: {exc}") from None
+        self.result.autopilot_fence = fence.kind
 
     async def _end_safely(self) -> None:
         """Land (or hold on a signal with signal_action=hold), wait for disarm; PX4: switch to hold after.

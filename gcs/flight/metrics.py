@@ -87,6 +87,7 @@ class FlightResult:
     switches: int = 0
     autopilot: str = ""
     gcs_failsafe: str = ""  # ArduPilot: FS_GCS_ENABLE as read at connect ("off", "unknown", ...)
+    autopilot_fence: str = ""  # the fence installed on the autopilot before arming: circle | polygon ("" none)
     clamps: dict = field(default_factory=dict)
     stale_holds: int = 0
     link_loss_fraction: float = 0.0

@@ -20,6 +20,8 @@ from gcs.core.types import Setpoint, SetpointFrame, VehicleState
 
 log = logging.getLogger(__name__)
 
+AUTOPILOT_FENCE_ACTIONS = ("warn", "hold", "rtl", "land", "terminate")
+
 
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
@@ -39,10 +41,20 @@ class SafetyConfig:
     # up to its cruise speed (PX4 MPC_XY_VEL_MAX 12 m/s, ArduCopter WPNAV_SPEED 10 m/s), whatever our speed
     # limits say: so a position may lead the vehicle by at most the speed limit times this many seconds.
     max_lead_s: float = 1.0
+    # The autopilot's own geofence (gcs.flight.autopilot_fence): this fence enlarged by the margin, uploaded
+    # with the mission protocol, and the ceiling + margin by parameters; the action is the autopilot's on a
+    # breach (warn | hold | rtl | land | terminate; ArduPilot has no terminate: hold is its brake).
+    autopilot_fence_margin_m: float = 10.0
+    autopilot_fence_action: str = "rtl"
 
     def __post_init__(self) -> None:
         if self.fence not in ("cylinder", "box", "none"):
             raise ValueError(f"fence must be cylinder, box or none, got {self.fence!r}")
+        if self.autopilot_fence_action not in AUTOPILOT_FENCE_ACTIONS:
+            raise ValueError(
+                f"autopilot_fence_action must be one of {', '.join(AUTOPILOT_FENCE_ACTIONS)}, "
+                f"got {self.autopilot_fence_action!r}"
+            )
         for name in (
             "fence_radius_m",
             "fence_margin_m",
@@ -52,6 +64,7 @@ class SafetyConfig:
             "max_speed_down_m_s",
             "return_gain_1_s",
             "max_lead_s",
+            "autopilot_fence_margin_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -28,6 +28,7 @@ from sitl_mock.autopilot.battery import Battery, BatteryModel
 from sitl_mock.autopilot.commands import Commands
 from sitl_mock.autopilot.failsafes import Failsafes
 from sitl_mock.autopilot.geodesy import LocalFrame
+from sitl_mock.autopilot.geofence import UploadedFence
 from sitl_mock.autopilot.navigation import Navigator
 from sitl_mock.autopilot.personality import FirmwarePersonality, PersonalityOptions
 from sitl_mock.autopilot.personality_ardupilot import ArduCopterPersonality
@@ -136,6 +137,7 @@ class MockAutopilot:
         # Home is known from boot (the boot position; the real ones set it when the estimator converges, a
         # few seconds later) and is moved to the vehicle's position at every arming, as both real ones do.
         self.home_local: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.uploaded_fence = UploadedFence()  # the fence uploaded with the mission protocol (local NE)
         self._target: Target | None = None
         self._echo: PositionTargetEcho | None = None
         self._battery_dt = 0.0
@@ -267,6 +269,11 @@ class MockAutopilot:
         """Local NED (m, origin = the boot position) -> (lat deg, lon deg, alt m AMSL); PX4's azimuthal
         equidistant projection. Accepts `(n, e, d)` or one 3-sequence."""
         return self.frame.to_global(n, e, d)
+
+    def set_uploaded_fence(self, fence: UploadedFence) -> None:
+        """The fence of a completed `mission_type` FENCE upload (empty: cleared); the personalities enforce it."""
+        self.uploaded_fence = fence
+        self.event(f"fence uploaded: {len(fence.areas)} area(s)")
 
     def global_to_local(self, lat_int: float, lon_int: float, alt_m: float) -> tuple[float, float, float]:
         """(lat deg*1e7, lon deg*1e7, alt m AMSL) -> local NED m."""

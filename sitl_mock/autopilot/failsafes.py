@@ -1,7 +1,8 @@
 """The mock's failsafe state machine: which failsafe is active, and the in-flight checks that start one.
 
 Owns: the active failsafe's cause and clear condition, the GCS link watchdog (last heartbeat, lost or not),
-the geofence geometry (distance and height from home) and breach latch, the battery warning level, and the
+the geofence geometry (distance and height from home, the position for the uploaded fence) and breach latch,
+the battery warning level, and the
 order of the checks run every logic step while armed (setpoint loss, GCS loss, fence, battery, a deferred
 action). What each cause does — thresholds, STATUSTEXTs, the mode it flies — is the personality's
 (`FirmwarePersonality.on_gcs_lost`, `fence_breach`, `on_battery_level`, `failsafe_action`, ...).
@@ -107,7 +108,7 @@ class Failsafes:
         hn, he, hd = self.ap.home_local
         dist = math.hypot(n - hn, e - he)
         height = hd - d
-        breach = self.ap.firmware.fence_breach(dist, height)
+        breach = self.ap.firmware.fence_breach(dist, height, (n, e))
         self.fence_breached = breach is not None
         if breach is None:
             self._fence_reported = False

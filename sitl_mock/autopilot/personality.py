@@ -204,8 +204,9 @@ class FirmwarePersonality(ABC):
     def on_gcs_regained(self, now_s: float) -> None: ...
 
     @abstractmethod
-    def fence_breach(self, dist_m: float, height_m: float) -> str | None:
-        """The breach (its STATUSTEXT) at this distance / height from home, or None."""
+    def fence_breach(self, dist_m: float, height_m: float, pos_ne_m: tuple[float, float]) -> str | None:
+        """The breach (its STATUSTEXT) at this distance / height from home and local position (north, east:
+        for the uploaded fence, `MockAutopilot.uploaded_fence`), or None."""
 
     @abstractmethod
     def on_fence_breach(self, breach: str, now_s: float) -> None: ...

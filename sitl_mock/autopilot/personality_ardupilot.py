@@ -319,7 +319,7 @@ class ArduCopterPersonality(FirmwarePersonality):
             self.ap.text(SEV_WARNING, "GCS Failsafe Cleared")
             fs.clear("GCS heartbeat back")
 
-    def fence_breach(self, dist_m: float, height_m: float) -> str | None:
+    def fence_breach(self, dist_m: float, height_m: float, pos_ne_m: tuple[float, float]) -> str | None:
         p = self._p
         if p("FENCE_ENABLE") >= 1:
             ftype = int(p("FENCE_TYPE"))
@@ -327,6 +327,10 @@ class ArduCopterPersonality(FirmwarePersonality):
                 return "Fence Breached: circle"
             if ftype & 1 and height_m > p("FENCE_ALT_MAX"):
                 return "Fence Breached: max altitude"
+            # FENCE_TYPE bit 4: the uploaded inclusion/exclusion areas (AC_PolyFence_loader: inside every
+            # inclusion area)
+            if ftype & 4 and (kind := self.ap.uploaded_fence.breached(*pos_ne_m, any_inclusion=False)) is not None:
+                return f"Fence Breached: {kind}"
         return None
 
     def on_fence_breach(self, breach: str, now_s: float) -> None:

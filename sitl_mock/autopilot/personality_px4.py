@@ -371,12 +371,15 @@ class Px4Personality(FirmwarePersonality):
             fs.clear("GCS heartbeat back")
             ap.set_mode_now(ap.user_mode, now_s, "data link regained")
 
-    def fence_breach(self, dist_m: float, height_m: float) -> str | None:
+    def fence_breach(self, dist_m: float, height_m: float, pos_ne_m: tuple[float, float]) -> str | None:
         r, h = self._p("GF_MAX_HOR_DIST"), self._p("GF_MAX_VER_DIST")
         if r > 0 and dist_m > r:
             return "Maximum distance from home reached"
         if h > 0 and height_m > h:
             return "Maximum altitude above home reached"
+        # the uploaded inclusion/exclusion areas: inside any inclusion area is enough (navigator/geofence.cpp)
+        if self.ap.uploaded_fence.breached(*pos_ne_m, any_inclusion=True) is not None:
+            return "Geofence violated"
         return None
 
     def on_fence_breach(self, breach: str, now_s: float) -> None:

@@ -85,7 +85,7 @@ class MavlinkEndpoint:
         self._last_home: tuple = ()  # () = not looked at yet
         self.commands = InboundCommands(self)
         self.param_service = ParamService(self)
-        missions = MissionService(self)
+        self.missions = missions = MissionService(self)
         self._handlers: dict[str, Callable[[Link, object], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self.commands.on_command_long,
@@ -101,6 +101,10 @@ class MavlinkEndpoint:
             "MISSION_REQUEST_LIST": missions.on_request_list,
             "MISSION_CLEAR_ALL": missions.on_clear_all,
             "MISSION_COUNT": missions.on_count,
+            "MISSION_ITEM_INT": missions.on_item,
+            "MISSION_ITEM": missions.on_item,
+            "MISSION_REQUEST_INT": missions.on_request,
+            "MISSION_REQUEST": missions.on_request,
             "PING": self._on_ping,
         }
 

@@ -335,7 +335,10 @@ def test_defaults_are_the_consumers_own():
     from gcs.link.mavlink_link import DEFAULT_SYSID
 
     fc = config.to_flight_config(config.Config())
-    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims)  # session, safety, ids, timeouts
+    # session, safety, ids, timeouts; the one deliberate difference: `brainpilot fly` installs the autopilot's
+    # own fence, a Flight built in code (experiment, demo, tests) leaves it alone unless asked
+    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims, autopilot_fence=True)
+    assert not FlightConfig(connect=fc.connect).autopilot_fence
     assert fc.sysid == DEFAULT_SYSID
     defaults = CommandFilter()
     assert config.command_filter_kwargs(config.Config()) == {
