@@ -20,6 +20,7 @@ from gcs.app.cli import main
         (["--connect", "udpin:0.0.0.0:14540", "--link-budget", "50"], "--link-budget"),
         (["--connect", "udpin:0.0.0.0:14540", "--tlog", "/nonexistent-dir/x.tlog"], "--tlog"),
         (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
+        (["--connect", "udpin:0.0.0.0:14540", "--autopilot-fence", "maybe"], "--autopilot-fence 'maybe'"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(argv, fragment, capsys):
@@ -39,3 +40,18 @@ def test_exit_codes_tell_a_takeover_from_a_failure():
     assert exit_code(FlightResult(completed=True, exit_reason="completed")) == 0
     assert exit_code(FlightResult(exit_reason="link lost")) == 1
     assert exit_code(FlightResult(exit_reason=taken)) == EXIT_TAKEOVER == 3
+
+
+def test_autopilot_fence_is_on_for_fly_unless_told_off(tmp_path):
+    from gcs.app import fly
+    from gcs.app.cli import build_parser
+
+    def flight_config(*argv: str):
+        return fly.prepare(build_parser().parse_args(["fly", "--connect", "udpin:0.0.0.0:14540", *argv])).flight_config
+
+    assert flight_config().autopilot_fence is True
+    assert flight_config("--autopilot-fence", "off").autopilot_fence is False
+    cfg = tmp_path / "off.toml"
+    cfg.write_text("[flight]\nautopilot_fence = false\n")
+    assert flight_config("--config", str(cfg)).autopilot_fence is False
+    assert flight_config("--config", str(cfg), "--autopilot-fence", "on").autopilot_fence is True  # flags win
