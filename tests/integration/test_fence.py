@@ -94,15 +94,15 @@ def test_circle_and_polygon_upload_read_back_identically_and_clear(autopilot, lo
             # the mission and rally lists stay empty (answered, as QGC's connect sequence needs)
             assert await mission.download(link, ts, tc, mission.MISSION) == []
             assert await mission.download(link, ts, tc, mission.RALLY) == []
-            if loss:
-                assert (
-                    sent.count("MISSION_COUNT") + sent.count("MISSION_ITEM_INT") > 8 or "MISSION_REQUEST_LIST" in sent
-                )
             return sent
 
     sent = clock.run(main(), float("inf"))
-    if loss:  # something was lost and re-sent: more requests than the lossless exchange needs
-        assert sent.count("MISSION_REQUEST_INT") + sent.count("MISSION_REQUEST_LIST") > 4 + 4 + 4
+    requests = sent.count("MISSION_REQUEST_INT") + sent.count("MISSION_REQUEST_LIST")
+    uploads = sent.count("MISSION_COUNT") + sent.count("MISSION_ITEM_INT")
+    if loss:  # something was lost and re-sent: more than the lossless exchange needs (11 requests, 10 uploads)
+        assert requests + uploads > 11 + 10
+    else:
+        assert (requests, uploads) == (11, 10)
 
 
 class _Raw:
