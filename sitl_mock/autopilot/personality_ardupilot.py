@@ -327,7 +327,7 @@ class ArduCopterPersonality(FirmwarePersonality):
                 return "Fence Breached: circle"
             if ftype & 1 and height_m > p("FENCE_ALT_MAX"):
                 return "Fence Breached: max altitude"
-            # FENCE_TYPE bit 4: the uploaded inclusion/exclusion areas (AC_PolyFence_loader: inside every
+            # FENCE_TYPE 4 (polygon): the uploaded inclusion/exclusion areas (AC_PolyFence_loader: inside every
             # inclusion area)
             if ftype & 4 and (kind := self.ap.uploaded_fence.breached(*pos_ne_m, any_inclusion=False)) is not None:
                 return f"Fence Breached: {kind}"
