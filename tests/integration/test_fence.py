@@ -404,3 +404,21 @@ def test_fence_cli_usage_errors(tmp_path):
     bad.write_text('[safety]\nautopilot_fence_action = "explode"\n')
     with pytest.raises(fence_cmd.UserError, match="autopilot_fence_action"):
         _args("--config", str(bad), "upload")
+
+
+def test_fence_cli_against_sim_subprocess():
+    import subprocess
+    import sys
+
+    from tests.support.procs import SimProcess
+
+    with SimProcess("--autopilot", "px4", "--mavlink", "tcpin:127.0.0.1:0") as sim:
+        port = sim.endpoints[0].rsplit(":", 1)[1]
+        cmd = [sys.executable, "-m", "gcs", "fence", "--connect", f"tcp:127.0.0.1:{port}", "--timeout", "10"]
+        done = subprocess.run([*cmd, "upload"], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+        assert "radius 310 m, max altitude 40 m" in done.stdout and "read back identical" in done.stderr
+        done = subprocess.run([*cmd, "download", "--json"], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and json.loads(done.stdout)["radius_m"] == 310.0, done
+        done = subprocess.run([*cmd, "--json", "upload"], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1 and "--json" in done.stderr, done.stderr
