@@ -12,8 +12,9 @@ Modules: `core` (`MockAutopilot`, the mode machine both personalities share), `p
 strategies: every difference between the firmwares) with their mode tables (`px4_modes`,
 `ardupilot_modes`) and setpoint handling (`px4_offboard`, `ardupilot_guided`), `rc` (the simulated RC
 transmitter), `failsafes`, `commands`
-(COMMAND_LONG/INT), `navigation` (takeoff / hold / go-to / land / RTL legs), `battery`, `geodesy`, `shared`
-(MAVLink values and records).
+(COMMAND_LONG/INT), `navigation` (takeoff / hold / go-to / land / RTL legs), `battery`, `geodesy`,
+`geofence` (the fence uploaded with the mission protocol, and each firmware's breach rule), `shared` (MAVLink
+values and records).
 
 Behaviour follows the real firmware (PX4 commander/navigator/mavlink_receiver, ArduCopter mode_*.cpp,
 events.cpp, GCS_Mavlink.cpp) and what real SITLs were observed to do (the project's MAVLink notes §1-4).
@@ -26,7 +27,9 @@ Deliberate simplifications, each also noted where it is coded:
   is immediate and ends (back to OFFBOARD) as soon as setpoints arrive again. ArduCopter STABILIZE/ALT_HOLD in
   the air hold altitude and let the vehicle drift (pilot sticks centred).
 - One flat ground at the local origin's altitude; terrain frames are treated as relative-to-home.
-- Missions are not flown (no AUTO.MISSION / AUTO): those requests are refused as with an empty mission.
+- Missions are not flown (no AUTO.MISSION / AUTO): those requests are refused as with an empty mission. Only
+  the fence list is stored (in memory: a new MockVehicle, e.g. after a reboot, starts without one); PX4's
+  GF_PREDICT and ArduPilot's FENCE_MARGIN / breach-return are not modelled (a breach is the position outside).
 - Identical repeated STATUSTEXTs are sent at most once per second (the real ones would flood the link).
 - Home is known from boot (the real ones set it when the estimator converges); both move it to the vehicle's
   position at arming.
