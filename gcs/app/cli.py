@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "gcs.app.preflight",
         "audit the vehicle for a BCI flight without arming: failsafes, fence, pre-arm, GPS, battery, RC, BCI",
     ),
+    "fence": ("gcs.app.fence", "upload, download and clear the autopilot's own geofence (mission protocol)"),
     "config": ("gcs.app.config", "inspect the effective configuration"),
     "kill": ("gcs.app.kill", "KILL: force-disarm the vehicle at once (it falls); asks first unless --yes"),
     "signing": ("gcs.app.signing", "MAVLink 2 signing: keygen FILE, setup --connect URL --key FILE --secure-link"),

@@ -88,6 +88,7 @@ class FlightResult:
     autopilot: str = ""
     gcs_failsafe: str = ""  # ArduPilot: FS_GCS_ENABLE as read at connect ("off", "unknown", ...)
     preflight: str = ""  # the audit before arming, e.g. "warn: 14 pass, 1 warn, 3 fail" ("" when off)
+    autopilot_fence: str = ""  # the fence installed on the autopilot before arming: circle | polygon ("" none)
     clamps: dict = field(default_factory=dict)
     stale_holds: int = 0
     link_loss_fraction: float = 0.0

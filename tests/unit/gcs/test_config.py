@@ -335,10 +335,12 @@ def test_defaults_are_the_consumers_own():
     from gcs.link.mavlink_link import DEFAULT_SYSID
 
     fc = config.to_flight_config(config.Config())
-    # session, safety, ids, timeouts; the one deliberate difference: `brainpilot fly` audits before arming by
-    # default ([flight] preflight = "warn"), a library flight (experiment, tests) only when asked
-    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims, preflight="warn")
+    # session, safety, ids, timeouts; the two deliberate differences: `brainpilot fly` audits before arming by
+    # default ([flight] preflight = "warn") and installs the autopilot's own fence; a Flight built in code
+    # (experiment, demo, tests) does either only when asked
+    assert fc == FlightConfig(connect=fc.connect, track_dims=fc.track_dims, preflight="warn", autopilot_fence=True)
     assert FlightConfig(connect=None).preflight == "off"
+    assert not FlightConfig(connect=fc.connect).autopilot_fence
     assert fc.sysid == DEFAULT_SYSID
     defaults = CommandFilter()
     assert config.command_filter_kwargs(config.Config()) == {
