@@ -122,6 +122,7 @@ def preflight_targets(config: FlightConfig, sysid: int | None = None) -> Targets
         stale_s=config.stale_s,
         fence_extent_m=extent,
         max_alt_m=s.max_alt_m,
+        fence_uploaded=config.autopilot_fence and extent is not None,
     )
 
 

@@ -87,6 +87,8 @@ class Targets:
     stale_s: float = 0.5  # a setpoint older than this becomes a hold
     fence_extent_m: float | None = 300.0  # horizontal reach of brainpilot's fence from home (None: no fence)
     max_alt_m: float = 30.0  # brainpilot's ceiling above home
+    fence_uploaded: bool = False  # the flight uploads an inclusion fence (gcs.flight.autopilot_fence): PX4's
+    # GF_MAX_HOR_DIST may then stay 0, the uploaded area is the autopilot's horizontal layer
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,7 +341,12 @@ def _fence_px4(r: _Rows, t: Targets) -> None:
         else:
             r.param("GF_ACTION", Status.PASS, "2 (Hold), 3 Return or 5 Land", "a breach stops the vehicle", shown=shown)
     if not r.missing("GF_MAX_HOR_DIST"):
-        _fence_size(r, "GF_MAX_HOR_DIST", t.fence_extent_m, "horizontal", off_at_zero=True)
+        if t.fence_uploaded and r.params["GF_MAX_HOR_DIST"] <= 0:
+            r.param(
+                "GF_MAX_HOR_DIST", Status.PASS, "0 or beyond the fence", "0: the uploaded inclusion fence is the layer"
+            )
+        else:
+            _fence_size(r, "GF_MAX_HOR_DIST", t.fence_extent_m, "horizontal", off_at_zero=True)
     if not r.missing("GF_MAX_VER_DIST"):
         _fence_size(r, "GF_MAX_VER_DIST", t.max_alt_m, "vertical", off_at_zero=True)
 

@@ -24,14 +24,19 @@ DEFAULT_FAILS = {
         "COM_OBL_RC_ACT": "needs RC sticks",
         "COM_RCL_EXCEPT": "RC-loss failsafe",
         "NAV_DLL_ACT": "no data-link-loss failsafe",
-        "GF_MAX_HOR_DIST": "no horizontal fence",
+        # GF_MAX_HOR_DIST 0 passes: the flight audited (fly's defaults) uploads an inclusion fence
         "GF_MAX_VER_DIST": "no vertical fence",
     },
     "ardupilot": {"FS_GCS_ENABLE": "no GCS failsafe", "FENCE_ENABLE": "fence (the second layer) is off"},
 }
+# `brainpilot fly` installs the autopilot's fence (and its parameters) before its audit: those then pass
+FLY_FAILS = {
+    "px4": {k: v for k, v in DEFAULT_FAILS["px4"].items() if not k.startswith("GF_")},
+    "ardupilot": {k: v for k, v in DEFAULT_FAILS["ardupilot"].items() if not k.startswith("FENCE_")},
+}
 # what --fix --yes sets on the mock (brainpilot's default fence: 300 m radius, 30 m ceiling)
 FIXED = {
-    "px4": {"COM_OBL_RC_ACT": 4, "COM_RCL_EXCEPT": 4, "NAV_DLL_ACT": 3, "GF_MAX_HOR_DIST": 310, "GF_MAX_VER_DIST": 40},
+    "px4": {"COM_OBL_RC_ACT": 4, "COM_RCL_EXCEPT": 4, "NAV_DLL_ACT": 3, "GF_MAX_VER_DIST": 40},
     "ardupilot": {"FS_GCS_ENABLE": 5, "FENCE_ENABLE": 1, "FENCE_RADIUS": 310},
 }
 ARM = 400  # MAV_CMD_COMPONENT_ARM_DISARM
@@ -213,7 +218,7 @@ def test_fly_preflight_require_refuses_to_arm_on_the_default_failsafes(autopilot
     result, summary, arms, armed = run_debug(lambda: _fly(prep, autopilot))
     assert not result.completed and fly.exit_code(result) == 1
     assert result.exit_reason.startswith("preflight failed (require), not arming"), result.exit_reason
-    for name in DEFAULT_FAILS[autopilot]:
+    for name in FLY_FAILS[autopilot]:
         assert name in result.exit_reason
     assert "\n" not in result.exit_reason
     assert [p for p in arms if p == 1] == [] and not armed  # nothing armed: no arm command reached the mock
@@ -228,8 +233,8 @@ def test_fly_preflight_warn_is_the_default_logs_each_fail_and_flies(autopilot, c
     assert result.completed, result.exit_reason
     assert 1 in arms
     warned = [r.getMessage() for r in caplog.records if r.getMessage().startswith("preflight: FAIL")]
-    assert len(warned) == len(DEFAULT_FAILS[autopilot]), warned
-    for name in DEFAULT_FAILS[autopilot]:
+    assert len(warned) == len(FLY_FAILS[autopilot]), warned
+    for name in FLY_FAILS[autopilot]:
         assert any(f"FAIL {name} " in w for w in warned), warned
     assert summary["preflight"].startswith("warn: ")
 
