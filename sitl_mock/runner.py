@@ -12,7 +12,11 @@ Pacing: the runner wakes every `wake_wall_s` of WALL time (a few ms; in loop tim
 calling `autopilot.tick` before and `endpoint.service` after each step, so telemetry carries the right
 sample times even when a hundred steps run per wake. One asyncio sleep per physics step would cap the
 speedup at ~40x on a small machine. If the machine cannot keep up, the vehicle clock slips (the achieved
-speedup is lower than requested) rather than the loop starving its sockets.
+speedup is lower than requested) rather than the loop starving its sockets, and the runner says so every
+`SLIP_REPORT_WALL_S` of wall time while it slips ("sim runs at 6.1x, asked for 10x (slipped 3.2 s): the machine
+cannot keep up", passed to `on_event`, else logged). `clock_rate` (tests): the vehicle's clock runs at that many
+times the loop's (physics, autopilot and telemetry schedule alike), a vehicle slower or faster than its GCS
+inside one process.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ DEFAULT_URLS = {PX4: ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"), ARDUP
 
 MAX_LAG_S = 0.5  # vehicle seconds the sim may fall behind the loop clock before it slips
 MAX_STEPS_PER_WAKE = 2500  # then yield to the loop so sockets are served
+SLIP_REPORT_WALL_S = 10.0  # while slipping, say how fast the sim really runs this often (wall seconds)
 
 
 class MockVehicle:
@@ -84,11 +89,15 @@ class MockVehicle:
         local_offset_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
         command_faults: CommandFaults | None = None,
         rc_script: Sequence[RcAction] = (),
+        clock_rate: float = 1.0,
     ) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {autopilot!r}")
         self.personality = personality
+        if not (clock_rate > 0 and math.isfinite(clock_rate)):
+            raise ValueError(f"clock_rate must be a finite number > 0, got {clock_rate!r}")
+        self.clock_rate = float(clock_rate)
         self.targets = list(transports) if transports is not None else list(DEFAULT_URLS[personality])
         self.home = cast(tuple[float, float, float], tuple(home) if home is not None else DEFAULT_HOMES[personality])
         self.seed = int(seed)
@@ -252,15 +261,18 @@ class MockVehicle:
         dt = sim.dt_s
         wake = self._wake_s(loop)
         eps = dt * 1e-6
+        rate = self.clock_rate
         ep.service(sim.t_s)
+        report = (loop.time(), sim.t_s, self.slipped_s)  # since when the slip report counts
         while not self._stopping:
             woke = loop.time()
-            target = woke - self.t0_loop_s
+            target = (woke - self.t0_loop_s) * rate
             lag = target - sim.t_s
             if lag > MAX_LAG_S:  # can't keep up: slip the vehicle clock, stay responsive
-                self.t0_loop_s += lag - MAX_LAG_S
+                self.t0_loop_s += (lag - MAX_LAG_S) / rate
                 self.slipped_s += lag - MAX_LAG_S
-                target = loop.time() - self.t0_loop_s
+                target = (loop.time() - self.t0_loop_s) * rate
+            report = self._report_slip(loop, woke, report)
             n = 0
             while sim.t_s + dt <= target + eps and n < MAX_STEPS_PER_WAKE:
                 ap.tick(sim.t_s)
@@ -272,6 +284,27 @@ class MockVehicle:
                 self._log_events()
             # fixed wake cadence: the work just done counts against the sleep (0 = just poll the sockets)
             await asyncio.sleep(max(0.0, wake - (loop.time() - woke)))
+
+    def _report_slip(
+        self, loop: asyncio.AbstractEventLoop, woke: float, report: tuple[float, float, float]
+    ) -> tuple[float, float, float]:
+        """Every SLIP_REPORT_WALL_S of wall time: if the vehicle clock slipped meanwhile, say how fast it ran."""
+        speedup = speedup_of(loop)
+        since_s, sim_s, slipped_s = report
+        if math.isinf(speedup) or woke - since_s < SLIP_REPORT_WALL_S * speedup:
+            return report
+        assert self.sim is not None
+        if self.slipped_s > slipped_s:
+            achieved = (self.sim.t_s - sim_s) / (woke - since_s) * speedup
+            text = (
+                f"sim runs at {achieved:.1f}x, asked for {self.clock_rate * speedup:g}x "
+                f"(slipped {self.slipped_s:.1f} s): the machine cannot keep up"
+            )
+            if self.on_event is not None:
+                self.on_event(self.sim.t_s, text)
+            else:
+                log.warning("%s", text)
+        return (woke, self.sim.t_s, self.slipped_s)
 
     def _log_events(self) -> None:
         assert self.sim is not None and self.autopilot is not None  # called from _run only

@@ -29,9 +29,11 @@ from pydantic import (
     AfterValidator,
     ConfigDict,
     Field,
+    PlainValidator,
     Strict,
     TypeAdapter,
     ValidationError,
+    WithJsonSchema,
     create_model,
     model_validator,
 )
@@ -73,8 +75,44 @@ def _optional_inner(hint: Any) -> Any | None:
     return None
 
 
+_BOUND_TEST = {"gt": float.__gt__, "ge": float.__ge__, "lt": float.__lt__, "le": float.__le__}
+_BOUND_SCHEMA = {"gt": "exclusiveMinimum", "ge": "minimum", "lt": "exclusiveMaximum", "le": "maximum"}
+
+
+def _number_or_word(rules: Mapping[str, Any]) -> Any:
+    """`float | str` with `words`: a finite number within the bounds (an int is taken as a float) or one of
+    the words (`speedup = "auto"`), as one validator so an error names the key, not a union member."""
+    words = tuple(rules["words"])
+    bounds = {k: float(rules[k]) for k in ("gt", "ge", "lt", "le") if k in rules}
+    expected = f"expected a number or {' or '.join(json.dumps(w) for w in words)}"
+
+    def parse(value: Any) -> float | str:
+        if isinstance(value, str):
+            if value in words:
+                return value
+            _fail(expected)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _fail(expected)
+        number = float(value)
+        if not math.isfinite(number):
+            _fail("must be a finite number")
+        for kind, bound in bounds.items():
+            if not _BOUND_TEST[kind](number, bound):
+                _fail(f"must be {_BOUNDS[_BOUND_KINDS[kind]]} {bound:g}")
+        return number
+
+    number_schema: dict[str, Any] = {"type": "number", **{_BOUND_SCHEMA[k]: rules[k] for k in bounds}}
+    return Annotated[
+        float | str,
+        PlainValidator(parse),
+        WithJsonSchema({"anyOf": [number_schema, {"enum": list(words), "type": "string"}]}),
+    ]
+
+
 def _leaf_type(hint: Any, rules: Mapping[str, Any]) -> Any:
     """The pydantic type of one key: the dataclass's type hint with the key's rules."""
+    if "words" in rules:
+        return _number_or_word(rules)
     inner = _optional_inner(hint)
     if inner is not None:
         return _leaf_type(inner, rules) | None
@@ -215,6 +253,7 @@ _SIMPLE = {
     "model_attributes_type": "expected a table",
 }
 _BOUNDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+_BOUND_KINDS = {"gt": "greater_than", "ge": "greater_than_equal", "lt": "less_than", "le": "less_than_equal"}
 
 
 def show(value: Any) -> str:

@@ -7,7 +7,8 @@ configs) — plus the docs and value rules of those consumer types, kept here so
 library-free, and the rules that span several keys (`CROSS_RULES`).
 One place per default: a key that feeds a consumer takes the consumer's own default (`FlightConfig`,
 `SessionConfig`, `CommandFilter`, `SafetyConfig`, `ControlConfig`); only keys no consumer defaults are
-defined here. Rules are plain data (`gt`/`ge`/`lt`/`le`, `choices`, `nonempty`, `check`, `example`) that
+defined here. Rules are plain data (`gt`/`ge`/`lt`/`le`, `choices`, `nonempty`, `check`, `example`, and `words` for
+a `float | str` key: a number within the bounds or one of these words) that
 `gcs.app.config_model` turns into pydantic validators and the JSON Schema.
 Must not: import pydantic (`gcs.app.config_model` does), read files, open connections, or read clocks.
 """
@@ -52,7 +53,7 @@ def default_of(owner: Any, name: str) -> Any:
 def _f(default: Any, doc: str, **rules: Any) -> Any:
     """A config field: default, one-line doc (the comment in the example, the description in the schema)
     and rules: gt/ge/lt/le bounds, choices, nonempty, check (value -> reason or None), example (for keys
-    whose default is unset)."""
+    whose default is unset), words (a `float | str` key: the words it takes besides a number)."""
     if isinstance(default, (list, dict)):
         raise TypeError("use tuples for sequence defaults")
     return field(default=default, metadata={"doc": doc, **rules})
@@ -135,7 +136,13 @@ class FlightSection:
         gt=0,
         example=120.0,
     )
-    speedup: float = _f(1.0, "run every GCS timer this many times faster (--speedup; match the simulator)", gt=0)
+    speedup: float | str = _f(
+        1.0,
+        'run every GCS timer this many times faster (--speedup; match the simulator), or "auto": follow the '
+        "vehicle's measured clock",
+        gt=0,
+        words=("auto",),
+    )
     link_policy: str = _f(
         str(default_of(_FC, "link_policy")), "after a link loss: resume | abort", choices=tuple(map(str, LinkPolicy))
     )

@@ -104,10 +104,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--speedup",
-        type=float,
+        type=_speedup_arg,
         default=None,
-        metavar="N",
-        help=f"run every GCS timer N times faster (use the simulator's speedup) [{d.flight.speedup:g}]",
+        metavar="N|auto",
+        help="run every GCS timer N times faster (use the simulator's speedup), or auto: follow the vehicle's "
+        "clock as measured from its time_boot_ms (any SITL faster than real time; one that falls behind slows "
+        f"brainpilot with it) [{d.flight.speedup:g}]",
     )
     parser.add_argument("--tlog", metavar="FILE", default=None, help="write a .tlog of both directions")
     parser.add_argument("--summary-json", metavar="FILE", default=None, help="write the flight summary as JSON")
@@ -180,6 +182,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
             action.help = "less log output: -q errors only"
 
 
+def _speedup_arg(text: str) -> float | str:
+    """--speedup's value: a number or the word auto (else argparse's one-line usage error, exit 2)."""
+    from gcs.core.clock import AUTO
+
+    if text == AUTO:
+        return AUTO
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number or auto") from None
+
+
 def _flag_keys() -> dict[str, str]:
     from gcs.app.config import FLAG_KEYS
 
@@ -199,7 +213,7 @@ class Prepared:
     rerun_mode: str
     zenoh_endpoint: str | None
     zenoh_vehicle: str
-    speedup: float
+    speedup: float | str  # a number, or gcs.core.clock.AUTO
     summary_json: str | None
     log_level: str  # [logging] level
     log_file: str | None
@@ -231,7 +245,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     for flag, value in (
         ("--altitude", args.altitude),
         ("--speed", args.speed),
-        ("--speedup", args.speedup),
+        ("--speedup", None if args.speedup == "auto" else args.speedup),
         ("--stream-rate", args.stream_rate),
         ("--heartbeat-timeout", args.heartbeat_timeout),
         ("--duration", args.duration),

@@ -5,7 +5,10 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
 
 - the default asyncio loop: real time (1x);
 - `ScaledTimeLoop(n)`: `loop.time()` runs n times faster than the monotonic clock and every timeout is
-  shortened by n, so a GCS with `--speedup n` against `brainpilot sim --speedup n` behaves as at 1x;
+  shortened by n, so a GCS with `--speedup n` against `brainpilot sim --speedup n` behaves as at 1x.
+  `set_speedup(m)` changes the factor while it runs (loop time stays continuous and monotonic: the origin is
+  rebased); a loop made with `follow=True` (`--speedup auto`, `make_loop(AUTO)`) is one whose factor the
+  vehicle session retunes to the vehicle's measured clock (`gcs.vehicle.vclock`);
 - `VirtualTimeLoop()`: time only moves when every task is waiting on a timer; it then jumps to the next
   timer (trio's MockClock idea). Use it with in-memory transports only: an in-process mock and GCS run a
   60 s flight in a fraction of a second, deterministically.
@@ -14,6 +17,7 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
 from __future__ import annotations
 
 import asyncio
+import math
 import selectors
 import time
 from collections.abc import Coroutine
@@ -25,24 +29,29 @@ _EPOLL_RESOLUTION_S = 0.002  # shorter waits do not use epoll's timeout at all
 _EPOLL_SLACK_S = 0.0011  # epoll's timeout granularity (1 ms, rounded up) plus margin
 
 
-class ScaledTimeLoop(asyncio.SelectorEventLoop):
-    """Event loop whose clock runs `speedup` times faster than wall time."""
+AUTO = "auto"  # `--speedup auto`: a scaled loop that follows the vehicle's clock
 
-    def __init__(self, speedup: float = 1.0) -> None:
+
+class ScaledTimeLoop(asyncio.SelectorEventLoop):
+    """Event loop whose clock runs `speedup` times faster than wall time (`set_speedup` changes it; `follow`:
+    the vehicle session may, to keep pace with the vehicle's clock)."""
+
+    def __init__(self, speedup: float = 1.0, *, follow: bool = False) -> None:
         super().__init__()
         if not speedup > 0:
             self.close()
             raise ValueError(f"speedup must be > 0, got {speedup!r}")
         self.speedup = float(speedup)
+        self.follow = follow
         self._t0 = time.monotonic()
+        self._base_s = 0.0  # loop time at _t0 (moves when the factor changes)
         selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
         select = selector.select
-        factor = self.speedup
 
         def scaled_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
             if timeout is None:
                 return select(None)
-            wall = timeout / factor
+            wall = timeout / self.speedup
             if wall <= 0:
                 return select(0)
             # epoll rounds every timeout up to a whole millisecond, so a timer would fire 0-1 ms late (1 ms of
@@ -62,7 +71,18 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
         selector.select = scaled_select  # type: ignore[method-assign]  # every wait of the loop passes here
 
     def time(self) -> float:
-        return (time.monotonic() - self._t0) * self.speedup
+        return self._base_s + (time.monotonic() - self._t0) * self.speedup
+
+    def set_speedup(self, speedup: float) -> None:
+        """Run at `speedup` from now on. Loop time goes on from where it is (never jumps, never goes back);
+        timers keep their loop-time deadlines, and the slow-callback limit keeps its wall-time length."""
+        if not (speedup > 0 and math.isfinite(speedup)):
+            raise ValueError(f"speedup must be a finite number > 0, got {speedup!r}")
+        wall = time.monotonic()
+        self._base_s += (wall - self._t0) * self.speedup
+        self._t0 = wall
+        self.slow_callback_duration *= speedup / self.speedup
+        self.speedup = float(speedup)
 
 
 class VirtualTimeLoop(asyncio.SelectorEventLoop):
@@ -95,16 +115,27 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         return self._now
 
 
-def make_loop(speedup: float | None) -> asyncio.AbstractEventLoop:
-    """Loop for a speedup: None/1 → real time, a number → scaled, `float('inf')` → virtual time."""
+def make_loop(speedup: float | str | None) -> asyncio.AbstractEventLoop:
+    """Loop for a speedup: None/1 → real time, a number → scaled, `float('inf')` → virtual time, `AUTO` → scaled,
+    starting at 1x, following the vehicle's clock."""
+    if speedup == AUTO:
+        return ScaledTimeLoop(1.0, follow=True)
     if speedup is None:
         speedup = 1.0
+    if isinstance(speedup, str):
+        raise ValueError(f"speedup must be a number or {AUTO!r}, got {speedup!r}")
     if speedup == float("inf"):
         return VirtualTimeLoop()
     return ScaledTimeLoop(speedup)
 
 
-def run(coro: Coroutine[Any, Any, T], speedup: float | None = None) -> T:
+def follows_vehicle(loop: asyncio.AbstractEventLoop | None = None) -> bool:
+    """True on a loop made for `--speedup auto` (its factor is the vehicle session's to set)."""
+    loop = loop or asyncio.get_running_loop()
+    return isinstance(loop, ScaledTimeLoop) and loop.follow
+
+
+def run(coro: Coroutine[Any, Any, T], speedup: float | str | None = None) -> T:
     """`asyncio.run` on the loop `make_loop(speedup)` chooses."""
     with asyncio.Runner(loop_factory=lambda: make_loop(speedup)) as runner:
         return runner.run(coro)

@@ -3,10 +3,12 @@
 Owns: composing the parts — `LinkWatch` (which component is the vehicle, link-loss watch), `Telemetry` (HEARTBEAT
 and telemetry decoded into `gcs.core.types.VehicleState` on a `Topic`, reboots, stale samples), `Streams` (telemetry
 requests and the rate watch), `Commands` (COMMAND_LONG with ACKs, retries, IN_PROGRESS, `CommandError`),
-`FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks) and `StatusTexts` — routing every
-message from the link through them in one fixed order, the long-lived `run()` task, and the mode/arm/takeoff/land
-verbs with their per-autopilot quirks (mavlink-notes §2-§4). The parts' public state reads through properties
-here, under the names it always had.
+`FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks), `StatusTexts` and `VehicleClock` (the
+vehicle's clock rate from LOCAL_POSITION_NED's time_boot_ms) — routing every message from the link through them in
+one fixed order, what the vehicle's clock means (one warning when it does not run at our `--speedup`; the rate
+watch's expected rates scaled by it; on a `--speedup auto` loop, the loop's factor retuned to follow it), the
+long-lived `run()` task, and the mode/arm/takeoff/land verbs with their per-autopilot quirks (mavlink-notes §2-§4).
+The parts' public state reads through properties here, under the names it always had.
 Must not: stream setpoints (that is `gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), block,
 or read any clock but the loop's.
 """
@@ -15,12 +17,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.core import clock
 from gcs.core.clock import now
 from gcs.core.errors import FlightError
 from gcs.core.topic import Topic
@@ -36,6 +40,7 @@ from gcs.vehicle.modes import ModeRole, mode_for
 from gcs.vehicle.readiness import Readiness
 from gcs.vehicle.streams import Streams
 from gcs.vehicle.telemetry import Telemetry
+from gcs.vehicle.vclock import ClockReading, VehicleClock
 from gcs.vehicle.watch import LinkWatch
 
 __all__ = [
@@ -52,6 +57,35 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
+
+# the vehicle's clock (gcs.vehicle.vclock): how often the fit is read, how far from our rate is a mismatch worth
+# one warning (measured over MISMATCH_SPAN_S), and on a --speedup auto loop how far off it must be, over how long
+# a fit, before the loop's factor follows it (the first lock as soon as the fit has its minimum span)
+CLOCK_CHECK_S = 0.5
+MISMATCH_TOLERANCE = 0.1
+MISMATCH_SPAN_S = 9.0
+FOLLOW_TOLERANCE = 0.04
+FOLLOW_SPAN_S = 5.0
+FOLLOW_LOCK_TIMEOUT_S = 10.0  # wait_ready on a --speedup auto loop waits this long for the first lock
+
+
+def clock_mismatch_text(reading: ClockReading, speedup: float) -> str:
+    """The one warning for a vehicle whose clock does not run at our `--speedup` (`speedup` inf: virtual time)."""
+    span = f"measured over {reading.span_s:.0f} s"
+    if math.isinf(speedup):
+        return (
+            f"the vehicle's clock runs at {reading.rate:.2f}x brainpilot's ({span}; brainpilot on virtual time): "
+            "telemetry rates and timeouts are off by that factor"
+        )
+    vehicle = reading.rate * speedup
+    return (
+        f"the vehicle's clock runs at {vehicle:.1f}x real time ({span}), brainpilot at {speedup:.1f}x "
+        f"(--speedup {speedup:g}): use --speedup {_round_speedup(vehicle)} or --speedup auto"
+    )
+
+
+def _round_speedup(x: float) -> str:
+    return f"{round(x):d}" if x >= 2 else f"{x:.2g}"
 
 
 class VehicleSession:
@@ -71,6 +105,10 @@ class VehicleSession:
         self.streams = Streams(link, self.config, self.watch, self.commands)
         self.telemetry = Telemetry(self.watch, self.frame, self.streams, self.states, self.events)
         self.readiness = Readiness(self.config, self.watch, self.telemetry, self.texts)
+        self.vclock = VehicleClock()
+        self.clock_mismatch: str | None = None  # the warning, once given
+        self.clock_follows = 0  # times a --speedup auto loop changed its factor to the vehicle's clock
+        self._clock_checked_s: float | None = None
         self._handlers = {
             **self.telemetry.handlers,
             "STATUSTEXT": self.texts.on_statustext,
@@ -228,9 +266,58 @@ class VehicleSession:
         self.streams.arrived(msg_id, now_s)
         if self.watch.heard(msg_id, now_s):
             self.streams.request_again()  # the link came back: the vehicle may have rebooted
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self.vclock.add(msg.time_boot_ms, now_s)
+            if self._clock_checked_s is None or now_s - self._clock_checked_s >= CLOCK_CHECK_S:
+                self._check_clock(now_s)
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
             handler(msg, now_s)
+
+    def _check_clock(self, now_s: float) -> None:
+        """Read the vehicle clock's fit: the rate watch's scale; follow it (a `--speedup auto` loop) or warn once
+        when it differs from ours by more than MISMATCH_TOLERANCE."""
+        self._clock_checked_s = now_s
+        reading = self.vclock.reading()
+        # before the first fit the rate watch cannot tell a slow clock from a slow stream: it waits
+        self.streams.clock_rate = reading.rate if reading is not None else None
+        if reading is None:
+            return
+        loop = asyncio.get_running_loop()
+        if clock.follows_vehicle(loop):
+            if abs(reading.rate - 1.0) > FOLLOW_TOLERANCE and (
+                self.clock_follows == 0 or reading.span_s >= FOLLOW_SPAN_S
+            ):
+                self._follow_clock(loop, reading)
+            return
+        if self.clock_mismatch is None and abs(reading.rate - 1.0) > MISMATCH_TOLERANCE:
+            long_enough = self.vclock.reading(min_span_s=MISMATCH_SPAN_S)
+            if long_enough is not None:
+                self.clock_mismatch = clock_mismatch_text(long_enough, clock.speedup_of(loop))
+                log.warning("%s", self.clock_mismatch)
+
+    def _follow_clock(self, loop: Any, reading: ClockReading) -> None:
+        """`--speedup auto`: run our loop at the vehicle's pace (the fit starts again on the new scale)."""
+        old = loop.speedup
+        new = min(max(old * reading.rate, 0.05), 1000.0)
+        loop.set_speedup(new)
+        self.vclock.reset()
+        self.streams.clock_rate = None
+        self.clock_follows += 1
+        log.log(
+            logging.INFO if self.clock_follows == 1 else logging.DEBUG,
+            "--speedup auto: the vehicle's clock runs at %.2fx real time (measured over %.1f s): brainpilot "
+            "%.2fx -> %.2fx",
+            new,
+            reading.span_s / old,
+            old,
+            new,
+        )
+
+    @property
+    def clock_locked(self) -> bool:
+        """On a `--speedup auto` loop: the loop follows a measured vehicle clock (always True elsewhere)."""
+        return self.clock_follows > 0 or not clock.follows_vehicle()
 
     async def run(self) -> None:
         """Watch the link, (re)request telemetry and home. Cancel to stop."""
@@ -275,6 +362,13 @@ class VehicleSession:
         brings back the autopilot's own reason (PX4 and the mock only say why when asked to arm).
         """
         await self.readiness.wait(timeout_s, prearm_grace_s)
+        # --speedup auto: fly at the vehicle's pace from the start
+        if not self.clock_locked and not await self.wait_until(lambda: self.clock_locked, FOLLOW_LOCK_TIMEOUT_S):
+            log.warning(
+                "--speedup auto: no measure of the vehicle's clock after %g s; flying at %.2fx",
+                FOLLOW_LOCK_TIMEOUT_S,
+                clock.speedup_of(),
+            )
 
     # ---- verbs ------------------------------------------------------------------------------------------------
     def mode_name(self, role: ModeRole | str) -> str:

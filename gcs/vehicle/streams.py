@@ -45,6 +45,9 @@ class Streams:
         self._watch = watch
         self._commands = commands
         self.rate_rerequests = 0
+        # vehicle seconds per session second (gcs.vehicle.vclock, set by the session; None: not measured yet): a
+        # vehicle whose clock runs at half ours sends half the rate we asked for, and that is not another GCS
+        self.clock_rate: float | None = 1.0
         self._requested_s: float | None = None  # when missing streams were last checked (None: ask all)
         self._trimmed = False  # unused streams switched off once (and again if they reappear)
         self._home_requested_s: float | None = None
@@ -109,7 +112,10 @@ class Streams:
         cfg = self.config
         loss = self._watch.loss()
         slow = []
-        for msg_id, hz in self.wanted():
+        if self.clock_rate is None:
+            return  # the vehicle's clock is not measured yet: a slow stream may be a slow clock
+        for msg_id, asked_hz in self.wanted():
+            hz = asked_hz * self.clock_rate  # what arrives per session second when the vehicle keeps the rate
             arrivals = self._arrivals.setdefault(msg_id, deque())
             window = max(cfg.rate_window_s, 10.0 / hz)  # >= 10 expected arrivals: counting is not noise
             while arrivals and now_s - arrivals[0] > window:
@@ -122,7 +128,7 @@ class Streams:
                 continue
             wait = self._rate_backoff_s.get(msg_id, window)
             if now_s - asked >= max(wait, window):  # judged on a whole window since our last request
-                slow.append((msg_id, hz, len(arrivals) / window))
+                slow.append((msg_id, asked_hz, len(arrivals) / window))
                 self._rate_backoff_s[msg_id] = min(2.0 * wait, cfg.rate_backoff_max_s)
         for msg_id, hz, got in slow:
             log.warning(

@@ -32,19 +32,66 @@ def test_virtual_time_runs_a_minute_of_timers_instantly():
     assert time.perf_counter() - wall < 20.0  # generous: the point is that it does not take 60 s
 
 
+def _bracketed(loop):
+    """(wall before, loop time, wall after): the loop's clock read between two wall-clock reads."""
+    w_before = time.monotonic()
+    t = loop.time()
+    return w_before, t, time.monotonic()
+
+
 def test_scaled_loop_scales_sleep_and_clock():
+    """What holds on any machine, however loaded: a sleep never ends early in loop time, and loop time is 20x
+    the wall time between the same two instants (each loop-clock read bracketed by wall-clock reads, so
+    preemption between the reads widens the bounds instead of breaking them). Lateness has no bound."""
+
     async def main():
         loop = asyncio.get_running_loop()
-        w0, t0 = time.monotonic(), loop.time()
+        start = _bracketed(loop)
         await asyncio.sleep(2.0)
-        return loop.time() - t0, time.monotonic() - w0
+        return start, _bracketed(loop)
 
-    session, wall = clock.run(main(), 20.0)
-    assert session == pytest.approx(2.0, abs=0.05)
-    assert wall < 1.0
+    (w0a, t0, w0b), (w1a, t1, w1b) = clock.run(main(), 20.0)
+    assert t1 - t0 >= 2.0  # never early
+    assert 20.0 * (w1a - w0b) * (1 - 1e-9) <= t1 - t0 <= 20.0 * (w1b - w0a) * (1 + 1e-9)
     loop = clock.make_loop(20.0)
     try:
         assert clock.speedup_of(loop) == 20.0
+        assert not clock.follows_vehicle(loop)
+    finally:
+        loop.close()
+
+
+def test_set_speedup_keeps_loop_time_continuous_and_changes_its_rate():
+    """`--speedup auto` retunes the factor while the loop runs: loop time neither jumps nor goes back at the
+    change, runs at the new factor after it, timers keep their loop-time deadlines, and the slow-callback
+    limit keeps its wall-time length."""
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        assert clock.follows_vehicle(loop) and clock.speedup_of(loop) == 1.0
+        loop.slow_callback_duration = 0.05
+        await asyncio.sleep(0.02)
+        due = loop.time() + 0.5
+        before = loop.time()
+        loop.set_speedup(10.0)
+        after = loop.time()
+        start = _bracketed(loop)
+        await asyncio.sleep(0.5)  # 50 ms of wall at 10x
+        end = _bracketed(loop)
+        return before, after, due, start, end, loop.slow_callback_duration, clock.speedup_of(loop)
+
+    before, after, due, (w0a, t0, w0b), (w1a, t1, w1b), slow_cb, speedup = clock.run(main(), clock.AUTO)
+    assert before <= after < before + 0.01  # continuous, monotonic
+    assert t1 >= due  # the deadline set before the change is kept in loop time
+    assert 10.0 * (w1a - w0b) * (1 - 1e-9) <= t1 - t0 <= 10.0 * (w1b - w0a) * (1 + 1e-9)
+    assert speedup == 10.0 and slow_cb == pytest.approx(0.5)
+    loop = clock.ScaledTimeLoop(2.0)
+    try:
+        for bad in (0.0, -1.0, float("inf"), float("nan")):
+            with pytest.raises(ValueError):
+                loop.set_speedup(bad)
+        with pytest.raises(ValueError):
+            clock.make_loop("fast")
     finally:
         loop.close()
 

@@ -1,0 +1,110 @@
+"""The vehicle's clock measured against ours: `VehicleClock`, a pure estimator over `time_boot_ms`.
+
+Owns: fitting the vehicle's `time_boot_ms` (the session feeds LOCAL_POSITION_NED's, the control's clock) against
+the session clock over a sliding window — a least-squares line, so arrival jitter averages out and lost samples
+only thin the fit — giving `rate` (vehicle seconds per session second: 1 when the vehicle runs at our
+`--speedup`, 0.2 for a 1x SITL under `--speedup 5`) once the window spans `min_span_s`, and `vehicle_time_s(t)`.
+A sample no newer than the newest is a duplicate or reordered frame and is ignored; `time_boot_ms` stepping back
+further than `REBOOT_BACKSTEP_MS` is a reboot: the fit starts again from that sample.
+Must not: read any clock (callers pass the session time), do I/O, log, or decide what a mismatch means
+(`gcs.vehicle.session` warns and, on a `--speedup auto` loop, retunes the loop).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+REBOOT_BACKSTEP_MS = 5000  # the same rule as gcs.vehicle.telemetry's reboot detection
+
+
+@dataclass(frozen=True, slots=True)
+class ClockReading:
+    """One fit: `rate` vehicle seconds per session second over `span_s` session seconds of `samples` samples."""
+
+    rate: float
+    span_s: float
+    samples: int
+
+
+class VehicleClock:
+    """Feed `add(time_boot_ms, now_s)` per sample; read `reading()` / `rate` / `vehicle_time_s(now_s)`."""
+
+    def __init__(self, window_s: float = 10.0, min_span_s: float = 2.0, min_samples: int = 8) -> None:
+        if not (window_s > 0 and 0 < min_span_s <= window_s and min_samples >= 2):
+            raise ValueError("need window_s >= min_span_s > 0 and min_samples >= 2")
+        self.window_s = window_s
+        self.min_span_s = min_span_s
+        self.min_samples = min_samples
+        self.resets = 0  # reboots seen (and explicit resets)
+        self._points: deque[tuple[float, float]] = deque()  # (session s, vehicle s), newest last
+        self._last_ms: int | None = None
+
+    def reset(self) -> None:
+        """Forget the fit (the vehicle rebooted, or our own clock changed its rate)."""
+        self._points.clear()
+        self._last_ms = None
+        self.resets += 1
+
+    def add(self, time_boot_ms: int, now_s: float) -> bool:
+        """One sample stamped `time_boot_ms` by the vehicle, received at session time `now_s`. False when
+        ignored (not newer than the newest: duplicate/reordered)."""
+        last = self._last_ms
+        if last is not None and time_boot_ms <= last:
+            if last - time_boot_ms <= REBOOT_BACKSTEP_MS:
+                return False
+            self.reset()  # a reboot: a new clock
+        self._last_ms = time_boot_ms
+        pts = self._points
+        pts.append((now_s, time_boot_ms / 1000.0))
+        while now_s - pts[0][0] > self.window_s:
+            pts.popleft()
+        return True
+
+    @property
+    def samples(self) -> int:
+        return len(self._points)
+
+    @property
+    def span_s(self) -> float:
+        """Session seconds the window covers."""
+        return self._points[-1][0] - self._points[0][0] if self._points else 0.0
+
+    def reading(self, min_span_s: float | None = None) -> ClockReading | None:
+        """The fit, or None until the window spans `min_span_s` (default: the estimator's) with enough
+        samples."""
+        pts = self._points
+        span = self.span_s
+        if len(pts) < self.min_samples or span < (self.min_span_s if min_span_s is None else min_span_s):
+            return None
+        slope, _ = self._fit()
+        return ClockReading(slope, span, len(pts))
+
+    @property
+    def rate(self) -> float | None:
+        """Vehicle seconds per session second; None while not measured."""
+        r = self.reading()
+        return r.rate if r is not None else None
+
+    def vehicle_time_s(self, now_s: float) -> float | None:
+        """The vehicle's clock (seconds since its boot) at session time `now_s`, from the fit; with too
+        few samples for a fit, the newest sample's time advanced at rate 1. None before any sample."""
+        pts = self._points
+        if not pts:
+            return None
+        if self.reading() is None:
+            t, v = pts[-1]
+            return v + (now_s - t)
+        slope, intercept = self._fit()
+        return intercept + slope * now_s
+
+    def _fit(self) -> tuple[float, float]:
+        """Least-squares vehicle = intercept + slope * session, centred for precision."""
+        pts = self._points
+        n = len(pts)
+        mx = sum(p[0] for p in pts) / n
+        my = sum(p[1] for p in pts) / n
+        sxx = sum((p[0] - mx) ** 2 for p in pts)
+        sxy = sum((p[0] - mx) * (p[1] - my) for p in pts)
+        slope = sxy / sxx if sxx > 0 else 1.0
+        return slope, my - slope * mx
