@@ -58,26 +58,38 @@ log = logging.getLogger(__name__)
 
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
 
-# the vehicle's clock (gcs.vehicle.vclock): how often the fit is read, how far from our rate is a mismatch worth
-# one warning (measured over MISMATCH_SPAN_S), and on a --speedup auto loop how far off it must be, over how long
-# a fit, before the loop's factor follows it (the first lock as soon as the fit has its minimum span)
+# the vehicle's clock (gcs.vehicle.vclock), in wall seconds on a scaled loop (session seconds on virtual time): how
+# often the fit is read, its window and minimum span, how far from our rate is a mismatch worth one warning
+# (measured over MISMATCH_SPAN_S), and on a --speedup auto loop how far off it must be, over how long a fit, before
+# the loop's factor follows it (the first lock as soon as the fit has its minimum span; later ones by at most
+# FOLLOW_STEP x per fit)
 CLOCK_CHECK_S = 0.5
+CLOCK_WINDOW_S = 10.0
+CLOCK_MIN_SPAN_S = 2.0
 MISMATCH_TOLERANCE = 0.1
 MISMATCH_SPAN_S = 9.0
-FOLLOW_TOLERANCE = 0.04
+FOLLOW_TOLERANCE = 0.03
 FOLLOW_SPAN_S = 5.0
+FOLLOW_STEP = 1.5
 FOLLOW_LOCK_TIMEOUT_S = 10.0  # wait_ready on a --speedup auto loop waits this long for the first lock
 
 
-def clock_mismatch_text(reading: ClockReading, speedup: float) -> str:
-    """The one warning for a vehicle whose clock does not run at our `--speedup` (`speedup` inf: virtual time)."""
-    span = f"measured over {reading.span_s:.0f} s"
+def _wall_scale(loop: Any) -> float:
+    """Session seconds per wall second (1 on virtual time: there, spans are session seconds)."""
+    speedup = clock.speedup_of(loop)
+    return speedup if math.isfinite(speedup) else 1.0
+
+
+def clock_mismatch_text(rate: float, span_s: float, speedup: float) -> str:
+    """The one warning for a vehicle whose clock runs at `rate` x ours, measured over `span_s` wall seconds,
+    when we run at `speedup` (inf: virtual time, `span_s` session seconds)."""
+    span = f"measured over {span_s:.0f} s"
     if math.isinf(speedup):
         return (
-            f"the vehicle's clock runs at {reading.rate:.2f}x brainpilot's ({span}; brainpilot on virtual time): "
+            f"the vehicle's clock runs at {rate:.2f}x brainpilot's ({span}; brainpilot on virtual time): "
             "telemetry rates and timeouts are off by that factor"
         )
-    vehicle = reading.rate * speedup
+    vehicle = rate * speedup
     return (
         f"the vehicle's clock runs at {vehicle:.1f}x real time ({span}), brainpilot at {speedup:.1f}x "
         f"(--speedup {speedup:g}): use --speedup {_round_speedup(vehicle)} or --speedup auto"
@@ -268,7 +280,8 @@ class VehicleSession:
             self.streams.request_again()  # the link came back: the vehicle may have rebooted
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             self.vclock.add(msg.time_boot_ms, now_s)
-            if self._clock_checked_s is None or now_s - self._clock_checked_s >= CLOCK_CHECK_S:
+            checked = self._clock_checked_s
+            if checked is None or now_s - checked >= CLOCK_CHECK_S * _wall_scale(asyncio.get_running_loop()):
                 self._check_clock(now_s)
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
@@ -276,30 +289,36 @@ class VehicleSession:
 
     def _check_clock(self, now_s: float) -> None:
         """Read the vehicle clock's fit: the rate watch's scale; follow it (a `--speedup auto` loop) or warn once
-        when it differs from ours by more than MISMATCH_TOLERANCE."""
+        when it differs from ours by more than MISMATCH_TOLERANCE. Spans are wall seconds on a scaled loop (the
+        window holds CLOCK_WINDOW_S of wall time whatever the factor), session seconds on virtual time."""
         self._clock_checked_s = now_s
+        loop = asyncio.get_running_loop()
+        scale = _wall_scale(loop)
+        self.vclock.window_s, self.vclock.min_span_s = CLOCK_WINDOW_S * scale, CLOCK_MIN_SPAN_S * scale
         reading = self.vclock.reading()
         # before the first fit the rate watch cannot tell a slow clock from a slow stream: it waits
         self.streams.clock_rate = reading.rate if reading is not None else None
         if reading is None:
             return
-        loop = asyncio.get_running_loop()
         if clock.follows_vehicle(loop):
-            if abs(reading.rate - 1.0) > FOLLOW_TOLERANCE and (
-                self.clock_follows == 0 or reading.span_s >= FOLLOW_SPAN_S
-            ):
+            off = abs(reading.rate - 1.0) > FOLLOW_TOLERANCE
+            if off and (self.clock_follows == 0 or reading.span_s >= FOLLOW_SPAN_S * scale):
                 self._follow_clock(loop, reading)
             return
         if self.clock_mismatch is None and abs(reading.rate - 1.0) > MISMATCH_TOLERANCE:
-            long_enough = self.vclock.reading(min_span_s=MISMATCH_SPAN_S)
+            long_enough = self.vclock.reading(min_span_s=MISMATCH_SPAN_S * scale)
             if long_enough is not None:
-                self.clock_mismatch = clock_mismatch_text(long_enough, clock.speedup_of(loop))
+                self.clock_mismatch = clock_mismatch_text(
+                    long_enough.rate, long_enough.span_s / scale, clock.speedup_of(loop)
+                )
                 log.warning("%s", self.clock_mismatch)
 
     def _follow_clock(self, loop: Any, reading: ClockReading) -> None:
-        """`--speedup auto`: run our loop at the vehicle's pace (the fit starts again on the new scale)."""
+        """`--speedup auto`: run our loop at the vehicle's pace (the fit starts again on the new scale). The first
+        lock jumps to the measured pace; later corrections move at most FOLLOW_STEP per fit."""
         old = loop.speedup
-        new = min(max(old * reading.rate, 0.05), 1000.0)
+        step = reading.rate if self.clock_follows == 0 else min(max(reading.rate, 1 / FOLLOW_STEP), FOLLOW_STEP)
+        new = min(max(old * step, 0.05), 1000.0)
         loop.set_speedup(new)
         self.vclock.reset()
         self.streams.clock_rate = None
@@ -308,7 +327,7 @@ class VehicleSession:
             logging.INFO if self.clock_follows == 1 else logging.DEBUG,
             "--speedup auto: the vehicle's clock runs at %.2fx real time (measured over %.1f s): brainpilot "
             "%.2fx -> %.2fx",
-            new,
+            old * reading.rate,
             reading.span_s / old,
             old,
             new,

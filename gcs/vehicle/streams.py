@@ -112,17 +112,15 @@ class Streams:
         cfg = self.config
         loss = self._watch.loss()
         slow = []
-        if self.clock_rate is None:
-            return  # the vehicle's clock is not measured yet: a slow stream may be a slow clock
         for msg_id, asked_hz in self.wanted():
-            hz = asked_hz * self.clock_rate  # what arrives per session second when the vehicle keeps the rate
+            hz = asked_hz * (self.clock_rate or 1.0)  # what arrives per session second at the vehicle's pace
             arrivals = self._arrivals.setdefault(msg_id, deque())
             window = max(cfg.rate_window_s, 10.0 / hz)  # >= 10 expected arrivals: counting is not noise
             while arrivals and now_s - arrivals[0] > window:
                 arrivals.popleft()
             asked = self._rate_asked_s.get(msg_id)
-            if asked is None or not arrivals:
-                continue  # never asked yet (the request is on its way) / missing: not a rate issue
+            if asked is None or not arrivals or self.clock_rate is None:
+                continue  # never asked yet (the request is on its way) / missing / a slow clock?: not judged
             if len(arrivals) + 1 >= cfg.rate_floor * hz * window * (1.0 - loss):  # +1: window-edge quantization
                 self._rate_backoff_s.pop(msg_id, None)
                 continue

@@ -1,9 +1,13 @@
 """The vehicle's clock measured against ours: `VehicleClock`, a pure estimator over `time_boot_ms`.
 
 Owns: fitting the vehicle's `time_boot_ms` (the session feeds LOCAL_POSITION_NED's, the control's clock) against
-the session clock over a sliding window — a least-squares line, so arrival jitter averages out and lost samples
-only thin the fit — giving `rate` (vehicle seconds per session second: 1 when the vehicle runs at our
-`--speedup`, 0.2 for a 1x SITL under `--speedup 5`) once the window spans `min_span_s`, and `vehicle_time_s(t)`.
+the session clock over a sliding window, giving `rate` (vehicle seconds per session second: 1 when the vehicle runs
+at our `--speedup`, 0.2 for a 1x SITL under `--speedup 5`) once the window spans `min_span_s`, and
+`vehicle_time_s(t)`.
+The fit is the lower convex hull of (vehicle time, arrival time), the skew estimate of clock-synchronisation
+practice: a sample can arrive late (link jitter, a sender that batches, a receiver that was busy or queued it)
+but never early, so the line under the least-delayed samples is the clock, and a backlog or a burst of late
+samples does not bend it the way it bends a least-squares line. Lost samples only thin it.
 A sample no newer than the newest is a duplicate or reordered frame and is ignored; `time_boot_ms` stepping back
 further than `REBOOT_BACKSTEP_MS` is a reboot: the fit starts again from that sample.
 Must not: read any clock (callers pass the session time), do I/O, log, or decide what a mismatch means
@@ -77,8 +81,8 @@ class VehicleClock:
         span = self.span_s
         if len(pts) < self.min_samples or span < (self.min_span_s if min_span_s is None else min_span_s):
             return None
-        slope, _ = self._fit()
-        return ClockReading(slope, span, len(pts))
+        rate, _ = self._fit()
+        return ClockReading(rate, span, len(pts))
 
     @property
     def rate(self) -> float | None:
@@ -87,24 +91,33 @@ class VehicleClock:
         return r.rate if r is not None else None
 
     def vehicle_time_s(self, now_s: float) -> float | None:
-        """The vehicle's clock (seconds since its boot) at session time `now_s`, from the fit; with too
-        few samples for a fit, the newest sample's time advanced at rate 1. None before any sample."""
+        """The vehicle's clock (seconds since its boot) at session time `now_s` as the least-delayed samples
+        place it (less the link's smallest delay); with too few samples for a fit, the newest sample's time
+        advanced at rate 1. None before any sample."""
         pts = self._points
         if not pts:
             return None
         if self.reading() is None:
             t, v = pts[-1]
             return v + (now_s - t)
-        slope, intercept = self._fit()
-        return intercept + slope * now_s
+        rate, (t, v) = self._fit()
+        return v + (now_s - t) * rate
 
-    def _fit(self) -> tuple[float, float]:
-        """Least-squares vehicle = intercept + slope * session, centred for precision."""
-        pts = self._points
-        n = len(pts)
-        mx = sum(p[0] for p in pts) / n
-        my = sum(p[1] for p in pts) / n
-        sxx = sum((p[0] - mx) ** 2 for p in pts)
-        sxy = sum((p[0] - mx) * (p[1] - my) for p in pts)
-        slope = sxy / sxx if sxx > 0 else 1.0
-        return slope, my - slope * mx
+    def _fit(self) -> tuple[float, tuple[float, float]]:
+        """(rate, a point on the line): the edge of the lower hull of (vehicle s, session s) under the middle
+        of the window's vehicle time, and that edge's later end."""
+        hull: list[tuple[float, float]] = []  # (vehicle s, session s), lower hull, by vehicle time
+        for t, v in self._points:
+            while len(hull) >= 2:
+                (v1, t1), (v2, t2) = hull[-2], hull[-1]
+                if (v2 - v1) * (t - t1) - (t2 - t1) * (v - v1) <= 0:  # (v2,t2) not below the chord: drop it
+                    hull.pop()
+                else:
+                    break
+            hull.append((v, t))
+        mid = (hull[0][0] + hull[-1][0]) / 2.0
+        i = next(i for i in range(1, len(hull)) if hull[i][0] >= mid)  # the last point is always >= mid
+        (v1, t1), (v2, t2) = hull[i - 1], hull[i]
+        dt = t2 - t1
+        rate = (v2 - v1) / dt if dt > 0 else 1.0
+        return rate, (t2, v2)

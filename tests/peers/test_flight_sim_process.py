@@ -1,5 +1,7 @@
 """Whole flights against `brainpilot sim` in a subprocess (PX4 over UDP, ArduPilot over TCP) with --speedup,
-the GCS on a ScaledTimeLoop of the same speedup, in asyncio debug mode (50 ms wall slow-callback limit).
+the GCS on a ScaledTimeLoop of the same speedup (or `--speedup auto`: following the sim's measured clock, so a
+sim that a loaded machine slows down slows the GCS with it), in asyncio debug mode (50 ms wall slow-callback
+limit).
 
 The GCS here is the one `brainpilot fly` runs; nothing in it knows about the mock.
 """
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from gcs.core import clock
 from gcs.flight.build import build_flight
 from gcs.flight.flight import FlightConfig
 from tests.support.contract import SUMMARY_FIELDS
@@ -28,12 +31,13 @@ SPEEDUP = 10.0
 VENV_BIN = Path(sys.executable).parent
 
 
-def _fly(url: str, **kw):
+def _fly(url: str, speedup: float | str = SPEEDUP, **kw):
     async def main():
         flight = build_flight(FlightConfig(connect=url, heartbeat_timeout_s=60.0, **kw))
-        return await flight.run()
+        result = await flight.run()
+        return result, flight.session
 
-    return run_debug(main, speedup=SPEEDUP)
+    return run_debug(main, speedup=speedup)  # (result, session)
 
 
 def _mavlogdump_sources(tlog: Path) -> dict[int, set[str]]:
@@ -64,8 +68,12 @@ def test_px4_runway_lap_over_udp_stays_on_track_lands_and_tlogs_both_sides(tmp_p
     with SimProcess(
         "--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP), "--seed", "1"
     ) as sim:
-        result = _fly(f"udpin:127.0.0.1:{port}", track="runway", speed_m_s=5.0, tlog=tlog)
+        # --speedup auto: on a loaded machine the sim cannot keep 10x, and a GCS at a fixed 10x would run ahead
+        # of it (timeouts too short, the reference's setpoints leading a vehicle that lags); following the
+        # sim's measured clock, the GCS slows down with it
+        result, session = _fly(f"udpin:127.0.0.1:{port}", clock.AUTO, track="runway", speed_m_s=5.0, tlog=tlog)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
+    assert session.clock_follows >= 1 and session.clock_mismatch is None
     assert result.completed, result.exit_reason
     assert result.laps == 1 and result.autopilot == "px4"
     assert result.rms_cross_track_m < 0.75 and result.max_cross_track_m < 4.0, result.summary()
@@ -84,7 +92,7 @@ def test_ardupilot_runway_lap_over_tcp_stays_on_track_and_lands(tmp_path):
     with SimProcess(
         "--autopilot", "ardupilot", "--mavlink", f"tcpin:127.0.0.1:{port}", "--speedup", str(SPEEDUP), "--seed", "1"
     ) as sim:
-        result = _fly(f"tcp:127.0.0.1:{port}", track="runway", speed_m_s=5.0)
+        result, _ = _fly(f"tcp:127.0.0.1:{port}", track="runway", speed_m_s=5.0)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert result.completed, result.exit_reason
     assert result.laps == 1 and result.autopilot == "ardupilot"
@@ -104,7 +112,7 @@ def test_commands_survive_30_percent_packet_loss(autopilot):
     with SimProcess(
         "--autopilot", autopilot, "--mavlink", sim_url, "--speedup", str(SPEEDUP), "--loss", "0.3", "--seed", "5"
     ) as sim:
-        result = _fly(gcs_url, track="hover", duration_s=5.0)
+        result, _ = _fly(gcs_url, track="hover", duration_s=5.0)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert result.completed, result.exit_reason  # arm, takeoff, mode changes, land all made it
     assert 0.15 < result.link_loss_fraction < 0.45  # the loss was real (sequence numbers)
@@ -254,7 +262,7 @@ def test_hover_over_a_serial_pty_link():
         with SimProcess(
             "--autopilot", "ardupilot", "--mavlink", f"{vehicle_port},57600", "--speedup", str(SPEEDUP)
         ) as sim:
-            result = _fly(f"serial://{gcs_port}:57600", track="hover", duration_s=3.0)
+            result, _ = _fly(f"serial://{gcs_port}:57600", track="hover", duration_s=3.0)
             disarmed = sim.wait_for_line(r"disarmed", 10.0)
     finally:
         cable.close()

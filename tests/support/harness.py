@@ -73,9 +73,10 @@ class _CallbackTimer:
         asyncio.events.Handle._run = self._orig  # type: ignore[method-assign]  # restored on exit
 
 
-def run_debug(coro_fn, speedup: float = math.inf):
+def run_debug(coro_fn, speedup: float | str = math.inf):
     """`coro_fn()` on `clock.make_loop(speedup)` with debug on and slow_callback_duration = 50 ms of wall time
-    (in loop seconds that is 0.05 x speedup on a scaled loop). Asserts that asyncio warned about nothing and
+    (in loop seconds that is 0.05 x speedup on a scaled loop; a `clock.AUTO` loop rescales it as it retunes).
+    Asserts that asyncio warned about nothing and
     that no callback held the loop (see the module docstring for how OS preemption is told apart)."""
     # the test process holds many long-lived objects (pytest, hypothesis): freeze them so a full GC pass
     # inside a callback does not masquerade as our code blocking the loop
@@ -89,7 +90,8 @@ def run_debug(coro_fn, speedup: float = math.inf):
             warnings.simplefilter("always")
             with asyncio.Runner(loop_factory=lambda: clock.make_loop(speedup), debug=True) as runner:
                 loop = runner.get_loop()
-                loop.slow_callback_duration = SLOW_CALLBACK_WALL_S * (speedup if math.isfinite(speedup) else 1.0)
+                factor = clock.speedup_of(loop)
+                loop.slow_callback_duration = SLOW_CALLBACK_WALL_S * (factor if math.isfinite(factor) else 1.0)
                 result = runner.run(coro_fn())
     finally:
         alog.removeHandler(handler)

@@ -44,11 +44,11 @@ def test_no_rate_until_the_window_spans_its_minimum():
 
 def test_jitter_and_loss_average_out():
     """Up to 80 ms of random arrival delay on a 20 Hz stream and 30 % loss: the fit still reads the rate
-    within 1 %."""
+    within 0.5 %."""
     for rate in (1.0, 0.2, 5.0):
         clock = VehicleClock()
         _feed(clock, rate, 12.0, jitter_s=0.08, loss=0.3, seed=3)
-        assert clock.rate == pytest.approx(rate, rel=0.01), rate
+        assert clock.rate == pytest.approx(rate, rel=0.005), rate
 
 
 def test_duplicates_and_reordered_samples_are_ignored():
@@ -84,3 +84,17 @@ def test_reset_forgets_and_a_rate_change_shows_within_a_window():
     assert clock.rate is None and clock.samples == 0
     with pytest.raises(ValueError):
         VehicleClock(window_s=1.0, min_span_s=2.0)
+
+
+def test_a_receiver_backlog_does_not_bend_the_rate():
+    """A GCS that was busy for 1.5 s and then drained its socket: those samples arrive late, up to 1.5 s, then
+    all at once. Samples are late, never early: the fit follows the least-delayed ones, so the rate stays."""
+    clock = VehicleClock()
+    rate, hz = 5.0, 20.0
+    for i in range(round(10.0 * rate * hz)):
+        vehicle_s = i / hz
+        sent = vehicle_s / rate
+        arrival = 4.5 if 3.0 <= sent < 4.5 else sent  # the backlog, delivered at 4.5 s
+        clock.add(round((100.0 + vehicle_s) * 1000), arrival + 0.002)
+    assert clock.rate == pytest.approx(rate, rel=1e-3)
+    assert clock.vehicle_time_s(10.0) == pytest.approx(100.0 + 10.0 * rate - 0.002 * rate, abs=1e-3)
