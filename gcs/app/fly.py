@@ -7,8 +7,9 @@ composition root `gcs.flight.build.build_flight`: shared control for auto/brain/
 baseline otherwise), the BCI source (with the `--record` tap, read from the track phase on), and the observers:
 the live terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun`), the optional zenoh telemetry
 bridge (`gcs.sinks.zenoh`, when installed); logging (`gcs.app.logsetup`); running the flight on a loop scaled
-by `--speedup`; finally the one-line outcome, `--summary-json` and the exit code (0 completed, 1 failed, 2 usage error,
-3 the pilot took over: exit_reason starts "pilot took over").
+by `--speedup` (or following the vehicle's clock, `--speedup auto`); finally the one-line outcome,
+`--summary-json` and the exit code (0 completed, 1 failed, 2 usage error, 3 the pilot took over: exit_reason
+starts "pilot took over").
 
 `prepare(args)` does all validation and returns a `Prepared`; `build_prepared(prep, connect=...)` builds the
 flight and `fly_prepared(prep, flight)` is the coroutine (tests run both in-process against a loopback mock).

@@ -20,6 +20,7 @@ from gcs.app.cli import main
         (["--connect", "udpin:0.0.0.0:14540", "--link-budget", "50"], "--link-budget"),
         (["--connect", "udpin:0.0.0.0:14540", "--tlog", "/nonexistent-dir/x.tlog"], "--tlog"),
         (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
+        (["--connect", "udpin:0.0.0.0:14540", "--speedup", "0"], "--speedup"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(argv, fragment, capsys):
@@ -39,3 +40,40 @@ def test_exit_codes_tell_a_takeover_from_a_failure():
     assert exit_code(FlightResult(completed=True, exit_reason="completed")) == 0
     assert exit_code(FlightResult(exit_reason="link lost")) == 1
     assert exit_code(FlightResult(exit_reason=taken)) == EXIT_TAKEOVER == 3
+
+
+def _prepare(argv):
+    import argparse
+
+    from gcs.app.fly import configure, prepare
+
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    return prepare(parser.parse_args(["--connect", "udpin:0.0.0.0:14540", *argv]))
+
+
+def test_speedup_takes_a_number_or_auto_from_the_flag_or_the_config(tmp_path, capsys):
+    """`--speedup auto` (or `[flight] speedup = "auto"`) runs the flight on a loop that follows the vehicle's
+    clock; a number is the fixed factor it always was; anything else is one line, exit 2."""
+    from gcs.core import clock
+
+    assert _prepare(["--speedup", "auto"]).speedup == clock.AUTO
+    assert _prepare(["--speedup", "5"]).speedup == 5.0
+    assert _prepare([]).speedup == 1.0
+    config = tmp_path / "auto.toml"
+    config.write_text('[flight]\nspeedup = "auto"\n')
+    assert _prepare(["--config", str(config)]).speedup == clock.AUTO
+    assert _prepare(["--config", str(config), "--speedup", "3"]).speedup == 3.0  # the flag wins
+    loop = clock.make_loop(clock.AUTO)
+    try:
+        assert clock.follows_vehicle(loop) and clock.speedup_of(loop) == 1.0
+    finally:
+        loop.close()
+    config.write_text('[flight]\nspeedup = "fast"\n')
+    assert main(["fly", "--connect", "udpin:0.0.0.0:14540", "--config", str(config)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith('[flight] speedup = "fast": expected a number or "auto"') and "\n" not in err
+    with pytest.raises(SystemExit) as exc:
+        main(["fly", "--connect", "udpin:0.0.0.0:14540", "--speedup", "fast"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("'fast': expected a number or auto")
