@@ -6,7 +6,8 @@ requests and the rate watch), `Commands` (COMMAND_LONG with ACKs, retries, IN_PR
 `FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks), `StatusTexts` and `VehicleClock` (the
 vehicle's clock rate from LOCAL_POSITION_NED's time_boot_ms) — routing every message from the link through them in
 one fixed order, what the vehicle's clock means (one warning when it does not run at our `--speedup`; the rate
-watch's expected rates scaled by it; on a `--speedup auto` loop, the loop's factor retuned to follow it), the
+watch's expected rates scaled by it; on a `--speedup auto` loop, the loop's factor retuned to follow it; one
+warning when telemetry queues up against it), the
 long-lived `run()` task, and the mode/arm/takeoff/land verbs with their per-autopilot quirks (mavlink-notes §2-§4).
 The parts' public state reads through properties here, under the names it always had.
 Must not: stream setpoints (that is `gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), block,
@@ -71,6 +72,8 @@ MISMATCH_SPAN_S = 9.0
 FOLLOW_TOLERANCE = 0.03
 FOLLOW_SPAN_S = 5.0
 FOLLOW_STEP = 1.5
+LAG_WARN_S = 0.25  # the newest telemetry this much later than the least-delayed (wall s), LAG_CHECKS checks in a row
+LAG_CHECKS = 3
 FOLLOW_LOCK_TIMEOUT_S = 10.0  # wait_ready on a --speedup auto loop waits this long for the first lock
 
 
@@ -121,6 +124,8 @@ class VehicleSession:
         self.clock_mismatch: str | None = None  # the warning, once given
         self.clock_follows = 0  # times a --speedup auto loop changed its factor to the vehicle's clock
         self._clock_checked_s: float | None = None
+        self.telemetry_lag: str | None = None  # the warning, once given
+        self._lagging_checks = 0
         self._handlers = {
             **self.telemetry.handlers,
             "STATUSTEXT": self.texts.on_statustext,
@@ -300,6 +305,7 @@ class VehicleSession:
         self.streams.clock_rate = reading.rate if reading is not None else None
         if reading is None:
             return
+        self._check_lag(scale)
         if clock.follows_vehicle(loop):
             off = abs(reading.rate - 1.0) > FOLLOW_TOLERANCE
             if off and (self.clock_follows == 0 or reading.span_s >= FOLLOW_SPAN_S * scale):
@@ -312,6 +318,21 @@ class VehicleSession:
                     long_enough.rate, long_enough.span_s / scale, clock.speedup_of(loop)
                 )
                 log.warning("%s", self.clock_mismatch)
+
+    def _check_lag(self, scale: float) -> None:
+        """One warning when telemetry keeps arriving late against the vehicle's own clock: not the clock's rate
+        but a queue on the way (on a busy machine, our own receiver falling behind a fast simulator)."""
+        delay = self.vclock.delay_s()
+        lag = delay / scale if delay is not None else 0.0
+        self._lagging_checks = self._lagging_checks + 1 if lag > LAG_WARN_S else 0
+        if self._lagging_checks >= LAG_CHECKS and self.telemetry_lag is None:
+            speedup = clock.speedup_of()
+            self.telemetry_lag = (
+                f"telemetry arrives {lag:.2f} s later than the vehicle's clock says it could (link loss "
+                f"{self.watch.loss():.0%}): a congested link, or brainpilot cannot keep up with the vehicle"
+                + (f" at {speedup:.1f}x on this machine (run the simulator slower)" if math.isfinite(speedup) else "")
+            )
+            log.warning("%s", self.telemetry_lag)
 
     def _follow_clock(self, loop: Any, reading: ClockReading) -> None:
         """`--speedup auto`: run our loop at the vehicle's pace (the fit starts again on the new scale). The first

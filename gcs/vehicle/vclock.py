@@ -103,6 +103,16 @@ class VehicleClock:
         rate, (t, v) = self._fit()
         return v + (now_s - t) * rate
 
+    def delay_s(self) -> float | None:
+        """How much later than the least-delayed samples the newest one arrived (session seconds; None
+        without a fit): a growing queue between the vehicle's clock and us (a receiver that cannot keep up,
+        a congested link)."""
+        if self.reading() is None:
+            return None
+        rate, (t, v) = self._fit()
+        t_new, v_new = self._points[-1]
+        return max(0.0, t_new - (t + (v_new - v) / rate)) if rate > 0 else None
+
     def _fit(self) -> tuple[float, tuple[float, float]]:
         """(rate, a point on the line): the edge of the lower hull of (vehicle s, session s) under the middle
         of the window's vehicle time, and that edge's later end."""

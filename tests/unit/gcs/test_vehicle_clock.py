@@ -98,3 +98,15 @@ def test_a_receiver_backlog_does_not_bend_the_rate():
         clock.add(round((100.0 + vehicle_s) * 1000), arrival + 0.002)
     assert clock.rate == pytest.approx(rate, rel=1e-3)
     assert clock.vehicle_time_s(10.0) == pytest.approx(100.0 + 10.0 * rate - 0.002 * rate, abs=1e-3)
+
+
+def test_delay_is_how_late_the_newest_sample_is_against_the_least_delayed():
+    """A receiver falling behind: the newest samples queue up. `delay_s` says by how much (the session warns
+    when it stays above 0.25 s of wall time); on time it reads ~0."""
+    clock = VehicleClock()
+    assert clock.delay_s() is None
+    _feed(clock, 2.0, 8.0, jitter_s=0.01)
+    assert clock.delay_s() == pytest.approx(0.0, abs=0.011)
+    for i in range(1, 21):  # the next second of samples, each 30 ms later than the one before
+        clock.add(round((116.0 + i * 0.1) * 1000), 8.0 + i * 0.05 + i * 0.03)
+    assert clock.delay_s() == pytest.approx(0.6, abs=0.02)
