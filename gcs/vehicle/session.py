@@ -7,8 +7,8 @@ requests and the rate watch), `Commands` (COMMAND_LONG with ACKs, retries, IN_PR
 vehicle's clock rate from LOCAL_POSITION_NED's time_boot_ms) — routing every message from the link through them in
 one fixed order, what the vehicle's clock means (one warning when it does not run at our `--speedup`; the rate
 watch's expected rates scaled by it; on a `--speedup auto` loop, the loop's factor retuned to follow it; one
-warning when telemetry queues up against it), the
-long-lived `run()` task, and the mode/arm/takeoff/land verbs with their per-autopilot quirks (mavlink-notes §2-§4).
+warning when telemetry queues up against it), the long-lived `run()` task, and the mode/arm/takeoff/land verbs
+with their per-autopilot quirks (mavlink-notes §2-§4).
 The parts' public state reads through properties here, under the names it always had.
 Must not: stream setpoints (that is `gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), block,
 or read any clock but the loop's.
