@@ -1,7 +1,8 @@
 """Byte transports for MAVLink on asyncio: UDP in/out, TCP client, in-process loopback, and `make_transport`.
 
 Owns: `make_transport` (a connection URL, an `Endpoint` or a loopback end → the transport for it; URLs are parsed
-by `gcs.link.urls`, serial devices and ptys are `gcs.link.serial_transport`), UDP (udpin peer pinning, udpout),
+by `gcs.link.urls`, serial devices and ptys are `gcs.link.serial_transport`), UDP (udpin peer pinning, udpout, a
+receive buffer that outlasts a held-up loop),
 the reconnecting TCP client and the loopback adapter, each implementing `gcs.link.transport_base.Transport`.
 Must not: parse MAVLink, block the loop, or read a clock.
 """
@@ -9,7 +10,9 @@ Must not: parse MAVLink, block the loop, or read a clock.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import socket
 from typing import TYPE_CHECKING, Any
 
 from gcs.core.errors import UserError
@@ -32,6 +35,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+UDP_RCVBUF_B = 4 << 20  # asked-for UDP receive buffer (bytes)
 
 
 class _Datagram(asyncio.DatagramProtocol):
@@ -80,6 +85,13 @@ class UdpTransport(TransportBase):
                 )
         except OSError as exc:
             raise UserError(f"--connect {self.description}: cannot open UDP socket: {exc.strerror or exc}") from None
+        sock = self._tr.get_extra_info("socket")
+        if sock is not None:
+            # the default (~200 KB, a few hundred small datagrams: a tenth of a second of a 10x SITL) overflows
+            # whenever the loop is held up for a moment on a busy machine, and the datagrams are lost; a larger
+            # buffer absorbs the stall like a TCP stream's does (the kernel caps it at net.core.rmem_max)
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_B)
 
     @property
     def connected(self) -> bool:

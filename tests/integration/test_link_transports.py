@@ -84,6 +84,41 @@ async def test_udp_out_to_in_both_ways():
         client.close()
 
 
+async def test_udp_in_loses_nothing_while_the_loop_is_held_up():
+    """A busy machine holds the GCS's loop for a moment while a 10x SITL keeps sending: the datagrams wait in
+    the socket (receive buffer raised from the ~200 KB default, which holds a few hundred small datagrams)
+    instead of being dropped. Here 3000 MAVLink-sized datagrams (the default buffer holds 256) arrive while the
+    loop is not reading. The kernel caps the buffer at net.core.rmem_max: where that is below what we ask, the
+    socket must have the cap (and the burst is what the cap holds)."""
+    import socket
+    from pathlib import Path
+
+    from gcs.link.transport import UDP_RCVBUF_B
+
+    rmem_max = Path("/proc/sys/net/core/rmem_max")
+    cap = int(rmem_max.read_text()) if rmem_max.exists() else UDP_RCVBUF_B
+    port = free_port()
+    server = UdpTransport(parse_url(f"udpin:127.0.0.1:{port}"))
+    got: list[bytes] = []
+    server.set_receiver(got.append)
+    await server.open()
+    sock = server._tr.get_extra_info("socket")  # type: ignore[union-attr]  # open() made it
+    assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= min(UDP_RCVBUF_B, cap)  # Linux doubles it
+    n = 3000 if cap >= UDP_RCVBUF_B else 200
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for i in range(n):  # all sent from this one callback: the loop reads none of them meanwhile
+            sender.sendto(i.to_bytes(2, "big") + bytes(98), ("127.0.0.1", port))
+        for _ in range(500):
+            if len(got) == n:
+                break
+            await asyncio.sleep(0.01)
+        assert len(got) == n and int.from_bytes(got[-1][:2], "big") == n - 1
+    finally:
+        sender.close()
+        server.close()
+
+
 async def test_tcp_client_reconnects_after_the_server_restarts():
     port = free_port(socket.SOCK_STREAM)
     received = asyncio.Queue()
