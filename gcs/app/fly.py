@@ -7,8 +7,9 @@ composition root `gcs.flight.build.build_flight`: shared control for auto/brain/
 baseline otherwise), the BCI source (with the `--record` tap, read from the track phase on), and the observers:
 the live terminal status (`gcs.sinks.status`), the Rerun sink (`gcs.sinks.rerun`), the optional zenoh telemetry
 bridge (`gcs.sinks.zenoh`, when installed); logging (`gcs.app.logsetup`); running the flight on a loop scaled
-by `--speedup`; finally the one-line outcome, `--summary-json` and the exit code (0 completed, 1 failed, 2 usage error,
-3 the pilot took over: exit_reason starts "pilot took over").
+by `--speedup` (or following the vehicle's clock, `--speedup auto`); finally the one-line outcome,
+`--summary-json` and the exit code (0 completed, 1 failed, 2 usage error, 3 the pilot took over: exit_reason
+starts "pilot took over").
 
 `prepare(args)` does all validation and returns a `Prepared`; `build_prepared(prep, connect=...)` builds the
 flight and `fly_prepared(prep, flight)` is the coroutine (tests run both in-process against a loopback mock).
@@ -104,10 +105,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--speedup",
-        type=float,
+        type=_speedup_arg,
         default=None,
-        metavar="N",
-        help=f"run every GCS timer N times faster (use the simulator's speedup) [{d.flight.speedup:g}]",
+        metavar="N|auto",
+        help="run every GCS timer N times faster (use the simulator's speedup), or auto: follow the vehicle's "
+        "clock as measured from its time_boot_ms (any SITL faster than real time; one that falls behind slows "
+        f"brainpilot with it) [{d.flight.speedup:g}]",
     )
     parser.add_argument("--tlog", metavar="FILE", default=None, help="write a .tlog of both directions")
     parser.add_argument("--summary-json", metavar="FILE", default=None, help="write the flight summary as JSON")
@@ -223,6 +226,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
             action.help = "less log output: -q errors only"
 
 
+def _speedup_arg(text: str) -> float | str:
+    """--speedup's value: a number or the word auto (else argparse's one-line usage error, exit 2)."""
+    from gcs.core.clock import AUTO
+
+    if text == AUTO:
+        return AUTO
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number or auto") from None
+
+
 def _flag_keys() -> dict[str, str]:
     from gcs.app.config import FLAG_KEYS
 
@@ -242,7 +257,7 @@ class Prepared:
     rerun_mode: str
     zenoh_endpoint: str | None
     zenoh_vehicle: str
-    speedup: float
+    speedup: float | str  # a number, or gcs.core.clock.AUTO
     summary_json: str | None
     log_level: str  # [logging] level
     log_file: str | None
@@ -294,7 +309,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     for flag, value in (
         ("--altitude", args.altitude),
         ("--speed", args.speed),
-        ("--speedup", args.speedup),
+        ("--speedup", None if args.speedup == "auto" else args.speedup),
         ("--stream-rate", args.stream_rate),
         ("--heartbeat-timeout", args.heartbeat_timeout),
         ("--duration", args.duration),

@@ -3,10 +3,13 @@
 Owns: composing the parts — `LinkWatch` (which component is the vehicle, link-loss watch), `Telemetry` (HEARTBEAT
 and telemetry decoded into `gcs.core.types.VehicleState` on a `Topic`, reboots, stale samples), `Streams` (telemetry
 requests and the rate watch), `Commands` (COMMAND_LONG with ACKs, retries, IN_PROGRESS, `CommandError`),
-`FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks) and `StatusTexts` — routing every
-message from the link through them in one fixed order, the long-lived `run()` task, and the mode/arm/takeoff/land
-verbs with their per-autopilot quirks (mavlink-notes §2-§4). The parts' public state reads through properties
-here, under the names it always had.
+`FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks), `StatusTexts` and `VehicleClock` (the
+vehicle's clock rate from LOCAL_POSITION_NED's time_boot_ms) — routing every message from the link through them in
+one fixed order, what the vehicle's clock means (one warning when it does not run at our `--speedup`; the rate
+watch's expected rates scaled by it; on a `--speedup auto` loop, the loop's factor retuned to follow it; one
+warning when telemetry queues up against it), the long-lived `run()` task, and the mode/arm/takeoff/land verbs
+with their per-autopilot quirks (mavlink-notes §2-§4).
+The parts' public state reads through properties here, under the names it always had.
 Must not: stream setpoints (that is `gcs.flight.streamer`), decide flight policy (`gcs.flight.flight`), block,
 or read any clock but the loop's.
 """
@@ -15,12 +18,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.core import clock
 from gcs.core.clock import now
 from gcs.core.errors import FlightError
 from gcs.core.topic import Topic
@@ -36,6 +41,7 @@ from gcs.vehicle.modes import ModeRole, mode_for
 from gcs.vehicle.readiness import Readiness
 from gcs.vehicle.streams import Streams
 from gcs.vehicle.telemetry import Telemetry
+from gcs.vehicle.vclock import ClockReading, VehicleClock
 from gcs.vehicle.watch import LinkWatch
 
 __all__ = [
@@ -52,6 +58,49 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
+
+# the vehicle's clock (gcs.vehicle.vclock), in wall seconds on a scaled loop (session seconds on virtual time): how
+# often the fit is read, its window and minimum span, how far from our rate is a mismatch worth one warning
+# (measured over MISMATCH_SPAN_S), and on a --speedup auto loop how far off it must be, over how long a fit, before
+# the loop's factor follows it (the first lock as soon as the fit has its minimum span; later ones by at most
+# FOLLOW_STEP x per fit)
+CLOCK_CHECK_S = 0.5
+CLOCK_WINDOW_S = 10.0
+CLOCK_MIN_SPAN_S = 2.0
+MISMATCH_TOLERANCE = 0.1
+MISMATCH_SPAN_S = 9.0
+FOLLOW_TOLERANCE = 0.03
+FOLLOW_SPAN_S = 5.0
+FOLLOW_STEP = 1.5
+LAG_WARN_S = 0.25  # the newest telemetry this much later than the least-delayed (wall s), LAG_CHECKS checks in a row
+LAG_CHECKS = 3
+FOLLOW_LOCK_TIMEOUT_S = 10.0  # wait_ready on a --speedup auto loop waits this long for the first lock
+
+
+def _wall_scale(loop: Any) -> float:
+    """Session seconds per wall second (1 on virtual time: there, spans are session seconds)."""
+    speedup = clock.speedup_of(loop)
+    return speedup if math.isfinite(speedup) else 1.0
+
+
+def clock_mismatch_text(rate: float, span_s: float, speedup: float) -> str:
+    """The one warning for a vehicle whose clock runs at `rate` x ours, measured over `span_s` wall seconds,
+    when we run at `speedup` (inf: virtual time, `span_s` session seconds)."""
+    span = f"measured over {span_s:.0f} s"
+    if math.isinf(speedup):
+        return (
+            f"the vehicle's clock runs at {rate:.2f}x brainpilot's ({span}; brainpilot on virtual time): "
+            "telemetry rates and timeouts are off by that factor"
+        )
+    vehicle = rate * speedup
+    return (
+        f"the vehicle's clock runs at {vehicle:.1f}x real time ({span}), brainpilot at {speedup:.1f}x "
+        f"(--speedup {speedup:g}): use --speedup {_round_speedup(vehicle)} or --speedup auto"
+    )
+
+
+def _round_speedup(x: float) -> str:
+    return f"{round(x):d}" if x >= 2 else f"{x:.2g}"
 
 
 class VehicleSession:
@@ -71,6 +120,12 @@ class VehicleSession:
         self.streams = Streams(link, self.config, self.watch, self.commands)
         self.telemetry = Telemetry(self.watch, self.frame, self.streams, self.states, self.events)
         self.readiness = Readiness(self.config, self.watch, self.telemetry, self.texts)
+        self.vclock = VehicleClock()
+        self.clock_mismatch: str | None = None  # the warning, once given
+        self.clock_follows = 0  # times a --speedup auto loop changed its factor to the vehicle's clock
+        self._clock_checked_s: float | None = None
+        self.telemetry_lag: str | None = None  # the warning, once given
+        self._lagging_checks = 0
         self._handlers = {
             **self.telemetry.handlers,
             "STATUSTEXT": self.texts.on_statustext,
@@ -228,9 +283,81 @@ class VehicleSession:
         self.streams.arrived(msg_id, now_s)
         if self.watch.heard(msg_id, now_s):
             self.streams.request_again()  # the link came back: the vehicle may have rebooted
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self.vclock.add(msg.time_boot_ms, now_s)
+            checked = self._clock_checked_s
+            if checked is None or now_s - checked >= CLOCK_CHECK_S * _wall_scale(asyncio.get_running_loop()):
+                self._check_clock(now_s)
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
             handler(msg, now_s)
+
+    def _check_clock(self, now_s: float) -> None:
+        """Read the vehicle clock's fit: the rate watch's scale; follow it (a `--speedup auto` loop) or warn once
+        when it differs from ours by more than MISMATCH_TOLERANCE. Spans are wall seconds on a scaled loop (the
+        window holds CLOCK_WINDOW_S of wall time whatever the factor), session seconds on virtual time."""
+        self._clock_checked_s = now_s
+        loop = asyncio.get_running_loop()
+        scale = _wall_scale(loop)
+        self.vclock.window_s, self.vclock.min_span_s = CLOCK_WINDOW_S * scale, CLOCK_MIN_SPAN_S * scale
+        reading = self.vclock.reading()
+        # before the first fit the rate watch cannot tell a slow clock from a slow stream: it waits
+        self.streams.clock_rate = reading.rate if reading is not None else None
+        if reading is None:
+            return
+        self._check_lag(scale)
+        if clock.follows_vehicle(loop):
+            off = abs(reading.rate - 1.0) > FOLLOW_TOLERANCE
+            if off and (self.clock_follows == 0 or reading.span_s >= FOLLOW_SPAN_S * scale):
+                self._follow_clock(loop, reading)
+            return
+        if self.clock_mismatch is None and abs(reading.rate - 1.0) > MISMATCH_TOLERANCE:
+            long_enough = self.vclock.reading(min_span_s=MISMATCH_SPAN_S * scale)
+            if long_enough is not None:
+                self.clock_mismatch = clock_mismatch_text(
+                    long_enough.rate, long_enough.span_s / scale, clock.speedup_of(loop)
+                )
+                log.warning("%s", self.clock_mismatch)
+
+    def _check_lag(self, scale: float) -> None:
+        """One warning when telemetry keeps arriving late against the vehicle's own clock: not the clock's rate
+        but a queue on the way (on a busy machine, our own receiver falling behind a fast simulator)."""
+        delay = self.vclock.delay_s()
+        lag = delay / scale if delay is not None else 0.0
+        self._lagging_checks = self._lagging_checks + 1 if lag > LAG_WARN_S else 0
+        if self._lagging_checks >= LAG_CHECKS and self.telemetry_lag is None:
+            speedup = clock.speedup_of()
+            self.telemetry_lag = (
+                f"telemetry arrives {lag:.2f} s later than the vehicle's clock says it could (link loss "
+                f"{self.watch.loss():.0%}): a congested link, or brainpilot cannot keep up with the vehicle"
+                + (f" at {speedup:.1f}x on this machine (run the simulator slower)" if math.isfinite(speedup) else "")
+            )
+            log.warning("%s", self.telemetry_lag)
+
+    def _follow_clock(self, loop: Any, reading: ClockReading) -> None:
+        """`--speedup auto`: run our loop at the vehicle's pace (the fit starts again on the new scale). The first
+        lock jumps to the measured pace; later corrections move at most FOLLOW_STEP per fit."""
+        old = loop.speedup
+        step = reading.rate if self.clock_follows == 0 else min(max(reading.rate, 1 / FOLLOW_STEP), FOLLOW_STEP)
+        new = min(max(old * step, 0.05), 1000.0)
+        loop.set_speedup(new)
+        self.vclock.reset()
+        self.streams.clock_rate = None
+        self.clock_follows += 1
+        log.log(
+            logging.INFO if self.clock_follows == 1 else logging.DEBUG,
+            "--speedup auto: the vehicle's clock runs at %.2fx real time (measured over %.1f s): brainpilot "
+            "%.2fx -> %.2fx",
+            old * reading.rate,
+            reading.span_s / old,
+            old,
+            new,
+        )
+
+    @property
+    def clock_locked(self) -> bool:
+        """On a `--speedup auto` loop: the loop follows a measured vehicle clock (always True elsewhere)."""
+        return self.clock_follows > 0 or not clock.follows_vehicle()
 
     async def run(self) -> None:
         """Watch the link, (re)request telemetry and home. Cancel to stop."""
@@ -275,6 +402,13 @@ class VehicleSession:
         brings back the autopilot's own reason (PX4 and the mock only say why when asked to arm).
         """
         await self.readiness.wait(timeout_s, prearm_grace_s)
+        # --speedup auto: fly at the vehicle's pace from the start
+        if not self.clock_locked and not await self.wait_until(lambda: self.clock_locked, FOLLOW_LOCK_TIMEOUT_S):
+            log.warning(
+                "--speedup auto: no measure of the vehicle's clock after %g s; flying at %.2fx",
+                FOLLOW_LOCK_TIMEOUT_S,
+                clock.speedup_of(),
+            )
 
     # ---- verbs ------------------------------------------------------------------------------------------------
     def mode_name(self, role: ModeRole | str) -> str:

@@ -21,6 +21,7 @@ from gcs.app.cli import main
         (["--connect", "udpin:0.0.0.0:14540", "--tlog", "/nonexistent-dir/x.tlog"], "--tlog"),
         (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
         (["--connect", "udpin:0.0.0.0:14540", "--autopilot-fence", "maybe"], "--autopilot-fence 'maybe'"),
+        (["--connect", "udpin:0.0.0.0:14540", "--speedup", "0"], "--speedup"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(argv, fragment, capsys):
@@ -55,3 +56,40 @@ def test_autopilot_fence_is_on_for_fly_unless_told_off(tmp_path):
     cfg.write_text("[flight]\nautopilot_fence = false\n")
     assert flight_config("--config", str(cfg)).autopilot_fence is False
     assert flight_config("--config", str(cfg), "--autopilot-fence", "on").autopilot_fence is True  # flags win
+
+
+def _prepare(argv):
+    import argparse
+
+    from gcs.app.fly import configure, prepare
+
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    return prepare(parser.parse_args(["--connect", "udpin:0.0.0.0:14540", *argv]))
+
+
+def test_speedup_takes_a_number_or_auto_from_the_flag_or_the_config(tmp_path, capsys):
+    """`--speedup auto` (or `[flight] speedup = "auto"`) runs the flight on a loop that follows the vehicle's
+    clock; a number is the fixed factor it always was; anything else is one line, exit 2."""
+    from gcs.core import clock
+
+    assert _prepare(["--speedup", "auto"]).speedup == clock.AUTO
+    assert _prepare(["--speedup", "5"]).speedup == 5.0
+    assert _prepare([]).speedup == 1.0
+    config = tmp_path / "auto.toml"
+    config.write_text('[flight]\nspeedup = "auto"\n')
+    assert _prepare(["--config", str(config)]).speedup == clock.AUTO
+    assert _prepare(["--config", str(config), "--speedup", "3"]).speedup == 3.0  # the flag wins
+    loop = clock.make_loop(clock.AUTO)
+    try:
+        assert clock.follows_vehicle(loop) and clock.speedup_of(loop) == 1.0
+    finally:
+        loop.close()
+    config.write_text('[flight]\nspeedup = "fast"\n')
+    assert main(["fly", "--connect", "udpin:0.0.0.0:14540", "--config", str(config)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith('[flight] speedup = "fast": expected a number or "auto"') and "\n" not in err
+    with pytest.raises(SystemExit) as exc:
+        main(["fly", "--connect", "udpin:0.0.0.0:14540", "--speedup", "fast"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("'fast': expected a number or auto")
