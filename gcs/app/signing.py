@@ -22,7 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="signing_command", metavar="ACTION")
     sub.required = True
     k = sub.add_parser("keygen", help="write a new signing key to FILE (mode 0600)", description="new signing key")
-    k.add_argument("file", metavar="FILE")
+    k.add_argument("file", metavar="FILE", help="where to write the key (refuses to overwrite)")
     s = sub.add_parser("setup", help="send the key to the vehicle (SETUP_SIGNING) over a secure link")
     s.add_argument("--connect", required=True, metavar="URL", help="the vehicle's MAVLink URL (USB or a cable)")
     s.add_argument("--key", required=True, metavar="FILE", help="the key file (brainpilot signing keygen)")

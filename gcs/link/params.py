@@ -216,15 +216,23 @@ async def write_param(
     the vehicle's PARAM_VALUE echo arrives; returns that echo (the value the vehicle now has, which is not
     `value` when it refused or clamped the write), or None if no echo came in `tries` tries."""
     wire = encode_value(value, ptype, bytewise)
-    return await _exchange(
-        link,
-        target_system,
-        name,
-        lambda: link.mav.param_set_encode(target_system, target_component, name.encode("ascii"), wire, ptype),
-        bytewise=bytewise,
-        timeout_s=timeout_s,
-        tries=tries,
-    )
+    echo = None
+    # A PARAM_VALUE does not say whether it answers our PARAM_SET or an earlier read (a late reply to a
+    # re-sent PARAM_REQUEST_READ carries the old value): an echo with another value is asked again, so only a
+    # vehicle that keeps answering with it has refused or clamped the write.
+    for _ in range(max(1, tries)):
+        echo = await _exchange(
+            link,
+            target_system,
+            name,
+            lambda: link.mav.param_set_encode(target_system, target_component, name.encode("ascii"), wire, ptype),
+            bytewise=bytewise,
+            timeout_s=timeout_s,
+            tries=tries,
+        )
+        if echo is None or abs(echo.value - value) <= 1e-6 * max(1.0, abs(value)):
+            return echo
+    return echo
 
 
 async def _exchange(
