@@ -66,7 +66,10 @@ def check_keyexpr(text: str) -> str:
     try:
         zenoh.KeyExpr(text)
     except Exception as exc:  # noqa: BLE001 - zenoh.ZError, or whatever else the native bindings raise
-        raise ValueError(str(exc).split(" at /")[0]) from None
+        reason = str(exc).split(" at /")[0]
+        if text:  # zenoh quotes the expression raw: shown escaped, the reason on one line
+            reason = reason.replace(text, repr(text))
+        raise ValueError(" ".join(reason.split())) from None
     return text
 
 

@@ -133,9 +133,13 @@ class SafetyEnvelope:
         vel = sp.vel_ned_m_s
         acc = sp.acc_ned_m_s2
         if vel is not None and sp.frame == SetpointFrame.BODY_NED:
-            # rotate body (heading) velocity into NED once, here, so the limits are frame-free
-            cy, sy = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
-            vel = (cy * vel[0] - sy * vel[1], sy * vel[0] + cy * vel[1], vel[2])
+            if math.isfinite(state.yaw_rad):
+                # rotate body (heading) velocity into NED once, here, so the limits are frame-free
+                cy, sy = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
+                vel = (cy * vel[0] - sy * vel[1], sy * vel[0] + cy * vel[1], vel[2])
+            else:  # no heading to rotate by: stop rather than guess
+                note("heading_nonfinite")
+                vel = (0.0, 0.0, 0.0)
         if pos is not None:
             pos = self._clamp_position(self._clamp_lead(pos, state.pos_ned_m, note), note)
         if vel is not None:
@@ -144,6 +148,9 @@ class SafetyEnvelope:
                 acc = None  # feed-forward acceleration would fight the brake
         if acc is not None and not all(math.isfinite(a) for a in acc):
             acc = None
+        if vel is not None and not all(math.isfinite(v) for v in vel):
+            note("velocity_nonfinite")  # overflow in the limits (a vehicle reported at ~1e38 m): stop instead
+            vel = (0.0, 0.0, 0.0)
         yaw = sp.yaw_rad
         if yaw is not None and not math.isfinite(yaw):
             note("yaw_nonfinite")
@@ -154,6 +161,9 @@ class SafetyEnvelope:
             rate = 0.0
         if yaw is None and rate is None:
             yaw = state.yaw_rad  # always an explicit yaw: never leave the autopilot to auto-yaw
+        if yaw is not None and not math.isfinite(yaw):  # the vehicle's own heading is unknown: keep it turning at 0
+            yaw = None
+            rate = 0.0 if rate is None else rate
         return dataclasses.replace(
             sp,
             pos_ned_m=pos,

@@ -172,6 +172,11 @@ class VehicleSession:
         return self.telemetry.stale_samples
 
     @property
+    def rejected_samples(self) -> int:
+        """Samples with NaN/inf or implausible values (corrupt or hostile frames): dropped."""
+        return self.telemetry.rejected_samples
+
+    @property
     def statustexts(self) -> deque[tuple[float, int, str]]:
         return self.texts.recent
 

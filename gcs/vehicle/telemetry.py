@@ -30,6 +30,12 @@ from gcs.vehicle.watch import LinkWatch
 log = logging.getLogger(__name__)
 
 REBOOT_BACKSTEP_MS = 5000  # time_boot_ms stepping back further than this means the autopilot restarted
+# Plausibility bounds of a sample: beyond them (or NaN/inf) it is a corrupt or hostile frame, dropped and counted
+# (`rejected_samples`), so nothing downstream (controllers, the safety envelope, the summary) ever sees it.
+MAX_LOCAL_POSITION_M = 1e6  # 1000 km from the local origin
+MAX_SPEED_M_S = 1e3
+MAX_ANGLE_RAD = 4 * math.pi  # attitudes are reported in -pi..pi; a little slack for wrap-around
+MAX_ANGULAR_RATE_RAD_S = 1e3
 
 Handler = Callable[[Any, float], None]
 
@@ -66,6 +72,7 @@ class Telemetry:
         self.position_fresh = asyncio.Event()  # set on every new LOCAL_POSITION_NED; readers clear it
         self.reboots = 0
         self.stale_samples = 0  # older than the newest (reordered/duplicated): dropped
+        self.rejected_samples = 0  # non-finite or implausible values (corrupt/hostile frames): dropped
         self._fields: dict[str, Any] = {}
         self._last_boot_ms: dict[int, int] = {}  # msg id -> newest time_boot_ms accepted
         self._heartbeat_waiters: list[asyncio.Future] = []
@@ -193,7 +200,20 @@ class Telemetry:
         )
         self._watch.wake()
 
+    def _plausible(self, msg: Any, *bounded: tuple[float, tuple[float, ...]]) -> bool:
+        """False (counted, logged once) when a value is NaN/inf or beyond its bound: (bound, values) pairs."""
+        if all(all(math.isfinite(v) and abs(v) <= bound for v in values) for bound, values in bounded):
+            return True
+        self.rejected_samples += 1
+        if self.rejected_samples == 1:
+            log.warning("implausible %s dropped (%s); further ones are counted, not logged", msg.get_type(), msg)
+        return False
+
     def _on_local_position_ned(self, msg: Any, now_s: float) -> None:
+        if not self._plausible(
+            msg, (MAX_LOCAL_POSITION_M, (msg.x, msg.y, msg.z)), (MAX_SPEED_M_S, (msg.vx, msg.vy, msg.vz))
+        ):
+            return
         if not self._fresh_sample(msg, now_s):
             return
         self._fields.update(
@@ -206,6 +226,10 @@ class Telemetry:
         self.publish(now_s)
 
     def _on_attitude(self, msg: Any, now_s: float) -> None:
+        if not self._plausible(
+            msg, (MAX_ANGLE_RAD, (msg.roll, msg.pitch, msg.yaw)), (MAX_ANGULAR_RATE_RAD_S, (msg.yawspeed,))
+        ):
+            return
         if not self._fresh_sample(msg, now_s):
             return
         self._fields.update(roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw, yaw_rate_rad_s=msg.yawspeed)
@@ -222,7 +246,10 @@ class Telemetry:
         self._fields.update(gps_fix=msg.fix_type, satellites=msg.satellites_visible)
 
     def _on_home_position(self, msg: Any, now_s: float) -> None:
-        self._fields["home_lat_lon_alt"] = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        lat, lon = msg.latitude / 1e7, msg.longitude / 1e7
+        if not self._plausible(msg, (MAX_LOCAL_POSITION_M, (msg.x, msg.y, msg.z)), (90.0, (lat,)), (180.0, (lon,))):
+            return
+        self._fields["home_lat_lon_alt"] = (lat, lon, msg.altitude / 1000.0)
         self.home_local_ned_m = (msg.x, msg.y, msg.z)
 
     def _on_extended_sys_state(self, msg: Any, now_s: float) -> None:

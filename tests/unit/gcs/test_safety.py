@@ -118,3 +118,31 @@ def test_a_far_position_setpoint_is_pulled_to_within_one_second_of_flight():
     near = env.apply(Setpoint(t_s=0.0, pos_ned_m=(3.0, -2.0, -5.5), yaw_rad=0.0), _state(0.0, 0.0, 5.0))
     assert near.pos_ned_m == pytest.approx((3.0, -2.0, -5.5))  # normal tracking: untouched
     assert env.clamps["position_lead"] == 3
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_unknown_vehicle_heading_still_gives_a_sendable_finite_setpoint(body):
+    """A vehicle state with a NaN/inf heading (hostile telemetry): the hold and a body-frame velocity still come
+    out finite and sendable (a yaw rate of 0 instead of a yaw), never a crash or a NaN on the wire."""
+    from gcs.link import codec
+
+    env = SafetyEnvelope()
+    for yaw in (math.nan, math.inf):
+        state = _state(0.0, 0.0, 10.0, yaw=yaw)
+        sp = Setpoint(
+            t_s=0.0, vel_ned_m_s=(1.0, 0.0, 0.0), frame=SetpointFrame.BODY_NED if body else SetpointFrame.LOCAL_NED
+        )
+        for out in (env.apply(sp, state), env.hold_setpoint(0.0, state)):
+            fields = codec.setpoint_fields(out, codec.Autopilot.PX4, 0, 1, 1)
+            assert all(math.isfinite(v) for v in fields.values())
+            assert out.yaw_rad is None and out.yaw_rate_rad_s == 0.0
+    if body:
+        assert env.clamps["heading_nonfinite"] == 2
+
+
+def test_a_vehicle_reported_at_1e38_m_gets_a_finite_velocity():
+    """Overflow inside the brake (hypot of ~1e38 components is inf): the velocity becomes a stop, not NaN."""
+    env = SafetyEnvelope()
+    state = VehicleState(t_s=0.0, pos_ned_m=(3.4e38, 3.4e38, -10.0))
+    out = env.apply(Setpoint(t_s=0.0, vel_ned_m_s=(3.4e38, -3.4e38, 0.0), yaw_rad=0.0), state)
+    assert out.vel_ned_m_s is not None and all(math.isfinite(v) for v in out.vel_ned_m_s)

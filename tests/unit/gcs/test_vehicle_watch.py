@@ -96,3 +96,29 @@ def test_silence_for_the_timeout_is_a_loss_and_the_next_message_regains_the_link
     assert seen == (True, False) and forgotten == (True, False)
     assert [e.kind for e in events] == ["link_lost", "link_regained"]
     assert events[0].text == "no data from the vehicle for 1.5 s"
+
+
+def test_hostile_telemetry_samples_are_dropped_and_counted():
+    """NaN/inf or absurd LOCAL_POSITION_NED, ATTITUDE and HOME_POSITION never reach the state (fuzzing found a NaN
+    position published as is); plausible ones still do."""
+    from gcs.vehicle.session import VehicleSession
+
+    async def main():
+        session = VehicleSession(idle_link())
+        on = session._on_message
+        on(_frame(1, 1, _heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)))
+        nan, inf = float("nan"), float("inf")
+        on(_frame(1, 1, mavlink.MAVLink_local_position_ned_message(10, nan, 0.0, 0.0, 0.0, 0.0, 0.0)))
+        on(_frame(1, 1, mavlink.MAVLink_local_position_ned_message(20, 1e30, 0.0, 0.0, 0.0, 0.0, 0.0)))
+        on(_frame(1, 1, mavlink.MAVLink_attitude_message(30, 0.0, 0.0, inf, 0.0, 0.0, 0.0)))
+        on(_frame(1, 1, mavlink.MAVLink_home_position_message(0, 0, 0, nan, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0)))
+        hostile = (session.state, session.rejected_samples, session.telemetry.home_known)
+        on(_frame(1, 1, mavlink.MAVLink_local_position_ned_message(40, 1.0, 2.0, -3.0, 0.5, 0.0, 0.0)))
+        on(_frame(1, 1, mavlink.MAVLink_attitude_message(50, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)))
+        session.close()
+        return hostile, session.state
+
+    (state, rejected, home_known), good = clock.run(main(), speedup=float("inf"))
+    assert rejected == 4 and not home_known
+    assert state.pos_ned_m == (0.0, 0.0, 0.0) and state.yaw_rad == 0.0
+    assert good.pos_ned_m == (1.0, 2.0, -3.0) and good.yaw_rad == 1.0
