@@ -1,10 +1,14 @@
 # brainpilot: `make demo` and `make test` work on a fresh clone (they create .venv themselves).
+# `make fuzz` runs every fuzz target for FUZZ_CASES cases (atheris if installed, else hypothesis); not part of `make test`.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint demo bench venv clean
+.PHONY: test lint demo bench fuzz venv clean
+
+FUZZ_CASES ?= 100000
+FUZZ_ARGS ?=
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -28,6 +32,9 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz --cases $(FUZZ_CASES) $(FUZZ_ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info

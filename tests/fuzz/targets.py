@@ -418,6 +418,78 @@ def _check_in_envelope(sp: Any, cfg: Any, landing: bool) -> None:
         assert -cfg.max_speed_up_m_s - 1e-6 <= vd <= cfg.max_speed_down_m_s + 1e-6, sp
 
 
+def bounded_float(d: Draw, bound: float) -> float:
+    """A hostile float that the GCS's telemetry would let through (finite, |x| <= bound)."""
+    x = d.hostile_float()
+    return min(max(x, -bound), bound) if math.isfinite(x) else 0.0
+
+
+@functools.cache
+def _law(mode: str) -> Any:
+    from controllers.shared import ControlLaw
+
+    return ControlLaw(mode)
+
+
+def control_law(data: bytes) -> None:
+    """`controllers.shared.ControlLaw.step` in every control mode on what telemetry can let through (finite
+    positions up to 1e6 m, velocities up to 1e3 m/s, any heading within 4 pi; `gcs.vehicle.telemetry` drops the
+    rest), hostile references, BCI commands and dt, for a few steps: every output is finite, the law's state
+    stays finite, and the safety envelope turns it into a sendable setpoint inside its limits."""
+    from controllers.shared import MODES
+    from controllers.trajectory import Reference
+    from gcs.core.types import BciCommand, Intent, Setpoint, VehicleState
+    from gcs.flight.safety import SafetyEnvelope
+    from gcs.link import codec
+    from gcs.vehicle.telemetry import MAX_ANGLE_RAD, MAX_LOCAL_POSITION_M, MAX_SPEED_M_S
+
+    d = Draw(data)
+    law = _law(d.choice(MODES))  # `step` is pure: one law per mode serves every case
+    env = SafetyEnvelope()
+    st = law.initial_state(bounded_float(d, MAX_ANGLE_RAD))
+    for step in range(1 + d.below(3)):
+        pos = tuple(bounded_float(d, MAX_LOCAL_POSITION_M) for _ in range(3))
+        vel = tuple(bounded_float(d, MAX_SPEED_M_S) for _ in range(3))
+        yaw = bounded_float(d, MAX_ANGLE_RAD)
+        ref = Reference(
+            t_s=st.t_s,
+            pos_ned_m=tuple(bounded_float(d, 1e4) for _ in range(3)),  # type: ignore[arg-type]
+            vel_ned_m_s=tuple(bounded_float(d, 20.0) for _ in range(3)),  # type: ignore[arg-type]
+            acc_ned_m_s2=(0.0, 0.0, 0.0),
+            yaw_rad=bounded_float(d, MAX_ANGLE_RAD),
+            s_m=abs(bounded_float(d, 1e4)),
+            lap=0,
+            done=d.flag(8),
+        )
+        bci = None
+        if d.flag():
+            conf = d.u8() / 255.0
+            bci = BciCommand(t_s=st.t_s, intent=d.choice(tuple(Intent)), confidence=conf, source="fuzz")
+        dt = d.choice((1e-3, 0.02, 0.05, 0.5, 5.0))
+        st, out = law.step(st, ref, pos, vel, yaw, bci, dt, fence_margin_m=d.choice((None, 0.0, -5.0, 100.0)))  # type: ignore[arg-type]
+        for name in ("pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2"):
+            vec = getattr(out, name)
+            assert vec is None or _finite(*vec), f"step {step}: {name} = {vec}"
+        for name in ("yaw_rad", "yaw_rate_rad_s"):
+            val = getattr(out, name)
+            assert val is None or _finite(val), f"step {step}: {name} = {val}"
+        assert _finite(*st.applied_vel_ned_m_s, st.t_s), st
+        state = VehicleState(t_s=st.t_s, pos_ned_m=pos, vel_ned_m_s=vel, yaw_rad=yaw)  # type: ignore[arg-type]
+        sp = Setpoint(
+            t_s=st.t_s,
+            pos_ned_m=out.pos_ned_m,
+            vel_ned_m_s=out.vel_ned_m_s,
+            acc_ned_m_s2=out.acc_ned_m_s2,
+            yaw_rad=out.yaw_rad,
+            yaw_rate_rad_s=out.yaw_rate_rad_s,
+        )
+        safe = env.apply(sp, state)
+        if safe.pos_ned_m is None and safe.vel_ned_m_s is None and safe.acc_ned_m_s2 is None:
+            safe = env.hold_setpoint(st.t_s, state)
+        codec.setpoint_fields(safe, codec.Autopilot.ARDUPILOT, 0, 1, 1)
+        _check_in_envelope(safe, env.config, env.landing)
+
+
 # ---- the mock's MAVLink intake --------------------------------------------------------------------------------
 
 MOCK_MESSAGES = _classes(
@@ -488,6 +560,40 @@ class MockRig:
         self.names = [spec.name for spec in self.params._specs]
         self.seq = 0
         self.steps = 0
+        self.flying = False
+
+    def _send(self, msg: Any) -> None:
+        self.seq += 1
+        self.transport._received(pack(msg, 245, 190, self.seq), None)
+
+    def _run_for(self, seconds: float, stream: Any = None) -> None:
+        for i in range(int(seconds * 250)):
+            if i % 12 == 0:
+                self._send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+                if stream is not None:
+                    self._send(stream)
+            self.autopilot.tick(self.sim.t_s)
+            self.sim.step(1)
+            self.endpoint.service(self.sim.t_s)
+
+    def take_off(self) -> None:
+        """Arm and climb with valid commands, then hand over to the fuzzer with the vehicle in the mode that obeys
+        setpoints (PX4 OFFBOARD, ArduCopter GUIDED): hostile setpoints then reach the controller."""
+        cmd = lambda c, *p: M.MAVLink_command_long_message(1, 1, c, 0, *p, *([0.0] * (7 - len(p))))  # noqa: E731
+        hold = M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b1001_1111_1000, 0.0, 0.0, -10.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+        )
+        self._run_for(1.0)
+        if self.personality == "ardupilot":
+            self._send(cmd(M.MAV_CMD_DO_SET_MODE, 1.0, 4.0))
+        self._send(cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
+        self._run_for(0.2)
+        self._send(cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10.0 if self.personality == "ardupilot" else math.nan))
+        self._run_for(12.0, stream=hold)
+        if self.personality == "px4":
+            self._send(cmd(M.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0))
+            self._run_for(1.0, stream=hold)
+        self.flying = self.autopilot.armed and -self.sim.state_tuple[2] > 2.0
 
     def close(self) -> None:
         logging.getLogger("sitl_mock.endpoint.core").removeHandler(self.errors)
@@ -525,20 +631,25 @@ class MockRig:
             assert _finite(self.params.get(name)), f"parameter {name} = {self.params.get(name)}"
 
 
-_mock_rigs: dict[str, MockRig] = {}
+_mock_rigs: dict[int, MockRig] = {}
 MOCK_RESET_STEPS = 250 * 120  # a fresh vehicle every 2 simulated minutes (crashed or flown away: start over)
 
 
 def mock_mavlink(data: bytes) -> None:
     """The mock's MAVLink intake (`MavlinkEndpoint.receive`): hostile COMMAND_LONG/INT, SET_POSITION_TARGET_*,
     SET_MODE, PARAM_SET, MISSION_*, stream requests, random bytes; no handler fails (the endpoint catches and logs
-    a failing handler: that counts as a crash here), the vehicle's state and every parameter stay finite."""
-    personality = "px4" if not data or data[0] % 2 == 0 else "ardupilot"
-    rig = _mock_rigs.get(personality)
+    a failing handler: that counts as a crash here), the vehicle's state and every parameter stay finite. The first
+    byte picks PX4 or ArduPilot, on the ground or flying (taken off with valid commands, in OFFBOARD / GUIDED)."""
+    key = (data[0] if data else 0) % 4
+    personality, flying = ("px4", "ardupilot")[key % 2], key >= 2
+    rig = _mock_rigs.get(key)
     if rig is None or rig.steps > MOCK_RESET_STEPS:
         if rig is not None:
             rig.close()
-        rig = _mock_rigs[personality] = MockRig(personality)
+        rig = _mock_rigs[key] = MockRig(personality)
+        if flying:
+            rig.take_off()
+            assert rig.flying, f"{personality}: the valid take-off did not work"
     rig.case(data[1:])
 
 
@@ -691,6 +802,7 @@ TARGETS: dict[str, Target] = {
     for t in (
         Target("gcs_mavlink", gcs_mavlink, 1024),
         Target("envelope", envelope, 256),
+        Target("control_law", control_law, 512),
         Target("mock_mavlink", mock_mavlink, 1024),
         Target("replay", replay),
         Target("config_toml", config_toml),

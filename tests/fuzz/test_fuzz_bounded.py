@@ -13,17 +13,18 @@ from hypothesis import strategies as st
 
 from tests.fuzz import targets
 
-# cases per target: a few hundred to a few thousand, ~30 s in all on a loaded 2-core machine
+# cases per target: a few hundred to a thousand; ~16 s of CPU in all (under a minute on the loaded 2-core machine)
 BOUNDED_CASES = {
-    "gcs_mavlink": 1200,
-    "envelope": 2000,
-    "mock_mavlink": 600,
-    "replay": 1500,
-    "config_toml": 1000,
-    "bci_spec": 600,
-    "connect_url": 1500,
-    "zenoh_payload": 1500,
-    "lsl_sample": 1500,
+    "gcs_mavlink": 800,
+    "envelope": 1000,
+    "control_law": 400,
+    "mock_mavlink": 400,
+    "replay": 800,
+    "config_toml": 600,
+    "bci_spec": 400,
+    "connect_url": 800,
+    "zenoh_payload": 800,
+    "lsl_sample": 800,
 }
 NEEDS = {"bci_spec": ("zenoh",), "lsl_sample": ("lsl",)}
 
