@@ -30,6 +30,7 @@ from pathlib import Path
 from tests.fuzz import targets
 
 ROOT = Path(__file__).resolve().parents[2]
+HANG_S = 10
 
 
 def _save_crash(name: str, data: bytes) -> Path:
@@ -58,6 +59,8 @@ def run_atheris(name: str, cases: int, seconds: float | None) -> tuple[int, floa
             f"-max_len={target.max_len}",
             f"-artifact_prefix={artifacts}/",
             "-print_final_stats=1",
+            f"-timeout={HANG_S}",  # one input running longer than this is a hang: reported as a crash
+            "-rss_limit_mb=2048",
             "-seed=1",
             str(corpus),
         ]

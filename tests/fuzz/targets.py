@@ -139,7 +139,7 @@ def _lengths(cls: Any) -> list[int]:
     return [by_wire[n] for n in cls.fieldnames]
 
 
-def pack(msg: Any, sysid: int, compid: int, seq: int, signed_dialect: Any = None) -> bytes:
+def pack(msg: Any, sysid: int, compid: int, seq: int) -> bytes:
     """A frame with a valid CRC for `msg` from (sysid, compid)."""
     mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.seq = seq % 256
