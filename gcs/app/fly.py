@@ -264,7 +264,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     from gcs.link.transport import parse_url
 
     if args.connect is None and parse_url(cfg.connection.url).kind == "tcpin":
-        raise UserError(f"[connection] url = {cfg.connection.url}: the GCS connects to the vehicle; use tcp:")
+        raise UserError(f"[connection] url = {cfg.connection.url!r}: the GCS connects to the vehicle; use tcp:")
     budget = cfg.streamer.link_budget_b_s
     if budget is not None and budget / SPTLN_FRAME_BYTES < MIN_RATE_HZ:
         raise UserError(

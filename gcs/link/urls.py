@@ -44,9 +44,9 @@ def vehicle_url(url: str) -> Endpoint:
     except UserError:
         raise
     except ValueError as exc:
-        raise UserError(f"--connect {url}: {exc}") from None
+        raise UserError(f"--connect {url!r}: {exc}") from None
     if endpoint.kind == "tcpin":
-        raise UserError(f"--connect {url}: the GCS connects to the vehicle; use tcp:HOST:PORT")
+        raise UserError(f"--connect {url!r}: the GCS connects to the vehicle; use tcp:HOST:PORT")
     return endpoint
 
 
