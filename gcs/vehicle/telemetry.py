@@ -4,7 +4,8 @@ so slow readers never stall the link).
 Owns: decoding HEARTBEAT (mode, armed, announced on change), LOCAL_POSITION_NED, ATTITUDE, SYS_STATUS,
 GPS_RAW_INT, HOME_POSITION, EXTENDED_SYS_STATE and the estimator status (EKF_STATUS_REPORT on ArduPilot,
 ESTIMATOR_STATUS on PX4); the extra telemetry not in VehicleState (sensor bits, estimator flags, home in local
-NED); dropping samples older than the newest (readers never see time go backwards) and reboot detection
+NED); dropping samples with NaN/inf or implausible values (`rejected_samples`: corrupt or hostile frames never
+reach the state) and samples older than the newest (readers never see time go backwards), and reboot detection
 (time_boot_ms stepping back > REBOOT_BACKSTEP_MS: what was known is cleared, telemetry re-requested, announced);
 heartbeat waiters; building the state (positions in the flight frame, link age and loss as of now).
 Must not: send anything, block, or read any clock but the loop's.
