@@ -241,7 +241,8 @@ class Flight:
             climb = [s.mode_name("takeoff"), s.mode_name("offboard")]
             self.supervisor.watch(*climb, *([s.mode_name("hold")] if ap == Autopilot.PX4 else []))
             # a takeover, kill or abort during the climb ends the wait at once (Abort.wake / request)
-            await abort.until(s.takeoff(cfg.altitude_m))
+            async with abort.interrupting():  # in this task: no extra task, the climb's timing is unchanged
+                await s.takeoff(cfg.altitude_m)
             self.supervisor.raise_if_taken_over()
             self._set_phase(FlightPhase.OFFBOARD)
             self.streamer.enable()

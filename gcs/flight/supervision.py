@@ -22,7 +22,7 @@ import enum
 import logging
 import math
 import signal
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -125,6 +125,33 @@ class Abort:
                 await task
             raise FlightError(self.reason or "aborted")
         return task.result()
+
+    @contextlib.asynccontextmanager
+    async def interrupting(self) -> AsyncIterator[None]:
+        """Run the body in the calling task (no extra task: the flight's timing is what it was without it),
+        and turn an abort requested meanwhile into FlightError (with the reason): the body is cancelled."""
+        task = asyncio.current_task()
+        assert task is not None
+        fired = False
+
+        def fire(_: Any) -> None:
+            nonlocal fired
+            if not waiter.cancelled():
+                fired = True
+                task.cancel()
+
+        waiter = asyncio.ensure_future(self._event.wait())
+        waiter.add_done_callback(fire)
+        try:
+            yield
+        except asyncio.CancelledError:
+            if not fired:
+                raise
+            task.uncancel()
+            raise FlightError(self.reason or "aborted") from None
+        finally:
+            waiter.remove_done_callback(fire)
+            waiter.cancel()
 
     def install_signal_handlers(self) -> Callable[[], None]:
         """SIGINT/SIGTERM -> request (a second signal cancels the current task hard). Returns an uninstaller."""
