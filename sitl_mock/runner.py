@@ -2,9 +2,9 @@
 
 Owns: composing `Simulator`, `ParamTable`, `MockAutopilot` and `MavlinkEndpoint` on a set of transports, the
 pacing loop (real time, `ScaledTimeLoop` speedup, or `VirtualTimeLoop` lock-step), fault injection handles
-(`set_link_outage`, `outage`, `fail_motor`, `set_wind`, `command_faults`), the simulated RC transmitter (`rc`,
-`rc_script`) and
-`SimProcess`, a helper that runs `python -m sitl_mock` as a subprocess and always ends it. Must not: implement
+(`set_link_outage`, `outage`, `set_link_faults`, `fail_motor`, `set_wind`, `command_faults`), the simulated RC
+transmitter (`rc`, `rc_script`) and `SimProcess`, a helper that runs `python -m sitl_mock` as a subprocess and
+always ends it. Must not: implement
 physics, mode logic or the MAVLink protocol itself, or read a clock other than the running loop's.
 
 Pacing: the runner wakes every `wake_wall_s` of WALL time (a few ms; in loop time that is
@@ -196,6 +196,21 @@ class MockVehicle:
         if self._outage_handle is not None:
             self._outage_handle.cancel()
         self._outage_handle = asyncio.get_running_loop().call_later(duration_s, self.set_link_outage, False)
+
+    def set_link_faults(self, faults: LinkFaults) -> None:
+        """Replace the link faults (loss, latency, jitter, reordering, duplicates, loss bursts) on every
+        transport from now on; frames already in flight keep the delay they were given."""
+        self.faults = faults
+        for t in self.transports:
+            t.faults = faults
+
+    def link_fault_counts(self) -> dict[str, int]:
+        """What the link faults did so far, summed over the transports (`VehicleTransport.fault_counts`)."""
+        out: dict[str, int] = {}
+        for t in self.transports:
+            for key, n in t.fault_counts.items():
+                out[key] = out.get(key, 0) + n
+        return out
 
     def fail_motor(self, index: int, efficiency: float = 0.0) -> None:
         assert self.sim is not None, "start() first"

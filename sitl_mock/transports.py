@@ -2,7 +2,8 @@
 
 Owns: opening `udpout:H:P`, `udpin:H:P`, `tcpin:H:P`, serial `DEVICE,BAUD` and the in-memory loopback end as
 non-blocking asyncio transports, plus the link faults every one of them can inject (per-direction loss,
-latency, outages). Must not: parse or build MAVLink (the endpoint does), block the loop, or read a clock other
+latency, outages, and for the chaos soak jitter, reordered and duplicated frames and loss bursts, each counted
+in `fault_counts`). Must not: parse or build MAVLink (the endpoint does), block the loop, or read a clock other
 than the running loop's.
 
 Every transport delivers `(data, source)` to one receiver callback. `source` identifies the byte stream the data
@@ -20,6 +21,7 @@ import asyncio
 import ipaddress
 import os
 import socket
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, cast
@@ -37,12 +39,23 @@ _BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 100
 
 @dataclass(frozen=True, slots=True)
 class LinkFaults:
-    """Faults applied by a transport. Probabilities are per send()/receive chunk; latency in loop seconds."""
+    """Faults applied by a transport. Probabilities are per send()/receive chunk; latency in loop seconds.
+
+    Both directions alike: `jitter_s` adds a uniform 0..jitter_s delay per frame (frames closer together than
+    that overtake each other); `reorder` holds a frame back by `reorder_delay_s` so the ones after it arrive
+    first; `duplicate` delivers a frame twice; `burst` starts a run of `burst_frames` lost frames (a fade),
+    on top of the independent `loss_*`. All zero: no random draw is made for them (seeded runs unchanged)."""
 
     loss_tx: float = 0.0
     loss_rx: float = 0.0
     latency_tx_s: float = 0.0
     latency_rx_s: float = 0.0
+    jitter_s: float = 0.0
+    reorder: float = 0.0
+    reorder_delay_s: float = 0.05
+    duplicate: float = 0.0
+    burst: float = 0.0
+    burst_frames: int = 20
 
 
 class TransportSpec(Endpoint):
@@ -103,6 +116,9 @@ class VehicleTransport:
         self.faults = faults
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.outage = False
+        #: faults that happened: lost, burst_lost, reordered, duplicated (frames), per direction ("tx."/"rx.")
+        self.fault_counts: Counter[str] = Counter()
+        self._burst_left = {"tx": 0, "rx": 0}
         self._receiver: Receiver | None = None
         self.bytes_sent = 0
         self.bytes_received = 0
@@ -132,11 +148,35 @@ class VehicleTransport:
             return
         f = self.faults
         if f.loss_tx and self.rng.random() < f.loss_tx:
+            self.fault_counts["tx.lost"] += 1
             return
-        if f.latency_tx_s > 0:
-            asyncio.get_running_loop().call_later(f.latency_tx_s, self._send_if_open, bytes(data))
+        self._pass("tx", f.latency_tx_s, self._send_if_open, data)
+
+    def _pass(self, way: str, latency_s: float, deliver: Callable[..., None], data: bytes, *args: object) -> None:
+        """Deliver `data` (now or after `latency_s`), through the soak's faults when any is set."""
+        f = self.faults
+        if f.burst or f.jitter_s or f.reorder or f.duplicate:
+            if self._burst_left[way] > 0 or (f.burst and self.rng.random() < f.burst):
+                self._burst_left[way] = (self._burst_left[way] or max(1, f.burst_frames)) - 1
+                self.fault_counts[f"{way}.burst_lost"] += 1
+                return
+            copies = 1
+            if f.duplicate and self.rng.random() < f.duplicate:
+                copies = 2
+                self.fault_counts[f"{way}.duplicated"] += 1
+            for _ in range(copies):
+                delay = latency_s
+                if f.jitter_s:
+                    delay += float(self.rng.uniform(0.0, f.jitter_s))
+                if f.reorder and self.rng.random() < f.reorder:
+                    delay += f.reorder_delay_s
+                    self.fault_counts[f"{way}.reordered"] += 1
+                asyncio.get_running_loop().call_later(delay, deliver, bytes(data), *args)
+            return
+        if latency_s > 0:
+            asyncio.get_running_loop().call_later(latency_s, deliver, bytes(data), *args)
         else:
-            self._send_if_open(data)
+            deliver(data, *args)
 
     def _send_if_open(self, data: bytes) -> None:
         if not self.closed and not self.outage:
@@ -151,11 +191,9 @@ class VehicleTransport:
             return
         f = self.faults
         if f.loss_rx and self.rng.random() < f.loss_rx:
+            self.fault_counts["rx.lost"] += 1
             return
-        if f.latency_rx_s > 0:
-            asyncio.get_running_loop().call_later(f.latency_rx_s, self._deliver, bytes(data), source)
-        else:
-            self._deliver(data, source)
+        self._pass("rx", f.latency_rx_s, self._deliver, data, source)
 
     def _deliver(self, data: bytes, source: object) -> None:
         if self.closed or self.outage or self._receiver is None:
