@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint demo bench venv clean
+.PHONY: test lint demo bench soak venv clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -28,6 +28,12 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+# the chaos soak (not part of `make test`; its short version is tests/integration/test_soak_short.py)
+SOAK_SEEDS ?= 20
+SOAK_MINUTES ?= 30
+soak: $(STAMP)
+	nice $(BIN)/python -m tests.soak --seeds $(SOAK_SEEDS) --minutes $(SOAK_MINUTES) --out soak_out
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info
