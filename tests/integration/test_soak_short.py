@@ -28,6 +28,7 @@ def test_a_seed_draws_the_same_schedule_and_every_fault_type():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(240)  # ~30 s each on an idle 2-core machine; twice that when it is shared
 @pytest.mark.parametrize("seed", [0, 1])
 def test_soak_short_has_no_violation_and_every_fault_occurs(seed):
     rec = run_seed(seed, MINUTES, runner=run_debug)
@@ -39,3 +40,14 @@ def test_soak_short_has_no_violation_and_every_fault_occurs(seed):
     assert rec["flights"]["long"]["exit_reason"] == "completed"
     assert rec["flights"]["reboot"]["exit_reason"].startswith("the autopilot rebooted")
     assert rec["flights"]["takeover"]["exit_reason"].startswith("pilot took over")
+
+
+@pytest.mark.timeout(240)
+def test_the_soak_catches_a_gcs_that_keeps_streaming_after_a_takeover(monkeypatch):
+    """The invariants bite: with the stream's off switch broken, the takeover flight is a violation."""
+    from gcs.flight.streamer import SetpointStreamer
+
+    monkeypatch.setattr(SetpointStreamer, "disable", lambda self: None)
+    rec = run_seed(3, MINUTES, legs=("takeover",))
+    assert rec["violations"]["ending"] >= 1
+    assert any("commanded after it" in e for e in rec["examples"]), rec["examples"]

@@ -555,9 +555,18 @@ def _judge(
     }
 
 
-def run_seed(seed: int, minutes: float, runner: Callable[[Callable[[], Any]], Any] | None = None) -> dict[str, Any]:
-    """One seed: its schedule's three flights, each on a fresh VirtualTimeLoop (`runner(coro_fn)`, default
-    `gcs.core.clock.run`; the suite passes tests.support.harness.run_debug); returns the seed's record."""
+LEGS = ("long", "reboot", "takeover")
+
+
+def run_seed(
+    seed: int,
+    minutes: float,
+    runner: Callable[[Callable[[], Any]], Any] | None = None,
+    legs: tuple[str, ...] = LEGS,
+) -> dict[str, Any]:
+    """One seed: its schedule's three flights (`legs`: some of them), each on a fresh VirtualTimeLoop
+    (`runner(coro_fn)`, default `gcs.core.clock.run`; the suite passes tests.support.harness.run_debug);
+    returns the seed's record."""
     from gcs.core import clock
 
     def run_plain(coro_fn: Callable[[], Any]) -> Any:
@@ -567,18 +576,18 @@ def run_seed(seed: int, minutes: float, runner: Callable[[Callable[[], Any]], An
 
     sched = draw_schedule(seed, minutes)
     mon = Monitor()
-    legs = [Leg("long", sched, minutes), Leg("reboot", sched, minutes), Leg("takeover", sched, minutes)]
+    flights = [Leg(name, sched, minutes) for name in LEGS if name in legs]
     wall = time.perf_counter()
-    for leg in legs:
+    for leg in flights:
         run(lambda leg=leg: fly_leg(leg, mon))
     wall_s = time.perf_counter() - wall
-    series = legs[0].series
+    series = flights[0].series if flights[0].name == "long" else []
     if len(series) >= 4:
         base = series[len(series) // 4]["rss_mb"]
         growth = max(p["rss_mb"] for p in series[len(series) // 4 :]) - base
         mon.check("memory", growth <= RSS_GROWTH_MB, f"RSS grew {growth:.1f} MB")
     occurred: Counter[str] = Counter()
-    for leg in legs:
+    for leg in flights:
         occurred.update(leg.occurred)
     return {
         "seed": seed,
@@ -589,7 +598,7 @@ def run_seed(seed: int, minutes: float, runner: Callable[[Callable[[], Any]], An
         "examples": mon.examples,
         "scheduled": dict(sched.scheduled()),
         "occurred": dict(occurred),
-        "flights": {leg.name: leg.result for leg in legs},
+        "flights": {leg.name: leg.result for leg in flights},
         "series": series,
         "schedule": [f.record() for f in (*sched.faults, sched.reboot, sched.takeover)],
         "reproduce": f"python -m tests.soak --seed {seed} --minutes {minutes:g}",
