@@ -341,7 +341,11 @@ class TrackSupervisor:
             raise PilotTakeover(self.take_over(f"link lost; vehicle in {s.mode}, armed={s.armed}").describe())
         if s.mode != s.mode_name("offboard"):
             log.warning("re-engaging %s (was %s) per link policy 'resume'", s.mode_name("offboard"), s.mode)
-            await s.start_offboard(self.streamer)
+            try:  # a takeover meanwhile ends it at once (Abort.wake): never wait on a mode it will not enter
+                await self.abort.until(s.start_offboard(self.streamer))
+            except FlightError:
+                self.raise_if_taken_over()
+                raise
             self.control.reset(s.state)  # bumpless re-engagement
         else:
             self.streamer.enable()

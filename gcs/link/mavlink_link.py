@@ -1,7 +1,8 @@
 """One MAVLink 2 link: pymavlink's generated codec driven by one of our transports, plus the GCS heartbeat and tlog.
 
 Owns: framing/parsing (only through `pymavlink.dialects.v20.ardupilotmega`), our system/component ids, the 1 Hz
-GCS HEARTBEAT (type GCS, autopilot INVALID), per-sender packet-loss estimates from sequence numbers, and the
+GCS HEARTBEAT (type GCS, autopilot INVALID), per-sender packet-loss estimates from sequence numbers (a late or
+duplicate copy is counted and logged but not handed on), and the
 `.tlog` of both directions (8-byte big-endian µs timestamp + raw frame, the MAVProxy/QGC format).
 Must not: interpret messages (that is `gcs.vehicle.session`), block the loop, or read any clock but the loop's.
 
@@ -50,6 +51,7 @@ class SenderStats:
     the seq gap mod 256 that is nearest to what the sender's observed rate (corrected for loss) would have
     sent meanwhile. A frame behind the newest (duplicate via a redundant link, reordered) counts in
     `duplicates`, neither received nor lost; three such frames in a row in order are a sender restart.
+    `update` says whether the frame is new (False: a late or duplicate copy, which the link does not hand on).
     """
 
     received: int = 0
@@ -74,10 +76,10 @@ class SenderStats:
             return 0.0
         return 1.0 / self._mean_dt_s
 
-    def update(self, seq: int, now_s: float | None = None) -> None:
+    def update(self, seq: int, now_s: float | None = None) -> bool:
         if self.last_seq is None:
             self._accept(seq, now_s, None)
-            return
+            return True
         gap = (seq - self.last_seq - 1) % 256
         dt = now_s - self.last_rx_s if now_s is not None and self.last_rx_s is not None else 0.0
         if dt > LONG_GAP_S and self.rate_hz > 0:
@@ -86,12 +88,12 @@ class SenderStats:
             if gap < 128 or k > 0 or sent_between >= 64:
                 self.lost += gap + 256 * k
                 self._accept(seq, now_s, None)
-                return
+                return True
         elif gap < 128:
             self.lost += gap
             self._accept(seq, now_s, dt if dt <= LONG_GAP_S else None)
-            return
-        self._behind(seq, now_s)
+            return True
+        return self._behind(seq, now_s)
 
     def _accept(self, seq: int, now_s: float | None, dt: float | None) -> None:
         self.last_seq = seq
@@ -105,17 +107,18 @@ class SenderStats:
                 self._dt_samples += 1
             self.last_rx_s = now_s
 
-    def _behind(self, seq: int, now_s: float | None) -> None:
+    def _behind(self, seq: int, now_s: float | None) -> bool:
         """A frame at or behind the newest: a duplicate or late copy, unless the sender restarted its seq."""
         run_on = self._behind_seq is not None and seq == (self._behind_seq + 1) % 256
         self._behind_run = self._behind_run + 1 if run_on else 1
         self._behind_seq = seq
         if self._behind_run < 3:
             self.duplicates += 1
-            return
+            return False
         self.duplicates -= 2  # the two before were the restart's first frames, not copies
         self.received += 2
         self._accept(seq, now_s, None)
+        return True
 
 
 class TlogWriter:
@@ -203,6 +206,7 @@ class MavlinkLink:
         self.packets_received = 0
         self.packets_sent = 0
         self.bad_frames = 0
+        self.late_frames = 0  # late or duplicate copies (seq behind the newest), recorded in the tlog, not handed on
         self.last_rx_s: float | None = None
         self.send_enabled = True
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -266,7 +270,11 @@ class MavlinkLink:
             stats = self.senders.get(key)
             if stats is None:
                 stats = self.senders[key] = SenderStats()
-            stats.update(msg.get_seq(), now)
+            if not stats.update(msg.get_seq(), now):
+                # a late or duplicate copy (reordered, or via a second path): handing it on would replay old
+                # state, e.g. a HEARTBEAT from before a mode change read as the vehicle leaving that mode
+                self.late_frames += 1
+                continue
             for handler in list(self._handlers):
                 try:
                     handler(msg)

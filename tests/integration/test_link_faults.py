@@ -252,3 +252,51 @@ def test_link_loss_of_the_mock_through_a_3_s_outage():
     true_lost = sent - rx
     assert true_lost > 256  # a gap that seq numbers alone cannot measure
     assert stats.lost == pytest.approx(true_lost, rel=0.1), (stats.lost, true_lost)
+
+
+def test_a_late_or_duplicate_heartbeat_is_not_handed_on():
+    """Found by the chaos soak: a HEARTBEAT from before a mode change, delivered late (reordered), was read as the
+    vehicle leaving OFFBOARD, a false takeover. Late and duplicate copies are counted, not handed on; a sender
+    that restarts its seq is followed from its third frame."""
+
+    async def main():
+        from gcs.core.loopback import loopback_pair
+
+        gcs_end, vehicle_end = loopback_pair()
+        link = MavlinkLink(gcs_end)
+        await link.open()
+        seen: list[tuple[int, int]] = []
+        link.add_handler(lambda m: seen.append((m.get_seq(), m.custom_mode)) if m.get_type() == "HEARTBEAT" else None)
+        task = asyncio.create_task(link.run())
+
+        class _Sink:
+            def write(self, buf: bytes) -> None:
+                vehicle_end.send(bytes(buf))
+
+        px4 = mavlink.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+
+        def heartbeat(seq: int, custom_mode: int) -> bytes:
+            px4.seq = seq
+            msg = mavlink.MAVLink_heartbeat_message(2, 12, 0x9D, custom_mode, 4, 3)
+            return msg.pack(px4)
+
+        frames = [
+            heartbeat(10, 0x3040000),
+            heartbeat(12, 0x6000000),
+            heartbeat(11, 0x3040000),
+            heartbeat(12, 0x6000000),
+        ]
+        for f in frames:  # LOITER, OFFBOARD, the LOITER one late, the OFFBOARD one again
+            vehicle_end.send(f)
+            await asyncio.sleep(0.01)
+        for seq in range(3):  # the autopilot rebooted: seq from 0 again
+            vehicle_end.send(heartbeat(seq, 0x3040000))
+            await asyncio.sleep(0.01)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        link.close()
+        return seen, link.late_frames
+
+    seen, late = clock.run(main(), float("inf"))
+    assert seen[:2] == [(10, 0x3040000), (12, 0x6000000)]
+    assert seen[2:] == [(2, 0x3040000)] and late == 4  # the late and the duplicate copy; the restart's first two

@@ -152,6 +152,27 @@ class LogCapture(logging.Handler):
         self._saved.clear()
 
 
+class Outbound:
+    """On our side: every commanding message the flight's link sends, in loop time (what left, not what arrived:
+    frames already in flight when brainpilot saw a takeover arrive later by the link's latency)."""
+
+    def __init__(self, flight: Flight) -> None:
+        self.rows: list[tuple[float, str, int, float]] = []
+        link = flight.link
+        send = link.send
+
+        def recording_send(msg: Any) -> Any:
+            mtype = msg.get_type()
+            now = asyncio.get_running_loop().time()
+            if mtype in COMMANDING:
+                self.rows.append((now, mtype, -1, math.nan))
+            elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.command in COMMANDS:
+                self.rows.append((now, mtype, int(msg.command), float(msg.param1)))
+            return send(msg)
+
+        link.send = recording_send  # type: ignore[method-assign]
+
+
 class Inbound:
     """On the mock's side: every commanding message from our sysid as it arrives, in loop time."""
 
@@ -187,6 +208,7 @@ class Leg:
     t_track_s: float | None = None
     vehicles: list[MockVehicle] = field(default_factory=list)
     inbound: list[Inbound] = field(default_factory=list)
+    outbound: Any = None  # Outbound, once the flight is built
     armed_after_reboot: bool = False
     held_in: str | None = None  # the mode the vehicle held in when the operator quit a standing-by flight
     result: dict[str, Any] = field(default_factory=dict)
@@ -425,6 +447,7 @@ async def fly_leg(leg: Leg, mon: Monitor) -> None:
     )
     flight_box.append(flight)
     _stale_guard(flight, mon, leg)
+    leg.outbound = Outbound(flight)
     with LogCapture() as logs:
         try:
             try:  # a flight that never ends is a violation (left unattended), not a hung soak
@@ -486,7 +509,7 @@ def _judge(
             failsafe = tk.mode in FAILSAFE_MODES  # no RC and no other GCS in this flight: only PX4 itself
             mon.check("ending", failsafe, f"long: taken over, not by the failsafe: {reason!r}")
             mon.check("ending", not ap.armed or ap.mode in FAILSAFE_MODES, f"long: left armed in {ap.mode}")
-            late = [r for r in leg.inbound[0].rows if r[0] > tk.t_s + TICK_S]
+            late = [r for r in leg.outbound.rows if r[0] > tk.t_s]
             mon.check("ending", not late, f"long: commanded after the failsafe took over: {late[:3]}")
             leg.occurred["ended_held_by_failsafe"] += 1
     elif name == "reboot":
@@ -500,7 +523,8 @@ def _judge(
         tk = flight.supervisor.takeover
         mon.check("ending", reason.startswith(PILOT_TOOK_OVER), f"takeover: ended with {reason!r}")
         if tk is not None:
-            late = [r for r in leg.inbound[0].rows if r[0] > tk.t_s + TICK_S]
+            late = [r for r in leg.inbound[0].rows if r[0] > tk.t_s + TICK_S]  # the link had no latency here
+            late += [r for r in leg.outbound.rows if r[0] > tk.t_s]
             mon.check("ending", not late, f"takeover: commanded after it: {late[:3]}")
         mon.check("ending", not ap.armed, "takeover: the pilot's vehicle never disarmed")
         mon.check("log", logs.counts["took_over"] >= 1, "takeover: no log line names it")
