@@ -530,17 +530,19 @@ def _judge(
         mon.check("log", logs.counts["took_over"] >= 1, "takeover: no log line names it")
     # outages: each one longer than the link timeout reported within it (+ tolerance) of its start
     lost = [t for t, k in events if k == EventKind.LINK_LOST.value]
-    detected = 0
+    detected = tracking = 0  # tracking: detected while the flight tracked (the supervisor logs those)
+    t_end_track = flight.supervisor.takeover.t_s if flight.supervisor.takeover is not None else math.inf
     for t_start, dur in leg.outages:
         if dur < timeout + DETECT_TOL_S:
             continue
         hit = [t for t in lost if t_start <= t <= t_start + timeout + DETECT_TOL_S]
         detected += bool(hit)
+        tracking += bool(hit) and t_start + dur < t_end_track
         mon.check("outage_detected", bool(hit), f"{name}: outage at {t_start:.1f} s ({dur:.1f} s) not seen")
     leg.occurred["outage_detected"] += detected
     if name == "long":
-        mon.check("log", logs.counts["link_lost"] >= detected, f"long: {detected} losses, log lines short")
-        mon.check("log", logs.counts["link_back"] >= detected, f"long: {detected} losses, 'back' lines short")
+        mon.check("log", logs.counts["link_lost"] >= tracking, f"long: {tracking} losses, log lines short")
+        mon.check("log", logs.counts["link_back"] >= tracking, f"long: {tracking} losses, 'back' lines short")
     if bci is not None:
         received = flight.control.controller.filter.log.count("received")  # type: ignore[attr-defined]
         mon.check("log", received == bci.delivered, f"{name}: {bci.delivered} delivered, {received} logged")
