@@ -179,6 +179,9 @@ class Telemetry:
         )
         self._fields.clear()
         self._last_boot_ms.clear()
+        # PX4 and ArduPilot always boot disarmed: until the new autopilot's first HEARTBEAT (1 Hz) says so, the
+        # old "armed" would have the flight land a vehicle on the ground by streaming setpoints (found by the soak)
+        self.armed = False
         self.estimator_flags = None
         self.home_local_ned_m = None
         self.sensors_present = self.sensors_health = 0

@@ -51,3 +51,12 @@ def test_the_soak_catches_a_gcs_that_keeps_streaming_after_a_takeover(monkeypatc
     rec = run_seed(3, MINUTES, legs=("takeover",))
     assert rec["violations"]["ending"] >= 1
     assert any("commanded after it" in e for e in rec["examples"]), rec["examples"]
+
+
+def test_a_reboot_between_heartbeats_sends_no_setpoint_to_the_new_autopilot():
+    """Found by the soak (seed 1, 10 minutes): the reboot was seen on telemetry before the new autopilot's first
+    HEARTBEAT, the session still said armed, and the landing chain streamed a GCS descent to a vehicle on the
+    ground. A rebooted autopilot is disarmed from the moment the reboot is seen."""
+    rec = run_seed(1, 10.0, legs=("reboot",))
+    assert rec["violations"]["ending"] == 0, rec["examples"]
+    assert rec["flights"]["reboot"]["exit_reason"].startswith("the autopilot rebooted")

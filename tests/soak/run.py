@@ -70,6 +70,8 @@ TICK_S = 0.02  # a frame in flight when brainpilot saw the takeover (less than o
 LEG_SLACK_S = 240.0  # a flight ends at most this long after its duration (landing, a pilot's descent)
 HOLD_QUIT_S = 30.0  # standing by under the vehicle's failsafe this long: the operator quits (as a person would)
 FAILSAFE_MODES = ("AUTO.LOITER", "AUTO.LAND", "AUTO.RTL")  # what PX4's offboard-loss failsafe may choose
+REBOOT_SEEN_S = 0.5  # brainpilot hears that the autopilot restarted within this long
+REBOOT_REACT_S = 0.1  # then the stream stops within the supervisor's 50 ms poll plus one 20 Hz period
 SAMPLE_S = 0.1
 SERIES_S = 5.0
 MAX_EXAMPLES = 10
@@ -210,6 +212,7 @@ class Leg:
     inbound: list[Inbound] = field(default_factory=list)
     outbound: Any = None  # Outbound, once the flight is built
     armed_after_reboot: bool = False
+    reboot_t: float | None = None  # when the new autopilot started
     held_in: str | None = None  # the mode the vehicle held in when the operator quit a standing-by flight
     result: dict[str, Any] = field(default_factory=dict)
 
@@ -282,6 +285,7 @@ async def _inject(leg: Leg, flight: Flight, bci: Any, vehicle_end: LoopbackEnd, 
         await vehicle.stop()  # the autopilot restarts: a new one boots on the same link, disarmed on the ground
         new = MockVehicle("px4", [vehicle_end], seed=sched.seed * 7 + 1000, boot_to_armable_s=0.5)
         await new.start()
+        leg.reboot_t = loop.time()
         leg.vehicles.append(new)
         leg.inbound.append(Inbound(new))
         leg.occurred[FaultKind.REBOOT.value] += 1
@@ -515,8 +519,20 @@ def _judge(
     elif name == "reboot":
         mon.check("ending", "rebooted" in reason, f"reboot: ended with {reason!r}")
         mon.check("ending", not leg.armed_after_reboot, "reboot: the new autopilot was armed")
-        flown = [r for r in sysid_rows if r[1].startswith("SET_POSITION") or (r[2] in (22, 400) and r[3] == 1.0)]
-        mon.check("ending", not flown, f"reboot: sent to the rebooted autopilot: {flown[:3]}")
+        # until brainpilot has heard the new autopilot (its time_boot_ms went back) it cannot know: from then on
+        # (+ REBOOT_REACT_S) no setpoint, arm or take-off may reach it, and it must hear it within REBOOT_SEEN_S
+        seen = [t for t, k in events if k == EventKind.REBOOTED.value]
+        t_seen = seen[0] if seen else math.inf
+        delay = t_seen - (leg.reboot_t or 0.0)
+        mon.check("ending", delay <= REBOOT_SEEN_S, f"reboot: seen {delay:.2f} s after the restart")
+        leg.occurred["reboot_seen_ms_max"] = max(leg.occurred["reboot_seen_ms_max"], round(delay * 1000))
+        flown = [
+            r
+            for r in sysid_rows
+            if r[0] > t_seen + REBOOT_REACT_S
+            and (r[1].startswith("SET_POSITION") or (r[2] in (22, 400) and r[3] == 1.0))
+        ]
+        mon.check("ending", not flown, f"reboot: sent to the rebooted autopilot after seeing it: {flown[:3]}")
         mon.check("log", logs.counts["rebooted"] >= 1, "reboot: no log line names the reboot")
         leg.occurred["reboot_detected"] += int(s.reboots >= 1)
     else:
