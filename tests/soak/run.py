@@ -13,7 +13,8 @@ Invariants (each a count of checks and of violations):
 - `stream_gap`: while the link is up and the stream enabled, a setpoint leaves at least every 3 periods;
 - `outage_detected`: every injected outage longer than link_timeout_s is reported lost within link_timeout_s
   (+ DETECT_TOL_S) of its start;
-- `ending`: each flight ends the way its faults say (long: completed and landed, or held by the autopilot's
+- `ending`: each flight ends the way its faults say (long: completed and landed, or landed by brainpilot after
+  a step failed under the faults (a FlightError, never an internal error), or held by the autopilot's
   own failsafe when the uplink faded longer than its offboard timeout: brainpilot counts that as a takeover,
   commands nothing after it, and the operator quits after HOLD_QUIT_S with the vehicle holding; reboot: the
   flight names the reboot and the new autopilot is never armed or sent a setpoint; takeover: exit reason names
@@ -505,10 +506,14 @@ def _judge(
     sysid_rows = [r for ib in leg.inbound[1:] for r in ib.rows]
     if name == "long":
         tk = flight.supervisor.takeover
-        if tk is None:
-            mon.check("ending", result.completed and reason == "completed", f"long: ended with {reason!r}")
+        if tk is None and result.completed:
+            mon.check("ending", reason == "completed", f"long: ended with {reason!r}")
             mon.check("ending", not ap.armed, "long: not disarmed at the end")
             leg.occurred["ended_completed"] += 1
+        elif tk is None:  # ended early on a flight error (a step that failed under the faults): it must have landed
+            mon.check("ending", not ap.armed and ap.landed, f"long: ended with {reason!r} and did not land")
+            mon.check("ending", result.landing != "none", f"long: ended with {reason!r}, no landing recorded")
+            leg.occurred["ended_landed_early"] += 1
         else:  # the vehicle's own failsafe took it: it holds (or lands) on its own, nothing is commanded after
             failsafe = tk.mode in FAILSAFE_MODES  # no RC and no other GCS in this flight: only PX4 itself
             mon.check("ending", failsafe, f"long: taken over, not by the failsafe: {reason!r}")
