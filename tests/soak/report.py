@@ -2,7 +2,8 @@
 
 Owns: `summarize(records)` (violations per invariant, faults scheduled and occurred per kind summed over the
 seeds, the failing seeds with the one command that reproduces each, wall time per simulated minute),
-`write(records, out)` (soak.json, soak.png) and `format_summary`. Must not: fly or judge a flight.
+`write(records, out)` (soak.json, soak.png: RSS, the loop's timers, the deepest queue and the cross-track
+error over each long flight) and `format_summary`. Must not: fly or judge a flight.
 """
 
 from __future__ import annotations
@@ -111,12 +112,12 @@ def _plot(records: list[dict[str, Any]], path: Path) -> None:
         t = [p["t_s"] / 60.0 for p in s]
         label = f"seed {r['seed']}"
         axes[0].plot(t, [p["rss_mb"] for p in s], lw=0.8, label=label)
-        axes[1].plot(t, [p["topic_depth_max"] for p in s], lw=0.8)
-        axes[2].plot(t, [p["bci_depth"] for p in s], lw=0.8)
+        axes[1].plot(t, [p["timers"] for p in s], lw=0.8)
+        axes[2].plot(t, [max(p["topic_depth_max"], p["bci_depth"]) for p in s], lw=0.8)
         axes[3].plot(t, [p["cross_track_m"] for p in s], lw=0.6)
     axes[0].set_ylabel("RSS (MB)")
-    axes[1].set_ylabel("deepest topic\nsubscription")
-    axes[2].set_ylabel("BCI queue depth")
+    axes[1].set_ylabel("loop timers\n(incl. frames in flight)")
+    axes[2].set_ylabel("deepest queue\n(topics, BCI)")
     axes[3].set_ylabel("cross-track (m)")
     axes[3].set_xlabel("minutes on the track (long flight)")
     if len(records) <= 10:
