@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint demo bench fuzz venv clean
+.PHONY: test lint demo bench fuzz soak venv clean
 
 FUZZ_CASES ?= 100000
 FUZZ_ARGS ?=
@@ -35,6 +35,12 @@ bench: $(STAMP)
 
 fuzz: $(STAMP)
 	$(BIN)/python -m tests.fuzz --cases $(FUZZ_CASES) $(FUZZ_ARGS)
+
+# the chaos soak (not part of `make test`; its short version is tests/integration/test_soak_short.py)
+SOAK_SEEDS ?= 20
+SOAK_MINUTES ?= 30
+soak: $(STAMP)
+	nice $(BIN)/python -m tests.soak --seeds $(SOAK_SEEDS) --minutes $(SOAK_MINUTES) --out soak_out
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info
