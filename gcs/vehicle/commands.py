@@ -18,7 +18,6 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.core.clock import speedup_of
 from gcs.core.errors import FlightError
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
@@ -40,19 +39,6 @@ RESULT_NAMES = {
     8: "COMMAND_INT_ONLY",
     9: "UNSUPPORTED_MAV_FRAME",
 }
-
-
-MIN_ACK_WALL_S = 0.25  # a try never waits less than this much wall time for its ACK
-
-
-def ack_wait_s(timeout_s: float, loop: asyncio.AbstractEventLoop) -> float:
-    """How long (loop time) one try waits for its ACK: `timeout_s`, but at least MIN_ACK_WALL_S of wall time on a
-    loop scaled N times faster (a SITL at 10x on a loaded machine answers in tens of wall milliseconds, which
-    0.5 s of loop time — 50 ms of wall — does not allow for). Virtual time (no wall clock) keeps `timeout_s`."""
-    speedup = speedup_of(loop)
-    if not math.isfinite(speedup) or speedup <= 0:
-        return timeout_s
-    return max(timeout_s, MIN_ACK_WALL_S * speedup)
 
 
 class CommandError(FlightError):
@@ -149,7 +135,7 @@ class Commands:
                 fut = loop.create_future()
                 self._acks[command] = fut
                 self.send_long(command, *params, confirmation=min(attempt, 255))
-                wait = ack_wait_s(timeout_s, loop)
+                wait = timeout_s
                 while True:
                     try:
                         async with asyncio.timeout(wait):

@@ -110,18 +110,3 @@ def test_delay_is_how_late_the_newest_sample_is_against_the_least_delayed():
     for i in range(1, 21):  # the next second of samples, each 30 ms later than the one before
         clock.add(round((116.0 + i * 0.1) * 1000), 8.0 + i * 0.05 + i * 0.03)
     assert clock.delay_s() == pytest.approx(0.6, abs=0.02)
-
-
-def test_a_command_try_waits_at_least_a_quarter_second_of_wall_time_on_a_scaled_loop():
-    """ACK timeouts are loop time; at 10x, 0.5 s of it is 50 ms of wall, too little for a SITL on a loaded
-    machine: a try waits at least MIN_ACK_WALL_S of wall (virtual time and 1x keep the configured 0.5 s)."""
-    from gcs.vehicle.commands import MIN_ACK_WALL_S, ack_wait_s
-
-    class Loop:
-        def __init__(self, speedup: float) -> None:
-            self.speedup = speedup
-
-    assert ack_wait_s(0.5, Loop(float("inf"))) == 0.5  # virtual time
-    assert ack_wait_s(0.5, Loop(1.0)) == 0.5
-    assert ack_wait_s(0.5, Loop(10.0)) == pytest.approx(MIN_ACK_WALL_S * 10.0)
-    assert ack_wait_s(3.0, Loop(2.0)) == 3.0  # a longer configured wait is kept
