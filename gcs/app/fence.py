@@ -16,8 +16,6 @@ something else, 2 usage or config errors.
 from __future__ import annotations
 
 import argparse
-import asyncio
-import contextlib
 import json
 import math
 import sys
@@ -102,26 +100,16 @@ async def run_async(
     loopback end). `check(args)` must have run."""
     from gcs.flight import autopilot_fence as af
     from gcs.link.codec import Autopilot
-    from gcs.link.mavlink_link import MavlinkLink
     from gcs.link.mission import read_home
-    from gcs.link.params import wait_autopilot
+    from gcs.link.params import vehicle_link
     from gcs.vehicle.fence import describe
 
     out = out or sys.stdout
     err = err or sys.stderr
     config: Config = args.loaded_config
     target = connect if connect is not None else (args.connect or config.connection.url)
-    try:
-        link = MavlinkLink(target, sysid=args.sysid, compid=config.connection.compid)
-        await link.open()
-    except OSError as exc:
-        raise FlightError(f"cannot open {target}: {exc.strerror or exc}") from None
-    runner = asyncio.create_task(link.run())
-    try:
-        vehicle = await wait_autopilot(link, args.timeout)
-        if vehicle is None:
-            raise FlightError(f"no vehicle heartbeat in {args.timeout:g} s on {target}")
-        ts, tc, px4 = vehicle
+    async with vehicle_link(target, sysid=args.sysid, compid=config.connection.compid, timeout_s=args.timeout) as v:
+        link, ts, tc, px4 = v
         autopilot = Autopilot.PX4 if px4 else Autopilot.ARDUPILOT
         if args.action == "clear":
             await af.clear(link, ts, tc)
@@ -143,8 +131,3 @@ async def run_async(
             print(describe(fence), file=out)
             print(f"uploaded, enabled ({safety.autopilot_fence_action} on breach) and read back identical", file=err)
         return 0
-    finally:
-        runner.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await runner
-        link.close()

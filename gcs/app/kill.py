@@ -37,26 +37,17 @@ def _confirm(url: str) -> bool:
 
 async def kill(url: str, timeout_s: float, sysid: int | None = None) -> str:
     """Force-disarm the vehicle at `url`; returns what happened (raises FlightError when it did not)."""
-    from gcs.link.mavlink_link import DEFAULT_SYSID, MavlinkLink
-    from gcs.vehicle.session import VehicleSession
+    from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID
+    from gcs.vehicle.session import connected_session
 
-    link = MavlinkLink(url, sysid=sysid or DEFAULT_SYSID)
-    session = VehicleSession(link)
-    await link.open()
-    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
-    try:
-        await session.wait_heartbeat(timeout_s)
+    async with connected_session(
+        url, sysid=sysid or DEFAULT_SYSID, compid=DEFAULT_COMPID, timeout_s=timeout_s
+    ) as session:
         if not session.armed:
             return f"vehicle {session.target_system} already disarmed (mode {session.mode})"
         log.critical("KILL: force-disarming vehicle %d in %s", session.target_system, session.mode)
         await session.disarm(force=True)
         return f"vehicle {session.target_system} killed: force disarmed in {session.mode}"
-    finally:
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        session.close()
-        link.close()
 
 
 def run(args: argparse.Namespace) -> int:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import math
 import os
 import struct
@@ -112,29 +111,15 @@ async def run_async(
 ) -> int:
     """The action on a connected vehicle. `connect`: a transport or URL instead of --connect (tests pass a
     loopback end). `check(args)` must have run."""
-    from gcs.link.mavlink_link import MavlinkLink
-    from gcs.link.params import wait_autopilot
+    from gcs.link.params import vehicle_link
 
     out = out or sys.stdout
     err = err or sys.stderr
     d = Config()
     target = connect if connect is not None else (args.connect or d.connection.url)
-    try:
-        link = MavlinkLink(target, sysid=args.sysid, compid=d.connection.compid)
-        await link.open()
-    except OSError as exc:
-        raise FlightError(f"cannot open {target}: {exc.strerror or exc}") from None
-    runner = asyncio.create_task(link.run())
-    try:
-        vehicle = await wait_autopilot(link, args.timeout)
-        if vehicle is None:
-            raise FlightError(f"no vehicle heartbeat in {args.timeout:g} s on {target}")
-        return await _Action(link, *vehicle, out=out, err=err).run(args)
-    finally:
-        runner.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await runner
-        link.close()
+    async with vehicle_link(target, sysid=args.sysid, compid=d.connection.compid, timeout_s=args.timeout) as v:
+        link, ts, tc, px4 = v
+        return await _Action(link, ts, tc, px4, out=out, err=err).run(args)
 
 
 def same_value(a: float, b: float, ptype: int) -> bool:

@@ -167,8 +167,7 @@ async def run_async(
 ) -> int:
     """The audit on a connected vehicle. `connect`: a transport or URL instead of --connect (tests pass a
     loopback end); `tty`/`ask`: whether stdin is a terminal and how to ask on it (default: sys.stdin, input)."""
-    from gcs.link.mavlink_link import MavlinkLink
-    from gcs.vehicle.session import VehicleSession
+    from gcs.vehicle.session import connected_session
 
     prep = prep or check(args)
     out = out or sys.stdout
@@ -179,27 +178,19 @@ async def run_async(
     from gcs.app.config import to_flight_config
 
     session_config = to_flight_config(cfg).session
-    try:
-        link = MavlinkLink(target, sysid=cfg.connection.sysid, compid=cfg.connection.compid)
-        await link.open()
-    except OSError as exc:
-        raise FlightError(f"cannot open {target}: {exc.strerror or exc}") from None
-    session = VehicleSession(link, session_config)
-    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
-    try:
-        await session.wait_heartbeat(timeout_s)
+    async with connected_session(
+        target,
+        sysid=cfg.connection.sysid,
+        compid=cfg.connection.compid,
+        timeout_s=timeout_s,
+        config=session_config,
+    ) as session:
         bci = None
         if args.bci:  # after the heartbeat: an adapter that watches the vehicle (sim) sees it
             context = _bci_context(cfg)
             context.state = lambda: session.state
             bci = await probe_bci(args.bci, context)
         return await _Audit(session, prep, args, bci, out, err, tty, ask).run()
-    finally:
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        session.close()
-        link.close()
 
 
 class _Audit:

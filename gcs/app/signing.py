@@ -38,27 +38,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
 async def setup(url: str, key_path: str, timeout_s: float, sysid: int | None = None) -> str:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    from gcs.link.mavlink_link import DEFAULT_SYSID, MavlinkLink
-    from gcs.link.signing import SigningConfig, TimestampStore
-    from gcs.vehicle.session import VehicleSession
+    from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID
+    from gcs.link.signing import SigningConfig, TimestampStore, apply
+    from gcs.vehicle.session import connected_session
 
     config = SigningConfig.from_file(key_path)
-    link = MavlinkLink(url, sysid=sysid or DEFAULT_SYSID)  # unsigned until the vehicle has the key
-    session = VehicleSession(link)
-    await link.open()
-    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
-    try:
-        await session.wait_heartbeat(timeout_s)
+    # unsigned until the vehicle has the key
+    async with connected_session(
+        url, sysid=sysid or DEFAULT_SYSID, compid=DEFAULT_COMPID, timeout_s=timeout_s
+    ) as session:
+        link = session.link
         timestamp = TimestampStore.beside(key_path).start()
         link.send(
             mavlink.MAVLink_setup_signing_message(
                 session.target_system, session.target_component, list(config.key), timestamp
             )
         )
-        # the vehicle signs from now on: check that its frames verify under our key
-        from gcs.link.signing import apply
-
-        apply(link.mav, config, timestamp)
+        apply(link.mav, config, timestamp)  # the vehicle signs from now on: its frames must verify under our key
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while loop.time() < deadline:
@@ -66,12 +62,6 @@ async def setup(url: str, key_path: str, timeout_s: float, sysid: int | None = N
                 return f"vehicle {session.target_system} signs with the key in {key_path}"
             await asyncio.sleep(0.1)
         raise FlightError(f"vehicle {session.target_system} did not start signing with the key (SETUP_SIGNING lost?)")
-    finally:
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        session.close()
-        link.close()
 
 
 def run(args: argparse.Namespace) -> int:

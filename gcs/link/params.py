@@ -2,7 +2,8 @@
 
 Owns the request/answer exchanges with retries: read one (`read_param`, `read_one`), read the whole table
 (`read_all`: PARAM_REQUEST_LIST, missing indices re-requested by index), write with the PARAM_VALUE echo
-(`write_param`, the type kept), and the integer encodings (PX4 byte-wise, ArduPilot C-cast [notes §7]). It does
+(`write_param`, the type kept), the integer encodings (PX4 byte-wise, ArduPilot C-cast [notes §7]), and
+`vehicle_link`, the open link to the first autopilot that the one-shot commands (param, fence) work on. It does
 not cache a table, read files or decide what a value means: callers (gcs.flight.flight, gcs.app.param) do that.
 """
 
@@ -12,10 +13,11 @@ import asyncio
 import contextlib
 import logging
 import struct
-from collections.abc import Callable, Collection
+from collections.abc import AsyncIterator, Callable, Collection
 from dataclasses import dataclass
 from typing import Any
 
+from gcs.core.errors import FlightError
 from gcs.link.mavlink_link import MavlinkLink, mavlink
 
 log = logging.getLogger(__name__)
@@ -289,3 +291,28 @@ async def wait_autopilot(link: MavlinkLink, timeout_s: float) -> tuple[int, int,
         return None
     finally:
         link.remove_handler(on_message)
+
+
+@contextlib.asynccontextmanager
+async def vehicle_link(
+    target: Any, *, sysid: int, compid: int, timeout_s: float
+) -> AsyncIterator[tuple[MavlinkLink, int, int, bool]]:
+    """An open MavlinkLink to `target` (URL or transport) with its run task (GCS heartbeat, tlog), and the
+    first autopilot's (sysid, compid, is PX4) from `wait_autopilot`; FlightError (one line) when it cannot be
+    opened or no heartbeat comes in `timeout_s`. Everything is closed on the way out."""
+    try:
+        link = MavlinkLink(target, sysid=sysid, compid=compid)
+        await link.open()
+    except OSError as exc:
+        raise FlightError(f"cannot open {target}: {exc.strerror or exc}") from None
+    runner = asyncio.create_task(link.run())
+    try:
+        vehicle = await wait_autopilot(link, timeout_s)
+        if vehicle is None:
+            raise FlightError(f"no vehicle heartbeat in {timeout_s:g} s on {target}")
+        yield (link, *vehicle)
+    finally:
+        runner.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await runner
+        link.close()

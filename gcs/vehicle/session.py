@@ -17,10 +17,11 @@ or read any clock but the loop's.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -638,3 +639,28 @@ class VehicleSession:
         self.link.remove_handler(self._on_message)
         self.states.close()
         self.events.close()
+
+
+@contextlib.asynccontextmanager
+async def connected_session(
+    target: Any, *, sysid: int, compid: int, timeout_s: float, config: SessionConfig | None = None
+) -> AsyncIterator[VehicleSession]:
+    """A VehicleSession on a new MavlinkLink to `target`, both running, once the vehicle's first HEARTBEAT is
+    in (FlightError, one line, when the link cannot be opened or none comes in `timeout_s`): the one-shot
+    commands (preflight, kill, signing setup). Everything is stopped and closed on the way out."""
+    try:
+        link = MavlinkLink(target, sysid=sysid, compid=compid)
+        await link.open()
+    except OSError as exc:
+        raise FlightError(f"cannot open {target}: {exc.strerror or exc}") from None
+    session = VehicleSession(link, config)
+    tasks = [asyncio.create_task(link.run()), asyncio.create_task(session.run())]
+    try:
+        await session.wait_heartbeat(timeout_s)
+        yield session
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        session.close()
+        link.close()
