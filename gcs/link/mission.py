@@ -124,6 +124,34 @@ def _check_ack(msg: Any, what: str) -> None:
         raise MissionError(f"{what}: the vehicle answered {result_name(msg.type)}", msg.type)
 
 
+async def _exchange(
+    inbox: _Inbox,
+    request: Any,
+    want: tuple[str, ...],
+    wait_s: float,
+    retries: int,
+    what: str,
+    seq: int | None = None,
+) -> Any:
+    """Send `request` until a message of a `want` type (and `seq`, if given) answers, re-sending after `wait_s`
+    of silence, `retries` times; a MISSION_ACK with an error ends it (`_check_ack`), an ACCEPTED one is the
+    answer only when MISSION_ACK is wanted (else it is left over from an earlier transaction)."""
+    loop = asyncio.get_running_loop()
+    for _ in range(retries + 1):
+        inbox.link.send(request)
+        deadline = loop.time() + wait_s
+        while (left := deadline - loop.time()) > 0:
+            msg = await inbox.next(left)
+            if msg is None:
+                break
+            kind = msg.get_type()
+            if kind == "MISSION_ACK":
+                _check_ack(msg, what)
+            if kind in want and (seq is None or int(msg.seq) == seq):
+                return msg
+    raise MissionError(f"{what}: no answer from the vehicle after {retries} retries")
+
+
 async def upload(
     link: MavlinkLink,
     target_system: int,
@@ -202,34 +230,23 @@ async def download(
     mav = link.mav
     what = f"mission download (type {mission_type})"
     with _Inbox(link, target_system, mission_type) as inbox:
-
-        async def exchange(request: Any, want: tuple[str, ...], wait_s: float, seq: int | None = None) -> Any:
-            for _ in range(retries + 1):
-                link.send(request)
-                loop = asyncio.get_running_loop()
-                deadline = loop.time() + wait_s
-                while (left := deadline - loop.time()) > 0:
-                    msg = await inbox.next(left)
-                    if msg is None:
-                        break
-                    if msg.get_type() == "MISSION_ACK":
-                        _check_ack(msg, what)
-                        continue
-                    if msg.get_type() in want and (seq is None or int(msg.seq) == seq):
-                        return msg
-            raise MissionError(f"{what}: no answer from the vehicle after {retries} retries")
-
-        count_msg = await exchange(
+        count_msg = await _exchange(
+            inbox,
             mav.mission_request_list_encode(target_system, target_component, mission_type),
             ("MISSION_COUNT",),
             timeout_s,
+            retries,
+            what,
         )
         items: list[MissionItem] = []
         for seq in range(int(count_msg.count)):
-            msg = await exchange(
+            msg = await _exchange(
+                inbox,
                 mav.mission_request_int_encode(target_system, target_component, seq, mission_type),
                 ("MISSION_ITEM_INT", "MISSION_ITEM"),
                 item_timeout_s,
+                retries,
+                what,
                 seq,
             )
             legacy = msg.get_type() == "MISSION_ITEM"
@@ -253,18 +270,8 @@ async def clear(
     """MISSION_CLEAR_ALL of `mission_type`, until the vehicle ACKs it; MissionError if it refuses or is silent."""
     what = f"mission clear (type {mission_type})"
     with _Inbox(link, target_system, mission_type) as inbox:
-        for _ in range(retries + 1):
-            link.send(link.mav.mission_clear_all_encode(target_system, target_component, mission_type))
-            loop = asyncio.get_running_loop()
-            deadline = loop.time() + timeout_s
-            while (left := deadline - loop.time()) > 0:
-                msg = await inbox.next(left)
-                if msg is None:
-                    break
-                if msg.get_type() == "MISSION_ACK":
-                    _check_ack(msg, what)
-                    return
-    raise MissionError(f"{what}: no answer from the vehicle after {retries} retries")
+        request = link.mav.mission_clear_all_encode(target_system, target_component, mission_type)
+        await _exchange(inbox, request, ("MISSION_ACK",), timeout_s, retries, what)
 
 
 async def read_home(
