@@ -233,14 +233,14 @@ class MavlinkLink:
             now = loop.time()
             if now >= next_hb:
                 self.send_heartbeat()
+                if self._timestamps is not None:  # with the heartbeat, once a second: a crash loses nothing
+                    self._timestamps.save(self.mav.signing.timestamp)
                 next_hb += self.heartbeat_period_s
                 if next_hb < now:
                     next_hb = now + self.heartbeat_period_s
             if self.tlog is not None and now >= next_flush:
                 self.tlog.flush()
                 next_flush = now + TLOG_FLUSH_PERIOD_S
-            if self._timestamps is not None and now >= next_hb - self.heartbeat_period_s / 2:
-                self._timestamps.save(self.mav.signing.timestamp)  # about once a second: a crash loses nothing
             wake = min(next_hb, next_flush) if self.tlog is not None else next_hb
             await asyncio.sleep(max(0.0, wake - loop.time()))
 
