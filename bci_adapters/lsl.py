@@ -1,14 +1,19 @@
 """Lab Streaming Layer input: decoded commands from OpenViBE, BCI2000, Timeflux, MNE-LSL or any pylsl outlet.
 
-Spec: `lsl:name=NAME[,type=T][,source_id=ID][,timeout=S][,classes=a+b+c][,map=CODE:LABEL+...][,silence=S][,nowait]`
-(`timeout`: how long to wait for the stream when opening, default 5 s; `silence`: log a quiet stream after S s;
-both wall-clock seconds, as LSL's clock is; `nowait`: open at once and pick the stream up when it appears).
+Spec: `lsl:name=NAME[,type=T][,source_id=ID][,timeout=S][,classes=a+b+c][,map=CODE:LABEL+...][,silence=S][,nowait]
+[,pull=thread|loop]` (`timeout`: how long to wait for the stream when opening, default 5 s; `silence`: log a
+quiet stream after S s; both wall-clock seconds, as LSL's clock is; `nowait`: open at once and pick the stream
+up when it appears; `pull`: who pulls the samples, below).
 
 Owns: the spec, the adapter's lifecycle and its loop side. One dedicated thread at the edge runs
 `bci_adapters.lsl_inlet.InletReader`: it resolves the stream (always with a timeout, so it never blocks
-forever), pulls samples with short timeouts and hands each one to the event loop through
-`loop.call_soon_threadsafe`. Everything else runs on the loop, here: decoding (`bci_adapters.lsl_decode`),
-label → intent, clock mapping, the queue, counting and logging stream events.
+forever), opens it and refreshes its time correction. With `pull=thread` (the default) it also pulls samples
+with short timeouts and hands each one to the event loop through `loop.call_soon_threadsafe`; with
+`pull=loop` it hands the open inlet to the loop instead, which pulls it without blocking
+(`lsl_inlet.LoopPull`: `pull_chunk(timeout=0.0)` whenever liblsl has samples, checked on every wake-up of the
+loop and at least every LOOP_POLL_S, `gcs.core.clock.add_poller`). Everything else runs on the loop, here:
+decoding (`bci_adapters.lsl_decode`), label → intent, clock mapping, the queue, counting and logging stream
+events. docs/performance.md §1 measures the two side by side.
 Must not: call blocking pylsl functions on the loop, or import pylsl before the adapter is used (it works
 without the `lsl` extra until then).
 
@@ -42,7 +47,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any, Self
 
-from gcs.core.clock import speedup_of
+from gcs.core.clock import add_poller, speedup_of
 from gcs.core.errors import FlightError, UserError
 from gcs.core.extras import require
 from gcs.core.types import BciCommand, Intent
@@ -58,6 +63,7 @@ from .lsl_inlet import (
     PULL_TIMEOUT_S,
     RESOLVE_CHUNK_S,
     InletReader,
+    LoopPull,
     list_streams,
     quiet_liblsl,
     user_lsl_config,
@@ -68,7 +74,9 @@ __all__ = [
     "CORRECTION_REFRESH_S",
     "LIBLSL_CONFIG_FILES",
     "LIBLSL_QUIET_CONFIG",
+    "LOOP_POLL_S",
     "PROB_SUM_TOLERANCE",
+    "PULL_MODES",
     "PULL_TIMEOUT_S",
     "QUEUE_MAX",
     "RESOLVE_CHUNK_S",
@@ -85,6 +93,8 @@ log = logging.getLogger(__name__)
 QUEUE_MAX = 1000
 CLOCK_SANITY_S = 30.0  # a first sample further than this from local_clock() is on another clock
 STREAM = "stream"  # CommandLog action for stream events (connected, lost, silent, resumed)
+PULL_MODES = ("thread", "loop")
+LOOP_POLL_S = 0.001  # pull=loop: the loop waits at most this long (epoll's resolution) before it looks again
 
 
 def _positive(text: str) -> float:
@@ -92,6 +102,12 @@ def _positive(text: str) -> float:
     if not (math.isfinite(x) and x > 0):
         raise ValueError("expected a number > 0")
     return x
+
+
+def _pull_mode(text: str) -> str:
+    if text not in PULL_MODES:
+        raise ValueError(f"expected {' or '.join(PULL_MODES)}")
+    return text
 
 
 def _xpath_value(text: str) -> str:
@@ -124,9 +140,14 @@ class LslAdapter:
         silence_s: float = 2.0,
         wait: bool = True,
         log: CommandLog | None = None,
+        pull: str = "thread",
     ) -> None:
         if not (stream_name or stream_type or source_id):
             raise UserError("--bci lsl: give at least one of name=, type=, source_id=")
+        if pull not in PULL_MODES:
+            raise UserError(f"--bci lsl: pull must be one of {'|'.join(PULL_MODES)}, got {pull!r}")
+        self.pull = pull
+        self._puller: LoopPull | None = None
         self.stream_name, self.stream_type, self.source_id = stream_name, stream_type, source_id
         self.timeout_s = timeout_s
         self.classes = classes
@@ -156,6 +177,7 @@ class LslAdapter:
             on_connected=self._on_connected,
             on_lost=self._on_lost,
             on_sample=self._on_sample,
+            on_inlet=self._on_inlet if pull == "loop" else None,
         )
 
     @classmethod
@@ -171,6 +193,7 @@ class LslAdapter:
                 "classes": labels.parse_class_list,
                 "map": labels.parse_code_map,
                 "silence": _positive,
+                "pull": _pull_mode,
             },
             flags=frozenset({"nowait"}),
         )
@@ -191,6 +214,7 @@ class LslAdapter:
             silence_s=opts.get("silence", 2.0),
             wait=not opts.get("nowait", False),
             log=context.extra.get("command_log"),
+            pull=opts.get("pull", "thread"),
         )
 
     def predicate(self) -> str:
@@ -253,6 +277,9 @@ class LslAdapter:
 
     async def _shutdown(self) -> None:
         self._stop.set()
+        if self._puller is not None:
+            self._puller.stop()  # the loop lets go of the inlet; the thread closes it
+            self._puller = None
         thread, self._thread = self._thread, None
         if thread is not None:
             await asyncio.get_running_loop().run_in_executor(None, thread.join, 3.0)
@@ -291,6 +318,25 @@ class LslAdapter:
         self._on_event("connected", desc)
         if self._first is not None and not self._first.done():
             self._first.set_result(None)
+
+    def _on_inlet(self, inlet: Any, released: threading.Event) -> None:
+        """pull=loop: the reader's thread opened `inlet`; pull it here, on the loop, until it is lost."""
+        assert self._loop is not None
+        if self._stop.is_set():
+            released.set()
+            return
+        puller = LoopPull(
+            inlet,
+            released,
+            self._loop,
+            self._reader,
+            on_sample=self._on_sample,
+            on_event=self._on_event,
+            on_lost=self._on_lost,
+            silence_s=self.silence_s,
+        )
+        puller.remove_poller = add_poller(puller.poll, LOOP_POLL_S, self._loop)
+        self._puller = puller
 
     def _on_lost(self, detail: str) -> None:
         if self.connected:

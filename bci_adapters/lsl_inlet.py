@@ -152,11 +152,16 @@ class InletReader:
         on_connected: Callable[[SampleDecoder, str], None],
         on_lost: Callable[[str], None],
         on_sample: Callable[[list[Any], float, float], None],
+        on_inlet: Callable[[Any, threading.Event], None] | None = None,
     ) -> None:
         self._on_event = on_event
         self._on_connected = on_connected
         self._on_lost = on_lost
         self._on_sample = on_sample
+        # pull=loop: `on_inlet(inlet, released)` hands each opened inlet to the loop, which pulls it and sets
+        # `released` once it stops (lost, or the adapter closing); this thread keeps `correction` fresh
+        self._on_inlet = on_inlet
+        self.correction = 0.0
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pinned: tuple[str, str] | None = None  # (source_id, host) of the stream first opened
         self._ambiguous_reported: tuple | None = None
@@ -234,6 +239,23 @@ class InletReader:
                 silent = False
                 if watcher is None:  # other outlets matching while we read: reported (`_choose`), never read
                     watcher = pylsl.ContinuousResolver(pred=pred, forget_after=WATCH_FORGET_S)
+                if self._on_inlet is not None:
+                    # pull=loop: the loop pulls this inlet (`LoopPull`); here only the blocking rest
+                    self.correction = correction
+                    released = threading.Event()
+                    if not self._post(self._on_inlet, inlet, released):
+                        return
+                    while not stop.is_set() and not released.wait(WATCH_PERIOD_S):
+                        now = pylsl.local_clock()
+                        self._choose(watcher.results(), pred)
+                        if now - corrected_at > CORRECTION_REFRESH_S:
+                            try:
+                                self.correction = inlet.time_correction(timeout=0.5)
+                            except Exception:  # noqa: BLE001 - keep the last one; a lost inlet shows on the loop
+                                pass
+                            corrected_at = now
+                    released.wait(3.0)  # on stop: the loop lets go of the inlet before it is closed
+                    continue  # lost (the loop reported it) or stopped: close it, resolve again
                 while not stop.is_set():
                     sample, stamp = inlet.pull_sample(timeout=PULL_TIMEOUT_S)
                     now = pylsl.local_clock()
@@ -318,3 +340,97 @@ class InletReader:
                 f"give source_id= or a unique stream name (not connecting)",
             )
         return []
+
+
+class LoopPull:
+    """pull=loop: an inlet read on the event loop, with no thread hop per sample.
+
+    `poll()` runs inside the loop's wait (`gcs.core.clock.add_poller`, every wake-up of the loop and at least
+    every poll period): it asks liblsl how many samples are buffered (`samples_available`, non-blocking) and
+    schedules `drain` when there are some, or every PULL_TIMEOUT_S anyway, so a lost inlet (which reports
+    nothing available) is noticed. `drain` pulls them all with `pull_chunk(timeout=0.0)` and hands each to
+    `on_sample(sample, stamp, correction)`; silence and loss go to `on_event` / `on_lost`, after which it
+    stops and sets `released` (the reader's thread then closes the inlet and resolves again).
+    """
+
+    MAX_CHUNK = 64
+
+    def __init__(
+        self,
+        inlet: Any,
+        released: threading.Event,
+        loop: asyncio.AbstractEventLoop,
+        reader: InletReader,
+        *,
+        on_sample: Callable[[list[Any], float, float], None],
+        on_event: Callable[[str, str], None],
+        on_lost: Callable[[str], None],
+        silence_s: float,
+    ) -> None:
+        import pylsl
+
+        self._pylsl = pylsl
+        self.inlet = inlet
+        self.released = released
+        self.loop = loop
+        self.reader = reader
+        self.on_sample, self.on_event, self.on_lost = on_sample, on_event, on_lost
+        self.silence_s = silence_s
+        self.remove_poller: Callable[[], None] | None = None
+        self._scheduled = False
+        self._last_pull = self._last_sample = pylsl.local_clock()
+        self._silent = False
+        self.polls = 0
+        self.drains = 0
+
+    def poll(self) -> None:
+        if self._scheduled or self.released.is_set():
+            return
+        self.polls += 1
+        now = self._pylsl.local_clock()
+        try:
+            ready = self.inlet.samples_available() > 0
+        except Exception:  # noqa: BLE001 - drain (below) reports the failure
+            ready = True
+        if ready or now - self._last_pull >= PULL_TIMEOUT_S:
+            self._scheduled = True
+            self.loop.call_soon(self.drain)
+
+    def drain(self) -> None:
+        from pylsl.util import LostError
+
+        self._scheduled = False
+        if self.released.is_set():
+            return
+        self.drains += 1
+        now = self._last_pull = self._pylsl.local_clock()
+        try:
+            samples, stamps = self.inlet.pull_chunk(timeout=0.0, max_samples=self.MAX_CHUNK)
+        except LostError:
+            return self.stop("inlet lost (outlet gone)")
+        except Exception as exc:  # noqa: BLE001 - any pylsl failure = stream loss
+            return self.stop(f"{type(exc).__name__}: {exc}")
+        if not samples:
+            if not self._silent and now - self._last_sample > self.silence_s:
+                self._silent = True
+                self.on_event("silent", f"no sample for {self.silence_s:g} s")
+            return
+        if self._silent:
+            self._silent = False
+            self.on_event("resumed", "samples again")
+        self._last_sample = now
+        correction = float(self.reader.correction)
+        for sample, stamp in zip(samples, stamps, strict=True):
+            self.on_sample(list(sample), float(stamp), correction)
+        if len(samples) == self.MAX_CHUNK:  # more may be waiting
+            self._scheduled = True
+            self.loop.call_soon(self.drain)
+
+    def stop(self, lost: str | None = None) -> None:
+        """Stop pulling (idempotent); with `lost`, report the loss first."""
+        if self.remove_poller is not None:
+            self.remove_poller()
+            self.remove_poller = None
+        if lost is not None and not self.released.is_set():
+            self.on_lost(lost)
+        self.released.set()

@@ -17,10 +17,11 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import selectors
 import time
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -45,8 +46,23 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
         self.follow = follow
         self._t0 = time.monotonic()
         self._base_s = 0.0  # loop time at _t0 (moves when the factor changes)
+        self._pollers: dict[int, tuple[Callable[[], None], float]] = {}  # id -> (fn, wall period): add_poller
+        self._poller_ids = itertools.count()
         selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
         select = selector.select
+
+        def polled_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+            if self._pollers:
+                period = min(p for _, p in self._pollers.values())
+                if timeout is None or timeout / self.speedup > period:
+                    # a poller's wake-up: epoll for at most its period (I/O still wakes the loop at once)
+                    events = select(period)
+                    _run_pollers(self._pollers)
+                    return events
+            events = scaled_select(timeout)
+            if self._pollers:
+                _run_pollers(self._pollers)
+            return events
 
         def scaled_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
             if timeout is None:
@@ -68,10 +84,25 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
                 time.sleep(rest)
             return select(0)
 
-        selector.select = scaled_select  # type: ignore[method-assign]  # every wait of the loop passes here
+        selector.select = polled_select  # type: ignore[method-assign]  # every wait of the loop passes here
 
     def time(self) -> float:
         return self._base_s + (time.monotonic() - self._t0) * self.speedup
+
+    def add_poller(self, fn: Callable[[], None], period_s: float) -> Callable[[], None]:
+        """Call `fn` after every wait of the loop, and wait at most `period_s` of wall time while it is
+        registered (a source without a file descriptor, e.g. an LSL inlet, polled on the loop). `fn` runs
+        inside the loop's select: it must be quick and only schedule work (`loop.call_soon`). Returns the
+        function that removes it."""
+        if not (period_s > 0 and math.isfinite(period_s)):
+            raise ValueError(f"period_s must be a finite number > 0, got {period_s!r}")
+        key = next(self._poller_ids)
+        self._pollers[key] = (fn, float(period_s))
+
+        def remove() -> None:
+            self._pollers.pop(key, None)
+
+        return remove
 
     def set_speedup(self, speedup: float) -> None:
         """Run at `speedup` from now on. Loop time goes on from where it is (never jumps, never goes back);
@@ -113,6 +144,29 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def time(self) -> float:
         return self._now
+
+
+def _run_pollers(pollers: dict[int, tuple[Callable[[], None], float]]) -> None:
+    for fn, _ in list(pollers.values()):
+        fn()
+
+
+def add_poller(
+    fn: Callable[[], None], period_s: float, loop: asyncio.AbstractEventLoop | None = None
+) -> Callable[[], None]:
+    """`ScaledTimeLoop.add_poller` on the running loop (or `loop`); on another loop, a repeating timer every
+    `period_s` of loop time does it. Returns the function that removes it."""
+    loop = loop or asyncio.get_running_loop()
+    if isinstance(loop, ScaledTimeLoop):
+        return loop.add_poller(fn, period_s)
+    handle: list[asyncio.TimerHandle] = []
+
+    def tick() -> None:
+        fn()
+        handle[0] = loop.call_later(period_s, tick)
+
+    handle.append(loop.call_later(period_s, tick))
+    return lambda: handle[0].cancel()
 
 
 def make_loop(speedup: float | str | None) -> asyncio.AbstractEventLoop:

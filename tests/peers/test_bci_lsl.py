@@ -64,12 +64,17 @@ async def take(adapter, n: int, timeout: float = 5.0):
     return out
 
 
-async def test_string_markers_yield_intents_on_session_clock():
+PULLS = pytest.mark.parametrize("pull", ["thread", "loop"])
+
+
+@PULLS
+async def test_string_markers_yield_intents_on_session_clock(pull):
     name, sid = unique()
     proc = await start_outlet("markers", name, sid, "forward,left,jump,right:0.6")
     try:
         shared = CommandLog()
-        adapter = open_adapter(f"lsl:name={name},timeout=5")
+        adapter = open_adapter(f"lsl:name={name},timeout=5,pull={pull}")
+        assert adapter.pull == pull
         adapter.log = shared
         async with adapter:
             cmds = await take(adapter, 6)
@@ -137,13 +142,14 @@ async def test_integer_codes_mapped_by_table():
         stop(proc)
 
 
-async def test_stream_loss_detected_and_recovered():
+@PULLS
+async def test_stream_loss_detected_and_recovered(pull):
     name, sid = unique()
     proc = await start_outlet("markers", name, sid, "forward")
     loop = asyncio.get_running_loop()
     filt = CommandFilter(max_age_s=0.5)
     try:
-        async with open_adapter(f"lsl:name={name},source_id={sid},timeout=5") as adapter:
+        async with open_adapter(f"lsl:name={name},source_id={sid},timeout=5,pull={pull}") as adapter:
 
             async def pump():
                 async for cmd in adapter.commands():
@@ -194,6 +200,7 @@ async def test_no_stream_fails_within_timeout():
         ("lsl:name=x,classes=left+jump", "classes"),
         ("lsl:name=x,map=abc:left", "map"),
         ("lsl:name=x,colour=red", "colour"),
+        ("lsl:name=x,pull=fast", "pull"),
         ("lsl:name=it's", "name"),
     ],
 )
@@ -257,7 +264,8 @@ async def test_stamps_off_lsls_clock_are_timed_by_arrival_and_reported():
         stop(proc)
 
 
-async def test_a_spoofed_outlet_with_the_same_name_mid_flight_is_refused_and_moves_nothing():
+@PULLS
+async def test_a_spoofed_outlet_with_the_same_name_mid_flight_is_refused_and_moves_nothing(pull):
     """The source opened first is pinned: a second outlet named alike, started while the first is read, is
     reported and never read; when the first vanishes the newcomer is still not followed (no commands: the
     assistant flies); the pinned source restarted (same source_id) is followed again."""
@@ -266,7 +274,7 @@ async def test_a_spoofed_outlet_with_the_same_name_mid_flight_is_refused_and_mov
     spoof = None
     loop = asyncio.get_running_loop()
     try:
-        async with open_adapter(f"lsl:name={name},timeout=5") as adapter:
+        async with open_adapter(f"lsl:name={name},timeout=5,pull={pull}") as adapter:
             got: list = []
 
             async def pump():

@@ -157,3 +157,49 @@ async def test_topic_fans_out_and_drops_oldest_for_slow_readers():
     assert fast == list(range(10))
     assert slow[0] == 0 and slow[-1] == 9 and len(slow) < 10  # the slow reader skipped values
     assert topic.latest() == 9 and topic.dropped > 0
+
+
+def test_a_poller_runs_on_every_wake_up_and_bounds_the_wait_until_removed():
+    """`add_poller`: a source without a file descriptor (an LSL inlet, pull=loop) is looked at after every wait
+    of the loop, and the loop never waits longer than the poller's period while it is registered."""
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        calls: list[int] = []
+        remove = clock.add_poller(lambda: calls.append(1), 0.001)
+        await asyncio.sleep(0)  # one loop pass
+        after_one_pass = len(calls)
+        timer_fired = asyncio.Event()
+        loop.call_later(0.2, timer_fired.set)  # the only timer is 200 ms away ...
+        while len(calls) < after_one_pass + 5:  # ... yet the poller runs again and again before it
+            await asyncio.sleep(0)  # (this pass) then wait: only the poller's period ends the wait
+            if timer_fired.is_set():
+                break
+        polled_before_timer = not timer_fired.is_set()
+        remove()
+        n = len(calls)
+        await asyncio.sleep(0.01)
+        return after_one_pass, polled_before_timer, len(calls) - n
+
+    after_one_pass, polled_before_timer, after_removal = clock.run(main(), 1.0)
+    assert after_one_pass >= 1  # already within the first pass
+    assert polled_before_timer
+    assert after_removal <= 1  # at most the wait that was under way
+
+
+def test_add_poller_on_another_loop_is_a_repeating_timer():
+    async def main():
+        calls: list[float] = []
+        loop = asyncio.get_running_loop()
+        remove = clock.add_poller(lambda: calls.append(loop.time()), 0.5)
+        await asyncio.sleep(2.2)
+        remove()
+        await asyncio.sleep(2.0)
+        return calls
+
+    loop = clock.VirtualTimeLoop()
+    try:
+        calls = loop.run_until_complete(main())
+    finally:
+        loop.close()
+    assert calls == pytest.approx([0.5, 1.0, 1.5, 2.0])
