@@ -53,7 +53,7 @@ class RunSpec:
 
 class _Progress:
     """Follows the vehicle along the track (the flight's `FlightFeed`): unwrapped progress, path and
-    cross-track series (decimated).
+    cross-track series and who had authority there (decimated).
 
     It projects the vehicle with its own previous progress as the hint, not the reference's: a vehicle that
     lags the reference by more than the track's search window (the brain-only runs near the end of the lap)
@@ -67,6 +67,7 @@ class _Progress:
         self.max_abs_xt_m = 0.0
         self.path: list[tuple[float, float, float]] = []
         self.xt: list[tuple[float, float]] = []
+        self.authority: list[tuple[float, str]] = []  # (α, holder) at each path point: the report's shading
         self.goal_m = math.inf
         self.done_t_s: float | None = None  # track time when the vehicle finished the last lap
 
@@ -96,6 +97,8 @@ class _Progress:
                 self.done_t_s = now - t0
             self.path.append(tuple(round(v, 2) for v in st.pos_ned_m))
             self.xt.append((round(now - t0, 2), round(pr.cross_track_m, 3)))
+            auth = feed.authority.latest()
+            self.authority.append((round(auth.alpha, 3), str(auth.holder)) if auth is not None else (0.0, "assistant"))
 
 
 async def fly_one(spec: RunSpec) -> dict[str, Any]:
@@ -173,6 +176,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
     if spec.keep_series:
         rec["path_ned_m"] = progress.path
         rec["cross_track_series"] = progress.xt
+        rec["authority_series"] = progress.authority
         rec["reference_ned_m"] = [tuple(round(v, 2) for v in p) for p in track.sample(2.0)]
     return rec
 

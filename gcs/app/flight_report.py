@@ -11,6 +11,8 @@ entries, as they were published) and `write_report(recorder, summary, dir)`, whi
 - `report.md`: the summary's figures, the ITR (`nominal` from the simulated decoder's model when the BCI is
   `sim:`; brainpilot cannot measure one without the operator's intended classes), and the figures;
 - `series.csv`: the per-step series the figures are drawn from.
+The shading (`brain_in_command`, `authority_spans`, `shade_brain`, `path_by_authority`) is the one copy: the
+experiment's report (`gcs.app.report`) draws its runs with it too.
 Must not: fly, or import matplotlib before `write_report` (the flight runs without it).
 """
 
@@ -109,7 +111,12 @@ def nominal_itr(bci_spec: str | None) -> tuple[float | None, str]:
     return float(adapter.itr_bits_per_min), "nominal (the simulated decoder's accuracy and decision period)"
 
 
-def _spans(ts: list[float], flags: list[bool]) -> list[tuple[float, float]]:
+def brain_in_command(holder: str, alpha: float) -> bool:
+    """Who had control, for the shading: the brain when it holds authority, or in a blend weighted to it."""
+    return holder == "brain" or (holder == "blend" and alpha >= 0.5)
+
+
+def authority_spans(ts: list[float], flags: list[bool]) -> list[tuple[float, float]]:
     """Contiguous stretches of time where `flags` holds."""
     out, start = [], None
     for t, f in zip(ts, flags, strict=True):
@@ -121,6 +128,22 @@ def _spans(ts: list[float], flags: list[bool]) -> list[tuple[float, float]]:
     if start is not None and ts:
         out.append((start, ts[-1]))
     return out
+
+
+def path_by_authority(ax: Any, east: list[float], north: list[float], alpha: list[float], s: float = 4) -> Any:
+    """The flown path on `ax` (top view), each point coloured by the brain's authority α (blue: the
+    assistant, red: the brain). Returns the scatter (for a colour bar)."""
+    return ax.scatter(
+        east, north, c=alpha, cmap="coolwarm", vmin=0.0, vmax=1.0, s=s, label="flown (colour: brain authority α)"
+    )
+
+
+def shade_brain(ax: Any, ts: list[float], brain: list[bool]) -> int:
+    """Shade on a time axis the stretches where the brain had control; returns how many."""
+    spans = authority_spans(ts, brain)
+    for s0, s1 in spans:
+        ax.axvspan(s0, s1, color="tab:red", alpha=0.12, lw=0)
+    return len(spans)
 
 
 def write_report(
@@ -136,7 +159,7 @@ def write_report(
     written: list[Path] = []
     t0 = rec.t0 or 0.0
     ts = [r[0] - t0 for r in rec.rows]
-    brain = [r[9] == "brain" or (r[9] == "blend" and r[7] >= 0.5) for r in rec.rows]
+    brain = [brain_in_command(r[9], r[7]) for r in rec.rows]
 
     def save(fig: Any, name: str) -> None:
         path = out_dir / name
@@ -148,16 +171,7 @@ def write_report(
     fig, ax = plt.subplots(figsize=(7, 7))
     ax.plot([r[4] for r in rec.rows], [r[3] for r in rec.rows], "k--", lw=1, label="reference")
     if rec.rows:
-        sc = ax.scatter(
-            [r[2] for r in rec.rows],
-            [r[1] for r in rec.rows],
-            c=[r[7] for r in rec.rows],
-            cmap="coolwarm",
-            vmin=0.0,
-            vmax=1.0,
-            s=4,
-            label="flown (colour: brain authority α)",
-        )
+        sc = path_by_authority(ax, [r[2] for r in rec.rows], [r[1] for r in rec.rows], [r[7] for r in rec.rows])
         fig.colorbar(sc, ax=ax, label="α (1 = brain)")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
@@ -169,8 +183,7 @@ def write_report(
     # errors over time, the brain's stretches shaded
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     for a in (a1, a2):
-        for s0, s1 in _spans(ts, brain):
-            a.axvspan(s0, s1, color="tab:red", alpha=0.12, lw=0)
+        shade_brain(a, ts, brain)
     a1.plot(ts, [r[5] for r in rec.rows], lw=0.8)
     a1.set_ylabel("cross-track [m]")
     a2.plot(ts, [r[6] for r in rec.rows], lw=0.8, color="tab:green")

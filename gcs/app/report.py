@@ -1,8 +1,9 @@
 """Experiment reports: per-run records -> summary.json, results.md/.csv (mean ± sd per group) and plots.
 
 Pure file output; knows nothing about flying. A run record is a dict with the `brainpilot fly` summary
-fields plus `accuracy`, `trial`, `itr_bits_per_min`, and optionally `path_ned_m` / `cross_track_series`
-(lists used for plots, stripped from summary.json).
+fields plus `accuracy`, `trial`, `itr_bits_per_min`, and optionally `path_ned_m` / `cross_track_series` /
+`authority_series` (lists used for plots, stripped from summary.json). Who had control (brain / assistant) is
+shaded with `gcs.app.flight_report`'s helpers, the same as `fly --report`.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     # the decoder model's nominal Wolpaw ITR (accuracy, classes, decision period), not measured from the flight
     ("itr_bits_per_min", "ITR (model) [bit/min]", "{:.1f}"),
 )
-SERIES_KEYS = ("path_ned_m", "cross_track_series", "reference_ned_m")
+SERIES_KEYS = ("path_ned_m", "cross_track_series", "reference_ned_m", "authority_series")
+MAX_AUTHORITY_PANELS = 6
 CONTROL_ORDER = ("brain", "shared", "blend", "auto", "fixed", "autopilot")
 
 
@@ -37,6 +39,13 @@ def _mean_sd(values: list[float]) -> tuple[float, float]:
     m = sum(vals) / len(vals)
     sd = math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1)) if len(vals) > 1 else 0.0
     return m, sd
+
+
+def _order_key(r: dict[str, Any]) -> tuple:
+    """A run's place in the table's order (BCI modes by accuracy, then the rest), then its trial."""
+    acc, control = r.get("accuracy"), r["control"]
+    rank = CONTROL_ORDER.index(control) if control in CONTROL_ORDER else len(CONTROL_ORDER)
+    return (acc is None, acc or 0.0, rank, control, r.get("trial", 0))
 
 
 def group_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -146,4 +155,62 @@ def plot_runs(runs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     ax.legend(loc="best")
     ax.grid(alpha=0.3)
     save(fig, "cross_track.png")
+    fig = plot_authority(with_paths)
+    if fig is not None:
+        save(fig, "authority.png")
     return written
+
+
+def authority_runs(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The runs whose control was shared with a BCI (an authority series with the brain in it), the first
+    trial of each (control, accuracy), at most MAX_AUTHORITY_PANELS, in the table's order."""
+    from gcs.app.flight_report import brain_in_command
+
+    seen: set[tuple[Any, Any]] = set()
+    out = []
+    for r in sorted(runs, key=_order_key):
+        series = r.get("authority_series") or []
+        key = (r["control"], r.get("accuracy"))
+        if key in seen or not r.get("path_ned_m") or not any(brain_in_command(h, a) for a, h in series):
+            continue
+        seen.add(key)
+        out.append(r)
+    return out[:MAX_AUTHORITY_PANELS]
+
+
+def plot_authority(runs: list[dict[str, Any]]) -> Any:
+    """Who had control along the path: per BCI run, the top view coloured by the brain's authority α over the
+    reference, and its cross-track error over time with the brain's stretches shaded. None without such runs."""
+    import matplotlib.pyplot as plt
+
+    from gcs.app.flight_report import brain_in_command, path_by_authority, shade_brain
+
+    panels = authority_runs(runs)
+    if not panels:
+        return None
+    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 8.5), squeeze=False)
+    sc = None
+    for k, r in enumerate(panels):
+        top, bottom = axes[0][k], axes[1][k]
+        path, series = r["path_ned_m"], r["authority_series"]
+        n = min(len(path), len(series))
+        if r.get("reference_ned_m"):
+            top.plot([p[1] for p in r["reference_ned_m"]], [p[0] for p in r["reference_ned_m"]], "k--", lw=0.8)
+        sc = path_by_authority(top, [p[1] for p in path[:n]], [p[0] for p in path[:n]], [a for a, _ in series[:n]])
+        acc = r.get("accuracy")
+        top.set_title(f"{r['control']}" + (f" (accuracy {acc:.2f})" if acc is not None else ""))
+        top.set_xlabel("east [m]")
+        top.set_aspect("equal", adjustable="datalim")
+        xt = r.get("cross_track_series") or []
+        m = min(len(xt), len(series))
+        ts = [x[0] for x in xt[:m]]
+        shade_brain(bottom, ts, [brain_in_command(h, a) for a, h in series[:m]])
+        bottom.plot(ts, [x[1] for x in xt[:m]], lw=0.7)
+        bottom.set_xlabel("time [s] (shaded: the brain in command)")
+        bottom.grid(alpha=0.3)
+    axes[0][0].set_ylabel("north [m]")
+    axes[1][0].set_ylabel("cross-track error [m]")
+    if sc is not None:
+        fig.colorbar(sc, ax=list(axes[0]), label="α (1 = brain)", shrink=0.8)
+    fig.suptitle("Who had control along the path (blue: the assistant, red: the brain)")
+    return fig

@@ -57,3 +57,39 @@ def test_groups_by_mode_and_accuracy_with_mean_and_sd(tmp_path):
     assert (tmp_path / "paths_top.png").stat().st_size > 1000
     assert (tmp_path / "cross_track.png").stat().st_size > 1000
     assert "0.500 ± 0.141" in (tmp_path / "results.md").read_text()
+
+
+def test_the_experiment_report_shades_who_had_control_along_the_path(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gcs.app.report import authority_runs, plot_authority
+
+    shared = _run("shared", 0.8, 0.4, 0)
+    n = 10
+    shared["path_ned_m"] = [(float(i), 0.0, -5.0) for i in range(n)]
+    shared["cross_track_series"] = [(float(i), 0.1 * i) for i in range(n)]
+    # the brain holds authority at points 2-3 and 6-8: two stretches
+    holders = ["assistant"] * 2 + ["brain"] * 2 + ["assistant"] * 2 + ["brain"] * 3 + ["assistant"]
+    shared["authority_series"] = [(1.0 if h == "brain" else 0.0, h) for h in holders]
+    second_trial = {**shared, "trial": 1}
+    auto = _run("auto", None, 0.03, 0)
+    auto["authority_series"] = [(0.0, "assistant")] * 2  # never the brain: no panel
+    runs = [auto, second_trial, shared]
+
+    assert authority_runs(runs) == [shared]  # one panel per (control, accuracy), its first trial
+    fig = plot_authority(runs)
+    top, bottom = fig.axes[0], fig.axes[1]
+    (scatter,) = top.collections
+    assert list(scatter.get_array()) == [a for a, _ in shared["authority_series"]]  # coloured by α
+    spans = sorted((round(p.get_x(), 6), round(p.get_x() + p.get_width(), 6)) for p in bottom.patches)
+    assert spans == [(2.0, 4.0), (6.0, 9.0)]  # shaded where the brain was in command
+    plt.close(fig)
+    assert plot_authority([auto]) is None
+
+    write_reports(runs, tmp_path)
+    assert (tmp_path / "authority.png").stat().st_size > 1000
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert all("authority_series" not in r for r in summary)
