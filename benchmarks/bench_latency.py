@@ -1,20 +1,20 @@
 """BCI -> setpoint latency: from a pylsl outlet's push to the first SET_POSITION_TARGET_LOCAL_NED reflecting it
-arriving on the mock's side of a real UDP socket.
+arriving on the mock's side of a real UDP socket, with the LSL adapter's two pull paths side by side.
 
 Method (benchmarks/rig.py): a pylsl outlet process pushes "up"/"down" markers alternately every 0.25-0.45 s
 (random gaps, so pushes land anywhere between stream ticks) and logs `time.monotonic()` just before each
-`push_sample`. The GCS child flies `--control brain` with `--bci lsl:name=...` against `brainpilot sim`; in
-brain mode up/down set the commanded vertical velocity to -/+0.5 m/s at once, so the first setpoint whose
-`vz` has the new sign is the one reflecting the command. A relay process between GCS and mock timestamps
-every SET_POSITION_TARGET_LOCAL_NED on arrival (monotonic clock, shared by all processes) and forwards it to
-the mock. Latency = arrival - push. In each flight the GCS cycles 3 s blocks of
-- `immediate`: the shipped path (the BCI pump's `SharedControl.push` accepts the command and wakes the control
-  task, which recomputes and calls `SetpointStreamer.send_now()`, which sends at once unless immediate sends
-  already used their 25 % share of the rate in the last second);
-- `next_tick`: the plain fixed-rate alternative (`send_now` disabled: the command waits for the next stream tick),
-so they are compared side by side on the same flight. Cases: 20 and 50 Hz, Rerun recording off and on
-(`gcs.sinks.rerun.RerunSink("save=...")` + `viz.flight_task`). Also split: push -> `SharedControl.push` (LSL
-transport and the adapter thread's hand-over to the loop) and `push` -> arrival (the GCS + socket).
+`push_sample`. The GCS child flies `--control brain` with `--bci lsl:name=...,pull=P` against `brainpilot sim`
+with Rerun recording on (`gcs.sinks.rerun.RerunSink("save=...")` + `viz.flight_task`); in brain mode up/down
+set the commanded vertical velocity to -/+0.5 m/s at once, so the first setpoint whose `vz` has the new sign is
+the one reflecting the command. A relay process between GCS and mock timestamps every
+SET_POSITION_TARGET_LOCAL_NED on arrival (monotonic clock, shared by all processes) and forwards it to the
+mock. Latency = arrival - push, on the shipped send path (the BCI pump wakes the control task, which steps and
+calls `SetpointStreamer.send_now()`). Cases: 20 and 50 Hz, each with `pull=thread` (the adapter's thread pulls
+and hands each sample to the loop with `call_soon_threadsafe`) and `pull=loop` (the loop pulls the inlet with
+`pull_chunk(timeout=0.0)`, polled on every wake-up and at least every 1 ms), in consecutive flights, the order
+alternating. Each latency is split by probes in the GCS: push -> the sample taken in (`liblsl`: the inlet
+thread's hand-over, or the loop's pull), -> `SharedControl.push` (`handoff`: the hop to the loop, decoding,
+the adapter's queue, the pump), -> arrival (`gcs`: control step, streamer, socket, relay).
 """
 
 from __future__ import annotations
@@ -27,15 +27,24 @@ from benchmarks.common import spread, write
 from benchmarks.rig import fly_measured
 
 MEASURE_S = 24.0
-TOGGLE_S = 3.0
-TARGET_P99_MS = 5.0
+TARGET_P99_MS = 2.0
+PULLS = ("thread", "loop")
+
+
+def _first_at_or_after(ts: list[float], t: float, until: float) -> float | None:
+    i = bisect.bisect_left(ts, t)
+    return ts[i] if i < len(ts) and ts[i] <= until else None
 
 
 def analyse(res: dict) -> dict:
+    """Per send path ("phases" of a toggling flight; else one "immediate" phase over the window): total
+    latency and its legs, in ms."""
     pushes = res["outlet"]["pushes"]
     arrivals = res["relay"]["arrivals"]
     commands = res["commands"]
-    phases = res["phases"]
+    phases = res.get("phases") or [(res["window_t0"], res["window_t1"], "immediate")]
+    # the sample leaves liblsl: in the inlet thread (pull=thread) or in the loop's pull (pull=loop)
+    taken = res.get("lsl_thread") or res.get("lsl_loop") or []
     arr_t = [a[0] for a in arrivals]
     cmd_t = [c[0] for c in commands]
     out: dict[str, dict[str, list[float]]] = {}
@@ -54,11 +63,15 @@ def analyse(res: dict) -> dict:
         if i >= len(arrivals) or arr_t[i] - t_push > 1.0:
             unmatched += 1
             continue
-        d = out.setdefault(phase[2], {"total_ms": [], "lsl_ms": [], "gcs_ms": []})
+        d = out.setdefault(phase[2], {"total_ms": [], "lsl_ms": [], "gcs_ms": [], "liblsl_ms": [], "handoff_ms": []})
         d["total_ms"].append((arr_t[i] - t_push) * 1e3)
         if j < len(commands) and cmd_t[j] <= arr_t[i]:
             d["lsl_ms"].append((cmd_t[j] - t_push) * 1e3)
             d["gcs_ms"].append((arr_t[i] - cmd_t[j]) * 1e3)
+            t_in = _first_at_or_after(taken, t_push, cmd_t[j])
+            if t_in is not None:
+                d["liblsl_ms"].append((t_in - t_push) * 1e3)
+                d["handoff_ms"].append((cmd_t[j] - t_in) * 1e3)
     return {"unmatched": unmatched, **{k: {m: spread(v) for m, v in d.items()} for k, d in out.items()}}
 
 
@@ -67,45 +80,48 @@ def main() -> None:
         "method": __doc__.split("Method (benchmarks/rig.py): ")[1].strip(),
         "target_p99_ms": TARGET_P99_MS,
         "measure_s_per_flight": MEASURE_S,
+        "load_before": os.getloadavg(),
         "cases": {},
     }
+    k = 0
     for rate in (20.0, 50.0):
-        for rerun in (False, True):
-            name = f"lat-{os.getpid()}-{int(rate)}-{int(rerun)}"
-            rrd = os.path.join(tempfile.gettempdir(), f"{name}.rrd") if rerun else None
+        for pull in PULLS if k % 2 == 0 else PULLS[::-1]:
+            k += 1
+            name = f"lat-{os.getpid()}-{int(rate)}-{pull}"
+            rrd = os.path.join(tempfile.gettempdir(), f"{name}.rrd")
+            load = os.getloadavg()[0]
             res = fly_measured(
                 {
                     "rate_hz": rate,
                     "control": "brain",
-                    "bci": f"lsl:name={name}",
+                    "bci": f"lsl:name={name},pull={pull}",
                     "altitude_m": 5.0,
                     "measure_s": MEASURE_S,
-                    "toggle_send_now_s": TOGGLE_S,
                     "rerun": rrd,
                 },
                 relay=True,
                 outlet=name,
             )
             a = analyse(res)
-            key = f"{int(rate)}hz_rerun_{'on' if rerun else 'off'}"
+            key = f"{int(rate)}hz_rerun_on_pull_{pull}"
             a["immediate_sends"] = res.get("immediate_sends")
             a["setpoints_sent"] = res.get("setpoints_sent")
+            a["cpu_pct"] = 100.0 * res["window_cpu_s"] / res["window_wall_s"]
+            a["load_1min"] = [load, os.getloadavg()[0]]
             results["cases"][key] = a
-            for mode in ("immediate", "next_tick"):
-                s = a.get(mode, {}).get("total_ms", {"n": 0})
-                if not s.get("n"):
-                    print(f"   {key:>18} {mode:>9}: no samples")
-                    continue
-                lsl, gcs = a[mode]["lsl_ms"], a[mode]["gcs_ms"]
-                print(
-                    f"   {key:>18} {mode:>9}: push->arrival p50 {s['median']:6.2f} p99 {s['p99']:6.2f} "
-                    f"max {s['max']:6.2f} ms (n={s['n']}); LSL p50 {lsl['median']:.2f} p99 {lsl['p99']:.2f}, "
-                    f"GCS p50 {gcs['median']:.2f} p99 {gcs['p99']:.2f} ms"
-                )
-            imm = a.get("immediate", {}).get("total_ms", {}).get("median")
-            nxt = a.get("next_tick", {}).get("total_ms", {}).get("median")
-            if imm and nxt:
-                a["median_ratio_next_tick_over_immediate"] = nxt / imm
+            s = a.get("immediate", {}).get("total_ms", {"n": 0})
+            if not s.get("n"):
+                print(f"   {key:>26}: no samples")
+                continue
+            legs = " ".join(
+                f"{leg} {a['immediate'][leg + '_ms']['median']:.2f}/{a['immediate'][leg + '_ms']['p99']:.2f}"
+                for leg in ("liblsl", "handoff", "gcs")
+                if a["immediate"].get(leg + "_ms", {}).get("n")
+            )
+            print(
+                f"   {key:>26}: push->arrival p50 {s['median']:6.2f} p99 {s['p99']:6.2f} max {s['max']:6.2f} ms "
+                f"(n={s['n']}); legs p50/p99 {legs} ms; CPU {a['cpu_pct']:.1f} %; load {load:.1f}"
+            )
     write("latency", results)
 
 

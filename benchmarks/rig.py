@@ -232,6 +232,28 @@ def outlet_main(name: str, out_path: str) -> None:
     Path(out_path).write_text(json.dumps({"pushes": pushes}))
 
 
+def _trace_lsl(adapter: Any, probe: dict) -> None:
+    """Probes on an LSL adapter: when its inlet thread hands a sample over (`lsl_thread`, thread path only) and
+    when the loop takes it in (`lsl_loop`), both time.monotonic()."""
+    reader = getattr(adapter, "_reader", None)
+    if reader is None:
+        return
+    post0, on_sample0 = reader._post, adapter._on_sample
+
+    def post(fn: Any, *args: Any) -> bool:
+        if fn is reader._on_sample:
+            probe["lsl_thread"].append(time.monotonic())
+        return post0(fn, *args)
+
+    def on_sample(*args: Any) -> None:
+        probe["lsl_loop"].append(time.monotonic())
+        on_sample0(*args)
+
+    reader._post = post
+    reader._on_sample = on_sample
+    adapter._on_sample = on_sample
+
+
 def gcs_main(spec: dict) -> None:
     import asyncio
     import resource
@@ -275,7 +297,12 @@ def gcs_main(spec: dict) -> None:
             if spec.get("bci"):
                 from bci_adapters import registry
 
-                bci = BciSpec(adapter=lambda context: registry.open_adapter(spec["bci"], context))
+                def open_traced(context: Any) -> Any:
+                    adapter = registry.open_adapter(spec["bci"], context)
+                    _trace_lsl(adapter, probe)
+                    return adapter
+
+                bci = BciSpec(adapter=open_traced)
         sink = None
         if rerun_path:
             from gcs.sinks import rerun as viz
@@ -285,6 +312,9 @@ def gcs_main(spec: dict) -> None:
 
         probe: dict = {
             "sends": [],
+            "lsl_thread": [],
+            "lsl_loop": [],
+            "wake_steps": [],
             "commands": [],
             "phases": [],
             "step_cpu": [],
@@ -417,6 +447,14 @@ def gcs_main(spec: dict) -> None:
             return r
 
         controller.step = step  # type: ignore[method-assign]  # a probe on this instance, like the link's
+        control_task = flight.control
+        wake_step0 = control_task._wake_step
+
+        def wake_step(now: float) -> None:
+            probe["wake_steps"].append(time.monotonic())
+            wake_step0(now)
+
+        control_task._wake_step = wake_step  # type: ignore[method-assign]  # a probe, as above
         if control_spec is not None:
             shared = cast(SharedControl, controller)  # what build_flight makes for a control spec
             push0 = shared.push
@@ -435,10 +473,15 @@ def gcs_main(spec: dict) -> None:
         out["sends"] = probe["sends"]
         out["commands"] = probe["commands"]
         out["phases"] = probe["phases"]
+        out["lsl_thread"] = probe["lsl_thread"]
+        out["lsl_loop"] = probe["lsl_loop"]
+        out["wake_steps"] = probe["wake_steps"]
         out["step_cpu_s"] = probe["step_cpu"]
         if sink is not None:
             out["rerun_stats"] = sink.stats
 
+    if spec.get("switch_interval"):
+        sys.setswitchinterval(float(spec["switch_interval"]))
     try:
         if spec.get("profile"):  # cProfile the whole GCS process (for docs/performance.md)
             import cProfile

@@ -8,7 +8,9 @@ clock. Choosing the loop therefore chooses the speed of the whole process:
   shortened by n, so a GCS with `--speedup n` against `brainpilot sim --speedup n` behaves as at 1x.
   `set_speedup(m)` changes the factor while it runs (loop time stays continuous and monotonic: the origin is
   rebased); a loop made with `follow=True` (`--speedup auto`, `make_loop(AUTO)`) is one whose factor the
-  vehicle session retunes to the vehicle's measured clock (`gcs.vehicle.vclock`);
+  vehicle session retunes to the vehicle's measured clock (`gcs.vehicle.vclock`); `add_poller(fn, period)`
+  runs `fn` after every wait of the loop and bounds each wait to `period` (a source without a file
+  descriptor: an LSL inlet with `pull=loop`; on other loops a repeating timer does it);
 - `VirtualTimeLoop()`: time only moves when every task is waiting on a timer; it then jumps to the next
   timer (trio's MockClock idea). Use it with in-memory transports only: an in-process mock and GCS run a
   60 s flight in a fraction of a second, deterministically.

@@ -58,6 +58,11 @@ def test_latency_matching_takes_the_first_setpoint_with_the_new_sign():
     assert imm["lsl_ms"]["median"] == pytest.approx(1.5) and imm["gcs_ms"]["median"] == pytest.approx(1.5)
     assert nxt["total_ms"]["median"] == pytest.approx(50.0)
     assert a["unmatched"] == 0  # the push at 20 s lies outside every phase: not counted
+    # without phases: one "immediate" phase over the window; the LSL leg split where the sample left liblsl
+    res = {**res, "phases": [], "window_t0": 9.9, "window_t1": 10.15, "lsl_loop": [10.0009, 10.2005]}
+    one = analyse(res)["immediate"]
+    assert one["total_ms"]["n"] == 1 and one["liblsl_ms"]["median"] == pytest.approx(0.9)
+    assert one["handoff_ms"]["median"] == pytest.approx(0.6)
 
 
 def test_radio_fit_matches_the_notes_arithmetic():

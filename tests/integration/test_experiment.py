@@ -21,7 +21,7 @@ def test_writes_every_report(calm):
     code, out, runs = calm
     assert code == 0
     assert set(runs) == {"brain", "shared", "blend", "auto", "fixed", "autopilot"}
-    for name in ("results.md", "results.csv", "paths_top.png", "cross_track.png"):
+    for name in ("results.md", "results.csv", "paths_top.png", "cross_track.png", "authority.png"):
         assert (out / name).stat().st_size > 100
     fields = EXPERIMENT_FIELDS
     for rec in runs.values():
