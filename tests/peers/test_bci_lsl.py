@@ -345,3 +345,30 @@ async def test_lsl_list_shows_an_outlet_and_a_wrong_names_error_lists_it(capsys)
         assert f"--bci lsl:name={name},source_id={sid}" in msg and "\n" not in msg, msg
     finally:
         stop(proc)
+
+
+def test_pull_loop_on_the_flights_own_loop_takes_samples_in_through_its_poller():
+    """`brainpilot fly`'s loop (ScaledTimeLoop): pull=loop registers a poller there (not a timer), the samples
+    arrive through it, and the adapter takes it away again when it closes."""
+    from gcs.core import clock
+
+    name, sid = unique()
+
+    async def main():
+        proc = await start_outlet("markers", name, sid, "up,down", period=0.02)
+        try:
+            loop = asyncio.get_running_loop()
+            assert isinstance(loop, clock.ScaledTimeLoop)
+            async with open_adapter(f"lsl:name={name},timeout=5,pull=loop") as adapter:
+                cmds = await take(adapter, 5)
+                puller = adapter._puller
+                registered = len(loop._pollers)
+            return cmds, puller, registered, len(loop._pollers)
+        finally:
+            stop(proc)
+
+    cmds, puller, registered, after = clock.run(main(), 1.0)
+    assert {c.intent for c in cmds} == {Intent.UP, Intent.DOWN}
+    assert puller is not None and registered == 1 and after == 0
+    assert puller.drains >= 1 and puller.polls >= puller.drains  # pulled when a poll found samples
+    assert puller.released.is_set()
