@@ -4,7 +4,9 @@ Owns: keeping liblsl's INFO lines off stderr (`quiet_liblsl`, `user_lsl_config`)
 code that calls blocking pylsl functions: it resolves the stream (always with a timeout, so it never blocks
 forever), refuses to pick one of several different matching outlets, opens the inlet, reads the stream's
 description into a `SampleDecoder`, refreshes the time correction, pulls samples with short timeouts, notices
-silence and loss, and hands everything to the event loop through `loop.call_soon_threadsafe`.
+silence and loss, and hands everything to the event loop through `loop.call_soon_threadsafe`; and `LoopPull`,
+its `pull=loop` alternative on the loop side, which pulls an inlet the thread opened with non-blocking calls only
+(`samples_available`, `pull_chunk(timeout=0.0)`) while the thread keeps resolving, watching and correcting.
 Must not: decode or judge samples, touch the adapter's queue or `CommandLog`, or read the loop's clock (the
 adapter's handlers, on the loop, do all of that).
 """
