@@ -115,13 +115,13 @@ class VehicleSession:
         self.frame = FlightFrame()
         self.watch = LinkWatch(link, self.config, self.events)
         self.texts = StatusTexts(self.events)
-        self.commands = Commands(link, self.config, self.watch, self.texts)
+        self.vclock = VehicleClock()
+        self.commands = Commands(link, self.config, self.watch, self.texts, self.vclock)
         #: send COMMAND_LONG and wait for its ACK: `gcs.vehicle.commands.Commands.command`
         self.command = self.commands.command
         self.streams = Streams(link, self.config, self.watch, self.commands)
         self.telemetry = Telemetry(self.watch, self.frame, self.streams, self.states, self.events)
         self.readiness = Readiness(self.config, self.watch, self.telemetry, self.texts)
-        self.vclock = VehicleClock()
         self.clock_mismatch: str | None = None  # the warning, once given
         self.clock_follows = 0  # times a --speedup auto loop changed its factor to the vehicle's clock
         self._clock_checked_s: float | None = None

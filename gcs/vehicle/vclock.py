@@ -43,6 +43,7 @@ class VehicleClock:
         self.resets = 0  # reboots seen (and explicit resets)
         self._points: deque[tuple[float, float]] = deque()  # (session s, vehicle s), newest last
         self._last_ms: int | None = None
+        self.received = 0  # samples taken (a counter that only grows: "has the vehicle spoken since?")
 
     def reset(self) -> None:
         """Forget the fit (the vehicle rebooted, or our own clock changed its rate)."""
@@ -59,6 +60,7 @@ class VehicleClock:
                 return False
             self.reset()  # a reboot: a new clock
         self._last_ms = time_boot_ms
+        self.received += 1
         pts = self._points
         pts.append((now_s, time_boot_ms / 1000.0))
         while now_s - pts[0][0] > self.window_s:
