@@ -49,6 +49,7 @@ class RunSpec:
     tlog: str | None = None
     keep_series: bool = True
     extra: dict = field(default_factory=dict)
+    control_config: Any = None  # a controllers.shared.ControlConfig (None: its defaults), e.g. from --config
 
 
 class _Progress:
@@ -112,7 +113,7 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
 
     gcs_end, vehicle_end = loopback_pair()
     safety = SafetyConfig()
-    control = SharedControlSpec(spec.control, ControlConfig())
+    control = SharedControlSpec(spec.control, spec.control_config or ControlConfig())
     bci = None
     if spec.control in BCI_CONTROLS:
         operator = OperatorConfig(
@@ -319,6 +320,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=min(2, os.cpu_count() or 1),
         help="worker processes (default: up to 2)",
     )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="fly the [control] section of this brainpilot config file (e.g. `study tune`'s best.toml)",
+    )
     p.add_argument("--out", type=Path, default=Path("experiment_out"), help="output directory (default experiment_out)")
 
 
@@ -344,6 +352,11 @@ def run(args: argparse.Namespace) -> int:
     from sitl_mock.dynamics import default_gust_m_s
 
     gust = args.gust if args.gust is not None else default_gust_m_s(wind)  # the one rule, shared with `sim --gust`
+    control_config = None
+    if getattr(args, "config", None) is not None:
+        from gcs.app.config import load_config
+
+        control_config = load_config(args.config).control
     specs = build_matrix(
         args.controls,
         args.accuracy,
@@ -356,6 +369,7 @@ def run(args: argparse.Namespace) -> int:
         gust_m_s=gust,
         period_s=args.period,
         latency_s=args.latency,
+        control_config=control_config,
     )
     wall = time.perf_counter()
     with StatusView(title="brainpilot experiment", show_panel=False) as view:

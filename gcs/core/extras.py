@@ -41,6 +41,7 @@ OPTIONAL: dict[str, OptionalPackage] = {
         OptionalPackage("rich", "rich", "tui"),
         OptionalPackage("rerun", "rerun-sdk", "viz"),
         OptionalPackage("matplotlib", "matplotlib", "viz"),
+        OptionalPackage("optuna", "optuna", "study"),
     )
 }
 

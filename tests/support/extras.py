@@ -34,6 +34,7 @@ OPTIONAL: dict[str, Optional] = {
     "skfuzzy": Optional("skfuzzy", "test"),
     "mne": Optional("mne", "examples"),
     "sklearn": Optional("sklearn", "examples"),
+    "optuna": Optional("optuna", "study"),
 }
 
 

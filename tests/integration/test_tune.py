@@ -1,0 +1,69 @@
+"""`brainpilot study tune` end to end on short flights: the outputs, and best.toml flown again reproduces the
+figures best.json reports (same seeds, same settings, deterministic flights)."""
+
+import csv
+import json
+
+import pytest
+
+from gcs.app import experiment, tune
+from gcs.app.config import load_config
+
+TUNE = """
+[tune]
+control = "shared"
+trials = 2
+flights = 1
+seed = 5
+[tune.flight]
+accuracy = 0.8
+track = "line"
+speed_m_s = 5.0
+[tune.space]
+"switching.threshold" = [0.6, 1.5]
+"switching.brain_dwell_s" = [0.0, 3.0]
+"""
+
+
+@pytest.mark.needs("optuna")
+def test_tune_writes_the_front_and_a_config_that_flies_its_figures_again(tmp_path):
+    src = tmp_path / "t.toml"
+    src.write_text(TUNE)
+    out = tmp_path / "out"
+    args = type("Args", (), {"file": src, "out": out, "trials": None, "jobs": 1})()
+    assert tune.run(args) == 0
+    for name in ("trials.csv", "pareto.csv", "pareto.png", "best.toml", "best.json"):
+        assert (out / name).stat().st_size > 0, name
+    with open(out / "trials.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 and all(float(r["rms_cross_track_m"]) > 0 for r in rows if not r["invalid"])
+    best = json.loads((out / "best.json").read_text())
+    assert best["reproduce"] is None  # a line track: `experiment runway` cannot fly it; the test flies it here
+    # fly the chosen config again: the same figures
+    spec = tune.parse_tune(TUNE)
+    control = load_config(out / "best.toml").control
+    assert control.switching.threshold == pytest.approx(best["params"]["switching.threshold"], abs=1e-6)
+    again = tune.figures(experiment.run_matrix(tune.trial_specs(spec, control), 1))
+    assert again["rms_cross_track_m"] == pytest.approx(best["rms_cross_track_m"], rel=1e-4)
+    assert again["bci_authority_fraction"] == pytest.approx(best["bci_authority_fraction"], rel=1e-4)
+
+
+def test_experiment_flies_the_control_section_of_a_config_file(tmp_path, monkeypatch):
+    cfg = tmp_path / "best.toml"
+    cfg.write_text(tune.control_toml({"switching.threshold": 1.2, "switching.release": 0.2}))
+    seen = []
+
+    def fake_matrix(specs, jobs, on_done=None):
+        seen.extend(specs)
+        return []
+
+    monkeypatch.setattr(experiment, "run_matrix", fake_matrix)
+    monkeypatch.setattr("gcs.app.report.write_reports", lambda runs, out, notes="": [])
+    monkeypatch.setattr("gcs.app.report.format_table", lambda rows: "")
+    from gcs.app.cli import main
+
+    main(
+        ["experiment", "runway", "--controls", "shared", "--trials", "1", "--config", str(cfg), "--out", str(tmp_path)]
+    )
+    assert seen and all(s.control_config.switching.threshold == 1.2 for s in seen)
+    assert all(s.control_config.switching.release == 0.2 for s in seen)

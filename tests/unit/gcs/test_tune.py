@@ -1,0 +1,128 @@
+"""`gcs.app.tune`: the tune file's checks, overrides, the Pareto front, the chosen point and its config file."""
+
+import math
+
+import pytest
+
+from controllers.shared import ControlConfig
+from gcs.app.config import loads_config
+from gcs.app.tune import DEFAULT_SPACE, Dim, control_toml, pareto, parse_tune, pick, tune, with_overrides
+from gcs.core.errors import UserError
+
+
+def test_defaults_and_a_full_file():
+    spec = parse_tune("")
+    assert spec.control == "shared" and spec.trials == 40 and spec.flights == 3
+    assert {d.key for d in spec.space} == set(DEFAULT_SPACE["shared"])
+    spec = parse_tune(
+        """
+[tune]
+control = "blend"
+trials = 5
+flights = 2
+seed = 7
+[tune.flight]
+accuracy = 0.7
+wind_ned_m_s = [2, 0, 0]
+track = "line"
+[tune.space]
+"blending.alpha_max" = [0.5, 1.0]
+"blending.rise_per_s" = [0.1, 2.0, "log"]
+"""
+    )
+    assert (spec.control, spec.trials, spec.flights, spec.seed) == ("blend", 5, 2, 7)
+    assert spec.flight == {"accuracy": 0.7, "wind_ned_m_s": (2.0, 0.0, 0.0), "track": "line"}
+    assert spec.space == (Dim("blending.alpha_max", 0.5, 1.0), Dim("blending.rise_per_s", 0.1, 2.0, True))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[tune]\ncontrol = "brain"', "[tune] control = 'brain': must be one of shared, blend"),
+        ("[tune]\ntrials = 0", "[tune] trials = 0: must be a whole number >= 1"),
+        ("[tune]\nflights = 1.5", "[tune] flights = 1.5: must be a whole number >= 1"),
+        ("[tune]\nspeed = 3", "[tune] speed = 3: unknown key"),
+        ("[tune.flight]\naccuracy = 1.5", "[tune.flight] accuracy = 1.5: must be in (0, 1]"),
+        ("[tune.flight]\nwind_ned_m_s = [1, 2]", "[tune.flight] wind_ned_m_s = [1, 2]: must be three numbers"),
+        ('[tune.flight]\nlaps = "two"', "[tune.flight] laps = 'two': must be a int"),
+        ("[tune.flight]\nwind = 3", "[tune.flight] wind = 3: unknown key"),
+        ('[tune.space]\n"switching.nope" = [0, 1]', "not a numeric [control] setting"),
+        ('[tune.space]\n"switching.threshold" = [2, 1]', "needs low < high"),
+        ('[tune.space]\n"switching.threshold" = [0, 1, "lin"]', 'must be [low, high] or [low, high, "log"]'),
+        ('[tune.space]\n"switching.threshold" = [0, 1, "log"]', "low > 0 for log"),
+        ("[tune.space]\n", "[tune.space] = {}: empty"),
+        ("[control]\nx = 1", "unknown table [control]"),
+        ("[tune\n", "TOML syntax error"),
+    ],
+)
+def test_a_bad_tune_file_is_one_line_naming_the_key_and_value(text, message):
+    with pytest.raises(UserError) as err:
+        parse_tune(text, "t.toml")
+    line = str(err.value)
+    assert line.startswith("t.toml: ") and message in line and "\n" not in line
+
+
+def test_overrides_reach_nested_settings_and_the_configs_own_checks_hold():
+    cfg = with_overrides(ControlConfig(), {"switching.threshold": 1.4, "switching.score.cross_track_limit_m": 2.0})
+    assert cfg.switching.threshold == 1.4 and cfg.switching.score.cross_track_limit_m == 2.0
+    assert cfg.switching.release == ControlConfig().switching.release  # the rest untouched
+    with pytest.raises(ValueError):  # release >= threshold
+        with_overrides(ControlConfig(), {"switching.threshold": 0.3, "switching.release": 0.5})
+
+
+def _row(trial, rms, brain, **kw):
+    return {"trial": trial, "rms_cross_track_m": rms, "bci_authority_fraction": brain, "invalid": "", **kw}
+
+
+def test_pareto_front_and_pick():
+    rows = [
+        _row(0, 0.30, 0.50),
+        _row(1, 0.40, 0.75),
+        _row(2, 0.45, 0.70),  # dominated by 1
+        _row(3, 0.60, 0.90),
+        _row(4, 0.35, 0.40),  # dominated by 0
+        _row(5, math.nan, 0.0, invalid="release >= threshold"),
+    ]
+    front = pareto(rows)
+    assert [r["trial"] for r in front] == [0, 1, 3]
+    assert pick(front)["trial"] == 1  # the lowest error with the brain >= 70 %
+    assert pick(front, brain_target=0.95)["trial"] == 3  # none meets it: the most brain-led
+    assert pick([]) is None
+
+
+def test_best_toml_is_a_control_section_the_config_loader_reads():
+    text = control_toml({"switching.threshold": 1.25, "switching.score.cross_track_limit_m": 2.5})
+    cfg = loads_config(text, "best.toml")
+    assert cfg.control.switching.threshold == 1.25
+    assert cfg.control.switching.score.cross_track_limit_m == 2.5
+
+
+def test_the_search_is_seeded_flies_the_same_seeds_every_trial_and_skips_invalid_points():
+    spec = parse_tune(
+        """
+[tune]
+trials = 12
+flights = 2
+seed = 3
+[tune.space]
+"switching.threshold" = [0.3, 1.5]
+"switching.release" = [0.1, 0.9]
+"""
+    )
+    flown = []
+
+    def fly(specs):  # a made-up response surface: error falls with the threshold, brain share rises with it
+        flown.append([s.seed for s in specs])
+        th = specs[0].control_config.switching.threshold
+        return [
+            {"completed": True, "rms_cross_track_m": 1.0 / th + 0.01 * s.seed, "bci_authority_fraction": th / 2.0}
+            for s in specs
+        ]
+
+    rows = tune(spec, fly)
+    again = tune(spec, fly)
+    assert rows == again  # seeded: the same file gives the same trials
+    assert len(rows) == 12 and all(seeds == [3, 4] for seeds in flown)
+    invalid = [r for r in rows if r["invalid"]]
+    assert all(r["switching.release"] >= r["switching.threshold"] for r in invalid)
+    assert len(flown) == 2 * (12 - len(invalid))  # an invalid point is not flown
