@@ -2,7 +2,7 @@
 
 Owns: the tune file (`[tune]`: the mode, trials, flights per trial, seed; `[tune.flight]`: the conditions every
 flight flies, `gcs.app.experiment.RunSpec` fields; `[tune.space]`: dotted `[control]` keys → `[low, high]` or
-`[low, high, "log"]`), the multi-objective search (cross-track RMS down, brain authority up: NSGA-II, seeded, so
+`[low, high, "log"]`), the multi-objective search (cross-track RMS down, brain authority up: Optuna's TPE, seeded, so
 the same file gives the same trials), each trial's flights (the same seeds for every trial: paired), and the
 outputs: `trials.csv`, `pareto.csv`, `pareto.png`, `best.toml` (a `[control]` section `brainpilot fly --config`
 and `brainpilot experiment runway --config` read) and `best.json` (its figures and the command that reproduces
@@ -224,9 +224,9 @@ def tune(
     from controllers.shared import ControlConfig
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(
-        directions=["minimize", "maximize"], sampler=optuna.samplers.NSGAIISampler(seed=spec.seed)
-    )
+    # multi-objective TPE: better than NSGA-II's random first generation on a budget of tens of trials
+    sampler = optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, n_startup_trials=max(2, spec.trials // 4))
+    study = optuna.create_study(directions=["minimize", "maximize"], sampler=sampler)
     rows = []
     for n in range(spec.trials):
         trial = study.ask()
