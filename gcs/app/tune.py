@@ -172,15 +172,16 @@ def _lookup(obj: Any, dotted: str) -> Any:
 def with_overrides(config: Any, overrides: Mapping[str, float]) -> Any:
     """`config` (a frozen dataclass tree) with dotted keys replaced; ValueError from the configs' own checks."""
     by_head: dict[str, dict[str, float]] = {}
+    leaves: dict[str, Any] = {}
     for dotted, value in overrides.items():
         head, _, rest = dotted.partition(".")
         if rest:
             by_head.setdefault(head, {})[rest] = value
         else:
-            config = replace(config, **{head: value})
+            leaves[head] = value
     for head, sub in by_head.items():
-        config = replace(config, **{head: with_overrides(getattr(config, head), sub)})
-    return config
+        leaves[head] = with_overrides(getattr(config, head), sub)
+    return replace(config, **leaves)  # one replace per level: the checks see the new values together
 
 
 # ---- the search ---------------------------------------------------------------------------------------------

@@ -66,6 +66,9 @@ def test_overrides_reach_nested_settings_and_the_configs_own_checks_hold():
     cfg = with_overrides(ControlConfig(), {"switching.threshold": 1.4, "switching.score.cross_track_limit_m": 2.0})
     assert cfg.switching.threshold == 1.4 and cfg.switching.score.cross_track_limit_m == 2.0
     assert cfg.switching.release == ControlConfig().switching.release  # the rest untouched
+    # a threshold below the default release is valid with a release below it: the checks see both at once
+    low = with_overrides(ControlConfig(), {"switching.threshold": 0.3, "switching.release": 0.1})
+    assert (low.switching.threshold, low.switching.release) == (0.3, 0.1)
     with pytest.raises(ValueError):  # release >= threshold
         with_overrides(ControlConfig(), {"switching.threshold": 0.3, "switching.release": 0.5})
 
