@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "config": ("gcs.app.config", "inspect the effective configuration"),
     "kill": ("gcs.app.kill", "KILL: force-disarm the vehicle at once (it falls); asks first unless --yes"),
     "signing": ("gcs.app.signing", "MAVLink 2 signing: keygen FILE, setup --connect URL --key FILE --secure-link"),
+    "ports": ("gcs.app.ports", "list the serial ports with their USB ids and a guess (SiK radio, Pixhawk, ...)"),
     "lsl": ("gcs.app.lsl", "list the LSL streams visible on the network (lsl list)"),
     "bci-publish": ("bci_adapters.zenoh_adapter", "publish BCI commands over zenoh"),
 }

@@ -2,8 +2,9 @@
 
 Owns: parsing both URL styles (pymavlink `udpin:H:P`, `udpout:H:P`, `tcp:H:P`, `DEVICE,BAUD`; MAVSDK `udpin://H:P`,
 `udpout://H:P`, `tcp://H:P`, `tcpout://H:P`, `serial://DEV:BAUD`) into a `gcs.core.endpoint.Endpoint`, their
-defaults (host, 57600 baud) and the supported baud rates, with one-line `UserError`s naming `--connect` and the
-problem.
+defaults (host, 57600 baud), serial device names (POSIX `/dev/...` including macOS `/dev/cu.*`, Windows `COM5`
+and `\\\\.\\COM12`), with one-line `UserError`s naming `--connect` and the problem. Any positive baud rate
+parses: whether the port can do it is the port's answer when it opens (`gcs.link.serial_transport`).
 Must not: open sockets or devices (`gcs.link.transport` does), or do any other I/O.
 """
 
@@ -16,24 +17,11 @@ from gcs.core.errors import UserError
 
 __all__ = ["Endpoint", "parse_url", "vehicle_url"]
 
-_BAUDS = (
-    1200,
-    2400,
-    4800,
-    9600,
-    19200,
-    38400,
-    57600,
-    115200,
-    230400,
-    460800,
-    500000,
-    921600,
-    1000000,
-    1500000,
-    2000000,
-    3000000,
-)
+DEFAULT_BAUD = 57600  # a bare device (`/dev/ttyUSB0`, `COM5`): the SiK radio's default SERIAL_SPEED
+
+# a device name without a baud: POSIX (`/dev/ttyUSB0`, macOS `/dev/cu.usbserial-0001`) or Windows (`COM5`, and
+# `\\.\COM12`, the form Windows needs from COM10 on)
+_DEVICE = re.compile(r"/dev/\S+|(?:\\\\\.\\)?COM\d+", re.IGNORECASE)
 
 
 def vehicle_url(url: str) -> Endpoint:
@@ -61,8 +49,8 @@ def parse_url(url: str) -> Endpoint:
         if scheme == "serial":
             dev, sep, baud = rest.rpartition(":")
             if not sep:
-                dev, baud = rest, "57600"
-            return Endpoint("serial", device=dev, baud=_baud(baud, url))
+                dev, baud = rest, str(DEFAULT_BAUD)
+            return Endpoint("serial", device=_device(dev, url), baud=_baud(baud, url))
         kind = {"udp": "udpin", "tcpout": "tcp"}.get(scheme, scheme)
         host, port = _host_port(rest, url, default_host="0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
         return Endpoint(kind, host=host, port=port)
@@ -74,9 +62,9 @@ def parse_url(url: str) -> Endpoint:
         return Endpoint(kind, host=host, port=port)
     if "," in text:
         dev, _, baud = text.rpartition(",")
-        return Endpoint("serial", device=dev, baud=_baud(baud, url))
-    if text.startswith("/dev/") or text.upper().startswith("COM"):
-        return Endpoint("serial", device=text, baud=57600)
+        return Endpoint("serial", device=_device(dev, url), baud=_baud(baud, url))
+    if _DEVICE.fullmatch(text):
+        return Endpoint("serial", device=text, baud=DEFAULT_BAUD)
     raise UserError(
         f"--connect {url!r}: unknown connection URL (expected udpin:H:P, udpout:H:P, tcp:H:P, "
         f"DEVICE,BAUD, udpin://H:P, tcp://H:P or serial://DEV:BAUD)"
@@ -101,6 +89,13 @@ def _baud(text: str, url: str) -> int:
         baud = int(text)
     except ValueError:
         raise UserError(f"--connect {url!r}: baud rate {text!r} is not a number") from None
-    if baud not in _BAUDS:
-        raise UserError(f"--connect {url!r}: unsupported baud rate {baud}")
+    if baud <= 0:
+        raise UserError(f"--connect {url!r}: baud rate {baud} must be positive")
     return baud
+
+
+def _device(text: str, url: str) -> str:
+    device = text.strip()
+    if not device:
+        raise UserError(f"--connect {url!r}: no serial device before the baud rate")
+    return device

@@ -39,6 +39,16 @@ VENV_BIN = Path(sys.executable).parent
         ("serial:///dev/ttyUSB0:57600", Endpoint("serial", device="/dev/ttyUSB0", baud=57600)),
         ("/dev/ttyACM0,115200", Endpoint("serial", device="/dev/ttyACM0", baud=115200)),
         ("/dev/ttyUSB1", Endpoint("serial", device="/dev/ttyUSB1", baud=57600)),
+        # any baud parses (the port decides when it opens); Windows and macOS device names
+        ("/dev/ttyUSB0,921600", Endpoint("serial", device="/dev/ttyUSB0", baud=921600)),
+        ("/dev/ttyAMA0,250000", Endpoint("serial", device="/dev/ttyAMA0", baud=250000)),
+        ("COM5", Endpoint("serial", device="COM5", baud=57600)),
+        ("COM5,115200", Endpoint("serial", device="COM5", baud=115200)),
+        ("serial://COM5:921600", Endpoint("serial", device="COM5", baud=921600)),
+        ("\\\\.\\COM12,57600", Endpoint("serial", device="\\\\.\\COM12", baud=57600)),
+        ("/dev/cu.usbserial-D30A2B3C", Endpoint("serial", device="/dev/cu.usbserial-D30A2B3C", baud=57600)),
+        ("/dev/cu.usbmodem14101,115200", Endpoint("serial", device="/dev/cu.usbmodem14101", baud=115200)),
+        ("serial:///dev/cu.usbmodem01:57600", Endpoint("serial", device="/dev/cu.usbmodem01", baud=57600)),
     ],
 )
 def test_parse_url_accepts_both_styles(url, expected):
@@ -52,7 +62,10 @@ def test_parse_url_accepts_both_styles(url, expected):
         ("udpin:0.0.0.0", "PORT"),
         ("tcp:host:notaport", "not a number"),
         ("udpout:h:70000", "range"),
-        ("/dev/ttyUSB0,12345", "baud"),
+        ("/dev/ttyUSB0,fast", "baud rate 'fast' is not a number"),
+        ("/dev/ttyUSB0,0", "must be positive"),
+        (",57600", "no serial device"),
+        ("COMPASS", "unknown"),
         ("http://x:1", "unknown"),
         ("foo", "unknown"),
     ],

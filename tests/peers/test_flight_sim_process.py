@@ -24,6 +24,7 @@ from gcs.flight.build import build_flight
 from gcs.flight.flight import FlightConfig
 from tests.support.contract import SUMMARY_FIELDS
 from tests.support.harness import run_debug
+from tests.support.io import PtyCable
 from tests.support.ports import free_port
 from tests.support.procs import SimProcess, spawned
 
@@ -214,53 +215,8 @@ def test_sigint_lands_before_exit():
     assert disarmed is not None and "AUTO.LAND" in log, log[-2000:]
 
 
-class _PtyCable:
-    """Two pty pairs joined master-to-master by a relay thread: a null-modem cable between two serial ports."""
-
-    def __init__(self) -> None:
-        import os
-        import threading
-
-        self._os = os
-        self.m1, self.s1 = os.openpty()
-        self.m2, self.s2 = os.openpty()
-        self.paths = (os.ttyname(self.s1), os.ttyname(self.s2))
-        for fd in (self.s1, self.s2):
-            import termios
-            import tty
-
-            tty.setraw(fd, termios.TCSANOW)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._relay, daemon=True)
-        self._thread.start()
-
-    def _relay(self) -> None:
-        import select
-
-        os = self._os
-        peer = {self.m1: self.m2, self.m2: self.m1}
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self.m1, self.m2], [], [], 0.05)
-            for fd in ready:
-                try:
-                    data = os.read(fd, 4096)
-                except OSError:
-                    continue
-                if data:
-                    os.write(peer[fd], data)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        for fd in (self.m1, self.s1, self.m2, self.s2):
-            try:
-                self._os.close(fd)
-            except OSError:
-                pass
-
-
 def test_hover_over_a_serial_pty_link():
-    cable = _PtyCable()
+    cable = PtyCable()
     try:
         vehicle_port, gcs_port = cable.paths
         with SimProcess(

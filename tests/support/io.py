@@ -6,6 +6,7 @@ import asyncio
 import os
 import select
 import subprocess
+import threading
 import time
 from typing import Any
 
@@ -42,3 +43,50 @@ async def collect(adapter: Any, n: int, timeout_s: float) -> list[Any]:
     async with asyncio.timeout(timeout_s):
         await go()
     return out
+
+
+class PtyCable:
+    """Two pty pairs joined master-to-master by a relay thread: a null-modem cable between two serial ports
+    (`paths`: the two device names). `close()` ends the relay and closes every descriptor."""
+
+    def __init__(self) -> None:
+        import termios
+        import tty
+
+        self.m1, self.s1 = os.openpty()
+        self.m2, self.s2 = os.openpty()
+        self.paths = (os.ttyname(self.s1), os.ttyname(self.s2))
+        for fd in (self.s1, self.s2):
+            tty.setraw(fd, termios.TCSANOW)
+        self.relayed = 0  # bytes carried (both ways)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._relay, daemon=True)
+        self._thread.start()
+
+    def _relay(self) -> None:
+        peer = {self.m1: self.m2, self.m2: self.m1}
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.m1, self.m2], [], [], 0.05)
+            for fd in ready:
+                try:
+                    data = os.read(fd, 4096)
+                except OSError:
+                    continue
+                if data:
+                    os.write(peer[fd], data)
+                    self.relayed += len(data)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        for fd in (self.m1, self.s1, self.m2, self.s2):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> PtyCable:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
