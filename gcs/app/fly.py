@@ -35,6 +35,7 @@ from gcs.app.config import CONTROLS, TRACKS, Config
 from gcs.core.errors import UserError
 from gcs.core.types import ControlMode
 
+OUT_BUDGET_HELP = 64  # gcs.link.share.OUT_BUDGET_B_S (a test keeps them equal; importing it here costs pymavlink)
 BCI_CONTROLS = (ControlMode.BRAIN, ControlMode.SHARED, ControlMode.BLEND)
 MAX_ALTITUDE_M = 120.0
 EXIT_TAKEOVER = 3  # the pilot (or the vehicle's failsafe) took over; 0 completed, 1 other failures, 2 usage
@@ -202,6 +203,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="uplink budget in bytes/s; bounds the setpoint rate (65 B per setpoint)",
     )
     parser.add_argument(
+        "--out",
+        metavar="URL",
+        action="append",
+        default=None,
+        help="share the vehicle link (repeatable): forward the vehicle's traffic to URL and the client's back, "
+        "e.g. udpout:127.0.0.1:14550 for QGroundControl; udpout:, udpin:, tcp:, DEVICE,BAUD; each client takes "
+        f"{OUT_BUDGET_HELP} B/s of --link-budget",
+    )
+    parser.add_argument(
+        "--out-policy",
+        metavar="POLICY",
+        default=None,
+        help="what --out clients may send while brainpilot flies: watch (heartbeats, parameter reads, mission "
+        "downloads, message requests; every other message refused and counted) | full (everything) [watch]",
+    )
+    parser.add_argument(
         "--heartbeat-timeout",
         type=float,
         default=None,
@@ -344,10 +361,16 @@ def prepare(args: argparse.Namespace) -> Prepared:
 
     if args.connect is None and parse_url(cfg.connection.url).kind == "tcpin":
         raise UserError(f"[connection] url = {cfg.connection.url!r}: the GCS connects to the vehicle; use tcp:")
+    outs, out_policy = _outs(args)
     budget = cfg.streamer.link_budget_b_s
+    if budget is not None and outs:
+        from gcs.link.share import OUT_BUDGET_B_S
+
+        budget -= len(outs) * OUT_BUDGET_B_S
     if budget is not None and budget / SPTLN_FRAME_BYTES < MIN_RATE_HZ:
+        shared = f" less {len(outs)} --out client(s) at {OUT_BUDGET_HELP} B/s each" if outs else ""
         raise UserError(
-            f"--link-budget {budget:g}: allows under {MIN_RATE_HZ:g} setpoints/s "
+            f"--link-budget {cfg.streamer.link_budget_b_s:g}{shared}: allows under {MIN_RATE_HZ:g} setpoints/s "
             f"({SPTLN_FRAME_BYTES} B each); PX4 leaves offboard below that"
         )
     if cfg.track.name == "hover" and cfg.flight.duration_s is None:
@@ -385,6 +408,10 @@ def prepare(args: argparse.Namespace) -> Prepared:
     except ValueError as exc:
         raise UserError(f"[track] {cfg.track.name}: {exc}") from None
     flight_config = to_flight_config(cfg)
+    if outs:
+        import dataclasses
+
+        flight_config = dataclasses.replace(flight_config, outs=outs, out_policy=out_policy)
 
     prep = Prepared(
         config=cfg,
@@ -453,6 +480,24 @@ def prepare(args: argparse.Namespace) -> Prepared:
         # checks pylsl and the name now; the outlets open when the flight starts
         prep.lsl_task = lsl_sink.flight_task(lsl_out, state_hz=cfg.connection.telemetry_hz)
     return prep
+
+
+def _outs(args: argparse.Namespace) -> tuple[tuple[str, ...], str]:
+    """`--out URL`s (each checked: one line naming it) and `--out-policy` (watch by default)."""
+    urls = tuple(getattr(args, "out", None) or ())
+    policy = getattr(args, "out_policy", None)
+    if policy is not None and policy not in ("watch", "full"):
+        raise UserError(f"--out-policy {policy!r}: expected watch or full")
+    if policy is not None and not urls:
+        raise UserError("--out-policy needs --out URL (the programs sharing the link)")
+    if urls:
+        from gcs.link.share import parse_out
+
+        for url in urls:
+            parse_out(url)
+        if len(set(urls)) < len(urls):
+            raise UserError(f"--out: a URL given twice ({', '.join(urls)})")
+    return urls, policy or "watch"
 
 
 def observer_tasks(prep: Prepared, view: Any = None, sink: Any = None) -> list:

@@ -4,9 +4,10 @@ Owns: `build_flight(config, control, bci=..., tasks=..., end_condition=...) -> F
 the experiment, the demo, the benchmarks and the tests all use, and the two specs it takes: `SharedControlSpec`
 (the shared-control controller: mode, `controllers.shared.ControlConfig`, hygiene-filter settings) and
 `BciSpec` (how to build the BCI adapter from the flight's `AdapterContext`, plus `--record` and when it
-starts). Order: track and reference → safety envelope → link → session → streamer → BCI log topic and
-hygiene filter → controller (fencing from the envelope) → `FlightFeed` → control task → adapter (its context
-follows the session) → BCI pump → `Flight`. Nothing is patched after construction.
+starts). Order: track and reference → safety envelope → link → session → (`--out`: the link share) →
+streamer → BCI log topic and hygiene filter → controller (fencing from the envelope) → `FlightFeed` → control
+task → adapter (its context follows the session) → BCI pump → `Flight` (which tells the link share when
+brainpilot flies). Nothing else is patched after construction.
 Must not: open anything, connect, or start tasks (`Flight.run` does).
 """
 
@@ -23,7 +24,7 @@ from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.topic import Topic
 from gcs.core.types import ControlMode
 from gcs.flight.control import AutopilotBaseline, ControlTask, FlightController
-from gcs.flight.flight import FeedTask, Flight, FlightConfig
+from gcs.flight.flight import FeedTask, Flight, FlightConfig, setpoint_budget
 from gcs.flight.metrics import TrackingMetrics
 from gcs.flight.pipeline import BciPump, SharedControl
 from gcs.flight.safety import SafetyEnvelope
@@ -31,6 +32,7 @@ from gcs.flight.streamer import DOWNLINK_GRACE_S, SetpointStreamer
 from gcs.flight.supervision import Abort
 from gcs.flight.topics import FlightFeed, FlightInfo, FlightPhase
 from gcs.link.mavlink_link import MavlinkLink
+from gcs.link.share import OUT_BUDGET_B_S, LinkShare
 from gcs.vehicle.session import VehicleSession
 
 
@@ -79,9 +81,13 @@ def build_flight(
         config.connect, sysid=config.sysid, compid=config.compid, tlog=config.tlog, signing=config.signing
     )
     session = VehicleSession(link, config.session)
+    share = None
+    if config.outs:  # fly --out: each client held to its share of the budget, the rest is the streamer's
+        client_budget = None if config.budget_bytes_s is None else OUT_BUDGET_B_S
+        share = LinkShare(link, config.outs, config.out_policy, client_budget)
     # downlink grace: a 1.5-2.8 s telemetry hiccup (radio stream slowdown) must not end PX4's OFFBOARD
     streamer = SetpointStreamer(
-        session, envelope, config.stream_hz, config.stale_s, config.budget_bytes_s, downlink_grace_s=DOWNLINK_GRACE_S
+        session, envelope, config.stream_hz, config.stale_s, setpoint_budget(config), downlink_grace_s=DOWNLINK_GRACE_S
     )
     bci_log: Topic[LogEntry] = Topic("bci_log")
     command_log = CommandLog(topic=bci_log)
@@ -156,4 +162,5 @@ def build_flight(
         metrics=metrics,
         bci=pump,
         tasks=tasks,
+        share=share,
     )

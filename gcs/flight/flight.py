@@ -38,6 +38,7 @@ from gcs.flight.topics import FlightFeed, FlightPhase
 from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import DEFAULT_COMPID, DEFAULT_SYSID, MavlinkLink
 from gcs.link.params import read_param
+from gcs.link.share import OUT_BUDGET_B_S, LinkShare, OutPolicy
 from gcs.link.signing import SigningConfig
 from gcs.vehicle.preflight import PreflightMode, Targets
 from gcs.vehicle.session import CommandError, LinkLostError, SessionConfig, VehicleSession
@@ -81,8 +82,16 @@ class FlightConfig:
     # upload the safety fence (enlarged by safety.autopilot_fence_margin_m) to the autopilot before arming,
     # read it back and compare (gcs.flight.autopilot_fence); off here, on for `brainpilot fly`
     autopilot_fence: bool = False
+    # link sharing (`fly --out`, gcs.link.share): the vehicle's traffic forwarded to these URLs and theirs back,
+    # their commands refused while brainpilot flies unless out_policy is full; each takes OUT_BUDGET_B_S of a budget
+    outs: tuple[str, ...] = ()
+    out_policy: OutPolicy = OutPolicy.WATCH
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "out_policy", OutPolicy(self.out_policy))
+        except ValueError:
+            raise ValueError(f"out policy must be watch or full, got {self.out_policy!r}") from None
         try:
             object.__setattr__(self, "preflight", PreflightMode(self.preflight))
         except ValueError:
@@ -101,6 +110,14 @@ class FlightConfig:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
 
 
+def setpoint_budget(config: FlightConfig) -> float | None:
+    """The uplink budget left to brainpilot's own traffic (B/s; None: no budget): `budget_bytes_s` less each
+    `--out` client's share (OUT_BUDGET_B_S), which `gcs.link.share` holds the client to."""
+    if config.budget_bytes_s is None:
+        return None
+    return config.budget_bytes_s - len(config.outs) * OUT_BUDGET_B_S
+
+
 def preflight_targets(config: FlightConfig, sysid: int | None = None) -> Targets:
     """What this flight needs of the vehicle, for the preflight audit: its fence's reach from home, ceiling,
     setpoint rate (bounded by the link budget), stale limit and GCS sysid (`sysid`: the one the link uses now)."""
@@ -113,8 +130,9 @@ def preflight_targets(config: FlightConfig, sysid: int | None = None) -> Targets
     else:
         extent = None
     rate = config.stream_hz
-    if config.budget_bytes_s is not None:
-        rate = min(rate, config.budget_bytes_s / SPTLN_FRAME_BYTES)
+    budget = setpoint_budget(config)
+    if budget is not None:
+        rate = min(rate, budget / SPTLN_FRAME_BYTES)
     return Targets(
         gcs_sysid=sysid if sysid is not None else config.sysid,
         adopts_mygcs=config.sysid == DEFAULT_SYSID,
@@ -143,6 +161,7 @@ class Flight:
         metrics: TrackingMetrics,
         bci: BciPump | None = None,
         tasks: Sequence[FeedTask] = (),
+        share: LinkShare | None = None,
     ) -> None:
         self.config = config
         self.link = link
@@ -168,6 +187,9 @@ class Flight:
         self.airborne = False
         self.control_task: asyncio.Task | None = None
         self._kill_task: asyncio.Task | None = None
+        self.share = share
+        if share is not None:  # the clients' commands are refused while brainpilot has the vehicle
+            share.flying = lambda: self.supervisor.takeover is None
         self._set_phase(FlightPhase.INIT)
 
     def _set_phase(self, phase: FlightPhase) -> None:
@@ -178,6 +200,12 @@ class Flight:
     async def run(self) -> FlightResult:
         """Fly the whole flight; returns the result (completed or not). Never leaves a task running."""
         await self.link.open()
+        if self.share is not None:
+            try:
+                await self.share.open()
+            except BaseException:
+                self.link.close()
+                raise
         try:
             async with asyncio.TaskGroup() as tg:
                 helpers = [
@@ -211,6 +239,8 @@ class Flight:
             for topic in self.feed.flight_topics():
                 topic.close()
             self.session.close()
+            if self.share is not None:
+                self.share.close()
             self.link.close()
         return self.result
 
@@ -463,5 +493,6 @@ class Flight:
         r.link_losses = self.session.link_losses
         stats = self.link.signing_stats()
         r.signing = None if stats is None else dataclasses.asdict(stats)
+        r.out = None if self.share is None else self.share.summary()
         s = self.session
         r.link_loss_fraction = s.link.loss_of(s.target_system, s.target_component) if s.target_system else 0.0

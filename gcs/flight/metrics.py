@@ -97,6 +97,7 @@ class FlightResult:
     estop: bool = False  # the operator's e-stop: braked to a hover, then landed
     killed: bool = False  # the operator's kill: force disarmed in the air
     signing: dict | None = None  # MAVLink 2 signing on the link: frames signed, vehicle frames good/bad/rejected
+    out: dict | None = None  # link sharing (fly --out): per URL, frames each way, forwarded, refused, over budget
 
     def summary(self) -> dict:
         out = {k: getattr(self, k) for k in self.__slots__}

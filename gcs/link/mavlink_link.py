@@ -212,6 +212,7 @@ class MavlinkLink:
         self.senders: dict[tuple[int, int], SenderStats] = {}
         self.packets_received = 0
         self.packets_sent = 0
+        self.packets_forwarded = 0  # frames of other programs sent on (`forward`)
         self.bad_frames = 0
         self.late_frames = 0  # late or duplicate copies (seq behind the newest), recorded in the tlog, not handed on
         self.last_rx_s: float | None = None
@@ -320,6 +321,16 @@ class MavlinkLink:
         if not self.send_enabled:
             return
         self.mav.send(msg)
+
+    def forward(self, frame: bytes) -> None:
+        """Send a frame another program made (`gcs.link.share`: a `--out` client's), as it is: not re-framed,
+        re-numbered or signed; in the tlog like our own."""
+        if not self.send_enabled:
+            return
+        self.packets_forwarded += 1
+        if self.tlog is not None:
+            self.tlog.write(frame, self._now())
+        self.transport.send(frame)
 
     def _on_outgoing(self, frame: bytes) -> None:
         self.packets_sent += 1
