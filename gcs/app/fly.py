@@ -663,6 +663,13 @@ def run(args: argparse.Namespace) -> int:
             sink.close()
     if prep.summary_json:
         write_summary(prep.summary_json, {**summary, "partial": False, "files": output_files(prep)})
+    for url, out in (summary.get("out") or {}).items():  # fly --out: what each client got and what was refused
+        refused = ", ".join(f"{n} {name}" for name, n in out["refused_by_message"].items())
+        print(
+            f"brainpilot fly: --out {url}: {out['to_client']} frames to it, {out['from_client']} from it, "
+            f"{out['forwarded']} forwarded, {out['refused']} refused{f' ({refused})' if refused else ''}",
+            file=sys.stderr,
+        )
     if prep.report_dir is not None:
         from gcs.app.flight_report import write_report
 

@@ -84,7 +84,7 @@ class FlightConfig:
     autopilot_fence: bool = False
     # link sharing (`fly --out`, gcs.link.share): the vehicle's traffic forwarded to these URLs and theirs back,
     # their commands refused while brainpilot flies unless out_policy is full; each takes OUT_BUDGET_B_S of a budget
-    outs: tuple[str, ...] = ()
+    outs: tuple[Any, ...] = ()  # URLs (or loopback ends: in-process clients)
     out_policy: OutPolicy = OutPolicy.WATCH
 
     def __post_init__(self) -> None:

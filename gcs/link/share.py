@@ -31,6 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.core.errors import UserError
+from gcs.core.loopback import LoopbackEnd
 from gcs.link.transport import Transport, make_transport
 from gcs.link.urls import Endpoint, parse_url
 
@@ -113,11 +114,15 @@ class OutStats:
 
 class OutLink:
     """One client: its transport, its own parser (a client's bytes never touch the vehicle link's parser),
-    its counts and its budget."""
+    its counts and its budget. `target`: an `--out` URL, or a loopback end (in-process clients: tests)."""
 
-    def __init__(self, url: str, endpoint: Endpoint, budget_b_s: float | None) -> None:
-        self.url = url
-        self.transport: Transport = make_transport(endpoint)
+    def __init__(self, target: str | LoopbackEnd, budget_b_s: float | None) -> None:
+        if isinstance(target, str):
+            self.url = target
+            self.transport: Transport = make_transport(parse_out(target))
+        else:
+            self.transport = make_transport(target)
+            self.url = self.transport.description
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.stats = OutStats()
@@ -155,7 +160,7 @@ class LinkShare:
     def __init__(
         self,
         link: Any,
-        urls: Sequence[str],
+        targets: Sequence[str | LoopbackEnd],
         policy: OutPolicy | str = OutPolicy.WATCH,
         budget_b_s: float | None = None,
         flying: Callable[[], bool] = lambda: True,
@@ -163,7 +168,7 @@ class LinkShare:
         self.link = link
         self.policy = OutPolicy(policy)
         self.flying = flying
-        self.outs = [OutLink(url, parse_out(url), budget_b_s) for url in urls]
+        self.outs = [OutLink(target, budget_b_s) for target in targets]
         self._opened: list[OutLink] = []
 
     async def open(self) -> None:

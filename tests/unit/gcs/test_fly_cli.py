@@ -22,6 +22,16 @@ from gcs.app.cli import main
         (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
         (["--connect", "udpin:0.0.0.0:14540", "--autopilot-fence", "maybe"], "--autopilot-fence 'maybe'"),
         (["--connect", "udpin:0.0.0.0:14540", "--speedup", "0"], "--speedup"),
+        (["--connect", "udpin:0.0.0.0:14540", "--out", "tcpin:0.0.0.0:5760"], "--out 'tcpin:0.0.0.0:5760'"),
+        (["--connect", "udpin:0.0.0.0:14540", "--out", "udpout:h:99999"], "--out 'udpout:h:99999': port 99999"),
+        (["--connect", "udpin:0.0.0.0:14540", "--out-policy", "full"], "--out-policy needs --out"),
+        (["--connect", "udpin:0.0.0.0:14540", "--out", "udpout::14550", "--out-policy", "all"], "--out-policy 'all'"),
+        (["--connect", "udpin:0.0.0.0:14540", "--out", "udpout::1", "--out", "udpout::1"], "given twice"),
+        # 400 B/s alone is 6 setpoints/s; less two clients' 64 B/s each it is under PX4's 2/s
+        (
+            ["--connect", "udpin:0.0.0.0:14540", "--link-budget", "250", "--out", "udpout::1", "--out", "udpout::2"],
+            "less 2 --out client(s)",
+        ),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(argv, fragment, capsys):
@@ -93,3 +103,22 @@ def test_speedup_takes_a_number_or_auto_from_the_flag_or_the_config(tmp_path, ca
         main(["fly", "--connect", "udpin:0.0.0.0:14540", "--speedup", "fast"])
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].endswith("'fast': expected a number or auto")
+
+
+def test_out_urls_and_policy_reach_the_flight_and_each_client_takes_its_share_of_the_budget():
+    from gcs.app import fly
+    from gcs.app.cli import build_parser
+    from gcs.flight.flight import preflight_targets, setpoint_budget
+    from gcs.link.share import OUT_BUDGET_B_S, OutPolicy
+
+    def prepared(*argv: str):
+        return fly.prepare(build_parser().parse_args(["fly", "--connect", "udpin:0.0.0.0:14540", *argv]))
+
+    none = prepared("--link-budget", "1000").flight_config
+    assert none.outs == () and setpoint_budget(none) == 1000
+    two = prepared("--link-budget", "1000", "--out", "udpout:127.0.0.1:14550", "--out", "udpin::14551")
+    fc = two.flight_config
+    assert fc.outs == ("udpout:127.0.0.1:14550", "udpin::14551") and fc.out_policy is OutPolicy.WATCH
+    assert setpoint_budget(fc) == 1000 - 2 * OUT_BUDGET_B_S == 1000 - 2 * fly.OUT_BUDGET_HELP
+    assert preflight_targets(fc).stream_hz < preflight_targets(none).stream_hz
+    assert prepared("--out", "udpout::14550", "--out-policy", "full").flight_config.out_policy is OutPolicy.FULL
