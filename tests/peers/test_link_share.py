@@ -1,15 +1,20 @@
 """Link sharing (`fly --out`), end to end: `brainpilot sim` (PX4) over UDP, brainpilot flying it with an `--out`
-URL, and a second ground station (a pymavlink client on its own UDP socket, sysid 255 like QGroundControl)
-on that URL. The client sees the vehicle's heartbeats and telemetry; its DO_SET_MODE (to RTL) is refused
-while brainpilot flies under `watch` (the vehicle never leaves OFFBOARD, the refusal is counted in the
-summary's `out` block) and passes under `full` (the vehicle goes to RTL, the client gets the vehicle's ACK,
-brainpilot sees the takeover and sends nothing more)."""
+URL, and a second ground station (sysid 255 like QGroundControl, on its own UDP socket) on that URL. The
+station sees the vehicle's heartbeats and telemetry; its DO_SET_MODE (to RTL) is refused while brainpilot
+flies under `watch` (`brainpilot fly` in its own process, the station pymavlink's mavutil in this one: the
+vehicle never leaves OFFBOARD, the refusals are in the summary's `out` block and on stderr) and passes under
+`full` (the flight in-process: the vehicle goes to RTL, the station gets the vehicle's ACK, brainpilot sees
+the takeover and sends nothing more)."""
 
 from __future__ import annotations
 
 import asyncio
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.flight.build import build_flight
@@ -17,10 +22,12 @@ from gcs.flight.flight import FlightConfig
 from gcs.flight.topics import FlightPhase
 from tests.support.harness import run_debug
 from tests.support.ports import free_port
-from tests.support.procs import SimProcess
+from tests.support.procs import SimProcess, spawned
 
 SPEEDUP = 2.0  # two processes on a loaded machine: at 10x ACKs came later than their timeout
 PX4_RTL = (4, 5)  # main_mode AUTO, sub_mode RTL
+PX4_OFFBOARD = 6 << 16
+VENV_BIN = Path(sys.executable).parent
 
 
 class _Client(asyncio.DatagramProtocol):
@@ -82,8 +89,8 @@ def _fly_shared(policy: str) -> tuple:
                 track="hover",
                 duration_s=8.0,
                 heartbeat_timeout_s=60.0,
-                outs=(f"udpout:127.0.0.1:{client_port}",) if policy != "none" else (),
-                out_policy=policy if policy != "none" else "watch",
+                outs=(f"udpout:127.0.0.1:{client_port}",),
+                out_policy=policy,
             )
             flight = build_flight(config, tasks=[_client_task(client_port, client)])
             return await flight.run()
@@ -98,8 +105,8 @@ def _heard(client: _Client, sysid: int) -> set[str]:
     return {m.get_type() for m in client.msgs if m.get_srcSystem() == sysid}
 
 
-@pytest.mark.parametrize("policy", ["watch", "full"])
-def test_a_second_station_on_out_watches_and_its_commands_pass_only_under_full(policy):
+def test_under_full_a_second_stations_mode_change_passes_and_brainpilot_stands_by():
+    policy = "full"
     result, client, log = _fly_shared(policy)
     out = result.summary()["out"]
     (url,) = out
@@ -112,15 +119,74 @@ def test_a_second_station_on_out_watches_and_its_commands_pass_only_under_full(p
         for m in client.msgs
         if m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_DO_SET_MODE and m.target_system == 255
     ]
-    if policy == "watch":
-        assert result.completed, result.exit_reason
-        assert stats["refused"] == 3 and stats["refused_by_message"] == {"COMMAND_LONG:176": 3}, stats
-        assert stats["forwarded"] >= 1  # its heartbeat passed
-        assert "AUTO.RTL" not in log  # the vehicle never saw the mode change
-        assert not acks  # nothing reached the vehicle to answer
-    else:
-        assert stats["refused"] == 0 and stats["forwarded"] >= 2, stats
-        assert "-> AUTO.RTL" in log, log[-2000:]
-        assert acks and acks[0].result == mavlink.MAV_RESULT_ACCEPTED
-        assert not result.completed and result.exit_reason.startswith("pilot took over"), result.exit_reason
-        assert "AUTO.RTL" in result.exit_reason and result.landing == "none"
+    assert stats["refused"] == 0 and stats["forwarded"] >= 2, stats
+    assert "-> AUTO.RTL" in log, log[-2000:]
+    assert acks and acks[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert not result.completed and result.exit_reason.startswith("pilot took over"), result.exit_reason
+    assert "AUTO.RTL" in result.exit_reason and result.landing == "none"
+
+
+def test_brainpilot_fly_out_with_a_pymavlink_station_in_another_process_refuses_its_mode_change(tmp_path):
+    """Three processes: the mock, `brainpilot fly --out udpout:...` and this test as a pymavlink ground station
+    (mavutil, sysid 255, listening like QGroundControl on its port). It watches the flight, tries to switch
+    the vehicle to RTL three times while brainpilot flies in OFFBOARD; `watch` refuses all three."""
+    from pymavlink import mavutil
+
+    sim_port, client_port = free_port(), free_port()
+    summary = tmp_path / "summary.json"
+    station = mavutil.mavlink_connection(f"udpin:127.0.0.1:{client_port}", source_system=255, source_component=190)
+    heard: set[str] = set()
+    acks = []
+    try:
+        with (
+            SimProcess(
+                "--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}", "--speedup", str(SPEEDUP)
+            ) as sim,
+            spawned(
+                [
+                    str(VENV_BIN / "brainpilot"),
+                    *("fly", "--connect", f"udpin:127.0.0.1:{sim_port}", "--track", "hover", "--duration", "8"),
+                    *("--speedup", str(SPEEDUP), "--status", "off", "--summary-json", str(summary)),
+                    *("--out", f"udpout:127.0.0.1:{client_port}"),
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            ) as fly,
+        ):
+
+            def listen(until) -> bool:
+                deadline = time.monotonic() + 60.0
+                while time.monotonic() < deadline and fly.poll() is None:
+                    m = station.recv_match(blocking=True, timeout=0.2)
+                    if m is None:
+                        continue
+                    if m.get_srcSystem() == 1:
+                        heard.add(m.get_type())
+                    if m.get_type() == "COMMAND_ACK" and m.target_system == 255:
+                        acks.append(m)
+                    if until(m):
+                        return True
+                return False
+
+            assert listen(
+                lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.custom_mode == PX4_OFFBOARD
+            )
+            for confirmation in range(3):  # QGroundControl's three tries, 0.5 s apart
+                station.mav.command_long_send(
+                    1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, confirmation, 1, *PX4_RTL, 0, 0, 0, 0
+                )
+                listen(lambda m, t=time.monotonic() + 0.5: time.monotonic() > t)
+            _, err = fly.communicate(timeout=120)
+            sim.wait_for_line(r"disarmed", 10.0)
+            log = sim.output()
+    finally:
+        station.close()
+    assert fly.returncode == 0, err[-2000:]
+    data = json.loads(summary.read_text())
+    (stats,) = data["out"].values()
+    assert stats["refused_by_message"] == {"COMMAND_LONG:176": 3} and stats["client_sysids"] == [255], stats
+    assert stats["to_client"] > 100 and stats["policy"] == "watch"
+    assert f"--out udpout:127.0.0.1:{client_port}: " in err and "3 refused (3 COMMAND_LONG:176)" in err, err
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE"} <= heard, heard
+    assert "AUTO.RTL" not in log and not acks  # the vehicle never heard the station's command
