@@ -56,7 +56,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--connect",
         metavar="URL",
         default=None,
-        help="vehicle link: udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD, or MAVSDK style "
+        help="vehicle link: udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD (/dev/ttyUSB0,57600, COM5,921600: any "
+        "baud the port takes; `brainpilot ports` lists them), or MAVSDK style "
         "udpin://H:P, udpout://H:P, tcp://H:P, tcpout://H:P, serial://DEV:BAUD "
         f"[{d.connection.url}]",
     )
