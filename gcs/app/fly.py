@@ -209,7 +209,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=None,
         help="share the vehicle link (repeatable): forward the vehicle's traffic to URL and the client's back, "
-        "e.g. udpout:127.0.0.1:14550 for QGroundControl; udpout:, udpin:, tcp:, DEVICE,BAUD; each client takes "
+        "e.g. udpout:127.0.0.1:14550 for QGroundControl; udpout:, udpin:, tcpin: (serve), tcp:, DEVICE,BAUD; "
+        "each client takes "
         f"{OUT_BUDGET_HELP} B/s of --link-budget",
     )
     parser.add_argument(

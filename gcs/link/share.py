@@ -1,15 +1,16 @@
 """Link sharing (`fly --out URL`): the vehicle's traffic forwarded to other programs and theirs back, as
 mavlink-router does, so QGroundControl or MAVProxy can watch the one radio brainpilot holds.
 
-Owns: `LinkShare` (one `OutLink` per `--out` URL on our own transports: udpout, udpin, tcp client, serial), the
-forwarding both ways with every frame's bytes as received (their system ids kept; a signed vehicle frame passes
-with its signature), the policy for a client's frames (`OutPolicy`): `watch` (the default) lets through only
-what reads (`WATCH_MESSAGES`, `WATCH_COMMANDS`: heartbeats, parameter reads, mission downloads, message
-requests) while brainpilot flies and refuses the rest (anything that changes the vehicle: COMMAND_LONG/INT but
-those requests, SET_MODE, SET_POSITION_TARGET_*, PARAM_SET, mission uploads, REQUEST_DATA_STREAM, RC
-overrides, MAVFTP, SETUP_SIGNING, ...), `full` lets everything through; what refuses counts, per URL (`OutStats`:
-frames each way, forwarded, refused by message, dropped over the budget, unsigned dropped). A client's uplink is
-held to its share of the uplink budget (`budget_b_s`, a token bucket of one second) when there is a budget.
+Owns: `LinkShare` (one `OutLink` per `--out` URL on our own transports: udpout, udpin, tcp client, tcpin
+server, serial); forwarding both ways with every frame's bytes as received (system ids kept; a signed vehicle
+frame passes with its signature); the policy for a client's frames (`OutPolicy`): `watch` (the default) lets
+through only what reads while brainpilot flies (`WATCH_MESSAGES`, `WATCH_COMMANDS`: heartbeats, parameter
+reads, mission downloads, message requests) and refuses the rest (anything that changes the vehicle:
+COMMAND_LONG/INT but those requests, SET_MODE, SET_POSITION_TARGET_*, PARAM_SET, mission uploads,
+REQUEST_DATA_STREAM, RC overrides, MAVFTP, SETUP_SIGNING, ...), `full` lets everything through; the counts per
+URL (`OutStats`: frames each way, forwarded, refused by message, over the budget, unsigned dropped); a
+client's uplink held to its share of the uplink budget (`budget_b_s`, a one-second token bucket) when there
+is a budget.
 Signing: with a key on the vehicle link, a client's signed frames pass as they are (a client holding the key
 signs its own) and its unsigned frames are dropped and counted: brainpilot never signs what it did not write
 (that would vouch with our key for whoever can reach the --out port) and an unsigned frame would be refused
@@ -71,17 +72,11 @@ class OutPolicy(StrEnum):
 
 
 def parse_out(url: str) -> Endpoint:
-    """An `--out URL` (the connection URL forms but a TCP server), or a one-line UserError."""
+    """An `--out URL` (the connection URL forms, `tcpin:H:P` included: a TCP server), or a one-line UserError."""
     try:
-        endpoint = parse_url(url)
+        return parse_url(url)
     except UserError as exc:
         raise UserError(str(exc).replace("--connect", "--out", 1)) from None
-    if endpoint.kind == "tcpin":
-        raise UserError(
-            f"--out {url!r}: brainpilot does not serve TCP; use udpout:HOST:PORT (QGroundControl listens on "
-            f"UDP 14550), udpin:HOST:PORT (the client sends first) or tcp:HOST:PORT (a client that listens)"
-        )
-    return endpoint
 
 
 @dataclass(slots=True)
@@ -119,7 +114,7 @@ class OutLink:
     def __init__(self, target: str | LoopbackEnd, budget_b_s: float | None) -> None:
         if isinstance(target, str):
             self.url = target
-            self.transport: Transport = make_transport(parse_out(target))
+            self.transport: Transport = make_transport(parse_out(target), serve=True)
         else:
             self.transport = make_transport(target)
             self.url = self.transport.description

@@ -3,7 +3,8 @@
 Owns: `make_transport` (a connection URL, an `Endpoint` or a loopback end → the transport for it; URLs are parsed
 by `gcs.link.urls`, serial devices and ptys are `gcs.link.serial_transport`), UDP (udpin peer pinning, udpout, a
 receive buffer that outlasts a held-up loop),
-the reconnecting TCP client and the loopback adapter, each implementing `gcs.link.transport_base.Transport`.
+the reconnecting TCP client, the TCP server (`fly --out tcpin:`, for programs that connect to us) and the
+loopback adapter, each implementing `gcs.link.transport_base.Transport`.
 Must not: parse MAVLink, block the loop, or read a clock.
 """
 
@@ -27,6 +28,7 @@ __all__ = [
     "Endpoint",
     "LoopbackTransport",
     "SerialTransport",
+    "TcpServerTransport",
     "TcpTransport",
     "Transport",
     "UdpTransport",
@@ -209,6 +211,64 @@ class TcpTransport(TransportBase):
             self._task.cancel()
 
 
+class _ServedStream(asyncio.Protocol):
+    def __init__(self, owner: TcpServerTransport) -> None:
+        self.owner = owner
+        self.transport: asyncio.Transport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]  # a stream server's transports are Transports
+        self.owner.clients.add(self)
+        log.info("tcp %s: client %s connected", self.owner.description, transport.get_extra_info("peername"))
+
+    def data_received(self, data: bytes) -> None:
+        self.owner._deliver(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.owner.clients.discard(self)
+
+
+class TcpServerTransport(TransportBase):
+    """`tcpin:H:P`: a TCP server for programs that connect to us (a QGroundControl TCP link to `fly --out`);
+    every connected client gets every frame, and what any client sends is received. Not for the vehicle link:
+    the GCS connects to the vehicle (`vehicle_url` refuses tcpin)."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__()
+        self.endpoint = endpoint
+        self.description = str(endpoint)
+        self.clients: set[_ServedStream] = set()
+        self._server: asyncio.Server | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self._server = await loop.create_server(
+                lambda: _ServedStream(self), self.endpoint.host, self.endpoint.port, reuse_address=True
+            )
+        except OSError as exc:
+            raise UserError(f"--connect {self.description}: cannot listen: {exc.strerror or exc}") from None
+
+    @property
+    def connected(self) -> bool:
+        return bool(self.clients)
+
+    def send(self, data: bytes) -> None:
+        for client in list(self.clients):
+            tr = client.transport
+            if tr is None or tr.is_closing() or tr.get_write_buffer_size() > 64 * 1024:
+                continue  # a client that stops reading loses frames rather than growing our buffer
+            self.bytes_sent += len(data)
+            tr.write(data)
+
+    def close(self) -> None:
+        for client in list(self.clients):
+            if client.transport is not None:
+                client.transport.close()
+        if self._server is not None:
+            self._server.close()
+
+
 class LoopbackTransport(TransportBase):
     """Adapts a `gcs.core.loopback.LoopbackEnd` (in-process flights, any loop incl. virtual time)."""
 
@@ -232,8 +292,9 @@ class LoopbackTransport(TransportBase):
         self.end.set_receiver(None)
 
 
-def make_transport(target: str | Endpoint | LoopbackEnd) -> Transport:
-    """A transport for a URL string, an `Endpoint`, or a loopback end (anything with send/set_receiver)."""
+def make_transport(target: str | Endpoint | LoopbackEnd, *, serve: bool = False) -> Transport:
+    """A transport for a URL string, an `Endpoint`, or a loopback end (anything with send/set_receiver).
+    `serve`: a `tcpin` URL is a TCP server (`fly --out`); without it, refused (the GCS connects to vehicles)."""
     if hasattr(target, "send") and hasattr(target, "set_receiver") and not isinstance(target, (str, Endpoint)):
         return LoopbackTransport(target)
     ep = target if isinstance(target, Endpoint) else parse_url(str(target))
@@ -243,6 +304,8 @@ def make_transport(target: str | Endpoint | LoopbackEnd) -> Transport:
         return TcpTransport(ep)
     if ep.kind == "serial":
         return SerialTransport(ep)
+    if ep.kind == "tcpin" and serve:
+        return TcpServerTransport(ep)
     raise UserError(
         f"--connect {ep}: {ep.kind} (server) connections are not supported by the GCS; "
         f"use tcp:HOST:PORT to connect to the vehicle"

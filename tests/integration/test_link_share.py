@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import socket
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -180,3 +181,43 @@ def test_on_a_signed_link_unsigned_client_frames_are_dropped_and_signed_ones_pas
     assert len(signed) == 21 + 13 and at_vehicle == [signed]  # the client's signature untouched, not re-signed
     assert at_client == [from_vehicle]  # the vehicle's signed frame forwarded as received
     assert stats["unsigned_dropped"] == 1 and stats["forwarded"] == 1
+
+
+async def test_a_tcp_server_out_serves_every_client_that_connects():
+    """`--out tcpin:H:P` (a QGroundControl TCP link connects to brainpilot), on a real loop and real sockets."""
+    from tests.support.ports import free_port
+
+    port = free_port(socket.SOCK_STREAM)
+    vehicle_gcs, vehicle_end = loopback_pair()
+    link = MavlinkLink(vehicle_gcs)
+    await link.open()
+    share = LinkShare(link, [f"tcpin:127.0.0.1:{port}"], flying=lambda: True)
+    await share.open()
+    at_vehicle: list[bytes] = []
+    vehicle_end.set_receiver(at_vehicle.append)
+    try:
+        readers = [await asyncio.open_connection("127.0.0.1", port) for _ in range(2)]
+        await asyncio.sleep(0.05)
+        vehicle = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        hb = vehicle.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, 6 << 16, 4).pack(vehicle)
+        vehicle_end.send(hb)
+        for reader, _ in readers:  # both clients get the vehicle's frame
+            assert await asyncio.wait_for(reader.readexactly(len(hb)), 2) == hb
+        client = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        mine = client.heartbeat_encode(6, 8, 192, 0, 4).pack(client)
+        refused = client.set_mode_encode(1, 1, 4 << 16).pack(client)
+        readers[1][1].write(mine + refused)
+        await readers[1][1].drain()
+        for _ in range(100):
+            if at_vehicle:
+                break
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.05)
+        assert at_vehicle == [mine]
+        (stats,) = share.summary().values()
+        assert stats["refused_by_message"] == {"SET_MODE": 1} and stats["to_client"] == 1  # frames, not copies
+    finally:
+        for _, writer in readers:
+            writer.close()
+        share.close()
+        link.close()

@@ -22,7 +22,7 @@ from gcs.app.cli import main
         (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
         (["--connect", "udpin:0.0.0.0:14540", "--autopilot-fence", "maybe"], "--autopilot-fence 'maybe'"),
         (["--connect", "udpin:0.0.0.0:14540", "--speedup", "0"], "--speedup"),
-        (["--connect", "udpin:0.0.0.0:14540", "--out", "tcpin:0.0.0.0:5760"], "--out 'tcpin:0.0.0.0:5760'"),
+        (["--connect", "udpin:0.0.0.0:14540", "--out", "qgc"], "--out 'qgc': unknown connection URL"),
         (["--connect", "udpin:0.0.0.0:14540", "--out", "udpout:h:99999"], "--out 'udpout:h:99999': port 99999"),
         (["--connect", "udpin:0.0.0.0:14540", "--out-policy", "full"], "--out-policy needs --out"),
         (["--connect", "udpin:0.0.0.0:14540", "--out", "udpout::14550", "--out-policy", "all"], "--out-policy 'all'"),
