@@ -25,6 +25,8 @@ import sys
 import threading
 from typing import Any
 
+import serial  # at import, not on the loop: importing pyserial reads a dozen files (~50 ms on a loaded machine)
+
 from gcs.core.errors import UserError
 from gcs.link.transport_base import TransportBase
 from gcs.link.urls import Endpoint
@@ -43,8 +45,6 @@ class BaudError(Exception):
 def open_port(device: str, baud: int, *, read_timeout_s: float | None = 0.0) -> Any:
     """A configured `serial.Serial` (8N1, no flow control, exclusive on POSIX). Raises `BaudError` when the
     port refuses `baud`, OSError (pyserial's SerialException is one) when it cannot be opened."""
-    import serial
-
     try:
         return serial.Serial(
             port=device,
