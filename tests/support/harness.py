@@ -1,29 +1,57 @@
 """Helpers for gcs flight tests: run a coroutine on a chosen clock in asyncio debug mode and fail on any
 asyncio warning (slow callbacks, never-awaited coroutines, un-retrieved task exceptions).
 
-Slow callbacks are judged on wall time per callback, 50 ms, on every clock (asyncio's own check measures loop
-time, which on the virtual clock never advances inside a callback, so it would see nothing there). A callback
-over 50 ms wall counts as holding the loop when it either used 50 ms of CPU or made a voluntary context switch
-(it slept or waited on a blocking call: exactly what must never happen on the loop). A callback that was only
-descheduled by the OS — involuntary switches, little CPU — is the shared machine, not our code; one such
-75 ms preemption failed a CI run. Those are counted, and asyncio's matching warnings set aside.
+Slow callbacks are judged per callback of the loop's own thread, on every clock (asyncio's own check measures
+loop time, which on the virtual clock never advances inside a callback, so it would see nothing there; its
+"Executing ... took" warnings are set aside). A callback only counts when it took at least 50 ms of wall
+time, and then only for what our code did in it, never for what the machine did to it:
+
+- it *computed* for 50 ms: 50 ms of the thread's CPU time (`time.thread_time()`), or
+- it *waited* for 50 ms on a blocking call (a `time.sleep`, a blocking socket read, a lock held elsewhere):
+  the thread was asleep, neither running nor runnable, that long, in few long waits (at least
+  `LONG_WAIT_S` = 20 ms per voluntary context switch, on average).
+
+Time spent runnable but without a CPU (descheduled by a loaded machine: the kernel's run_delay for this
+thread, /proc/thread-self/schedstat) is the machine, not our code; so are hand-offs of the GIL to another
+thread that wants it (a rerun, LSL or zenoh worker): each such wait ends within the interpreter's switch
+interval (5 ms, `sys.getswitchinterval()`), or as soon as the other thread gets a CPU, and counts as a
+voluntary switch — many short sleeps, where a blocking call is one long one. Counting any voluntary switch
+(as this check once did) failed flights beside CPU burners: a callback descheduled for 45 ms that then
+waited 1 ms for the GIL looked like a blocking call. Such callbacks are counted (`preempted`), not failed.
+
+To cost little on the thousands of callbacks a flight runs, the thread's counters (CPU time, run_delay,
+voluntary switches: three system calls) are sampled at the start of a callback only when the last sample is
+older than `SAMPLE_EVERY_S` (2 ms); a long callback is judged on the counters' change since that sample, so
+up to 2 ms of the loop's own work before it counts too. Without /proc/thread-self/schedstat (not Linux, or a
+kernel without CONFIG_SCHED_INFO) run_delay reads as 0: descheduled time then counts as waiting (stricter).
+Debug mode's record of where each Handle was created is kept, made cheaper (`_light_source_tracebacks`).
+tests/unit/test_harness.py shows both sides: a sleeping, a socket-blocked and a CPU-bound callback fail the
+run; one slowed only by other threads holding the GIL does not.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import logging
 import math
+import os
 import re
 import resource
+import sys
+import threading
 import time
 import warnings
-from asyncio import base_events
+from asyncio import base_events, format_helpers
+from collections.abc import Iterator
+from types import FrameType
 
 from gcs.core import clock
 
 SLOW_CALLBACK_WALL_S = 0.05
+LONG_WAIT_S = 0.02  # a blocking call sleeps this long per voluntary switch, a GIL hand-off far less
+SAMPLE_EVERY_S = 0.002
 _ASYNCIO_SLOW = re.compile(r"^Executing .* took [0-9.]+ seconds$", re.S)
 
 
@@ -36,41 +64,108 @@ class _Collect(logging.Handler):
         self.records.append(record)
 
 
+class _ThreadCounters:
+    """The calling thread's CPU time, run_delay (s runnable without a CPU) and voluntary context switches."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    def read(self) -> tuple[float, float, int]:
+        cpu = time.thread_time()
+        run_delay = int(os.pread(self._fd, 128, 0).split()[1]) * 1e-9 if self._fd is not None else 0.0
+        return cpu, run_delay, resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def judge(wall_s: float, cpu_s: float, run_delay_s: float, voluntary: int, limit_s: float) -> str | None:
+    """Why a callback held the loop (None: it did not, or only the machine slowed it): see the module docstring.
+    `wall_s` .. `voluntary` are the thread's counters' change over the callback."""
+    if wall_s < limit_s:
+        return None
+    if cpu_s >= limit_s:
+        return f"computed for {cpu_s * 1e3:.0f} ms of CPU"
+    asleep = wall_s - cpu_s - run_delay_s
+    if asleep >= limit_s and asleep >= LONG_WAIT_S * max(voluntary, 1):
+        return f"waited {asleep * 1e3:.0f} ms in {voluntary} voluntary context switches"
+    return None
+
+
 class _CallbackTimer:
-    """Wraps asyncio.events.Handle._run for the duration of one run; records callbacks that held the loop."""
+    """Wraps asyncio.events.Handle._run for the duration of one run; records the callbacks of this thread's
+    loop that held it, and counts the ones only the machine slowed (`preempted`)."""
 
     def __init__(self, limit_s: float) -> None:
         self.limit_s = limit_s
         self.held: list[str] = []
         self.preempted = 0
         self._orig = asyncio.events.Handle._run
+        self._counters = _ThreadCounters()
 
     def __enter__(self) -> _CallbackTimer:
-        orig, timer = self._orig, self
+        orig, timer, counters = self._orig, self, self._counters
+        ident, get_ident, now = threading.get_ident(), threading.get_ident, time.perf_counter
+        sample = [-math.inf, 0.0, 0.0, 0]  # wall, cpu, run_delay, voluntary switches at the last sample
 
         def _run(handle):
-            w0, c0 = time.perf_counter(), time.thread_time()
-            v0 = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw
+            if get_ident() != ident:  # another thread's loop: not the one under test
+                return orig(handle)
+            w0 = now()
+            if w0 - sample[0] >= SAMPLE_EVERY_S:
+                sample[1:] = counters.read()
+                sample[0] = w0 = now()
             try:
                 return orig(handle)
             finally:
-                wall = time.perf_counter() - w0
-                if wall >= timer.limit_s:
-                    cpu = time.thread_time() - c0
-                    vol = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw - v0
-                    if cpu >= timer.limit_s or vol > 0:
-                        timer.held.append(
-                            f"{base_events._format_handle(handle)} held the loop {wall * 1e3:.0f} ms wall "
-                            f"({cpu * 1e3:.0f} ms CPU, {vol} voluntary context switches)"
-                        )
-                    else:
+                w1 = now()
+                if w1 - w0 >= timer.limit_s:
+                    cpu, run_delay, vol = counters.read()
+                    why = judge(w1 - sample[0], cpu - sample[1], run_delay - sample[2], vol - sample[3], timer.limit_s)
+                    if why is None:
                         timer.preempted += 1
+                    else:
+                        timer.held.append(
+                            f"{base_events._format_handle(handle)} held the loop {(w1 - w0) * 1e3:.0f} ms wall: {why}"
+                        )
+                    sample[0] = -math.inf
 
         asyncio.events.Handle._run = _run  # type: ignore[method-assign]  # timing every callback: patched on purpose
         return self
 
     def __exit__(self, *exc: object) -> None:
         asyncio.events.Handle._run = self._orig  # type: ignore[method-assign]  # restored on exit
+        self._counters.close()
+
+
+@contextlib.contextmanager
+def _light_source_tracebacks() -> Iterator[None]:
+    """Debug mode records where every Handle was created (`_source_traceback`, shown in warnings and reprs) with
+    `traceback.StackSummary.extract`, which stats each file on the stack: a third of a virtual-time flight's
+    CPU. The same frames (file, line, function; the source line looked up only when printed), without the
+    stat calls, for the duration of one run."""
+    depth = asyncio.constants.DEBUG_STACK_DEPTH
+
+    def extract_stack(f: FrameType | None = None, limit: int | None = None) -> list[tuple[str, int, str, None]]:
+        f = sys._getframe(1) if f is None else f
+        frames = []
+        while f is not None and len(frames) < depth:
+            frames.append((f.f_code.co_filename, f.f_lineno, f.f_code.co_name, None))
+            f = f.f_back
+        frames.reverse()
+        return frames
+
+    orig = format_helpers.extract_stack
+    format_helpers.extract_stack = extract_stack  # type: ignore[assignment]  # patched on purpose, restored below
+    try:
+        yield
+    finally:
+        format_helpers.extract_stack = orig
 
 
 def run_debug(coro_fn, speedup: float | str = math.inf):
@@ -86,7 +181,11 @@ def run_debug(coro_fn, speedup: float | str = math.inf):
     alog = logging.getLogger("asyncio")
     alog.addHandler(handler)
     try:
-        with warnings.catch_warnings(record=True) as caught, _CallbackTimer(SLOW_CALLBACK_WALL_S) as timer:
+        with (
+            warnings.catch_warnings(record=True) as caught,
+            _light_source_tracebacks(),
+            _CallbackTimer(SLOW_CALLBACK_WALL_S) as timer,
+        ):
             warnings.simplefilter("always")
             with asyncio.Runner(loop_factory=lambda: clock.make_loop(speedup), debug=True) as runner:
                 loop = runner.get_loop()
