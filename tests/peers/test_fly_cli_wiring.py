@@ -20,12 +20,17 @@ from gcs.app.fly import prepare
 from gcs.core.errors import UserError
 from tests.support.io import read_pty
 from tests.support.ports import free_port
-from tests.support.procs import SimProcess, spawned
+from tests.support.procs import SimProcess, load_scaled, spawned
 
 ROOT = Path(__file__).resolve().parents[2]
 BRAINPILOT = str(Path(sys.executable).parent / "brainpilot")
 ANSI = re.compile(r"\x1b(\[[0-?]*[ -/]*[@-~]|\][^\x07]*\x07|[()][A-Z0-9]|[=>])")
 SPEEDUP = 5.0
+# a flight of ~10 s wall on an idle machine; beside CPU burners (a loaded CI box, six test runs on two cores) it
+# has taken over 90 s: the wall-clock limits below only catch a hang, never judge speed
+FLY_TIMEOUT_S = load_scaled(120.0)
+WAIT_S = load_scaled(30.0)  # for a flight that has ended to exit
+pytestmark = pytest.mark.timeout(FLY_TIMEOUT_S + 2 * WAIT_S + 60)
 
 
 # ------------------------------------------------------------------------------------------------ --help
@@ -186,11 +191,11 @@ FLY_ARGS = [
     "--track",
     "runway",
     "--duration",
-    "25",
+    "15",
     "--control",
     "shared",
     "--bci",
-    "sim:accuracy=0.9,period=1.0,latency=0.3,seed=1",
+    "sim:accuracy=0.9,period=0.5,latency=0.3,seed=1",
     "--speedup",
     str(SPEEDUP),
 ]
@@ -220,8 +225,8 @@ def test_fly_in_a_terminal_shows_the_live_status_panel(tmp_path):
     ):
         os.close(slave)
         try:
-            raw = read_pty(master, proc, 60.0)
-            proc.wait(30)
+            raw = read_pty(master, proc, FLY_TIMEOUT_S)
+            proc.wait(WAIT_S)
         finally:
             os.close(master)
     screen = ANSI.sub("", raw.decode("utf-8", "replace"))
@@ -260,7 +265,7 @@ def test_fly_piped_prints_plain_status_lines(tmp_path):
             [BRAINPILOT, "fly", "--connect", f"udpin:127.0.0.1:{port}", *FLY_ARGS],
             capture_output=True,
             text=True,
-            timeout=90,
+            timeout=FLY_TIMEOUT_S,
         )
     assert done.returncode == 0, done.stderr[-2000:]
     lines = [ln for ln in done.stdout.splitlines() if ln.strip()]
@@ -285,7 +290,7 @@ def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
 
     port = free_port()
     rrd, rec, logf, summary = (tmp_path / n for n in ("f.rrd", "rec.csv", "fly.log", "s.json"))
-    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "10"):
+    with SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP)):
         done = subprocess.run(
             [
                 BRAINPILOT,
@@ -295,13 +300,13 @@ def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
                 "--track",
                 "line",
                 "--duration",
-                "12",
+                "8",
                 "--control",
                 "brain",
                 "--bci",
-                "sim:accuracy=1.0,period=0.5,latency=0.2,seed=4",
+                "sim:accuracy=1.0,period=0.3,latency=0.2,seed=4",
                 "--speedup",
-                "10",
+                str(SPEEDUP),
                 "--rerun",
                 f"save={rrd}",
                 "--record",
@@ -314,7 +319,7 @@ def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
             ],
             capture_output=True,
             text=True,
-            timeout=90,
+            timeout=FLY_TIMEOUT_S,
         )
     assert done.returncode == 0, done.stderr[-2000:]
     data = json.loads(summary.read_text())
@@ -388,7 +393,7 @@ def test_the_live_panels_stop_keys_kill_with_a_double_k(tmp_path, keys, killed):
         os.close(slave)
         raw = bytearray()
         sent = False
-        deadline = time.monotonic() + 90.0
+        deadline = time.monotonic() + FLY_TIMEOUT_S
         try:
             while time.monotonic() < deadline and proc.poll() is None:
                 if select.select([master], [], [], 0.1)[0]:
@@ -400,8 +405,8 @@ def test_the_live_panels_stop_keys_kill_with_a_double_k(tmp_path, keys, killed):
                     time.sleep(2.0 / SPEEDUP)  # a little into the track
                     os.write(master, keys)
                     sent = True
-            raw += read_pty(master, proc, 30.0)
-            proc.wait(30)
+            raw += read_pty(master, proc, WAIT_S)
+            proc.wait(WAIT_S)
         finally:
             os.close(master)
         log = sim.output()

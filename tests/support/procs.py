@@ -16,6 +16,7 @@ is for when a `with` block does not fit (a process started half-way through a te
 
 from __future__ import annotations
 
+import os
 import subprocess
 from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -24,6 +25,19 @@ from typing import Any
 from sitl_mock import runner
 
 TERM_TIMEOUT_S = 5.0
+MAX_LOAD_FACTOR = 8.0
+
+
+def load_scaled(timeout_s: float) -> float:
+    """`timeout_s` (a hang guard for a child that runs against the wall clock, sized for an idle machine)
+    stretched by how oversubscribed the machine is now: the 1-minute load average per CPU, at least 1, at
+    most MAX_LOAD_FACTOR. Beside CPU burners a 10 s sped-up flight has taken minutes; a limit like this only
+    catches a hang, it never judges speed."""
+    try:
+        per_cpu = os.getloadavg()[0] / (os.cpu_count() or 1)
+    except OSError:  # no load average on this platform
+        per_cpu = 1.0
+    return timeout_s * min(MAX_LOAD_FACTOR, max(1.0, per_cpu))
 
 
 def end(proc: subprocess.Popen, timeout_s: float = TERM_TIMEOUT_S, kill: bool = False) -> int | None:
