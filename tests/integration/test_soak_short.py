@@ -1,10 +1,10 @@
-"""The chaos soak's short version (the 30-minute one is `make soak`): per seed a 2-minute shared-control flight
-on the in-process mock under every recoverable fault type (loss up to 40 %, latency, jitter, reordered and
-duplicated frames, loss bursts, outages, gusts, a weak motor, BCI dropouts and garbage bursts), then a flight
-ending in an autopilot reboot and one ending in a pilot takeover. Virtual time, asyncio debug checks on
-(tests.support.harness.run_debug). Every invariant of tests.soak.run must hold on every sample, and every
-fault type must be shown to have occurred (its count, not just its schedule). A failure names the command
-that reproduces it."""
+"""The chaos soak's short version (the 30-minute one is `make soak`, seeds 0..19): for seed 0 a 2-minute
+shared-control flight on the in-process mock under every recoverable fault type (loss up to 40 %, latency,
+jitter, reordered and duplicated frames, loss bursts, outages, gusts, a weak motor, BCI dropouts and garbage
+bursts), then a flight ending in an autopilot reboot and one ending in a pilot takeover. Virtual time, asyncio
+debug checks on (tests.support.harness.run_debug). Every invariant of tests.soak.run must hold on every sample,
+and every fault type must be shown to have occurred (its count, not just its schedule). A failure names the
+command that reproduces it."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from tests.soak.faults import FaultKind, draw_schedule
 from tests.soak.report import EVIDENCE, summarize
 from tests.soak.run import INVARIANTS, run_seed
 from tests.support.harness import run_debug
+from tests.support.procs import load_scaled
 
 MINUTES = 2.0
 
@@ -27,9 +28,10 @@ def test_a_seed_draws_the_same_schedule_and_every_fault_type():
     assert all(1.0 <= f.duration_s <= 10.0 for f in a.of(FaultKind.OUTAGE))
 
 
+# ~20 s of CPU; the limit only catches a hang, stretched on a loaded machine (it has taken 10x longer there)
 @pytest.mark.slow
-@pytest.mark.timeout(240)  # ~30 s each on an idle 2-core machine; twice that when it is shared
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.timeout(load_scaled(240.0))
+@pytest.mark.parametrize("seed", [0])  # one seed in `make test`: `make soak` flies seeds 0..19 for 30 minutes each
 def test_soak_short_has_no_violation_and_every_fault_occurs(seed):
     rec = run_seed(seed, MINUTES, runner=run_debug)
     summary = summarize([rec])
@@ -42,7 +44,7 @@ def test_soak_short_has_no_violation_and_every_fault_occurs(seed):
     assert rec["flights"]["takeover"]["exit_reason"].startswith("pilot took over")
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(load_scaled(240.0))
 def test_the_soak_catches_a_gcs_that_keeps_streaming_after_a_takeover(monkeypatch):
     """The invariants bite: with the stream's off switch broken, the takeover flight is a violation."""
     from gcs.flight.streamer import SetpointStreamer
