@@ -8,12 +8,18 @@ import json
 import subprocess
 import sys
 
-from tests.support.procs import SimProcess
+import pytest
+
+from tests.support.procs import SimProcess, load_scaled
+
+pytestmark = pytest.mark.timeout(load_scaled(240.0))  # hang guards, stretched on a loaded machine
 
 
 def _preflight(port: str, *extra: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "gcs", "preflight", "--connect", f"tcp:127.0.0.1:{port}", "--timeout", "10"]
-    return subprocess.run([*cmd, *extra], stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=90)
+    return subprocess.run(
+        [*cmd, *extra], stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=load_scaled(90.0)
+    )
 
 
 def test_preflight_cli_fails_on_defaults_fix_needs_yes_then_passes():

@@ -10,14 +10,18 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.support.ports import free_port
-from tests.support.procs import SimProcess
+from tests.support.procs import SimProcess, load_scaled
 
 BRAINPILOT = str(Path(sys.executable).parent / "brainpilot")
 SPEEDUP = "5"
+CLI_TIMEOUT_S = load_scaled(90.0)  # a hang guard, stretched on a loaded machine
+pytestmark = pytest.mark.timeout(4 * CLI_TIMEOUT_S)  # five commands, two of them flights
 
 
-def _bp(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
+def _bp(*args: str, timeout: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess:
     return subprocess.run(
         [BRAINPILOT, *args], capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL
     )

@@ -17,7 +17,9 @@ from gcs.core import clock
 from tests.support.harness import run_debug
 from tests.support.mock import fly_on_mock, session_on
 from tests.support.ports import free_port
-from tests.support.procs import SimProcess
+from tests.support.procs import SimProcess, load_scaled
+
+pytestmark = pytest.mark.timeout(load_scaled(240.0))  # hang guards, stretched on a loaded machine
 
 VENV_BIN = Path(sys.executable).parent
 SIM_SPEEDUP = 7.0
@@ -34,7 +36,7 @@ mode = "off"
 """
 
 
-def _fly_cli(tmp_path: Path, port: int, speedup: str, *extra: str, timeout_s: float = 90.0):
+def _fly_cli(tmp_path: Path, port: int, speedup: str, *extra: str, timeout_s: float = load_scaled(90.0)):
     config = tmp_path / "brainpilot.toml"
     config.write_text(CONFIG)
     summary = tmp_path / f"summary-{speedup}.json"

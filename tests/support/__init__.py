@@ -39,9 +39,11 @@ Modules:
 - `procs`: `SimProcess` (drop-in for `sitl_mock.runner.SimProcess` that also closes the child's stdout pipe:
   import it from here), `spawned(args, **popen_kwargs)` (a `with` block that ends and reaps the process),
   `end(proc, kill=False)`, `finish(proc, timeout, input)` (communicate; killed if it overruns),
-  `Processes` (behind the `processes` fixture).
+  `Processes` (behind the `processes` fixture), `load_scaled(timeout_s)` (a wall-clock hang guard for a child
+  process, stretched by the machine's load per CPU, 1x-8x: use it for every subprocess or pytest timeout).
 - `extras`: the optional dependencies behind `@pytest.mark.needs(...)`.
-- `harness`: `run_debug(coro_fn, speedup)` (asyncio debug mode, fails on held loops and asyncio warnings).
+- `harness`: `run_debug(coro_fn, speedup)` (asyncio debug mode, fails on held loops and asyncio warnings; a
+  callback holds the loop when it computes or sleeps 50 ms, not when the machine deschedules it: its docstring).
 - `ports`: `free_port(kind)`.
 
 Fixtures (tests/conftest.py): `autopilot` (runs a test on "px4" and "ardupilot"), `processes`, `udp_port`,
