@@ -20,12 +20,14 @@ from gcs.app.fly import prepare
 from gcs.core.errors import UserError
 from tests.support.io import read_pty
 from tests.support.ports import free_port
-from tests.support.procs import SimProcess, load_scaled, spawned
+from tests.support.procs import SimProcess, load_factor, load_scaled, spawned
 
 ROOT = Path(__file__).resolve().parents[2]
 BRAINPILOT = str(Path(sys.executable).parent / "brainpilot")
 ANSI = re.compile(r"\x1b(\[[0-?]*[ -/]*[@-~]|\][^\x07]*\x07|[()][A-Z0-9]|[=>])")
-SPEEDUP = 5.0
+# 5x on an idle machine, less on a loaded one: brainpilot's ACK and mission-item timeouts are loop time (50 ms
+# of wall for a mission item at 5x), which a sim and a GCS sharing two busy cores with others miss
+SPEEDUP = max(1.0, 5.0 / load_factor())
 # a flight of ~10 s wall on an idle machine; beside CPU burners (a loaded CI box, six test runs on two cores) it
 # has taken over 90 s: the wall-clock limits below only catch a hang, never judge speed
 FLY_TIMEOUT_S = load_scaled(120.0)
@@ -300,7 +302,7 @@ def test_fly_writes_rerun_recording_replay_log_and_summary(tmp_path):
                 "--track",
                 "line",
                 "--duration",
-                "8",
+                "11",
                 "--control",
                 "brain",
                 "--bci",

@@ -28,16 +28,21 @@ TERM_TIMEOUT_S = 5.0
 MAX_LOAD_FACTOR = 8.0
 
 
-def load_scaled(timeout_s: float) -> float:
-    """`timeout_s` (a hang guard for a child that runs against the wall clock, sized for an idle machine)
-    stretched by how oversubscribed the machine is now: the 1-minute load average per CPU, at least 1, at
-    most MAX_LOAD_FACTOR. Beside CPU burners a 10 s sped-up flight has taken minutes; a limit like this only
-    catches a hang, it never judges speed."""
+def load_factor() -> float:
+    """How oversubscribed the machine is now: the 1-minute load average per CPU, at least 1, at most
+    MAX_LOAD_FACTOR (1 where there is no load average)."""
     try:
         per_cpu = os.getloadavg()[0] / (os.cpu_count() or 1)
     except OSError:  # no load average on this platform
         per_cpu = 1.0
-    return timeout_s * min(MAX_LOAD_FACTOR, max(1.0, per_cpu))
+    return min(MAX_LOAD_FACTOR, max(1.0, per_cpu))
+
+
+def load_scaled(timeout_s: float) -> float:
+    """`timeout_s` (a hang guard for a child that runs against the wall clock, sized for an idle machine)
+    stretched by `load_factor()`. Beside CPU burners a 10 s sped-up flight has taken minutes; a limit like this
+    only catches a hang, it never judges speed."""
+    return timeout_s * load_factor()
 
 
 def end(proc: subprocess.Popen, timeout_s: float = TERM_TIMEOUT_S, kill: bool = False) -> int | None:
