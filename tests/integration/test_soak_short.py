@@ -55,6 +55,7 @@ def test_the_soak_catches_a_gcs_that_keeps_streaming_after_a_takeover(monkeypatc
     assert any("commanded after it" in e for e in rec["examples"]), rec["examples"]
 
 
+@pytest.mark.timeout(load_scaled(120.0))
 def test_a_reboot_between_heartbeats_sends_no_setpoint_to_the_new_autopilot():
     """Found by the soak (seed 1, 10 minutes): the reboot was seen on telemetry before the new autopilot's first
     HEARTBEAT, the session still said armed, and the landing chain streamed a GCS descent to a vehicle on the
