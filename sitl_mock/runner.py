@@ -44,6 +44,7 @@ from sitl_mock.autopilot.rc import RcAction, RcTransmitter
 from sitl_mock.endpoint import ARDUPILOT, PX4, CommandFaults, MavlinkEndpoint
 from sitl_mock.endpoint.signing import VehicleSigning
 from sitl_mock.params import ParamTable
+from sitl_mock.radio import RadioConfig, RadioLink
 from sitl_mock.sim import Simulator
 from sitl_mock.transports import LinkFaults, VehicleTransport, open_transport
 
@@ -93,6 +94,7 @@ class MockVehicle:
         signing_key: bytes | None = None,
         secure_links: Iterable[int] = (0,),
         clock_rate: float = 1.0,
+        radio: RadioConfig | None = None,
     ) -> None:
         personality = str(autopilot).lower()
         if personality not in (PX4, ARDUPILOT):
@@ -119,6 +121,9 @@ class MockVehicle:
         # across reboots like the real ones keep theirs
         self.signing = VehicleSigning(personality, signing_key, frozenset(int(i) for i in secure_links))
         self.rc_script = list(rc_script)
+        # a SiK radio pair between the endpoint and every transport (sitl_mock.radio); None: a plain link
+        self.radio = radio
+        self.radios: list[RadioLink] = []
         self.events: list[tuple[float, str]] = []
         self.transports: list[VehicleTransport] = []
         self.sim: Simulator | None = None
@@ -170,6 +175,11 @@ class MockVehicle:
         try:
             for target in self.targets:
                 t = open_transport(target, self.faults, np.random.default_rng(link_rng.integers(0, 2**63 - 1)))
+                if self.radio is not None:
+                    t = RadioLink(
+                        t, self.radio, np.random.default_rng(link_rng.integers(0, 2**63 - 1)), self._distance_m
+                    )
+                    self.radios.append(t)
                 await t.start()
                 self.transports.append(t)
                 self.endpoint.attach(t)
@@ -226,6 +236,23 @@ class MockVehicle:
         for t in self.transports:
             for key, n in t.fault_counts.items():
                 out[key] = out.get(key, 0) + n
+        return out
+
+    def _distance_m(self) -> float:
+        """The vehicle's distance from where it booted (m): the radio's range model."""
+        if self.sim is None:
+            return 0.0
+        n, e, d = self.sim.state().pos_ned_m
+        return math.sqrt(n * n + e * e + d * d)
+
+    def radio_stats(self) -> dict[str, dict[str, int]]:
+        """The radios' counters (`sitl_mock.radio.RadioStats`) summed over the transports, by radio."""
+        out: dict[str, dict[str, int]] = {}
+        for r in self.radios:
+            for side, counts in r.stats().items():
+                mine = out.setdefault(side, {})
+                for key, n in counts.items():
+                    mine[key] = min(mine.get(key, n), n) if key == "txbuf_min" else mine.get(key, 0) + n
         return out
 
     def fail_motor(self, index: int, efficiency: float = 0.0) -> None:

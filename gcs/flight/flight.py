@@ -29,7 +29,7 @@ from gcs.core.errors import FlightError
 from gcs.flight.autopilot_fence import AutopilotFenceError, fence_for, install
 from gcs.flight.control import ControlTask
 from gcs.flight.landing import Lander, LandingConfig
-from gcs.flight.metrics import FlightResult, TrackingMetrics
+from gcs.flight.metrics import FlightResult, TrackingMetrics, radio_block
 from gcs.flight.pipeline import BciPump
 from gcs.flight.safety import SafetyConfig, SafetyEnvelope
 from gcs.flight.streamer import DEFAULT_RATE_HZ, SPTLN_FRAME_BYTES, SetpointStreamer
@@ -463,5 +463,15 @@ class Flight:
         r.link_losses = self.session.link_losses
         stats = self.link.signing_stats()
         r.signing = None if stats is None else dataclasses.asdict(stats)
+        radio, st = self.session.radio, self.streamer
+        if radio.report.reports:
+            r.radio = radio_block(
+                radio.report,
+                radio.adaptive,
+                st.rate_min_hz,
+                st.rate_mean_hz,
+                setpoint_rate_floor_hz=st.floor_hz(),
+                telemetry_rerequests=self.session.streams.radio_rerequests,
+            )
         s = self.session
         r.link_loss_fraction = s.link.loss_of(s.target_system, s.target_component) if s.target_system else 0.0

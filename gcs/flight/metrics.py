@@ -3,7 +3,8 @@
 Owns: `tracking_error(...)` — the one definition of cross-track / along-track / altitude error (hover: the
 horizontal distance to the point) that the summary, the sinks and the experiment all read; `TrackingMetrics`,
 which sums it up (RMS and max cross-track, RMS altitude error, laps, time on the track); `FlightResult`
-and its `summary()` dict (docs/architecture.md, "The flight summary", lists the fields).
+and its `summary()` dict (docs/architecture.md, "The flight summary", lists the fields), with `radio_block`
+(the telemetry radio's `radio` block).
 Must not: do I/O, read a clock, or publish (the control task publishes what `tracking_error` returns).
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from controllers.trajectory import Reference
 from gcs.core.types import VehicleState
@@ -36,6 +38,27 @@ def tracking_error(
         along_track_m=proj.s_m - ref.s_m,
         altitude_error_m=proj.altitude_error_m,
     )
+
+
+def radio_block(
+    report: Any, adaptive: bool, rate_min_hz: float | None, rate_mean_hz: float | None, **extra: Any
+) -> dict:
+    """The summary's `radio` block from a `gcs.vehicle.radio.RadioReport` and the streamer's adapted rates.
+    `overflows`: reports that found the buffer full (`gcs.vehicle.radio.FULL_PCT`: the radio was dropping bytes)."""
+    return {
+        "adaptive": adaptive,
+        "reports": report.reports,
+        "rssi_min": report.rssi_min,
+        "remrssi_min": report.remrssi_min,
+        "txbuf_min_pct": report.txbuf_min_pct,
+        "overflows": report.full_reports,
+        "rxerrors": report.rxerrors,
+        "fixed": report.fixed,
+        "slowdown_max_s": report.slowdown_max_s,
+        "setpoint_rate_min_hz": rate_min_hz,
+        "setpoint_rate_mean_hz": rate_mean_hz,
+        **extra,
+    }
 
 
 class TrackingMetrics:
@@ -97,6 +120,7 @@ class FlightResult:
     estop: bool = False  # the operator's e-stop: braked to a hover, then landed
     killed: bool = False  # the operator's kill: force disarmed in the air
     signing: dict | None = None  # MAVLink 2 signing on the link: frames signed, vehicle frames good/bad/rejected
+    radio: dict | None = None  # the telemetry radio's reports and the flow control (None: no radio reported)
 
     def summary(self) -> dict:
         out = {k: getattr(self, k) for k in self.__slots__}

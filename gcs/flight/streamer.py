@@ -9,6 +9,11 @@ scaling) is reported lost by the session after its link_timeout_s, but the uplin
 stream then makes PX4 leave OFFBOARD one COM_OF_LOSS_T later. With a grace the streamer keeps sending a position
 hold at the last known position for that much longer (QGC declares loss after 3.5 s, MAVSDK after 3 s), then
 goes silent. Over a real two-way outage the holds are simply lost.
+Radio flow control (`gcs.vehicle.radio`, the session's `radio`): with adaptation on, the interval between periodic
+sends grows by the radio's slowdown (ArduPilot's law on RADIO_STATUS.txbuf), never below `RADIO_FLOOR_HZ` of the
+autopilot (PX4 leaves OFFBOARD below 2 Hz; ArduCopter's GUIDED velocity targets time out after GUID_TIMEOUT, 3 s),
+warning once when the rate comes within RADIO_WARN_FACTOR of that floor; the adapted rate's min and mean are
+kept for the summary. Without a radio reporting the rate is the fixed one, to the bit.
 Must not: change modes, decide policy, or send while the link is lost beyond the grace.
 """
 
@@ -26,6 +31,7 @@ from gcs.core.types import Setpoint, VehicleState
 from gcs.flight.safety import SafetyEnvelope
 from gcs.link import codec
 from gcs.link.codec import Autopilot
+from gcs.vehicle.radio import adapted_hz
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +41,9 @@ DEFAULT_STALE_S = 0.5
 MIN_RATE_HZ = 2.0  # PX4 leaves offboard below ~2 Hz
 OTHER_UPLINK_B_S = 21.0 + 15.0  # GCS heartbeat (21 B at 1 Hz) + an allowance for commands and requests
 IMMEDIATE_SHARE = 0.25  # immediate sends may exceed the periodic rate by this share over any 1 s
+# the radio's flow control never slows setpoints below this (PX4: > 2 Hz with a margin for the radio's loss)
+RADIO_FLOOR_HZ = {Autopilot.PX4: 3.0, Autopilot.ARDUPILOT: 2.0}
+RADIO_WARN_FACTOR = 1.5  # warn once when the adapted rate comes within this factor of the floor
 DOWNLINK_GRACE_S = 1.3  # suggested grace: with the session's 1.5 s link timeout, holds for 2.8 s of silence
 
 
@@ -95,6 +104,11 @@ class SetpointStreamer:
         self.immediate_sends = 0
         self._immediate_times: deque[float] = deque()  # immediate sends within the last second
         self._last_chosen: Setpoint | None = None
+        self.radio = getattr(session, "radio", None)  # gcs.vehicle.radio.RadioWatch (None: a session without one)
+        self.radio_floor_warned = False
+        self.rate_min_hz: float | None = None  # the periodic rate while sending (adapted): min, and the time
+        self._rate_sends = 0  # ... over which the mean is sends / time
+        self._rate_time_s = 0.0
 
     # ---- producer side ------------------------------------------------------------------------------------------
     def submit(self, sp: Setpoint) -> None:
@@ -155,14 +169,47 @@ class SetpointStreamer:
             )
         return self._hold, True
 
+    def floor_hz(self) -> float:
+        """The lowest rate the radio's flow control may take the setpoints to."""
+        return min(self.rate_hz, RADIO_FLOOR_HZ.get(self.session.autopilot or Autopilot.PX4, MIN_RATE_HZ))
+
+    def current_rate_hz(self) -> float:
+        """The periodic rate now: the fixed rate, slowed by the radio's flow control."""
+        slowdown = self.radio.slowdown_s if self.radio is not None else 0.0
+        if not slowdown:
+            return self.rate_hz
+        floor = self.floor_hz()
+        rate = adapted_hz(self.rate_hz, slowdown, floor)
+        if not self.radio_floor_warned and 1.0 / (1.0 / self.rate_hz + slowdown) <= RADIO_WARN_FACTOR * floor:
+            self.radio_floor_warned = True
+            st = self.radio.latest if self.radio is not None else None
+            log.warning(
+                "radio: setpoints slowed to %.1f Hz (its buffer %s free): they will not go below %.1f Hz, what "
+                "%s needs; a faster air rate, ECC off or less telemetry would help",
+                rate,
+                f"{st.txbuf_pct}%" if st is not None else "?",
+                floor,
+                (self.session.autopilot or Autopilot.PX4).value,
+            )
+        return rate
+
+    @property
+    def rate_mean_hz(self) -> float | None:
+        """The mean periodic rate while sending (sends per second of streaming)."""
+        return self._rate_sends / self._rate_time_s if self._rate_time_s > 0 else None
+
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
-        period = 1.0 / self.rate_hz
         self._next_t = loop.time()
         while True:
             now = loop.time()
             if now >= self._next_t - 1e-9:
-                self._tick(now)
+                rate = self.current_rate_hz()
+                period = 1.0 / rate
+                if self._tick(now):
+                    self._rate_sends += 1
+                    self._rate_time_s += period
+                    self.rate_min_hz = rate if self.rate_min_hz is None else min(self.rate_min_hz, rate)
                 self._next_t += period
                 if self._next_t < now - period:  # we were starved (debugger, overload): don't burst to catch up
                     self._next_t = now + period
@@ -182,13 +229,14 @@ class SetpointStreamer:
         window = self._immediate_times
         while window and now - window[0] >= 1.0:
             window.popleft()
-        if len(window) + 1 > max(1.0, self.rate_hz * IMMEDIATE_SHARE) or self.newest() is self._last_chosen:
+        rate = self.current_rate_hz()
+        if len(window) + 1 > max(1.0, rate * IMMEDIATE_SHARE) or self.newest() is self._last_chosen:
             return False  # over the share of immediate sends, or nothing new to send
         if not self._tick(now):
             return False
         window.append(now)
         self.immediate_sends += 1
-        self._next_t = now + 1.0 / self.rate_hz
+        self._next_t = now + 1.0 / rate
         return True
 
     def _in_grace(self, now: float) -> bool:

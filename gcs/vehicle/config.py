@@ -33,6 +33,9 @@ class SessionConfig:
     # compid 1 too): a Remote ID module, gimbal or companion shares the autopilot's sysid and may even beat
     # with MAV_AUTOPILOT_ARDUPILOTMEGA; their traffic neither keeps the link alive nor feeds the state
     target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1
+    # slow the setpoints and the telemetry we ask for as the telemetry radio's buffer fills (RADIO_STATUS.txbuf,
+    # ArduPilot's law: gcs.vehicle.radio); without a radio reporting, nothing changes
+    radio_adaptive: bool = True
     # high-rate messages the GCS never reads; switched off on our link only (intervals are per link on PX4 and
     # ArduPilot), which saves most of the downlink on a telemetry radio. Empty = leave the vehicle's defaults.
     unused_streams: tuple[int, ...] = (

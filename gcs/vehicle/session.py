@@ -3,8 +3,9 @@
 Owns: composing the parts — `LinkWatch` (which component is the vehicle, link-loss watch), `Telemetry` (HEARTBEAT
 and telemetry decoded into `gcs.core.types.VehicleState` on a `Topic`, reboots, stale samples), `Streams` (telemetry
 requests and the rate watch), `Commands` (COMMAND_LONG with ACKs, retries, IN_PROGRESS, `CommandError`),
-`FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks), `StatusTexts` and `VehicleClock` (the
-vehicle's clock rate from LOCAL_POSITION_NED's time_boot_ms) — routing every message from the link through them in
+`FlightFrame` (the flight frame's origin), `Readiness` (the pre-arm checks), `StatusTexts`, `VehicleClock` (the
+vehicle's clock rate from LOCAL_POSITION_NED's time_boot_ms) and `RadioWatch` (the telemetry radio's RADIO_STATUS
+and its flow control, read first: the radio is never the vehicle) — routing every message from the link through them in
 one fixed order, what the vehicle's clock means (one warning when it does not run at our `--speedup`; the rate
 watch's expected rates scaled by it; on a `--speedup auto` loop, the loop's factor retuned to follow it; one
 warning when telemetry queues up against it), the long-lived `run()` task, and the mode/arm/takeoff/land verbs
@@ -39,6 +40,7 @@ from gcs.vehicle.config import SessionConfig
 from gcs.vehicle.events import EventKind, SessionEvent, StatusTexts
 from gcs.vehicle.frames import FlightFrame
 from gcs.vehicle.modes import ModeRole, mode_for
+from gcs.vehicle.radio import RadioWatch
 from gcs.vehicle.readiness import Readiness
 from gcs.vehicle.streams import Streams
 from gcs.vehicle.telemetry import Telemetry
@@ -118,7 +120,13 @@ class VehicleSession:
         self.commands = Commands(link, self.config, self.watch, self.texts)
         #: send COMMAND_LONG and wait for its ACK: `gcs.vehicle.commands.Commands.command`
         self.command = self.commands.command
-        self.streams = Streams(link, self.config, self.watch, self.commands)
+        # the telemetry radio's own reports (sysid 51 on SiK) and its flow control: read before the vehicle watch
+        self.radio = RadioWatch(
+            self.config.radio_adaptive,
+            own_sysid=lambda: link.sysid,
+            vehicle=lambda: (self.watch.target_system, self.watch.target_component),
+        )
+        self.streams = Streams(link, self.config, self.watch, self.commands, self.radio)
         self.telemetry = Telemetry(self.watch, self.frame, self.streams, self.states, self.events)
         self.readiness = Readiness(self.config, self.watch, self.telemetry, self.texts)
         self.vclock = VehicleClock()
@@ -282,6 +290,8 @@ class VehicleSession:
 
     # ---- receive and the long-lived task ---------------------------------------------------------------------
     def _on_message(self, msg: Any) -> None:
+        if self.radio.on_message(msg):
+            return
         if not self.watch.accept(msg):
             return
         now_s = now()
@@ -637,6 +647,7 @@ class VehicleSession:
 
     def close(self) -> None:
         self.link.remove_handler(self._on_message)
+        self.radio.close()
         self.states.close()
         self.events.close()
 

@@ -4,7 +4,9 @@ Owns: the wanted streams (position and attitude at `telemetry_hz`; status, GPS, 
 status at `status_hz`; BATTERY_STATUS at 1 Hz), asking for them (SET_MESSAGE_INTERVAL, plus REQUEST_DATA_STREAM
 groups first on ArduPilot), re-asking for missing ones every `stream_request_period_s` and after an outage or a
 reboot, the rate watch (a wanted stream flowing below `rate_floor` of its rate, e.g. lowered by another GCS, is
-asked for again with back-off), switching off `unused_streams` on our link, and asking for HOME_POSITION until
+asked for again with back-off), the radio's flow control (`gcs.vehicle.radio`: every wanted rate slowed by the
+radio's slowdown down to its floor, and asked for again once it has moved by `RADIO_RESTEP` and
+`stream_request_period_s` has passed), switching off `unused_streams` on our link, and asking for HOME_POSITION until
 it is known.
 Must not: decode telemetry, wait for ACKs (requests are fire-and-forget, re-sent until the data flows), block,
 or read any clock but the loop's.
@@ -22,6 +24,7 @@ from gcs.link.codec import Autopilot
 from gcs.link.mavlink_link import MavlinkLink
 from gcs.vehicle.commands import Commands
 from gcs.vehicle.config import SessionConfig
+from gcs.vehicle.radio import RadioWatch, adapted_hz
 from gcs.vehicle.watch import LinkWatch
 
 log = logging.getLogger(__name__)
@@ -34,6 +37,15 @@ ESSENTIAL_STREAMS = (
     mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 )
 
+
+# the radio's flow control slows each wanted stream down to these rates at most (position and attitude feed the
+# control law and the link-loss watch; the rest only the status), and asks again once a rate is this far off
+RADIO_FLOOR_HZ = {
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 5.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 2.0,
+}
+RADIO_FLOOR_OTHER_HZ = 0.5
+RADIO_RESTEP = 0.2
 
 LOSS_NAMED = 0.02  # a measured frame loss from this fraction up is named in the rate watch's warning
 
@@ -66,8 +78,19 @@ class Streams:
     """The telemetry the session asks `watch`'s vehicle for. `maintain` from the session's task, `arrived` on
     every message from the vehicle."""
 
-    def __init__(self, link: MavlinkLink, config: SessionConfig, watch: LinkWatch, commands: Commands) -> None:
+    def __init__(
+        self,
+        link: MavlinkLink,
+        config: SessionConfig,
+        watch: LinkWatch,
+        commands: Commands,
+        radio: RadioWatch | None = None,
+    ) -> None:
         self.link = link
+        self.radio = radio
+        self.radio_rerequests = 0  # SET_MESSAGE_INTERVALs sent because the radio's slowdown moved
+        self._radio_asked: dict[int, float] = {}  # msg id -> the adapted rate last asked for
+        self._radio_asked_s: float | None = None
         self.config = config
         self._watch = watch
         self._commands = commands
@@ -96,12 +119,21 @@ class Streams:
         self._arrivals.clear()
         self._rate_asked_s.clear()
         self._rate_backoff_s.clear()
+        self._radio_asked.clear()
         self._requested_s = None
         self._home_requested_s = None
         self._trimmed = False
 
     def wanted(self) -> list[tuple[int, float]]:
-        """(msg id, Hz) the session reads."""
+        """(msg id, Hz) the session reads, slowed by the radio's flow control (`gcs.vehicle.radio`)."""
+        slowdown = self.radio.slowdown_s if self.radio is not None else 0.0
+        base = self.base_wanted()
+        if not slowdown:
+            return base
+        return [(m, adapted_hz(hz, slowdown, RADIO_FLOOR_HZ.get(m, RADIO_FLOOR_OTHER_HZ))) for m, hz in base]
+
+    def base_wanted(self) -> list[tuple[int, float]]:
+        """(msg id, Hz) the session reads, as configured."""
         c = self.config
         wanted = [
             (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, c.telemetry_hz),
@@ -129,10 +161,36 @@ class Streams:
             elif self._requested_s is None:
                 self._request(self.wanted())
             self._requested_s = now_s
+        self._follow_radio(now_s)
         self._check_rates(now_s)
         if not home_known and (self._home_requested_s is None or now_s - self._home_requested_s >= period):
             self._commands.send_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
             self._home_requested_s = now_s
+
+    def _follow_radio(self, now_s: float) -> None:
+        """Ask for the rates the radio's flow control now allows, when one moved by RADIO_RESTEP since we last
+        asked (at most every stream_request_period_s: every request costs uplink)."""
+        if self.radio is None or not self.radio.adaptive:
+            return
+        if self._radio_asked_s is not None and now_s - self._radio_asked_s < self.config.stream_request_period_s:
+            return
+        moved = []
+        for msg_id, hz in self.wanted():
+            asked = self._radio_asked.get(msg_id, self._base_hz(msg_id))
+            if abs(hz - asked) > RADIO_RESTEP * asked:
+                moved.append((msg_id, hz))
+        if not moved:
+            return
+        self._radio_asked_s = now_s
+        for msg_id, hz in moved:
+            self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            self._rate_asked_s[msg_id] = now_s
+            self._radio_asked[msg_id] = hz
+            self.radio_rerequests += 1
+        log.debug("radio slowdown %.2f s: asked for %s", self.radio.slowdown_s, moved)
+
+    def _base_hz(self, msg_id: int) -> float:
+        return dict(self.base_wanted()).get(msg_id, 1.0)
 
     def _check_rates(self, now_s: float) -> None:
         """Re-ask for wanted streams that flow, but too slowly (see SessionConfig.rate_window_s)."""
@@ -182,6 +240,7 @@ class Streams:
         for msg_id, hz in streams:
             self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
             self._rate_asked_s[msg_id] = asked_s
+            self._radio_asked[msg_id] = hz
         for msg_id in self.config.unused_streams:
             if w.seen_within(msg_id, self.config.stream_request_period_s + 1.0) or not self._trimmed:
                 self._commands.send_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)

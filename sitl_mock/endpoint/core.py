@@ -110,6 +110,7 @@ class MavlinkEndpoint:
             "MISSION_REQUEST": missions.on_request,
             "PING": self._on_ping,
             "SETUP_SIGNING": self._on_setup_signing,
+            "RADIO_STATUS": self._on_radio_status,
         }
 
     # ------------------------------------------------------------------ links
@@ -247,6 +248,20 @@ class MavlinkEndpoint:
         if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
             self.autopilot.gcs_heartbeat(msg.get_srcSystem(), self.now_s)
 
+    def _on_radio_status(self, link: Link, msg) -> None:
+        """Our telemetry radio's report: slow this link's streams as its buffer fills, ArduPilot's law (GCS_MAVLink
+        handle_radio_status, notes §9; PX4 scales its rate multiplicatively to the same effect)."""
+        s, txbuf = link.radio_slowdown_s, int(msg.txbuf)
+        if txbuf < 20 and s < 2.0:
+            s += 0.060
+        elif txbuf < 50 and s < 2.0:
+            s += 0.020
+        elif txbuf > 95 and s > 0.200:
+            s -= 0.040
+        elif txbuf > 90 and s > 0.0:
+            s -= 0.020
+        link.radio_slowdown_s = min(2.0, max(0.0, round(s, 6)))
+
     def _on_ping(self, link: Link, msg) -> None:
         if msg.target_system == 0 and msg.target_component == 0:  # a request (not a reply to someone)
             self.send(link, M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -279,7 +294,7 @@ class MavlinkEndpoint:
                     m = self.telemetry.cached(msg_id, now_s)
                     if m is not None:
                         self.send(link, m)
-                    interval = link.intervals_s[msg_id]
+                    interval = link.intervals_s[msg_id] + link.radio_slowdown_s
                     due += interval
                     if due <= now_s:  # fell behind (coarse steps): don't burst, re-phase
                         due = now_s + interval

@@ -46,6 +46,8 @@ class Link:
     bad_frames: int = 0
     index: int = 0  # the link's channel number (0: the secure one for signing, as USB on the real ones)
     on_new_parser: Callable[[mavlink.MAVLink, int], None] | None = None  # signing arms each parser
+    # its telemetry radio's flow control (RADIO_STATUS.txbuf, as ArduPilot's GCS_MAVLink): added to every interval
+    radio_slowdown_s: float = 0.0
 
     def parser(self, source: object) -> mavlink.MAVLink:
         p = self.parsers.get(source)
