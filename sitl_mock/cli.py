@@ -93,6 +93,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="one-way delay in simulated seconds, each direction (default 0)",
     )
     parser.add_argument(
+        "--radio",
+        metavar="SPEC",
+        default=None,
+        help="put a SiK-like telemetry radio pair between the vehicle and every endpoint (docs/radio.md): "
+        "sik[:air=KBPS,ecc=on|off,baud=N,buf=B,window=S,latency=S,loss=P,fade=PER_S,fade_s=S,range=M,"
+        "netid=N,status=S], e.g. sik:air=64,ecc=on,baud=57600,range=500 (defaults: SiK's, air=64, ecc off, "
+        "57600 baud, 2048 B buffer, no range limit); RADIO_STATUS comes from sysid 51, compid 68",
+    )
+    parser.add_argument(
         "--seed", type=int, default=0, metavar="N", help="random seed for sensor noise, gusts and link loss (default 0)"
     )
     parser.add_argument(
@@ -222,6 +231,11 @@ def _validate(args: argparse.Namespace) -> dict:
             rc_script = parse_rc_script(args.rc_script)
         except ValueError as exc:
             raise UserError(f"--rc-script: {exc}") from None
+    radio = None
+    if args.radio:
+        from sitl_mock.radio import parse_radio_spec
+
+        radio = parse_radio_spec(args.radio)
     signing_key = None
     if args.signing_key:
         from sitl_mock.endpoint.signing import read_key_file
@@ -231,6 +245,7 @@ def _validate(args: argparse.Namespace) -> dict:
         except ValueError as exc:
             raise UserError(f"--signing-key {args.signing_key}: {exc}") from None
     return dict(
+        radio=radio,
         signing_key=signing_key,
         speedup=speedup,
         home=home,
@@ -289,6 +304,7 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
         command_faults=opts["command_faults"],
         rc_script=opts["rc_script"],
         signing_key=opts["signing_key"],
+        radio=opts["radio"],
     )
     await vehicle.start()
     try:
@@ -297,6 +313,8 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
             f"sitl_mock: {args.autopilot} vehicle up (sysid 1, home {lat:.6f},{lon:.6f},{alt:.1f}, "
             f"speedup {opts['speedup']:g}x, seed {args.seed}); MAVLink on {' '.join(vehicle.endpoints())}"
         )
+        if opts["radio"] is not None:
+            _say(f"sitl_mock: radio {opts['radio'].describe()} (RADIO_STATUS from sysid 51, compid 68)")
         if opts["command_faults"]:
             _say(f"sitl_mock: command faults {opts['command_faults']}")
         waiter = asyncio.ensure_future(stop.wait())

@@ -164,8 +164,8 @@ def received_dbm(distance_m: float, range_m: float) -> float:
 
 def packet_error(margin_db: float) -> float:
     """Probability that a packet arrives corrupted at a fade margin of `margin_db` (received - sensitivity):
-    ~1 % at 10 dB, ~12 % at 6 dB, ~88 % at 0 dB; nothing arrives below -3 dB."""
-    if margin_db < -3.0:
+    ~1 % at 10 dB, ~12 % at 6 dB, ~88 % at 0 dB; nothing arrives below 0 dB (beyond `range_m`)."""
+    if margin_db < 0.0:
         return 1.0
     return 1.0 / (1.0 + math.exp((margin_db - 3.0) / 1.5))
 
@@ -406,7 +406,7 @@ class RadioLink(VehicleTransport):
 
     def _arrives(self, tx: _Radio, rx: _Radio, margin_db: float, t: float) -> bool:
         cfg = self.config
-        if margin_db < -3.0 or t < self._fade_until_s:
+        if margin_db < 0.0 or t < self._fade_until_s:
             return False
         if cfg.loss and self.rng.random() < cfg.loss:
             return False

@@ -160,6 +160,7 @@ def to_flight_config(config: Config, connect: Any = None) -> Any:
         retries=c.connection.retries,
         telemetry_hz=c.connection.telemetry_hz,
         status_hz=c.connection.status_hz,
+        radio_adaptive=c.link.radio_adaptive,
     )
     try:
         return FlightConfig(
@@ -234,6 +235,7 @@ FLAG_KEYS: dict[str, str] = {
     "on_signal": "flight.on_signal",
     "preflight": "flight.preflight",
     "autopilot_fence": "flight.autopilot_fence",
+    "radio_adapt": "link.radio_adaptive",
     "tlog": "flight.tlog",
     "record": "flight.record",
     "summary_json": "flight.summary_json",

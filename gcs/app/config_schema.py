@@ -263,6 +263,15 @@ class StreamerSection:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkSection:
+    radio_adaptive: bool = _f(
+        default_of(_SC, "radio_adaptive"),
+        "slow the setpoints and the telemetry asked for as the telemetry radio's buffer fills (RADIO_STATUS txbuf, "
+        "ArduPilot's law; docs/radio.md) (--radio-adapt on|off)",
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class RerunSection:
     mode: str = _f("off", "--rerun: spawn | connect[=URL] | save=FILE | off (or '+'-joined)", check=_check_rerun_mode)
     state_hz: float = _f(10.0, "vehicle pose rate in the recording (Rerun costs CPU: keep it modest)", gt=0)
@@ -303,6 +312,7 @@ class Config:
         SafetyConfig, "safety envelope and geofence (around home, local NED); the arbiters score against this fence too"
     )
     streamer: StreamerSection = _sub(StreamerSection, "setpoint stream")
+    link: LinkSection = _sub(LinkSection, "the telemetry radio on the link")
     rerun: RerunSection = _sub(RerunSection, "Rerun recording / live view")
     zenoh: ZenohSection = _sub(ZenohSection, "zenoh telemetry out")
     logging: LoggingSection = _sub(LoggingSection, "logging")

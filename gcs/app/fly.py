@@ -171,6 +171,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "autopilot, enable it and read it back [on]",
     )
     parser.add_argument(
+        "--radio-adapt",
+        metavar="on|off",
+        default=None,
+        dest="radio_adapt",
+        help="slow the setpoints and the telemetry asked for as the telemetry radio's buffer fills (its "
+        f"RADIO_STATUS; docs/radio.md) [{'on' if d.link.radio_adaptive else 'off'}]",
+    )
+    parser.add_argument(
         "--on-signal",
         metavar="ACTION",
         default=None,
@@ -301,11 +309,14 @@ def prepare(args: argparse.Namespace) -> Prepared:
         ("--on-signal", args.on_signal, ("land", "hold")),
         ("--preflight", args.preflight, ("warn", "require", "off")),
         ("--autopilot-fence", args.autopilot_fence, ("on", "off")),
+        ("--radio-adapt", getattr(args, "radio_adapt", None), ("on", "off")),
     ):
         if value is not None and value not in choices:
             raise UserError(f"{flag} {value!r}: expected {' or '.join(choices)}")
     if isinstance(args.autopilot_fence, str):
         args.autopilot_fence = args.autopilot_fence == "on"
+    if isinstance(getattr(args, "radio_adapt", None), str):
+        args.radio_adapt = args.radio_adapt == "on"
     for flag, value in (
         ("--altitude", args.altitude),
         ("--speed", args.speed),

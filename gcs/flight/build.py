@@ -107,6 +107,7 @@ def build_flight(
         authority=Topic("authority"),
         setpoint=streamer.sent,
         bci=bci_log,
+        radio=session.radio.status,
     )
     metrics = TrackingMetrics()
     abort = Abort()

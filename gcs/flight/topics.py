@@ -20,6 +20,7 @@ from controllers.trajectory import Reference
 from gcs.core.topic import Topic
 from gcs.core.types import Authority, BciCommand, Setpoint, Vec3, VehicleState
 from gcs.flight.safety import SafetyConfig
+from gcs.vehicle.radio import RadioStatus
 from gcs.vehicle.session import SessionEvent
 
 
@@ -91,8 +92,9 @@ class FlightInfo:
 @dataclass(frozen=True, slots=True)
 class FlightFeed:
     """Every topic of one flight. Publishers: the session (`vehicle`, `events`), the flight (`phase`), the
-    control task (`reference`, `tracking` per regular step; `control`, `authority` per step), the streamer
-    (`setpoint`: what actually left, after safety) and the BCI hygiene log (`bci`: every entry)."""
+        control task (`reference`, `tracking` per regular step; `control`, `authority` per step), the streamer
+        (`setpoint`: what actually left, after safety), the BCI hygiene log (`bci`: every entry) and the session's radio
+    watch (`radio`: every RADIO_STATUS of the telemetry radio, `gcs.vehicle.radio`)."""
 
     info: FlightInfo
     vehicle: Topic[VehicleState]
@@ -104,6 +106,7 @@ class FlightFeed:
     authority: Topic[Authority]
     setpoint: Topic[Setpoint]
     bci: Topic[LogEntry]
+    radio: Topic[RadioStatus] | None = None  # the telemetry radio's reports (the session's; None: not wired)
 
     def flight_topics(self) -> tuple[Topic, ...]:
         """The topics the flight itself owns (closed when it ends); the session closes its own."""

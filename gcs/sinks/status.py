@@ -1,6 +1,6 @@
 """Terminal status for `brainpilot fly`, `experiment` and `demo`: one live panel, or plain periodic lines.
 
-Owns: the operator's at-a-glance view — link (age, loss), mode, armed, battery, position, authority, the
+Owns: the operator's at-a-glance view — link (age, loss), the telemetry radio (RSSIs, buffer, errors), mode, armed, battery, position, authority, the
 last BCI command with its confidence, cross-track error and geofence margin — and progress bars.
 On a terminal it is a `rich.live.Live` panel refreshed by rich's own thread at <= `refresh_hz` (4 Hz);
 when the console is not a terminal (piped, CI, TERM=dumb) it prints one plain line every `plain_period_s`
@@ -70,6 +70,7 @@ FIELDS = (
     "lap",
     "laps",
     "phase",
+    "radio",
     "message",
 )
 
@@ -342,6 +343,7 @@ class StatusView:
             "fence margin": DASH if f.get("fence_margin_m") is None else f"{_num(f['fence_margin_m'], '.1f')} m",
             "lap": lap,
             "phase": str(f.get("phase", DASH)),
+            "radio": str(f.get("radio") or DASH),
         }
 
     def render(self) -> RenderableType:
@@ -425,6 +427,12 @@ class StatusView:
                 next_t = now + self.plain_period_s
 
 
+def radio_cell(st: Any) -> str:
+    """The telemetry radio in one cell: both RSSIs (SiK units), its buffer, lost/corrected packets, the slowdown."""
+    slow = f", slowed {st.slowdown_s * 1000:.0f} ms" if st.slowdown_s else ""
+    return f"RSSI {st.rssi}/{st.remrssi}, txbuf {st.txbuf_pct}%, rxerr {st.rxerrors}, fixed {st.fixed}{slow}"
+
+
 def flight_task(view: StatusView, period_s: float = 0.25) -> Callable[[FlightFeed], Coroutine[Any, Any, None]]:
     """An observer task for `gcs.flight.build.build_flight(..., tasks=[flight_task(view)])`.
 
@@ -454,6 +462,9 @@ def flight_task(view: StatusView, period_s: float = 0.25) -> Callable[[FlightFee
                     view.update_authority(step.authority)
                 if step is not None and step.bci is not None:
                     view.update_bci(step.bci)
+                radio = feed.radio.latest() if feed.radio is not None else None
+                if radio is not None:
+                    view.update(radio=radio_cell(radio))
             except Exception:  # noqa: BLE001 - the screen never takes a flight down (counted in view.errors)
                 view._note_error("flight_task")
             await asyncio.sleep(period_s)

@@ -66,7 +66,13 @@ def flight_task(sink: RerunSink, track_step_m: float = 1.0) -> Callable[[FlightF
                     sink.log_bci_hygiene(entry)
                 sub.close()
 
+        async def radio() -> None:
+            if feed.radio is not None:
+                async for st in feed.radio.subscribe(maxsize=8):
+                    sink.log_radio(st)
+
         async with asyncio.TaskGroup() as tg:
+            tg.create_task(radio())
             tg.create_task(sink.follow(state=feed.vehicle, setpoint=feed.setpoint, authority=feed.authority))
             tg.create_task(events())
             tg.create_task(newest())

@@ -484,6 +484,15 @@ class RerunSink:
         self._scalar(err.t_s, ENTITIES["altitude_error"], err.altitude_error_m, "altitude error (m)")
 
     @_guarded
+    def log_radio(self, st: Any) -> None:
+        """One report of the telemetry radio (`gcs.vehicle.radio.RadioStatus`): both RSSIs, its buffer, errors."""
+        self._scalar(st.t_s, ENTITIES["radio_rssi"], st.rssi, "radio RSSI (SiK units)")
+        self._scalar(st.t_s, ENTITIES["radio_remrssi"], st.remrssi, "radio remote RSSI (SiK units)")
+        self._scalar(st.t_s, ENTITIES["radio_txbuf"], st.txbuf_pct, "radio buffer free (%)")
+        self._scalar(st.t_s, ENTITIES["radio_errors"], st.rxerrors, "radio packets lost (rxerrors)")
+        self._scalar(st.t_s, ENTITIES["radio_fixed"], st.fixed, "radio packets corrected (fixed)")
+
+    @_guarded
     def log_step(self, step: ControlStep) -> None:
         """One controller step: the assistant's gains per axis and the controller's velocity (before safety)."""
         g = step.gains

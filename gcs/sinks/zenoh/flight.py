@@ -4,7 +4,7 @@ Owns: `bridge_task(bridge)` and `flight_task(endpoint, ...)` (`brainpilot fly --
 for `gcs.flight.build.build_flight(..., tasks=[...])`: `vehicle` → `state`, `setpoint` → `setpoint` (both rate
 limited per wall second: on a `ScaledTimeLoop(N)` the loop-time period is N times longer, so viewers see the
 same bandwidth), `authority` → `authority` (at once on a change of holder, at most 20 per wall second, else
-<= 2 Hz), `bci` → `bci` (every hygiene-log entry), `events` and `phase` → `event`, plus the bridge's own
+<= 2 Hz), `bci` → `bci` (every hygiene-log entry), `radio` → `radio` (every RADIO_STATUS of the telemetry radio), `events` and `phase` → `event`, plus the bridge's own
 online/offline events. What is still queued when the flight ends is sent before `offline`.
 Must not: stall or fail the flight: a feed that errs is logged once and stops, the others go on.
 """
@@ -28,6 +28,7 @@ from gcs.sinks.zenoh.payloads import (
     authority_payload,
     bci_payload,
     event_payload,
+    radio_payload,
     setpoint_payload,
     state_payload,
 )
@@ -107,6 +108,11 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Coroutine[Any, An
                 holder = auth.holder
                 pub("authority", authority_payload(vehicle, auth))
 
+        async def radio() -> None:
+            if feed.radio is not None:  # every report (about 1 Hz)
+                async for st in feed.radio.subscribe(maxsize=8):
+                    pub("radio", radio_payload(vehicle, st))
+
         bci_sub = feed.bci.subscribe(maxsize=BCI_QUEUE)
 
         async def bci() -> None:
@@ -121,6 +127,7 @@ def bridge_task(bridge: ZenohBridge) -> Callable[[FlightFeed], Coroutine[Any, An
                     ("phase", phases),
                     ("authority", authority),
                     ("bci", bci),
+                    ("radio", radio),
                 ):
                     tg.create_task(guarded(name, fn)(), name=f"zenoh-{name}")
         finally:

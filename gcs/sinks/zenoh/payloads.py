@@ -22,7 +22,7 @@ from typing import Any
 SCHEMA_VERSION = 1
 KEY_PREFIX = "brainpilot"
 DEFAULT_VEHICLE = "vehicle1"  # brainpilot/<vehicle>/...
-KINDS = ("state", "setpoint", "authority", "bci", "event")
+KINDS = ("state", "setpoint", "authority", "bci", "event", "radio")
 _BAD_CHUNK = set("/*$?#@ \t\r\n")
 
 
@@ -142,6 +142,26 @@ def bci_payload(vehicle: str, entry: Any) -> dict[str, Any]:
         intent=entry.intent,
         confidence=entry.confidence,
         detail=entry.detail,
+    )
+    return out
+
+
+def radio_payload(vehicle: str, st: Any) -> dict[str, Any]:
+    """A `gcs.vehicle.radio.RadioStatus`: the telemetry radio's report (SiK units, dBm where known)."""
+    out = _head("radio", vehicle, st.t_s)
+    out.update(
+        sysid=st.sysid,
+        compid=st.compid,
+        rssi=st.rssi,
+        remrssi=st.remrssi,
+        rssi_dbm=st.rssi_dbm,
+        remrssi_dbm=st.remrssi_dbm,
+        noise=st.noise,
+        remnoise=st.remnoise,
+        txbuf_pct=st.txbuf_pct,
+        rxerrors=st.rxerrors,
+        fixed=st.fixed,
+        slowdown_s=st.slowdown_s,
     )
     return out
 
