@@ -1,7 +1,8 @@
 """Terminal status for `brainpilot fly`, `experiment` and `demo`: one live panel, or plain periodic lines.
 
-Owns: the operator's at-a-glance view — link (age, loss), the telemetry radio (RSSIs, buffer, errors), mode, armed, battery, position, authority, the
-last BCI command with its confidence, cross-track error and geofence margin — and progress bars.
+Owns: the operator's at-a-glance view — link (age, loss), the telemetry radio (RSSIs, buffer, errors), mode,
+armed, battery, position, authority, the last BCI command with its confidence, cross-track error and geofence
+margin — and progress bars.
 On a terminal it is a `rich.live.Live` panel refreshed by rich's own thread at <= `refresh_hz` (4 Hz);
 when the console is not a terminal (piped, CI, TERM=dumb) it prints one plain line every `plain_period_s`
 from a small daemon thread. Either way `update(**fields)` only stores values under a lock: the event

@@ -4,8 +4,9 @@ Owns: `bridge_task(bridge)` and `flight_task(endpoint, ...)` (`brainpilot fly --
 for `gcs.flight.build.build_flight(..., tasks=[...])`: `vehicle` → `state`, `setpoint` → `setpoint` (both rate
 limited per wall second: on a `ScaledTimeLoop(N)` the loop-time period is N times longer, so viewers see the
 same bandwidth), `authority` → `authority` (at once on a change of holder, at most 20 per wall second, else
-<= 2 Hz), `bci` → `bci` (every hygiene-log entry), `radio` → `radio` (every RADIO_STATUS of the telemetry radio), `events` and `phase` → `event`, plus the bridge's own
-online/offline events. What is still queued when the flight ends is sent before `offline`.
+<= 2 Hz), `bci` → `bci` (every hygiene-log entry), `radio` → `radio` (every RADIO_STATUS of the telemetry
+radio), `events` and `phase` → `event`, plus the bridge's own online/offline events. What is still queued
+when the flight ends is sent before `offline`.
 Must not: stall or fail the flight: a feed that errs is logged once and stops, the others go on.
 """
 
