@@ -327,6 +327,11 @@ async def _main(args: argparse.Namespace, opts: dict) -> int:
             runner.cancel()
     finally:
         await vehicle.stop()
+    for side, n in vehicle.radio_stats().items():
+        _say(
+            f"sitl_mock: radio {side}: overflows {n['overflows']} ({n['overflow_b']} B), txbuf min {n['txbuf_min']}%, "
+            f"packets {n['packets_sent']} sent {n['packets_lost']} lost, rxerrors {n['rx_errors']}, fixed {n['fixed']}"
+        )
     _say(f"sitl_mock: stopped after {vehicle.t_s:.1f} simulated s")
     return 0
 
