@@ -1,0 +1,55 @@
+"""HIL-style: `brainpilot sim --radio sik:...` in its own process on one end of a pty pair (a null-modem cable
+between two serial ports, `tests/peers/test_flight_sim_process._PtyCable`), brainpilot's flight on the other, at
+57 600 baud with ECC on: a shared-control lap completes, the setpoint rate adapts to the radio's buffer (the
+summary shows it) and the radio's buffer never overflows (the sim's own count, printed when it stops)."""
+
+from __future__ import annotations
+
+import re
+
+from bci_adapters import registry
+from gcs.core import clock
+from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
+from gcs.flight.flight import FlightConfig
+from tests.peers.test_flight_sim_process import _PtyCable
+from tests.support.procs import SimProcess
+
+SPEEDUP = 4.0  # the radio's UARTs and air run in sim time: 8x slips on a loaded 2-core machine
+
+
+def test_shared_control_lap_over_a_sik_radio_on_a_pty_pair():
+    cable = _PtyCable()
+    try:
+        vehicle_port, gcs_port = cable.paths
+        with SimProcess(
+            "--mavlink",
+            f"{vehicle_port},57600",
+            "--radio",
+            "sik:air=32,ecc=on,baud=57600",
+            "--boot-time",
+            "0.5",
+            "--speedup",
+            str(SPEEDUP),
+        ) as sim:
+            bci = BciSpec(adapter=lambda ctx: registry.open_adapter("sim:accuracy=0.8,period=1.0,seed=0", ctx))
+            config = FlightConfig(
+                connect=f"{gcs_port},57600",
+                track="runway",
+                track_dims=dict(straight_m=20.0, radius_m=10.0),
+                control="shared",
+                heartbeat_timeout_s=30.0,
+            )
+
+            async def main():
+                return await build_flight(config, SharedControlSpec("shared"), bci=bci).run()
+
+            result = clock.run(main(), SPEEDUP)  # as tests/peers/test_e2e_bci_flights.run_flight
+            sim.terminate()
+            ground = sim.wait_for_line(r"radio ground: overflows", 5.0)
+    finally:
+        cable.close()
+    assert result.completed, result.exit_reason
+    r = result.radio
+    assert r is not None and r["adaptive"] and r["reports"] >= 20
+    assert r["setpoint_rate_min_hz"] < 15.0 and r["overflows"] == 0
+    assert ground is not None and re.search(r"overflows 0 \(0 B\)", ground), ground
