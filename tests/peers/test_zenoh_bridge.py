@@ -25,6 +25,7 @@ from gcs.flight.flight import FeedTask
 from gcs.flight.metrics import FlightResult
 from gcs.flight.safety import SafetyConfig
 from gcs.sinks import zenoh as bz
+from sitl_mock.radio import RadioConfig
 from tests.support.mock import fly_on_mock
 from tests.support.ports import free_port
 from tests.support.procs import Processes, end
@@ -134,8 +135,16 @@ async def _fly(control: str, observer: FeedTask, length_m: float = 30.0) -> tupl
         heartbeat_timeout_s=10.0,
         ready_timeout_s=60.0,
     )
+    # over the radio emulator (SiK's defaults: it carries this easily), so its RADIO_STATUS reaches the bridge
     result, flight, _ = await fly_on_mock(
-        config, "px4", seed=1, control=control_spec, bci=bci, tasks=[observer], boot_to_armable_s=0.5
+        config,
+        "px4",
+        seed=1,
+        control=control_spec,
+        bci=bci,
+        tasks=[observer],
+        boot_to_armable_s=0.5,
+        radio=RadioConfig(),
     )
     return result, flight.control.controller if control_spec is not None else None
 
@@ -199,6 +208,10 @@ def test_shared_flight_streams_every_key_to_a_subscriber_process(processes):
     # without a change of holder <= 2 Hz, changes <= 20 Hz (per wall second; session time on the 10x loop)
     for a, b in pairwise(auth):
         assert b["bridge_t_s"] - a["bridge_t_s"] >= (4.95 if a["holder"] == b["holder"] else 0.495), auth
+
+    radio = msgs["radio"]
+    assert len(radio) >= 5 and all((r["sysid"], r["compid"]) == (51, 68) for r in radio)  # the radio's own
+    assert all(0 <= r["txbuf_pct"] <= 100 and 0 < r["rssi"] < 255 and r["rssi_dbm"] < 0 for r in radio)
 
     bci = msgs["bci"]
     received = [b for b in bci if b["action"] == "received"]

@@ -1,4 +1,5 @@
-"""Zenoh telemetry out: a flight's state, setpoints, authority, BCI events and phases for viewers elsewhere.
+"""Zenoh telemetry out: a flight's state, setpoints, authority, BCI events, phases and the telemetry radio's
+reports for viewers elsewhere.
 
 Modules: `payloads` (keys, JSON schemas, rates; pure), `bridge` (`ZenohBridge`: the session and its worker
 thread), `flight` (`flight_task` / `bridge_task`: the bridge following a flight's `FlightFeed`) and `viewer`
@@ -23,6 +24,7 @@ from gcs.sinks.zenoh.payloads import (
     event_payload,
     jsonable,
     key_for,
+    radio_payload,
     setpoint_payload,
     state_payload,
 )
@@ -45,6 +47,7 @@ __all__ = [
     "jsonable",
     "key_for",
     "main",
+    "radio_payload",
     "require_zenoh",
     "setpoint_payload",
     "state_payload",

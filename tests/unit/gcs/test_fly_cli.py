@@ -21,6 +21,7 @@ from gcs.app.cli import main
         (["--connect", "udpin:0.0.0.0:14540", "--tlog", "/nonexistent-dir/x.tlog"], "--tlog"),
         (["--connect", "tcpin:0.0.0.0:5760"], "use tcp:"),
         (["--connect", "udpin:0.0.0.0:14540", "--autopilot-fence", "maybe"], "--autopilot-fence 'maybe'"),
+        (["--connect", "udpin:0.0.0.0:14540", "--radio-adapt", "maybe"], "--radio-adapt 'maybe'"),
         (["--connect", "udpin:0.0.0.0:14540", "--speedup", "0"], "--speedup"),
     ],
 )
@@ -56,6 +57,22 @@ def test_autopilot_fence_is_on_for_fly_unless_told_off(tmp_path):
     cfg.write_text("[flight]\nautopilot_fence = false\n")
     assert flight_config("--config", str(cfg)).autopilot_fence is False
     assert flight_config("--config", str(cfg), "--autopilot-fence", "on").autopilot_fence is True  # flags win
+
+
+def test_radio_adaptation_is_on_unless_the_flag_or_the_config_says_off(tmp_path):
+    from gcs.app import fly
+    from gcs.app.cli import build_parser
+
+    def adaptive(*argv: str) -> bool:
+        args = build_parser().parse_args(["fly", "--connect", "udpin:0.0.0.0:14540", *argv])
+        return fly.prepare(args).flight_config.session.radio_adaptive
+
+    assert adaptive() is True
+    assert adaptive("--radio-adapt", "off") is False
+    cfg = tmp_path / "off.toml"
+    cfg.write_text("[link]\nradio_adaptive = false\n")
+    assert adaptive("--config", str(cfg)) is False
+    assert adaptive("--config", str(cfg), "--radio-adapt", "on") is True  # flags win
 
 
 def _prepare(argv):

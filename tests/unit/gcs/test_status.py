@@ -390,3 +390,14 @@ def test_piped_stdout_gets_plain_lines(flag):
     lines = [ln for ln in proc.stdout.splitlines() if ln]
     assert len(lines) >= 2  # periodic lines plus the final one
     assert all("mode OFFBOARD" in ln and "armed ARMED" in ln and "cross-track 0.42 m" in ln for ln in lines)
+
+
+def test_radio_cell_shows_both_rssis_buffer_and_errors():
+    from gcs.sinks.status import radio_cell
+    from gcs.vehicle.radio import RadioStatus
+
+    st = RadioStatus(1.0, 51, 68, 150, 140, 20, 21, 37, 3, 12, slowdown_s=0.08)
+    assert radio_cell(st) == "RSSI 150/140, txbuf 37%, rxerr 3, fixed 12, slowed 80 ms"
+    view = StatusView(console=Console(file=io.StringIO(), force_terminal=False, width=200), plain_period_s=60.0)
+    view.update(radio=radio_cell(st))
+    assert "radio RSSI 150/140, txbuf 37%" in view.line()

@@ -54,6 +54,14 @@ def test_spec_parses_and_names_what_is_wrong():
             parse_radio_spec(bad)
 
 
+def test_sim_flag_is_one_line_exit_2(capsys):
+    from sitl_mock.cli import main
+
+    assert main(["--radio", "sik:air=70"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("sitl_mock: error: --radio 'sik:air=70': air rate 70 kbps") and "\n" not in err
+
+
 def _heartbeat(mav: M.MAVLink) -> bytes:
     return M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(mav)
 
