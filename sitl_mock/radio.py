@@ -272,8 +272,10 @@ class RadioLink(VehicleTransport):
         self._fade_until_s = -math.inf
         self._last_turn_s: float | None = None
         self._status_task: asyncio.TimerHandle | None = None
-        self._mav = M.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
-        self._mav.robust_parsing = True
+        # each radio numbers its own reports (SiK's seqnum)
+        self._mav = {
+            r.name: M.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID) for r in (self.ground, self.air)
+        }
         inner.set_receiver(self._from_ground_host)
 
     # -- VehicleTransport plumbing ----------------------------------------------------------------------
@@ -444,8 +446,9 @@ class RadioLink(VehicleTransport):
                 rxerrors=me.stats.rx_errors % 65536,
                 fixed=me.stats.fixed % 65536,
             )
-            data = msg.pack(self._mav)
-            self._mav.seq = (self._mav.seq + 1) % 256
+            mav = self._mav[me.name]
+            data = msg.pack(mav)
+            mav.seq = (mav.seq + 1) % 256
             me.stats.statuses_sent += 1
             me.stats.txbuf_min = min(me.stats.txbuf_min, me.txbuf)
             self._serial_out(me, data)

@@ -1,10 +1,11 @@
 """The mock's MAVLink endpoint loop: links in, messages dispatched, heartbeats and due telemetry out.
 
 Owns: `MavlinkEndpoint` — attaching transports (a `Link` each, with the personality's default streams),
-robust parsing and dispatch of incoming messages to their handlers (link-level HEARTBEAT, PING and TIMESYNC
-here; commands, modes and setpoints in `InboundCommands`; parameters and missions in `ParamService` /
-`MissionService`), sending (per-link sequence numbers, STATUSTEXT chunking, COMMAND_ACKs), and `service`,
-the per-physics-step schedule of heartbeats, streams, paced parameter lists and queued STATUSTEXTs.
+robust parsing and dispatch of incoming messages to their handlers (link-level HEARTBEAT, PING, TIMESYNC and
+RADIO_STATUS — its radio's txbuf slows that link's streams, ArduPilot's law — here; commands, modes and
+setpoints in `InboundCommands`; parameters and missions in `ParamService` / `MissionService`), sending
+(per-link sequence numbers, STATUSTEXT chunking, COMMAND_ACKs), and `service`, the per-physics-step schedule of
+heartbeats, streams, paced parameter lists and queued STATUSTEXTs.
 Must not: model physics or mode logic (sim/autopilot do), read a clock (every entry point takes `now_s`, the
 vehicle's seconds since boot), or block.
 """

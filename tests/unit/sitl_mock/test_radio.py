@@ -106,6 +106,8 @@ def test_air_capacity_and_buffer_overflow_on_virtual_time():
     assert radio.ground.stats.overflows == 0 and got >= 10 * 1200 * 0.95  # it fits: everything arrives
     assert statuses and all(s.get_srcSystem() == RADIO_SYSID and s.get_srcComponent() == RADIO_COMPID for s in statuses)
     assert min(s.txbuf for s in statuses) > 50
+    seqs = [s.get_seq() for s in statuses]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # the ground radio numbers its own reports
 
     radio, statuses, got = clock.run(_pump(cfg, 3000.0, 10.0), math.inf)
     assert radio.ground.stats.overflows > 0  # more than the air carries: the buffer fills and drops
