@@ -137,3 +137,28 @@ def test_range_fades_the_link_and_ends_it():
     assert near == 200 and rssi_near > rssi_edge + 15  # ~20 dB between 30 m and 280 m
     assert 0 < edge < near  # the fade margin is under 1 dB: most packets are lost
     assert beyond == 0
+
+
+def test_random_loss_and_fades_lose_their_share_of_packets():
+    async def delivered(config: RadioConfig, n: int = 2000) -> tuple[float, float]:
+        gcs_end, vehicle_end = loopback_pair()
+        radio = RadioLink(VehicleLoopbackTransport(vehicle_end), config)
+        got = []
+        radio.set_receiver(lambda data, source: got.append(data))
+        await radio.start()
+        for _ in range(n):
+            gcs_end.send(bytes(40))
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)
+        radio.close()
+        st = radio.ground.stats
+        return len(got) / n, st.packets_lost / st.packets_sent
+
+    frames, packets = clock.run(delivered(RadioConfig(loss=0.2)), math.inf)
+    assert packets == pytest.approx(0.2, abs=0.03)
+    # a lost packet costs a window of silence, and the frames queued meanwhile share the next packet's fate
+    assert 0.5 < frames < 0.8
+    # a fade every 2 s on average, 1 s long: a third of the time faded (lambda d / (1 + lambda d)), and the
+    # turns lost at its start and end batch more frames into lost packets
+    frames, packets = clock.run(delivered(RadioConfig(fade=0.5, fade_s=1.0)), math.inf)
+    assert 0.3 < frames < 0.67 and packets > 0.2
