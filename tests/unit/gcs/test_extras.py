@@ -51,7 +51,7 @@ def test_extras_agree_with_pyproject_and_the_test_markers():
     # the demo runs from a plain install: the recording and the plots are core; the rest stay extras
     assert {"rerun-sdk", "matplotlib"} <= core
     assert not {"pylsl", "eclipse-zenoh", "rich"} & core
-    assert set(declared["all"][0].split("[")[1].rstrip("]").split(",")) == {"lsl", "xdf", "viz", "bus", "tui"}
+    assert set(declared["all"][0].split("[")[1].rstrip("]").split(",")) == {"lsl", "xdf", "viz", "bus", "tui", "study"}
 
 
 @pytest.mark.parametrize(
