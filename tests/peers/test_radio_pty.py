@@ -1,5 +1,5 @@
 """HIL-style: `brainpilot sim --radio sik:...` in its own process on one end of a pty pair (a null-modem cable
-between two serial ports, `tests/peers/test_flight_sim_process._PtyCable`), brainpilot's flight on the other, at
+between two serial ports, `tests.support.io.PtyCable`), brainpilot's flight on the other, at
 57 600 baud with ECC on: a shared-control lap completes, the setpoint rate adapts to the radio's buffer (the
 summary shows it) and the radio's buffer never overflows (the sim's own count, printed when it stops)."""
 
@@ -11,14 +11,14 @@ from bci_adapters import registry
 from gcs.core import clock
 from gcs.flight.build import BciSpec, SharedControlSpec, build_flight
 from gcs.flight.flight import FlightConfig
-from tests.peers.test_flight_sim_process import _PtyCable
+from tests.support.io import PtyCable
 from tests.support.procs import SimProcess
 
 SPEEDUP = 4.0  # the radio's UARTs and air run in sim time: 8x slips on a loaded 2-core machine
 
 
 def test_shared_control_lap_over_a_sik_radio_on_a_pty_pair():
-    cable = _PtyCable()
+    cable = PtyCable()
     try:
         vehicle_port, gcs_port = cable.paths
         with SimProcess(
