@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sitl_mock.cli", "run the bundled mock autopilot (PX4 or ArduPilot personality)"),
     "fly": ("gcs.app.fly", "fly one flight against any MAVLink autopilot"),
     "experiment": ("gcs.app.experiment", "run the paper's runway experiment on the bundled mock"),
+    "study": ("gcs.app.study", "simulation studies from a TOML file: resumable, on local processes or a Dask cluster"),
     "demo": ("gcs.app.demo", "shared-control runway flight on the mock with a Rerun recording"),
     "param": ("gcs.app.param", "list, get, set, save, load and diff autopilot parameters (.parm / .params)"),
     "preflight": (

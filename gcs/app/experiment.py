@@ -49,6 +49,10 @@ class RunSpec:
     tlog: str | None = None
     keep_series: bool = True
     extra: dict = field(default_factory=dict)
+    # added for `brainpilot study` (defaults = what the experiment always flew)
+    track_dims: dict = field(default_factory=dict)  # controllers.trajectory.make_track's dimensions of `track`
+    control_config: Any = None  # controllers.shared.ControlConfig of the run, None = the defaults
+    confusion: tuple[tuple[float, ...], ...] | None = None  # the decoder's confusion matrix (vocabulary order)
 
 
 class _Progress:
@@ -112,16 +116,21 @@ async def fly_one(spec: RunSpec) -> dict[str, Any]:
 
     gcs_end, vehicle_end = loopback_pair()
     safety = SafetyConfig()
-    control = SharedControlSpec(spec.control, ControlConfig())
+    control = SharedControlSpec(spec.control, ControlConfig() if spec.control_config is None else spec.control_config)
     bci = None
     if spec.control in BCI_CONTROLS:
         operator = OperatorConfig(
-            accuracy=spec.accuracy, period_s=spec.period_s, latency_s=spec.latency_s, seed=spec.seed * 7919 + 17
+            accuracy=spec.accuracy,
+            period_s=spec.period_s,
+            latency_s=spec.latency_s,
+            seed=spec.seed * 7919 + 17,
+            confusion=spec.confusion,
         )
         bci = BciSpec(adapter=lambda context: SimOperatorAdapter(operator, context))
     config = FlightConfig(
         connect=gcs_end,
         track=spec.track,
+        track_dims=dict(spec.track_dims),
         altitude_m=spec.altitude_m,
         speed_m_s=spec.speed_m_s,
         laps=spec.laps,

@@ -41,6 +41,10 @@ OPTIONAL: dict[str, OptionalPackage] = {
         OptionalPackage("rich", "rich", "tui"),
         OptionalPackage("rerun", "rerun-sdk", "viz"),
         OptionalPackage("matplotlib", "matplotlib", "viz"),
+        OptionalPackage("scipy", "scipy", "study"),
+        OptionalPackage("pyarrow", "pyarrow", "study"),
+        OptionalPackage("tqdm", "tqdm", "study"),
+        OptionalPackage("distributed", "dask", "study"),  # dask.distributed: `dask[distributed]` in the extra
     )
 }
 

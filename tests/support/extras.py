@@ -34,6 +34,10 @@ OPTIONAL: dict[str, Optional] = {
     "skfuzzy": Optional("skfuzzy", "test"),
     "mne": Optional("mne", "examples"),
     "sklearn": Optional("sklearn", "examples"),
+    "scipy": Optional("scipy", "study"),
+    "pyarrow": Optional("pyarrow", "study"),
+    "tqdm": Optional("tqdm", "study"),
+    "dask": Optional("distributed", "study"),
 }
 
 
