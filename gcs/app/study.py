@@ -113,13 +113,15 @@ def run(args: argparse.Namespace) -> int:
     store = ResultStore(args.out)
     if args.dry_run:
         if store.path.exists():
-            store._read()
+            store.read()
         left = sum(f.flight_id not in store.done for f in flights)
         print(f"study {study.name}: {len(flights)} flights, {left} to fly ({len(flights) - left} in {store.path})")
         return 0
     store.open()
     try:
-        shutil.copyfile(args.file, args.out / "study.toml")  # what was asked, beside what came of it
+        record = args.out / "study.toml"  # what was asked, beside what came of it
+        if not (record.exists() and record.samefile(args.file)):  # (resumed from DIR/study.toml itself)
+            shutil.copyfile(args.file, record)
         todo = [f for f in flights if f.flight_id not in store.done]
         by_id = {f.flight_id: f for f in flights}
         title = f"study {study.name}"

@@ -120,8 +120,9 @@ def _dask_rows(client: Any, tasks: list[FlightTask]) -> Generator[dict[str, Any]
             return
         # one task per flight, named by its id (the dashboard shows which flight is where)
         futures = client.map(run_flight, tasks, key=[f"brainpilot-flight-{t.flight_id}" for t in tasks], pure=False)
-        for _, row in as_completed(futures, with_results=True):
-            yield row
+        with client.as_current():  # as_completed finds its client there (this one is not the process's default)
+            for _, row in as_completed(futures, with_results=True):
+                yield row
     finally:
         if futures:
             client.cancel(futures)

@@ -138,14 +138,15 @@ class ResultStore:
         except OSError as exc:
             raise UserError(f"--out {self.out}: cannot create the directory ({exc.strerror})") from None
         if self.path.exists():
-            self._read()
+            self.read()
         self._file = open(self.path, "a", encoding="utf-8", newline="")  # noqa: SIM115 - closed by close()
         if self._file.tell() == 0:
             self._file.write(_line(dict(zip(COLUMNS, COLUMNS))))
             self._sync()
         return self
 
-    def _read(self) -> None:
+    def read(self) -> None:
+        """`done` from the file (a last row cut short by a kill is dropped from it)."""
         raw = self.path.read_bytes()
         if raw and not raw.endswith(b"\n"):  # the row being written when the study was killed: drop it
             raw = raw[: raw.rfind(b"\n") + 1]
