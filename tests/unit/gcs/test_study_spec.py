@@ -227,3 +227,13 @@ def test_results_file_drops_a_row_cut_short_by_a_kill_and_refuses_another_layout
     Path(path).write_text("flight_id,rms\nx,1\n")
     with pytest.raises(UserError, match="use a new --out directory"):
         ResultStore(tmp_path).open()
+
+
+@pytest.mark.parametrize("name", ["accuracy_wind.toml", "arbiter_lhs.toml"])
+def test_the_example_studies_load_and_plan_as_their_comments_say(name):
+    from gcs.app.study_spec import load_study
+
+    path = Path(__file__).resolve().parents[3] / "examples" / "studies" / name
+    flights = plan(load_study(path))
+    assert len(flights) == {"accuracy_wind.toml": 525, "arbiter_lhs.toml": 216}[name]
+    assert len({f.flight_id for f in flights}) == len(flights)
