@@ -1,4 +1,5 @@
-"""`brainpilot study tune TUNE.toml --out DIR`: search the shared-control settings with Optuna.
+"""`brainpilot study tune TUNE.toml --out DIR [--executor local|dask:ADDRESS]`: search the shared-control settings
+with Optuna.
 
 Owns: the tune file (`[tune]`: the mode, trials, flights per trial, seed; `[tune.flight]`: the conditions every
 flight flies, `gcs.app.experiment.RunSpec` fields; `[tune.space]`: dotted `[control]` keys → `[low, high]` or
@@ -390,12 +391,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: up to 2)")
 
 
+def fly_on(executor: str, jobs: int) -> Callable[[list[Any]], list[dict[str, Any]]]:
+    """`fly(specs)` on a `study run` executor (`local` processes or `dask:ADDRESS`): the rows in spec order."""
+    from gcs.app import study_exec
+
+    def fly(specs: list[Any]) -> list[dict[str, Any]]:
+        tasks = [study_exec.FlightTask(str(i), s) for i, s in enumerate(specs)]
+        rows = {row["flight_id"]: row for row in study_exec.execute(tasks, executor, jobs)}
+        return [rows[t.flight_id] for t in tasks]
+
+    return fly
+
+
 def run(args: argparse.Namespace) -> int:
     import os
     import time
 
-    from gcs.app.experiment import run_matrix
+    from gcs.app import study_exec
 
+    executor = study_exec.parse_executor(getattr(args, "executor", "local"))
     require("optuna", "study tune")
     require("matplotlib", "study tune (pareto.png)")
     path: Path = args.file
@@ -409,12 +423,13 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--trials: must be >= 1, got {args.trials}")
         spec = replace(spec, trials=args.trials)
     jobs = args.jobs or min(2, os.cpu_count() or 1)
+    study_exec.check_executor(executor)
     wall = time.perf_counter()
 
     def progress(n: int) -> None:
         print(f"tune: trial {n + 1}/{spec.trials} ({time.perf_counter() - wall:.0f} s)", flush=True)
 
-    rows = tune(spec, lambda specs: run_matrix(specs, jobs), on_trial=progress)
+    rows = tune(spec, fly_on(executor, jobs), on_trial=progress)
     best = write_outputs(spec, rows, args.out, str(path))
     if best is None:
         print(f"no valid trial: see {args.out}/trials.csv")

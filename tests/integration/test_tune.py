@@ -30,8 +30,9 @@ def test_tune_writes_the_front_and_a_config_that_flies_its_figures_again(tmp_pat
     src = tmp_path / "t.toml"
     src.write_text(TUNE)
     out = tmp_path / "out"
-    args = type("Args", (), {"file": src, "out": out, "trials": None, "jobs": 1})()
-    assert tune.run(args) == 0
+    from gcs.app.cli import main
+
+    assert main(["study", "tune", str(src), "--out", str(out), "--jobs", "1"]) == 0
     for name in ("trials.csv", "pareto.csv", "pareto.png", "best.toml", "best.json"):
         assert (out / name).stat().st_size > 0, name
     with open(out / "trials.csv") as fh:
