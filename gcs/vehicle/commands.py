@@ -182,12 +182,15 @@ class Commands:
                         async with asyncio.timeout(wait):
                             ack = await asyncio.shield(fut)
                     except TimeoutError:
-                        wait = self._vehicle_left_s(mark, t_phase, loop.time(), phase_s)
-                        if wait > 0:  # the vehicle's clock has not given it the timeout yet
-                            self.stretched += 1
-                            continue
-                        ack = None
-                        break
+                        if fut.done():  # the ACK came in the same loop pass as the timeout (a busy GCS)
+                            ack = fut.result()
+                        else:
+                            wait = self._vehicle_left_s(mark, t_phase, loop.time(), phase_s)
+                            if wait > 0:  # the vehicle's clock has not given it the timeout yet
+                                self.stretched += 1
+                                continue
+                            ack = None
+                            break
                     if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
                         fut = loop.create_future()
                         self._acks[command] = fut

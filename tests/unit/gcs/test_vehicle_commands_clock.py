@@ -120,3 +120,18 @@ def test_a_stretch_is_capped_at_max_stretch_times_the_timeout():
     assert error is not None and ack is None
     gaps = [b - a for a, b in itertools.pairwise(sent)]
     assert gaps and max(gaps) <= MAX_STRETCH * 0.5 + 1e-6 and min(gaps) >= 0.5
+
+
+def test_an_ack_in_the_same_loop_pass_as_the_timeout_is_taken_not_re_sent():
+    # a busy GCS reads the ACK in the pass where the try's timeout expires: the ACK wins, no re-send
+    async def main():
+        cmds, link = _commands(None)
+        loop = asyncio.get_running_loop()
+        ack = SimpleNamespace(command=CMD, result=mavlink.MAV_RESULT_ACCEPTED, target_system=245)
+        loop.call_at(loop.time() + 0.5, cmds.on_ack, ack, 0.0)  # due with the timeout, before it in the heap
+        got = await cmds.command(CMD, what="takeoff")
+        return got, len(link.sent), cmds.retried
+
+    got, sent, retried = clock.run(main(), float("inf"))
+    assert got is not None and got.result == mavlink.MAV_RESULT_ACCEPTED
+    assert sent == 1 and retried == 0
