@@ -17,6 +17,7 @@ BENCH_DIR = Path(benchmarks.__file__).parent
 def test_every_bench_module_imports_and_exposes_main():
     names = sorted(m.name for m in pkgutil.iter_modules([str(BENCH_DIR)]) if m.name.startswith("bench_"))
     for expected in (
+        "bench_flight_speed",
         "bench_fuzzy",
         "bench_gcs_cost",
         "bench_latency",
