@@ -43,11 +43,14 @@ class VehicleClock:
         self.resets = 0  # reboots seen (and explicit resets)
         self._points: deque[tuple[float, float]] = deque()  # (session s, vehicle s), newest last
         self._last_ms: int | None = None
+        self._version = 0  # bumped whenever the points change: the fit of a version is computed once
+        self._fitted: tuple[int, tuple[float, tuple[float, float]]] | None = None
 
     def reset(self) -> None:
         """Forget the fit (the vehicle rebooted, or our own clock changed its rate)."""
         self._points.clear()
         self._last_ms = None
+        self._version += 1
         self.resets += 1
 
     def add(self, time_boot_ms: int, now_s: float) -> bool:
@@ -63,6 +66,7 @@ class VehicleClock:
         pts.append((now_s, time_boot_ms / 1000.0))
         while now_s - pts[0][0] > self.window_s:
             pts.popleft()
+        self._version += 1
         return True
 
     @property
@@ -115,7 +119,16 @@ class VehicleClock:
 
     def _fit(self) -> tuple[float, tuple[float, float]]:
         """(rate, a point on the line): the edge of the lower hull of (vehicle s, session s) under the middle
-        of the window's vehicle time, and that edge's later end."""
+        of the window's vehicle time, and that edge's later end. Computed once per set of points (a clock
+        check reads it three times)."""
+        fitted = self._fitted
+        if fitted is not None and fitted[0] == self._version:
+            return fitted[1]
+        fit = self._hull_fit()
+        self._fitted = (self._version, fit)
+        return fit
+
+    def _hull_fit(self) -> tuple[float, tuple[float, float]]:
         hull: list[tuple[float, float]] = []  # (vehicle s, session s), lower hull, by vehicle time
         for t, v in self._points:
             while len(hull) >= 2:
