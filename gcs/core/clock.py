@@ -27,6 +27,7 @@ T = TypeVar("T")
 
 _EPOLL_RESOLUTION_S = 0.002  # shorter waits do not use epoll's timeout at all
 _EPOLL_SLACK_S = 0.0011  # epoll's timeout granularity (1 ms, rounded up) plus margin
+_VIRTUAL_POLL_EVERY = 16  # a virtual-time loop with callbacks ready polls real I/O on every 17th turn only
 
 
 AUTO = "auto"  # `--speedup auto`: a scaled loop that follows the vehicle's clock
@@ -88,8 +89,9 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
 class VirtualTimeLoop(asyncio.SelectorEventLoop):
     """Event loop on a virtual clock that jumps to the next timer whenever nothing is runnable.
 
-    Real I/O still works (it is polled with a zero timeout), but waiting for a socket never lets time pass,
-    so only in-memory peers belong in a virtual-time process. If nothing at all is scheduled the loop
+    Real I/O still works (it is polled with a zero timeout before time moves, and every few turns while
+    callbacks are ready), but waiting for a socket never lets time pass, so only in-memory peers belong in a
+    virtual-time process. If nothing at all is scheduled the loop
     blocks on real I/O, like a normal loop.
     """
 
@@ -100,8 +102,17 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         self._now = float(start_s)
         selector: selectors.BaseSelector = self._selector  # type: ignore[attr-defined]  # private in typeshed
         select = selector.select
+        skipped = 0
 
         def virtual_select(timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+            nonlocal skipped
+            if timeout == 0 and skipped < _VIRTUAL_POLL_EVERY:
+                # Callbacks are ready and time does not move: real I/O (a thread's or a signal's wake-up byte)
+                # can wait for the next poll, at the latest before time moves. Two of three turns of a flight's
+                # loop are like this; an epoll call each was a few per cent of its CPU time.
+                skipped += 1
+                return []
+            skipped = 0
             events = select(0)
             if events or timeout is None:
                 return events if events or timeout == 0 else select(None)

@@ -32,6 +32,39 @@ def test_virtual_time_runs_a_minute_of_timers_instantly():
     assert time.perf_counter() - wall < 20.0  # generous: the point is that it does not take 60 s
 
 
+def test_virtual_time_still_sees_real_io_while_callbacks_keep_it_busy():
+    """The loop skips most zero-timeout polls; a socket (or a thread's wake-up) is still read within a few turns,
+    and before time moves."""
+    import socket
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        r, w = socket.socketpair()
+        r.setblocking(False)
+        got: list[tuple[bytes, float]] = []
+        loop.add_reader(r, lambda: got.append((r.recv(16), loop.time())))
+        try:
+            w.send(b"busy")
+            turns = 0
+            while not got and turns < 1000:
+                await asyncio.sleep(0)  # always a ready callback: time stands still
+                turns += 1
+            assert got == [(b"busy", 0.0)] and turns <= 2 * (clock._VIRTUAL_POLL_EVERY + 1)
+            w.send(b"idle")
+            await asyncio.sleep(5.0)  # time moves: the poll before the jump sees it
+            assert got[1] == (b"idle", 0.0)
+            from_thread: list[float] = []
+            loop.call_soon_threadsafe(lambda: from_thread.append(loop.time()))
+            await asyncio.sleep(1.0)
+            assert from_thread == [5.0]
+        finally:
+            loop.remove_reader(r)
+            r.close()
+            w.close()
+
+    clock.run(main(), float("inf"))
+
+
 def _bracketed(loop):
     """(wall before, loop time, wall after): the loop's clock read between two wall-clock reads."""
     w_before = time.monotonic()
