@@ -1,7 +1,7 @@
 """Whole flights against `brainpilot sim` in a subprocess (PX4 over UDP, ArduPilot over TCP) with --speedup,
 the GCS on a ScaledTimeLoop of the same speedup (or `--speedup auto`: following the sim's measured clock, so a
 sim that a loaded machine slows down slows the GCS with it), in asyncio debug mode (50 ms wall slow-callback
-limit).
+limit) except the whole runway laps (`_fly`'s docstring says why).
 
 The GCS here is the one `brainpilot fly` runs; nothing in it knows about the mock.
 """
@@ -32,13 +32,22 @@ SPEEDUP = 10.0
 VENV_BIN = Path(sys.executable).parent
 
 
-def _fly(url: str, speedup: float | str = SPEEDUP, **kw):
+def _fly(url: str, speedup: float | str = SPEEDUP, debug: bool = True, **kw):
+    """The flight as `brainpilot fly` flies it; `debug`: in asyncio debug mode with the harness's slow-callback
+    check (tests/support/harness.py). The whole runway laps run without it: debug mode doubles the GCS's CPU per
+    callback, and at 10x (a thousand callbacks per wall second) a GCS that shares the machine then falls seconds
+    behind the vehicle's telemetry (measured beside a CPU burner: a 13 s backlog, the position-lead clamp anchoring
+    setpoints to a stale position, 20-30 m RMS) where `brainpilot fly`, which never runs in debug mode, flies
+    0.25 m. The slow-callback check covers the same code in every in-process test and the shorter flights here."""
+
     async def main():
         flight = build_flight(FlightConfig(connect=url, heartbeat_timeout_s=60.0, **kw))
         result = await flight.run()
         return result, flight.session
 
-    return run_debug(main, speedup=speedup)  # (result, session)
+    if debug:
+        return run_debug(main, speedup=speedup)  # (result, session)
+    return clock.run(main(), speedup)
 
 
 def _mavlogdump_sources(tlog: Path) -> dict[int, set[str]]:
@@ -72,7 +81,9 @@ def test_px4_runway_lap_over_udp_stays_on_track_lands_and_tlogs_both_sides(tmp_p
         # --speedup auto: on a loaded machine the sim cannot keep 10x, and a GCS at a fixed 10x would run ahead
         # of it (timeouts too short, the reference's setpoints leading a vehicle that lags); following the
         # sim's measured clock, the GCS slows down with it
-        result, session = _fly(f"udpin:127.0.0.1:{port}", clock.AUTO, track="runway", speed_m_s=5.0, tlog=tlog)
+        result, session = _fly(
+            f"udpin:127.0.0.1:{port}", clock.AUTO, debug=False, track="runway", speed_m_s=5.0, tlog=tlog
+        )
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert session.clock_follows >= 1 and session.clock_mismatch is None
     assert result.completed, result.exit_reason
@@ -93,7 +104,7 @@ def test_ardupilot_runway_lap_over_tcp_stays_on_track_and_lands(tmp_path):
     with SimProcess(
         "--autopilot", "ardupilot", "--mavlink", f"tcpin:127.0.0.1:{port}", "--speedup", str(SPEEDUP), "--seed", "1"
     ) as sim:
-        result, _ = _fly(f"tcp:127.0.0.1:{port}", track="runway", speed_m_s=5.0)
+        result, _ = _fly(f"tcp:127.0.0.1:{port}", debug=False, track="runway", speed_m_s=5.0)
         disarmed = sim.wait_for_line(r"disarmed", 10.0)
     assert result.completed, result.exit_reason
     assert result.laps == 1 and result.autopilot == "ardupilot"
