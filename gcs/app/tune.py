@@ -291,7 +291,7 @@ def control_toml(params: Mapping[str, float]) -> str:
             if part not in table:
                 table.add(part, tomlkit.table())
             table = table[part]
-        table.add(key, round(float(value), 6))
+        table.add(key, float(value))  # full precision: flying it again gives the trial's figures to the bit
     doc.add("control", control)
     return tomlkit.dumps(doc)
 

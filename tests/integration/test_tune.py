@@ -45,8 +45,8 @@ def test_tune_writes_the_front_and_a_config_that_flies_its_figures_again(tmp_pat
     control = load_config(out / "best.toml").control
     assert control.switching.threshold == pytest.approx(best["params"]["switching.threshold"], abs=1e-6)
     again = tune.figures(experiment.run_matrix(tune.trial_specs(spec, control), 1))
-    assert again["rms_cross_track_m"] == pytest.approx(best["rms_cross_track_m"], rel=1e-4)
-    assert again["bci_authority_fraction"] == pytest.approx(best["bci_authority_fraction"], rel=1e-4)
+    assert again["rms_cross_track_m"] == pytest.approx(best["rms_cross_track_m"], rel=1e-12)
+    assert again["bci_authority_fraction"] == pytest.approx(best["bci_authority_fraction"], rel=1e-12)
 
 
 def test_experiment_flies_the_control_section_of_a_config_file(tmp_path, monkeypatch):
