@@ -129,3 +129,15 @@ seed = 3
     invalid = [r for r in rows if r["invalid"]]
     assert all(r["switching.release"] >= r["switching.threshold"] for r in invalid)
     assert len(flown) == 2 * (12 - len(invalid))  # an invalid point is not flown
+
+
+def test_the_example_tune_file_and_the_tuned_config_load():
+    from pathlib import Path
+
+    from gcs.app.config import load_config
+
+    root = Path(__file__).resolve().parents[3]
+    spec = parse_tune((root / "examples/studies/tune_shared.toml").read_text(), "tune_shared.toml")
+    assert spec.control == "shared" and len(spec.space) == 6 and spec.flight["accuracy"] == 0.8
+    tuned = load_config(root / "examples/configs/shared_tuned.toml").control.switching
+    assert tuned.threshold < ControlConfig().switching.threshold and tuned.release < tuned.threshold
