@@ -13,33 +13,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.core import clock
 from gcs.link.mavlink_link import MavlinkLink, SenderStats
 from gcs.link.transport import SerialTransport, make_transport
+from tests.support.io import open_pty, read_fd
 from tests.support.mock import mock_link, session_on
 from tests.support.ports import free_port
 
 
-def _pty() -> tuple[int, str]:
-    master, slave = os.openpty()
-    os.set_blocking(master, False)
-    name = os.ttyname(slave)
-    os.close(slave)  # only the transport holds the device side
-    return master, name
-
-
-async def _read_all(fd: int, want: int, timeout_s: float = 2.0) -> bytes:
-    data = b""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while len(data) < want and loop.time() < end:
-        try:
-            data += os.read(fd, 4096)
-        except BlockingIOError:
-            await asyncio.sleep(0.01)
-    return data
-
-
 # ---- 4: serial hang-up ---------------------------------------------------------------------------------------------
 async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(tmp_path):
-    master, name = _pty()
+    master, name = open_pty()
     dev = tmp_path / "ttyAutopilot"  # a stable name (like /dev/serial/by-id/...) we can repoint
     dev.symlink_to(name)
     tr = make_transport(f"{dev},115200")
@@ -76,7 +57,7 @@ async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(t
         await asyncio.sleep(0.6)  # reopen attempts on a path that is gone fail quietly
         assert not tr.connected
 
-        master2, name2 = _pty()  # the device is back (under a new pty name)
+        master2, name2 = open_pty()  # the device is back (under a new pty name)
         dev.unlink()
         dev.symlink_to(name2)
         loop = asyncio.get_running_loop()
@@ -87,7 +68,7 @@ async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(t
         os.write(master2, b"\xfdafter")
         assert await asyncio.wait_for(got.get(), 2) == b"\xfdafter"
         tr.send(b"uplink" * 10)
-        assert await _read_all(master2, 60) == b"uplink" * 10
+        assert await read_fd(master2, 60) == b"uplink" * 10
     finally:
         tr.close()
         for fd in (master, master2):
@@ -96,7 +77,7 @@ async def test_serial_hangup_does_not_spin_and_reopens_when_the_device_is_back(t
 
 
 async def test_serial_close_stops_reopening(tmp_path):
-    master, name = _pty()
+    master, name = open_pty()
     dev = tmp_path / "tty"
     dev.symlink_to(name)
     tr = make_transport(f"{dev},57600")

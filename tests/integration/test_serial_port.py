@@ -13,26 +13,7 @@ from gcs.core.errors import UserError
 from gcs.link.serial_transport import SerialTransport
 from gcs.link.transport import make_transport
 from gcs.link.urls import parse_url
-
-
-def _pty() -> tuple[int, str]:
-    master, slave = os.openpty()
-    os.set_blocking(master, False)
-    name = os.ttyname(slave)
-    os.close(slave)  # only the transport holds the device side
-    return master, name
-
-
-async def _read_all(fd: int, want: int, timeout_s: float = 2.0) -> bytes:
-    data = b""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while len(data) < want and loop.time() < end:
-        try:
-            data += os.read(fd, 4096)
-        except BlockingIOError:
-            await asyncio.sleep(0.01)
-    return data
+from tests.support.io import open_pty, read_fd
 
 
 async def _received(got: asyncio.Queue[bytes], want: int, timeout_s: float = 2.0) -> bytes:
@@ -61,7 +42,7 @@ def _termios_speed(name: str) -> int:
 
 @pytest.mark.parametrize("baud", [115200, 921600, 250000])
 async def test_any_baud_the_port_takes_is_set_on_it(baud):
-    master, name = _pty()
+    master, name = open_pty()
     tr = make_transport(f"{name},{baud}")
     await tr.open()
     try:
@@ -77,7 +58,7 @@ async def test_any_baud_the_port_takes_is_set_on_it(baud):
 
 
 async def test_a_baud_the_port_refuses_is_one_line_naming_the_port_and_the_baud():
-    master, name = _pty()
+    master, name = open_pty()
     try:
         tr = make_transport(f"{name},4294967296")  # parses (any positive rate); termios cannot hold it
         with pytest.raises(UserError) as err:
@@ -96,7 +77,7 @@ async def test_a_driver_refusing_a_rate_is_the_same_one_line(monkeypatch):
     def refuse(*args, **kw):
         raise ValueError(f"Failed to set custom baud rate ({kw['baudrate']}): [Errno 22] Invalid argument")
 
-    master, name = _pty()
+    master, name = open_pty()
     monkeypatch.setattr(serial, "Serial", refuse)
     try:
         with pytest.raises(UserError, match=rf"^--connect {name},12345: {name} does not support 12345 baud \(Failed"):
@@ -106,7 +87,7 @@ async def test_a_driver_refusing_a_rate_is_the_same_one_line(monkeypatch):
 
 
 async def test_a_port_another_program_holds_is_refused_in_one_line():
-    master, name = _pty()
+    master, name = open_pty()
     first = make_transport(f"{name},57600")
     await first.open()
     try:
@@ -119,7 +100,7 @@ async def test_a_port_another_program_holds_is_refused_in_one_line():
 
 
 async def test_thread_mode_carries_bytes_both_ways_and_reopens_after_a_hangup(tmp_path):
-    master, name = _pty()
+    master, name = open_pty()
     dev = tmp_path / "ttyRadio"  # a stable name (like /dev/serial/by-id/...) we can repoint
     dev.symlink_to(name)
     tr = SerialTransport(parse_url(f"{dev},921600"), retry_s=0.2, io="thread")
@@ -132,7 +113,7 @@ async def test_thread_mode_carries_bytes_both_ways_and_reopens_after_a_hangup(tm
         os.write(master, b"\xfdbefore")
         assert await _received(got, 7) == b"\xfdbefore"
         tr.send(b"uplink" * 50)
-        assert await _read_all(master, 300) == b"uplink" * 50
+        assert await read_fd(master, 300) == b"uplink" * 50
 
         os.close(master)  # the radio was unplugged
         master = None
@@ -143,7 +124,7 @@ async def test_thread_mode_carries_bytes_both_ways_and_reopens_after_a_hangup(tm
         assert not tr.connected and tr.hangups == 1
         tr.send(b"dropped while disconnected")  # must not raise
 
-        master2, name2 = _pty()  # plugged back in (under a new pty name)
+        master2, name2 = open_pty()  # plugged back in (under a new pty name)
         dev.unlink()
         dev.symlink_to(name2)
         end = loop.time() + 3.0
@@ -153,7 +134,7 @@ async def test_thread_mode_carries_bytes_both_ways_and_reopens_after_a_hangup(tm
         os.write(master2, b"\xfdafter")
         assert await _received(got, 6) == b"\xfdafter"
         tr.send(b"again" * 10)
-        assert await _read_all(master2, 50) == b"again" * 10
+        assert await read_fd(master2, 50) == b"again" * 10
     finally:
         threads = tr._threads
         tr.close()

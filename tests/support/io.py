@@ -90,3 +90,25 @@ class PtyCable:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def open_pty() -> tuple[int, str]:
+    """A pty pair: (the non-blocking master fd the test reads and writes, the device name a transport opens)."""
+    master, slave = os.openpty()
+    os.set_blocking(master, False)
+    name = os.ttyname(slave)
+    os.close(slave)  # only the transport holds the device side
+    return master, name
+
+
+async def read_fd(fd: int, want: int, timeout_s: float = 2.0) -> bytes:
+    """Up to `want` bytes from the non-blocking `fd`, polling on the loop until `timeout_s` of loop time."""
+    data = b""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while len(data) < want and loop.time() < end:
+        try:
+            data += os.read(fd, 4096)
+        except BlockingIOError:
+            await asyncio.sleep(0.01)
+    return data
