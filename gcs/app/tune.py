@@ -170,19 +170,17 @@ def _lookup(obj: Any, dotted: str) -> Any:
     return obj
 
 
-def with_overrides(config: Any, overrides: Mapping[str, float]) -> Any:
-    """`config` (a frozen dataclass tree) with dotted keys replaced; ValueError from the configs' own checks."""
-    by_head: dict[str, dict[str, float]] = {}
-    leaves: dict[str, Any] = {}
-    for dotted, value in overrides.items():
-        head, _, rest = dotted.partition(".")
-        if rest:
-            by_head.setdefault(head, {})[rest] = value
-        else:
-            leaves[head] = value
-    for head, sub in by_head.items():
-        leaves[head] = with_overrides(getattr(config, head), sub)
-    return replace(config, **leaves)  # one replace per level: the checks see the new values together
+def with_overrides(control: Any, overrides: Mapping[str, float]) -> Any:
+    """`control` (a `ControlConfig`) with dotted `[control]` keys replaced, through the config's own
+    `apply_overrides` (the same checks as a config file); ValueError naming the problem when they refuse it."""
+    from gcs.app.config import Config, apply_overrides
+
+    try:
+        return apply_overrides(
+            Config(control=control), {f"control.{k}": v for k, v in overrides.items()}, source="tune"
+        ).control
+    except UserError as exc:
+        raise ValueError(str(exc)) from None
 
 
 # ---- the search ---------------------------------------------------------------------------------------------
