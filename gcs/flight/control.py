@@ -87,14 +87,18 @@ class ControlTask:
         self.steps = 0
         self.wake_steps = 0
         self._wake = asyncio.Event()
+        self._waiter: asyncio.Future[None] | None = None  # what `_wait` awaits now (wake() resolves it)
         self._stopped = False
         self._last: tuple[float, VehicleState, Reference] | None = None  # (t_s, sample, reference) of the last step
         self._woken_dt_s = 0.0  # time integrated by wake-up steps since the last regular step
         self._ref_done_t: float | None = None
 
     def wake(self) -> None:
-        """Step now, on the last sample (an operator command changed what the vehicle should do)."""
+        """Step now, on the last sample (an operator command changed what the vehicle should do): the task
+        runs in the loop's next pass, ahead of anything the command's own publishing woke."""
         self._wake.set()
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
 
     def stop(self) -> None:
         """Never submit again, even if a cancellation were lost on its way in."""
@@ -155,19 +159,33 @@ class ControlTask:
     async def _wait(self, deadline: float) -> None:
         """Until a fresh position sample, a wake-up or `deadline` (loop time), whichever comes first.
 
-        asyncio.wait, not wait_for: Python 3.11's wait_for swallows a cancellation that arrives in the same
-        loop pass as a new sample, and the loop then flew on to the end of the track after a landing was
-        asked for (seen under load in the keyboard 'q' test)."""
+        One future, awaited directly: `wake()` resolves it itself, so the task runs in the loop's very next pass
+        (through an Event and asyncio.wait a wake-up took three passes, each running whatever else was ready,
+        e.g. the sinks reading the command's log entries). A sample and the deadline resolve it as asyncio.wait
+        did (a task waiting on the Event, a `call_later` timer), so their timing is what it was. A plain future,
+        not wait_for: Python 3.11's wait_for swallows a cancellation that arrives in the same loop pass as a new
+        sample, and the loop then flew on to the end of the track after a landing was asked for (seen under
+        load in the keyboard 'q' test)."""
         fresh = self.session.position_fresh
         if fresh.is_set() or self._wake.is_set():
             return
-        waits = (asyncio.ensure_future(fresh.wait()), asyncio.ensure_future(self._wake.wait()))
+        loop = asyncio.get_running_loop()
+        waiter: asyncio.Future[None] = loop.create_future()
+
+        def release(*_: object) -> None:
+            if not waiter.done():
+                waiter.set_result(None)
+
+        sample = asyncio.ensure_future(fresh.wait())
+        sample.add_done_callback(release)
+        timer = loop.call_later(max(0.0, deadline - loop.time()), release)
+        self._waiter = waiter
         try:
-            timeout = max(0.0, deadline - asyncio.get_running_loop().time())
-            await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            await waiter
         finally:
-            for w in waits:
-                w.cancel()
+            self._waiter = None
+            timer.cancel()
+            sample.cancel()
 
     def _wake_step(self, now: float) -> None:
         """The immediate step for an operator command: the last sample and reference, dt = time since the
@@ -178,14 +196,16 @@ class ControlTask:
         dt_s = max(MIN_DT_S, now - t_last)
         self._woken_dt_s += dt_s
         self.wake_steps += 1
-        self._step(now, dt_s, state, ref)
-        self.streamer.send_now()
+        self._step(now, dt_s, state, ref, send_now=True)
 
-    def _step(self, now: float, dt_s: float, state: VehicleState, ref: Reference) -> None:
+    def _step(self, now: float, dt_s: float, state: VehicleState, ref: Reference, *, send_now: bool = False) -> None:
+        """Step once and submit the setpoint; `send_now` (a wake-up): it leaves before anything is published."""
         step = self.controller.step(now, dt_s, state, ref)
         self._last = (now, state, ref)
         self.steps += 1
         self.streamer.submit(step.setpoint)
+        if send_now:
+            self.streamer.send_now()
         self.feed.control.publish(step)
         if step.authority is not None:
             self.feed.authority.publish(step.authority)

@@ -157,6 +157,84 @@ def test_wake_ups_before_a_sample_and_the_floor():
     assert [dt for _, _, dt in law.calls] == pytest.approx([0.0, 0.02, 0.02, 0.0095, MIN_DT_S])
 
 
+class _Ordered(_Recording):
+    """Records its steps into a shared `order` list as well."""
+
+    def __init__(self, order: list[str]) -> None:
+        super().__init__()
+        self.order = order
+
+    def step(self, t_s: float, dt_s: float, state: VehicleState, ref) -> ControlStep:
+        self.order.append("step")
+        return super().step(t_s, dt_s, state, ref)
+
+
+def test_a_wake_up_reaches_the_control_task_in_the_next_loop_pass():
+    """wake() resolves the future the task awaits: the step runs in the loop's next pass, before anything a
+    callback ready at the command's time schedules in turn (the sinks woken by the command's log entries)."""
+    order: list[str] = []
+    law = _Ordered(order)
+    control, session, streamer, _ = _task(law)
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        run = asyncio.create_task(control.run(), name="control")
+        await asyncio.sleep(0.01)
+        session.sample(1000)
+        await asyncio.sleep(0.03)
+        order.clear()
+
+        def ready_before() -> None:
+            order.append("ready")
+            loop.call_soon(order.append, "scheduled by it")
+
+        loop.call_soon(ready_before)
+        control.wake()
+        await asyncio.sleep(0.01)
+        assert order == ["ready", "step", "scheduled by it"]
+        session.sample(1050)  # a sample still wakes it, once
+        await asyncio.sleep(0.01)
+        assert order.count("step") == 2
+        control.stop()
+        run.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await run
+        control.wake()  # after the task: harmless, steps nothing
+        await asyncio.sleep(0.01)
+        assert order.count("step") == 2
+        assert streamer.sent_now == [pytest.approx(0.04)]
+
+    clock.run(main(), float("inf"))
+    assert {name for name, _, _ in law.calls} == {"control"}
+
+
+def test_a_wake_up_step_sends_before_it_publishes():
+    law = _Recording()
+    control, session, streamer, feed = _task(law)
+    published_at_send: list[int] = []
+    send0 = streamer.send_now
+
+    def send_now() -> bool:
+        published_at_send.append(feed.control.published)
+        return send0()
+
+    streamer.send_now = send_now  # type: ignore[method-assign]
+
+    async def main() -> None:
+        run = asyncio.create_task(control.run(), name="control")
+        await asyncio.sleep(0.01)
+        session.sample(1000)  # a regular step: published, nothing sent at once
+        await asyncio.sleep(0.02)
+        control.wake()
+        await asyncio.sleep(0.01)
+        control.stop()
+        run.cancel()
+
+    clock.run(main(), float("inf"))
+    assert published_at_send == [1]  # the wake-up's setpoint left before its ControlStep was published
+    assert feed.control.published == 2
+
+
 def test_shared_control_push_says_when_a_command_changes_the_setpoint():
     track = make_track("line", altitude_m=5.0)
     ref = ReferenceGenerator(track, speed_m_s=3.0).at(0.0)
