@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import math
+import select
 import selectors
 import time
 from collections.abc import Callable, Coroutine
@@ -75,16 +76,17 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
                 return select(0)
             # epoll rounds every timeout up to a whole millisecond, so a timer would fire 0-1 ms late (1 ms of
             # jitter on a 50 Hz stream, and at high speedups every short timer stretched to 1 ms of wall
-            # time). Wait on epoll for all but the last millisecond, then sleep the rest precisely and poll
-            # again: I/O during the long part still wakes the loop at once; in the last millisecond it waits
-            # at most that millisecond, right before the timer runs anyway.
+            # time). Wait on epoll for all but the last millisecond, then wait the rest precisely on the same
+            # file descriptors (`_wait_io`: select(2)'s timeout is in microseconds) and poll again: I/O wakes
+            # the loop at once in both parts (a blind sleep there held back a BCI sample or a datagram for up
+            # to that millisecond before every timer).
             deadline = time.monotonic() + wall
             events = select(wall - _EPOLL_SLACK_S) if wall >= _EPOLL_RESOLUTION_S else select(0)
             if events:
                 return events
             rest = deadline - time.monotonic()
             if rest > 0:
-                time.sleep(rest)
+                _wait_io(selector, rest)
             return select(0)
 
         selector.select = polled_select  # type: ignore[method-assign]  # every wait of the loop passes here
@@ -157,6 +159,22 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def time(self) -> float:
         return self._now
+
+
+def _wait_io(selector: selectors.BaseSelector, timeout_s: float) -> None:
+    """Wait up to `timeout_s` (sub-millisecond) until one of `selector`'s file descriptors is ready, with
+    select(2), whose timeout has microseconds (epoll's has milliseconds). Only waits: the caller's next
+    `selector.select(0)` reports the events. Descriptors select(2) cannot take (>= FD_SETSIZE): a plain sleep."""
+    readers, writers = [], []
+    for key in selector.get_map().values():
+        if key.events & selectors.EVENT_READ:
+            readers.append(key.fd)
+        if key.events & selectors.EVENT_WRITE:
+            writers.append(key.fd)
+    try:
+        select.select(readers, writers, [], timeout_s)
+    except (ValueError, OSError):  # a descriptor beyond FD_SETSIZE, or closed meanwhile
+        time.sleep(timeout_s)
 
 
 def _run_pollers(pollers: dict[int, tuple[Callable[[], None], float]]) -> None:

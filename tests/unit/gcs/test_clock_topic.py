@@ -164,6 +164,36 @@ def test_scaled_loop_timers_never_fire_early_and_io_still_wakes_it(speedup):
     assert woke_after_wall < 5.0  # woken by the datagram, not by the 30 s timeout
 
 
+def test_scaled_loop_io_wakes_it_in_the_precise_last_part_of_a_wait(monkeypatch):
+    """The last part of a wait (below epoll's millisecond) waits on the loop's descriptors, not blind: a
+    datagram arriving then is read at once, not when the timer is due. The precise part is widened to 0.8 s
+    here so that the thread's write falls inside it whatever the machine's load."""
+    import socket
+    import threading
+
+    monkeypatch.setattr(clock, "_EPOLL_RESOLUTION_S", 10.0)  # every wait below 10 s: only the precise part
+    monkeypatch.setattr(clock, "_EPOLL_SLACK_S", 10.0)
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        rx, tx = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            rx.setblocking(False)
+            read_at: list[float] = []
+            loop.add_reader(rx.fileno(), lambda: (rx.recv(16), read_at.append(loop.time())))
+            due = loop.time() + 0.8
+            threading.Timer(0.05, tx.send, args=(b"x",)).start()
+            await asyncio.sleep(0.8)  # the timer the loop waits for
+            loop.remove_reader(rx.fileno())
+        finally:
+            rx.close()
+            tx.close()
+        return read_at, due
+
+    read_at, due = clock.run(main(), 1.0)
+    assert len(read_at) == 1 and read_at[0] < due - 0.3  # read when it came, long before the timer
+
+
 def test_scaled_loop_rejects_bad_speedup():
     with pytest.raises(ValueError):
         clock.ScaledTimeLoop(0)
