@@ -5,7 +5,8 @@ Owns: `SharedControl`, the `gcs.flight.control.FlightController` that runs `cont
 reports each step as a typed `ControlStep` (authority on the session clock, the assistant's gains, the command
 it acted on); `BciPump`, the task that reads the adapter (through the optional `--record` writer) into the
 hygiene filter and wakes the control task when a command changes what the vehicle should do (a BCI command
-never waits for the next sample or stream tick — but only the control task steps the law); the BCI's `land`
+never waits for the next sample or stream tick — but only the control task steps the law), with CPython's GIL
+switch interval at BCI_SWITCH_INTERVAL_S while it runs on a real-time loop; the BCI's `land`
 (a GCS action, not a setpoint); and the shared-control figures of the flight summary
 (`bci_commands_received`, `bci_authority_fraction`, `switches`).
 Must not: encode MAVLink, clamp (gcs.flight.safety does), step the law outside the control task, read
@@ -17,12 +18,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Mapping
+import math
+import sys
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, cast
 
 from bci_adapters.hygiene import ACCEPTED, GATED, RECEIVED, CommandFilter
 from controllers.shared import ControlConfig, ControlLaw, ControlLawState
 from controllers.trajectory import Reference
+from gcs.core.clock import speedup_of
 from gcs.core.errors import FlightError, UserError
 from gcs.core.topic import Topic
 from gcs.core.types import Authority, BciCommand, ControlMode, Intent, Setpoint, Vec3, VehicleState
@@ -34,6 +38,27 @@ NOMINAL_DT_S = 1.0 / 30.0  # used for the very first step, before two vehicle st
 LAND_CONFIRMATIONS = 2  # a decoder (not the keyboard) must say LAND this many times ...
 LAND_CONFIRM_S = 2.0  # ... within this many seconds before the flight lands
 _NO_BCI_MODES = (ControlMode.AUTO, ControlMode.FIXED, ControlMode.AUTOPILOT)
+# CPython's GIL switch interval while a BCI source feeds a real-time flight (default 5 ms): a thread woken with
+# a sample (the LSL inlet's), or the loop woken by it, waits at most about this long for the GIL while another
+# thread runs Python (Rerun's writer flushing, the inlet thread), instead of up to 5 ms (docs/performance.md §1)
+BCI_SWITCH_INTERVAL_S = 0.0005
+
+
+@contextlib.contextmanager
+def bci_switch_interval(loop: asyncio.AbstractEventLoop) -> Iterator[None]:
+    """At most BCI_SWITCH_INTERVAL_S as the GIL switch interval for the block, on a real-time or scaled loop
+    (virtual time has no thread to wait for); the interval before is restored after, unless someone else
+    changed it meanwhile."""
+    before = sys.getswitchinterval()
+    if not math.isfinite(speedup_of(loop)) or before <= BCI_SWITCH_INTERVAL_S:
+        yield
+        return
+    sys.setswitchinterval(BCI_SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        if sys.getswitchinterval() == BCI_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(before)
 
 
 def _gains(diagnostics: Mapping[str, Any]) -> PidGains | None:
@@ -178,6 +203,10 @@ class BciPump:
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
+        with bci_switch_interval(loop):  # the source's thread and the loop get the GIL promptly
+            await self._pump(loop)
+
+    async def _pump(self, loop: asyncio.AbstractEventLoop) -> None:
         adapter, control = self.adapter, self.control
         try:
             async with contextlib.nullcontext(adapter) if self.entered else adapter:
