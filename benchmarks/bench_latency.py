@@ -26,7 +26,10 @@ import tempfile
 from benchmarks.common import spread, write
 from benchmarks.rig import fly_measured
 
-MEASURE_S = 24.0
+MEASURE_S = 24.0  # pull=loop flights
+TOGGLED_S = 44.0  # pull=thread flights: today's path before issue 14 item 6 and the new one, in alternate blocks
+BLOCK_S = 1.5
+GUARD_S = 0.1  # pushes this close to a block's edges are left out (the path changed under them)
 TARGET_P99_MS = 2.0
 PULLS = ("thread", "loop")
 
@@ -50,7 +53,7 @@ def analyse(res: dict) -> dict:
     out: dict[str, dict[str, list[float]]] = {}
     unmatched = 0
     for t_push, label in pushes:
-        phase = next((p for p in phases if p[0] <= t_push < p[1] - 0.1), None)
+        phase = next((p for p in phases if p[0] + GUARD_S <= t_push < p[1] - GUARD_S), None)
         if phase is None:
             continue
         want = -1.0 if label == "up" else 1.0
@@ -63,8 +66,13 @@ def analyse(res: dict) -> dict:
         if i >= len(arrivals) or arr_t[i] - t_push > 1.0:
             unmatched += 1
             continue
-        d = out.setdefault(phase[2], {"total_ms": [], "lsl_ms": [], "gcs_ms": [], "liblsl_ms": [], "handoff_ms": []})
+        d = out.setdefault(
+            phase[2],
+            {"total_ms": [], "wakeup_total_ms": [], "lsl_ms": [], "gcs_ms": [], "liblsl_ms": [], "handoff_ms": []},
+        )
         d["total_ms"].append((arr_t[i] - t_push) * 1e3)
+        if len(arrivals[i]) > 4:  # the relay's own wake-up (the arrival as measured before the kernel's stamps)
+            d["wakeup_total_ms"].append((arrivals[i][4] - t_push) * 1e3)
         if j < len(commands) and cmd_t[j] <= arr_t[i]:
             d["lsl_ms"].append((cmd_t[j] - t_push) * 1e3)
             d["gcs_ms"].append((arr_t[i] - cmd_t[j]) * 1e3)
@@ -90,38 +98,44 @@ def main() -> None:
             name = f"lat-{os.getpid()}-{int(rate)}-{pull}"
             rrd = os.path.join(tempfile.gettempdir(), f"{name}.rrd")
             load = os.getloadavg()[0]
-            res = fly_measured(
-                {
-                    "rate_hz": rate,
-                    "control": "brain",
-                    "bci": f"lsl:name={name},pull={pull}",
-                    "altitude_m": 5.0,
-                    "measure_s": MEASURE_S,
-                    "rerun": rrd,
-                },
-                relay=True,
-                outlet=name,
-            )
+            spec = {
+                "rate_hz": rate,
+                "control": "brain",
+                "bci": f"lsl:name={name},pull={pull}",
+                "altitude_m": 5.0,
+                "measure_s": MEASURE_S,
+                "rerun": rrd,
+            }
+            if pull == "thread":  # the default pull, side by side with today's path (benchmarks.rig.PathSwitch)
+                spec.update(measure_s=TOGGLED_S, toggle_path_s=BLOCK_S)
+            res = fly_measured(spec, relay=True, outlet=name)
             a = analyse(res)
             key = f"{int(rate)}hz_rerun_on_pull_{pull}"
             a["immediate_sends"] = res.get("immediate_sends")
             a["setpoints_sent"] = res.get("setpoints_sent")
             a["cpu_pct"] = 100.0 * res["window_cpu_s"] / res["window_wall_s"]
             a["load_1min"] = [load, os.getloadavg()[0]]
+            a["relay_no_stamp"] = res["relay"].get("no_stamp")
             results["cases"][key] = a
-            s = a.get("immediate", {}).get("total_ms", {"n": 0})
-            if not s.get("n"):
-                print(f"   {key:>26}: no samples")
-                continue
-            legs = " ".join(
-                f"{leg} {a['immediate'][leg + '_ms']['median']:.2f}/{a['immediate'][leg + '_ms']['p99']:.2f}"
-                for leg in ("liblsl", "handoff", "gcs")
-                if a["immediate"].get(leg + "_ms", {}).get("n")
-            )
-            print(
-                f"   {key:>26}: push->arrival p50 {s['median']:6.2f} p99 {s['p99']:6.2f} max {s['max']:6.2f} ms "
-                f"(n={s['n']}); legs p50/p99 {legs} ms; CPU {a['cpu_pct']:.1f} %; load {load:.1f}"
-            )
+            for path in ("previous", "new", "immediate"):
+                s = a.get(path, {}).get("total_ms")
+                if s is None:
+                    continue
+                if not s.get("n"):
+                    print(f"   {key:>26} {path:>9}: no samples")
+                    continue
+                legs = " ".join(
+                    f"{leg} {a[path][leg + '_ms']['median']:.2f}/{a[path][leg + '_ms']['p99']:.2f}"
+                    for leg in ("liblsl", "handoff", "gcs")
+                    if a[path].get(leg + "_ms", {}).get("n")
+                )
+                w = a[path].get("wakeup_total_ms", {})
+                woke = f" (relay wake-up {w['median']:.2f}/{w['p99']:.2f})" if w.get("n") else ""
+                print(
+                    f"   {key:>26} {'new' if path == 'immediate' else path:>9}: push->socket p50 {s['median']:5.2f} "
+                    f"p99 {s['p99']:6.2f} max {s['max']:6.2f} ms (n={s['n']}){woke}; legs p50/p99 {legs} ms; "
+                    f"CPU {a['cpu_pct']:.1f} %; load {load:.1f}"
+                )
     write("latency", results)
 
 

@@ -19,6 +19,7 @@ import os
 import random
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -167,7 +168,32 @@ def _on_term(flag: dict):
     signal.signal(signal.SIGINT, handler)
 
 
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux (asm-generic/socket.h); Python does not name it
+_TIMESPEC = struct.Struct("@qq")  # struct timespec on a 64-bit Linux: tv_sec, tv_nsec
+
+
+def _monotonic_minus_realtime() -> float:
+    """CLOCK_MONOTONIC - CLOCK_REALTIME now, from one realtime read bracketed by two monotonic ones."""
+    m0 = time.monotonic()
+    r = time.time()
+    m1 = time.monotonic()
+    return 0.5 * (m0 + m1) - r
+
+
+def _kernel_stamp(ancdata: list[tuple[int, int, bytes]]) -> float | None:
+    """The kernel's receive time (SO_TIMESTAMPNS: CLOCK_REALTIME) of a datagram, from recvmsg's ancillary data."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec + nsec * 1e-9
+    return None
+
+
 def relay_main(gcs_port: int, out_path: str) -> None:
+    """Forward datagrams both ways; log every SET_POSITION_TARGET_LOCAL_NED from the GCS with two arrival times:
+    the kernel's receive timestamp of the datagram (SO_TIMESTAMPNS, CLOCK_REALTIME, converted to CLOCK_MONOTONIC
+    with the two clocks' offset read right after; the instant the frame was on the relay's socket) and the relay's
+    own wake-up (`time.monotonic()` after recvmsg returns; includes the relay process's scheduling)."""
     import select
 
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -178,12 +204,15 @@ def relay_main(gcs_port: int, out_path: str) -> None:
     b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # sim side
     a.bind(("127.0.0.1", 0))
     b.bind(("127.0.0.1", 0))
+    a.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     gcs_addr = ("127.0.0.1", gcs_port)
     sim_addr = None
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    arrivals: list[tuple[float, float, float, float]] = []  # (t_mono, vx, vy, vz)
+    # (t_kernel_mono, vx, vy, vz, t_wakeup_mono); t_kernel_mono falls back to the wake-up without a stamp
+    arrivals: list[tuple[float, float, float, float, float]] = []
     up_bytes = down_bytes = 0
+    no_stamp = 0
     print(f"RELAY {b.getsockname()[1]}", flush=True)
     while not flag["stop"]:
         try:
@@ -191,20 +220,29 @@ def relay_main(gcs_port: int, out_path: str) -> None:
         except InterruptedError:
             continue
         for s in ready:
-            data, addr = s.recvfrom(65536)
-            t = time.monotonic()
             if s is b:
+                data, addr = s.recvfrom(65536)
                 sim_addr = addr
                 down_bytes += len(data)
                 a.sendto(data, gcs_addr)
+                continue
+            data, ancdata, _, _ = s.recvmsg(65536, socket.CMSG_SPACE(_TIMESPEC.size))
+            t_wake = time.monotonic()
+            stamp = _kernel_stamp(ancdata)
+            if stamp is None:
+                no_stamp += 1
+                t_kernel = t_wake
             else:
-                up_bytes += len(data)
-                if sim_addr is not None:
-                    b.sendto(data, sim_addr)
-                for m in parser.parse_buffer(data) or []:
-                    if m.get_type() == SPTLN:
-                        arrivals.append((t, m.vx, m.vy, m.vz))
-    Path(out_path).write_text(json.dumps({"arrivals": arrivals, "up_bytes": up_bytes, "down_bytes": down_bytes}))
+                t_kernel = stamp + _monotonic_minus_realtime()
+            up_bytes += len(data)
+            if sim_addr is not None:
+                b.sendto(data, sim_addr)
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == SPTLN:
+                    arrivals.append((t_kernel, m.vx, m.vy, m.vz, t_wake))
+    Path(out_path).write_text(
+        json.dumps({"arrivals": arrivals, "up_bytes": up_bytes, "down_bytes": down_bytes, "no_stamp": no_stamp})
+    )
 
 
 def outlet_main(name: str, out_path: str) -> None:
@@ -254,6 +292,81 @@ def _trace_lsl(adapter: Any, probe: dict) -> None:
     adapter._on_sample = on_sample
 
 
+PREVIOUS_SWITCH_INTERVAL_S = 0.005  # CPython's default, which the GCS ran BCI flights at before
+
+
+class PathSwitch:
+    """Today's path before issue 14 item 6 and the new one, switchable inside one flight (`set("previous")` /
+    `set("new")`), so both are measured side by side under the same load. "previous" puts back, on this flight
+    only, what the GCS did before (the code as it was at 55a9b53):
+    - the control task waits on its fresh-sample and wake-up Events through `asyncio.wait` (a wake-up reaches
+      it three loop passes later, after whatever else was ready), and a wake-up step publishes its ControlStep
+      before the setpoint leaves (`gcs.flight.control`);
+    - the last part of a loop wait sleeps blind instead of waiting on the descriptors (`gcs.core.clock`);
+    - the GIL switch interval is CPython's 5 ms instead of the BCI pump's 0.5 ms (`gcs.flight.pipeline`)."""
+
+    def __init__(self, flight: Any) -> None:
+        from gcs.core import clock
+
+        self._clock = clock
+        self._wait_io = clock._wait_io
+        self.control = flight.control
+        self.pump = flight.bci
+        self.mode = "new"
+
+    def set(self, mode: str) -> None:
+        import asyncio
+
+        ct = self.control
+        self.mode = mode
+        if mode == "new":
+            ct.__dict__.pop("_wait", None)
+            ct.__dict__.pop("_step", None)
+            if self.pump is not None:
+                self.pump.wake = ct.wake
+            self._clock._wait_io = self._wait_io
+            from gcs.flight.pipeline import BCI_SWITCH_INTERVAL_S
+
+            sys.setswitchinterval(BCI_SWITCH_INTERVAL_S)
+            return
+
+        async def wait(deadline: float) -> None:
+            fresh = ct.session.position_fresh
+            if fresh.is_set() or ct._wake.is_set():
+                return
+            waits = (asyncio.ensure_future(fresh.wait()), asyncio.ensure_future(ct._wake.wait()))
+            try:
+                timeout = max(0.0, deadline - asyncio.get_running_loop().time())
+                await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for w in waits:
+                    w.cancel()
+
+        def step(now: float, dt_s: float, state: Any, ref: Any, *, send_now: bool = False) -> None:
+            st = ct.controller.step(now, dt_s, state, ref)
+            ct._last = (now, state, ref)
+            ct.steps += 1
+            ct.streamer.submit(st.setpoint)
+            ct.feed.control.publish(st)
+            if st.authority is not None:
+                ct.feed.authority.publish(st.authority)
+            if send_now:
+                ct.streamer.send_now()
+
+        def wake() -> None:
+            ct._wake.set()
+            waiter = ct._waiter  # a wait begun on the new path just before the switch (at most one sample long)
+            if waiter is not None and not waiter.done():
+                waiter.set_result(None)
+
+        ct._wait = wait
+        ct._step = step
+        if self.pump is not None:
+            self.pump.wake = wake
+        self._clock._wait_io = lambda selector, timeout_s: time.sleep(timeout_s)
+        sys.setswitchinterval(PREVIOUS_SWITCH_INTERVAL_S)
+
+
 def gcs_main(spec: dict) -> None:
     import asyncio
     import resource
@@ -271,6 +384,7 @@ def gcs_main(spec: dict) -> None:
     control = spec.get("control", "autopilot")
     rerun_path = spec.get("rerun")
     toggle_s = spec.get("toggle_send_now_s")
+    path_s = spec.get("toggle_path_s")  # blocks of today's path before issue 14 item 6 / the new one
     count_types = bool(spec.get("count_types"))
     out: dict = {"spec": spec}
 
@@ -340,7 +454,19 @@ def gcs_main(spec: dict) -> None:
             w0, c0 = time.monotonic(), time.process_time()
             sent0 = fl.streamer.setpoints_sent
             imm0 = fl.streamer.immediate_sends
-            if toggle_s:
+            if path_s:
+                # today's path before issue 14 item 6 and the new one in alternating blocks (PathSwitch)
+                k = 0
+                end = w0 + measure_s
+                while time.monotonic() < end - 0.5:
+                    mode = ("previous", "new")[k % 2]
+                    paths.set(mode)
+                    t_a = time.monotonic()
+                    await asyncio.sleep(min(path_s, end - t_a))
+                    probe["phases"].append((t_a, time.monotonic(), mode))
+                    k += 1
+                paths.set("new")
+            elif toggle_s:
                 # cycle the BCI send path in blocks: shipped send_now / the plain next-tick alternative
                 modes = ("immediate", "next_tick")
                 k = 0
@@ -448,6 +574,7 @@ def gcs_main(spec: dict) -> None:
 
         controller.step = step  # type: ignore[method-assign]  # a probe on this instance, like the link's
         control_task = flight.control
+        paths = PathSwitch(flight)
         wake_step0 = control_task._wake_step
 
         def wake_step(now: float) -> None:
