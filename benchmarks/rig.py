@@ -296,14 +296,17 @@ PREVIOUS_SWITCH_INTERVAL_S = 0.005  # CPython's default, which the GCS ran BCI f
 
 
 class PathSwitch:
-    """Today's path before issue 14 item 6 and the new one, switchable inside one flight (`set("previous")` /
-    `set("new")`), so both are measured side by side under the same load. "previous" puts back, on this flight
-    only, what the GCS did before (the code as it was at 55a9b53):
-    - the control task waits on its fresh-sample and wake-up Events through `asyncio.wait` (a wake-up reaches
-      it three loop passes later, after whatever else was ready), and a wake-up step publishes its ControlStep
-      before the setpoint leaves (`gcs.flight.control`);
-    - the last part of a loop wait sleeps blind instead of waiting on the descriptors (`gcs.core.clock`);
-    - the GIL switch interval is CPython's 5 ms instead of the BCI pump's 0.5 ms (`gcs.flight.pipeline`)."""
+    """Today's path before issue 14 item 6 and the new one, switchable inside one flight, so both are measured
+    side by side under the same load. `set(mode)`: "new" (the shipped code), "previous" (what the GCS did
+    before, on this flight only: the code as it was at 55a9b53), or "new-PIECE[-PIECE]" (the new path with
+    those pieces put back as they were, to tell what each one brings). The pieces:
+    - `wake`: the control task waits on its fresh-sample and wake-up Events through `asyncio.wait` (a wake-up
+      reaches it three loop passes later, after whatever else was ready), and a wake-up step publishes its
+      ControlStep before the setpoint leaves (`gcs.flight.control`);
+    - `sleep`: the last part of a loop wait sleeps blind instead of waiting on the descriptors (`gcs.core.clock`);
+    - `gil`: the GIL switch interval is CPython's 5 ms instead of the BCI pump's 0.5 ms (`gcs.flight.pipeline`)."""
+
+    PIECES = ("wake", "sleep", "gil")
 
     def __init__(self, flight: Any) -> None:
         from gcs.core import clock
@@ -315,19 +318,30 @@ class PathSwitch:
         self.mode = "new"
 
     def set(self, mode: str) -> None:
+        from gcs.flight.pipeline import BCI_SWITCH_INTERVAL_S
+
+        if mode == "previous":
+            old = set(self.PIECES)
+        else:
+            head, *rest = mode.split("-")
+            if head != "new" or not set(rest) <= set(self.PIECES):
+                raise ValueError(f"unknown path {mode!r}")
+            old = set(rest)
+        self.mode = mode
+        self._set_wake(previous="wake" in old)
+        sleep = lambda selector, timeout_s: time.sleep(timeout_s)  # noqa: E731 - the blind sleep, as it was
+        self._clock._wait_io = sleep if "sleep" in old else self._wait_io
+        sys.setswitchinterval(PREVIOUS_SWITCH_INTERVAL_S if "gil" in old else BCI_SWITCH_INTERVAL_S)
+
+    def _set_wake(self, previous: bool) -> None:
         import asyncio
 
         ct = self.control
-        self.mode = mode
-        if mode == "new":
+        if not previous:
             ct.__dict__.pop("_wait", None)
             ct.__dict__.pop("_step", None)
             if self.pump is not None:
                 self.pump.wake = ct.wake
-            self._clock._wait_io = self._wait_io
-            from gcs.flight.pipeline import BCI_SWITCH_INTERVAL_S
-
-            sys.setswitchinterval(BCI_SWITCH_INTERVAL_S)
             return
 
         async def wait(deadline: float) -> None:
@@ -363,8 +377,6 @@ class PathSwitch:
         ct._step = step
         if self.pump is not None:
             self.pump.wake = wake
-        self._clock._wait_io = lambda selector, timeout_s: time.sleep(timeout_s)
-        sys.setswitchinterval(PREVIOUS_SWITCH_INTERVAL_S)
 
 
 def gcs_main(spec: dict) -> None:
@@ -458,8 +470,9 @@ def gcs_main(spec: dict) -> None:
                 # today's path before issue 14 item 6 and the new one in alternating blocks (PathSwitch)
                 k = 0
                 end = w0 + measure_s
+                modes = spec.get("paths", ("previous", "new"))
                 while time.monotonic() < end - 0.5:
-                    mode = ("previous", "new")[k % 2]
+                    mode = modes[k % len(modes)]
                     paths.set(mode)
                     t_a = time.monotonic()
                     await asyncio.sleep(min(path_s, end - t_a))
