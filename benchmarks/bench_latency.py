@@ -1,20 +1,27 @@
 """BCI -> setpoint latency: from a pylsl outlet's push to the first SET_POSITION_TARGET_LOCAL_NED reflecting it
-arriving on the mock's side of a real UDP socket, with the LSL adapter's two pull paths side by side.
+on the mock's side of a real UDP socket, today's path before issue 14 item 6 and the new one side by side, and
+the LSL adapter's two pull paths.
 
 Method (benchmarks/rig.py): a pylsl outlet process pushes "up"/"down" markers alternately every 0.25-0.45 s
 (random gaps, so pushes land anywhere between stream ticks) and logs `time.monotonic()` just before each
 `push_sample`. The GCS child flies `--control brain` with `--bci lsl:name=...,pull=P` against `brainpilot sim`
 with Rerun recording on (`gcs.sinks.rerun.RerunSink("save=...")` + `viz.flight_task`); in brain mode up/down
 set the commanded vertical velocity to -/+0.5 m/s at once, so the first setpoint whose `vz` has the new sign is
-the one reflecting the command. A relay process between GCS and mock timestamps every
-SET_POSITION_TARGET_LOCAL_NED on arrival (monotonic clock, shared by all processes) and forwards it to the
-mock. Latency = arrival - push, on the shipped send path (the BCI pump wakes the control task, which steps and
-calls `SetpointStreamer.send_now()`). Cases: 20 and 50 Hz, each with `pull=thread` (the adapter's thread pulls
-and hands each sample to the loop with `call_soon_threadsafe`) and `pull=loop` (the loop pulls the inlet with
+the one reflecting the command. A relay process between GCS and mock forwards every datagram; for each
+SET_POSITION_TARGET_LOCAL_NED it logs the kernel's receive timestamp of the datagram on its socket
+(SO_TIMESTAMPNS: CLOCK_REALTIME, taken as the loopback packet enters the receive path inside the GCS's sendto;
+converted to CLOCK_MONOTONIC, the clock every process logs in, with the offset between the two read right after)
+and, as before, its own wake-up time (which adds the relay's scheduling). Latency = the kernel's arrival - push,
+on the shipped send path (the BCI pump wakes the control task, which steps and calls
+`SetpointStreamer.send_now()`); the relay's wake-up figure is reported alongside. Cases: 20 and 50 Hz, each with
+`pull=thread` (the adapter's thread pulls and hands each sample to the loop with `call_soon_threadsafe`; one
+flight alternating 1.5 s blocks of today's path before issue 14 item 6, `benchmarks.rig.PathSwitch`, and the
+new one, so both meet the same load) and `pull=loop` (the new path; the loop pulls the inlet with
 `pull_chunk(timeout=0.0)`, polled on every wake-up and at least every 1 ms), in consecutive flights, the order
-alternating. Each latency is split by probes in the GCS: push -> the sample taken in (`liblsl`: the inlet
-thread's hand-over, or the loop's pull), -> `SharedControl.push` (`handoff`: the hop to the loop, decoding,
-the adapter's queue, the pump), -> arrival (`gcs`: control step, streamer, socket, relay).
+alternating. Pushes within 0.1 s of a block's edges are left out. Each latency is split by probes in the GCS:
+push -> the sample taken in (`liblsl`: the inlet thread's hand-over, or the loop's pull), -> `SharedControl.push`
+(`handoff`: the hop to the loop, decoding, the adapter's queue, the pump), -> arrival (`gcs`: control step,
+streamer, socket).
 """
 
 from __future__ import annotations
@@ -80,7 +87,11 @@ def analyse(res: dict) -> dict:
             if t_in is not None:
                 d["liblsl_ms"].append((t_in - t_push) * 1e3)
                 d["handoff_ms"].append((cmd_t[j] - t_in) * 1e3)
-    return {"unmatched": unmatched, **{k: {m: spread(v) for m, v in d.items()} for k, d in out.items()}}
+    # per path: the spreads, and the raw latencies (ms, push order) so runs can be pooled
+    return {
+        "unmatched": unmatched,
+        **{k: {**{m: spread(v) for m, v in d.items()}, "raw_total_ms": d["total_ms"]} for k, d in out.items()},
+    }
 
 
 def main() -> None:

@@ -2,13 +2,16 @@
 
 Owns the processes a measured flight needs and always ends them: the mock (`SimProcess`), an optional UDP
 relay between mock and GCS that timestamps every SET_POSITION_TARGET_LOCAL_NED on arrival (the "mock side"
-of a latency measurement), an optional pylsl outlet pushing up/down markers with their push times, an optional
-CPU burner, and the GCS child (`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.flight.Flight`
-(built by `gcs.flight.build.build_flight`) on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real
-time) and prints one `RESULT {json}` line.
+of a latency measurement: the kernel's receive timestamp, and the relay's own wake-up), an optional pylsl
+outlet pushing up/down markers with their push times, an optional CPU burner, and the GCS child
+(`python -m benchmarks.rig gcs SPEC_JSON`), which flies one `gcs.flight.flight.Flight` (built by
+`gcs.flight.build.build_flight`) on the same loop `brainpilot fly` uses (`gcs.core.clock.run`, real time) and
+prints one `RESULT {json}` line.
 
-Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine). These
-are measurement probes, not control logic: the GCS itself still reads only its loop clock.
+Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine; the
+kernel's CLOCK_REALTIME receive stamps are converted to it in the relay). These are measurement probes, not
+control logic: the GCS itself still reads only its loop clock. `PathSwitch` puts today's path before issue 14
+item 6 back on one flight, in blocks, for the side-by-side runs.
 Layout: sim --udpout--> relay:B ; relay:A --> GCS udpin:G ; GCS replies to A ; relay forwards them to the sim.
 """
 

@@ -43,24 +43,36 @@ def test_spread_figures():
 
 
 def test_latency_matching_takes_the_first_setpoint_with_the_new_sign():
-    from benchmarks.bench_latency import analyse
+    from benchmarks.bench_latency import GUARD_S, analyse
 
     # up at 10.000 s: the 10.001 setpoint still descends (computed before the command), 10.003 climbs
-    # down at 10.200 s: first descending setpoint at 10.250 (waited for a tick)
+    # down at 10.350 s: first descending setpoint at 10.400 (waited for a tick)
+    # arrivals: (the kernel's stamp, vx, vy, vz, the relay's wake-up)
     res = {
-        "outlet": {"pushes": [(10.000, "up"), (10.200, "down"), (20.0, "up")]},
-        "relay": {"arrivals": [(10.001, 0, 0, 0.5), (10.003, 0, 0, -0.5), (10.050, 0, 0, -0.5), (10.250, 0, 0, 0.5)]},
-        "commands": [(10.0015, "up"), (10.2012, "down")],
-        "phases": [(9.9, 10.15, "immediate"), (10.15, 12.0, "next_tick")],
+        "outlet": {"pushes": [(10.000, "up"), (10.250, "down"), (10.350, "down"), (20.0, "up")]},
+        "relay": {
+            "arrivals": [
+                (10.001, 0, 0, 0.5, 10.0012),
+                (10.003, 0, 0, -0.5, 10.0034),
+                (10.050, 0, 0, -0.5, 10.0502),
+                (10.400, 0, 0, 0.5, 10.4010),
+            ]
+        },
+        "commands": [(10.0015, "up"), (10.3512, "down")],
+        "phases": [(9.8, 10.2, "immediate"), (10.2, 12.0, "next_tick")],
     }
     a = analyse(res)
     imm, nxt = a["immediate"], a["next_tick"]
-    assert imm["total_ms"]["n"] == 1 and imm["total_ms"]["median"] == pytest.approx(3.0)
+    assert imm["total_ms"]["n"] == 1 and imm["total_ms"]["median"] == pytest.approx(3.0)  # the kernel's stamp
+    assert imm["wakeup_total_ms"]["median"] == pytest.approx(3.4)  # the relay's wake-up, alongside
+    assert imm["raw_total_ms"] == [pytest.approx(3.0)]
     assert imm["lsl_ms"]["median"] == pytest.approx(1.5) and imm["gcs_ms"]["median"] == pytest.approx(1.5)
+    # the push at 10.25 s lies within GUARD_S of its block's start (the path changed under it): left out
+    assert GUARD_S > 10.25 - 10.2 and nxt["total_ms"]["n"] == 1
     assert nxt["total_ms"]["median"] == pytest.approx(50.0)
     assert a["unmatched"] == 0  # the push at 20 s lies outside every phase: not counted
     # without phases: one "immediate" phase over the window; the LSL leg split where the sample left liblsl
-    res = {**res, "phases": [], "window_t0": 9.9, "window_t1": 10.15, "lsl_loop": [10.0009, 10.2005]}
+    res = {**res, "phases": [], "window_t0": 9.8, "window_t1": 10.2, "lsl_loop": [10.0009, 10.3505]}
     one = analyse(res)["immediate"]
     assert one["total_ms"]["n"] == 1 and one["liblsl_ms"]["median"] == pytest.approx(0.9)
     assert one["handoff_ms"]["median"] == pytest.approx(0.6)
@@ -81,3 +93,31 @@ def test_radio_fit_matches_the_notes_arithmetic():
     assert round(rows["no_downlink"]["max_setpoint_hz"]) == 88
     assert rows["measured_downlink_untrimmed"]["max_setpoint_hz"] == 0.0  # 7278 B/s leaves no air time
     assert rows["measured_downlink"]["max_setpoint_hz"] == 0.0
+
+
+def test_the_relay_reads_the_kernel_receive_stamp_in_the_monotonic_clock():
+    """SO_TIMESTAMPNS on a loopback datagram: the stamp, converted to CLOCK_MONOTONIC, lies between the send and
+    the receive (the instant the datagram reached the socket, before the reader woke)."""
+    import socket
+    import time
+
+    from benchmarks.rig import _TIMESPEC, SO_TIMESTAMPNS, _kernel_stamp, _monotonic_minus_realtime
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        t_send = time.monotonic()
+        tx.sendto(b"x", rx.getsockname())
+        time.sleep(0.3)  # the reader is late: the stamp must not be
+        _, ancdata, _, _ = rx.recvmsg(64, socket.CMSG_SPACE(_TIMESPEC.size))
+        t_recv = time.monotonic()
+        stamp = _kernel_stamp(ancdata)
+        assert stamp is not None
+        t_kernel = stamp + _monotonic_minus_realtime()
+        assert t_send - 1e-3 <= t_kernel <= t_recv - 0.3 + 1e-3  # before the sleep that followed the send
+        assert _kernel_stamp([]) is None
+    finally:
+        rx.close()
+        tx.close()
