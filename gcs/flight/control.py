@@ -95,7 +95,7 @@ class ControlTask:
 
     def wake(self) -> None:
         """Step now, on the last sample (an operator command changed what the vehicle should do): the task
-        runs in the loop's next pass, ahead of anything the command's own publishing woke."""
+        runs in the loop's next pass (not the third), before anything the callbacks ready then schedule in turn."""
         self._wake.set()
         if self._waiter is not None and not self._waiter.done():
             self._waiter.set_result(None)
