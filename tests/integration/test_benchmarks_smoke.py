@@ -121,3 +121,41 @@ def test_the_relay_reads_the_kernel_receive_stamp_in_the_monotonic_clock():
     finally:
         rx.close()
         tx.close()
+
+
+def test_path_switch_puts_each_piece_of_the_previous_path_back_and_takes_it_away_again():
+    import sys
+    import time
+    from types import SimpleNamespace
+
+    from benchmarks.rig import PREVIOUS_SWITCH_INTERVAL_S, PathSwitch
+    from gcs.core import clock
+    from gcs.flight.control import ControlTask
+    from gcs.flight.pipeline import BCI_SWITCH_INTERVAL_S
+
+    control = ControlTask.__new__(ControlTask)  # only its methods are switched here
+    pump = SimpleNamespace(wake=control.wake)
+    paths = PathSwitch(SimpleNamespace(control=control, bci=pump))
+    wait_io, before = clock._wait_io, sys.getswitchinterval()
+    try:
+        paths.set("previous")
+        assert {"_wait", "_step"} <= set(vars(control)) and pump.wake != control.wake
+        assert clock._wait_io is not wait_io and sys.getswitchinterval() == PREVIOUS_SWITCH_INTERVAL_S
+        t0 = time.monotonic()
+        clock._wait_io(None, 0.01)  # the blind sleep: no descriptors looked at
+        assert time.monotonic() - t0 >= 0.01
+        paths.set("new")
+        assert not {"_wait", "_step"} & set(vars(control)) and pump.wake == control.wake
+        assert clock._wait_io is wait_io and sys.getswitchinterval() == BCI_SWITCH_INTERVAL_S
+        paths.set("new-gil")  # one piece only
+        assert sys.getswitchinterval() == PREVIOUS_SWITCH_INTERVAL_S and clock._wait_io is wait_io
+        assert pump.wake == control.wake
+        paths.set("new-wake-sleep")
+        assert "_wait" in vars(control) and clock._wait_io is not wait_io
+        assert sys.getswitchinterval() == BCI_SWITCH_INTERVAL_S
+        with pytest.raises(ValueError):
+            paths.set("new-turbo")
+    finally:
+        paths.set("new")
+        sys.setswitchinterval(before)
+    assert clock._wait_io is wait_io
