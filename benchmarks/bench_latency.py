@@ -1,20 +1,27 @@
 """BCI -> setpoint latency: from a pylsl outlet's push to the first SET_POSITION_TARGET_LOCAL_NED reflecting it
-arriving on the mock's side of a real UDP socket, with the LSL adapter's two pull paths side by side.
+on the mock's side of a real UDP socket, today's path before issue 14 item 6 and the new one side by side, and
+the LSL adapter's two pull paths.
 
 Method (benchmarks/rig.py): a pylsl outlet process pushes "up"/"down" markers alternately every 0.25-0.45 s
 (random gaps, so pushes land anywhere between stream ticks) and logs `time.monotonic()` just before each
 `push_sample`. The GCS child flies `--control brain` with `--bci lsl:name=...,pull=P` against `brainpilot sim`
 with Rerun recording on (`gcs.sinks.rerun.RerunSink("save=...")` + `viz.flight_task`); in brain mode up/down
 set the commanded vertical velocity to -/+0.5 m/s at once, so the first setpoint whose `vz` has the new sign is
-the one reflecting the command. A relay process between GCS and mock timestamps every
-SET_POSITION_TARGET_LOCAL_NED on arrival (monotonic clock, shared by all processes) and forwards it to the
-mock. Latency = arrival - push, on the shipped send path (the BCI pump wakes the control task, which steps and
-calls `SetpointStreamer.send_now()`). Cases: 20 and 50 Hz, each with `pull=thread` (the adapter's thread pulls
-and hands each sample to the loop with `call_soon_threadsafe`) and `pull=loop` (the loop pulls the inlet with
+the one reflecting the command. A relay process between GCS and mock forwards every datagram; for each
+SET_POSITION_TARGET_LOCAL_NED it logs the kernel's receive timestamp of the datagram on its socket
+(SO_TIMESTAMPNS: CLOCK_REALTIME, taken as the loopback packet enters the receive path inside the GCS's sendto;
+converted to CLOCK_MONOTONIC, the clock every process logs in, with the offset between the two read right after)
+and, as before, its own wake-up time (which adds the relay's scheduling). Latency = the kernel's arrival - push,
+on the shipped send path (the BCI pump wakes the control task, which steps and calls
+`SetpointStreamer.send_now()`); the relay's wake-up figure is reported alongside. Cases: 20 and 50 Hz, each with
+`pull=thread` (the adapter's thread pulls and hands each sample to the loop with `call_soon_threadsafe`; one
+flight alternating 1.5 s blocks of today's path before issue 14 item 6, `benchmarks.rig.PathSwitch`, and the
+new one, so both meet the same load) and `pull=loop` (the new path; the loop pulls the inlet with
 `pull_chunk(timeout=0.0)`, polled on every wake-up and at least every 1 ms), in consecutive flights, the order
-alternating. Each latency is split by probes in the GCS: push -> the sample taken in (`liblsl`: the inlet
-thread's hand-over, or the loop's pull), -> `SharedControl.push` (`handoff`: the hop to the loop, decoding,
-the adapter's queue, the pump), -> arrival (`gcs`: control step, streamer, socket, relay).
+alternating. Pushes within 0.1 s of a block's edges are left out. Each latency is split by probes in the GCS:
+push -> the sample taken in (`liblsl`: the inlet thread's hand-over, or the loop's pull), -> `SharedControl.push`
+(`handoff`: the hop to the loop, decoding, the adapter's queue, the pump), -> arrival (`gcs`: control step,
+streamer, socket).
 """
 
 from __future__ import annotations
@@ -26,7 +33,10 @@ import tempfile
 from benchmarks.common import spread, write
 from benchmarks.rig import fly_measured
 
-MEASURE_S = 24.0
+MEASURE_S = 24.0  # pull=loop flights
+TOGGLED_S = 44.0  # pull=thread flights: today's path before issue 14 item 6 and the new one, in alternate blocks
+BLOCK_S = 1.5
+GUARD_S = 0.1  # pushes this close to a block's edges are left out (the path changed under them)
 TARGET_P99_MS = 2.0
 PULLS = ("thread", "loop")
 
@@ -50,7 +60,7 @@ def analyse(res: dict) -> dict:
     out: dict[str, dict[str, list[float]]] = {}
     unmatched = 0
     for t_push, label in pushes:
-        phase = next((p for p in phases if p[0] <= t_push < p[1] - 0.1), None)
+        phase = next((p for p in phases if p[0] + GUARD_S <= t_push < p[1] - GUARD_S), None)
         if phase is None:
             continue
         want = -1.0 if label == "up" else 1.0
@@ -63,8 +73,13 @@ def analyse(res: dict) -> dict:
         if i >= len(arrivals) or arr_t[i] - t_push > 1.0:
             unmatched += 1
             continue
-        d = out.setdefault(phase[2], {"total_ms": [], "lsl_ms": [], "gcs_ms": [], "liblsl_ms": [], "handoff_ms": []})
+        d = out.setdefault(
+            phase[2],
+            {"total_ms": [], "wakeup_total_ms": [], "lsl_ms": [], "gcs_ms": [], "liblsl_ms": [], "handoff_ms": []},
+        )
         d["total_ms"].append((arr_t[i] - t_push) * 1e3)
+        if len(arrivals[i]) > 4:  # the relay's own wake-up (the arrival as measured before the kernel's stamps)
+            d["wakeup_total_ms"].append((arrivals[i][4] - t_push) * 1e3)
         if j < len(commands) and cmd_t[j] <= arr_t[i]:
             d["lsl_ms"].append((cmd_t[j] - t_push) * 1e3)
             d["gcs_ms"].append((arr_t[i] - cmd_t[j]) * 1e3)
@@ -72,7 +87,11 @@ def analyse(res: dict) -> dict:
             if t_in is not None:
                 d["liblsl_ms"].append((t_in - t_push) * 1e3)
                 d["handoff_ms"].append((cmd_t[j] - t_in) * 1e3)
-    return {"unmatched": unmatched, **{k: {m: spread(v) for m, v in d.items()} for k, d in out.items()}}
+    # per path: the spreads, and the raw latencies (ms, push order) so runs can be pooled
+    return {
+        "unmatched": unmatched,
+        **{k: {**{m: spread(v) for m, v in d.items()}, "raw_total_ms": d["total_ms"]} for k, d in out.items()},
+    }
 
 
 def main() -> None:
@@ -90,38 +109,44 @@ def main() -> None:
             name = f"lat-{os.getpid()}-{int(rate)}-{pull}"
             rrd = os.path.join(tempfile.gettempdir(), f"{name}.rrd")
             load = os.getloadavg()[0]
-            res = fly_measured(
-                {
-                    "rate_hz": rate,
-                    "control": "brain",
-                    "bci": f"lsl:name={name},pull={pull}",
-                    "altitude_m": 5.0,
-                    "measure_s": MEASURE_S,
-                    "rerun": rrd,
-                },
-                relay=True,
-                outlet=name,
-            )
+            spec = {
+                "rate_hz": rate,
+                "control": "brain",
+                "bci": f"lsl:name={name},pull={pull}",
+                "altitude_m": 5.0,
+                "measure_s": MEASURE_S,
+                "rerun": rrd,
+            }
+            if pull == "thread":  # the default pull, side by side with today's path (benchmarks.rig.PathSwitch)
+                spec.update(measure_s=TOGGLED_S, toggle_path_s=BLOCK_S)
+            res = fly_measured(spec, relay=True, outlet=name)
             a = analyse(res)
             key = f"{int(rate)}hz_rerun_on_pull_{pull}"
             a["immediate_sends"] = res.get("immediate_sends")
             a["setpoints_sent"] = res.get("setpoints_sent")
             a["cpu_pct"] = 100.0 * res["window_cpu_s"] / res["window_wall_s"]
             a["load_1min"] = [load, os.getloadavg()[0]]
+            a["relay_no_stamp"] = res["relay"].get("no_stamp")
             results["cases"][key] = a
-            s = a.get("immediate", {}).get("total_ms", {"n": 0})
-            if not s.get("n"):
-                print(f"   {key:>26}: no samples")
-                continue
-            legs = " ".join(
-                f"{leg} {a['immediate'][leg + '_ms']['median']:.2f}/{a['immediate'][leg + '_ms']['p99']:.2f}"
-                for leg in ("liblsl", "handoff", "gcs")
-                if a["immediate"].get(leg + "_ms", {}).get("n")
-            )
-            print(
-                f"   {key:>26}: push->arrival p50 {s['median']:6.2f} p99 {s['p99']:6.2f} max {s['max']:6.2f} ms "
-                f"(n={s['n']}); legs p50/p99 {legs} ms; CPU {a['cpu_pct']:.1f} %; load {load:.1f}"
-            )
+            for path in ("previous", "new", "immediate"):
+                s = a.get(path, {}).get("total_ms")
+                if s is None:
+                    continue
+                if not s.get("n"):
+                    print(f"   {key:>26} {path:>9}: no samples")
+                    continue
+                legs = " ".join(
+                    f"{leg} {a[path][leg + '_ms']['median']:.2f}/{a[path][leg + '_ms']['p99']:.2f}"
+                    for leg in ("liblsl", "handoff", "gcs")
+                    if a[path].get(leg + "_ms", {}).get("n")
+                )
+                w = a[path].get("wakeup_total_ms", {})
+                woke = f" (relay wake-up {w['median']:.2f}/{w['p99']:.2f})" if w.get("n") else ""
+                print(
+                    f"   {key:>26} {'new' if path == 'immediate' else path:>9}: push->socket p50 {s['median']:5.2f} "
+                    f"p99 {s['p99']:6.2f} max {s['max']:6.2f} ms (n={s['n']}){woke}; legs p50/p99 {legs} ms; "
+                    f"CPU {a['cpu_pct']:.1f} %; load {load:.1f}"
+                )
     write("latency", results)
 
 
