@@ -13,6 +13,11 @@ usually a virtual-time one): `tests.support.mock.mock_link`, `session_on_mock`, 
 `tests.support.fakes.fake_link` for the scripted FakeVehicle; a plain MAVLink client for the mock is
 `tests.support.peer.GcsPeer`. See tests/support/__init__.py.
 
+Parallel runs: `make test` runs on two pytest-xdist workers (`-n 2 --dist loadgroup`), so a test may share the
+machine with any other and must not share state with it: free ports, unique LSL stream names and zenoh keys,
+tmp dirs. A module whose tests share a module-scoped fixture (one flight, one build) marks itself
+`pytestmark = pytest.mark.xdist_group("NAME")`: one worker runs all of it, and the fixture runs once.
+
 Markers
 - `@pytest.mark.slow`: long closed-loop flights.
 - `@pytest.mark.needs("lsl" | "zenoh" | "rerun" | "matplotlib" | "rich" | "mavsdk" | "skfuzzy", ...)`: skipped

@@ -19,6 +19,8 @@ from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import BciCommand
 from sitl_mock import sim as sim_mod
 
+pytestmark = pytest.mark.xdist_group("closed_loop")  # one xdist worker: the tests share the module fixture
+
 
 class PointMassVehicle:
     """Pure-Python floats (this runs ~10^5 times per flight)."""

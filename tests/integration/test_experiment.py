@@ -8,6 +8,11 @@ import pytest
 
 from gcs.app.cli import main
 from tests.support.contract import EXPERIMENT_FIELDS
+from tests.support.procs import load_scaled
+
+# one xdist worker runs the module (its tests share `calm`); six CPU-bound virtual-time flights (~25 s of CPU on
+# two jobs), the limit only catches a hang, stretched on a loaded machine (load 10: over 120 s)
+pytestmark = [pytest.mark.xdist_group("experiment"), pytest.mark.timeout(load_scaled(240.0))]
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,11 @@ import pytest
 from gcs.app.cli import main
 from gcs.app.study_store import PARQUET_FILE, RESULTS_FILE
 
-pytestmark = [pytest.mark.needs("scipy", "pyarrow", "tqdm", "matplotlib"), pytest.mark.timeout(900)]
+pytestmark = [
+    pytest.mark.needs("scipy", "pyarrow", "tqdm", "matplotlib"),
+    pytest.mark.timeout(900),
+    pytest.mark.xdist_group("study"),  # one worker: the tests share the `reference` run
+]
 
 ROOT = Path(__file__).resolve().parents[2]
 STUDY = """\

@@ -24,7 +24,8 @@ import pytest
 
 from tests.support.procs import finish
 
-pytestmark = [pytest.mark.install, pytest.mark.timeout(300)]  # a cold wheel cache: ~1 min more
+# a cold wheel cache: ~1 min more; one xdist worker runs the module, so its tests share one wheel, venv and install
+pytestmark = [pytest.mark.install, pytest.mark.timeout(300), pytest.mark.xdist_group("install")]
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("gcs", "bci_adapters", "controllers", "sitl_mock")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import pytest
@@ -25,8 +26,8 @@ def _bci_row(port: str, spec: str) -> dict:
     return row
 
 
-def test_preflight_bci_row_on_a_live_and_a_missing_lsl_stream(tmp_path):
-    name = f"bp-preflight-{tmp_path.name}"[-40:]
+def test_preflight_bci_row_on_a_live_and_a_missing_lsl_stream():
+    name = f"bp-preflight-{uuid.uuid4().hex[:10]}"  # unique: another test run may publish beside this one
     outlet = [sys.executable, str(OUTLET), "markers", name, name, "forward,hover", "0.1"]
     with (
         SimProcess("--autopilot", "ardupilot", "--mavlink", "tcpin:127.0.0.1:0", "--seed", "3") as sim,
