@@ -175,7 +175,9 @@ class FlightSection:
         default_of(_FC, "link_wait_s"), "after a link loss: how long to wait for the link to come back", gt=0
     )
     land_timeout_s: float = _f(
-        default_of(_FC, "land_timeout_s"), "after LAND: how long to wait for touchdown and disarm", gt=0
+        default_of(_FC, "land_timeout_s"),
+        "after LAND: how long to wait for touchdown and disarm, from the last 0.5 m of descent",
+        gt=0,
     )
     tlog: str | None = _f(
         default_of(_FC, "tlog"), "write a .tlog of both directions to this file (--tlog)", example="flight.tlog"

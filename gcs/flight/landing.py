@@ -46,7 +46,8 @@ class LandingPath(enum.StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class LandingConfig:
-    land_timeout_s: float = 90.0  # in the land mode: touchdown and disarm within this
+    land_timeout_s: float = 90.0  # in the land mode: touchdown and disarm within this after the last progress_m down
+    progress_m: float = 0.5  # a descent by this much in the land mode restarts the land_timeout_s wait
     descent_m_s: float = 0.6  # the GCS descent's vertical speed (PX4 MPC_LAND_SPEED 0.7, ArduCopter LAND_SPEED 0.5)
     lead_m: float = 1.0  # the descent's position setpoint leads the vehicle down by at most this
     rate_hz: float = 10.0  # descent setpoints submitted this often (the streamer sends at its own rate)
@@ -58,7 +59,7 @@ class LandingConfig:
     link_wait_s: float = 30.0  # a loss during the descent: wait this long for the link
 
     def __post_init__(self) -> None:
-        for name in ("land_timeout_s", "descent_m_s", "lead_m", "rate_hz", "still_s", "disarm_every_s"):
+        for name in ("land_timeout_s", "progress_m", "descent_m_s", "lead_m", "rate_hz", "still_s", "disarm_every_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
@@ -148,11 +149,26 @@ class Lander:
         return False
 
     async def _wait_disarmed(self, path: LandingPath) -> LandingOutcome:
-        """In the land mode: the autopilot flies the descent, nothing to stream; wait for the disarm."""
+        """In the land mode: the autopilot flies the descent, nothing to stream; wait for the disarm, up to
+        `land_timeout_s` after the vehicle last descended by `progress_m` (a landing from high up, or a vehicle
+        whose clock runs slower than ours, is waited for as long as it comes down). A link lost meanwhile is
+        a LinkLostError (`land` waits for it), never a stale "still armed"."""
         s, cfg = self.session, self.config
         self.streamer.disable()
         land_mode = s.mode_name(ModeRole.LAND)
-        await s.wait_until(lambda: not s.armed or not s.in_mode(ModeRole.LAND), cfg.land_timeout_s)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + cfg.land_timeout_s
+        lowest_m = -s.state.pos_ned_m[2]
+        while s.armed and s.in_mode(ModeRole.LAND):
+            alt_m = -s.state.pos_ned_m[2]
+            if alt_m < lowest_m - cfg.progress_m:  # still coming down: the wait starts again from here
+                lowest_m = alt_m
+                deadline = loop.time() + cfg.land_timeout_s
+            if loop.time() >= deadline:
+                break
+            await asyncio.sleep(0.05)  # the session's wait_until poll
+        if not s.link_ok:
+            raise LinkLostError(f"waiting for the disarm in {land_mode}: link lost")
         if s.armed and not s.in_mode(ModeRole.LAND):  # brainpilot asked for nothing else: the pilot, never fought
             return LandingOutcome(
                 LandingPath.NONE,
@@ -162,7 +178,12 @@ class Lander:
                 left_from=land_mode,
             )
         if s.armed:
-            return LandingOutcome(path, False, f"vehicle still armed {cfg.land_timeout_s:g} s after {land_mode}")
+            return LandingOutcome(
+                path,
+                False,
+                f"vehicle still armed in {land_mode}, {-s.state.pos_ned_m[2]:.1f} m up, not descending for "
+                f"{cfg.land_timeout_s:g} s",
+            )
         return self._landed(path)
 
     def _landed(self, path: LandingPath) -> LandingOutcome:

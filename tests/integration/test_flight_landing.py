@@ -139,3 +139,25 @@ def test_a_link_outage_while_land_goes_unanswered_restarts_the_chain(autopilot):
     assert flight.session.link_losses == 1
     assert result.landing == "land_mode"
     _on_ground_disarmed(vehicle)
+
+
+def test_a_landing_longer_than_land_timeout_is_waited_for_while_the_vehicle_descends(autopilot):
+    """`land_timeout_s` counts from the last 0.5 m of descent, not from LAND: a landing from high up (or a vehicle
+    whose clock runs slower than the GCS's, a sim slipping on a loaded machine) is not given up while it comes
+    down. A fixed 4 s here would end the 10 m landing (~15 s at the autopilots' 0.5-0.7 m/s) as 'still armed'."""
+    result, _, vehicle = _fly(autopilot, altitude_m=10.0, land_timeout_s=4.0)
+    assert result.completed, result.exit_reason
+    assert result.landing == "land_command"
+    _on_ground_disarmed(vehicle)
+
+
+def test_a_vehicle_that_stops_descending_in_the_land_mode_is_named_still_armed():
+    """PX4 with its auto-disarm off (COM_DISARM_LAND -1) sits armed on the ground in AUTO.LAND: `land_timeout_s`
+    after it stopped coming down, the flight ends saying so (the vehicle stays the autopilot's to disarm)."""
+    result, _, vehicle = run_debug(
+        lambda: fly_on_mock({**HOVER, "land_timeout_s": 5.0}, "px4", seed=3, params={"COM_DISARM_LAND": -1.0})
+    )
+    assert not result.completed
+    assert "still armed in AUTO.LAND" in result.exit_reason and "not descending for 5 s" in result.exit_reason
+    assert vehicle.autopilot.armed and vehicle.autopilot.mode_name == "AUTO.LAND"
+    assert -vehicle.sim.state().pos_ned_m[2] < 0.1  # on the ground: it did land
