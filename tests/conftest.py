@@ -16,7 +16,10 @@ usually a virtual-time one): `tests.support.mock.mock_link`, `session_on_mock`, 
 Parallel runs: `make test` runs on two pytest-xdist workers (`-n 2 --dist loadgroup`), so a test may share the
 machine with any other and must not share state with it: free ports, unique LSL stream names and zenoh keys,
 tmp dirs. A module whose tests share a module-scoped fixture (one flight, one build) marks itself
-`pytestmark = pytest.mark.xdist_group("NAME")`: one worker runs all of it, and the fixture runs once.
+`pytestmark = pytest.mark.xdist_group("NAME")`: one worker runs all of it, and the fixture runs once. Every other
+test under tests/peers/ (flights against `brainpilot sim` and the CLI in other processes, paced by the wall clock)
+is in the group "peers" (`pytest_collection_modifyitems` below): one worker flies them one after another, as a
+serial run does, while the other runs the in-process (virtual-time) tests; xdist schedules the largest group first.
 
 Markers
 - `@pytest.mark.slow`: long closed-loop flights.
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Iterator
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
@@ -41,8 +45,13 @@ if TYPE_CHECKING:
     from tests.support.procs import Processes
 
 
+PEERS = Path(__file__).resolve().parent / "peers"
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
+        if item.path.is_relative_to(PEERS) and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group("peers"))  # wall-clock flights: never two at once (xdist)
         names = tuple(name for mark in item.iter_markers("needs") for name in mark.args)
         if not names:
             continue

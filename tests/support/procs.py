@@ -90,7 +90,12 @@ def spawned(args: Sequence[str], **popen_kwargs: Any) -> Iterator[subprocess.Pop
         end(proc)
 
 
-SimProcess = runner.SimProcess  # `python -m sitl_mock ARGS`, ended (and its pipe closed) on leaving `with`
+class SimProcess(runner.SimProcess):
+    """`python -m sitl_mock ARGS`, ended (and its pipe closed) on leaving `with`; its startup limit (a hang guard:
+    15 s for an idle machine) stretched by `load_factor()`, as a loaded machine has taken longer to start one."""
+
+    def __init__(self, *args: str, startup_timeout_s: float = 15.0, env: dict | None = None) -> None:
+        super().__init__(*args, startup_timeout_s=load_scaled(startup_timeout_s), env=env)
 
 
 class Processes:
