@@ -76,7 +76,9 @@ def test_short_callbacks_pass(speedup):
 def test_a_callback_slowed_only_by_threads_holding_the_gil_passes():
     """Two Python threads spin while one callback computes for 30 ms of CPU: it waits for the GIL in many
     short hand-offs (each within the 5 ms switch interval), so its wall time is far over 50 ms with many
-    voluntary context switches; the check that counted any voluntary switch failed this run."""
+    voluntary context switches; the check that counted any voluntary switch failed this run. On a loaded machine
+    the spinners may get no CPU during the callback (then it is not slowed at all): run again, up to 5 times,
+    until the case is real; every run must pass."""
     stop = threading.Event()
     walls: list[float] = []
 
@@ -95,12 +97,15 @@ def test_a_callback_slowed_only_by_threads_holding_the_gil_passes():
     for t in spinners:
         t.start()
     try:
-        run_debug(main)
+        for _ in range(5):
+            run_debug(main)
+            if walls[-1] >= SLOW_CALLBACK_WALL_S:
+                break
     finally:
         stop.set()
         for t in spinners:
             t.join(5.0)
-    assert walls[0] >= SLOW_CALLBACK_WALL_S  # the case is real: the callback was that slow on the wall
+    assert walls[-1] >= SLOW_CALLBACK_WALL_S, walls  # the case is real: the callback was that slow on the wall
 
 
 @pytest.mark.parametrize(
