@@ -13,6 +13,13 @@ means "at its limit", and the score is the worst component (the paper's "current
   score passes `hard_threshold`: those hand over at once. With assistant_dwell_s >= 2 x brain-side hard
   hand-overs, there is at most one switch per assistant_dwell_s / 2 on average. The caller reseeds the
   controller that gains authority (bumpless hand-over).
+  Two options, off by default (the paper's rule as above): `judge = predicted` judges the brain's command by
+  where it takes the vehicle: the caller passes the status predicted `horizon_s` ahead under the brain's
+  command (`BrainPilot.preview`), the brain loses authority when that prediction crosses `threshold` and
+  gets it back when the prediction is within `release` (and the vehicle now is within `threshold`); the
+  current status still hands over at once past `hard_threshold`. `handover_ramp_s > 0` moves alpha linearly
+  over that time instead of jumping (the caller mixes the two commands meanwhile); a stream problem or the
+  hard threshold still cut alpha to 0 at once.
 - `BlendArbiter`: a continuous authority alpha in [0, 1] (1 = brain) from the confidence and the score,
   rate-limited upwards and cut to 0 at once on a bad stream; `blend` mixes the two velocity commands.
   A blend has no discrete switches (its Authority.holder is "blend", extra["majority"] says who leads).
@@ -23,6 +30,7 @@ time advances only by `dt_s`; `t_s` in the Authority is the arbiter's own elapse
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 from typing import cast
@@ -92,6 +100,14 @@ def stream_problem(s: FlightStatus, c: ScoreConfig) -> str:
 # --- switching --------------------------------------------------------------------------------------------
 
 
+class SwitchJudge(enum.StrEnum):
+    """What the switching arbiter judges: the flight status now (the paper's rule) or where the brain's
+    command takes the vehicle `horizon_s` ahead."""
+
+    CURRENT = "current"
+    PREDICTED = "predicted"
+
+
 @dataclass(frozen=True, slots=True)
 class SwitchingConfig:
     score: ScoreConfig = ScoreConfig(cross_track_limit_m=1.0)  # take over at 1 m off the track
@@ -100,12 +116,18 @@ class SwitchingConfig:
     hard_threshold: float = 1.5  # score that overrides the brain's dwell
     brain_dwell_s: float = 2.0
     assistant_dwell_s: float = 4.0
+    judge: SwitchJudge = SwitchJudge.CURRENT  # predicted: judge the brain's command by where it takes the vehicle
+    horizon_s: float = 1.5  # judge = predicted: how far ahead
+    response_tau_s: float = 0.4  # judge = predicted: the vehicle's velocity lag the prediction assumes
+    handover_ramp_s: float = 0.0  # > 0: alpha ramps over this time instead of jumping (0 = the paper's switch)
 
     def __post_init__(self) -> None:
         if not 0 <= self.release < self.threshold <= self.hard_threshold:
             raise ValueError("switching needs 0 <= release < threshold <= hard_threshold")
         if self.brain_dwell_s < 0 or self.assistant_dwell_s < 0:
             raise ValueError("dwell times must be >= 0")
+        if not (self.horizon_s >= 0 and self.response_tau_s >= 0 and self.handover_ramp_s >= 0):
+            raise ValueError("horizon_s, response_tau_s and handover_ramp_s must be >= 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,40 +148,53 @@ class SwitchingArbiter:
     def initial_state(self) -> ArbiterState:
         return ArbiterState()
 
-    def step(self, state: ArbiterState, status: FlightStatus, dt_s: float) -> tuple[ArbiterState, Authority]:
+    def step(
+        self, state: ArbiterState, status: FlightStatus, dt_s: float, predicted: FlightStatus | None = None
+    ) -> tuple[ArbiterState, Authority]:
+        """One decision; `predicted` (judge = predicted) is the status `horizon_s` ahead under the brain's
+        command: without it (or with judge = current) the current status is judged, the paper's rule."""
         cfg = self.config
         t = state.t_s + dt_s
         since = state.since_switch_s + dt_s
         score, worst, comp = score_status(status, cfg.score)
         problem = stream_problem(status, cfg.score)
-        holder, reason = state.holder, ""
+        judged, judged_worst, where = score, worst, ""
+        if predicted is not None and cfg.judge is SwitchJudge.PREDICTED:
+            judged, judged_worst, _ = score_status(predicted, cfg.score)
+            where = f" in {cfg.horizon_s:g} s"
+        holder, reason, cut = state.holder, "", False
         if state.holder == AuthorityHolder.BRAIN:
             if problem:
-                holder, reason = AuthorityHolder.ASSISTANT, problem
+                holder, reason, cut = AuthorityHolder.ASSISTANT, problem, True
             elif score >= cfg.hard_threshold:
-                holder, reason = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= hard threshold"
-            elif score >= cfg.threshold and since >= cfg.brain_dwell_s:
-                holder, reason = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= threshold"
+                holder, reason, cut = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= hard threshold", True
+            elif judged >= cfg.threshold and since >= cfg.brain_dwell_s:
+                holder, reason = AuthorityHolder.ASSISTANT, f"{judged_worst}{where} {judged:.2f} >= threshold"
             else:
                 reason = "brain holds"
         else:
             if problem:
-                reason = problem
-            elif score <= cfg.release and since >= cfg.assistant_dwell_s:
-                holder, reason = AuthorityHolder.BRAIN, f"score {score:.2f} <= release"
+                reason, cut = problem, True
+            elif judged <= cfg.release and score < cfg.threshold and since >= cfg.assistant_dwell_s:
+                holder, reason = AuthorityHolder.BRAIN, f"score{where} {judged:.2f} <= release"
             else:
                 reason = "assistant holds"
         switched = holder != state.holder
-        new = ArbiterState(
-            holder,
-            0.0 if switched else since,
-            t,
-            state.switches + int(switched),
-            1.0 if holder == AuthorityHolder.BRAIN else 0.0,
-        )
-        auth = Authority(
-            t, new.alpha, holder, score, reason, {"switched": switched, "components": comp, "switches": new.switches}
-        )
+        on_prediction = False  # a switch the current status alone would not have made: the prediction decided it
+        if switched and not cut and where:
+            on_prediction = score < cfg.threshold if holder == AuthorityHolder.ASSISTANT else score > cfg.release
+        target = 1.0 if holder == AuthorityHolder.BRAIN else 0.0
+        if cfg.handover_ramp_s > 0 and not cut:
+            step_a = dt_s / cfg.handover_ramp_s
+            alpha = min(target, state.alpha + step_a) if target > state.alpha else max(target, state.alpha - step_a)
+        else:
+            alpha = target
+        new = ArbiterState(holder, 0.0 if switched else since, t, state.switches + int(switched), alpha)
+        extra: dict = {"switched": switched, "components": comp, "switches": new.switches}
+        if where:
+            extra["predicted_score"] = judged
+            extra["on_prediction"] = on_prediction
+        auth = Authority(t, new.alpha, holder, score, reason, extra)
         return new, auth
 
 

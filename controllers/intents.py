@@ -10,6 +10,9 @@ Semantics (all rates configurable in `IntentConfig`):
 A command acts for `hold_s` after it arrives (a decoder emits one per period); after that the pilot cruises
 straight at its current heading (`idle`), and with no command for `stop_after_s` it hovers. A command is new
 when its `t_s` differs from the previous one (the GCS may hand the same fresh command over several ticks).
+`BrainPilot.preview` predicts where the pilot's commands take the vehicle over a short horizon (the acting
+command runs out its hold, then the idle intent; the vehicle follows the commanded velocity with a first-order
+lag), for the arbiter that judges the brain's command by where it leads (`controllers.arbiter.SwitchJudge`).
 Pure: no clock, no I/O; time advances only through `dt_s`.
 """
 
@@ -20,7 +23,19 @@ from dataclasses import dataclass, replace
 
 from controllers.fuzzy_pid import VelocityCommand
 from gcs.core.angles import wrap_pi
-from gcs.core.types import BciCommand, Intent
+from gcs.core.types import BciCommand, Intent, Vec3
+
+PREVIEW_STEP_S = 0.25  # the preview's integration step
+
+
+@dataclass(frozen=True, slots=True)
+class Preview:
+    """Where the brain's commands lead: the vehicle's position, velocity and the pilot's heading at the horizon."""
+
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
+    heading_rad: float
+
 
 TURNS = {Intent.LEFT: -1.0, Intent.RIGHT: 1.0, Intent.YAW_LEFT: -1.0, Intent.YAW_RIGHT: 1.0}
 
@@ -105,3 +120,33 @@ class BrainPilot:
         acc = (a_t * c - a_n * s, a_t * s + a_n * c, 0.0)
         cmd = VelocityCommand((speed * c, speed * s, climb), acc, heading, turn)
         return new, cmd, {"intent": intent.value, "heading_rad": heading, "speed_m_s": speed}
+
+    def preview(
+        self,
+        state: BrainPilotState,
+        pos_ned_m: Vec3,
+        vel_ned_m_s: Vec3,
+        horizon_s: float,
+        response_tau_s: float = 0.4,
+        step_s: float = PREVIEW_STEP_S,
+    ) -> Preview:
+        """The vehicle `horizon_s` ahead if the pilot (in `state`, after this tick's command) flies on without
+        a new command: its velocity follows the pilot's command with time constant `response_tau_s`."""
+        if not (horizon_s >= 0 and response_tau_s >= 0 and step_s > 0):
+            raise ValueError(
+                f"preview needs horizon_s >= 0, response_tau_s >= 0, step_s > 0, got {horizon_s!r}, "
+                f"{response_tau_s!r}, {step_s!r}"
+            )
+        n = math.ceil(horizon_s / step_s - 1e-9)
+        pn, pe, pd = pos_ned_m
+        vn, ve, vd = vel_ned_m_s
+        for k in range(n):
+            dt = min(step_s, horizon_s - k * step_s)
+            state, cmd, _ = self.step(state, None, dt)
+            a = 1.0 if response_tau_s <= 0 else 1.0 - math.exp(-dt / response_tau_s)
+            cn, ce, cd = cmd.vel_ned_m_s
+            # position: trapezoidal in the velocity over the step
+            wn, we, wd = vn + a * (cn - vn), ve + a * (ce - ve), vd + a * (cd - vd)
+            pn, pe, pd = pn + 0.5 * (vn + wn) * dt, pe + 0.5 * (ve + we) * dt, pd + 0.5 * (vd + wd) * dt
+            vn, ve, vd = wn, we, wd
+        return Preview((pn, pe, pd), (vn, ve, vd), state.heading_rad)

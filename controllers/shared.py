@@ -6,7 +6,10 @@
 - `fixed`: the same loop with fixed gains (the comparison for `auto`);
 - `brain`: `BrainPilot` alone, no assistant;
 - `shared`: the paper's switching between `BrainPilot` and the fuzzy PID (`SwitchingArbiter`), with
-  bumpless hand-over both ways (the PID's integrators and the pilot's heading/speed are reseeded);
+  bumpless hand-over both ways (the PID's integrators and the pilot's heading/speed are reseeded); with
+  `switching.judge = predicted` the arbiter also sees the status `horizon_s` ahead under the brain's command
+  (`BrainPilot.preview`, projected on the track), and with `switching.handover_ramp_s > 0` the two commands
+  are mixed (alpha * brain + (1 - alpha) * assistant) while alpha ramps;
 - `blend`: alpha * brain + (1 - alpha) * assistant (`BlendArbiter`).
 `bci` is the GCS's hygiene-filtered command: None = no fresh command this tick; a command handed over on
 several ticks counts once (by its t_s). `fence_margin_m` is the distance inside the GCS's geofence (its safety
@@ -28,6 +31,7 @@ from controllers.arbiter import (
     FlightStatus,
     SwitchingArbiter,
     SwitchingConfig,
+    SwitchJudge,
     blend,
 )
 from controllers.fuzzy_pid import (
@@ -187,7 +191,11 @@ class ControlLaw:
         speed = math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
 
         if mode is ControlMode.SHARED:
-            arb, auth = self.switching.step(state.arbiter, status, dt_s)
+            predicted = None
+            if cfg.switching.judge is SwitchJudge.PREDICTED:
+                predicted = self.predicted_status(state, status, ref, pos_ned_m, vel_ned_m_s, bci, dt_s, s_m)
+                diag["predicted_status"] = predicted
+            arb, auth = self.switching.step(state.arbiter, status, dt_s, predicted)
             a_state, b_state = state.assistant, state.brain
             if arb.holder == AuthorityHolder.ASSISTANT:
                 if auth.extra.get("switched"):
@@ -198,7 +206,12 @@ class ControlLaw:
                 b_state = self.pilot.reseed(b_state, heading, speed)
             b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
             a_state, a_cmd, a_diag = self.assistant.step(a_state, ref, pos_ned_m, vel_ned_m_s, dt_s)
-            cmd = b_cmd if arb.holder == AuthorityHolder.BRAIN else a_cmd
+            if arb.alpha >= 1.0:
+                cmd = b_cmd
+            elif arb.alpha <= 0.0:
+                cmd = a_cmd
+            else:  # a hand-over ramp (switching.handover_ramp_s): mix the two while alpha moves
+                cmd = self._mix(arb.alpha, b_cmd, a_cmd, yaw_rad)
             diag.update(brain=b_diag, assistant=a_diag)
             new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
             return self._out(new, cmd, auth, diag)
@@ -213,13 +226,52 @@ class ControlLaw:
         )
         b_state, b_cmd, b_diag = self.pilot.step(b_state, bci, dt_s)
         a_state, a_cmd, a_diag = self.assistant.step(state.assistant, ref, pos_ned_m, vel_ned_m_s, dt_s)
-        vel = blend(alpha, b_cmd.vel_ned_m_s, a_cmd.vel_ned_m_s)
-        acc = blend(alpha, b_cmd.acc_ned_m_s2 or (0.0, 0.0, 0.0), a_cmd.acc_ned_m_s2 or (0.0, 0.0, 0.0))
-        yaw = _heading_of(vel, a_cmd.yaw_rad if a_cmd.yaw_rad is not None else yaw_rad) if alpha > 0 else a_cmd.yaw_rad
-        cmd = VelocityCommand(vel, acc, yaw, None if alpha > 0 else a_cmd.yaw_rate_rad_s)
+        cmd = self._mix(alpha, b_cmd, a_cmd, yaw_rad)
         diag.update(brain=b_diag, assistant=a_diag, alpha=alpha)
         new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
         return self._out(new, cmd, auth, diag)
+
+    @staticmethod
+    def _mix(alpha: float, b_cmd: VelocityCommand, a_cmd: VelocityCommand, yaw_rad: float) -> VelocityCommand:
+        """alpha * brain + (1 - alpha) * assistant (velocity and acceleration; yaw along the mixed velocity)."""
+        vel = blend(alpha, b_cmd.vel_ned_m_s, a_cmd.vel_ned_m_s)
+        acc = blend(alpha, b_cmd.acc_ned_m_s2 or (0.0, 0.0, 0.0), a_cmd.acc_ned_m_s2 or (0.0, 0.0, 0.0))
+        yaw = _heading_of(vel, a_cmd.yaw_rad if a_cmd.yaw_rad is not None else yaw_rad) if alpha > 0 else a_cmd.yaw_rad
+        return VelocityCommand(vel, acc, yaw, None if alpha > 0 else a_cmd.yaw_rate_rad_s)
+
+    def predicted_status(
+        self,
+        state: ControlLawState,
+        status: FlightStatus,
+        ref: Reference,
+        pos_ned_m: Vec3,
+        vel_ned_m_s: Vec3,
+        bci: BciCommand | None,
+        dt_s: float,
+        s_m: float | None,
+    ) -> FlightStatus:
+        """`status` with the cross-track, altitude and heading errors the brain's command leads to in
+        `switching.horizon_s` (the pilot as it would fly from this tick: reseeded onto the vehicle's course
+        while the assistant holds; the along-track, speed, fence and stream parts stay the current ones)."""
+        sw = self.config.switching
+        b_state = state.brain
+        if state.arbiter.holder != AuthorityHolder.BRAIN:
+            b_state = self.pilot.reseed(
+                b_state, _heading_of(vel_ned_m_s, b_state.heading_rad), math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
+            )
+        b_state, _, _ = self.pilot.step(b_state, bci, dt_s)
+        pv = self.pilot.preview(b_state, pos_ned_m, vel_ned_m_s, sw.horizon_s, sw.response_tau_s)
+        p = pv.pos_ned_m
+        if s_m is not None:
+            pr = self.track.project(p, hint_s_m=s_m)
+            xt, alt, path_heading = pr.cross_track_m, pr.altitude_error_m, self.track.heading_at(pr.s_m)
+        else:  # no track: the reference's own frame, as `status`
+            dn, de = p[0] - ref.pos_ned_m[0], p[1] - ref.pos_ned_m[1]
+            c, s = math.cos(ref.yaw_rad), math.sin(ref.yaw_rad)
+            xt, alt, path_heading = -s * dn + c * de, -(p[2] - ref.pos_ned_m[2]), ref.yaw_rad
+        v = pv.vel_ned_m_s
+        herr = wrap_pi(math.atan2(v[1], v[0]) - path_heading) if math.hypot(v[0], v[1]) > 0.5 else 0.0
+        return replace(status, cross_track_m=xt, altitude_error_m=alt, heading_error_rad=herr)
 
     def _out(
         self, state: ControlLawState, cmd: VelocityCommand, auth: Authority, diag: dict

@@ -393,6 +393,17 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "hard_threshold": ("score that overrides the brain's dwell", {"gt": 0}),
     "brain_dwell_s": ("minimum time the brain keeps control (unless the stream goes bad)", {"ge": 0}),
     "assistant_dwell_s": ("minimum time the assistant keeps control", {"ge": 0}),
+    "judge": (
+        "shared: what the switching judges: current (the flight status now, the paper's rule) | predicted "
+        "(where the brain's command takes the vehicle horizon_s ahead)",
+        {},
+    ),
+    "horizon_s": ("judge = predicted: how far ahead the brain's command is judged", {"ge": 0}),
+    "response_tau_s": ("judge = predicted: the vehicle's velocity lag the prediction assumes", {"ge": 0}),
+    "handover_ramp_s": (
+        "shared: alpha ramps over this time at a hand-over, mixing the two commands (0 = the paper's switch)",
+        {"ge": 0},
+    ),
     "full_authority_score": ("blend: at or below this score the brain may have full authority", {"ge": 0}),
     "zero_authority_score": ("blend: at or above this score the brain has none", {"gt": 0}),
     "alpha_max": ("blend: largest authority α the brain gets (1 = brain only)", {"ge": 0, "le": 1}),

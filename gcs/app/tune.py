@@ -2,12 +2,13 @@
 with Optuna.
 
 Owns: the tune file (`[tune]`: the mode, trials, flights per trial, seed; `[tune.flight]`: the conditions every
-flight flies, `gcs.app.experiment.RunSpec` fields; `[tune.space]`: dotted `[control]` keys → `[low, high]` or
-`[low, high, "log"]`), the multi-objective search (cross-track RMS down, brain authority up: Optuna's TPE, seeded, so
-the same file gives the same trials), each trial's flights (the same seeds for every trial: paired), and the
-outputs: `trials.csv`, `pareto.csv`, `pareto.png`, `best.toml` (a `[control]` section `brainpilot fly --config`
-and `brainpilot experiment runway --config` read) and `best.json` (its figures and the command that reproduces
-them).
+flight flies, `gcs.app.experiment.RunSpec` fields; `[tune.fixed]`: dotted `[control]` keys every trial sets, e.g.
+`"switching.judge" = "predicted"`, written into best.toml too; `[tune.space]`: dotted `[control]` keys →
+`[low, high]` or `[low, high, "log"]`), the multi-objective search (cross-track RMS down, brain authority up:
+Optuna's TPE, seeded, so the same file gives the same trials), each trial's flights (the same seeds for every
+trial: paired), and the outputs: `trials.csv`, `pareto.csv`, `pareto.png`, `best.toml` (a `[control]` section
+`brainpilot fly --config` and `brainpilot experiment runway --config` read) and `best.json` (its figures and the
+command that reproduces them).
 Must not: contain control code (a trial is a `ControlConfig` override, flown by `gcs.app.experiment`).
 """
 
@@ -75,6 +76,7 @@ class TuneSpec:
     seed: int = 0
     flight: dict[str, Any] = field(default_factory=dict)  # RunSpec overrides
     space: tuple[Dim, ...] = ()
+    fixed: dict[str, Any] = field(default_factory=dict)  # dotted [control] keys every trial sets
 
 
 def _err(source: str, where: str, value: Any, why: str) -> UserError:
@@ -91,7 +93,7 @@ def parse_tune(text: str, source: str = "<tune>") -> TuneSpec:
     if extra:
         raise UserError(f"{source}: unknown table [{sorted(extra)[0]}] (a tune file has [tune] only)")
     tune = data.get("tune", {})
-    known = {"control", "trials", "flights", "seed", "flight", "space"}
+    known = {"control", "trials", "flights", "seed", "flight", "space", "fixed"}
     for key in tune:
         if key not in known:
             raise _err(source, f"[tune] {key}", tune[key], f"unknown key (known: {', '.join(sorted(known))})")
@@ -126,7 +128,18 @@ def parse_tune(text: str, source: str = "<tune>") -> TuneSpec:
         raise _err(source, "[tune.flight] accuracy", acc, "must be in (0, 1]")
     flight["accuracy"] = acc
     space = _parse_space(tune.get("space"), control, source)
-    return TuneSpec(control, ints["trials"], ints["flights"], ints["seed"], flight, space)
+    fixed = dict(tune.get("fixed", {}))
+    for key, value in fixed.items():
+        if any(d.key == key for d in space):
+            raise _err(source, f'[tune.fixed] "{key}"', value, "also in [tune.space]: fix it or search it, not both")
+    if fixed:
+        from controllers.shared import ControlConfig
+
+        try:
+            with_overrides(ControlConfig(), fixed)
+        except ValueError as exc:
+            raise UserError(f"{source}: [tune.fixed]: {exc}") from None
+    return TuneSpec(control, ints["trials"], ints["flights"], ints["seed"], flight, space, fixed)
 
 
 def _is_number(v: Any) -> bool:
@@ -232,7 +245,7 @@ def tune(
         trial = study.ask()
         params = {d.key: trial.suggest_float(d.key, d.low, d.high, log=d.log) for d in spec.space}
         try:
-            config = with_overrides(ControlConfig(), params)
+            config = with_overrides(ControlConfig(), {**spec.fixed, **params})
         except ValueError as exc:  # e.g. release >= threshold: an invalid point, not a crash
             study.tell(trial, state=optuna.trial.TrialState.PRUNED)
             rows.append({"trial": n, **params, "rms_cross_track_m": math.nan, "invalid": str(exc)})
@@ -275,21 +288,23 @@ def pick(front: list[dict[str, Any]], brain_target: float = BRAIN_TARGET) -> dic
     return max(front, key=lambda r: r["bci_authority_fraction"])
 
 
-def control_toml(params: Mapping[str, float]) -> str:
-    """A `[control]` config section with the dotted settings (the file `--config` reads)."""
+def control_toml(params: Mapping[str, float], fixed: Mapping[str, Any] | None = None) -> str:
+    """A `[control]` config section with the dotted settings (the file `--config` reads): the searched
+    `params` as floats, the `fixed` ones as given."""
     import tomlkit
 
     doc = tomlkit.document()
     doc.add(tomlkit.comment("written by `brainpilot study tune`: the chosen Pareto point's [control] settings"))
     control = tomlkit.table()
-    for dotted, value in sorted(params.items()):
+    values: dict[str, Any] = {**(fixed or {}), **{k: float(v) for k, v in params.items()}}
+    for dotted, value in sorted(values.items()):
         *parents, key = dotted.split(".")
         table = control
         for part in parents:
             if part not in table:
                 table.add(part, tomlkit.table())
             table = table[part]
-        table.add(key, float(value))  # full precision: flying it again gives the trial's figures to the bit
+        table.add(key, value)  # floats in full precision: flying it again gives the trial's figures to the bit
     doc.add("control", control)
     return tomlkit.dumps(doc)
 
@@ -309,7 +324,7 @@ def write_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source:
     if best is None:
         return None
     params = {k: best[k] for k in keys}
-    (out / "best.toml").write_text(control_toml(params))
+    (out / "best.toml").write_text(control_toml(params, spec.fixed))
     fl = spec.flight
     wind = fl.get("wind_ned_m_s", (0.0, 0.0, 0.0))
     argv = [
@@ -330,6 +345,7 @@ def write_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source:
         "tune_file": source,
         "control": spec.control,
         "params": params,
+        "fixed": spec.fixed,
         "rms_cross_track_m": best["rms_cross_track_m"],
         "bci_authority_fraction": best["bci_authority_fraction"],
         "trial": best["trial"],

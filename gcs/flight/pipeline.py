@@ -7,7 +7,7 @@ it acted on); `BciPump`, the task that reads the adapter (through the optional `
 hygiene filter and wakes the control task when a command changes what the vehicle should do (a BCI command
 never waits for the next sample or stream tick — but only the control task steps the law); the BCI's `land`
 (a GCS action, not a setpoint); and the shared-control figures of the flight summary
-(`bci_commands_received`, `bci_authority_fraction`, `switches`).
+(`bci_commands_received`, `bci_authority_fraction`, `switches`, `arbiter`).
 Must not: encode MAVLink, clamp (gcs.flight.safety does), step the law outside the control task, read
 clocks other than the loop's.
 """
@@ -73,6 +73,7 @@ class SharedControl:
         self.ticks = 0
         self.brain_alpha_sum = 0.0
         self.switches = 0
+        self.switches_on_prediction = 0
 
     # ---- the FlightController protocol --------------------------------------------------------------------
     def step(self, t_s: float, dt_s: float, state: VehicleState, ref: Reference) -> ControlStep:
@@ -90,6 +91,7 @@ class SharedControl:
         self.brain_alpha_sum += float(auth.alpha)
         if auth.extra.get("switched"):
             self.switches += 1
+            self.switches_on_prediction += int(bool(auth.extra.get("on_prediction")))
             log.info("authority -> %s (score %.2f: %s)", auth.holder, auth.score, auth.reason)
         sp = Setpoint(
             t_s=t_s,
@@ -136,6 +138,19 @@ class SharedControl:
             "bci_authority_fraction": self.bci_authority_fraction,
             "switches": self.switches,
             "bci_hygiene": self.filter.log.summary(),
+            "arbiter": self.arbiter_fields(),
+        }
+
+    def arbiter_fields(self) -> dict[str, Any] | None:
+        """shared: how the switching arbiter judged (its options) and the switches the prediction decided."""
+        if self.mode is not ControlMode.SHARED:
+            return None
+        sw = self.law.config.switching
+        return {
+            "judge": str(sw.judge),
+            "horizon_s": sw.horizon_s if sw.judge == "predicted" else None,
+            "handover_ramp_s": sw.handover_ramp_s,
+            "switches_on_prediction": self.switches_on_prediction,
         }
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from gcs.app import experiment, tune
 from gcs.app.config import load_config
+from gcs.core.errors import UserError
 
 TUNE = """
 [tune]
@@ -68,3 +69,18 @@ def test_experiment_flies_the_control_section_of_a_config_file(tmp_path, monkeyp
     )
     assert seen and all(s.control_config.switching.threshold == 1.2 for s in seen)
     assert all(s.control_config.switching.release == 0.2 for s in seen)
+
+
+def test_tune_fixed_settings_go_into_every_trial_and_into_best_toml(tmp_path):
+    text = TUNE + '[tune.fixed]\n"switching.judge" = "predicted"\n"switching.handover_ramp_s" = 0.5\n'
+    spec = tune.parse_tune(text)
+    assert spec.fixed == {"switching.judge": "predicted", "switching.handover_ramp_s": 0.5}
+    cfg = tmp_path / "best.toml"
+    cfg.write_text(tune.control_toml({"switching.threshold": 1.2}, spec.fixed))
+    control = load_config(cfg).control
+    assert control.switching.judge == "predicted" and control.switching.handover_ramp_s == 0.5
+    assert control.switching.threshold == 1.2
+    with pytest.raises(UserError, match="judge"):
+        tune.parse_tune(TUNE + '[tune.fixed]\n"switching.judge" = "psychic"\n')
+    with pytest.raises(UserError, match="also in"):
+        tune.parse_tune(TUNE + '[tune.fixed]\n"switching.threshold" = 1.0\n')
