@@ -339,8 +339,11 @@ def write_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source:
     for key, flag in (("period_s", "--period"), ("latency_s", "--latency"), ("speed_m_s", "--speed")):
         if key in fl:
             argv.append(f"{flag} {fl[key]:g}")
-    if "gust_m_s" in fl:
-        argv.append(f"--gust {fl['gust_m_s']:g}")
+    from sitl_mock.dynamics import default_gust_m_s
+
+    gust = fl.get("gust_m_s", 0.0)  # what the trials flew (RunSpec's default: none)
+    if gust != default_gust_m_s(wind):  # not what `--wind` alone implies
+        argv.append(f"--gust {gust!r}")  # full precision: the same flights
     record = {
         "tune_file": source,
         "control": spec.control,

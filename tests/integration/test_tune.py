@@ -84,3 +84,17 @@ def test_tune_fixed_settings_go_into_every_trial_and_into_best_toml(tmp_path):
         tune.parse_tune(TUNE + '[tune.fixed]\n"switching.judge" = "psychic"\n')
     with pytest.raises(UserError, match="also in"):
         tune.parse_tune(TUNE + '[tune.fixed]\n"switching.threshold" = 1.0\n')
+
+
+@pytest.mark.needs("matplotlib")
+def test_best_json_reproduce_flies_the_gusts_the_trials_flew(tmp_path):
+    row = {"trial": 0, "switching.threshold": 1.0, "rms_cross_track_m": 0.3, "bci_authority_fraction": 0.8}
+    wind = (2.0, 0.0, 0.0)
+    for gust, flag in ((2.0 / 3.0, None), (None, "--gust 0.0"), (0.25, "--gust 0.25")):
+        flight = {"accuracy": 0.7, "track": "runway", "wind_ned_m_s": wind} | (
+            {} if gust is None else {"gust_m_s": gust}
+        )
+        spec = tune.TuneSpec(flight=flight, space=(tune.Dim("switching.threshold", 0.6, 1.5),))
+        best = tune.write_outputs(spec, [dict(row, completed=1.0, invalid="")], tmp_path / str(gust), "t.toml")
+        assert best is not None and "--wind 2,0,0" in best["reproduce"]
+        assert (flag in best["reproduce"]) if flag else ("--gust" not in best["reproduce"])
