@@ -1,5 +1,6 @@
 """`gcs.app.tune`: the tune file's checks, overrides, the Pareto front, the chosen point and its config file."""
 
+import csv
 import math
 
 import pytest
@@ -141,3 +142,31 @@ def test_the_example_tune_file_and_the_tuned_config_load():
     assert spec.control == "shared" and len(spec.space) == 6 and spec.flight["accuracy"] == 0.8
     tuned = load_config(root / "examples/configs/shared_tuned.toml").control.switching
     assert tuned.threshold < ControlConfig().switching.threshold and tuned.release < tuned.threshold
+
+
+def test_the_predicted_tune_files_and_configs_load_and_match_their_tune_outputs():
+    import json
+    from pathlib import Path
+
+    from gcs.app.config import load_config
+
+    root = Path(__file__).resolve().parents[3]
+    for name, acc in (("tune_predicted", 0.8), ("tune_predicted_wind", 0.7)):
+        spec = parse_tune((root / f"examples/studies/{name}.toml").read_text(), name)
+        assert spec.fixed == {"switching.judge": "predicted"} and spec.flight["accuracy"] == acc
+    assert spec.flight["wind_ned_m_s"] == (2.0, 0.0, 0.0)
+    for config, result, trial in (
+        ("shared_predicted", "tune_predicted_08", None),
+        ("shared_predicted_wind", "tune_predicted_wind_07", 2),
+    ):
+        sw = load_config(root / f"examples/configs/{config}.toml").control.switching
+        assert sw.judge == "predicted"
+        out = root / "docs/results" / result
+        if trial is None:  # best.toml itself
+            params = json.loads((out / "best.json").read_text())["params"]
+        else:
+            with open(out / "trials.csv") as fh:
+                params = next(r for r in csv.DictReader(fh) if r["trial"] == str(trial))
+        assert sw.horizon_s == float(params["switching.horizon_s"])
+        assert sw.threshold == float(params["switching.threshold"])
+        assert sw.handover_ramp_s == float(params["switching.handover_ramp_s"])
