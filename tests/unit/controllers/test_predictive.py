@@ -193,3 +193,36 @@ def test_shared_with_a_ramp_mixes_the_two_commands_while_alpha_moves():
             a_vel = law.assistant.step(before.assistant, ref, ref.pos_ned_m, ref.vel_ned_m_s, DT)[1].vel_ned_m_s
             assert out.vel_ned_m_s == pytest.approx(blend(a, b_vel, a_vel), abs=1e-9)
     assert mixed == 19 and s.arbiter.alpha == 1.0  # 1 s of ramp at 20 Hz (0 < alpha < 1 on 19 ticks)
+
+
+vec3 = st.tuples(st.floats(-400, 400), st.floats(-400, 400), st.floats(-50, 5))
+vel3 = st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-5, 5))
+cmds = st.one_of(
+    st.none(),
+    st.builds(
+        BciCommand,
+        t_s=st.floats(0, 1000),
+        intent=st.sampled_from(list(Intent)),
+        confidence=st.floats(0, 1),
+        source=st.just("test"),
+    ),
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.floats(0, 3),
+    st.floats(0, 2),
+    st.lists(st.tuples(st.floats(0, 300), vec3, vel3, st.floats(-4, 4), cmds), min_size=1, max_size=30),
+)
+def test_predicted_shared_output_stays_within_the_limits_and_alpha_in_0_1(horizon, ramp, ticks):
+    law = _law(judge=SwitchJudge.PREDICTED, horizon_s=horizon, handover_ramp_s=ramp)
+    cfg = law.config
+    s = law.initial_state()
+    for t, pos, vel, yaw, bci in ticks:
+        s, out = law.step(s, GEN.at(t), pos, vel, yaw, bci, DT)
+        v = out.vel_ned_m_s
+        assert v is not None and all(math.isfinite(x) for x in v)
+        assert math.hypot(v[0], v[1]) <= cfg.max_speed_xy_m_s + 1e-9 and abs(v[2]) <= cfg.max_speed_z_m_s + 1e-9
+        assert 0.0 <= out.authority.alpha <= 1.0
+        assert math.isfinite(out.authority.extra["predicted_score"])
