@@ -15,6 +15,7 @@ from gcs.flight.build import BciSpec, SharedControlSpec
 from gcs.sinks import rerun as viz
 from gcs.sinks import status
 from tests.support.mock import fly_on_mock
+from tests.support.procs import load_scaled
 
 pytestmark = pytest.mark.needs("rerun", "rich")
 
@@ -36,6 +37,12 @@ def _rows(path) -> dict[str, int]:
     return rows
 
 
+def _close(sink) -> None:
+    """End the sink's writer outside the loop (a blocking join), with a hang guard stretched by the load (the
+    writer's flush took over 10 s of wall beside CPU burners), as fly does after its loop."""
+    sink.close(timeout_s=load_scaled(10.0))
+
+
 def test_flight_with_rerun_and_status_tasks(tmp_path):
     path = tmp_path / "mock_flight.rrd"
     view = _view()
@@ -48,14 +55,16 @@ def test_flight_with_rerun_and_status_tasks(tmp_path):
         ready_timeout_s=60,
     )
 
-    async def main():
-        with viz.RerunSink(f"save={path}") as sink:
-            result, _, _ = await fly_on_mock(
-                config, "px4", seed=0, tasks=[viz.flight_task(sink), status.flight_task(view)]
-            )
-        return result, sink
+    sink = viz.RerunSink(f"save={path}")
 
-    result, sink = clock.run(main(), speedup=float("inf"))
+    async def main():
+        result, _, _ = await fly_on_mock(config, "px4", seed=0, tasks=[viz.flight_task(sink), status.flight_task(view)])
+        return result
+
+    try:
+        result = clock.run(main(), speedup=float("inf"))
+    finally:
+        _close(sink)
     assert result.completed, result.exit_reason
     assert sink.errors == {}
     rows = _rows(path)
@@ -98,19 +107,23 @@ def test_shared_control_flight_shows_authority_and_bci(tmp_path):
     )
     bci = BciSpec(adapter=lambda ctx: registry.open_adapter("sim:accuracy=0.8,period=1.0,latency=0.3,seed=0", ctx))
 
-    async def main():
-        with viz.RerunSink(f"save={path}") as sink:
-            result, flight, _ = await fly_on_mock(
-                config,
-                "px4",
-                seed=0,
-                control=SharedControlSpec("shared"),
-                bci=bci,
-                tasks=[viz.flight_task(sink), status.flight_task(view), watch],
-            )
-        return result, sink, flight.control.controller
+    sink = viz.RerunSink(f"save={path}")
 
-    result, sink, law = clock.run(main(), speedup=float("inf"))
+    async def main():
+        result, flight, _ = await fly_on_mock(
+            config,
+            "px4",
+            seed=0,
+            control=SharedControlSpec("shared"),
+            bci=bci,
+            tasks=[viz.flight_task(sink), status.flight_task(view), watch],
+        )
+        return result, flight.control.controller
+
+    try:
+        result, law = clock.run(main(), speedup=float("inf"))
+    finally:
+        _close(sink)
     assert result.completed, result.exit_reason
     assert sink.errors == {}
     rows = _rows(path)
