@@ -49,7 +49,10 @@ def test_shared_control_lap_over_a_sik_radio_on_a_pty_pair(adaptive):
             async def main():
                 return await build_flight(config, SharedControlSpec("shared"), bci=bci).run()
 
-            result = clock.run(main(), SPEEDUP)  # as tests/peers/test_e2e_bci_flights.run_flight
+            # `--speedup auto`: the GCS follows the sim's measured clock, so a sim slipping behind 4x on a loaded
+            # machine does not get setpoints faster (in its time) than the radio carries (1 overflow in a CI run
+            # beside a CPU burner at a fixed 4x)
+            result = clock.run(main(), clock.AUTO)
             sim.terminate()
             ground = sim.wait_for_line(r"radio ground: overflows", 5.0)
     finally:

@@ -9,7 +9,10 @@ time, and then only for what our code did in it, never for what the machine did 
 - it *computed* for 50 ms: 50 ms of the thread's CPU time (`time.thread_time()`), or
 - it *waited* for 50 ms on a blocking call (a `time.sleep`, a blocking socket read, a lock held elsewhere):
   the thread was asleep, neither running nor runnable, that long, in few long waits (at least
-  `LONG_WAIT_S` = 20 ms per voluntary context switch, on average).
+  `LONG_WAIT_S` = 20 ms per voluntary context switch, on average; a blocking call makes at least one, so
+  time unaccounted for without any voluntary switch — a VM's vCPU taken by its host, steal time that is
+  neither CPU time nor run_delay — is the machine: seen as "waited 100 ms in 0 voluntary context switches"
+  in a CI run with two xdist workers beside a CPU burner).
 
 Time spent runnable but without a CPU (descheduled by a loaded machine: the kernel's run_delay for this
 thread, /proc/thread-self/schedstat) is the machine, not our code; so are hand-offs of the GIL to another
@@ -92,7 +95,9 @@ def judge(wall_s: float, cpu_s: float, run_delay_s: float, voluntary: int, limit
     if cpu_s >= limit_s:
         return f"computed for {cpu_s * 1e3:.0f} ms of CPU"
     asleep = wall_s - cpu_s - run_delay_s
-    if asleep >= limit_s and asleep >= LONG_WAIT_S * max(voluntary, 1):
+    # a blocking call puts the thread to sleep: at least one voluntary switch. Time neither run nor counted as
+    # run_delay without one (a VM's vCPU taken by its host: steal time) is the machine.
+    if voluntary >= 1 and asleep >= limit_s and asleep >= LONG_WAIT_S * voluntary:
         return f"waited {asleep * 1e3:.0f} ms in {voluntary} voluntary context switches"
     return None
 

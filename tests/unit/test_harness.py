@@ -117,6 +117,7 @@ def test_a_callback_slowed_only_by_threads_holding_the_gil_passes():
         ((0.2, 0.01, 0.185, 1), False),  # descheduled 185 ms, then a short wait for the GIL
         ((0.2, 0.01, 0.05, 30), False),  # 140 ms of GIL hand-offs: 30 waits of under 5 ms each
         ((0.2, 0.01, 0.05, 3), True),  # 140 ms asleep in three waits: a blocking call
+        ((0.107, 0.005, 0.0, 0), False),  # 100 ms unaccounted, never asleep (no voluntary switch): steal time
     ],
 )
 def test_judge_tells_our_code_from_the_machine(counters, held):
