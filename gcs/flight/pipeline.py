@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterator, Mapping
 from typing import Any, cast
 
 from bci_adapters.hygiene import ACCEPTED, GATED, RECEIVED, CommandFilter
+from controllers.arbiter import SwitchJudge
 from controllers.shared import ControlConfig, ControlLaw, ControlLawState
 from controllers.trajectory import Reference
 from gcs.core.clock import speedup_of
@@ -173,7 +174,7 @@ class SharedControl:
         sw = self.law.config.switching
         return {
             "judge": str(sw.judge),
-            "horizon_s": sw.horizon_s if sw.judge == "predicted" else None,
+            "horizon_s": sw.horizon_s if sw.judge is SwitchJudge.PREDICTED else None,
             "handover_ramp_s": sw.handover_ramp_s,
             "switches_on_prediction": self.switches_on_prediction,
         }

@@ -23,6 +23,7 @@ from controllers.arbiter import (
 from controllers.shared import MODES, ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import Authority, BciCommand, Intent
+from tests.support.strategies import samples
 
 DT = 0.05
 
@@ -166,24 +167,12 @@ def test_blend_mixes_within_the_hull(alpha, b, a):
 
 TRACK = make_track("runway")
 GEN = ReferenceGenerator(TRACK, speed_m_s=3.0)
-vec3 = st.tuples(st.floats(-400, 400), st.floats(-400, 400), st.floats(-50, 5))
-vel3 = st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-5, 5))
-cmds = st.one_of(
-    st.none(),
-    st.builds(
-        BciCommand,
-        t_s=st.floats(0, 1000),
-        intent=st.sampled_from(list(Intent)),
-        confidence=st.floats(0, 1),
-        source=st.just("test"),
-    ),
-)
 
 
 @settings(max_examples=150, deadline=None)
 @given(
     st.sampled_from(MODES),
-    st.lists(st.tuples(st.floats(0, 300), vec3, vel3, st.floats(-4, 4), cmds), min_size=1, max_size=30),
+    samples,
 )
 def test_control_law_output_never_exceeds_the_limits(mode, ticks):
     cfg = ControlConfig()

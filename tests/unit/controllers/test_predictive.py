@@ -15,6 +15,7 @@ from controllers.intents import PREVIEW_STEP_S, BrainPilot, BrainPilotState
 from controllers.shared import ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import AuthorityHolder, BciCommand, Intent
+from tests.support.strategies import samples
 
 DT = 0.05
 PRED = SwitchingConfig(judge=SwitchJudge.PREDICTED, brain_dwell_s=0.0, assistant_dwell_s=0.0)
@@ -195,25 +196,11 @@ def test_shared_with_a_ramp_mixes_the_two_commands_while_alpha_moves():
     assert mixed == 19 and s.arbiter.alpha == 1.0  # 1 s of ramp at 20 Hz (0 < alpha < 1 on 19 ticks)
 
 
-vec3 = st.tuples(st.floats(-400, 400), st.floats(-400, 400), st.floats(-50, 5))
-vel3 = st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-5, 5))
-cmds = st.one_of(
-    st.none(),
-    st.builds(
-        BciCommand,
-        t_s=st.floats(0, 1000),
-        intent=st.sampled_from(list(Intent)),
-        confidence=st.floats(0, 1),
-        source=st.just("test"),
-    ),
-)
-
-
 @settings(max_examples=100, deadline=None)
 @given(
     st.floats(0, 3),
     st.floats(0, 2),
-    st.lists(st.tuples(st.floats(0, 300), vec3, vel3, st.floats(-4, 4), cmds), min_size=1, max_size=30),
+    samples,
 )
 def test_predicted_shared_output_stays_within_the_limits_and_alpha_in_0_1(horizon, ramp, ticks):
     law = _law(judge=SwitchJudge.PREDICTED, horizon_s=horizon, handover_ramp_s=ramp)
