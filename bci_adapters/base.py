@@ -14,6 +14,11 @@ provides:
 
 Commands carry `t_s` on the session clock (`loop.time()`). Adapters never block the event loop:
 blocking libraries run in one thread that hands data in with `loop.call_soon_threadsafe`.
+
+Optional, for latency (`bci_adapters.lsl` has it): `deliver_to(receiver)` — from then on call
+`receiver(cmd)` on the loop with each command, in the callback that made it, instead of queueing it for
+`commands()` (hand over what is queued first, in order; `None` goes back to the queue). `commands()` must
+still end when the source ends. The flight's BCI pump uses it when present.
 """
 
 from __future__ import annotations

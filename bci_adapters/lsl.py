@@ -13,7 +13,9 @@ with short timeouts and hands each one to the event loop through `loop.call_soon
 (`lsl_inlet.LoopPull`: `pull_chunk(timeout=0.0)` whenever liblsl has samples, checked on every wake-up of the
 loop and at least every LOOP_POLL_S, `gcs.core.clock.add_poller`). Everything else runs on the loop, here:
 decoding (`bci_adapters.lsl_decode`), label → intent, clock mapping, the queue, counting and logging stream
-events. docs/performance.md §1 measures the two side by side.
+events. docs/performance.md §1 measures the two side by side. Direct delivery (`deliver_to(receiver)`, what
+`gcs.flight.pipeline.BciPump` uses): each command is handed to the receiver in the loop callback that decoded
+it, instead of the queue and `commands()`'s task wake-up (one loop pass fewer between a sample and its setpoint).
 Must not: call blocking pylsl functions on the loop, or import pylsl before the adapter is used (it works
 without the `lsl` extra until then).
 
@@ -43,7 +45,7 @@ import asyncio
 import logging
 import math
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Any, Self
 
@@ -170,6 +172,7 @@ class LslAdapter:
         self._clock_checked = False
         self._by_arrival = False
         self._first: asyncio.Future[None] | None = None
+        self._receiver: Callable[[BciCommand], None] | None = None  # direct delivery (deliver_to)
         self._decoder: SampleDecoder | None = None
         self._decoder_gen = 0
         self._reader = InletReader(
@@ -277,6 +280,7 @@ class LslAdapter:
 
     async def _shutdown(self) -> None:
         self._stop.set()
+        self._receiver = None  # what the thread still posts goes to the queue, after the end
         if self._puller is not None:
             self._puller.stop()  # the loop lets go of the inlet; the thread closes it
             self._puller = None
@@ -294,6 +298,22 @@ class LslAdapter:
         assert self._queue is not None, "use 'async with adapter' first"
         async for cmd in drain(self._queue):
             yield cmd
+
+    def deliver_to(self, receiver: Callable[[BciCommand], None] | None) -> None:
+        """Hand each command to `receiver` on the loop, in the callback that decoded it, instead of queueing it
+        for `commands()` (which then only ends when the source does). What the queue holds now is handed over
+        first, in order. None: back to the queue. Call on the loop."""
+        if receiver is not None and self._queue is not None:
+            pending: list[BciCommand] = []
+            while not self._queue.empty():
+                cmd = self._queue.get_nowait()
+                if cmd is None:  # the source ended: commands() must still see it
+                    self._queue.put_nowait(None)
+                    break
+                pending.append(cmd)
+            for cmd in pending:
+                receiver(cmd)
+        self._receiver = receiver
 
     # -- loop side -----------------------------------------------------------------------------------
     def _now(self) -> float:
@@ -388,5 +408,9 @@ class LslAdapter:
             raw_timestamp=stamp,
             clock_offset_s=correction,
         )
+        receiver = self._receiver
+        if receiver is not None:
+            receiver(cmd)
+            return
         if put_dropping_oldest(self._queue, cmd, self.log, now):
             self.overflow += 1

@@ -1,6 +1,6 @@
 """BCI -> setpoint latency: from a pylsl outlet's push to the first SET_POSITION_TARGET_LOCAL_NED reflecting it
-on the mock's side of a real UDP socket, today's path before issue 14 item 6 and the new one side by side, and
-the LSL adapter's two pull paths.
+on the mock's side of a real UDP socket, the path at the start of this session (2beff34) and the new one side by
+side, with pylsl's default and a synchronous outlet, and the LSL adapter's two pull paths.
 
 Method (benchmarks/rig.py): a pylsl outlet process pushes "up"/"down" markers alternately every 0.25-0.45 s
 (random gaps, so pushes land anywhere between stream ticks) and logs `time.monotonic()` just before each
@@ -15,13 +15,15 @@ and, as before, its own wake-up time (which adds the relay's scheduling). Latenc
 on the shipped send path (the BCI pump wakes the control task, which steps and calls
 `SetpointStreamer.send_now()`); the relay's wake-up figure is reported alongside. Cases: 20 and 50 Hz, each with
 `pull=thread` (the adapter's thread pulls and hands each sample to the loop with `call_soon_threadsafe`; one
-flight alternating 1.5 s blocks of today's path before issue 14 item 6, `benchmarks.rig.PathSwitch`, and the
-new one, so both meet the same load) and `pull=loop` (the new path; the loop pulls the inlet with
-`pull_chunk(timeout=0.0)`, polled on every wake-up and at least every 1 ms), in consecutive flights, the order
-alternating. Pushes within 0.1 s of a block's edges are left out. Each latency is split by probes in the GCS:
-push -> the sample taken in (`liblsl`: the inlet thread's hand-over, or the loop's pull), -> `SharedControl.push`
-(`handoff`: the hop to the loop, decoding, the adapter's queue, the pump), -> arrival (`gcs`: control step,
-streamer, socket).
+flight alternating 1.5 s blocks of the path at the start of this session, 2beff34, `benchmarks.rig.PathSwitch`,
+and the new one, so both meet the same load), the same with a synchronous outlet (the decoder's choice:
+`transport_flags=pylsl.transp_sync_blocking`, no liblsl send thread; liblsl makes those for numeric formats
+only, so that outlet pushes int32 marker codes), and `pull=loop` (the new path; the loop
+pulls the inlet with `pull_chunk(timeout=0.0)`, polled on every wake-up and at least every 1 ms), in consecutive
+flights, the order alternating. Pushes within 0.1 s of a block's edges are left out. Each latency is split by
+probes in the GCS: push -> the sample taken in (`liblsl`: the inlet thread's hand-over, or the loop's pull), ->
+`SharedControl.push` (`handoff`: the hop to the loop, decoding, the pump), -> arrival (`gcs`: control step,
+streamer, socket; split into `wake`, -> the control task's wake-up step begins, and `step`, -> arrival).
 """
 
 from __future__ import annotations
@@ -34,11 +36,23 @@ from benchmarks.common import spread, write
 from benchmarks.rig import fly_measured
 
 MEASURE_S = 24.0  # pull=loop flights
-TOGGLED_S = 44.0  # pull=thread flights: today's path before issue 14 item 6 and the new one, in alternate blocks
+TOGGLED_S = 44.0  # pull=thread flights: the previous path (2beff34) and the new one, in alternate blocks
 BLOCK_S = 1.5
 GUARD_S = 0.1  # pushes this close to a block's edges are left out (the path changed under them)
 TARGET_P99_MS = 2.0
-PULLS = ("thread", "loop")
+# (pull, outlet): the adapter's two pulls with pylsl's default outlet, and the default pull with a synchronous
+# outlet (the decoder's choice: `transport_flags=pylsl.transp_sync_blocking`, docs/adapters.md)
+CASES = (("thread", "default"), ("thread", "sync"), ("loop", "default"))
+LEGS = ("liblsl", "handoff", "gcs", "wake", "step")
+LEGEND = """\
+   push->socket: a pylsl outlet's push_sample -> the kernel's receive stamp of the first SET_POSITION_TARGET_LOCAL_NED
+   reflecting it on the mock's socket (Rerun on), ms p50/p99 over n commands; target p99 <= {target:g} ms.
+   'previous' = the path at the start of this session (2beff34), 'new' = the shipped one, in alternate {block:g} s
+   blocks of the same flight (same load). outlet 'sync': the decoder's outlet is synchronous (no liblsl send
+   thread; liblsl makes those for numeric streams only: int32 marker codes 4/5 instead of the strings up/down).
+   legs p50/p99: liblsl = push -> the sample leaves liblsl in the GCS; handoff = -> SharedControl.push (decode,
+   the pump); gcs = -> arrival, split into wake = -> the control task's wake-up step begins (loop passes),
+   step = -> arrival (law, envelope, encode, sendto). load = 1-minute load average (2 cores here)."""
 
 
 def _first_at_or_after(ts: list[float], t: float, until: float) -> float | None:
@@ -57,6 +71,7 @@ def analyse(res: dict) -> dict:
     taken = res.get("lsl_thread") or res.get("lsl_loop") or []
     arr_t = [a[0] for a in arrivals]
     cmd_t = [c[0] for c in commands]
+    wakes = res.get("wake_steps") or []  # the control task's wake-up steps begin (time.monotonic())
     out: dict[str, dict[str, list[float]]] = {}
     unmatched = 0
     for t_push, label in pushes:
@@ -75,7 +90,16 @@ def analyse(res: dict) -> dict:
             continue
         d = out.setdefault(
             phase[2],
-            {"total_ms": [], "wakeup_total_ms": [], "lsl_ms": [], "gcs_ms": [], "liblsl_ms": [], "handoff_ms": []},
+            {
+                "total_ms": [],
+                "wakeup_total_ms": [],
+                "lsl_ms": [],
+                "gcs_ms": [],
+                "liblsl_ms": [],
+                "handoff_ms": [],
+                "wake_ms": [],
+                "step_ms": [],
+            },
         )
         d["total_ms"].append((arr_t[i] - t_push) * 1e3)
         if len(arrivals[i]) > 4:  # the relay's own wake-up (the arrival as measured before the kernel's stamps)
@@ -83,6 +107,10 @@ def analyse(res: dict) -> dict:
         if j < len(commands) and cmd_t[j] <= arr_t[i]:
             d["lsl_ms"].append((cmd_t[j] - t_push) * 1e3)
             d["gcs_ms"].append((arr_t[i] - cmd_t[j]) * 1e3)
+            t_wake = _first_at_or_after(wakes, cmd_t[j], arr_t[i])
+            if t_wake is not None:
+                d["wake_ms"].append((t_wake - cmd_t[j]) * 1e3)
+                d["step_ms"].append((arr_t[i] - t_wake) * 1e3)
             t_in = _first_at_or_after(taken, t_push, cmd_t[j])
             if t_in is not None:
                 d["liblsl_ms"].append((t_in - t_push) * 1e3)
@@ -102,11 +130,13 @@ def main() -> None:
         "load_before": os.getloadavg(),
         "cases": {},
     }
+    print(LEGEND.format(target=TARGET_P99_MS, block=BLOCK_S), flush=True)
+    verdicts: list[str] = []
     k = 0
     for rate in (20.0, 50.0):
-        for pull in PULLS if k % 2 == 0 else PULLS[::-1]:
+        for pull, outlet in CASES if k % 2 == 0 else CASES[::-1]:
             k += 1
-            name = f"lat-{os.getpid()}-{int(rate)}-{pull}"
+            name = f"lat-{os.getpid()}-{int(rate)}-{pull}-{outlet}"
             rrd = os.path.join(tempfile.gettempdir(), f"{name}.rrd")
             load = os.getloadavg()[0]
             spec = {
@@ -117,11 +147,12 @@ def main() -> None:
                 "measure_s": MEASURE_S,
                 "rerun": rrd,
             }
-            if pull == "thread":  # the default pull, side by side with today's path (benchmarks.rig.PathSwitch)
+            if pull == "thread":  # the default pull, side by side with the previous path (benchmarks.rig.PathSwitch)
                 spec.update(measure_s=TOGGLED_S, toggle_path_s=BLOCK_S)
-            res = fly_measured(spec, relay=True, outlet=name)
+            res = fly_measured(spec, relay=True, outlet=name, sync_outlet=outlet == "sync")
             a = analyse(res)
-            key = f"{int(rate)}hz_rerun_on_pull_{pull}"
+            key = f"{int(rate)}hz_rerun_on_pull_{pull}" + ("_sync_outlet" if outlet == "sync" else "")
+            a["outlet"] = outlet
             a["immediate_sends"] = res.get("immediate_sends")
             a["setpoints_sent"] = res.get("setpoints_sent")
             a["cpu_pct"] = 100.0 * res["window_cpu_s"] / res["window_wall_s"]
@@ -132,21 +163,28 @@ def main() -> None:
                 s = a.get(path, {}).get("total_ms")
                 if s is None:
                     continue
+                label = f"{int(rate)} Hz pull={pull} outlet={outlet} {'new' if path == 'immediate' else path}"
                 if not s.get("n"):
-                    print(f"   {key:>26} {path:>9}: no samples")
+                    print(f"   {label:>40}: no samples")
                     continue
                 legs = " ".join(
                     f"{leg} {a[path][leg + '_ms']['median']:.2f}/{a[path][leg + '_ms']['p99']:.2f}"
-                    for leg in ("liblsl", "handoff", "gcs")
+                    for leg in LEGS
                     if a[path].get(leg + "_ms", {}).get("n")
                 )
                 w = a[path].get("wakeup_total_ms", {})
                 woke = f" (relay wake-up {w['median']:.2f}/{w['p99']:.2f})" if w.get("n") else ""
                 print(
-                    f"   {key:>26} {'new' if path == 'immediate' else path:>9}: push->socket p50 {s['median']:5.2f} "
-                    f"p99 {s['p99']:6.2f} max {s['max']:6.2f} ms (n={s['n']}){woke}; legs p50/p99 {legs} ms; "
-                    f"CPU {a['cpu_pct']:.1f} %; load {load:.1f}"
+                    f"   {label:>40}: push->socket p50 {s['median']:5.2f} p99 {s['p99']:6.2f} max {s['max']:6.2f} ms "
+                    f"(n={s['n']}){woke}; legs {legs}; CPU {a['cpu_pct']:.1f} %; load {load:.1f}",
+                    flush=True,
                 )
+                if path != "previous":
+                    met = "met" if s["p99"] <= TARGET_P99_MS else "NOT met"
+                    verdicts.append(f"{label}: p99 {s['p99']:.2f} ms, target {met} (load {load:.1f})")
+    print(f"   summary against the p99 <= {TARGET_P99_MS:g} ms target (issue 14 item 6):")
+    for v in verdicts:
+        print("     " + v)
     write("latency", results)
 
 

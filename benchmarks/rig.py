@@ -10,8 +10,9 @@ prints one `RESULT {json}` line.
 
 Timestamps across processes are `time.monotonic()` (CLOCK_MONOTONIC, one clock for the whole machine; the
 kernel's CLOCK_REALTIME receive stamps are converted to it in the relay). These are measurement probes, not
-control logic: the GCS itself still reads only its loop clock. `PathSwitch` puts today's path before issue 14
-item 6 back on one flight, in blocks, for the side-by-side runs.
+control logic: the GCS itself still reads only its loop clock. `PathSwitch` puts earlier send paths (the one at
+the start of this session, 2beff34, and the one before the last, 55a9b53) back on one flight, in blocks, for the
+side-by-side runs.
 Layout: sim --udpout--> relay:B ; relay:A --> GCS udpin:G ; GCS replies to A ; relay forwards them to the sim.
 """
 
@@ -104,11 +105,13 @@ def fly_measured(
     *,
     relay: bool = False,
     outlet: str | None = None,
+    sync_outlet: bool = False,
     busy: bool = False,
     sim_args: tuple[str, ...] = (),
     timeout_s: float = 120.0,
 ) -> dict:
-    """One measured flight; returns the GCS child's RESULT plus `relay` / `outlet` logs when used."""
+    """One measured flight; returns the GCS child's RESULT plus `relay` / `outlet` logs when used
+    (`sync_outlet`: the outlet is a synchronous one, `outlet_main`)."""
     from sitl_mock.runner import SimProcess
 
     gcs_port = free_udp_port()
@@ -123,7 +126,10 @@ def fly_measured(
             sim_port = int(line.split()[1])
         if outlet:
             stack.enter_context(
-                child([PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json")], ready="OUTLET")
+                child(
+                    [PY, "-m", "benchmarks.rig", "outlet", outlet, str(tmp / "outlet.json"), *(["sync"] * sync_outlet)],
+                    ready="OUTLET",
+                )
             )
         stack.enter_context(
             SimProcess("--autopilot", "px4", "--mavlink", f"udpout:127.0.0.1:{sim_port}", "--boot-time", "0", *sim_args)
@@ -248,9 +254,15 @@ def relay_main(gcs_port: int, out_path: str) -> None:
     )
 
 
-def outlet_main(name: str, out_path: str) -> None:
+OUTLET_CODES = {"up": 4, "down": 5}  # the sync outlet's int32 codes: bci_adapters.labels.DEFAULT_MARKER_CODES
+
+
+def outlet_main(name: str, out_path: str, sync: bool = False) -> None:
     """Push 'up'/'down' alternately every 0.25-0.45 s (random, so pushes fall anywhere between stream ticks;
-    about 3 commands/s, above any real BCI decoder's rate, and within the streamer's share of immediate sends)."""
+    about 3 commands/s, above any real BCI decoder's rate, and within the streamer's share of immediate sends).
+    `sync`: a synchronous outlet (`transport_flags=pylsl.transp_sync_blocking`: `push_sample` writes to the
+    inlet's socket in the pushing thread, no liblsl send thread to wake), the decoder's choice; liblsl makes
+    those only for numeric formats, so it pushes int32 marker codes (OUTLET_CODES) instead of strings."""
     import pylsl
 
     from bci_adapters.lsl import quiet_liblsl
@@ -258,8 +270,9 @@ def outlet_main(name: str, out_path: str) -> None:
     quiet_liblsl()
     flag = {"stop": False}
     _on_term(flag)
-    info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, f"bench-{os.getpid()}")
-    outlet = pylsl.StreamOutlet(info)
+    fmt = pylsl.cf_int32 if sync else pylsl.cf_string
+    info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, fmt, f"bench-{os.getpid()}")
+    outlet = pylsl.StreamOutlet(info, transport_flags=pylsl.transp_sync_blocking if sync else 0)
     rng = random.Random(0)
     pushes: list[tuple[float, str]] = []
     print("OUTLET", flush=True)
@@ -268,7 +281,7 @@ def outlet_main(name: str, out_path: str) -> None:
         time.sleep(rng.uniform(0.25, 0.45))
         label = "up" if label == "down" else "down"
         t = time.monotonic()
-        outlet.push_sample([label])
+        outlet.push_sample([OUTLET_CODES[label]] if sync else [label])
         pushes.append((t, label))
     Path(out_path).write_text(json.dumps({"pushes": pushes}))
 
@@ -299,17 +312,23 @@ PREVIOUS_SWITCH_INTERVAL_S = 0.005  # CPython's default, which the GCS ran BCI f
 
 
 class PathSwitch:
-    """Today's path before issue 14 item 6 and the new one, switchable inside one flight, so both are measured
-    side by side under the same load. `set(mode)`: "new" (the shipped code), "previous" (what the GCS did
-    before, on this flight only: the code as it was at 55a9b53), or "new-PIECE[-PIECE]" (the new path with
-    those pieces put back as they were, to tell what each one brings). The pieces:
-    - `wake`: the control task waits on its fresh-sample and wake-up Events through `asyncio.wait` (a wake-up
-      reaches it three loop passes later, after whatever else was ready), and a wake-up step publishes its
-      ControlStep before the setpoint leaves (`gcs.flight.control`);
-    - `sleep`: the last part of a loop wait sleeps blind instead of waiting on the descriptors (`gcs.core.clock`);
-    - `gil`: the GIL switch interval is CPython's 5 ms instead of the BCI pump's 0.5 ms (`gcs.flight.pipeline`)."""
+    """Earlier send paths and the shipped one, switchable inside one flight, so they are measured side by side
+    under the same load. `set(mode)`: "new" (the shipped code), "previous" (the path at the start of this
+    session, 2beff34: the new one with this session's pieces, SESSION_PIECES, put back), "55a9b53" (the path
+    before the last session: every piece put back), or "new-PIECE[-PIECE]" (the new path with those pieces
+    put back as they were, to tell what each one brings). The pieces:
+    - `direct` (2beff34): the adapter queues each command for the BCI pump's task (`asyncio.Queue`, one loop
+      pass later) instead of handing it to the pump in the callback that decoded it (`deliver_to`);
+    - `wake` (55a9b53): the control task waits on its fresh-sample and wake-up Events through `asyncio.wait`
+      (a wake-up reaches it three loop passes later, after whatever else was ready), and a wake-up step
+      publishes its ControlStep before the setpoint leaves (`gcs.flight.control`);
+    - `sleep` (55a9b53): the last part of a loop wait sleeps blind instead of waiting on the descriptors
+      (`gcs.core.clock`);
+    - `gil` (55a9b53): the GIL switch interval is CPython's 5 ms instead of the BCI pump's 0.5 ms
+      (`gcs.flight.pipeline`)."""
 
-    PIECES = ("wake", "sleep", "gil")
+    PIECES = ("direct", "wake", "sleep", "gil")
+    SESSION_PIECES = ("direct",)  # what this session changed: "previous" puts these back
 
     def __init__(self, flight: Any) -> None:
         from gcs.core import clock
@@ -324,6 +343,8 @@ class PathSwitch:
         from gcs.flight.pipeline import BCI_SWITCH_INTERVAL_S
 
         if mode == "previous":
+            old = set(self.SESSION_PIECES)
+        elif mode == "55a9b53":
             old = set(self.PIECES)
         else:
             head, *rest = mode.split("-")
@@ -331,10 +352,21 @@ class PathSwitch:
                 raise ValueError(f"unknown path {mode!r}")
             old = set(rest)
         self.mode = mode
+        self._set_direct(previous="direct" in old)
         self._set_wake(previous="wake" in old)
         sleep = lambda selector, timeout_s: time.sleep(timeout_s)  # noqa: E731 - the blind sleep, as it was
         self._clock._wait_io = sleep if "sleep" in old else self._wait_io
         sys.setswitchinterval(PREVIOUS_SWITCH_INTERVAL_S if "gil" in old else BCI_SWITCH_INTERVAL_S)
+
+    def _set_direct(self, previous: bool) -> None:
+        """The adapter's commands through its queue and the pump's task (previous), or handed to the pump in
+        the callback that decoded them (new; only while the pump delivers directly, i.e. it is running)."""
+        pump = self.pump
+        deliver_to = getattr(getattr(pump, "adapter", None), "deliver_to", None)
+        receiver = getattr(pump, "deliver", None)
+        if deliver_to is None or receiver is None:
+            return
+        deliver_to(None if previous else receiver)
 
     def _set_wake(self, previous: bool) -> None:
         import asyncio
@@ -399,7 +431,7 @@ def gcs_main(spec: dict) -> None:
     control = spec.get("control", "autopilot")
     rerun_path = spec.get("rerun")
     toggle_s = spec.get("toggle_send_now_s")
-    path_s = spec.get("toggle_path_s")  # blocks of today's path before issue 14 item 6 / the new one
+    path_s = spec.get("toggle_path_s")  # blocks of the earlier paths and the new one (PathSwitch)
     count_types = bool(spec.get("count_types"))
     out: dict = {"spec": spec}
 
@@ -470,7 +502,7 @@ def gcs_main(spec: dict) -> None:
             sent0 = fl.streamer.setpoints_sent
             imm0 = fl.streamer.immediate_sends
             if path_s:
-                # today's path before issue 14 item 6 and the new one in alternating blocks (PathSwitch)
+                # the previous path (2beff34) and the new one in alternating blocks (PathSwitch, spec "paths")
                 k = 0
                 end = w0 + measure_s
                 modes = spec.get("paths", ("previous", "new"))
@@ -659,7 +691,7 @@ if __name__ == "__main__":
     if role == "relay":
         relay_main(int(sys.argv[2]), sys.argv[3])
     elif role == "outlet":
-        outlet_main(sys.argv[2], sys.argv[3])
+        outlet_main(sys.argv[2], sys.argv[3], sync=sys.argv[4:] == ["sync"])
     elif role == "gcs":
         gcs_main(json.loads(sys.argv[2]))
     else:

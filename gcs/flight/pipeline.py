@@ -5,7 +5,9 @@ Owns: `SharedControl`, the `gcs.flight.control.FlightController` that runs `cont
 reports each step as a typed `ControlStep` (authority on the session clock, the assistant's gains, the command
 it acted on); `BciPump`, the task that reads the adapter (through the optional `--record` writer) into the
 hygiene filter and wakes the control task when a command changes what the vehicle should do (a BCI command
-never waits for the next sample or stream tick — but only the control task steps the law), with CPython's GIL
+never waits for the next sample or stream tick — but only the control task steps the law); an adapter that
+offers `deliver_to` (LSL) hands each command over in the loop callback that decoded it, no queue and no task
+pass in between (unless a `--record` writer taps the stream); with CPython's GIL
 switch interval at BCI_SWITCH_INTERVAL_S while it runs on a real-time loop; the BCI's `land`
 (a GCS action, not a setpoint); and the shared-control figures of the flight summary
 (`bci_commands_received`, `bci_authority_fraction`, `switches`, `arbiter`).
@@ -20,7 +22,7 @@ import contextlib
 import logging
 import math
 import sys
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import AsyncIterator, Callable, Iterator, Mapping
 from typing import Any, cast
 
 from bci_adapters.hygiene import ACCEPTED, GATED, RECEIVED, CommandFilter
@@ -190,6 +192,10 @@ class BciPump:
     what a live source sent before is read then and, being old, counts as stale. Outside the track a command
     is only filtered (counted and logged); on the track one that changes what the vehicle should do calls
     `wake` (the control task steps at once). `land` requests `abort` (confirmed first when from a decoder).
+    Direct delivery: once it reads (from `start_phase` on), an adapter with `deliver_to(receiver)` and no
+    `recorder` gets `deliver`, which handles each command in the adapter's own loop callback (what it queued
+    before is handled first); `commands()` then only tells when the source ends. An error there ends this task
+    with it, as one from `commands()` would.
     """
 
     def __init__(
@@ -212,6 +218,8 @@ class BciPump:
         self.start_phase = start_phase
         self.entered = entered
         self._land_seen: list[float] = []
+        # while the adapter delivers directly (`deliver_to`, e.g. LSL): what it hands each command to
+        self.deliver: Callable[[BciCommand], None] | None = None
 
     @property
     def source(self) -> str:
@@ -223,7 +231,8 @@ class BciPump:
             await self._pump(loop)
 
     async def _pump(self, loop: asyncio.AbstractEventLoop) -> None:
-        adapter, control = self.adapter, self.control
+        adapter = self.adapter
+        direct: Callable[[Callable[[BciCommand], None] | None], None] | None = None
         try:
             async with contextlib.nullcontext(adapter) if self.entered else adapter:
                 if self.start_phase is not None:
@@ -233,14 +242,24 @@ class BciPump:
                 stream = adapter.commands()
                 if self.recorder is not None:
                     stream = self.recorder.tap(stream)
-                async for cmd in stream:
-                    now = loop.time()
-                    if cmd.intent is Intent.LAND:
-                        self._on_land(cmd, now)
-                    elif self.phase.latest() is not FlightPhase.TRACK:
-                        control.filter.push(cmd, now)  # counted and logged, but the track is over: no setpoint
-                    elif control.push(cmd, now):
-                        self.wake()
+                else:  # the adapter hands its commands over in the callback that made them (one pass fewer)
+                    direct = getattr(adapter, "deliver_to", None)
+                if direct is not None:
+                    failed: asyncio.Future[None] = loop.create_future()
+                    self.deliver = self._direct_receiver(loop, failed)
+                    direct(self.deliver)
+                    ended = asyncio.ensure_future(self._handle_all(stream, loop))
+                    try:
+                        await asyncio.wait((ended, failed), return_when=asyncio.FIRST_COMPLETED)
+                    finally:
+                        direct(None)
+                        self.deliver = None
+                        ended.cancel()
+                    if failed.done():
+                        failed.result()  # the command's error, raised in this task
+                    await ended
+                else:
+                    await self._handle_all(stream, loop)
             log.info("BCI source %s ended; the assistant/hold takes over when the last command goes stale", self.source)
             await asyncio.Event().wait()  # the flight, not the source, decides when we stop
         except UserError as exc:  # e.g. keyboard: input is not a terminal (found only on open)
@@ -248,6 +267,37 @@ class BciPump:
         finally:
             if self.recorder is not None:
                 self.recorder.close()
+
+    def _direct_receiver(
+        self, loop: asyncio.AbstractEventLoop, failed: asyncio.Future[None]
+    ) -> Callable[[BciCommand], None]:
+        """The adapter's direct delivery: handle each command in the callback that made it; an error there
+        ends the pump (raised in its task, as from `commands()`), and no command is handled after it."""
+
+        def receive(cmd: BciCommand) -> None:
+            if failed.done():
+                return
+            try:
+                self._handle(cmd, loop.time())
+            except Exception as exc:  # noqa: BLE001 - re-raised in the pump's task
+                failed.set_exception(exc)
+
+        return receive
+
+    async def _handle_all(self, stream: AsyncIterator[BciCommand], loop: asyncio.AbstractEventLoop) -> None:
+        async for cmd in stream:
+            self._handle(cmd, loop.time())
+
+    def _handle(self, cmd: BciCommand, now: float) -> None:
+        """One command: land, only filtered (off the track), or filtered and, if it changes what the vehicle
+        should do, `wake` (the control task steps at once)."""
+        control = self.control
+        if cmd.intent is Intent.LAND:
+            self._on_land(cmd, now)
+        elif self.phase.latest() is not FlightPhase.TRACK:
+            control.filter.push(cmd, now)  # counted and logged, but the track is over: no setpoint
+        elif control.push(cmd, now):
+            self.wake()
 
     def _on_land(self, cmd: BciCommand, now: float) -> None:
         """'land' is a GCS action, not a setpoint (keyboard q, a decoder's land class): end the flight."""

@@ -76,6 +76,10 @@ def test_latency_matching_takes_the_first_setpoint_with_the_new_sign():
     one = analyse(res)["immediate"]
     assert one["total_ms"]["n"] == 1 and one["liblsl_ms"]["median"] == pytest.approx(0.9)
     assert one["handoff_ms"]["median"] == pytest.approx(0.6)
+    # the GCS leg split where the control task's wake-up step began (the loop passes / the step and the send)
+    res = {**res, "wake_steps": [10.0005, 10.0019, 10.3520]}  # one before the command: not its step
+    one = analyse(res)["immediate"]
+    assert one["wake_ms"]["median"] == pytest.approx(0.4) and one["step_ms"]["median"] == pytest.approx(1.1)
 
 
 def test_radio_fit_matches_the_notes_arithmetic():
@@ -134,11 +138,19 @@ def test_path_switch_puts_each_piece_of_the_previous_path_back_and_takes_it_away
     from gcs.flight.pipeline import BCI_SWITCH_INTERVAL_S
 
     control = ControlTask.__new__(ControlTask)  # only its methods are switched here
-    pump = SimpleNamespace(wake=control.wake)
+    receivers: list[object] = []
+    adapter = SimpleNamespace(deliver_to=receivers.append)
+    pump = SimpleNamespace(wake=control.wake, adapter=adapter, deliver=print)  # print: the pump's receiver
     paths = PathSwitch(SimpleNamespace(control=control, bci=pump))
     wait_io, before = clock._wait_io, sys.getswitchinterval()
     try:
-        paths.set("previous")
+        paths.set("previous")  # the start of this session (2beff34): only the adapter's queue is put back
+        assert receivers == [None] and pump.wake == control.wake and not {"_wait", "_step"} & set(vars(control))
+        assert clock._wait_io is wait_io and sys.getswitchinterval() == BCI_SWITCH_INTERVAL_S
+        paths.set("new")
+        assert receivers == [None, print]  # the pump's direct receiver again
+        paths.set("55a9b53")  # every piece as it was
+        assert receivers[-1] is None
         assert {"_wait", "_step"} <= set(vars(control)) and pump.wake != control.wake
         assert clock._wait_io is not wait_io and sys.getswitchinterval() == PREVIOUS_SWITCH_INTERVAL_S
         t0 = time.monotonic()
@@ -147,12 +159,16 @@ def test_path_switch_puts_each_piece_of_the_previous_path_back_and_takes_it_away
         paths.set("new")
         assert not {"_wait", "_step"} & set(vars(control)) and pump.wake == control.wake
         assert clock._wait_io is wait_io and sys.getswitchinterval() == BCI_SWITCH_INTERVAL_S
+        assert receivers[-1] is print
         paths.set("new-gil")  # one piece only
         assert sys.getswitchinterval() == PREVIOUS_SWITCH_INTERVAL_S and clock._wait_io is wait_io
-        assert pump.wake == control.wake
+        assert pump.wake == control.wake and receivers[-1] is print
         paths.set("new-wake-sleep")
         assert "_wait" in vars(control) and clock._wait_io is not wait_io
         assert sys.getswitchinterval() == BCI_SWITCH_INTERVAL_S
+        pump.deliver = None  # the pump is not running (or reads through a recorder): nothing to switch
+        paths.set("previous")
+        assert receivers[-1] is print
         with pytest.raises(ValueError):
             paths.set("new-turbo")
     finally:

@@ -313,3 +313,81 @@ def test_a_pilot_mode_chosen_during_a_link_loss_is_never_re_engaged(autopilot):
     assert obs["mode"] == pilot
     assert rec.commanding_from(flight.link.sysid, obs["t_back"]) == []
     assert not vehicle.autopilot.armed
+
+
+class _DirectBci:
+    """A BCI adapter that hands its commands to the pump in the call that made them (`deliver_to`, as LSL's)."""
+
+    name = "direct"
+
+    def __init__(self) -> None:
+        self.receiver = None
+        self.done: asyncio.Event | None = None
+
+    async def __aenter__(self):
+        self.done = asyncio.Event()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        pass
+
+    def deliver_to(self, receiver) -> None:
+        self.receiver = receiver
+
+    def make(self, intent) -> None:
+        from gcs.core.types import BciCommand
+
+        assert self.receiver is not None, "the pump delivers directly"
+        t = asyncio.get_running_loop().time()
+        self.receiver(BciCommand(t_s=t, intent=intent, confidence=0.9, source="direct", label=intent.value))
+
+    async def commands(self):
+        assert self.done is not None
+        await self.done.wait()
+        return
+        yield
+
+
+def test_a_bci_command_handed_over_directly_after_a_takeover_sends_nothing():
+    from gcs.core.types import Intent
+    from gcs.flight.build import BciSpec, SharedControlSpec
+
+    bci = _DirectBci()
+    obs: dict = {}
+
+    async def during(flight, vehicle):
+        rec = Recorder(vehicle)
+        obs["rec"] = rec
+        vehicle.rc.connect()
+        await _wait_track(flight, 3.0)
+        n0 = flight.streamer.immediate_sends
+        bci.make(Intent.UP)
+        await asyncio.sleep(TICK_S / 4)
+        obs["sent_before"] = flight.streamer.immediate_sends - n0
+        obs["t_switch"] = vehicle.t_s
+        vehicle.rc.select_mode("POSCTL")
+        while flight.phase != "pilot":
+            await asyncio.sleep(0.01)
+        n1 = flight.streamer.immediate_sends
+        for intent in (Intent.DOWN, Intent.UP, Intent.DOWN):
+            bci.make(intent)  # the operator goes on deciding: the pilot has the vehicle
+            await asyncio.sleep(0.3)
+        obs["sent_after"] = flight.streamer.immediate_sends - n1
+        vehicle.rc.move_sticks(throttle=-0.8)  # the pilot flies it down
+
+    result, flight, _ = run_debug(
+        lambda: fly_on_mock(
+            dict(track="hover", duration_s=60.0, control="brain"),
+            "px4",
+            seed=1,
+            control=SharedControlSpec("brain"),
+            bci=BciSpec(adapter=lambda context: bci),
+            during=during,
+        )
+    )
+    rec = obs["rec"]
+    assert result.exit_reason.startswith(PILOT_TOOK_OVER), result.exit_reason
+    assert obs["sent_before"] == 1  # a command went out at once before the takeover ...
+    assert obs["sent_after"] == 0  # ... and none after it
+    t_hb = rec.first_heartbeat_in("POSCTL", obs["t_switch"])
+    assert rec.commanding_from(flight.link.sysid, t_hb + TICK_S) == []
