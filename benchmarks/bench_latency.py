@@ -44,6 +44,7 @@ TARGET_P99_MS = 2.0
 # outlet (the decoder's choice: `transport_flags=pylsl.transp_sync_blocking`, docs/adapters.md)
 CASES = (("thread", "default"), ("thread", "sync"), ("loop", "default"))
 LEGS = ("liblsl", "handoff", "gcs", "wake", "step")
+STEP_PARTS = (("law", "law_ms"), ("streamer+pack", "streamer_ms"), ("sendto", "sendto_ms"))
 LEGEND = """\
    push->socket: a pylsl outlet's push_sample -> the kernel's receive stamp of the first SET_POSITION_TARGET_LOCAL_NED
    reflecting it on the mock's socket (Rerun on), ms p50/p99 over n commands; target p99 <= {target:g} ms.
@@ -52,7 +53,8 @@ LEGEND = """\
    thread; liblsl makes those for numeric streams only: int32 marker codes 4/5 instead of the strings up/down).
    legs p50/p99: liblsl = push -> the sample leaves liblsl in the GCS; handoff = -> SharedControl.push (decode,
    the pump); gcs = -> arrival, split into wake = -> the control task's wake-up step begins (loop passes),
-   step = -> arrival (law, envelope, encode, sendto). load = 1-minute load average (2 cores here)."""
+   step = -> arrival (law, envelope, encode, sendto); its wake-up steps: every wake-up step's law, streamer (choose,
+   envelope, encode, pack) and sendto call. load = 1-minute load average (2 cores here)."""
 
 
 def _first_at_or_after(ts: list[float], t: float, until: float) -> float | None:
@@ -115,10 +117,27 @@ def analyse(res: dict) -> dict:
             if t_in is not None:
                 d["liblsl_ms"].append((t_in - t_push) * 1e3)
                 d["handoff_ms"].append((cmd_t[j] - t_in) * 1e3)
+    # where a wake-up step's time goes (probe_step: start, law stepped, frame packed, sendto returned), per path
+    parts: dict[str, dict[str, list[float]]] = {}
+    for p in res.get("step_parts") or []:
+        phase = next((ph for ph in phases if ph[0] + GUARD_S <= p[0] < ph[1] - GUARD_S), None)
+        if phase is None or len(p) != 4:  # outside the window, or a wake-up step that sent nothing
+            continue
+        d = parts.setdefault(phase[2], {"law_ms": [], "streamer_ms": [], "sendto_ms": []})
+        d["law_ms"].append((p[1] - p[0]) * 1e3)
+        d["streamer_ms"].append((p[2] - p[1]) * 1e3)
+        d["sendto_ms"].append((p[3] - p[2]) * 1e3)
     # per path: the spreads, and the raw latencies (ms, push order) so runs can be pooled
     return {
         "unmatched": unmatched,
-        **{k: {**{m: spread(v) for m, v in d.items()}, "raw_total_ms": d["total_ms"]} for k, d in out.items()},
+        **{
+            k: {
+                **{m: spread(v) for m, v in d.items()},
+                "raw_total_ms": d["total_ms"],
+                "wake_step_parts": {m: spread(v) for m, v in parts.get(k, {}).items()},
+            }
+            for k, d in out.items()
+        },
     }
 
 
@@ -146,6 +165,7 @@ def main() -> None:
                 "altitude_m": 5.0,
                 "measure_s": MEASURE_S,
                 "rerun": rrd,
+                "probe_step": True,
             }
             if pull == "thread":  # the default pull, side by side with the previous path (benchmarks.rig.PathSwitch)
                 spec.update(measure_s=TOGGLED_S, toggle_path_s=BLOCK_S)
@@ -179,6 +199,14 @@ def main() -> None:
                     f"(n={s['n']}){woke}; legs {legs}; CPU {a['cpu_pct']:.1f} %; load {load:.1f}",
                     flush=True,
                 )
+                ws = a[path].get("wake_step_parts", {})
+                if ws.get("law_ms", {}).get("n"):
+                    print(
+                        f"   {'':>40}  its wake-up steps (n={ws['law_ms']['n']}) p50/p99: "
+                        + ", ".join(f"{what} {ws[m]['median']:.2f}/{ws[m]['p99']:.2f}" for what, m in STEP_PARTS)
+                        + " ms",
+                        flush=True,
+                    )
                 if path != "previous":
                     met = "met" if s["p99"] <= TARGET_P99_MS else "NOT met"
                     verdicts.append(f"{label}: p99 {s['p99']:.2f} ms, target {met} (load {load:.1f})")

@@ -433,6 +433,8 @@ def gcs_main(spec: dict) -> None:
     toggle_s = spec.get("toggle_send_now_s")
     path_s = spec.get("toggle_path_s")  # blocks of the earlier paths and the new one (PathSwitch)
     count_types = bool(spec.get("count_types"))
+    # probe_step: per wake-up step (start, law stepped, frame packed, sendto returned), time.monotonic()
+    step_parts: list[list[float]] | None = [] if spec.get("probe_step") else None
     out: dict = {"spec": spec}
 
     async def main() -> None:
@@ -578,7 +580,12 @@ def gcs_main(spec: dict) -> None:
                 probe["sends"].append(time.monotonic())
 
         def on_outgoing(frame: bytes) -> None:
+            cur = probe.get("cur")
+            if cur is not None:
+                cur.append(time.monotonic())  # the frame is packed: the link hands it to the transport
             outgoing0(frame)
+            if cur is not None:
+                cur.append(time.monotonic())  # sendto returned
             if probe.get("measuring"):
                 probe["up_bytes"] += len(frame)
 
@@ -616,6 +623,9 @@ def gcs_main(spec: dict) -> None:
         def step(*a: Any, **kw: Any) -> Any:
             c = time.thread_time()
             r = step0(*a, **kw)
+            cur = probe.get("cur")
+            if cur is not None:
+                cur.append(time.monotonic())  # the law stepped
             if probe.get("measuring"):
                 probe["step_cpu"].append(time.thread_time() - c)
             return r
@@ -626,8 +636,16 @@ def gcs_main(spec: dict) -> None:
         wake_step0 = control_task._wake_step
 
         def wake_step(now: float) -> None:
-            probe["wake_steps"].append(time.monotonic())
-            wake_step0(now)
+            t0 = time.monotonic()
+            probe["wake_steps"].append(t0)
+            if step_parts is not None:  # spec probe_step: where the wake-up step's time goes
+                probe["cur"] = [t0]
+                try:
+                    wake_step0(now)
+                finally:
+                    step_parts.append(probe.pop("cur"))
+            else:
+                wake_step0(now)
 
         control_task._wake_step = wake_step  # type: ignore[method-assign]  # a probe, as above
         if control_spec is not None:
@@ -651,6 +669,8 @@ def gcs_main(spec: dict) -> None:
         out["lsl_thread"] = probe["lsl_thread"]
         out["lsl_loop"] = probe["lsl_loop"]
         out["wake_steps"] = probe["wake_steps"]
+        if step_parts is not None:
+            out["step_parts"] = step_parts
         out["step_cpu_s"] = probe["step_cpu"]
         if sink is not None:
             out["rerun_stats"] = sink.stats

@@ -80,6 +80,11 @@ def test_latency_matching_takes_the_first_setpoint_with_the_new_sign():
     res = {**res, "wake_steps": [10.0005, 10.0019, 10.3520]}  # one before the command: not its step
     one = analyse(res)["immediate"]
     assert one["wake_ms"]["median"] == pytest.approx(0.4) and one["step_ms"]["median"] == pytest.approx(1.1)
+    # the wake-up steps' own parts (probe_step): one that sent nothing (2 stamps) is left out
+    res = {**res, "step_parts": [[10.0019, 10.0021, 10.0024, 10.0025], [10.1, 10.1002]]}
+    parts = analyse(res)["immediate"]["wake_step_parts"]
+    assert parts["law_ms"]["n"] == 1 and parts["law_ms"]["median"] == pytest.approx(0.2)
+    assert parts["streamer_ms"]["median"] == pytest.approx(0.3) and parts["sendto_ms"]["median"] == pytest.approx(0.1)
 
 
 def test_radio_fit_matches_the_notes_arithmetic():
