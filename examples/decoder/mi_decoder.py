@@ -265,7 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     chans = info.desc().append_child("channels")
     for c in CLASSES:
         chans.append_child("channel").append_child_value("label", c).append_child_value("type", "probability")
-    outlet = pylsl.StreamOutlet(info)
+    # synchronous: push_sample writes to brainpilot's socket itself (no liblsl send thread to wake: lower
+    # latency, docs/adapters.md); liblsl makes these for numeric streams only, and a push waits for the inlets
+    outlet = pylsl.StreamOutlet(info, transport_flags=pylsl.transp_sync_blocking)
 
     port = free_udp_port()
     sim_args = ["--autopilot", args.autopilot, "--speedup", f"{args.speedup:g}", "--seed", str(args.seed)]
