@@ -256,6 +256,8 @@ class BciPump:
                         self.deliver = None
                         ended.cancel()
                     if failed.done():
+                        if ended.done() and not ended.cancelled():
+                            ended.exception()  # the source's own end or error counts less than the command's
                         failed.result()  # the command's error, raised in this task
                     await ended
                 else:
