@@ -57,7 +57,7 @@ async def test_the_end_of_the_source_stays_in_the_queue_for_commands():
     assert [c.intent for c in got] == [Intent.UP]
     assert [c async for c in adapter.commands()] == []  # ends at once: the end was kept
     adapter.deliver_to(got.append)
-    _sample(adapter, "down")  # after the end (still posted by the thread): delivered to whoever asks
+    _sample(adapter, "down")  # a late sample (posted by the thread before it stopped) goes to a receiver set now
     assert len(got) == 2
 
 
