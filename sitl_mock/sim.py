@@ -120,6 +120,8 @@ class Simulator:
         self._dyn = dyn.make_step(params, self.dt_s)
         self._ctrl = Controller(params, gains, self.dt_s, self.outer_every)
         self.motors_armed = False
+        self._state: TrueState | None = None  # state() of the dynamics tuple `_state_x`
+        self._state_x: tuple | None = None
         self.reset()
 
     # ------------------------------------------------------------------------------------------ settings
@@ -282,10 +284,14 @@ class Simulator:
         return self._x
 
     def state(self) -> TrueState:
-        """Ground truth."""
+        """Ground truth (built once per physics step: the mode logic and several telemetry streams read it)."""
         x = self._x
+        cached = self._state
+        if cached is not None and self._state_x is x and cached.t_s == self.t_s:
+            return cached
         roll, pitch, yaw = quat_wxyz_to_euler(*x[6:10])
-        return TrueState(
+        self._state_x = x
+        self._state = TrueState(
             self.t_s,
             tuple(x[0:3]),
             tuple(x[3:6]),
@@ -298,6 +304,7 @@ class Simulator:
             tuple(x[13:17]),
             x[dyn.I_PZ] >= 0.0,
         )
+        return self._state
 
     @property
     def estimator(self) -> Estimator:

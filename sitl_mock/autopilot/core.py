@@ -255,12 +255,20 @@ class MockAutopilot:
         """What the position controller flies now (None when disarmed / idle on the ground)."""
         return self._echo
 
-    def pop_statustexts(self) -> list[tuple[int, str]]:
-        out, self._statustexts = self._statustexts, []
+    def pop_statustexts(self) -> Sequence[tuple[int, str]]:
+        """The queued STATUSTEXTs, oldest first, and an empty queue (asked once per physics step: no new list
+        when there is nothing)."""
+        out = self._statustexts
+        if not out:
+            return ()
+        self._statustexts = []
         return out
 
-    def pop_events(self) -> list[str]:
-        out, self._events = self._events, []
+    def pop_events(self) -> Sequence[str]:
+        out = self._events
+        if not out:
+            return ()
+        self._events = []
         return out
 
     def local_to_global(
@@ -383,8 +391,9 @@ class MockAutopilot:
     # ============================================================================================ tick
     def tick(self, now_s: float) -> None:
         """Advance the mode logic to `now_s` (cheap between logic steps; call it before every sim step)."""
-        self._see(now_s)
-        self._now = now_s
+        if self._t0 is None:
+            self._see(now_s)
+        self._now = now_s  # what _see would leave (it only moves _now forward; a tick sets it)
         if now_s < self._next_logic_s:
             return
         self._next_logic_s = now_s + 1.0 / LOGIC_HZ - 1e-9

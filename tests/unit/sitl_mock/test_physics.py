@@ -560,3 +560,26 @@ def test_gains_and_limits_are_settable():
     fly(sim, 8.0)
     assert sim.state().vel_ned_m_s[0] == pytest.approx(2.0, abs=0.1)
     assert sim.gains.pos_p_xy == 0.5
+
+
+def test_state_is_built_once_per_step_and_follows_every_step_and_reset():
+    """`state()` is shared between its readers within a physics step (the mode logic, several telemetry streams)
+    and is never stale: every step and every reset gives the state of the new dynamics tuple."""
+    sim = Simulator(seed=3)
+    sim.motors_armed = True
+    sim.set_target(Target(pos_ned_m=(0.0, 0.0, -2.0), yaw_rad=0.0))
+    first = sim.state()
+    assert sim.state() is first and sim.measured().t_s == first.t_s
+    sim.step(0)
+    assert sim.state() is first  # nothing moved
+    for k in range(1, 40):
+        sim.step(1)
+        s = sim.state()
+        x = sim.state_tuple
+        assert s is not first and s.t_s == sim.t_s == k * sim.dt_s
+        assert s.pos_ned_m == tuple(x[0:3]) and s.vel_ned_m_s == tuple(x[3:6]) and s.motor_speeds == tuple(x[13:17])
+        assert sim.state() is s
+        first = s
+    assert first.motor_speeds != (0.0, 0.0, 0.0, 0.0)  # it did fly: the states differ from step to step
+    sim.reset(pos_ned_m=(1.0, 2.0, -3.0))
+    assert sim.state().pos_ned_m == (1.0, 2.0, -3.0) and sim.state().t_s == 0.0
