@@ -20,6 +20,9 @@ means "at its limit", and the score is the worst component (the paper's "current
   current status still hands over at once past `hard_threshold`. `handover_ramp_s > 0` moves alpha linearly
   over that time instead of jumping (the caller mixes the two commands meanwhile); a stream problem or the
   hard threshold still cut alpha to 0 at once.
+  A third, off by default too: `adapt = reliability` scales the threshold and release down and the assistant's
+  dwell up for an operator whose recent commands led out of the corridor (`controllers.reliability`; the caller
+  passes the factors to `step`).
 - `BlendArbiter`: a continuous authority alpha in [0, 1] (1 = brain) from the confidence and the score,
   rate-limited upwards and cut to 0 at once on a bad stream; `blend` mixes the two velocity commands.
   A blend has no discrete switches (its Authority.holder is "blend", extra["majority"] says who leads).
@@ -35,6 +38,7 @@ import math
 from dataclasses import dataclass
 from typing import cast
 
+from controllers.reliability import ReliabilityConfig
 from gcs.core.types import Authority, AuthorityHolder, Vec3
 
 
@@ -108,6 +112,14 @@ class SwitchJudge(enum.StrEnum):
     PREDICTED = "predicted"
 
 
+class SwitchAdapt(enum.StrEnum):
+    """Whether the switching arbiter adapts to the operator: off (the settings as configured) or to how
+    reliable the operator's recent commands were (`controllers.reliability`)."""
+
+    OFF = "off"
+    RELIABILITY = "reliability"
+
+
 @dataclass(frozen=True, slots=True)
 class SwitchingConfig:
     score: ScoreConfig = ScoreConfig(cross_track_limit_m=1.0)  # take over at 1 m off the track
@@ -120,6 +132,10 @@ class SwitchingConfig:
     horizon_s: float = 1.5  # judge = predicted: how far ahead
     response_tau_s: float = 0.4  # judge = predicted: the vehicle's velocity lag the prediction assumes
     handover_ramp_s: float = 0.0  # > 0: alpha ramps over this time instead of jumping (0 = the paper's switch)
+    adapt: SwitchAdapt = (
+        SwitchAdapt.OFF
+    )  # reliability: lower threshold, longer assistant dwell for an unreliable operator
+    reliability: ReliabilityConfig = ReliabilityConfig()  # adapt = reliability: the estimate and the adaptation
 
     def __post_init__(self) -> None:
         if not 0 <= self.release < self.threshold <= self.hard_threshold:
@@ -149,11 +165,25 @@ class SwitchingArbiter:
         return ArbiterState()
 
     def step(
-        self, state: ArbiterState, status: FlightStatus, dt_s: float, predicted: FlightStatus | None = None
+        self,
+        state: ArbiterState,
+        status: FlightStatus,
+        dt_s: float,
+        predicted: FlightStatus | None = None,
+        scales: tuple[float, float] | None = None,
     ) -> tuple[ArbiterState, Authority]:
         """One decision; `predicted` (judge = predicted) is the status `horizon_s` ahead under the brain's
-        command: without it (or with judge = current) the current status is judged, the paper's rule."""
+        command: without it (or with judge = current) the current status is judged, the paper's rule.
+        `scales` (adapt = reliability): (threshold and release factor, assistant dwell factor); None = as
+        configured."""
         cfg = self.config
+        threshold, release, assistant_dwell_s = cfg.threshold, cfg.release, cfg.assistant_dwell_s
+        if scales is not None:
+            threshold, release, assistant_dwell_s = (
+                threshold * scales[0],
+                release * scales[0],
+                assistant_dwell_s * scales[1],
+            )
         t = state.t_s + dt_s
         since = state.since_switch_s + dt_s
         score, worst, comp = score_status(status, cfg.score)
@@ -168,21 +198,21 @@ class SwitchingArbiter:
                 holder, reason, cut = AuthorityHolder.ASSISTANT, problem, True
             elif score >= cfg.hard_threshold:
                 holder, reason, cut = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= hard threshold", True
-            elif judged >= cfg.threshold and since >= cfg.brain_dwell_s:
+            elif judged >= threshold and since >= cfg.brain_dwell_s:
                 holder, reason = AuthorityHolder.ASSISTANT, f"{judged_worst}{where} {judged:.2f} >= threshold"
             else:
                 reason = "brain holds"
         else:
             if problem:
                 reason, cut = problem, True
-            elif judged <= cfg.release and score < cfg.threshold and since >= cfg.assistant_dwell_s:
+            elif judged <= release and score < threshold and since >= assistant_dwell_s:
                 holder, reason = AuthorityHolder.BRAIN, f"score{where} {judged:.2f} <= release"
             else:
                 reason = "assistant holds"
         switched = holder != state.holder
         on_prediction = False  # a switch the current status alone would not have made: the prediction decided it
         if switched and not cut and where:
-            on_prediction = score < cfg.threshold if holder == AuthorityHolder.ASSISTANT else score > cfg.release
+            on_prediction = score < threshold if holder == AuthorityHolder.ASSISTANT else score > release
         target = 1.0 if holder == AuthorityHolder.BRAIN else 0.0
         if cfg.handover_ramp_s > 0 and not cut:
             step_a = dt_s / cfg.handover_ramp_s

@@ -9,7 +9,9 @@
   bumpless hand-over both ways (the PID's integrators and the pilot's heading/speed are reseeded); with
   `switching.judge = predicted` the arbiter also sees the status `horizon_s` ahead under the brain's command
   (`BrainPilot.preview`, projected on the track), and with `switching.handover_ramp_s > 0` the two commands
-  are mixed (alpha * brain + (1 - alpha) * assistant) while alpha ramps;
+  are mixed (alpha * brain + (1 - alpha) * assistant) while alpha ramps; with `switching.adapt = reliability`
+  each new BCI command is judged by where it leads (`controllers.reliability.OperatorReliability`) and the
+  arbiter's threshold, release and assistant dwell follow the operator's estimated reliability;
 - `blend`: alpha * brain + (1 - alpha) * assistant (`BlendArbiter`).
 `bci` is the GCS's hygiene-filtered command: None = no fresh command this tick; a command handed over on
 several ticks counts once (by its t_s). `fence_margin_m` is the distance inside the GCS's geofence (its safety
@@ -29,10 +31,12 @@ from controllers.arbiter import (
     BlendArbiter,
     BlendConfig,
     FlightStatus,
+    SwitchAdapt,
     SwitchingArbiter,
     SwitchingConfig,
     SwitchJudge,
     blend,
+    score_status,
 )
 from controllers.fuzzy_pid import (
     FixedPositionController,
@@ -43,6 +47,7 @@ from controllers.fuzzy_pid import (
     limit_velocity,
 )
 from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
+from controllers.reliability import Judgement, OperatorReliability, ReliabilityState
 from controllers.trajectory import Reference
 from gcs.core.angles import wrap_pi
 from gcs.core.types import Authority, AuthorityHolder, BciCommand, ControlMode, Vec3
@@ -84,6 +89,7 @@ class ControlLawState:
     bci_confidence: float = 0.0
     track_s_m: float | None = None
     started: bool = False
+    reliability: ReliabilityState = ReliabilityState()  # switching.adapt = reliability
 
 
 def _heading_of(vel: Vec3, yaw_rad: float) -> float:
@@ -103,6 +109,7 @@ class ControlLaw:
         self.assistant = cls(config.position)
         self.pilot = BrainPilot(config.intents)
         self.switching = SwitchingArbiter(config.switching)
+        self.reliability = OperatorReliability(config.switching.reliability)
         self.blending = BlendArbiter(config.blending)
 
     def initial_state(self, yaw_rad: float = 0.0) -> ControlLawState:
@@ -191,11 +198,24 @@ class ControlLaw:
         speed = math.hypot(vel_ned_m_s[0], vel_ned_m_s[1])
 
         if mode is ControlMode.SHARED:
+            sw = cfg.switching
+            adapting = sw.adapt is SwitchAdapt.RELIABILITY
             predicted = None
-            if cfg.switching.judge is SwitchJudge.PREDICTED:
+            if sw.judge is SwitchJudge.PREDICTED or adapting:
                 predicted = self.predicted_status(state, status, ref, pos_ned_m, vel_ned_m_s, bci, dt_s, s_m)
                 diag["predicted_status"] = predicted
-            arb, auth = self.switching.step(state.arbiter, status, dt_s, predicted)
+            rel, scales = state.reliability, None
+            if adapting and predicted is not None:
+                judgement = None
+                if bci is not None and bci.t_s != state.brain.last_command_t_s:  # a new command: where it leads
+                    judgement = Judgement(
+                        bci.t_s, score_status(predicted, sw.score)[0], score_status(status, sw.score)[0], sw.threshold
+                    )
+                rel = self.reliability.step(rel, dt_s, judgement)
+                scales = self.reliability.scales(rel)
+            arb, auth = self.switching.step(state.arbiter, status, dt_s, predicted, scales)
+            if adapting:
+                auth.extra.update(reliability=rel.estimate, adaptation=self.reliability.adaptation(rel))
             a_state, b_state = state.assistant, state.brain
             if arb.holder == AuthorityHolder.ASSISTANT:
                 if auth.extra.get("switched"):
@@ -213,7 +233,7 @@ class ControlLaw:
             else:  # a hand-over ramp (switching.handover_ramp_s): mix the two while alpha moves
                 cmd = self._mix(arb.alpha, b_cmd, a_cmd, yaw_rad)
             diag.update(brain=b_diag, assistant=a_diag)
-            new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m)
+            new = replace(state, t_s=t, assistant=a_state, brain=b_state, arbiter=arb, track_s_m=s_m, reliability=rel)
             return self._out(new, cmd, auth, diag)
 
         # blend

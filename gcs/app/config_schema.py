@@ -24,6 +24,7 @@ from typing import Any
 
 from bci_adapters.hygiene import CommandFilter
 from controllers.arbiter import BlendConfig, SwitchingConfig
+from controllers.reliability import ReliabilityConfig
 from controllers.shared import ControlConfig
 from controllers.trajectory import TRACK_NAMES
 from gcs.core.errors import UserError
@@ -406,6 +407,17 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
         "shared: alpha ramps over this time at a hand-over, mixing the two commands (0 = the paper's switch)",
         {"ge": 0},
     ),
+    "adapt": (
+        "shared: off (the settings as configured) | reliability (threshold and release lower, assistant dwell "
+        "longer for an operator whose recent commands led out of the corridor: [control.switching.reliability])",
+        {},
+    ),
+    "reliability": ("adapt = reliability: the operator's reliability estimate (controllers.reliability)", {}),
+    "memory": ("commands the reliability estimate remembers (each moves it 1/memory of the way)", {"ge": 1}),
+    "reliable": ("reliability at or above which the configured settings hold (adaptation 0)", {"ge": 0, "le": 1}),
+    "unreliable": ("reliability at or below which the adaptation is full (must be < reliable)", {"ge": 0, "le": 1}),
+    "threshold_scale": ("full adaptation: threshold and release times this", {"gt": 0, "le": 1}),
+    "dwell_scale": ("full adaptation: the assistant's dwell times this", {"ge": 1}),
     "full_authority_score": ("blend: at or below this score the brain may have full authority", {"ge": 0}),
     "zero_authority_score": ("blend: at or above this score the brain has none", {"gt": 0}),
     "alpha_max": ("blend: largest authority α the brain gets (1 = brain only)", {"ge": 0, "le": 1}),
@@ -473,6 +485,12 @@ def _switching_rules(s: Any) -> Problem:
     return None
 
 
+def _reliability_rules(r: Any) -> Problem:
+    if not r.unreliable < r.reliable:
+        return "unreliable", r.unreliable, f"must be < reliable ({r.reliable:g})"
+    return None
+
+
 def _blend_rules(b: Any) -> Problem:
     if not b.full_authority_score < b.zero_authority_score:
         return (
@@ -493,6 +511,7 @@ CROSS_RULES: dict[type, Callable[[Any], Problem]] = {
     Config: _config_rules,
     SafetyConfig: _safety_rules,
     SwitchingConfig: _switching_rules,
+    ReliabilityConfig: _reliability_rules,
     BlendConfig: _blend_rules,
     SquareDims: _square_rules,
 }

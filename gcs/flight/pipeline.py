@@ -24,7 +24,7 @@ from collections.abc import Callable, Iterator, Mapping
 from typing import Any, cast
 
 from bci_adapters.hygiene import ACCEPTED, GATED, RECEIVED, CommandFilter
-from controllers.arbiter import SwitchJudge
+from controllers.arbiter import SwitchAdapt, SwitchJudge
 from controllers.shared import ControlConfig, ControlLaw, ControlLawState
 from controllers.trajectory import Reference
 from gcs.core.clock import speedup_of
@@ -100,6 +100,7 @@ class SharedControl:
         self.brain_alpha_sum = 0.0
         self.switches = 0
         self.switches_on_prediction = 0
+        self.adaptation_sum = 0.0  # switching.adapt = reliability: the adaptation level, summed over ticks
 
     # ---- the FlightController protocol --------------------------------------------------------------------
     def step(self, t_s: float, dt_s: float, state: VehicleState, ref: Reference) -> ControlStep:
@@ -115,6 +116,7 @@ class SharedControl:
         auth = out.authority
         self.ticks += 1
         self.brain_alpha_sum += float(auth.alpha)
+        self.adaptation_sum += float(auth.extra.get("adaptation", 0.0))
         if auth.extra.get("switched"):
             self.switches += 1
             self.switches_on_prediction += int(bool(auth.extra.get("on_prediction")))
@@ -172,11 +174,20 @@ class SharedControl:
         if self.mode is not ControlMode.SHARED:
             return None
         sw = self.law.config.switching
+        adapting = sw.adapt is SwitchAdapt.RELIABILITY
+        rel = self.state.reliability if self.state is not None else None
         return {
             "judge": str(sw.judge),
             "horizon_s": sw.horizon_s if sw.judge is SwitchJudge.PREDICTED else None,
             "handover_ramp_s": sw.handover_ramp_s,
             "switches_on_prediction": self.switches_on_prediction,
+            "adapt": str(sw.adapt),
+            # adapt = reliability: the operator's estimated reliability at the end, the commands judged and how
+            # many led out, and the mean adaptation level over the flight (0 = as configured, 1 = fully adapted)
+            "reliability": rel.estimate if adapting and rel is not None else None,
+            "commands_judged": rel.commands if adapting and rel is not None else None,
+            "commands_leading_out": rel.bad if adapting and rel is not None else None,
+            "adaptation_mean": self.adaptation_sum / self.ticks if adapting and self.ticks else None,
         }
 
 
