@@ -9,6 +9,11 @@ Optuna's TPE, seeded, so the same file gives the same trials), each trial's flig
 trial: paired), and the outputs: `trials.csv`, `pareto.csv`, `pareto.png`, `best.toml` (a `[control]` section
 `brainpilot fly --config` and `brainpilot experiment runway --config` read) and `best.json` (its figures and the
 command that reproduces them).
+With `[[tune.conditions]]` (each a `[tune.flight]`-like table on top of `[tune.flight]`, with a `name` and optional
+targets `max_rms_m` / `min_brain`) one trial flies every condition (the same seeds in each): the objectives are
+each condition's cross-track RMS (down) and the brain authority averaged over the conditions (up), the targets
+are Optuna constraints, and best.toml is the feasible trial (every target met) with the lowest RMS relative to
+its targets (none feasible: the one closest to feasible); the files get one column per condition and figure.
 Must not: contain control code (a trial is a `ControlConfig` override, flown by `gcs.app.experiment`).
 """
 
@@ -19,10 +24,10 @@ import csv
 import json
 import math
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gcs.core.errors import UserError
 from gcs.core.extras import require
@@ -58,6 +63,7 @@ FLIGHT_KEYS = {  # [tune.flight] key → (RunSpec field, type)
     "gust_m_s": ("gust_m_s", float),
 }
 BRAIN_TARGET = 0.7  # best.toml: the lowest-error Pareto point with the brain in command at least this much
+TARGET_KEYS = {"max_rms_m", "min_brain"}  # [[tune.conditions]]: the targets a condition may set
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,17 @@ class Dim:
 
 
 @dataclass(frozen=True)
+class Condition:
+    """One `[[tune.conditions]]` table: what its flights fly (RunSpec overrides on top of `[tune.flight]`) and
+    its targets (None = none)."""
+
+    name: str
+    flight: dict[str, Any] = field(default_factory=dict)
+    max_rms_m: float | None = None
+    min_brain: float | None = None
+
+
+@dataclass(frozen=True)
 class TuneSpec:
     control: str = "shared"
     trials: int = 40
@@ -77,6 +94,7 @@ class TuneSpec:
     flight: dict[str, Any] = field(default_factory=dict)  # RunSpec overrides
     space: tuple[Dim, ...] = ()
     fixed: dict[str, Any] = field(default_factory=dict)  # dotted [control] keys every trial sets
+    conditions: tuple[Condition, ...] = ()  # a joint tune: every trial flies each (empty: [tune.flight] alone)
 
 
 def _err(source: str, where: str, value: Any, why: str) -> UserError:
@@ -93,7 +111,7 @@ def parse_tune(text: str, source: str = "<tune>") -> TuneSpec:
     if extra:
         raise UserError(f"{source}: unknown table [{sorted(extra)[0]}] (a tune file has [tune] only)")
     tune = data.get("tune", {})
-    known = {"control", "trials", "flights", "seed", "flight", "space", "fixed"}
+    known = {"control", "trials", "flights", "seed", "flight", "space", "fixed", "conditions"}
     for key in tune:
         if key not in known:
             raise _err(source, f"[tune] {key}", tune[key], f"unknown key (known: {', '.join(sorted(known))})")
@@ -106,27 +124,12 @@ def parse_tune(text: str, source: str = "<tune>") -> TuneSpec:
         if not isinstance(v, int) or isinstance(v, bool) or v < least:
             raise _err(source, f"[tune] {key}", v, f"must be a whole number >= {least}")
         ints[key] = v
-    flight: dict[str, Any] = {}
-    for key, value in tune.get("flight", {}).items():
-        if key not in FLIGHT_KEYS:
-            raise _err(source, f"[tune.flight] {key}", value, f"unknown key (known: {', '.join(sorted(FLIGHT_KEYS))})")
-        name, kind = FLIGHT_KEYS[key]
-        if kind is tuple:
-            ok = isinstance(value, list) and len(value) == 3 and all(_is_number(x) for x in value)
-            if not ok:
-                raise _err(source, f"[tune.flight] {key}", value, "must be three numbers [north, east, down] m/s")
-            value = tuple(float(x) for x in value)
-        elif kind is float:
-            if not _is_number(value):
-                raise _err(source, f"[tune.flight] {key}", value, "must be a finite number")
-            value = float(value)
-        elif not isinstance(value, kind) or isinstance(value, bool):
-            raise _err(source, f"[tune.flight] {key}", value, f"must be a {kind.__name__}")
-        flight[name] = value
+    flight = _parse_flight(tune.get("flight", {}), "[tune.flight]", source)
     acc = flight.get("accuracy", 0.8)
     if not 0.0 < acc <= 1.0:
         raise _err(source, "[tune.flight] accuracy", acc, "must be in (0, 1]")
     flight["accuracy"] = acc
+    conditions = _parse_conditions(tune.get("conditions"), source)
     space = _parse_space(tune.get("space"), control, source)
     fixed = dict(tune.get("fixed", {}))
     for key, value in fixed.items():
@@ -139,7 +142,61 @@ def parse_tune(text: str, source: str = "<tune>") -> TuneSpec:
             with_overrides(ControlConfig(), fixed)
         except ValueError as exc:
             raise UserError(f"{source}: [tune.fixed]: {exc}") from None
-    return TuneSpec(control, ints["trials"], ints["flights"], ints["seed"], flight, space, fixed)
+    return TuneSpec(control, ints["trials"], ints["flights"], ints["seed"], flight, space, fixed, conditions)
+
+
+def _parse_flight(raw: Mapping[str, Any], where: str, source: str, also: Iterable[str] = ()) -> dict[str, Any]:
+    """A `[tune.flight]`-like table as RunSpec overrides (the keys in `also` are left to the caller)."""
+    flight: dict[str, Any] = {}
+    also = set(also)
+    for key, value in raw.items():
+        if key in also:
+            continue
+        if key not in FLIGHT_KEYS:
+            known = ", ".join(sorted(set(FLIGHT_KEYS) | also))
+            raise _err(source, f"{where} {key}", value, f"unknown key (known: {known})")
+        name, kind = FLIGHT_KEYS[key]
+        if kind is tuple:
+            ok = isinstance(value, list) and len(value) == 3 and all(_is_number(x) for x in value)
+            if not ok:
+                raise _err(source, f"{where} {key}", value, "must be three numbers [north, east, down] m/s")
+            value = tuple(float(x) for x in value)
+        elif kind is float:
+            if not _is_number(value):
+                raise _err(source, f"{where} {key}", value, "must be a finite number")
+            value = float(value)
+        elif not isinstance(value, kind) or isinstance(value, bool):
+            raise _err(source, f"{where} {key}", value, f"must be a {kind.__name__}")
+        flight[name] = value
+    return flight
+
+
+def _parse_conditions(raw: Any, source: str) -> tuple[Condition, ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, list) or not raw or not all(isinstance(c, dict) for c in raw):
+        raise _err(source, "[tune] conditions", raw, "must be one or more [[tune.conditions]] tables")
+    out: list[Condition] = []
+    for i, table in enumerate(raw):
+        where = f"[[tune.conditions]] #{i + 1}"
+        name = table.get("name", f"c{i + 1}")
+        if not isinstance(name, str) or not name.replace("_", "").isalnum():
+            raise _err(source, f"{where} name", name, "must be a word (letters, digits, _)")
+        if any(c.name == name for c in out):
+            raise _err(source, f"{where} name", name, "two conditions with the same name")
+        flight = _parse_flight(table, where, source, also={"name", *TARGET_KEYS})
+        if "accuracy" in flight and not 0.0 < flight["accuracy"] <= 1.0:
+            raise _err(source, f"{where} accuracy", flight["accuracy"], "must be in (0, 1]")
+        targets: dict[str, float | None] = {}
+        for key in sorted(TARGET_KEYS):
+            v = table.get(key)
+            if v is not None and not (_is_number(v) and v >= 0):
+                raise _err(source, f"{where} {key}", v, "must be a number >= 0")
+            targets[key] = None if v is None else float(v)
+        if targets["min_brain"] is not None and targets["min_brain"] > 1:
+            raise _err(source, f"{where} min_brain", targets["min_brain"], "must be in [0, 1] (a fraction)")
+        out.append(Condition(name, flight, targets["max_rms_m"], targets["min_brain"]))
+    return tuple(out)
 
 
 def _is_number(v: Any) -> bool:
@@ -199,10 +256,12 @@ def with_overrides(control: Any, overrides: Mapping[str, float]) -> Any:
 # ---- the search ---------------------------------------------------------------------------------------------
 
 
-def trial_specs(spec: TuneSpec, control_config: Any) -> list[Any]:
-    """The flights of one trial: the same seeds for every trial (the trials are paired)."""
+def trial_specs(spec: TuneSpec, control_config: Any, condition: Condition | None = None) -> list[Any]:
+    """The flights of one trial (of one condition of a joint tune): the same seeds for every trial (the trials
+    are paired) and every condition."""
     from gcs.app.experiment import RunSpec
 
+    flight = {**spec.flight, **(condition.flight if condition is not None else {})}
     return [
         RunSpec(
             control=spec.control,
@@ -210,7 +269,7 @@ def trial_specs(spec: TuneSpec, control_config: Any) -> list[Any]:
             seed=spec.seed + k,
             keep_series=False,
             control_config=control_config,
-            **spec.flight,
+            **flight,
         )
         for k in range(spec.flights)
     ]
@@ -228,6 +287,42 @@ def figures(runs: Iterable[Mapping[str, Any]]) -> dict[str, float]:
     }
 
 
+def condition_figures(spec: TuneSpec, runs: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """A joint trial's figures: `NAME.rms_cross_track_m`, `NAME.bci_authority_fraction`, `NAME.completed` per
+    condition (the runs in condition order, `spec.flights` each), `bci_authority_fraction` (the mean over the
+    conditions), `violation` (the targets missed, each relative to its target; 0 = feasible) and `score` (the
+    worst condition's RMS relative to its target, or the RMS where it has none)."""
+    out: dict[str, float] = {}
+    violation, score, brain = 0.0, 0.0, 0.0
+    for i, c in enumerate(spec.conditions):
+        fig = figures(runs[i * spec.flights : (i + 1) * spec.flights])
+        rms, b = fig["rms_cross_track_m"], fig["bci_authority_fraction"]
+        for key, value in fig.items():
+            out[f"{c.name}.{key}"] = value
+        brain += b / len(spec.conditions)
+        if c.max_rms_m is not None:
+            violation += max(0.0, rms - c.max_rms_m) / max(c.max_rms_m, 1e-9) if math.isfinite(rms) else 1e9
+        if c.min_brain is not None:
+            violation += max(0.0, c.min_brain - b) / max(c.min_brain, 1e-9)
+        score = max(score, rms / c.max_rms_m if c.max_rms_m else rms)
+    out["bci_authority_fraction"] = brain
+    out["violation"] = violation
+    out["score"] = score
+    return out
+
+
+def _constraint_values(spec: TuneSpec, fig: Mapping[str, float]) -> list[float]:
+    """Optuna constraints (<= 0 = met): each condition's RMS over its target, its target over its brain share."""
+    vals: list[float] = []
+    for c in spec.conditions:
+        rms, b = fig[f"{c.name}.rms_cross_track_m"], fig[f"{c.name}.bci_authority_fraction"]
+        if c.max_rms_m is not None:
+            vals.append(rms - c.max_rms_m if math.isfinite(rms) else 1e9)
+        if c.min_brain is not None:
+            vals.append(c.min_brain - b)
+    return vals or [0.0]
+
+
 def tune(
     spec: TuneSpec, fly: Callable[[list[Any]], list[dict[str, Any]]], on_trial: Callable[[int], object] | None = None
 ) -> list[dict[str, Any]]:
@@ -237,6 +332,8 @@ def tune(
     from controllers.shared import ControlConfig
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    if spec.conditions:
+        return _tune_joint(spec, fly, on_trial)
     # multi-objective TPE: better than NSGA-II's random first generation on a budget of tens of trials
     sampler = optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, n_startup_trials=max(2, spec.trials // 4))
     study = optuna.create_study(directions=["minimize", "maximize"], sampler=sampler)
@@ -257,6 +354,65 @@ def tune(
         if on_trial is not None:
             on_trial(n)
     return rows
+
+
+def _tune_joint(
+    spec: TuneSpec, fly: Callable[[list[Any]], list[dict[str, Any]]], on_trial: Callable[[int], object] | None
+) -> list[dict[str, Any]]:
+    """The joint tune: each trial flies every condition (in one `fly` call, so they share the executor)."""
+    import optuna
+
+    from controllers.shared import ControlConfig
+
+    # the targets are the trials' constraints (Trial.set_constraint): TPE prefers the feasible trials
+    sampler = optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, n_startup_trials=max(2, spec.trials // 4))
+    down: list[Literal["minimize", "maximize"]] = ["minimize"] * len(spec.conditions)
+    directions = [*down, "maximize"]
+    study = optuna.create_study(directions=directions, sampler=sampler)
+    rows = []
+    for n in range(spec.trials):
+        trial = study.ask()
+        params = {d.key: trial.suggest_float(d.key, d.low, d.high, log=d.log) for d in spec.space}
+        try:
+            config = with_overrides(ControlConfig(), {**spec.fixed, **params})
+        except ValueError as exc:
+            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+            rows.append({"trial": n, **params, "score": math.nan, "invalid": str(exc)})
+            continue
+        specs = [s for c in spec.conditions for s in trial_specs(spec, config, c)]
+        fig = condition_figures(spec, fly(specs))
+        for k, value in enumerate(_constraint_values(spec, fig)):
+            trial.set_constraint(f"target{k}", value)
+        values = [fig[f"{c.name}.rms_cross_track_m"] for c in spec.conditions]
+        values = [v if math.isfinite(v) else 1e9 for v in values]
+        study.tell(trial, [*values, fig["bci_authority_fraction"]])
+        rows.append({"trial": n, **params, **fig, "invalid": ""})
+        if on_trial is not None:
+            on_trial(n)
+    return rows
+
+
+def joint_front(spec: TuneSpec, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The joint tune's non-dominated rows (each condition's RMS lower, the mean brain authority higher), by score."""
+    keys = [f"{c.name}.rms_cross_track_m" for c in spec.conditions]
+    ok = [r for r in rows if not r.get("invalid") and all(math.isfinite(r[k]) for k in keys)]
+
+    def vec(r: Mapping[str, Any]) -> list[float]:
+        return [r[k] for k in keys] + [-r["bci_authority_fraction"]]
+
+    def dominates(a: list[float], b: list[float]) -> bool:
+        return all(x <= y for x, y in zip(a, b)) and any(x < y for x, y in zip(a, b))
+
+    front = [r for r in ok if not any(dominates(vec(o), vec(r)) for o in ok)]
+    return sorted(front, key=lambda r: (r["score"], r["trial"]))
+
+
+def pick_joint(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The feasible row (every target met) with the lowest score; none feasible: the least violating one."""
+    ok = [r for r in rows if not r.get("invalid") and math.isfinite(r["score"])]
+    if not ok:
+        return None
+    return min(ok, key=lambda r: (r["violation"] > 0, r["violation"], r["score"], r["trial"]))
 
 
 def pareto(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -309,7 +465,80 @@ def control_toml(params: Mapping[str, float], fixed: Mapping[str, Any] | None = 
     return tomlkit.dumps(doc)
 
 
+def reproduce_command(spec: TuneSpec, best_toml: Path, flight: Mapping[str, Any]) -> str | None:
+    """The `experiment runway` command that flies these flights again (None: a track or laps it cannot fly)."""
+    fl = flight
+    wind = fl.get("wind_ned_m_s", (0.0, 0.0, 0.0))
+    argv = [
+        "brainpilot experiment runway",
+        f"--config {best_toml}",
+        f"--controls {spec.control}",
+        f"--accuracy {fl['accuracy']:g}",
+        f"--trials {spec.flights}",
+        f"--seed {spec.seed}",
+        f"--wind {','.join(f'{w:g}' for w in wind)}",
+    ]
+    for key, flag in (("period_s", "--period"), ("latency_s", "--latency"), ("speed_m_s", "--speed")):
+        if key in fl:
+            argv.append(f"{flag} {fl[key]:g}")
+    from sitl_mock.dynamics import default_gust_m_s
+
+    gust = fl.get("gust_m_s", 0.0)  # what the trials flew (RunSpec's default: none)
+    if gust != default_gust_m_s(wind):  # not what `--wind` alone implies
+        argv.append(f"--gust {gust!r}")  # full precision: the same flights
+    return " ".join(argv) if fl.get("track", "runway") == "runway" and fl.get("laps", 1) == 1 else None
+
+
+def write_joint_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source: str) -> dict[str, Any] | None:
+    """A joint tune's trials.csv, pareto.csv (the non-dominated trials), pareto.png, best.toml and best.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    keys = [d.key for d in spec.space]
+    per = [
+        f"{c.name}.{f}" for c in spec.conditions for f in ("rms_cross_track_m", "bci_authority_fraction", "completed")
+    ]
+    cols = ["trial", *keys, *per, "bci_authority_fraction", "violation", "score", "invalid"]
+    front = joint_front(spec, rows)
+    for name, table in (("trials.csv", rows), ("pareto.csv", front)):
+        with open(out / name, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(table)
+    best = pick_joint(rows)
+    _plot_joint(rows, best, out / "pareto.png", spec)
+    if best is None:
+        return None
+    params = {k: best[k] for k in keys}
+    (out / "best.toml").write_text(control_toml(params, spec.fixed))
+    conditions = {}
+    for c in spec.conditions:
+        flight = {**spec.flight, **c.flight}
+        conditions[c.name] = {
+            "rms_cross_track_m": best[f"{c.name}.rms_cross_track_m"],
+            "bci_authority_fraction": best[f"{c.name}.bci_authority_fraction"],
+            "completed": best[f"{c.name}.completed"],
+            "max_rms_m": c.max_rms_m,
+            "min_brain": c.min_brain,
+            "reproduce": reproduce_command(spec, out / "best.toml", flight),
+        }
+    record = {
+        "tune_file": source,
+        "control": spec.control,
+        "params": params,
+        "fixed": spec.fixed,
+        "conditions": conditions,
+        "feasible": best["violation"] == 0,
+        "violation": best["violation"],
+        "trial": best["trial"],
+        "front_size": len(front),
+        "feasible_trials": sum(1 for r in rows if not r.get("invalid") and r["violation"] == 0),
+    }
+    (out / "best.json").write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
 def write_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source: str) -> dict[str, Any] | None:
+    if spec.conditions:
+        return write_joint_outputs(spec, rows, out, source)
     out.mkdir(parents=True, exist_ok=True)
     keys = [d.key for d in spec.space]
     cols = ["trial", *keys, "rms_cross_track_m", "bci_authority_fraction", "completed", "invalid"]
@@ -325,25 +554,7 @@ def write_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source:
         return None
     params = {k: best[k] for k in keys}
     (out / "best.toml").write_text(control_toml(params, spec.fixed))
-    fl = spec.flight
-    wind = fl.get("wind_ned_m_s", (0.0, 0.0, 0.0))
-    argv = [
-        "brainpilot experiment runway",
-        f"--config {out / 'best.toml'}",
-        f"--controls {spec.control}",
-        f"--accuracy {fl['accuracy']:g}",
-        f"--trials {spec.flights}",
-        f"--seed {spec.seed}",
-        f"--wind {','.join(f'{w:g}' for w in wind)}",
-    ]
-    for key, flag in (("period_s", "--period"), ("latency_s", "--latency"), ("speed_m_s", "--speed")):
-        if key in fl:
-            argv.append(f"{flag} {fl[key]:g}")
-    from sitl_mock.dynamics import default_gust_m_s
-
-    gust = fl.get("gust_m_s", 0.0)  # what the trials flew (RunSpec's default: none)
-    if gust != default_gust_m_s(wind):  # not what `--wind` alone implies
-        argv.append(f"--gust {gust!r}")  # full precision: the same flights
+    reproduce = reproduce_command(spec, out / "best.toml", spec.flight)
     record = {
         "tune_file": source,
         "control": spec.control,
@@ -353,7 +564,7 @@ def write_outputs(spec: TuneSpec, rows: list[dict[str, Any]], out: Path, source:
         "bci_authority_fraction": best["bci_authority_fraction"],
         "trial": best["trial"],
         "front_size": len(front),
-        "reproduce": " ".join(argv) if fl.get("track", "runway") == "runway" and fl.get("laps", 1) == 1 else None,
+        "reproduce": reproduce,
     }
     (out / "best.json").write_text(json.dumps(record, indent=2) + "\n")
     return record
@@ -391,6 +602,40 @@ def _plot(rows: list[dict[str, Any]], front: list[dict[str, Any]], best: Any, pa
     ax.set_title(f"study tune: {spec.control}, accuracy {spec.flight.get('accuracy', 0.8):g}, {len(ok)} trials")
     ax.grid(alpha=0.3)
     ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_joint(rows: list[dict[str, Any]], best: Any, path: Path, spec: TuneSpec) -> None:
+    """One panel per condition: each trial's RMS over its brain authority there, the feasible trials (every
+    condition's targets met) marked, the targets dashed, best.toml starred."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(spec.conditions)
+    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.5), squeeze=False)
+    for ax, c in zip(axes[0], spec.conditions):
+        rk, bk = f"{c.name}.rms_cross_track_m", f"{c.name}.bci_authority_fraction"
+        ok = [r for r in rows if not r.get("invalid") and math.isfinite(r[rk])]
+        feas = [r for r in ok if r["violation"] == 0]
+        ax.scatter([r[bk] for r in ok], [r[rk] for r in ok], s=14, c="0.7", label="trials")
+        ax.scatter([r[bk] for r in feas], [r[rk] for r in feas], s=22, c="tab:blue", label="every target met")
+        if c.max_rms_m is not None:
+            ax.axhline(c.max_rms_m, ls="--", c="tab:green", lw=1, label=f"RMS <= {c.max_rms_m:g} m")
+        if c.min_brain is not None:
+            ax.axvline(c.min_brain, ls=":", c="tab:green", lw=1, label=f"brain >= {c.min_brain:.0%}")
+        if best is not None and math.isfinite(best.get(rk, math.nan)):
+            ax.plot([best[bk]], [best[rk]], "*", ms=16, color="tab:red", label="best.toml")
+        fl = {**spec.flight, **c.flight}
+        wind = math.hypot(*fl.get("wind_ned_m_s", (0.0, 0.0, 0.0)))
+        ax.set_title(f"{c.name}: accuracy {fl.get('accuracy', 0.8):g}, wind {wind:g} m/s, {len(ok)} trials")
+        ax.set_xlabel("brain authority (fraction of the track)")
+        ax.set_ylabel("cross-track RMS [m]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -451,6 +696,17 @@ def run(args: argparse.Namespace) -> int:
     if best is None:
         print(f"no valid trial: see {args.out}/trials.csv")
         return 1
+    if spec.conditions:
+        figs = ", ".join(
+            f"{name} {c['rms_cross_track_m']:.3f} m / brain {c['bci_authority_fraction']:.0%}"
+            for name, c in best["conditions"].items()
+        )
+        met = "every target met" if best["feasible"] else f"targets missed (violation {best['violation']:.3f})"
+        print(f"best.toml: {figs}: {met} (trial {best['trial']}, {best['feasible_trials']} feasible); in {args.out}/")
+        for name, c in best["conditions"].items():
+            if c["reproduce"]:
+                print(f"reproduce {name}: {c['reproduce']}")
+        return 0
     print(
         f"best.toml: cross-track RMS {best['rms_cross_track_m']:.3f} m, brain {best['bci_authority_fraction']:.0%}"
         f" (trial {best['trial']}, {best['front_size']} on the Pareto front); results in {args.out}/"

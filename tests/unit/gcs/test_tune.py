@@ -170,3 +170,134 @@ def test_the_predicted_tune_files_and_configs_load_and_match_their_tune_outputs(
         assert sw.horizon_s == float(params["switching.horizon_s"])
         assert sw.threshold == float(params["switching.threshold"])
         assert sw.handover_ramp_s == float(params["switching.handover_ramp_s"])
+
+
+# ---- a joint tune: [[tune.conditions]] ------------------------------------------------------------------------
+
+JOINT = """
+[tune]
+trials = 10
+flights = 2
+seed = 1
+[tune.flight]
+speed_m_s = 3.0
+[[tune.conditions]]
+name = "calm"
+accuracy = 0.8
+max_rms_m = 0.4
+min_brain = 0.7
+[[tune.conditions]]
+name = "windy"
+accuracy = 0.7
+wind_ned_m_s = [2, 0, 0]
+max_rms_m = 0.25
+[tune.space]
+"switching.threshold" = [0.6, 1.5]
+"switching.assistant_dwell_s" = [0.5, 5.0]
+"""
+
+
+def test_joint_conditions_parse_on_top_of_tune_flight_and_every_trial_flies_each():
+    from gcs.app.tune import Condition, trial_specs
+
+    spec = parse_tune(JOINT)
+    assert spec.conditions == (
+        Condition("calm", {"accuracy": 0.8}, 0.4, 0.7),
+        Condition("windy", {"accuracy": 0.7, "wind_ned_m_s": (2.0, 0.0, 0.0)}, 0.25, None),
+    )
+    specs = trial_specs(spec, ControlConfig(), spec.conditions[1])
+    assert [(s.seed, s.accuracy, s.wind_ned_m_s, s.speed_m_s) for s in specs] == [
+        (1, 0.7, (2.0, 0.0, 0.0), 3.0),
+        (2, 0.7, (2.0, 0.0, 0.0), 3.0),
+    ]
+    assert parse_tune("").conditions == ()  # a tune file without conditions is what it was
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[tune]\nconditions = 3", "[tune] conditions = 3: must be one or more [[tune.conditions]] tables"),
+        ("[[tune.conditions]]\nwind = 3", "[[tune.conditions]] #1 wind = 3: unknown key"),
+        ("[[tune.conditions]]\naccuracy = 0", "[[tune.conditions]] #1 accuracy = 0.0: must be in (0, 1]"),
+        ("[[tune.conditions]]\nmax_rms_m = -1", "[[tune.conditions]] #1 max_rms_m = -1: must be a number >= 0"),
+        ("[[tune.conditions]]\nmin_brain = 70", "[[tune.conditions]] #1 min_brain = 70.0: must be in [0, 1]"),
+        ('[[tune.conditions]]\nname = "a b"', "[[tune.conditions]] #1 name = 'a b': must be a word"),
+        ('[[tune.conditions]]\nname = "a"\n[[tune.conditions]]\nname = "a"', "#2 name = 'a': two conditions"),
+    ],
+)
+def test_a_bad_condition_is_one_line_naming_it(text, message):
+    with pytest.raises(UserError) as err:
+        parse_tune(text, "t.toml")
+    line = str(err.value)
+    assert line.startswith("t.toml: ") and message in line and "\n" not in line
+
+
+def _joint_fly(flown):
+    def fly(specs):  # made up: a lower threshold lowers the error in both and the brain share in both
+        flown.append([(s.accuracy, s.seed) for s in specs])
+        th = specs[0].control_config.switching.threshold
+        return [
+            {
+                "completed": True,
+                "rms_cross_track_m": (0.2 if s.accuracy == 0.8 else 0.12) * th + 0.001 * s.seed,
+                "bci_authority_fraction": 0.55 * th,
+            }
+            for s in specs
+        ]
+
+    return fly
+
+
+def test_the_joint_search_is_seeded_paired_and_its_targets_pick_best_toml(tmp_path):
+    import json
+
+    from gcs.app.tune import joint_front, pick_joint, write_outputs
+
+    spec = parse_tune(JOINT)
+    flown: list = []
+    rows = tune(spec, _joint_fly(flown))
+    assert rows == tune(spec, _joint_fly([]))  # seeded
+    assert len(rows) == 10 and all(f == [(0.8, 1), (0.8, 2), (0.7, 1), (0.7, 2)] for f in flown)
+    for r in rows:
+        th = r["switching.threshold"]
+        assert r["calm.rms_cross_track_m"] == pytest.approx(0.2 * th + 0.0015)
+        assert r["bci_authority_fraction"] == pytest.approx(0.55 * th)
+        # feasible: calm RMS <= 0.4, calm brain >= 0.7 (th >= 1.27) and windy RMS <= 0.25 (th <= 2.07)
+        assert (r["violation"] == 0) == (0.55 * th >= 0.7)
+    best = pick_joint(rows)
+    feasible = [r for r in rows if r["violation"] == 0]
+    if feasible:  # the feasible trial with the lowest score: the smallest threshold that meets the brain target
+        assert best["trial"] == min(feasible, key=lambda r: r["score"])["trial"]
+        assert best["switching.threshold"] == min(r["switching.threshold"] for r in feasible)
+    else:  # none: the least violating one
+        assert best["violation"] == min(r["violation"] for r in rows)
+    front = joint_front(spec, rows)  # one knob: error and brain share both rise with it, so all are on the front
+    assert len(front) == len({r["switching.threshold"] for r in rows})
+    record = write_outputs(spec, rows, tmp_path, "j.toml")
+    assert record is not None and record["trial"] == best["trial"]
+    for name in ("trials.csv", "pareto.csv", "pareto.png", "best.toml", "best.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    cfg = loads_config((tmp_path / "best.toml").read_text(), "best.toml")
+    assert cfg.control.switching.threshold == best["switching.threshold"]
+    saved = json.loads((tmp_path / "best.json").read_text())
+    assert set(saved["conditions"]) == {"calm", "windy"}
+    # no gust set: the trials flew none, which is not what `--wind 2,0,0` alone implies
+    windy = saved["conditions"]["windy"]["reproduce"]
+    assert windy.endswith("--accuracy 0.7 --trials 2 --seed 1 --wind 2,0,0 --speed 3 --gust 0.0")
+    with open(tmp_path / "trials.csv") as fh:
+        head = next(csv.reader(fh))
+    assert "calm.rms_cross_track_m" in head and "windy.bci_authority_fraction" in head and "violation" in head
+
+
+def test_the_joint_example_tune_file_loads_and_fixes_the_predicted_point():
+    from pathlib import Path
+
+    from gcs.app.config import load_config
+
+    root = Path(__file__).resolve().parents[3]
+    spec = parse_tune((root / "examples/studies/tune_joint.toml").read_text(), "tune_joint.toml")
+    assert [c.name for c in spec.conditions] == ["calm_08", "wind_07"]
+    assert spec.fixed["switching.adapt"] == "reliability"
+    pred = load_config(root / "examples/configs/shared_predicted.toml").control.switching
+    assert spec.fixed["switching.threshold"] == pred.threshold and spec.fixed["switching.horizon_s"] == pred.horizon_s
+    assert all(d.key.startswith("switching.reliability.") for d in spec.space)
