@@ -47,12 +47,14 @@ from controllers.fuzzy_pid import (
     limit_velocity,
 )
 from controllers.intents import BrainPilot, BrainPilotState, IntentConfig
-from controllers.reliability import Judgement, OperatorReliability, ReliabilityState
+from controllers.reliability import Evidence, Judgement, OperatorReliability, ReliabilityState
 from controllers.trajectory import Reference
 from gcs.core.angles import wrap_pi
-from gcs.core.types import Authority, AuthorityHolder, BciCommand, ControlMode, Vec3
+from gcs.core.types import Authority, AuthorityHolder, BciCommand, ControlMode, Intent, Vec3
 
 MODES = tuple(ControlMode)
+# switching.reliability.evidence = agrees: the commands an operator's command is compared with
+AGREE_INTENTS = (Intent.FORWARD, Intent.LEFT, Intent.RIGHT, Intent.UP, Intent.DOWN, Intent.HOVER)
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,8 +210,23 @@ class ControlLaw:
             if adapting and predicted is not None:
                 judgement = None
                 if bci is not None and bci.t_s != state.brain.last_command_t_s:  # a new command: where it leads
+                    best = math.nan
+                    if sw.reliability.evidence is Evidence.AGREES:  # and where the vocabulary's others would
+                        best = min(
+                            score_status(
+                                self.predicted_status(
+                                    state, status, ref, pos_ned_m, vel_ned_m_s, replace(bci, intent=i), dt_s, s_m
+                                ),
+                                sw.score,
+                            )[0]
+                            for i in AGREE_INTENTS
+                        )
                     judgement = Judgement(
-                        bci.t_s, score_status(predicted, sw.score)[0], score_status(status, sw.score)[0], sw.threshold
+                        bci.t_s,
+                        score_status(predicted, sw.score)[0],
+                        score_status(status, sw.score)[0],
+                        sw.threshold,
+                        best,
                     )
                 rel = self.reliability.step(rel, dt_s, judgement)
                 scales = self.reliability.scales(rel)

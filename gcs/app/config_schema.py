@@ -418,6 +418,12 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "unreliable": ("reliability at or below which the adaptation is full (must be < reliable)", {"ge": 0, "le": 1}),
     "threshold_scale": ("full adaptation: threshold and release times this", {"gt": 0, "le": 1}),
     "dwell_scale": ("full adaptation: the assistant's dwell times this", {"ge": 1}),
+    "evidence": (
+        "how a command is judged: leads_out (bad when it leads past the threshold, further out than now) | agrees "
+        "(good when it leads within margin of the best command of the vocabulary)",
+        {},
+    ),
+    "margin": ("evidence = agrees: a command scoring at most this above the best command's agrees", {"ge": 0}),
     "full_authority_score": ("blend: at or below this score the brain may have full authority", {"ge": 0}),
     "zero_authority_score": ("blend: at or above this score the brain has none", {"gt": 0}),
     "alpha_max": ("blend: largest authority α the brain gets (1 = brain only)", {"ge": 0, "le": 1}),

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers.arbiter import FlightStatus, SwitchAdapt, SwitchingArbiter, SwitchingConfig, SwitchJudge
-from controllers.reliability import Judgement, OperatorReliability, ReliabilityConfig, leads_out
+from controllers.reliability import Evidence, Judgement, OperatorReliability, ReliabilityConfig, disagrees, leads_out
 from controllers.shared import ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import AuthorityHolder, BciCommand, Intent
@@ -30,6 +30,15 @@ def test_a_command_leads_out_only_past_the_threshold_and_further_than_now():
     assert not leads_out(_j(0, 0.9, current=0.3))  # below the threshold
     assert not leads_out(_j(0, 1.2, current=1.4))  # past it, but leading back in
     assert leads_out(_j(0, math.nan))  # an unknown prediction counts against the command
+
+
+def test_a_command_agrees_when_it_leads_within_the_margin_of_the_best_one():
+    j = Judgement(0.0, 0.45, 0.2, 1.0, best_score=0.3)
+    assert not disagrees(j, 0.2) and disagrees(j, 0.1)
+    assert not leads_out(j)  # on the other evidence: below the threshold, so not bad
+    assert disagrees(Judgement(0.0, 0.3, 0.2, 1.0), 0.1)  # no best known: counts against it
+    rel = OperatorReliability(ReliabilityConfig(memory=2.0, evidence=Evidence.AGREES, margin=0.1))
+    assert rel.step(rel.initial_state(), DT, j).estimate == pytest.approx(0.5)
 
 
 def test_each_new_command_moves_the_estimate_a_memory_th_of_the_way_and_counts_once():
@@ -67,6 +76,7 @@ def test_adaptation_is_linear_between_reliable_and_unreliable_and_scales_follow_
         {"threshold_scale": 0.0},
         {"threshold_scale": 1.2},
         {"dwell_scale": 0.9},
+        {"margin": -0.1},
     ],
 )
 def test_bad_settings_are_rejected(kw):
@@ -155,6 +165,13 @@ def test_the_law_judges_each_new_command_and_adapts_to_an_operator_whose_command
     assert s.reliability.commands == 6 and s.reliability.bad >= 3
     assert s.reliability.estimate < 0.9 and outs[-1].authority.extra["adaptation"] > 0.0
     assert outs[-1].authority.extra["reliability"] == s.reliability.estimate
+    # agreeing with the best command: a climb on the straight does no harm yet (0.5 m off the altitude in 2 s,
+    # below the threshold), but it is not what the best command (forward) would do; forward agrees
+    agree = _law(**{**kw, "reliability": replace(rel, evidence=Evidence.AGREES, margin=0.05)})
+    s, _ = _fly(agree, [Intent.FORWARD, Intent.UP, Intent.FORWARD, Intent.UP])
+    assert (s.reliability.commands, s.reliability.bad) == (4, 2)
+    s, _ = _fly(law, [Intent.FORWARD, Intent.UP, Intent.FORWARD, Intent.UP])
+    assert (s.reliability.commands, s.reliability.bad) == (4, 0)  # leads_out: none leads out
     # off (the default): nothing judged, nothing in the authority
     off, outs = _fly(_law(horizon_s=2.0, response_tau_s=0.0), [Intent.RIGHT, Intent.LEFT] * 3)
     assert off.reliability.commands == 0 and "adaptation" not in outs[-1].authority.extra
