@@ -21,8 +21,8 @@ means "at its limit", and the score is the worst component (the paper's "current
   over that time instead of jumping (the caller mixes the two commands meanwhile); a stream problem or the
   hard threshold still cut alpha to 0 at once.
   A third, off by default too: `adapt = reliability` scales the threshold and release down and the assistant's
-  dwell up for an operator whose recent commands led out of the corridor (`controllers.reliability`; the caller
-  passes the factors to `step`).
+  dwell up (and optionally the brain's down) for an operator whose recent commands led out of the corridor
+  (`controllers.reliability`; the caller passes the factors to `step`).
 - `BlendArbiter`: a continuous authority alpha in [0, 1] (1 = brain) from the confidence and the score,
   rate-limited upwards and cut to 0 at once on a bad stream; `blend` mixes the two velocity commands.
   A blend has no discrete switches (its Authority.holder is "blend", extra["majority"] says who leads).
@@ -170,20 +170,18 @@ class SwitchingArbiter:
         status: FlightStatus,
         dt_s: float,
         predicted: FlightStatus | None = None,
-        scales: tuple[float, float] | None = None,
+        scales: tuple[float, float, float] | None = None,
     ) -> tuple[ArbiterState, Authority]:
         """One decision; `predicted` (judge = predicted) is the status `horizon_s` ahead under the brain's
         command: without it (or with judge = current) the current status is judged, the paper's rule.
-        `scales` (adapt = reliability): (threshold and release factor, assistant dwell factor); None = as
-        configured."""
+        `scales` (adapt = reliability): (threshold and release factor, assistant dwell factor, brain dwell
+        factor); None = as configured."""
         cfg = self.config
-        threshold, release, assistant_dwell_s = cfg.threshold, cfg.release, cfg.assistant_dwell_s
+        threshold, release = cfg.threshold, cfg.release
+        assistant_dwell_s, brain_dwell_s = cfg.assistant_dwell_s, cfg.brain_dwell_s
         if scales is not None:
-            threshold, release, assistant_dwell_s = (
-                threshold * scales[0],
-                release * scales[0],
-                assistant_dwell_s * scales[1],
-            )
+            threshold, release = threshold * scales[0], release * scales[0]
+            assistant_dwell_s, brain_dwell_s = assistant_dwell_s * scales[1], brain_dwell_s * scales[2]
         t = state.t_s + dt_s
         since = state.since_switch_s + dt_s
         score, worst, comp = score_status(status, cfg.score)
@@ -198,7 +196,7 @@ class SwitchingArbiter:
                 holder, reason, cut = AuthorityHolder.ASSISTANT, problem, True
             elif score >= cfg.hard_threshold:
                 holder, reason, cut = AuthorityHolder.ASSISTANT, f"{worst} {score:.2f} >= hard threshold", True
-            elif judged >= threshold and since >= cfg.brain_dwell_s:
+            elif judged >= threshold and since >= brain_dwell_s:
                 holder, reason = AuthorityHolder.ASSISTANT, f"{judged_worst}{where} {judged:.2f} >= threshold"
             else:
                 reason = "brain holds"

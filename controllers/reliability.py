@@ -3,7 +3,7 @@
 Owns: `OperatorReliability`, a pure estimator of the share of the operator's recent commands that did not lead
 out of the corridor, and the adaptation level it implies (0 = a reliable operator: the arbiter's settings as
 configured; 1 = an unreliable one: the switching threshold and release scaled down by `threshold_scale`, the
-assistant's dwell scaled up by `dwell_scale`; linear in between).
+assistant's dwell scaled up by `dwell_scale`, the brain's dwell scaled by `brain_dwell_scale`; linear in between).
 Must not: decide who holds authority (`controllers.arbiter` does, with the settings `adapted` returns), read a
 clock or do I/O.
 
@@ -44,6 +44,7 @@ class ReliabilityConfig:
     unreliable: float = 0.6  # estimate at or below: adaptation 1
     threshold_scale: float = 0.75  # adaptation 1: threshold and release times this
     dwell_scale: float = 2.0  # adaptation 1: the assistant's dwell times this
+    brain_dwell_scale: float = 1.0  # adaptation 1: the brain's dwell times this (<= 1: it loses command sooner)
     evidence: Evidence = Evidence.LEADS_OUT  # how a command is judged
     margin: float = 0.1  # evidence = agrees: a command scoring at most this above the best one agrees
 
@@ -56,6 +57,8 @@ class ReliabilityConfig:
             raise ValueError(f"reliability threshold_scale must be in (0, 1], got {self.threshold_scale!r}")
         if not (math.isfinite(self.dwell_scale) and self.dwell_scale >= 1.0):
             raise ValueError(f"reliability dwell_scale must be >= 1, got {self.dwell_scale!r}")
+        if not 0.0 <= self.brain_dwell_scale <= 1.0:
+            raise ValueError(f"reliability brain_dwell_scale must be in [0, 1], got {self.brain_dwell_scale!r}")
         if not (math.isfinite(self.margin) and self.margin >= 0.0):
             raise ValueError(f"reliability margin must be >= 0, got {self.margin!r}")
 
@@ -118,8 +121,12 @@ class OperatorReliability:
         u = (c.reliable - state.estimate) / (c.reliable - c.unreliable)
         return min(1.0, max(0.0, u))
 
-    def scales(self, state: ReliabilityState) -> tuple[float, float]:
-        """(threshold and release factor, assistant dwell factor) at this state's adaptation."""
+    def scales(self, state: ReliabilityState) -> tuple[float, float, float]:
+        """(threshold and release factor, assistant dwell factor, brain dwell factor) at this state's adaptation."""
         c = self.config
         u = self.adaptation(state)
-        return 1.0 - u * (1.0 - c.threshold_scale), 1.0 + u * (c.dwell_scale - 1.0)
+        return (
+            1.0 - u * (1.0 - c.threshold_scale),
+            1.0 + u * (c.dwell_scale - 1.0),
+            1.0 - u * (1.0 - c.brain_dwell_scale),
+        )

@@ -418,6 +418,10 @@ _CONTROL_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "unreliable": ("reliability at or below which the adaptation is full (must be < reliable)", {"ge": 0, "le": 1}),
     "threshold_scale": ("full adaptation: threshold and release times this", {"gt": 0, "le": 1}),
     "dwell_scale": ("full adaptation: the assistant's dwell times this", {"ge": 1}),
+    "brain_dwell_scale": (
+        "full adaptation: the brain's dwell times this (it loses command sooner)",
+        {"ge": 0, "le": 1},
+    ),
     "evidence": (
         "how a command is judged: leads_out (bad when it leads past the threshold, further out than now) | agrees "
         "(good when it leads within margin of the best command of the vocabulary)",

@@ -57,14 +57,15 @@ def test_each_new_command_moves_the_estimate_a_memory_th_of_the_way_and_counts_o
 
 
 def test_adaptation_is_linear_between_reliable_and_unreliable_and_scales_follow_it():
-    cfg = ReliabilityConfig(reliable=0.9, unreliable=0.7, threshold_scale=0.6, dwell_scale=3.0)
+    cfg = ReliabilityConfig(reliable=0.9, unreliable=0.7, threshold_scale=0.6, dwell_scale=3.0, brain_dwell_scale=0.2)
     rel = OperatorReliability(cfg)
     base = rel.initial_state()
     for est, u in ((1.0, 0.0), (0.9, 0.0), (0.8, 0.5), (0.7, 1.0), (0.2, 1.0)):
         s = replace(base, estimate=est)
         assert rel.adaptation(s) == pytest.approx(u)
-        th, dwell = rel.scales(s)
+        th, dwell, brain_dwell = rel.scales(s)
         assert th == pytest.approx(1.0 - 0.4 * u) and dwell == pytest.approx(1.0 + 2.0 * u)
+        assert brain_dwell == pytest.approx(1.0 - 0.8 * u)
 
 
 @pytest.mark.parametrize(
@@ -77,6 +78,7 @@ def test_adaptation_is_linear_between_reliable_and_unreliable_and_scales_follow_
         {"threshold_scale": 1.2},
         {"dwell_scale": 0.9},
         {"margin": -0.1},
+        {"brain_dwell_scale": 1.5},
     ],
 )
 def test_bad_settings_are_rejected(kw):
@@ -92,8 +94,8 @@ def test_estimate_and_adaptation_stay_in_0_1(seq, memory):
     for k, (pred, cur) in enumerate(seq):
         s = rel.step(s, DT, _j(float(k), pred, cur))
         assert 0.0 <= s.estimate <= 1.0 and 0.0 <= rel.adaptation(s) <= 1.0
-        th, dwell = rel.scales(s)
-        assert 0.0 < th <= 1.0 and dwell >= 1.0
+        th, dwell, brain_dwell = rel.scales(s)
+        assert 0.0 < th <= 1.0 and dwell >= 1.0 and 0.0 <= brain_dwell <= 1.0
 
 
 # --- the arbiter with the factors ------------------------------------------------------------------------------
@@ -110,14 +112,18 @@ def test_scaled_threshold_hands_over_earlier_and_scaled_dwell_holds_the_assistan
     brain = replace(arb.initial_state(), holder=AuthorityHolder.BRAIN, alpha=1.0)
     st_ = good(cross_track_m=0.8)  # score 0.8 < threshold 1.0
     assert arb.step(brain, st_, DT)[1].holder == "brain"
-    assert arb.step(brain, st_, DT, scales=(1.0, 1.0))[1].holder == "brain"
-    assert arb.step(brain, st_, DT, scales=(0.75, 1.0))[1].holder == "assistant"  # threshold 0.75
+    assert arb.step(brain, st_, DT, scales=(1.0, 1.0, 1.0))[1].holder == "brain"
+    assert arb.step(brain, st_, DT, scales=(0.75, 1.0, 1.0))[1].holder == "assistant"  # threshold 0.75
     held = replace(arb.initial_state(), since_switch_s=1.5)  # the assistant, 1.5 s after its take-over
     assert arb.step(held, good(), DT)[1].holder == "brain"
-    assert arb.step(held, good(), DT, scales=(1.0, 2.0))[1].holder == "assistant"  # dwell 2 s
+    assert arb.step(held, good(), DT, scales=(1.0, 2.0, 1.0))[1].holder == "assistant"  # dwell 2 s
+    soft = good(cross_track_m=1.2)  # past the threshold, below the hard one: the brain's dwell holds it off
+    dwelt = SwitchingArbiter(SwitchingConfig(brain_dwell_s=2.0))
+    assert dwelt.step(brain, soft, DT)[1].holder == "brain"
+    assert dwelt.step(brain, soft, DT, scales=(1.0, 1.0, 0.0))[1].holder == "assistant"  # no brain dwell
     # the release scales with the threshold: 0.3 is below 0.35 but not below 0.35 * 0.75
     assert arb.step(held, good(cross_track_m=0.3), DT)[1].holder == "brain"
-    assert arb.step(held, good(cross_track_m=0.3), DT, scales=(0.75, 1.0))[1].holder == "assistant"
+    assert arb.step(held, good(cross_track_m=0.3), DT, scales=(0.75, 1.0, 1.0))[1].holder == "assistant"
 
 
 @settings(max_examples=100, deadline=None)
@@ -128,7 +134,7 @@ def test_unit_scales_are_the_arbiter_as_configured(seq):
     for xt, age, conf in seq:
         st_ = good(cross_track_m=xt, bci_age_s=age, bci_confidence=conf)
         a, x = arb.step(a, st_, DT, predicted=st_)
-        b, y = arb.step(b, st_, DT, predicted=st_, scales=(1.0, 1.0))
+        b, y = arb.step(b, st_, DT, predicted=st_, scales=(1.0, 1.0, 1.0))
         assert (x.holder, x.alpha, x.reason, x.extra) == (y.holder, y.alpha, y.reason, y.extra)
 
 
