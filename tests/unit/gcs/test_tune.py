@@ -301,3 +301,21 @@ def test_the_joint_example_tune_file_loads_and_fixes_the_predicted_point():
     pred = load_config(root / "examples/configs/shared_predicted.toml").control.switching
     assert spec.fixed["switching.threshold"] == pred.threshold and spec.fixed["switching.horizon_s"] == pred.horizon_s
     assert all(d.key.startswith("switching.reliability.") for d in spec.space)
+
+
+def test_the_joint_config_is_the_joint_tunes_best_toml():
+    import json
+    from pathlib import Path
+
+    from gcs.app.config import load_config
+
+    root = Path(__file__).resolve().parents[3]
+    out = root / "docs/results/tune_joint"
+    best = json.loads((out / "best.json").read_text())
+    assert best["feasible"] and set(best["conditions"]) == {"calm_08", "wind_07"}
+    shipped = load_config(root / "examples/configs/shared_joint.toml").control
+    assert shipped == load_config(out / "best.toml").control
+    rel = shipped.switching.reliability
+    for key, value in best["params"].items():
+        assert getattr(rel, key.rpartition(".")[2]) == value, key
+    assert shipped.switching.adapt == "reliability" and shipped.switching.judge == "predicted"
