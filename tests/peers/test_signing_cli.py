@@ -51,6 +51,9 @@ def test_keygen_setup_over_usb_then_only_the_signed_flight_commands_the_vehicle(
         assert "signs with the key" in done.stdout
         fly = ["fly", "--connect", f"udpin:127.0.0.1:{radio}", "--track", "hover", "--duration", "3"]
         fly += ["--altitude", "3", "--speedup", SPEEDUP, "--status", "off"]
+        # the heartbeat wait is in the GCS's loop time, 5x the wall's: 30 s of it was 6 wall seconds, which one
+        # run at load 6 did not see a heartbeat in; a hang guard of 30 wall seconds instead
+        fly += ["--heartbeat-timeout", f"{30 * float(SPEEDUP):g}"]
         unsigned = _bp(*fly)
         assert unsigned.returncode == 1, (unsigned.returncode, unsigned.stderr[-2000:])
         summary = tmp_path / "summary.json"
