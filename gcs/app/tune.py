@@ -329,23 +329,15 @@ def tune(
     """Run the search; `fly(specs)` flies a trial's RunSpecs (on any executor). Returns one row per trial."""
     import optuna
 
-    from controllers.shared import ControlConfig
-
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     if spec.conditions:
         return _tune_joint(spec, fly, on_trial)
-    # multi-objective TPE: better than NSGA-II's random first generation on a budget of tens of trials
-    sampler = optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, n_startup_trials=max(2, spec.trials // 4))
-    study = optuna.create_study(directions=["minimize", "maximize"], sampler=sampler)
+    study = optuna.create_study(directions=["minimize", "maximize"], sampler=_sampler(spec))
     rows = []
     for n in range(spec.trials):
-        trial = study.ask()
-        params = {d.key: trial.suggest_float(d.key, d.low, d.high, log=d.log) for d in spec.space}
-        try:
-            config = with_overrides(ControlConfig(), {**spec.fixed, **params})
-        except ValueError as exc:  # e.g. release >= threshold: an invalid point, not a crash
-            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
-            rows.append({"trial": n, **params, "rms_cross_track_m": math.nan, "invalid": str(exc)})
+        trial, params, config = _ask(study, spec)
+        if isinstance(config, str):
+            rows.append({"trial": n, **params, "rms_cross_track_m": math.nan, "invalid": config})
             continue
         fig = figures(fly(trial_specs(spec, config)))
         rms = fig["rms_cross_track_m"]
@@ -356,28 +348,43 @@ def tune(
     return rows
 
 
+def _sampler(spec: TuneSpec) -> Any:
+    """Multi-objective TPE: better than NSGA-II's random first generation on a budget of tens of trials."""
+    import optuna
+
+    return optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, n_startup_trials=max(2, spec.trials // 4))
+
+
+def _ask(study: Any, spec: TuneSpec) -> tuple[Any, dict[str, float], Any]:
+    """The next trial, its point in the space, and its config; an invalid point (e.g. release >= threshold) is
+    told to the study as pruned and comes back as the reason (a str) instead of a config, not a crash."""
+    import optuna
+
+    from controllers.shared import ControlConfig
+
+    trial = study.ask()
+    params = {d.key: trial.suggest_float(d.key, d.low, d.high, log=d.log) for d in spec.space}
+    try:
+        return trial, params, with_overrides(ControlConfig(), {**spec.fixed, **params})
+    except ValueError as exc:
+        study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+        return trial, params, str(exc)
+
+
 def _tune_joint(
     spec: TuneSpec, fly: Callable[[list[Any]], list[dict[str, Any]]], on_trial: Callable[[int], object] | None
 ) -> list[dict[str, Any]]:
     """The joint tune: each trial flies every condition (in one `fly` call, so they share the executor)."""
     import optuna
 
-    from controllers.shared import ControlConfig
-
     # the targets are the trials' constraints (Trial.set_constraint): TPE prefers the feasible trials
-    sampler = optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, n_startup_trials=max(2, spec.trials // 4))
     down: list[Literal["minimize", "maximize"]] = ["minimize"] * len(spec.conditions)
-    directions = [*down, "maximize"]
-    study = optuna.create_study(directions=directions, sampler=sampler)
+    study = optuna.create_study(directions=[*down, "maximize"], sampler=_sampler(spec))
     rows = []
     for n in range(spec.trials):
-        trial = study.ask()
-        params = {d.key: trial.suggest_float(d.key, d.low, d.high, log=d.log) for d in spec.space}
-        try:
-            config = with_overrides(ControlConfig(), {**spec.fixed, **params})
-        except ValueError as exc:
-            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
-            rows.append({"trial": n, **params, "score": math.nan, "invalid": str(exc)})
+        trial, params, config = _ask(study, spec)
+        if isinstance(config, str):
+            rows.append({"trial": n, **params, "score": math.nan, "invalid": config})
             continue
         specs = [s for c in spec.conditions for s in trial_specs(spec, config, c)]
         fig = condition_figures(spec, fly(specs))

@@ -177,7 +177,7 @@ class SharedControl:
             return None
         sw = self.law.config.switching
         adapting = sw.adapt is SwitchAdapt.RELIABILITY
-        rel = self.state.reliability if self.state is not None else None
+        rel = self.state.reliability if adapting and self.state is not None else None
         return {
             "judge": str(sw.judge),
             "horizon_s": sw.horizon_s if sw.judge is SwitchJudge.PREDICTED else None,
@@ -186,9 +186,9 @@ class SharedControl:
             "adapt": str(sw.adapt),
             # adapt = reliability: the operator's estimated reliability at the end, the commands judged and how
             # many led out, and the mean adaptation level over the flight (0 = as configured, 1 = fully adapted)
-            "reliability": rel.estimate if adapting and rel is not None else None,
-            "commands_judged": rel.commands if adapting and rel is not None else None,
-            "commands_leading_out": rel.bad if adapting and rel is not None else None,
+            "reliability": rel.estimate if rel is not None else None,
+            "commands_judged": rel.commands if rel is not None else None,
+            "commands_leading_out": rel.bad if rel is not None else None,
             "adaptation_mean": self.adaptation_sum / self.ticks if adapting and self.ticks else None,
         }
 

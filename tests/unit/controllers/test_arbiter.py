@@ -23,7 +23,7 @@ from controllers.arbiter import (
 from controllers.shared import MODES, ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import Authority, BciCommand, Intent
-from tests.support.strategies import samples
+from tests.support.strategies import outputs_within_limits, samples
 
 DT = 0.05
 
@@ -175,15 +175,8 @@ GEN = ReferenceGenerator(TRACK, speed_m_s=3.0)
     samples,
 )
 def test_control_law_output_never_exceeds_the_limits(mode, ticks):
-    cfg = ControlConfig()
-    law = ControlLaw(mode, cfg, TRACK)
-    s = law.initial_state()
-    for t, pos, vel, yaw, bci in ticks:
-        s, out = law.step(s, GEN.at(t), pos, vel, yaw, bci, DT)
-        v = out.vel_ned_m_s
-        assert v is not None and all(math.isfinite(x) for x in v)
-        assert math.hypot(v[0], v[1]) <= cfg.max_speed_xy_m_s + 1e-9 and abs(v[2]) <= cfg.max_speed_z_m_s + 1e-9
-        assert 0.0 <= out.authority.alpha <= 1.0
+    law = ControlLaw(mode, ControlConfig(), TRACK)
+    for out in outputs_within_limits(law, ticks, GEN, DT):
         if mode in ("auto", "fixed", "autopilot"):
             assert out.authority.alpha == 0.0
 

@@ -15,7 +15,7 @@ from controllers.intents import PREVIEW_STEP_S, BrainPilot, BrainPilotState
 from controllers.shared import ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import AuthorityHolder, BciCommand, Intent
-from tests.support.strategies import samples
+from tests.support.strategies import outputs_within_limits, samples
 
 DT = 0.05
 PRED = SwitchingConfig(judge=SwitchJudge.PREDICTED, brain_dwell_s=0.0, assistant_dwell_s=0.0)
@@ -204,12 +204,5 @@ def test_shared_with_a_ramp_mixes_the_two_commands_while_alpha_moves():
 )
 def test_predicted_shared_output_stays_within_the_limits_and_alpha_in_0_1(horizon, ramp, ticks):
     law = _law(judge=SwitchJudge.PREDICTED, horizon_s=horizon, handover_ramp_s=ramp)
-    cfg = law.config
-    s = law.initial_state()
-    for t, pos, vel, yaw, bci in ticks:
-        s, out = law.step(s, GEN.at(t), pos, vel, yaw, bci, DT)
-        v = out.vel_ned_m_s
-        assert v is not None and all(math.isfinite(x) for x in v)
-        assert math.hypot(v[0], v[1]) <= cfg.max_speed_xy_m_s + 1e-9 and abs(v[2]) <= cfg.max_speed_z_m_s + 1e-9
-        assert 0.0 <= out.authority.alpha <= 1.0
+    for out in outputs_within_limits(law, ticks, GEN, DT):
         assert math.isfinite(out.authority.extra["predicted_score"])

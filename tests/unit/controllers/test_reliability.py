@@ -16,7 +16,7 @@ from controllers.reliability import Evidence, Judgement, OperatorReliability, Re
 from controllers.shared import ControlConfig, ControlLaw
 from controllers.trajectory import ReferenceGenerator, make_track
 from gcs.core.types import AuthorityHolder, BciCommand, Intent
-from tests.support.strategies import samples
+from tests.support.strategies import outputs_within_limits, samples
 
 DT = 0.05
 
@@ -187,11 +187,5 @@ def test_the_law_judges_each_new_command_and_adapts_to_an_operator_whose_command
 @given(samples)
 def test_adapting_law_stays_within_the_limits_with_the_estimate_in_0_1(ticks):
     law = _law(judge=SwitchJudge.PREDICTED, adapt=SwitchAdapt.RELIABILITY, handover_ramp_s=1.0)
-    cfg = law.config
-    s = law.initial_state()
-    for t, pos, vel, yaw, bci in ticks:
-        s, out = law.step(s, GEN.at(t), pos, vel, yaw, bci, DT)
-        v = out.vel_ned_m_s
-        assert v is not None and all(math.isfinite(x) for x in v)
-        assert math.hypot(v[0], v[1]) <= cfg.max_speed_xy_m_s + 1e-9 and abs(v[2]) <= cfg.max_speed_z_m_s + 1e-9
-        assert 0.0 <= out.authority.alpha <= 1.0 and 0.0 <= out.authority.extra["reliability"] <= 1.0
+    for out in outputs_within_limits(law, ticks, GEN, DT):
+        assert 0.0 <= out.authority.extra["reliability"] <= 1.0
