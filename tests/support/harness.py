@@ -14,6 +14,11 @@ time, and then only for what our code did in it, never for what the machine did 
   neither CPU time nor run_delay — is the machine: seen as "waited 100 ms in 0 voluntary context switches"
   in a CI run with two xdist workers beside a CPU burner).
 
+The cyclic garbage collector's passes are set aside too (their wall and CPU time, from `gc.callbacks`): the run
+freezes what exists before it (`gc.freeze`), but a full pass over what the flight made since can take tens of
+ms inside whichever callback happens to allocate; seen as "computed for 85 ms of CPU" in the mock's two-step
+pacing callback, in a CI run beside a CPU burner. A callback's own computing still counts.
+
 Time spent runnable but without a CPU (descheduled by a loaded machine: the kernel's run_delay for this
 thread, /proc/thread-self/schedstat) is the machine, not our code; so are hand-offs of the GIL to another
 thread that wants it (a rerun, LSL or zenoh worker): each such wait ends within the interpreter's switch
@@ -112,26 +117,47 @@ class _CallbackTimer:
         self.preempted = 0
         self._orig = asyncio.events.Handle._run
         self._counters = _ThreadCounters()
+        self.gc_s = [0.0, 0.0]  # wall, CPU: the collector's passes in this thread so far (set aside, as the machine)
+        self._gc_start = (0.0, 0.0)
+        self._ident = threading.get_ident()
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if threading.get_ident() != self._ident:
+            return
+        if phase == "start":
+            self._gc_start = (time.perf_counter(), time.thread_time())
+        else:
+            self.gc_s[0] += time.perf_counter() - self._gc_start[0]
+            self.gc_s[1] += time.thread_time() - self._gc_start[1]
 
     def __enter__(self) -> _CallbackTimer:
-        orig, timer, counters = self._orig, self, self._counters
-        ident, get_ident, now = threading.get_ident(), threading.get_ident, time.perf_counter
+        orig, timer, counters, gc_s = self._orig, self, self._counters, self.gc_s
+        ident, get_ident, now = self._ident, threading.get_ident, time.perf_counter
         sample = [-math.inf, 0.0, 0.0, 0]  # wall, cpu, run_delay, voluntary switches at the last sample
+        gc_sample = [0.0, 0.0]  # gc_s at the last sample
 
         def _run(handle):
             if get_ident() != ident:  # another thread's loop: not the one under test
                 return orig(handle)
-            w0 = now()
+            w0, g0 = now(), gc_s[0]
             if w0 - sample[0] >= SAMPLE_EVERY_S:
                 sample[1:] = counters.read()
+                gc_sample[:] = gc_s
                 sample[0] = w0 = now()
             try:
                 return orig(handle)
             finally:
                 w1 = now()
-                if w1 - w0 >= timer.limit_s:
+                if w1 - w0 - (gc_s[0] - g0) >= timer.limit_s:
                     cpu, run_delay, vol = counters.read()
-                    why = judge(w1 - sample[0], cpu - sample[1], run_delay - sample[2], vol - sample[3], timer.limit_s)
+                    gc_wall, gc_cpu = gc_s[0] - gc_sample[0], gc_s[1] - gc_sample[1]
+                    why = judge(
+                        w1 - sample[0] - gc_wall,
+                        cpu - sample[1] - gc_cpu,
+                        run_delay - sample[2],
+                        vol - sample[3],
+                        timer.limit_s,
+                    )
                     if why is None:
                         timer.preempted += 1
                     else:
@@ -141,10 +167,12 @@ class _CallbackTimer:
                     sample[0] = -math.inf
 
         asyncio.events.Handle._run = _run  # type: ignore[method-assign]  # timing every callback: patched on purpose
+        gc.callbacks.append(self._on_gc)
         return self
 
     def __exit__(self, *exc: object) -> None:
         asyncio.events.Handle._run = self._orig  # type: ignore[method-assign]  # restored on exit
+        gc.callbacks.remove(self._on_gc)
         self._counters.close()
 
 

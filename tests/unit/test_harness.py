@@ -5,6 +5,7 @@ socket-blocked or a CPU-bound callback on every clock, and must not blame our co
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import socket
 import threading
@@ -12,7 +13,7 @@ import time
 
 import pytest
 
-from tests.support.harness import LONG_WAIT_S, SLOW_CALLBACK_WALL_S, judge, run_debug
+from tests.support.harness import LONG_WAIT_S, SLOW_CALLBACK_WALL_S, _CallbackTimer, judge, run_debug
 
 
 def _blocks_with_sleep():
@@ -124,3 +125,35 @@ def test_judge_tells_our_code_from_the_machine(counters, held):
     wall, cpu, run_delay, voluntary = counters
     assert (judge(wall, cpu, run_delay, voluntary, SLOW_CALLBACK_WALL_S) is not None) is held
     assert LONG_WAIT_S < SLOW_CALLBACK_WALL_S / 2  # one long wait of a blocking call is always judged
+
+
+def test_a_garbage_collection_inside_a_callback_is_set_aside_but_computing_still_counts():
+    limit_s = 0.005
+    heap: list[list[int]] = []
+    took: list[float] = []
+
+    async def collects() -> None:
+        while len(heap) < 2_000_000:
+            for _ in range(10):  # containers made over many short callbacks
+                heap.extend([i] for i in range(10_000))
+                await asyncio.sleep(0)
+            t0 = time.perf_counter()
+            gc.collect()  # a full pass over all of them, inside one callback
+            took.append(time.perf_counter() - t0)
+            if took[-1] >= 3 * limit_s:
+                return
+
+    async def computes() -> None:
+        await asyncio.sleep(0)
+        end = time.thread_time() + 4 * limit_s
+        while time.thread_time() < end:
+            pass
+
+    with _CallbackTimer(limit_s) as timer:
+        asyncio.run(collects())
+    assert took[-1] >= 3 * limit_s and timer.gc_s[0] >= took[-1] * 0.9
+    assert timer.held == [], timer.held
+    heap.clear()
+    with _CallbackTimer(limit_s) as timer:
+        asyncio.run(computes())
+    assert timer.held and "computed for" in timer.held[0]
